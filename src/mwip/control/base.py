@@ -1,0 +1,179 @@
+"""The discrete-time controller interface and the compiled built-in controllers.
+
+A controller is any object with
+
+- ``reset(y0) -> memory``: the memory for the first measurement,
+- ``step(memory, y) -> (torque, memory)``: one sample; must not modify ``memory``,
+- optionally ``applied(memory, torque) -> memory``: told the torque actually applied
+  (after the actuator limits) before the next step,
+- optionally ``signal_names``: names of internal signals returned by ``signals(memory, y)``.
+
+``y = [theta, theta_dot, psi_dot, alpha, alpha_dot]`` (rad, rad/s), ``torque = [u_r, u_l]``.
+The built-in controllers keep their configuration in a float64 array and run their
+per-sample code compiled, so the simulator can run the whole loop compiled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import RobotParams
+from . import _kernels as k
+
+__all__ = ["CompiledController", "ZeroController", "StateFeedback", "MEASUREMENT_NAMES"]
+
+MEASUREMENT_NAMES = ("theta", "theta_dot", "psi_dot", "alpha", "alpha_dot")
+
+
+def _check_limit(torque_limit: float) -> float:
+    value = float(torque_limit)
+    if math.isnan(value) or value <= 0.0:
+        raise ValueError(f"torque_limit = {torque_limit!r}: must be > 0 (N m per wheel, or inf)")
+    return value
+
+
+def _check_period(sampling_period: float) -> float:
+    value = float(sampling_period)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"sampling_period = {sampling_period!r}: must be a finite value > 0 s")
+    return value
+
+
+def _measurement(y) -> np.ndarray:
+    arr = np.asarray(y, dtype=np.float64)
+    if arr.shape != (5,):
+        raise ValueError(
+            "measurement y must have 5 entries [theta, theta_dot, psi_dot, alpha, alpha_dot], "
+            f"got shape {arr.shape}"
+        )
+    return arr
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledController:
+    """A built-in controller: a configuration array run by compiled per-sample code.
+
+    Use the subclasses' constructors; ``config`` is read-only.
+    """
+
+    config: np.ndarray
+    name: str = "controller"
+    signal_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.config.shape != (k.C_SIZE,):
+            raise ValueError(f"config must have {k.C_SIZE} entries")
+        _frozen(self.config)
+
+    # --- interface -----------------------------------------------------------------
+    def reset(self, y0) -> np.ndarray:
+        mem = np.empty(k.M_SIZE)
+        k.ctrl_reset(self.config, _measurement(y0), mem)
+        return _frozen(mem)
+
+    def step(self, memory: np.ndarray, y) -> tuple[np.ndarray, np.ndarray]:
+        torque, mem, _ = self._step(memory, y)
+        return torque, mem
+
+    def applied(self, memory: np.ndarray, torque) -> np.ndarray:
+        mem = np.array(memory, dtype=np.float64)
+        u = np.asarray(torque, dtype=np.float64)
+        k.ctrl_applied(mem, float(u[0]), float(u[1]))
+        return _frozen(mem)
+
+    def signals(self, memory: np.ndarray, y) -> dict[str, float]:
+        """Internal signals of the step from ``memory`` with measurement ``y``."""
+        _, _, sig = self._step(memory, y)
+        return {n: float(sig[k.SIGNAL_NAMES.index(n)]) for n in self.signal_names}
+
+    def _step(self, memory, y):
+        mem = np.asarray(memory, dtype=np.float64)
+        if mem.shape != (k.M_SIZE,):
+            raise ValueError(f"memory must come from reset()/step() ({k.M_SIZE} entries)")
+        out = np.empty(k.M_SIZE)
+        sig = np.empty(k.N_SIGNALS)
+        ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig)
+        return np.array([ur, ul]), _frozen(out), sig
+
+    # --- properties ----------------------------------------------------------------
+    @property
+    def torque_limit(self) -> float:
+        return float(self.config[k.C_LIMIT])
+
+    @property
+    def sampling_period(self) -> float:
+        return float(self.config[k.C_TS])
+
+    @property
+    def uses_ndo(self) -> bool:
+        return bool(self.config[k.C_NDO])
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}>"
+
+
+def _config(
+    kind: int,
+    *,
+    nominal: RobotParams | None,
+    sampling_period: float,
+    torque_limit: float,
+    x_inv=(0.0, 0.0, 0.0),
+    ndo: bool = False,
+    gains=(),
+) -> np.ndarray:
+    C = np.zeros(k.C_SIZE)
+    C[k.C_KIND] = kind
+    C[k.C_LIMIT] = _check_limit(torque_limit)
+    C[k.C_TS] = _check_period(sampling_period)
+    C[k.C_NDO] = 1.0 if ndo else 0.0
+    C[k.C_XINV : k.C_XINV + 3] = x_inv
+    nom = nominal if nominal is not None else RobotParams.reference()
+    C[k.C_NOM : k.C_GAIN] = nom.to_array()
+    gains = np.asarray(gains, dtype=np.float64).ravel()
+    C[k.C_GAIN : k.C_GAIN + gains.size] = gains
+    return C
+
+
+class ZeroController(CompiledController):
+    """Applies no torque (open loop)."""
+
+    def __init__(self, *, sampling_period: float = 0.005, torque_limit: float = math.inf):
+        super().__init__(
+            _config(k.KIND_ZERO, nominal=None, sampling_period=sampling_period,
+                    torque_limit=torque_limit),
+            name="zero",
+        )  # fmt: skip
+
+
+class StateFeedback(CompiledController):
+    """Linear feedback on the measurement, ``torque = K y``, K of shape (2, 5)."""
+
+    def __init__(
+        self,
+        K,
+        *,
+        sampling_period: float = 0.005,
+        torque_limit: float = 1.5,
+        name: str = "state-feedback",
+    ):
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (2, 5) or not np.all(np.isfinite(K)):
+            raise ValueError(f"K must be a finite (2, 5) array on y = {MEASUREMENT_NAMES}")
+        super().__init__(
+            _config(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
+                    torque_limit=torque_limit, gains=K),
+            name=name,
+        )  # fmt: skip
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.config[k.C_GAIN : k.C_GAIN + 10].reshape(2, 5).copy()

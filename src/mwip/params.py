@@ -1,0 +1,267 @@
+"""Physical parameters of a mobile wheeled inverted pendulum (MWIP).
+
+Primary parameters are stored; the paper's lumped constants (3) are derived from them on
+demand, so they can never go stale.
+
+Symbols follow Huang et al. (2015) and ``shared/paper/EQUATIONS.md``:
+
+==========  ========  ================================================================
+field       unit      meaning
+==========  ========  ================================================================
+``mb``      kg        body mass (chassis plus payload)
+``mw``      kg        mass of ONE wheel
+``r``       m         wheel radius
+``b``       m         HALF the distance between the wheel contact points
+``l``       m         distance from the axle to the body centre of mass
+``g``       m/s^2     gravitational acceleration
+``Ixx``     kg m^2    body roll inertia (forward axis) about the body CoM
+``Iyy``     kg m^2    body pitch inertia (wheel axis) about the body CoM
+``Izz``     kg m^2    body yaw inertia (long axis, vertical when upright) about the CoM
+``Iwa``     kg m^2    inertia of one wheel about its axle
+``Iwd``     kg m^2    inertia of one wheel about a diameter
+``Dw``      N m s     viscous friction between wheel and ground (per wheel)
+``Db``      N m s     viscous friction between body and wheel (per motor bearing)
+==========  ========  ================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+__all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD"]
+
+_POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd")
+_NON_NEGATIVE = ("Izz", "Dw", "Db")
+# Relative slack on the rigid-body triangle inequalities, so that a body built from
+# point masses (which meets them with equality) is not rejected for round-off.
+_TRIANGLE_RTOL = 1e-12
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical parameters of an MWIP (SI units, see the module docstring).
+
+    Construction validates every field: finite; masses, lengths, ``g`` and inertias
+    positive except ``Izz >= 0``; frictions non-negative; body inertias satisfying the
+    triangle inequalities of a rigid body. A bad value raises :class:`ValueError` that
+    names the field, the value and the rule.
+    """
+
+    mb: float
+    mw: float
+    r: float
+    b: float
+    l: float
+    g: float
+    Ixx: float
+    Iyy: float
+    Izz: float
+    Iwa: float
+    Iwd: float
+    Dw: float
+    Db: float
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ValueError(
+                    f"RobotParams.{f.name} = {value!r}: must be a real number"
+                )
+            if not math.isfinite(value):
+                raise ValueError(f"RobotParams.{f.name} = {value!r}: must be finite")
+            object.__setattr__(self, f.name, float(value))
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            if value <= 0.0:
+                raise ValueError(f"RobotParams.{name} = {value!r}: must be > 0")
+        for name in _NON_NEGATIVE:
+            value = getattr(self, name)
+            if value < 0.0:
+                raise ValueError(f"RobotParams.{name} = {value!r}: must be >= 0")
+        inertia = {"Ixx": self.Ixx, "Iyy": self.Iyy, "Izz": self.Izz}
+        for name, value in inertia.items():
+            others = [v for k, v in inertia.items() if k != name]
+            bound = sum(others)
+            if value > bound * (1.0 + _TRIANGLE_RTOL):
+                o1, o2 = (k for k in inertia if k != name)
+                raise ValueError(
+                    f"RobotParams.{name} = {value!r}: a rigid body needs "
+                    f"{name} <= {o1} + {o2} = {bound!r} (triangle inequality)"
+                )
+
+    # --- the paper's constants (3), general-inertia form (EQUATIONS.md "Body inertia")
+    @property
+    def m11(self) -> float:
+        """``(mb + 2 mw) r^2 + 2 Iwa`` (3)."""
+        return (self.mb + 2.0 * self.mw) * self.r**2 + 2.0 * self.Iwa
+
+    @property
+    def m12(self) -> float:
+        """``mb l r`` (3)."""
+        return self.mb * self.l * self.r
+
+    @property
+    def m22(self) -> float:
+        """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy."""
+        return self.mb * self.l**2 + self.Iyy
+
+    @property
+    def Ibl(self) -> float:
+        """``Ixx - Izz + mb l^2``; the paper's ``Izzb + mb l^2`` (3) when Izz = 0."""
+        return self.Ixx - self.Izz + self.mb * self.l**2
+
+    @property
+    def m33(self) -> float:
+        """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2) + Izz``; the paper's (3) when Izz = 0."""
+        return (
+            2.0 * self.Iwd
+            + 2.0 * self.b**2 / self.r**2 * (self.Iwa + self.mw * self.r**2)
+            + self.Izz
+        )
+
+    @property
+    def Gb(self) -> float:
+        """``mb g l`` (3)."""
+        return self.mb * self.g * self.l
+
+    @property
+    def total_mass(self) -> float:
+        """Body plus both wheels, kg."""
+        return self.mb + 2.0 * self.mw
+
+    def replace(self, **changes: float) -> RobotParams:
+        """A copy with some fields changed (validated again)."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            allowed = ", ".join(f.name for f in fields(self))
+            raise ValueError(
+                f"RobotParams has no field(s) {sorted(unknown)}; allowed: {allowed}"
+            )
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def to_array(self) -> np.ndarray:
+        """Pack into the float64 layout used by the compiled kernels (see ``_layout``)."""
+        return np.array(
+            [getattr(self, name) for name in PARAM_LAYOUT], dtype=np.float64
+        )
+
+    @classmethod
+    def reference(cls) -> RobotParams:
+        """The project's reference robot (Case 0, including the 0.35 kg test load).
+
+        The paper's Table II is lost; this robot is chosen so that the paper's printed
+        LQR gains stabilise it and an LQR designed with the paper's weights lands near
+        them: a 0.18 x 0.08 x 0.16 m box-like body, solid-disc wheels.
+        """
+        return cls(
+            mb=1.5,
+            mw=0.15,
+            r=0.05,
+            b=0.09,
+            l=0.08,
+            g=9.81,
+            Ixx=7.3e-3,
+            Iyy=4.0e-3,
+            Izz=4.9e-3,
+            Iwa=1.875e-4,
+            Iwd=9.375e-5,
+            Dw=2.0e-3,
+            Db=2.0e-3,
+        )
+
+    def with_body(self, body: BodyPart) -> RobotParams:
+        """The same wheels and friction with another body (mass, CoM height, inertias)."""
+        return self.replace(mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz)
+
+    @property
+    def body(self) -> BodyPart:
+        return BodyPart(self.mb, self.l, self.Ixx, self.Iyy, self.Izz)
+
+
+# Order of the values in RobotParams.to_array(); derived constants follow the primaries.
+PARAM_LAYOUT = (
+    "mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Izz", "Iwa", "Iwd", "Dw", "Db",
+    "m11", "m12", "m22", "m33", "Ibl", "Gb",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BodyPart:
+    """A rigid part of the body: mass (kg), CoM height above the axle (m), and its
+    inertias about its own CoM (kg m^2; all zero for a point mass).
+
+    Parts are assumed to have their CoMs on the body's long axis, with principal axes
+    aligned with the body's.
+    """
+
+    mass: float
+    height: float
+    Ixx: float = 0.0
+    Iyy: float = 0.0
+    Izz: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
+                raise ValueError(f"BodyPart.{f.name} = {value!r}: must be a finite number")
+            object.__setattr__(self, f.name, float(value))
+        if self.mass <= 0.0:
+            raise ValueError(f"BodyPart.mass = {self.mass!r}: must be > 0")
+        for name in ("Ixx", "Iyy", "Izz"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"BodyPart.{name} = {getattr(self, name)!r}: must be >= 0")
+
+    def __add__(self, other: BodyPart) -> BodyPart:
+        return body_from_parts(self, other)
+
+    def __sub__(self, other: BodyPart) -> BodyPart:
+        """The part that, combined with ``other``, gives ``self`` (e.g. chassis = body - load)."""
+        mass = self.mass - other.mass
+        if mass <= 0.0:
+            raise ValueError(
+                f"BodyPart subtraction: removing {other.mass!r} kg from {self.mass!r} kg "
+                "leaves no mass"
+            )
+        height = (self.mass * self.height - other.mass * other.height) / mass
+        # Parallel-axis theorem about the combined CoM (self.height), solved for the rest.
+        shift = other.mass * (other.height - self.height) ** 2 + mass * (height - self.height) ** 2
+        return BodyPart(
+            mass=mass,
+            height=height,
+            Ixx=self.Ixx - other.Ixx - shift,
+            Iyy=self.Iyy - other.Iyy - shift,
+            Izz=self.Izz - other.Izz,
+        )
+
+
+def body_from_parts(*parts: BodyPart) -> BodyPart:
+    """Combine rigid parts stacked on the body's long axis (parallel-axis theorem).
+
+    Roll and pitch inertias gain ``m_i (h_i - l)^2`` about the combined CoM height ``l``;
+    the yaw inertia (about the long axis) is the plain sum.
+    """
+    if not parts:
+        raise ValueError("body_from_parts needs at least one part")
+    mass = sum(p.mass for p in parts)
+    height = sum(p.mass * p.height for p in parts) / mass
+    shift = sum(p.mass * (p.height - height) ** 2 for p in parts)
+    return BodyPart(
+        mass=mass,
+        height=height,
+        Ixx=sum(p.Ixx for p in parts) + shift,
+        Iyy=sum(p.Iyy for p in parts) + shift,
+        Izz=sum(p.Izz for p in parts),
+    )
+
+
+# The test load that the reference robot carries (paper, Sec. V-A: 0.35 kg in a
+# container on the body), treated as a point mass 0.12 m above the axle.
+REFERENCE_LOAD = BodyPart(mass=0.35, height=0.12)
