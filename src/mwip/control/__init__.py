@@ -1,4 +1,17 @@
-"""Controllers: the paper's NDO, DSC and DSCNDO, the LQR baseline, and simple feedbacks."""
-from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
+"""Controllers: the paper's NDO, DSC and DSCNDO, the LQR baseline, and simple feedbacks.
 
-__all__ = ["CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES"]
+All are discrete-time controllers behind the simulator's interface
+(``reset(y0) -> memory``, ``step(memory, y) -> (torque, memory)``), built from NOMINAL
+parameters, never from the plant's true ones.
+"""
+from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
+from .dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
+from .lqr import LQR, LQR_STATE_NAMES, PAPER_LQR_GAIN, LinearModel, linearize, lqr_gain
+from .ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
+
+__all__ = [
+    "CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES",
+    "DSC", "DSCNDO", "DSCGains", "StabilityMargins", "stability_margins",
+    "LQR", "LQR_STATE_NAMES", "PAPER_LQR_GAIN", "LinearModel", "linearize", "lqr_gain",
+    "NDO", "PAPER_X_INV", "ndo_gain", "ndo_rate", "observer_rates", "sigma2",
+]  # fmt: skip

@@ -1,0 +1,158 @@
+"""Dynamic surface control (DSC) and DSCNDO, eqs. (18)-(36) of Huang et al. (2015).
+
+Coordinates (18): ``x1 = (m11^ + Mc12) x4 + (m22^ + Mc12) x3`` (the summed psi and theta
+momenta, whose derivative (21a) contains no input), ``x2 = theta``, ``x3 = theta'``,
+``x4 = psi'``, ``x5 = alpha'``. Step 1 steers the surfaces ``S11 = theta``,
+``S12 = alpha`` (24) with the virtual controls (26) passed through first-order filters
+(27); step 2 makes ``S21 = x4 - x4d``, ``S22 = x5 - x5d`` (29) decay at ``k21``, ``k22``
+with the control (32)-(34). DSCNDO adds the NDO compensation (22)-(23).
+
+The per-sample code is ``_kernels._dsc_law``; the filters (27) are discretised exactly
+for a held input, ``x+ = x_bar + (x - x_bar) exp(-Ts/T)``.
+
+Nothing here regulates forward speed: ``x1`` integrates the uncompensated
+``tau_d1 + tau_d2`` (21a), so on a slope or under a steady push the robot drifts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from ..params import RobotParams
+from . import _kernels as k
+from .base import CompiledController, _config
+from .ndo import NDO, PAPER_X_INV
+
+__all__ = ["DSCGains", "DSC", "DSCNDO", "StabilityMargins", "stability_margins"]
+
+
+@dataclass(frozen=True)
+class DSCGains:
+    """Surface gains (1/s) and filter time constants (s); paper defaults (Sec. V-B)."""
+
+    k11: float = 35.0
+    k12: float = 35.0
+    k21: float = 35.0
+    k22: float = 35.0
+    T11: float = 0.015
+    T12: float = 0.015
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"DSCGains.{f.name} = {value!r}: must be a finite value > 0")
+            object.__setattr__(self, f.name, float(value))
+
+    def as_tuple(self) -> tuple[float, ...]:
+        return tuple(getattr(self, f.name) for f in fields(self))
+
+
+_DSC_SIGNALS = ("S11", "S12", "S21", "S22", "x4d", "x5d", "x4_bar", "x5_bar")
+_NDO_SIGNALS = ("tau_hat_1", "tau_hat_2", "tau_hat_3")
+
+
+class DSC(CompiledController):
+    """The dynamic surface controller (24)-(34), no disturbance compensation.
+
+    Parameters
+    ----------
+    nominal : RobotParams, optional
+        Design model (default: the reference robot). Never the plant's true parameters.
+    gains : DSCGains, optional
+        Paper defaults k = 35, T = 0.015 s.
+    sampling_period : float
+        Ts (s), default 5 ms.
+    torque_limit : float
+        Output saturation per wheel (N m).
+    x_inv : float
+        X^-1 of the observer that runs alongside for monitoring (its estimate appears in
+        the signals ``tau_hat_*`` but is not used by DSC).
+    """
+
+    def __init__(
+        self,
+        nominal: RobotParams | None = None,
+        gains: DSCGains | None = None,
+        *,
+        sampling_period: float = 0.005,
+        torque_limit: float = 1.5,
+        x_inv: float = PAPER_X_INV,
+        _ndo: bool = False,
+        _name: str = "dsc",
+    ):
+        gains = gains or DSCGains()
+        nominal = nominal or RobotParams.reference()
+        x = (float(x_inv),) * 3
+        NDO(nominal, x, sampling_period)  # validates x_inv
+        C = _config(
+            k.KIND_DSC, nominal=nominal, sampling_period=sampling_period,
+            torque_limit=torque_limit, x_inv=x, ndo=_ndo, gains=gains.as_tuple(),
+        )  # fmt: skip
+        names = _DSC_SIGNALS + _NDO_SIGNALS + (("u_d_r", "u_d_l") if _ndo else ())
+        super().__init__(C, name=_name, signal_names=names)
+        object.__setattr__(self, "nominal", nominal)
+        object.__setattr__(self, "gains", gains)
+
+
+class DSCNDO(DSC):
+    """DSC plus NDO compensation (22)-(23). Paper defaults: k = 35, T = 0.015 s,
+    X^-1 = 0.0345 I3, Ts = 5 ms."""
+
+    def __init__(
+        self,
+        nominal: RobotParams | None = None,
+        gains: DSCGains | None = None,
+        *,
+        sampling_period: float = 0.005,
+        torque_limit: float = 1.5,
+        x_inv: float = PAPER_X_INV,
+    ):
+        super().__init__(
+            nominal, gains, sampling_period=sampling_period, torque_limit=torque_limit,
+            x_inv=x_inv, _ndo=True, _name="dscndo",
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class StabilityMargins:
+    """a1..a6 of (36) and gamma = min(a_i) (35); ``gamma > 0`` is the theorem's condition.
+
+    ``a6`` is the corrected one (EQUATIONS.md, correction 4); ``a6_printed`` is the
+    paper's printed ``1/T12 + k12/2 - 1/2``, kept for reference only.
+    """
+
+    a1: float
+    a2: float
+    a3: float
+    a4: float
+    a5: float
+    a6: float
+    a6_printed: float
+
+    @property
+    def gamma(self) -> float:
+        return min(self.a1, self.a2, self.a3, self.a4, self.a5, self.a6)
+
+    @property
+    def satisfied(self) -> bool:
+        return self.gamma > 0.0
+
+    def as_tuple(self) -> tuple[float, float, float, float, float, float]:
+        return (self.a1, self.a2, self.a3, self.a4, self.a5, self.a6)
+
+
+def stability_margins(params: RobotParams, gains: DSCGains | None = None) -> StabilityMargins:
+    """The conditions (35)-(36) of Theorem 1 for nominal ``params`` and ``gains``."""
+    g = gains or DSCGains()
+    rho = (params.m11 + params.m12) / params.m22
+    return StabilityMargins(
+        a1=g.k11 - rho,
+        a2=g.k12 - 1.0,
+        a3=g.k21 - g.k11 / 2.0 - rho / 2.0,
+        a4=g.k22 - g.k12 / 2.0 - 0.5,
+        a5=1.0 / g.T11 - 3.0 * g.k11 / 2.0 - rho / 2.0,
+        a6=1.0 / g.T12 - 3.0 * g.k12 / 2.0 - 0.5,
+        a6_printed=1.0 / g.T12 + g.k12 / 2.0 - 0.5,
+    )

@@ -1,0 +1,192 @@
+"""Linearisation at the upright equilibrium and the LQR baseline (Sec. V-B).
+
+LQR state ``x = [theta, psi_dot, theta_dot, alpha_dot]`` (rad, rad/s), input
+``u = [u_r, u_l]`` (N m), feedback ``u = +K x`` as printed in the paper.
+
+The paper's printed gains (``LQR.paper()``) cannot come from the printed model with the
+stated weights Q = 5 I4, R = 25 I2: the yaw channel decouples and its gain obeys
+``K14^2 + (2 b (Dw + Db) / r) |K14| = 0.1`` for ``u = +K x``, so ``|K14| <= 0.3162``, while
+the paper prints 0.3177 (EQUATIONS.md, "LQR baseline"). ``LQR.design`` builds the LQR from
+the model's linearisation with those weights instead; both are kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..params import RobotParams
+from .base import MEASUREMENT_NAMES, StateFeedback
+
+__all__ = ["LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES"]
+
+LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
+
+# Sec. V-B: K11..K14 (right wheel), K21..K24 (left wheel).
+PAPER_LQR_GAIN = np.array(
+    [[10.1196, 0.3844, 1.0584, -0.3177], [10.1196, 0.3844, 1.0584, 0.3177]]
+)
+PAPER_LQR_GAIN.flags.writeable = False
+
+# Where each LQR state sits in y = [theta, theta_dot, psi_dot, alpha, alpha_dot].
+_Y_INDEX = tuple(MEASUREMENT_NAMES.index(n) for n in LQR_STATE_NAMES)
+
+
+@dataclass(frozen=True, eq=False)
+class LinearModel:
+    """``x' = A x + B u + offset`` about the upright equilibrium.
+
+    ``offset`` is the constant acceleration from the slope (zero on flat ground): facing
+    straight uphill the slope adds only the torque -(mb + 2 mw) g r sin(slope) on the psi
+    row, so A and B do not depend on it.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    offset: np.ndarray
+    state_names: tuple[str, ...] = LQR_STATE_NAMES
+    input_names: tuple[str, ...] = ("u_r", "u_l")
+
+    def to_statespace(self):
+        """A python-control ``StateSpace`` (needs the ``control`` extra)."""
+        try:
+            import control
+        except ImportError as exc:
+            raise ImportError(
+                "to_statespace() needs python-control: pip install 'mwip[control]'"
+            ) from exc
+        return control.ss(
+            self.A, self.B, np.eye(4), np.zeros((4, 2)),
+            states=list(self.state_names), inputs=list(self.input_names),
+            outputs=list(self.state_names),
+        )  # fmt: skip
+
+
+def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
+    """Analytic linearisation of (1) at theta = 0, all rates zero, heading uphill."""
+    p = params
+    M0 = np.array([[p.m11, p.m12], [p.m12, p.m22]])
+    Minv = np.linalg.inv(M0)
+    # Right-hand sides of the psi and theta rows of (1), linear in x and u.
+    F = np.array(
+        [
+            [0.0, -2.0 * (p.Dw + p.Db), 2.0 * p.Db, 0.0],
+            [p.Gb, 2.0 * p.Db, -2.0 * p.Db, 0.0],
+        ]
+    )
+    G = np.array([[1.0, 1.0], [-1.0, -1.0]])
+    A = np.zeros((4, 4))
+    B = np.zeros((4, 2))
+    A[0, 2] = 1.0
+    A[1:3, :] = Minv @ F
+    B[1:3, :] = Minv @ G
+    A[3, 3] = -2.0 * p.b**2 / p.r**2 * (p.Dw + p.Db) / p.m33
+    B[3, :] = np.array([1.0, -1.0]) * p.b / p.r / p.m33
+    offset = np.zeros(4)
+    offset[1:3] = Minv @ np.array([-p.total_mass * p.g * p.r * math.sin(slope), 0.0])
+    return LinearModel(A, B, offset)
+
+
+def _zoh_cost(A, B, Q, R, Ts):
+    """Exact sampled-data equivalent of the continuous cost (Van Loan)."""
+    n, m = B.shape
+    Az = np.zeros((n + m, n + m))
+    Az[:n, :n] = A
+    Az[:n, n:] = B
+    Qz = scipy.linalg.block_diag(Q, R)
+    big = np.zeros((2 * (n + m), 2 * (n + m)))
+    big[: n + m, : n + m] = -Az.T
+    big[: n + m, n + m :] = Qz
+    big[n + m :, n + m :] = Az
+    E = scipy.linalg.expm(big * Ts)
+    Phi_z = E[n + m :, n + m :]
+    Qd_z = Phi_z.T @ E[: n + m, n + m :]
+    Qd_z = 0.5 * (Qd_z + Qd_z.T)
+    return Phi_z[:n, :n], Phi_z[:n, n:], Qd_z[:n, :n], Qd_z[n:, n:], Qd_z[:n, n:]
+
+
+def lqr_gain(
+    model: LinearModel,
+    Q=None,
+    R=None,
+    *,
+    sampling_period: float | None = None,
+) -> np.ndarray:
+    """Gain K for ``u = +K x`` minimising the integral of x'Qx + u'Ru.
+
+    ``sampling_period=None`` solves the continuous Riccati equation; a period solves the
+    discrete one for the zero-order-hold model with the exactly sampled cost (as MATLAB's
+    ``lqrd``), so the discrete design optimises the same continuous-time cost.
+    """
+    Q = 5.0 * np.eye(4) if Q is None else np.asarray(Q, dtype=np.float64)
+    R = 25.0 * np.eye(2) if R is None else np.asarray(R, dtype=np.float64)
+    if Q.shape != (4, 4) or R.shape != (2, 2):
+        raise ValueError(f"Q must be 4x4 and R 2x2, got {Q.shape} and {R.shape}")
+    if np.any(np.linalg.eigvalsh(0.5 * (Q + Q.T)) < -1e-12):
+        raise ValueError("Q must be symmetric positive semi-definite")
+    if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
+        raise ValueError("R must be symmetric positive definite")
+    A, B = model.A, model.B
+    if sampling_period is None:
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        return np.linalg.solve(R, B.T @ P) * -1.0
+    Ts = float(sampling_period)
+    if not math.isfinite(Ts) or Ts <= 0:
+        raise ValueError(f"sampling_period = {sampling_period!r}: must be a finite value > 0 s")
+    Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, Ts)
+    P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
+    return -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
+
+
+class LQR(StateFeedback):
+    """State feedback ``u = +K x`` on ``x = [theta, psi_dot, theta_dot, alpha_dot]``.
+
+    Build with ``LQR(K)``, ``LQR.paper()`` (printed gains) or ``LQR.design(nominal, ...)``.
+    """
+
+    def __init__(
+        self,
+        K,
+        *,
+        sampling_period: float = 0.005,
+        torque_limit: float = 1.5,
+        name: str = "lqr",
+    ):
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (2, 4) or not np.all(np.isfinite(K)):
+            raise ValueError(f"LQR gain K must be a finite (2, 4) array on x = {LQR_STATE_NAMES}")
+        Ky = np.zeros((2, 5))
+        Ky[:, list(_Y_INDEX)] = K
+        super().__init__(Ky, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
+        object.__setattr__(self, "gain", K.copy())
+
+    @classmethod
+    def paper(cls, *, sampling_period: float = 0.005, torque_limit: float = 1.5) -> LQR:
+        """The paper's printed gains (Sec. V-B)."""
+        return cls(
+            PAPER_LQR_GAIN, sampling_period=sampling_period, torque_limit=torque_limit,
+            name="lqr-paper",
+        )  # fmt: skip
+
+    @classmethod
+    def design(
+        cls,
+        nominal: RobotParams | None = None,
+        Q=None,
+        R=None,
+        *,
+        discrete: bool = True,
+        sampling_period: float = 0.005,
+        torque_limit: float = 1.5,
+    ) -> LQR:
+        """LQR from the linearised nominal model; default weights Q = 5 I4, R = 25 I2.
+
+        ``discrete=True`` designs for the sampling period (zero-order hold, exactly
+        sampled cost); ``False`` uses the continuous-time gain.
+        """
+        model = linearize(nominal or RobotParams.reference())
+        K = lqr_gain(model, Q, R, sampling_period=sampling_period if discrete else None)
+        return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name="lqr")
