@@ -40,8 +40,10 @@ class LinearModel:
     """``x' = A x + B u + offset`` about the upright equilibrium.
 
     ``offset`` is the constant acceleration from the slope (zero on flat ground): facing
-    straight uphill the slope adds only the torque -(mb + 2 mw) g r sin(slope) on the psi
-    row, so A and B do not depend on it.
+    straight uphill the slope adds the torque -(mb + 2 mw) g r sin(slope) on the psi row.
+    On a slope the body stands at the plane pitch ``phi = slope`` when theta = 0, so the
+    mass matrix, the yaw inertia and (through that torque) the tilt column of A are those
+    at ``phi = slope``; on flat ground this is the plain linearisation at the upright.
     """
 
     A: np.ndarray
@@ -68,7 +70,10 @@ class LinearModel:
 def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     """Analytic linearisation of (1) at theta = 0, all rates zero, heading uphill."""
     p = params
-    M0 = np.array([[p.m11, p.m12], [p.m12, p.m22]])
+    # At theta = 0 facing uphill the plane pitch is phi = slope (mwip.model): M is M(phi).
+    c = math.cos(slope)
+    s = math.sin(slope)
+    M0 = np.array([[p.m11, p.m12 * c], [p.m12 * c, p.m22]])
     Minv = np.linalg.inv(M0)
     # Right-hand sides of the psi and theta rows of (1), linear in x and u.
     F = np.array(
@@ -83,10 +88,15 @@ def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     A[0, 2] = 1.0
     A[1:3, :] = Minv @ F
     B[1:3, :] = Minv @ G
-    A[3, 3] = -2.0 * p.b**2 / p.r**2 * (p.Dw + p.Db) / p.m33
-    B[3, :] = np.array([1.0, -1.0]) * p.b / p.r / p.m33
+    yaw_inertia = p.m33 + p.Ibl * s * s
+    A[3, 3] = -2.0 * p.b**2 / p.r**2 * (p.Dw + p.Db) / yaw_inertia
+    B[3, :] = np.array([1.0, -1.0]) * p.b / p.r / yaw_inertia
     offset = np.zeros(4)
-    offset[1:3] = Minv @ np.array([-p.total_mass * p.g * p.r * math.sin(slope), 0.0])
+    slope_torque = np.array([-p.total_mass * p.g * p.r * s, 0.0])
+    offset[1:3] = Minv @ slope_torque
+    # d(M^-1)/dtheta = -M^-1 (dM/dphi) M^-1 acting on the slope torque.
+    dM = np.array([[0.0, -p.m12 * s], [-p.m12 * s, 0.0]])
+    A[1:3, 0] += -Minv @ dM @ offset[1:3]
     return LinearModel(A, B, offset)
 
 
