@@ -1,5 +1,23 @@
-"""mwip: the mobile wheeled inverted pendulum of Huang et al. (IEEE TCST 2015)."""
-from .params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
+"""mwip: the mobile wheeled inverted pendulum of Huang et al. (IEEE TCST 2015).
 
-__all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD"]
+The public API: parameters and cases, the model, the sampled-data simulator, the
+controllers (in :mod:`mwip.control`), metrics and the reproduction study. Plotting lives
+in :mod:`mwip.plots` and imports matplotlib only when used.
+"""
+
+from . import control, model
+from .cases import CASES, Case, custom_case, get_case
+from .metrics import RunMetrics, run_metrics
+from .params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
+from .protocol import Protocol, load_protocol, paper_protocol
+from .simulation import Pulse, Scenario, SensorModel, SimulationResult, simulate
+
+__all__ = [
+    "RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD",
+    "Case", "CASES", "get_case", "custom_case",
+    "Scenario", "SensorModel", "Pulse", "SimulationResult", "simulate",
+    "Protocol", "load_protocol", "paper_protocol",
+    "RunMetrics", "run_metrics",
+    "control", "model",
+]  # fmt: skip
 __version__ = "0.1.0"

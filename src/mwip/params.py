@@ -68,9 +68,7 @@ class RobotParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-                raise ValueError(
-                    f"RobotParams.{f.name} = {value!r}: must be a real number"
-                )
+                raise ValueError(f"RobotParams.{f.name} = {value!r}: must be a real number")
             if not math.isfinite(value):
                 raise ValueError(f"RobotParams.{f.name} = {value!r}: must be finite")
             object.__setattr__(self, f.name, float(value))
@@ -138,9 +136,7 @@ class RobotParams:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
-            raise ValueError(
-                f"RobotParams has no field(s) {sorted(unknown)}; allowed: {allowed}"
-            )
+            raise ValueError(f"RobotParams has no field(s) {sorted(unknown)}; allowed: {allowed}")
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:
@@ -148,9 +144,7 @@ class RobotParams:
 
     def to_array(self) -> np.ndarray:
         """Pack into the float64 layout used by the compiled kernels (see ``_layout``)."""
-        return np.array(
-            [getattr(self, name) for name in PARAM_LAYOUT], dtype=np.float64
-        )
+        return np.array([getattr(self, name) for name in PARAM_LAYOUT], dtype=np.float64)
 
     @classmethod
     def reference(cls) -> RobotParams:

@@ -423,9 +423,11 @@ class SimulationResult:
     @property
     def forward_speed(self) -> np.ndarray:
         """Forward speed of the axle midpoint over the ground (m/s), at ``time``."""
-        p = self.scenario.params
-        _d1 = np.array([_slope_terms(self.scenario.slope, a)[1] for a in self.state[:, 2]])
-        return p.r * (self.state[:, 3] + _d1 * self.state[:, 5])
+        # psi_n' = psi' + delta'(alpha) alpha', delta' from model._slope_terms.
+        t = math.tan(self.scenario.slope)
+        alpha = self.state[:, 2]
+        d1 = -t * np.sin(alpha) / (1.0 + t * t * np.cos(alpha) ** 2)
+        return self.scenario.params.r * (self.state[:, 3] + d1 * self.state[:, 5])
 
     def to_dataframe(self):
         """The samples as a pandas DataFrame (needs pandas)."""

@@ -4,6 +4,7 @@ All are discrete-time controllers behind the simulator's interface
 (``reset(y0) -> memory``, ``step(memory, y) -> (torque, memory)``), built from NOMINAL
 parameters, never from the plant's true ones.
 """
+
 from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
 from .dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
 from .lqr import LQR, LQR_STATE_NAMES, PAPER_LQR_GAIN, LinearModel, linearize, lqr_gain

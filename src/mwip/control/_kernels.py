@@ -14,7 +14,7 @@ import math
 
 from numba import njit
 
-from ..model import I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_B, I_R
+from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_R
 from ..params import PARAM_LAYOUT
 
 KIND_ZERO = 0

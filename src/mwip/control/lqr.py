@@ -26,9 +26,7 @@ __all__ = ["LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR
 LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
 
 # Sec. V-B: K11..K14 (right wheel), K21..K24 (left wheel).
-PAPER_LQR_GAIN = np.array(
-    [[10.1196, 0.3844, 1.0584, -0.3177], [10.1196, 0.3844, 1.0584, 0.3177]]
-)
+PAPER_LQR_GAIN = np.array([[10.1196, 0.3844, 1.0584, -0.3177], [10.1196, 0.3844, 1.0584, 0.3177]])
 PAPER_LQR_GAIN.flags.writeable = False
 
 # Where each LQR state sits in y = [theta, theta_dot, psi_dot, alpha, alpha_dot].

@@ -1,0 +1,220 @@
+"""Command line: ``mwip reproduce``, ``mwip simulate``, ``mwip cases``, ``mwip montecarlo``.
+
+Errors in arguments or files are reported in one line on stderr with exit status 2,
+without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+_EPILOG = """\
+examples:
+  mwip cases                                  list the cases and their parameters
+  mwip reproduce                              the paper's study -> results/reproduce-<time>/
+  mwip reproduce --out my_run                 ... into my_run/ (must be empty, or --force)
+  mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
+  mwip simulate --case case0 --controller lqr --scenario my_robot.toml
+  mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
+
+Angles print in degrees; everything inside is SI with radians.
+"""
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class _Progress:
+    """A one-line progress display on stderr, shown only for runs longer than ~1 s."""
+
+    def __init__(self, label: str, stream=None):
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, done: int, total: int, message: str = "") -> None:
+        elapsed = time.perf_counter() - self.start
+        if elapsed < 1.0 and done < total:
+            return
+        if not self.shown and done == total and elapsed < 1.0:
+            return
+        self.shown = True
+        width = 28
+        filled = int(width * done / max(total, 1))
+        bar = "#" * filled + "." * (width - filled)
+        end = "\n" if done >= total else ""
+        self.stream.write(
+            f"\r{self.label} [{bar}] {done}/{total} {elapsed:5.1f} s {message[:40]:<40}{end}"
+        )
+        self.stream.flush()
+
+
+def _cmd_cases(args) -> int:
+    from .cases import CASES
+    from .params import RobotParams
+
+    fields = list(RobotParams.reference().as_dict())
+    derived = ["m11", "m12", "m22", "m33", "Ibl", "Gb"]
+    for case in CASES.values():
+        print(f"{case.name}: {case.title}")
+        print(f"  {case.description}")
+        print(f"  slope: {case.slope_deg:g} deg (facing uphill)")
+        print(f"  {'parameter':<10} {'true':>12} {'nominal':>12}")
+        for name in fields + derived:
+            t = getattr(case.plant, name)
+            n = getattr(case.nominal, name)
+            mark = "  *" if not math.isclose(t, n, rel_tol=1e-12) else ""
+            print(f"  {name:<10} {t:12.6g} {n:12.6g}{mark}")
+        print()
+    print("* true value differs from what the controllers assume (nominal).")
+    return 0
+
+
+def _protocol(path: str | None):
+    from .protocol import load_protocol, paper_protocol
+
+    return load_protocol(path) if path else paper_protocol()
+
+
+def _cmd_reproduce(args) -> int:
+    from .experiments import reproduce
+
+    progress = _Progress("reproduce")
+    study = reproduce(args.out, overwrite=args.force, progress=progress)
+    print(study.table.to_markdown())
+    print(
+        f"wrote {len(study.files)} files to {study.out_dir}/ (summary: {study.out_dir}/summary.md)"
+    )
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .cases import get_case
+    from .experiments import make_controller
+    from .metrics import run_metrics
+    from .simulation import simulate
+
+    protocol = _protocol(args.scenario)
+    if args.case == "custom":
+        if protocol.robot is None:
+            raise CliError("--case custom needs a --scenario file with a [robot] table")
+        case = protocol.robot
+    else:
+        case = get_case(args.case)
+    if args.duration is not None:
+        if not (args.duration > 0 and math.isfinite(args.duration)):
+            raise CliError(f"--duration {args.duration!r}: must be a finite value > 0 s")
+        protocol = protocol.replace(duration=args.duration)
+    controller = make_controller(args.controller, case, protocol)
+    scenario = protocol.scenario(case, seed=args.seed)
+    result = simulate(controller, scenario)
+    m = run_metrics(result)
+    print(f"{controller.name} on {case.name}: {result.message}")
+    print(f"  RMS tilt     {math.degrees(m.rms_tilt):9.4f} deg")
+    print(f"  RMS yaw      {math.degrees(m.rms_yaw):9.4f} deg")
+    print(f"  peak tilt    {math.degrees(m.peak_tilt):9.4f} deg")
+    print(f"  RMS torque   {m.rms_torque:9.4f} N m")
+    print(f"  final speed  {m.final_speed:+9.4f} m/s")
+    print(f"  distance     {m.distance:9.4f} m")
+    print(f"  at limit     {100 * m.saturation:9.1f} % of samples")
+    if args.csv:
+        _write_csv(result, Path(args.csv))
+        print(f"wrote {args.csv}")
+    if args.plot:
+        from .plots import plot_result
+
+        plot_result(result, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _write_csv(result, path: Path) -> None:
+    import csv
+
+    cols = result.columns()
+    names = list(cols)
+    try:
+        with path.open("w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(names)
+            for row in zip(*(cols[n] for n in names), strict=True):
+                w.writerow([f"{v:.9g}" for v in row])
+    except OSError as exc:
+        raise CliError(f"cannot write {str(path)!r}: {exc.strerror}") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    from .experiments import CONTROLLERS
+
+    p = argparse.ArgumentParser(
+        prog="mwip",
+        description=(
+            "Mobile wheeled inverted pendulum: the NDO-based dynamic surface controller of "
+            "Huang et al. (IEEE TCST 2015), its LQR baseline, and a realistic sampled-data "
+            "simulation of the paper's experiments."
+        ),
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("cases", help="list the cases with their true and nominal parameters")
+    s.set_defaults(func=_cmd_cases)
+
+    s = sub.add_parser(
+        "reproduce", help="run the paper's study: Figs. 5-7, Table IV, summary",
+        description="Run Cases 0-2 x {LQR (paper), LQR (designed), DSC, DSCNDO} under the "
+        "paper protocol and write figures, tables, summary and trajectories.",
+    )  # fmt: skip
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/reproduce-<time>)")
+    s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.set_defaults(func=_cmd_reproduce)
+
+    s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
+    s.add_argument("--case", required=True, choices=["case0", "case1", "case2", "custom"],
+                   help="the plant (custom: the [robot] of --scenario)")  # fmt: skip
+    s.add_argument("--controller", required=True, choices=list(CONTROLLERS))
+    s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
+    s.add_argument("--duration", type=float, metavar="S", help="override the protocol duration")
+    s.add_argument("--seed", type=int, help="override the sensor-noise seed")
+    s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
+    s.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
+    s.set_defaults(func=_cmd_simulate)
+
+    try:
+        from . import montecarlo
+    except ImportError:  # pragma: no cover - the module ships with the package
+        montecarlo = None
+    if montecarlo is not None and hasattr(montecarlo, "register_cli"):
+        montecarlo.register_cli(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    from .protocol import ScenarioFileError
+
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, ScenarioFileError, ValueError, FileExistsError) as exc:
+        print(f"mwip {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mwip {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,420 @@
+"""The paper's experiment study in simulation: Cases 0-2 x LQR, DSC, DSCNDO (Sec. V-B).
+
+Every controller is designed on the case's NOMINAL robot and runs on its TRUE plant,
+under one protocol (:mod:`mwip.protocol`). :func:`reproduce` runs the study, writes the
+figures (the paper's Figs. 5-7 layout), Table IV with the extra columns a reader needs,
+a summary that checks the paper's claim against the numbers just computed, and the raw
+trajectories.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import shutil
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .cases import CASES, Case
+from .control import DSC, DSCNDO, LQR
+from .metrics import RunMetrics, run_metrics
+from .protocol import Protocol, paper_protocol
+from .simulation import SimulationResult, simulate
+
+__all__ = [
+    "CONTROLLERS",
+    "CONTROLLER_LABELS",
+    "make_controller",
+    "run_study",
+    "StudyTable",
+    "Study",
+    "reproduce",
+    "OutputExistsError",
+]
+
+CONTROLLERS = ("lqr-paper", "lqr", "dsc", "dscndo")
+CONTROLLER_LABELS = {
+    "lqr-paper": "LQR (paper's gains)",
+    "lqr": "LQR (designed, Q=5I, R=25I)",
+    "dsc": "DSC",
+    "dscndo": "DSCNDO",
+}
+#: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
+PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
+
+
+class OutputExistsError(FileExistsError):
+    """The output folder already holds results."""
+
+
+def make_controller(name: str, case: Case, protocol: Protocol):
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit."""
+    kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
+    if name == "lqr-paper":
+        return LQR.paper(**kw)
+    if name == "lqr":
+        # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
+        # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
+        return LQR.design(case.nominal, discrete=True, **kw)
+    if name == "dsc":
+        return DSC(case.nominal, **kw)
+    if name == "dscndo":
+        return DSCNDO(case.nominal, **kw)
+    raise ValueError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    case: str
+    controller: str
+    metrics: RunMetrics
+
+
+@dataclass(frozen=True)
+class StudyTable:
+    """Table IV and the extra columns, one row per (case, controller)."""
+
+    rows: tuple[StudyRow, ...]
+    title: str = "Table IV"
+
+    def get(self, case: str, controller: str) -> RunMetrics:
+        for row in self.rows:
+            if row.case == case and row.controller == controller:
+                return row.metrics
+        raise KeyError((case, controller))
+
+    @property
+    def cases(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(r.case for r in self.rows))
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(r.controller for r in self.rows))
+
+    COLUMNS = (
+        ("case", "case", None),
+        ("controller", "controller", None),
+        ("rms_tilt_deg", "RMS tilt (deg)", "rms_tilt"),
+        ("rms_yaw_deg", "RMS yaw (deg)", "rms_yaw"),
+        ("peak_tilt_deg", "peak tilt (deg)", "peak_tilt"),
+        ("rms_torque_Nm", "RMS torque (N m)", "rms_torque"),
+        ("final_speed_mps", "final speed (m/s)", "final_speed"),
+        ("distance_m", "distance (m)", "distance"),
+        ("saturation_pct", "at torque limit (% of samples)", "saturation"),
+        ("fell", "fell", "fell"),
+    )
+
+    def records(self) -> list[dict]:
+        """Rows as dicts in SI-with-degrees units, as written to CSV."""
+        out = []
+        for row in self.rows:
+            m = row.metrics
+            out.append(
+                {
+                    "case": row.case,
+                    "controller": row.controller,
+                    "rms_tilt_deg": math.degrees(m.rms_tilt),
+                    "rms_yaw_deg": math.degrees(m.rms_yaw),
+                    "peak_tilt_deg": math.degrees(m.peak_tilt),
+                    "rms_torque_Nm": m.rms_torque,
+                    "final_speed_mps": m.final_speed,
+                    "distance_m": m.distance,
+                    "saturation_pct": 100.0 * m.saturation,
+                    "fell": m.fell,
+                }
+            )
+        return out
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=[c[0] for c in self.COLUMNS], lineterminator="\n")
+        writer.writeheader()
+        for rec in self.records():
+            writer.writerow(
+                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in rec.items()}
+            )
+        return buf.getvalue()
+
+    def to_markdown(self) -> str:
+        head = "| " + " | ".join(c[1] for c in self.COLUMNS) + " |"
+        rule = "|" + "|".join("---" for _ in self.COLUMNS) + "|"
+        lines = [head, rule]
+        for rec in self.records():
+            cells = [
+                rec["case"],
+                CONTROLLER_LABELS.get(rec["controller"], rec["controller"]),
+                f"{rec['rms_tilt_deg']:.3f}",
+                f"{rec['rms_yaw_deg']:.3f}",
+                f"{rec['peak_tilt_deg']:.2f}",
+                f"{rec['rms_torque_Nm']:.3f}",
+                f"{rec['final_speed_mps']:+.3f}",
+                f"{rec['distance_m']:.3f}",
+                f"{rec['saturation_pct']:.1f}",
+                "yes" if rec["fell"] else "no",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """A study's table and the runs behind it."""
+
+    table: StudyTable
+    results: dict[tuple[str, str], SimulationResult]
+    protocol: Protocol
+    cases: dict[str, Case]
+    out_dir: Path | None = None
+    files: tuple[Path, ...] = field(default_factory=tuple)
+    variant_table: StudyTable | None = None
+
+
+def run_study(
+    protocol: Protocol | None = None,
+    cases: Iterable[Case] | None = None,
+    controllers: Iterable[str] = CONTROLLERS,
+    *,
+    progress: Callable[[int, int, str], None] | None = None,
+    title: str = "Table IV",
+) -> tuple[StudyTable, dict[tuple[str, str], SimulationResult]]:
+    """Run every controller on every case; returns the table and the results."""
+    protocol = protocol or paper_protocol()
+    cases = list(cases if cases is not None else CASES.values())
+    controllers = list(controllers)
+    for name in controllers:
+        if name not in CONTROLLERS:
+            raise ValueError(
+                f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}"
+            )
+    rows = []
+    results = {}
+    total = len(cases) * len(controllers)
+    done = 0
+    for case in cases:
+        scenario = protocol.scenario(case)
+        for name in controllers:
+            result = simulate(make_controller(name, case, protocol), scenario)
+            results[(case.name, name)] = result
+            rows.append(StudyRow(case.name, name, run_metrics(result)))
+            done += 1
+            if progress is not None:
+                progress(done, total, f"{case.name} {name}: {result.status}")
+    return StudyTable(tuple(rows), title), results
+
+
+def _beats(table: StudyTable, case: str, metric: str, winner: str, loser: str) -> bool:
+    a = table.get(case, winner)
+    b = table.get(case, loser)
+    if a.fell:
+        return False
+    if b.fell:
+        return True
+    return getattr(a, metric) < getattr(b, metric)
+
+
+def claim_holds(table: StudyTable, case: str) -> dict[str, bool]:
+    """The paper's claim on ``case``: DSCNDO has lower RMS tilt and yaw than DSC and LQR."""
+    out = {}
+    for metric in ("rms_tilt", "rms_yaw"):
+        for other in ("dsc", "lqr-paper"):
+            out[f"{metric} dscndo<{other}"] = _beats(table, case, metric, "dscndo", other)
+    return out
+
+
+def summary_markdown(study: Study) -> str:
+    """The study's conclusions, stated from the numbers in its tables."""
+    t = study.table
+    lines = ["# Reproduction summary", ""]
+    lines.append(
+        "Simulation of the paper's experiment (Huang et al. 2015, Sec. V-B), not hardware: "
+        "a sampled-data loop at Ts = "
+        f"{1e3 * study.protocol.sampling_period:g} ms with sensor noise, quantised encoders, "
+        f"a {study.protocol.torque_limit:g} N m torque limit per wheel, friction the "
+        "controllers do not model, and for Cases 1-2 a plant that differs from the "
+        "controllers' model. All numbers below come from the run that wrote this file."
+    )
+    lines.append("")
+    lines.append("## The paper's claim, case by case")
+    lines.append("")
+    lines.append(
+        "Claim: DSCNDO has a lower RMS tilt and a lower RMS yaw error than DSC and than the "
+        "LQR with the paper's gains, in every case."
+    )
+    lines.append("")
+    all_hold = True
+    for case in t.cases:
+        checks = claim_holds(t, case)
+        holds = all(checks.values())
+        all_hold &= holds
+        title = study.cases[case].title if case in study.cases else case
+        m = {c: t.get(case, c) for c in t.controllers}
+        parts = ", ".join(
+            f"{CONTROLLER_LABELS[c]} {math.degrees(m[c].rms_tilt):.3f} deg / "
+            f"{math.degrees(m[c].rms_yaw):.3f} deg" + (" (fell)" if m[c].fell else "")
+            for c in t.controllers
+        )
+        failed = [k for k, v in checks.items() if not v]
+        verdict = "**holds**" if holds else "**does not hold** (fails: " + ", ".join(failed) + ")"
+        lines.append(f"- {title}: {verdict}. RMS tilt / yaw: {parts}.")
+    lines.append("")
+    lines.append(
+        "Overall: the claim "
+        + ("holds in every case." if all_hold else "does not hold in every case.")
+    )
+    lines.append("")
+    sat = [
+        (case, c, t.get(case, c).saturation)
+        for case in t.cases
+        for c in t.controllers
+        if t.get(case, c).saturation > 0.05
+    ]
+    if sat:
+        lines.append("## Saturation")
+        lines.append("")
+        lines.append(
+            "Runs with a wheel at the torque limit in more than 5% of the samples: "
+            + "; ".join(f"{case} {CONTROLLER_LABELS[c]} {100 * s:.0f}%" for case, c, s in sat)
+            + ". Their RMS errors measure a loop chattering at the limit, not the linear "
+            "design; see the lag-free variant below and the README for why."
+        )
+        lines.append("")
+    lines.append("## Forward drift (not regulated by DSC/DSCNDO)")
+    lines.append("")
+    lines.append(
+        "The DSC law regulates tilt and yaw only: nothing feeds back wheel speed or "
+        "position, and x1 (18) integrates the uncompensated tau_d1 + tau_d2 (21a). The LQR "
+        "feeds back wheel speed (not position)."
+    )
+    lines.append("")
+    lines.append("| case | controller | final speed (m/s) | distance (m) |")
+    lines.append("|---|---|---|---|")
+    for case in t.cases:
+        for c in t.controllers:
+            m = t.get(case, c)
+            lines.append(
+                f"| {case} | {CONTROLLER_LABELS[c]} | {m.final_speed:+.3f} | {m.distance:.3f} |"
+            )
+    lines.append("")
+    if study.variant_table is not None:
+        v = study.variant_table
+        lines.append(f"## {v.title}")
+        lines.append("")
+        for case in v.cases:
+            checks = claim_holds(v, case)
+            holds = all(checks.values())
+            failed = [k for k, ok in checks.items() if not ok]
+            lines.append(
+                f"- {case}: claim "
+                + ("holds" if holds else "does not hold (fails: " + ", ".join(failed) + ")")
+                + "; max saturation "
+                + f"{100 * max(v.get(case, c).saturation for c in v.controllers):.1f}% of samples."
+            )
+        lines.append("")
+        lines.append(v.to_markdown())
+    return "\n".join(lines) + "\n"
+
+
+def _default_out_dir() -> Path:
+    return Path("results") / datetime.now().strftime("reproduce-%Y%m%d-%H%M%S")
+
+
+def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputExistsError(f"output path {str(out_dir)!r} exists and is not a folder")
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise OutputExistsError(
+            f"output folder {str(out_dir)!r} is not empty; choose another with --out, or pass "
+            "--force to overwrite the files in it"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+
+def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResult]) -> None:
+    """All runs in one .npz: keys ``<case>/<controller>/<column>`` (SI units)."""
+    arrays = {}
+    for (case, ctrl), res in results.items():
+        for name, values in res.columns().items():
+            arrays[f"{case}/{ctrl}/{name}"] = values
+        arrays[f"{case}/{ctrl}/final_state"] = res.state[-1]
+    np.savez_compressed(path, **arrays)
+
+
+def reproduce(
+    out_dir: str | Path | None = None,
+    *,
+    protocol: Protocol | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int, int, str], None] | None = None,
+    figures: bool = True,
+) -> Study:
+    """Run the reproduction study and write its outputs to ``out_dir``.
+
+    Writes ``fig5_case0.png``, ``fig6_case1.png``, ``fig7_case2.png`` (tilt and yaw),
+    ``drive_<case>.png`` (wheel speed, torques), ``table4.md``/``.csv``, the lag-free
+    sensor variant ``table4_lagfree.md``/``.csv``, ``summary.md``, ``trajectories.npz``
+    and the protocol used. Refuses a non-empty folder unless ``overwrite``.
+
+    Returns
+    -------
+    Study
+        ``study.table`` is Table IV as data.
+    """
+    out = Path(out_dir) if out_dir is not None else _default_out_dir()
+    _prepare_out_dir(out, overwrite)
+    protocol = protocol or paper_protocol()
+    t0 = time.perf_counter()
+    n_variant = len(CASES) * len(CONTROLLERS)
+
+    def main_progress(i, n, msg):
+        if progress:
+            progress(i, n + n_variant, msg)
+
+    table, results = run_study(protocol, progress=main_progress)
+    lagfree = protocol.replace(sensors=replace(protocol.sensors, encoder_cpr=0))
+
+    def variant_progress(i, n, msg):
+        if progress:
+            progress(n_variant + i, 2 * n_variant, "lag-free " + msg)
+
+    variant, _ = run_study(
+        lagfree,
+        progress=variant_progress,
+        title="Variant: lag-free wheel speed (ideal encoders; IMU noise as in the protocol)",
+    )
+    files: list[Path] = []
+    study = Study(table, results, protocol, dict(CASES), out, (), variant)
+
+    def write(name: str, text: str) -> None:
+        path = out / name
+        path.write_text(text, encoding="utf-8")
+        files.append(path)
+
+    write(
+        "table4.md", f"# {table.title}: RMS tilt and yaw errors, and more\n\n" + table.to_markdown()
+    )
+    write("table4.csv", table.to_csv())
+    write("table4_lagfree.md", f"# {variant.title}\n\n" + variant.to_markdown())
+    write("table4_lagfree.csv", variant.to_csv())
+    write("summary.md", summary_markdown(study))
+    traj = out / "trajectories.npz"
+    save_trajectories(traj, results)
+    files.append(traj)
+    proto_src = resources.files("mwip").joinpath("data/paper_protocol.toml")
+    if protocol == paper_protocol():
+        with resources.as_file(proto_src) as src:
+            shutil.copyfile(src, out / "protocol.toml")
+        files.append(out / "protocol.toml")
+    if figures:
+        from . import plots
+
+        files.extend(plots.study_figures(study, out))
+    elapsed = time.perf_counter() - t0
+    write("run_info.txt", f"runs: {2 * n_variant}\nwall time: {elapsed:.2f} s\n")
+    return replace(study, files=tuple(files))

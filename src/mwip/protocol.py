@@ -1,0 +1,243 @@
+"""The experiment protocol and its TOML scenario files.
+
+One protocol is applied to every case and controller of a study. It lives in a TOML file
+(``mwip/data/paper_protocol.toml`` is the reproduction study's), read with ``tomllib``;
+every key is validated and unknown keys are errors. Angles in the file are in degrees
+(for people), converted to radians on reading.
+
+File layout (all tables and keys optional; defaults are the reproduction protocol)::
+
+    [protocol]
+    duration = 10.0          # s
+    sampling_period = 0.005  # s
+    substep = 0.001          # s, RK4 step, divides sampling_period
+    initial_tilt_rad = 0.05   # key names carry their unit
+    torque_limit = 1.5       # N m per wheel
+    fall_angle_deg = 60.0
+    seed = 1
+
+    [sensors]
+    tilt_noise = 0.002       # rad (standard deviation)
+    gyro_noise = 0.01        # rad/s
+    encoder_cpr = 1024       # counts per revolution, 0 = ideal
+
+    [[push]]                 # external torque pulses, N m on the rows of (1)
+    start = 3.0
+    stop = 3.2
+    torque = [0.0, 0.3, 0.0]
+
+    [robot]                  # optional: your own robot (RobotParams fields, SI)
+    mb = 1.5
+    ...
+    [nominal]                # optional: the controllers' model (default: [robot])
+    slope_deg = 0.0          # optional, in [robot]'s file: see below
+
+``[robot]`` takes any subset of :class:`~mwip.RobotParams` fields (the rest come from the
+reference robot) plus ``slope_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+
+from .cases import Case, custom_case
+from .params import RobotParams
+from .simulation import Pulse, Scenario, SensorModel
+
+__all__ = ["Protocol", "load_protocol", "paper_protocol", "ScenarioFileError"]
+
+
+class ScenarioFileError(ValueError):
+    """A scenario file could not be read or has a bad key or value."""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How every run of a study is done (SI units, radians)."""
+
+    duration: float = 10.0
+    sampling_period: float = 0.005
+    substep: float = 0.001
+    initial_tilt: float = 0.05
+    torque_limit: float = 1.5
+    fall_angle: float = math.radians(60.0)
+    seed: int = 1
+    sensors: SensorModel = field(default_factory=SensorModel)
+    pushes: tuple[Pulse, ...] = (
+        Pulse(3.0, 3.2, (0.0, 0.3, 0.0)),
+        Pulse(6.0, 6.2, (0.0, 0.0, 0.05)),
+    )
+    robot: Case | None = None  # a user robot from the file's [robot] table
+
+    def __post_init__(self) -> None:
+        # Scenario validates the shared fields; build one to fail early with its message.
+        self.scenario(custom_case(RobotParams.reference()))
+
+    def scenario(self, case: Case, *, seed: int | None = None) -> Scenario:
+        """The scenario of this protocol on ``case``'s true plant."""
+        return Scenario(
+            params=case.plant,
+            slope=case.slope,
+            initial_state=(0.0, self.initial_tilt, 0.0, 0.0, 0.0, 0.0),
+            duration=self.duration,
+            sampling_period=self.sampling_period,
+            substep=self.substep,
+            sensors=self.sensors,
+            torque_limit=self.torque_limit,
+            fall_angle=self.fall_angle,
+            disturbance=self.pushes,
+            seed=self.seed if seed is None else seed,
+            name=case.name,
+        )
+
+    def replace(self, **changes) -> Protocol:
+        return replace(self, **changes)
+
+
+_PROTOCOL_KEYS = {
+    "duration": ("duration", float, 1.0),
+    "sampling_period": ("sampling_period", float, 1.0),
+    "substep": ("substep", float, 1.0),
+    "initial_tilt_rad": ("initial_tilt", float, 1.0),
+    "torque_limit": ("torque_limit", float, 1.0),
+    "fall_angle_deg": ("fall_angle", float, math.pi / 180.0),
+    "seed": ("seed", int, None),
+}
+_SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int}
+_PUSH_KEYS = {"start", "stop", "torque"}
+_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal"}
+_ROBOT_FIELDS = {f.name for f in fields(RobotParams)}
+
+
+def _fail(where: str, message: str) -> ScenarioFileError:
+    return ScenarioFileError(f"{where}: {message}")
+
+
+def _unknown(where: str, table: dict, allowed) -> None:
+    extra = sorted(set(table) - set(allowed))
+    if extra:
+        raise _fail(
+            where,
+            f"unknown key(s) {', '.join(map(repr, extra))}; allowed: {', '.join(sorted(allowed))}",
+        )
+
+
+def _number(where: str, key: str, value, kind):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(where, f"{key} = {value!r} must be a number")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise _fail(where, f"{key} = {value!r} must be a whole number")
+        return int(value)
+    return float(value)
+
+
+def _table(where: str, data: dict, key: str) -> dict:
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise _fail(where, f"[{key}] must be a table")
+    return value
+
+
+def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
+    """Build a :class:`Protocol` from parsed TOML, validating every key."""
+    _unknown(where, data, _TOP_KEYS)
+    kwargs: dict = {}
+    proto = _table(where, data, "protocol")
+    _unknown(f"{where} [protocol]", proto, _PROTOCOL_KEYS)
+    for key, value in proto.items():
+        name, kind, scale = _PROTOCOL_KEYS[key]
+        number = _number(f"{where} [protocol]", key, value, kind)
+        kwargs[name] = number * scale if scale is not None else number
+    sensors = _table(where, data, "sensors")
+    _unknown(f"{where} [sensors]", sensors, _SENSOR_KEYS)
+    if sensors:
+        values = {
+            k: _number(f"{where} [sensors]", k, v, _SENSOR_KEYS[k]) for k, v in sensors.items()
+        }
+        try:
+            kwargs["sensors"] = replace(SensorModel(), **values)
+        except ValueError as exc:
+            raise _fail(f"{where} [sensors]", str(exc)) from None
+    if "push" in data:
+        pushes = data["push"]
+        if not isinstance(pushes, list):
+            raise _fail(where, "push must be an array of tables: [[push]]")
+        out = []
+        for i, item in enumerate(pushes):
+            w = f"{where} [[push]] #{i + 1}"
+            if not isinstance(item, dict):
+                raise _fail(w, "must be a table with start, stop, torque")
+            _unknown(w, item, _PUSH_KEYS)
+            missing = sorted(_PUSH_KEYS - set(item))
+            if missing:
+                raise _fail(w, f"missing key(s) {', '.join(missing)}")
+            torque = item["torque"]
+            if not isinstance(torque, list) or len(torque) != 3:
+                raise _fail(w, f"torque = {torque!r} must be 3 numbers [psi, theta, alpha] (N m)")
+            try:
+                out.append(
+                    Pulse(
+                        _number(w, "start", item["start"], float),
+                        _number(w, "stop", item["stop"], float),
+                        tuple(_number(w, "torque", t, float) for t in torque),
+                    )
+                )
+            except ValueError as exc:
+                raise _fail(w, str(exc)) from None
+        kwargs["pushes"] = tuple(out)
+    robot = _table(where, data, "robot")
+    nominal = _table(where, data, "nominal")
+    if robot or nominal:
+        kwargs["robot"] = _robot_case(where, robot, nominal)
+    try:
+        return Protocol(**kwargs)
+    except ValueError as exc:
+        raise _fail(f"{where} [protocol]", str(exc)) from None
+
+
+def _robot_case(where: str, robot: dict, nominal: dict) -> Case:
+    _unknown(f"{where} [robot]", robot, _ROBOT_FIELDS | {"slope_deg"})
+    _unknown(f"{where} [nominal]", nominal, _ROBOT_FIELDS)
+    reference = RobotParams.reference()
+    try:
+        plant_values = {
+            k: _number(f"{where} [robot]", k, v, float)
+            for k, v in robot.items()
+            if k != "slope_deg"
+        }
+        plant = reference.replace(**plant_values)
+        nominal_values = {k: _number(f"{where} [nominal]", k, v, float) for k, v in nominal.items()}
+        nom = plant.replace(**nominal_values) if nominal else plant
+    except ValueError as exc:
+        raise _fail(where, str(exc)) from None
+    slope = math.radians(
+        _number(f"{where} [robot]", "slope_deg", robot.get("slope_deg", 0.0), float)
+    )
+    return custom_case(plant, nom, slope, name="custom", title="User robot")
+
+
+def load_protocol(path: str | Path) -> Protocol:
+    """Read a TOML scenario file; a bad file raises :class:`ScenarioFileError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioFileError(
+            f"cannot read scenario file {str(path)!r}: {exc.strerror}"
+        ) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioFileError(f"{path}: not valid TOML: {exc}") from None
+    return protocol_from_dict(data, where=str(path))
+
+
+def paper_protocol() -> Protocol:
+    """The reproduction study's protocol (``mwip/data/paper_protocol.toml``)."""
+    text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
+    return protocol_from_dict(tomllib.loads(text), where="paper_protocol.toml")
