@@ -12,12 +12,10 @@ from __future__ import annotations
 import csv
 import io
 import math
-import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from datetime import datetime
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -406,11 +404,7 @@ def reproduce(
     traj = out / "trajectories.npz"
     save_trajectories(traj, results)
     files.append(traj)
-    proto_src = resources.files("mwip").joinpath("data/paper_protocol.toml")
-    if protocol == paper_protocol():
-        with resources.as_file(proto_src) as src:
-            shutil.copyfile(src, out / "protocol.toml")
-        files.append(out / "protocol.toml")
+    write("protocol.toml", protocol.to_toml())
     if figures:
         from . import plots
 

@@ -48,7 +48,7 @@ from .cases import Case, custom_case
 from .params import RobotParams
 from .simulation import Pulse, Scenario, SensorModel
 
-__all__ = ["Protocol", "load_protocol", "paper_protocol", "ScenarioFileError"]
+__all__ = ["Protocol", "load_protocol", "paper_protocol", "protocol_from_dict", "ScenarioFileError"]
 
 
 class ScenarioFileError(ValueError):
@@ -96,6 +96,34 @@ class Protocol:
 
     def replace(self, **changes) -> Protocol:
         return replace(self, **changes)
+
+    def to_toml(self) -> str:
+        """This protocol as a scenario file that :func:`load_protocol` reads back."""
+        lines = [
+            "[protocol]",
+            f"duration = {self.duration!r}",
+            f"sampling_period = {self.sampling_period!r}",
+            f"substep = {self.substep!r}",
+            f"initial_tilt_rad = {self.initial_tilt!r}",
+            f"torque_limit = {self.torque_limit!r}",
+            f"fall_angle_deg = {math.degrees(self.fall_angle)!r}",
+            f"seed = {self.seed}",
+            "",
+            "[sensors]",
+            f"tilt_noise = {self.sensors.tilt_noise!r}",
+            f"gyro_noise = {self.sensors.gyro_noise!r}",
+            f"encoder_cpr = {self.sensors.encoder_cpr}",
+        ]
+        for p in self.pushes:
+            lines += ["", "[[push]]", f"start = {p.start!r}", f"stop = {p.stop!r}",
+                      f"torque = [{', '.join(repr(v) for v in p.torque)}]"]  # fmt: skip
+        if self.robot is not None:
+            lines += ["", "[robot]"]
+            lines += [f"{k} = {v!r}" for k, v in self.robot.plant.as_dict().items()]
+            lines.append(f"slope_deg = {math.degrees(self.robot.slope)!r}")
+            lines += ["", "[nominal]"]
+            lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
+        return "\n".join(lines) + "\n"
 
 
 _PROTOCOL_KEYS = {

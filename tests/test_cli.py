@@ -1,0 +1,93 @@
+"""The mwip command, through a subprocess as a user runs it."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+MWIP = [sys.executable, "-m", "mwip.cli"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run(
+        [*MWIP, *args], capture_output=True, text=True, cwd=cwd, timeout=300, check=False
+    )
+
+
+def test_help_lists_commands():
+    out = run("--help")
+    assert out.returncode == 0
+    for word in ("reproduce", "simulate", "cases", "examples:"):
+        assert word in out.stdout
+
+
+def test_cases_lists_true_and_nominal_parameters():
+    out = run("cases")
+    assert out.returncode == 0
+    assert "case1: Case 1: heavier, taller load" in out.stdout
+    assert "slope: 5 deg" in out.stdout
+    # Case 1's body mass differs from the nominal one and is marked.
+    line = next(
+        ln for ln in out.stdout.splitlines() if ln.strip().startswith("mb") and "1.95" in ln
+    )
+    assert line.rstrip().endswith("*")
+
+
+def test_simulate_writes_plot_and_csv(tmp_path):
+    png = tmp_path / "run.png"
+    csv_path = tmp_path / "run.csv"
+    out = run("simulate", "--case", "case2", "--controller", "dscndo", "--duration", "2",
+              "--plot", str(png), "--csv", str(csv_path))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "dscndo on case2: completed 2 s" in out.stdout
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    lines = csv_path.read_text().splitlines()
+    assert lines[0].startswith("time,psi,theta,alpha")
+    assert len(lines) == 401
+
+
+def test_simulate_custom_robot_from_scenario_file():
+    out = run("simulate", "--case", "custom", "--controller", "dsc", "--scenario",
+              "scenarios/my_robot.toml", cwd=Path(__file__).parents[1])  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "dsc on custom: completed 8 s" in out.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("simulate", "--case", "case9", "--controller", "dsc"), "invalid choice: 'case9'"),
+        (("simulate", "--case", "case0", "--controller", "pid"), "invalid choice: 'pid'"),
+        (("simulate", "--case", "case0", "--controller", "dsc", "--duration", "-1"),
+         "--duration -1.0: must be a finite value > 0 s"),
+        (("simulate", "--case", "case0", "--controller", "dsc", "--scenario", "/nonexistent.toml"),
+         "cannot read scenario file '/nonexistent.toml'"),
+        (("simulate", "--case", "custom", "--controller", "dsc"), "needs a --scenario file"),
+    ],
+)  # fmt: skip
+def test_errors_are_one_line_without_traceback(args, message):
+    out = run(*args)
+    assert out.returncode == 2
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_scenario_key_is_named(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("[protocol]\nduration = 2\nsampling = 0.01\n")
+    out = run("simulate", "--case", "case0", "--controller", "dsc", "--scenario", str(f))
+    assert out.returncode == 2
+    assert "unknown key(s) 'sampling'" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_reproduce_into_folder_and_refuse_non_empty(tmp_path):
+    out_dir = tmp_path / "study"
+    out = run("reproduce", "--out", str(out_dir))
+    assert out.returncode == 0, out.stderr
+    assert (out_dir / "summary.md").exists() and (out_dir / "fig7_case2.png").exists()
+    assert "| case0 | DSCNDO |" in out.stdout
+    again = run("reproduce", "--out", str(out_dir))
+    assert again.returncode == 2
+    assert "is not empty" in again.stderr and "--force" in again.stderr
