@@ -72,7 +72,7 @@ def drive_figure(results: dict, case, path: Path) -> Path:
         axes[0].plot(res.time, res.forward_speed, color=_COLORS.get(name), lw=1.1,
                      label=_label(name))  # fmt: skip
     axes[0].set_ylabel("forward speed (m/s)")
-    axes[0].legend(fontsize=8, loc="best")
+    axes[0].legend(fontsize=7, loc="upper center", ncol=4, bbox_to_anchor=(0.5, 1.0))
     axes[0].grid(alpha=0.3)
     for ax, (name, res) in zip(axes[1:], results.items(), strict=True):
         t = res.time[:-1]

@@ -7,12 +7,21 @@ parameters, never from the plant's true ones.
 
 from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
 from .dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
-from .lqr import LQR, LQR_STATE_NAMES, PAPER_LQR_GAIN, LinearModel, linearize, lqr_gain
+from .lqr import (
+    LQR,
+    LQR_STATE_NAMES,
+    PAPER_LQR_GAIN,
+    LinearModel,
+    linearize,
+    lqr_gain,
+    sampled_loop_eigenvalues,
+)
 from .ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
 
 __all__ = [
     "CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES",
     "DSC", "DSCNDO", "DSCGains", "StabilityMargins", "stability_margins",
     "LQR", "LQR_STATE_NAMES", "PAPER_LQR_GAIN", "LinearModel", "linearize", "lqr_gain",
+    "sampled_loop_eigenvalues",
     "NDO", "PAPER_X_INV", "ndo_gain", "ndo_rate", "observer_rates", "sigma2",
 ]  # fmt: skip

@@ -21,7 +21,10 @@ import scipy.linalg
 from ..params import RobotParams
 from .base import MEASUREMENT_NAMES, StateFeedback
 
-__all__ = ["LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES"]
+__all__ = [
+    "LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES",
+    "sampled_loop_eigenvalues",
+]  # fmt: skip
 
 LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
 
@@ -198,3 +201,67 @@ class LQR(StateFeedback):
         model = linearize(nominal or RobotParams.reference())
         K = lqr_gain(model, Q, R, sampling_period=sampling_period if discrete else None)
         return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name="lqr")
+
+
+def sampled_loop_eigenvalues(
+    params: RobotParams,
+    controller: StateFeedback,
+    *,
+    differenced_encoders: bool = True,
+) -> np.ndarray:
+    """Eigenvalues of the linearised sampled-data loop of a linear feedback.
+
+    The plant (flat ground, upright) is discretised exactly with a zero-order hold at the
+    controller's period. With ``differenced_encoders`` the wheel speed and yaw rate are
+    what the simulator's sensors deliver: encoder angle differences over the last period
+    (plus the gyro rate for psi_dot), which lag the true rates by about Ts/2; otherwise
+    they are exact. The loop is stable when every eigenvalue is inside the unit circle;
+    the wheel-angle and (without yaw feedback) yaw-angle modes sit at exactly 1.
+
+    Returns the eigenvalues sorted by decreasing magnitude.
+    """
+    p = params
+    Ts = controller.sampling_period
+    lm = linearize(p)
+    # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
+    A = np.zeros((6, 6))
+    B = np.zeros((6, 2))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    order = [3, 4, 5]  # rows of theta'', psi'', alpha''
+    lqr_rows = [2, 1, 3]  # the same rows in the LQR state [theta, psi_dot, theta_dot, alpha_dot]
+    for zrow, lrow in zip(order, lqr_rows, strict=True):
+        A[zrow, 0] = lm.A[lrow, 0]
+        A[zrow, 3] = lm.A[lrow, 2]
+        A[zrow, 4] = lm.A[lrow, 1]
+        A[zrow, 5] = lm.A[lrow, 3]
+        B[zrow] = lm.B[lrow]
+    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 8))]]) * Ts)
+    Ad, Bd = E[:6, :6], E[:6, 6:]
+    kb = p.b / p.r
+    # Motor (encoder) angles m_r, m_l = psi +- (b/r) alpha - theta, as rows on z.
+    Mr = np.array([-1.0, 1.0, kb, 0, 0, 0])
+    Ml = np.array([-1.0, 1.0, -kb, 0, 0, 0])
+    half = 0.5 / kb
+    # Measurement y = C_z z + C_prev [m_r_prev, m_l_prev].
+    Cz = np.zeros((5, 6))
+    Cp = np.zeros((5, 2))
+    Cz[0, 0] = 1.0
+    Cz[1, 3] = 1.0
+    Cz[3] = half * (Mr - Ml)
+    if differenced_encoders:
+        Cz[2] = 0.5 * (Mr + Ml) / Ts
+        Cz[2, 3] += 1.0
+        Cp[2] = [-0.5 / Ts, -0.5 / Ts]
+        Cz[4] = half * (Mr - Ml) / Ts
+        Cp[4] = [-half / Ts, half / Ts]
+    else:
+        Cz[2, 4] = 1.0
+        Cz[4, 5] = 1.0
+    K = controller.K
+    F = np.zeros((8, 8))
+    F[:6, :6] = Ad + Bd @ K @ Cz
+    F[:6, 6:] = Bd @ K @ Cp
+    F[6, :6] = Mr
+    F[7, :6] = Ml
+    eig = np.linalg.eigvals(F if differenced_encoders else F[:6, :6])
+    return eig[np.argsort(-np.abs(eig))]
