@@ -91,3 +91,11 @@ def test_reproduce_into_folder_and_refuse_non_empty(tmp_path):
     again = run("reproduce", "--out", str(out_dir))
     assert again.returncode == 2
     assert "is not empty" in again.stderr and "--force" in again.stderr
+
+
+def test_design_reports_margins_rates_and_lqr_stability():
+    out = run("design")
+    assert out.returncode == 0, out.stderr
+    assert "gamma = min(a_i) = 13.6667: satisfied" in out.stdout
+    assert "observer rates at theta = 0: 2.07, 3.95, 19 1/s" in out.stdout
+    assert "2.9149 with encoder-differenced speed" in out.stdout

@@ -17,6 +17,7 @@ __all__ = ["main"]
 _EPILOG = """\
 examples:
   mwip cases                                  list the cases and their parameters
+  mwip design --scenario my_robot.toml        check gains and sampling for your robot
   mwip reproduce                              the paper's study -> results/reproduce-<time>/
   mwip reproduce --out my_run                 ... into my_run/ (must be empty, or --force)
   mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
@@ -136,6 +137,67 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_design(args) -> int:
+    import numpy as np
+
+    from .control import (
+        LQR,
+        PAPER_X_INV,
+        DSCGains,
+        ndo_gain,
+        ndo_rate,
+        observer_rates,
+        sampled_loop_eigenvalues,
+        stability_margins,
+    )
+    from .params import RobotParams
+
+    protocol = _protocol(args.scenario)
+    nominal = protocol.robot.nominal if protocol.robot else RobotParams.reference()
+    plant = protocol.robot.plant if protocol.robot else nominal
+    Ts = protocol.sampling_period
+    where = "the [nominal] robot of " + args.scenario if protocol.robot else "the reference robot"
+    print(f"Design checks for {where}, Ts = {1e3 * Ts:g} ms")
+    print(f"  m11 {nominal.m11:.6g}  m12 {nominal.m12:.6g}  m22 {nominal.m22:.6g}  "
+          f"m33 {nominal.m33:.6g}  Ibl {nominal.Ibl:.6g}  Gb {nominal.Gb:.6g}")  # fmt: skip
+    g = DSCGains()
+    m = stability_margins(nominal, g)
+    print("\nDSC, paper gains k = 35, T = 0.015 s: Theorem 1 conditions (35)-(36)")
+    for i, a in enumerate(m.as_tuple(), start=1):
+        print(f"  a{i} = {a:9.4f}")
+    verdict = "satisfied" if m.satisfied else "NOT satisfied"
+    print(f"  gamma = min(a_i) = {m.gamma:.4f}: {verdict}"
+          f" (printed a6 = {m.a6_printed:.4f}, a typo)")  # fmt: skip
+    print(f"\nNDO, X^-1 = {PAPER_X_INV} I3 (Lemma 1, |theta'|max = {args.max_tilt_rate} rad/s)")
+    rates = observer_rates(nominal, PAPER_X_INV)
+    print(f"  observer rates at theta = 0: {', '.join(f'{r:.3g}' for r in rates)} 1/s "
+          f"(fastest x Ts = {rates[-1] * Ts:.3f}; 1/Ts = {1 / Ts:.0f} 1/s)")  # fmt: skip
+    print(f"  guaranteed rate beta = {ndo_rate(nominal, PAPER_X_INV, args.max_tilt_rate):.4f} 1/s;"
+          f" beta = 5 1/s would need X^-1 = "
+          f"{ndo_gain(nominal, 5.0, args.max_tilt_rate):.4f}")  # fmt: skip
+    print("\nLQR, u = +K x on x = [theta, psi_dot, theta_dot, alpha_dot]")
+    ctrls = [("paper's gains", LQR.paper(sampling_period=Ts)),
+             ("designed, continuous", LQR.design(nominal, discrete=False, sampling_period=Ts)),
+             ("designed for Ts", LQR.design(nominal, sampling_period=Ts))]  # fmt: skip
+    for label, c in ctrls:
+        diff = _radius(sampled_loop_eigenvalues(plant, c))
+        exact = _radius(sampled_loop_eigenvalues(plant, c, differenced_encoders=False))
+        k = ", ".join(f"{v:.4f}" for v in c.gain[0])
+        print(f"  {label:<22} K_r = [{k}]")
+        print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
+              f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
+    print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
+    return 0
+
+
+def _radius(eig) -> float:
+    """Largest |eigenvalue| apart from the structural integrators at exactly 1."""
+    import numpy as np
+
+    rest = eig[np.abs(eig - 1.0) > 1e-9]
+    return float(np.max(np.abs(rest))) if rest.size else 0.0
+
+
 def _write_csv(result, path: Path) -> None:
     import csv
 
@@ -188,6 +250,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
     s.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
     s.set_defaults(func=_cmd_simulate)
+
+    s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
+    s.add_argument("--scenario", metavar="FILE", help="TOML file whose [nominal]/[robot] to check")
+    s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",
+                   help="assumed bound on |theta'| for Lemma 1 (default 2 rad/s)")  # fmt: skip
+    s.set_defaults(func=_cmd_design)
 
     try:
         from . import montecarlo
