@@ -138,7 +138,6 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_design(args) -> int:
-    import numpy as np
 
     from .control import (
         LQR,
