@@ -457,13 +457,17 @@ class SimulationResult:
 
 
 def _stage_times(scenario: Scenario) -> np.ndarray:
-    """Times at which the external torque is sampled: start, middle and (left limit of)
-    the end of every RK4 substep, shape (n_total, 3)."""
+    """Times at which the external torque is sampled: (right limit of) the start, middle
+    and (left limit of) the end of every RK4 substep, shape (n_total, 3)."""
     n_total = scenario.n_steps * scenario.n_substeps
     h = scenario.substep
     t0 = np.arange(n_total) * h
     t1 = np.arange(1, n_total + 1) * h
-    return np.stack([t0, t0 + 0.5 * h, np.nextafter(t1, -np.inf)], axis=1)
+    # The limits are taken 1e-9 h inside the substep, not one ulp: k * h can round to
+    # either side of the literal a pulse edge is written as (52 * 0.001 > 0.052,
+    # 5 * 0.0003 < 0.0015), and a one-ulp step then puts the edge in the wrong substep.
+    inset = 1e-9 * h
+    return np.stack([t0 + inset, t0 + 0.5 * h, t1 - inset], axis=1)
 
 
 def _disturbance_table(scenario: Scenario) -> np.ndarray:
