@@ -1,0 +1,1214 @@
+"""Monte Carlo robustness study: many robots that differ from the design model.
+
+Each run ``i`` of a study with seed ``S`` draws a TRUE plant around the reference robot
+from ``numpy.random.default_rng([S, i])`` alone, so a run's draw, and hence its result,
+never depends on how the study was split into chunks, on the number of workers or on the
+executor. The draw, in this order:
+
+1. the sensor-noise seed of the run (an integer in [0, 2**63 - 1));
+2. a payload, a point mass of ``PAYLOAD_MASS`` kg (uniform) at ``PAYLOAD_HEIGHT`` m
+   above the axle (uniform);
+3. the ground slope, uniform in [-slope_range, +slope_range] degrees, the robot facing
+   uphill (a negative slope is downhill);
+4. a factor ``f = 1 + p (2 u - 1)`` in [1 - p, 1 + p), independent uniform ``u``, for each
+   of the 12 primary parameters but ``g`` (``PERTURBED``). The body factors (``mb``, ``l``,
+   ``Ixx``, ``Iyy``, ``Izz``) scale the chassis (:data:`mwip.cases.CHASSIS`, the reference
+   body without its 0.35 kg test load); the payload is then added to it
+   (:func:`mwip.body_from_parts`). Factors that give an impossible rigid body are
+   **redrawn** (all 12, from the same stream, so deterministically): the chassis inertias
+   must satisfy the triangle inequalities, and the wheel ``Iwa <= 2 Iwd`` (axisymmetric
+   body) and ``Iwa <= mw r^2`` (no mass outside the radius). The reference wheel is a thin
+   solid disc (``Iwa = 2 Iwd``), so about half the first draws are redrawn; the accepted
+   factors are uniform over the physically valid part of the box, and every factor stays
+   in [1 - p, 1 + p).
+
+Every controller runs on every drawn plant (the same draws for all), designed on the
+NOMINAL reference robot (:func:`mwip.experiments.make_controller`) under the protocol of
+the reproduction study (:func:`mwip.paper_protocol`) with the run's own noise seed.
+
+The runs go through a compiled batch kernel (:mod:`mwip._batch`) that runs the
+simulator's own loop and returns only metrics. Chunks of runs go to a local thread pool
+(the kernel releases the GIL), a local process pool, or a Dask cluster (``scheduler=``);
+finished chunks are written to the output folder as they arrive, so an interrupted study
+loses no finished run and ``resume=True`` continues it.
+
+Output folder::
+
+    study.json                 the study's arguments (checked on resume)
+    chunks/runs-<a>-<b>.<ext>  runs a..b-1 (Parquet with pyarrow, else CSV)
+    runs.<ext>                 the whole table, sorted by run and controller
+    summary.md                 per controller: failure rate, median and 95th percentile
+    distributions.png          metric distributions and failure rates
+
+Table columns (one row per run and controller; SI units, radians):
+
+==================  =========================================================
+``run``             run index
+``controller``      controller name
+``noise_seed``      sensor-noise seed of the run
+``slope_deg``       ground slope (deg), > 0 uphill
+``payload_mass_kg`` payload (kg); ``payload_height_m``: its height (m)
+``f_<field>``       factor of each perturbed parameter (chassis for body fields)
+``plant_<field>``   the true plant's parameter (RobotParams, SI; body incl. payload)
+``status``          ``completed``, ``fell`` or ``diverged``
+``fell``            the robot fell; ``saturated``: a wheel reached the torque limit
+``rms_tilt_rad``    the metrics of :func:`mwip.run_metrics`: ``rms_yaw_rad``,
+                    ``peak_tilt_rad``, ``rms_torque_Nm``, ``final_speed_mps``,
+                    ``distance_m``, ``saturation_frac`` (fraction of samples at the
+                    limit), ``duration_s`` (simulated time before the end or the fall)
+==================  =========================================================
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from . import _batch
+from .cases import CHASSIS, custom_case
+from .experiments import CONTROLLER_LABELS, CONTROLLERS, OutputExistsError, make_controller
+from .params import BodyPart, RobotParams, body_from_parts
+from .protocol import Protocol, paper_protocol
+from .simulation import STATUS_COMPLETED, Scenario, _disturbance_table, _noise
+
+__all__ = [
+    "run",
+    "draw_run",
+    "RunDraw",
+    "StudySpec",
+    "MonteCarloTable",
+    "ControllerSummary",
+    "summarize",
+    "summary_markdown",
+    "plot_distributions",
+    "read_table",
+    "SchedulerError",
+    "DEFAULT_CONTROLLERS",
+    "PERTURBED",
+    "PAYLOAD_MASS",
+    "PAYLOAD_HEIGHT",
+    "register_cli",
+]
+
+#: The paper's three controllers.
+DEFAULT_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
+#: Primary parameters scaled by the perturbation (all but g).
+PERTURBED = ("mb", "mw", "r", "b", "l", "Ixx", "Iyy", "Izz", "Iwa", "Iwd", "Dw", "Db")
+_BODY_FIELDS = ("mb", "l", "Ixx", "Iyy", "Izz")
+#: Payload mass range (kg) and height range above the axle (m), uniform.
+PAYLOAD_MASS = (0.0, 0.8)
+PAYLOAD_HEIGHT = (0.10, 0.20)
+_DRAW_SCHEME = 1  # bump when the draw changes: resume refuses older studies
+_MAX_DRAWS = 10_000
+_RTOL = 1e-12  # slack on the inertia inequalities, as RobotParams allows
+_CHUNK_MAX = 50
+
+
+class SchedulerError(ValueError):
+    """The Dask scheduler could not be reached or used."""
+
+
+# --------------------------------------------------------------------------------------
+# The draw
+
+
+@dataclass(frozen=True)
+class RunDraw:
+    """What run ``index`` of a study draws: the true plant, slope and noise seed."""
+
+    index: int
+    factors: dict[str, float]
+    payload_mass: float  # kg
+    payload_height: float  # m
+    slope_deg: float
+    noise_seed: int
+    plant: RobotParams
+
+    @property
+    def slope(self) -> float:
+        """Ground slope (rad)."""
+        return math.radians(self.slope_deg)
+
+    def case(self):
+        """This run as a :class:`mwip.Case`: the drawn plant, the reference as nominal."""
+        return custom_case(
+            self.plant, nominal=RobotParams.reference(), slope=self.slope,
+            name=f"run{self.index}", title=f"Monte Carlo run {self.index}",
+        )  # fmt: skip
+
+    def scenario(self, protocol: Protocol | None = None) -> Scenario:
+        """The run's scenario under ``protocol`` (default: the paper's), own noise seed."""
+        return (protocol or paper_protocol()).scenario(self.case(), seed=self.noise_seed)
+
+
+def _uniform(rng, lo: float, hi: float) -> float:
+    return lo + (hi - lo) * float(rng.random())
+
+
+def _valid(chassis: BodyPart, mw: float, r: float, Iwa: float, Iwd: float) -> bool:
+    a, b, c = chassis.Ixx, chassis.Iyy, chassis.Izz
+    slack = 1.0 + _RTOL
+    if a > (b + c) * slack or b > (a + c) * slack or c > (a + b) * slack:
+        return False
+    return Iwa <= 2.0 * Iwd * slack and Iwa <= mw * r * r * slack
+
+
+def draw_run(
+    index: int, *, seed: int = 0, perturb: float = 0.2, slope_range: float = 0.0
+) -> RunDraw:
+    """The draw of run ``index`` of a study (see the module docstring).
+
+    Parameters
+    ----------
+    index : int
+        Run index, >= 0.
+    seed : int
+        Study seed, >= 0.
+    perturb : float
+        p: each parameter is scaled by a factor in [1 - p, 1 + p), 0 <= p < 1.
+    slope_range : float
+        Slopes are uniform in [-slope_range, slope_range] degrees.
+    """
+    _check_int("index", index, 0)
+    _check_int("seed", seed, 0)
+    _check_perturb(perturb)
+    _check_slope_range(slope_range)
+    rng = np.random.default_rng([seed, index])
+    noise_seed = int(rng.integers(0, np.iinfo(np.int64).max))
+    payload_mass = _uniform(rng, *PAYLOAD_MASS)
+    payload_height = _uniform(rng, *PAYLOAD_HEIGHT)
+    u_slope = float(rng.random())
+    slope_deg = slope_range * (2.0 * u_slope - 1.0) if slope_range > 0.0 else 0.0
+    ref = RobotParams.reference()
+    for _ in range(_MAX_DRAWS):
+        u = rng.random(len(PERTURBED))
+        f = {
+            name: 1.0 + perturb * (2.0 * float(ui) - 1.0)
+            for name, ui in zip(PERTURBED, u, strict=True)
+        }
+        chassis = BodyPart(
+            mass=CHASSIS.mass * f["mb"], height=CHASSIS.height * f["l"],
+            Ixx=CHASSIS.Ixx * f["Ixx"], Iyy=CHASSIS.Iyy * f["Iyy"], Izz=CHASSIS.Izz * f["Izz"],
+        )  # fmt: skip
+        wheel = {n: getattr(ref, n) * f[n] for n in PERTURBED if n not in _BODY_FIELDS}
+        if _valid(chassis, wheel["mw"], wheel["r"], wheel["Iwa"], wheel["Iwd"]):
+            break
+    else:  # pragma: no cover - the valid region has a large share of the box for p < 1
+        raise RuntimeError(f"no physically valid plant in {_MAX_DRAWS} draws (perturb={perturb})")
+    if payload_mass > 0.0:
+        body = body_from_parts(chassis, BodyPart(payload_mass, payload_height))
+    else:
+        body = chassis
+    plant = RobotParams(
+        mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz, g=ref.g, **wheel
+    )
+    return RunDraw(index, f, payload_mass, payload_height, slope_deg, noise_seed, plant)
+
+
+# --------------------------------------------------------------------------------------
+# Study arguments
+
+
+def _check_int(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} = {value!r}: must be a whole number >= {minimum}")
+    return int(value)
+
+
+def _check_perturb(value) -> float:
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+    if not ok or not (0.0 <= float(value) < 1.0):
+        raise ValueError(
+            f"perturb = {value!r}: must lie in [0, 1) (each parameter is scaled by a factor "
+            "in [1 - p, 1 + p], which must stay positive)"
+        )
+    return float(value)
+
+
+def _check_slope_range(value) -> float:
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+    if not ok or not (0.0 <= float(value) < 90.0):
+        raise ValueError(f"slope_range = {value!r}: must lie in [0, 90) degrees")
+    return float(value)
+
+
+def _check_controllers(controllers) -> tuple[str, ...]:
+    if isinstance(controllers, str):
+        controllers = [c.strip() for c in controllers.split(",") if c.strip()]
+    names = tuple(controllers)
+    if not names:
+        raise ValueError(f"controllers: give at least one of {', '.join(CONTROLLERS)}")
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ValueError(f"unknown controller {name!r}; choose from: {', '.join(CONTROLLERS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"controllers {', '.join(names)}: each may appear only once")
+    return names
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """The arguments that define a study's results (validated on construction)."""
+
+    n: int
+    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
+    perturb: float = 0.2
+    slope_range: float = 0.0  # deg
+    seed: int = 0
+    protocol: Protocol = field(default_factory=paper_protocol)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n", _check_int("n (number of runs)", self.n, 1))
+        object.__setattr__(self, "controllers", _check_controllers(self.controllers))
+        object.__setattr__(self, "perturb", _check_perturb(self.perturb))
+        object.__setattr__(self, "slope_range", _check_slope_range(self.slope_range))
+        object.__setattr__(self, "seed", _check_int("seed", self.seed, 0))
+        if not isinstance(self.protocol, Protocol):
+            raise ValueError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
+        if self.protocol.robot is not None:
+            raise ValueError(
+                "protocol has a [robot] table: a Monte Carlo study draws its plants around "
+                "the reference robot; remove [robot]/[nominal] from the protocol"
+            )
+
+    def draw(self, index: int) -> RunDraw:
+        return draw_run(index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range)
+
+    def identity(self) -> dict:
+        """What must match for a study on disk to be resumed (JSON-ready)."""
+        return {
+            "n": self.n,
+            "controllers": list(self.controllers),
+            "perturb": self.perturb,
+            "slope_range_deg": self.slope_range,
+            "seed": self.seed,
+            "protocol": repr(self.protocol),
+            "draw_scheme": _DRAW_SCHEME,
+        }
+
+
+# --------------------------------------------------------------------------------------
+# The table
+
+_INT, _FLOAT, _BOOL, _STR = "int", "float", "bool", "str"
+SCHEMA: tuple[tuple[str, str], ...] = (
+    ("run", _INT),
+    ("controller", _STR),
+    ("noise_seed", _INT),
+    ("slope_deg", _FLOAT),
+    ("payload_mass_kg", _FLOAT),
+    ("payload_height_m", _FLOAT),
+    *((f"f_{n}", _FLOAT) for n in PERTURBED),
+    *((f"plant_{n}", _FLOAT) for n in PERTURBED),
+    ("status", _STR),
+    ("fell", _BOOL),
+    ("saturated", _BOOL),
+    ("rms_tilt_rad", _FLOAT),
+    ("rms_yaw_rad", _FLOAT),
+    ("peak_tilt_rad", _FLOAT),
+    ("rms_torque_Nm", _FLOAT),
+    ("final_speed_mps", _FLOAT),
+    ("distance_m", _FLOAT),
+    ("saturation_frac", _FLOAT),
+    ("duration_s", _FLOAT),
+)
+_KINDS = dict(SCHEMA)
+_NUMPY = {_INT: np.int64, _FLOAT: np.float64, _BOOL: np.bool_, _STR: np.str_}
+_STATUS_NAMES = ("completed", "fell", "diverged")  # run_batch's status codes
+_METRIC_TO_COLUMN = {
+    "rms_tilt": "rms_tilt_rad",
+    "rms_yaw": "rms_yaw_rad",
+    "peak_tilt": "peak_tilt_rad",
+    "rms_torque": "rms_torque_Nm",
+    "final_speed": "final_speed_mps",
+    "distance": "distance_m",
+    "saturation": "saturation_frac",
+    "duration": "duration_s",
+}
+
+
+def _column(values, kind: str) -> np.ndarray:
+    if kind == _STR:
+        return np.asarray([str(v) for v in values], dtype=np.str_)
+    return np.asarray(values, dtype=_NUMPY[kind])
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloTable:
+    """One row per (run, controller), sorted by run then by the study's controller order.
+
+    ``columns`` maps the names of :data:`SCHEMA` to numpy arrays; ``spec`` is the study.
+    ``table["rms_tilt_rad"]`` is a column; :meth:`where` selects rows.
+    """
+
+    columns: dict[str, np.ndarray]
+    spec: StudySpec | None = None
+
+    def __post_init__(self) -> None:
+        missing = [n for n, _ in SCHEMA if n not in self.columns]
+        if missing:
+            raise ValueError(f"MonteCarloTable: missing column(s) {', '.join(missing)}")
+        cols = {n: _column(self.columns[n], kind) for n, kind in SCHEMA}
+        lengths = {len(v) for v in cols.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"MonteCarloTable: columns of different lengths {sorted(lengths)}")
+        object.__setattr__(self, "columns", cols)
+
+    def __len__(self) -> int:
+        return len(self.columns["run"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.columns)
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        if self.spec is not None:
+            return self.spec.controllers
+        return tuple(dict.fromkeys(self.columns["controller"].tolist()))
+
+    def where(self, mask) -> MonteCarloTable:
+        mask = np.asarray(mask)
+        return MonteCarloTable({n: v[mask] for n, v in self.columns.items()}, self.spec)
+
+    def for_controller(self, name: str) -> MonteCarloTable:
+        return self.where(self.columns["controller"] == name)
+
+    def equals(self, other: MonteCarloTable) -> bool:
+        """Bit-for-bit equality of every column (NaNs equal when their bits are)."""
+        if self.names != other.names or len(self) != len(other):
+            return False
+        for name, kind in SCHEMA:
+            a, b = self.columns[name], other.columns[name]
+            if kind == _STR:
+                if a.tolist() != b.tolist():
+                    return False
+            elif kind == _FLOAT:
+                if not np.array_equal(a.view(np.int64), b.view(np.int64)):
+                    return False
+            elif not np.array_equal(a, b):
+                return False
+        return True
+
+    def rows(self) -> list[dict]:
+        """The rows as dicts of Python values."""
+        lists = {n: v.tolist() for n, v in self.columns.items()}
+        return [dict(zip(lists, vals, strict=True)) for vals in zip(*lists.values(), strict=True)]
+
+    def to_pandas(self):
+        """A pandas DataFrame (needs pandas)."""
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError("to_pandas() needs pandas: pip install pandas") from exc
+        return pd.DataFrame(self.columns)
+
+    # --- files -------------------------------------------------------------------------
+    def write(self, path: str | Path) -> Path:
+        """Write as Parquet (``.parquet``, needs pyarrow) or CSV (``.csv``), atomically."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        if path.suffix == ".parquet":
+            pa, pq = _pyarrow()
+            pq.write_table(pa.table(self.columns), tmp)
+        elif path.suffix == ".csv":
+            tmp.write_text(self.to_csv(), encoding="utf-8")
+        else:
+            raise ValueError(f"{str(path)!r}: the table is written as .parquet or .csv")
+        os.replace(tmp, path)
+        return path
+
+    def to_csv(self) -> str:
+        """CSV text; floats with ``repr`` so that reading it back is exact."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.names)
+        lists = [v.tolist() for v in self.columns.values()]
+        for vals in zip(*lists, strict=True):
+            w.writerow([repr(v) if isinstance(v, float) else v for v in vals])
+        return buf.getvalue()
+
+
+def _parse_bool(text: str) -> bool:
+    if text not in ("True", "False"):
+        raise ValueError(f"not a boolean: {text!r}")
+    return text == "True"
+
+
+def read_table(path: str | Path, spec: StudySpec | None = None) -> MonteCarloTable:
+    """Read a table written by :meth:`MonteCarloTable.write` (or a study folder's)."""
+    path = Path(path)
+    if path.is_dir():
+        for ext in ("parquet", "csv"):
+            if (path / f"runs.{ext}").exists():
+                return read_table(path / f"runs.{ext}", spec)
+        raise FileNotFoundError(f"{str(path)!r} holds no runs.parquet or runs.csv")
+    if path.suffix == ".parquet":
+        _, pq = _pyarrow()
+        t = pq.read_table(path)
+        cols = {n: t.column(n).to_numpy() for n in t.column_names}
+        return MonteCarloTable(cols, spec)
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        raw = list(zip(*reader, strict=True)) or [() for _ in header]
+    parse = {_INT: int, _FLOAT: float, _BOOL: _parse_bool, _STR: str}
+    cols = {}
+    for name, values in zip(header, raw, strict=True):
+        kind = _KINDS.get(name)
+        if kind is None:
+            raise ValueError(f"{path}: unknown column {name!r}")
+        cols[name] = [parse[kind](v) for v in values]
+    return MonteCarloTable(cols, spec)
+
+
+def _have_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _pyarrow():
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as exc:
+        raise ImportError(
+            "Parquet files need pyarrow: pip install 'mwip[parquet]' (or use CSV)"
+        ) from exc
+    return pa, pq
+
+
+def _concat(tables: Sequence[MonteCarloTable], spec: StudySpec | None) -> MonteCarloTable:
+    cols = {n: np.concatenate([t.columns[n] for t in tables]) for n, _ in SCHEMA}
+    return MonteCarloTable(cols, spec)
+
+
+# --------------------------------------------------------------------------------------
+# Running a chunk of runs
+
+
+def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
+    """Runs ``start..stop-1`` with every controller: the table's columns for them."""
+    protocol = spec.protocol
+    draws = [spec.draw(i) for i in range(start, stop)]
+    scenarios = [d.scenario(protocol) for d in draws]
+    m = len(draws)
+    first = scenarios[0]
+    Ps = np.ascontiguousarray(np.stack([s.params.to_array() for s in scenarios]))
+    slopes = np.array([s.slope for s in scenarios], dtype=np.float64)
+    noise = np.ascontiguousarray(np.stack([_noise(s) for s in scenarios]))
+    D = _disturbance_table(first)  # the protocol's pushes: the same for every run
+    s0 = np.zeros(8)
+    s0[: len(first.initial_state)] = first.initial_state
+    cpr = first.sensors.encoder_cpr
+    res = 2.0 * math.pi / cpr if cpr > 0 else 0.0
+    # make_controller designs on case.nominal, the reference robot for every run, so one
+    # design per controller serves the whole chunk (the LQR design costs more than a run).
+    nominal_case = draws[0].case()
+    n_ctrl = len(spec.controllers)
+    metrics = np.empty((n_ctrl, m, len(_batch.METRIC_COLUMNS)))
+    for ci, name in enumerate(spec.controllers):
+        controller = make_controller(name, nominal_case, protocol)
+        _batch.run_batch(
+            Ps, slopes, controller.config, s0, int(first.n_steps), int(first.n_substeps),
+            float(first.substep), float(first.sampling_period), D, noise, float(res),
+            float(first.torque_limit), float(first.fall_angle), metrics[ci],
+        )  # fmt: skip
+    # Rows run-major: run start with every controller, then run start + 1, ...
+    flat = metrics.transpose(1, 0, 2).reshape(m * n_ctrl, -1)
+    cols: dict[str, np.ndarray] = {}
+
+    def per_run(values) -> np.ndarray:
+        return np.repeat(np.asarray(values), n_ctrl)
+
+    cols["run"] = per_run([d.index for d in draws]).astype(np.int64)
+    cols["controller"] = np.array(list(spec.controllers) * m, dtype=np.str_)
+    cols["noise_seed"] = per_run([d.noise_seed for d in draws]).astype(np.int64)
+    cols["slope_deg"] = per_run([d.slope_deg for d in draws])
+    cols["payload_mass_kg"] = per_run([d.payload_mass for d in draws])
+    cols["payload_height_m"] = per_run([d.payload_height for d in draws])
+    for n in PERTURBED:
+        cols[f"f_{n}"] = per_run([d.factors[n] for d in draws])
+    for n in PERTURBED:
+        cols[f"plant_{n}"] = per_run([getattr(d.plant, n) for d in draws])
+    status = flat[:, _batch.O_STATUS].astype(np.int64)
+    cols["status"] = np.array([_STATUS_NAMES[s] for s in status], dtype=np.str_)
+    cols["fell"] = status == 1
+    cols["saturated"] = flat[:, _batch.O_SATURATION] > 0.0
+    for metric, column in _METRIC_TO_COLUMN.items():
+        cols[column] = flat[:, _batch.METRIC_COLUMNS.index(metric)].copy()
+    return {n: cols[n] for n, _ in SCHEMA}
+
+
+# --------------------------------------------------------------------------------------
+# Executors
+
+
+def _connect(address: str, timeout: float):
+    """A Dask client on ``address``, or a SchedulerError that says why not."""
+    try:
+        import distributed
+    except ImportError:
+        raise SchedulerError(
+            f"scheduler {address!r}: Dask distributed is not installed; "
+            "pip install 'mwip[distributed]'"
+        ) from None
+    if not isinstance(address, str) or not address:
+        raise SchedulerError(f"scheduler {address!r}: must be an address like tcp://HOST:PORT")
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme == "tcp":
+        try:
+            host, port = parts.hostname, parts.port
+        except ValueError:
+            host = port = None
+        if not host or not port:
+            raise SchedulerError(f"scheduler {address!r}: must be an address like tcp://HOST:PORT")
+        try:  # fail fast on a closed port; the client would retry until its timeout
+            socket.create_connection((host, port), timeout=timeout).close()
+        except OSError as exc:
+            raise SchedulerError(
+                f"scheduler {address!r} is unreachable ({exc.strerror or exc}); start one "
+                "(dask scheduler) or omit --scheduler to run on this machine"
+            ) from None
+    try:
+        client = distributed.Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise SchedulerError(
+            f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s ({exc})"
+        ) from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (OSError, TimeoutError):
+        client.close()
+        raise SchedulerError(
+            f"scheduler {address!r} has no workers (waited {timeout:g} s); start some "
+            "(dask worker ADDRESS)"
+        ) from None
+    return client
+
+
+def _dask_threads(client) -> int:
+    workers = client.scheduler_info().get("workers", {})
+    return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+
+
+def _execute(spec, tasks, *, workers, executor, client, on_done) -> None:
+    """Run ``tasks`` ((start, stop) pairs); call ``on_done`` in this thread as each ends."""
+    if client is not None:
+        import distributed
+
+        futures = [client.submit(_run_chunk, spec, a, b, pure=False) for a, b in tasks]
+        index = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+        try:
+            for future in distributed.as_completed(futures, loop=client.loop):
+                a, b = index[future.key]
+                on_done(a, b, future.result())
+        except BaseException:
+            client.cancel(futures)
+            raise
+        return
+    if workers == 1:
+        for a, b in tasks:
+            on_done(a, b, _run_chunk(spec, a, b))
+        return
+    import concurrent.futures as cf
+
+    if executor == "threads":
+        pool = cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mwip-mc")
+    else:
+        import multiprocessing
+
+        pool = cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+        )
+    try:
+        futures = {pool.submit(_run_chunk, spec, a, b): (a, b) for a, b in tasks}
+        for future in cf.as_completed(futures):
+            a, b = futures[future]
+            on_done(a, b, future.result())
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+# --------------------------------------------------------------------------------------
+# Study folder
+
+_CHUNK_RE = re.compile(r"^runs-(\d{7,})-(\d{7,})\.(parquet|csv)$")
+
+
+def _chunk_name(a: int, b: int, ext: str) -> str:
+    return f"runs-{a:07d}-{b:07d}.{ext}"
+
+
+def _finished_chunks(out: Path, ext: str, n: int) -> list[tuple[int, int, Path]]:
+    found = []
+    chunk_dir = out / "chunks"
+    if not chunk_dir.is_dir():
+        return found
+    for p in chunk_dir.iterdir():
+        match = _CHUNK_RE.match(p.name)
+        if not match or match.group(3) != ext:
+            continue
+        a, b = int(match.group(1)), int(match.group(2))
+        if not (0 <= a < b <= n):
+            raise ValueError(f"{p}: runs {a}..{b - 1} are outside this study of {n} runs")
+        found.append((a, b, p))
+    found.sort()
+    for (_, b0, p0), (a1, _, p1) in zip(found, found[1:], strict=False):
+        if a1 < b0:
+            raise ValueError(f"{p0.name} and {p1.name} overlap; remove one of them")
+    return found
+
+
+def _missing(done: list[tuple[int, int, Path]], n: int, chunk_size: int) -> list[tuple[int, int]]:
+    tasks = []
+    pos = 0
+    for a, b, _ in done + [(n, n, None)]:
+        for s in range(pos, a, chunk_size):
+            tasks.append((s, min(s + chunk_size, a)))
+        pos = max(pos, b)
+    return tasks
+
+
+def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> str:
+    """Create or check the study folder; returns the chunk format (``parquet``/``csv``)."""
+    manifest_path = out / "study.json"
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"output path {str(out)!r} exists and is not a folder")
+    has_files = out.is_dir() and any(out.iterdir())
+    if has_files and not manifest_path.exists():
+        raise OutputExistsError(
+            f"output folder {str(out)!r} is not empty and holds no study.json; choose another --out"
+        )
+    if has_files and not resume:
+        raise OutputExistsError(
+            f"output folder {str(out)!r} holds a study; pass --resume (resume=True) to "
+            "continue it, or choose another --out"
+        )
+    if has_files:
+        try:
+            manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+            stored = manifest["study"]
+            stored_fmt = manifest["format"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise ValueError(f"{manifest_path}: not a study manifest ({exc})") from None
+        wanted = spec.identity()
+        diff = [k for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k)]
+        if diff:
+            details = "; ".join(
+                f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
+            )
+            raise ValueError(
+                f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
+                f"({details}); give the same arguments or choose another --out"
+            )
+        if fmt not in ("auto", stored_fmt):
+            raise ValueError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
+        if stored_fmt == "parquet" and not _have_pyarrow():
+            raise ValueError(
+                f"{str(out)!r} is a Parquet study and pyarrow is not installed: "
+                "pip install 'mwip[parquet]'"
+            )
+        return stored_fmt
+    if fmt == "auto":
+        fmt = "parquet" if _have_pyarrow() else "csv"
+    from . import __version__
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "chunks").mkdir(exist_ok=True)
+    manifest = {"study": spec.identity(), "format": fmt, "mwip_version": __version__}
+    tmp = manifest_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, manifest_path)
+    return fmt
+
+
+def read_manifest(out: str | Path) -> dict:
+    """The ``study`` arguments stored in a study folder's ``study.json``."""
+    path = Path(out) / "study.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))["study"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"{path}: not a Monte Carlo study manifest ({exc})") from None
+
+
+# --------------------------------------------------------------------------------------
+# Entry point
+
+
+def _default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return os.cpu_count() or 1
+
+
+def run(
+    n: int,
+    controllers: Iterable[str] | str = DEFAULT_CONTROLLERS,
+    *,
+    perturb: float = 0.2,
+    slope_range: float = 0.0,
+    seed: int = 0,
+    protocol: Protocol | None = None,
+    workers: int | None = None,
+    executor: str = "threads",
+    scheduler: str | None = None,
+    out: str | Path | None = None,
+    resume: bool = False,
+    chunk_size: int | None = None,
+    format: str = "auto",
+    figure: bool = True,
+    progress: Callable[[int, int, str], None] | None = None,
+    scheduler_timeout: float = 5.0,
+) -> MonteCarloTable:
+    """Run a Monte Carlo robustness study (see the module docstring for the draw).
+
+    Parameters
+    ----------
+    n : int
+        Number of drawn robots; every controller runs on each.
+    controllers : names or comma-separated string
+        From :data:`mwip.experiments.CONTROLLERS`; default the paper's three.
+    perturb : float
+        p in [0, 1): every parameter scaled by an independent factor in [1 - p, 1 + p).
+    slope_range : float
+        Slopes uniform in [-slope_range, slope_range] degrees (default 0: flat).
+    seed : int
+        Study seed, >= 0. The same seed gives the same table bit for bit, whatever the
+        workers, chunk size or executor (on machines with the same CPU and libraries).
+    protocol : Protocol, optional
+        Default :func:`mwip.paper_protocol`; each run uses its own noise seed.
+    workers : int, optional
+        Local workers (default: the CPUs available); 1 runs in this thread.
+    executor : {"threads", "processes"}
+        Local pool: threads (the compiled kernel releases the GIL; no start-up cost) or
+        processes (spawned; each loads the compiled kernels from numba's cache).
+    scheduler : str, optional
+        Address of a Dask scheduler (``tcp://HOST:PORT``); chunks go to its workers,
+        which need mwip installed. Checked before any work.
+    out : path, optional
+        Study folder: chunks are written as they finish, then the table, ``summary.md``
+        and ``distributions.png``. Without it nothing is written.
+    resume : bool
+        Continue the study in ``out`` (same arguments required; finished chunks kept).
+    chunk_size : int, optional
+        Runs per chunk (default: up to 50, at least 4 chunks per worker).
+    format : {"auto", "parquet", "csv"}
+        Chunk and table format; auto = Parquet if pyarrow is installed, else CSV.
+    figure : bool
+        Write ``distributions.png`` (with ``out``).
+    progress : callable(done, total, message), optional
+        Called with the number of finished runs after each chunk.
+
+    Returns
+    -------
+    MonteCarloTable
+        One row per (run, controller), sorted by run.
+    """
+    spec = StudySpec(
+        n=n, controllers=_check_controllers(controllers), perturb=perturb,
+        slope_range=slope_range, seed=seed, protocol=protocol or paper_protocol(),
+    )  # fmt: skip
+    if executor not in ("threads", "processes"):
+        raise ValueError(f"executor = {executor!r}: choose threads or processes")
+    if format not in ("auto", "parquet", "csv"):
+        raise ValueError(f"format = {format!r}: choose auto, parquet or csv")
+    if format == "parquet" and not _have_pyarrow():
+        raise ValueError("format = 'parquet' needs pyarrow: pip install 'mwip[parquet]'")
+    if workers is not None:
+        if scheduler is not None:
+            raise ValueError("give workers or scheduler, not both (the cluster sets the workers)")
+        workers = _check_int("workers", workers, 1)
+    if chunk_size is not None:
+        chunk_size = _check_int("chunk_size", chunk_size, 1)
+    if resume and out is None:
+        raise ValueError("resume needs out: the folder of the study to continue")
+    client = _connect(scheduler, scheduler_timeout) if scheduler is not None else None
+    try:
+        if client is not None:
+            workers = _dask_threads(client)
+        elif workers is None:
+            workers = _default_workers()
+        if chunk_size is None:
+            chunk_size = max(1, min(_CHUNK_MAX, math.ceil(spec.n / (4 * workers))))
+        if out is None:
+            return _run_in_memory(spec, workers, executor, client, chunk_size, progress)
+        return _run_to_folder(
+            spec, Path(out), resume, format, workers, executor, client, chunk_size,
+            progress, figure,
+        )  # fmt: skip
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_in_memory(spec, workers, executor, client, chunk_size, progress) -> MonteCarloTable:
+    tasks = _missing([], spec.n, chunk_size)
+    parts: dict[int, MonteCarloTable] = {}
+    done = 0
+
+    def on_done(a, b, cols):
+        nonlocal done
+        parts[a] = MonteCarloTable(cols, spec)
+        done += b - a
+        if progress is not None:
+            progress(done, spec.n, f"runs {a}-{b - 1}")
+
+    _execute(spec, tasks, workers=workers, executor=executor, client=client, on_done=on_done)
+    return _concat([parts[a] for a in sorted(parts)], spec)
+
+
+def _run_to_folder(
+    spec, out, resume, fmt, workers, executor, client, chunk_size, progress, figure
+) -> MonteCarloTable:
+    ext = _prepare(out, spec, resume, fmt)
+    finished = _finished_chunks(out, ext, spec.n)
+    tasks = _missing(finished, spec.n, chunk_size)
+    done = sum(b - a for a, b, _ in finished)
+    if progress is not None and done:
+        progress(done, spec.n, f"{done} runs on disk")
+
+    def on_done(a, b, cols):
+        nonlocal done
+        MonteCarloTable(cols, spec).write(out / "chunks" / _chunk_name(a, b, ext))
+        done += b - a
+        if progress is not None:
+            progress(done, spec.n, f"runs {a}-{b - 1}")
+
+    if tasks:
+        _execute(spec, tasks, workers=workers, executor=executor, client=client, on_done=on_done)
+    parts = []
+    for a, b, path in _finished_chunks(out, ext, spec.n):
+        part = read_table(path, spec)
+        expected = np.repeat(np.arange(a, b), len(spec.controllers))
+        if not np.array_equal(part["run"], expected) or part.controllers != spec.controllers:
+            raise ValueError(f"{path}: does not hold runs {a}..{b - 1} of this study")
+        parts.append(part)
+    table = _concat(parts, spec)
+    if len(table) != spec.n * len(spec.controllers):  # pragma: no cover - guarded above
+        raise RuntimeError(f"{out}: the chunks do not cover the {spec.n} runs")
+    table.write(out / f"runs.{ext}")
+    (out / "summary.md").write_text(summary_markdown(table), encoding="utf-8")
+    if figure:
+        plot_distributions(table, out / "distributions.png")
+    return table
+
+
+# --------------------------------------------------------------------------------------
+# Summary
+
+#: Metrics in the summary: (column, label, scale to the printed unit, absolute value).
+SUMMARY_METRICS = (
+    ("rms_tilt_rad", "RMS tilt (deg)", 180.0 / math.pi, False),
+    ("rms_yaw_rad", "RMS yaw (deg)", 180.0 / math.pi, False),
+    ("peak_tilt_rad", "peak tilt (deg)", 180.0 / math.pi, False),
+    ("rms_torque_Nm", "RMS torque (N m)", 1.0, False),
+    ("final_speed_mps", "abs. final speed (m/s)", 1.0, True),
+    ("saturation_frac", "time at torque limit (%)", 100.0, False),
+)
+
+
+def _wilson(k_: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95% Wilson score interval of a proportion k/n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k_ / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    # Round-off must not put the interval beside the estimate (k = 0 or k = n).
+    return (min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half)))
+
+
+@dataclass(frozen=True)
+class ControllerSummary:
+    """One controller over a study. ``stats[column] = (median, p95)`` in printed units
+    (degrees, %, ...; see :data:`SUMMARY_METRICS`), over the runs that did not fail."""
+
+    controller: str
+    runs: int
+    failed: int  # fell or diverged
+    fell: int
+    saturated: int  # runs with a wheel at the torque limit at least once
+    stats: dict[str, tuple[float, float]]
+
+    @property
+    def failure_rate(self) -> float:
+        return self.failed / self.runs if self.runs else math.nan
+
+    @property
+    def failure_interval(self) -> tuple[float, float]:
+        """95% Wilson interval of the failure rate."""
+        return _wilson(self.failed, self.runs)
+
+
+def summarize(table: MonteCarloTable) -> list[ControllerSummary]:
+    """Per controller: failure rate, and median and 95th percentile of each metric."""
+    out = []
+    for name in table.controllers:
+        t = table.for_controller(name)
+        ok = t["status"] == STATUS_COMPLETED
+        stats = {}
+        for column, _, scale, absolute in SUMMARY_METRICS:
+            values = t[column][ok]
+            values = np.abs(values) if absolute else values
+            if values.size:
+                med, p95 = np.percentile(values, [50.0, 95.0])
+                stats[column] = (float(med) * scale, float(p95) * scale)
+            else:
+                stats[column] = (math.nan, math.nan)
+        out.append(
+            ControllerSummary(
+                controller=name, runs=len(t), failed=int(np.sum(~ok)), fell=int(np.sum(t["fell"])),
+                saturated=int(np.sum(t["saturated"])), stats=stats,
+            )
+        )  # fmt: skip
+    return out
+
+
+def _fmt(value: float) -> str:
+    if not math.isfinite(value):
+        return "-"
+    if value == 0.0:
+        return "0"
+    return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+
+
+def summary_table_markdown(summaries: Sequence[ControllerSummary]) -> str:
+    """The per-controller table alone (Markdown)."""
+    head = ["controller", "runs", "failed", "failure rate (95% CI)", "runs at torque limit"]
+    head += [f"{label}: median / p95" for _, label, _, _ in SUMMARY_METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for s in summaries:
+        lo, hi = s.failure_interval
+        cells = [
+            CONTROLLER_LABELS.get(s.controller, s.controller),
+            str(s.runs),
+            str(s.failed),
+            f"{100 * s.failure_rate:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}%)",
+            f"{100 * s.saturated / s.runs:.1f}%",
+        ]
+        cells += [
+            f"{_fmt(s.stats[c][0])} / {_fmt(s.stats[c][1])}" for c, _, _, _ in SUMMARY_METRICS
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_markdown(table: MonteCarloTable) -> str:
+    """The study summary as Markdown: what was drawn, and the per-controller table."""
+    summaries = summarize(table)
+    spec = table.spec
+    lines = ["# Monte Carlo robustness study", ""]
+    if spec is not None:
+        pr = spec.protocol
+        slope = f"+-{spec.slope_range:g} deg" if spec.slope_range > 0 else "0 deg (flat)"
+        lines += [
+            f"{spec.n} robots drawn around the reference robot (seed {spec.seed}): every "
+            f"physical parameter but g scaled by an independent factor in "
+            f"[{1 - spec.perturb:g}, {1 + spec.perturb:g}] (the body's on the chassis; "
+            "physically impossible inertias redrawn), a point payload of "
+            f"{PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg at {PAYLOAD_HEIGHT[0]:g}-"
+            f"{PAYLOAD_HEIGHT[1]:g} m above the axle, slope uniform in {slope}, facing uphill. "
+            "Controllers designed on the nominal reference robot. Protocol: "
+            f"{pr.duration:g} s, Ts = {1e3 * pr.sampling_period:g} ms, RK4 substep "
+            f"{1e3 * pr.substep:g} ms, torque limit {pr.torque_limit:g} N m per wheel, "
+            f"initial tilt {pr.initial_tilt:g} rad, {len(pr.pushes)} pushes, sensor noise "
+            f"(tilt {pr.sensors.tilt_noise:g} rad, gyro {pr.sensors.gyro_noise:g} rad/s, "
+            f"{pr.sensors.encoder_cpr} counts/rev encoders), each run its own noise seed.",
+            "",
+        ]
+    lines += [
+        "A run fails when the robot falls (|tilt| > fall angle) or the state diverges. "
+        "Medians and 95th percentiles are over the runs that did not fail; the failure "
+        "interval is the 95% Wilson score interval.",
+        "",
+        summary_table_markdown(summaries),
+    ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------
+# Figure
+
+
+def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
+    """Box plots (5th-95th percentile whiskers) of the metrics per controller, over the
+    runs that did not fail, and the failure rate with its 95% interval."""
+    from .plots import _COLORS, _plt
+
+    plt = _plt()
+    path = Path(path)
+    summaries = summarize(table)
+    names = [s.controller for s in summaries]
+    short = {"lqr-paper": "LQR\n(paper's gains)", "lqr": "LQR\n(designed)"}
+    labels = [short.get(c, CONTROLLER_LABELS.get(c, c)) for c in names]
+    colors = [_COLORS.get(c, "0.5") for c in names]
+    panels = SUMMARY_METRICS[:5]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), constrained_layout=True)
+    for ax, (column, label, scale, absolute) in zip(axes.flat, panels, strict=False):
+        data = []
+        for c in names:
+            t = table.for_controller(c)
+            v = t[column][t["status"] == STATUS_COMPLETED] * scale
+            data.append(np.abs(v) if absolute else v)
+        positive = all(d.size and np.all(d > 0) for d in data)
+        box = ax.boxplot(
+            [d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True,
+            patch_artist=True, flierprops={"markersize": 2, "alpha": 0.4},
+        )  # fmt: skip
+        for patch, color in zip(box["boxes"], colors, strict=True):
+            patch.set_facecolor(color)
+            patch.set_alpha(0.6)
+        ax.set_xticks(range(1, len(names) + 1), labels, fontsize=8)
+        if positive:
+            ax.set_yscale("log")
+        ax.set_title(label, fontsize=10)
+        ax.grid(axis="y", alpha=0.3, which="both")
+    ax = axes.flat[5]
+    rates = [100 * s.failure_rate for s in summaries]
+    lo = [max(0.0, 100 * (s.failure_rate - s.failure_interval[0])) for s in summaries]
+    hi = [max(0.0, 100 * (s.failure_interval[1] - s.failure_rate)) for s in summaries]
+    ax.bar(range(len(names)), rates, color=colors, alpha=0.8, yerr=[lo, hi], capsize=4)
+    for i, s in enumerate(summaries):
+        ax.annotate(f"{s.failed}/{s.runs}", (i, rates[i]), ha="center", va="bottom",
+                    fontsize=8, xytext=(0, 3), textcoords="offset points")  # fmt: skip
+    ax.set_xticks(range(len(names)), labels, fontsize=8)
+    ax.set_ylabel("failed runs (%)")
+    ax.set_title("failure rate (fell or diverged), 95% CI", fontsize=10)
+    ax.set_ylim(0, max(5.0, 1.25 * max(hi[i] + rates[i] for i in range(len(names)))))
+    ax.grid(axis="y", alpha=0.3)
+    spec = table.spec
+    if spec is not None:
+        slope = f"slope \u00b1{spec.slope_range:g} deg" if spec.slope_range > 0 else "flat"
+        title = (
+            f"Monte Carlo: {spec.n} robots, parameters x [{1 - spec.perturb:g}, "
+            f"{1 + spec.perturb:g}], payload {PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg, "
+            f"{slope}, seed {spec.seed} (box: quartiles, whiskers: 5-95%, runs that did "
+            "not fail)"
+        )
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------
+# Command line
+
+
+def register_cli(subparsers) -> None:
+    """Add ``mwip montecarlo`` to the CLI's subparsers."""
+    s = subparsers.add_parser(
+        "montecarlo",
+        help="robustness study: many perturbed robots, per-controller statistics",
+        description=(
+            "Draw N robots around the reference robot (parameters scaled by factors in "
+            "[1-p, 1+p], a payload of 0-0.8 kg, a slope), run every controller on each "
+            "under the paper's protocol, and write the per-run table, summary.md and "
+            "distributions.png to --out. Finished chunks are written as they arrive; "
+            "--resume continues an interrupted study."
+        ),
+    )
+    s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
+    s.add_argument("--controllers", metavar="LIST",
+                   help=f"comma-separated, from {','.join(CONTROLLERS)} "
+                   f"(default {','.join(DEFAULT_CONTROLLERS)})")  # fmt: skip
+    s.add_argument("--perturb", type=float, metavar="P",
+                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
+    s.add_argument("--slope-range", type=float, metavar="DEG",
+                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
+    s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--executor", choices=("threads", "processes"), default="threads",
+                   help="local pool (default threads; the kernel releases the GIL)")  # fmt: skip
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
+    s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
+    s.add_argument("--out", metavar="DIR",
+                   help="study folder (default results/montecarlo-<time>)")  # fmt: skip
+    s.add_argument("--resume", action="store_true",
+                   help="continue the study in --out; missing arguments come from it")  # fmt: skip
+    s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
+    s.set_defaults(func=_cmd_montecarlo)
+
+
+_CLI_DEFAULTS = {
+    "n": None,
+    "controllers": ",".join(DEFAULT_CONTROLLERS),
+    "perturb": 0.2,
+    "slope_range": 0.0,
+    "seed": 0,
+}
+
+
+def _cmd_montecarlo(args) -> int:
+    from datetime import datetime
+
+    from .cli import _Progress
+
+    if args.resume and not args.out:
+        raise ValueError("--resume needs --out DIR, the folder of the study to continue")
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("results") / datetime.now().strftime("montecarlo-%Y%m%d-%H%M%S")
+    )
+    values = {k: getattr(args, k) for k in _CLI_DEFAULTS}
+    if args.resume and (out / "study.json").exists():
+        stored = read_manifest(out)
+        from_disk = {
+            "n": stored.get("n"),
+            "controllers": ",".join(stored.get("controllers", [])),
+            "perturb": stored.get("perturb"),
+            "slope_range": stored.get("slope_range_deg"),
+            "seed": stored.get("seed"),
+        }
+        values = {k: (v if v is not None else from_disk[k]) for k, v in values.items()}
+    values = {k: (v if v is not None else _CLI_DEFAULTS[k]) for k, v in values.items()}
+    if values["n"] is None:
+        raise ValueError("--n N is required (the number of robots to draw)")
+    progress = _Progress("montecarlo")
+    t0 = time.perf_counter()
+    try:
+        table = run(
+            values["n"], values["controllers"], perturb=values["perturb"],
+            slope_range=values["slope_range"], seed=values["seed"], workers=args.workers,
+            executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
+            chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        saved = len(list((out / "chunks").glob("runs-*"))) if (out / "chunks").is_dir() else 0
+        print(
+            f"\nmwip montecarlo: interrupted; {saved} finished chunk(s) are saved in {out}/. "
+            f"Continue with: mwip montecarlo --out {out} --resume",
+            file=sys.stderr,
+        )
+        return 130
+    elapsed = time.perf_counter() - t0
+    print(summary_markdown(table))
+    ext = "parquet" if (out / "runs.parquet").exists() else "csv"
+    files = [f"runs.{ext}", "summary.md"] + ([] if args.no_figure else ["distributions.png"])
+    print(f"{len(table)} rows ({table.spec.n} runs x {len(table.controllers)} controllers) "
+          f"in {elapsed:.1f} s; wrote {', '.join(files)} to {out}/")  # fmt: skip
+    return 0

@@ -1,0 +1,312 @@
+"""Monte Carlo study: draws, the batch fast path, determinism, resume, inputs, CLI."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mwip import RobotParams, paper_protocol, run_metrics, simulate
+from mwip import montecarlo as mc
+from mwip.cases import CHASSIS
+from mwip.experiments import OutputExistsError, make_controller
+
+CTRLS = ("lqr-paper", "dsc", "dscndo")
+
+
+@pytest.fixture(scope="module")
+def reference_table() -> mc.MonteCarloTable:
+    """10 runs, serial, in memory: what every other executor must reproduce."""
+    return mc.run(10, CTRLS, seed=7, workers=1, chunk_size=10)
+
+
+# --- the draw --------------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    index=st.integers(0, 10**6),
+    seed=st.integers(0, 2**32),
+    perturb=st.sampled_from([0.0, 0.05, 0.2, 0.5, 0.9, 0.99]),
+    slope_range=st.sampled_from([0.0, 3.0, 10.0]),
+)
+def test_draw_stays_in_range_and_physical(index, seed, perturb, slope_range):
+    d = mc.draw_run(index, seed=seed, perturb=perturb, slope_range=slope_range)
+    assert set(d.factors) == set(mc.PERTURBED)
+    for name, f in d.factors.items():
+        assert 1.0 - perturb <= f <= 1.0 + perturb, name
+    assert mc.PAYLOAD_MASS[0] <= d.payload_mass <= mc.PAYLOAD_MASS[1]
+    assert mc.PAYLOAD_HEIGHT[0] <= d.payload_height <= mc.PAYLOAD_HEIGHT[1]
+    assert -slope_range <= d.slope_deg <= slope_range
+    p, ref = d.plant, RobotParams.reference()
+    # Wheel parameters are scaled directly; the body is the scaled chassis plus payload.
+    for name in ("mw", "r", "b", "Iwa", "Iwd", "Dw", "Db"):
+        assert getattr(p, name) == pytest.approx(getattr(ref, name) * d.factors[name])
+    assert p.g == ref.g
+    assert p.mb == pytest.approx(CHASSIS.mass * d.factors["mb"] + d.payload_mass)
+    assert p.Izz == pytest.approx(CHASSIS.Izz * d.factors["Izz"])
+    # Physically valid: rigid-body triangle inequalities, a wheel no "wider" than a disc
+    # and no mass outside its radius.
+    tol = 1 + 1e-9
+    assert p.Ixx <= (p.Iyy + p.Izz) * tol and p.Iyy <= (p.Ixx + p.Izz) * tol
+    assert p.Izz <= (p.Ixx + p.Iyy) * tol
+    assert p.Iwa <= 2 * p.Iwd * tol and p.Iwa <= p.mw * p.r**2 * tol
+
+
+def test_draw_is_a_function_of_seed_and_index_only():
+    a = mc.draw_run(5, seed=3, perturb=0.2, slope_range=4.0)
+    assert a == mc.draw_run(5, seed=3, perturb=0.2, slope_range=4.0)
+    assert a.plant != mc.draw_run(6, seed=3, perturb=0.2, slope_range=4.0).plant
+    assert a.plant != mc.draw_run(5, seed=4, perturb=0.2, slope_range=4.0).plant
+    # Payload, slope and noise come first in the stream: the same for any perturbation.
+    b = mc.draw_run(5, seed=3, perturb=0.4, slope_range=4.0)
+    assert (b.noise_seed, b.payload_mass, b.slope_deg) == (
+        a.noise_seed,
+        a.payload_mass,
+        a.slope_deg,
+    )
+    assert b.plant != a.plant
+    # p = 0: the chassis and wheels are the reference's exactly.
+    z = mc.draw_run(5, seed=3, perturb=0.0)
+    assert all(f == 1.0 for f in z.factors.values())
+    assert z.plant.r == RobotParams.reference().r and z.slope_deg == 0.0
+
+
+def test_redraw_keeps_factors_uniform_over_the_valid_region():
+    # The reference wheel is a thin disc (Iwa = 2 Iwd), so a valid draw needs
+    # f_Iwa <= f_Iwd: the accepted pairs fill that half of the square, not a line on it.
+    draws = [mc.draw_run(i, seed=1, perturb=0.2) for i in range(400)]
+    fa = np.array([d.factors["Iwa"] for d in draws])
+    fd = np.array([d.factors["Iwd"] for d in draws])
+    assert np.all(fa <= fd * (1 + 1e-12))
+    assert np.mean(np.isclose(fa, fd, rtol=1e-9)) < 0.01
+    assert np.mean(fa) < 1.0 < np.mean(fd)
+
+
+# --- the fast path equals simulate() + run_metrics() ------------------------------------
+
+
+def test_batch_path_equals_simulate_and_run_metrics():
+    protocol = paper_protocol()
+    spec = mc.StudySpec(n=24, controllers=("lqr-paper", "lqr", "dsc", "dscndo"), perturb=0.3,
+                        slope_range=6.0, seed=11)  # fmt: skip
+    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
+    fell = np.flatnonzero(table["fell"])
+    assert fell.size > 0, "the comparison should include runs that fell"
+    rows = list(fell[:3]) + [0, 1, 2, 3, 6, 7]
+    for i in rows:
+        row = {n: table[n][i] for n in table.names}
+        draw = spec.draw(int(row["run"]))
+        controller = make_controller(str(row["controller"]), draw.case(), protocol)
+        m = run_metrics(simulate(controller, draw.scenario(protocol)))
+        where = f"run {row['run']} {row['controller']}"
+        assert row["status"] == m.status, where
+        assert row["fell"] == m.fell and row["saturated"] == m.saturated, where
+        # Same trajectory bit for bit: the peak and the duration are exact.
+        assert row["peak_tilt_rad"] == m.peak_tilt and row["duration_s"] == m.duration, where
+        # Sums run in another order than numpy's pairwise ones: equal to round-off.
+        close = {
+            "rms_tilt_rad": m.rms_tilt, "rms_yaw_rad": m.rms_yaw, "rms_torque_Nm": m.rms_torque,
+            "saturation_frac": m.saturation, "final_speed_mps": m.final_speed,
+            "distance_m": m.distance,
+        }  # fmt: skip
+        for col, value in close.items():
+            assert row[col] == pytest.approx(value, rel=1e-12, abs=1e-15), (where, col)
+        assert row["slope_deg"] == pytest.approx(math.degrees(draw.scenario().slope), rel=1e-15)
+
+
+# --- determinism ------------------------------------------------------------------------
+
+
+def test_same_seed_same_table_for_any_workers_chunks_executor(reference_table):
+    t = reference_table
+    assert len(t) == 10 * len(CTRLS)
+    assert np.array_equal(t["run"], np.repeat(np.arange(10), len(CTRLS)))
+    assert t["controller"].tolist()[:3] == list(CTRLS)
+    again = mc.run(10, CTRLS, seed=7, workers=1, chunk_size=10)
+    threads = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=3)
+    processes = mc.run(10, CTRLS, seed=7, workers=2, executor="processes", chunk_size=4)
+    for other in (again, threads, processes):
+        assert t.equals(other)
+    other_seed = mc.run(10, CTRLS, seed=8, workers=1)
+    assert not t.equals(other_seed)
+    assert not np.array_equal(t["rms_tilt_rad"], other_seed["rms_tilt_rad"])
+
+
+def test_local_dask_cluster_equals_serial(reference_table):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:  # fmt: skip
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        table = mc.run(10, CTRLS, seed=7, scheduler=cluster.scheduler_address, chunk_size=3)
+    assert table.equals(reference_table)
+
+
+# --- files, interruption and resume ------------------------------------------------------
+
+
+def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
+    full = mc.run(10, CTRLS, seed=7, workers=1, chunk_size=4, out=tmp_path / "full")
+    assert full.equals(reference_table)
+
+    out = tmp_path / "cut"
+
+    def interrupt_after_first_chunk(done, total, message):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        mc.run(10, CTRLS, seed=7, workers=1, chunk_size=4, out=out,
+               progress=interrupt_after_first_chunk)  # fmt: skip
+    chunks = sorted((out / "chunks").iterdir())
+    assert [p.name.split(".")[0] for p in chunks] == ["runs-0000000-0000004"]
+    assert not list(out.glob("runs.*"))
+    stamp = chunks[0].stat().st_mtime_ns
+
+    calls = []
+    resumed = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=2, out=out, resume=True,
+                     progress=lambda d, n, m: calls.append(d))  # fmt: skip
+    assert resumed.equals(reference_table)
+    assert calls[0] == 4  # the finished runs, reported before any new work
+    assert chunks[0].stat().st_mtime_ns == stamp  # not recomputed or rewritten
+    names = sorted(p.name.split(".")[0] for p in (out / "chunks").iterdir())
+    assert names == ["runs-0000000-0000004", "runs-0000004-0000006", "runs-0000006-0000008",
+                     "runs-0000008-0000010"]  # fmt: skip
+    assert mc.read_table(out).equals(reference_table)
+
+    # A resumed study must be the same study; and a study folder is not overwritten.
+    with pytest.raises(ValueError, match=r"perturb: on disk 0\.2, given 0\.3"):
+        mc.run(10, CTRLS, seed=7, perturb=0.3, out=out, resume=True)
+    with pytest.raises(OutputExistsError, match="--resume"):
+        mc.run(10, CTRLS, seed=7, out=out)
+
+
+def test_csv_fallback_round_trips_exactly(tmp_path, monkeypatch, reference_table):
+    monkeypatch.setattr(mc, "_have_pyarrow", lambda: False)
+    table = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=5, out=tmp_path, figure=False)
+    assert (tmp_path / "runs.csv").is_file() and not (tmp_path / "runs.parquet").exists()
+    assert all(p.suffix == ".csv" for p in (tmp_path / "chunks").iterdir())
+    assert table.equals(reference_table)
+    assert mc.read_table(tmp_path / "runs.csv").equals(reference_table)
+    # Resuming a CSV study works without pyarrow; asking for Parquet is refused.
+    with pytest.raises(ValueError, match="pyarrow"):
+        mc.run(10, CTRLS, seed=7, out=tmp_path / "pq", format="parquet")
+
+
+def test_parquet_round_trips_exactly(tmp_path, reference_table):
+    pytest.importorskip("pyarrow")
+    path = reference_table.write(tmp_path / "t.parquet")
+    assert mc.read_table(path).equals(reference_table)
+
+
+# --- summary ---------------------------------------------------------------------------
+
+
+def test_summary_counts_failures_and_takes_percentiles_in_degrees(reference_table):
+    t = reference_table
+    summaries = {s.controller: s for s in mc.summarize(t)}
+    assert list(summaries) == list(CTRLS)
+    for name, s in summaries.items():
+        rows = t.for_controller(name)
+        ok = rows["status"] == "completed"
+        assert s.runs == 10 and s.failed == int(np.sum(~ok))
+        lo, hi = s.failure_interval
+        assert lo <= s.failure_rate <= hi
+        tilt = np.degrees(rows["rms_tilt_rad"][ok])
+        assert s.stats["rms_tilt_rad"][0] == pytest.approx(np.median(tilt))
+        assert s.stats["rms_tilt_rad"][1] == pytest.approx(np.percentile(tilt, 95))
+    text = mc.summary_markdown(t)
+    assert "| DSCNDO | 10 |" in text and "[0.8, 1.2]" in text
+
+
+# --- bad input: a clear error before any work -------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n": 0}, r"n \(number of runs\) = 0: must be a whole number >= 1"),
+        ({"n": -3}, r"= -3"),
+        ({"perturb": 1.0}, r"perturb = 1\.0: must lie in \[0, 1\)"),
+        ({"perturb": -0.1}, r"perturb = -0\.1: must lie in \[0, 1\)"),
+        ({"controllers": "lqr-paper,pid"}, r"unknown controller 'pid'; choose from: lqr-paper"),
+        ({"controllers": ""}, r"give at least one"),
+        ({"slope_range": -2.0}, r"slope_range = -2\.0"),
+        ({"workers": 0}, r"workers = 0"),
+        ({"scheduler": "tcp://127.0.0.1:1"}, r"scheduler 'tcp://127\.0\.0\.1:1'"),
+    ],
+)
+def test_bad_input_fails_before_any_work(tmp_path, monkeypatch, kwargs, match):
+    if "scheduler" in kwargs:
+        pytest.importorskip("distributed")
+
+    def no_work(*args):  # pragma: no cover - reached only if validation is missing
+        raise AssertionError("work started before the input was checked")
+
+    monkeypatch.setattr(mc, "_run_chunk", no_work)
+    args = {"n": 4, "controllers": CTRLS, "out": tmp_path / "study"} | kwargs
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=match):
+        mc.run(args.pop("n"), args.pop("controllers"), **args)
+    assert time.perf_counter() - t0 < 5.0
+    assert not (tmp_path / "study").exists()
+
+
+# --- command line ------------------------------------------------------------------------
+
+
+def _mwip() -> list[str]:
+    script = Path(sys.executable).with_name("mwip")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "mwip.cli"]
+
+
+def test_cli_writes_table_summary_and_figure(tmp_path):
+    out = tmp_path / "mc"
+    env = dict(os.environ, MPLBACKEND="Agg")
+    cmd = _mwip() + ["montecarlo", "--n", "6", "--controllers", "lqr-paper,dscndo",
+                     "--perturb", "0.1", "--slope-range", "2", "--seed", "3", "--workers", "2",
+                     "--out", str(out)]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "| DSCNDO | 6 |" in done.stdout and "failure rate" in done.stdout
+    table = mc.read_table(out)
+    assert len(table) == 12 and table.controllers == ("lqr-paper", "dscndo")
+    assert np.all(np.abs(table["slope_deg"]) <= 2.0)
+    assert (out / "summary.md").read_text().startswith("# Monte Carlo robustness study")
+    assert (out / "distributions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The same study again from the CLI: same table (the arguments come from study.json).
+    again = subprocess.run(_mwip() + ["montecarlo", "--out", str(out), "--resume"],
+                           capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    assert mc.read_table(out).equals(table)
+    spec = mc.StudySpec(n=6, controllers=("lqr-paper", "dscndo"), perturb=0.1,
+                        slope_range=2.0, seed=3)  # fmt: skip
+    assert table.equals(mc.run(6, spec.controllers, perturb=0.1, slope_range=2.0, seed=3,
+                               workers=1))  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--n", "0"], "n (number of runs) = 0"),
+        (["--n", "5", "--perturb", "1"], "perturb = 1.0"),
+        (["--n", "5", "--controllers", "dsc,nope"], "unknown controller 'nope'"),
+    ],
+)
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, message):
+    out = tmp_path / "mc"
+    done = subprocess.run(_mwip() + ["montecarlo", *args, "--out", str(out)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.startswith("mwip montecarlo: error: ") and message in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not out.exists()
