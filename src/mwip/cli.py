@@ -23,6 +23,7 @@ examples:
   mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
   mwip simulate --case case0 --controller lqr --scenario my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
+  mwip export-c --controller dscndo --scenario my_robot.toml --out firmware/
 
 Angles print in degrees; everything inside is SI with radians.
 """
@@ -189,6 +190,30 @@ def _cmd_design(args) -> int:
     return 0
 
 
+def _cmd_export_c(args) -> int:
+    from .cases import CASES
+    from .experiments import make_controller
+    from .export import export_c
+
+    protocol = _protocol(args.scenario)
+    case = protocol.robot if protocol.robot is not None else CASES["case0"]
+    controller = make_controller(args.controller, case, protocol)
+    precision = "float" if args.float else "double"
+    for path in (Path(args.out) / f"{args.name}{ext}" for ext in (".h", ".c")):
+        if path.exists() and not args.force:
+            raise CliError(f"{path} already exists; use --force to replace it")
+    try:
+        paths = export_c(controller, Path(args.out), name=args.name, precision=precision,
+                         overwrite=args.force)  # fmt: skip
+    except OSError as exc:
+        raise CliError(f"cannot write into {args.out!r}: {exc.strerror}") from None
+    print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
+          f"torque limit {controller.torque_limit:g} N m, {precision} precision")  # fmt: skip
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def _radius(eig) -> float:
     """Largest |eigenvalue| apart from the structural integrators at exactly 1."""
     import numpy as np
@@ -255,6 +280,21 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",
                    help="assumed bound on |theta'| for Lemma 1 (default 2 rad/s)")  # fmt: skip
     s.set_defaults(func=_cmd_design)
+
+    s = sub.add_parser(
+        "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",
+        description="Write the controller, designed on the [nominal] robot of --scenario "
+        "(default: the reference robot of case0) for the scenario's sampling period and "
+        "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
+    )  # fmt: skip
+    s.add_argument("--controller", required=True, metavar="{" + ",".join(CONTROLLERS) + "}",
+                   help="the controller to export")  # fmt: skip
+    s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
+    s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
+    s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
+    s.add_argument("--float", action="store_true", help="single precision (default double)")
+    s.add_argument("--force", action="store_true", help="replace existing files")
+    s.set_defaults(func=_cmd_export_c)
 
     try:
         from . import montecarlo
