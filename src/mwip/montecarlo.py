@@ -1198,9 +1198,11 @@ def _cmd_montecarlo(args) -> int:
             chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
         )  # fmt: skip
     except KeyboardInterrupt:
-        saved = len(list((out / "chunks").glob("runs-*"))) if (out / "chunks").is_dir() else 0
+        chunks = (out / "chunks").iterdir() if (out / "chunks").is_dir() else ()
+        ranges = [m.groups()[:2] for m in map(_CHUNK_RE.match, (p.name for p in chunks)) if m]
+        saved = sum(int(b) - int(a) for a, b in ranges)
         print(
-            f"\nmwip montecarlo: interrupted; {saved} finished chunk(s) are saved in {out}/. "
+            f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
             f"Continue with: mwip montecarlo --out {out} --resume",
             file=sys.stderr,
         )
