@@ -73,3 +73,16 @@ def test_unreadable_and_invalid_files(tmp_path):
     bad.write_text("[protocol\nduration = 1")
     with pytest.raises(ScenarioFileError, match="not valid TOML"):
         load_protocol(bad)
+
+
+def test_numpy_scalars_are_accepted_and_normalised():
+    import numpy as np
+
+    from mwip import RobotParams, SensorModel
+
+    p = RobotParams.reference().replace(mb=np.int64(2), l=np.float32(0.1))
+    assert type(p.mb) is float and p.mb == 2.0
+    s = SensorModel(np.float64(0.1), 0.0, np.int64(3))
+    assert type(s.tilt_noise) is float and type(s.encoder_cpr) is int
+    with pytest.raises(ValueError, match="RobotParams.mb = True: must be a real number"):
+        RobotParams.reference().replace(mb=True)

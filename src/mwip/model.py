@@ -197,7 +197,7 @@ def _rk4_step(P, slope, s, u_r, u_l, tau_a, tau_m, tau_b, h):
 
 @njit(cache=True)
 def _energy(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, x):
-    """Kinetic plus potential energy (J); potential zero with the axle at x = 0 upright."""
+    """Kinetic plus potential energy (J); potential measured from the axle height at x = 0."""
     delta, d1, _ = _slope_terms(slope, alpha)
     phi = theta + delta
     phi_dot = theta_dot + d1 * alpha_dot

@@ -38,6 +38,7 @@ _NON_NEGATIVE = ("Izz", "Dw", "Db")
 # Relative slack on the rigid-body triangle inequalities, so that a body built from
 # point masses (which meets them with equality) is not rejected for round-off.
 _TRIANGLE_RTOL = 1e-12
+_REAL = (int, float, np.integer, np.floating)
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ class RobotParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL):
                 raise ValueError(f"RobotParams.{f.name} = {value!r}: must be a real number")
             if not math.isfinite(value):
                 raise ValueError(f"RobotParams.{f.name} = {value!r}: must be finite")
@@ -204,7 +205,11 @@ class BodyPart:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, _REAL)
+                or not math.isfinite(value)
+            ):
                 raise ValueError(f"BodyPart.{f.name} = {value!r}: must be a finite number")
             object.__setattr__(self, f.name, float(value))
         if self.mass <= 0.0:

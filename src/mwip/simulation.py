@@ -81,13 +81,16 @@ class SensorModel:
     def __post_init__(self) -> None:
         for name in ("tilt_noise", "gyro_noise"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            real = isinstance(value, (int, float, np.integer, np.floating))
+            if isinstance(value, bool) or not real or not math.isfinite(value) or value < 0:
                 raise ValueError(f"SensorModel.{name} = {value!r}: must be a finite value >= 0")
+            object.__setattr__(self, name, float(value))
         cpr = self.encoder_cpr
         if isinstance(cpr, bool) or not isinstance(cpr, (int, np.integer)) or cpr < 0:
             raise ValueError(
                 f"SensorModel.encoder_cpr = {cpr!r}: must be a whole number >= 0 (0 = ideal)"
             )
+        object.__setattr__(self, "encoder_cpr", int(cpr))
 
     @classmethod
     def ideal(cls) -> SensorModel:
@@ -210,7 +213,9 @@ class Scenario:
         )  # fmt: skip
         for name, rule, text in checks:
             value = getattr(self, name)
-            ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+                value, bool
+            )
             if not ok or math.isnan(value) or not rule(float(value)):
                 raise ValueError(f"Scenario.{name} = {value!r}: {text}")
             object.__setattr__(self, name, float(value))
