@@ -144,7 +144,7 @@ def single_runs() -> dict[str, float]:
     out = {}
     for name in ("dscndo", "dsc", "lqr-paper"):
         controller = make_controller(name, CASE, PROTOCOL)
-        simulate(controller, SCENARIO)
+        timed(lambda c=controller: simulate(c, SCENARIO), 5)  # warm: caches, CPU clock
         times = timed(lambda c=controller: simulate(c, SCENARIO), 40)
         med, best = statistics.median(times), min(times)
         out[name] = med
