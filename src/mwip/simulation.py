@@ -127,6 +127,7 @@ class Pulse:
 
 
 def _sample_disturbance(disturbance, t: np.ndarray) -> np.ndarray:
+    """External torques at the increasing times ``t``, shape (len(t), 3)."""
     out = np.zeros((t.size, 3))
     if disturbance is None:
         return out
@@ -144,8 +145,10 @@ def _sample_disturbance(disturbance, t: np.ndarray) -> np.ndarray:
                 f"(or an array of shape (len(t), 3)); got shape {values.shape}"
             )
         return values
+    # Stage times increase monotonically, so each pulse covers one contiguous slice.
     for pulse in disturbance:
-        out += pulse.sample(t)
+        i0, i1 = np.searchsorted(t, (pulse.start, pulse.stop), side="left")
+        out[i0:i1] += pulse.torque
     return out
 
 
