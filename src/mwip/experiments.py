@@ -255,7 +255,8 @@ def summary_markdown(study: Study) -> str:
         m = {c: t.get(case, c) for c in t.controllers}
         parts = ", ".join(
             f"{CONTROLLER_LABELS[c]} {math.degrees(m[c].rms_tilt):.3f} deg / "
-            f"{math.degrees(m[c].rms_yaw):.3f} deg" + (" (fell)" if m[c].fell else "")
+            f"{math.degrees(m[c].rms_yaw):.3f} deg"
+            + (f" (fell at {m[c].duration:.2f} s)" if m[c].fell else "")
             for c in t.controllers
         )
         failed = [k for k, v in checks.items() if not v]
@@ -300,6 +301,7 @@ def summary_markdown(study: Study) -> str:
                 f"| {case} | {CONTROLLER_LABELS[c]} | {m.final_speed:+.3f} | {m.distance:.3f} |"
             )
     lines.append("")
+    lines.extend(_slope_lines(study))
     if study.variant_table is not None:
         v = study.variant_table
         lines.append(f"## {v.title}")
@@ -317,6 +319,43 @@ def summary_markdown(study: Study) -> str:
         lines.append("")
         lines.append(v.to_markdown())
     return "\n".join(lines) + "\n"
+
+
+def _slope_lines(study: Study) -> list[str]:
+    """What "tilt error" means on a slope, from the runs' last two seconds."""
+    sloped = [c for c in study.table.cases if study.cases[c].slope != 0.0]
+    lines = []
+    for case in sloped:
+        lines.append(f"## On the slope ({case})")
+        lines.append("")
+        p = study.cases[case].plant
+        hold = math.asin(p.total_mass * p.g * p.r * math.sin(study.cases[case].slope) / p.Gb)
+        lines.append(
+            "To stand still on a slope the body must lean uphill, so that gravity on the body "
+            "balances the wheel torque that holds the robot: theta = asin((mb + 2 mw) g r "
+            f"sin(slope) / (mb g l)) = {math.degrees(hold):.2f} deg here. A controller that "
+            "keeps theta at zero cannot hold its place. Mean tilt over the last 2 s and where "
+            "each robot went:"
+        )
+        lines.append("")
+        for c in study.table.controllers:
+            res = study.results[(case, c)]
+            tail = res.time >= res.time[-1] - 2.0
+            lean = math.degrees(float(np.mean(res.state[tail, 1])))
+            x = float(res.state[-1, 6])
+            direction = "uphill" if x > 0 else "downhill"
+            lines.append(
+                f"- {CONTROLLER_LABELS[c]}: tilt {lean:+.2f} deg, {abs(x):.2f} m {direction}, "
+                f"final speed {res.forward_speed[-1]:+.2f} m/s" + (" (fell)" if res.fell else "")
+            )
+        lines.append("")
+        lines.append(
+            "RMS tilt about zero, the paper's measure, therefore rewards keeping the body "
+            "upright over holding position: DSC and DSCNDO keep it upright and roll downhill "
+            "until wheel friction balances gravity."
+        )
+        lines.append("")
+    return lines
 
 
 def _default_out_dir() -> Path:
