@@ -4,6 +4,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
+BASE_STAMP := $(VENV)/.installed
 OUT ?=
 
 .PHONY: test reproduce bench lint clean
@@ -16,10 +17,14 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+$(BASE_STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(BASE_STAMP)
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-reproduce: $(STAMP)
+reproduce: $(BASE_STAMP)
 	$(BIN)/mwip reproduce $(if $(OUT),--out $(OUT),)
 
 bench: $(STAMP)
