@@ -27,7 +27,12 @@ from scipy.optimize import brentq
 import mwip
 from mwip.control import DSC, DSCNDO, DSCGains, stability_margins
 from mwip.control import _kernels as k
-from mwip.model import bias_vector, friction_vector, mass_matrix, state_derivative
+from mwip.model import (
+    friction_vector,
+    lumped_disturbance,
+    mass_matrix,
+    state_derivative,
+)
 from mwip.simulation import Pulse, Scenario, SensorModel, simulate
 
 REF = mwip.RobotParams.reference()
@@ -77,17 +82,8 @@ def _memory(ctrl, x4d, x5d, tau_hat=(0.0, 0.0, 0.0), y=None):
 
 
 def _lumped(nominal, plant, state, torque, tau_ext):
-    """tau_d of (5)-(7): tau_ext + (M^ - M) q'' + (N^ - N) - F, q'' from the plant."""
-    th = state[1]
-    q_dot = state[3:6]
-    q_dd = state_derivative(plant, state, torque, tau_ext=tau_ext)[3:6]
-    return (
-        np.asarray(tau_ext, dtype=float)
-        + (mass_matrix(nominal, th) - mass_matrix(plant, th)) @ q_dd
-        + bias_vector(nominal, th, q_dot)
-        - bias_vector(plant, th, q_dot)
-        - friction_vector(plant, q_dot)
-    )
+    """tau_d of (5)-(7), from the plant's acceleration (mwip.model.lumped_disturbance)."""
+    return lumped_disturbance(nominal, plant, state, torque, tau_ext=tau_ext)
 
 
 def _surface_rates(nominal, gains, state, x4d, x5d, q_dd):

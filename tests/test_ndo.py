@@ -35,8 +35,8 @@ from mwip.control import (
 from mwip.control import _kernels as k
 from mwip.model import (
     bias_vector,
-    friction_vector,
     input_matrix,
+    lumped_disturbance,
     mass_matrix,
     state_derivative,
 )
@@ -49,17 +49,8 @@ TS = 0.005
 
 
 def _lumped(nominal, plant, state, torque, tau_ext):
-    """tau_d of (5)-(7): tau_ext + (M^ - M) q'' + (N^ - N) - F, q'' from the plant."""
-    th = state[1]
-    q_dot = state[3:6]
-    q_dd = state_derivative(plant, state[:6], torque, tau_ext=tau_ext)[3:6]
-    return (
-        np.asarray(tau_ext, dtype=float)
-        + (mass_matrix(nominal, th) - mass_matrix(plant, th)) @ q_dd
-        + bias_vector(nominal, th, q_dot)
-        - bias_vector(plant, th, q_dot)
-        - friction_vector(plant, q_dot)
-    )
+    """tau_d of (5)-(7), from the plant's acceleration (mwip.model.lumped_disturbance)."""
+    return lumped_disturbance(nominal, plant, state, torque, tau_ext=tau_ext)
 
 
 def _estimates(result):

@@ -56,6 +56,7 @@ __all__ = [
     "friction_vector",
     "input_matrix",
     "slope_angles",
+    "lumped_disturbance",
     "STATE_NAMES",
 ]
 
@@ -372,3 +373,30 @@ def slope_angles(slope: float, alpha: float) -> tuple[float, float, float]:
     from the plane normal: plane pitch ``phi = theta + delta``.
     """
     return _slope_terms(float(slope), float(alpha))
+
+
+def lumped_disturbance(
+    nominal: RobotParams,
+    plant: RobotParams,
+    state,
+    torque,
+    *,
+    tau_ext=(0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """The lumped disturbance tau_d of (5)-(7) that the NDO estimates (flat ground).
+
+    ``tau_d = tau_ext + (M^ - M) q'' + (N^ - N) - F``, with hats the ``nominal`` model,
+    the rest the ``plant``, and q'' the plant's acceleration at ``state`` under ``torque``:
+    what makes ``M^ q'' + N^ = Eu u + tau_d`` hold exactly.
+    """
+    s = _state(state)
+    theta = s[1]
+    q_dot = s[3:6]
+    q_dd = state_derivative(plant, s[:6], torque, tau_ext=tau_ext)[3:6]
+    return (
+        _vector(tau_ext, 3, "tau_ext")
+        + (mass_matrix(nominal, theta) - mass_matrix(plant, theta)) @ q_dd
+        + bias_vector(nominal, theta, q_dot)
+        - bias_vector(plant, theta, q_dot)
+        - friction_vector(plant, q_dot)
+    )
