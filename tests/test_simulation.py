@@ -283,3 +283,12 @@ def test_straight_uphill_slope_constant_at_rest():
     assert got[3] < 0.0 and got[4] > 0.0  # wheels roll back, body pitches forward
     # Flat ground: the same state is an equilibrium.
     np.testing.assert_array_equal(model.state_derivative(p, np.zeros(8), (0.0, 0.0)), 0.0)
+
+
+def test_controller_and_scenario_sampling_periods_must_agree():
+    from mwip.control import DSCNDO
+
+    with pytest.raises(ValueError, match="built for a sampling period of 0.01 s but the scenario"):
+        simulate(DSCNDO(sampling_period=0.01), duration=0.1)
+    r = simulate(DSCNDO(sampling_period=0.01), duration=0.1, sampling_period=0.01, substep=0.002)
+    assert r.success and r.torque.shape == (10, 2)

@@ -524,7 +524,16 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
     SimulationResult
         A robot that falls is a result (``status == "fell"``), not an exception.
     """
-    scenario = (scenario or Scenario()).replace(**changes) if changes else (scenario or Scenario())
+    scenario = scenario or Scenario()
+    if changes:
+        scenario = scenario.replace(**changes)
+    ts = getattr(controller, "sampling_period", None)
+    if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
+        raise ValueError(
+            f"controller {getattr(controller, 'name', controller)!r} was built for a sampling "
+            f"period of {ts!r} s but the scenario samples every {scenario.sampling_period!r} s; "
+            "build the controller with sampling_period equal to the scenario's"
+        )
     P = scenario.params.to_array()
     n_steps = scenario.n_steps
     n_sub = scenario.n_substeps
@@ -539,10 +548,9 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
     ys = np.full((n_steps, 5), np.nan)
     us = np.full((n_steps, 2), np.nan)
     sigs = np.full((n_steps, k.N_SIGNALS), np.nan)
-    args = (P, scenario.slope)
     if isinstance(controller, CompiledController):
         n_done, status = _run_compiled(
-            *args, controller.config, s0, n_steps, n_sub, scenario.substep,
+            P, scenario.slope, controller.config, s0, n_steps, n_sub, scenario.substep,
             scenario.sampling_period, D, noise, res, scenario.torque_limit,
             scenario.fall_angle, states, ys, us, sigs,
         )  # fmt: skip
