@@ -107,3 +107,44 @@ def test_torque_limit_is_applied_and_reported_to_the_controller():
         assert mem[k.M_UR] == r.torque[i, 0] and mem[k.M_UL] == r.torque[i, 1]
         if i == 0:
             assert np.min(np.abs(u)) > 2.0  # the command exceeded the plant's limit
+
+
+def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
+    """With a 2-substep delay, each period integrates 2 substeps of the old torque."""
+    from mwip.model import _rk4_step
+    from mwip.simulation import Scenario, _disturbance_table
+
+    c = LQR.paper()
+    sc = Scenario(sensors=SensorModel.ideal(), duration=0.5, actuation_delay=0.002,
+                  disturbance=[Pulse(0.1, 0.2, (0.0, 0.05, 0.01))])  # fmt: skip
+    r = simulate(c, sc)
+    P = sc.params.to_array()
+    D = _disturbance_table(sc)
+    s = tuple(r.state[0])
+    prev = (0.0, 0.0)
+    for step in range(sc.n_steps):
+        u = tuple(r.torque[step])
+        for j in range(sc.n_substeps):
+            d = D[step * sc.n_substeps + j]
+            a = prev if j < 2 else u
+            s = _rk4_step(P, 0.0, s, a[0], a[1], tuple(d[0:3]), tuple(d[3:6]), tuple(d[6:9]),
+                          sc.substep)  # fmt: skip
+        prev = u
+        np.testing.assert_array_equal(np.array(s), r.state[step + 1])
+    # The delay matters: without it the trajectory differs.
+    undelayed = simulate(c, sc.replace(actuation_delay=0.0))
+    assert np.max(np.abs(undelayed.state[:, 1] - r.state[:, 1])) > 1e-4
+
+
+def test_actuation_delay_must_be_a_multiple_of_the_substep_within_a_period():
+    from mwip.simulation import Scenario
+
+    for bad in (-0.001, 0.0015, 0.006, math.nan, True):
+        with pytest.raises(ValueError, match="Scenario.actuation_delay"):
+            Scenario(actuation_delay=bad)
+    assert Scenario(actuation_delay=0.005).n_delay_substeps == 5
+
+
+def test_a_full_period_of_delay_is_survived_by_dscndo():
+    r = simulate(DSCNDO(), actuation_delay=0.005, duration=5.0)
+    assert r.success and abs(r.theta[-1]) < 0.01

@@ -47,7 +47,8 @@ _AT_LIMIT = 1.0 - 1e-9
 
 @njit(cache=True, nogil=True)
 def run_batch(
-    Ps, slopes, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle, out,
+    Ps, slopes, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle, n_delay,
+    out,
 ):  # fmt: skip
     """Run controller ``C`` on every plant ``Ps[i]`` on slope ``slopes[i]`` with sensor
     noise ``noise[i]``; write the metrics of run ``i`` into ``out[i]``.
@@ -64,7 +65,7 @@ def run_batch(
         slope = slopes[i]
         n_done, status = _run_compiled(
             P, slope, C, s0, n_steps, n_sub, h, Ts, D, noise[i], res, plant_limit,
-            fall_angle, states, ys, us, sigs,
+            fall_angle, n_delay, states, ys, us, sigs,
         )  # fmt: skip
         sq_tilt = 0.0
         sq_yaw = 0.0

@@ -532,7 +532,8 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
         _batch.run_batch(
             Ps, slopes, controller.config, s0, int(first.n_steps), int(first.n_substeps),
             float(first.substep), float(first.sampling_period), D, noise, float(res),
-            float(first.torque_limit), float(first.fall_angle), metrics[ci],
+            float(first.torque_limit), float(first.fall_angle), int(first.n_delay_substeps),
+            metrics[ci],
         )  # fmt: skip
     # Rows run-major: run start with every controller, then run start + 1, ...
     flat = metrics.transpose(1, 0, 2).reshape(m * n_ctrl, -1)

@@ -15,6 +15,7 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     torque_limit = 1.5       # N m per wheel
     fall_angle_deg = 60.0
     seed = 1
+    actuation_delay = 0.0    # s from sampling to the new torque (multiple of substep)
 
     [sensors]
     tilt_noise = 0.002       # rad (standard deviation)
@@ -66,6 +67,7 @@ class Protocol:
     torque_limit: float = 1.5
     fall_angle: float = math.radians(60.0)
     seed: int = 1
+    actuation_delay: float = 0.0
     sensors: SensorModel = field(default_factory=SensorModel)
     pushes: tuple[Pulse, ...] = (
         Pulse(3.0, 3.2, (0.0, 0.3, 0.0)),
@@ -92,6 +94,7 @@ class Protocol:
             disturbance=self.pushes,
             seed=self.seed if seed is None else seed,
             name=case.name,
+            actuation_delay=self.actuation_delay,
         )
 
     def replace(self, **changes) -> Protocol:
@@ -108,6 +111,7 @@ class Protocol:
             f"torque_limit = {self.torque_limit!r}",
             f"fall_angle_deg = {math.degrees(self.fall_angle)!r}",
             f"seed = {self.seed}",
+            f"actuation_delay = {self.actuation_delay!r}",
             "",
             "[sensors]",
             f"tilt_noise = {self.sensors.tilt_noise!r}",
@@ -134,6 +138,7 @@ _PROTOCOL_KEYS = {
     "torque_limit": ("torque_limit", float, 1.0),
     "fall_angle_deg": ("fall_angle", float, math.pi / 180.0),
     "seed": ("seed", int, None),
+    "actuation_delay": ("actuation_delay", float, 1.0),
 }
 _SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int}
 _PUSH_KEYS = {"start", "stop", "torque"}

@@ -180,6 +180,10 @@ class Scenario:
     seed : int
         Seed of the sensor noise.
     name : str
+    actuation_delay : float
+        Time (s) from sampling to the new torque taking effect (computation, bus, PWM
+        update); the previous torque acts until then. A multiple of ``substep`` in
+        [0, sampling_period]; 0 is the ideal zero-order hold.
     """
 
     params: RobotParams = field(default_factory=RobotParams.reference)
@@ -194,6 +198,7 @@ class Scenario:
     disturbance: Sequence[Pulse] | Callable[[Any], Any] | None = ()
     seed: int = 0
     name: str = "scenario"
+    actuation_delay: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, RobotParams):
@@ -222,6 +227,19 @@ class Scenario:
             if not ok or math.isnan(value) or not rule(float(value)):
                 raise ValueError(f"Scenario.{name} = {value!r}: {text}")
             object.__setattr__(self, name, float(value))
+        delay = self.actuation_delay
+        if (
+            isinstance(delay, bool)
+            or not isinstance(delay, (int, float, np.integer, np.floating))
+            or not math.isfinite(delay)
+            or not 0.0 <= delay <= self.sampling_period * (1 + 1e-9)
+            or abs(delay / self.substep - round(delay / self.substep)) > 1e-6
+        ):
+            raise ValueError(
+                f"Scenario.actuation_delay = {delay!r}: must be a multiple of substep = "
+                f"{self.substep!r} s in [0, sampling_period = {self.sampling_period!r} s]"
+            )
+        object.__setattr__(self, "actuation_delay", float(delay))
         ratio = self.sampling_period / self.substep
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(
@@ -254,6 +272,10 @@ class Scenario:
     @property
     def n_substeps(self) -> int:
         return int(round(self.sampling_period / self.substep))
+
+    @property
+    def n_delay_substeps(self) -> int:
+        return int(round(self.actuation_delay / self.substep))
 
     def replace(self, **changes) -> Scenario:
         allowed = {f.name for f in fields(self)}
@@ -318,12 +340,18 @@ def _initial_encoders(P, s, res, Ts):
 
 
 @njit(cache=True)
-def _advance(P, slope, s, ur, ul, D, i0, n_sub, h):
-    """Integrate over one sampling period: n_sub RK4 steps from global substep i0."""
+def _advance(P, slope, s, ur_prev, ul_prev, ur, ul, n_delay, D, i0, n_sub, h):
+    """Integrate over one sampling period: n_sub RK4 steps from global substep i0.
+
+    The new torque (ur, ul) takes effect after ``n_delay`` substeps (actuation delay);
+    until then the previous one still acts.
+    """
     for j in range(n_sub):
         d = D[i0 + j]
+        a = ur_prev if j < n_delay else ur
+        b = ul_prev if j < n_delay else ul
         s = _rk4_step(
-            P, slope, s, ur, ul, (d[0], d[1], d[2]), (d[3], d[4], d[5]), (d[6], d[7], d[8]), h
+            P, slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]), (d[6], d[7], d[8]), h
         )
     return s
 
@@ -338,7 +366,7 @@ def _finite(s):
 
 @njit(cache=True)
 def _run_compiled(
-    P, slope, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle,
+    P, slope, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle, n_delay,
     states, ys, us, sigs,
 ):  # fmt: skip
     """The whole loop compiled; returns (samples recorded, status code 0/1/2)."""
@@ -348,6 +376,8 @@ def _run_compiled(
     mem = np.empty(k.M_SIZE)
     mem_next = np.empty(k.M_SIZE)
     prev_r, prev_l = _initial_encoders(P, s, res, Ts)
+    ur_prev = 0.0
+    ul_prev = 0.0
     for step in range(n_steps):
         y = ys[step]
         prev_r, prev_l = _measure(
@@ -362,7 +392,9 @@ def _run_compiled(
         mem, mem_next = mem_next, mem
         us[step, 0] = ur
         us[step, 1] = ul
-        s = _advance(P, slope, s, ur, ul, D, step * n_sub, n_sub, h)
+        s = _advance(P, slope, s, ur_prev, ul_prev, ur, ul, n_delay, D, step * n_sub, n_sub, h)
+        ur_prev = ur
+        ul_prev = ul
         for i in range(8):
             states[step + 1, i] = s[i]
         if not _finite(s):
@@ -552,7 +584,7 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
         n_done, status = _run_compiled(
             P, scenario.slope, controller.config, s0, n_steps, n_sub, scenario.substep,
             scenario.sampling_period, D, noise, res, scenario.torque_limit,
-            scenario.fall_angle, states, ys, us, sigs,
+            scenario.fall_angle, scenario.n_delay_substeps, states, ys, us, sigs,
         )  # fmt: skip
         signal_names = controller.signal_names
         signals = {n: sigs[:n_done, k.SIGNAL_NAMES.index(n)].copy() for n in signal_names}
@@ -594,6 +626,7 @@ def _run_python(controller, scenario, P, s0, D, noise, res, states, ys, us):
     names = tuple(getattr(controller, "signal_names", ()))
     signals: dict[str, list] = {n: [] for n in names}
     memory = None
+    u_prev = np.zeros(2)
     n_done, status = scenario.n_steps, 0
     for step in range(scenario.n_steps):
         y = ys[step]
@@ -613,7 +646,11 @@ def _run_python(controller, scenario, P, s0, D, noise, res, states, ys, us):
         if applied is not None:
             memory = applied(memory, u)
         us[step] = u
-        s = _advance(P, slope, s, u[0], u[1], D, step * n_sub, n_sub, scenario.substep)
+        s = _advance(
+            P, slope, s, u_prev[0], u_prev[1], u[0], u[1], scenario.n_delay_substeps, D,
+            step * n_sub, n_sub, scenario.substep,
+        )  # fmt: skip
+        u_prev = u
         states[step + 1] = s
         if not _finite(s):
             n_done, status = step + 1, 2
