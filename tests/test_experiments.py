@@ -163,3 +163,11 @@ def test_reproduce_refuses_to_overwrite(tmp_path):
         reproduce(out, figures=False)
     assert (out / "keep.txt").read_text() == "precious"
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_committed_readme_tables_match_the_stored_reference():
+    """docs/figures (shown in the README) must come from the code the reference pins."""
+    docs = Path(__file__).parents[1] / "docs" / "figures"
+    assert (docs / "table4.csv").read_text() == (DATA / "table4_reference.csv").read_text()
+    lagfree = (docs / "table4_lagfree.csv").read_text()
+    assert lagfree == (DATA / "table4_lagfree_reference.csv").read_text()

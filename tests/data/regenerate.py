@@ -1,6 +1,7 @@
 """Regenerate the stored reference numbers of the reproduction study.
 
-Run only when a change is meant to move the numbers, and say so in the commit:
+Run only when a change is meant to move the numbers, and say so in the commit; then
+regenerate the README figures too (mwip reproduce --out docs/figures --force):
     .venv/bin/python tests/data/regenerate.py
 """
 
