@@ -65,3 +65,31 @@ def test_requires_linear_feedback():
     K = np.zeros((2, 5))
     eig = sampled_loop_eigenvalues(RobotParams.reference(), StateFeedback(K))
     assert np.abs(eig[0]) > 1.0  # open loop: the pendulum is unstable
+
+
+@pytest.mark.parametrize("controller", [LQR.design(), LQR.paper()], ids=["designed", "paper"])
+def test_zero_delay_is_unchanged_and_delay_predicts_simulated_stability(controller):
+    p = RobotParams.reference()
+    base = sampled_loop_eigenvalues(p, controller, differenced_encoders=False)
+    zero = sampled_loop_eigenvalues(p, controller, differenced_encoders=False,
+                                    actuation_delay=0.0)  # fmt: skip
+    np.testing.assert_array_equal(base, zero)
+    radii = []
+    for delay in (0.0, 0.001, 0.002, 0.003, 0.004, 0.005):
+        eig = sampled_loop_eigenvalues(p, controller, differenced_encoders=False,
+                                       actuation_delay=delay)  # fmt: skip
+        rest = eig[np.abs(eig - 1.0) > 1e-9]
+        radius = float(np.max(np.abs(rest)))
+        radii.append(radius)
+        r = simulate(controller, sensors=SensorModel.ideal(), actuation_delay=delay,
+                     duration=3.0, initial_state=(0, 0.02, 0, 0, 0, 0))  # fmt: skip
+        settled = abs(r.theta[-1]) < 1e-6 and not r.saturated
+        assert settled == (radius < 1.0), (delay, radius, r.theta[-1])
+    # A whole period of delay costs the stability margin of both gains.
+    assert radii[-1] > 1.0 > radii[0]
+    assert radii[1] < 1.0
+
+
+def test_delay_outside_the_period_is_rejected():
+    with pytest.raises(ValueError, match="actuation_delay = 0.006"):
+        sampled_loop_eigenvalues(RobotParams.reference(), LQR.paper(), actuation_delay=0.006)

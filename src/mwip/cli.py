@@ -157,7 +157,10 @@ def _cmd_design(args) -> int:
     plant = protocol.robot.plant if protocol.robot else nominal
     Ts = protocol.sampling_period
     where = "the [nominal] robot of " + args.scenario if protocol.robot else "the reference robot"
-    print(f"Design checks for {where}, Ts = {1e3 * Ts:g} ms")
+    print(
+        f"Design checks for {where}, Ts = {1e3 * Ts:g} ms, "
+        f"actuation delay {1e3 * protocol.actuation_delay:g} ms"
+    )
     print(f"  m11 {nominal.m11:.6g}  m12 {nominal.m12:.6g}  m22 {nominal.m22:.6g}  "
           f"m33 {nominal.m33:.6g}  Ibl {nominal.Ibl:.6g}  Gb {nominal.Gb:.6g}")  # fmt: skip
     g = DSCGains()
@@ -180,8 +183,11 @@ def _cmd_design(args) -> int:
              ("designed, continuous", LQR.design(nominal, discrete=False, sampling_period=Ts)),
              ("designed for Ts", LQR.design(nominal, sampling_period=Ts))]  # fmt: skip
     for label, c in ctrls:
-        diff = _radius(sampled_loop_eigenvalues(plant, c))
-        exact = _radius(sampled_loop_eigenvalues(plant, c, differenced_encoders=False))
+        delay = protocol.actuation_delay
+        diff = _radius(sampled_loop_eigenvalues(plant, c, actuation_delay=delay))
+        exact = _radius(
+            sampled_loop_eigenvalues(plant, c, differenced_encoders=False, actuation_delay=delay)
+        )
         k = ", ".join(f"{v:.4f}" for v in c.gain[0])
         print(f"  {label:<22} K_r = [{k}]")
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "

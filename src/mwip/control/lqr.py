@@ -208,6 +208,7 @@ def sampled_loop_eigenvalues(
     controller: StateFeedback,
     *,
     differenced_encoders: bool = True,
+    actuation_delay: float = 0.0,
 ) -> np.ndarray:
     """Eigenvalues of the linearised sampled-data loop of a linear feedback.
 
@@ -218,10 +219,17 @@ def sampled_loop_eigenvalues(
     they are exact. The loop is stable when every eigenvalue is inside the unit circle;
     the wheel-angle and (without yaw feedback) yaw-angle modes sit at exactly 1.
 
+    ``actuation_delay`` (s, in [0, Ts]) is the simulator's: the previous torque acts for
+    that long after each sample, then the new one (the torque held over the period
+    becomes one more state).
+
     Returns the eigenvalues sorted by decreasing magnitude.
     """
     p = params
     Ts = controller.sampling_period
+    tau = float(actuation_delay)
+    if not 0.0 <= tau <= Ts:
+        raise ValueError(f"actuation_delay = {actuation_delay!r}: must lie in [0, Ts = {Ts!r}] s")
     lm = linearize(p)
     # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
     A = np.zeros((6, 6))
@@ -235,8 +243,16 @@ def sampled_loop_eigenvalues(
         A[zrow, 4] = lm.A[lrow, 1]
         A[zrow, 5] = lm.A[lrow, 3]
         B[zrow] = lm.B[lrow]
-    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 8))]]) * Ts)
-    Ad, Bd = E[:6, :6], E[:6, 6:]
+
+    def hold(h):
+        """exp(A h) and the integral of exp(A s) B over [0, h]."""
+        E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 8))]]) * h)
+        return E[:6, :6], E[:6, 6:]
+
+    Ad, _ = hold(Ts)
+    late, Bd = hold(Ts - tau)  # the new torque acts over the last Ts - tau
+    _, early = hold(tau)
+    Bprev = late @ early  # the previous torque over the first tau
     kb = p.b / p.r
     # Motor (encoder) angles m_r, m_l = psi +- (b/r) alpha - theta, as rows on z.
     Mr = np.array([-1.0, 1.0, kb, 0, 0, 0])
@@ -258,10 +274,19 @@ def sampled_loop_eigenvalues(
         Cz[2, 4] = 1.0
         Cz[4, 5] = 1.0
     K = controller.K
-    F = np.zeros((8, 8))
+    # Loop state [z (6), previous encoder angles (2), previous torque (2)].
+    F = np.zeros((10, 10))
     F[:6, :6] = Ad + Bd @ K @ Cz
-    F[:6, 6:] = Bd @ K @ Cp
+    F[:6, 6:8] = Bd @ K @ Cp
+    F[:6, 8:] = Bprev
     F[6, :6] = Mr
     F[7, :6] = Ml
-    eig = np.linalg.eigvals(F if differenced_encoders else F[:6, :6])
+    F[8:, :6] = K @ Cz
+    F[8:, 6:8] = K @ Cp
+    keep = list(range(6))
+    if differenced_encoders:
+        keep += [6, 7]
+    if tau > 0.0:
+        keep += [8, 9]
+    eig = np.linalg.eigvals(F[np.ix_(keep, keep)])
     return eig[np.argsort(-np.abs(eig))]
