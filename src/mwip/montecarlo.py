@@ -1056,9 +1056,8 @@ def summary_markdown(table: MonteCarloTable) -> str:
 def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
     """Box plots (5th-95th percentile whiskers) of the metrics per controller, over the
     runs that did not fail, and the failure rate with its 95% interval."""
-    from .plots import _COLORS, _plt
+    from .plots import _COLORS, _subplots
 
-    plt = _plt()
     path = Path(path)
     summaries = summarize(table)
     names = [s.controller for s in summaries]
@@ -1066,7 +1065,7 @@ def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
     labels = [short.get(c, CONTROLLER_LABELS.get(c, c)) for c in names]
     colors = [_COLORS.get(c, "0.5") for c in names]
     panels = SUMMARY_METRICS[:5]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), constrained_layout=True)
+    fig, axes = _subplots(2, 3, figsize=(13, 7.5))
     for ax, (column, label, scale, absolute) in zip(axes.flat, panels, strict=False):
         data = []
         for c in names:
@@ -1110,7 +1109,6 @@ def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
         )
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 

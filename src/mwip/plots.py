@@ -14,15 +14,15 @@ _COLORS = {"lqr-paper": "#1f77b4", "lqr": "#9467bd", "dsc": "#ff7f0e", "dscndo":
 _FIG_NUMBER = {"case0": 5, "case1": 6, "case2": 7}
 
 
-def _plt():
+def _subplots(nrows: int, ncols: int, *, figsize, sharex: bool = False):
+    """A figure and its axes, without pyplot: no global backend or figure state is
+    touched, so plotting from mwip never changes a notebook's or GUI's backend."""
     try:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
+        from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
         raise ImportError("plotting needs matplotlib: pip install matplotlib") from exc
-    return plt
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(nrows, ncols, sharex=sharex)
 
 
 def _label(name: str) -> str:
@@ -33,8 +33,7 @@ def _label(name: str) -> str:
 
 def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
     """The paper's layout: (a) tilt angle, (b) yaw angle vs time, controllers overlaid."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, constrained_layout=True)
+    fig, axes = _subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for name, res in results.items():
         kw = {"color": _COLORS.get(name), "lw": 1.1, "label": _label(name)}
         if res.fell:
@@ -56,18 +55,13 @@ def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
     head = f"Fig. {n} (simulated). " if n else ""
     fig.suptitle(f"{head}{case.title}: balance with LQR, DSC and DSCNDO (grey: pushes)")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def drive_figure(results: dict, case, path: Path) -> Path:
     """Forward speed and wheel torques, to show drift and saturation."""
-    plt = _plt()
     names = list(results)
-    fig, axes = plt.subplots(
-        1 + len(names), 1, figsize=(8, 2.0 + 1.6 * len(names)), sharex=True,
-        constrained_layout=True,
-    )  # fmt: skip
+    fig, axes = _subplots(1 + len(names), 1, figsize=(8, 2.0 + 1.6 * len(names)), sharex=True)
     for name, res in results.items():
         axes[0].plot(res.time, res.forward_speed, color=_COLORS.get(name), lw=1.1,
                      label=_label(name))  # fmt: skip
@@ -88,7 +82,6 @@ def drive_figure(results: dict, case, path: Path) -> Path:
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"{case.title}: forward speed and wheel torques (red: torque limit)")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -109,8 +102,7 @@ def study_figures(study, out_dir: Path) -> list[Path]:
 
 def rms_figure(table, path: Path) -> Path:
     """Table IV as grouped bars."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    fig, axes = _subplots(1, 2, figsize=(10, 3.8))
     cases = table.cases
     ctrls = table.controllers
     width = 0.8 / len(ctrls)
@@ -127,15 +119,13 @@ def rms_figure(table, path: Path) -> Path:
     axes[0].legend(fontsize=8)
     fig.suptitle("Table IV (simulated): RMS errors per case and controller")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
 def plot_result(result, path: str | Path) -> Path:
     """One run: tilt, yaw, forward speed and torques."""
-    plt = _plt()
     path = Path(path)
-    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True, constrained_layout=True)
+    fig, axes = _subplots(4, 1, figsize=(8, 8), sharex=True)
     t = result.time
     axes[0].plot(t, np.degrees(result.state[:, 1]))
     axes[0].set_ylabel("tilt (deg)")
@@ -152,5 +142,4 @@ def plot_result(result, path: str | Path) -> Path:
         ax.grid(alpha=0.3)
     fig.suptitle(f"{result.controller} on {result.scenario.name}: {result.message}")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
