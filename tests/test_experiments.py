@@ -171,3 +171,21 @@ def test_committed_readme_tables_match_the_stored_reference():
     assert (docs / "table4.csv").read_text() == (DATA / "table4_reference.csv").read_text()
     lagfree = (docs / "table4_lagfree.csv").read_text()
     assert lagfree == (DATA / "table4_lagfree_reference.csv").read_text()
+
+
+def test_import_is_light_and_plotting_leaves_pyplot_alone(tmp_path):
+    """`import mwip` does not load matplotlib; plotting does not load pyplot (backend)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, mwip\n"
+        "assert 'matplotlib' not in sys.modules\n"
+        "from mwip.plots import plot_result\n"
+        "from mwip.control import DSCNDO\n"
+        f"plot_result(mwip.simulate(DSCNDO(), duration=0.5), {str(tmp_path / 'r.png')!r})\n"
+        "assert 'matplotlib' in sys.modules and 'matplotlib.pyplot' not in sys.modules\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "r.png").stat().st_size > 10_000
