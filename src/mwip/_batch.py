@@ -19,7 +19,7 @@ from numba import njit
 
 from .control import _kernels as k
 from .model import I_R
-from .simulation import _run_compiled
+from .simulation import AT_LIMIT, _run_compiled
 
 __all__ = ["run_batch", "METRIC_COLUMNS"]
 
@@ -40,9 +40,6 @@ METRIC_COLUMNS = (
     O_SATURATION, O_DURATION,
 ) = range(len(METRIC_COLUMNS))  # fmt: skip
 __doc__ += "\n" + "\n".join(f"- ``{name}``" for name in METRIC_COLUMNS) + "\n"
-
-# run_metrics counts a sample as saturated at this fraction of the limit.
-_AT_LIMIT = 1.0 - 1e-9
 
 
 @njit(cache=True, nogil=True)
@@ -85,7 +82,7 @@ def run_batch(
             peak = math.nan
         sq_u = 0.0
         n_limit = 0
-        limit = plant_limit * _AT_LIMIT
+        limit = plant_limit * AT_LIMIT  # as run_metrics counts it
         for j in range(n_done):
             ur = us[j, 0]
             ul = us[j, 1]

@@ -63,8 +63,7 @@ def run_metrics(result: SimulationResult) -> RunMetrics:
     """The metrics of ``result``."""
     theta = result.state[:, 1]
     alpha = result.state[:, 2]
-    limit = result.scenario.torque_limit
-    at_limit = np.any(np.abs(result.torque) >= limit * (1.0 - 1e-9), axis=1)
+    at_limit = result.at_limit
     return RunMetrics(
         rms_tilt=_rms(theta),
         rms_yaw=_rms(alpha),

@@ -44,6 +44,9 @@ __all__ = [
     "STATUS_DIVERGED",
 ]
 
+#: A wheel counts as at the torque limit from this fraction of the limit on (round-off).
+AT_LIMIT = 1.0 - 1e-9
+
 STATUS_COMPLETED = "completed"
 STATUS_FELL = "fell"
 STATUS_DIVERGED = "diverged"
@@ -449,10 +452,14 @@ class SimulationResult:
         raise AttributeError(name)
 
     @property
+    def at_limit(self) -> np.ndarray:
+        """Per controller sample: whether a wheel's applied torque was at the plant's limit."""
+        return np.any(np.abs(self.torque) >= self.scenario.torque_limit * AT_LIMIT, axis=1)
+
+    @property
     def saturated(self) -> bool:
         """Whether the applied torque reached the plant's limit at any sample."""
-        limit = self.scenario.torque_limit
-        return bool(np.any(np.abs(self.torque) >= limit * (1.0 - 1e-12)))
+        return bool(np.any(self.at_limit))
 
     @property
     def distance(self) -> float:
