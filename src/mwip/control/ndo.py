@@ -19,7 +19,7 @@ import numpy as np
 
 from ..params import RobotParams
 from . import _kernels as k
-from .base import CompiledController, _check_period
+from .base import CompiledController, _check_period, _config
 
 __all__ = ["NDO", "ndo_gain", "ndo_rate", "sigma2", "observer_rates", "PAPER_X_INV"]
 
@@ -155,12 +155,10 @@ class NDO:
         u = np.asarray(torque, dtype=np.float64)
         if y.ndim != 2 or y.shape[1] != 5 or u.shape != (y.shape[0], 2):
             raise ValueError("estimate needs measurement (n, 5) and torque (n, 2)")
-        C = np.zeros(k.C_SIZE)
-        C[k.C_KIND] = k.KIND_ZERO
-        C[k.C_LIMIT] = math.inf
-        C[k.C_TS] = self.sampling_period
-        C[k.C_XINV : k.C_XINV + 3] = self.x_inv
-        C[k.C_NOM : k.C_GAIN] = self.nominal.to_array()
+        C = _config(
+            k.KIND_ZERO, nominal=self.nominal, sampling_period=self.sampling_period,
+            torque_limit=math.inf, x_inv=self.x_inv,
+        )  # fmt: skip
         return _estimate(C, y, u)
 
 
