@@ -26,7 +26,7 @@ import numpy as np
 import mwip
 from mwip import RobotParams, custom_case, montecarlo, paper_protocol, run_metrics, simulate
 from mwip.control import LQR
-from mwip.experiments import make_controller
+from mwip.control.catalog import make_controller
 from mwip.model import bias_vector, friction_vector, input_matrix, mass_matrix, state_derivative
 from mwip.simulation import _disturbance_table, _noise
 
@@ -99,7 +99,7 @@ _FIRST_CALLS = textwrap.dedent(
     import time
     t0 = time.perf_counter()
     from mwip import RobotParams, custom_case, montecarlo, paper_protocol, simulate
-    from mwip.experiments import make_controller
+    from mwip.control.catalog import make_controller
     t1 = time.perf_counter()
     p = paper_protocol(); case = custom_case(RobotParams.reference())
     for name in ("lqr-paper", "dscndo"):

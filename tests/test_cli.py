@@ -99,3 +99,10 @@ def test_design_reports_margins_rates_and_lqr_stability():
     assert "gamma = min(a_i) = 13.6667: satisfied" in out.stdout
     assert "observer rates at theta = 0: 2.07, 3.95, 19 1/s" in out.stdout
     assert "2.9149 with encoder-differenced speed" in out.stdout
+
+
+def test_montecarlo_cli_default_controllers_are_the_papers():
+    from mwip import cli
+    from mwip.control.catalog import PAPER_CONTROLLERS
+
+    assert cli._MC_DEFAULTS["controllers"] == ",".join(PAPER_CONTROLLERS)

@@ -8,7 +8,7 @@ Layers:
   mismatch), and leaves the residual (m22^ tau1 - Mc12 tau2)/A, tau3/B of corrected (40)
   when it is not compensated; the step-1 surfaces obey S11' = -k11 S11, S12' = -k12 S12 on
   x4 = x4_bar, x5 = x5_bar;
-- cross-implementation: (26), (33), (34), (23) reimplemented here from EQUATIONS.md
+- cross-implementation: (26), (33), (34), (23) reimplemented here from docs/equations.md
   (with the paper's own form of the first term of uA) against the compiled kernel;
 - closed loop on the sampled-data simulator: settling of DSCNDO, and the steady tilt that
   DSC leaves under a constant torque (against an independently derived steady state) and
@@ -95,7 +95,7 @@ def _surface_rates(nominal, gains, state, x4d, x5d, q_dd):
     )
 
 
-# Independent reimplementation of the law from EQUATIONS.md.
+# Independent reimplementation of the law from docs/equations.md.
 
 
 def _virtual_reference(p, g, y):
@@ -332,7 +332,7 @@ def test_step2_surfaces_decay_exactly_with_exact_compensation(plant):
 
 def test_uncompensated_residual_is_corrected_40():
     """DSC without compensation: S21' = -k21 S21 + (m22 tau_d1 - Mc12 tau_d2)/A and
-    S22' = -k22 S22 + tau_d3/B (EQUATIONS.md correction 3; printed (40) has
+    S22' = -k22 S22 + tau_d3/B (docs/equations.md correction 3; printed (40) has
     (m22 + Mc12) tau1)."""
     ctrl = DSC(REF, GAINS, torque_limit=math.inf)
     rng = np.random.default_rng(8)

@@ -8,14 +8,9 @@ import numpy as np
 import pytest
 
 from mwip.cases import CASES
-from mwip.experiments import (
-    CONTROLLERS,
-    OutputExistsError,
-    claim_holds,
-    make_controller,
-    reproduce,
-    run_study,
-)
+from mwip.control.catalog import CONTROLLERS, make_controller
+from mwip.errors import OutputExistsError
+from mwip.experiments import claim_holds, reproduce, run_study
 from mwip.protocol import paper_protocol
 from mwip.simulation import SensorModel
 

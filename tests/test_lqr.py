@@ -1,4 +1,4 @@
-"""Verification of the linearisation and the LQR baseline (Sec. V-B, EQUATIONS.md).
+"""Verification of the linearisation and the LQR baseline (Sec. V-B, docs/equations.md).
 
 Layers: the linearisation against central differences of the nonlinear model (flat and
 sloped ground); the Riccati gains against python-control (continuous) and against a
@@ -183,7 +183,7 @@ def test_continuous_gain_is_not_stable_when_sampled_at_5ms():
 
 def test_yaw_gain_obeys_its_closed_form():
     """Continuous design, Q = 5 I4, R = 25 I2: |K14| solves
-    K14^2 + (2 b (Dw + Db)/r) |K14| - 0.1 = 0 (EQUATIONS.md, "LQR baseline")."""
+    K14^2 + (2 b (Dw + Db)/r) |K14| - 0.1 = 0 (docs/equations.md, "LQR baseline")."""
     for p in (REF, HEAVY, REF.replace(Dw=0.0, Db=0.0), REF.replace(Dw=0.05, Db=0.01)):
         K = LQR.design(p, discrete=False).gain
         c = 2 * p.b * (p.Dw + p.Db) / p.r

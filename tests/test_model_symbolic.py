@@ -368,7 +368,7 @@ def flat(derivation):
 
 
 def _paper_matrices(p, theta, q_dot, *, Ibl, m33):
-    """M, N, F, Eu of (4) as printed in EQUATIONS.md, with given Ibl and m33."""
+    """M, N, F, Eu of (4) as printed in docs/equations.md, with given Ibl and m33."""
     mb, mw, r, b, l, g = (p[n] for n in ("mb", "mw", "r", "b", "l", "g"))
     Dw, Db = p["Dw"], p["Db"]
     m11 = (mb + 2 * mw) * r**2 + 2 * p["Iwa"]

@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 from mwip import RobotParams, paper_protocol, run_metrics, simulate
 from mwip import montecarlo as mc
 from mwip.cases import CHASSIS
-from mwip.experiments import OutputExistsError, make_controller
+from mwip.control.catalog import make_controller
+from mwip.errors import OutputExistsError
 
 CTRLS = ("lqr-paper", "dsc", "dscndo")
 

@@ -5,13 +5,8 @@ import tomllib
 
 import pytest
 
-from mwip.protocol import (
-    Protocol,
-    ScenarioFileError,
-    load_protocol,
-    paper_protocol,
-    protocol_from_dict,
-)
+from mwip.errors import ScenarioFileError
+from mwip.protocol import Protocol, load_protocol, paper_protocol, protocol_from_dict
 
 
 def test_paper_protocol_is_the_issue_protocol():

@@ -5,7 +5,7 @@ controllers (in :mod:`mwip.control`), metrics and the reproduction study. Plotti
 in :mod:`mwip.plots` and imports matplotlib only when used.
 """
 
-from . import control, model
+from . import control, errors, model
 from .cases import CASES, Case, custom_case, get_case
 from .metrics import RunMetrics, run_metrics
 from .params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
@@ -18,6 +18,6 @@ __all__ = [
     "Scenario", "SensorModel", "Pulse", "SimulationResult", "simulate",
     "Protocol", "load_protocol", "paper_protocol",
     "RunMetrics", "run_metrics",
-    "control", "model",
+    "control", "errors", "model",
 ]  # fmt: skip
 __version__ = "0.1.0"

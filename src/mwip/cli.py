@@ -59,6 +59,67 @@ class _Progress:
         self.stream.flush()
 
 
+_MC_DEFAULTS = {
+    "n": None,
+    "controllers": "lqr-paper,dsc,dscndo",  # catalog.PAPER_CONTROLLERS (checked by a test)
+    "perturb": 0.2,
+    "slope_range": 0.0,
+    "seed": 0,
+}
+
+
+def _cmd_montecarlo(args) -> int:
+    from datetime import datetime
+
+    from . import montecarlo
+
+    if args.resume and not args.out:
+        raise ValueError("--resume needs --out DIR, the folder of the study to continue")
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("results") / datetime.now().strftime("montecarlo-%Y%m%d-%H%M%S")
+    )
+    values = {k: getattr(args, k) for k in _MC_DEFAULTS}
+    if args.resume and (out / "study.json").exists():
+        stored = montecarlo.read_manifest(out)
+        from_disk = {
+            "n": stored.get("n"),
+            "controllers": ",".join(stored.get("controllers", [])),
+            "perturb": stored.get("perturb"),
+            "slope_range": stored.get("slope_range_deg"),
+            "seed": stored.get("seed"),
+        }
+        values = {k: (v if v is not None else from_disk[k]) for k, v in values.items()}
+    values = {k: (v if v is not None else _MC_DEFAULTS[k]) for k, v in values.items()}
+    if values["n"] is None:
+        raise ValueError("--n N is required (the number of robots to draw)")
+    progress = _Progress("montecarlo")
+    t0 = time.perf_counter()
+    try:
+        table = montecarlo.run(
+            values["n"], values["controllers"], perturb=values["perturb"],
+            slope_range=values["slope_range"], seed=values["seed"], workers=args.workers,
+            executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
+            chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        saved = montecarlo.saved_run_count(out)
+        print(
+            f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
+            f"Continue with: mwip montecarlo --out {out} --resume",
+            file=sys.stderr,
+        )
+        return 130
+    elapsed = time.perf_counter() - t0
+    print(montecarlo.summary_markdown(table))
+    ext = "parquet" if (out / "runs.parquet").exists() else "csv"
+    files = [f"runs.{ext}", "summary.md"] + ([] if args.no_figure else ["distributions.png"])
+    print(f"{len(table)} rows ({table.spec.n} runs x {len(table.controllers)} controllers) "
+          f"in {elapsed:.1f} s; wrote {', '.join(files)} to {out}/")  # fmt: skip
+    return 0
+
+
 def _cmd_cases(args) -> int:
     from .cases import CASES
     from .params import RobotParams
@@ -100,7 +161,7 @@ def _cmd_reproduce(args) -> int:
 
 def _cmd_simulate(args) -> int:
     from .cases import get_case
-    from .experiments import make_controller
+    from .control.catalog import make_controller
     from .metrics import run_metrics
     from .simulation import simulate
 
@@ -198,7 +259,7 @@ def _cmd_design(args) -> int:
 
 def _cmd_export_c(args) -> int:
     from .cases import CASES
-    from .experiments import make_controller
+    from .control.catalog import make_controller
     from .export import export_c
 
     protocol = _protocol(args.scenario)
@@ -244,7 +305,7 @@ def _write_csv(result, path: Path) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .experiments import CONTROLLERS
+    from .control.catalog import CONTROLLERS, PAPER_CONTROLLERS
 
     p = argparse.ArgumentParser(
         prog="mwip",
@@ -302,12 +363,38 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.set_defaults(func=_cmd_export_c)
 
-    try:
-        from . import montecarlo
-    except ImportError:  # pragma: no cover - the module ships with the package
-        montecarlo = None
-    if montecarlo is not None and hasattr(montecarlo, "register_cli"):
-        montecarlo.register_cli(sub)
+    s = sub.add_parser(
+        "montecarlo",
+        help="robustness study: many perturbed robots, per-controller statistics",
+        description=(
+            "Draw N robots around the reference robot (parameters scaled by factors in "
+            "[1-p, 1+p], a payload of 0-0.8 kg, a slope), run every controller on each "
+            "under the paper's protocol, and write the per-run table, summary.md and "
+            "distributions.png to --out. Finished chunks are written as they arrive; "
+            "--resume continues an interrupted study."
+        ),
+    )
+    s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
+    s.add_argument("--controllers", metavar="LIST",
+                   help=f"comma-separated, from {','.join(CONTROLLERS)} "
+                   f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip
+    s.add_argument("--perturb", type=float, metavar="P",
+                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
+    s.add_argument("--slope-range", type=float, metavar="DEG",
+                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
+    s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--executor", choices=("threads", "processes"), default="threads",
+                   help="local pool (default threads; the kernel releases the GIL)")  # fmt: skip
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
+    s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
+    s.add_argument("--out", metavar="DIR",
+                   help="study folder (default results/montecarlo-<time>)")  # fmt: skip
+    s.add_argument("--resume", action="store_true",
+                   help="continue the study in --out; missing arguments come from it")  # fmt: skip
+    s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
+    s.set_defaults(func=_cmd_montecarlo)
     return p
 
 
@@ -317,11 +404,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    from .protocol import ScenarioFileError
+    from .errors import MwipError
 
     try:
         return int(args.func(args) or 0)
-    except (CliError, ScenarioFileError, ValueError, FileExistsError) as exc:
+    except (CliError, MwipError, ValueError, FileExistsError) as exc:
         print(f"mwip {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

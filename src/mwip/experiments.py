@@ -21,51 +21,22 @@ from pathlib import Path
 import numpy as np
 
 from .cases import CASES, Case
-from .control import DSC, DSCNDO, LQR
+from .control.catalog import (
+    CONTROLLER_LABELS,
+    CONTROLLERS,
+    make_controller,
+)
+from .errors import OutputExistsError
 from .metrics import RunMetrics, run_metrics
 from .protocol import Protocol, paper_protocol
 from .simulation import SimulationResult, simulate
 
 __all__ = [
-    "CONTROLLERS",
-    "CONTROLLER_LABELS",
-    "make_controller",
     "run_study",
     "StudyTable",
     "Study",
     "reproduce",
-    "OutputExistsError",
 ]
-
-CONTROLLERS = ("lqr-paper", "lqr", "dsc", "dscndo")
-CONTROLLER_LABELS = {
-    "lqr-paper": "LQR (paper's gains)",
-    "lqr": "LQR (designed, Q=5I, R=25I)",
-    "dsc": "DSC",
-    "dscndo": "DSCNDO",
-}
-#: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
-PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
-
-
-class OutputExistsError(FileExistsError):
-    """The output folder already holds results."""
-
-
-def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit."""
-    kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
-    if name == "lqr-paper":
-        return LQR.paper(**kw)
-    if name == "lqr":
-        # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
-        # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
-        return LQR.design(case.nominal, discrete=True, **kw)
-    if name == "dsc":
-        return DSC(case.nominal, **kw)
-    if name == "dscndo":
-        return DSCNDO(case.nominal, **kw)
-    raise ValueError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ executor. The draw, in this order:
    in [1 - p, 1 + p).
 
 Every controller runs on every drawn plant (the same draws for all), designed on the
-NOMINAL reference robot (:func:`mwip.experiments.make_controller`) under the protocol of
+NOMINAL reference robot (:func:`mwip.control.catalog.make_controller`) under the protocol of
 the reproduction study (:func:`mwip.paper_protocol`) with the run's own noise seed.
 
 The runs go through a compiled batch kernel (:mod:`mwip._batch`) that runs the
@@ -68,8 +68,6 @@ import math
 import os
 import re
 import socket
-import sys
-import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,7 +77,8 @@ import numpy as np
 
 from . import _batch
 from .cases import CHASSIS, custom_case
-from .experiments import CONTROLLER_LABELS, CONTROLLERS, OutputExistsError, make_controller
+from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, make_controller
+from .errors import OutputExistsError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
 from .simulation import STATUS_COMPLETED, Scenario, _disturbance_table, _noise
@@ -95,16 +94,15 @@ __all__ = [
     "summary_markdown",
     "plot_distributions",
     "read_table",
-    "SchedulerError",
     "DEFAULT_CONTROLLERS",
     "PERTURBED",
     "PAYLOAD_MASS",
     "PAYLOAD_HEIGHT",
-    "register_cli",
+    "saved_run_count",
 ]
 
 #: The paper's three controllers.
-DEFAULT_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
+DEFAULT_CONTROLLERS = PAPER_CONTROLLERS
 #: Primary parameters scaled by the perturbation (all but g).
 PERTURBED = ("mb", "mw", "r", "b", "l", "Ixx", "Iyy", "Izz", "Iwa", "Iwd", "Dw", "Db")
 _BODY_FIELDS = ("mb", "l", "Ixx", "Iyy", "Izz")
@@ -115,10 +113,6 @@ _DRAW_SCHEME = 1  # bump when the draw changes: resume refuses older studies
 _MAX_DRAWS = 10_000
 _RTOL = 1e-12  # slack on the inertia inequalities, as RobotParams allows
 _CHUNK_MAX = 50
-
-
-class SchedulerError(ValueError):
-    """The Dask scheduler could not be reached or used."""
 
 
 # --------------------------------------------------------------------------------------
@@ -790,7 +784,7 @@ def run(
     n : int
         Number of drawn robots; every controller runs on each.
     controllers : names or comma-separated string
-        From :data:`mwip.experiments.CONTROLLERS`; default the paper's three.
+        From :data:`mwip.control.catalog.CONTROLLERS`; default the paper's three.
     perturb : float
         p in [0, 1): every parameter scaled by an independent factor in [1 - p, 1 + p).
     slope_range : float
@@ -1112,104 +1106,10 @@ def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
     return path
 
 
-# --------------------------------------------------------------------------------------
-# Command line
-
-
-def register_cli(subparsers) -> None:
-    """Add ``mwip montecarlo`` to the CLI's subparsers."""
-    s = subparsers.add_parser(
-        "montecarlo",
-        help="robustness study: many perturbed robots, per-controller statistics",
-        description=(
-            "Draw N robots around the reference robot (parameters scaled by factors in "
-            "[1-p, 1+p], a payload of 0-0.8 kg, a slope), run every controller on each "
-            "under the paper's protocol, and write the per-run table, summary.md and "
-            "distributions.png to --out. Finished chunks are written as they arrive; "
-            "--resume continues an interrupted study."
-        ),
-    )
-    s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
-    s.add_argument("--controllers", metavar="LIST",
-                   help=f"comma-separated, from {','.join(CONTROLLERS)} "
-                   f"(default {','.join(DEFAULT_CONTROLLERS)})")  # fmt: skip
-    s.add_argument("--perturb", type=float, metavar="P",
-                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
-    s.add_argument("--slope-range", type=float, metavar="DEG",
-                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
-    s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
-    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
-    s.add_argument("--executor", choices=("threads", "processes"), default="threads",
-                   help="local pool (default threads; the kernel releases the GIL)")  # fmt: skip
-    s.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
-    s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
-    s.add_argument("--out", metavar="DIR",
-                   help="study folder (default results/montecarlo-<time>)")  # fmt: skip
-    s.add_argument("--resume", action="store_true",
-                   help="continue the study in --out; missing arguments come from it")  # fmt: skip
-    s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
-    s.set_defaults(func=_cmd_montecarlo)
-
-
-_CLI_DEFAULTS = {
-    "n": None,
-    "controllers": ",".join(DEFAULT_CONTROLLERS),
-    "perturb": 0.2,
-    "slope_range": 0.0,
-    "seed": 0,
-}
-
-
-def _cmd_montecarlo(args) -> int:
-    from datetime import datetime
-
-    from .cli import _Progress
-
-    if args.resume and not args.out:
-        raise ValueError("--resume needs --out DIR, the folder of the study to continue")
-    out = (
-        Path(args.out)
-        if args.out
-        else Path("results") / datetime.now().strftime("montecarlo-%Y%m%d-%H%M%S")
-    )
-    values = {k: getattr(args, k) for k in _CLI_DEFAULTS}
-    if args.resume and (out / "study.json").exists():
-        stored = read_manifest(out)
-        from_disk = {
-            "n": stored.get("n"),
-            "controllers": ",".join(stored.get("controllers", [])),
-            "perturb": stored.get("perturb"),
-            "slope_range": stored.get("slope_range_deg"),
-            "seed": stored.get("seed"),
-        }
-        values = {k: (v if v is not None else from_disk[k]) for k, v in values.items()}
-    values = {k: (v if v is not None else _CLI_DEFAULTS[k]) for k, v in values.items()}
-    if values["n"] is None:
-        raise ValueError("--n N is required (the number of robots to draw)")
-    progress = _Progress("montecarlo")
-    t0 = time.perf_counter()
-    try:
-        table = run(
-            values["n"], values["controllers"], perturb=values["perturb"],
-            slope_range=values["slope_range"], seed=values["seed"], workers=args.workers,
-            executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
-            chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
-        )  # fmt: skip
-    except KeyboardInterrupt:
-        chunks = (out / "chunks").iterdir() if (out / "chunks").is_dir() else ()
-        ranges = [m.groups()[:2] for m in map(_CHUNK_RE.match, (p.name for p in chunks)) if m]
-        saved = sum(int(b) - int(a) for a, b in ranges)
-        print(
-            f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
-            f"Continue with: mwip montecarlo --out {out} --resume",
-            file=sys.stderr,
-        )
-        return 130
-    elapsed = time.perf_counter() - t0
-    print(summary_markdown(table))
-    ext = "parquet" if (out / "runs.parquet").exists() else "csv"
-    files = [f"runs.{ext}", "summary.md"] + ([] if args.no_figure else ["distributions.png"])
-    print(f"{len(table)} rows ({table.spec.n} runs x {len(table.controllers)} controllers) "
-          f"in {elapsed:.1f} s; wrote {', '.join(files)} to {out}/")  # fmt: skip
-    return 0
+def saved_run_count(out: str | Path) -> int:
+    """Number of finished runs saved in the chunks of the study folder ``out``."""
+    chunks = Path(out) / "chunks"
+    if not chunks.is_dir():
+        return 0
+    ranges = [m.groups()[:2] for m in map(_CHUNK_RE.match, (p.name for p in chunks.iterdir())) if m]
+    return sum(int(b) - int(a) for a, b in ranges)

@@ -3,7 +3,7 @@
 Primary parameters are stored; the paper's lumped constants (3) are derived from them on
 demand, so they can never go stale.
 
-Symbols follow Huang et al. (2015) and ``shared/paper/EQUATIONS.md``:
+Symbols follow Huang et al. (2015) and ``docs/equations.md``:
 
 ==========  ========  ================================================================
 field       unit      meaning
@@ -92,7 +92,7 @@ class RobotParams:
                     f"{name} <= {o1} + {o2} = {bound!r} (triangle inequality)"
                 )
 
-    # --- the paper's constants (3), general-inertia form (EQUATIONS.md "Body inertia")
+    # --- the paper's constants (3), general-inertia form (docs/equations.md, "Body inertia")
     @property
     def m11(self) -> float:
         """``(mb + 2 mw) r^2 + 2 Iwa`` (3)."""
@@ -144,7 +144,7 @@ class RobotParams:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def to_array(self) -> np.ndarray:
-        """Pack into the float64 layout used by the compiled kernels (see ``_layout``)."""
+        """Pack into the float64 layout used by the compiled kernels (see ``PARAM_LAYOUT``)."""
         return np.array([getattr(self, name) for name in PARAM_LAYOUT], dtype=np.float64)
 
     @classmethod

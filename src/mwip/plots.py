@@ -26,9 +26,9 @@ def _subplots(nrows: int, ncols: int, *, figsize, sharex: bool = False):
 
 
 def _label(name: str) -> str:
-    from .experiments import CONTROLLER_LABELS
+    from .control.catalog import controller_label
 
-    return CONTROLLER_LABELS.get(name, name)
+    return controller_label(name)
 
 
 def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:

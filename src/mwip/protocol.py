@@ -46,14 +46,11 @@ from importlib import resources
 from pathlib import Path
 
 from .cases import Case, custom_case
+from .errors import ScenarioFileError
 from .params import RobotParams
 from .simulation import Pulse, Scenario, SensorModel
 
-__all__ = ["Protocol", "load_protocol", "paper_protocol", "protocol_from_dict", "ScenarioFileError"]
-
-
-class ScenarioFileError(ValueError):
-    """A scenario file could not be read or has a bad key or value."""
+__all__ = ["Protocol", "load_protocol", "paper_protocol", "protocol_from_dict"]
 
 
 @dataclass(frozen=True)

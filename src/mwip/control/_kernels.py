@@ -5,7 +5,7 @@ array that the loop carries; :func:`ctrl_step` reads ``mem`` and writes the next
 into ``mem_out`` (never in place), so a step can be repeated with the same result.
 
 Measurement ``y = [theta, theta_dot, psi_dot, alpha, alpha_dot]`` (rad, rad/s).
-Equation numbers are Huang et al. (2015) as cleaned up in ``shared/paper/EQUATIONS.md``.
+Equation numbers are Huang et al. (2015) as cleaned up in ``docs/equations.md``.
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ class DSCNDO(DSC):
 class StabilityMargins:
     """a1..a6 of (36) and gamma = min(a_i) (35); ``gamma > 0`` is the theorem's condition.
 
-    ``a6`` is the corrected one (EQUATIONS.md, correction 4); ``a6_printed`` is the
+    ``a6`` is the corrected one (docs/equations.md, correction 4); ``a6_printed`` is the
     paper's printed ``1/T12 + k12/2 - 1/2``, kept for reference only.
     """
 

@@ -6,7 +6,7 @@ LQR state ``x = [theta, psi_dot, theta_dot, alpha_dot]`` (rad, rad/s), input
 The paper's printed gains (``LQR.paper()``) cannot come from the printed model with the
 stated weights Q = 5 I4, R = 25 I2: the yaw channel decouples and its gain obeys
 ``K14^2 + (2 b (Dw + Db) / r) |K14| = 0.1`` for ``u = +K x``, so ``|K14| <= 0.3162``, while
-the paper prints 0.3177 (EQUATIONS.md, "LQR baseline"). ``LQR.design`` builds the LQR from
+the paper prints 0.3177 (docs/equations.md, "LQR baseline"). ``LQR.design`` builds the LQR from
 the model's linearisation with those weights instead; both are kept.
 """
 

@@ -1,0 +1,57 @@
+"""The built-in controllers by name, as the studies and the command line know them.
+
+:func:`make_controller` designs each one on a case's NOMINAL robot for a protocol's
+sampling period and torque limit; :data:`CONTROLLER_LABELS` are the names printed in
+tables and figures.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ..errors import ParameterError
+from .dsc import DSC, DSCNDO
+from .lqr import LQR
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..cases import Case
+    from ..protocol import Protocol
+
+__all__ = [
+    "CONTROLLERS",
+    "CONTROLLER_LABELS",
+    "PAPER_CONTROLLERS",
+    "make_controller",
+    "controller_label",
+]
+
+CONTROLLERS = ("lqr-paper", "lqr", "dsc", "dscndo")
+CONTROLLER_LABELS = {
+    "lqr-paper": "LQR (paper's gains)",
+    "lqr": "LQR (designed, Q=5I, R=25I)",
+    "dsc": "DSC",
+    "dscndo": "DSCNDO",
+}
+#: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
+PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
+
+
+def controller_label(name: str) -> str:
+    """The printed label of controller ``name`` (the name itself when it has none)."""
+    return CONTROLLER_LABELS.get(name, name)
+
+
+def make_controller(name: str, case: Case, protocol: Protocol):
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit."""
+    kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
+    if name == "lqr-paper":
+        return LQR.paper(**kw)
+    if name == "lqr":
+        # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
+        # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
+        return LQR.design(case.nominal, discrete=True, **kw)
+    if name == "dsc":
+        return DSC(case.nominal, **kw)
+    if name == "dscndo":
+        return DSCNDO(case.nominal, **kw)
+    raise ParameterError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
