@@ -28,7 +28,7 @@ from mwip import RobotParams, custom_case, montecarlo, paper_protocol, run_metri
 from mwip.control import LQR
 from mwip.control.catalog import make_controller
 from mwip.model import bias_vector, friction_vector, input_matrix, mass_matrix, state_derivative
-from mwip.simulation import _disturbance_table, _noise
+from mwip.simulation import loop_inputs
 
 PROTOCOL = paper_protocol()
 CASE = custom_case(RobotParams.reference())
@@ -179,7 +179,7 @@ def solve_ivp_comparison(lqr_ms: float) -> None:
     result = simulate(controller, SCENARIO)
     params = SCENARIO.params
     Ts = SCENARIO.sampling_period
-    D = _disturbance_table(SCENARIO)  # pushes start and end on sample instants
+    D = loop_inputs(SCENARIO).D  # pushes start and end on sample instants
     n_sub = SCENARIO.n_substeps
     rtol, atol = 1e-6, 1e-9
 
@@ -235,9 +235,8 @@ def python_control_comparison(dscndo_ms: float) -> None:
     controller = make_controller("dscndo", CASE, PROTOCOL)
     params = scenario.params
     Ts, n_sub, h = scenario.sampling_period, scenario.n_substeps, scenario.substep
-    D = _disturbance_table(scenario)
-    noise = _noise(scenario)
-    res = 2.0 * math.pi / scenario.sensors.encoder_cpr
+    inputs = loop_inputs(scenario)
+    D, noise, res = inputs.D, inputs.noise, inputs.enc_res
     kbr = params.b / params.r
     half_track = params.r / (2.0 * params.b)
     limit = scenario.torque_limit

@@ -199,8 +199,10 @@ def test_bad_gain_arrays_are_rejected():
         StateFeedback(np.zeros((2, 4)))
     with pytest.raises(ValueError, match="K must be a finite"):
         StateFeedback(np.full((2, 5), math.nan))
-    with pytest.raises(ValueError, match="LQR gain K"):
-        LQR(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="LQR gain K.*feeds back alpha"):
+        LQR(np.ones((2, 5)))  # (2, 5) on y is accepted only without yaw-angle feedback
+    with pytest.raises(ValueError, match="LQR gain K.*got shape"):
+        LQR(np.zeros((2, 3)))
     with pytest.raises(ValueError, match="LQR gain K"):
         LQR(np.array([[1.0, 0, 0, math.inf], [1.0, 0, 0, 0]]))
     with pytest.raises(ValueError, match="x_inv"):
@@ -219,3 +221,40 @@ def test_dsc_records_its_configuration():
     np.testing.assert_array_equal(C[k.C_NOM : k.C_GAIN], REF.to_array())
     assert DSC().config[k.C_NDO] == 0.0
     assert ctrl.gains == g and ctrl.nominal == REF
+
+
+def test_lqr_gains_round_trip_in_either_layout():
+    for lqr in (LQR.paper(), LQR.design(name="mine")):
+        for K in (lqr.K, lqr.gain):
+            again = LQR(K, name=lqr.name)
+            np.testing.assert_array_equal(again.config, lqr.config)
+            np.testing.assert_array_equal(again.gain, lqr.gain)
+    assert LQR.design(name="mine").name == "mine"
+    assert LQR.paper(name="printed").name == "printed"
+
+
+def test_lqr_design_that_cannot_stabilise_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"LQR design \(Ts = 10.0 s\) has no stabilising"):
+        LQR.design(sampling_period=10.0)
+
+
+def test_dsc_signature_has_no_private_arguments_and_names_are_settable():
+    import inspect
+
+    for cls in (DSC, DSCNDO):
+        params = inspect.signature(cls.__init__).parameters
+        assert not [p for p in params if p.startswith("_")]
+    assert DSC().name == "dsc" and DSCNDO().name == "dscndo"
+    assert DSCNDO(name="mine").name == "mine" and DSCNDO().uses_ndo and not DSC().uses_ndo
+
+
+@pytest.mark.parametrize("value", [True, "35", None, 1 + 0j])
+def test_dsc_gains_reject_non_numbers(value):
+    with pytest.raises(ValueError, match="DSCGains.k11.*real number"):
+        DSCGains(k11=value)
+
+
+def test_numpy_scalars_are_accepted_everywhere():
+    g = DSCGains(k11=np.float32(30.0), T11=np.float64(0.02))
+    assert g.k11 == 30.0 and type(g.k11) is float
+    assert DSCNDO(x_inv=np.float32(0.05)).config is not None

@@ -18,8 +18,8 @@ import numpy as np
 from numba import njit
 
 from .control import _kernels as k
-from .model import I_R
-from .simulation import AT_LIMIT, _run_compiled
+from .model import _forward_speed
+from .simulation import AT_LIMIT, K_SIZE, _loop_start, _run_compiled, _with_plant
 
 __all__ = ["run_batch", "METRIC_COLUMNS"]
 
@@ -43,27 +43,26 @@ __doc__ += "\n" + "\n".join(f"- ``{name}``" for name in METRIC_COLUMNS) + "\n"
 
 
 @njit(cache=True, nogil=True)
-def run_batch(
-    Ps, slopes, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle, n_delay,
-    out,
-):  # fmt: skip
+def run_batch(Ps, slopes, noises, L, C, out):
     """Run controller ``C`` on every plant ``Ps[i]`` on slope ``slopes[i]`` with sensor
-    noise ``noise[i]``; write the metrics of run ``i`` into ``out[i]``.
+    noise ``noises[i]``; write the metrics of run ``i`` into ``out[i]``.
 
-    The remaining arguments are those of ``simulation._run_compiled``; ``D`` (the external
-    torques at the RK4 stage times) is shared by all runs.
+    ``L`` (:func:`mwip.simulation.loop_inputs`) gives everything else; its external
+    torques ``D`` are shared by all runs.
     """
+    n_steps = L.n_steps
     states = np.empty((n_steps + 1, 8))
     ys = np.empty((n_steps, 5))
     us = np.empty((n_steps, 2))
     sigs = np.empty((n_steps, k.N_SIGNALS))
+    carry = np.empty(K_SIZE)
+    mem = np.empty(k.M_SIZE)
     for i in range(Ps.shape[0]):
-        P = Ps[i]
-        slope = slopes[i]
-        n_done, status = _run_compiled(
-            P, slope, C, s0, n_steps, n_sub, h, Ts, D, noise[i], res, plant_limit,
-            fall_angle, n_delay, states, ys, us, sigs,
-        )  # fmt: skip
+        run = _with_plant(L, Ps[i], slopes[i], noises[i])
+        _loop_start(run, carry)
+        n_done, status = _run_compiled(run, C, carry, mem, states, ys, us, sigs)
+        P = run.P
+        slope = run.slope
         sq_tilt = 0.0
         sq_yaw = 0.0
         peak = 0.0
@@ -82,19 +81,15 @@ def run_batch(
             peak = math.nan
         sq_u = 0.0
         n_limit = 0
-        limit = plant_limit * AT_LIMIT  # as run_metrics counts it
+        limit = run.torque_limit * AT_LIMIT  # as run_metrics counts it
         for j in range(n_done):
             ur = us[j, 0]
             ul = us[j, 1]
             sq_u += ur * ur + ul * ul
             if abs(ur) >= limit or abs(ul) >= limit:
                 n_limit += 1
-        # Forward speed of the axle midpoint (SimulationResult.forward_speed).
-        t = math.tan(slope)
-        alpha = states[n_done, 2]
-        ca = math.cos(alpha)
-        d1 = -t * math.sin(alpha) / (1.0 + t * t * (ca * ca))
-        speed = P[I_R] * (states[n_done, 3] + d1 * states[n_done, 5])
+        fin = states[n_done]
+        speed = _forward_speed(P, slope, fin[2], fin[3], fin[5])
         o = out[i]
         o[O_STATUS] = status
         o[O_RMS_TILT] = math.sqrt(sq_tilt / (n_done + 1))
@@ -106,4 +101,4 @@ def run_batch(
         dy = states[n_done, 7] - states[0, 7]
         o[O_DISTANCE] = math.hypot(dx, dy)
         o[O_SATURATION] = n_limit / n_done if n_done > 0 else 0.0
-        o[O_DURATION] = n_done * Ts
+        o[O_DURATION] = n_done * run.Ts

@@ -1,9 +1,11 @@
 """Every exception mwip raises on purpose, in one place (as python-control's
 ``control/exception.py``).
 
-All derive from :class:`MwipError`. The ones about a bad value also derive from
-:class:`ValueError`, and the output-folder one from :class:`FileExistsError`, so code
-written against the standard exceptions keeps working. Messages name the field, the
+All derive from :class:`MwipError`. A bad argument, of a wrong value or of a wrong type,
+is a :class:`ParameterError`, which derives from both :class:`ValueError` and
+:class:`TypeError` (as numpy's ``AxisError`` derives from two), so code catching either
+standard exception catches it; the output-folder error derives from
+:class:`FileExistsError`. Messages name the field, the
 value and what is allowed, in one line.
 """
 
@@ -24,8 +26,8 @@ class MwipError(Exception):
     """Base class of the errors mwip raises on purpose."""
 
 
-class ParameterError(MwipError, ValueError):
-    """A parameter, option or argument has a value that is not allowed."""
+class ParameterError(MwipError, ValueError, TypeError):
+    """A parameter, option or argument has a value or type that is not allowed."""
 
 
 class ScenarioFileError(ParameterError):
@@ -44,5 +46,5 @@ class ResourceError(ParameterError):
     """A run or study would need more memory (or time) than allowed."""
 
 
-class ControllerError(MwipError, ValueError):
+class ControllerError(ParameterError):
     """A controller returned something the loop cannot use (wrong shape, not a number)."""

@@ -147,12 +147,29 @@ def _accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1
 
 
 @njit(cache=True)
+def _forward_speed(P, slope, alpha, psi_dot, alpha_dot):
+    """Forward speed of the axle midpoint over the ground (m/s): ``r psi_n'``, with the
+    plane-frame wheel rate ``psi_n' = psi' + delta'(alpha) alpha'`` (module docstring)."""
+    _, d1, _ = _slope_terms(slope, alpha)
+    return P[I_R] * (psi_dot + d1 * alpha_dot)
+
+
+@njit(cache=True)
+def _forward_speeds(P, slope, states):
+    """:func:`_forward_speed` along a trajectory of 8-states (rows)."""
+    out = np.empty(states.shape[0])
+    for i in range(states.shape[0]):
+        out[i] = _forward_speed(P, slope, states[i, 2], states[i, 3], states[i, 5])
+    return out
+
+
+@njit(cache=True)
 def _deriv8(P, slope, s, u_r, u_l, tau1, tau2, tau3):
     """Time derivative of the 8-state (tuple in, tuple out)."""
-    psi_dd, theta_dd, alpha_dd, psin_dot = _accel(
+    psi_dd, theta_dd, alpha_dd, _ = _accel(
         P, slope, s[1], s[2], s[3], s[4], s[5], u_r, u_l, tau1, tau2, tau3
     )
-    v = P[I_R] * psin_dot  # forward speed of the axle midpoint over the ground
+    v = _forward_speed(P, slope, s[2], s[3], s[5])
     return (
         s[3], s[4], s[5], psi_dd, theta_dd, alpha_dd,
         v * math.cos(s[2]), v * math.sin(s[2]),

@@ -81,7 +81,7 @@ from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, 
 from .errors import OutputExistsError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
-from .simulation import STATUS_COMPLETED, Scenario, _disturbance_table, _noise
+from .simulation import STATUS_COMPLETED, STATUS_NAMES, Scenario, loop_inputs
 
 __all__ = [
     "run",
@@ -321,7 +321,6 @@ SCHEMA: tuple[tuple[str, str], ...] = (
 )
 _KINDS = dict(SCHEMA)
 _NUMPY = {_INT: np.int64, _FLOAT: np.float64, _BOOL: np.bool_, _STR: np.str_}
-_STATUS_NAMES = ("completed", "fell", "diverged")  # run_batch's status codes
 _METRIC_TO_COLUMN = {
     "rms_tilt": "rms_tilt_rad",
     "rms_yaw": "rms_yaw_rad",
@@ -507,15 +506,11 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     draws = [spec.draw(i) for i in range(start, stop)]
     scenarios = [d.scenario(protocol) for d in draws]
     m = len(draws)
-    first = scenarios[0]
     Ps = np.ascontiguousarray(np.stack([s.params.to_array() for s in scenarios]))
     slopes = np.array([s.slope for s in scenarios], dtype=np.float64)
-    noise = np.ascontiguousarray(np.stack([_noise(s) for s in scenarios]))
-    D = _disturbance_table(first)  # the protocol's pushes: the same for every run
-    s0 = np.zeros(8)
-    s0[: len(first.initial_state)] = first.initial_state
-    cpr = first.sensors.encoder_cpr
-    res = 2.0 * math.pi / cpr if cpr > 0 else 0.0
+    noise = np.ascontiguousarray(np.stack([loop_inputs(s).noise for s in scenarios]))
+    # The protocol's pushes, initial state and sensors are the same for every run.
+    shared = loop_inputs(scenarios[0])
     # make_controller designs on case.nominal, the reference robot for every run, so one
     # design per controller serves the whole chunk (the LQR design costs more than a run).
     nominal_case = draws[0].case()
@@ -523,12 +518,7 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     metrics = np.empty((n_ctrl, m, len(_batch.METRIC_COLUMNS)))
     for ci, name in enumerate(spec.controllers):
         controller = make_controller(name, nominal_case, protocol)
-        _batch.run_batch(
-            Ps, slopes, controller.config, s0, int(first.n_steps), int(first.n_substeps),
-            float(first.substep), float(first.sampling_period), D, noise, float(res),
-            float(first.torque_limit), float(first.fall_angle), int(first.n_delay_substeps),
-            metrics[ci],
-        )  # fmt: skip
+        _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
     # Rows run-major: run start with every controller, then run start + 1, ...
     flat = metrics.transpose(1, 0, 2).reshape(m * n_ctrl, -1)
     cols: dict[str, np.ndarray] = {}
@@ -547,7 +537,7 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     for n in PERTURBED:
         cols[f"plant_{n}"] = per_run([getattr(d.plant, n) for d in draws])
     status = flat[:, _batch.O_STATUS].astype(np.int64)
-    cols["status"] = np.array([_STATUS_NAMES[s] for s in status], dtype=np.str_)
+    cols["status"] = np.array([STATUS_NAMES[s] for s in status], dtype=np.str_)
     cols["fell"] = status == 1
     cols["saturated"] = flat[:, _batch.O_SATURATION] > 0.0
     for metric, column in _METRIC_TO_COLUMN.items():

@@ -26,19 +26,39 @@ field       unit      meaning
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+
+from ._validate import real_number
+from .errors import ParameterError
 
 __all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD"]
 
 _POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd")
 _NON_NEGATIVE = ("Izz", "Dw", "Db")
+# Plausible ranges, upper bound per field. They span every wheeled inverted pendulum from
+# a palm-sized toy (grams, millimetres) to a ride-on vehicle with some margin, and they
+# keep every derived constant of (3) and every gain computed from them finite and far
+# from overflow and underflow in float64 (b^2/r^2 <= 1e10, m11 <= 1e6, ...).
+_MASS_RANGE = (1e-4, 1e4)  # kg
+_LENGTH_RANGE = (1e-4, 10.0)  # m
+_INERTIA_MAX = 1e4  # kg m^2
+_FRICTION_MAX = 1e3  # N m s
+_G_MAX = 100.0  # m/s^2 (about 10 g)
+_RANGES = {
+    "mb": (_MASS_RANGE, "kg"), "mw": (_MASS_RANGE, "kg"),
+    "r": (_LENGTH_RANGE, "m"), "b": (_LENGTH_RANGE, "m"), "l": (_LENGTH_RANGE, "m"),
+    "g": ((0.0, _G_MAX), "m/s^2"),
+    "Ixx": ((0.0, _INERTIA_MAX), "kg m^2"), "Iyy": ((0.0, _INERTIA_MAX), "kg m^2"),
+    "Izz": ((0.0, _INERTIA_MAX), "kg m^2"), "Iwa": ((0.0, _INERTIA_MAX), "kg m^2"),
+    "Iwd": ((0.0, _INERTIA_MAX), "kg m^2"),
+    "Dw": ((0.0, _FRICTION_MAX), "N m s"), "Db": ((0.0, _FRICTION_MAX), "N m s"),
+}  # fmt: skip
+_WHY = "plausible range for a wheeled inverted pendulum, see mwip.params"
 # Relative slack on the rigid-body triangle inequalities, so that a body built from
 # point masses (which meets them with equality) is not rejected for round-off.
 _TRIANGLE_RTOL = 1e-12
-_REAL = (int, float, np.integer, np.floating)
 
 
 @dataclass(frozen=True)
@@ -47,8 +67,13 @@ class RobotParams:
 
     Construction validates every field: finite; masses, lengths, ``g`` and inertias
     positive except ``Izz >= 0``; frictions non-negative; body inertias satisfying the
-    triangle inequalities of a rigid body. A bad value raises :class:`ValueError` that
-    names the field, the value and the rule.
+    triangle inequalities of a rigid body; and within a plausible range (masses
+    1e-4 to 1e4 kg, lengths 1e-4 to 10 m, inertias up to 1e4 kg m^2, frictions up to
+    1e3 N m s, g up to 100 m/s^2), wide enough for any wheeled inverted pendulum from a
+    palm-sized toy to a ride-on vehicle, and narrow enough that every derived constant
+    and every gain designed from them stays finite. A bad value raises
+    :class:`mwip.errors.ParameterError` (a ValueError) that names the field, the value
+    and the rule.
     """
 
     mb: float
@@ -67,27 +92,25 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL):
-                raise ValueError(f"RobotParams.{f.name} = {value!r}: must be a real number")
-            if not math.isfinite(value):
-                raise ValueError(f"RobotParams.{f.name} = {value!r}: must be finite")
-            object.__setattr__(self, f.name, float(value))
-        for name in _POSITIVE:
-            value = getattr(self, name)
-            if value <= 0.0:
-                raise ValueError(f"RobotParams.{name} = {value!r}: must be > 0")
-        for name in _NON_NEGATIVE:
-            value = getattr(self, name)
-            if value < 0.0:
-                raise ValueError(f"RobotParams.{name} = {value!r}: must be >= 0")
+            (lo, hi), unit = _RANGES[f.name]
+            positive = f.name in _POSITIVE
+            value = real_number("RobotParams", f.name, getattr(self, f.name))
+            if value < 0.0 or (positive and value == 0.0):
+                sign = "> 0" if positive else ">= 0"
+                raise ParameterError(f"RobotParams.{f.name} = {value!r}: must be {sign} {unit}")
+            if not lo <= value <= hi:
+                raise ParameterError(
+                    f"RobotParams.{f.name} = {value!r}: outside the plausible range "
+                    f"[{lo:g}, {hi:g}] {unit} ({_WHY})"
+                )
+            object.__setattr__(self, f.name, value)
         inertia = {"Ixx": self.Ixx, "Iyy": self.Iyy, "Izz": self.Izz}
         for name, value in inertia.items():
             others = [v for k, v in inertia.items() if k != name]
             bound = sum(others)
             if value > bound * (1.0 + _TRIANGLE_RTOL):
                 o1, o2 = (k for k in inertia if k != name)
-                raise ValueError(
+                raise ParameterError(
                     f"RobotParams.{name} = {value!r}: a rigid body needs "
                     f"{name} <= {o1} + {o2} = {bound!r} (triangle inequality)"
                 )
@@ -137,7 +160,9 @@ class RobotParams:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
-            raise ValueError(f"RobotParams has no field(s) {sorted(unknown)}; allowed: {allowed}")
+            raise ParameterError(
+                f"RobotParams has no field(s) {sorted(unknown)}; allowed: {allowed}"
+            )
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:
@@ -204,19 +229,11 @@ class BodyPart:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if (
-                isinstance(value, (bool, np.bool_))
-                or not isinstance(value, _REAL)
-                or not math.isfinite(value)
-            ):
-                raise ValueError(f"BodyPart.{f.name} = {value!r}: must be a finite number")
-            object.__setattr__(self, f.name, float(value))
-        if self.mass <= 0.0:
-            raise ValueError(f"BodyPart.mass = {self.mass!r}: must be > 0")
-        for name in ("Ixx", "Iyy", "Izz"):
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"BodyPart.{name} = {getattr(self, name)!r}: must be >= 0")
+            rule = {"lo": 0.0, "lo_open": True} if f.name == "mass" else {}
+            if f.name in ("Ixx", "Iyy", "Izz"):
+                rule = {"lo": 0.0}
+            value = real_number("BodyPart", f.name, getattr(self, f.name), **rule)
+            object.__setattr__(self, f.name, value)
 
     def __add__(self, other: BodyPart) -> BodyPart:
         return body_from_parts(self, other)
@@ -225,7 +242,7 @@ class BodyPart:
         """The part that, combined with ``other``, gives ``self`` (e.g. chassis = body - load)."""
         mass = self.mass - other.mass
         if mass <= 0.0:
-            raise ValueError(
+            raise ParameterError(
                 f"BodyPart subtraction: removing {other.mass!r} kg from {self.mass!r} kg "
                 "leaves no mass"
             )
@@ -248,7 +265,7 @@ def body_from_parts(*parts: BodyPart) -> BodyPart:
     the yaw inertia (about the long axis) is the plain sum.
     """
     if not parts:
-        raise ValueError("body_from_parts needs at least one part")
+        raise ParameterError("body_from_parts needs at least one part")
     mass = sum(p.mass for p in parts)
     height = sum(p.mass * p.height for p in parts) / mass
     shift = sum(p.mass * (p.height - height) ** 2 for p in parts)

@@ -21,16 +21,19 @@ compiled plant and sensor code.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
+from ._validate import is_real, real_number, whole_number
 from .control import _kernels as k
 from .control.base import MEASUREMENT_NAMES, CompiledController
-from .model import I_B, I_R, STATE_NAMES, _rk4_step, _slope_terms
+from .errors import ControllerError, ParameterError, ResourceError
+from .model import I_B, I_R, STATE_NAMES, _forward_speeds, _rk4_step, _slope_terms
 from .params import RobotParams
 
 __all__ = [
@@ -44,13 +47,16 @@ __all__ = [
     "STATUS_DIVERGED",
 ]
 
+#: Most sampling periods one run may cover (about 580 days at Ts = 5 ms).
+MAX_STEPS = 10**10
+#: Most RK4 substeps one run may take (about an hour of computing on one core).
+MAX_SUBSTEPS = 10**10
 #: A wheel counts as at the torque limit from this fraction of the limit on (round-off).
 AT_LIMIT = 1.0 - 1e-9
 
 STATUS_COMPLETED = "completed"
 STATUS_FELL = "fell"
 STATUS_DIVERGED = "diverged"
-_STATUS = (STATUS_COMPLETED, STATUS_FELL, STATUS_DIVERGED)
 
 
 # --------------------------------------------------------------------------------------
@@ -82,18 +88,14 @@ class SensorModel:
     encoder_cpr: int = 1024
 
     def __post_init__(self) -> None:
-        for name in ("tilt_noise", "gyro_noise"):
-            value = getattr(self, name)
-            real = isinstance(value, (int, float, np.integer, np.floating))
-            if isinstance(value, bool) or not real or not math.isfinite(value) or value < 0:
-                raise ValueError(f"SensorModel.{name} = {value!r}: must be a finite value >= 0")
-            object.__setattr__(self, name, float(value))
-        cpr = self.encoder_cpr
-        if isinstance(cpr, bool) or not isinstance(cpr, (int, np.integer)) or cpr < 0:
-            raise ValueError(
-                f"SensorModel.encoder_cpr = {cpr!r}: must be a whole number >= 0 (0 = ideal)"
-            )
-        object.__setattr__(self, "encoder_cpr", int(cpr))
+        for name, unit in (("tilt_noise", "rad"), ("gyro_noise", "rad/s")):
+            value = real_number("SensorModel", name, getattr(self, name), lo=0.0, unit=unit)
+            object.__setattr__(self, name, value)
+        cpr = whole_number(
+            "SensorModel", "encoder_cpr", self.encoder_cpr, minimum=0, maximum=2**31,
+            why="counts per revolution; 0 = ideal",
+        )  # fmt: skip
+        object.__setattr__(self, "encoder_cpr", cpr)
 
     @classmethod
     def ideal(cls) -> SensorModel:
@@ -115,14 +117,21 @@ class Pulse:
     torque: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        torque = tuple(float(v) for v in self.torque)
-        if len(torque) != 3 or not all(math.isfinite(v) for v in torque):
-            raise ValueError(f"Pulse.torque = {self.torque!r}: must be 3 finite values (N m)")
+        try:
+            values = list(self.torque)
+        except TypeError:
+            values = None
+        if values is None or len(values) != 3:
+            raise ParameterError(f"Pulse.torque = {self.torque!r}: must be 3 finite values (N m)")
+        torque = tuple(real_number("Pulse", f"torque[{i}]", v, unit="N m")
+                       for i, v in enumerate(values))  # fmt: skip
         object.__setattr__(self, "torque", torque)
-        if not (math.isfinite(self.start) and math.isfinite(self.stop)):
-            raise ValueError(f"Pulse start/stop = {self.start!r}/{self.stop!r}: must be finite")
-        if self.stop < self.start:
-            raise ValueError(f"Pulse.stop = {self.stop!r}: must be >= start = {self.start!r}")
+        start = real_number("Pulse", "start", self.start, unit="s")
+        stop = real_number("Pulse", "stop", self.stop, unit="s")
+        if stop < start:
+            raise ParameterError(f"Pulse.stop = {self.stop!r}: must be >= start = {self.start!r}")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "stop", stop)
 
     def sample(self, t: np.ndarray) -> np.ndarray:
         on = (t >= self.start) & (t < self.stop)
@@ -212,42 +221,44 @@ class Scenario:
             raise ValueError(
                 f"Scenario.sensors must be a SensorModel, got {type(self.sensors).__name__}"
             )
-        checks = (
-            ("slope", lambda v: math.isfinite(v) and abs(v) < math.pi / 2,
-             "must be finite and lie in (-pi/2, pi/2) rad"),
-            ("duration", lambda v: math.isfinite(v) and v > 0, "must be a finite value > 0 s"),
-            ("sampling_period", lambda v: math.isfinite(v) and v > 0,
-             "must be a finite value > 0 s"),
-            ("substep", lambda v: math.isfinite(v) and v > 0, "must be a finite value > 0 s"),
-            ("torque_limit", lambda v: v > 0, "must be > 0 N m (inf for none)"),
-            ("fall_angle", lambda v: 0 < v <= math.pi, "must lie in (0, pi] rad"),
-        )  # fmt: skip
-        for name, rule, text in checks:
-            value = getattr(self, name)
-            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-                value, bool
-            )
-            if not ok or math.isnan(value) or not rule(float(value)):
-                raise ValueError(f"Scenario.{name} = {value!r}: {text}")
-            object.__setattr__(self, name, float(value))
+        rules = {
+            "slope": dict(lo=-math.pi / 2, hi=math.pi / 2, lo_open=True, hi_open=True,
+                          unit="rad"),
+            "duration": dict(lo=0.0, lo_open=True, unit="s"),
+            "sampling_period": dict(lo=0.0, lo_open=True, unit="s"),
+            "substep": dict(lo=0.0, lo_open=True, unit="s"),
+            "torque_limit": dict(lo=0.0, lo_open=True, finite=False, unit="N m (inf for none)"),
+            "fall_angle": dict(lo=0.0, hi=math.pi, lo_open=True, unit="rad"),
+        }  # fmt: skip
+        for name, rule in rules.items():
+            object.__setattr__(self, name, real_number("Scenario", name, getattr(self, name),
+                                                       **rule))  # fmt: skip
         delay = self.actuation_delay
-        if (
-            isinstance(delay, bool)
-            or not isinstance(delay, (int, float, np.integer, np.floating))
-            or not math.isfinite(delay)
-            or not 0.0 <= delay <= self.sampling_period * (1 + 1e-9)
-            or abs(delay / self.substep - round(delay / self.substep)) > 1e-6
-        ):
-            raise ValueError(
+        ok = is_real(delay) and math.isfinite(delay)
+        ok = ok and 0.0 <= delay <= self.sampling_period * (1 + 1e-9)
+        if not ok or abs(delay / self.substep - round(delay / self.substep)) > 1e-6:
+            raise ParameterError(
                 f"Scenario.actuation_delay = {delay!r}: must be a multiple of substep = "
                 f"{self.substep!r} s in [0, sampling_period = {self.sampling_period!r} s]"
             )
         object.__setattr__(self, "actuation_delay", float(delay))
         ratio = self.sampling_period / self.substep
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(
+            raise ParameterError(
                 f"Scenario.substep = {self.substep!r}: must divide sampling_period = "
                 f"{self.sampling_period!r} a whole number of times"
+            )
+        periods = self.duration / self.sampling_period
+        if periods > MAX_STEPS:
+            raise ParameterError(
+                f"Scenario.duration = {self.duration!r}: at most {MAX_STEPS:.0e} sampling "
+                f"periods of {self.sampling_period!r} s may be simulated, this is {periods:.3g}"
+            )
+        if periods * ratio > MAX_SUBSTEPS:
+            raise ParameterError(
+                f"Scenario.substep = {self.substep!r}: {periods * ratio:.3g} RK4 substeps "
+                f"over {self.duration!r} s, at most {MAX_SUBSTEPS:.0e} (hours of computing); "
+                "use a coarser substep or a shorter duration"
             )
         state = np.asarray(self.initial_state, dtype=np.float64)
         if state.shape not in ((6,), (8,)) or not np.all(np.isfinite(state)):
@@ -265,8 +276,8 @@ class Scenario:
                         f"or None; got an item of type {type(p).__name__}"
                     )
             object.__setattr__(self, "disturbance", pulses)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
-            raise ValueError(f"Scenario.seed = {self.seed!r}: must be a whole number")
+        seed = whole_number("Scenario", "seed", self.seed, minimum=0)
+        object.__setattr__(self, "seed", seed)
 
     @property
     def n_steps(self) -> int:
@@ -367,44 +378,118 @@ def _finite(s):
     return True
 
 
+class LoopInputs(NamedTuple):
+    """Everything the compiled loop reads about a run, built by :func:`loop_inputs`.
+
+    One object feeds :func:`simulate`, the batch kernel (:mod:`mwip._batch`) and the
+    benchmarks. A run may be cut into windows of consecutive samples
+    (``first_step .. first_step + n_steps - 1``); ``D`` and ``noise`` cover that window.
+    """
+
+    P: np.ndarray  # plant parameters, RobotParams.to_array() layout
+    slope: float  # ground inclination, rad
+    s0: np.ndarray  # initial 8-state (model.STATE_NAMES)
+    first_step: int  # global index of the window's first sample
+    n_steps: int  # samples in this window
+    n_sub: int  # RK4 substeps per sampling period
+    h: float  # RK4 substep, s
+    Ts: float  # sampling period, s
+    D: np.ndarray  # external torques at the RK4 stage times, (n_steps * n_sub, 9), N m
+    noise: np.ndarray  # sensor noise per sample, (n_steps, 2): tilt (rad), gyro (rad/s)
+    enc_res: float  # encoder resolution, rad per count (0: ideal encoders)
+    torque_limit: float  # actuator limit per wheel, N m
+    fall_angle: float  # |theta| beyond this is a fall, rad
+    n_delay: int  # actuation delay, substeps
+
+
+# Slots of the loop's carried state (``carry``), so a run can continue in a later window.
+K_S = 0  # the 8-state
+K_PREV_R = 8  # encoder readings of the previous sample (rad)
+K_PREV_L = 9
+K_UR = 10  # torque applied over the previous period (N m)
+K_UL = 11
+K_SIZE = 12
+
+#: Status codes of the compiled loop, indexed by code.
+STATUS_NAMES = (STATUS_COMPLETED, STATUS_FELL, STATUS_DIVERGED)
+_CODE_COMPLETED, _CODE_FELL, _CODE_DIVERGED = range(3)
+
+
 @njit(cache=True)
-def _run_compiled(
-    P, slope, C, s0, n_steps, n_sub, h, Ts, D, noise, res, plant_limit, fall_angle, n_delay,
-    states, ys, us, sigs,
-):  # fmt: skip
-    """The whole loop compiled; returns (samples recorded, status code 0/1/2)."""
+def _with_plant(L, P, slope, noise):
+    """``L`` with another plant, slope and sensor noise (the batch kernel's runs)."""
+    return LoopInputs(
+        P, slope, L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, L.D, noise, L.enc_res,
+        L.torque_limit, L.fall_angle, L.n_delay,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _loop_start(L, carry):
+    """The carried state before the first sample: initial state, encoders, no torque."""
+    s0 = L.s0
     s = (s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6], s0[7])
     for i in range(8):
+        carry[K_S + i] = s[i]
+    carry[K_PREV_R], carry[K_PREV_L] = _initial_encoders(L.P, s, L.enc_res, L.Ts)
+    carry[K_UR] = 0.0
+    carry[K_UL] = 0.0
+
+
+@njit(cache=True)
+def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
+    """The loop compiled, over the window of ``L``; returns (samples done, status code).
+
+    ``carry`` and the controller memory ``mem`` are read at the start and hold the
+    loop's state at the end, so the next window continues the run exactly. ``states[0]``
+    is the state at the window's start, ``states[j + 1]`` after its sample ``j``.
+    """
+    c = carry
+    s = (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7])
+    for i in range(8):
         states[0, i] = s[i]
-    mem = np.empty(k.M_SIZE)
     mem_next = np.empty(k.M_SIZE)
-    prev_r, prev_l = _initial_encoders(P, s, res, Ts)
-    ur_prev = 0.0
-    ul_prev = 0.0
-    for step in range(n_steps):
-        y = ys[step]
+    prev_r = c[K_PREV_R]
+    prev_l = c[K_PREV_L]
+    ur_prev = c[K_UR]
+    ul_prev = c[K_UL]
+    P = L.P
+    limit = L.torque_limit
+    n_done = L.n_steps
+    status = _CODE_COMPLETED
+    for j in range(L.n_steps):
+        y = ys[j]
         prev_r, prev_l = _measure(
-            P, slope, s, res, Ts, noise[step, 0], noise[step, 1], prev_r, prev_l, y
+            P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], prev_r, prev_l, y
         )
-        if step == 0:
+        if L.first_step + j == 0:
             k.ctrl_reset(C, y, mem)
-        ur, ul = k.ctrl_step(C, mem, y, mem_next, sigs[step])
-        ur = min(max(ur, -plant_limit), plant_limit)
-        ul = min(max(ul, -plant_limit), plant_limit)
+        ur, ul = k.ctrl_step(C, mem, y, mem_next, sigs[j])
+        ur = min(max(ur, -limit), limit)
+        ul = min(max(ul, -limit), limit)
         k.ctrl_applied(mem_next, ur, ul)
-        mem, mem_next = mem_next, mem
-        us[step, 0] = ur
-        us[step, 1] = ul
-        s = _advance(P, slope, s, ur_prev, ul_prev, ur, ul, n_delay, D, step * n_sub, n_sub, h)
+        mem[:] = mem_next
+        us[j, 0] = ur
+        us[j, 1] = ul
+        s = _advance(P, L.slope, s, ur_prev, ul_prev, ur, ul, L.n_delay, L.D, j * L.n_sub,
+                     L.n_sub, L.h)  # fmt: skip
         ur_prev = ur
         ul_prev = ul
         for i in range(8):
-            states[step + 1, i] = s[i]
+            states[j + 1, i] = s[i]
         if not _finite(s):
-            return step + 1, 2
-        if abs(s[1]) > fall_angle:
-            return step + 1, 1
-    return n_steps, 0
+            n_done, status = j + 1, _CODE_DIVERGED
+            break
+        if abs(s[1]) > L.fall_angle:
+            n_done, status = j + 1, _CODE_FELL
+            break
+    for i in range(8):
+        c[K_S + i] = s[i]
+    c[K_PREV_R] = prev_r
+    c[K_PREV_L] = prev_l
+    c[K_UR] = ur_prev
+    c[K_UL] = ul_prev
+    return n_done, status
 
 
 # --------------------------------------------------------------------------------------
@@ -470,11 +555,8 @@ class SimulationResult:
     @property
     def forward_speed(self) -> np.ndarray:
         """Forward speed of the axle midpoint over the ground (m/s), at ``time``."""
-        # psi_n' = psi' + delta'(alpha) alpha', delta' from model._slope_terms.
-        t = math.tan(self.scenario.slope)
-        alpha = self.state[:, 2]
-        d1 = -t * np.sin(alpha) / (1.0 + t * t * np.cos(alpha) ** 2)
-        return self.scenario.params.r * (self.state[:, 3] + d1 * self.state[:, 5])
+        sc = self.scenario
+        return _forward_speeds(sc.params.to_array(), sc.slope, self.state)
 
     def to_dataframe(self):
         """The samples as a pandas DataFrame (needs pandas)."""
@@ -502,14 +584,27 @@ class SimulationResult:
 # --------------------------------------------------------------------------------------
 # Entry point
 
+#: Samples per window of the compiled loop: between windows the loop returns to Python,
+#: so Ctrl-C stops a long run promptly, and the external-torque table and the noise are
+#: built one window at a time, so their memory stays bounded however long the run.
+WINDOW_STEPS = 20_000
+#: Stage-time rows of the external-torque table per window, at most (bounds the memory
+#: of very fine substeps).
+_WINDOW_SUBSTEPS = 2_000_000
+#: Bytes recorded per kept sample: state, measurement, torque and internal signals.
+_BYTES_PER_SAMPLE = 8 * (8 + 5 + 2 + k.N_SIGNALS)
 
-def _stage_times(scenario: Scenario) -> np.ndarray:
+
+def _stage_times(scenario: Scenario, first: int = 0, count: int | None = None) -> np.ndarray:
     """Times at which the external torque is sampled: (right limit of) the start, middle
-    and (left limit of) the end of every RK4 substep, shape (n_total, 3)."""
-    n_total = scenario.n_steps * scenario.n_substeps
+    and (left limit of) the end of every RK4 substep of samples ``first .. first+count-1``,
+    shape (count * n_substeps, 3)."""
+    n_sub = scenario.n_substeps
+    count = scenario.n_steps - first if count is None else count
     h = scenario.substep
-    t0 = np.arange(n_total) * h
-    t1 = np.arange(1, n_total + 1) * h
+    i = np.arange(first * n_sub, (first + count) * n_sub)
+    t0 = i * h
+    t1 = (i + 1) * h
     # The limits are taken 1e-9 h inside the substep, not one ulp: k * h can round to
     # either side of the literal a pulse edge is written as (52 * 0.001 > 0.052,
     # 5 * 0.0003 < 0.0015), and a one-ulp step then puts the edge in the wrong substep.
@@ -517,35 +612,148 @@ def _stage_times(scenario: Scenario) -> np.ndarray:
     return np.stack([t0 + inset, t0 + 0.5 * h, t1 - inset], axis=1)
 
 
-def _disturbance_table(scenario: Scenario) -> np.ndarray:
-    times = _stage_times(scenario)
+def _disturbance_table(scenario: Scenario, first: int = 0, count: int | None = None):
+    times = _stage_times(scenario, first, count)
     values = _sample_disturbance(scenario.disturbance, times.ravel())
     return np.ascontiguousarray(values.reshape(times.shape[0], 9))
 
 
-def _noise(scenario: Scenario) -> np.ndarray:
-    sens = scenario.sensors
-    rng = np.random.default_rng(scenario.seed)
-    draws = rng.standard_normal((scenario.n_steps, 2))
-    return draws * np.array([sens.tilt_noise, sens.gyro_noise])
+class _NoiseStream:
+    """The scenario's sensor noise, drawn window by window from one seeded stream (the
+    same numbers as drawing the whole run at once)."""
+
+    def __init__(self, scenario: Scenario):
+        sens = scenario.sensors
+        self._rng = np.random.default_rng(scenario.seed)
+        self._scale = np.array([sens.tilt_noise, sens.gyro_noise])
+
+    def take(self, count: int) -> np.ndarray:
+        return self._rng.standard_normal((count, 2)) * self._scale
+
+
+def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
+                noise: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
+    """The compiled loop's inputs for samples ``first .. first + count - 1`` (default:
+    the whole run) of ``scenario``.
+
+    ``noise`` (shape (count, 2)) is the window's sensor noise; by default it is drawn
+    from the scenario's seed, which is right for a whole run (``first = 0``).
+    """
+    count = scenario.n_steps - first if count is None else count
+    if noise is None:
+        if first != 0:
+            raise ValueError("loop_inputs: pass the window's noise when first > 0")
+        noise = _NoiseStream(scenario).take(count)
+    cpr = scenario.sensors.encoder_cpr
+    s0 = np.zeros(8)
+    s0[: len(scenario.initial_state)] = scenario.initial_state
+    return LoopInputs(
+        P=scenario.params.to_array(),
+        slope=scenario.slope,
+        s0=s0,
+        first_step=int(first),
+        n_steps=int(count),
+        n_sub=scenario.n_substeps,
+        h=scenario.substep,
+        Ts=scenario.sampling_period,
+        D=_disturbance_table(scenario, first, count),
+        noise=np.ascontiguousarray(noise, dtype=np.float64),
+        enc_res=2.0 * math.pi / cpr if cpr > 0 else 0.0,
+        torque_limit=scenario.torque_limit,
+        fall_angle=scenario.fall_angle,
+        n_delay=scenario.n_delay_substeps,
+    )
+
+
+def _windows(scenario: Scenario):
+    """Yield the loop inputs of consecutive windows covering the whole run."""
+    per_window = max(1, min(WINDOW_STEPS, _WINDOW_SUBSTEPS // scenario.n_substeps))
+    stream = _NoiseStream(scenario)
+    first = 0
+    while first < scenario.n_steps:
+        count = min(per_window, scenario.n_steps - first)
+        yield loop_inputs(scenario, first, count, noise=stream.take(count))
+        first += count
+
+
+def memory_estimate(scenario: Scenario, record_every: int = 1) -> int:
+    """Bytes a run of ``scenario`` needs: what it records (every ``record_every``-th
+    sample and the last) plus one window of the loop."""
+    return _kept_samples(scenario, record_every) * _BYTES_PER_SAMPLE + _window_bytes(scenario)
+
+
+def _kept_samples(scenario: Scenario, record_every: int) -> int:
+    return scenario.n_steps // record_every + 2
+
+
+def _window_bytes(scenario: Scenario) -> int:
+    window = min(WINDOW_STEPS, scenario.n_steps)
+    table = min(window * scenario.n_substeps, _WINDOW_SUBSTEPS)
+    return window * (_BYTES_PER_SAMPLE + 16) + table * (9 + 3) * 8
+
+
+def memory_limit() -> int:
+    """The most a single run may allocate: ``MWIP_MAX_MEMORY`` bytes if set, else half
+    of this machine's physical memory."""
+    env = os.environ.get("MWIP_MAX_MEMORY")
+    if env:
+        try:
+            value = int(float(env))
+        except ValueError:
+            raise ParameterError(f"MWIP_MAX_MEMORY = {env!r}: must be a number of bytes") from None
+        if value <= 0:
+            raise ParameterError(f"MWIP_MAX_MEMORY = {env!r}: must be > 0 bytes")
+        return value
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - non-POSIX
+        return 8 << 30
+
+
+def _check_memory(scenario: Scenario, record_every: int) -> None:
+    need = memory_estimate(scenario, record_every)
+    limit = memory_limit()
+    if need <= limit:
+        return
+    head = (
+        f"a run of {scenario.duration:g} s at Ts = {scenario.sampling_period:g} s "
+        f"(substep {scenario.substep:g} s) needs {_gib(need)} but at most {_gib(limit)} is "
+        "allowed (half the memory, or MWIP_MAX_MEMORY)"
+    )
+    room = limit - _window_bytes(scenario) - 2 * _BYTES_PER_SAMPLE
+    if room <= 0:
+        raise ResourceError(f"{head}; use a coarser substep")
+    suggest = max(record_every + 1, math.ceil(scenario.n_steps * _BYTES_PER_SAMPLE / room))
+    raise ResourceError(f"{head}; keep every k-th sample with record_every >= {suggest}")
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.3g} GiB" if n >= 2**27 else f"{n / 2**20:.3g} MiB"
 
 
 def _message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) -> str:
     t = n_done * scenario.sampling_period
-    if status == 1:
+    if status == _CODE_FELL:
         return (
             f"the robot fell: |theta| = {math.degrees(abs(state[1])):.1f} deg passed the fall "
             f"angle {math.degrees(scenario.fall_angle):.1f} deg at t = {t:.3f} s"
         )
-    if status == 2:
+    if status == _CODE_DIVERGED:
         return (
             f"the state became non-finite at t = {t:.3f} s: the run diverged; check the "
             "controller gains and torque limit, or reduce the substep"
         )
-    return f"completed {scenario.duration:g} s"
+    if math.isclose(t, scenario.duration, rel_tol=1e-9, abs_tol=0.0):
+        return f"completed {t:g} s"
+    return (
+        f"completed {t:g} s, {n_done} sampling periods of {scenario.sampling_period:g} s: "
+        f"the requested duration {scenario.duration:g} s is not a whole number of periods"
+    )
 
 
-def simulate(controller, scenario: Scenario | None = None, /, **changes) -> SimulationResult:
+def simulate(
+    controller, scenario: Scenario | None = None, /, *, record_every: int = 1, **changes
+) -> SimulationResult:
     """Run ``controller`` in closed loop on ``scenario``.
 
     Parameters
@@ -555,6 +763,9 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
         ``reset(y0)`` and ``step(memory, y)`` (see :mod:`mwip.control.base`).
     scenario : Scenario, optional
         The plant, sensors and protocol; defaults to ``Scenario()`` (the reference robot).
+    record_every : int
+        Keep every k-th sample in the result (and the last one), for long soak runs whose
+        full record would not fit in memory. The run itself is the same.
     **changes
         Fields of :class:`Scenario` to override, e.g. ``duration=3.0``.
 
@@ -562,107 +773,188 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
     -------
     SimulationResult
         A robot that falls is a result (``status == "fell"``), not an exception.
+
+    Raises
+    ------
+    ResourceError
+        When the record would not fit in memory (:func:`memory_limit`); the message says
+        which ``record_every`` would.
     """
     scenario = scenario or Scenario()
     if changes:
         scenario = scenario.replace(**changes)
+    record_every = whole_number("simulate", "record_every", record_every, minimum=1)
     ts = getattr(controller, "sampling_period", None)
     if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
-        raise ValueError(
+        raise ParameterError(
             f"controller {getattr(controller, 'name', controller)!r} was built for a sampling "
             f"period of {ts!r} s but the scenario samples every {scenario.sampling_period!r} s; "
             "build the controller with sampling_period equal to the scenario's"
         )
-    P = scenario.params.to_array()
-    n_steps = scenario.n_steps
-    n_sub = scenario.n_substeps
-    D = _disturbance_table(scenario)
-    noise = _noise(scenario)
-    cpr = scenario.sensors.encoder_cpr
-    res = 2.0 * math.pi / cpr if cpr > 0 else 0.0
-    s0 = np.zeros(8)
-    s0[: len(scenario.initial_state)] = scenario.initial_state
-
-    states = np.full((n_steps + 1, 8), np.nan)
-    ys = np.full((n_steps, 5), np.nan)
-    us = np.full((n_steps, 2), np.nan)
-    sigs = np.full((n_steps, k.N_SIGNALS), np.nan)
-    if isinstance(controller, CompiledController):
-        n_done, status = _run_compiled(
-            P, scenario.slope, controller.config, s0, n_steps, n_sub, scenario.substep,
-            scenario.sampling_period, D, noise, res, scenario.torque_limit,
-            scenario.fall_angle, scenario.n_delay_substeps, states, ys, us, sigs,
-        )  # fmt: skip
+    _check_memory(scenario, record_every)
+    compiled = isinstance(controller, CompiledController)
+    if compiled:
         signal_names = controller.signal_names
-        signals = {n: sigs[:n_done, k.SIGNAL_NAMES.index(n)].copy() for n in signal_names}
+        run_window = _compiled_runner(controller)
     else:
-        n_done, status, signals = _run_python(
-            controller, scenario, P, s0, D, noise, res, states, ys, us
-        )
+        signal_names, run_window = _python_runner(controller)
+    record = _Record(record_every)
+    carry = np.empty(K_SIZE)
+    status = _CODE_COMPLETED
+    n_done = 0
+    for index, L in enumerate(_windows(scenario)):
+        if index == 0:
+            _loop_start(L, carry)
+        states = np.full((L.n_steps + 1, 8), np.nan)
+        ys = np.full((L.n_steps, 5), np.nan)
+        us = np.full((L.n_steps, 2), np.nan)
+        sigs = np.full((L.n_steps, k.N_SIGNALS), np.nan)
+        done, status = run_window(L, carry, states, ys, us, sigs)
+        record.add(L.first_step, done, states, ys, us, sigs)
+        n_done = L.first_step + done
+        if status != _CODE_COMPLETED:
+            break
     name = getattr(controller, "name", type(controller).__name__)
-    final = states[n_done]
+    kept, state, ys, us, sigs = record.arrays()
+    if compiled:
+        signals = {n: sigs[:, k.SIGNAL_NAMES.index(n)].copy() for n in signal_names}
+    else:
+        steps = kept[:-1]
+        signals = {n: np.asarray(v)[steps] for n, v in run_window.collected.items()}
     return SimulationResult(
-        time=np.arange(n_done + 1) * scenario.sampling_period,
-        state=states[: n_done + 1].copy(),
-        measurement=ys[:n_done].copy(),
-        torque=us[:n_done].copy(),
+        time=kept * scenario.sampling_period,
+        state=state,
+        measurement=ys,
+        torque=us,
         signals=signals,
-        status=_STATUS[status],
-        message=_message(status, n_done, scenario, final),
+        status=STATUS_NAMES[status],
+        message=_message(status, n_done, scenario, carry[K_S : K_S + 8]),
         scenario=scenario,
         controller=str(name),
     )
 
 
-def _run_python(controller, scenario, P, s0, D, noise, res, states, ys, us):
+class _Record:
+    """Collects the kept samples of consecutive windows."""
+
+    def __init__(self, every: int):
+        self.every = every
+        self.index: list[np.ndarray] = []
+        self.parts: list[tuple[np.ndarray, ...]] = []
+        self.final: tuple | None = None
+
+    def add(self, first, done, states, ys, us, sigs):
+        j = np.arange(done)
+        keep = j[(first + j) % self.every == 0]
+        self.index.append(first + keep)
+        self.parts.append((states[keep], ys[keep], us[keep], sigs[keep]))
+        self.final = (first + done, states[done])
+
+    def arrays(self):
+        n_final, s_final = self.final
+        kept = np.concatenate(self.index)
+        state = np.concatenate([p[0] for p in self.parts] + [s_final[None, :]])
+        return (
+            np.concatenate([kept, [n_final]]),
+            state,
+            np.concatenate([p[1] for p in self.parts]),
+            np.concatenate([p[2] for p in self.parts]),
+            np.concatenate([p[3] for p in self.parts]),
+        )
+
+
+def _compiled_runner(controller):
+    C = controller.config
+    mem = np.empty(k.M_SIZE)
+
+    def run_window(L, carry, states, ys, us, sigs):
+        return _run_compiled(L, C, carry, mem, states, ys, us, sigs)
+
+    return run_window
+
+
+def _python_runner(controller):
     """The loop for controllers written in Python (same plant and sensor code)."""
     for attr in ("reset", "step"):
         if not callable(getattr(controller, attr, None)):
-            raise TypeError(
+            raise ParameterError(
                 f"controller {controller!r} has no {attr}() method; a controller needs "
                 "reset(y0) -> memory and step(memory, y) -> (torque, memory)"
             )
-    slope = scenario.slope
-    Ts = scenario.sampling_period
-    n_sub = scenario.n_substeps
-    limit = scenario.torque_limit
-    s = tuple(s0)
-    states[0] = s
-    prev_r, prev_l = _initial_encoders(P, s, res, Ts)
     applied = getattr(controller, "applied", None)
     names = tuple(getattr(controller, "signal_names", ()))
-    signals: dict[str, list] = {n: [] for n in names}
-    memory = None
-    u_prev = np.zeros(2)
-    n_done, status = scenario.n_steps, 0
-    for step in range(scenario.n_steps):
-        y = ys[step]
-        prev_r, prev_l = _measure(
-            P, slope, s, res, Ts, noise[step, 0], noise[step, 1], prev_r, prev_l, y
+    box: dict[str, Any] = {"memory": None}
+    collected: dict[str, list] = {n: [] for n in names}
+
+    def run_window(L, carry, states, ys, us, sigs):
+        P = L.P
+        c = carry
+        s = tuple(c[K_S : K_S + 8])
+        states[0] = s
+        prev_r, prev_l = c[K_PREV_R], c[K_PREV_L]
+        u_prev = (c[K_UR], c[K_UL])
+        limit = L.torque_limit
+        memory = box["memory"]
+        n_done, status = L.n_steps, _CODE_COMPLETED
+        for j in range(L.n_steps):
+            step = L.first_step + j
+            y = ys[j]
+            prev_r, prev_l = _measure(
+                P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], prev_r, prev_l, y
+            )
+            y_view = y.copy()
+            if step == 0:
+                memory = controller.reset(y_view)
+            if names:
+                for n, v in controller.signals(memory, y_view).items():
+                    collected[n].append(v)
+            torque, memory = _step_output(controller, memory, y_view, step)
+            u = np.clip(torque, -limit, limit)
+            if applied is not None:
+                memory = applied(memory, u)
+            us[j] = u
+            s = _advance(P, L.slope, s, u_prev[0], u_prev[1], u[0], u[1], L.n_delay, L.D,
+                         j * L.n_sub, L.n_sub, L.h)  # fmt: skip
+            u_prev = (u[0], u[1])
+            states[j + 1] = s
+            if not _finite(s):
+                n_done, status = j + 1, _CODE_DIVERGED
+                break
+            if abs(s[1]) > L.fall_angle:
+                n_done, status = j + 1, _CODE_FELL
+                break
+        box["memory"] = memory
+        c[K_S : K_S + 8] = s
+        c[K_PREV_R], c[K_PREV_L] = prev_r, prev_l
+        c[K_UR], c[K_UL] = u_prev
+        return n_done, status
+
+    run_window.collected = collected
+    return names, run_window
+
+
+def _step_output(controller, memory, y, step: int):
+    """``controller.step``'s torque as 2 finite floats, or a ControllerError saying why."""
+    out = controller.step(memory, y)
+    if not isinstance(out, tuple) or len(out) != 2:
+        got = f"{len(out)} values" if isinstance(out, tuple) else type(out).__name__
+        raise ControllerError(
+            f"controller step() must return (torque, memory); got {got} at step {step}"
         )
-        y_view = y.copy()
-        if step == 0:
-            memory = controller.reset(y_view)
-        if names:
-            for n, v in controller.signals(memory, y_view).items():
-                signals[n].append(v)
-        torque, memory = controller.step(memory, y_view)
-        u = np.clip(np.asarray(torque, dtype=np.float64).reshape(2), -limit, limit)
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"controller returned a non-finite torque {torque!r} at step {step}")
-        if applied is not None:
-            memory = applied(memory, u)
-        us[step] = u
-        s = _advance(
-            P, slope, s, u_prev[0], u_prev[1], u[0], u[1], scenario.n_delay_substeps, D,
-            step * n_sub, n_sub, scenario.substep,
-        )  # fmt: skip
-        u_prev = u
-        states[step + 1] = s
-        if not _finite(s):
-            n_done, status = step + 1, 2
-            break
-        if abs(s[1]) > scenario.fall_angle:
-            n_done, status = step + 1, 1
-            break
-    return n_done, status, {n: np.asarray(v) for n, v in signals.items()}
+    torque, memory = out
+    try:
+        u = np.asarray(torque)
+        ok = u.shape == (2,) and u.dtype.kind in "iuf"
+    except Exception:  # noqa: BLE001 - anything numpy cannot read is reported below
+        ok = False
+    if not ok:
+        raise ControllerError(
+            f"controller step() returned torque {torque!r} at step {step}: must be 2 real "
+            "numbers [u_r, u_l] (N m)"
+        )
+    u = u.astype(np.float64)
+    if not np.all(np.isfinite(u)):
+        raise ControllerError(
+            f"controller step() returned a non-finite torque {torque!r} at step {step}"
+        )
+    return u, memory

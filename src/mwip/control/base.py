@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validate import real_number
+from ..errors import ParameterError
 from ..params import RobotParams
 from . import _kernels as k
 
@@ -29,23 +31,18 @@ MEASUREMENT_NAMES = ("theta", "theta_dot", "psi_dot", "alpha", "alpha_dot")
 
 
 def _check_limit(torque_limit: float) -> float:
-    value = float(torque_limit)
-    if math.isnan(value) or value <= 0.0:
-        raise ValueError(f"torque_limit = {torque_limit!r}: must be > 0 (N m per wheel, or inf)")
-    return value
+    return real_number("", "torque_limit", torque_limit, lo=0.0, lo_open=True, finite=False,
+                       unit="N m per wheel (inf for none)")  # fmt: skip
 
 
 def _check_period(sampling_period: float) -> float:
-    value = float(sampling_period)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"sampling_period = {sampling_period!r}: must be a finite value > 0 s")
-    return value
+    return real_number("", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s")
 
 
 def _measurement(y) -> np.ndarray:
     arr = np.asarray(y, dtype=np.float64)
     if arr.shape != (5,):
-        raise ValueError(
+        raise ParameterError(
             "measurement y must have 5 entries [theta, theta_dot, psi_dot, alpha, alpha_dot], "
             f"got shape {arr.shape}"
         )
@@ -70,7 +67,12 @@ class CompiledController:
 
     def __post_init__(self) -> None:
         if self.config.shape != (k.C_SIZE,):
-            raise ValueError(f"config must have {k.C_SIZE} entries")
+            raise ParameterError(f"config must have {k.C_SIZE} entries")
+        if not np.all(np.isfinite(np.delete(self.config, k.C_LIMIT))):
+            raise ParameterError(
+                f"controller {self.name!r}: its configuration (gains, nominal parameters "
+                "and the constants derived from them) is not finite"
+            )
         _frozen(self.config)
 
     # --- interface -----------------------------------------------------------------
@@ -97,7 +99,7 @@ class CompiledController:
     def _step(self, memory, y):
         mem = np.asarray(memory, dtype=np.float64)
         if mem.shape != (k.M_SIZE,):
-            raise ValueError(f"memory must come from reset()/step() ({k.M_SIZE} entries)")
+            raise ParameterError(f"memory must come from reset()/step() ({k.M_SIZE} entries)")
         out = np.empty(k.M_SIZE)
         sig = np.empty(k.N_SIGNALS)
         ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig)
@@ -167,7 +169,7 @@ class StateFeedback(CompiledController):
     ):
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (2, 5) or not np.all(np.isfinite(K)):
-            raise ValueError(f"K must be a finite (2, 5) array on y = {MEASUREMENT_NAMES}")
+            raise ParameterError(f"K must be a finite (2, 5) array on y = {MEASUREMENT_NAMES}")
         super().__init__(
             _config(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
                     torque_limit=torque_limit, gains=K),

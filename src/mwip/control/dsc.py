@@ -16,13 +16,14 @@ Nothing here regulates forward speed: ``x1`` integrates the uncompensated
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
+from .._validate import real_number
+from ..errors import ParameterError
 from ..params import RobotParams
 from . import _kernels as k
 from .base import CompiledController, _config
-from .ndo import NDO, PAPER_X_INV
+from .ndo import PAPER_X_INV, check_x_inv
 
 __all__ = ["DSCGains", "DSC", "DSCNDO", "StabilityMargins", "stability_margins"]
 
@@ -40,10 +41,10 @@ class DSCGains:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ValueError(f"DSCGains.{f.name} = {value!r}: must be a finite value > 0")
-            object.__setattr__(self, f.name, float(value))
+            unit = "s" if f.name.startswith("T") else "1/s"
+            value = real_number("DSCGains", f.name, getattr(self, f.name), lo=0.0,
+                                lo_open=True, unit=unit)  # fmt: skip
+            object.__setattr__(self, f.name, value)
 
     def as_tuple(self) -> tuple[float, ...]:
         return tuple(getattr(self, f.name) for f in fields(self))
@@ -69,7 +70,12 @@ class DSC(CompiledController):
     x_inv : float
         X^-1 of the observer that runs alongside for monitoring (its estimate appears in
         the signals ``tau_hat_*`` but is not used by DSC).
+    name : str
+        The controller's name in results and tables.
     """
+
+    #: Whether the NDO compensation (22)-(23) is added to the law.
+    compensates = False
 
     def __init__(
         self,
@@ -79,40 +85,30 @@ class DSC(CompiledController):
         sampling_period: float = 0.005,
         torque_limit: float = 1.5,
         x_inv: float = PAPER_X_INV,
-        _ndo: bool = False,
-        _name: str = "dsc",
+        name: str | None = None,
     ):
-        gains = gains or DSCGains()
-        nominal = nominal or RobotParams.reference()
-        x = (float(x_inv),) * 3
-        NDO(nominal, x, sampling_period)  # validates x_inv
+        gains = gains if gains is not None else DSCGains()
+        if not isinstance(gains, DSCGains):
+            raise ParameterError(f"gains must be a DSCGains, got {type(gains).__name__}")
+        nominal = nominal if nominal is not None else RobotParams.reference()
+        x = check_x_inv(x_inv)
+        ndo = self.compensates
         C = _config(
             k.KIND_DSC, nominal=nominal, sampling_period=sampling_period,
-            torque_limit=torque_limit, x_inv=x, ndo=_ndo, gains=gains.as_tuple(),
+            torque_limit=torque_limit, x_inv=x, ndo=ndo, gains=gains.as_tuple(),
         )  # fmt: skip
-        names = _DSC_SIGNALS + _NDO_SIGNALS + (("u_d_r", "u_d_l") if _ndo else ())
-        super().__init__(C, name=_name, signal_names=names)
+        names = _DSC_SIGNALS + _NDO_SIGNALS + (("u_d_r", "u_d_l") if ndo else ())
+        default = "dscndo" if ndo else "dsc"
+        super().__init__(C, name=default if name is None else str(name), signal_names=names)
         object.__setattr__(self, "nominal", nominal)
         object.__setattr__(self, "gains", gains)
 
 
 class DSCNDO(DSC):
     """DSC plus NDO compensation (22)-(23). Paper defaults: k = 35, T = 0.015 s,
-    X^-1 = 0.0345 I3, Ts = 5 ms."""
+    X^-1 = 0.0345 I3, Ts = 5 ms. Same parameters as :class:`DSC`."""
 
-    def __init__(
-        self,
-        nominal: RobotParams | None = None,
-        gains: DSCGains | None = None,
-        *,
-        sampling_period: float = 0.005,
-        torque_limit: float = 1.5,
-        x_inv: float = PAPER_X_INV,
-    ):
-        super().__init__(
-            nominal, gains, sampling_period=sampling_period, torque_limit=torque_limit,
-            x_inv=x_inv, _ndo=True, _name="dscndo",
-        )  # fmt: skip
+    compensates = True
 
 
 @dataclass(frozen=True)

@@ -13,11 +13,14 @@ the model's linearisation with those weights instead; both are kept.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
+from .._validate import real_number
+from ..errors import ParameterError
 from ..params import RobotParams
 from .base import MEASUREMENT_NAMES, StateFeedback
 
@@ -135,27 +138,46 @@ def lqr_gain(
     Q = 5.0 * np.eye(4) if Q is None else np.asarray(Q, dtype=np.float64)
     R = 25.0 * np.eye(2) if R is None else np.asarray(R, dtype=np.float64)
     if Q.shape != (4, 4) or R.shape != (2, 2):
-        raise ValueError(f"Q must be 4x4 and R 2x2, got {Q.shape} and {R.shape}")
+        raise ParameterError(f"Q must be 4x4 and R 2x2, got {Q.shape} and {R.shape}")
     if np.any(np.linalg.eigvalsh(0.5 * (Q + Q.T)) < -1e-12):
-        raise ValueError("Q must be symmetric positive semi-definite")
+        raise ParameterError("Q must be symmetric positive semi-definite")
     if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
-        raise ValueError("R must be symmetric positive definite")
+        raise ParameterError("R must be symmetric positive definite")
     A, B = model.A, model.B
-    if sampling_period is None:
-        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
-        return np.linalg.solve(R, B.T @ P) * -1.0
-    Ts = float(sampling_period)
-    if not math.isfinite(Ts) or Ts <= 0:
-        raise ValueError(f"sampling_period = {sampling_period!r}: must be a finite value > 0 s")
-    Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, Ts)
-    P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
-    return -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # reported below as an error
+            if sampling_period is None:
+                P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+                K = np.linalg.solve(R, B.T @ P) * -1.0
+            else:
+                Ts = real_number(
+                    "", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s"
+                )
+                Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, Ts)
+                P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
+                K = -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        if isinstance(exc, ParameterError):
+            raise
+        how = "continuous" if sampling_period is None else f"Ts = {sampling_period!r} s"
+        raise ParameterError(
+            f"LQR design ({how}) has no stabilising solution for this model and these weights "
+            f"({exc}); a sampling period much longer than the robot's fall time (about "
+            "sqrt(m22/Gb)) cannot be stabilised"
+        ) from None
+    if not np.all(np.isfinite(K)):
+        raise ParameterError("LQR design gave a non-finite gain; check the model and weights")
+    return K
 
 
 class LQR(StateFeedback):
     """State feedback ``u = +K x`` on ``x = [theta, psi_dot, theta_dot, alpha_dot]``.
 
     Build with ``LQR(K)``, ``LQR.paper()`` (printed gains) or ``LQR.design(nominal, ...)``.
+    ``K`` is the (2, 4) gain on ``x`` (``lqr.gain``), or the (2, 5) gain on the
+    measurement ``y`` (``lqr.K``, as every :class:`StateFeedback` has it), whose yaw-angle
+    column must then be zero; so ``LQR(lqr.K)`` and ``LQR(lqr.gain)`` rebuild ``lqr``.
     """
 
     def __init__(
@@ -167,20 +189,34 @@ class LQR(StateFeedback):
         name: str = "lqr",
     ):
         K = np.asarray(K, dtype=np.float64)
-        if K.shape != (2, 4) or not np.all(np.isfinite(K)):
-            raise ValueError(f"LQR gain K must be a finite (2, 4) array on x = {LQR_STATE_NAMES}")
+        layout = (
+            f"LQR gain K must be a finite (2, 4) array on x = {LQR_STATE_NAMES}, or (2, 5) on "
+            f"y = {MEASUREMENT_NAMES} with a zero alpha column"
+        )
+        if not np.all(np.isfinite(K)):
+            raise ParameterError(f"{layout}; got non-finite entries")
+        if K.shape == (2, 5):
+            alpha = MEASUREMENT_NAMES.index("alpha")
+            if np.any(K[:, alpha] != 0.0):
+                raise ParameterError(
+                    f"{layout}; this one feeds back alpha, use StateFeedback(K) for that"
+                )
+            K = K[:, list(_Y_INDEX)]
+        elif K.shape != (2, 4):
+            raise ParameterError(f"{layout}; got shape {K.shape}")
         Ky = np.zeros((2, 5))
         Ky[:, list(_Y_INDEX)] = K
         super().__init__(Ky, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
         object.__setattr__(self, "gain", K.copy())
 
     @classmethod
-    def paper(cls, *, sampling_period: float = 0.005, torque_limit: float = 1.5) -> LQR:
+    def paper(
+        cls, *, sampling_period: float = 0.005, torque_limit: float = 1.5, name: str = "lqr-paper"
+    ) -> LQR:
         """The paper's printed gains (Sec. V-B)."""
         return cls(
-            PAPER_LQR_GAIN, sampling_period=sampling_period, torque_limit=torque_limit,
-            name="lqr-paper",
-        )  # fmt: skip
+            PAPER_LQR_GAIN, sampling_period=sampling_period, torque_limit=torque_limit, name=name
+        )
 
     @classmethod
     def design(
@@ -192,6 +228,7 @@ class LQR(StateFeedback):
         discrete: bool = True,
         sampling_period: float = 0.005,
         torque_limit: float = 1.5,
+        name: str = "lqr",
     ) -> LQR:
         """LQR from the linearised nominal model; default weights Q = 5 I4, R = 25 I2.
 
@@ -200,7 +237,7 @@ class LQR(StateFeedback):
         """
         model = linearize(nominal or RobotParams.reference())
         K = lqr_gain(model, Q, R, sampling_period=sampling_period if discrete else None)
-        return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name="lqr")
+        return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
 
 
 def sampled_loop_eigenvalues(
@@ -229,7 +266,9 @@ def sampled_loop_eigenvalues(
     Ts = controller.sampling_period
     tau = float(actuation_delay)
     if not 0.0 <= tau <= Ts:
-        raise ValueError(f"actuation_delay = {actuation_delay!r}: must lie in [0, Ts = {Ts!r}] s")
+        raise ParameterError(
+            f"actuation_delay = {actuation_delay!r}: must lie in [0, Ts = {Ts!r}] s"
+        )
     lm = linearize(p)
     # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
     A = np.zeros((6, 6))

@@ -17,13 +17,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validate import is_real, real_number
+from ..errors import ParameterError
 from ..params import RobotParams
 from . import _kernels as k
 from .base import CompiledController, _check_period, _config
 
-__all__ = ["NDO", "ndo_gain", "ndo_rate", "sigma2", "observer_rates", "PAPER_X_INV"]
+__all__ = [
+    "NDO", "ndo_gain", "ndo_rate", "sigma2", "observer_rates", "check_x_inv", "PAPER_X_INV",
+]  # fmt: skip
 
 PAPER_X_INV = 0.0345  # X^-1 = 0.0345 I3 (Sec. V-B)
+
+
+def check_x_inv(x_inv, owner: str = "") -> tuple[float, float, float]:
+    """X^-1 as its 3 diagonal entries: one value for X^-1 = x I3, or three; each > 0."""
+    values = [x_inv] if is_real(x_inv) else x_inv
+    try:
+        values = list(values)
+    except TypeError:
+        values = None
+    if values is None or len(values) not in (1, 3):
+        where = f"{owner}.x_inv" if owner else "x_inv"
+        raise ParameterError(f"{where} = {x_inv!r}: must be one value or three (diagonal of X^-1)")
+    x = [real_number(owner, "x_inv", v, lo=0.0, lo_open=True) for v in values]
+    return (x[0],) * 3 if len(x) == 1 else (x[0], x[1], x[2])
 
 
 def sigma2(params: RobotParams) -> float:
@@ -59,17 +77,15 @@ def ndo_gain(params: RobotParams, beta: float, max_tilt_rate: float) -> float:
     max_tilt_rate : float
         Assumed bound on |theta'| (rad/s), >= 0.
     """
-    for name, value in (("beta", beta), ("max_tilt_rate", max_tilt_rate)):
-        if not math.isfinite(value) or value < 0:
-            raise ValueError(f"ndo_gain: {name} = {value!r}: must be a finite value >= 0")
+    real_number("ndo_gain", "beta", beta, lo=0.0, unit="1/s")
+    real_number("ndo_gain", "max_tilt_rate", max_tilt_rate, lo=0.0, unit="rad/s")
     return 0.5 * (_xi(params, max_tilt_rate) + 2.0 * beta * sigma2(params))
 
 
 def ndo_rate(params: RobotParams, x_inv: float, max_tilt_rate: float) -> float:
     """Inverse of :func:`ndo_gain`: the convergence rate beta (1/s) that Lemma 1
     guarantees for X^-1 = x_inv I3. Negative means the lemma guarantees nothing."""
-    if not math.isfinite(x_inv) or x_inv <= 0:
-        raise ValueError(f"ndo_rate: x_inv = {x_inv!r}: must be a finite value > 0")
+    real_number("ndo_rate", "x_inv", x_inv, lo=0.0, lo_open=True)
     return (2.0 * x_inv - _xi(params, max_tilt_rate)) / (2.0 * sigma2(params))
 
 
@@ -105,13 +121,12 @@ class NDO:
     sampling_period: float = 0.005
 
     def __post_init__(self) -> None:
-        x = np.broadcast_to(np.asarray(self.x_inv, dtype=np.float64), (3,))
-        if not np.all(np.isfinite(x)) or np.any(x <= 0):
-            raise ValueError(f"NDO.x_inv = {self.x_inv!r}: must be finite and > 0")
-        object.__setattr__(self, "x_inv", tuple(float(v) for v in x))
+        object.__setattr__(self, "x_inv", check_x_inv(self.x_inv, owner="NDO"))
         object.__setattr__(self, "sampling_period", _check_period(self.sampling_period))
         if not isinstance(self.nominal, RobotParams):
-            raise ValueError("NDO.nominal must be a RobotParams")
+            raise ParameterError(
+                f"NDO.nominal must be a RobotParams, got {type(self.nominal).__name__}"
+            )
 
     @classmethod
     def paper(cls, nominal: RobotParams | None = None, sampling_period: float = 0.005) -> NDO:
@@ -154,7 +169,7 @@ class NDO:
         y = np.asarray(measurement, dtype=np.float64)
         u = np.asarray(torque, dtype=np.float64)
         if y.ndim != 2 or y.shape[1] != 5 or u.shape != (y.shape[0], 2):
-            raise ValueError("estimate needs measurement (n, 5) and torque (n, 2)")
+            raise ParameterError("estimate needs measurement (n, 5) and torque (n, 2)")
         C = _config(
             k.KIND_ZERO, nominal=self.nominal, sampling_period=self.sampling_period,
             torque_limit=math.inf, x_inv=self.x_inv,
