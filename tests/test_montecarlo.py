@@ -223,8 +223,10 @@ def test_summary_counts_failures_and_takes_percentiles_in_degrees(reference_tabl
         lo, hi = s.failure_interval
         assert lo <= s.failure_rate <= hi
         tilt = np.degrees(rows["rms_tilt_rad"][ok])
-        assert s.stats["rms_tilt_rad"][0] == pytest.approx(np.median(tilt))
-        assert s.stats["rms_tilt_rad"][1] == pytest.approx(np.percentile(tilt, 95))
+        assert s.stats["rms_tilt_deg"][0] == pytest.approx(np.median(tilt))
+        assert s.stats["rms_tilt_deg"][1] == pytest.approx(np.percentile(tilt, 95))
+        sat = 100 * rows["saturation_frac"][ok]
+        assert s.stats["saturation_pct"][1] == pytest.approx(np.percentile(sat, 95))
     text = mc.summary_markdown(t)
     assert "| DSCNDO | 10 |" in text and "[0.8, 1.2]" in text
 
@@ -311,3 +313,29 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, message):
     assert done.stderr.startswith("mwip montecarlo: error: ") and message in done.stderr
     assert "Traceback" not in done.stderr
     assert not out.exists()
+
+
+def test_a_study_whose_table_would_not_fit_is_refused(monkeypatch):
+    monkeypatch.setenv("MWIP_MAX_MEMORY", str(2**30))
+    with pytest.raises(ValueError, match=r"n = 99999999999999999999999: .* at most n = \d+"):
+        mc.run(99999999999999999999999, ["dscndo"])
+
+
+@pytest.mark.parametrize(
+    ("controllers", "match"),
+    [("", "at least one"), (5, "must be a list"), (["dsc", 3], "3 is not a controller"),
+     ("dsc,dsc", "only once"), ("pid", "unknown controller 'pid'")],
+)  # fmt: skip
+def test_bad_controller_lists_are_named(controllers, match):
+    with pytest.raises(ValueError, match=match):
+        mc.StudySpec(n=2, controllers=controllers)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("perturb", 1.0), ("perturb", True), ("slope_range", -1.0),
+                         ("seed", -1), ("n", 0), ("seed", 1.5)],
+)  # fmt: skip
+def test_bad_study_arguments_are_named(field, value):
+    args = {"n": 2, field: value}
+    with pytest.raises(ValueError, match=rf"{field.split()[0]}.* = {value!r}"):
+        mc.StudySpec(**args)

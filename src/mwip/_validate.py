@@ -63,11 +63,14 @@ def real_number(
     below = lo is not None and (v <= lo if lo_open else v < lo)
     above = hi is not None and (v >= hi if hi_open else v > hi)
     if math.isnan(v) or (finite and math.isinf(v)) or below or above:
+        if lo is not None and hi is not None:  # an interval: finite by its bounds
+            u = f" {unit}" if unit else ""
+            interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise ParameterError(f"{where} = {value!r}: must lie in {interval}{u}{tail}")
         rule = _bound_text(lo, hi, lo_open, hi_open, unit)
         kind = "a finite value" if finite else "a value"
-        raise ParameterError(
-            f"{where} = {value!r}: must be {kind}{' ' + rule if rule else ''}{tail}"
-        )
+        rule = f" {rule}" if rule else ""
+        raise ParameterError(f"{where} = {value!r}: must be {kind}{rule}{tail}")
     return v
 
 

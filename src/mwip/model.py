@@ -85,6 +85,20 @@ def _slope_terms(slope, alpha):
 
 
 @njit(cache=True)
+def _bias(m12, Ibl, Gb, s, c, psi_dot, theta_dot, alpha_dot):
+    """N(q, q') of (4) on flat ground, from ``s = sin(theta)``, ``c = cos(theta)``.
+
+    The nominal N^ of the NDO (:mod:`mwip.control._kernels`, the exported C) and
+    :func:`bias_vector` are this function. (:func:`_accel` writes the same terms in plane
+    coordinates with the slope's gravity; the symbolic test ties the two together.)
+    """
+    N1 = -m12 * s * (theta_dot * theta_dot + alpha_dot * alpha_dot)
+    N2 = -Ibl * s * c * alpha_dot * alpha_dot - Gb * s
+    N3 = 2.0 * Ibl * s * c * alpha_dot * theta_dot + m12 * s * alpha_dot * psi_dot
+    return N1, N2, N3
+
+
+@njit(cache=True)
 def _accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1, tau2, tau3):
     """Accelerations (psi'', theta'', alpha'') and the plane-frame rate psi_n'.
 
@@ -353,14 +367,10 @@ def mass_matrix(params: RobotParams, theta: float) -> np.ndarray:
 def bias_vector(params: RobotParams, theta: float, q_dot) -> np.ndarray:
     """N(q, q') of (4): Coriolis, centrifugal, nonholonomic and gravity terms (flat ground)."""
     psi_dot, theta_dot, alpha_dot = _vector(q_dot, 3, "q_dot")
-    s = np.sin(theta)
-    c = np.cos(theta)
+    theta = float(theta)
+    p = params
     return np.array(
-        [
-            -params.m12 * s * (theta_dot**2 + alpha_dot**2),
-            -params.Ibl * s * c * alpha_dot**2 - params.Gb * s,
-            2.0 * params.Ibl * s * c * alpha_dot * theta_dot + params.m12 * s * alpha_dot * psi_dot,
-        ]
+        _bias(p.m12, p.Ibl, p.Gb, math.sin(theta), math.cos(theta), psi_dot, theta_dot, alpha_dot)
     )
 
 

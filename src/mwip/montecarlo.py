@@ -71,17 +71,19 @@ import socket
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 from urllib.parse import urlsplit
 
 import numpy as np
 
 from . import _batch
+from ._validate import real_number, whole_number
 from .cases import CHASSIS, custom_case
 from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, make_controller
-from .errors import OutputExistsError, SchedulerError
+from .errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
-from .simulation import STATUS_COMPLETED, STATUS_NAMES, Scenario, loop_inputs
+from .simulation import STATUS_COMPLETED, STATUS_NAMES, Scenario, loop_inputs, memory_limit
 
 __all__ = [
     "run",
@@ -217,39 +219,45 @@ def draw_run(
 
 
 def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} = {value!r}: must be a whole number >= {minimum}")
-    return int(value)
+    return whole_number("", name, value, minimum=minimum)
 
 
 def _check_perturb(value) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-    if not ok or not (0.0 <= float(value) < 1.0):
-        raise ValueError(
-            f"perturb = {value!r}: must lie in [0, 1) (each parameter is scaled by a factor "
-            "in [1 - p, 1 + p], which must stay positive)"
-        )
-    return float(value)
+    return real_number(
+        "", "perturb", value, lo=0.0, hi=1.0, hi_open=True,
+        why="each parameter is scaled by a factor in [1 - p, 1 + p], which must stay positive",
+    )  # fmt: skip
 
 
 def _check_slope_range(value) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-    if not ok or not (0.0 <= float(value) < 90.0):
-        raise ValueError(f"slope_range = {value!r}: must lie in [0, 90) degrees")
-    return float(value)
+    return real_number("", "slope_range", value, lo=0.0, hi=90.0, hi_open=True, unit="deg")
 
 
 def _check_controllers(controllers) -> tuple[str, ...]:
     if isinstance(controllers, str):
         controllers = [c.strip() for c in controllers.split(",") if c.strip()]
-    names = tuple(controllers)
+    try:
+        names = tuple(controllers)
+    except TypeError:
+        raise ParameterError(
+            f"controllers = {controllers!r}: must be a list of names or a comma-separated "
+            f"string, from {', '.join(CONTROLLERS)}"
+        ) from None
+    for name in names:
+        if not isinstance(name, str):
+            raise ParameterError(
+                f"controllers: {name!r} is not a controller name; choose from: "
+                f"{', '.join(CONTROLLERS)}"
+            )
     if not names:
-        raise ValueError(f"controllers: give at least one of {', '.join(CONTROLLERS)}")
+        raise ParameterError(f"controllers: give at least one of {', '.join(CONTROLLERS)}")
     for name in names:
         if name not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name!r}; choose from: {', '.join(CONTROLLERS)}")
+            raise ParameterError(
+                f"unknown controller {name!r}; choose from: {', '.join(CONTROLLERS)}"
+            )
     if len(set(names)) != len(names):
-        raise ValueError(f"controllers {', '.join(names)}: each may appear only once")
+        raise ParameterError(f"controllers {', '.join(names)}: each may appear only once")
     return names
 
 
@@ -271,11 +279,26 @@ class StudySpec:
         object.__setattr__(self, "slope_range", _check_slope_range(self.slope_range))
         object.__setattr__(self, "seed", _check_int("seed", self.seed, 0))
         if not isinstance(self.protocol, Protocol):
-            raise ValueError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
+            raise ParameterError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
         if self.protocol.robot is not None:
-            raise ValueError(
+            raise ParameterError(
                 "protocol has a [robot] table: a Monte Carlo study draws its plants around "
                 "the reference robot; remove [robot]/[nominal] from the protocol"
+            )
+
+    def memory_estimate(self) -> int:
+        """Bytes the finished table of this study holds in memory."""
+        return self.n * len(self.controllers) * _ROW_BYTES
+
+    def check_memory(self) -> None:
+        """Refuse a study whose table would not fit (:func:`mwip.simulation.memory_limit`)."""
+        need, limit = self.memory_estimate(), memory_limit()
+        if need > limit:
+            most = limit // (len(self.controllers) * _ROW_BYTES)
+            raise ResourceError(
+                f"n = {self.n}: {self.n} runs x {len(self.controllers)} controllers would need "
+                f"about {need / 2**30:.3g} GiB for the table, more than the {limit / 2**30:.3g}"
+                f" GiB allowed (half the memory, or MWIP_MAX_MEMORY); at most n = {most}"
             )
 
     def draw(self, index: int) -> RunDraw:
@@ -320,6 +343,9 @@ SCHEMA: tuple[tuple[str, str], ...] = (
     ("duration_s", _FLOAT),
 )
 _KINDS = dict(SCHEMA)
+# Bytes of one table row in memory: 8 per number, and the status and controller strings
+# as numpy unicode (4 bytes a character).
+_ROW_BYTES = 8 * len(SCHEMA) + 4 * (9 + 32)
 _NUMPY = {_INT: np.int64, _FLOAT: np.float64, _BOOL: np.bool_, _STR: np.str_}
 _METRIC_TO_COLUMN = {
     "rms_tilt": "rms_tilt_rad",
@@ -815,20 +841,23 @@ def run(
         n=n, controllers=_check_controllers(controllers), perturb=perturb,
         slope_range=slope_range, seed=seed, protocol=protocol or paper_protocol(),
     )  # fmt: skip
+    spec.check_memory()
     if executor not in ("threads", "processes"):
-        raise ValueError(f"executor = {executor!r}: choose threads or processes")
+        raise ParameterError(f"executor = {executor!r}: choose threads or processes")
     if format not in ("auto", "parquet", "csv"):
-        raise ValueError(f"format = {format!r}: choose auto, parquet or csv")
+        raise ParameterError(f"format = {format!r}: choose auto, parquet or csv")
     if format == "parquet" and not _have_pyarrow():
-        raise ValueError("format = 'parquet' needs pyarrow: pip install 'mwip[parquet]'")
+        raise ParameterError("format = 'parquet' needs pyarrow: pip install 'mwip[parquet]'")
     if workers is not None:
         if scheduler is not None:
-            raise ValueError("give workers or scheduler, not both (the cluster sets the workers)")
+            raise ParameterError(
+                "give workers or scheduler, not both (the cluster sets the workers)"
+            )
         workers = _check_int("workers", workers, 1)
     if chunk_size is not None:
         chunk_size = _check_int("chunk_size", chunk_size, 1)
     if resume and out is None:
-        raise ValueError("resume needs out: the folder of the study to continue")
+        raise ParameterError("resume needs out: the folder of the study to continue")
     client = _connect(scheduler, scheduler_timeout) if scheduler is not None else None
     try:
         if client is not None:
@@ -903,14 +932,27 @@ def _run_to_folder(
 # --------------------------------------------------------------------------------------
 # Summary
 
-#: Metrics in the summary: (column, label, scale to the printed unit, absolute value).
+
+class SummaryMetric(NamedTuple):
+    """A metric of the summary: its table ``column`` (SI), the ``key`` of its statistics
+    in the printed unit (the unit in the name), the printed ``label``, the ``scale`` from
+    the column's unit to the printed one, and whether its absolute value is taken."""
+
+    column: str
+    key: str
+    label: str
+    scale: float
+    absolute: bool
+
+
+#: Metrics in the summary.
 SUMMARY_METRICS = (
-    ("rms_tilt_rad", "RMS tilt (deg)", 180.0 / math.pi, False),
-    ("rms_yaw_rad", "RMS yaw (deg)", 180.0 / math.pi, False),
-    ("peak_tilt_rad", "peak tilt (deg)", 180.0 / math.pi, False),
-    ("rms_torque_Nm", "RMS torque (N m)", 1.0, False),
-    ("final_speed_mps", "abs. final speed (m/s)", 1.0, True),
-    ("saturation_frac", "time at torque limit (%)", 100.0, False),
+    SummaryMetric("rms_tilt_rad", "rms_tilt_deg", "RMS tilt (deg)", 180.0 / math.pi, False),
+    SummaryMetric("rms_yaw_rad", "rms_yaw_deg", "RMS yaw (deg)", 180.0 / math.pi, False),
+    SummaryMetric("peak_tilt_rad", "peak_tilt_deg", "peak tilt (deg)", 180.0 / math.pi, False),
+    SummaryMetric("rms_torque_Nm", "rms_torque_Nm", "RMS torque (N m)", 1.0, False),
+    SummaryMetric("final_speed_mps", "abs_final_speed_mps", "abs. final speed (m/s)", 1.0, True),
+    SummaryMetric("saturation_frac", "saturation_pct", "time at torque limit (%)", 100.0, False),
 )
 
 
@@ -927,8 +969,9 @@ def _wilson(k_: int, n: int, z: float = 1.959963984540054) -> tuple[float, float
 
 @dataclass(frozen=True)
 class ControllerSummary:
-    """One controller over a study. ``stats[column] = (median, p95)`` in printed units
-    (degrees, %, ...; see :data:`SUMMARY_METRICS`), over the runs that did not fail."""
+    """One controller over a study. ``stats[key] = (median, p95)`` in the printed unit
+    that the key names (``rms_tilt_deg``, ``saturation_pct``, ...; see
+    :data:`SUMMARY_METRICS`), over the runs that did not fail."""
 
     controller: str
     runs: int
@@ -954,14 +997,14 @@ def summarize(table: MonteCarloTable) -> list[ControllerSummary]:
         t = table.for_controller(name)
         ok = t["status"] == STATUS_COMPLETED
         stats = {}
-        for column, _, scale, absolute in SUMMARY_METRICS:
-            values = t[column][ok]
-            values = np.abs(values) if absolute else values
+        for m in SUMMARY_METRICS:
+            values = t[m.column][ok]
+            values = np.abs(values) if m.absolute else values
             if values.size:
                 med, p95 = np.percentile(values, [50.0, 95.0])
-                stats[column] = (float(med) * scale, float(p95) * scale)
+                stats[m.key] = (float(med) * m.scale, float(p95) * m.scale)
             else:
-                stats[column] = (math.nan, math.nan)
+                stats[m.key] = (math.nan, math.nan)
         out.append(
             ControllerSummary(
                 controller=name, runs=len(t), failed=int(np.sum(~ok)), fell=int(np.sum(t["fell"])),
@@ -982,7 +1025,7 @@ def _fmt(value: float) -> str:
 def summary_table_markdown(summaries: Sequence[ControllerSummary]) -> str:
     """The per-controller table alone (Markdown)."""
     head = ["controller", "runs", "failed", "failure rate (95% CI)", "runs at torque limit"]
-    head += [f"{label}: median / p95" for _, label, _, _ in SUMMARY_METRICS]
+    head += [f"{m.label}: median / p95" for m in SUMMARY_METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for s in summaries:
         lo, hi = s.failure_interval
@@ -993,9 +1036,7 @@ def summary_table_markdown(summaries: Sequence[ControllerSummary]) -> str:
             f"{100 * s.failure_rate:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}%)",
             f"{100 * s.saturated / s.runs:.1f}%",
         ]
-        cells += [
-            f"{_fmt(s.stats[c][0])} / {_fmt(s.stats[c][1])}" for c, _, _, _ in SUMMARY_METRICS
-        ]
+        cells += [f"{_fmt(s.stats[m.key][0])} / {_fmt(s.stats[m.key][1])}" for m in SUMMARY_METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -1050,7 +1091,7 @@ def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
     colors = [_COLORS.get(c, "0.5") for c in names]
     panels = SUMMARY_METRICS[:5]
     fig, axes = _subplots(2, 3, figsize=(13, 7.5))
-    for ax, (column, label, scale, absolute) in zip(axes.flat, panels, strict=False):
+    for ax, (column, _, label, scale, absolute) in zip(axes.flat, panels, strict=False):
         data = []
         for c in names:
             t = table.for_controller(c)

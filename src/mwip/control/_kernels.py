@@ -14,7 +14,7 @@ import math
 
 from numba import njit
 
-from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_R
+from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_R, _bias
 from ..params import PARAM_LAYOUT
 
 KIND_ZERO = 0
@@ -28,8 +28,10 @@ C_TS = 2  # sampling period, s
 C_NDO = 3  # 1.0: add the NDO compensation (22)-(23)
 C_XINV = 4  # diagonal of X^-1 (3 values), (12)
 C_NOM = 7  # nominal parameters, RobotParams.to_array() layout
-C_GAIN = C_NOM + len(PARAM_LAYOUT)  # controller gains: LINEAR K (10) | DSC k11 k12 k21 k22 T11 T12
+C_GAIN = C_NOM + len(PARAM_LAYOUT)  # controller gains: LINEAR K (10) | DSC, below
 C_SIZE = C_GAIN + 10
+# DSC gains, from C_GAIN: surface gains (1/s) and filter time constants (s), (24)-(29).
+G_K11, G_K12, G_K21, G_K22, G_T11, G_T12 = range(C_GAIN, C_GAIN + 6)
 
 # Layout of the memory array.
 M_UR = 0  # torque applied over the last interval (told by the loop), N m
@@ -55,6 +57,18 @@ SIGNAL_UNITS = (
     "N m", "N m", "N m", "N m",
 )  # fmt: skip
 N_SIGNALS = len(SIGNAL_NAMES)
+(
+    S_TAU1, S_TAU2, S_TAU3, S_S11, S_S12, S_S21, S_S22, S_X4D, S_X5D, S_X4_BAR, S_X5_BAR,
+    S_UD_R, S_UD_L, S_URAW_R, S_URAW_L,
+) = range(N_SIGNALS)  # fmt: skip
+# The measurement y, by name (base.MEASUREMENT_NAMES).
+Y_THETA, Y_THETA_DOT, Y_PSI_DOT, Y_ALPHA, Y_ALPHA_DOT = range(5)
+
+
+@njit(cache=True)
+def nominal(C, i):
+    """Nominal parameter ``i`` (an ``mwip.model.I_*`` index) of configuration ``C``."""
+    return C[C_NOM + i]
 
 
 @njit(cache=True)
@@ -89,31 +103,28 @@ def _ndo_update(C, mem, mem_out):
     against 1/Ts = 200/s for the paper's robot, so freezing L over one period is accurate;
     exp(-L Ts) has eigenvalues in (0, 1) for any Ts, so the update is stable.
     """
-    n = C_NOM
-    m11 = C[n + I_M11]
-    m12 = C[n + I_M12]
-    m22 = C[n + I_M22]
-    m33 = C[n + I_M33]
-    Ibl = C[n + I_IBL]
-    Gb = C[n + I_GB]
-    kbr = C[n + I_B] / C[n + I_R]
+    m11 = nominal(C, I_M11)
+    m12 = nominal(C, I_M12)
+    m22 = nominal(C, I_M22)
+    m33 = nominal(C, I_M33)
+    Ibl = nominal(C, I_IBL)
+    Gb = nominal(C, I_GB)
+    kbr = nominal(C, I_B) / nominal(C, I_R)
     xi1 = C[C_XINV]
     xi2 = C[C_XINV + 1]
     xi3 = C[C_XINV + 2]
     Ts = C[C_TS]
 
-    th = mem[M_PREV]
-    thd = mem[M_PREV + 1]
-    psd = mem[M_PREV + 2]
-    ald = mem[M_PREV + 4]
+    th = mem[M_PREV + Y_THETA]
+    thd = mem[M_PREV + Y_THETA_DOT]
+    psd = mem[M_PREV + Y_PSI_DOT]
+    ald = mem[M_PREV + Y_ALPHA_DOT]
     ur = mem[M_UR]
     ul = mem[M_UL]
     s = math.sin(th)
     c = math.cos(th)
-    # N^(q, q') of (4), nominal, flat ground.
-    N1 = -m12 * s * (thd * thd + ald * ald)
-    N2 = -Ibl * s * c * ald * ald - Gb * s
-    N3 = 2.0 * Ibl * s * c * ald * thd + m12 * s * ald * psd
+    # N^(q, q') of (4), nominal, flat ground (the model's one definition).
+    N1, N2, N3 = _bias(m12, Ibl, Gb, s, c, psd, thd, ald)
     w1 = N1 - (ur + ul) - xi1 * psd
     w2 = N2 + (ur + ul) - xi2 * thd
     w3 = N3 - kbr * (ur - ul) - xi3 * ald
@@ -140,9 +151,9 @@ def ctrl_reset(C, y, mem_out):
     for i in range(M_SIZE):
         mem_out[i] = 0.0
     # (11)-(12): z(0) = -X^-1 q'(0), so tau_d^(0) = 0.
-    mem_out[M_Z] = -C[C_XINV] * y[2]
-    mem_out[M_Z + 1] = -C[C_XINV + 1] * y[1]
-    mem_out[M_Z + 2] = -C[C_XINV + 2] * y[4]
+    mem_out[M_Z] = -C[C_XINV] * y[Y_PSI_DOT]
+    mem_out[M_Z + 1] = -C[C_XINV + 1] * y[Y_THETA_DOT]
+    mem_out[M_Z + 2] = -C[C_XINV + 2] * y[Y_ALPHA_DOT]
     if C[C_KIND] == KIND_DSC:
         x4_bar, x5_bar = _dsc_virtual(C, y)
         mem_out[M_X4D] = x4_bar  # (27): x4d(0) = x4_bar(0)
@@ -154,19 +165,18 @@ def ctrl_reset(C, y, mem_out):
 @njit(cache=True)
 def _dsc_virtual(C, y):
     """Virtual controls x4_bar, x5_bar (26)."""
-    n = C_NOM
-    m11 = C[n + I_M11]
-    m12 = C[n + I_M12]
-    m22 = C[n + I_M22]
-    k11 = C[C_GAIN]
-    k12 = C[C_GAIN + 1]
-    x2 = y[0]
-    x3 = y[1]
-    x4 = y[2]
+    m11 = nominal(C, I_M11)
+    m12 = nominal(C, I_M12)
+    m22 = nominal(C, I_M22)
+    k11 = C[G_K11]
+    k12 = C[G_K12]
+    x2 = y[Y_THETA]
+    x3 = y[Y_THETA_DOT]
+    x4 = y[Y_PSI_DOT]
     Mc12 = m12 * math.cos(x2)  # (19)
     x1 = (m11 + Mc12) * x4 + (m22 + Mc12) * x3  # (18)
     S11 = x2  # (24)
-    S12 = y[3]
+    S12 = y[Y_ALPHA]
     x4_bar = ((m22 + Mc12) * k11 * S11 + x1) / (m11 + Mc12)  # (26)
     x5_bar = -k12 * S12  # (26)
     return x4_bar, x5_bar
@@ -175,24 +185,23 @@ def _dsc_virtual(C, y):
 @njit(cache=True)
 def _dsc_law(C, mem, y, mem_out, sig):
     """u_DSC (32)-(34) and the filter update (27); returns (u_rDSC, u_lDSC)."""
-    n = C_NOM
-    m11 = C[n + I_M11]
-    m12 = C[n + I_M12]
-    m22 = C[n + I_M22]
-    m33 = C[n + I_M33]
-    Ibl = C[n + I_IBL]
-    Gb = C[n + I_GB]
-    rb = C[n + I_R] / C[n + I_B]
-    k21 = C[C_GAIN + 2]
-    k22 = C[C_GAIN + 3]
-    T11 = C[C_GAIN + 4]
-    T12 = C[C_GAIN + 5]
+    m11 = nominal(C, I_M11)
+    m12 = nominal(C, I_M12)
+    m22 = nominal(C, I_M22)
+    m33 = nominal(C, I_M33)
+    Ibl = nominal(C, I_IBL)
+    Gb = nominal(C, I_GB)
+    rb = nominal(C, I_R) / nominal(C, I_B)
+    k21 = C[G_K21]
+    k22 = C[G_K22]
+    T11 = C[G_T11]
+    T12 = C[G_T12]
     Ts = C[C_TS]
 
-    x2 = y[0]
-    x3 = y[1]
-    x4 = y[2]
-    x5 = y[4]
+    x2 = y[Y_THETA]
+    x3 = y[Y_THETA_DOT]
+    x4 = y[Y_PSI_DOT]
+    x5 = y[Y_ALPHA_DOT]
     s = math.sin(x2)
     c = math.cos(x2)
     Mc12 = m12 * c  # (19)
@@ -225,14 +234,14 @@ def _dsc_law(C, mem, y, mem_out, sig):
     mem_out[M_X4D] = x4_bar + (x4d - x4_bar) * a4
     mem_out[M_X5D] = x5_bar + (x5d - x5_bar) * a5
 
-    sig[3] = x2
-    sig[4] = y[3]
-    sig[5] = S21
-    sig[6] = S22
-    sig[7] = x4d
-    sig[8] = x5d
-    sig[9] = x4_bar
-    sig[10] = x5_bar
+    sig[S_S11] = x2
+    sig[S_S12] = y[Y_ALPHA]
+    sig[S_S21] = S21
+    sig[S_S22] = S22
+    sig[S_X4D] = x4d
+    sig[S_X5D] = x5d
+    sig[S_X4_BAR] = x4_bar
+    sig[S_X5_BAR] = x5_bar
     return 0.5 * (uA + uB), 0.5 * (uA - uB)  # (32)
 
 
@@ -264,25 +273,25 @@ def ctrl_step(C, mem, y, mem_out, sig):
 
     # The observer runs in every controller (its estimate is a useful signal even when
     # unused); its compensation (22)-(23) is added only when C_NDO is set.
-    tau1 = mem_out[M_Z] + C[C_XINV] * y[2]  # (11): tau_d^ = z + p(q'), p = X^-1 q'
-    tau2 = mem_out[M_Z + 1] + C[C_XINV + 1] * y[1]
-    tau3 = mem_out[M_Z + 2] + C[C_XINV + 2] * y[4]
-    sig[0] = tau1
-    sig[1] = tau2
-    sig[2] = tau3
+    tau1 = mem_out[M_Z] + C[C_XINV] * y[Y_PSI_DOT]  # (11): tau_d^ = z + p(q'), p = X^-1 q'
+    tau2 = mem_out[M_Z + 1] + C[C_XINV + 1] * y[Y_THETA_DOT]
+    tau3 = mem_out[M_Z + 2] + C[C_XINV + 2] * y[Y_ALPHA_DOT]
+    sig[S_TAU1] = tau1
+    sig[S_TAU2] = tau2
+    sig[S_TAU3] = tau3
     if C[C_NDO] != 0.0:
-        Mc12 = C[C_NOM + I_M12] * math.cos(y[0])
-        m22 = C[C_NOM + I_M22]
-        half_rb = 0.5 * C[C_NOM + I_R] / C[C_NOM + I_B]
+        Mc12 = nominal(C, I_M12) * math.cos(y[Y_THETA])
+        m22 = nominal(C, I_M22)
+        half_rb = 0.5 * nominal(C, I_R) / nominal(C, I_B)
         common = (-m22 * tau1 + Mc12 * tau2) / (2.0 * (m22 + Mc12))  # (23)
         udr = common - half_rb * tau3
         udl = common + half_rb * tau3
         ur += udr  # (22)
         ul += udl
-        sig[11] = udr
-        sig[12] = udl
-    sig[13] = ur
-    sig[14] = ul
+        sig[S_UD_R] = udr
+        sig[S_UD_L] = udl
+    sig[S_URAW_R] = ur
+    sig[S_URAW_L] = ul
 
     limit = C[C_LIMIT]
     ur = min(max(ur, -limit), limit)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import is_real, real_number
+from .._validate import real_number
 from ..errors import ParameterError
 from ..params import RobotParams
 from . import _kernels as k
@@ -32,10 +32,9 @@ PAPER_X_INV = 0.0345  # X^-1 = 0.0345 I3 (Sec. V-B)
 
 def check_x_inv(x_inv, owner: str = "") -> tuple[float, float, float]:
     """X^-1 as its 3 diagonal entries: one value for X^-1 = x I3, or three; each > 0."""
-    values = [x_inv] if is_real(x_inv) else x_inv
     try:
-        values = list(values)
-    except TypeError:
+        values = [x_inv] if np.ndim(x_inv) == 0 else list(x_inv)
+    except (TypeError, ValueError):
         values = None
     if values is None or len(values) not in (1, 3):
         where = f"{owner}.x_inv" if owner else "x_inv"
