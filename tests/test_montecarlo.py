@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -169,7 +170,9 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
         mc.run(10, CTRLS, seed=7, workers=1, chunk_size=4, out=out,
                progress=interrupt_after_first_chunk)  # fmt: skip
     chunks = sorted((out / "chunks").iterdir())
-    assert [p.name.split(".")[0] for p in chunks] == ["runs-0000000-0000004"]
+    assert [p.name.rsplit("-", 1)[0] for p in chunks] == ["runs-0000000-0000004"]
+    digest = mc.StudySpec(n=10, controllers=CTRLS, seed=7).digest()
+    assert chunks[0].name == f"runs-0000000-0000004-{digest}{chunks[0].suffix}"
     assert not list(out.glob("runs.*"))
     stamp = chunks[0].stat().st_mtime_ns
 
@@ -179,7 +182,7 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
     assert resumed.equals(reference_table)
     assert calls[0] == 4  # the finished runs, reported before any new work
     assert chunks[0].stat().st_mtime_ns == stamp  # not recomputed or rewritten
-    names = sorted(p.name.split(".")[0] for p in (out / "chunks").iterdir())
+    names = sorted(p.name.rsplit("-", 1)[0] for p in (out / "chunks").iterdir())
     assert names == ["runs-0000000-0000004", "runs-0000004-0000006", "runs-0000006-0000008",
                      "runs-0000008-0000010"]  # fmt: skip
     assert mc.read_table(out).equals(reference_table)
@@ -339,3 +342,141 @@ def test_bad_study_arguments_are_named(field, value):
     args = {"n": 2, field: value}
     with pytest.raises(ValueError, match=rf"{field.split()[0]}.* = {value!r}"):
         mc.StudySpec(**args)
+
+
+# --- growing, and a study folder that cannot be trusted ---------------------------------
+
+
+def test_growing_a_study_equals_a_fresh_one(tmp_path, reference_table):
+    out = tmp_path / "grow"
+    mc.run(6, CTRLS, seed=7, workers=1, chunk_size=4, out=out, figure=False)
+    grown = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=3, out=out, resume=True,
+                   figure=False)  # fmt: skip
+    assert grown.equals(reference_table)
+    assert mc.read_manifest(out)["n"] == 10
+    with pytest.raises(ValueError, match="can grow but not shrink"):
+        mc.run(8, CTRLS, seed=7, out=out, resume=True)
+
+
+def test_a_chunk_of_another_study_is_refused(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=a, figure=False)
+    mc.run(4, ["dsc"], seed=2, workers=1, chunk_size=2, out=b, figure=False)
+    foreign = sorted((b / "chunks").iterdir())[0]
+    mine = sorted((a / "chunks").iterdir())[0]
+    mine.unlink()
+    shutil.copy(foreign, a / "chunks" / foreign.name)
+    with pytest.raises(ValueError, match="a chunk of another study"):
+        mc.run(4, ["dsc"], seed=1, out=a, resume=True)
+    # Renamed to look like this study's: its draws give it away.
+    (a / "chunks" / foreign.name).rename(mine)
+    with pytest.raises(ValueError, match="does not hold runs 0..1 of this study"):
+        mc.run(4, ["dsc"], seed=1, out=a, resume=True)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [("[1, 2]", "must be a JSON object"),
+     ('{"study": {"controllers": 5, "perturb": 0.2, "slope_range_deg": 0, "seed": 0},'
+      ' "n": 4, "format": "csv"}', "'controllers' = 5"),
+     ('{"study": {"controllers": "dsc", "perturb": 0.2, "slope_range_deg": 0, "seed": 0},'
+      ' "n": 4, "format": "csv"}', "'controllers' = 'dsc'"),
+     ('{"study": {"controllers": ["dsc"], "perturb": 0.2, "slope_range_deg": 0, "seed": 0},'
+      ' "n": 4, "format": "../../pwned.csv"}', "'format' = '../../pwned.csv'"),
+     ("\x00\x01garbage", "not a Monte Carlo study manifest")],
+    ids=["list", "controllers-int", "controllers-str", "format-path", "binary"],
+)  # fmt: skip
+def test_a_bad_manifest_is_named_and_nothing_is_written(tmp_path, text, match):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "study.json").write_text(text, encoding="utf-8")
+    before = sorted(p.name for p in out.iterdir())
+    with pytest.raises(ValueError, match=match):
+        mc.run(4, ["dsc"], out=out, resume=True)
+    with pytest.raises(ValueError, match=match):
+        mc.read_manifest(out)
+    assert sorted(p.name for p in out.iterdir() if p.name != ".lock") == before
+    assert not (tmp_path / "pwned.csv").exists()
+
+
+def test_links_planted_in_the_study_folder_are_not_followed(tmp_path):
+    out = tmp_path / "s"
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me", encoding="utf-8")
+    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=out, figure=False)
+    for name in ("summary.md", "runs.parquet", "runs.csv"):
+        target = out / name
+        if target.exists():
+            target.unlink()
+            target.symlink_to(victim)
+    mc.run(4, ["dsc"], seed=1, out=out, resume=True, figure=False)
+    assert victim.read_text(encoding="utf-8") == "keep me"
+    assert not (out / "summary.md").is_symlink()
+    # A chunks folder that is a link is refused.
+    other = tmp_path / "other"
+    mc.run(2, ["dsc"], seed=1, workers=1, out=other, figure=False)
+    shutil.rmtree(other / "chunks")
+    (other / "chunks").symlink_to(tmp_path)
+    with pytest.raises(ValueError, match="is a symbolic link"):
+        mc.run(2, ["dsc"], seed=1, out=other, resume=True)
+
+
+def test_a_second_study_on_the_same_folder_is_refused_while_the_first_runs(tmp_path):
+    out = tmp_path / "s"
+    seen = []
+
+    def second(done, total, message):
+        if not seen:
+            with pytest.raises(ValueError, match="in use by another Monte Carlo study"):
+                mc.run(4, ["dsc"], seed=1, out=out, resume=True)
+            seen.append(done)
+
+    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=out, progress=second)
+    assert seen == [2]
+    mc.run(4, ["dsc"], seed=1, out=out, resume=True)  # the lock is released at the end
+
+
+def test_a_server_that_is_not_a_dask_scheduler_is_reported_in_time():
+    import http.server
+    import threading
+    import time
+
+    class Silent(http.server.BaseHTTPRequestHandler):
+        def handle(self):  # accept the connection and say nothing, like a stuck server
+            time.sleep(10)
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Silent)
+    server.daemon_threads = True
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        address = f"tcp://127.0.0.1:{server.server_address[1]}"
+        t0 = time.monotonic()
+        with pytest.raises(mc.SchedulerError, match="no Dask scheduler answered within 1 s"):
+            mc.run(2, ["dsc"], scheduler=address, scheduler_timeout=1.0)
+        assert time.monotonic() - t0 < 8.0
+    finally:
+        server.shutdown()
+
+
+@pytest.mark.parametrize("address", ["inproc://x", "ws://127.0.0.1:1", "tcp://nohost", ""])
+def test_unsupported_scheduler_addresses_are_named(address):
+    with pytest.raises(mc.SchedulerError, match="scheduler"):
+        mc.run(2, ["dsc"], scheduler=address)
+
+
+def test_losing_every_dask_worker_stops_the_study_with_its_runs_saved(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "s"
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:  # fmt: skip
+
+        def kill_workers(done, total, message):
+            cluster.scale(0)
+
+        with pytest.raises(mc.SchedulerError, match="no workers for 2 s"):
+            mc.run(40, ["dsc"], seed=1, scheduler=cluster.scheduler_address, chunk_size=2,
+                   out=out, progress=kill_workers, lost_worker_timeout=2.0)  # fmt: skip
+    saved = mc.saved_run_count(out)
+    assert 2 <= saved < 40

@@ -62,12 +62,15 @@ Table columns (one row per run and controller; SI units, radians):
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import io
 import json
 import math
 import os
 import re
 import socket
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +80,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from . import _batch
+from ._files import check_subfolder, save_with, write_file
 from ._validate import real_number, whole_number
 from .cases import CHASSIS, custom_case
 from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, make_controller
@@ -305,9 +309,9 @@ class StudySpec:
         return draw_run(index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range)
 
     def identity(self) -> dict:
-        """What must match for a study on disk to be resumed (JSON-ready)."""
+        """What must match for a study on disk to be resumed or grown (JSON-ready). The
+        number of runs is not part of it: run ``i`` is the same whatever ``n`` is."""
         return {
-            "n": self.n,
             "controllers": list(self.controllers),
             "perturb": self.perturb,
             "slope_range_deg": self.slope_range,
@@ -315,6 +319,11 @@ class StudySpec:
             "protocol": repr(self.protocol),
             "draw_scheme": _DRAW_SCHEME,
         }
+
+    def digest(self) -> str:
+        """A short hash of :meth:`identity`, carried in the study's chunk file names."""
+        text = json.dumps(self.identity(), sort_keys=True)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
 
 
 # --------------------------------------------------------------------------------------
@@ -442,16 +451,12 @@ class MonteCarloTable:
     def write(self, path: str | Path) -> Path:
         """Write as Parquet (``.parquet``, needs pyarrow) or CSV (``.csv``), atomically."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
         if path.suffix == ".parquet":
             pa, pq = _pyarrow()
-            pq.write_table(pa.table(self.columns), tmp)
-        elif path.suffix == ".csv":
-            tmp.write_text(self.to_csv(), encoding="utf-8")
-        else:
-            raise ValueError(f"{str(path)!r}: the table is written as .parquet or .csv")
-        os.replace(tmp, path)
-        return path
+            return save_with(path, lambda tmp: pq.write_table(pa.table(self.columns), tmp))
+        if path.suffix == ".csv":
+            return write_file(path, self.to_csv())
+        raise ParameterError(f"{str(path)!r}: the table is written as .parquet or .csv")
 
     def to_csv(self) -> str:
         """CSV text; floats with ``repr`` so that reading it back is exact."""
@@ -587,25 +592,44 @@ def _connect(address: str, timeout: float):
     if not isinstance(address, str) or not address:
         raise SchedulerError(f"scheduler {address!r}: must be an address like tcp://HOST:PORT")
     parts = urlsplit(address if "://" in address else f"tcp://{address}")
-    if parts.scheme == "tcp":
-        try:
-            host, port = parts.hostname, parts.port
-        except ValueError:
-            host = port = None
-        if not host or not port:
-            raise SchedulerError(f"scheduler {address!r}: must be an address like tcp://HOST:PORT")
-        try:  # fail fast on a closed port; the client would retry until its timeout
-            socket.create_connection((host, port), timeout=timeout).close()
-        except OSError as exc:
-            raise SchedulerError(
-                f"scheduler {address!r} is unreachable ({exc.strerror or exc}); start one "
-                "(dask scheduler) or omit --scheduler to run on this machine"
-            ) from None
-    try:
-        client = distributed.Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
+    if parts.scheme != "tcp":
         raise SchedulerError(
-            f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s ({exc})"
+            f"scheduler {address!r}: only tcp://HOST:PORT addresses are supported "
+            f"(not {parts.scheme}://)"
+        )
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if not host or not port:
+        raise SchedulerError(f"scheduler {address!r}: must be an address like tcp://HOST:PORT")
+    try:  # fail fast on a closed port; the client would retry until its timeout
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise SchedulerError(
+            f"scheduler {address!r} is unreachable ({exc.strerror or exc}); start one "
+            "(dask scheduler) or omit --scheduler to run on this machine"
+        ) from None
+    # Something listens there; whether it speaks Dask's protocol only the handshake shows,
+    # and a server that never answers would hold the client far beyond its timeout, so
+    # the whole connection gets one deadline.
+    import concurrent.futures as cf
+
+    pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="mwip-dask-connect")
+    attempt = pool.submit(distributed.Client, address, timeout=timeout, set_as_default=False)
+    pool.shutdown(wait=False)
+    try:
+        client = attempt.result(timeout=timeout + 1.0)
+    except cf.TimeoutError:
+        attempt.add_done_callback(lambda f: f.exception() is None and f.result().close())
+        raise SchedulerError(
+            f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s "
+            "(is it a Dask scheduler?)"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any failure to connect is reported
+        raise SchedulerError(
+            f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s "
+            f"({type(exc).__name__}: {exc})"
         ) from None
     try:
         client.wait_for_workers(1, timeout=timeout)
@@ -623,20 +647,10 @@ def _dask_threads(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
 
 
-def _execute(spec, tasks, *, workers, executor, client, on_done) -> None:
+def _execute(spec, tasks, *, workers, executor, client, on_done, lost_timeout=30.0) -> None:
     """Run ``tasks`` ((start, stop) pairs); call ``on_done`` in this thread as each ends."""
     if client is not None:
-        import distributed
-
-        futures = [client.submit(_run_chunk, spec, a, b, pure=False) for a, b in tasks]
-        index = {f.key: t for f, t in zip(futures, tasks, strict=True)}
-        try:
-            for future in distributed.as_completed(futures, loop=client.loop):
-                a, b = index[future.key]
-                on_done(a, b, future.result())
-        except BaseException:
-            client.cancel(futures)
-            raise
+        _execute_dask(spec, tasks, client, on_done, lost_timeout)
         return
     if workers == 1:
         for a, b in tasks:
@@ -661,34 +675,107 @@ def _execute(spec, tasks, *, workers, executor, client, on_done) -> None:
         pool.shutdown(wait=False, cancel_futures=True)
 
 
+def _execute_dask(spec, tasks, client, on_done, lost_timeout: float) -> None:
+    """The tasks on a Dask cluster. A cluster that has had no worker for ``lost_timeout``
+    seconds, or a task whose workers keep dying, stops the study with a SchedulerError
+    (the chunks already finished are saved by ``on_done``)."""
+    import distributed
+
+    futures = {client.submit(_run_chunk, spec, a, b, pure=False): (a, b) for a, b in tasks}
+    pending = list(futures)
+    no_workers_since = None
+    last_check = time.monotonic()
+    try:
+        while pending:
+            done = [f for f in pending if f.done()]
+            if not done:
+                time.sleep(0.02)
+            pending = [f for f in pending if f not in done]
+            for future in done:
+                a, b = futures[future]
+                try:
+                    result = future.result()
+                except distributed.client.FutureCancelledError:
+                    raise SchedulerError(f"the cluster cancelled runs {a}..{b - 1}") from None
+                except Exception as exc:
+                    if type(exc).__name__ != "KilledWorker":
+                        raise
+                    raise SchedulerError(
+                        f"runs {a}..{b - 1}: the workers running them died ({exc})"
+                    ) from None
+                on_done(a, b, result)
+            if pending and time.monotonic() - last_check > 0.5:
+                last_check = time.monotonic()
+                workers = client.scheduler_info().get("workers", {})
+                if workers:
+                    no_workers_since = None
+                elif no_workers_since is None:
+                    no_workers_since = time.monotonic()
+                elif time.monotonic() - no_workers_since > lost_timeout:
+                    raise SchedulerError(
+                        f"the cluster has had no workers for {lost_timeout:g} s; "
+                        f"{len(pending)} chunks were left unfinished"
+                    )
+    except BaseException:
+        client.cancel(list(futures))
+        raise
+
+
 # --------------------------------------------------------------------------------------
 # Study folder
 
-_CHUNK_RE = re.compile(r"^runs-(\d{7,})-(\d{7,})\.(parquet|csv)$")
+_CHUNK_RE = re.compile(r"^runs-(\d{7,})-(\d{7,})-([0-9a-f]{12})\.(parquet|csv)$")
+_FORMATS = ("parquet", "csv")
+_LOCK = ".lock"
 
 
-def _chunk_name(a: int, b: int, ext: str) -> str:
-    return f"runs-{a:07d}-{b:07d}.{ext}"
+def _chunk_name(a: int, b: int, digest: str, ext: str) -> str:
+    return f"runs-{a:07d}-{b:07d}-{digest}.{ext}"
 
 
-def _finished_chunks(out: Path, ext: str, n: int) -> list[tuple[int, int, Path]]:
+def _finished_chunks(out: Path, spec: StudySpec, ext: str) -> list[tuple[int, int, Path]]:
+    """The chunks of this study in ``out/chunks``; a chunk of another study is an error."""
     found = []
     chunk_dir = out / "chunks"
     if not chunk_dir.is_dir():
         return found
+    digest = spec.digest()
     for p in chunk_dir.iterdir():
         match = _CHUNK_RE.match(p.name)
-        if not match or match.group(3) != ext:
+        if not match or match.group(4) != ext:
             continue
+        if match.group(3) != digest:
+            raise ParameterError(
+                f"{p}: a chunk of another study (identity {match.group(3)}, this study "
+                f"{digest}); remove it from {chunk_dir}/"
+            )
+        if p.is_symlink() or not p.is_file():
+            raise ParameterError(f"{p}: not a regular file; remove it from {chunk_dir}/")
         a, b = int(match.group(1)), int(match.group(2))
-        if not (0 <= a < b <= n):
-            raise ValueError(f"{p}: runs {a}..{b - 1} are outside this study of {n} runs")
+        if not (0 <= a < b <= spec.n):
+            raise ParameterError(f"{p}: runs {a}..{b - 1} are outside this study of {spec.n} runs")
         found.append((a, b, p))
     found.sort()
     for (_, b0, p0), (a1, _, p1) in zip(found, found[1:], strict=False):
         if a1 < b0:
-            raise ValueError(f"{p0.name} and {p1.name} overlap; remove one of them")
+            raise ParameterError(f"{p0.name} and {p1.name} overlap; remove one of them")
     return found
+
+
+def _read_chunk(spec: StudySpec, a: int, b: int, path: Path) -> MonteCarloTable:
+    """A chunk read back and checked: its runs, controllers and draws are this study's."""
+    try:
+        part = read_table(path, spec)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ParameterError(f"{path}: not a readable chunk ({exc}); remove it") from None
+    expected = np.repeat(np.arange(a, b), len(spec.controllers))
+    ok = np.array_equal(part["run"], expected) and part.controllers == spec.controllers
+    if ok:
+        seeds = np.repeat([spec.draw(i).noise_seed for i in range(a, b)], len(spec.controllers))
+        ok = np.array_equal(part["noise_seed"], seeds)
+    if not ok:
+        raise ParameterError(f"{path}: does not hold runs {a}..{b - 1} of this study; remove it")
+    return part
 
 
 def _missing(done: list[tuple[int, int, Path]], n: int, chunk_size: int) -> list[tuple[int, int]]:
@@ -701,12 +788,67 @@ def _missing(done: list[tuple[int, int, Path]], n: int, chunk_size: int) -> list
     return tasks
 
 
-def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> str:
-    """Create or check the study folder; returns the chunk format (``parquet``/``csv``)."""
+def _load_manifest(path: Path) -> dict:
+    """``study.json`` read and checked field by field (it is input like any other)."""
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ParameterError(f"{path}: not a Monte Carlo study manifest ({exc})") from None
+
+    def bad(what: str) -> ParameterError:
+        return ParameterError(f"{path}: not a Monte Carlo study manifest: {what}")
+
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("study"), dict):
+        raise bad("it must be a JSON object with a 'study' object")
+    study = manifest["study"]
+    if manifest.get("format") not in _FORMATS:
+        raise bad(f"'format' = {manifest.get('format')!r}, must be one of {', '.join(_FORMATS)}")
+    n = manifest.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise bad(f"'n' = {n!r}, must be a whole number >= 1")
+    ctrls = study.get("controllers")
+    if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
+        raise bad(f"'controllers' = {ctrls!r}, must be a list of controller names")
+    for key in ("perturb", "slope_range_deg"):
+        v = study.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise bad(f"{key!r} = {v!r}, must be a number")
+    seed = study.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise bad(f"'seed' = {seed!r}, must be a whole number >= 0")
+    return manifest
+
+
+def _lock(out: Path):
+    """Hold the study folder's lock file; a second study on the same folder is refused."""
+    import fcntl
+
+    path = out / _LOCK
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        raise ParameterError(f"cannot lock {str(out)!r} ({exc.strerror})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ParameterError(
+            f"{str(out)!r} is in use by another Monte Carlo study (its lock {_LOCK} is held); "
+            "wait for it to finish"
+        ) from None
+    return fd
+
+
+def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> tuple[str, int]:
+    """Create or check the study folder and take its lock; returns the chunk format
+    (``parquet``/``csv``) and the lock's file descriptor."""
     manifest_path = out / "study.json"
+    if out.is_symlink() and not out.is_dir():
+        raise OutputExistsError(f"output path {str(out)!r} is a link to no folder")
     if out.exists() and not out.is_dir():
         raise OutputExistsError(f"output path {str(out)!r} exists and is not a folder")
-    has_files = out.is_dir() and any(out.iterdir())
+    entries = [p.name for p in out.iterdir()] if out.is_dir() else []
+    has_files = any(name != _LOCK for name in entries)
     if has_files and not manifest_path.exists():
         raise OutputExistsError(
             f"output folder {str(out)!r} is not empty and holds no study.json; choose another --out"
@@ -716,51 +858,63 @@ def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> str:
             f"output folder {str(out)!r} holds a study; pass --resume (resume=True) to "
             "continue it, or choose another --out"
         )
-    if has_files:
+    if not has_files:
+        if fmt == "auto":
+            fmt = "parquet" if _have_pyarrow() else "csv"
         try:
-            manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-            stored = manifest["study"]
-            stored_fmt = manifest["format"]
-        except (OSError, ValueError, KeyError) as exc:
-            raise ValueError(f"{manifest_path}: not a study manifest ({exc})") from None
-        wanted = spec.identity()
-        diff = [k for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k)]
-        if diff:
-            details = "; ".join(
-                f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
-            )
-            raise ValueError(
-                f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
-                f"({details}); give the same arguments or choose another --out"
-            )
-        if fmt not in ("auto", stored_fmt):
-            raise ValueError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
-        if stored_fmt == "parquet" and not _have_pyarrow():
-            raise ValueError(
-                f"{str(out)!r} is a Parquet study and pyarrow is not installed: "
-                "pip install 'mwip[parquet]'"
-            )
-        return stored_fmt
-    if fmt == "auto":
-        fmt = "parquet" if _have_pyarrow() else "csv"
-    from . import __version__
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"cannot create {str(out)!r}: {exc.strerror}") from None
+    lock = _lock(out)
+    try:
+        stored_fmt = _check_stored(out, manifest_path, spec, fmt) if has_files else fmt
+        check_subfolder(out, "chunks")
+        from . import __version__
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "chunks").mkdir(exist_ok=True)
-    manifest = {"study": spec.identity(), "format": fmt, "mwip_version": __version__}
-    tmp = manifest_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, manifest_path)
-    return fmt
+        manifest = {"study": spec.identity(), "n": spec.n, "format": stored_fmt,
+                    "mwip_version": __version__}  # fmt: skip
+        write_file(manifest_path, json.dumps(manifest, indent=2) + "\n")
+    except BaseException:
+        os.close(lock)
+        raise
+    return stored_fmt, lock
+
+
+def _check_stored(out: Path, manifest_path: Path, spec: StudySpec, fmt: str) -> str:
+    """The format of the study on disk, after checking that ``spec`` continues it."""
+    manifest = _load_manifest(manifest_path)
+    stored = manifest["study"]
+    wanted = spec.identity()
+    diff = [k for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k)]
+    if diff:
+        details = "; ".join(
+            f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
+        )
+        raise ParameterError(
+            f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
+            f"({details}); give the same arguments or choose another --out"
+        )
+    if spec.n < manifest["n"]:
+        raise ParameterError(
+            f"cannot resume {str(out)!r} with n = {spec.n}: it holds a study of "
+            f"{manifest['n']} runs, and a study can grow but not shrink"
+        )
+    stored_fmt = manifest["format"]
+    if fmt not in ("auto", stored_fmt):
+        raise ParameterError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
+    if stored_fmt == "parquet" and not _have_pyarrow():
+        raise ParameterError(
+            f"{str(out)!r} is a Parquet study and pyarrow is not installed: "
+            "pip install 'mwip[parquet]'"
+        )
+    return stored_fmt
 
 
 def read_manifest(out: str | Path) -> dict:
-    """The ``study`` arguments stored in a study folder's ``study.json``."""
-    path = Path(out) / "study.json"
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))["study"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise ValueError(f"{path}: not a Monte Carlo study manifest ({exc})") from None
+    """The arguments of the study in folder ``out``: its ``study.json``'s ``study``
+    entries and ``n``, checked."""
+    manifest = _load_manifest(Path(out) / "study.json")
+    return dict(manifest["study"], n=manifest["n"])
 
 
 # --------------------------------------------------------------------------------------
@@ -792,6 +946,7 @@ def run(
     figure: bool = True,
     progress: Callable[[int, int, str], None] | None = None,
     scheduler_timeout: float = 5.0,
+    lost_worker_timeout: float = 30.0,
 ) -> MonteCarloTable:
     """Run a Monte Carlo robustness study (see the module docstring for the draw).
 
@@ -831,6 +986,11 @@ def run(
         Write ``distributions.png`` (with ``out``).
     progress : callable(done, total, message), optional
         Called with the number of finished runs after each chunk.
+    scheduler_timeout : float
+        Seconds to wait for the Dask scheduler to answer and to have a worker.
+    lost_worker_timeout : float
+        A Dask cluster left without workers this long stops the study (the finished
+        chunks stay saved; resume later).
 
     Returns
     -------
@@ -866,18 +1026,21 @@ def run(
             workers = _default_workers()
         if chunk_size is None:
             chunk_size = max(1, min(_CHUNK_MAX, math.ceil(spec.n / (4 * workers))))
-        if out is None:
-            return _run_in_memory(spec, workers, executor, client, chunk_size, progress)
-        return _run_to_folder(
-            spec, Path(out), resume, format, workers, executor, client, chunk_size,
-            progress, figure,
+        run_tasks = functools.partial(
+            _execute, workers=workers, executor=executor, client=client,
+            lost_timeout=lost_worker_timeout,
         )  # fmt: skip
+        if out is None:
+            return _run_in_memory(spec, run_tasks, chunk_size, progress)
+        return _run_to_folder(
+            spec, Path(out), resume, format, run_tasks, chunk_size, progress, figure
+        )
     finally:
         if client is not None:
             client.close()
 
 
-def _run_in_memory(spec, workers, executor, client, chunk_size, progress) -> MonteCarloTable:
+def _run_in_memory(spec, run_tasks, chunk_size, progress) -> MonteCarloTable:
     tasks = _missing([], spec.n, chunk_size)
     parts: dict[int, MonteCarloTable] = {}
     done = 0
@@ -889,41 +1052,43 @@ def _run_in_memory(spec, workers, executor, client, chunk_size, progress) -> Mon
         if progress is not None:
             progress(done, spec.n, f"runs {a}-{b - 1}")
 
-    _execute(spec, tasks, workers=workers, executor=executor, client=client, on_done=on_done)
+    run_tasks(spec, tasks, on_done=on_done)
     return _concat([parts[a] for a in sorted(parts)], spec)
 
 
 def _run_to_folder(
-    spec, out, resume, fmt, workers, executor, client, chunk_size, progress, figure
+    spec, out, resume, fmt, run_tasks, chunk_size, progress, figure
 ) -> MonteCarloTable:
-    ext = _prepare(out, spec, resume, fmt)
-    finished = _finished_chunks(out, ext, spec.n)
+    ext, lock = _prepare(out, spec, resume, fmt)
+    try:
+        return _fill_folder(spec, out, ext, run_tasks, chunk_size, progress, figure)
+    finally:
+        os.close(lock)
+
+
+def _fill_folder(spec, out, ext, run_tasks, chunk_size, progress, figure):
+    finished = _finished_chunks(out, spec, ext)
     tasks = _missing(finished, spec.n, chunk_size)
     done = sum(b - a for a, b, _ in finished)
     if progress is not None and done:
         progress(done, spec.n, f"{done} runs on disk")
+    digest = spec.digest()
 
     def on_done(a, b, cols):
         nonlocal done
-        MonteCarloTable(cols, spec).write(out / "chunks" / _chunk_name(a, b, ext))
+        MonteCarloTable(cols, spec).write(out / "chunks" / _chunk_name(a, b, digest, ext))
         done += b - a
         if progress is not None:
             progress(done, spec.n, f"runs {a}-{b - 1}")
 
     if tasks:
-        _execute(spec, tasks, workers=workers, executor=executor, client=client, on_done=on_done)
-    parts = []
-    for a, b, path in _finished_chunks(out, ext, spec.n):
-        part = read_table(path, spec)
-        expected = np.repeat(np.arange(a, b), len(spec.controllers))
-        if not np.array_equal(part["run"], expected) or part.controllers != spec.controllers:
-            raise ValueError(f"{path}: does not hold runs {a}..{b - 1} of this study")
-        parts.append(part)
+        run_tasks(spec, tasks, on_done=on_done)
+    parts = [_read_chunk(spec, a, b, path) for a, b, path in _finished_chunks(out, spec, ext)]
     table = _concat(parts, spec)
     if len(table) != spec.n * len(spec.controllers):  # pragma: no cover - guarded above
         raise RuntimeError(f"{out}: the chunks do not cover the {spec.n} runs")
     table.write(out / f"runs.{ext}")
-    (out / "summary.md").write_text(summary_markdown(table), encoding="utf-8")
+    write_file(out / "summary.md", summary_markdown(table))
     if figure:
         plot_distributions(table, out / "distributions.png")
     return table
@@ -1133,8 +1298,7 @@ def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
             "not fail)"
         )
         fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=100)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
 
 
 def saved_run_count(out: str | Path) -> int:

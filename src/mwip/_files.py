@@ -1,0 +1,61 @@
+"""Writing results safely: whole files or nothing, and never through a symbolic link.
+
+Every result file is written to a fresh temporary file beside it (created exclusively,
+so no planted file or link is ever opened for writing) and then renamed over the
+destination. A rename replaces a link at the destination, not its target, so a link
+planted in an output folder cannot redirect a write elsewhere; an interrupted write
+leaves the previous file, never half a file. Subfolders of an output folder that are
+links are refused.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from .errors import ParameterError
+
+__all__ = ["write_file", "save_with", "check_subfolder", "OUTPUT_ERRORS"]
+
+#: What a failed write raises; the CLI reports these in one line.
+OUTPUT_ERRORS = (OSError,)
+
+
+def save_with(path: str | Path, write: Callable[[Path], object]) -> Path:
+    """Call ``write(tmp)`` to write a temporary file, then rename it to ``path``.
+
+    The temporary name keeps the destination's extension (``.x.tmp123.png``), so writers
+    that choose a format by extension (matplotlib, numpy's ``savez``) keep working.
+    """
+    path = Path(path)
+    folder = path.parent
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=folder)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        os.replace(tmp_path, path)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_file(path: str | Path, data: str | bytes) -> Path:
+    """Write text (UTF-8) or bytes to ``path`` atomically (see the module docstring)."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    return save_with(path, lambda tmp: tmp.write_bytes(raw))
+
+
+def check_subfolder(folder: Path, name: str) -> Path:
+    """``folder / name`` created if missing; a link there is refused, not followed."""
+    sub = folder / name
+    if sub.is_symlink():
+        raise ParameterError(
+            f"{str(sub)!r} is a symbolic link; results are never written through links: "
+            "remove it or choose another output folder"
+        )
+    sub.mkdir(exist_ok=True)
+    return sub
