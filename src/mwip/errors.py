@@ -17,6 +17,8 @@ __all__ = [
     "SchedulerError",
     "ResourceError",
     "ControllerError",
+    "ToolchainError",
+    "EmulationError",
 ]
 
 
@@ -46,3 +48,11 @@ class ResourceError(ParameterError):
 
 class ControllerError(MwipError, ValueError):
     """A controller returned something the loop cannot use (wrong shape, not a number)."""
+
+
+class ToolchainError(MwipError):
+    """A compiler or emulator that a firmware build or run needs is missing or failed."""
+
+
+class EmulationError(MwipError):
+    """The emulated microcontroller stopped answering, crashed or answered out of turn."""

@@ -1,0 +1,110 @@
+"""The two microcontrollers, their toolchains and their limits."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+
+from ..errors import ParameterError, ToolchainError
+
+__all__ = ["Target", "TARGETS", "get_target", "require_tools", "INSTALL_COMMAND"]
+
+#: Every Debian package the firmware builds and runs need (both targets).
+PACKAGES = (
+    "gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm",
+    "gcc-avr", "avr-libc", "simavr", "libsimavr-dev", "gcc",
+)  # fmt: skip
+INSTALL_COMMAND = "apt-get update && apt-get install -y " + " ".join(PACKAGES)
+
+
+@dataclass(frozen=True)
+class Target:
+    """A microcontroller the firmware is built for and run on in emulation.
+
+    Attributes
+    ----------
+    name : str
+        ``"cortex-m3"`` or ``"atmega328p"``.
+    chip : str
+        What is emulated.
+    clock_hz : float
+        The clock the budget is counted against, Hz: 25 MHz for the paper's LM3S2965,
+        16 MHz for the Arduino Uno.
+    flash_bytes, ram_bytes : int
+        The chip's flash and SRAM, bytes.
+    counter_unit : str
+        What the step cost counts: ``"instructions"`` (QEMU is not cycle-accurate; a
+        Cortex-M3 needs at least one cycle per instruction, loads and taken branches
+        two or more) or ``"cycles"`` (simavr is cycle-exact).
+    tools : tuple of (executable, Debian package)
+        What the build and the run need on PATH.
+    float_only : bool
+        ``double`` is 32 bits in avr-gcc: the double and float builds are the same code.
+    """
+
+    name: str
+    chip: str
+    clock_hz: float
+    flash_bytes: int
+    ram_bytes: int
+    counter_unit: str
+    tools: tuple[tuple[str, str], ...]
+    float_only: bool
+    code: int  # FW_TARGET_* of fw_link.h
+
+    def cycles_per_period(self, sampling_period: float) -> float:
+        """Clock cycles in one sampling period (s) at :attr:`clock_hz`."""
+        return self.clock_hz * sampling_period
+
+
+TARGETS = {
+    "cortex-m3": Target(
+        name="cortex-m3",
+        chip="TI Stellaris LM3S6965 (QEMU lm3s6965evb): Cortex-M3, no FPU, "
+        "256 KiB flash, 64 KiB SRAM, like the paper's LM3S2965",
+        clock_hz=25e6,
+        flash_bytes=256 * 1024,
+        ram_bytes=64 * 1024,
+        counter_unit="instructions",
+        tools=(("arm-none-eabi-gcc", "gcc-arm-none-eabi"),
+               ("arm-none-eabi-size", "binutils-arm-none-eabi"),
+               ("arm-none-eabi-nm", "binutils-arm-none-eabi"),
+               ("qemu-system-arm", "qemu-system-arm")),
+        float_only=False,
+        code=1,
+    ),
+    "atmega328p": Target(
+        name="atmega328p",
+        chip="Microchip ATmega328P (simavr): 8-bit AVR, no FPU, 32 KiB flash, 2 KiB SRAM, "
+        "the Arduino Uno's chip",
+        clock_hz=16e6,
+        flash_bytes=32 * 1024,
+        ram_bytes=2 * 1024,
+        counter_unit="cycles",
+        tools=(("avr-gcc", "gcc-avr"), ("avr-size", "binutils-avr"), ("avr-nm", "binutils-avr"),
+               ("gcc", "gcc")),
+        float_only=True,
+        code=2,
+    ),
+}  # fmt: skip
+
+
+def get_target(name: str) -> Target:
+    """The :class:`Target` called ``name``."""
+    try:
+        return TARGETS[name]
+    except KeyError:
+        raise ParameterError(
+            f"target = {name!r}: choose one of {', '.join(TARGETS)}"
+        ) from None
+
+
+def require_tools(target: Target) -> None:
+    """Raise :class:`~mwip.errors.ToolchainError` naming the install command when a
+    tool that ``target`` needs is not on PATH."""
+    missing = [exe for exe, _ in target.tools if shutil.which(exe) is None]
+    if missing:
+        raise ToolchainError(
+            f"target {target.name} needs {', '.join(missing)}, not found on PATH; "
+            f"install the toolchains with: {INSTALL_COMMAND}"
+        )
