@@ -395,6 +395,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="continue the study in --out; missing arguments come from it")  # fmt: skip
     s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
     s.set_defaults(func=_cmd_montecarlo)
+
+    from .firmware.cli import register_cli as _register_firmware
+
+    _register_firmware(sub)
     return p
 
 

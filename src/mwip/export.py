@@ -60,6 +60,7 @@ from .params import PARAM_LAYOUT
 __all__ = ["export_c"]
 
 _PRECISIONS = ("double", "float")
+_FORMS = ("exact", "fast")
 _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 _KIND_NAMES = {k.KIND_ZERO: "zero torque", k.KIND_LINEAR: "linear feedback u = K y",
                k.KIND_DSC: "dynamic surface control (24)-(34)"}  # fmt: skip
@@ -77,6 +78,7 @@ def export_c(
     name: str | None = None,
     precision: str = "double",
     overwrite: bool = False,
+    form: str = "exact",
 ) -> list[Path]:
     """Write ``controller`` as a C99 module ``<name>.h`` + ``<name>.c``.
 
@@ -96,6 +98,12 @@ def export_c(
         Scalar type of the C code.
     overwrite : bool
         Replace existing files; otherwise an existing file raises ``FileExistsError``.
+    form : {"exact", "fast"}
+        ``"exact"``: the kernel's operations in the kernel's order (bit for bit with the
+        Python kernel in double on the host). ``"fast"``: the same algorithm rearranged
+        for a small microcontroller, equal to the kernel up to rounding (see
+        :mod:`mwip._export_fast`: one sin/cos per step, constants folded at generation
+        time, the NDO's exponentials as polynomials with a stated error bound).
 
     Returns
     -------
@@ -109,6 +117,8 @@ def export_c(
         )
     if precision not in _PRECISIONS:
         raise ValueError(f"precision = {precision!r}: must be 'double' or 'float'")
+    if form not in _FORMS:
+        raise ValueError(f"form = {form!r}: must be 'exact' or 'fast'")
     target = Path(path_or_dir)
     if target.suffix in (".h", ".c"):
         folder = target.parent
@@ -120,7 +130,12 @@ def export_c(
         raise ValueError(
             f"name = {name!r}: must be a C identifier (a letter, then letters, digits or _)"
         )
-    header, source = _render(controller, name, precision)
+    if form == "fast":
+        from ._export_fast import render_fast
+
+        header, source = render_fast(controller, name, precision)
+    else:
+        header, source = _render(controller, name, precision)
     paths = [folder / f"{name}.h", folder / f"{name}.c"]
     if not overwrite:
         existing = [p for p in paths if p.exists()]
@@ -706,8 +721,11 @@ void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
 _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
 
 
-def _header(cfg: _Config, name: str, precision: str, intro: str) -> str:
-    """The header: conventions, usage, API and the memory struct."""
+def _header(
+    cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
+) -> str:
+    """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
+    (declaration, comment) pairs, before ``count``)."""
     P = f"{name}_"
     usage = [
         (f"static {P}mem mem;", ""),
@@ -735,6 +753,7 @@ def _header(cfg: _Config, name: str, precision: str, intro: str) -> str:
         ("x4d;", "DSC filter state x4d (27), rad/s"),
         ("x5d;", "DSC filter state x5d (27), rad/s"),
         ("prev_y[5];", "previous measurement y"),
+        *extra_fields,
     ]
     rows = [f"{P}real {f}" for f, _ in fields_] + ["uint32_t count;"]
     notes = [n for _, n in fields_] + ["steps since reset (saturates)"]

@@ -53,6 +53,7 @@ class Link:
         self._marked: list[str] = []  # "S" or "L" per marked section sent, in order
         self.count_instructions = count_instructions and firmware.target.name == "cortex-m3"
         self._stderr = Path(self._tmp.name) / "stderr.txt"
+        self._acks = 0  # 'a' replies not yet read (applied() does not wait for its reply)
         try:
             self._start()
             self._hello()
@@ -149,7 +150,11 @@ class Link:
 
     def _exchange(self, frame: bytes, tag: bytes, n: int) -> bytes:
         self._write(frame)
-        reply = self._recv(1 + n)
+        reply = self._recv(self._acks + 1 + n)
+        if reply[: self._acks] != b"a" * self._acks:
+            raise EmulationError(f"the firmware answered {reply[:1]!r} to b'A' (expected b'a')")
+        reply = reply[self._acks :]
+        self._acks = 0
         if reply[:1] != tag:
             raise EmulationError(
                 f"the firmware answered {reply[:1]!r} to {frame[:1]!r} (expected {tag!r})"
@@ -169,8 +174,12 @@ class Link:
         return (ur, ul), counter
 
     def applied(self, torque) -> None:
-        """``mwip_ctrl_applied`` with the torque actually applied (N m)."""
-        self._exchange(b"A" + struct.pack("<2" + self._real, *torque), b"a", 0)
+        """``mwip_ctrl_applied`` with the torque actually applied (N m).
+
+        Sent without waiting: its acknowledgement is read with the next reply, so a
+        period costs one round trip."""
+        self._write(b"A" + struct.pack("<2" + self._real, *torque))
+        self._acks += 1
 
     def known_loop(self, n: int) -> int:
         """Run the target's calibration loop of ``n`` >= 1 passes; the chip's counter."""

@@ -1,5 +1,5 @@
 /* Cortex-M3 hooks of fw_link.h for the Stellaris LM3S6965 as QEMU emulates it: UART0
- * (a PL011) polled, the DWT cycle counter, semihosting exit. */
+ * (a PL011) polled with WFI between bytes, the DWT cycle counter, semihosting exit. */
 #include <stdint.h>
 
 #include "fw_link.h"
@@ -9,6 +9,10 @@
 #define UART0_FR REG(0x4000C018u)
 #define UART0_LCRH REG(0x4000C02Cu)
 #define UART0_CR REG(0x4000C030u)
+#define UART0_IM REG(0x4000C038u)
+#define NVIC_ISER0 REG(0xE000E100u)
+#define NVIC_ICPR0 REG(0xE000E280u)
+#define UART0_IRQ (1u << 5) /* interrupt 5 of the Stellaris vector table */
 #define FR_BUSY (1u << 3)
 #define FR_RXFE (1u << 4)
 #define FR_TXFF (1u << 5)
@@ -22,13 +26,21 @@ void hal_init(void)
     UART0_LCRH = (3u << 5) | (1u << 4); /* 8 data bits, FIFOs on */
     UART0_CR = (1u << 0) | (1u << 8) | (1u << 9); /* UARTEN, TXE, RXE */
     DEMCR |= 1u << 24; /* TRCENA: the DWT counts (on hardware; QEMU reads 0) */
+    /* The receive interrupt only wakes WFI: PRIMASK stays set, no handler ever runs. */
+    __asm__ volatile("cpsid i" ::: "memory");
+    UART0_IM = (1u << 4) | (1u << 6); /* RXIM, RTIM */
+    NVIC_ISER0 = UART0_IRQ;
 }
 
 uint8_t hal_getc(void)
 {
+    uint8_t byte;
     while (UART0_FR & FR_RXFE) {
+        __asm__ volatile("wfi" ::: "memory"); /* sleep until a byte arrives */
     }
-    return (uint8_t)UART0_DR;
+    byte = (uint8_t)UART0_DR;
+    NVIC_ICPR0 = UART0_IRQ; /* the NVIC latched it; re-pends while bytes remain */
+    return byte;
 }
 
 void hal_putc(uint8_t byte)
