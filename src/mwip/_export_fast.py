@@ -178,7 +178,7 @@ static void sincos_(real x, real *s, real *c)
     real r = x;
     real z, sr, cr;
     int32_t q = 0;
-    if (x > `0.7853981633974483` || x < `-0.7853981633974483`) {
+    if (@fabs@(x) > `0.7853981633974483`) {
         const real kq = x * `0.6366197723675814`;
         real fq;
         q = (int32_t)(kq >= `0.0` ? kq + `0.5` : kq - `0.5`);
@@ -351,17 +351,16 @@ _STEP_DSC_BODY = """\
     S21 = y[2] - x4d; /* (29) */
     S22 = y[4] - x5d;
     h = `0.5` / (M22_HAT + mc); /* 1/(2 (m22^ + Mc12)), shared by (33) and (23) */
-    /* u_A/2 of (33): ((x4_bar - x4d)/T11 is x4d' of (27); det M = m11^ m22^ - Mc12^2) */
-    uAh = h * (M12_HAT * s * ((IBL_HAT * c * c - M22_HAT) * (y[4] * y[4])
-                              - M22_HAT * (y[1] * y[1]))
-               + M12GB_HAT * s * c
-               + (M11M22_HAT - mc * mc) * ((x4_bar - x4d) * INV_T11 - K21 * S21));
-    /* u_B/2 of (34) */
-    uBh = HALF_R_OVER_B * ((TWO_IBL_HAT * c * y[1] + M12_HAT * y[2]) * s * y[4]
-                           + (M33_HAT + IBL_HAT * s * s)
-                             * ((x5_bar - x5d) * INV_T12 - K22 * S22));
-    ur = uAh + uBh; /* (32) */
-    ul = uAh - uBh;
+    /* 2 h x (33): x4d' - k21 S21 = (x4_bar - x4d)/T11 - k21 S21 of (27), (33), with
+     * x4_bar - x4d = (x4_bar - x4) + S21; det M = m11^ m22^ - Mc12^2; Ibl c^2 - m22 =
+     * (Ibl - m22) - Ibl s^2 */
+    uAh = s * (M12_HAT * ((IBL_M22_HAT - IBL_HAT * s * s) * (y[4] * y[4])
+                          - M22_HAT * (y[1] * y[1]))
+               + M12GB_HAT * c)
+          + (M11M22_HAT - mc * mc) * ((x4_bar - y[2]) * INV_T11 + INV_T11_K21 * S21);
+    /* u_B/2 of (34), over r/(2 b): x5d' - k22 S22 likewise */
+    uBh = (TWO_IBL_HAT * c * y[1] + M12_HAT * y[2]) * s * y[4]
+          + (M33_HAT + IBL_HAT * s * s) * ((x5_bar - y[4]) * INV_T12 + INV_T12_K22 * S22);
     /* (27) discretised exactly for a held input */
     x4d_next = x4_bar + (x4d - x4_bar) * FILTER_A4;
     x5d_next = x5_bar + (x5d - x5_bar) * FILTER_A5;
@@ -392,15 +391,34 @@ _STEP_COMP = """\
     {
         /* NDO compensation u_d (23), added to the control (22) */
         const real common = (mc * tau2 - M22_HAT * tau1) * @h@;
-        const real udr = common - HALF_R_OVER_B * tau3;
-        const real udl = common + HALF_R_OVER_B * tau3;
         if (signals != 0) {
-            signals[@U@SIG_U_D_R] = udr;
-            signals[@U@SIG_U_D_L] = udl;
+            signals[@U@SIG_U_D_R] = common - HALF_R_OVER_B * tau3;
+            signals[@U@SIG_U_D_L] = common + HALF_R_OVER_B * tau3;
         }
-        ur += udr;
-        ul += udl;
+        ur += common - HALF_R_OVER_B * tau3;
+        ul += common + HALF_R_OVER_B * tau3;
     }
+"""
+
+# DSC + compensation: u = 0.5 (uA + uB) + u_d (22), (32), (23) in shared factors
+_STEP_DSC_NDO_U = """\
+    {
+        const real uh = h * (uAh + mc * tau2 - M22_HAT * tau1); /* u_A/2 + common of (23) */
+        const real vh = HALF_R_OVER_B * (uBh - tau3);         /* u_B/2 - r tau3/(2 b) */
+        if (signals != 0) {
+            signals[@U@SIG_U_D_R] = h * (mc * tau2 - M22_HAT * tau1) - HALF_R_OVER_B * tau3;
+            signals[@U@SIG_U_D_L] = h * (mc * tau2 - M22_HAT * tau1) + HALF_R_OVER_B * tau3;
+        }
+        ur = uh + vh; /* (22), (32) */
+        ul = uh - vh;
+    }
+"""
+
+_STEP_DSC_U = """\
+    uAh *= h;
+    uBh *= HALF_R_OVER_B;
+    ur = uAh + uBh; /* (32) */
+    ul = uAh - uBh;
 """
 
 _STEP_TAIL = """\
@@ -408,8 +426,12 @@ _STEP_TAIL = """\
         signals[@U@SIG_U_RAW_R] = ur; /* before saturation */
         signals[@U@SIG_U_RAW_L] = ul;
     }
-    ur = ur < -@U@TORQUE_LIMIT ? -@U@TORQUE_LIMIT : (ur > @U@TORQUE_LIMIT ? @U@TORQUE_LIMIT : ur);
-    ul = ul < -@U@TORQUE_LIMIT ? -@U@TORQUE_LIMIT : (ul > @U@TORQUE_LIMIT ? @U@TORQUE_LIMIT : ul);
+    if (@fabs@(ur) > @U@TORQUE_LIMIT) { /* one comparison each; NaN passes, as in the kernel */
+        ur = @copysign@(@U@TORQUE_LIMIT, ur);
+    }
+    if (@fabs@(ul) > @U@TORQUE_LIMIT) {
+        ul = @copysign@(@U@TORQUE_LIMIT, ul);
+    }
 @write_state@    for (i = 0; i < 5; ++i) {
         out->prev_y[i] = y[i];
     }
@@ -463,6 +485,7 @@ def _constants(cfg: _Config, series: NdoSeries | None) -> list[tuple[str, float,
         ("M11M22_HAT", nom["m11"] * nom["m22"], "m11^ m22^, kg^2 m^4"),
         ("IBL_HAT", nom["Ibl"], "Ibl^, kg m^2 (3)"),
         ("TWO_IBL_HAT", 2.0 * nom["Ibl"], "2 Ibl^, kg m^2"),
+        ("IBL_M22_HAT", nom["Ibl"] - nom["m22"], "Ibl^ - m22^, kg m^2"),
         ("GB_HAT", nom["Gb"], "Gb^ = mb^ g l^, N m (3)"),
         ("M12GB_HAT", nom["m12"] * nom["Gb"], "m12^ Gb^, kg m^2 N m"),
         ("B_OVER_R", nom["b"] / nom["r"], "b^/r^ (b: HALF the wheel distance), yaw row of Eu (4)"),
@@ -484,6 +507,8 @@ def _constants(cfg: _Config, series: NdoSeries | None) -> list[tuple[str, float,
             ("K22", k22, "k22, 1/s (34)"),
             ("INV_T11", 1.0 / t11, "1/T11, 1/s (27)"),
             ("INV_T12", 1.0 / t12, "1/T12, 1/s (27)"),
+            ("INV_T11_K21", 1.0 / t11 - k21, "1/T11 - k21, 1/s"),
+            ("INV_T12_K22", 1.0 / t12 - k22, "1/T12 - k22, 1/s"),
             ("FILTER_A4", math.exp(-ts / t11), "exp(-Ts/T11): filter (27) for a held x4_bar"),
             ("FILTER_A5", math.exp(-ts / t12), "exp(-Ts/T12): filter (27) for a held x5_bar"),
         ]
@@ -538,6 +563,8 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         "nan": "(double)NAN" if precision == "double" else "NAN",
         "step_indent": " " * len(f"void {name}_step("),
         "h": "h" if cfg.kind == k.KIND_DSC else f"({_literal(0.5, precision)} / (M22_HAT + mc))",
+        "fabs": "fabs" if precision == "double" else "fabsf",
+        "copysign": "copysign" if precision == "double" else "copysignf",
     }  # fmt: skip
     parts = []
     if trig:
@@ -582,12 +609,15 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         step += _STEP_TRIG_BODY
     if cfg.observer:
         step += _STEP_OBS_BODY
+    dsc_body = _STEP_DSC_BODY.replace("@combine@", "")
     step += {k.KIND_ZERO: _STEP_ZERO_BODY, k.KIND_LINEAR: _STEP_LINEAR_BODY,
-             k.KIND_DSC: _STEP_DSC_BODY}[cfg.kind]  # fmt: skip
+             k.KIND_DSC: dsc_body}[cfg.kind]  # fmt: skip
     if cfg.observer:
         step += _STEP_TAU
     step += _signals_block(cfg)
-    if cfg.ndo:
+    if cfg.kind == k.KIND_DSC:
+        step += _STEP_DSC_NDO_U if cfg.ndo else _STEP_DSC_U
+    elif cfg.ndo:
         step += _STEP_COMP
     write = []
     if cfg.observer:
