@@ -1,10 +1,17 @@
-"""``mwip firmware build`` and ``mwip firmware pil`` (registered by :func:`register_cli`)."""
+"""``mwip firmware build`` and ``mwip firmware pil`` (registered by :func:`register_cli`).
+
+Errors are mwip.errors exceptions (never ``cli.CliError``: under ``python -m mwip.cli``
+that module is ``__main__`` and its class would be a different one), which the CLI prints
+as one line with exit status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 from pathlib import Path
+
+from ..errors import OutputExistsError, ParameterError
 
 __all__ = ["register_cli"]
 
@@ -59,7 +66,7 @@ def register_cli(sub) -> None:
 
 def _setup(args):
     from ..cases import get_case
-    from ..cli import CliError, _protocol
+    from ..cli import _protocol
     from ..control.catalog import make_controller
     from ._targets import get_target
 
@@ -70,7 +77,7 @@ def _setup(args):
     duration = getattr(args, "duration", None)
     if duration is not None:
         if not (duration > 0 and math.isfinite(duration)):
-            raise CliError(f"--duration {duration!r}: must be a finite value > 0 s")
+            raise ParameterError(f"--duration {duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=duration)
     controller = make_controller(args.controller, case, protocol)
     target = get_target(args.target)
@@ -97,7 +104,6 @@ def _out_dir(args, target) -> Path:
 
 
 def _cmd_build(args) -> int:
-    from ..cli import CliError
     from ._build import build_firmware
 
     _, case, controller, target, precision = _setup(args)
@@ -105,8 +111,10 @@ def _cmd_build(args) -> int:
     try:
         fw = build_firmware(controller, target, out, precision=precision,
                             form="fast" if args.fast else "exact", overwrite=args.force)  # fmt: skip
+    except OutputExistsError:
+        raise
     except OSError as exc:
-        raise CliError(f"cannot write into {str(out)!r}: {exc.strerror}") from None
+        raise ParameterError(f"cannot write into {str(out)!r}: {exc.strerror}") from None
     note = " (avr-gcc's double is 32-bit)" if target.float_only and not args.float else ""
     print(f"{controller.name} for {case.name} on {target.name}: {fw.precision} precision{note}, "
           f"{fw.form} form, Ts = {1e3 * controller.sampling_period:g} ms")  # fmt: skip

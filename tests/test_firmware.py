@@ -1,0 +1,340 @@
+"""Processor-in-the-loop on emulated chips (mwip.firmware) and the fast C export.
+
+The firmware tests need the cross toolchains and emulators; they skip, naming the
+install command, when those are missing (.ci/run installs them).
+"""
+
+import ctypes
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+import mwip
+from mwip._export_fast import _sincos_float, ndo_series
+from mwip.control import DSC, DSCNDO, LQR, NDO
+from mwip.control import _kernels as k
+from mwip.control.catalog import CONTROLLERS, make_controller
+from mwip.errors import ControllerError
+from mwip.export import export_c
+from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
+from mwip.firmware._link import Link
+from mwip.firmware.pil import PILController, agreement, run_pil
+
+_TOOLS = {name: [exe for exe, _ in t.tools] for name, t in TARGETS.items()}
+
+
+def _needs(target):
+    missing = [e for e in _TOOLS[target] if shutil.which(e) is None]
+    if target == "atmega328p" and not Path("/usr/include/simavr/sim_avr.h").exists():
+        missing.append("libsimavr-dev")
+    return pytest.mark.skipif(bool(missing), reason=f"needs {missing}: {INSTALL_COMMAND}")
+
+
+needs_m3 = _needs("cortex-m3")
+needs_avr = _needs("atmega328p")
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason=f"no gcc: {INSTALL_COMMAND}")
+
+_CASE = mwip.CASES["case0"]
+
+
+def _controller(name, protocol=None):
+    return make_controller(name, _CASE, protocol or mwip.paper_protocol())
+
+
+def _scenario(duration):
+    return mwip.paper_protocol().replace(duration=duration).scenario(_CASE)
+
+
+# --- the fast form on the host: per step against the Python kernel ----------------------
+
+
+def _host_library(controller, folder: Path, precision: str, form: str):
+    export_c(controller, folder, name="ctl", precision=precision, form=form)
+    lib = folder / "libctl.so"
+    extra = ["-Wdouble-promotion", "-Wfloat-conversion"] if precision == "float" else []
+    out = subprocess.run(
+        ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion",
+         "-Werror", *extra, "-shared", "-fPIC", str(folder / "ctl.c"), "-o", str(lib), "-lm"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    real = ctypes.c_double if precision == "double" else ctypes.c_float
+    fields = [("u_r_applied", real), ("u_l_applied", real), ("z", real * 3), ("x4d", real),
+              ("x5d", real), ("prev_y", real * 5)]  # fmt: skip
+    if form == "fast":
+        fields += [(f, real) for f in ("sin_prev", "cos_prev", "inv_det_prev", "inv_b_prev")]
+
+    class Mem(ctypes.Structure):
+        _fields_ = [*fields, ("count", ctypes.c_uint32)]
+
+    dll = ctypes.CDLL(str(lib))
+    for fn in ("reset", "step", "applied"):
+        getattr(dll, f"ctl_{fn}").restype = None
+    dll.ctl_applied.argtypes = [ctypes.POINTER(Mem), real, real]
+    return dll, Mem, real
+
+
+def _replay_host(controller, result, folder, precision="double", form="fast"):
+    """(Python, C) per step: torque, memory (kernel layout), all 15 signals."""
+    dll, Mem, real = _host_library(controller, folder, precision, form)
+    ys, applied = result.measurement, result.torque
+    n = len(ys)
+    py = {"u": np.empty((n, 2)), "mem": np.empty((n, k.M_SIZE)), "sig": np.empty((n, 15))}
+    c = {key: np.empty_like(v) for key, v in py.items()}
+    mem = controller.reset(ys[0])
+    cmem = Mem()
+    dll.ctl_reset(ctypes.byref(cmem), (real * 5)(*ys[0]))
+    torque, sig = (real * 2)(), (real * k.N_SIGNALS)()
+    for i in range(n):
+        k.ctrl_step(controller.config, mem, ys[i], np.empty(k.M_SIZE), py["sig"][i])
+        py["u"][i], mem = controller.step(mem, ys[i])
+        mem = controller.applied(mem, applied[i])
+        py["mem"][i] = mem
+        dll.ctl_step(ctypes.byref(cmem), ctypes.byref(cmem), (real * 5)(*ys[i]), torque, sig)
+        dll.ctl_applied(ctypes.byref(cmem), applied[i, 0], applied[i, 1])
+        c["u"][i] = list(torque)
+        c["sig"][i] = list(sig)
+        row = np.empty(k.M_SIZE)
+        row[k.M_UR], row[k.M_UL] = cmem.u_r_applied, cmem.u_l_applied
+        row[k.M_Z : k.M_Z + 3] = list(cmem.z)
+        row[k.M_X4D], row[k.M_X5D] = cmem.x4d, cmem.x5d
+        row[k.M_PREV : k.M_PREV + 5] = list(cmem.prev_y)
+        row[k.M_COUNT] = cmem.count
+        c["mem"][i] = row
+    return py, c
+
+
+def _rel(c, py):
+    """max |c - py| per column over the peak |py| of the column (0 must stay 0)."""
+    scale = np.max(np.abs(py), axis=0)
+    err = np.max(np.abs(c - py), axis=0)
+    assert np.all(err[scale == 0.0] == 0.0)
+    return float(np.max(err[scale > 0] / scale[scale > 0], initial=0.0))
+
+
+_FAST_CASES = {
+    "lqr": lambda: _controller("lqr"),
+    "dsc": lambda: _controller("dsc"),
+    "dscndo": lambda: _controller("dscndo"),
+    "lqr-paper+ndo": lambda: NDO.paper().wrap(LQR.paper()),
+    # X^-1 = 0.5: ||L Ts|| about 1.6, higher polynomial degrees; Ts = 4 ms, limit 0.8 N m
+    "dscndo-strong-observer": lambda: DSCNDO(x_inv=0.5, sampling_period=0.004, torque_limit=0.8),
+}
+
+
+@needs_gcc
+@pytest.mark.parametrize("key", list(_FAST_CASES))
+def test_fast_form_matches_python_kernel_per_step(key, tmp_path):
+    controller = _FAST_CASES[key]()
+    scenario = mwip.Scenario(
+        duration=2.0, sampling_period=controller.sampling_period,
+        initial_state=(0.0, 0.12, 0.05, 0.0, 0.0, 0.3), torque_limit=controller.torque_limit,
+        disturbance=[mwip.Pulse(1.0, 1.1, (0.05, 0.3, 0.05))], seed=3,
+    )  # fmt: skip
+    result = mwip.simulate(controller, scenario)
+    assert len(result.measurement) >= 400, result.message
+    py, c = _replay_host(controller, result, tmp_path)
+    assert _rel(c["u"], py["u"]) <= 1e-12
+    assert _rel(c["mem"], py["mem"]) <= 1e-12
+    assert np.array_equal(np.isnan(c["sig"]), np.isnan(py["sig"]))
+    present = ~np.isnan(py["sig"][0])
+    assert _rel(c["sig"][:, present], py["sig"][:, present]) <= 1e-12
+    if controller.uses_ndo:
+        assert np.max(np.abs(py["mem"][:, k.M_Z : k.M_Z + 3])) > 1e-3  # the observer works
+
+
+@needs_gcc
+def test_fast_form_float_stays_close(tmp_path):
+    controller = _controller("dscndo")
+    result = mwip.simulate(controller, _scenario(2.0))
+    py, c = _replay_host(controller, result, tmp_path, precision="float")
+    assert _rel(c["u"], py["u"]) <= 1e-4  # the bound test_export holds the exact float to
+
+
+def test_ndo_polynomials_against_scipy_expm():
+    """exp(-L Ts) from the fast form's polynomials, over every tilt, within the bound."""
+    for controller in (_controller("dscndo"), DSCNDO(x_inv=0.5, sampling_period=0.004)):
+        cfg_nom = controller.config[k.C_NOM : k.C_GAIN]
+        m11, m12, m22 = (cfg_nom[i] for i in (mwip.model.I_M11, mwip.model.I_M12,
+                                               mwip.model.I_M22))  # fmt: skip
+        xi = controller.config[k.C_XINV : k.C_XINV + 3]
+        ts = controller.sampling_period
+        from mwip.export import _Config
+
+        cfg = _Config(controller)
+        for precision in ("double", "float"):
+            series = ndo_series(controller, precision)
+            u = 2.0**-53 if precision == "double" else 2.0**-24
+            # double: within the float64 resolution of the fit (a few 1e-16)
+            assert series.bound_2x2 <= (4 * u if precision == "double" else u)
+            assert series.bound_33 <= u
+            worst = 0.0
+            for theta in np.linspace(-math.pi, math.pi, 181):
+                mc = m12 * math.cos(theta)
+                det = m11 * m22 - mc * mc
+                M_inv = np.array([[m22, -mc], [-mc, m11]]) / det
+                exact = expm(-ts * np.diag(xi[:2]) @ M_inv)
+                approx = series.expm(1.0 / det, mc, cfg)
+                worst = max(worst, np.max(np.abs(approx - exact).sum(axis=0)))
+            # scipy's expm and the float64 evaluation add a few ulps to the bound
+            assert worst <= series.bound_2x2 + 8 * 2.0**-53, (precision, worst)
+
+
+def test_float_sincos_accuracy():
+    x = np.concatenate([np.linspace(-7.0, 7.0, 40001), [0.0, 1e-6, math.pi / 4, 1.05]])
+    s, c = _sincos_float(x)
+    xd = x.astype(np.float32).astype(np.float64)
+    assert np.max(np.abs(s - np.sin(xd))) <= 2.5e-7  # 2 ulp of 1 in float32
+    assert np.max(np.abs(c - np.cos(xd))) <= 2.5e-7
+
+
+def test_exact_form_is_the_default(tmp_path):
+    exact = [p.read_text() for p in export_c(DSCNDO(), tmp_path / "a")]
+    default = [p.read_text() for p in export_c(DSCNDO(), tmp_path / "b", form="exact")]
+    fast = [p.read_text() for p in export_c(DSCNDO(), tmp_path / "c", form="fast")]
+    assert exact == default and fast != exact
+    assert "expm2" in exact[1] and "cosh" in exact[1]
+    assert "cosh" not in fast[1] and "expm2" not in fast[1] and "sin_prev" in fast[0]
+    with pytest.raises(ValueError, match="form"):
+        export_c(DSC(), tmp_path / "d", form="quick")
+
+
+# --- builds --------------------------------------------------------------------------------
+
+
+@needs_m3
+@needs_avr
+@pytest.mark.parametrize("form", ["exact", "fast"])
+def test_every_controller_builds_for_both_targets_without_warnings(form, tmp_path):
+    for name in CONTROLLERS:
+        controller = _controller(name)
+        for target, precision in (("cortex-m3", "double"), ("cortex-m3", "float"),
+                                  ("atmega328p", "float")):  # fmt: skip
+            fw = build_firmware(controller, target, tmp_path / f"{name}-{target}-{precision}",
+                                precision=precision, form=form)  # fmt: skip
+            # -Wall -Wextra -Werror: any warning would have failed the build
+            assert fw.elf.exists() and fw.flash_bytes > 1000
+            assert fw.markers[0] != fw.markers[1]
+
+
+# --- counters ------------------------------------------------------------------------------
+
+
+@needs_m3
+def test_cortex_m3_instruction_count_of_a_known_loop(tmp_path):
+    fw = build_firmware(LQR.paper(), "cortex-m3", tmp_path)
+    with Link(fw, count_instructions=True) as link:
+        for n in (1, 10, 1000, 5000):
+            assert link.known_loop(n) == 0  # QEMU does not emulate the DWT cycle counter
+    loops = link.instruction_counts["L"]
+    assert len(loops) == 4
+    # subs + bne per pass; the rest (calls, cbz, bx lr) is a fixed overhead
+    assert [b - a for a, b in zip(loops, loops[1:], strict=False)] == [18, 1980, 8000]
+    assert 0 < loops[0] - 2 <= 10
+
+
+@needs_avr
+def test_atmega328p_cycle_count_of_a_known_loop(tmp_path):
+    fw = build_firmware(LQR.paper(), "atmega328p", tmp_path)
+    with Link(fw) as link:
+        counts = [link.known_loop(n) for n in (1, 10, 1000, 10000)]
+    # subi, 3 sbci (1 cycle each) and a taken brne (2): 6 cycles a pass, under 2^16 cycles
+    assert [b - a for a, b in zip(counts, counts[1:], strict=False)] == [54, 5940, 54000]
+    assert 0 < counts[0] - 6 <= 40
+
+
+# --- processor in the loop -----------------------------------------------------------------
+
+
+@needs_m3
+def test_pil_cortex_m3_double_matches_python(tmp_path):
+    controller = _controller("dscndo")
+    fw = build_firmware(controller, "cortex-m3", tmp_path)
+    run = run_pil(controller, _scenario(2.0), fw)
+    assert run.result.status == "completed" and len(run.result.measurement) == 400
+    a = agreement(run, controller)
+    assert a.torque_rel <= 1e-12
+    assert a.tilt_abs_rad <= 1e-9
+    assert a.same_outcome
+
+
+@needs_m3
+@needs_avr
+@pytest.mark.parametrize("target", ["cortex-m3", "atmega328p"])
+def test_pil_float_same_outcome_and_rms_tilt(target, tmp_path):
+    controller = _controller("dscndo")
+    fw = build_firmware(controller, target, tmp_path, precision="float", form="fast")
+    run = run_pil(controller, _scenario(2.0), fw)
+    a = agreement(run, controller)
+    assert run.result.status == "completed" and a.same_outcome
+    assert a.rms_tilt_rel <= 0.01
+    assert 0.0 < a.torque_abs <= 1e-4  # N m; float rounding shows, but far below 1 mN m
+    if target == "atmega328p":
+        assert run.step_cost is not None and np.all(run.step_cost[1:] > 5000)
+
+
+@needs_m3
+@needs_avr
+@pytest.mark.parametrize("target", ["cortex-m3", "atmega328p"])
+def test_size_budget(target, tmp_path):
+    """The largest image (DSCNDO, exact form, double where the chip has it) fits the chip:
+    flash, and static RAM plus the measured peak stack."""
+    controller = _controller("dscndo")
+    precision = "double" if target == "cortex-m3" else "float"
+    fw = build_firmware(controller, target, tmp_path, precision=precision)
+    run = run_pil(controller, _scenario(0.2), fw)
+    assert 0 < fw.flash_bytes <= fw.target.flash_bytes
+    assert 0 < run.stack_bytes and run.ram_bytes <= fw.target.ram_bytes
+    if target == "atmega328p":
+        assert run.ram_bytes <= 0.5 * fw.target.ram_bytes  # room left for a builder's code
+
+
+@needs_m3
+def test_pil_controller_refuses_a_repeated_step(tmp_path):
+    controller = LQR.paper()
+    fw = build_firmware(controller, "cortex-m3", tmp_path)
+    with Link(fw) as link:
+        pil = PILController(link, controller)
+        y = np.array([0.01, 0.0, 0.0, 0.0, 0.0])
+        mem = pil.reset(y)
+        u, mem1 = pil.step(mem, y)
+        assert np.allclose(u, controller.step(controller.reset(y), y)[0], rtol=1e-12)
+        with pytest.raises(ControllerError, match="chip's current state"):
+            pil.step(mem, y)
+
+
+# --- CLI -----------------------------------------------------------------------------------
+
+MWIP = [sys.executable, "-m", "mwip.cli"]
+
+
+@needs_avr
+def test_cli_build_reports_sizes(tmp_path):
+    out = subprocess.run([*MWIP, "firmware", "build", "--target", "atmega328p", "--controller",
+                          "dscndo", "--fast", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "flash" in out.stdout and "of 32 KiB" in out.stdout and "float precision" in out.stdout
+    again = subprocess.run([*MWIP, "firmware", "build", "--target", "atmega328p",
+                            "--controller", "dscndo", "--out", str(tmp_path)],
+                           capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+    assert "already exists" in again.stderr
+
+
+def test_cli_missing_toolchain_is_one_line_with_the_install_command(tmp_path):
+    env = {"PATH": str(tmp_path), "HOME": str(tmp_path)}
+    out = subprocess.run([*MWIP, "firmware", "build", "--target", "cortex-m3", "--controller",
+                          "lqr", "--out", str(tmp_path / "fw")],
+                         capture_output=True, text=True, timeout=120, check=False, env=env)  # fmt: skip
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr
+    assert "arm-none-eabi-gcc" in lines[0] and "apt-get install -y" in lines[0]
+    assert not (tmp_path / "fw").exists()
