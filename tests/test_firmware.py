@@ -332,7 +332,8 @@ def test_cli_missing_toolchain_is_one_line_with_the_install_command(tmp_path):
     env = {"PATH": str(tmp_path), "HOME": str(tmp_path)}
     out = subprocess.run([*MWIP, "firmware", "build", "--target", "cortex-m3", "--controller",
                           "lqr", "--out", str(tmp_path / "fw")],
-                         capture_output=True, text=True, timeout=120, check=False, env=env)  # fmt: skip
+                         capture_output=True, text=True, timeout=120, check=False,
+                         env=env)  # fmt: skip
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in out.stderr

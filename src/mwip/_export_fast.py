@@ -83,7 +83,10 @@ class NdoSeries:
         t0 = -ts * (xi1 * m22 + xi2 * m11)  # tr A = g t0
         d0 = ts * ts * xi1 * xi2  # det A = g d0
         self.rho = max(
-            g * max(ts * xi1 * m22 + ts * xi2 * abs(m12) * c, ts * xi2 * m11 + ts * xi1 * abs(m12) * c)
+            g
+            * max(
+                ts * xi1 * m22 + ts * xi2 * abs(m12) * c, ts * xi2 * m11 + ts * xi1 * abs(m12) * c
+            )
             for g, c in ((g_lo, 0.0), (g_hi, 1.0))
         )
 
@@ -247,7 +250,8 @@ static void ndo_update(const @P@mem *m, real z[3])
 """
 
 _DSC_VIRTUAL = """\
-/* Virtual controls (26) with x1 of (18): x4_bar = x4 + (m22^ + Mc12)(k11 S11 + x3)/(m11^ + Mc12). */
+/* Virtual control (26) with x1 of (18):
+ * x4_bar = x4 + (m22^ + Mc12)(k11 S11 + x3)/(m11^ + Mc12). */
 static real dsc_x4_bar(const real y[5], real mc)
 {
     return y[2] + (M22_HAT + mc) * (K11 * y[0] + y[1]) / (M11_HAT + mc);
@@ -547,7 +551,8 @@ def _sincos_float(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p1, p2, p3 = (f(v) for v in _pio2_parts())
     kq = x * f(0.6366197723675814)
     q = np.where(np.abs(x) > f(0.7853981633974483),
-                 np.trunc(np.where(kq >= 0, kq + f(0.5), kq - f(0.5))), f(0)).astype(np.int32)  # fmt: skip
+                 np.trunc(np.where(kq >= 0, kq + f(0.5), kq - f(0.5))),
+                 f(0)).astype(np.int32)  # fmt: skip
     fq = q.astype(f)
     r = np.where(q != 0, ((x - fq * p1) - fq * p2) - fq * p3, x).astype(f)
     z = r * r
@@ -587,10 +592,11 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
                 .replace("@sincos_err@", _sincos_error(precision))
             )
     if series is not None:
+        taylor = [1.0 / math.factorial(j) for j in range(series.e33_degree + 1)]
         parts.append(
             _NDO.replace("@poly_x@", _horner(series.x_coef, "dg", precision))
             .replace("@poly_y@", _horner(series.y_coef, "dg", precision))
-            .replace("@poly_33@", _horner([1.0 / math.factorial(j) for j in range(series.e33_degree + 1)], "a33", precision))
+            .replace("@poly_33@", _horner(taylor, "a33", precision))
             .replace("@deg2@", str(len(series.x_coef) - 1))
             .replace("@bound2@", f"{series.bound_2x2:.1e}")
             .replace("@rho@", f"{series.rho:.3g}")
@@ -654,7 +660,10 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
     lines = []
     for cname, value, comment in _constants(cfg, series):
         if re.search(rf"\b{cname}\b", code):
-            lines += [f"/* {comment} */", f"static const real {cname} = {_literal(value, precision)};"]
+            lines += [
+                f"/* {comment} */",
+                f"static const real {cname} = {_literal(value, precision)};",
+            ]
     if cfg.kind == k.KIND_LINEAR and "K_LINEAR" in code:
         from .export import _emit_gain
 
@@ -662,7 +671,8 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
 
     intro = _intro(controller, cfg, name, precision)
     intro = intro.replace(
-        " */", " *\n * FAST FORM (mwip._export_fast): the same algorithm up to rounding, arranged for\n"
+        " */",
+        " *\n * FAST FORM (mwip._export_fast): the same algorithm up to rounding, arranged for\n"
         " * a small chip (one sin/cos per step, constants folded, the NDO exponentials as\n"
         " * polynomials with the error bounds stated at ndo_update). */", 1,
     ) if intro.endswith(" */") else intro  # fmt: skip

@@ -721,9 +721,7 @@ void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
 _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
 
 
-def _header(
-    cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
-) -> str:
+def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
     """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
     (declaration, comment) pairs, before ``count``)."""
     P = f"{name}_"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from dataclasses import dataclass
 from importlib import resources
@@ -183,7 +182,9 @@ def build_firmware(
     out = Path(out_dir)
     elf = out / "firmware.elf"
     if elf.exists() and not overwrite:
-        raise OutputExistsError(f"{elf} already exists; pass overwrite=True (--force) to replace it")
+        raise OutputExistsError(
+            f"{elf} already exists; pass overwrite=True (--force) to replace it"
+        )
     extra = {"form": form} if form != "exact" else {}
     export_c(controller, out, name=_CTRL, precision=precision, overwrite=True, **extra)
     _run(_compile_cmd(tgt, out, elf), f"building the {tgt.name} firmware")

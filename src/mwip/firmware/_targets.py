@@ -94,9 +94,7 @@ def get_target(name: str) -> Target:
     try:
         return TARGETS[name]
     except KeyError:
-        raise ParameterError(
-            f"target = {name!r}: choose one of {', '.join(TARGETS)}"
-        ) from None
+        raise ParameterError(f"target = {name!r}: choose one of {', '.join(TARGETS)}") from None
 
 
 def require_tools(target: Target) -> None:

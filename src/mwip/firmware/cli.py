@@ -23,7 +23,8 @@ def register_cli(sub) -> None:
     from ..control.catalog import CONTROLLERS
 
     fw = sub.add_parser(
-        "firmware", help="build the controller into firmware; run it in the loop on an emulated chip",
+        "firmware",
+        help="build the controller into firmware; run it in the loop on an emulated chip",
         description="Build a firmware image around the exported controller for an emulated "
         "Cortex-M3 (QEMU lm3s6965evb, like the paper's LM3S2965) or ATmega328P (simavr, the "
         "Arduino Uno's chip), and run the paper's protocol with the firmware in the loop.",
@@ -35,11 +36,14 @@ def register_cli(sub) -> None:
         s.add_argument("--controller", required=True, metavar="{" + ",".join(CONTROLLERS) + "}",
                        help="the controller to build in")  # fmt: skip
         s.add_argument("--float", action="store_true",
-                       help="single precision (default double; always float on atmega328p)")  # fmt: skip
+                       help="single precision (default double; always float on "
+                       "atmega328p)")  # fmt: skip
         s.add_argument("--fast", action="store_true",
                        help="the optimised step (default: the exact export, same operations "
                        "as the Python kernel)")  # fmt: skip
-        s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
+        s.add_argument(
+            "--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)"
+        )
 
     s = fw_sub.add_parser("build", help="build a firmware image and report its size")
     common(s)
@@ -94,7 +98,8 @@ def _size_lines(fw, stack_bytes: int | None = None) -> list[str]:
                      f"{t.ram_bytes // 1024} KiB, plus the stack")  # fmt: skip
     else:
         ram = fw.static_ram_bytes + stack_bytes
-        lines.append(f"  RAM    {ram:7d} B of {t.ram_bytes // 1024} KiB ({100 * ram / t.ram_bytes:.1f} %):"
+        pct = 100 * ram / t.ram_bytes
+        lines.append(f"  RAM    {ram:7d} B of {t.ram_bytes // 1024} KiB ({pct:.1f} %):"
                      f" {fw.static_ram_bytes} static + {stack_bytes} peak stack")  # fmt: skip
     return lines
 
@@ -109,8 +114,9 @@ def _cmd_build(args) -> int:
     _, case, controller, target, precision = _setup(args)
     out = _out_dir(args, target)
     try:
-        fw = build_firmware(controller, target, out, precision=precision,
-                            form="fast" if args.fast else "exact", overwrite=args.force)  # fmt: skip
+        form = "fast" if args.fast else "exact"
+        fw = build_firmware(controller, target, out, precision=precision, form=form,
+                            overwrite=args.force)  # fmt: skip
     except OutputExistsError:
         raise
     except OSError as exc:

@@ -1,0 +1,79 @@
+"""Cost of a controller step on the emulated chips, and the time of a full PIL run.
+
+    python benchmarks/bench_firmware.py [--steps N]
+
+Per controller, form and precision: instructions per step on the Cortex-M3 (QEMU
+lm3s6965evb, single-step trace) and CPU cycles on the ATmega328P (simavr, Timer1), over
+the first N steps (default 100, the first one without an NDO update left out) of the
+paper protocol on case0 with the chip in the loop; % of a 5 ms period at 25 MHz /
+16 MHz (the Cortex-M3 needs at least one cycle per instruction, so its % is a lower
+bound); flash and RAM (static + measured peak stack). Then the host time of the whole
+10 s protocol (2000 steps) in the loop.
+"""
+
+import argparse
+import tempfile
+import time
+
+import mwip
+from mwip.control.catalog import CONTROLLERS, make_controller
+from mwip.firmware import build_firmware
+from mwip.firmware.pil import agreement, run_pil
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=100)
+    args = ap.parse_args()
+    proto = mwip.paper_protocol()
+    case = mwip.CASES["case0"]
+    short = proto.replace(duration=args.steps * proto.sampling_period).scenario(case)
+    print(
+        "| controller | form | precision | Cortex-M3 instructions/step (mean, max) | % of 5 ms "
+        "at 25 MHz | flash / RAM, B | ATmega328P cycles/step (mean, max) | % of 5 ms at "
+        "16 MHz | flash / RAM, B |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in CONTROLLERS:
+            c = make_controller(name, case, proto)
+            for form in ("exact", "fast"):
+                for precision in ("double", "float"):
+                    cells = []
+                    for target in ("cortex-m3", "atmega328p"):
+                        if target == "atmega328p" and precision == "double":
+                            cells += ["(= float)", "", ""]
+                            continue
+                        fw = build_firmware(c, target, f"{tmp}/{name}{form}{precision}{target}",
+                                            precision=precision, form=form)  # fmt: skip
+                        run = run_pil(c, short, fw, count_instructions=True)
+                        cost = run.step_cost[1:]
+                        budget = fw.target.cycles_per_period(proto.sampling_period)
+                        cells += [f"{cost.mean():,.0f}, {cost.max():,}",
+                                  f"{100 * cost.max() / budget:.1f}",
+                                  f"{fw.flash_bytes:,} / {run.ram_bytes:,}"]  # fmt: skip
+                    print(f"| {name} | {form} | {precision} | " + " | ".join(cells) + " |",
+                          flush=True)  # fmt: skip
+        print()
+        full = proto.scenario(case)
+        c = make_controller("dscndo", case, proto)
+        for target, precision, form in (("cortex-m3", "double", "exact"),
+                                        ("cortex-m3", "float", "fast"),
+                                        ("atmega328p", "float", "fast"),
+                                        ("atmega328p", "float", "exact")):  # fmt: skip
+            fw = build_firmware(c, target, f"{tmp}/full{target}{precision}{form}",
+                                precision=precision, form=form)  # fmt: skip
+            t0 = time.perf_counter()
+            run = run_pil(c, full, fw)
+            wall = time.perf_counter() - t0
+            a = agreement(run, c)
+            print(f"full protocol, dscndo on {target} ({precision}, {form}): "
+                  f"{len(run.result.measurement)} steps, {run.result.status}, {wall:.1f} s "
+                  f"({1e3 * wall / len(run.result.measurement):.2f} ms/step); vs Python: "
+                  f"torque {a.torque_abs:.2e} N m ({a.torque_rel:.1e} rel.), "
+                  f"tilt {a.tilt_abs_rad:.1e} rad, RMS tilt {100 * a.rms_tilt_rel:.2g} %",
+                  flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
