@@ -161,9 +161,10 @@ def _cmd_pil(args) -> int:
     if run.step_cost is not None and run.step_cost.size:
         budget = target.cycles_per_period(controller.sampling_period)
         cost = run.step_cost[1:] if run.step_cost.size > 1 else run.step_cost  # step 0: no NDO
+        bound = " (at least; >= 1 cycle per instruction)" if target.counter_unit != "cycles" else ""
         print(f"  step cost    mean {cost.mean():,.0f}, max {cost.max():,} {target.counter_unit} "
-              f"= {100 * cost.max() / budget:.1f} % of the {budget:,.0f} cycles of a period "
-              f"at {target.clock_hz / 1e6:g} MHz")  # fmt: skip
+              f"= {100 * cost.max() / budget:.1f} %{bound} of the {budget:,.0f} cycles of a "
+              f"period at {target.clock_hz / 1e6:g} MHz")  # fmt: skip
     elif target.name == "cortex-m3":
         print("  step cost    not counted (add --count)")
     print("\n".join(_size_lines(fw, run.stack_bytes)))
