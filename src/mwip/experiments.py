@@ -29,7 +29,7 @@ from .control.catalog import (
 from .errors import OutputExistsError
 from .metrics import RunMetrics, run_metrics
 from .protocol import Protocol, paper_protocol
-from .simulation import SimulationResult, simulate
+from .simulation import STATUS_COMPLETED, SimulationResult, simulate
 
 __all__ = [
     "run_study",
@@ -179,17 +179,23 @@ def run_study(
 
 
 def _beats(table: StudyTable, case: str, metric: str, winner: str, loser: str) -> bool:
+    """Whether ``winner`` has the lower ``metric`` on ``case``. A run that did not complete
+    (fell or diverged) loses every comparison, whatever its metric over the part before
+    the end: a robot that fell at 1.3 s, before the yaw push, has an RMS yaw of 0."""
     a = table.get(case, winner)
     b = table.get(case, loser)
-    if a.fell:
+    if a.status != STATUS_COMPLETED:
         return False
-    if b.fell:
+    if b.status != STATUS_COMPLETED:
         return True
     return getattr(a, metric) < getattr(b, metric)
 
 
 def claim_holds(table: StudyTable, case: str) -> dict[str, bool]:
-    """The paper's claim on ``case``: DSCNDO has lower RMS tilt and yaw than DSC and LQR."""
+    """The paper's claim on ``case``: DSCNDO has lower RMS tilt and yaw than DSC and LQR.
+
+    Returns one verdict per comparison, keyed ``"<metric> dscndo<<other>"``; a run that
+    fell or diverged loses every comparison it is in (see :func:`_beats`)."""
     out = {}
     for metric in ("rms_tilt", "rms_yaw"):
         for other in ("dsc", "lqr-paper"):

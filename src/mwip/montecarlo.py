@@ -1048,62 +1048,30 @@ def summary_markdown(table: MonteCarloTable) -> str:
 
 
 def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
-    """Box plots (5th-95th percentile whiskers) of the metrics per controller, over the
-    runs that did not fail, and the failure rate with its 95% interval."""
-    from .plots import _COLORS, _subplots
+    """Write the figure of the study's distributions and failure rates
+    (:func:`mwip.plots.distributions_figure`, from :func:`summarize` and the per-run values
+    of the runs that did not fail)."""
+    from . import plots
 
-    path = Path(path)
-    summaries = summarize(table)
-    names = [s.controller for s in summaries]
-    short = {"lqr-paper": "LQR\n(paper's gains)", "lqr": "LQR\n(designed)"}
-    labels = [short.get(c, CONTROLLER_LABELS.get(c, c)) for c in names]
-    colors = [_COLORS.get(c, "0.5") for c in names]
-    panels = SUMMARY_METRICS[:5]
-    fig, axes = _subplots(2, 3, figsize=(13, 7.5))
-    for ax, (column, label, scale, absolute) in zip(axes.flat, panels, strict=False):
-        data = []
-        for c in names:
-            t = table.for_controller(c)
-            v = t[column][t["status"] == STATUS_COMPLETED] * scale
-            data.append(np.abs(v) if absolute else v)
-        positive = all(d.size and np.all(d > 0) for d in data)
-        box = ax.boxplot(
-            [d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True,
-            patch_artist=True, flierprops={"markersize": 2, "alpha": 0.4},
-        )  # fmt: skip
-        for patch, color in zip(box["boxes"], colors, strict=True):
-            patch.set_facecolor(color)
-            patch.set_alpha(0.6)
-        ax.set_xticks(range(1, len(names) + 1), labels, fontsize=8)
-        if positive:
-            ax.set_yscale("log")
-        ax.set_title(label, fontsize=10)
-        ax.grid(axis="y", alpha=0.3, which="both")
-    ax = axes.flat[5]
-    rates = [100 * s.failure_rate for s in summaries]
-    lo = [max(0.0, 100 * (s.failure_rate - s.failure_interval[0])) for s in summaries]
-    hi = [max(0.0, 100 * (s.failure_interval[1] - s.failure_rate)) for s in summaries]
-    ax.bar(range(len(names)), rates, color=colors, alpha=0.8, yerr=[lo, hi], capsize=4)
-    for i, s in enumerate(summaries):
-        ax.annotate(f"{s.failed}/{s.runs}", (i, rates[i]), ha="center", va="bottom",
-                    fontsize=8, xytext=(0, 3), textcoords="offset points")  # fmt: skip
-    ax.set_xticks(range(len(names)), labels, fontsize=8)
-    ax.set_ylabel("failed runs (%)")
-    ax.set_title("failure rate (fell or diverged), 95% CI", fontsize=10)
-    ax.set_ylim(0, max(5.0, 1.25 * max(hi[i] + rates[i] for i in range(len(names)))))
-    ax.grid(axis="y", alpha=0.3)
+    ok = table["status"] == STATUS_COMPLETED
+    values = {}
+    for column, _, scale, absolute in SUMMARY_METRICS[:5]:
+        per = {}
+        for name in table.controllers:
+            v = table[column][ok & (table["controller"] == name)] * scale
+            per[name] = np.abs(v) if absolute else v
+        values[column] = per
+    title = None
     spec = table.spec
     if spec is not None:
         slope = f"slope \u00b1{spec.slope_range:g} deg" if spec.slope_range > 0 else "flat"
         title = (
             f"Monte Carlo: {spec.n} robots, parameters x [{1 - spec.perturb:g}, "
             f"{1 + spec.perturb:g}], payload {PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg, "
-            f"{slope}, seed {spec.seed} (box: quartiles, whiskers: 5-95%, runs that did "
-            "not fail)"
+            f"{slope}, seed {spec.seed}"
         )
-        fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=100)
-    return path
+    labels = {column: label for column, label, _, _ in SUMMARY_METRICS}
+    return plots.distributions_figure(summarize(table), values, path, labels=labels, title=title)
 
 
 def saved_run_count(out: str | Path) -> int:
