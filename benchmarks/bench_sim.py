@@ -28,7 +28,7 @@ from mwip import RobotParams, custom_case, montecarlo, paper_protocol, run_metri
 from mwip.control import LQR
 from mwip.control.catalog import make_controller
 from mwip.model import bias_vector, friction_vector, input_matrix, mass_matrix, state_derivative
-from mwip.simulation import _disturbance_table, _noise
+from mwip.simulation import _disturbance_table
 
 PROTOCOL = paper_protocol()
 CASE = custom_case(RobotParams.reference())
@@ -224,103 +224,27 @@ def python_control_comparison(dscndo_ms: float) -> None:
     except ImportError:
         line("\n## python-control comparison skipped: pip install 'mwip[bench]'")
         return
-    from mwip.control import _kernels as k
+    from mwip.control.pycontrol import closed_loop
 
     scenario = SCENARIO
     line(
         f"\n## DSCNDO {scenario.duration:g} s run vs the same sampled-data loop in "
-        "python-control (discrete-time nlsys plant and controller, interconnect, "
-        "input_output_response)"
+        "python-control (mwip.control.pycontrol: discrete-time nlsys plant and controller, "
+        "interconnect, input_output_response)"
     )
     controller = make_controller("dscndo", CASE, PROTOCOL)
     params = scenario.params
-    Ts, n_sub, h = scenario.sampling_period, scenario.n_substeps, scenario.substep
-    D = _disturbance_table(scenario)
-    noise = _noise(scenario)
-    res = 2.0 * math.pi / scenario.sensors.encoder_cpr
-    kbr = params.b / params.r
-    half_track = params.r / (2.0 * params.b)
-    limit = scenario.torque_limit
-    y_names = ["theta_m", "theta_dot_m", "psi_dot_m", "alpha_m", "alpha_dot_m"]
-
-    def step_index(t):
-        return int(round(t / Ts))
-
-    def encoders(x):
-        phi_r = x[0] + kbr * x[2] - x[1]
-        phi_l = x[0] - kbr * x[2] - x[1]
-        return math.floor(phi_r / res) * res, math.floor(phi_l / res) * res
-
-    def plant_output(t, x, u, p):
-        i = min(step_index(t), noise.shape[0] - 1)
-        gyro = x[4] + noise[i, 1]
-        enc_r, enc_l = encoders(x)
-        rate_r = (enc_r - x[8]) / Ts
-        rate_l = (enc_l - x[9]) / Ts
-        return np.array(
-            [
-                x[1] + noise[i, 0], gyro, 0.5 * (rate_r + rate_l) + gyro,
-                half_track * (enc_r - enc_l), half_track * (rate_r - rate_l),
-            ]
-        )  # fmt: skip
-
-    def make_plant(deriv):
-        # Plant + sensors: 8 states and the encoder readings of the previous sample.
-        def plant_update(t, x, u, p):
-            s = np.asarray(x[:8], dtype=float)
-            torque = np.clip(u, -limit, limit)
-            i0 = step_index(t) * n_sub
-            if i0 >= D.shape[0]:  # python-control also updates at the last time point
-                return np.asarray(x, dtype=float)
-            for j in range(n_sub):
-                d = D[i0 + j]
-                k1 = deriv(s, torque, d[0:3])
-                k2 = deriv(s + 0.5 * h * k1, torque, d[3:6])
-                k3 = deriv(s + 0.5 * h * k2, torque, d[3:6])
-                k4 = deriv(s + h * k3, torque, d[6:9])
-                s = s + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            return np.concatenate([s, encoders(x)])
-
-        return ct.nlsys(
-            plant_update, plant_output, inputs=["u_r", "u_l"], outputs=y_names, states=10,
-            dt=Ts, name="plant",
-        )  # fmt: skip
-
-    def ctrl_update(t, m, y, p):
-        torque, mem = controller.step(m, y)
-        return controller.applied(mem, np.clip(torque, -limit, limit))
-
-    def ctrl_output(t, m, y, p):
-        torque, _ = controller.step(m, y)
-        return torque
-
-    ctrl = ct.nlsys(
-        ctrl_update, ctrl_output, inputs=y_names, outputs=["u_r", "u_l"], states=k.M_SIZE,
-        dt=Ts, name="dscndo",
-    )  # fmt: skip
-    # Initial states as mwip builds them: encoders one period back, memory from y(0).
-    s0 = np.zeros(8)
-    s0[:6] = scenario.initial_state
-    angles = (s0[0] + kbr * s0[2] - s0[1], s0[0] - kbr * s0[2] - s0[1])
-    rates = (s0[3] + kbr * s0[5] - s0[4], s0[3] - kbr * s0[5] - s0[4])
-    prev = [math.floor((a - r_ * Ts) / res) * res for a, r_ in zip(angles, rates, strict=True)]
-    x_plant0 = np.concatenate([s0, prev])
-    x0 = np.concatenate([x_plant0, controller.reset(plant_output(0.0, x_plant0, None, None))])
-    timepts = np.arange(scenario.n_steps + 1) * Ts
     reference = simulate(controller, scenario)
-
     variants = (
         ("mwip.model.state_derivative (compiled inside)",
-         lambda s, u, tau: state_derivative(params, s, u, tau_ext=tau)),
+         lambda s, u, tau: state_derivative(params, s, u, tau_ext=tau, slope=scenario.slope)),
         ("a pure-numpy right-hand side", lambda s, u, tau: numpy_rhs(0.0, s, params, u, tau)),
     )  # fmt: skip
     line(f"mwip simulate: {1e3 * dscndo_ms:.2f} ms per run")
     for label, deriv in variants:
-        loop = ct.interconnect(
-            [make_plant(deriv), ctrl], inputs=[], outputs=["u_r", "u_l", *y_names], name="loop"
-        )
+        loop = closed_loop(controller, scenario, rhs=deriv)
         t0 = time.perf_counter()
-        response = ct.input_output_response(loop, timepts, 0.0, x0, return_states=True)
+        response = loop.simulate()
         wall = time.perf_counter() - t0
         diff = float(np.max(np.abs(response.states[1] - reference.state[:, 1])))
         line(

@@ -54,7 +54,24 @@ class LinearModel:
     input_names: tuple[str, ...] = ("u_r", "u_l")
 
     def to_statespace(self):
-        """A python-control ``StateSpace`` (needs the ``control`` extra)."""
+        """The linear model as a continuous-time python-control ``StateSpace`` (needs the
+        ``control`` extra).
+
+        Returns
+        -------
+        control.StateSpace
+            ``x' = A x + B u``, ``y = x`` (C = I4, D = 0), with the states, inputs and
+            outputs named :data:`LQR_STATE_NAMES` (rad, rad/s) and ``u_r``, ``u_l`` (N m).
+
+        Notes
+        -----
+        ``offset`` is dropped: the system is ``A``, ``B`` alone. On flat ground the offset
+        is zero and this is the whole model. On a slope the constant slope acceleration is
+        not in it, so its states are deviations from the response to the offset alone
+        (the model is linear: ``x(t) = x_ss(t) + x_offset(t)``, where ``x_offset`` solves
+        ``x' = A x + offset`` from zero); add ``offset`` yourself, for example as a third,
+        constant input with column ``offset``, to simulate the sloped model.
+        """
         try:
             import control
         except ImportError as exc:
