@@ -9,16 +9,21 @@ OUT ?=
 
 .PHONY: test reproduce bench lint clean
 
+# pip prints what it collects and installs (no --quiet): a first install downloads numpy,
+# scipy, numba, matplotlib and the test tools and takes a few minutes.
 $(BIN)/python:
+	@echo "== creating $(VENV) with $(PYTHON)"
 	$(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@echo "== installing mwip[test] into $(VENV) (editable; a first install takes a few minutes)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test]'
 	touch $(STAMP)
 
 $(BASE_STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e .
+	@echo "== installing mwip into $(VENV) (editable)"
+	$(BIN)/python -m pip install --progress-bar on -e .
 	touch $(BASE_STAMP)
 
 test: $(STAMP)
@@ -28,7 +33,8 @@ reproduce: $(BASE_STAMP)
 	$(BIN)/mwip reproduce $(if $(OUT),--out $(OUT),)
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	@echo "== installing mwip[bench] (python-control)"
+	$(BIN)/python -m pip install -e '.[bench]'
 	$(BIN)/python benchmarks/bench_sim.py
 
 lint: $(STAMP)

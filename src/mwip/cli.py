@@ -17,13 +17,13 @@ __all__ = ["main"]
 _EPILOG = """\
 examples:
   mwip cases                                  list the cases and their parameters
-  mwip design --scenario my_robot.toml        check gains and sampling for your robot
+  mwip design --scenario scenarios/my_robot.toml   check gains and sampling for a robot
   mwip reproduce                              the paper's study -> results/reproduce-<time>/
   mwip reproduce --out my_run                 ... into my_run/ (must be empty, or --force)
   mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
-  mwip simulate --case case0 --controller lqr --scenario my_robot.toml
+  mwip simulate --case case0 --controller lqr --scenario scenarios/my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
-  mwip export-c --controller dscndo --scenario my_robot.toml --out firmware/
+  mwip export-c --controller dscndo --scenario scenarios/my_robot.toml --out firmware/
 
 Angles print in degrees; everything inside is SI with radians.
 """

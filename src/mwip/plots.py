@@ -452,7 +452,7 @@ def distributions_figure(
     ticks = [_SHORT.get(c, _label(c)) for c in names]
     colors = [_COLORS.get(c, "0.5") for c in names]
     fig, axes = _subplots(2, 3, figsize=(13, 7.5), layout=None)
-    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.08, top=0.9, wspace=0.22, hspace=0.38)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.08, top=0.88, wspace=0.22, hspace=0.38)
     columns = list(values)
     if len(columns) > 5:
         raise ValueError(f"distributions_figure: at most 5 metric panels, got {len(columns)}")
