@@ -4,6 +4,10 @@
   position x in the potential) is conserved along large nonlinear motions, integrated by
   the simulator's fixed-step RK4 kernel; the drift shrinks at 4th order with the step.
 - With friction and inputs, dE/dt equals input power minus friction power.
+
+Both hold for the paper's robot and for the same robot with geared rotors
+(docs/rotor.md): J_m = 1.5e-6 kg m^2 at N = 30, whose reflected inertia 2 N^2 J_m is
+seven times the wheels' 2 Iwa and whose constant coupling m12c is -0.43 m12.
 """
 
 from __future__ import annotations
@@ -30,8 +34,17 @@ INITIAL_STATES = {
 DURATION = 5.0
 
 
-def _frictionless() -> RobotParams:
-    return RobotParams.reference().replace(Dw=0.0, Db=0.0)
+ROTORS = {"rotor_inertia": 1.5e-6, "gear_ratio": 30.0}
+ROBOTS = ("paper", "rotors")
+
+
+def _robot(name: str) -> RobotParams:
+    ref = RobotParams.reference()
+    return ref.replace(**ROTORS) if name == "rotors" else ref
+
+
+def _frictionless(name: str = "paper") -> RobotParams:
+    return _robot(name).replace(Dw=0.0, Db=0.0)
 
 
 def _energy_along(params, state0, slope, h, duration=DURATION):
@@ -57,24 +70,25 @@ def _energy_along(params, state0, slope, h, duration=DURATION):
 @pytest.fixture(scope="module")
 def drift_runs():
     """Relative drift max|E(t) - E(0)| / max KE for each case at h = 1 ms and 0.5 ms."""
-    params = _frictionless()
     out = {}
-    for name, s0 in INITIAL_STATES.items():
-        for slope, sid in zip(SLOPES, SLOPE_IDS, strict=True):
-            drifts = []
-            for h in (1e-3, 5e-4):
-                energy, kinetic, tilt = _energy_along(params, s0, slope, h)
-                drifts.append(np.max(np.abs(energy - energy[0])) / kinetic.max())
-            out[name, sid] = (drifts, tilt, kinetic)
+    for robot in ROBOTS:
+        params = _frictionless(robot)
+        for name, s0 in INITIAL_STATES.items():
+            for slope, sid in zip(SLOPES, SLOPE_IDS, strict=True):
+                drifts = []
+                for h in (1e-3, 5e-4):
+                    energy, kinetic, tilt = _energy_along(params, s0, slope, h)
+                    drifts.append(np.max(np.abs(energy - energy[0])) / kinetic.max())
+                out[robot, name, sid] = (drifts, tilt, kinetic)
     return out
 
 
-CASES = [(n, s) for n in INITIAL_STATES for s in SLOPE_IDS]
+CASES = [(r, n, s) for r in ROBOTS for n in INITIAL_STATES for s in SLOPE_IDS]
 
 
-@pytest.mark.parametrize(("name", "sid"), CASES)
-def test_energy_conserved_without_friction(drift_runs, name, sid):
-    (drift_1ms, _), tilt, kinetic = drift_runs[name, sid]
+@pytest.mark.parametrize(("robot", "name", "sid"), CASES)
+def test_energy_conserved_without_friction(drift_runs, robot, name, sid):
+    (drift_1ms, _), tilt, kinetic = drift_runs[robot, name, sid]
     # The motion is large: the body passes horizontal and the kinetic energy is of the
     # order of the body's potential energy mb g l (1.18 J).
     assert np.ptp(tilt) > 2.0 * math.pi / 3
@@ -82,9 +96,9 @@ def test_energy_conserved_without_friction(drift_runs, name, sid):
     assert drift_1ms < 1e-7
 
 
-@pytest.mark.parametrize(("name", "sid"), CASES)
-def test_energy_drift_is_fourth_order(drift_runs, name, sid):
-    (drift_1ms, drift_05ms), _, _ = drift_runs[name, sid]
+@pytest.mark.parametrize(("robot", "name", "sid"), CASES)
+def test_energy_drift_is_fourth_order(drift_runs, robot, name, sid):
+    (drift_1ms, drift_05ms), _, _ = drift_runs[robot, name, sid]
     # Well above round-off, so the ratio measures truncation error.
     assert drift_05ms > 1e-13
     assert 10.0 < drift_1ms / drift_05ms < 25.0
@@ -143,10 +157,11 @@ def _energy_rate(params, state, torque, tau, slope, h=1e-4):
     return (-e(2 * h) + 8 * e(h) - 8 * e(-h) + e(-2 * h)) / (12 * h)
 
 
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("slope", (0.0, math.radians(5.0), math.radians(15.0), -0.3))
-def test_energy_rate_equals_input_minus_friction_power(slope):
+def test_energy_rate_equals_input_minus_friction_power(slope, robot):
     rng = np.random.default_rng(2024)
-    params = RobotParams.reference().replace(Dw=0.01, Db=0.02)
+    params = _robot(robot).replace(Dw=0.01, Db=0.02)
     worst = 0.0
     for _ in range(100):
         state = np.concatenate(
@@ -180,3 +195,27 @@ def test_power_balance_components_flat():
     got_in, got_fr = model.power_balance(p, state, torque, tau_ext=tau)
     assert got_in == pytest.approx(expected_in, rel=1e-14)
     assert got_fr == pytest.approx(expected_fr, rel=1e-14)
+
+
+def test_rotor_energy_is_the_rotor_kinetic_energy():
+    """The energy of the rotor robot minus that of the paper's robot is, by hand, the two
+    rotors' 1/2 J_m (phi' + N (psi_i' - theta'))^2, phi' the body's pitch rate about the
+    axle (theta' + delta' alpha' on a slope), on flat ground and on a slope."""
+    paper = _robot("paper")
+    rotors = _robot("rotors")
+    Jm, N = ROTORS["rotor_inertia"], ROTORS["gear_ratio"]
+    k = paper.b / paper.r
+    rng = np.random.default_rng(8)
+    for slope in (0.0, math.radians(15.0)):
+        for _ in range(20):
+            state = rng.uniform(-3.0, 3.0, 8)
+            _, d1, _ = model.slope_angles(slope, state[2])
+            psi_dot, theta_dot, alpha_dot = state[3:6]
+            pitch_rate = theta_dot + d1 * alpha_dot
+            expected = sum(
+                0.5 * Jm * (pitch_rate + N * (psi_dot + sign * k * alpha_dot - theta_dot)) ** 2
+                for sign in (1.0, -1.0)
+            )
+            got = model.energy(rotors, state, slope=slope) - model.energy(paper, state, slope=slope)
+            assert got == pytest.approx(expected, rel=1e-9)
+            assert expected > 0.0

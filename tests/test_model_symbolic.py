@@ -22,8 +22,13 @@ method, without using any formula from the model module:
   independent speeds ``[psi', theta', alpha']`` (``psi_r,l' = psi' +- (b/r) alpha'``), and
   Kane's method eliminates the constraint forces. Nothing is substituted into a
   Lagrangian.
-- Loads: gravity ``-m g E.z`` on every body; motor torques ``u_i A.y`` on wheel ``i`` and
-  ``-u_i A.y`` on the body; wheel-ground friction ``-Dw w_i A.y`` on wheel ``i`` with
+- Rotors (docs/rotor.md): one per motor, a rigid body whose frame is ``B`` turned about
+  ``B.y`` (parallel to the axle) by ``N (psi_i - theta)``, the gearbox's kinematics; its
+  inertia is ``J_m`` about that axis and nothing else (its mass and transverse inertia
+  belong to the body). The gear contact forces are therefore workless constraints.
+- Loads: gravity ``-m g E.z`` on every body; the motor torque ``u_i / N`` on rotor ``i``
+  about ``B.y`` and its reaction on the body (so ``u_i`` is the torque at the wheel only
+  through the gearbox kinematics, not by assumption); wheel-ground friction ``-Dw w_i A.y`` on wheel ``i`` with
   ``w_i`` its spin rate over the ground; bearing friction ``Db`` times the body's rate
   relative to each wheel, on the wheel and (opposite) on the body. These are the loads
   whose generalised forces are the Rayleigh dissipation (2). External generalised torques
@@ -64,6 +69,7 @@ def _derive():
     p = dict(zip(PARAM_NAMES, psyms, strict=True))
     mb, mw, r, b, l, g = (p[n] for n in ("mb", "mw", "r", "b", "l", "g"))
     Dw, Db = p["Dw"], p["Db"]
+    Jm, Ng = p["rotor_inertia"], p["gear_ratio"]
     slope = sp.Symbol("slope", real=True)
     u_r, u_l = sp.symbols("u_r u_l", real=True)
 
@@ -81,6 +87,8 @@ def _derive():
     B = A.orientnew("B", "Axis", (theta + delta, A.y))
     WR = A.orientnew("WR", "Axis", (psi_r + delta, A.y))
     WL = A.orientnew("WL", "Axis", (psi_l + delta, A.y))
+    RR = B.orientnew("RR", "Axis", (Ng * (psi_r - theta), B.y))
+    RL = B.orientnew("RL", "Axis", (Ng * (psi_l - theta), B.y))
 
     origin = Point("O")
     origin.set_vel(P, 0)
@@ -124,6 +132,10 @@ def _derive():
         "wheel_r", right, WR, mw, (inertia(WR, p["Iwd"], p["Iwa"], p["Iwd"]), right)
     )
     wheel_l = RigidBody("wheel_l", left, WL, mw, (inertia(WL, p["Iwd"], p["Iwa"], p["Iwd"]), left))
+    rotor_r = RigidBody("rotor_r", com, RR, 0, (inertia(RR, 0, Jm, 0), com))
+    rotor_l = RigidBody("rotor_l", com, RL, 0, (inertia(RL, 0, Jm, 0), com))
+    motor_r = u_r / Ng  # motor torque; the gearbox makes it u_r at the wheel
+    motor_l = u_l / Ng
     spin_r = WR.ang_vel_in(P).dot(A.y)  # wheel spin over the ground
     spin_l = WL.ang_vel_in(P).dot(A.y)
     rel_r = B.ang_vel_in(WR).dot(A.y)  # body rate relative to the wheel
@@ -132,24 +144,31 @@ def _derive():
         (com, -mb * g * E.z),
         (right, -mw * g * E.z),
         (left, -mw * g * E.z),
-        (WR, (u_r - Dw * spin_r + Db * rel_r) * A.y),
-        (WL, (u_l - Dw * spin_l + Db * rel_l) * A.y),
-        (B, (-u_r - u_l - Db * rel_r - Db * rel_l) * A.y),
+        (WR, (-Dw * spin_r + Db * rel_r) * A.y),
+        (WL, (-Dw * spin_l + Db * rel_l) * A.y),
+        (RR, motor_r * B.y),
+        (RL, motor_l * B.y),
+        (B, (-motor_r - motor_l - Db * rel_r - Db * rel_l) * A.y),
     ]
     kane = KanesMethod(
         P, q_ind=coords, u_ind=u_ind, u_dependent=u_dep, kd_eqs=kd,
         velocity_constraints=constraints,
     )  # fmt: skip
-    kane.kanes_equations([body, wheel_r, wheel_l], loads)
+    bodies = [body, wheel_r, wheel_l, rotor_r, rotor_l]
+    kane.kanes_equations(bodies, loads)
     dep_solution = sp.solve(constraints, u_dep, dict=True)[0]
     dep = sp.Matrix([dep_solution[d] for d in u_dep])
 
     speeds = u_ind + u_dep
-    kinetic = sum(bd.kinetic_energy(P) for bd in (body, wheel_r, wheel_l))
+    kinetic = sum(bd.kinetic_energy(P) for bd in bodies)
     kinetic = kinetic.subs(qdot_map)
     height = {pt: pt.pos_from(origin).dot(E.z) for pt in (com, right, left)}
     potential = g * (mb * height[com] + mw * height[right] + mw * height[left])
-    input_power = (u_r * (-rel_r) + u_l * (-rel_l)).subs(qdot_map)
+    # Electrical-to-mechanical power of the motors: motor torque times rotor rate
+    # relative to the stator (the body).
+    input_power = (
+        motor_r * RR.ang_vel_in(B).dot(B.y) + motor_l * RL.ang_vel_in(B).dot(B.y)
+    ).subs(qdot_map)
     friction_power = (Dw * spin_r**2 + Dw * spin_l**2 + Db * rel_r**2 + Db * rel_l**2).subs(
         qdot_map
     )
@@ -232,13 +251,18 @@ def numeric(derivation):
     return Numeric(**built)
 
 
+RIGID_NAMES = tuple(n for n in PARAM_NAMES if n not in ("rotor_inertia", "gear_ratio"))
+
+
 def _random_params(rng: np.random.Generator) -> RobotParams:
     """A valid robot with every field changed; inertias from random second moments
-    (Ixx = Y + Z, Iyy = X + Z, Izz = X + Y) so they form a rigid body."""
+    (Ixx = Y + Z, Iyy = X + Z, Izz = X + Y) so they form a rigid body; rotors with
+    J_m in [1e-7, 2e-5] kg m^2 and N in [0.5, 60]."""
     ref = RobotParams.reference()
-    scaled = {n: getattr(ref, n) * rng.uniform(0.5, 2.0) for n in PARAM_NAMES}
+    scaled = {n: getattr(ref, n) * rng.uniform(0.5, 2.0) for n in RIGID_NAMES}
     X, Y, Z = rng.uniform(0.2e-3, 6e-3, 3)
     scaled.update(Ixx=Y + Z, Iyy=X + Z, Izz=X + Y)
+    scaled.update(rotor_inertia=rng.uniform(1e-7, 2e-5), gear_ratio=rng.uniform(0.5, 60.0))
     return RobotParams(**scaled)
 
 
@@ -248,7 +272,13 @@ def _param_sets():
     # Izz = 0 forces Ixx = Iyy (a rod along the long axis); Izz > Ixx + mb l^2 makes Ibl < 0.
     rod = ref.replace(Ixx=5e-3, Iyy=5e-3, Izz=0.0)
     flat_disc = ref.replace(Ixx=3e-3, Iyy=9e-3, Izz=11e-3, l=0.02)
-    return [ref, rod, flat_disc] + [_random_params(rng) for _ in range(3)]
+    # Rotors: a 30:1 gearmotor (reflected N^2 J_m = 7 Iwa), and direct drive (N = 1,
+    # where the constant coupling vanishes).
+    geared = ref.replace(rotor_inertia=1.5e-6, gear_ratio=30.0)
+    direct = ref.replace(rotor_inertia=1e-4, gear_ratio=1.0)
+    overdrive = flat_disc.replace(rotor_inertia=2e-4, gear_ratio=0.5)
+    randoms = [_random_params(rng) for _ in range(3)]
+    return [ref, rod, flat_disc, *randoms, geared, direct, overdrive]
 
 
 PARAM_SETS = _param_sets()
@@ -268,6 +298,17 @@ def _random_state(rng):
 def test_param_sets_cover_negative_ibl_and_zero_izz():
     assert PARAM_SETS[1].Izz == 0.0
     assert PARAM_SETS[2].Ibl < 0.0
+
+
+def test_param_sets_cover_rotors():
+    """Robots without rotors, with a constant coupling of either sign, and with N = 1."""
+    assert PARAM_SETS[0].rotor_inertia == 0.0
+    m12c = [p.m12c for p in PARAM_SETS]
+    assert min(m12c) < -1e-3 * PARAM_SETS[0].m12  # N > 1
+    assert any(p.rotor_inertia > 0 and p.gear_ratio < 1.0 for p in PARAM_SETS)  # m12c > 0
+    assert any(p.rotor_inertia > 0 and p.gear_ratio == 1.0 for p in PARAM_SETS)
+    geared = PARAM_SETS[6]
+    assert geared.rotor_inertia * geared.gear_ratio**2 > 5.0 * geared.Iwa
 
 
 @pytest.mark.parametrize("slope", SLOPES, ids=lambda s: f"slope{math.degrees(s):g}deg")
@@ -367,8 +408,9 @@ def flat(derivation):
     return SimpleNamespace(M=M, N=N, F=F, Eu=Eu, f=f, theta=theta, q_dot=q_dot, p=p, d=d)
 
 
-def _paper_matrices(p, theta, q_dot, *, Ibl, m33):
-    """M, N, F, Eu of (4) as printed in docs/equations.md, with given Ibl and m33."""
+def _paper_matrices(p, theta, q_dot, *, Ibl, m33, rotors=False):
+    """M, N, F, Eu of (4) as printed in docs/equations.md, with given Ibl and m33; with
+    ``rotors`` the constant rotor terms of docs/rotor.md added to M."""
     mb, mw, r, b, l, g = (p[n] for n in ("mb", "mw", "r", "b", "l", "g"))
     Dw, Db = p["Dw"], p["Db"]
     m11 = (mb + 2 * mw) * r**2 + 2 * p["Iwa"]
@@ -378,6 +420,12 @@ def _paper_matrices(p, theta, q_dot, *, Ibl, m33):
     pd, td, ad = q_dot
     s, c = sp.sin(theta), sp.cos(theta)
     M = sp.Matrix([[m11, m12 * c, 0], [m12 * c, m22, 0], [0, 0, Ibl * s**2 + m33]])
+    if rotors:
+        Jm, Ng = p["rotor_inertia"], p["gear_ratio"]
+        M += 2 * Jm * sp.Matrix(
+            [[Ng**2, Ng * (1 - Ng), 0], [Ng * (1 - Ng), (1 - Ng) ** 2, 0],
+             [0, 0, Ng**2 * b**2 / r**2]]
+        )  # fmt: skip
     N = sp.Matrix(
         [
             -m12 * s * (td**2 + ad**2),
@@ -401,7 +449,7 @@ def test_flat_ground_equals_general_inertia_form_symbolically(flat):
     mb, mw, r, b, l = (p[n] for n in ("mb", "mw", "r", "b", "l"))
     Ibl = p["Ixx"] - p["Izz"] + mb * l**2
     m33 = 2 * p["Iwd"] + 2 * b**2 / r**2 * (p["Iwa"] + mw * r**2) + p["Izz"]
-    M, N, F, Eu = _paper_matrices(p, flat.theta, flat.q_dot, Ibl=Ibl, m33=m33)
+    M, N, F, Eu = _paper_matrices(p, flat.theta, flat.q_dot, Ibl=Ibl, m33=m33, rotors=True)
     assert _is_zero(flat.M - M)
     assert _is_zero(flat.N - N)
     assert _is_zero(flat.F - F)
@@ -414,8 +462,8 @@ def test_flat_ground_equals_general_inertia_form_symbolically(flat):
 
 
 def test_izz_zero_gives_paper_constants_symbolically(flat):
-    """With Izz = 0 the derivation gives the paper's printed constants (3), its Izzb being
-    the roll inertia Ixx."""
+    """With Izz = 0 and no rotor inertia the derivation gives the paper's printed
+    constants (3), its Izzb being the roll inertia Ixx."""
     p = flat.p
     mb, mw, r, b, l = (p[n] for n in ("mb", "mw", "r", "b", "l"))
     Izzb = sp.Symbol("Izzb")
@@ -423,7 +471,7 @@ def test_izz_zero_gives_paper_constants_symbolically(flat):
         p, flat.theta, flat.q_dot,
         Ibl=Izzb + mb * l**2, m33=2 * p["Iwd"] + 2 * b**2 / r**2 * (p["Iwa"] + mw * r**2),
     )  # fmt: skip
-    sub = {p["Izz"]: 0, p["Ixx"]: Izzb}
+    sub = {p["Izz"]: 0, p["Ixx"]: Izzb, p["rotor_inertia"]: 0}
     for derived, paper in zip((flat.M, flat.N, flat.F, flat.Eu), printed, strict=True):
         assert _is_zero(derived.subs(sub) - paper)
 

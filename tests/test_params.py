@@ -18,8 +18,8 @@ from mwip.params import (
 
 REF = RobotParams.reference()
 NAMES = tuple(f.name for f in fields(RobotParams))
-POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd")
-NON_NEGATIVE = ("Izz", "Dw", "Db")
+POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd", "gear_ratio")
+NON_NEGATIVE = ("Izz", "Dw", "Db", "rotor_inertia")
 
 
 def _build(**changes):

@@ -19,8 +19,16 @@ index  name             unit     convention
 7      ``y``            m        axle midpoint, across the slope (left of uphill)
 =====  ===============  =======  ===========================================================
 
-Inputs: ``torque = [u_r, u_l]`` (N m), motor torques from the body on each wheel;
-``tau_ext`` (N m), generalised external torques added to the three rows of (1).
+Inputs: ``torque = [u_r, u_l]`` (N m), motor torques from the body on each wheel (with a
+gearbox: N times the motor's torque); ``tau_ext`` (N m), generalised external torques
+added to the three rows of (1).
+
+Rotors (not in the paper; derivation in ``docs/rotor.md``). With ``rotor_inertia`` J_m > 0
+each motor's rotor turns at ``N (psi_i - theta)`` relative to the body about an axis
+parallel to the axle. This adds constants to m11, m22, m33 (folded into
+:class:`~mwip.RobotParams`) and a constant coupling ``m12c`` to the psi-theta entry of M:
+``M12 = m12 cos(theta) + m12c``. No velocity-dependent term is added. J_m = 0 is the
+paper's model, bit for bit.
 
 Slope (not in the paper; derivation in ``docs/slope.md``). The ground is a plane inclined
 at ``slope`` (rad, > 0 rises ahead when alpha = 0). In the plane's own frame the robot obeys
@@ -65,7 +73,7 @@ STATE_NAMES = ("psi", "theta", "alpha", "psi_dot", "theta_dot", "alpha_dot", "x"
 # Indices into the packed parameter array P.
 (
     I_MB, I_MW, I_R, I_B, I_L, I_G, I_IXX, I_IYY, I_IZZ, I_IWA, I_IWD, I_DW, I_DB,
-    I_M11, I_M12, I_M22, I_M33, I_IBL, I_GB,
+    I_M11, I_M12, I_M22, I_M33, I_IBL, I_GB, I_JM, I_NG, I_M12C,
 ) = range(len(PARAM_LAYOUT))  # fmt: skip
 
 
@@ -100,6 +108,7 @@ def _accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1
     Db = P[I_DB]
     r = P[I_R]
     b = P[I_B]
+    m12c = P[I_M12C]
 
     delta, d1, d2 = _slope_terms(slope, alpha)
     phi = theta + delta
@@ -135,8 +144,8 @@ def _accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1
         rhs2 += Gb * (sp * cs - cp * ss * ca)
         rhs3 += Gb * ss * sp * sa
 
-    # M(phi) q_n'' = rhs, M from (4).
-    mc = m12 * cp
+    # M(phi) q_n'' = rhs, M from (4) with the rotors' constant coupling (docs/rotor.md).
+    mc = m12 * cp + m12c
     det = m11 * m22 - mc * mc
     psin_dd = (m22 * rhs1 - mc * rhs2) / det
     phi_dd = (m11 * rhs2 - mc * rhs1) / det
@@ -207,7 +216,7 @@ def _energy(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, x):
     sp = math.sin(phi)
     kinetic = 0.5 * (
         P[I_M11] * psin_dot * psin_dot
-        + 2.0 * P[I_M12] * cp * psin_dot * phi_dot
+        + 2.0 * (P[I_M12] * cp + P[I_M12C]) * psin_dot * phi_dot
         + P[I_M22] * phi_dot * phi_dot
         + (P[I_IBL] * sp * sp + P[I_M33]) * alpha_dot * alpha_dot
     )
@@ -321,13 +330,15 @@ def power_balance(
 
 
 def mass_matrix(params: RobotParams, theta: float) -> np.ndarray:
-    """M(q) of (4) at tilt ``theta`` (flat ground), 3x3."""
+    """M(q) of (4) at tilt ``theta`` (flat ground), 3x3, with the rotors' constant
+    coupling: ``M12 = m12 cos(theta) + m12c`` (docs/rotor.md)."""
     c = np.cos(theta)
     s = np.sin(theta)
+    m12 = params.m12 * c + params.m12c
     return np.array(
         [
-            [params.m11, params.m12 * c, 0.0],
-            [params.m12 * c, params.m22, 0.0],
+            [params.m11, m12, 0.0],
+            [m12, params.m22, 0.0],
             [0.0, 0.0, params.Ibl * s * s + params.m33],
         ]
     )

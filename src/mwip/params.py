@@ -21,7 +21,16 @@ field       unit      meaning
 ``Iwd``     kg m^2    inertia of one wheel about a diameter
 ``Dw``      N m s     viscous friction between wheel and ground (per wheel)
 ``Db``      N m s     viscous friction between body and wheel (per motor bearing)
+``rotor_inertia``  kg m^2  J_m: inertia of ONE motor rotor about its own axis (parallel
+                    to the axle), not included in ``Iyy``; 0 leaves the paper's model
+``gear_ratio``  1   N: motor shaft turns per wheel turn relative to the body (> 0)
 ==========  ========  ================================================================
+
+The rotor of motor i turns at ``N (psi_i - theta)`` relative to the body, so it adds
+constants to the mass matrix (``docs/rotor.md``): ``2 J_m N^2`` to m11, ``2 J_m (1-N)^2``
+to m22, ``2 J_m N^2 b^2/r^2`` to m33, and the constant coupling ``m12c = 2 J_m N (1-N)``
+to the psi-theta entry, ``M12 = m12 cos(theta) + m12c``. With ``rotor_inertia = 0`` all
+four are exactly zero and the constants are the paper's (3).
 """
 
 from __future__ import annotations
@@ -34,7 +43,8 @@ import numpy as np
 __all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD"]
 
 _POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd")
-_NON_NEGATIVE = ("Izz", "Dw", "Db")
+_NON_NEGATIVE = ("Izz", "Dw", "Db", "rotor_inertia")
+_POSITIVE_OPTIONAL = ("gear_ratio",)
 # Relative slack on the rigid-body triangle inequalities, so that a body built from
 # point masses (which meets them with equality) is not rejected for round-off.
 _TRIANGLE_RTOL = 1e-12
@@ -46,8 +56,9 @@ class RobotParams:
     """Physical parameters of an MWIP (SI units, see the module docstring).
 
     Construction validates every field: finite; masses, lengths, ``g`` and inertias
-    positive except ``Izz >= 0``; frictions non-negative; body inertias satisfying the
-    triangle inequalities of a rigid body. A bad value raises :class:`ValueError` that
+    positive except ``Izz >= 0``; frictions and ``rotor_inertia`` non-negative;
+    ``gear_ratio`` positive; body inertias satisfying the triangle inequalities of a
+    rigid body. A bad value raises :class:`ValueError` that
     names the field, the value and the rule.
     """
 
@@ -64,6 +75,8 @@ class RobotParams:
     Iwd: float
     Dw: float
     Db: float
+    rotor_inertia: float = 0.0
+    gear_ratio: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -73,7 +86,7 @@ class RobotParams:
             if not math.isfinite(value):
                 raise ValueError(f"RobotParams.{f.name} = {value!r}: must be finite")
             object.__setattr__(self, f.name, float(value))
-        for name in _POSITIVE:
+        for name in _POSITIVE + _POSITIVE_OPTIONAL:
             value = getattr(self, name)
             if value <= 0.0:
                 raise ValueError(f"RobotParams.{name} = {value!r}: must be > 0")
@@ -95,8 +108,12 @@ class RobotParams:
     # --- the paper's constants (3), general-inertia form (docs/equations.md, "Body inertia")
     @property
     def m11(self) -> float:
-        """``(mb + 2 mw) r^2 + 2 Iwa`` (3)."""
-        return (self.mb + 2.0 * self.mw) * self.r**2 + 2.0 * self.Iwa
+        """``(mb + 2 mw) r^2 + 2 Iwa`` (3), plus ``2 J_m N^2`` (rotors, docs/rotor.md)."""
+        return (
+            (self.mb + 2.0 * self.mw) * self.r**2
+            + 2.0 * self.Iwa
+            + 2.0 * self.rotor_inertia * self.gear_ratio**2
+        )
 
     @property
     def m12(self) -> float:
@@ -104,9 +121,20 @@ class RobotParams:
         return self.mb * self.l * self.r
 
     @property
+    def m12c(self) -> float:
+        """``2 J_m N (1 - N)``: the constant part of M12 = m12 cos(theta) + m12c
+        (rotors, docs/rotor.md; zero without rotor inertia or with N = 1)."""
+        return 2.0 * self.rotor_inertia * self.gear_ratio * (1.0 - self.gear_ratio)
+
+    @property
     def m22(self) -> float:
-        """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy."""
-        return self.mb * self.l**2 + self.Iyy
+        """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy, plus ``2 J_m (1 - N)^2``
+        (rotors, docs/rotor.md)."""
+        return (
+            self.mb * self.l**2
+            + self.Iyy
+            + 2.0 * self.rotor_inertia * (1.0 - self.gear_ratio) ** 2
+        )
 
     @property
     def Ibl(self) -> float:
@@ -115,11 +143,13 @@ class RobotParams:
 
     @property
     def m33(self) -> float:
-        """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2) + Izz``; the paper's (3) when Izz = 0."""
+        """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2 + J_m N^2) + Izz``; the paper's (3) when
+        Izz = 0 and J_m = 0 (rotor term: docs/rotor.md)."""
         return (
             2.0 * self.Iwd
             + 2.0 * self.b**2 / self.r**2 * (self.Iwa + self.mw * self.r**2)
             + self.Izz
+            + 2.0 * self.b**2 / self.r**2 * self.rotor_inertia * self.gear_ratio**2
         )
 
     @property
@@ -181,9 +211,11 @@ class RobotParams:
 
 
 # Order of the values in RobotParams.to_array(); derived constants follow the primaries.
+# The rotor fields came later and are appended, so the first 19 indices never moved.
 PARAM_LAYOUT = (
     "mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Izz", "Iwa", "Iwd", "Dw", "Db",
     "m11", "m12", "m22", "m33", "Ibl", "Gb",
+    "rotor_inertia", "gear_ratio", "m12c",
 )  # fmt: skip
 
 
