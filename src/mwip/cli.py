@@ -125,7 +125,7 @@ def _cmd_cases(args) -> int:
     from .params import RobotParams
 
     fields = list(RobotParams.reference().as_dict())
-    derived = ["m11", "m12", "m22", "m33", "Ibl", "Gb"]
+    derived = ["m11", "m12", "m12c", "m22", "m33", "Ibl", "Gb"]
     for case in CASES.values():
         print(f"{case.name}: {case.title}")
         print(f"  {case.description}")
@@ -138,7 +138,28 @@ def _cmd_cases(args) -> int:
             print(f"  {name:<10} {t:12.6g} {n:12.6g}{mark}")
         print()
     print("* true value differs from what the controllers assume (nominal).")
+    _print_robots()
     return 0
+
+
+def _print_robots() -> None:
+    from .robots import ROBOTS
+
+    print()
+    print("Robots as built (mwip.robots; motors, IMU, encoders; not yet simulated):")
+    for preset in ROBOTS.values():
+        print(f"{preset.name}: {preset.title}")
+        p = preset.params
+        print("  robot: " + ", ".join(f"{k} {v:.6g}" for k, v in p.as_dict().items()))
+        print("  motor: " + ", ".join(f"{k} {v:.6g}" for k, v in preset.motor.as_dict().items()))
+        print(f"  stall torque per wheel {preset.stall_torque:.4g} N m; encoder "
+              f"{preset.encoder_cpr} counts/rev on the "
+              f"{'motor shaft' if preset.encoder_on_motor_shaft else 'wheel'} = "
+              f"{preset.counts_per_wheel_rev:.6g} per wheel revolution; "
+              f"{'accelerometer and gyro' if preset.accelerometer else 'gyro only'}")  # fmt: skip
+        for source in preset.sources:
+            print(f"  source: {source}")
+        print()
 
 
 def _protocol(path: str | None):
@@ -319,7 +340,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    s = sub.add_parser("cases", help="list the cases with their true and nominal parameters")
+    s = sub.add_parser(
+        "cases", help="list the cases with their true and nominal parameters, and the robots"
+    )
     s.set_defaults(func=_cmd_cases)
 
     s = sub.add_parser(
