@@ -28,12 +28,12 @@ method, without using any formula from the model module:
   belong to the body). The gear contact forces are therefore workless constraints.
 - Loads: gravity ``-m g E.z`` on every body; the motor torque ``u_i / N`` on rotor ``i``
   about ``B.y`` and its reaction on the body (so ``u_i`` is the torque at the wheel only
-  through the gearbox kinematics, not by assumption); wheel-ground friction ``-Dw w_i A.y`` on wheel ``i`` with
-  ``w_i`` its spin rate over the ground; bearing friction ``Db`` times the body's rate
-  relative to each wheel, on the wheel and (opposite) on the body. These are the loads
-  whose generalised forces are the Rayleigh dissipation (2). External generalised torques
-  ``tau_ext`` add to the three independent-speed rows, since their power is
-  ``tau_ext . [psi', theta', alpha']``.
+  through the gearbox kinematics, not by assumption); wheel-ground friction
+  ``-Dw w_i A.y`` on wheel ``i`` with ``w_i`` its spin rate over the ground; bearing
+  friction ``Db`` times the body's rate relative to each wheel, on the wheel and
+  (opposite) on the body. These are the loads whose generalised forces are the Rayleigh
+  dissipation (2). External generalised torques ``tau_ext`` add to the three
+  independent-speed rows, since their power is ``tau_ext . [psi', theta', alpha']``.
 """
 
 from __future__ import annotations
@@ -166,9 +166,9 @@ def _derive():
     potential = g * (mb * height[com] + mw * height[right] + mw * height[left])
     # Electrical-to-mechanical power of the motors: motor torque times rotor rate
     # relative to the stator (the body).
-    input_power = (
-        motor_r * RR.ang_vel_in(B).dot(B.y) + motor_l * RL.ang_vel_in(B).dot(B.y)
-    ).subs(qdot_map)
+    input_power = (motor_r * RR.ang_vel_in(B).dot(B.y) + motor_l * RL.ang_vel_in(B).dot(B.y)).subs(
+        qdot_map
+    )
     friction_power = (Dw * spin_r**2 + Dw * spin_l**2 + Db * rel_r**2 + Db * rel_l**2).subs(
         qdot_map
     )

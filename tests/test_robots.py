@@ -53,7 +53,11 @@ def test_nxtway_matches_yamamoto_matrices():
     assert p.l == pytest.approx(0.072) and p.b == pytest.approx(0.07)
     assert p.Db == 0.0022 and p.Dw == 0.0
     motor = get_robot("nxtway-gs").motor
-    assert (motor.resistance, motor.back_emf_constant, motor.torque_constant) == (6.69, 0.468, 0.317)
+    assert (motor.resistance, motor.back_emf_constant, motor.torque_constant) == (
+        6.69,
+        0.468,
+        0.317,
+    )
     assert get_robot("nxtway-gs").counts_per_wheel_rev == pytest.approx(360, rel=1e-12)
 
 

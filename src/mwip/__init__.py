@@ -1,11 +1,13 @@
 """mwip: the mobile wheeled inverted pendulum of Huang et al. (IEEE TCST 2015).
 
 The public API: parameters and cases, the model, the sampled-data simulator, the
-controllers (in :mod:`mwip.control`), metrics and the reproduction study. Plotting lives
+controllers (in :mod:`mwip.control`), metrics and the reproduction study; the robot as
+built in :mod:`mwip.motor`, :mod:`mwip.sensors`, :mod:`mwip.estimators` and
+:mod:`mwip.robots`. Plotting lives
 in :mod:`mwip.plots` and imports matplotlib only when used.
 """
 
-from . import control, errors, model
+from . import control, errors, estimators, model, motor, robots, sensors
 from .cases import CASES, Case, custom_case, get_case
 from .metrics import RunMetrics, run_metrics
 from .params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
@@ -18,6 +20,6 @@ __all__ = [
     "Scenario", "SensorModel", "Pulse", "SimulationResult", "simulate",
     "Protocol", "load_protocol", "paper_protocol",
     "RunMetrics", "run_metrics",
-    "control", "errors", "model",
+    "control", "errors", "model", "motor", "sensors", "estimators", "robots",
 ]  # fmt: skip
 __version__ = "0.1.0"

@@ -30,7 +30,9 @@ def real(owner: str, name: str, value, *, low: float | None = None, strict: bool
         allowed = "finite or inf (off)" if allow_inf else "finite"
         raise ParameterError(f"{owner}.{name} = {value!r}: must be {allowed}")
     if low is not None and (v <= low if strict else v < low):
-        raise ParameterError(f"{owner}.{name} = {value!r}: must be {'>' if strict else '>='} {low!r}")
+        raise ParameterError(
+            f"{owner}.{name} = {value!r}: must be {'>' if strict else '>='} {low!r}"
+        )
     if high is not None and (v >= high if high_strict else v > high):
         op = "<" if high_strict else "<="
         raise ParameterError(f"{owner}.{name} = {value!r}: must be {op} {high!r}")

@@ -134,7 +134,9 @@ class MotorParams:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
-            raise ParameterError(f"MotorParams has no field(s) {sorted(unknown)}; allowed: {allowed}")
+            raise ParameterError(
+                f"MotorParams has no field(s) {sorted(unknown)}; allowed: {allowed}"
+            )
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:

@@ -131,9 +131,7 @@ class RobotParams:
         """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy, plus ``2 J_m (1 - N)^2``
         (rotors, docs/rotor.md)."""
         return (
-            self.mb * self.l**2
-            + self.Iyy
-            + 2.0 * self.rotor_inertia * (1.0 - self.gear_ratio) ** 2
+            self.mb * self.l**2 + self.Iyy + 2.0 * self.rotor_inertia * (1.0 - self.gear_ratio) ** 2
         )
 
     @property

@@ -195,4 +195,6 @@ def get_robot(name: str) -> RobotPreset:
     try:
         return ROBOTS[name]
     except KeyError:
-        raise ParameterError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOTS)}") from None
+        raise ParameterError(
+            f"unknown robot {name!r}; choose one of: {', '.join(ROBOTS)}"
+        ) from None
