@@ -203,3 +203,55 @@ def test_validation(change, message):
     with pytest.raises(ParameterError, match="no field"):
         BASE.replace(resistence=1.0)
     assert BASE.replace(current_limit=math.inf).current_limit == math.inf
+
+
+def test_battery_energy_goes_to_losses_and_robot_energy():
+    """Motors with inductance driving the robot with rotors on a slope, integrated
+    together (RK4, 10-state plus energy integrals): the battery's energy equals the
+    motor and gear losses, the robot's friction, the magnetic energy and the robot's
+    energy change (model.energy, rotor kinetic energy included)."""
+    from mwip.model import _deriv8
+    from mwip.motor import _gear_input_torque, _shaft_speeds
+
+    robot = RobotParams.reference().replace(rotor_inertia=1.5e-6, gear_ratio=N)
+    P = robot.to_array()
+    motor = FULL.replace(inductance=2e-3, current_limit=2.5)
+    Mp = motor.to_array()
+    slope = math.radians(8.0)
+    k = robot.b / robot.r
+    duty = (0.6, -0.2)
+
+    def f(x):
+        s = tuple(x[:8])
+        w_r, w_l = _shaft_speeds(N, k, s[3], s[4], s[5])
+        u_r, u_l, i_r, i_l, di_r, di_l, v_bus, v_r, v_l = _drive(
+            Mp, N, duty[0], duty[1], w_r, w_l, x[8], x[9]
+        )
+        ds = _deriv8(P, slope, s, u_r, u_l, 0.0, 0.0, 0.0)
+        i_bus = (v_r * i_r + v_l * i_l) / v_bus
+        losses = motor.supply_resistance * i_bus**2
+        for i, w, u in ((i_r, w_r, u_r), (i_l, w_l, u_l)):
+            losses += motor.resistance * i * i
+            losses += (motor.back_emf_constant - motor.torque_constant) * i * w
+            losses += motor.coulomb_friction * math.tanh(w / motor.coulomb_speed) * w
+            losses += _gear_input_torque(Mp, i, w) * w - u * w / N
+        _, robot_friction = model.power_balance(robot, np.array(s), (u_r, u_l), slope=slope)
+        return np.array([*ds, di_r, di_l, motor.supply_voltage * i_bus, losses + robot_friction])
+
+    x = np.zeros(12)
+    x[:6] = (0.0, 0.15, 0.3, 0.0, 0.0, 0.0)
+    e0 = model.energy(robot, x[:8], slope=slope)
+    h = 1e-4
+    for _ in range(3000):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    magnetic = 0.5 * motor.inductance * (x[8] ** 2 + x[9] ** 2)
+    gained = model.energy(robot, x[:8], slope=slope) - e0 + magnetic
+    assert abs(x[8]) > 0.3 and abs(x[3]) > 1.0  # the motors really drove the robot
+    assert x[10] > 1.0  # joules from the battery (2.4 J; 2.0 J of them lost)
+    # Residual 1e-6 J: RK4 error, second order here because the gear efficiency switches
+    # with the power direction (measured: 9.9e-7 J at h = 1e-4 s, 2.4e-7 J at 5e-5 s).
+    assert abs(x[10] - x[11] - gained) < 1e-6 * x[10]
