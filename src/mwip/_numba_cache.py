@@ -1,0 +1,69 @@
+"""Numba's on-disk cache, made safe for a package whose kernels share constants.
+
+Numba keys a cached kernel on its own source file only. mwip's kernels read layout
+constants defined in other files (``params.PARAM_LAYOUT``, the slots of
+``control._kernels``), so after an edit to one file a kernel in another could load
+machine code compiled with the old constants and silently compute with a wrong layout.
+Here every mwip kernel's cache entry is keyed on the stamps (modification time and size)
+of all of mwip's source files instead: any change to the package recompiles every
+kernel once. Functions outside mwip keep numba's own locators.
+
+This uses numba's cache-locator hook (``CacheImpl._locator_classes``); if a numba
+version lacks it, mwip falls back to numba's default behaviour.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def _package_stamp() -> str:
+    h = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        st = path.stat()
+        h.update(f"{path.relative_to(_PACKAGE)}:{st.st_mtime_ns}:{st.st_size};".encode())
+    return h.hexdigest()
+
+
+def _install() -> None:
+    try:
+        from numba.core import caching
+    except ImportError:  # pragma: no cover - numba is a core dependency
+        return
+    base_classes = getattr(getattr(caching, "CacheImpl", None), "_locator_classes", None)
+    if base_classes is None:  # pragma: no cover - another numba layout
+        return
+    if any(getattr(c, "_mwip", False) for c in base_classes):
+        return
+    stamp = _package_stamp()
+
+    class _PackageStamp:
+        _mwip = True
+
+        def get_source_stamp(self):
+            return stamp
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            try:
+                inside = Path(py_file).resolve().is_relative_to(_PACKAGE)
+            except (OSError, ValueError):
+                inside = False
+            if not inside:
+                return None
+            return super().from_function(py_func, py_file)
+
+    made = []
+    for name in ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator"):
+        parent = getattr(caching, name, None)
+        if parent is not None:
+            made.append(type(f"Mwip{name}", (_PackageStamp, parent), {}))
+    base_classes[:0] = made
+
+
+if os.environ.get("MWIP_NUMBA_PER_FILE_CACHE") != "1":
+    _install()

@@ -1,0 +1,52 @@
+"""The kernel cache is keyed on the whole package: editing one file cannot leave another
+file's kernels running with stale constants (numba alone keys on the kernel's own file)."""
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import mwip
+
+PACKAGE = Path(mwip.__file__).resolve().parent
+
+
+def test_mwip_kernels_use_the_package_wide_locator():
+    from mwip.control import _kernels as k
+
+    locator = k.ctrl_step._cache._impl._locator
+    assert type(locator).__name__.startswith("Mwip")
+
+
+def test_a_constant_changed_in_another_file_reaches_a_cached_kernel(tmp_path):
+    # A copy of the package whose kernel (in one file) reads a constant from another.
+    pkg = tmp_path / "mwip"
+    shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.nb*"))
+    (pkg / "_probe_const.py").write_text("VALUE = 1.0\n")
+    (pkg / "_probe_kernel.py").write_text(
+        textwrap.dedent(
+            """
+            from numba import njit
+            from ._probe_const import VALUE
+
+            @njit(cache=True)
+            def probe():
+                return VALUE
+            """
+        )
+    )
+    code = "import mwip._probe_kernel as p; print(p.probe())"
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True)  # fmt: skip
+        return out.stdout.strip()
+
+    assert run() == "1.0"
+    assert run() == "1.0"  # from the cache
+    (pkg / "_probe_const.py").write_text("VALUE = 2.0\n")  # the kernel's file is untouched
+    assert run() == "2.0"
