@@ -1,0 +1,199 @@
+"""N robots of ``mwip/Balance-v0`` stepped in one compiled call."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..cases import Case
+from ..errors import ParameterError
+from ..protocol import Protocol
+from ..simulation import STATUS_COMPLETED, SensorModel
+from . import _kernel as kn
+from . import _render
+from .balance import _STATUS_TEXT, _Episodes
+
+__all__ = ["BalanceVectorEnv"]
+
+
+class BalanceVectorEnv(VectorEnv):
+    """``num_envs`` robots of :class:`BalanceEnv` as one ``gymnasium.vector.VectorEnv``.
+
+    One ``step`` advances every robot by one sampling period in a single compiled call
+    (:func:`mwip.envs._kernel.batch_step`) that runs the robots on numba's threads
+    (``prange``, GIL released; ``numba.set_num_threads`` or ``NUMBA_NUM_THREADS`` sets how
+    many). Robot ``i`` is exactly a :class:`BalanceEnv` with the same arguments:
+    ``reset(seed=s)`` seeds robot ``i`` with ``s + i`` as ``SyncVectorEnv`` does, and the
+    episodes end and restart as in ``SyncVectorEnv`` with next-step autoreset (the step
+    after an episode ends resets that robot, ignores its action and returns reward 0;
+    tested equal to ``SyncVectorEnv`` over single envs). ``reset(options=...)`` applies
+    the same options to every robot (plus ``reset_mask``); the step infos carry
+    ``status`` for robots whose episode ended.
+
+    Parameters are those of :class:`BalanceEnv`, plus ``num_envs``; ``render()`` returns
+    a frame per robot (``render_mode="rgb_array"``).
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 200,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        case: str | Case | None = None,
+        protocol: Protocol | None = None,
+        randomize: bool = False,
+        perturb: float = 0.2,
+        slope_range_deg: float = 0.0,
+        study_seed: int = 0,
+        slope: float | None = None,
+        sensors: SensorModel | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise ParameterError(f"num_envs = {num_envs!r}: must be a whole number >= 1")
+        if num_envs < 1:
+            raise ParameterError(f"num_envs = {num_envs!r}: must be a whole number >= 1")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError(f"render_mode = {render_mode!r}: choose rgb_array or None")
+        self._episodes = _Episodes(
+            case, protocol, randomize, perturb, slope_range_deg, study_seed, slope, sensors
+        )
+        n = int(num_envs)
+        self.num_envs = n
+        self.render_mode = render_mode
+        ts = self._episodes.sampling_period
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / ts)}
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (5,), np.float64)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float64)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self._P = np.zeros((n, len(self._episodes.case.plant.to_array())))
+        self._K = np.zeros((n, kn.K_SIZE))
+        self._W = np.zeros((n, kn.W_SIZE))
+        self._noise = np.zeros((n, self._episodes.n_steps + 1, 2))
+        self._obs = np.zeros((n, 5))
+        self._rewards = np.zeros(n)
+        self._status = np.zeros(n, dtype=np.int64)
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._scenarios: list = [None] * n
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._started = False
+
+    # --- one robot ---------------------------------------------------------------------
+    def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
+        if seed is not None or self._rngs[i] is None:
+            self._rngs[i], _ = seeding.np_random(seed)
+        scenario, info = self._episodes.draw(self._rngs[i], options)
+        self._episodes.load(
+            scenario, self._P[i], self._K[i], self._W[i], self._noise[i], self._obs[i]
+        )
+        self._scenarios[i] = scenario
+        return info
+
+    # --- Gymnasium API -----------------------------------------------------------------
+    def reset(self, *, seed=None, options: dict | None = None):
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ParameterError(
+                    f"seed has {len(seeds)} entries: give one per robot (num_envs = {n}), "
+                    "one int, or None"
+                )
+        options = dict(options) if options else {}
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=bool)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
+                raise ParameterError(
+                    f"reset_mask must be a bool array of shape ({n},) with a True entry"
+                )
+        infos: dict = {}
+        for i in np.flatnonzero(mask):
+            infos = self._add_info(infos, self._reset_one(int(i), seeds[i], options or None), i)
+        self._autoreset[mask] = False
+        self._started = True
+        return self._obs.copy(), infos
+
+    def step(self, actions):
+        if not self._started:
+            raise ParameterError("step() called before reset(): call reset()")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 2):
+            raise ParameterError(
+                f"actions have shape {a.shape}: must be ({self.num_envs}, 2), fractions of "
+                "the torque limit in [-1, 1]"
+            )
+        if not np.all(np.isfinite(a)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+            raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
+        active = ~self._autoreset
+        kn.batch_step(
+            self._P, self._K, self._W, self._episodes.disturbance, self._noise,
+            np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
+        )  # fmt: skip
+        terminated = active & (self._status != kn.ST_RUNNING)
+        truncated = active & (self._W[:, kn.W_STEP] >= self._episodes.n_steps)
+        infos: dict = {}
+        ended = terminated | truncated
+        for i in np.flatnonzero(ended):
+            status = _STATUS_TEXT.get(int(self._status[i]), STATUS_COMPLETED)
+            infos = self._add_info(infos, {"status": status}, i)
+        for i in np.flatnonzero(self._autoreset):
+            self._reset_one(int(i), None, None)
+            self._rewards[i] = 0.0
+        self._autoreset = ended
+        return self._obs.copy(), self._rewards.copy(), terminated, truncated, infos
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
+            return None
+        frames = []
+        for i in range(self.num_envs):
+            sc = self._scenarios[i]
+            params = sc.params if sc is not None else self._episodes.case.plant
+            slope = sc.slope if sc is not None else self._episodes.case.slope
+            frames.append(_render.frame(self._W[i, kn.W_STATE : kn.W_STATE + 8], params, slope))
+        return tuple(frames)
+
+    # --- what the episodes are -----------------------------------------------------------
+    @property
+    def case(self) -> Case:
+        return self._episodes.case
+
+    @property
+    def protocol(self) -> Protocol:
+        return self._episodes.protocol
+
+    @property
+    def sampling_period(self) -> float:
+        return self._episodes.sampling_period
+
+    @property
+    def torque_limit(self) -> float:
+        return self._episodes.torque_limit
+
+    @property
+    def scenarios(self) -> tuple:
+        """Each robot's current episode as a :class:`mwip.Scenario`."""
+        return tuple(self._scenarios)
+
+    @property
+    def states(self) -> np.ndarray:
+        """True 8-states of the robots, shape (num_envs, 8)."""
+        return self._W[:, kn.W_STATE : kn.W_STATE + 8].copy()
