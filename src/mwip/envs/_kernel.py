@@ -73,12 +73,14 @@ ST_FELL = 1
 ST_DIVERGED = 2
 ST_BAD_ACTION = -1  # non-finite action: nothing was changed
 
-# Reward (documented in BalanceEnv's docstring): 1 per step, minus
-#   (theta / TILT_SCALE)^2 + DRIFT_WEIGHT min(d / DRIFT_SCALE, 1)^2
-#   + EFFORT_WEIGHT (u_r^2 + u_l^2) / (2 U^2).
+# Reward (documented in BalanceEnv's docstring): each penalty is bounded and the weights
+# sum to 1, so a step's reward lies in [0, 1] and falling early never pays.
+#   r = 1 - TILT_WEIGHT min(|theta| / TILT_SCALE, 1)^2 - DRIFT_WEIGHT min(d / DRIFT_SCALE, 1)^2
+#         - EFFORT_WEIGHT (u_r^2 + u_l^2) / (2 U^2)
 TILT_SCALE = 0.2  # rad
+TILT_WEIGHT = 0.5
 DRIFT_SCALE = 1.0  # m
-DRIFT_WEIGHT = 0.5
+DRIFT_WEIGHT = 0.4
 EFFORT_WEIGHT = 0.1
 
 
@@ -178,10 +180,10 @@ def env_step(P, K, W, D, noise, action, obs):
     )  # fmt: skip
     W[W_ENC_R] = enc_r
     W[W_ENC_L] = enc_l
-    tilt = s[1] / TILT_SCALE
+    tilt = min(abs(s[1]) / TILT_SCALE, 1.0)
     drift = min(math.hypot(s[6] - W[W_X0], s[7] - W[W_Y0]) / DRIFT_SCALE, 1.0)
     effort = (u_r * u_r + u_l * u_l) / (2.0 * limit * limit)
-    reward = 1.0 - tilt * tilt - DRIFT_WEIGHT * drift * drift - EFFORT_WEIGHT * effort
+    reward = 1.0 - TILT_WEIGHT * tilt * tilt - DRIFT_WEIGHT * drift * drift - EFFORT_WEIGHT * effort
     status = ST_FELL if abs(s[1]) > K[K_FALL] else ST_RUNNING
     return reward, status
 

@@ -16,7 +16,7 @@ from ..params import RobotParams
 
 __all__ = ["frame", "show"]
 
-_VIEW = 0.6  # m of ground shown either side of the axle
+_VIEW = 0.3  # m of ground shown either side of the axle
 
 
 def _matplotlib():

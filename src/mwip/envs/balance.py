@@ -164,17 +164,20 @@ class BalanceEnv(gym.Env):
 
     **Reward** per step, from the true state after the step::
 
-        r = 1 - (theta / 0.2 rad)^2 - 0.5 min(d / 1 m, 1)^2 - 0.1 (u_r^2 + u_l^2) / (2 U^2)
+        r = 1 - 0.5 min(|theta| / 0.2 rad, 1)^2 - 0.4 min(d / 1 m, 1)^2
+              - 0.1 (u_r^2 + u_l^2) / (2 U^2)
 
     with ``d`` the distance of the axle from where the episode started: a point for
-    staying up, less for leaning, for drifting away (saturating at 1 m) and for effort.
-    Constants in :mod:`mwip.envs._kernel` (``TILT_SCALE``, ``DRIFT_*``, ``EFFORT_WEIGHT``).
+    staying up, less for leaning, for drifting away and for effort. Each penalty is
+    bounded and the weights sum to 1, so every step pays between 0 and 1 and falling
+    early never pays. Constants in :mod:`mwip.envs._kernel` (``TILT_*``, ``DRIFT_*``,
+    ``EFFORT_WEIGHT``).
 
     **Termination**: the robot fell, ``|theta|`` beyond the protocol's fall angle
     (60 deg), or the state became non-finite; ``info["status"]`` says which
     (``"fell"``/``"diverged"``). **Truncation**: after the protocol's duration
-    (``"completed"``). The reward of the terminating step is computed as usual (0 for a
-    divergence); falling costs the points of the steps not lived.
+    (``"completed"``). The terminating step is rewarded as usual (0 for a divergence);
+    falling costs the points of the steps not lived.
 
     **Starting state**: the protocol's (tilt 0.05 rad, everything else 0). What varies
     between episodes is drawn from the env's ``np_random`` (so ``reset(seed=...)``

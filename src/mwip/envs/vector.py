@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -33,8 +34,10 @@ class BalanceVectorEnv(VectorEnv):
     the same options to every robot (plus ``reset_mask``); the step infos carry
     ``status`` for robots whose episode ended.
 
-    Parameters are those of :class:`BalanceEnv`, plus ``num_envs``; ``render()`` returns
-    a frame per robot (``render_mode="rgb_array"``).
+    Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
+    many of numba's threads step the robots; default all). On a machine whose cores are
+    busy with other work, ``threads=1`` can be faster: a parallel step waits for its
+    slowest thread. ``render()`` returns a frame per robot (``render_mode="rgb_array"``).
     """
 
     metadata = {
@@ -56,7 +59,18 @@ class BalanceVectorEnv(VectorEnv):
         slope: float | None = None,
         sensors: SensorModel | None = None,
         render_mode: str | None = None,
+        threads: int | None = None,
     ) -> None:
+        if threads is not None and (
+            isinstance(threads, bool)
+            or not isinstance(threads, (int, np.integer))
+            or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS
+        ):
+            raise ParameterError(
+                f"threads = {threads!r}: must be None (all of numba's threads) or a whole "
+                f"number in [1, {numba.config.NUMBA_NUM_THREADS}]"
+            )
+        self._threads = None if threads is None else int(threads)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
             raise ParameterError(f"num_envs = {num_envs!r}: must be a whole number >= 1")
         if num_envs < 1:
@@ -142,10 +156,16 @@ class BalanceVectorEnv(VectorEnv):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
             raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
         active = ~self._autoreset
-        kn.batch_step(
-            self._P, self._K, self._W, self._episodes.disturbance, self._noise,
-            np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
-        )  # fmt: skip
+        previous = numba.get_num_threads()
+        if self._threads is not None:
+            numba.set_num_threads(self._threads)
+        try:
+            kn.batch_step(
+                self._P, self._K, self._W, self._episodes.disturbance, self._noise,
+                np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
+            )  # fmt: skip
+        finally:
+            numba.set_num_threads(previous)
         terminated = active & (self._status != kn.ST_RUNNING)
         truncated = active & (self._W[:, kn.W_STEP] >= self._episodes.n_steps)
         infos: dict = {}

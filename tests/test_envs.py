@@ -1,0 +1,385 @@
+"""The Gymnasium environments: the simulator's numbers, determinism, the vector env."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip(
+    "gymnasium", reason="needs gymnasium: pip install 'mwip[rl]' (or pip install gymnasium)"
+)
+
+import mwip  # noqa: E402
+from mwip.control import ZeroController  # noqa: E402
+from mwip.control.catalog import CONTROLLERS  # noqa: E402
+from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy  # noqa: E402
+from mwip.envs import _kernel as kn  # noqa: E402
+from mwip.errors import ParameterError  # noqa: E402
+from mwip.montecarlo import draw_run  # noqa: E402
+from mwip.simulation import _noise  # noqa: E402
+
+# A power-of-two limit makes a * U exact, so the policy's actions give the controller's
+# torques bit for bit; the protocol's 1.5 N m is tested to round-off.
+EXACT_LIMIT = 2.0
+
+
+def protocol(**changes):
+    return mwip.paper_protocol().replace(**changes)
+
+
+def run_policy(env, policy, *, seed=None, options=None, max_steps=None):
+    """Run one episode; observations (incl. the first), actions, rewards, last info."""
+    obs, info = env.reset(seed=seed, options=options)
+    policy.reset()
+    observations, actions, rewards = [obs], [], []
+    while True:
+        a = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(a)
+        observations.append(obs)
+        actions.append(a)
+        rewards.append(reward)
+        if terminated or truncated or (max_steps and len(actions) >= max_steps):
+            return np.array(observations), np.array(actions), np.array(rewards), info
+
+
+class Replay:
+    """A Python controller that outputs given torques (N m), one per sample."""
+
+    def __init__(self, torques):
+        self.torques = np.asarray(torques)
+
+    def reset(self, y0):
+        return 0
+
+    def step(self, memory, y):
+        return self.torques[memory], memory + 1
+
+
+# --------------------------------------------------------------------------------------
+# Registration and the Gymnasium checks
+
+
+def test_registered_on_import_and_made_by_gymnasium():
+    env = gym.make("mwip/Balance-v0")
+    assert isinstance(env.unwrapped, BalanceEnv)
+    vec = gym.make_vec("mwip/Balance-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(vec.unwrapped, BalanceVectorEnv) and vec.num_envs == 3
+
+
+def test_passes_gymnasiums_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        # The only warnings: the observation Box is unbounded (Gaussian sensor noise).
+        warnings.filterwarnings("error")
+        warnings.filterwarnings("ignore", message=".*infinity")
+        check_env(gym.make("mwip/Balance-v0", render_mode="rgb_array").unwrapped)
+        check_env(gym.make("mwip/Balance-v0", randomize=True, slope_range_deg=5.0).unwrapped)
+
+
+def test_import_mwip_does_not_load_gymnasium():
+    code = (
+        "import sys, mwip; assert 'gymnasium' not in sys.modules and 'mwip.envs' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_vector_env_takes_the_single_envs_keywords():
+    single = set(BalanceEnv.__init__.__kwdefaults__)
+    assert single <= set(BalanceVectorEnv.__init__.__kwdefaults__)
+
+
+# --------------------------------------------------------------------------------------
+# The simulator's numbers
+
+
+@pytest.mark.parametrize("case", ["case0", "case1", "case2"])
+def test_dscndo_through_the_adapter_is_simulate_bit_for_bit(case):
+    """A whole protocol run (2000 steps, pushes, noise, quantised encoders)."""
+    env = BalanceEnv(case=case, protocol=protocol(torque_limit=EXACT_LIMIT))
+    policy = ControllerPolicy.from_name("dscndo", env)
+    obs, actions, _, info = run_policy(env, policy, seed=7)
+    assert info["status"] == "completed" and len(actions) == 2000
+    result = mwip.simulate(policy.controller, env.scenario)
+    assert result.success
+    assert np.array_equal(obs[:-1], result.measurement)
+    assert np.array_equal(actions * EXACT_LIMIT, result.torque)
+    assert np.array_equal(env.state, result.state[-1])
+
+
+def test_dscndo_at_the_protocols_limit_matches_simulate_to_round_off():
+    env = BalanceEnv(case="case2")  # 1.5 N m: u / U * U can miss u by one ulp
+    policy = ControllerPolicy.from_name("dscndo", env)
+    obs, actions, _, _ = run_policy(env, policy, seed=3)
+    result = mwip.simulate(policy.controller, env.scenario)
+    assert np.max(np.abs(obs[:-1] - result.measurement)) < 1e-12
+    assert np.max(np.abs(actions * env.torque_limit - result.torque)) < 1e-12
+    assert np.max(np.abs(env.state - result.state[-1])) < 1e-11
+
+
+def test_any_actions_replayed_in_simulate_give_the_same_trajectory():
+    """Same seed and actions: random torques with an actuation delay, clipped at the limit."""
+    env = BalanceEnv(case="case2", protocol=protocol(actuation_delay=0.002))
+    policy = ControllerPolicy.from_name("dsc", env)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=1)
+    actions = []
+    for _ in range(400):
+        a = policy(obs) + rng.normal(0.0, 0.5, 2)  # partly beyond [-1, 1]
+        actions.append(a)
+        obs, _, terminated, _, _ = env.step(a)
+        assert not terminated
+    torques = np.clip(np.array(actions), -1.0, 1.0) * env.torque_limit
+    result = mwip.simulate(Replay(torques), env.scenario.replace(duration=400 * 0.005))
+    assert np.array_equal(result.state[-1], env.state)
+    assert np.array_equal(result.torque, torques)
+
+
+def test_fall_terminates_where_simulate_says_the_robot_fell():
+    env = BalanceEnv()
+    obs, _ = env.reset(seed=0)
+    n, terminated = 0, False
+    while not terminated:
+        obs, reward, terminated, truncated, info = env.step(np.zeros(2))
+        n += 1
+        assert not truncated
+    result = mwip.simulate(ZeroController(), env.scenario)
+    assert result.fell and info["status"] == "fell"
+    assert n == len(result.torque)
+    assert np.array_equal(env.state, result.state[-1])
+    with pytest.raises(ParameterError, match="call reset"):
+        env.step(np.zeros(2))
+
+
+def test_noise_table_extends_the_simulators_draws():
+    scenario = mwip.paper_protocol().scenario(mwip.CASES["case0"], seed=12)
+    table = kn.noise_table(scenario)
+    assert table.shape == (scenario.n_steps + 1, 2)
+    assert np.array_equal(table[:-1], _noise(scenario))
+
+
+def test_reward_is_the_documented_formula():
+    env = BalanceEnv(case="case2")
+    policy = ControllerPolicy.from_name("dscndo", env)
+    _, actions, rewards, _ = run_policy(env, policy, seed=2)
+    result = mwip.simulate(policy.controller, env.scenario)
+    s, start = result.state[1:], result.state[0]
+    tilt = np.minimum(np.abs(s[:, 1]) / 0.2, 1.0)
+    drift = np.minimum(np.hypot(s[:, 6] - start[6], s[:, 7] - start[7]) / 1.0, 1.0)
+    effort = np.sum(actions**2, axis=1) / 2.0
+    expected = 1.0 - 0.5 * tilt**2 - 0.4 * drift**2 - 0.1 * effort
+    assert np.max(np.abs(rewards - expected)) < 1e-9
+    assert np.all((rewards >= 0.0) & (rewards <= 1.0))
+    # On the slope DSCNDO rolls away, so the drift penalty dominates its return.
+    assert drift[-1] == 1.0 and 0.5 * len(rewards) < rewards.sum() < 0.8 * len(rewards)
+
+
+# --------------------------------------------------------------------------------------
+# Seeds, options, domain randomisation
+
+
+def test_reset_seed_reproduces_the_episode():
+    def episode(seed):
+        env = BalanceEnv(randomize=True, slope_range_deg=5.0)
+        rng = np.random.default_rng(5)
+        out = [env.reset(seed=seed)[0]]
+        for _ in range(300):
+            obs, reward, terminated, truncated, _ = env.step(rng.uniform(-0.2, 0.2, 2))
+            out.append(np.append(obs, reward))
+            if terminated or truncated:
+                out.append(env.reset()[0])
+        return out, env.scenario
+
+    a, sa = episode(42)
+    b, sb = episode(42)
+    c, _ = episode(43)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert sa.params == sb.params and sa.seed == sb.seed
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_run_option_is_the_monte_carlo_draw():
+    env = BalanceEnv(slope_range_deg=5.0)
+    _, info = env.reset(options={"run": 17})
+    draw = draw_run(17, seed=0, perturb=0.2, slope_range=5.0)
+    expected = draw.scenario(mwip.paper_protocol())
+    assert env.scenario == expected
+    assert info == {"run": 17, "noise_seed": draw.noise_seed, "slope": draw.slope}
+
+
+def test_dscndo_in_the_env_gives_the_monte_carlo_tables_numbers():
+    from mwip import montecarlo
+
+    env = BalanceEnv(slope_range_deg=5.0)
+    policy = ControllerPolicy.from_name("dscndo", env)
+    table = montecarlo.run(3, controllers=["dscndo"], slope_range=5.0, workers=1)
+    for run in range(3):
+        obs, _ = env.reset(options={"run": run})
+        theta = [env.state[1]]
+        policy.reset()
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(policy(obs))
+            theta.append(env.state[1])
+            done = terminated or truncated
+        rms = math.sqrt(np.mean(np.square(theta)))
+        assert rms == pytest.approx(table["rms_tilt_rad"][run], rel=1e-9)
+
+
+def test_options_slope_and_sensors_change_the_episode():
+    env = BalanceEnv()
+    env.reset(seed=0, options={"slope": 0.05, "sensors": mwip.SensorModel.ideal()})
+    assert env.scenario.slope == 0.05 and env.scenario.sensors.is_ideal
+    obs, _ = env.reset(seed=0, options={"noise_seed": 1, "sensors": mwip.SensorModel.ideal()})
+    assert obs[0] == 0.05 and obs[3] == 0.0  # exact tilt and yaw without noise
+    env.reset(seed=0)
+    assert env.scenario.slope == 0.0 and env.scenario.sensors == mwip.SensorModel()
+
+
+# --------------------------------------------------------------------------------------
+# The vector env
+
+
+@pytest.mark.parametrize("threads", [None, 1])
+def test_vector_env_equals_sync_vector_env_of_single_envs(threads):
+    n = 5
+    kw = {"randomize": True, "slope_range_deg": 5.0}
+    vec = BalanceVectorEnv(n, threads=threads, **kw)
+    sync = gym.vector.SyncVectorEnv([lambda: BalanceEnv(**kw) for _ in range(n)])
+    o1, i1 = vec.reset(seed=3)
+    o2, i2 = sync.reset(seed=3)
+    assert np.array_equal(o1, o2) and np.array_equal(i1["run"], i2["run"])
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(300):  # random torques: robots fall and restart
+        a = rng.uniform(-0.4, 0.4, (n, 2))
+        r1, r2 = vec.step(a), sync.step(a)
+        for x, y in zip(r1[:4], r2[:4], strict=True):
+            assert np.array_equal(x, y)
+        if r1[2].any():
+            assert list(r1[4]["status"][r1[2]]) == ["fell"] * int(r1[2].sum())
+        ends += int(r1[2].sum() + r1[3].sum())
+    assert ends >= 5
+    assert np.array_equal(vec.states, np.array([e.unwrapped.state for e in sync.envs]))
+
+
+def test_vector_env_truncates_with_the_protocol_and_autoresets():
+    n = 3
+    vec = BalanceVectorEnv(n, protocol=protocol(duration=0.05))  # 10 steps
+    first, _ = vec.reset(seed=0)
+    for _ in range(9):
+        _, _, terminated, truncated, info = vec.step(np.zeros((n, 2)))
+        assert not (terminated.any() or truncated.any()) and info == {}
+    _, _, terminated, truncated, info = vec.step(np.zeros((n, 2)))
+    assert truncated.all() and not terminated.any()
+    assert list(info["status"]) == ["completed"] * n
+    # The next step resets: its action is ignored, reward 0, a new episode's first obs.
+    obs, reward, terminated, truncated, _ = vec.step(np.ones((n, 2)))
+    assert np.all(reward == 0.0) and not (terminated.any() or truncated.any())
+    assert np.all(vec.states[:, 1] == 0.05) and np.all(vec.states[:, 3] == 0.0)
+    assert not np.array_equal(obs, first)  # new noise seeds
+
+
+def test_vector_env_reset_mask_resets_only_those_robots():
+    vec = BalanceVectorEnv(3)
+    vec.reset(seed=0)
+    vec.step(np.full((3, 2), 0.1))
+    before = vec.states
+    vec.reset(options={"reset_mask": np.array([False, True, False])})
+    after = vec.states
+    assert np.array_equal(before[[0, 2]], after[[0, 2]])
+    assert after[1, 1] == 0.05 and after[1, 3] == 0.0
+
+
+# --------------------------------------------------------------------------------------
+# Policies, rendering, bad input
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_every_catalogue_controller_acts_in_the_env(name):
+    env = gym.make("mwip/Balance-v0")
+    policy = ControllerPolicy.from_name(name, env)
+    _, actions, rewards, _ = run_policy(env, policy, seed=0, max_steps=300)
+    assert len(actions) == 300  # no controller falls in the first 1.5 s of case 0
+    assert np.all(np.abs(actions) <= 1.0)
+    assert 0.5 * 300 < rewards.sum() <= 300
+
+
+def test_policy_predict_follows_stable_baselines3():
+    vec = BalanceVectorEnv(2)
+    policy = ControllerPolicy.from_name("dscndo", vec)
+    obs, _ = vec.reset(seed=0)
+    action, state = policy.predict(obs, None, np.array([True, True]))
+    assert action.shape == (2, 2) and state is None
+    one = ControllerPolicy.from_name("dscndo", vec)
+    assert np.array_equal(one(obs[1]), action[1])
+
+
+def test_rgb_frame_shows_the_tilt():
+    env = BalanceEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (320, 480, 3) and frame.dtype == np.uint8
+
+    def body_side(theta):
+        state = np.zeros(8)
+        state[1] = theta
+        img = mwip.envs._render.frame(state, mwip.RobotParams.reference(), 0.0).astype(int)
+        blue = (img[..., 2] > 150) & (img[..., 0] < 100)  # the body rod (tab:blue)
+        cols = np.nonzero(blue)[1]
+        return cols.mean() - img.shape[1] / 2  # the axle is at the centre
+
+    assert body_side(0.4) > 10 and body_side(-0.4) < -10  # forward lean draws to the right
+    assert abs(body_side(0.0)) < 3
+
+
+def test_bad_input_is_refused_with_the_field_named():
+    env = BalanceEnv()
+    with pytest.raises(ParameterError, match="call reset"):
+        env.step(np.zeros(2))
+    env.reset(seed=0)
+    with pytest.raises(ParameterError, match="unknown; allowed: run, slope"):
+        env.reset(options={"slop": 0.1})
+    env.reset(seed=0)
+    state = env.state
+    with pytest.raises(ParameterError, match="finite"):
+        env.step(np.array([np.nan, 0.0]))
+    assert np.array_equal(env.state, state)  # nothing was stepped
+    with pytest.raises(ParameterError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ParameterError, match="run = -1"):
+        env.reset(options={"run": -1})
+    with pytest.raises(ParameterError, match="torque_limit"):
+        BalanceEnv(protocol=protocol(torque_limit=math.inf))
+    with pytest.raises(ValueError, match="perturb"):
+        BalanceEnv(randomize=True, perturb=1.5)
+    with pytest.raises(ParameterError, match="num_envs"):
+        BalanceVectorEnv(0)
+    with pytest.raises(ParameterError, match="render_mode"):
+        BalanceEnv(render_mode="ascii")
+    vec = BalanceVectorEnv(2)
+    vec.reset(seed=0)
+    with pytest.raises(ParameterError, match=r"actions\[1\]"):
+        vec.step(np.array([[0.0, 0.0], [np.inf, 0.0]]))
+
+
+def test_ppo_example_smoke_runs(tmp_path):
+    pytest.importorskip(
+        "stable_baselines3",
+        reason="needs stable-baselines3: pip install torch==2.13.0 'mwip[rl-train]'",
+    )
+    example = Path(__file__).parents[1] / "examples" / "train_ppo.py"
+    out = subprocess.run(
+        [sys.executable, str(example), "--timesteps", "512", "--runs", "1", "--envs", "2"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    diff = float(out.stdout.split("max |RMS tilt difference| = ")[1].split()[0])
+    assert diff < 1e-12
+    assert "| DSCNDO | 1 | 0 |" in out.stdout and "| PPO (512 steps) | 1 |" in out.stdout
