@@ -383,3 +383,20 @@ def test_ppo_example_smoke_runs(tmp_path):
     diff = float(out.stdout.split("max |RMS tilt difference| = ")[1].split()[0])
     assert diff < 1e-12
     assert "| DSCNDO | 1 | 0 |" in out.stdout and "| PPO (512 steps) | 1 |" in out.stdout
+
+
+def test_baseline_example_prints_each_controllers_return():
+    example = Path(__file__).parents[1] / "examples" / "env_baseline.py"
+    out = subprocess.run(
+        [sys.executable, str(example), "--seeds", "1", "--runs", "1"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    rows = {r.split("|")[1].strip(): r for r in out.stdout.splitlines() if r.startswith("| ")}
+    dscndo = float(rows["DSCNDO"].split("|")[2].split()[0])
+    # Case 0 with noise seed 0, recomputed here through the env directly.
+    env = BalanceEnv()
+    policy = ControllerPolicy.from_name("dscndo", env)
+    _, _, rewards, _ = run_policy(env, policy, seed=0)
+    assert dscndo == pytest.approx(rewards.sum(), abs=0.06)
+    assert 1500 < dscndo < 2000

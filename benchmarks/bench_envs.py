@@ -1,0 +1,155 @@
+"""Speed of the Gymnasium environments, against references measured in the same run.
+
+- Single env: ``step()`` calls per second of ``gym.make("mwip/Balance-v0")`` against
+  Gymnasium's MuJoCo ``InvertedPendulum-v5`` (``gym.make``, both with Gymnasium's default
+  wrappers). Only the ``step()`` calls are timed; episodes that end are reset outside the
+  timing. Target: >= 3x.
+- Vector env: env steps per second of ``BalanceVectorEnv(256)`` on 1 and 2 threads, the
+  robots kept upright by the designed LQR's linear feedback (so the rate is that of the
+  stepping, not of resets), against the single env above and ``SyncVectorEnv`` over 256
+  single envs. A second line with every robot falling and restarting often (zero torque)
+  shows what frequent resets cost. Target: >= 200k env steps/s on 2 cores.
+
+Run: ``python benchmarks/bench_envs.py`` (needs ``pip install 'gymnasium[mujoco]'``, in
+the ``bench`` extra). Takes about a minute.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import gymnasium as gym
+import numba
+import numpy as np
+
+import mwip
+import mwip.envs
+from mwip.control.catalog import make_controller
+from mwip.envs import BalanceEnv, BalanceVectorEnv
+
+N_ROBOTS = 256
+
+
+def line(text: str = "") -> None:
+    print(text, flush=True)
+
+
+def machine() -> None:
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next(r.split(":", 1)[1].strip() for r in f if r.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs")
+    line(
+        f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} "
+        f"(threading layer after the first step below), gymnasium {gym.__version__}, "
+        f"mwip {mwip.__version__}"
+    )
+    load = os.getloadavg()
+    line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    if load[0] > 0.5:
+        line(
+            "WARNING: other processes are using the CPUs; timings are pessimistic and the "
+            "2-thread numbers are not meaningful in this run"
+        )
+
+
+def step_rate(env, action_of, n_steps: int) -> float:
+    """step() calls per second; resets happen outside the timed calls."""
+    obs, _ = env.reset(seed=0)
+    elapsed = 0.0
+    for _ in range(n_steps):
+        action = action_of(obs)
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(action)
+        elapsed += time.perf_counter() - t0
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return n_steps / elapsed
+
+
+def best(fn, repeat: int = 3) -> float:
+    return max(fn() for _ in range(repeat))
+
+
+def vector_rate(vec, action_of, n_steps: int) -> tuple[float, int]:
+    """Env steps per second (num_envs per step() call) and the number of episode ends."""
+    obs, _ = vec.reset(seed=0)
+    ends = 0
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, terminated, truncated, _ = vec.step(action_of(obs))
+        ends += int(terminated.sum() + truncated.sum())
+    return vec.num_envs * n_steps / (time.perf_counter() - t0), ends
+
+
+def main() -> None:
+    machine()
+    line()
+    # --- single env ---------------------------------------------------------------------
+    try:
+        pendulum = gym.make("InvertedPendulum-v5")
+    except Exception as exc:  # noqa: BLE001 - missing mujoco is reported, not fatal
+        pendulum = None
+        line(f"InvertedPendulum-v5 unavailable ({exc}); pip install 'gymnasium[mujoco]'")
+    env = gym.make("mwip/Balance-v0")
+    lqr = make_controller("lqr", env.unwrapped.case, env.unwrapped.protocol)
+    gain = lqr.K / env.unwrapped.torque_limit  # action = K y / U, the designed LQR
+
+    def feedback(obs):
+        return np.clip(gain @ obs, -1.0, 1.0)
+
+    step_rate(env, feedback, 2000)  # warm: compile / load the cache
+    mwip_rate = best(lambda: step_rate(env, feedback, 20_000))
+    line("single env, step() calls per second (best of 3 x 20 000, resets not timed):")
+    line(f"  mwip/Balance-v0 (gym.make)          {mwip_rate:10.0f}")
+    raw_rate = best(lambda: step_rate(BalanceEnv(), feedback, 20_000))
+    line(f"  BalanceEnv, no wrappers             {raw_rate:10.0f}")
+    if pendulum is not None:
+        zero = np.zeros(1, dtype=np.float32)
+        step_rate(pendulum, lambda o: zero, 2000)
+        ref = best(lambda: step_rate(pendulum, lambda o: zero, 20_000))
+        line(f"  InvertedPendulum-v5 (MuJoCo)        {ref:10.0f}")
+        line(f"  ratio mwip / InvertedPendulum       {mwip_rate / ref:10.1f}x   (target >= 3x)")
+    line()
+
+    # --- vector env ----------------------------------------------------------------------
+    line(f"vector env, {N_ROBOTS} robots, env steps per second (best of 3 x 1000 steps):")
+    vec_gain = gain.T
+
+    def vec_feedback(obs):
+        return np.clip(obs @ vec_gain, -1.0, 1.0)
+
+    rates = {}
+    for threads in (1, 2):
+        vec = BalanceVectorEnv(N_ROBOTS, threads=threads)
+        vector_rate(vec, vec_feedback, 50)  # warm
+        runs = [vector_rate(vec, vec_feedback, 1000) for _ in range(3)]
+        rates[threads] = max(r for r, _ in runs)
+        line(
+            f"  BalanceVectorEnv, {threads} thread(s), LQR   {rates[threads]:10.0f}"
+            f"   (episode ends: {runs[0][1]})"
+        )
+    line(f"  threading layer: {numba.threading_layer()}")
+    zeros = np.zeros((N_ROBOTS, 2))
+    vec = BalanceVectorEnv(N_ROBOTS, threads=1)
+    fall_rate, falls = vector_rate(vec, lambda o: zeros, 1000)
+    line(f"  BalanceVectorEnv, 1 thread, zero torque  {fall_rate:8.0f}   (episode ends: {falls})")
+    sync = gym.vector.SyncVectorEnv([BalanceEnv for _ in range(N_ROBOTS)])
+    sync_rate, _ = vector_rate(sync, vec_feedback, 100)
+    line(f"  SyncVectorEnv of {N_ROBOTS} BalanceEnv, LQR   {sync_rate:10.0f}")
+    top = max(rates.values())
+    line(f"  best vector / single env step()     {top / mwip_rate:10.1f}x")
+    line(f"  best vector / SyncVectorEnv         {top / sync_rate:10.1f}x")
+    line(f"  2 threads / 1 thread                {rates[2] / rates[1]:10.2f}x")
+    line(f"  target >= 200 000 env steps/s: {'met' if top >= 200_000 else 'NOT met'}")
+    load = os.getloadavg()
+    line(f"load average at end (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
