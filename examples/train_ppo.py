@@ -40,7 +40,7 @@ def make_env() -> BalanceEnv:
 def episode(env: BalanceEnv, act, run: int) -> dict:
     """Run Monte Carlo run ``run`` with ``act(obs, start) -> action``; its metrics."""
     obs, _ = env.reset(seed=run, options={"run": run})
-    theta = [env.state[1]]
+    theta, alpha = [env.state[1]], [env.state[2]]
     start_xy = env.state[6:8]
     total, start, done = 0.0, True, False
     while not done:
@@ -48,12 +48,14 @@ def episode(env: BalanceEnv, act, run: int) -> dict:
         start = False
         total += reward
         theta.append(env.state[1])
+        alpha.append(env.state[2])
         done = terminated or truncated
-    theta = np.asarray(theta)
+    theta, alpha = np.asarray(theta), np.asarray(alpha)
     return {
         "return": total,
         "fell": info["status"] == "fell",
         "rms_tilt_rad": math.sqrt(float(np.mean(theta**2))),
+        "rms_yaw_rad": math.sqrt(float(np.mean(alpha**2))),
         "drift_m": float(np.hypot(*(env.state[6:8] - start_xy))),
         "duration_s": env.time,
     }
@@ -62,10 +64,12 @@ def episode(env: BalanceEnv, act, run: int) -> dict:
 def summary(name: str, rows: list[dict]) -> str:
     fell = sum(r["fell"] for r in rows)
     tilt = np.degrees([r["rms_tilt_rad"] for r in rows])
+    yaw = np.degrees([r["rms_yaw_rad"] for r in rows])
     drift = np.array([r["drift_m"] for r in rows])
     ret = np.array([r["return"] for r in rows])
     return (
         f"| {name} | {len(rows)} | {fell} | {np.median(tilt):.3f} / {np.percentile(tilt, 95):.3f}"
+        f" | {np.median(yaw):.3f} / {np.percentile(yaw, 95):.3f}"
         f" | {np.median(drift):.2f} / {np.percentile(drift, 95):.2f}"
         f" | {ret.mean():.0f} ({ret.min():.0f}-{ret.max():.0f}) |"
     )
@@ -137,9 +141,9 @@ def main() -> None:
         f"+-{SLOPE_RANGE_DEG} deg), protocol of the reproduction study:"
     )
     print()
-    print("| policy | runs | fell | RMS tilt (deg): median / p95 | drift (m): median / p95 "
-          "| return: mean (min-max) |")  # fmt: skip
-    print("|---|---|---|---|---|---|")
+    print("| policy | runs | fell | RMS tilt (deg): median / p95 | RMS yaw (deg): median / p95 "
+          "| drift (m): median / p95 | return: mean (min-max) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     print(summary("DSCNDO", base))
     print(summary(f"PPO ({args.timesteps} steps)", learned))
 

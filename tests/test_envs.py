@@ -172,12 +172,13 @@ def test_reward_is_the_documented_formula():
     s, start = result.state[1:], result.state[0]
     tilt = np.minimum(np.abs(s[:, 1]) / 0.2, 1.0)
     drift = np.minimum(np.hypot(s[:, 6] - start[6], s[:, 7] - start[7]) / 1.0, 1.0)
+    yaw = np.minimum(np.abs(s[:, 2]) / 0.5, 1.0)
     effort = np.sum(actions**2, axis=1) / 2.0
-    expected = 1.0 - 0.5 * tilt**2 - 0.4 * drift**2 - 0.1 * effort
+    expected = 1.0 - 0.4 * tilt**2 - 0.3 * drift**2 - 0.2 * yaw**2 - 0.1 * effort
     assert np.max(np.abs(rewards - expected)) < 1e-9
     assert np.all((rewards >= 0.0) & (rewards <= 1.0))
     # On the slope DSCNDO rolls away, so the drift penalty dominates its return.
-    assert drift[-1] == 1.0 and 0.5 * len(rewards) < rewards.sum() < 0.8 * len(rewards)
+    assert drift[-1] == 1.0 and 0.6 * len(rewards) < rewards.sum() < 0.85 * len(rewards)
 
 
 # --------------------------------------------------------------------------------------
@@ -369,6 +370,7 @@ def test_bad_input_is_refused_with_the_field_named():
         vec.step(np.array([[0.0, 0.0], [np.inf, 0.0]]))
 
 
+@pytest.mark.slow
 def test_ppo_example_smoke_runs(tmp_path):
     pytest.importorskip(
         "stable_baselines3",

@@ -76,11 +76,15 @@ ST_BAD_ACTION = -1  # non-finite action: nothing was changed
 # Reward (documented in BalanceEnv's docstring): each penalty is bounded and the weights
 # sum to 1, so a step's reward lies in [0, 1] and falling early never pays.
 #   r = 1 - TILT_WEIGHT min(|theta| / TILT_SCALE, 1)^2 - DRIFT_WEIGHT min(d / DRIFT_SCALE, 1)^2
-#         - EFFORT_WEIGHT (u_r^2 + u_l^2) / (2 U^2)
+#         - YAW_WEIGHT min(|alpha| / YAW_SCALE, 1)^2 - EFFORT_WEIGHT (u_r^2 + u_l^2) / (2 U^2)
+# The heading term is there because without it a learned policy held "position" by
+# driving in small circles.
 TILT_SCALE = 0.2  # rad
-TILT_WEIGHT = 0.5
+TILT_WEIGHT = 0.4
 DRIFT_SCALE = 1.0  # m
-DRIFT_WEIGHT = 0.4
+DRIFT_WEIGHT = 0.3
+YAW_SCALE = 0.5  # rad
+YAW_WEIGHT = 0.2
 EFFORT_WEIGHT = 0.1
 
 
@@ -182,8 +186,15 @@ def env_step(P, K, W, D, noise, action, obs):
     W[W_ENC_L] = enc_l
     tilt = min(abs(s[1]) / TILT_SCALE, 1.0)
     drift = min(math.hypot(s[6] - W[W_X0], s[7] - W[W_Y0]) / DRIFT_SCALE, 1.0)
+    yaw = min(abs(s[2]) / YAW_SCALE, 1.0)
     effort = (u_r * u_r + u_l * u_l) / (2.0 * limit * limit)
-    reward = 1.0 - TILT_WEIGHT * tilt * tilt - DRIFT_WEIGHT * drift * drift - EFFORT_WEIGHT * effort
+    reward = (
+        1.0
+        - TILT_WEIGHT * tilt * tilt
+        - DRIFT_WEIGHT * drift * drift
+        - YAW_WEIGHT * yaw * yaw
+        - EFFORT_WEIGHT * effort
+    )
     status = ST_FELL if abs(s[1]) > K[K_FALL] else ST_RUNNING
     return reward, status
 

@@ -164,14 +164,14 @@ class BalanceEnv(gym.Env):
 
     **Reward** per step, from the true state after the step::
 
-        r = 1 - 0.5 min(|theta| / 0.2 rad, 1)^2 - 0.4 min(d / 1 m, 1)^2
-              - 0.1 (u_r^2 + u_l^2) / (2 U^2)
+        r = 1 - 0.4 min(|theta| / 0.2 rad, 1)^2 - 0.3 min(d / 1 m, 1)^2
+              - 0.2 min(|alpha| / 0.5 rad, 1)^2 - 0.1 (u_r^2 + u_l^2) / (2 U^2)
 
-    with ``d`` the distance of the axle from where the episode started: a point for
-    staying up, less for leaning, for drifting away and for effort. Each penalty is
-    bounded and the weights sum to 1, so every step pays between 0 and 1 and falling
-    early never pays. Constants in :mod:`mwip.envs._kernel` (``TILT_*``, ``DRIFT_*``,
-    ``EFFORT_WEIGHT``).
+    with ``d`` the distance of the axle from where the episode started and ``alpha`` the
+    heading (0 at the start): a point for staying up, less for leaning, for drifting away,
+    for turning and for effort. Each penalty is bounded and the weights sum to 1, so every
+    step pays between 0 and 1 and falling early never pays. Constants in
+    :mod:`mwip.envs._kernel` (``TILT_*``, ``DRIFT_*``, ``YAW_*``, ``EFFORT_WEIGHT``).
 
     **Termination**: the robot fell, ``|theta|`` beyond the protocol's fall angle
     (60 deg), or the state became non-finite; ``info["status"]`` says which
