@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import warnings
@@ -83,11 +84,24 @@ def test_passes_gymnasiums_env_checker():
         check_env(gym.make("mwip/Balance-v0", randomize=True, slope_range_deg=5.0).unwrapped)
 
 
-def test_import_mwip_does_not_load_gymnasium():
-    code = (
-        "import sys, mwip; assert 'gymnasium' not in sys.modules and 'mwip.envs' not in sys.modules"
-    )
+def test_import_mwip_does_not_load_gymnasium_and_envs_do_not_load_pyplot():
+    code = "import sys, mwip; assert not {'gymnasium', 'mwip.envs'} & set(sys.modules)"
     subprocess.run([sys.executable, "-c", code], check=True)
+    code = "import sys, mwip.envs; assert 'matplotlib.pyplot' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_human_render_mode_runs_headless():
+    code = (
+        "import warnings, numpy as np, gymnasium as gym, mwip.envs\n"
+        "warnings.simplefilter('ignore')\n"
+        "env = gym.make('mwip/Balance-v0', render_mode='human')\n"
+        "env.reset(seed=0)\n"
+        "assert env.step(np.zeros(2))[0].shape == (5,) and env.render() is None\n"
+        "env.close()\n"
+    )
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
 
 
 def test_vector_env_takes_the_single_envs_keywords():
