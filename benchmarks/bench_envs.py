@@ -4,7 +4,8 @@
   Gymnasium's MuJoCo ``InvertedPendulum-v5`` (``gym.make``, both with Gymnasium's default
   wrappers). Only the ``step()`` calls are timed; episodes that end are reset outside the
   timing. Target: >= 3x.
-- Vector env: env steps per second of ``BalanceVectorEnv(256)`` on 1 and 2 threads, the
+- Vector env: env steps per second of ``BalanceVectorEnv(256)`` on 1 and 2 threads (a
+  chunk of robots per thread, each a compiled call without the GIL), the
   robots kept upright by the designed LQR's linear feedback (so the rate is that of the
   stepping, not of resets), against the single env above and ``SyncVectorEnv`` over 256
   single envs. A second line with every robot falling and restarting often (zero torque)
@@ -45,9 +46,8 @@ def machine() -> None:
         pass
     line(f"machine: {cpu}; {os.cpu_count()} logical CPUs")
     line(
-        f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} "
-        f"(threading layer after the first step below), gymnasium {gym.__version__}, "
-        f"mwip {mwip.__version__}"
+        f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
+        f"gymnasium {gym.__version__}, mwip {mwip.__version__}"
     )
     load = os.getloadavg()
     line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
@@ -70,10 +70,6 @@ def step_rate(env, action_of, n_steps: int) -> float:
         if terminated or truncated:
             obs, _ = env.reset()
     return n_steps / elapsed
-
-
-def best(fn, repeat: int = 3) -> float:
-    return max(fn() for _ in range(repeat))
 
 
 def vector_rate(vec, action_of, n_steps: int) -> tuple[float, int]:
@@ -103,38 +99,51 @@ def main() -> None:
     def feedback(obs):
         return np.clip(gain @ obs, -1.0, 1.0)
 
-    step_rate(env, feedback, 2000)  # warm: compile / load the cache
-    mwip_rate = best(lambda: step_rate(env, feedback, 20_000))
-    line("single env, step() calls per second (best of 3 x 20 000, resets not timed):")
-    line(f"  mwip/Balance-v0 (gym.make)          {mwip_rate:10.0f}")
-    raw_rate = best(lambda: step_rate(BalanceEnv(), feedback, 20_000))
-    line(f"  BalanceEnv, no wrappers             {raw_rate:10.0f}")
+    raw = BalanceEnv()
+    zero = np.zeros(1, dtype=np.float32)
+    cases = {
+        "mwip/Balance-v0 (gym.make)": (env, feedback),
+        "BalanceEnv, no wrappers": (raw, feedback),
+    }
     if pendulum is not None:
-        zero = np.zeros(1, dtype=np.float32)
-        step_rate(pendulum, lambda o: zero, 2000)
-        ref = best(lambda: step_rate(pendulum, lambda o: zero, 20_000))
-        line(f"  InvertedPendulum-v5 (MuJoCo)        {ref:10.0f}")
-        line(f"  ratio mwip / InvertedPendulum       {mwip_rate / ref:10.1f}x   (target >= 3x)")
+        cases["InvertedPendulum-v5 (MuJoCo)"] = (pendulum, lambda o: zero)
+    for e, act in cases.values():
+        step_rate(e, act, 2000)  # warm: compile / load the cache
+    rates = {name: 0.0 for name in cases}
+    for _ in range(3):  # interleaved, so a burst of load on the machine hits all alike
+        for name, (e, act) in cases.items():
+            rates[name] = max(rates[name], step_rate(e, act, 20_000))
+    line("single env, step() calls per second (best of 3 interleaved x 20 000, resets not timed):")
+    for name, rate in rates.items():
+        line(f"  {name:34s} {rate:10.0f}")
+    mwip_rate = rates["mwip/Balance-v0 (gym.make)"]
+    if pendulum is not None:
+        ratio = mwip_rate / rates["InvertedPendulum-v5 (MuJoCo)"]
+        line(f"  ratio mwip (gym.make) / InvertedPendulum {ratio:6.1f}x   (target >= 3x)")
     line()
 
     # --- vector env ----------------------------------------------------------------------
-    line(f"vector env, {N_ROBOTS} robots, env steps per second (best of 3 x 1000 steps):")
+    line(f"vector env, {N_ROBOTS} robots, env steps per second (best of 3 interleaved x 1000):")
     vec_gain = gain.T
 
     def vec_feedback(obs):
         return np.clip(obs @ vec_gain, -1.0, 1.0)
 
-    rates = {}
-    for threads in (1, 2):
-        vec = BalanceVectorEnv(N_ROBOTS, threads=threads)
+    vecs = {threads: BalanceVectorEnv(N_ROBOTS, threads=threads) for threads in (1, 2)}
+    vec_rates = dict.fromkeys(vecs, 0.0)
+    ends = dict.fromkeys(vecs, 0)
+    for vec in vecs.values():
         vector_rate(vec, vec_feedback, 50)  # warm
-        runs = [vector_rate(vec, vec_feedback, 1000) for _ in range(3)]
-        rates[threads] = max(r for r, _ in runs)
+    for _ in range(3):
+        for threads, vec in vecs.items():
+            rate, n_ends = vector_rate(vec, vec_feedback, 1000)
+            vec_rates[threads] = max(vec_rates[threads], rate)
+            ends[threads] += n_ends
+    for threads, rate in vec_rates.items():
         line(
-            f"  BalanceVectorEnv, {threads} thread(s), LQR   {rates[threads]:10.0f}"
-            f"   (episode ends: {runs[0][1]})"
+            f"  BalanceVectorEnv, {threads} thread(s), LQR   {rate:10.0f}"
+            f"   (episode ends: {ends[threads]})"
         )
-    line(f"  threading layer: {numba.threading_layer()}")
     zeros = np.zeros((N_ROBOTS, 2))
     vec = BalanceVectorEnv(N_ROBOTS, threads=1)
     fall_rate, falls = vector_rate(vec, lambda o: zeros, 1000)
@@ -142,10 +151,10 @@ def main() -> None:
     sync = gym.vector.SyncVectorEnv([BalanceEnv for _ in range(N_ROBOTS)])
     sync_rate, _ = vector_rate(sync, vec_feedback, 100)
     line(f"  SyncVectorEnv of {N_ROBOTS} BalanceEnv, LQR   {sync_rate:10.0f}")
-    top = max(rates.values())
+    top = max(vec_rates.values())
     line(f"  best vector / single env step()     {top / mwip_rate:10.1f}x")
     line(f"  best vector / SyncVectorEnv         {top / sync_rate:10.1f}x")
-    line(f"  2 threads / 1 thread                {rates[2] / rates[1]:10.2f}x")
+    line(f"  2 threads / 1 thread                {vec_rates[2] / vec_rates[1]:10.2f}x")
     line(f"  target >= 200 000 env steps/s: {'met' if top >= 200_000 else 'NOT met'}")
     load = os.getloadavg()
     line(f"load average at end (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")

@@ -261,7 +261,7 @@ def test_options_slope_and_sensors_change_the_episode():
 # The vector env
 
 
-@pytest.mark.parametrize("threads", [None, 1])
+@pytest.mark.parametrize("threads", [None, 1, 3])
 def test_vector_env_equals_sync_vector_env_of_single_envs(threads):
     n = 5
     kw = {"randomize": True, "slope_range_deg": 5.0}

@@ -13,8 +13,8 @@ kernels (``mwip.simulation._measure``, ``_initial_encoders``, ``_advance``, ``_f
   simulator does, and measures the new state for the next observation.
 
 So an environment driven with a controller's torques gives ``simulate``'s numbers bit for
-bit (``tests/test_envs.py``). :func:`batch_step` runs :func:`env_step` for many robots in
-one compiled call, threaded over the robots (``prange``; the GIL is released).
+bit (``tests/test_envs.py``). :func:`batch_step` runs :func:`env_step` for a range of
+robots in one compiled call that releases the GIL, so threads can share a batch.
 
 Arrays are read and written through the named slots below, never bare indices:
 
@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..simulation import (
     Scenario,
@@ -199,14 +199,15 @@ def env_step(P, K, W, D, noise, action, obs):
     return reward, status
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def batch_step(P, K, W, D, noise, actions, active, obs, reward, status):
-    """:func:`env_step` for every robot ``i`` with ``active[i]``, threaded over robots.
+@njit(cache=True, nogil=True)
+def batch_step(P, K, W, D, noise, actions, active, obs, reward, status, lo, hi):
+    """:func:`env_step` for every robot ``i`` in ``lo <= i < hi`` with ``active[i]``.
 
     ``P``, ``K``, ``W``, ``noise``, ``actions``, ``obs`` have one row (block) per robot;
-    ``D`` is shared. Inactive robots are left untouched.
+    ``D`` is shared. Inactive robots are left untouched. The GIL is released, so threads
+    can step disjoint ranges of robots at the same time.
     """
-    for i in prange(P.shape[0]):
+    for i in range(lo, hi):
         if active[i]:
             r, st = env_step(P[i], K[i], W[i], D, noise[i], actions[i], obs[i])
             reward[i] = r

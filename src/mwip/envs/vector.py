@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import gymnasium as gym
-import numba
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -23,10 +25,11 @@ __all__ = ["BalanceVectorEnv"]
 class BalanceVectorEnv(VectorEnv):
     """``num_envs`` robots of :class:`BalanceEnv` as one ``gymnasium.vector.VectorEnv``.
 
-    One ``step`` advances every robot by one sampling period in a single compiled call
-    (:func:`mwip.envs._kernel.batch_step`) that runs the robots on numba's threads
-    (``prange``, GIL released; ``numba.set_num_threads`` or ``NUMBA_NUM_THREADS`` sets how
-    many). Robot ``i`` is exactly a :class:`BalanceEnv` with the same arguments:
+    One ``step`` advances every robot by one sampling period: the robots are split into
+    one contiguous chunk per thread, and each chunk is one compiled call
+    (:func:`mwip.envs._kernel.batch_step`) that releases the GIL, so the chunks run in
+    parallel (this thread steps the first, a thread pool the others). Robot ``i`` is
+    exactly a :class:`BalanceEnv` with the same arguments:
     ``reset(seed=s)`` seeds robot ``i`` with ``s + i`` as ``SyncVectorEnv`` does, and the
     episodes end and restart as in ``SyncVectorEnv`` with next-step autoreset (the step
     after an episode ends resets that robot, ignores its action and returns reward 0;
@@ -35,9 +38,9 @@ class BalanceVectorEnv(VectorEnv):
     ``status`` for robots whose episode ended.
 
     Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
-    many of numba's threads step the robots; default all). On a machine whose cores are
-    busy with other work, ``threads=1`` can be faster: a parallel step waits for its
-    slowest thread. ``render()`` returns a frame per robot (``render_mode="rgb_array"``).
+    many threads step the robots; default one per usable core). A step waits for its
+    slowest chunk, so on a machine whose cores are busy with other work ``threads=1`` can
+    be as fast. ``render()`` returns a frame per robot (``render_mode="rgb_array"``).
     """
 
     metadata = {
@@ -62,15 +65,11 @@ class BalanceVectorEnv(VectorEnv):
         threads: int | None = None,
     ) -> None:
         if threads is not None and (
-            isinstance(threads, bool)
-            or not isinstance(threads, (int, np.integer))
-            or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS
+            isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1
         ):
             raise ParameterError(
-                f"threads = {threads!r}: must be None (all of numba's threads) or a whole "
-                f"number in [1, {numba.config.NUMBA_NUM_THREADS}]"
+                f"threads = {threads!r}: must be None (one per usable core) or a whole number >= 1"
             )
-        self._threads = None if threads is None else int(threads)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
             raise ParameterError(f"num_envs = {num_envs!r}: must be a whole number >= 1")
         if num_envs < 1:
@@ -100,6 +99,13 @@ class BalanceVectorEnv(VectorEnv):
         self._scenarios: list = [None] * n
         self._autoreset = np.zeros(n, dtype=bool)
         self._started = False
+        if threads is None:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        # Contiguous chunks of robots, one per thread; this thread steps the first.
+        n_chunks = max(1, min(int(threads), n))
+        edges = np.linspace(0, n, n_chunks + 1).round().astype(int)
+        self._chunks = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        self._pool = ThreadPoolExecutor(n_chunks - 1) if n_chunks > 1 else None
 
     # --- one robot ---------------------------------------------------------------------
     def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
@@ -156,16 +162,14 @@ class BalanceVectorEnv(VectorEnv):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
             raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
         active = ~self._autoreset
-        previous = numba.get_num_threads()
-        if self._threads is not None:
-            numba.set_num_threads(self._threads)
-        try:
-            kn.batch_step(
-                self._P, self._K, self._W, self._episodes.disturbance, self._noise,
-                np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
-            )  # fmt: skip
-        finally:
-            numba.set_num_threads(previous)
+        args = (
+            self._P, self._K, self._W, self._episodes.disturbance, self._noise,
+            np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
+        )  # fmt: skip
+        others = [self._pool.submit(kn.batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
+        kn.batch_step(*args, *self._chunks[0])
+        for future in others:
+            future.result()
         terminated = active & (self._status != kn.ST_RUNNING)
         truncated = active & (self._W[:, kn.W_STEP] >= self._episodes.n_steps)
         infos: dict = {}
@@ -178,6 +182,11 @@ class BalanceVectorEnv(VectorEnv):
             self._rewards[i] = 0.0
         self._autoreset = ended
         return self._obs.copy(), self._rewards.copy(), terminated, truncated, infos
+
+    def close_extras(self, **kwargs) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def render(self):
         if self.render_mode is None:
