@@ -372,8 +372,14 @@ def test_bad_input_is_refused_with_the_field_named():
         env.reset(options={"run": -1})
     with pytest.raises(ParameterError, match="torque_limit"):
         BalanceEnv(protocol=protocol(torque_limit=math.inf))
-    with pytest.raises(ValueError, match="perturb"):
+    with pytest.raises(ParameterError, match="perturb = 1.5"):
         BalanceEnv(randomize=True, perturb=1.5)
+    with pytest.raises(ParameterError, match="slope_range_deg = 95"):
+        BalanceEnv(slope_range_deg=95)
+    own_robot = mwip.protocol.protocol_from_dict({"robot": {"mb": 1.6}})
+    assert BalanceEnv(protocol=own_robot).case.plant.mb == 1.6  # the protocol's robot
+    with pytest.raises(ParameterError, match=r"\[robot\]"):
+        BalanceEnv(protocol=own_robot, randomize=True)
     with pytest.raises(ParameterError, match="num_envs"):
         BalanceVectorEnv(0)
     with pytest.raises(ParameterError, match="render_mode"):

@@ -64,14 +64,22 @@ class _Episodes:
             raise ParameterError(f"randomize = {randomize!r}: must be True or False")
         if sensors is not None and not isinstance(sensors, SensorModel):
             raise ParameterError(f"sensors must be a SensorModel, got {type(sensors).__name__}")
+        if randomize and protocol.robot is not None:
+            raise ParameterError(
+                "randomize=True with a protocol that has a [robot] table: the Monte Carlo "
+                "draws are around the reference robot; remove [robot]/[nominal] or do not "
+                "randomise"
+            )
+        self.study_seed = _whole("study_seed", study_seed)
+        try:  # validates perturb and the slope range with the Monte Carlo study's rules
+            draw_run(0, seed=self.study_seed, perturb=perturb, slope_range=slope_range_deg)
+        except ValueError as exc:
+            raise ParameterError(str(exc).replace("slope_range =", "slope_range_deg =")) from None
         self.case = case
         self.protocol = protocol
         self.randomize = randomize
         self.perturb = float(perturb)
         self.slope_range_deg = float(slope_range_deg)
-        self.study_seed = _whole("study_seed", study_seed)
-        # Validated here once (the draw and the scenario raise the field's own message).
-        draw_run(0, seed=self.study_seed, perturb=self.perturb, slope_range=self.slope_range_deg)
         self.slope = slope
         self.sensors = sensors
         base = self._apply(protocol.scenario(case), slope, sensors)
