@@ -9,7 +9,9 @@
   robots kept upright by the designed LQR's linear feedback (so the rate is that of the
   stepping, not of resets), against the single env above and ``SyncVectorEnv`` over 256
   single envs. A second line with every robot falling and restarting often (zero torque)
-  shows what frequent resets cost. Target: >= 200k env steps/s on 2 cores.
+  shows what frequent resets cost, and 4096 robots on 1 and 2 threads where a thread's
+  fixed hand-off cost is small next to its chunk. Target: >= 200k env steps/s on 2
+  cores.
 
 Run: ``python benchmarks/bench_envs.py`` (needs ``pip install 'gymnasium[mujoco]'``, in
 the ``bench`` extra). Takes about a minute.
@@ -144,6 +146,17 @@ def main() -> None:
             f"  BalanceVectorEnv, {threads} thread(s), LQR   {rate:10.0f}"
             f"   (episode ends: {ends[threads]})"
         )
+    big = {threads: BalanceVectorEnv(4096, threads=threads) for threads in (1, 2)}
+    big_rates = dict.fromkeys(big, 0.0)
+    for vec in big.values():
+        vector_rate(vec, vec_feedback, 5)  # warm
+    for _ in range(3):
+        for threads, vec in big.items():
+            big_rates[threads] = max(big_rates[threads], vector_rate(vec, vec_feedback, 100)[0])
+    line(
+        f"  4096 robots, 1 / 2 threads, LQR       {big_rates[1]:10.0f} / {big_rates[2]:.0f}"
+        f"   ({big_rates[2] / big_rates[1]:.2f}x)"
+    )
     zeros = np.zeros((N_ROBOTS, 2))
     vec = BalanceVectorEnv(N_ROBOTS, threads=1)
     fall_rate, falls = vector_rate(vec, lambda o: zeros, 1000)

@@ -19,7 +19,13 @@ from . import _kernel as kn
 from . import _render
 from .balance import _STATUS_TEXT, _Episodes
 
-__all__ = ["BalanceVectorEnv"]
+__all__ = ["BalanceVectorEnv", "MIN_ROBOTS_PER_THREAD"]
+
+#: By default a thread is added per this many robots (up to the usable cores). Handing a
+#: chunk to a pool thread and waiting for it costs about 170 us on the 2-core machine the
+#: benchmarks ran on, as much as stepping some 150 robots; measured there, a second thread
+#: is slower at 256 robots (0.6-0.8x), and faster from about 1024 (1.1x; 1.3x at 4096).
+MIN_ROBOTS_PER_THREAD = 1024
 
 
 class BalanceVectorEnv(VectorEnv):
@@ -38,9 +44,10 @@ class BalanceVectorEnv(VectorEnv):
     ``status`` for robots whose episode ended.
 
     Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
-    many threads step the robots; default one per usable core). A step waits for its
-    slowest chunk, so on a machine whose cores are busy with other work ``threads=1`` can
-    be as fast. ``render()`` returns a frame per robot (``render_mode="rgb_array"``).
+    many threads step the robots; default one per :data:`MIN_ROBOTS_PER_THREAD` robots,
+    at most one per usable core, since handing work to a thread has a fixed cost). A step
+    waits for its slowest chunk, so threads pay only when the cores are free. ``render()``
+    returns a frame per robot (``render_mode="rgb_array"``).
     """
 
     metadata = {
@@ -100,7 +107,8 @@ class BalanceVectorEnv(VectorEnv):
         self._autoreset = np.zeros(n, dtype=bool)
         self._started = False
         if threads is None:
-            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+            threads = min(cores, max(1, n // MIN_ROBOTS_PER_THREAD))
         # Contiguous chunks of robots, one per thread; this thread steps the first.
         n_chunks = max(1, min(int(threads), n))
         edges = np.linspace(0, n, n_chunks + 1).round().astype(int)
