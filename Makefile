@@ -30,6 +30,7 @@ reproduce: $(BASE_STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_envs.py
 
 lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet ruff
