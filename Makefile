@@ -36,6 +36,7 @@ bench: $(STAMP)
 	@echo "== installing mwip[bench] (python-control)"
 	$(BIN)/python -m pip install -e '.[bench]'
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_envs.py
 
 lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet ruff
