@@ -545,7 +545,9 @@ def _message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) ->
     return f"completed {scenario.duration:g} s"
 
 
-def simulate(controller, scenario: Scenario | None = None, /, **changes) -> SimulationResult:
+def simulate(
+    controller, scenario: Scenario | None = None, /, *, plant: str = "mwip", **changes
+) -> SimulationResult:
     """Run ``controller`` in closed loop on ``scenario``.
 
     Parameters
@@ -555,6 +557,9 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
         ``reset(y0)`` and ``step(memory, y)`` (see :mod:`mwip.control.base`).
     scenario : Scenario, optional
         The plant, sensors and protocol; defaults to ``Scenario()`` (the reference robot).
+    plant : str
+        ``"mwip"`` (the model (1)-(4), compiled) or ``"mujoco"`` (the robot in MuJoCo,
+        :func:`mwip.mujoco_plant.simulate_mujoco`; needs ``mwip[mujoco]``).
     **changes
         Fields of :class:`Scenario` to override, e.g. ``duration=3.0``.
 
@@ -563,6 +568,12 @@ def simulate(controller, scenario: Scenario | None = None, /, **changes) -> Simu
     SimulationResult
         A robot that falls is a result (``status == "fell"``), not an exception.
     """
+    if plant != "mwip":
+        if plant != "mujoco":
+            raise ValueError(f"plant = {plant!r}: choose 'mwip' or 'mujoco'")
+        from .mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(controller, scenario, **changes)
     scenario = scenario or Scenario()
     if changes:
         scenario = scenario.replace(**changes)
