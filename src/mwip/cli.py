@@ -24,6 +24,7 @@ examples:
   mwip simulate --case case0 --controller lqr --scenario my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
   mwip export-c --controller dscndo --scenario my_robot.toml --out firmware/
+  mwip animate my_run/trajectories.npz --case case2 --controller dscndo --out run.gif
 
 Angles print in degrees; everything inside is SI with radians.
 """
@@ -151,7 +152,8 @@ def _cmd_reproduce(args) -> int:
     from .experiments import reproduce
 
     progress = _Progress("reproduce")
-    study = reproduce(args.out, overwrite=args.force, progress=progress)
+    study = reproduce(args.out, overwrite=args.force, progress=progress,
+                      animations=args.animate)  # fmt: skip
     print(study.table.to_markdown())
     print(
         f"wrote {len(study.files)} files to {study.out_dir}/ (summary: {study.out_dir}/summary.md)"
@@ -281,6 +283,38 @@ def _cmd_export_c(args) -> int:
     return 0
 
 
+def _cmd_animate(args) -> int:
+    from .animation import animate, gif_fps
+
+    params = slope = None
+    if args.scenario:
+        robot = _protocol(args.scenario).robot
+        if robot is None:
+            raise CliError(f"--scenario {args.scenario}: needs a [robot] table")
+        params, slope = robot.plant, robot.slope
+    if args.slope_deg is not None:
+        slope = math.radians(args.slope_deg)
+    source = Path(args.source)
+    out = Path(args.out) if args.out else source.with_suffix(".gif")
+    if out.exists() and not args.force:
+        raise CliError(f"{out} already exists; use --force to replace it")
+    t0 = time.perf_counter()
+    anim = animate(
+        source, None, fps=gif_fps(args.fps) if out.suffix.lower() == ".gif" else args.fps,
+        speed=args.speed, size=(args.width, args.height), start=args.start, stop=args.stop,
+        case=args.case, controller=args.controller, params=params, slope=slope,
+        counts_per_rev=args.cpr, torque_limit=args.torque_limit,
+    )  # fmt: skip
+    try:
+        anim.save(out)
+    except ImportError as exc:
+        raise CliError(str(exc)) from None
+    print(f"wrote {out}: {len(anim)} frames at {anim.fps:g} frames/s, {args.width} x "
+          f"{args.height} px, {anim.traj.duration:g} s of run at {args.speed:g}x, "
+          f"in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    return 0
+
+
 def _radius(eig) -> float:
     """Largest |eigenvalue| apart from the structural integrators at exactly 1."""
     import numpy as np
@@ -329,6 +363,8 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     s.add_argument("--out", metavar="DIR", help="output folder (default results/reproduce-<time>)")
     s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.add_argument("--animate", action="store_true",
+                   help="also write anim_<case>.gif of DSCNDO per case (~3 s each)")  # fmt: skip
     s.set_defaults(func=_cmd_reproduce)
 
     s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
@@ -362,6 +398,31 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--float", action="store_true", help="single precision (default double)")
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.set_defaults(func=_cmd_export_c)
+
+    s = sub.add_parser(
+        "animate", help="a GIF or MP4 of a run: side view, top view, tilt and speed",
+        description="Animate a run from a trajectories.npz (mwip reproduce) or a robot log "
+        "CSV (columns t, u_r, u_l, enc_r, enc_l, gyro, tilt). Real time by default.",
+    )  # fmt: skip
+    s.add_argument("source", help="trajectories.npz or log .csv")
+    s.add_argument("--out", metavar="FILE", help="output .gif or .mp4 (default SOURCE.gif)")
+    s.add_argument("--case", help="run to take from a .npz holding several (e.g. case2)")
+    s.add_argument("--controller", help="controller of that run (e.g. dscndo)")
+    s.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    s.add_argument("--speed", type=float, default=1.0,
+                   help="playback speed, 1 = real time (default 1)")  # fmt: skip
+    s.add_argument("--width", type=int, default=640, help="frame width, px (default 640)")
+    s.add_argument("--height", type=int, default=400, help="frame height, px (default 400)")
+    s.add_argument("--start", type=float, metavar="S", help="first instant shown (s)")
+    s.add_argument("--stop", type=float, metavar="S", help="last instant shown (s)")
+    s.add_argument("--cpr", type=int, default=1024,
+                   help="log: encoder counts per wheel revolution (default 1024)")  # fmt: skip
+    s.add_argument("--scenario", metavar="FILE", help="TOML with the [robot] to draw")
+    s.add_argument("--slope-deg", type=float, metavar="DEG", help="log: ground slope")
+    s.add_argument("--torque-limit", type=float, default=1.5, metavar="NM",
+                   help="log: torque of a full-length arrow (default 1.5 N m)")  # fmt: skip
+    s.add_argument("--force", action="store_true", help="replace an existing output file")
+    s.set_defaults(func=_cmd_animate)
 
     s = sub.add_parser(
         "montecarlo",

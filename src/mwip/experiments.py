@@ -361,13 +361,15 @@ def reproduce(
     overwrite: bool = False,
     progress: Callable[[int, int, str], None] | None = None,
     figures: bool = True,
+    animations: bool = False,
 ) -> Study:
     """Run the reproduction study and write its outputs to ``out_dir``.
 
     Writes ``fig5_case0.png``, ``fig6_case1.png``, ``fig7_case2.png`` (tilt and yaw),
     ``drive_<case>.png`` (wheel speed, torques), ``table4.md``/``.csv``, the lag-free
     sensor variant ``table4_lagfree.md``/``.csv``, ``summary.md``, ``trajectories.npz``
-    and the protocol used. Refuses a non-empty folder unless ``overwrite``.
+    and the protocol used; with ``animations``, ``anim_<case>.gif`` of DSCNDO per case
+    (:mod:`mwip.animation`). Refuses a non-empty folder unless ``overwrite``.
 
     Returns
     -------
@@ -419,6 +421,15 @@ def reproduce(
         from . import plots
 
         files.extend(plots.study_figures(study, out))
+    info = ""
+    if animations:
+        from .animation import animate
+
+        t_anim = time.perf_counter()
+        for case in CASES:
+            files.append(animate(results[(case, "dscndo")], out / f"anim_{case}.gif",
+                                 size=(480, 300)))  # fmt: skip
+        info = f"animation time: {time.perf_counter() - t_anim:.2f} s\n"
     elapsed = time.perf_counter() - t0
-    write("run_info.txt", f"runs: {2 * n_variant}\nwall time: {elapsed:.2f} s\n")
+    write("run_info.txt", f"runs: {2 * n_variant}\nwall time: {elapsed:.2f} s\n{info}")
     return replace(study, files=tuple(files))

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_result", "case_figure", "drive_figure", "study_figures"]
+from .animation import animate  # noqa: F401  (mwip.plots.animate; matplotlib loaded lazily)
+
+__all__ = ["plot_result", "case_figure", "drive_figure", "study_figures", "animate"]
 
 _COLORS = {"lqr-paper": "#1f77b4", "lqr": "#9467bd", "dsc": "#ff7f0e", "dscndo": "#2ca02c"}
 _FIG_NUMBER = {"case0": 5, "case1": 6, "case2": 7}
