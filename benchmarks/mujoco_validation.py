@@ -86,11 +86,13 @@ def main() -> None:
     protocol = mwip.paper_protocol()
     print("\n## Closed loop, the paper protocol\n")
     print(closed_loop_table(protocol))
+    print("\n## Closed loop, the paper protocol, wheel-ground friction coefficient 10\n")
+    print(closed_loop_table(protocol, MujocoOptions(friction=10.0)))
     lagfree = protocol.replace(sensors=replace(protocol.sensors, encoder_cpr=0))
     print("\n## Closed loop, lag-free variant (ideal encoders)\n")
     print(closed_loop_table(lagfree))
     t2 = time.perf_counter()
-    print(f"\nopen loop {t1 - t0:.1f} s, closed loop (48 runs, both plants) {t2 - t1:.1f} s")
+    print(f"\nopen loop {t1 - t0:.1f} s, closed loop (72 runs, both plants) {t2 - t1:.1f} s")
 
 
 if __name__ == "__main__":

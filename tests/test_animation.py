@@ -200,3 +200,21 @@ def test_reproduce_writes_one_gif_per_case_when_asked(tmp_path):
     assert "animation time:" in (tmp_path / "study" / "run_info.txt").read_text()
     plain = reproduce(tmp_path / "plain", protocol=proto, figures=False)
     assert not [p for p in plain.files if p.suffix == ".gif"]
+
+
+def test_animating_leaves_pyplot_alone(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, mwip\n"
+        "from mwip.plots import animate\n"
+        "assert 'matplotlib' not in sys.modules\n"
+        "from mwip.control import DSCNDO\n"
+        "r = mwip.simulate(DSCNDO(), duration=0.3)\n"
+        f"animate(r, {str(tmp_path / 'r.gif')!r}, size=(160, 100))\n"
+        "assert 'matplotlib' in sys.modules and 'matplotlib.pyplot' not in sys.modules\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "r.gif").stat().st_size > 1000

@@ -103,8 +103,16 @@ def _from_result(result) -> Trajectory:
         theta=result.state[:, 1], psi=result.state[:, 0], alpha=result.state[:, 2],
         x=result.state[:, 6], y=result.state[:, 7], speed=result.forward_speed,
         torque=torque, params=sc.params, slope=sc.slope, torque_limit=sc.torque_limit,
-        title=f"{result.controller} on {sc.name}",
+        title=_title(result.controller, sc.name, sc.slope),
     )  # fmt: skip
+
+
+def _title(controller: str, case: str, slope: float) -> str:
+    from .control.catalog import controller_label
+
+    label = controller_label(controller)
+    ground = f", {math.degrees(slope):g} deg slope" if slope else ", flat ground"
+    return f"{label} on {case}{ground}"
 
 
 def _from_npz(path: Path, case: str | None, controller: str | None, params, slope) -> Trajectory:
@@ -157,7 +165,7 @@ def _from_npz(path: Path, case: str | None, controller: str | None, params, slop
         x=with_final("x", 6), y=with_final("y", 7),
         speed=_forward_speed(params, slope, alpha, psi_dot, alpha_dot),
         torque=torque, params=params, slope=slope,
-        torque_limit=paper_protocol().torque_limit, title=f"{controller} on {case}",
+        torque_limit=paper_protocol().torque_limit, title=_title(controller, case, slope),
     )  # fmt: skip
 
 
@@ -452,7 +460,7 @@ class RobotAnimation:
         u = s["u"]
         mean_u = 0.5 * (u[0] + u[1]) if np.all(np.isfinite(u)) else 0.0
         frac = float(np.clip(mean_u / tr.torque_limit, -1.0, 1.0))
-        if abs(frac) > 0.02:
+        if abs(frac) > 0.05:  # below 5 % of the limit the arc would be a dot
             # Positive torque rolls the wheel forward: clockwise in this view.
             ang = math.pi / 2 - np.linspace(0.0, frac * math.pi, 24)
             rad = 1.4 * p.r
