@@ -40,12 +40,12 @@ reference and Computation chapter, measured in ``docs/mujoco.md``): MuJoCo's con
 are soft, so a contact below its friction limit still creeps and the wheel sinks a
 little into the ground. ``solref`` time constant at twice the timestep (the smallest
 MuJoCo's ``refsafe`` flag allows) with critical damping makes the contact as stiff as the
-step permits: penetration of micrometres, and a residual against the model that halves
+step permits: penetration of micrometres, and a residual against the model that shrinks
 with the step. ``cone="elliptic"`` with ``impratio = 10`` makes the friction rows
 "harder" than the normal one (the reference's advice against slip; not recommended with
 pyramidal cones). ``friction = 1`` (rubber on a floor). ``integrator="RK4"`` at 0.5 ms:
-with the friction inside MuJoCo's force evaluation, RK4 converges at second order on
-motions without yaw. The residuals are bounded by ``tests/test_mujoco_plant.py``.
+with the friction inside MuJoCo's force evaluation, RK4 converges at about second order
+(Euler: first). The residuals are bounded by ``tests/test_mujoco_plant.py``.
 
 State mapping (conventions of :mod:`mwip.model`): the plane frame P has P.x uphill,
 P.y across, P.z the normal; the heading h = axle x normal; ``alpha`` is the angle of h
