@@ -83,11 +83,12 @@ class Trajectory:
 
 
 def _forward_speed(params: RobotParams, slope: float, alpha, psi_dot, alpha_dot) -> np.ndarray:
-    """r psi_n' = r (psi' + delta'(alpha) alpha') (docs/slope.md)."""
-    from .model import slope_angles
+    """r psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
+    from .model import _forward_speeds
 
-    d1 = np.array([slope_angles(slope, a)[1] for a in np.asarray(alpha, dtype=float)])
-    return params.r * (np.asarray(psi_dot) + d1 * np.asarray(alpha_dot))
+    states = np.zeros((len(alpha), 8))
+    states[:, 2], states[:, 3], states[:, 5] = alpha, psi_dot, alpha_dot
+    return _forward_speeds(params.to_array(), float(slope), states)
 
 
 def _from_result(result) -> Trajectory:

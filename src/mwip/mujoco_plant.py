@@ -602,7 +602,7 @@ def simulate_mujoco(
     n_steps = scenario.n_steps
     cpr = scenario.sensors.encoder_cpr
     res = 2.0 * math.pi / cpr if cpr > 0 else 0.0
-    noise = sim._noise(scenario)
+    noise = sim._NoiseStream(scenario).take(n_steps)  # the same draws as simulate()
     t_mid = (np.arange(n_steps * per) + 0.5) * dt
     D = sim._sample_disturbance(scenario.disturbance, t_mid)
     limit = scenario.torque_limit
@@ -663,7 +663,7 @@ def simulate_mujoco(
             "wheel_slip_r": slip[:n_done, 0].copy(),
             "wheel_slip_l": slip[:n_done, 1].copy(),
         },
-        status=sim._STATUS[status],
+        status=sim.STATUS_NAMES[status],
         message=sim._message(status, n_done, scenario, states[n_done]) + " (MuJoCo plant)",
         scenario=scenario,
         controller=str(name),
