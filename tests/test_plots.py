@@ -188,6 +188,6 @@ def test_distributions_figure_medians_and_plain_log_ticks(mc_table, figures, tmp
     # One black median line per controller, at the summary's median.
     medians = [ln for ln in panel.get_lines() if ln.get_color() == "k" and ln.get_lw() > 1.5]
     got = sorted(float(ln.get_ydata()[0]) for ln in medians)
-    want = sorted(s.stats["rms_tilt_rad"][0] for s in summaries)
+    want = sorted(s.stats["rms_tilt_deg"][0] for s in summaries)
     np.testing.assert_allclose(got, want, rtol=1e-12)
     assert not fig.get_layout_engine()  # fixed layout: cheap whatever the number of runs

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .animation import animate  # noqa: F401  (mwip.plots.animate; matplotlib loaded lazily)
+
 __all__ = [
     "plot_result",
     "case_figure",
@@ -24,6 +26,7 @@ __all__ = [
     "rms_figure",
     "study_figures",
     "distributions_figure",
+    "animate",
     "CHATTER_FRAC",
     "ENVELOPE_WINDOW",
 ]

@@ -752,7 +752,13 @@ def _message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) ->
 
 
 def simulate(
-    controller, scenario: Scenario | None = None, /, *, record_every: int = 1, **changes
+    controller,
+    scenario: Scenario | None = None,
+    /,
+    *,
+    record_every: int = 1,
+    plant: str = "mwip",
+    **changes,
 ) -> SimulationResult:
     """Run ``controller`` in closed loop on ``scenario``.
 
@@ -766,6 +772,10 @@ def simulate(
     record_every : int
         Keep every k-th sample in the result (and the last one), for long soak runs whose
         full record would not fit in memory. The run itself is the same.
+    plant : str
+        ``"mwip"`` (the model (1)-(4), compiled) or ``"mujoco"`` (the robot in MuJoCo,
+        :func:`mwip.mujoco_plant.simulate_mujoco`; needs ``mwip[mujoco]``; keeps every
+        sample).
     **changes
         Fields of :class:`Scenario` to override, e.g. ``duration=3.0``.
 
@@ -780,6 +790,14 @@ def simulate(
         When the record would not fit in memory (:func:`memory_limit`); the message says
         which ``record_every`` would.
     """
+    if plant != "mwip":
+        if plant != "mujoco":
+            raise ValueError(f"plant = {plant!r}: choose 'mwip' or 'mujoco'")
+        if record_every != 1:
+            raise ValueError("record_every applies to plant='mwip' only")
+        from .mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(controller, scenario, **changes)
     scenario = scenario or Scenario()
     if changes:
         scenario = scenario.replace(**changes)
