@@ -17,6 +17,7 @@ __all__ = [
     "SchedulerError",
     "ResourceError",
     "ControllerError",
+    "LogError",
 ]
 
 
@@ -46,3 +47,9 @@ class ResourceError(ParameterError):
 
 class ControllerError(MwipError, ValueError):
     """A controller returned something the loop cannot use (wrong shape, not a number)."""
+
+
+class LogError(ParameterError):
+    """An identification log (CSV + TOML) is missing, malformed or cannot identify the
+    parameters asked for: bad columns, non-uniform time, too short, no excitation,
+    saturated torque."""

@@ -57,6 +57,11 @@ __all__ = [
     "input_matrix",
     "slope_angles",
     "lumped_disturbance",
+    "BASE_PARAMETERS",
+    "base_parameters",
+    "momentum_regressor",
+    "regressor_rest",
+    "regressor",
     "STATE_NAMES",
 ]
 
@@ -400,3 +405,109 @@ def lumped_disturbance(
         - bias_vector(plant, theta, q_dot)
         - friction_vector(plant, q_dot)
     )
+
+
+# --------------------------------------------------------------------------------------
+# The model as linear in its base parameters (parameter identification, mwip.identify).
+
+#: The constants through which the flat-ground model (1)-(4) depends on the robot: every
+#: term of M, N, F is one of them times a function of (q, q'), with b/r a known factor.
+BASE_PARAMETERS = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
+
+
+def base_parameters(params: RobotParams) -> np.ndarray:
+    """The base parameters of ``params`` in the order of :data:`BASE_PARAMETERS`."""
+    return np.array([getattr(params, name) for name in BASE_PARAMETERS], dtype=np.float64)
+
+
+def _rates(theta, q_dot):
+    theta = np.asarray(theta, dtype=np.float64)
+    q_dot = np.asarray(q_dot, dtype=np.float64)
+    if q_dot.shape[-1:] != (3,) or q_dot.shape[:-1] != theta.shape:
+        raise ValueError(
+            f"q_dot must have shape theta.shape + (3,) = {theta.shape + (3,)}, got {q_dot.shape}"
+        )
+    return theta, q_dot[..., 0], q_dot[..., 1], q_dot[..., 2]
+
+
+def momentum_regressor(theta, q_dot) -> np.ndarray:
+    """Ym with ``Ym @ base_parameters(p) = M(theta) q'``, the generalised momentum of (4).
+
+    Parameters
+    ----------
+    theta : array_like, shape S
+        Tilt (rad).
+    q_dot : array_like, shape S + (3,)
+        ``[psi_dot, theta_dot, alpha_dot]`` (rad/s).
+
+    Returns
+    -------
+    ndarray, shape S + (3, 8)
+        Rows psi, theta, alpha of (1); columns :data:`BASE_PARAMETERS`.
+    """
+    theta, psi_d, theta_d, alpha_d = _rates(theta, q_dot)
+    c = np.cos(theta)
+    s = np.sin(theta)
+    Y = np.zeros(theta.shape + (3, 8))
+    Y[..., 0, 0] = psi_d  # m11 psi'
+    Y[..., 0, 1] = c * theta_d  # m12 cos(theta) theta'
+    Y[..., 1, 1] = c * psi_d  # m12 cos(theta) psi'
+    Y[..., 1, 2] = theta_d  # m22 theta'
+    Y[..., 2, 3] = alpha_d  # m33 alpha'
+    Y[..., 2, 4] = s * s * alpha_d  # Ibl sin^2(theta) alpha'
+    return Y
+
+
+def regressor_rest(theta, q_dot, *, b_over_r: float) -> np.ndarray:
+    """Ya with ``Ya @ base_parameters(p) = N(q, q') + F(q') - M'(theta) q'`` (flat ground).
+
+    With :func:`momentum_regressor`, (1) reads ``d/dt(Ym) beta + Ya beta = Eu u``: the
+    equations of motion without accelerations, the form the filtered least squares of
+    :mod:`mwip.identify` uses. Shapes as in :func:`momentum_regressor`; ``b_over_r`` is
+    the known ratio b / r.
+    """
+    theta, psi_d, theta_d, alpha_d = _rates(theta, q_dot)
+    c = np.cos(theta)
+    s = np.sin(theta)
+    k2 = 2.0 * b_over_r**2
+    rel = theta_d - psi_d
+    Y = np.zeros(theta.shape + (3, 8))
+    # psi row: N1 = -m12 s (theta'^2 + alpha'^2), M1' q' = -m12 s theta'^2.
+    Y[..., 0, 1] = -s * alpha_d**2
+    Y[..., 0, 6] = 2.0 * psi_d
+    Y[..., 0, 7] = -2.0 * rel
+    # theta row: N2 = -Ibl s c alpha'^2 - Gb s, M2' q' = -m12 s theta' psi'.
+    Y[..., 1, 1] = s * theta_d * psi_d
+    Y[..., 1, 4] = -s * c * alpha_d**2
+    Y[..., 1, 5] = -s
+    Y[..., 1, 7] = 2.0 * rel
+    # alpha row: N3 = 2 Ibl s c alpha' theta' + m12 s alpha' psi', M3' q' = N3's Ibl term.
+    Y[..., 2, 1] = s * alpha_d * psi_d
+    Y[..., 2, 6] = k2 * alpha_d
+    Y[..., 2, 7] = k2 * alpha_d
+    return Y
+
+
+def regressor(theta, q_dot, q_ddot, *, b_over_r: float) -> np.ndarray:
+    """Y with ``Y @ base_parameters(p) = M(theta) q'' + N(q, q') + F(q')``: (1) reads
+    ``Y beta = Eu u`` (flat ground).
+
+    ``Y = d/dt(momentum_regressor) + regressor_rest``, the time derivative taken by the
+    chain rule. ``q_ddot`` (rad/s^2) has the shape of ``q_dot``; the rest as in
+    :func:`momentum_regressor`.
+    """
+    theta, psi_d, theta_d, alpha_d = _rates(theta, q_dot)
+    q_ddot = np.asarray(q_ddot, dtype=np.float64)
+    if q_ddot.shape != theta.shape + (3,):
+        raise ValueError(f"q_ddot must have the shape of q_dot, got {q_ddot.shape}")
+    psi_dd, theta_dd, alpha_dd = q_ddot[..., 0], q_ddot[..., 1], q_ddot[..., 2]
+    c = np.cos(theta)
+    s = np.sin(theta)
+    Ym_dot = np.zeros(theta.shape + (3, 8))
+    Ym_dot[..., 0, 0] = psi_dd
+    Ym_dot[..., 0, 1] = c * theta_dd - s * theta_d**2
+    Ym_dot[..., 1, 1] = c * psi_dd - s * theta_d * psi_d
+    Ym_dot[..., 1, 2] = theta_dd
+    Ym_dot[..., 2, 3] = alpha_dd
+    Ym_dot[..., 2, 4] = s * s * alpha_dd + 2.0 * s * c * theta_d * alpha_d
+    return Ym_dot + regressor_rest(theta, q_dot, b_over_r=b_over_r)

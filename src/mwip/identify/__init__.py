@@ -1,0 +1,1 @@
+"""Parameter identification from logged experiments (placeholder, filled below)."""
