@@ -24,6 +24,8 @@ examples:
   mwip simulate --case case0 --controller lqr --scenario my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
   mwip export-c --controller dscndo --scenario my_robot.toml --out firmware/
+  mwip simulate --case case0 --controller dscndo --excite prbs --log bal.csv
+  mwip identify bal.csv --out ident           fit the robot to a log
 
 Angles print in degrees; everything inside is SI with radians.
 """
@@ -177,6 +179,11 @@ def _cmd_simulate(args) -> int:
             raise CliError(f"--duration {args.duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=args.duration)
     controller = make_controller(args.controller, case, protocol)
+    if args.excite:
+        from .identify import Excited
+        from .identify._cli import excitation
+
+        controller = Excited(controller, excitation(args.excite))
     scenario = protocol.scenario(case, seed=args.seed)
     result = simulate(controller, scenario)
     m = run_metrics(result)
@@ -196,6 +203,11 @@ def _cmd_simulate(args) -> int:
 
         plot_result(result, args.plot)
         print(f"wrote {args.plot}")
+    if args.log:
+        from .identify import log_from_result, write_log
+
+        written = write_log(log_from_result(result, name=Path(args.log).name), args.log)
+        print(f"wrote {' and '.join(map(str, written))}")
     return 0
 
 
@@ -340,6 +352,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
     s.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
+    s.add_argument("--log", metavar="FILE.csv",
+                   help="write an identification log (CSV + TOML beside it)")  # fmt: skip
+    s.add_argument("--excite", choices=("prbs", "chirp"),
+                   help="add an identification excitation to the controller's torque")
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
@@ -395,6 +411,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="continue the study in --out; missing arguments come from it")  # fmt: skip
     s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
     s.set_defaults(func=_cmd_montecarlo)
+
+    from .identify._cli import register as register_identify
+
+    register_identify(sub)
     return p
 
 

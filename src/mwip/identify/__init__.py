@@ -1,1 +1,30 @@
-"""Parameter identification from logged experiments (placeholder, filled below)."""
+"""Parameter identification from logged experiments (``docs/identification.md``).
+
+Turn logs of a robot (closed-loop balancing with an excitation, a wheels-up spin test, a
+hanging-pendulum swing test; any combination) into the base parameters of the model
+(m11, m12, m22, m33, Ibl, Gb, Dw, Db) with 95% intervals, an identifiability report, a
+scenario file ready for ``mwip design`` / ``simulate`` / ``export-c``, and a validation
+on a log that was not fitted::
+
+    from mwip.identify import fit, read_log, validate, write_outputs
+    result = fit(["balance.csv", "swing.csv"])
+    write_outputs(result, "ident", validation=validate(result, "balance2.csv"))
+
+Command line: ``mwip identify balance.csv swing.csv --out ident``.
+"""
+
+from ._excitation import PRBS, Chirp, Excitation, Excited, export_excitation_c
+from ._fit import FIT_PARAMETERS, FitOptions, noise_level
+from ._log import ExperimentLog, log_from_result, read_log, write_log
+from ._models import spin_test, swing_test
+from ._outputs import report_markdown, scenario_toml, write_outputs
+from ._realize import realize
+from ._result import Estimate, IdentificationResult, Validation, fit, validate
+
+__all__ = [
+    "fit", "validate", "write_outputs", "FitOptions", "IdentificationResult", "Estimate",
+    "Validation", "ExperimentLog", "read_log", "write_log", "log_from_result",
+    "PRBS", "Chirp", "Excitation", "Excited", "export_excitation_c",
+    "spin_test", "swing_test", "realize", "scenario_toml", "report_markdown",
+    "noise_level", "FIT_PARAMETERS",
+]  # fmt: skip

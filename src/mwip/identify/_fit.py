@@ -440,7 +440,7 @@ def _reduced_step(Jp, JX, res, lam):
         r_aug = np.concatenate([r, np.zeros((n_seg, n_x))], axis=1)
         jp_perp = jp_aug - Q @ np.einsum("smi,smj->sij", Q, jp_aug)
         r_perp = r_aug - np.einsum("smi,si->sm", Q, np.einsum("smi,sm->si", Q, r_aug))
-        rows_p.append(jp_perp.reshape(-1, n_p))
+        rows_p.append(jp_perp.reshape(n_seg * (m + n_x), n_p))
         rows_r.append(r_perp.reshape(-1))
         saved.append((Q, R, jp_aug, r_aug))
         infos.append(rows_p[-1].T @ rows_p[-1])

@@ -163,6 +163,20 @@ class ExperimentLog:
         since a count ``n`` means the angle lies in ``[n res, (n + 1) res)``."""
         return (self.counts + 0.5) * self.resolution
 
+    def part(self, start: float, stop: float, *, name: str | None = None) -> ExperimentLog:
+        """The samples with ``start <= t - t[0] < stop`` (s) as a log of their own."""
+        from dataclasses import replace
+
+        rel = self.time - self.time[0]
+        keep = (rel >= start - 1e-9) & (rel < stop - 1e-9)
+        return replace(
+            self,
+            name=name or f"{self.name}[{start:g}-{min(stop, self.duration):g} s]",
+            time=self.time[keep], torque=self.torque[keep], counts=self.counts[keep],
+            gyro=self.gyro[keep], tilt=self.tilt[keep],
+            extra={k: v[keep] for k, v in self.extra.items()},
+        )  # fmt: skip
+
     def saturated(self) -> np.ndarray:
         """Per sample: whether a wheel's torque is at the logged torque limit."""
         from ..simulation import AT_LIMIT

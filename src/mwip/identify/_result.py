@@ -1,0 +1,306 @@
+"""The identification result: estimates with intervals, identifiability, validation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LogError, ParameterError
+from ..model import BASE_PARAMETERS
+from ..params import RobotParams
+from . import _fit
+from ._log import ExperimentLog, read_log
+from ._realize import realize
+
+__all__ = ["Estimate", "IdentificationResult", "Validation", "fit", "validate"]
+
+_Z95 = 1.959963984540054
+_UNITS = {"m11": "kg m^2", "m12": "kg m^2", "m22": "kg m^2", "m33": "kg m^2", "Ibl": "kg m^2",
+          "Gb": "N m", "Dw": "N m s", "Db": "N m s", "Iwa": "kg m^2"}  # fmt: skip
+_CHANNELS = {"balance": ("tilt (rad)", "gyro (rad/s)", "enc_r angle (rad)", "enc_l angle (rad)"),
+             "swing": ("swing angle (rad)", "gyro (rad/s)"),
+             "spin": ("enc_r angle (rad)", "enc_l angle (rad)")}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One identified parameter: ``value`` with standard error ``std`` (SI units, see
+    ``unit``), ``status`` one of "identified", "weak" (95% interval wider than +-10%),
+    "placeholder" (not identifiable from the logs: an assumed value), and ``source``:
+    which logs carry its information (share of the Fisher information)."""
+
+    name: str
+    value: float
+    std: float
+    status: str
+    source: str
+    unit: str
+    reason: str = ""
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        """95% confidence interval (normal approximation)."""
+        if not math.isfinite(self.std):
+            return (math.nan, math.nan)
+        return (self.value - _Z95 * self.std, self.value + _Z95 * self.std)
+
+    @property
+    def relative_halfwidth(self) -> float:
+        """Half-width of the 95% interval relative to the estimate."""
+        return _Z95 * self.std / abs(self.value) if self.value else math.inf
+
+
+@dataclass(frozen=True, eq=False)
+class IdentificationResult:
+    """What :func:`fit` found. ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db
+    (and Iwa when a spin test saw it) to :class:`Estimate`; ``robot`` is a rigid-body
+    :class:`~mwip.RobotParams` that reproduces the estimates exactly (``assumptions``
+    lists the choices the logs cannot check); ``noise`` the sensor noise levels found in
+    each log; ``least_squares`` the first-stage values."""
+
+    estimates: dict[str, Estimate]
+    robot: RobotParams
+    assumptions: list[str]
+    logs: list[ExperimentLog]
+    noise: dict[str, dict[str, float]]
+    least_squares: dict[str, float]
+    identifiability: list[str]
+    seconds: float
+    simulations: int
+    options: _fit.FitOptions
+    _raw: dict = field(repr=False, default_factory=dict)
+
+    @property
+    def values(self) -> dict[str, float]:
+        return {k: e.value for k, e in self.estimates.items()}
+
+    def table_markdown(self) -> str:
+        lines = ["| parameter | estimate | 95% interval | +- | status | from |",
+                 "|---|---|---|---|---|---|"]  # fmt: skip
+        for e in self.estimates.values():
+            lo, hi = e.interval
+            iv = f"[{lo:.5g}, {hi:.5g}]" if math.isfinite(lo) else "-"
+            rel = f"{100 * e.relative_halfwidth:.2g}%" if math.isfinite(e.std) else "-"
+            status = e.status + (f": {e.reason}" if e.reason else "")
+            lines.append(f"| {e.name} ({e.unit}) | {e.value:.6g} | {iv} | {rel} | {status} | "
+                         f"{e.source} |")  # fmt: skip
+        return "\n".join(lines)
+
+
+def _as_log(item) -> ExperimentLog:
+    if isinstance(item, ExperimentLog):
+        return item
+    if isinstance(item, (str, Path)):
+        return read_log(item)
+    raise ParameterError(f"fit takes ExperimentLog objects or CSV paths, got {type(item).__name__}")
+
+
+def fit(logs, *, options: _fit.FitOptions | None = None, **changes) -> IdentificationResult:
+    """Identify the robot's parameters from one or more logs fitted together.
+
+    Parameters
+    ----------
+    logs : ExperimentLog, path, or a sequence of them
+        Logs of one robot (any mix of balance, spin and swing experiments).
+    options : FitOptions, optional
+        Method settings; keyword arguments override single fields.
+
+    Returns
+    -------
+    IdentificationResult
+
+    Raises
+    ------
+    LogError
+        A log is malformed, too short, saturated or has no excitation.
+    """
+    if isinstance(logs, (ExperimentLog, str, Path)):
+        logs = [logs]
+    logs = [_as_log(item) for item in logs]
+    options = options or _fit.FitOptions()
+    if changes:
+        from dataclasses import replace
+
+        options = replace(options, **changes)
+    raw = _fit.fit_parameters(logs, options)
+    return _build(raw, logs, options)
+
+
+def _build(raw: dict, logs, options) -> IdentificationResult:
+    values = dict(raw["values"])
+    std = dict(raw["std"])
+    log0 = logs[0]
+    r, g = log0.r, log0.g
+    known = {p: values[p] for p in raw["free"]}
+    if raw["masses_r2"] is not None and "m11" in known:
+        known["Iwa"] = 0.5 * (known["m11"] - raw["masses_r2"])
+    try:
+        robot, notes = realize(known, r=r, b=log0.b, g=g, mb=log0.mb, mw=log0.mw)
+    except LogError as exc:
+        robot, notes = None, [f"no robot could be built: {exc}"]
+    names = [lg.name for lg in logs]
+
+    def source(p: str) -> str:
+        shares = raw["shares"].get(p)
+        if not shares:
+            return "least squares" if p in raw["free"] else "-"
+        parts = [(s, n) for s, n in zip(shares, names, strict=True) if s > 0.005]
+        parts.sort(reverse=True)
+        return ", ".join(f"{n} ({100 * s:.0f}%)" for s, n in parts)
+
+    def estimate(name: str, fit_name: str, factor: float = 1.0) -> Estimate:
+        if fit_name in raw["free"]:
+            value = values[fit_name] * factor
+            s = std.get(fit_name, math.nan) * factor
+            rel = _Z95 * s / abs(value) if value else math.inf
+            status = "identified" if rel <= 0.1 else "weak"
+            return Estimate(name, value, s, status, source(fit_name), _UNITS[name])
+        value = getattr(robot, name) if robot is not None else math.nan
+        if fit_name == "mbl" and robot is not None:
+            value = robot.mb * robot.l * factor
+        reason = raw["reasons"].get(fit_name, "no log sees it")
+        return Estimate(name, float(value), math.nan, "placeholder", "-", _UNITS[name], reason)
+
+    estimates = {}
+    for name in BASE_PARAMETERS:
+        if name == "m12":
+            estimates[name] = estimate(name, "mbl", r)
+        elif name == "Gb":
+            estimates[name] = estimate(name, "mbl", g)
+        else:
+            estimates[name] = estimate(name, name)
+    if any(lg.experiment == "spin" for lg in logs):
+        if "Iwa" in raw["free"]:
+            estimates["Iwa"] = estimate("Iwa", "Iwa")
+        elif raw["masses_r2"] is not None and "m11" in raw["free"]:
+            e = estimates["m11"]
+            estimates["Iwa"] = Estimate("Iwa", 0.5 * (e.value - raw["masses_r2"]), 0.5 * e.std,
+                                        e.status, e.source + " (with the measured masses)",
+                                        _UNITS["Iwa"])  # fmt: skip
+    noise = {}
+    for prep in raw["preps"]:
+        channels = _CHANNELS[prep.kind]
+        noise[prep.log.name] = {c: float(s) for c, s in zip(channels, prep.sigma, strict=True)}
+    return IdentificationResult(
+        estimates=estimates,
+        robot=robot,
+        assumptions=notes,
+        logs=list(logs),
+        noise=noise,
+        least_squares={p: raw["ls_values"][p] for p in raw["ls_values"]},
+        identifiability=_identifiability(raw, estimates, r, g, logs),
+        seconds=raw["time_ls"] + raw["time_oe"],
+        simulations=raw["n_eval"],
+        options=options,
+        _raw=raw,
+    )
+
+
+def _identifiability(raw, estimates, r, g, logs) -> list[str]:
+    lines = [
+        "Structural (any log): the model (1)-(4) sees the robot only through m11, m12, m22, "
+        "m33, Ibl, Gb, Dw, Db. Separately it cannot see mb from l, Ixx from Izz (only "
+        "Ibl = Ixx - Izz + mb l^2 enters), nor Iwd, Izz, Iwa, mw inside "
+        "m33 = 2 Iwd + 2 b^2/r^2 (Iwa + mw r^2) + Izz. m12 = mb l r and Gb = mb g l share "
+        f"mb l, so the fit estimates mb l and m12 / Gb = r / g = {r / g:.6g} s^2 holds "
+        "exactly.",
+    ]
+    kinds = sorted({lg.experiment for lg in logs})
+    lines.append(f"Experiments fitted: {', '.join(kinds)}.")
+    for name, e in estimates.items():
+        if e.status == "placeholder":
+            lines.append(f"{name}: NOT identifiable from these logs ({e.reason}); the value "
+                         f"{e.value:.4g} is a placeholder of the realisation.")  # fmt: skip
+        elif e.status == "weak":
+            lines.append(f"{name}: weakly identified, 95% interval +-{100 * e.relative_halfwidth:.0f}%"
+                         f" ({e.source}).")  # fmt: skip
+    if "Ibl" in estimates and all(lg.experiment == "balance" for lg in logs):
+        lines.append(
+            "Ibl enters only through sin^2(theta) and sin(theta) cos(theta) alpha'^2 terms, "
+            "so a log near upright sees it weakly whatever its length: the interval above "
+            "is what this log supports. The swing test hangs the body far from upright but "
+            "without yaw it does not see Ibl either; see docs/identification.md."
+        )
+    info = raw.get("information")
+    if info is not None and len(raw["free"]) > 1:
+        w, v = np.linalg.eigh(info / np.sqrt(np.outer(np.diag(info), np.diag(info))))
+        worst = v[:, 0]
+        order = np.argsort(-np.abs(worst))
+        combo = " ".join(f"{worst[i]:+.2f} {_fit._names([raw['free'][i]])[0] if raw['free'][i] != 'mbl' else 'mb l'}"
+                         for i in order[:3] if abs(worst[i]) > 0.1)  # fmt: skip
+        lines.append(
+            f"Conditioning: the normalised information matrix has condition number "
+            f"{w[-1] / max(w[0], 1e-300):.3g}; its least determined direction (relative "
+            f"changes) is {combo}."
+        )
+    return lines
+
+
+# --------------------------------------------------------------------------------------
+# Validation on a log that was not fitted
+
+
+@dataclass(frozen=True, eq=False)
+class Validation:
+    """Model outputs against a log the fit did not use.
+
+    The parameters are those of the fit; only each segment's initial state is estimated
+    from the validation log (the unstable open-loop model cannot be run over a whole log),
+    so ``simulated`` is the model's prediction over each ``segment_duration`` from there.
+    ``rms`` per channel (SI units), for the identified model and, when given, a reference.
+    """
+
+    log: ExperimentLog
+    time: np.ndarray
+    measured: np.ndarray
+    simulated: np.ndarray
+    reference: np.ndarray | None
+    channels: tuple[str, ...]
+    rms: dict[str, float]
+    rms_reference: dict[str, float]
+    segment_length: int = 1
+
+
+def _model_values(params: RobotParams | dict) -> dict[str, float]:
+    if isinstance(params, RobotParams):
+        return {"m11": params.m11, "mbl": params.mb * params.l, "m22": params.m22,
+                "m33": params.m33, "Ibl": params.Ibl, "Dw": params.Dw, "Db": params.Db,
+                "Iwa": params.Iwa}  # fmt: skip
+    return dict(params)
+
+
+def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.ndarray]:
+    prep = _fit._prepare(log, options)
+    if values.get("Iwa") is None and prep.kind == "spin":
+        raise LogError(f"log {log.name!r}: the result has no Iwa to predict a spin test")
+    problem, xp, Xs, cost, *_ = _fit._output_error([prep], [], values, {}, None, options)
+    values = problem.values(xp)
+    pred = problem.outputs(0, values, Xs[0])
+    rows = _fit._rows(prep)
+    return rows, pred[rows], prep.y[rows]
+
+
+def validate(
+    result: IdentificationResult, log, *, reference: RobotParams | None = None
+) -> Validation:
+    """Predict ``log`` (not used in the fit) with the identified model and, optionally,
+    a ``reference`` robot (e.g. the nominal model before identification)."""
+    log = _as_log(log)
+    values = {**result._raw["values"]}
+    if result.robot is not None:
+        values.setdefault("Iwa", result.robot.Iwa)
+    rows, sim, meas = _predict(log, values, result.options)
+    ref = None
+    if reference is not None:
+        _, ref, _ = _predict(log, _model_values(reference), result.options)
+    channels = _CHANNELS[log.experiment]
+    rms = {c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2)))
+           for i, c in enumerate(channels)}  # fmt: skip
+    rms_ref = {} if ref is None else {
+        c: float(np.sqrt(np.mean((meas[:, i] - ref[:, i]) ** 2))) for i, c in enumerate(channels)
+    }  # fmt: skip
+    length = int(round(result.options.segment_duration / log.sampling_period / 4)) * 4
+    return Validation(log, log.time[rows], meas, sim, ref, channels, rms, rms_ref, max(length, 4))
