@@ -355,7 +355,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--log", metavar="FILE.csv",
                    help="write an identification log (CSV + TOML beside it)")  # fmt: skip
     s.add_argument("--excite", choices=("prbs", "chirp"),
-                   help="add an identification excitation to the controller's torque")
+                   help="add an identification excitation to the controller's torque")  # fmt: skip
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")

@@ -22,9 +22,27 @@ from ._realize import realize
 from ._result import Estimate, IdentificationResult, Validation, fit, validate
 
 __all__ = [
-    "fit", "validate", "write_outputs", "FitOptions", "IdentificationResult", "Estimate",
-    "Validation", "ExperimentLog", "read_log", "write_log", "log_from_result",
-    "PRBS", "Chirp", "Excitation", "Excited", "export_excitation_c",
-    "spin_test", "swing_test", "realize", "scenario_toml", "report_markdown",
-    "noise_level", "FIT_PARAMETERS",
-]  # fmt: skip
+    "fit",
+    "validate",
+    "write_outputs",
+    "FitOptions",
+    "IdentificationResult",
+    "Estimate",
+    "Validation",
+    "ExperimentLog",
+    "read_log",
+    "write_log",
+    "log_from_result",
+    "PRBS",
+    "Chirp",
+    "Excitation",
+    "Excited",
+    "export_excitation_c",
+    "spin_test",
+    "swing_test",
+    "realize",
+    "scenario_toml",
+    "report_markdown",
+    "noise_level",
+    "FIT_PARAMETERS",
+]

@@ -11,13 +11,12 @@ EXCITATIONS = ("prbs", "chirp")
 
 def excitation(name: str):
     """The excitation ``mwip simulate --excite NAME`` adds to the controller."""
-    from ._excitation import PRBS, Chirp, Excitation
+    from ._excitation import Chirp, Excitation
 
     if name == "prbs":
         return Excitation.identification()
     # Chirps: common mode 0.2-5 Hz over 20 s, differential 0.1-2 Hz over 30 s.
-    return Excitation(common=Chirp(0.06, 0.2, 5.0, 20.0),
-                      differential=Chirp(0.2, 0.1, 2.0, 30.0))  # fmt: skip
+    return Excitation(common=Chirp(0.06, 0.2, 5.0, 20.0), differential=Chirp(0.2, 0.1, 2.0, 30.0))
 
 
 def register(sub) -> None:
@@ -32,18 +31,37 @@ def register(sub) -> None:
     )
     s.add_argument("logs", nargs="+", metavar="LOG.csv", help="logs to fit together")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    s.add_argument("--validate", metavar="LOG.csv",
-                   help="a log NOT fitted, for the validation (default: hold out the end "
-                   "of the first log, see --holdout)")  # fmt: skip
-    s.add_argument("--holdout", type=float, default=0.25, metavar="F",
-                   help="without --validate: the last fraction F of the first log is "
-                   "held out for validation (default 0.25; 0: no validation)")  # fmt: skip
-    s.add_argument("--compare", metavar="FILE.toml",
-                   help="also predict the validation log with this scenario's [nominal]")
-    s.add_argument("--segment", type=float, default=0.25, metavar="S",
-                   help="multiple-shooting segment length, s (default 0.25)")  # fmt: skip
-    s.add_argument("--drop-saturated", action="store_true",
-                   help="leave out saturated segments instead of refusing the log")
+    s.add_argument(
+        "--validate",
+        metavar="LOG.csv",
+        help="a log NOT fitted, for the validation (default: hold out the end "
+        "of the first log, see --holdout)",
+    )
+    s.add_argument(
+        "--holdout",
+        type=float,
+        default=0.25,
+        metavar="F",
+        help="without --validate: the last fraction F of the first log is "
+        "held out for validation (default 0.25; 0: no validation)",
+    )
+    s.add_argument(
+        "--compare",
+        metavar="FILE.toml",
+        help="also predict the validation log with this scenario's [nominal]",
+    )
+    s.add_argument(
+        "--segment",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="multiple-shooting segment length, s (default 0.25)",
+    )
+    s.add_argument(
+        "--drop-saturated",
+        action="store_true",
+        help="leave out saturated segments instead of refusing the log",
+    )
     s.add_argument("--force", action="store_true", help="write into a non-empty --out")
     s.set_defaults(func=_cmd_identify)
 
@@ -83,7 +101,9 @@ def _cmd_identify(args) -> int:
     for line in result.identifiability[1:]:
         print(f"- {line}")
     if validation is not None:
-        print(f"validation on {validation.log.name}: RMS error " + ", ".join(
-            f"{c} {v:.3g}" for c, v in validation.rms.items()))  # fmt: skip
+        print(
+            f"validation on {validation.log.name}: RMS error "
+            + ", ".join(f"{c} {v:.3g}" for c, v in validation.rms.items())
+        )
     print(f"fit {result.seconds:.2f} s; wrote {', '.join(f.name for f in files)} to {out}/")
     return 0

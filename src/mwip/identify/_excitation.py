@@ -46,7 +46,11 @@ class PRBS:
     def __post_init__(self) -> None:
         _positive("PRBS", "amplitude", self.amplitude)
         _positive("PRBS", "hold", self.hold, integer=True)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 1 <= self.seed <= 0xFFFF:
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int)
+            or not 1 <= self.seed <= 0xFFFF
+        ):
             raise ParameterError(f"PRBS.seed = {self.seed!r}: must be a whole number in 1..65535")
 
     def values(self, n: int, sampling_period: float) -> np.ndarray:

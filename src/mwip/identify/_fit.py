@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import LogError, ParameterError
 from ..model import momentum_regressor, regressor_rest
 from ._log import ExperimentLog
-from ._models import N_OUTPUTS, N_STATES, simulate_segments
+from ._models import simulate_segments
 
 __all__ = ["FitOptions", "FIT_PARAMETERS", "fit_parameters", "noise_level"]
 
@@ -158,8 +158,9 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
     length = 4 * max(int(round(options.segment_duration / Ts / 4)), 1)
     starts, lengths = _segments(n, length, ~sat)
     if starts.size == 0:
-        raise LogError(f"log {log.name!r}: no unsaturated segment of "
-                       f"{options.segment_duration:g} s is left")  # fmt: skip
+        raise LogError(
+            f"log {log.name!r}: no unsaturated segment of {options.segment_duration:g} s is left"
+        )
     phi = log.encoder_angles
     res = log.resolution
     sig_enc = res / math.sqrt(12.0)
@@ -193,8 +194,7 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         if yaw < 2 * _MIN_COUNTS:
             for p in ("m33", "Ibl"):
                 seen.remove(p)
-                reasons[p] = (f"no yaw motion in {log.name} ({yaw} counts between the "
-                              "wheels)")  # fmt: skip
+                reasons[p] = f"no yaw motion in {log.name} ({yaw} counts between the wheels)"
     elif log.experiment == "swing":
         mean_phi = phi.mean(axis=1)
         offset = float(np.mean(log.tilt + mean_phi))  # psi0 of the held wheels
@@ -207,8 +207,10 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         smooth = {"theta": theta, "q_dot": np.column_stack([0 * theta, theta_d, 0 * theta])}
         seen = list(_SEEN_BY["swing"])
         if np.ptp(log.counts.mean(axis=1)) < _MIN_COUNTS:
-            raise LogError(f"log {log.name!r}: no excitation: the body does not swing "
-                           f"(< {_MIN_COUNTS} counts); it cannot see m22, Gb, Db")  # fmt: skip
+            raise LogError(
+                f"log {log.name!r}: no excitation: the body does not swing "
+                f"(< {_MIN_COUNTS} counts); it cannot see m22, Gb, Db"
+            )
     else:  # spin
         y = phi.copy()
         sigma = np.array([sig_enc, sig_enc])
@@ -217,8 +219,10 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         smooth = {"phi": phis}
         seen = list(_SEEN_BY["spin"])
         if np.min(ptp_counts) < _MIN_COUNTS:
-            raise LogError(f"log {log.name!r}: no excitation: a wheel does not turn "
-                           f"(< {_MIN_COUNTS} counts); it cannot see Iwa, Db")  # fmt: skip
+            raise LogError(
+                f"log {log.name!r}: no excitation: a wheel does not turn "
+                f"(< {_MIN_COUNTS} counts); it cannot see Iwa, Db"
+            )
     if not np.any(np.abs(log.torque) > 0):
         raise LogError(
             f"log {log.name!r}: no excitation: the torque is zero throughout, so the log "
@@ -227,8 +231,19 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         )
     smooth["x_all"] = x0
     sigma = np.maximum(sigma, _SIGMA_FLOOR[log.experiment])
-    return _Prepared(log, log.experiment, y, sigma, starts, lengths,
-                     np.ascontiguousarray(x0[starts]), U, smooth, tuple(seen), reasons)  # fmt: skip
+    return _Prepared(
+        log,
+        log.experiment,
+        y,
+        sigma,
+        starts,
+        lengths,
+        np.ascontiguousarray(x0[starts]),
+        U,
+        smooth,
+        tuple(seen),
+        reasons,
+    )
 
 
 def _names(fit_names) -> list[str]:
@@ -333,9 +348,7 @@ class _Problem:
         self.p0 = np.array([p0[p] for p in self.free])
         self.masses_r2 = masses_r2
         self.options = options
-        self.uses = [
-            np.array([_depends(prep, p, masses_r2) for p in self.free]) for prep in preps
-        ]
+        self.uses = [np.array([_depends(prep, p, masses_r2) for p in self.free]) for prep in preps]
 
     def values(self, xp) -> dict[str, float]:
         v = dict(self.fixed)
@@ -348,9 +361,19 @@ class _Problem:
         prep = self.preps[i]
         log = prep.log
         h = log.sampling_period / self.options.substeps
-        return simulate_segments(prep.kind, values, log.r, log.b, log.g,
-                                 np.ascontiguousarray(X), prep.starts, prep.lengths, prep.U,
-                                 self.options.substeps, h)  # fmt: skip
+        return simulate_segments(
+            prep.kind,
+            values,
+            log.r,
+            log.b,
+            log.g,
+            np.ascontiguousarray(X),
+            prep.starts,
+            prep.lengths,
+            prep.U,
+            self.options.substeps,
+            h,
+        )
 
     def residual(self, i, values, X) -> np.ndarray:
         """(n_seg, L * n_out) weighted residuals of log i."""
@@ -405,8 +428,9 @@ class _Problem:
 
 
 def _rows(prep: _Prepared) -> np.ndarray:
-    return np.concatenate([np.arange(s, s + n) for s, n in zip(prep.starts, prep.lengths,
-                                                               strict=True)])  # fmt: skip
+    return np.concatenate(
+        [np.arange(s, s + n) for s, n in zip(prep.starts, prep.lengths, strict=True)]
+    )
 
 
 def _depends(prep: _Prepared, p: str, masses_r2) -> bool:
@@ -503,8 +527,12 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
 
     m = int(prep.lengths[0]) // q
     starts = (prep.starts[:, None] + m * np.arange(q)[None, :]).ravel()
-    return replace(prep, starts=starts, lengths=np.full(starts.size, m, dtype=np.int64),
-                   x0=np.ascontiguousarray(prep.smooth["x_all"][starts]))  # fmt: skip
+    return replace(
+        prep,
+        starts=starts,
+        lengths=np.full(starts.size, m, dtype=np.int64),
+        x0=np.ascontiguousarray(prep.smooth["x_all"][starts]),
+    )
 
 
 def _output_error(preps, free, fixed, p0, masses_r2, options):
@@ -572,11 +600,14 @@ def fit_parameters(logs, options: FitOptions):
                 reasons[p] = why
     blocks = [_ls_rows(prep, options, masses_r2) for prep in preps]
     ls_values, ls_std = _least_squares(blocks, free)
-    weak = [p for p in free
-            if not (ls_values[p] > 0 and ls_std[p] < MAX_RELATIVE_STD * ls_values[p])]  # fmt: skip
+    weak = [
+        p for p in free if not (ls_values[p] > 0 and ls_std[p] < MAX_RELATIVE_STD * ls_values[p])
+    ]
     for p in weak:
-        reasons[p] = (f"not identifiable from these logs: least squares gives "
-                      f"{ls_values[p]:.3g} +- {1.96 * ls_std[p]:.2g} (95%)")  # fmt: skip
+        reasons[p] = (
+            f"not identifiable from these logs: least squares gives "
+            f"{ls_values[p]:.3g} +- {1.96 * ls_std[p]:.2g} (95%)"
+        )
     free = [p for p in free if p not in weak]
     if free:
         ls_values_free, ls_std_free = _least_squares(blocks, free)
@@ -585,12 +616,28 @@ def fit_parameters(logs, options: FitOptions):
     t_ls = time.perf_counter() - t0
     fixed = {p: None for p in FIT_PARAMETERS if p not in free}
     placeholders = _placeholders(ls_values_free, fixed, logs[0], masses_r2)
-    out = {"preps": preps, "free": free, "reasons": reasons, "ls_values": ls_values,
-           "ls_std": ls_std, "ls_free_values": ls_values_free, "ls_free_std": ls_std_free,
-           "fixed": placeholders, "masses_r2": masses_r2, "time_ls": t_ls}  # fmt: skip
+    out = {
+        "preps": preps,
+        "free": free,
+        "reasons": reasons,
+        "ls_values": ls_values,
+        "ls_std": ls_std,
+        "ls_free_values": ls_values_free,
+        "ls_free_std": ls_std_free,
+        "fixed": placeholders,
+        "masses_r2": masses_r2,
+        "time_ls": t_ls,
+    }
     if not options.refine or not free:
-        out.update(values={**placeholders, **ls_values_free}, std=ls_std_free, shares={},
-                   problem=None, time_oe=0.0, n_eval=0, cost=math.nan)  # fmt: skip
+        out.update(
+            values={**placeholders, **ls_values_free},
+            std=ls_std_free,
+            shares={},
+            problem=None,
+            time_oe=0.0,
+            n_eval=0,
+            cost=math.nan,
+        )
         return out
     problem, xp, Xs, cost, per_log, n_eval, dof = _output_error(
         preps, free, placeholders, ls_values_free, masses_r2, options
@@ -599,14 +646,25 @@ def fit_parameters(logs, options: FitOptions):
     s2 = 2.0 * cost / max(dof, 1)
     cov_scaled = np.linalg.pinv(info) * s2
     values = problem.values(xp)
-    std = {p: float(math.sqrt(abs(cov_scaled[j, j])) * problem.p0[j])
-           for j, p in enumerate(free)}  # fmt: skip
+    std = {p: float(math.sqrt(abs(cov_scaled[j, j])) * problem.p0[j]) for j, p in enumerate(free)}
     total = np.diag(info)
-    shares = {p: [float(pl[j, j] / total[j]) if total[j] > 0 else 0.0 for pl in per_log]
-              for j, p in enumerate(free)}  # fmt: skip
-    out.update(values=values, std=std, shares=shares, problem=problem, states=Xs,
-               information=info, cov_scaled=cov_scaled, s2=s2, n_eval=n_eval,
-               time_oe=time.perf_counter() - t0 - t_ls, cost=float(cost))  # fmt: skip
+    shares = {
+        p: [float(pl[j, j] / total[j]) if total[j] > 0 else 0.0 for pl in per_log]
+        for j, p in enumerate(free)
+    }
+    out.update(
+        values=values,
+        std=std,
+        shares=shares,
+        problem=problem,
+        states=Xs,
+        information=info,
+        cov_scaled=cov_scaled,
+        s2=s2,
+        n_eval=n_eval,
+        time_oe=time.perf_counter() - t0 - t_ls,
+        cost=float(cost),
+    )
     return out
 
 
@@ -632,7 +690,18 @@ def _placeholders(values, fixed, log, masses_r2) -> dict[str, float]:
     known = {p: v for p, v in values.items()}
     if not fixed:
         return {}
-    robot, _ = realize(known, r=log.r, b=log.b, g=log.g, mb=log.mb, mw=log.mw)
-    full = {"m11": robot.m11, "mbl": robot.mb * robot.l, "m22": robot.m22, "m33": robot.m33,
-            "Ibl": robot.Ibl, "Dw": robot.Dw, "Db": robot.Db, "Iwa": robot.Iwa}  # fmt: skip
+    try:
+        robot, _ = realize(known, r=log.r, b=log.b, g=log.g, mb=log.mb, mw=log.mw)
+    except LogError:  # no robot to take them from: the fitted logs do not use them
+        return {p: math.nan for p in fixed}
+    full = {
+        "m11": robot.m11,
+        "mbl": robot.mb * robot.l,
+        "m22": robot.m22,
+        "m33": robot.m33,
+        "Ibl": robot.Ibl,
+        "Dw": robot.Dw,
+        "Db": robot.Db,
+        "Iwa": robot.Iwa,
+    }
     return {p: float(full[p]) for p in fixed}

@@ -119,14 +119,17 @@ class ExperimentLog:
         shapes = {"torque": (n, 2), "counts": (n, 2), "gyro": (n,), "tilt": (n,)}
         for key, shape in shapes.items():
             if np.shape(getattr(self, key)) != shape:
-                raise LogError(f"{where}: {key} has shape {np.shape(getattr(self, key))}, "
-                               f"expected {shape}")  # fmt: skip
+                raise LogError(
+                    f"{where}: {key} has shape {np.shape(getattr(self, key))}, expected {shape}"
+                )
         for key in ("time", "torque", "gyro", "tilt"):
             values = np.asarray(getattr(self, key), dtype=np.float64)
             bad = np.flatnonzero(~np.isfinite(values.reshape(n, -1)).all(axis=1))
             if bad.size:
-                raise LogError(f"{where}: {key} is not finite in row {bad[0] + 2} "
-                               f"(and {bad.size - 1} more rows)")  # fmt: skip
+                raise LogError(
+                    f"{where}: {key} is not finite in row {bad[0] + 2} "
+                    f"(and {bad.size - 1} more rows)"
+                )
         duration = n * self.sampling_period
         if duration < MIN_DURATION:
             raise LogError(
@@ -172,10 +175,13 @@ class ExperimentLog:
         return replace(
             self,
             name=name or f"{self.name}[{start:g}-{min(stop, self.duration):g} s]",
-            time=self.time[keep], torque=self.torque[keep], counts=self.counts[keep],
-            gyro=self.gyro[keep], tilt=self.tilt[keep],
+            time=self.time[keep],
+            torque=self.torque[keep],
+            counts=self.counts[keep],
+            gyro=self.gyro[keep],
+            tilt=self.tilt[keep],
             extra={k: v[keep] for k, v in self.extra.items()},
-        )  # fmt: skip
+        )
 
     def saturated(self) -> np.ndarray:
         """Per sample: whether a wheel's torque is at the logged torque limit."""
@@ -211,8 +217,13 @@ def _toml(path: Path) -> dict:
         unknown = sorted(set(data.get(table, {})) - keys)
         if unknown:
             raise _fail(path, f"[{table}] unknown key(s) {unknown}; allowed: {sorted(keys)}")
-    required = [("log", "experiment"), ("log", "sampling_period"), ("log", "encoder_cpr"),
-                ("measured", "r"), ("measured", "b")]  # fmt: skip
+    required = [
+        ("log", "experiment"),
+        ("log", "sampling_period"),
+        ("log", "encoder_cpr"),
+        ("measured", "r"),
+        ("measured", "b"),
+    ]
     for table, key in required:
         if key not in data.get(table, {}):
             raise _fail(path, f"[{table}] {key} is missing")
@@ -234,13 +245,12 @@ def _column_error(path, header: list[str]) -> LogError | None:
         if name not in allowed:
             close = difflib.get_close_matches(name, allowed, n=1, cutoff=0.5)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            return _fail(
-                path, f"unknown column {name!r}{hint} (columns: {', '.join(allowed)})"
-            )
+            return _fail(path, f"unknown column {name!r}{hint} (columns: {', '.join(allowed)})")
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
-        return _fail(path, f"missing column(s) {', '.join(missing)}; the header is "
-                           f"{','.join(header)}")  # fmt: skip
+        return _fail(
+            path, f"missing column(s) {', '.join(missing)}; the header is {','.join(header)}"
+        )
     return None
 
 
@@ -273,8 +283,10 @@ def read_log(path: str | Path) -> ExperimentLog:
     counts = np.stack([col["enc_r"], col["enc_l"]], axis=1)
     if not np.all(np.isfinite(counts)) or np.any(counts != np.round(counts)):
         bad = int(np.flatnonzero(~np.all(counts == np.round(counts), axis=1))[0])
-        raise _fail(path, f"enc_r/enc_l must be whole encoder counts; row {bad + 2} has "
-                          f"{counts[bad].tolist()}")  # fmt: skip
+        raise _fail(
+            path,
+            f"enc_r/enc_l must be whole encoder counts; row {bad + 2} has {counts[bad].tolist()}",
+        )
     log_table = meta.get("log", {})
     measured = meta.get("measured", {})
     cpr = log_table["encoder_cpr"]
@@ -325,8 +337,15 @@ def write_log(log: ExperimentLog, path: str | Path) -> tuple[Path, Path]:
     """
     path = Path(path)
     names = list(REQUIRED_COLUMNS) + [k for k in OPTIONAL_COLUMNS if k in log.extra]
-    cols = [log.time, log.torque[:, 0], log.torque[:, 1], log.counts[:, 0], log.counts[:, 1],
-            log.gyro, log.tilt] + [log.extra[k] for k in names[len(REQUIRED_COLUMNS):]]  # fmt: skip
+    cols = [
+        log.time,
+        log.torque[:, 0],
+        log.torque[:, 1],
+        log.counts[:, 0],
+        log.counts[:, 1],
+        log.gyro,
+        log.tilt,
+    ] + [log.extra[k] for k in names[len(REQUIRED_COLUMNS) :]]
     lines = [",".join(names)]
     for i in range(log.n_samples):
         values = []
@@ -342,8 +361,13 @@ def write_log(log: ExperimentLog, path: str | Path) -> tuple[Path, Path]:
     ]
     if math.isfinite(log.torque_limit):
         meta.append(f"torque_limit = {log.torque_limit!r}  # N m per wheel")
-    meta += ["", "[measured]", f"r = {log.r!r}  # m", f"b = {log.b!r}  # m, half track",
-             f"g = {log.g!r}  # m/s^2"]  # fmt: skip
+    meta += [
+        "",
+        "[measured]",
+        f"r = {log.r!r}  # m",
+        f"b = {log.b!r}  # m, half track",
+        f"g = {log.g!r}  # m/s^2",
+    ]
     for key in ("mb", "mw"):
         if getattr(log, key) is not None:
             meta.append(f"{key} = {getattr(log, key)!r}  # kg")
@@ -355,9 +379,7 @@ def write_log(log: ExperimentLog, path: str | Path) -> tuple[Path, Path]:
     return path, toml_path
 
 
-def log_from_result(
-    result, *, name: str = "simulated", with_masses: bool = False
-) -> ExperimentLog:
+def log_from_result(result, *, name: str = "simulated", with_masses: bool = False) -> ExperimentLog:
     """The identification log of a closed-loop simulation (``experiment = "balance"``).
 
     The encoder counts are ``floor(angle / res)`` of the motor angles the simulated

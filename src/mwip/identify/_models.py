@@ -39,8 +39,16 @@ def packed_params(base: dict[str, float], r: float, b: float) -> np.ndarray:
     """The kernels' parameter array from base parameters (``m11``, ``m12``, ``m22``, ``m33``,
     ``Ibl``, ``Gb``, ``Dw``, ``Db``) and the measured r, b (m)."""
     P = np.zeros(len(PARAM_LAYOUT))
-    for index, name in ((I_M11, "m11"), (I_M12, "m12"), (I_M22, "m22"), (I_M33, "m33"),
-                        (I_IBL, "Ibl"), (I_GB, "Gb"), (I_DW, "Dw"), (I_DB, "Db")):  # fmt: skip
+    for index, name in (
+        (I_M11, "m11"),
+        (I_M12, "m12"),
+        (I_M22, "m22"),
+        (I_M33, "m33"),
+        (I_IBL, "Ibl"),
+        (I_GB, "Gb"),
+        (I_DW, "Dw"),
+        (I_DB, "Db"),
+    ):
         P[index] = base[name]
     P[I_R] = r
     P[I_B] = b
@@ -130,13 +138,21 @@ def simulate_segments(kind, values, r, b, g, X0, starts, lengths, U, n_sub, h) -
     n = int(starts[-1] + lengths[-1]) if len(starts) else 0
     out = np.zeros((n, N_OUTPUTS[kind]))
     if kind == "balance":
-        base = {"m11": values["m11"], "m12": values["mbl"] * r, "m22": values["m22"],
-                "m33": values["m33"], "Ibl": values["Ibl"], "Gb": values["mbl"] * g,
-                "Dw": values["Dw"], "Db": values["Db"]}  # fmt: skip
+        base = {
+            "m11": values["m11"],
+            "m12": values["mbl"] * r,
+            "m22": values["m22"],
+            "m33": values["m33"],
+            "Ibl": values["Ibl"],
+            "Gb": values["mbl"] * g,
+            "Dw": values["Dw"],
+            "Db": values["Db"],
+        }
         balance_outputs(packed_params(base, r, b), X0, starts, lengths, U, n_sub, h, out)
     elif kind == "swing":
-        swing_outputs(values["m22"], values["mbl"] * g, values["Db"], X0, starts, lengths, U,
-                      n_sub, h, out)  # fmt: skip
+        swing_outputs(
+            values["m22"], values["mbl"] * g, values["Db"], X0, starts, lengths, U, n_sub, h, out
+        )
     else:
         spin_outputs(values["Iwa"], values["Db"], X0, starts, lengths, U, n_sub, h, out)
     return out
@@ -157,15 +173,26 @@ def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, 
     cpr = sensors.encoder_cpr
     res = 2.0 * math.pi / cpr
     return ExperimentLog(
-        name=name, experiment=kind, time=np.arange(n) * Ts, torque=np.asarray(torque),
-        counts=np.floor(phi / res).astype(np.int64), gyro=theta_dot + noise[:, 1],
-        tilt=theta + noise[:, 0], sampling_period=Ts, encoder_cpr=cpr, r=params.r, b=params.b,
-        g=params.g, mb=params.mb if masses else None, mw=params.mw if masses else None,
-    )  # fmt: skip
+        name=name,
+        experiment=kind,
+        time=np.arange(n) * Ts,
+        torque=np.asarray(torque),
+        counts=np.floor(phi / res).astype(np.int64),
+        gyro=theta_dot + noise[:, 1],
+        tilt=theta + noise[:, 0],
+        sampling_period=Ts,
+        encoder_cpr=cpr,
+        r=params.r,
+        b=params.b,
+        g=params.g,
+        mb=params.mb if masses else None,
+        mw=params.mw if masses else None,
+    )
 
 
-def spin_test(params, torque, *, sampling_period=0.005, sensors=None, seed=0,
-              with_masses=False, name="spin"):  # fmt: skip
+def spin_test(
+    params, torque, *, sampling_period=0.005, sensors=None, seed=0, with_masses=False, name="spin"
+):
     """A simulated wheels-up spin test: body held upside down (theta = pi), each wheel
     driven by ``torque`` (N, 2) N m from rest. Returns an :class:`ExperimentLog`."""
     from ..simulation import SensorModel
@@ -174,15 +201,45 @@ def spin_test(params, torque, *, sampling_period=0.005, sensors=None, seed=0,
     U = np.ascontiguousarray(torque, dtype=np.float64)
     n = len(U)
     out = np.zeros((n, 2))
-    spin_outputs(params.Iwa, params.Db, np.zeros((1, 4)), np.array([0]), np.array([n]), U, 1,
-                 sampling_period, out)  # fmt: skip
+    spin_outputs(
+        params.Iwa,
+        params.Db,
+        np.zeros((1, 4)),
+        np.array([0]),
+        np.array([n]),
+        U,
+        1,
+        sampling_period,
+        out,
+    )
     theta = np.full(n, math.pi)
-    return _sensor_log(name, "spin", params, theta, np.zeros(n), out, U, sampling_period,
-                       sensors, seed, with_masses)  # fmt: skip
+    return _sensor_log(
+        name,
+        "spin",
+        params,
+        theta,
+        np.zeros(n),
+        out,
+        U,
+        sampling_period,
+        sensors,
+        seed,
+        with_masses,
+    )
 
 
-def swing_test(params, torque, *, initial_angle=0.3, sampling_period=0.005, substep=0.001,
-               sensors=None, seed=0, with_masses=False, name="swing"):  # fmt: skip
+def swing_test(
+    params,
+    torque,
+    *,
+    initial_angle=0.3,
+    sampling_period=0.005,
+    substep=0.001,
+    sensors=None,
+    seed=0,
+    with_masses=False,
+    name="swing",
+):
     """A simulated hanging-pendulum swing test: robot hung by its axle, wheels held, body
     released ``initial_angle`` rad from hanging straight down (theta = pi) and driven by
     the motor torques ``torque`` (N, 2). Returns an :class:`ExperimentLog`."""
@@ -194,9 +251,20 @@ def swing_test(params, torque, *, initial_angle=0.3, sampling_period=0.005, subs
     n_sub = int(round(sampling_period / substep))
     out = np.zeros((n, 2))
     X0 = np.array([[math.pi + initial_angle, 0.0]])
-    swing_outputs(params.m22, params.Gb, params.Db, X0, np.array([0]), np.array([n]), U,
-                  n_sub, sampling_period / n_sub, out)  # fmt: skip
+    swing_outputs(
+        params.m22,
+        params.Gb,
+        params.Db,
+        X0,
+        np.array([0]),
+        np.array([n]),
+        U,
+        n_sub,
+        sampling_period / n_sub,
+        out,
+    )
     theta, theta_dot = out[:, 0], out[:, 1]
     phi = np.stack([-theta, -theta], axis=1)  # motor angle psi - theta, wheels held at psi = 0
-    return _sensor_log(name, "swing", params, theta, theta_dot, phi, U, sampling_period,
-                       sensors, seed, with_masses)  # fmt: skip
+    return _sensor_log(
+        name, "swing", params, theta, theta_dot, phi, U, sampling_period, sensors, seed, with_masses
+    )

@@ -13,8 +13,7 @@ from ._result import IdentificationResult, Validation
 
 __all__ = ["scenario_toml", "report_markdown", "write_outputs", "plot_validation"]
 
-OUTPUT_FILES = ("identified.toml", "report.md", "residuals.csv", "validation.png",
-                "residuals.png")  # fmt: skip
+OUTPUT_FILES = ("identified.toml", "report.md", "residuals.csv", "validation.png", "residuals.png")
 
 
 def scenario_toml(result: IdentificationResult) -> str:
@@ -41,8 +40,10 @@ def scenario_toml(result: IdentificationResult) -> str:
     lines += ["", "[sensors]", f"encoder_cpr = {log.encoder_cpr}"]
     if log.experiment == "balance" and noise:
         tilt, gyro = list(noise.values())[:2]
-        lines += [f"tilt_noise = {tilt!r}  # rad, measured in {log.name}",
-                  f"gyro_noise = {gyro!r}  # rad/s, measured in {log.name}"]  # fmt: skip
+        lines += [
+            f"tilt_noise = {tilt!r}  # rad, measured in {log.name}",
+            f"gyro_noise = {gyro!r}  # rad/s, measured in {log.name}",
+        ]
     for table in ("robot", "nominal"):
         lines += ["", f"[{table}]"]
         lines += [f"{k} = {v!r}" for k, v in result.robot.as_dict().items()]
@@ -51,24 +52,37 @@ def scenario_toml(result: IdentificationResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def report_markdown(result: IdentificationResult, validation: Validation | None,
-                    figures: list[str]) -> str:  # fmt: skip
+def report_markdown(
+    result: IdentificationResult, validation: Validation | None, figures: list[str]
+) -> str:
     """The identification report (markdown)."""
     raw = result._raw
     out = ["# Parameter identification", ""]
     out.append("Logs fitted:")
     for lg in result.logs:
-        out.append(f"- `{lg.name}`: {lg.experiment}, {lg.duration:.1f} s, Ts = "
-                   f"{1e3 * lg.sampling_period:g} ms, {lg.encoder_cpr} counts/rev")  # fmt: skip
-    out += ["", "## Parameters", "",
-            "Estimates of the output-error fit; 95% intervals from its Gauss-Newton "
-            "covariance (segment states eliminated), scaled by the residual variance. "
-            "'from': share of each log in the parameter's Fisher information.", "",
-            result.table_markdown(), ""]  # fmt: skip
+        out.append(
+            f"- `{lg.name}`: {lg.experiment}, {lg.duration:.1f} s, Ts = "
+            f"{1e3 * lg.sampling_period:g} ms, {lg.encoder_cpr} counts/rev"
+        )
+    out += [
+        "",
+        "## Parameters",
+        "",
+        "Estimates of the output-error fit; 95% intervals from its Gauss-Newton "
+        "covariance (segment states eliminated), scaled by the residual variance. "
+        "'from': share of each log in the parameter's Fisher information.",
+        "",
+        result.table_markdown(),
+        "",
+    ]
     ls = result.least_squares
     if ls:
-        out += ["First stage (filtered linear least squares), for comparison:", "",
-                "| parameter | least squares | output error |", "|---|---|---|"]  # fmt: skip
+        out += [
+            "First stage (filtered linear least squares), for comparison:",
+            "",
+            "| parameter | least squares | output error |",
+            "|---|---|---|",
+        ]
         r, g = result.logs[0].r, result.logs[0].g
         for p, v in ls.items():
             shown = {"mbl": [("m12", r), ("Gb", g)]}.get(p, [(p, 1.0)])
@@ -78,13 +92,23 @@ def report_markdown(result: IdentificationResult, validation: Validation | None,
                 out.append(f"| {name} | {v * f:.6g} | {final} |")
         out.append("")
     out += ["## Identifiability", ""] + [f"- {line}" for line in result.identifiability]
-    out += ["", "## Sensor noise found in the logs", "",
-            "Output-error residual RMS per channel (the weights of the fit):", ""]  # fmt: skip
+    out += [
+        "",
+        "## Sensor noise found in the logs",
+        "",
+        "Output-error residual RMS per channel (the weights of the fit):",
+        "",
+    ]
     for name, channels in result.noise.items():
         out.append(f"- `{name}`: " + ", ".join(f"{c} {v:.3g}" for c, v in channels.items()))
-    out += ["", "## The robot written to identified.toml", "",
-            "One rigid body that reproduces the estimates exactly. Assumptions (the logs "
-            "cannot check them; they do not change the model):", ""]  # fmt: skip
+    out += [
+        "",
+        "## The robot written to identified.toml",
+        "",
+        "One rigid body that reproduces the estimates exactly. Assumptions (the logs "
+        "cannot check them; they do not change the model):",
+        "",
+    ]
     out += [f"- {a}" for a in result.assumptions] or ["- none"]
     if result.robot is not None:
         out += ["", "| field | value |", "|---|---|"]
@@ -93,23 +117,31 @@ def report_markdown(result: IdentificationResult, validation: Validation | None,
     if validation is None:
         out.append("No validation log (every log was fitted).")
     else:
-        out += [f"Log `{validation.log.name}`, NOT used in the fit: the identified model "
-                f"predicts each {result.options.segment_duration:g} s segment from an "
-                "initial state estimated on that segment (the parameters are the fit's).", "",
-                "| channel | RMS error, identified model |"
-                + (" RMS error, reference model |" if validation.rms_reference else ""),
-                "|---|---|" + ("---|" if validation.rms_reference else "")]  # fmt: skip
+        out += [
+            f"Log `{validation.log.name}`, NOT used in the fit: the identified model "
+            f"predicts each {result.options.segment_duration:g} s segment from an "
+            "initial state estimated on that segment (the parameters are the fit's).",
+            "",
+            "| channel | RMS error, identified model |"
+            + (" RMS error, reference model |" if validation.rms_reference else ""),
+            "|---|---|" + ("---|" if validation.rms_reference else ""),
+        ]
         for c, v in validation.rms.items():
             ref = validation.rms_reference.get(c)
             out.append(f"| {c} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
         out.append("")
         for f in figures:
             out.append(f"![{f}]({f})")
-    out += ["", "## Fit", "",
-            f"{result.simulations} model simulations of the logs, {result.seconds:.2f} s "
-            f"(least squares {raw['time_ls']:.2f} s). Options: segments "
-            f"{result.options.segment_duration:g} s, filter {result.options.cutoff:g} Hz, "
-            f"{result.options.substeps} RK4 steps per period.", ""]  # fmt: skip
+    out += [
+        "",
+        "## Fit",
+        "",
+        f"{result.simulations} model simulations of the logs, {result.seconds:.2f} s "
+        f"(least squares {raw['time_ls']:.2f} s). Options: segments "
+        f"{result.options.segment_duration:g} s, filter {result.options.cutoff:g} Hz, "
+        f"{result.options.substeps} RK4 steps per period.",
+        "",
+    ]
     return "\n".join(out)
 
 
@@ -126,31 +158,44 @@ def plot_validation(validation: Validation, path: Path, *, window: float = 6.0) 
         k = validation.log.r / (2 * validation.log.b)
         yaw = lambda a: k * (a[:, 2] - a[:, 3])  # noqa: E731
         wheel = lambda a: 0.5 * (a[:, 2] + a[:, 3])  # noqa: E731
-        panels = [("tilt (deg)", lambda a: np.degrees(a[:, 0])),
-                  ("pitch rate (rad/s)", lambda a: a[:, 1]),
-                  ("yaw from encoders (deg)", lambda a: np.degrees(yaw(a))),
-                  ("mean motor angle (rad)", wheel)]  # fmt: skip
+        panels = [
+            ("tilt (deg)", lambda a: np.degrees(a[:, 0])),
+            ("pitch rate (rad/s)", lambda a: a[:, 1]),
+            ("yaw from encoders (deg)", lambda a: np.degrees(yaw(a))),
+            ("mean motor angle (rad)", wheel),
+        ]
     elif kind == "swing":
-        panels = [("swing angle from down (deg)", lambda a: np.degrees(a[:, 0] - math.pi)),
-                  ("pitch rate (rad/s)", lambda a: a[:, 1])]  # fmt: skip
+        panels = [
+            ("swing angle from down (deg)", lambda a: np.degrees(a[:, 0] - math.pi)),
+            ("pitch rate (rad/s)", lambda a: a[:, 1]),
+        ]
     else:
-        panels = [("right motor angle (rad)", lambda a: a[:, 0]),
-                  ("left motor angle (rad)", lambda a: a[:, 1])]  # fmt: skip
+        panels = [
+            ("right motor angle (rad)", lambda a: a[:, 0]),
+            ("left motor angle (rad)", lambda a: a[:, 1]),
+        ]
     fig = Figure(figsize=(9, 2.3 * len(panels)), layout="constrained")
     axes = fig.subplots(len(panels), 1, sharex=True)
     L = validation.segment_length
     for ax, (label, f) in zip(np.atleast_1d(axes), panels, strict=True):
         ax.plot(t[keep], f(meas)[keep], ".", ms=2, color="0.45", label="measured")
-        ax.plot(*_gapped(t[keep], f(sim)[keep], L), "-", lw=1.1, color="C0",
-                label="identified model")  # fmt: skip
+        ax.plot(
+            *_gapped(t[keep], f(sim)[keep], L), "-", lw=1.1, color="C0", label="identified model"
+        )
         if ref is not None:
-            ax.plot(*_gapped(t[keep], f(ref)[keep], L), "--", lw=1.0, color="C3",
-                    label="reference model")  # fmt: skip
+            ax.plot(
+                *_gapped(t[keep], f(ref)[keep], L),
+                "--",
+                lw=1.0,
+                color="C3",
+                label="reference model",
+            )
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[-1].set_xlabel("time (s)")
-    fig.suptitle(f"Validation on {validation.log.name} (not fitted): segment predictions",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"Validation on {validation.log.name} (not fitted): segment predictions", fontsize=10
+    )
     handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside upper center", ncols=3, fontsize=8, frameon=False)
     fig.savefig(path, dpi=130)
@@ -159,7 +204,9 @@ def plot_validation(validation: Validation, path: Path, *, window: float = 6.0) 
 def _gapped(t, y, length):
     """(t, y) with NaN between segments: the prediction restarts at each segment."""
     cut = np.arange(length, len(y), length)
-    return np.insert(np.asarray(t, float), cut, np.nan), np.insert(np.asarray(y, float), cut, np.nan)
+    return np.insert(np.asarray(t, float), cut, np.nan), np.insert(
+        np.asarray(y, float), cut, np.nan
+    )
 
 
 def plot_residuals(validation: Validation, path: Path) -> None:
@@ -176,13 +223,17 @@ def plot_residuals(validation: Validation, path: Path) -> None:
         ax.set_title(f"RMS {np.sqrt(np.mean(r * r)):.3g}", fontsize=8, loc="right")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    fig.suptitle(f"Residuals, measured - identified model, on {validation.log.name}",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(f"Residuals, measured - identified model, on {validation.log.name}", fontsize=10)
     fig.savefig(path, dpi=130)
 
 
-def write_outputs(result: IdentificationResult, out: str | Path, *,
-                  validation: Validation | None = None, overwrite: bool = False) -> list[Path]:  # fmt: skip
+def write_outputs(
+    result: IdentificationResult,
+    out: str | Path,
+    *,
+    validation: Validation | None = None,
+    overwrite: bool = False,
+) -> list[Path]:
     """Write identified.toml, report.md, residuals.csv and (with a validation) the figures
     validation.png and residuals.png into ``out``; returns the paths written."""
     out = Path(out)

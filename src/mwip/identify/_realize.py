@@ -35,9 +35,10 @@ def realize(
     notes: list[str] = []
     for key in ("mbl", "m22"):
         if key not in values:
+            missing = "m12, Gb" if key == "mbl" else key
             raise LogError(
-                f"cannot build a robot: the logs do not identify {'m12, Gb' if key == 'mbl' else key}"
-                "; add a balance or swing log"
+                f"cannot build a robot: the logs do not identify {missing}; "
+                "add a balance or swing log"
             )
     mbl = values["mbl"]
     m22 = values["m22"]
@@ -63,8 +64,11 @@ def realize(
     elif Iwa is not None:
         mw = mw if mw is not None else 2.0 * Iwa / r2
         mb = mb if mb is not None else m11 / r2 - 2 * mw - 2 * Iwa / r2
-        notes.append("wheel mass from Iwa assuming solid-disc wheels (Iwa = mw r^2 / 2)"
-                     if mw == 2.0 * Iwa / r2 else "")  # fmt: skip
+        notes.append(
+            "wheel mass from Iwa assuming solid-disc wheels (Iwa = mw r^2 / 2)"
+            if mw == 2.0 * Iwa / r2
+            else ""
+        )
     else:
         if mw is not None:
             mb = m11 / r2 - 3.0 * mw
@@ -127,6 +131,19 @@ def realize(
     if Db is None:
         Db = 0.0
         notes.append("Db not identified: placeholder 0")
-    robot = RobotParams(mb=mb, mw=mw, r=r, b=b, l=l, g=g, Ixx=Ixx, Iyy=Iyy, Izz=Izz,
-                        Iwa=Iwa, Iwd=Iwd, Dw=max(Dw, 0.0), Db=max(Db, 0.0))  # fmt: skip
+    robot = RobotParams(
+        mb=mb,
+        mw=mw,
+        r=r,
+        b=b,
+        l=l,
+        g=g,
+        Ixx=Ixx,
+        Iyy=Iyy,
+        Izz=Izz,
+        Iwa=Iwa,
+        Iwd=Iwd,
+        Dw=max(Dw, 0.0),
+        Db=max(Db, 0.0),
+    )
     return robot, [n for n in notes if n]

@@ -18,11 +18,22 @@ from ._realize import realize
 __all__ = ["Estimate", "IdentificationResult", "Validation", "fit", "validate"]
 
 _Z95 = 1.959963984540054
-_UNITS = {"m11": "kg m^2", "m12": "kg m^2", "m22": "kg m^2", "m33": "kg m^2", "Ibl": "kg m^2",
-          "Gb": "N m", "Dw": "N m s", "Db": "N m s", "Iwa": "kg m^2"}  # fmt: skip
-_CHANNELS = {"balance": ("tilt (rad)", "gyro (rad/s)", "enc_r angle (rad)", "enc_l angle (rad)"),
-             "swing": ("swing angle (rad)", "gyro (rad/s)"),
-             "spin": ("enc_r angle (rad)", "enc_l angle (rad)")}  # fmt: skip
+_UNITS = {
+    "m11": "kg m^2",
+    "m12": "kg m^2",
+    "m22": "kg m^2",
+    "m33": "kg m^2",
+    "Ibl": "kg m^2",
+    "Gb": "N m",
+    "Dw": "N m s",
+    "Db": "N m s",
+    "Iwa": "kg m^2",
+}
+_CHANNELS = {
+    "balance": ("tilt (rad)", "gyro (rad/s)", "enc_r angle (rad)", "enc_l angle (rad)"),
+    "swing": ("swing angle (rad)", "gyro (rad/s)"),
+    "spin": ("enc_r angle (rad)", "enc_l angle (rad)"),
+}
 
 
 @dataclass(frozen=True)
@@ -78,15 +89,18 @@ class IdentificationResult:
         return {k: e.value for k, e in self.estimates.items()}
 
     def table_markdown(self) -> str:
-        lines = ["| parameter | estimate | 95% interval | +- | status | from |",
-                 "|---|---|---|---|---|---|"]  # fmt: skip
+        lines = [
+            "| parameter | estimate | 95% interval | +- | status | from |",
+            "|---|---|---|---|---|---|",
+        ]
         for e in self.estimates.values():
             lo, hi = e.interval
             iv = f"[{lo:.5g}, {hi:.5g}]" if math.isfinite(lo) else "-"
             rel = f"{100 * e.relative_halfwidth:.2g}%" if math.isfinite(e.std) else "-"
             status = e.status + (f": {e.reason}" if e.reason else "")
-            lines.append(f"| {e.name} ({e.unit}) | {e.value:.6g} | {iv} | {rel} | {status} | "
-                         f"{e.source} |")  # fmt: skip
+            lines.append(
+                f"| {e.name} ({e.unit}) | {e.value:.6g} | {iv} | {rel} | {status} | {e.source} |"
+            )
         return "\n".join(lines)
 
 
@@ -177,9 +191,14 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
             estimates["Iwa"] = estimate("Iwa", "Iwa")
         elif raw["masses_r2"] is not None and "m11" in raw["free"]:
             e = estimates["m11"]
-            estimates["Iwa"] = Estimate("Iwa", 0.5 * (e.value - raw["masses_r2"]), 0.5 * e.std,
-                                        e.status, e.source + " (with the measured masses)",
-                                        _UNITS["Iwa"])  # fmt: skip
+            estimates["Iwa"] = Estimate(
+                "Iwa",
+                0.5 * (e.value - raw["masses_r2"]),
+                0.5 * e.std,
+                e.status,
+                e.source + " (with the measured masses)",
+                _UNITS["Iwa"],
+            )
     noise = {}
     for prep in raw["preps"]:
         channels = _CHANNELS[prep.kind]
@@ -212,25 +231,32 @@ def _identifiability(raw, estimates, r, g, logs) -> list[str]:
     lines.append(f"Experiments fitted: {', '.join(kinds)}.")
     for name, e in estimates.items():
         if e.status == "placeholder":
-            lines.append(f"{name}: NOT identifiable from these logs ({e.reason}); the value "
-                         f"{e.value:.4g} is a placeholder of the realisation.")  # fmt: skip
+            lines.append(
+                f"{name}: NOT identifiable from these logs ({e.reason}); the value "
+                f"{e.value:.4g} is a placeholder of the realisation."
+            )
         elif e.status == "weak":
-            lines.append(f"{name}: weakly identified, 95% interval +-{100 * e.relative_halfwidth:.0f}%"
-                         f" ({e.source}).")  # fmt: skip
+            lines.append(
+                f"{name}: weakly identified, 95% interval +-{100 * e.relative_halfwidth:.0f}%"
+                f" ({e.source})."
+            )
     if "Ibl" in estimates and all(lg.experiment == "balance" for lg in logs):
         lines.append(
             "Ibl enters only through sin^2(theta) and sin(theta) cos(theta) alpha'^2 terms, "
-            "so a log near upright sees it weakly whatever its length: the interval above "
-            "is what this log supports. The swing test hangs the body far from upright but "
-            "without yaw it does not see Ibl either; see docs/identification.md."
+            "so a log near upright sees it weakly: the interval above is what this log "
+            "supports (it narrows with more tilt and yaw-rate excitation). The spin and "
+            "swing tests do not see Ibl at all; see docs/identification.md."
         )
     info = raw.get("information")
     if info is not None and len(raw["free"]) > 1:
         w, v = np.linalg.eigh(info / np.sqrt(np.outer(np.diag(info), np.diag(info))))
         worst = v[:, 0]
         order = np.argsort(-np.abs(worst))
-        combo = " ".join(f"{worst[i]:+.2f} {_fit._names([raw['free'][i]])[0] if raw['free'][i] != 'mbl' else 'mb l'}"
-                         for i in order[:3] if abs(worst[i]) > 0.1)  # fmt: skip
+        combo = " ".join(
+            f"{worst[i]:+.2f} {'mb l' if raw['free'][i] == 'mbl' else raw['free'][i]}"
+            for i in order[:3]
+            if abs(worst[i]) > 0.1
+        )
         lines.append(
             f"Conditioning: the normalised information matrix has condition number "
             f"{w[-1] / max(w[0], 1e-300):.3g}; its least determined direction (relative "
@@ -266,9 +292,16 @@ class Validation:
 
 def _model_values(params: RobotParams | dict) -> dict[str, float]:
     if isinstance(params, RobotParams):
-        return {"m11": params.m11, "mbl": params.mb * params.l, "m22": params.m22,
-                "m33": params.m33, "Ibl": params.Ibl, "Dw": params.Dw, "Db": params.Db,
-                "Iwa": params.Iwa}  # fmt: skip
+        return {
+            "m11": params.m11,
+            "mbl": params.mb * params.l,
+            "m22": params.m22,
+            "m33": params.m33,
+            "Ibl": params.Ibl,
+            "Dw": params.Dw,
+            "Db": params.Db,
+            "Iwa": params.Iwa,
+        }
     return dict(params)
 
 
@@ -297,10 +330,16 @@ def validate(
     if reference is not None:
         _, ref, _ = _predict(log, _model_values(reference), result.options)
     channels = _CHANNELS[log.experiment]
-    rms = {c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2)))
-           for i, c in enumerate(channels)}  # fmt: skip
-    rms_ref = {} if ref is None else {
-        c: float(np.sqrt(np.mean((meas[:, i] - ref[:, i]) ** 2))) for i, c in enumerate(channels)
-    }  # fmt: skip
+    rms = {
+        c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2))) for i, c in enumerate(channels)
+    }
+    rms_ref = (
+        {}
+        if ref is None
+        else {
+            c: float(np.sqrt(np.mean((meas[:, i] - ref[:, i]) ** 2)))
+            for i, c in enumerate(channels)
+        }
+    )
     length = int(round(result.options.segment_duration / log.sampling_period / 4)) * 4
     return Validation(log, log.time[rows], meas, sim, ref, channels, rms, rms_ref, max(length, 4))
