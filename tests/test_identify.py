@@ -191,6 +191,16 @@ def test_noisy_closed_loop_meets_the_targets(index):
     assert rms[1] <= 1.10 * rms[0]
 
 
+def test_segments_with_unlogged_pushes_are_left_out():
+    pushes = mwip.paper_protocol().pushes  # 0.3 N m on theta at 3.0-3.2 s, yaw at 6.0-6.2 s
+    result = fit(log_from_result(closed_loop(PLANT, 20.0, pushes=pushes)))
+    dropped = result._raw["preps"][0].dropped
+    assert any(2.75 <= t <= 3.2 for t in dropped) and len(dropped) <= 8
+    assert any("Left out" in line for line in result.identifiability)
+    for name in ("m11", "m12", "m22", "m33", "Gb"):
+        assert result.estimates[name].value == pytest.approx(getattr(PLANT, name), rel=0.02)
+
+
 def test_log_without_yaw_motion_reports_what_it_cannot_see():
     no_yaw = Excitation(common=PRBS(0.06, 10, 0xACE1))
     result = fit(log_from_result(closed_loop(PLANT, 20.0, excitation=no_yaw)))

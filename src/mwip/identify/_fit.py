@@ -50,6 +50,9 @@ _DEBUG = False
 #: sensor, and it keeps the weights finite on noise-free (simulated) logs, where the
 #: estimated noise is zero and the cost would otherwise be dominated by round-off.
 _SIGMA_FLOOR = {"balance": (1e-5, 1e-4, 1e-5, 1e-5), "swing": (1e-5, 1e-4), "spin": (1e-5, 1e-5)}
+#: A segment whose mean squared weighted residual exceeds this many times the median
+#: segment's is left out as an outlier (a push, a bump: a torque the log does not have).
+OUTLIER_RATIO = 10.0
 _MIN_COUNTS = 8  # peak-to-peak encoder motion below this many counts is "no motion"
 
 
@@ -115,7 +118,7 @@ class _Prepared:
     smooth: dict = field(default_factory=dict)
     seen: tuple = ()
     unseen_reason: dict = field(default_factory=dict)
-    note: str = ""
+    dropped: list = field(default_factory=list)  # start times (s) of outlier segments
 
 
 def _filter(x: np.ndarray, cutoff: float, Ts: float) -> np.ndarray:
@@ -310,7 +313,9 @@ def _least_squares(blocks, free: list[str]):
     rhs = np.concatenate([bl[1] for bl in blocks])
     groups = np.concatenate([bl[2] + 10 * i for i, bl in enumerate(blocks)])
     w = np.ones_like(rhs)
-    for _ in range(2):  # unweighted, then each row group weighted by its residual RMS
+    # Unweighted first; then each row group weighted by its robust residual scale, rows
+    # beyond 5 of those scales left out (a push or a bump the log does not have).
+    for _ in range(4):
         Aw = A * w[:, None]
         scale = np.linalg.norm(Aw, axis=0)
         scale[scale == 0] = 1.0
@@ -319,8 +324,8 @@ def _least_squares(blocks, free: list[str]):
         resid = rhs - A @ beta
         for gid in np.unique(groups):
             m = groups == gid
-            rms = np.sqrt(np.mean(resid[m] ** 2))
-            w[m] = 1.0 / rms if rms > 0 else 1.0
+            sigma = 1.4826 * np.median(np.abs(resid[m])) or 1.0
+            w[m] = np.where(np.abs(resid[m]) <= 5.0 * sigma, 1.0 / sigma, 0.0)
     Aw = A * w[:, None] / scale
     dof = max(len(rhs) - len(free), 1)
     s2 = np.sum(((rhs - A @ beta) * w) ** 2) / dof
@@ -439,7 +444,7 @@ def _depends(prep: _Prepared, p: str, masses_r2) -> bool:
     return p in _SEEN_BY[prep.kind]
 
 
-def _reduced_step(Jp, JX, res, lam):
+def _reduced_step(Jp, JX, res, lam, *, back: bool = True):
     """One damped Gauss-Newton step with the segment states eliminated.
 
     Per segment, the state columns are factored by QR (with the Marquardt rows
@@ -456,8 +461,11 @@ def _reduced_step(Jp, JX, res, lam):
     rows_p, rows_r, saved, infos = [], [], [], []
     for jp, jx, r in zip(Jp, JX, res, strict=True):
         n_seg, m, n_x = jx.shape
-        scale = np.sqrt(np.einsum("smi,smi->si", jx, jx)) + 1e-300
-        damp = math.sqrt(lam) * scale[:, :, None] * np.eye(n_x)
+        scale = np.sqrt(np.einsum("smi,smi->si", jx, jx))
+        # A segment whose simulation left the valid range has zero columns: keep R
+        # invertible there (its step is then zero and it ends up an outlier).
+        scale = np.maximum(scale, 1e-8 * scale.max(axis=1, keepdims=True) + 1e-300)
+        damp = math.sqrt(max(lam, 1e-20)) * scale[:, :, None] * np.eye(n_x)
         aug = np.concatenate([jx, damp], axis=1)
         Q, R = np.linalg.qr(aug)
         jp_aug = np.concatenate([jp, np.zeros((n_seg, n_x, n_p))], axis=1)
@@ -478,7 +486,7 @@ def _reduced_step(Jp, JX, res, lam):
     else:
         dp = np.zeros(0)
     dXs = []
-    for Q, R, jp_aug, r_aug in saved:
+    for Q, R, jp_aug, r_aug in saved if back else ():
         rhs = np.einsum("smi,sm->si", Q, r_aug + jp_aug @ dp)
         dXs.append(-np.linalg.solve(R, rhs[..., None])[..., 0])
     return dp, dXs, infos
@@ -521,6 +529,40 @@ def _levenberg_marquardt(problem, xp, Xs, *, max_iter=60, tol=1e-10, central=Fal
     return xp, Xs, res, cost, n_sims
 
 
+def _drop_outliers(preps, res, Xs, q: int) -> bool:
+    """Leave out segments the model cannot follow from any initial state (in place).
+
+    ``res`` and ``Xs`` are those of a level whose segments are the logs' cut into ``q``;
+    a full segment goes when one of its parts is an outlier.
+    """
+    any_dropped = False
+    for i, (prep, r) in enumerate(zip(preps, res, strict=True)):
+        part_cost = np.mean(r * r, axis=1)
+        limit = OUTLIER_RATIO * max(float(np.median(part_cost)), 1.0)
+        bad = part_cost.reshape(-1, q).max(axis=1) > limit
+        if bad.any() and not bad.all():
+            t0 = prep.log.time[0]
+            prep.dropped += [float(prep.log.time[s] - t0) for s in prep.starts[bad]]
+            prep.starts = prep.starts[~bad]
+            prep.lengths = prep.lengths[~bad]
+            prep.x0 = prep.x0[~bad]
+            Xs[i] = Xs[i][~np.repeat(bad, q)]
+            any_dropped = True
+    return any_dropped
+
+
+def _reweight(preps, res) -> bool:
+    """Scale each channel's noise level by its residual RMS (outlier segments already
+    left out); True if one moved by more than 5%."""
+    changed = False
+    for prep, r in zip(preps, res, strict=True):
+        factor = np.sqrt(np.mean(r.reshape(-1, len(prep.sigma)) ** 2, axis=0))
+        new = np.maximum(prep.sigma * factor, _SIGMA_FLOOR[prep.kind])
+        changed |= bool(np.any(np.abs(new / prep.sigma - 1.0) > 0.05))
+        prep.sigma = new
+    return changed
+
+
 def _subdivided(prep: _Prepared, q: int) -> _Prepared:
     """``prep`` with every segment cut into ``q`` equal parts (states from smoothing)."""
     from dataclasses import replace
@@ -536,40 +578,35 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
 
 
 def _output_error(preps, free, fixed, p0, masses_r2, options):
-    # Continuation in the segment length: quarter segments first (nearly linear even for
-    # the unstable upright robot, so Gauss-Newton converges from smoothed states), then
-    # halves, then full segments, each level starting from the previous one's states.
+    """Multiple-shooting output-error fit, with continuation in the segment length:
+    quarter segments first (nearly linear even for the unstable upright robot, so
+    Gauss-Newton converges from smoothed states), then halves, then full segments, each
+    level from the previous one's states. At each level, outlier segments are left out
+    and the noise levels re-estimated from the residuals, then the level is refitted."""
     xp = np.ones(len(free))
-    Xs = None
+    Xs = [_subdivided(prep, 4).x0.copy() for prep in preps]
     n_sims = 0
-    for q in (4, 2):
-        level = [_subdivided(prep, q) for prep in preps]
-        problem = _Problem(level, free, fixed, p0, masses_r2, options)
-        if Xs is not None:
+    for q in (4, 2, 1):
+        if q < 4:
             Xs = [X[::2] for X in Xs]
-        else:
-            Xs = [prep.x0.copy() for prep in level]
-        xp, Xs, _, _, n = _levenberg_marquardt(problem, xp, Xs, max_iter=15, tol=1e-6)
-        n_sims += n
-        for prep, lv in zip(preps, level, strict=True):
-            prep.sigma = lv.sigma
-    Xs = [X[::2] for X in Xs]
-    problem = _Problem(preps, free, fixed, p0, masses_r2, options)
-    for _ in range(3):  # fit, then re-weight each channel by its residual RMS and refit
-        xp, Xs, res, cost, n = _levenberg_marquardt(problem, xp, Xs)
-        n_sims += n
-        changed = False
-        for prep, r in zip(preps, res, strict=True):
-            rms = np.sqrt(np.mean(r.reshape(-1, len(prep.sigma)) ** 2, axis=0))
-            new = np.maximum(prep.sigma * rms, _SIGMA_FLOOR[prep.kind])
-            changed |= bool(np.any(np.abs(new / prep.sigma - 1.0) > 0.05))
-            prep.sigma = np.maximum(prep.sigma * rms, _SIGMA_FLOOR[prep.kind])
-        if not changed:
-            break
+        final = q == 1
+        for _ in range(4):
+            level = [_subdivided(prep, q) for prep in preps]
+            problem = _Problem(level, free, fixed, p0, masses_r2, options)
+            xp, Xs, res, cost, n = _levenberg_marquardt(
+                problem, xp, Xs, max_iter=60 if final else 15, tol=1e-10 if final else 1e-6
+            )
+            n_sims += n
+            dropped = _drop_outliers(preps, res, Xs, q)
+            changed = _reweight(preps, problem.residuals(xp, Xs) if dropped else res)
+            if not (dropped or changed):
+                break
+    level = [_subdivided(prep, 1) for prep in preps]
+    problem = _Problem(level, free, fixed, p0, masses_r2, options)
     res = problem.residuals(xp, Xs)
     cost = 0.5 * sum(float(np.sum(r * r)) for r in res)
     Jp, JX = problem.jacobian(xp, Xs, res, central=True)
-    _, _, infos = _reduced_step(Jp, JX, res, 0.0)
+    _, _, infos = _reduced_step(Jp, JX, res, 0.0, back=False)
     n_res = sum(r.size for r in res)
     n_vars = len(xp) + sum(X.size for X in Xs)
     return problem, xp, Xs, cost, infos, n_sims, n_res - n_vars

@@ -229,6 +229,15 @@ def _identifiability(raw, estimates, r, g, logs) -> list[str]:
     ]
     kinds = sorted({lg.experiment for lg in logs})
     lines.append(f"Experiments fitted: {', '.join(kinds)}.")
+    for prep in raw["preps"]:
+        if prep.dropped:
+            times = ", ".join(f"{t:.2f}" for t in sorted(prep.dropped))
+            lines.append(
+                f"Left out {len(prep.dropped)} segment(s) of {prep.log.name} starting at t = "
+                f"{times} s: no initial state lets the model follow them (residuals over "
+                f"{_fit.OUTLIER_RATIO:g}x the median segment's), i.e. a torque the log does "
+                "not have (a push, a bump, a cable)."
+            )
     for name, e in estimates.items():
         if e.status == "placeholder":
             lines.append(
