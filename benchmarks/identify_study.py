@@ -29,11 +29,11 @@ PARAMS = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
 TARGET = {"m11": 3.0, "m12": 3.0, "m22": 2.0, "m33": 3.0, "Gb": 2.0, "Dw": 20.0, "Db": 20.0}
 
 
-def run(index: int, duration: float = 60.0) -> dict:
+def run(index: int, duration: float = 60.0, pushes: bool = False) -> dict:
     draw = draw_run(index)
     plant = draw.plant
     protocol = mwip.paper_protocol()
-    ident = protocol.replace(duration=duration, pushes=())
+    ident = protocol.replace(duration=duration, pushes=protocol.pushes if pushes else ())
     case = mwip.custom_case(plant, mwip.RobotParams.reference())
     controller = Excited(DSCNDO(case.nominal), Excitation.identification())
     sim = mwip.simulate(controller, ident.scenario(case, seed=draw.noise_seed % 2**31))
@@ -58,6 +58,8 @@ def run(index: int, duration: float = 60.0) -> dict:
     on_ident = mwip.simulate(DSCNDO(result.robot, **kw), scenario)
     row["rms_true"] = math.degrees(mwip.run_metrics(on_true).rms_tilt)
     row["rms_ident"] = math.degrees(mwip.run_metrics(on_ident).rms_tilt)
+    on_reference = mwip.simulate(DSCNDO(mwip.RobotParams.reference(), **kw), scenario)
+    row["rms_reference"] = math.degrees(mwip.run_metrics(on_reference).rms_tilt)
     row["fell"] = on_true.fell or on_ident.fell
     return row
 
@@ -66,10 +68,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--out", help="also write the markdown here")
+    ap.add_argument(
+        "--pushes",
+        action="store_true",
+        help="keep the protocol's two pushes in the logs (unlogged torques)",
+    )
     args = ap.parse_args(argv)
     rows = []
     for i in range(args.n):
-        row = run(i)
+        row = run(i, pushes=args.pushes)
         rows.append(row)
         if "failed" in row:
             print(f"robot {i}: identification run failed: {row['failed']}", file=sys.stderr)
@@ -81,9 +88,10 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
     ok = [r for r in rows if "failed" not in r]
+    pushed = " with the protocol's two pushes (not in the log)" if args.pushes else ""
     lines = [
         f"{len(ok)} of {len(rows)} robots (mwip.montecarlo.draw_run(0..{args.n - 1})), "
-        "60 s closed-loop logs each; errors of the output-error estimates in % of the "
+        f"60 s closed-loop logs each{pushed}; errors of the output-error estimates in % of the "
         "true value.",
         "",
         "| parameter | target | max abs error | median abs error | robots within target "
@@ -101,13 +109,16 @@ def main(argv=None) -> int:
             f"{np.median(err):.2f}% | {within} | {hw:.2f}% | {inside}/{len(ok)} |"
         )
     ratio = np.array([r["rms_ident"] / r["rms_true"] for r in ok])
+    ratio_ref = np.array([r["rms_reference"] / r["rms_true"] for r in ok])
     secs = np.array([r["seconds"] for r in ok])
     lines += [
         "",
         f"DSCNDO designed on the identified robot vs on the true parameters, on the true "
         f"robot (reproduction protocol, 10 s, pushes): RMS tilt ratio median "
         f"{np.median(ratio):.4f}, range {ratio.min():.4f}-{ratio.max():.4f} "
-        f"(target <= 1.10); falls: {sum(r['fell'] for r in ok)}.",
+        f"(target <= 1.10); falls: {sum(r['fell'] for r in ok)}. For scale, DSCNDO "
+        f"designed on the reference robot (no identification): ratio median "
+        f"{np.median(ratio_ref):.4f}, range {ratio_ref.min():.4f}-{ratio_ref.max():.4f}.",
         f"Fit time per 60 s log: median {np.median(secs):.1f} s, max {secs.max():.1f} s "
         "(this machine, shared).",
     ]

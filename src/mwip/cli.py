@@ -288,6 +288,10 @@ def _cmd_export_c(args) -> int:
         raise CliError(f"cannot write into {args.out!r}: {exc.strerror}") from None
     print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
           f"torque limit {controller.torque_limit:g} N m, {precision} precision")  # fmt: skip
+    if args.excitation:
+        from .identify import export_excitation_c
+
+        paths += export_excitation_c(args.out, overwrite=args.force)
     for path in paths:
         print(f"wrote {path}")
     return 0
@@ -377,6 +381,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
     s.add_argument("--float", action="store_true", help="single precision (default double)")
     s.add_argument("--force", action="store_true", help="replace existing files")
+    s.add_argument("--excitation", action="store_true",
+                   help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
     s.set_defaults(func=_cmd_export_c)
 
     s = sub.add_parser(
