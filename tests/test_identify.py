@@ -317,6 +317,7 @@ def test_excited_controller_adds_the_signal_and_reports_the_applied_torque():
     assert mem[1] == 0 and mem2[1] == 1  # memory not changed in place
     applied = ctrl.applied(mem2, u)
     assert np.allclose(applied[0][:2], u)  # the NDO is told the total torque
+    assert np.array_equal(ctrl.torque(40000), ex.torques(40001, 0.005)[40000])  # extended
     values = PRBS(1.0, hold=3, seed=1).values(65535 * 3, 0.005)
     assert set(np.unique(values)) == {-1.0, 1.0}
     bits = values[::3]
@@ -554,5 +555,9 @@ def test_cli_round_trip_simulate_identify_design_simulate(tmp_path):
     out = _mwip("identify", "bal.csv", "--out", "ident", cwd=tmp_path)
     assert out.returncode == 2 and "is not empty" in out.stderr
     assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr
+    out = _mwip("export-c", "--controller", "dscndo", "--scenario", "ident/identified.toml",
+                "--out", "fw", "--excitation", cwd=tmp_path)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert {p.name for p in (tmp_path / "fw").iterdir()} >= {"mwip_excite.c", "mwip_excite.h"}
     out = _mwip("identify", "missing.csv", "--out", "x", cwd=tmp_path)
     assert out.returncode == 2 and "missing.toml: the log's TOML is missing" in out.stderr

@@ -128,13 +128,22 @@ class Excited:
     is an input and not a disturbance. The memory is ``(inner memory, sample index)``.
     """
 
-    def __init__(self, controller, excitation: Excitation, *, n_samples: int = 1 << 20):
+    def __init__(self, controller, excitation: Excitation):
         self.controller = controller
         self.excitation = excitation
         self.sampling_period = getattr(controller, "sampling_period", 0.005)
         self.torque_limit = getattr(controller, "torque_limit", math.inf)
         self.name = f"{getattr(controller, 'name', 'controller')}+excitation"
-        self._table = excitation.torques(n_samples, self.sampling_period)
+        self._table = excitation.torques(1 << 14, self.sampling_period)
+
+    def torque(self, k: int) -> np.ndarray:
+        """The added torque [u_r, u_l] (N m) at sample ``k``."""
+        if k >= len(self._table):  # each sequence's prefix is fixed: extend by doubling
+            n = len(self._table)
+            while n <= k:
+                n *= 2
+            self._table = self.excitation.torques(n, self.sampling_period)
+        return self._table[k]
 
     def reset(self, y0):
         return (self.controller.reset(y0), 0)
@@ -142,11 +151,7 @@ class Excited:
     def step(self, memory, y):
         inner, k = memory
         torque, inner = self.controller.step(inner, y)
-        if k >= len(self._table):
-            raise ParameterError(
-                f"Excited: more than {len(self._table)} samples; pass a larger n_samples"
-            )
-        return np.asarray(torque, dtype=np.float64) + self._table[k], (inner, k + 1)
+        return np.asarray(torque, dtype=np.float64) + self.torque(k), (inner, k + 1)
 
     def applied(self, memory, torque):
         inner, k = memory

@@ -197,7 +197,7 @@ def plot_validation(validation: Validation, path: Path, *, window: float = 6.0) 
         f"Validation on {validation.log.name} (not fitted): segment predictions", fontsize=10
     )
     handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper center", ncols=3, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=8, frameon=False)
     fig.savefig(path, dpi=130)
 
 
