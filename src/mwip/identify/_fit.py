@@ -12,8 +12,11 @@ See ``docs/identification.md`` for the method; in short:
 2. **Output-error refinement.** The full nonlinear model is simulated over the log with
    the logged torques and compared with the raw measurements (tilt, gyro, encoder
    angles), each weighted by its noise level. The upright robot is unstable, so the log
-   is cut into short segments, each with its own initial state (multiple shooting);
-   ``scipy.optimize.least_squares`` fits parameters and initial states together.
+   is cut into short segments, each with its own initial state (multiple shooting); a
+   Levenberg-Marquardt iteration fits parameters and initial states together, the states
+   eliminated per step by a QR factorisation of each segment's block (``scipy.optimize.
+   least_squares`` with a sparse Jacobian reaches the same optimum, about 100 times
+   slower on a 60 s log: its iterative solver converges slowly on this structure).
 3. **Intervals** from the Gauss-Newton covariance at the optimum, the segment states
    eliminated (Schur complement); the per-log share of the information says which log
    each parameter came from.
@@ -45,7 +48,6 @@ _SEEN_BY = {
 #: A parameter whose relative standard error exceeds this is not identifiable from the
 #: logs (its 95% interval would reach past zero) and is held at a placeholder.
 MAX_RELATIVE_STD = 0.5
-_DEBUG = False
 #: Smallest noise level (per output) the output-error weights assume: far below any real
 #: sensor, and it keeps the weights finite on noise-free (simulated) logs, where the
 #: estimated noise is zero and the cost would otherwise be dominated by round-off.
@@ -518,8 +520,6 @@ def _levenberg_marquardt(problem, xp, Xs, *, max_iter=60, tol=1e-10, central=Fal
         drop = (cost - cost_new) / max(cost, 1e-300)
         absolute = cost - cost_new
         xp, Xs, res, cost = xp_new, Xs_new, res_new, cost_new
-        if _DEBUG:
-            print("LM", cost, lam, drop)
         lam = max(lam / 10.0, 1e-12)
         # Converged when the cost no longer moves: by less than 1e-4 (in units of the
         # weighted chi^2 / 2, i.e. parameter moves far below one standard error) or by a
