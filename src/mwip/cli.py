@@ -25,6 +25,8 @@ examples:
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
   mwip export-c --controller dscndo --scenario scenarios/my_robot.toml --out firmware/
   mwip animate my_run/trajectories.npz --case case2 --controller dscndo --out run.gif
+  mwip simulate --case case0 --controller dscndo --excite prbs --log bal.csv
+  mwip identify bal.csv --out ident           fit the robot to a log
 
 Angles print in degrees; everything inside is SI with radians.
 """
@@ -200,6 +202,11 @@ def _cmd_simulate(args) -> int:
             raise CliError(f"--duration {args.duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=args.duration)
     controller = make_controller(args.controller, case, protocol)
+    if args.excite:
+        from .identify import Excited
+        from .identify._cli import excitation
+
+        controller = Excited(controller, excitation(args.excite))
     scenario = protocol.scenario(case, seed=args.seed)
     result = simulate(controller, scenario)
     m = run_metrics(result)
@@ -219,6 +226,11 @@ def _cmd_simulate(args) -> int:
 
         plot_result(result, args.plot)
         print(f"wrote {args.plot}")
+    if args.log:
+        from .identify import log_from_result, write_log
+
+        written = write_log(log_from_result(result, name=Path(args.log).name), args.log)
+        print(f"wrote {' and '.join(map(str, written))}")
     return 0
 
 
@@ -299,6 +311,10 @@ def _cmd_export_c(args) -> int:
         raise CliError(f"cannot write into {args.out!r}: {exc.strerror}") from None
     print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
           f"torque limit {controller.torque_limit:g} N m, {precision} precision")  # fmt: skip
+    if args.excitation:
+        from .identify import export_excitation_c
+
+        paths += export_excitation_c(args.out, overwrite=args.force)
     for path in paths:
         print(f"wrote {path}")
     return 0
@@ -399,6 +415,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
     s.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
+    s.add_argument("--log", metavar="FILE.csv",
+                   help="write an identification log (CSV + TOML beside it)")  # fmt: skip
+    s.add_argument("--excite", choices=("prbs", "chirp"),
+                   help="add an identification excitation to the controller's torque")  # fmt: skip
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
@@ -420,6 +440,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
     s.add_argument("--float", action="store_true", help="single precision (default double)")
     s.add_argument("--force", action="store_true", help="replace existing files")
+    s.add_argument("--excitation", action="store_true",
+                   help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
     s.set_defaults(func=_cmd_export_c)
 
     s = sub.add_parser(
@@ -483,6 +505,9 @@ def _parser() -> argparse.ArgumentParser:
     from .firmware.cli import register_cli as _register_firmware
 
     _register_firmware(sub)
+    from .identify._cli import register as register_identify
+
+    register_identify(sub)
     return p
 
 

@@ -21,6 +21,7 @@ __all__ = [
     "ControllerError",
     "ToolchainError",
     "EmulationError",
+    "LogError",
 ]
 
 
@@ -58,3 +59,9 @@ class ToolchainError(MwipError):
 
 class EmulationError(MwipError):
     """The emulated microcontroller stopped answering, crashed or answered out of turn."""
+
+
+class LogError(ParameterError):
+    """An identification log (CSV + TOML) is missing, malformed or cannot identify the
+    parameters asked for: bad columns, non-uniform time, too short, no excitation,
+    saturated torque."""

@@ -689,23 +689,28 @@ def _execute(spec, tasks, *, workers, executor, client, on_done, lost_timeout=30
 def _execute_dask(spec, tasks, client, on_done, lost_timeout: float) -> None:
     """The tasks on a Dask cluster. A cluster that has had no worker for ``lost_timeout``
     seconds, or a task whose workers keep dying, stops the study with a SchedulerError
-    (the chunks already finished are saved by ``on_done``)."""
+    (the chunks already finished are saved by ``on_done``).
+
+    A finished task's result lives on its worker until it is fetched, so a worker that
+    dies can take a "done" result with it and the task becomes pending again: every wait,
+    fetching included, is bounded and followed by a look at the workers.
+    """
     import distributed
 
     futures = {client.submit(_run_chunk, spec, a, b, pure=False): (a, b) for a, b in tasks}
     pending = list(futures)
-    no_workers_since = None
-    last_check = time.monotonic()
+    watch = _WorkerWatch(client, lost_timeout)
     try:
         while pending:
             done = [f for f in pending if f.done()]
             if not done:
                 time.sleep(0.02)
-            pending = [f for f in pending if f not in done]
             for future in done:
                 a, b = futures[future]
                 try:
-                    result = future.result()
+                    result = future.result(timeout=1.0)
+                except distributed.TimeoutError:
+                    continue  # its result went with its worker: pending again
                 except distributed.client.FutureCancelledError:
                     raise SchedulerError(f"the cluster cancelled runs {a}..{b - 1}") from None
                 except Exception as exc:
@@ -714,22 +719,38 @@ def _execute_dask(spec, tasks, client, on_done, lost_timeout: float) -> None:
                     raise SchedulerError(
                         f"runs {a}..{b - 1}: the workers running them died ({exc})"
                     ) from None
+                pending.remove(future)
                 on_done(a, b, result)
-            if pending and time.monotonic() - last_check > 0.5:
-                last_check = time.monotonic()
-                workers = client.scheduler_info().get("workers", {})
-                if workers:
-                    no_workers_since = None
-                elif no_workers_since is None:
-                    no_workers_since = time.monotonic()
-                elif time.monotonic() - no_workers_since > lost_timeout:
-                    raise SchedulerError(
-                        f"the cluster has had no workers for {lost_timeout:g} s; "
-                        f"{len(pending)} chunks were left unfinished"
-                    )
+            if pending:
+                watch.check(len(pending))
     except BaseException:
         client.cancel(list(futures))
         raise
+
+
+class _WorkerWatch:
+    """Stops a study whose Dask cluster has had no workers for ``timeout`` seconds."""
+
+    def __init__(self, client, timeout: float):
+        self.client = client
+        self.timeout = timeout
+        self.last = time.monotonic()
+        self.empty_since: float | None = None
+
+    def check(self, unfinished: int) -> None:
+        now = time.monotonic()
+        if now - self.last < 0.5:
+            return
+        self.last = now
+        if self.client.scheduler_info().get("workers", {}):
+            self.empty_since = None
+        elif self.empty_since is None:
+            self.empty_since = now
+        elif now - self.empty_since > self.timeout:
+            raise SchedulerError(
+                f"the cluster has had no workers for {self.timeout:g} s; {unfinished} "
+                "chunks were left unfinished"
+            )
 
 
 # --------------------------------------------------------------------------------------
