@@ -97,12 +97,17 @@ def _cmd_montecarlo(args) -> int:
     values = {k: (v if v is not None else _MC_DEFAULTS[k]) for k, v in values.items()}
     if values["n"] is None:
         raise ValueError("--n N is required (the number of robots to draw)")
+    scenario = args.scenario
+    if scenario is None and args.resume and (out / "protocol.toml").exists():
+        scenario = str(out / "protocol.toml")  # the protocol the study was started with
+    protocol = _protocol(scenario)
     progress = _Progress("montecarlo")
     t0 = time.perf_counter()
     try:
         table = montecarlo.run(
             values["n"], values["controllers"], perturb=values["perturb"],
-            slope_range=values["slope_range"], seed=values["seed"], workers=args.workers,
+            slope_range=values["slope_range"], seed=values["seed"], protocol=protocol,
+            workers=args.workers,
             executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
             chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
         )  # fmt: skip
@@ -473,14 +478,17 @@ def _parser() -> argparse.ArgumentParser:
         "montecarlo",
         help="robustness study: many perturbed robots, per-controller statistics",
         description=(
-            "Draw N robots around the reference robot (parameters scaled by factors in "
-            "[1-p, 1+p], a payload of 0-0.8 kg, a slope), run every controller on each "
-            "under the paper's protocol, and write the per-run table, summary.md and "
+            "Draw N robots around the reference robot or --scenario's [robot] (parameters "
+            "scaled by factors in [1-p, 1+p], a payload of 0-0.8 kg, a slope), run every "
+            "controller on each under the paper's protocol or --scenario's, and write the per-run table, summary.md and "
             "distributions.png to --out. Finished chunks are written as they arrive; "
             "--resume continues an interrupted study."
         ),
     )
     s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
+    s.add_argument("--scenario", metavar="FILE",
+                   help="TOML protocol; its [robot] is the robot the draws perturb around "
+                   "(default: the paper's protocol and the reference robot)")  # fmt: skip
     s.add_argument("--controllers", metavar="LIST",
                    help=f"comma-separated, from {','.join(CONTROLLERS)} "
                    f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip

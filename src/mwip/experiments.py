@@ -21,15 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from .cases import CASES, Case
-from .control.catalog import (
-    CONTROLLER_LABELS,
-    CONTROLLERS,
-    make_controller,
-)
+from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, controller_label
 from .errors import OutputExistsError
 from .metrics import RunMetrics, run_metrics
 from .protocol import Protocol, paper_protocol
 from .simulation import STATUS_COMPLETED, SimulationResult, simulate
+from .study_controllers import study_controllers
 
 __all__ = [
     "run_study",
@@ -148,28 +145,28 @@ class Study:
 def run_study(
     protocol: Protocol | None = None,
     cases: Iterable[Case] | None = None,
-    controllers: Iterable[str] = CONTROLLERS,
+    controllers: Iterable = CONTROLLERS,
     *,
     progress: Callable[[int, int, str], None] | None = None,
     title: str = "Table IV",
 ) -> tuple[StudyTable, dict[tuple[str, str], SimulationResult]]:
-    """Run every controller on every case; returns the table and the results."""
+    """Run every controller on every case; returns the table and the results.
+
+    ``controllers`` holds built-in names, controller objects, ``(name, controller)`` or
+    ``(name, factory)`` pairs (:mod:`mwip.study_controllers`); a factory is called with
+    each case's nominal robot and the protocol, as the built-ins are designed."""
     protocol = protocol or paper_protocol()
     cases = list(cases if cases is not None else CASES.values())
-    controllers = list(controllers)
-    for name in controllers:
-        if name not in CONTROLLERS:
-            raise ValueError(
-                f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}"
-            )
+    entries = study_controllers(controllers)
     rows = []
     results = {}
-    total = len(cases) * len(controllers)
+    total = len(cases) * len(entries)
     done = 0
     for case in cases:
         scenario = protocol.scenario(case)
-        for name in controllers:
-            result = simulate(make_controller(name, case, protocol), scenario)
+        for entry in entries:
+            name = entry.name
+            result = simulate(entry.build(case, protocol), scenario)
             results[(case.name, name)] = result
             rows.append(StudyRow(case.name, name, run_metrics(result)))
             done += 1
@@ -231,7 +228,7 @@ def summary_markdown(study: Study) -> str:
         title = study.cases[case].title if case in study.cases else case
         m = {c: t.get(case, c) for c in t.controllers}
         parts = ", ".join(
-            f"{CONTROLLER_LABELS[c]} {math.degrees(m[c].rms_tilt):.3f} deg / "
+            f"{controller_label(c)} {math.degrees(m[c].rms_tilt):.3f} deg / "
             f"{math.degrees(m[c].rms_yaw):.3f} deg"
             + (f" (fell at {m[c].duration:.2f} s)" if m[c].fell else "")
             for c in t.controllers
@@ -256,7 +253,7 @@ def summary_markdown(study: Study) -> str:
         lines.append("")
         lines.append(
             "Runs with a wheel at the torque limit in more than 5% of the samples: "
-            + "; ".join(f"{case} {CONTROLLER_LABELS[c]} {100 * s:.0f}%" for case, c, s in sat)
+            + "; ".join(f"{case} {controller_label(c)} {100 * s:.0f}%" for case, c, s in sat)
             + ". Their RMS errors measure a loop chattering at the limit, not the linear "
             "design; see the lag-free variant below and the README for why."
         )
@@ -275,7 +272,7 @@ def summary_markdown(study: Study) -> str:
         for c in t.controllers:
             m = t.get(case, c)
             lines.append(
-                f"| {case} | {CONTROLLER_LABELS[c]} | {m.final_speed:+.3f} | {m.distance:.3f} |"
+                f"| {case} | {controller_label(c)} | {m.final_speed:+.3f} | {m.distance:.3f} |"
             )
     lines.append("")
     lines.extend(_slope_lines(study))
@@ -322,7 +319,7 @@ def _slope_lines(study: Study) -> list[str]:
             x = float(res.state[-1, 6])
             direction = "uphill" if x > 0 else "downhill"
             lines.append(
-                f"- {CONTROLLER_LABELS[c]}: tilt {lean:+.2f} deg, {abs(x):.2f} m {direction}, "
+                f"- {controller_label(c)}: tilt {lean:+.2f} deg, {abs(x):.2f} m {direction}, "
                 f"final speed {res.forward_speed[-1]:+.2f} m/s" + (" (fell)" if res.fell else "")
             )
         lines.append("")
@@ -360,6 +357,14 @@ def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResul
     np.savez_compressed(path, **arrays)
 
 
+def _extra_items(extra) -> tuple:
+    from .control.base import CompiledController
+
+    if isinstance(extra, CompiledController):
+        return (extra,)
+    return tuple(extra)
+
+
 def reproduce(
     out_dir: str | Path | None = None,
     *,
@@ -368,6 +373,7 @@ def reproduce(
     progress: Callable[[int, int, str], None] | None = None,
     figures: bool = True,
     animations: bool = False,
+    extra_controllers: Iterable = (),
 ) -> Study:
     """Run the reproduction study and write its outputs to ``out_dir``.
 
@@ -376,6 +382,11 @@ def reproduce(
     sensor variant ``table4_lagfree.md``/``.csv``, ``summary.md``, ``trajectories.npz``
     and the protocol used; with ``animations``, ``anim_<case>.gif`` of DSCNDO per case
     (:mod:`mwip.animation`). Refuses a non-empty folder unless ``overwrite``.
+
+    ``extra_controllers`` (controller objects, ``(name, controller)`` or ``(name,
+    factory)`` pairs, :mod:`mwip.study_controllers`) run after the built-in ones on the
+    same cases under the same protocol and appear as extra rows of both tables; the
+    built-in rows are unchanged.
 
     Returns
     -------
@@ -386,13 +397,14 @@ def reproduce(
     _prepare_out_dir(out, overwrite)
     protocol = protocol or paper_protocol()
     t0 = time.perf_counter()
-    n_variant = len(CASES) * len(CONTROLLERS)
+    controllers = study_controllers((*CONTROLLERS, *_extra_items(extra_controllers)))
+    n_variant = len(CASES) * len(controllers)
 
     def main_progress(i, n, msg):
         if progress:
             progress(i, n + n_variant, msg)
 
-    table, results = run_study(protocol, progress=main_progress)
+    table, results = run_study(protocol, controllers=controllers, progress=main_progress)
     lagfree = protocol.replace(sensors=replace(protocol.sensors, encoder_cpr=0))
 
     def variant_progress(i, n, msg):
@@ -401,6 +413,7 @@ def reproduce(
 
     variant, _ = run_study(
         lagfree,
+        controllers=controllers,
         progress=variant_progress,
         title="Variant: lag-free wheel speed (ideal encoders; IMU noise as in the protocol)",
     )

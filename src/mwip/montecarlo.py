@@ -22,9 +22,20 @@ executor. The draw, in this order:
    factors are uniform over the physically valid part of the box, and every factor stays
    in [1 - p, 1 + p).
 
-Every controller runs on every drawn plant (the same draws for all), designed on the
-NOMINAL reference robot (:func:`mwip.control.catalog.make_controller`) under the protocol of
-the reproduction study (:func:`mwip.paper_protocol`) with the run's own noise seed.
+The base robot is the reference robot, or the ``[robot]`` of the protocol's scenario file
+(:attr:`mwip.Protocol.robot`): the draws then perturb around it, its whole body playing
+the chassis (no test load is known to take off), its slope added to the drawn one, its
+motor fields kept, and its ``[nominal]`` (default: the robot) is the controllers' model.
+
+Every controller runs on every drawn plant (the same draws for all) under the protocol
+(default :func:`mwip.paper_protocol`) with the run's own noise seed. Controllers are given
+as built-in names, designed on the NOMINAL robot (:func:`mwip.control.catalog.make_controller`),
+controller objects, or ``(name, factory)`` pairs called with each drawn robot's own
+parameters (:mod:`mwip.study_controllers`). Built-in and compiled controllers
+(:class:`mwip.control.CompiledController`) run in the compiled batch kernel; Python
+controllers run through :func:`mwip.simulate` and :func:`mwip.run_metrics` in the same
+pool (threads, or processes when they can be pickled); a factory that returns a compiled
+controller runs it in the batch kernel, one run at a time.
 
 The runs go through a compiled batch kernel (:mod:`mwip._batch`) that runs the
 simulator's own loop and returns only metrics. Chunks of runs go to a local thread pool
@@ -35,6 +46,7 @@ loses no finished run and ``resume=True`` continues it.
 Output folder::
 
     study.json                 the study's arguments (checked on resume)
+    protocol.toml              the protocol and base robot, as a scenario file
     chunks/runs-<a>-<b>.<ext>  runs a..b-1 (Parquet with pyarrow, else CSV)
     runs.<ext>                 the whole table, sorted by run and controller
     summary.md                 per controller: failure rate, median and 95th percentile
@@ -82,12 +94,14 @@ import numpy as np
 from . import _batch
 from ._files import check_subfolder, save_with, write_file
 from ._validate import real_number, whole_number
-from .cases import CHASSIS, custom_case
-from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, make_controller
+from .cases import CHASSIS, Case, custom_case
+from .control.base import CompiledController
+from .control.catalog import CONTROLLER_LABELS, PAPER_CONTROLLERS
 from .errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
 from .simulation import STATUS_COMPLETED, STATUS_NAMES, Scenario, loop_inputs, memory_limit
+from .study_controllers import StudyController, study_controllers
 
 __all__ = [
     "run",
@@ -136,6 +150,7 @@ class RunDraw:
     slope_deg: float
     noise_seed: int
     plant: RobotParams
+    nominal: RobotParams | None = None  # the controllers' model; None: the reference
 
     @property
     def slope(self) -> float:
@@ -143,9 +158,10 @@ class RunDraw:
         return math.radians(self.slope_deg)
 
     def case(self):
-        """This run as a :class:`mwip.Case`: the drawn plant, the reference as nominal."""
+        """This run as a :class:`mwip.Case`: the drawn plant, the base robot's nominal
+        model (the reference robot's by default) as nominal."""
         return custom_case(
-            self.plant, nominal=RobotParams.reference(), slope=self.slope,
+            self.plant, nominal=self.nominal or RobotParams.reference(), slope=self.slope,
             name=f"run{self.index}", title=f"Monte Carlo run {self.index}",
         )  # fmt: skip
 
@@ -167,7 +183,12 @@ def _valid(chassis: BodyPart, mw: float, r: float, Iwa: float, Iwd: float) -> bo
 
 
 def draw_run(
-    index: int, *, seed: int = 0, perturb: float = 0.2, slope_range: float = 0.0
+    index: int,
+    *,
+    seed: int = 0,
+    perturb: float = 0.2,
+    slope_range: float = 0.0,
+    base: Case | None = None,
 ) -> RunDraw:
     """The draw of run ``index`` of a study (see the module docstring).
 
@@ -181,6 +202,12 @@ def draw_run(
         p: each parameter is scaled by a factor in [1 - p, 1 + p), 0 <= p < 1.
     slope_range : float
         Slopes are uniform in [-slope_range, slope_range] degrees.
+    base : Case, optional
+        The robot the draws perturb around (a scenario file's ``[robot]``,
+        :attr:`mwip.Protocol.robot`); default the reference robot. For a user robot the
+        body factors scale its whole body (no test load is known to take off), the
+        payload is added to it, the drawn slope is added to its slope, and its motor
+        fields (rotor inertia, gear ratio) are kept.
     """
     _check_int("index", index, 0)
     _check_int("seed", seed, 0)
@@ -192,7 +219,8 @@ def draw_run(
     payload_height = _uniform(rng, *PAYLOAD_HEIGHT)
     u_slope = float(rng.random())
     slope_deg = slope_range * (2.0 * u_slope - 1.0) if slope_range > 0.0 else 0.0
-    ref = RobotParams.reference()
+    ref = RobotParams.reference() if base is None else base.plant
+    body0 = CHASSIS if base is None else base.plant.body
     for _ in range(_MAX_DRAWS):
         u = rng.random(len(PERTURBED))
         f = {
@@ -200,8 +228,8 @@ def draw_run(
             for name, ui in zip(PERTURBED, u, strict=True)
         }
         chassis = BodyPart(
-            mass=CHASSIS.mass * f["mb"], height=CHASSIS.height * f["l"],
-            Ixx=CHASSIS.Ixx * f["Ixx"], Iyy=CHASSIS.Iyy * f["Iyy"], Izz=CHASSIS.Izz * f["Izz"],
+            mass=body0.mass * f["mb"], height=body0.height * f["l"],
+            Ixx=body0.Ixx * f["Ixx"], Iyy=body0.Iyy * f["Iyy"], Izz=body0.Izz * f["Izz"],
         )  # fmt: skip
         wheel = {n: getattr(ref, n) * f[n] for n in PERTURBED if n not in _BODY_FIELDS}
         if _valid(chassis, wheel["mw"], wheel["r"], wheel["Iwa"], wheel["Iwd"]):
@@ -212,10 +240,15 @@ def draw_run(
         body = body_from_parts(chassis, BodyPart(payload_mass, payload_height))
     else:
         body = chassis
-    plant = RobotParams(
-        mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz, g=ref.g, **wheel
+    plant = ref.replace(
+        mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz, **wheel
     )
-    return RunDraw(index, f, payload_mass, payload_height, slope_deg, noise_seed, plant)
+    if base is None:
+        return RunDraw(index, f, payload_mass, payload_height, slope_deg, noise_seed, plant)
+    return RunDraw(
+        index, f, payload_mass, payload_height, base.slope_deg + slope_deg, noise_seed, plant,
+        base.nominal,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
@@ -237,32 +270,8 @@ def _check_slope_range(value) -> float:
     return real_number("", "slope_range", value, lo=0.0, hi=90.0, hi_open=True, unit="deg")
 
 
-def _check_controllers(controllers) -> tuple[str, ...]:
-    if isinstance(controllers, str):
-        controllers = [c.strip() for c in controllers.split(",") if c.strip()]
-    try:
-        names = tuple(controllers)
-    except TypeError:
-        raise ParameterError(
-            f"controllers = {controllers!r}: must be a list of names or a comma-separated "
-            f"string, from {', '.join(CONTROLLERS)}"
-        ) from None
-    for name in names:
-        if not isinstance(name, str):
-            raise ParameterError(
-                f"controllers: {name!r} is not a controller name; choose from: "
-                f"{', '.join(CONTROLLERS)}"
-            )
-    if not names:
-        raise ParameterError(f"controllers: give at least one of {', '.join(CONTROLLERS)}")
-    for name in names:
-        if name not in CONTROLLERS:
-            raise ParameterError(
-                f"unknown controller {name!r}; choose from: {', '.join(CONTROLLERS)}"
-            )
-    if len(set(names)) != len(names):
-        raise ParameterError(f"controllers {', '.join(names)}: each may appear only once")
-    return names
+def _check_controllers(controllers) -> tuple[StudyController, ...]:
+    return study_controllers(controllers, DEFAULT_CONTROLLERS)
 
 
 @dataclass(frozen=True)
@@ -270,7 +279,10 @@ class StudySpec:
     """The arguments that define a study's results (validated on construction)."""
 
     n: int
-    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
+    #: Names, controller objects, (name, controller or factory) pairs or
+    #: :class:`~mwip.study_controllers.StudyController` (see that module); stored as the
+    #: entries, :attr:`controllers` holds their names.
+    controllers: tuple = DEFAULT_CONTROLLERS
     perturb: float = 0.2
     slope_range: float = 0.0  # deg
     seed: int = 0
@@ -278,17 +290,19 @@ class StudySpec:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n", _check_int("n (number of runs)", self.n, 1))
-        object.__setattr__(self, "controllers", _check_controllers(self.controllers))
+        object.__setattr__(self, "entries", _check_controllers(self.controllers))
+        object.__setattr__(self, "controllers", tuple(e.name for e in self.entries))
         object.__setattr__(self, "perturb", _check_perturb(self.perturb))
         object.__setattr__(self, "slope_range", _check_slope_range(self.slope_range))
         object.__setattr__(self, "seed", _check_int("seed", self.seed, 0))
         if not isinstance(self.protocol, Protocol):
             raise ParameterError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
-        if self.protocol.robot is not None:
-            raise ParameterError(
-                "protocol has a [robot] table: a Monte Carlo study draws its plants around "
-                "the reference robot; remove [robot]/[nominal] from the protocol"
-            )
+
+    @property
+    def base(self) -> Case | None:
+        """The robot the draws perturb around: the protocol's ``[robot]`` (None: the
+        reference robot)."""
+        return self.protocol.robot
 
     def memory_estimate(self) -> int:
         """Bytes the finished table of this study holds in memory."""
@@ -306,12 +320,19 @@ class StudySpec:
             )
 
     def draw(self, index: int) -> RunDraw:
-        return draw_run(index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range)
+        return draw_run(
+            index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range,
+            base=self.base,
+        )  # fmt: skip
 
     def identity(self) -> dict:
         """What must match for a study on disk to be resumed or grown (JSON-ready). The
-        number of runs is not part of it: run ``i`` is the same whatever ``n`` is."""
-        return {
+        number of runs is not part of it: run ``i`` is the same whatever ``n`` is.
+
+        Built-in controllers are identified by their names (and gains); a compiled
+        controller object by a hash of its configuration; a Python controller or factory
+        by its name alone (resume trusts that the same name computes the same thing)."""
+        ident = {
             "controllers": list(self.controllers),
             "perturb": self.perturb,
             "slope_range_deg": self.slope_range,
@@ -319,6 +340,10 @@ class StudySpec:
             "protocol": repr(self.protocol),
             "draw_scheme": _DRAW_SCHEME,
         }
+        defs = {e.name: e.identity() for e in self.entries if e.kind != "builtin"}
+        if defs:  # absent for built-in names only, as studies written before it
+            ident["controller_defs"] = defs
+        return ident
 
     def digest(self) -> str:
         """A short hash of :meth:`identity`, carried in the study's chunk file names."""
@@ -542,14 +567,26 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     noise = np.ascontiguousarray(np.stack([loop_inputs(s).noise for s in scenarios]))
     # The protocol's pushes, initial state and sensors are the same for every run.
     shared = loop_inputs(scenarios[0])
-    # make_controller designs on case.nominal, the reference robot for every run, so one
+    # make_controller designs on case.nominal, the base robot's for every run, so one
     # design per controller serves the whole chunk (the LQR design costs more than a run).
     nominal_case = draws[0].case()
     n_ctrl = len(spec.controllers)
     metrics = np.empty((n_ctrl, m, len(_batch.METRIC_COLUMNS)))
-    for ci, name in enumerate(spec.controllers):
-        controller = make_controller(name, nominal_case, protocol)
-        _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
+    for ci, entry in enumerate(spec.entries):
+        if entry.compiled:
+            controller = entry.build(nominal_case, protocol)
+            _check_period(entry.name, controller, protocol)
+            _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
+            continue
+        for j, (d, sc) in enumerate(zip(draws, scenarios, strict=True)):
+            # A factory designs on the drawn robot's own parameters.
+            controller = entry.build(d.case(), protocol, params=d.plant)
+            if isinstance(controller, CompiledController):
+                _check_period(entry.name, controller, protocol)
+                _batch.run_batch(Ps[j : j + 1], slopes[j : j + 1], noise[j : j + 1], shared,
+                                 controller.config, metrics[ci, j : j + 1])  # fmt: skip
+            else:
+                _python_metrics(controller, sc, metrics[ci, j])
     # Rows run-major: run start with every controller, then run start + 1, ...
     flat = metrics.transpose(1, 0, 2).reshape(m * n_ctrl, -1)
     cols: dict[str, np.ndarray] = {}
@@ -574,6 +611,28 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     for metric, column in _METRIC_TO_COLUMN.items():
         cols[column] = flat[:, _batch.METRIC_COLUMNS.index(metric)].copy()
     return {n: cols[n] for n, _ in SCHEMA}
+
+
+def _check_period(name: str, controller, protocol: Protocol) -> None:
+    ts = controller.sampling_period
+    if not math.isclose(ts, protocol.sampling_period, rel_tol=1e-9):
+        raise ParameterError(
+            f"controller {name!r} was built for a sampling period of {ts!r} s but the "
+            f"study samples every {protocol.sampling_period!r} s; build it with "
+            "sampling_period equal to the protocol's"
+        )
+
+
+def _python_metrics(controller, scenario: Scenario, out: np.ndarray) -> None:
+    """One run of a Python controller through :func:`mwip.simulate` and
+    :func:`mwip.run_metrics`, written in :data:`mwip._batch.METRIC_COLUMNS` order."""
+    from .metrics import run_metrics
+    from .simulation import simulate
+
+    rm = run_metrics(simulate(controller, scenario))
+    out[_batch.O_STATUS] = STATUS_NAMES.index(rm.status)
+    for metric in _batch.METRIC_COLUMNS[1:]:
+        out[_batch.METRIC_COLUMNS.index(metric)] = getattr(rm, metric)
 
 
 # --------------------------------------------------------------------------------------
@@ -906,6 +965,7 @@ def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> tuple[str, i
         manifest = {"study": spec.identity(), "n": spec.n, "format": stored_fmt,
                     "mwip_version": __version__}  # fmt: skip
         write_file(manifest_path, json.dumps(manifest, indent=2) + "\n")
+        write_file(out / "protocol.toml", spec.protocol.to_toml())
     except BaseException:
         os.close(lock)
         raise
@@ -1238,6 +1298,24 @@ def summary_table_markdown(summaries: Sequence[ControllerSummary]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _base_words(spec: StudySpec) -> str:
+    if spec.base is None:
+        return "the reference robot"
+    return (f"the scenario's robot ({spec.base.plant.total_mass:g} kg, r = "
+            f"{spec.base.plant.r:g} m; its whole body scaled)")  # fmt: skip
+
+
+def _nominal_words(spec: StudySpec) -> str:
+    return "the nominal reference robot" if spec.base is None else "the scenario's nominal robot"
+
+
+def _factory_words(spec: StudySpec) -> str:
+    names = [e.name for e in spec.entries if e.kind == "factory"]
+    if not names:
+        return ""
+    return f"{', '.join(names)} designed on each drawn robot's own parameters. "
+
+
 def summary_markdown(table: MonteCarloTable) -> str:
     """The study summary as Markdown: what was drawn, and the per-controller table."""
     summaries = summarize(table)
@@ -1247,13 +1325,14 @@ def summary_markdown(table: MonteCarloTable) -> str:
         pr = spec.protocol
         slope = f"+-{spec.slope_range:g} deg" if spec.slope_range > 0 else "0 deg (flat)"
         lines += [
-            f"{spec.n} robots drawn around the reference robot (seed {spec.seed}): every "
+            f"{spec.n} robots drawn around {_base_words(spec)} (seed {spec.seed}): every "
             f"physical parameter but g scaled by an independent factor in "
             f"[{1 - spec.perturb:g}, {1 + spec.perturb:g}] (the body's on the chassis; "
             "physically impossible inertias redrawn), a point payload of "
             f"{PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg at {PAYLOAD_HEIGHT[0]:g}-"
             f"{PAYLOAD_HEIGHT[1]:g} m above the axle, slope uniform in {slope}, facing uphill. "
-            "Controllers designed on the nominal reference robot. Protocol: "
+            f"Built-in controllers designed on {_nominal_words(spec)}; {_factory_words(spec)}"
+            "Protocol: "
             f"{pr.duration:g} s, Ts = {1e3 * pr.sampling_period:g} ms, RK4 substep "
             f"{1e3 * pr.substep:g} ms, torque limit {pr.torque_limit:g} N m per wheel, "
             f"initial tilt {pr.initial_tilt:g} rad, {len(pr.pushes)} pushes, sensor noise "

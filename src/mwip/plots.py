@@ -40,6 +40,17 @@ ENVELOPE_WINDOW = 0.05
 _ZOOM_SPAN = 0.1
 
 _COLORS = {"lqr-paper": "#1f77b4", "lqr": "#9467bd", "dsc": "#ff7f0e", "dscndo": "#2ca02c"}
+# A user's controllers (extra rows of a study) get these, in the order they are first drawn.
+_EXTRA_COLORS = ("#d62728", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f")
+_extra_assigned: dict[str, str] = {}
+
+
+def _color(name: str) -> str:
+    if name in _COLORS:
+        return _COLORS[name]
+    if name not in _extra_assigned:
+        _extra_assigned[name] = _EXTRA_COLORS[len(_extra_assigned) % len(_EXTRA_COLORS)]
+    return _extra_assigned[name]
 _WHEELS = (("right wheel u_r", "0.1", "-"), ("left wheel u_l", "#d62728", "--"))
 _FIG_NUMBER = {"case0": 5, "case1": 6, "case2": 7}
 _SHORT = {"lqr-paper": "LQR\n(paper's gains)", "lqr": "LQR\n(designed)"}
@@ -153,7 +164,7 @@ def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
     for col, names in columns:
         for name in names:
             res = results[name]
-            kw = {"color": _COLORS.get(name), "lw": 1.1, "label": _label(name)}
+            kw = {"color": _color(name), "lw": 1.1, "label": _label(name)}
             kw["zorder"] = 3 if name in _ZOOMED else 2
             if res.fell:
                 kw["label"] += f" (fell at {res.time[-1]:.2f} s)"
@@ -233,7 +244,7 @@ def drive_figure(results: dict, case, path: Path) -> Path:
     for name, res in results.items():
         label = _label(name) + (f" (fell at {res.time[-1]:.2f} s)" if res.fell else "")
         _trace(speed, res.time, res.forward_speed, chatter=_chatters(res), n=_windows(res),
-               color=_COLORS.get(name), label=label)  # fmt: skip
+               color=_color(name), label=label)  # fmt: skip
     speed.set_ylabel("forward speed (m/s)")
     speed.grid(alpha=0.3)
     speed.set_title("forward speed of the axle midpoint", loc="left", fontsize=9)
@@ -275,7 +286,7 @@ def rms_figure(table, path: Path) -> Path:
             xs = x + (i - (len(ctrls) - 1) / 2) * width
             rows = [table.get(k, c) for k in cases]
             vals = [math.degrees(getattr(m, metric)) for m in rows]
-            bars = ax.bar(xs, vals, width, label=_label(c), color=_COLORS.get(c))
+            bars = ax.bar(xs, vals, width, label=_label(c), color=_color(c))
             for bar, xi, v, m in zip(bars, xs, vals, rows, strict=True):
                 text, color = f"{v:.3g}", "k"
                 if m.fell:
@@ -453,7 +464,7 @@ def distributions_figure(
     labels = dict(labels or {})
     names = [s.controller for s in summaries]
     ticks = [_SHORT.get(c, _label(c)) for c in names]
-    colors = [_COLORS.get(c, "0.5") for c in names]
+    colors = [_color(c) for c in names]
     fig, axes = _subplots(2, 3, figsize=(13, 7.5), layout=None)
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.08, top=0.88, wspace=0.22, hspace=0.38)
     columns = list(values)
