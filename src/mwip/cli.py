@@ -100,7 +100,7 @@ def _cmd_montecarlo(args) -> int:
     scenario = args.scenario
     if scenario is None and args.resume and (out / "protocol.toml").exists():
         scenario = str(out / "protocol.toml")  # the protocol the study was started with
-    protocol = _protocol(scenario)
+    protocol = _protocol(scenario, args.gain)
     progress = _Progress("montecarlo")
     t0 = time.perf_counter()
     try:
@@ -170,10 +170,24 @@ def _print_robots() -> None:
         print()
 
 
-def _protocol(path: str | None):
+def _protocol(path: str | None, gains=None, controller: str | None = None):
+    """The scenario file's protocol (default the paper's) with the ``--gain`` settings
+    ``gains`` applied (``controller``: the NAME of a ``--gain KEY=VALUE``)."""
     from .protocol import load_protocol, paper_protocol
 
-    return load_protocol(path) if path else paper_protocol()
+    protocol = load_protocol(path) if path else paper_protocol()
+    if gains:
+        from .control.gains import apply_gains
+
+        default = controller if controller in ("dsc", "dscndo", "lqr") else None
+        protocol = protocol.replace(controllers=apply_gains(protocol.controllers, gains, default))
+    return protocol
+
+
+_GAIN_HELP = (
+    "set a gain, NAME.KEY=VALUE (e.g. dscndo.k11_per_s=40, dscndo.x_inv=0.05, "
+    "lqr.Q=[1,1,1,1]); repeatable; overrides the --scenario's [controller.NAME]"
+)
 
 
 def _cmd_reproduce(args) -> int:
@@ -195,7 +209,7 @@ def _cmd_simulate(args) -> int:
     from .metrics import run_metrics
     from .simulation import simulate
 
-    protocol = _protocol(args.scenario)
+    protocol = _protocol(args.scenario, args.gain, args.controller)
     if args.case == "custom":
         if protocol.robot is None:
             raise CliError("--case custom needs a --scenario file with a [robot] table")
@@ -302,7 +316,7 @@ def _cmd_export_c(args) -> int:
     from .control.catalog import make_controller
     from .export import export_c
 
-    protocol = _protocol(args.scenario)
+    protocol = _protocol(args.scenario, args.gain, args.controller)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
     precision = "float" if args.float else "double"
@@ -424,6 +438,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="write an identification log (CSV + TOML beside it)")  # fmt: skip
     s.add_argument("--excite", choices=("prbs", "chirp"),
                    help="add an identification excitation to the controller's torque")  # fmt: skip
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
@@ -447,6 +462,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.add_argument("--excitation", action="store_true",
                    help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_export_c)
 
     s = sub.add_parser(
@@ -480,8 +496,9 @@ def _parser() -> argparse.ArgumentParser:
         description=(
             "Draw N robots around the reference robot or --scenario's [robot] (parameters "
             "scaled by factors in [1-p, 1+p], a payload of 0-0.8 kg, a slope), run every "
-            "controller on each under the paper's protocol or --scenario's, and write the per-run table, summary.md and "
-            "distributions.png to --out. Finished chunks are written as they arrive; "
+            "controller on each under the paper's protocol or --scenario's, and write the "
+            "per-run table, summary.md and distributions.png to --out. Finished chunks "
+            "are written as they arrive; "
             "--resume continues an interrupted study."
         ),
     )
@@ -508,6 +525,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true",
                    help="continue the study in --out; missing arguments come from it")  # fmt: skip
     s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_montecarlo)
 
     from .firmware.cli import register_cli as _register_firmware

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import time
 from collections.abc import Callable, Iterable
@@ -357,6 +358,15 @@ def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResul
     np.savez_compressed(path, **arrays)
 
 
+def _study_gains(entries, protocol: Protocol) -> dict:
+    """``{case: {controller: gains}}`` as the study ran them
+    (:func:`mwip.control.gains.controller_gains`)."""
+    from .control.gains import controller_gains
+
+    return {name: {e.name: controller_gains(e.build(case, protocol)) for e in entries}
+            for name, case in CASES.items()}  # fmt: skip
+
+
 def _extra_items(extra) -> tuple:
     from .control.base import CompiledController
 
@@ -380,8 +390,9 @@ def reproduce(
     Writes ``fig5_case0.png``, ``fig6_case1.png``, ``fig7_case2.png`` (tilt and yaw),
     ``drive_<case>.png`` (wheel speed, torques), ``table4.md``/``.csv``, the lag-free
     sensor variant ``table4_lagfree.md``/``.csv``, ``summary.md``, ``trajectories.npz``
-    and the protocol used; with ``animations``, ``anim_<case>.gif`` of DSCNDO per case
-    (:mod:`mwip.animation`). Refuses a non-empty folder unless ``overwrite``.
+    the protocol used and ``gains.json`` (every controller's gains per case); with
+    ``animations``, ``anim_<case>.gif`` of DSCNDO per case (:mod:`mwip.animation`).
+    Refuses a non-empty folder unless ``overwrite``.
 
     ``extra_controllers`` (controller objects, ``(name, controller)`` or ``(name,
     factory)`` pairs, :mod:`mwip.study_controllers`) run after the built-in ones on the
@@ -436,6 +447,7 @@ def reproduce(
     save_trajectories(traj, results)
     files.append(traj)
     write("protocol.toml", protocol.to_toml())
+    write("gains.json", json.dumps(_study_gains(controllers, protocol), indent=2) + "\n")
     if figures:
         from . import plots
 

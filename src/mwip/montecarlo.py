@@ -47,6 +47,7 @@ Output folder::
 
     study.json                 the study's arguments (checked on resume)
     protocol.toml              the protocol and base robot, as a scenario file
+    gains.json                 each controller's gains as designed on the nominal robot
     chunks/runs-<a>-<b>.<ext>  runs a..b-1 (Parquet with pyarrow, else CSV)
     runs.<ext>                 the whole table, sorted by run and controller
     summary.md                 per controller: failure rate, median and 95th percentile
@@ -340,6 +341,9 @@ class StudySpec:
             "protocol": repr(self.protocol),
             "draw_scheme": _DRAW_SCHEME,
         }
+        gains = self.protocol.controllers.as_dict()
+        if gains:  # absent without settings, as studies written before it
+            ident["gains"] = gains
         defs = {e.name: e.identity() for e in self.entries if e.kind != "builtin"}
         if defs:  # absent for built-in names only, as studies written before it
             ident["controller_defs"] = defs
@@ -611,6 +615,21 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     for metric, column in _METRIC_TO_COLUMN.items():
         cols[column] = flat[:, _batch.METRIC_COLUMNS.index(metric)].copy()
     return {n: cols[n] for n, _ in SCHEMA}
+
+
+def study_gains(spec: StudySpec) -> dict:
+    """Each controller's gains in ``spec`` (:func:`mwip.control.gains.controller_gains`),
+    as designed on the nominal robot; a factory's vary per run and are not listed."""
+    from .control.gains import controller_gains
+
+    nominal_case = spec.draw(0).case()
+    out = {}
+    for e in spec.entries:
+        if e.kind == "factory":
+            out[e.name] = {"designed per drawn robot": True}
+        else:
+            out[e.name] = controller_gains(e.build(nominal_case, spec.protocol))
+    return out
 
 
 def _check_period(name: str, controller, protocol: Protocol) -> None:
@@ -966,6 +985,7 @@ def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> tuple[str, i
                     "mwip_version": __version__}  # fmt: skip
         write_file(manifest_path, json.dumps(manifest, indent=2) + "\n")
         write_file(out / "protocol.toml", spec.protocol.to_toml())
+        write_file(out / "gains.json", json.dumps(study_gains(spec), indent=2) + "\n")
     except BaseException:
         os.close(lock)
         raise

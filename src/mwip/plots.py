@@ -51,6 +51,8 @@ def _color(name: str) -> str:
     if name not in _extra_assigned:
         _extra_assigned[name] = _EXTRA_COLORS[len(_extra_assigned) % len(_EXTRA_COLORS)]
     return _extra_assigned[name]
+
+
 _WHEELS = (("right wheel u_r", "0.1", "-"), ("left wheel u_l", "#d62728", "--"))
 _FIG_NUMBER = {"case0": 5, "case1": 6, "case2": 7}
 _SHORT = {"lqr-paper": "LQR\n(paper's gains)", "lqr": "LQR\n(designed)"}

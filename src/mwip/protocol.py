@@ -33,8 +33,13 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     [nominal]                # optional: the controllers' model (default: [robot])
     slope_deg = 0.0          # optional, in [robot]'s file: see below
 
+    [controller.dscndo]      # optional: gains, see mwip.control.gains
+    k11_per_s = 35.0
+    ...
+
 ``[robot]`` takes any subset of :class:`~mwip.RobotParams` fields (the rest come from the
-reference robot) plus ``slope_deg``.
+reference robot) plus ``slope_deg``. ``[controller.dsc]``, ``[controller.dscndo]`` and
+``[controller.lqr]`` set the built-in controllers' gains (:mod:`mwip.control.gains`).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ from importlib import resources
 from pathlib import Path
 
 from .cases import Case, custom_case
+from .control.gains import ControllerGains, gains_from_dict
 from .errors import ScenarioFileError
 from .params import RobotParams
 from .simulation import Pulse, Scenario, SensorModel
@@ -71,6 +77,10 @@ class Protocol:
         Pulse(6.0, 6.2, (0.0, 0.0, 0.05)),
     )
     robot: Case | None = None  # a user robot from the file's [robot] table
+    #: Gains of the built-in controllers, the file's [controller.*] tables
+    #: (:mod:`mwip.control.gains`). Not in the repr, which studies written before it
+    #: carry in their identity; a study adds them to its identity when set.
+    controllers: ControllerGains = field(default_factory=ControllerGains, repr=False)
 
     def __post_init__(self) -> None:
         # Scenario validates the shared fields; build one to fail early with its message.
@@ -124,7 +134,7 @@ class Protocol:
             lines.append(f"slope_deg = {math.degrees(self.robot.slope)!r}")
             lines += ["", "[nominal]"]
             lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
-        return "\n".join(lines) + "\n"
+        return "\n".join(lines) + "\n" + self.controllers.to_toml()
 
 
 _PROTOCOL_KEYS = {
@@ -139,7 +149,7 @@ _PROTOCOL_KEYS = {
 }
 _SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int}
 _PUSH_KEYS = {"start", "stop", "torque"}
-_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal"}
+_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal", "controller"}
 _ROBOT_FIELDS = {f.name for f in fields(RobotParams)}
 
 
@@ -224,6 +234,13 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     nominal = _table(where, data, "nominal")
     if robot or nominal:
         kwargs["robot"] = _robot_case(where, robot, nominal)
+    if "controller" in data:
+        try:
+            kwargs["controllers"] = gains_from_dict(data["controller"], f"{where} [controller]")
+        except ScenarioFileError:
+            raise
+        except ValueError as exc:
+            raise ScenarioFileError(str(exc)) from None
     try:
         return Protocol(**kwargs)
     except ValueError as exc:

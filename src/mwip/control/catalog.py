@@ -42,16 +42,24 @@ def controller_label(name: str) -> str:
 
 
 def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit."""
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
+    with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
+    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them."""
     kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
+    settings = getattr(protocol, "controllers", None)
+    own = settings.get(name) if settings is not None else None
     if name == "lqr-paper":
         return LQR.paper(**kw)
     if name == "lqr":
+        if own is not None and own.K is not None:
+            return LQR(own.K, **kw)
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
-        return LQR.design(case.nominal, discrete=True, **kw)
-    if name == "dsc":
-        return DSC(case.nominal, **kw)
-    if name == "dscndo":
-        return DSCNDO(case.nominal, **kw)
+        Q, R = (own.Q, own.R) if own is not None else (None, None)
+        return LQR.design(case.nominal, Q, R, discrete=True, **kw)
+    if name in ("dsc", "dscndo"):
+        cls = DSC if name == "dsc" else DSCNDO
+        if own is not None:
+            return cls(case.nominal, own.gains, x_inv=own.x_inv, **kw)
+        return cls(case.nominal, **kw)
     raise ParameterError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")

@@ -1,0 +1,274 @@
+"""The built-in controllers' gains as settings: scenario files, the command line, studies.
+
+A scenario file may hold, next to its protocol::
+
+    [controller.dscndo]      # and/or [controller.dsc]: DSCGains and X^-1
+    k11_per_s = 35.0         # surface gains k11, k12, k21, k22 (1/s)
+    k12_per_s = 35.0
+    k21_per_s = 35.0
+    k22_per_s = 35.0
+    T11_s = 0.015            # filter time constants T11, T12 (s)
+    T12_s = 0.015
+    x_inv = 0.0345           # X^-1 of the NDO (22): one value (x I3) or three (diagonal)
+
+    [controller.lqr]         # the designed LQR ("lqr"): weights or a gain
+    Q = [5.0, 5.0, 5.0, 5.0] # diagonal, or a 4x4 array, on x = [theta, psi', theta', alpha']
+    R = [25.0, 25.0]         # diagonal, or a 2x2 array
+    # K = [[...4...], [...4...]]  # or the (2, 4) gain u = K x itself (then no Q, R)
+
+Every key is optional (missing ones keep the defaults: the paper's k = 35 1/s, T = 0.015 s,
+X^-1 = 0.0345; LQR Q = 5 I4, R = 25 I2); keys with a unit carry it in their name; Q, R
+and K mix the units of x's entries and carry none. ``lqr-paper`` keeps the paper's printed
+gain. :func:`mwip.control.catalog.make_controller` takes the settings from the protocol
+(:attr:`mwip.Protocol.controllers`).
+
+On the command line: ``--gain dscndo.k11_per_s=40`` (``NAME.KEY=VALUE``; for a command with
+one ``--controller`` the ``NAME.`` may be left out), repeated as needed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from .._validate import real_number
+from ..errors import ParameterError
+from .dsc import DSCGains
+from .ndo import PAPER_X_INV, check_x_inv
+
+__all__ = ["DSCSettings", "LQRSettings", "ControllerGains", "gains_from_dict",
+           "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS", "LQR_KEYS",
+           "TUNABLE"]  # fmt: skip
+
+#: Scenario-file keys of the DSC settings and the DSCGains field each sets.
+DSC_KEYS = {
+    "k11_per_s": "k11", "k12_per_s": "k12", "k21_per_s": "k21", "k22_per_s": "k22",
+    "T11_s": "T11", "T12_s": "T12",
+}  # fmt: skip
+LQR_KEYS = ("Q", "R", "K")
+#: The controllers whose gains can be set.
+TUNABLE = ("dsc", "dscndo", "lqr")
+
+
+@dataclass(frozen=True)
+class DSCSettings:
+    """DSC/DSCNDO settings: the gains (1/s, s) and X^-1 (three diagonal entries)."""
+
+    gains: DSCGains = DSCGains()
+    x_inv: tuple[float, float, float] = (PAPER_X_INV,) * 3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.gains, DSCGains):
+            raise ParameterError(f"gains must be a DSCGains, got {type(self.gains).__name__}")
+        object.__setattr__(self, "x_inv", check_x_inv(self.x_inv))
+
+    def as_dict(self) -> dict:
+        """The scenario-file keys and values."""
+        out = {key: getattr(self.gains, f) for key, f in DSC_KEYS.items()}
+        x = self.x_inv
+        out["x_inv"] = x[0] if x[0] == x[1] == x[2] else list(x)
+        return out
+
+
+def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> tuple:
+    """``value`` as an (n, m) tuple of tuples: a list of n numbers is a diagonal when
+    ``diagonal``; every entry finite."""
+    try:
+        arr = np.asarray(value, dtype=object)
+    except (TypeError, ValueError):
+        arr = None
+    shape = f"a ({n}, {m}) array" + (f" or {n} diagonal entries" if diagonal else "")
+    if arr is None or arr.dtype == object and arr.ndim not in (1, 2):
+        raise ParameterError(f"{owner}.{name} = {value!r}: must be {shape}")
+    if diagonal and arr.shape == (n,):
+        entries = [real_number(owner, name, v) for v in arr]
+        full = np.diag(entries)
+    elif arr.shape == (n, m):
+        full = np.array([[real_number(owner, name, v) for v in row] for row in arr])
+    else:
+        raise ParameterError(f"{owner}.{name} = {value!r}: must be {shape}, got shape "
+                             f"{arr.shape}")  # fmt: skip
+    return tuple(tuple(float(v) for v in row) for row in full)
+
+
+@dataclass(frozen=True)
+class LQRSettings:
+    """The designed LQR's weights Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'],
+    or its gain K (2x4, ``u = K x``); None keeps the default (Q = 5 I4, R = 25 I2)."""
+
+    Q: tuple | None = None
+    R: tuple | None = None
+    K: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if self.K is not None and (self.Q is not None or self.R is not None):
+            raise ParameterError("controller.lqr: give the gain K or the weights Q, R, not both")
+        for name, n, m, diag in (("Q", 4, 4, True), ("R", 2, 2, True), ("K", 2, 4, False)):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, _matrix("controller.lqr", name, v, n, m,
+                                                       diagonal=diag))  # fmt: skip
+        if self.Q is not None and np.any(np.linalg.eigvalsh(np.array(self.Q)) < -1e-12):
+            raise ParameterError(f"controller.lqr.Q = {self.Q!r}: must be symmetric positive "
+                                 "semi-definite")  # fmt: skip
+        if self.R is not None and np.any(np.linalg.eigvalsh(np.array(self.R)) <= 0.0):
+            raise ParameterError(f"controller.lqr.R = {self.R!r}: must be symmetric positive "
+                                 "definite")  # fmt: skip
+        for name in ("Q", "R"):
+            v = getattr(self, name)
+            if v is not None and not np.allclose(np.array(v), np.array(v).T, rtol=0, atol=0):
+                raise ParameterError(f"controller.lqr.{name} = {v!r}: must be symmetric")
+
+    def as_dict(self) -> dict:
+        return {n: [list(r) for r in getattr(self, n)] for n in LQR_KEYS
+                if getattr(self, n) is not None}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Gain settings per built-in controller (None: the defaults)."""
+
+    dsc: DSCSettings | None = None
+    dscndo: DSCSettings | None = None
+    lqr: LQRSettings | None = None
+
+    def __bool__(self) -> bool:
+        return any(getattr(self, f.name) is not None for f in fields(self))
+
+    def get(self, name: str):
+        """The settings of controller ``name`` (None for the defaults or no settings)."""
+        return getattr(self, name, None) if name in TUNABLE else None
+
+    def as_dict(self) -> dict:
+        """``{controller: {key: value}}`` for the controllers with settings (JSON-ready)."""
+        return {f.name: getattr(self, f.name).as_dict() for f in fields(self)
+                if getattr(self, f.name) is not None}  # fmt: skip
+
+    def to_toml(self) -> str:
+        """The ``[controller.*]`` tables of a scenario file (empty without settings)."""
+        lines = []
+        for name, table in self.as_dict().items():
+            lines += ["", f"[controller.{name}]"]
+            lines += [f"{k} = {json.dumps(v)}" for k, v in table.items()]
+        return "\n".join(lines) + ("\n" if lines else "")
+
+    def with_values(self, name: str, values: dict) -> ControllerGains:
+        """A copy with scenario-file ``values`` set on controller ``name`` (the other keys
+        kept), validated."""
+        merged = dict(self.as_dict().get(name, {}))
+        if name == "lqr" and "K" in values:
+            merged.pop("Q", None)
+            merged.pop("R", None)
+        elif name == "lqr" and ("Q" in values or "R" in values):
+            merged.pop("K", None)
+        merged.update(values)
+        return replace(self, **{name: _settings(name, merged, f"controller.{name}")})
+
+
+def _settings(name: str, table: dict, where: str):
+    if name in ("dsc", "dscndo"):
+        allowed = set(DSC_KEYS) | {"x_inv"}
+        _unknown_keys(where, table, allowed)
+        base = DSCGains()
+        gains = {DSC_KEYS[k]: v for k, v in table.items() if k in DSC_KEYS}
+        try:
+            g = replace(base, **gains)
+        except ParameterError as exc:
+            # DSCGains names its field (k11); name the file's key (k11_per_s).
+            for key, field in DSC_KEYS.items():
+                if f"DSCGains.{field} " in str(exc):
+                    raise ParameterError(
+                        str(exc).replace(f"DSCGains.{field} ", f"{where}.{key} ")
+                    ) from None
+            raise
+        x = table.get("x_inv", PAPER_X_INV)
+        return DSCSettings(g, check_x_inv(x, owner=where))
+    if name == "lqr":
+        _unknown_keys(where, table, set(LQR_KEYS))
+        return LQRSettings(**{k: table[k] for k in LQR_KEYS if k in table})
+    raise ParameterError(
+        f"[controller.{name}]: no settable gains; choose from: {', '.join(TUNABLE)}"
+    )
+
+
+def _unknown_keys(where: str, table: dict, allowed: set) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise ParameterError(f"{where}: unknown key(s) {', '.join(map(repr, extra))}; "
+                             f"allowed: {', '.join(sorted(allowed))}")  # fmt: skip
+
+
+def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
+    """The ``[controller]`` table of a scenario file (parsed TOML), validated."""
+    if not isinstance(data, dict):
+        raise ParameterError(f"{where}: [controller] must hold tables [controller.NAME]")
+    out = ControllerGains()
+    for name, table in data.items():
+        if name not in TUNABLE:
+            raise ParameterError(
+                f"{where}: [controller.{name}] has no settable gains; choose from: "
+                f"{', '.join(TUNABLE)}"
+            )
+        if not isinstance(table, dict):
+            raise ParameterError(f"{where}: controller.{name} must be a table")
+        out = replace(out, **{name: _settings(name, table, f"{where}.{name}")})
+    return out
+
+
+def parse_gain(text: str, default_controller: str | None = None) -> tuple[str, str, object]:
+    """``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller) as (name, key,
+    value); VALUE is a number or a JSON array."""
+    if not isinstance(text, str) or "=" not in text:
+        raise ParameterError(f"--gain {text!r}: must be NAME.KEY=VALUE, e.g. dscndo.k11_per_s=40")
+    lhs, rhs = text.split("=", 1)
+    if "." in lhs:
+        name, key = lhs.split(".", 1)
+    elif default_controller is not None:
+        name, key = default_controller, lhs
+    else:
+        raise ParameterError(
+            f"--gain {text!r}: name the controller, NAME.KEY=VALUE with NAME one of "
+            f"{', '.join(TUNABLE)}"
+        )
+    name, key = name.strip(), key.strip()
+    if name not in TUNABLE:
+        raise ParameterError(
+            f"--gain {text!r}: controller {name!r} has no settable gains; choose from: "
+            f"{', '.join(TUNABLE)}"
+        )
+    try:
+        value = json.loads(rhs)
+    except ValueError:
+        raise ParameterError(
+            f"--gain {text!r}: value {rhs!r} must be a number or a JSON array like [1, 2]"
+        ) from None
+    return name, key, value
+
+
+def apply_gains(gains: ControllerGains, texts, default_controller: str | None = None):
+    """``gains`` with every ``--gain`` assignment of ``texts`` applied, in order."""
+    for text in texts or ():
+        name, key, value = parse_gain(text, default_controller)
+        gains = gains.with_values(name, {key: value})
+    return gains
+
+
+def controller_gains(controller) -> dict:
+    """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
+    keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
+    nothing for other controllers."""
+    from . import _kernels as k
+    from .base import StateFeedback
+    from .dsc import DSC
+    from .lqr import LQR
+
+    if isinstance(controller, DSC):
+        x = tuple(float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
+        return DSCSettings(controller.gains, x).as_dict()
+    if isinstance(controller, LQR):
+        return {"K": [list(map(float, row)) for row in controller.gain]}
+    if isinstance(controller, StateFeedback):
+        return {"K_y": [list(map(float, row)) for row in controller.K]}
+    return {}
