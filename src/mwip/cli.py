@@ -267,7 +267,7 @@ def _cmd_design(args) -> int:
     )
     from .params import RobotParams
 
-    protocol = _protocol(args.scenario)
+    protocol = _protocol(args.scenario, args.gain)
     nominal = protocol.robot.nominal if protocol.robot else RobotParams.reference()
     plant = protocol.robot.plant if protocol.robot else nominal
     Ts = protocol.sampling_period
@@ -308,6 +308,31 @@ def _cmd_design(args) -> int:
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
               f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
+    return _design_verdicts(args, protocol)
+
+
+def _design_verdicts(args, protocol) -> int:
+    from ._files import write_file
+    from .design import design_report, suggest_gains
+
+    report = design_report(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+    print("\nVerdicts (the protocol's gains; mwip.design):")
+    print(report.to_text(), end="")
+    if args.write:
+        path = Path(args.write)
+        if path.exists() and not args.force:
+            raise CliError(f"{path} already exists; use --force to replace it")
+        gains = suggest_gains(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+        new = protocol.replace(controllers=gains)
+        header = (f"# Written by mwip design: DSC/DSCNDO gains passing Theorem 1 and the sampling "
+                  f"limits, X^-1 for beta >= {args.beta:g} 1/s\n")  # fmt: skip
+        try:
+            write_file(path, header + new.to_toml())
+        except OSError as exc:
+            raise CliError(f"cannot write {str(path)!r}: {exc.strerror}") from None
+        again = design_report(new, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+        print(f"\nwrote {path}; its verdicts:")
+        print(again.to_text(), end="")
     return 0
 
 
@@ -445,6 +470,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", metavar="FILE", help="TOML file whose [nominal]/[robot] to check")
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",
                    help="assumed bound on |theta'| for Lemma 1 (default 2 rad/s)")  # fmt: skip
+    s.add_argument("--beta", type=float, default=5.0, metavar="PER_S",
+                   help="NDO rate (1/s) the advice and --write aim at (default 5)")  # fmt: skip
+    s.add_argument("--write", metavar="FILE",
+                   help="write the scenario with gains that pass the gain conditions")  # fmt: skip
+    s.add_argument("--force", action="store_true", help="replace an existing --write FILE")
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_design)
 
     s = sub.add_parser(

@@ -1,0 +1,357 @@
+"""Design verdicts for a robot, a protocol and gains: what passes, what fails, what to change.
+
+:func:`design_report` checks, on the scenario's nominal robot (the controllers' model) and
+its true robot (the plant):
+
+``theorem1_gamma``
+    Theorem 1's gamma = min(a1..a6) of (35)-(36) (:func:`mwip.control.stability_margins`,
+    a6 corrected) for the DSC and DSCNDO gains; must be > 0.
+``lemma1_beta``
+    Lemma 1's guaranteed rate beta of the NDO for X^-1 (:func:`mwip.control.ndo_rate`, the
+    smallest diagonal entry of X^-1) at the assumed bound on |theta'|; must be > 0.
+``ndo_rate_vs_Ts``
+    The fastest observer rate (:func:`mwip.control.observer_rates`) times Ts; must be at
+    most :data:`RATE_TS_MAX`.
+``dsc_rates_vs_Ts``
+    The DSC's continuous-time rates (k11..k22, 1/T11, 1/T12) times Ts, at most
+    :data:`RATE_TS_MAX`: a rule of thumb for a design that the sampled loop still follows.
+``sampled_loop``
+    The spectral radius of the linearised sampled-data loop of every controller
+    (:func:`sampled_loop_radius`): the Jacobian, by central differences, of one sample of
+    the simulator's own compiled loop (sensors with differenced encoders, the controller
+    with its memory, the zero-order hold, the actuation delay, RK4) about the upright
+    rest on flat ground; < 1 is stable. The modes at exactly 1 (wheel angle, position,
+    a yaw angle the controller does not feed back, memory entries it does not use) are
+    left out and counted. For the LQR this
+    reproduces :func:`mwip.control.sampled_loop_eigenvalues` (a test checks it).
+``torque_headroom``
+    Each controller run under the protocol on the true robot: the largest |torque| during
+    each push and the 0.5 s after it, against the torque limit; the run must not fall
+    and stay below the limit.
+
+:func:`suggest_gains` returns gains that pass the gain conditions (the paper's gains where
+they do, else the smallest changes with a 10 % margin: k11 > rho, k12 > 1, k21 > (k11 +
+rho)/2, k22 > (k12 + 1)/2, 1/T11 > (3 k11 + rho)/2, 1/T12 > (3 k12 + 1)/2, and X^-1 for a
+target beta), or says why none exist at this Ts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ._validate import real_number
+from .cases import Case, custom_case
+from .control import DSCGains, ndo_gain, ndo_rate, observer_rates, stability_margins
+from .control.catalog import CONTROLLERS, make_controller
+from .control.gains import ControllerGains, DSCSettings
+from .errors import ParameterError
+from .params import RobotParams
+from .protocol import Protocol
+
+__all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "sampled_loop_radius",
+           "RATE_TS_MAX"]  # fmt: skip
+
+#: Largest rate x Ts accepted for a continuous-time design rate (DSC gains, NDO).
+RATE_TS_MAX = 0.5
+_MARGIN = 1.1
+_AFTER_PUSH = 0.5  # s after a push still counted as its response
+_ONE = 1e-7  # |lambda - 1| below this: an integrator mode, left out
+
+
+@dataclass(frozen=True)
+class Check:
+    """One condition: ``value`` against ``limit`` (text), ``passed``, and ``advice`` (what
+    to change; empty when it passes)."""
+
+    name: str
+    controller: str
+    passed: bool
+    value: float
+    limit: str
+    detail: str
+    advice: str = ""
+
+    def line(self) -> str:
+        mark = "PASS" if self.passed else "FAIL"
+        who = f" [{self.controller}]" if self.controller else ""
+        text = f"{mark} {self.name}{who}: {self.detail} (needs {self.limit})"
+        return text + (f"\n       -> {self.advice}" if self.advice else "")
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """All checks of :func:`design_report`."""
+
+    robot: str
+    sampling_period: float  # s
+    checks: tuple[Check, ...]
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def failures(self) -> tuple[Check, ...]:
+        return tuple(c for c in self.checks if not c.passed)
+
+    def get(self, name: str, controller: str = "") -> Check:
+        for c in self.checks:
+            if c.name == name and c.controller == controller:
+                return c
+        raise KeyError((name, controller))
+
+    def to_text(self) -> str:
+        head = (f"Design checks for {self.robot}, Ts = {1e3 * self.sampling_period:g} ms: "
+                f"{len(self.failures())} of {len(self.checks)} fail")  # fmt: skip
+        return "\n".join([head] + ["  " + c.line() for c in self.checks]) + "\n"
+
+
+def _rho(p: RobotParams) -> float:
+    return (p.m11 + p.m12) / p.m22
+
+
+def _dsc_settings(protocol: Protocol, name: str) -> DSCSettings:
+    return protocol.controllers.get(name) or DSCSettings()
+
+
+def _gamma_check(name: str, nominal: RobotParams, s: DSCSettings) -> Check:
+    g = s.gains
+    m = stability_margins(nominal, g)
+    rho = _rho(nominal)
+    need = {
+        "a1": f"k11 > rho = {rho:.4g} 1/s",
+        "a2": "k12 > 1 1/s",
+        "a3": f"k21 > (k11 + rho)/2 = {(g.k11 + rho) / 2:.4g} 1/s",
+        "a4": f"k22 > (k12 + 1)/2 = {(g.k12 + 1) / 2:.4g} 1/s",
+        "a5": f"T11 < 1/((3 k11 + rho)/2) = {1 / ((3 * g.k11 + rho) / 2):.4g} s",
+        "a6": f"T12 < 1/((3 k12 + 1)/2) = {1 / ((3 * g.k12 + 1) / 2):.4g} s",
+    }
+    bad = [f"a{i}" for i, a in enumerate(m.as_tuple(), start=1) if a <= 0.0]
+    detail = "a1..a6 = " + ", ".join(f"{a:.4g}" for a in m.as_tuple()) + f"; gamma = {m.gamma:.4g}"
+    advice = "; ".join(f"{a} <= 0: make {need[a]}" for a in bad)
+    return Check("theorem1_gamma", name, m.satisfied, m.gamma, "gamma > 0", detail, advice)
+
+
+def _beta_check(nominal, s: DSCSettings, max_tilt_rate, target_beta) -> Check:
+    x = min(s.x_inv)
+    beta = ndo_rate(nominal, x, max_tilt_rate)
+    need = ndo_gain(nominal, target_beta, max_tilt_rate)
+    detail = (f"beta = {beta:.4g} 1/s for X^-1 = {x:.4g} (|theta'| <= {max_tilt_rate:g} "
+              "rad/s)")  # fmt: skip
+    advice = "" if beta > 0 else (
+        f"raise X^-1 to {need:.4g} for beta = {target_beta:g} 1/s (mwip design --write)"
+    )  # fmt: skip
+    return Check("lemma1_beta", "dscndo", beta > 0.0, beta, "beta > 0", detail, advice)
+
+
+def _ndo_ts_check(nominal, s: DSCSettings, Ts: float) -> Check:
+    fastest = float(np.max(observer_rates(nominal, s.x_inv)))
+    v = fastest * Ts
+    ok = v <= RATE_TS_MAX
+    detail = f"fastest observer rate {fastest:.4g} 1/s x Ts = {v:.3g}"
+    advice = "" if ok else (
+        f"lower X^-1 by {v / RATE_TS_MAX:.3g}x, or sample faster: Ts <= "
+        f"{RATE_TS_MAX / fastest * 1e3:.3g} ms"
+    )  # fmt: skip
+    return Check("ndo_rate_vs_Ts", "dscndo", ok, v, f"<= {RATE_TS_MAX:g}", detail, advice)
+
+
+def _dsc_ts_check(name: str, s: DSCSettings, Ts: float) -> Check:
+    g = s.gains
+    rates = {"k11": g.k11, "k12": g.k12, "k21": g.k21, "k22": g.k22,
+             "1/T11": 1 / g.T11, "1/T12": 1 / g.T12}  # fmt: skip
+    worst = max(rates, key=rates.get)
+    v = rates[worst] * Ts
+    ok = v <= RATE_TS_MAX
+    detail = f"fastest rate {worst} = {rates[worst]:.4g} 1/s x Ts = {v:.3g}"
+    advice = "" if ok else (
+        f"lower {worst} to {RATE_TS_MAX / Ts:.4g} 1/s or sample faster: Ts <= "
+        f"{RATE_TS_MAX / rates[worst] * 1e3:.3g} ms"
+    )  # fmt: skip
+    return Check("dsc_rates_vs_Ts", name, ok, v, f"<= {RATE_TS_MAX:g}", detail, advice)
+
+
+def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
+                        eps: float = 1e-6) -> tuple[float, int]:  # fmt: skip
+    """Spectral radius of the linearised sampled loop of a compiled ``controller`` on
+    ``plant`` (see the module docstring), and the number of modes at exactly 1 left out.
+
+    Parameters
+    ----------
+    controller : CompiledController
+        Any compiled controller (its per-sample kernel is what is linearised).
+    plant : RobotParams
+        The simulated robot, upright at rest on flat ground.
+    protocol : Protocol
+        Ts, RK4 substep and actuation delay.
+    eps : float
+        Central-difference step on every state and memory entry.
+    """
+    from .control import _kernels as k
+    from .simulation import K_SIZE, SensorModel, _run_compiled, loop_inputs
+
+    sc = protocol.scenario(custom_case(plant)).replace(
+        sensors=SensorModel(tilt_noise=0.0, gyro_noise=0.0, encoder_cpr=0),
+        disturbance=(), duration=3 * protocol.sampling_period, initial_state=(0.0,) * 6,
+        fall_angle=math.pi,
+    )  # fmt: skip
+    # One sample, not the first (no reset), encoders differenced over Ts with a
+    # quantisation far below eps.
+    L = loop_inputs(sc, 1, 1, noise=np.zeros((1, 2)))._replace(enc_res=1e-13)
+    C = controller.config
+    n_mem = k.M_COUNT  # every memory entry but the step counter
+    n = K_SIZE + n_mem
+
+    def step(v):
+        carry = v[:K_SIZE].copy()
+        mem = np.zeros(k.M_SIZE)
+        mem[:n_mem] = v[K_SIZE:]
+        mem[k.M_COUNT] = 100.0
+        states = np.empty((2, 8))
+        ys, us, sigs = np.empty((1, 5)), np.empty((1, 2)), np.empty((1, k.N_SIGNALS))
+        _run_compiled(L, C, carry, mem, states, ys, us, sigs)
+        return np.concatenate([carry, mem[:n_mem]])
+
+    J = np.empty((n, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = eps
+        J[:, i] = (step(e) - step(-e)) / (2 * eps)
+    lam = np.linalg.eigvals(J)
+    ones = np.abs(lam - 1.0) < _ONE
+    rest = np.abs(lam[~ones])
+    return (float(rest.max()) if rest.size else 0.0), int(ones.sum())
+
+
+def _loop_check(name, controller, plant, protocol) -> Check:
+    radius, ones = sampled_loop_radius(controller, plant, protocol)
+    ok = radius < 1.0
+    detail = f"spectral radius {radius:.4f} ({ones} integrator modes at 1 left out)"
+    advice = (
+        ""
+        if ok
+        else ("the sampled loop is unstable about upright: lower the gains or sample faster")
+    )
+    return Check("sampled_loop", name, ok, radius, "< 1", detail, advice)
+
+
+def _headroom_check(name, controller, case, protocol, loop_ok: bool = True) -> Check:
+    from .simulation import simulate
+
+    result = simulate(controller, protocol.scenario(case))
+    limit = protocol.torque_limit
+    peak = 0.0
+    t = result.time[:-1]
+    for p in protocol.pushes:
+        window = (t >= p.start) & (t <= p.stop + _AFTER_PUSH)
+        if np.any(window):
+            peak = max(peak, float(np.max(np.abs(result.torque[window]))))
+    headroom = 1.0 - peak / limit if math.isfinite(limit) else 1.0
+    ok = not result.fell and peak < limit * (1.0 - 1e-9)
+    detail = (
+        f"peak |torque| {peak:.3g} N m at the pushes, limit {limit:g} N m "
+        f"(headroom {100 * headroom:.0f}%)" + ("; the robot fell" if result.fell else "")
+    )
+    if ok:
+        advice = ""
+    elif not loop_ok:
+        advice = "the sampled loop itself is unstable (sampled_loop); fix that first"
+    else:
+        advice = (
+            "the pushes need more torque than the motors give: a higher torque limit (motor, "
+            "gear ratio) or smaller pushes; or accept saturation"
+        )
+    return Check("torque_headroom", name, ok, headroom, "peak < limit, no fall", detail, advice)
+
+
+def design_report(
+    protocol: Protocol,
+    *,
+    max_tilt_rate: float = 2.0,
+    target_beta: float = 5.0,
+    controllers=CONTROLLERS,
+    headroom: bool = True,
+) -> DesignReport:
+    """Every check of the module docstring for ``protocol`` (its ``[robot]``, default the
+    reference robot) and its gains (:attr:`mwip.Protocol.controllers`).
+
+    Parameters
+    ----------
+    protocol : Protocol
+        Robot, sampling, limits, pushes and gains.
+    max_tilt_rate : float
+        Assumed bound on |theta'| for Lemma 1 (rad/s).
+    target_beta : float
+        The rate (1/s) the advice on X^-1 aims at.
+    controllers : names
+        Built-in controllers whose loops and headroom are checked.
+    headroom : bool
+        Run the torque-headroom simulations (one run per controller).
+    """
+    max_tilt_rate = real_number("design", "max_tilt_rate", max_tilt_rate, lo=0.0, unit="rad/s")
+    target_beta = real_number("design", "target_beta", target_beta, lo=0.0, lo_open=True,
+                              unit="1/s")  # fmt: skip
+    case = protocol.robot or custom_case(RobotParams.reference(), name="reference")
+    nominal, plant, Ts = case.nominal, case.plant, protocol.sampling_period
+    checks = []
+    for name in ("dsc", "dscndo"):
+        s = _dsc_settings(protocol, name)
+        checks.append(_gamma_check(name, nominal, s))
+        checks.append(_dsc_ts_check(name, s, Ts))
+    s = _dsc_settings(protocol, "dscndo")
+    checks.append(_beta_check(nominal, s, max_tilt_rate, target_beta))
+    checks.append(_ndo_ts_check(nominal, s, Ts))
+    for name in controllers:
+        c = make_controller(name, case, protocol)
+        loop = _loop_check(name, c, plant, protocol)
+        checks.append(loop)
+        if headroom:
+            checks.append(_headroom_check(name, c, case, protocol, loop.passed))
+    title = "the reference robot" if protocol.robot is None else (
+        f"the scenario's robot ({plant.total_mass:g} kg, r = {plant.r:g} m)"
+    )  # fmt: skip
+    return DesignReport(title, Ts, tuple(checks))
+
+
+def suggest_gains(
+    protocol: Protocol, *, max_tilt_rate: float = 2.0, target_beta: float = 5.0
+) -> ControllerGains:
+    """Gains for the protocol's nominal robot that pass the gain conditions (see the
+    module docstring); a ParameterError says why none exist at this Ts."""
+    case: Case = protocol.robot or custom_case(RobotParams.reference())
+    nominal, Ts = case.nominal, protocol.sampling_period
+    rho = _rho(nominal)
+    out = protocol.controllers
+    for name in ("dsc", "dscndo"):
+        g = _dsc_settings(protocol, name).gains
+        k11 = max(g.k11, _MARGIN * rho)
+        k12 = max(g.k12, _MARGIN * 1.0)
+        k21 = max(g.k21, _MARGIN * (k11 + rho) / 2)
+        k22 = max(g.k22, _MARGIN * (k12 + 1) / 2)
+        T11 = min(g.T11, 1.0 / (_MARGIN * (3 * k11 + rho) / 2))
+        T12 = min(g.T12, 1.0 / (_MARGIN * (3 * k12 + 1) / 2))
+        new = DSCGains(k11, k12, k21, k22, T11, T12)
+        fastest = max(k11, k12, k21, k22, 1 / T11, 1 / T12)
+        if fastest * Ts > RATE_TS_MAX:
+            raise ParameterError(
+                f"{name}: Theorem 1 needs rates up to {fastest:.4g} 1/s on this robot (rho = "
+                f"{rho:.4g} 1/s), more than {RATE_TS_MAX:g}/Ts = {RATE_TS_MAX / Ts:.4g} 1/s; "
+                f"sample faster: Ts <= {RATE_TS_MAX / fastest * 1e3:.3g} ms"
+            )
+        x_inv = _dsc_settings(protocol, name).x_inv
+        if name == "dscndo":
+            x = ndo_gain(nominal, target_beta, max_tilt_rate)
+            if ndo_rate(nominal, min(x_inv), max_tilt_rate) < target_beta:
+                x_inv = (x,) * 3  # X^-1 for the target beta
+            fastest_ndo = float(np.max(observer_rates(nominal, x_inv)))
+            if fastest_ndo * Ts > RATE_TS_MAX:
+                raise ParameterError(
+                    f"dscndo: X^-1 = {x_inv[0]:.4g} for beta = {target_beta:g} 1/s makes the "
+                    f"observer rate {fastest_ndo:.4g} 1/s, more than {RATE_TS_MAX:g}/Ts; ask "
+                    f"for a smaller beta or sample faster (Ts <= "
+                    f"{RATE_TS_MAX / fastest_ndo * 1e3:.3g} ms)"
+                )
+        out = replace(out, **{name: DSCSettings(new, x_inv)})
+    return out
