@@ -336,6 +336,36 @@ def _design_verdicts(args, protocol) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from datetime import datetime
+
+    from .tune import Objective, tune
+
+    if args.resume and not args.out:
+        raise CliError("--resume needs --out DIR, the folder of the run to continue")
+    out = Path(args.out) if args.out else (
+        Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
+    )  # fmt: skip
+    protocol = _protocol(args.scenario)
+    start = None
+    if args.start:
+        from .control.gains import apply_gains
+
+        start = apply_gains(protocol.controllers, args.start, args.controller)
+    result = tune(
+        args.controller, Objective.parse(args.objective), n=args.n, n_holdout=args.holdout,
+        seed=args.seed, perturb=args.perturb, slope_range=args.slope_range, protocol=protocol,
+        start=start, max_evals=args.evals, workers=args.workers, out=out, resume=args.resume,
+        progress=_Progress("tune"),
+    )  # fmt: skip
+    print(result.to_text(), end="")
+    written = ["tune.json", "summary.txt", "evaluations.jsonl"]
+    if result.best is not None:
+        written.append("best.toml")
+    print(f"wrote {', '.join(written)} to {out}/")
+    return 0
+
+
 def _cmd_export_c(args) -> int:
     from .cases import CASES
     from .control.catalog import make_controller
@@ -477,6 +507,30 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace an existing --write FILE")
     s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_design)
+
+    s = sub.add_parser(
+        "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
+        description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
+        "objective J = weighted mean RMS tilt (deg), distance (m), RMS torque (N m); any fall "
+        "makes a candidate infeasible (never the best). The best is compared with the "
+        "paper's gains on a held-out population (seed + 1). See mwip.tune.",
+    )  # fmt: skip
+    s.add_argument("--controller", choices=("dsc", "dscndo"), default="dscndo")
+    s.add_argument("--objective", default="tilt=1", metavar="tilt=W,drift=W,torque=W",
+                   help="weights of the objective (default tilt=1)")  # fmt: skip
+    s.add_argument("--n", type=int, default=20, help="training robots (default 20)")
+    s.add_argument("--holdout", type=int, default=40, help="held-out robots (default 40)")
+    s.add_argument("--evals", type=int, default=60, help="candidates evaluated (default 60)")
+    s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    s.add_argument("--perturb", type=float, default=0.2, help="factors in [1-P, 1+P]")
+    s.add_argument("--slope-range", type=float, default=0.0, metavar="DEG")
+    s.add_argument("--scenario", metavar="FILE", help="protocol, base robot, starting gains")
+    s.add_argument("--start", action="append", metavar="KEY=VALUE",
+                   help="starting gain (e.g. k11_per_s=10); repeatable")  # fmt: skip
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
+    s.add_argument("--resume", action="store_true", help="reuse the evaluations in --out")
+    s.set_defaults(func=_cmd_tune)
 
     s = sub.add_parser(
         "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",

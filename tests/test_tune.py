@@ -1,0 +1,71 @@
+"""The gain tuner (mwip.tune, mwip tune; issue 12)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mwip import tune as tn
+from mwip.control.gains import gains_from_dict
+from mwip.errors import ParameterError
+
+BAD = gains_from_dict({"dscndo": {"k11_per_s": 8.0, "k12_per_s": 8.0, "k21_per_s": 10.0,
+                                  "k22_per_s": 10.0, "T11_s": 0.05, "T12_s": 0.05,
+                                  "x_inv": 0.01}})  # fmt: skip
+
+
+def test_a_falling_candidate_is_never_the_best():
+    good = tn.Evaluation({"k11_per_s": 1.0}, J=0.5, failed=0, runs=10)
+    falls = tn.Evaluation({"k11_per_s": 2.0}, J=0.01, failed=1, runs=10)
+    assert tn.best_evaluation([falls, good]) is good
+    assert tn.best_evaluation([falls]) is None
+    assert falls.score > good.score
+
+
+def test_improves_a_bad_start_without_falls_and_resumes(tmp_path, monkeypatch):
+    out = tmp_path / "tune"
+    r = tn.tune("dscndo", tn.Objective(tilt=1.0), n=4, n_holdout=6, start=BAD, max_evals=16,
+                workers=1, out=out)  # fmt: skip
+    assert r.start.feasible and r.best is not None and r.best.failed == 0
+    assert r.best.J < 0.5 * r.start.J
+    assert r.holdout_best.failed == 0 and math.isfinite(r.improvement)
+    assert (out / "best.toml").exists() and "held-out" in (out / "summary.txt").read_text()
+    # Resume: every candidate comes from the journal; only the held-out runs are simulated.
+    calls = []
+    real = tn._evaluate
+
+    def counting(*args, **kw):
+        calls.append(args[1])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tn, "_evaluate", counting)
+    again = tn.tune("dscndo", tn.Objective(tilt=1.0), n=4, n_holdout=6, start=BAD,
+                    max_evals=16, workers=1, out=out, resume=True)  # fmt: skip
+    assert len(calls) == 2 and again.best == r.best
+    with pytest.raises(ParameterError, match="arguments differ"):
+        tn.tune("dscndo", tn.Objective(tilt=1.0), n=5, n_holdout=6, start=BAD, max_evals=16,
+                workers=1, out=out, resume=True)  # fmt: skip
+
+
+def test_objective_is_parsed_and_checked():
+    assert tn.Objective.parse("tilt=1,torque=0.5") == tn.Objective(1.0, 0.0, 0.5)
+    with pytest.raises(ParameterError, match="at least one weight"):
+        tn.Objective.parse("tilt=0")
+    with pytest.raises(ParameterError, match="each term"):
+        tn.Objective.parse("speed=1")
+    with pytest.raises(ParameterError, match="tune supports"):
+        tn.tune("lqr")
+
+
+def test_cli_tune(tmp_path):
+    mwip = str(Path(sys.executable).with_name("mwip"))
+    done = subprocess.run([mwip, "tune", "--n", "2", "--holdout", "2", "--evals", "3",
+                           "--workers", "1", "--out", str(tmp_path / "t"), "--start",
+                           "k11_per_s=20"], capture_output=True, text=True,
+                          timeout=180)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "held-out (2 robots" in done.stdout and (tmp_path / "t" / "tune.json").exists()
