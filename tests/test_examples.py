@@ -30,3 +30,8 @@ def test_quickstart_observer_tracks_the_lumped_disturbance(tmp_path):
 def test_custom_python_controller_runs_in_the_loop():
     out = run("custom_controller.py")
     assert "lqr+filter: completed" in out
+
+
+def test_numba_controller_example_runs_in_the_loop_and_the_study():
+    out = run("numba_controller.py")
+    assert "my-numba: completed 10 s" in out and "| my-numba | 20 |" in out

@@ -98,6 +98,7 @@ from ._validate import real_number, whole_number
 from .cases import CHASSIS, Case, custom_case
 from .control.base import CompiledController
 from .control.catalog import CONTROLLER_LABELS, PAPER_CONTROLLERS
+from .control.numba_controller import NumbaController
 from .errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
@@ -580,7 +581,10 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
         if entry.compiled:
             controller = entry.build(nominal_case, protocol)
             _check_period(entry.name, controller, protocol)
-            _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
+            if isinstance(controller, NumbaController):
+                _run_numba_batch(controller, Ps, slopes, noise, shared, metrics[ci])
+            else:
+                _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
             continue
         for j, (d, sc) in enumerate(zip(draws, scenarios, strict=True)):
             # A factory designs on the drawn robot's own parameters.
@@ -630,6 +634,13 @@ def study_gains(spec: StudySpec) -> dict:
         else:
             out[e.name] = controller_gains(e.build(nominal_case, spec.protocol))
     return out
+
+
+def _run_numba_batch(c, Ps, slopes, noise, shared, out) -> None:
+    from ._numba_loop import run_batch_numba
+
+    run_batch_numba(Ps, slopes, noise, shared, c.step_fn, c.reset_fn, c.params,
+                    c.memory_size, out)  # fmt: skip
 
 
 def _check_period(name: str, controller, protocol: Protocol) -> None:

@@ -814,6 +814,8 @@ def simulate(
     if compiled:
         signal_names = controller.signal_names
         run_window = _compiled_runner(controller)
+    elif _is_numba(controller):
+        signal_names, run_window = (), _numba_runner(controller)
     else:
         signal_names, run_window = _python_runner(controller)
     record = _Record(record_every)
@@ -888,6 +890,26 @@ def _compiled_runner(controller):
     def run_window(L, carry, states, ys, us, sigs):
         return _run_compiled(L, C, carry, mem, states, ys, us, sigs)
 
+    return run_window
+
+
+def _is_numba(controller) -> bool:
+    from .control.numba_controller import NumbaController
+
+    return isinstance(controller, NumbaController)
+
+
+def _numba_runner(controller):
+    """The compiled loop with a user's numba step (:mod:`mwip._numba_loop`)."""
+    from ._numba_loop import run_numba
+
+    mem = np.zeros(controller.memory_size)
+    c = controller
+
+    def run_window(L, carry, states, ys, us, sigs):
+        return run_numba(L, c.step_fn, c.reset_fn, c.params, carry, mem, states, ys, us)
+
+    run_window.collected = {}
     return run_window
 
 

@@ -32,6 +32,7 @@ from typing import Any
 
 from .control.base import CompiledController
 from .control.catalog import CONTROLLERS, make_controller
+from .control.numba_controller import NumbaController
 from .errors import ParameterError
 
 __all__ = ["StudyController", "study_controllers", "KIND_BUILTIN", "KIND_OBJECT",
@@ -80,7 +81,9 @@ class StudyController:
     def compiled(self) -> bool:
         """True when one compiled configuration serves every run (built-in or compiled
         object): the study runs it in the batch kernel."""
-        return self.kind == KIND_BUILTIN or isinstance(self.target, CompiledController)
+        return self.kind == KIND_BUILTIN or isinstance(
+            self.target, (CompiledController, NumbaController)
+        )
 
     def identity(self) -> dict:
         """What identifies this entry's results (JSON-ready)."""
@@ -89,6 +92,8 @@ class StudyController:
         if isinstance(self.target, CompiledController):
             digest = hashlib.sha256(self.target.config.tobytes()).hexdigest()[:16]
             return {"kind": "compiled", "config_sha256": digest}
+        if isinstance(self.target, NumbaController):
+            return self.target.identity()
         # A Python object or factory: only its name identifies it (documented).
         return {"kind": self.kind, "python": True}
 
@@ -113,7 +118,7 @@ def _entry(item) -> StudyController:
         return item
     if isinstance(item, str):
         return StudyController(item.strip())
-    if isinstance(item, CompiledController):
+    if isinstance(item, (CompiledController, NumbaController)):
         return StudyController(item.name, KIND_OBJECT, item)
     if isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str):
         name, target = item
@@ -146,7 +151,7 @@ def study_controllers(
         controllers = [c.strip() for c in controllers.split(",") if c.strip()]
     elif isinstance(controllers, Mapping):
         controllers = list(controllers.items())
-    elif isinstance(controllers, (CompiledController, StudyController)):
+    elif isinstance(controllers, (CompiledController, NumbaController, StudyController)):
         controllers = [controllers]
     try:
         items = list(controllers)

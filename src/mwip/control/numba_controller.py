@@ -1,0 +1,108 @@
+"""Your own controller at built-in speed: a numba step function run in the compiled loop.
+
+Recipe::
+
+    import numpy as np
+    from numba import njit
+    from mwip.control.numba_controller import NumbaController
+
+    @njit(cache=True)
+    def pd_step(params, mem, y, mem_next):
+        # params: your float64 array; mem: your memory (read only); y: the measurement
+        # [theta, theta_dot, psi_dot, alpha, alpha_dot] (rad, rad/s); write the next
+        # memory into mem_next; return the torques (u_r, u_l) in N m.
+        u = -(params[0] * y[0] + params[1] * y[1])
+        mem_next[0] = mem[0] + 1.0
+        return u, u
+
+    ctrl = NumbaController(pd_step, np.array([-3.0, -0.25]), memory_size=1,
+                           sampling_period=0.005, torque_limit=1.5, name="pd")
+    result = mwip.simulate(ctrl, scenario)            # the compiled loop
+    table = mwip.montecarlo.run(1000, ["dscndo", ctrl])  # the batch kernel
+
+Rules for the step function: ``@njit`` (nopython), arguments ``(params, mem, y, mem_next)``
+as float64 arrays, returns two floats, uses only what numba compiles (numpy on arrays,
+``math``), allocates nothing per call if it is to be fast. An optional
+``reset(params, y0, mem)`` (also ``@njit``) fills the memory for the first measurement
+(default: zeros). The loop clips the torques to the limit and hands nothing else back.
+
+:func:`mwip._numba_loop.run_numba` runs a window with the plant, sensor and actuator
+helpers of :mod:`mwip.simulation` (``_measure``, ``_advance``, ``_finite``) in the same
+order as ``_run_compiled``; a test checks that a numba state feedback gives trajectories
+bit-identical to the built-in :class:`~mwip.control.StateFeedback`. numba compiles the
+loop once per step function (first call only, a few seconds); the loop is not cached on
+disk (numba cannot cache functions passed as arguments).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .._validate import whole_number
+from ..errors import ParameterError
+from .base import _check_limit, _check_period, _frozen, _measurement
+
+__all__ = ["NumbaController", "zero_reset"]
+
+
+@njit(cache=True)
+def zero_reset(params, y0, mem):
+    """The default reset: memory all zeros."""
+    for i in range(mem.shape[0]):
+        mem[i] = 0.0
+
+
+class NumbaController:
+    """A controller whose per-sample code is a user's numba function (module docstring)."""
+
+    def __init__(self, step, params, *, memory_size: int = 1, reset=None,
+                 sampling_period: float = 0.005, torque_limit: float = 1.5,
+                 name: str = "numba-controller"):  # fmt: skip
+        if not hasattr(step, "py_func"):
+            raise ParameterError(
+                f"step = {step!r}: must be a numba @njit function step(params, mem, y, "
+                "mem_next) -> (u_r, u_l)"
+            )
+        if reset is not None and not hasattr(reset, "py_func"):
+            raise ParameterError(f"reset = {reset!r}: must be a numba @njit function")
+        p = np.ascontiguousarray(np.asarray(params, dtype=np.float64).ravel())
+        if not np.all(np.isfinite(p)):
+            raise ParameterError("params: every entry must be finite")
+        self.step_fn = step
+        self.reset_fn = reset if reset is not None else zero_reset
+        self.params = _frozen(p)
+        self.memory_size = whole_number("NumbaController", "memory_size", memory_size,
+                                        minimum=1)  # fmt: skip
+        self.sampling_period = _check_period(sampling_period)
+        self.torque_limit = _check_limit(torque_limit)
+        self.name = str(name)
+        self.signal_names = ()
+
+    # --- the Python interface (slow path, e.g. for python-control) ---------------------
+    def reset(self, y0) -> np.ndarray:
+        mem = np.zeros(self.memory_size)
+        self.reset_fn(self.params, _measurement(y0), mem)
+        return _frozen(mem)
+
+    def step(self, memory, y):
+        nxt = np.empty(self.memory_size)
+        ur, ul = self.step_fn(self.params, np.asarray(memory, dtype=np.float64),
+                              _measurement(y), nxt)  # fmt: skip
+        return np.array([ur, ul]), _frozen(nxt)
+
+    def identity(self) -> dict:
+        """What a study's identity records: the name, a hash of the parameters and of
+        the step function's source (resume trusts the functions it calls)."""
+        import hashlib
+        import inspect
+
+        try:
+            src = inspect.getsource(self.step_fn.py_func)
+        except (OSError, TypeError):
+            src = self.step_fn.py_func.__qualname__
+        h = hashlib.sha256(self.params.tobytes() + src.encode()).hexdigest()[:16]
+        return {"kind": "numba", "sha256": h}
+
+    def __repr__(self) -> str:
+        return f"<NumbaController {self.name!r}>"
