@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import save_with
 from .errors import ParameterError
 from .params import RobotParams
 
@@ -532,16 +533,7 @@ class RobotAnimation:
             raise ParameterError(f"{str(path)!r}: write a .gif or an .mp4")
         if not path.parent.is_dir():
             raise ParameterError(f"cannot write {str(path)!r}: no folder {str(path.parent)!r}")
-        tmp = path.with_name(f".{path.name}.part")
-        try:
-            if suffix == ".gif":
-                self._save_gif(tmp)
-            else:
-                self._save_mp4(tmp)
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return path
+        return save_with(path, self._save_gif if suffix == ".gif" else self._save_mp4)
 
     def _save_gif(self, path: Path) -> None:
         from PIL import Image

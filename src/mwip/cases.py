@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ._validate import real_number
+from .errors import ParameterError
 from .params import REFERENCE_LOAD, BodyPart, RobotParams
 
 __all__ = ["Case", "CASES", "CHASSIS", "CASE1_LOAD", "get_case", "custom_case"]
@@ -54,6 +56,19 @@ class Case:
     plant: RobotParams
     nominal: RobotParams
     slope: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("plant", "nominal"):
+            value = getattr(self, name)
+            if not isinstance(value, RobotParams):
+                raise ParameterError(
+                    f"Case.{name} must be a RobotParams, got {type(value).__name__}"
+                )
+        slope = real_number(
+            "Case", "slope", self.slope, lo=-math.pi / 2, hi=math.pi / 2, lo_open=True,
+            hi_open=True, unit="rad",
+        )  # fmt: skip
+        object.__setattr__(self, "slope", slope)
 
     @property
     def slope_deg(self) -> float:

@@ -108,11 +108,16 @@ def _cmd_montecarlo(args) -> int:
         )  # fmt: skip
     except KeyboardInterrupt:
         saved = montecarlo.saved_run_count(out)
-        print(
-            f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
-            f"Continue with: mwip montecarlo --out {out} --resume",
-            file=sys.stderr,
-        )
+        if saved == 0:
+            where = f"{out}/ holds no finished run" if out.exists() else f"{out}/ was not created"
+            print(f"\nmwip montecarlo: interrupted before any run finished; {where}",
+                  file=sys.stderr)  # fmt: skip
+        else:
+            print(
+                f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
+                f"Continue with: mwip montecarlo --out {out} --resume",
+                file=sys.stderr,
+            )
         return 130
     elapsed = time.perf_counter() - t0
     print(montecarlo.summary_markdown(table))
@@ -125,7 +130,7 @@ def _cmd_montecarlo(args) -> int:
 
 def _cmd_cases(args) -> int:
     from .cases import CASES
-    from .params import RobotParams
+    from .params import PARAM_UNITS, RobotParams
 
     fields = list(RobotParams.reference().as_dict())
     derived = ["m11", "m12", "m12c", "m22", "m33", "Ibl", "Gb"]
@@ -133,12 +138,12 @@ def _cmd_cases(args) -> int:
         print(f"{case.name}: {case.title}")
         print(f"  {case.description}")
         print(f"  slope: {case.slope_deg:g} deg (facing uphill)")
-        print(f"  {'parameter':<10} {'true':>12} {'nominal':>12}")
+        print(f"  {'parameter':<14} {'unit':<8} {'true':>12} {'nominal':>12}")
         for name in fields + derived:
             t = getattr(case.plant, name)
             n = getattr(case.nominal, name)
             mark = "  *" if not math.isclose(t, n, rel_tol=1e-12) else ""
-            print(f"  {name:<10} {t:12.6g} {n:12.6g}{mark}")
+            print(f"  {name:<14} {PARAM_UNITS[name] or '-':<8} {t:12.6g} {n:12.6g}{mark}")
         print()
     print("* true value differs from what the controllers assume (nominal).")
     _print_robots()
@@ -165,6 +170,21 @@ def _print_robots() -> None:
         print()
 
 
+def _output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...] = ()) -> Path:
+    """``value`` as a file to write, checked before any work: its folder exists, it is not
+    a folder, it has an allowed suffix, and an existing file is replaced only with --force."""
+    path = Path(value)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise CliError(f"{option} {value}: must end in {' or '.join(suffixes)}")
+    if not path.parent.is_dir():
+        raise CliError(f"{option} {value}: there is no folder {str(path.parent)!r}")
+    if path.is_dir():
+        raise CliError(f"{option} {value}: is a folder; give a file name")
+    if (path.exists() or path.is_symlink()) and not force:
+        raise CliError(f"{option} {value}: already exists; use --force to replace it")
+    return path
+
+
 def _protocol(path: str | None):
     from .protocol import load_protocol, paper_protocol
 
@@ -175,8 +195,14 @@ def _cmd_reproduce(args) -> int:
     from .experiments import reproduce
 
     progress = _Progress("reproduce")
-    study = reproduce(args.out, overwrite=args.force, progress=progress,
-                      animations=args.animate)  # fmt: skip
+    try:
+        study = reproduce(args.out, overwrite=args.force, progress=progress,
+                          animations=args.animate)  # fmt: skip
+    except KeyboardInterrupt:
+        where = f" {args.out}/" if args.out else ""
+        print(f"\nmwip reproduce: interrupted; the study folder{where} is partial and says so "
+              "in its INCOMPLETE file; run it again with --force", file=sys.stderr)  # fmt: skip
+        return 130
     print(study.table.to_markdown())
     print(
         f"wrote {len(study.files)} files to {study.out_dir}/ (summary: {study.out_dir}/summary.md)"
@@ -201,6 +227,11 @@ def _cmd_simulate(args) -> int:
         if not (args.duration > 0 and math.isfinite(args.duration)):
             raise CliError(f"--duration {args.duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=args.duration)
+    outputs = {
+        "csv": args.csv and _output_file(args.csv, args.force, "--csv", (".csv",)),
+        "plot": args.plot and _output_file(args.plot, args.force, "--plot", (".png",)),
+        "log": args.log and _output_file(args.log, args.force, "--log", (".csv",)),
+    }
     controller = make_controller(args.controller, case, protocol)
     if args.excite:
         from .identify import Excited
@@ -208,7 +239,7 @@ def _cmd_simulate(args) -> int:
 
         controller = Excited(controller, excitation(args.excite))
     scenario = protocol.scenario(case, seed=args.seed)
-    result = simulate(controller, scenario)
+    result = simulate(controller, scenario, record_every=args.record_every)
     m = run_metrics(result)
     print(f"{controller.name} on {case.name}: {result.message}")
     print(f"  RMS tilt     {math.degrees(m.rms_tilt):9.4f} deg")
@@ -218,13 +249,13 @@ def _cmd_simulate(args) -> int:
     print(f"  final speed  {m.final_speed:+9.4f} m/s")
     print(f"  distance     {m.distance:9.4f} m")
     print(f"  at limit     {100 * m.saturation:9.1f} % of samples")
-    if args.csv:
-        _write_csv(result, Path(args.csv))
+    if outputs["csv"]:
+        _write_csv(result, outputs["csv"])
         print(f"wrote {args.csv}")
-    if args.plot:
+    if outputs["plot"]:
         from .plots import plot_result
 
-        plot_result(result, args.plot)
+        plot_result(result, outputs["plot"])
         print(f"wrote {args.plot}")
     if args.log:
         from .identify import log_from_result, write_log
@@ -297,6 +328,13 @@ def _cmd_export_c(args) -> int:
     from .control.catalog import make_controller
     from .export import export_c
 
+    if Path(args.out).suffix.lower() in (".h", ".c"):
+        raise CliError(
+            f"--out {args.out}: give a folder; the files are NAME.h and NAME.c, with NAME set "
+            f"by --name (now {args.name!r})"
+        )
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise CliError(f"--out {args.out}: exists and is not a folder")
     protocol = _protocol(args.scenario)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
@@ -308,7 +346,7 @@ def _cmd_export_c(args) -> int:
         paths = export_c(controller, Path(args.out), name=args.name, precision=precision,
                          overwrite=args.force)  # fmt: skip
     except OSError as exc:
-        raise CliError(f"cannot write into {args.out!r}: {exc.strerror}") from None
+        raise CliError(f"cannot write into {args.out!r}: {exc.strerror or exc}") from None
     print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
           f"torque limit {controller.torque_limit:g} N m, {precision} precision")  # fmt: skip
     if args.excitation:
@@ -362,17 +400,34 @@ def _radius(eig) -> float:
 
 def _write_csv(result, path: Path) -> None:
     import csv
+    import io
+
+    from ._files import write_file
 
     cols = result.columns()
+    units = result.column_units()
     names = list(cols)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([_with_unit(n, units.get(n, "")) for n in names])
+    for row in zip(*(cols[n] for n in names), strict=True):
+        w.writerow([f"{v:.9g}" for v in row])
     try:
-        with path.open("w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(names)
-            for row in zip(*(cols[n] for n in names), strict=True):
-                w.writerow([f"{v:.9g}" for v in row])
+        write_file(path, buf.getvalue())
     except OSError as exc:
-        raise CliError(f"cannot write {str(path)!r}: {exc.strerror}") from None
+        raise CliError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+
+
+#: How a unit is written into a column name (``theta_rad``, ``u_r_Nm``, ...).
+_UNIT_SUFFIX = {"": "", "rad": "_rad", "rad/s": "_rad_s", "m": "_m", "m/s": "_mps",
+                "s": "_s", "N m": "_Nm", "1": ""}  # fmt: skip
+
+
+def _with_unit(name: str, unit: str) -> str:
+    suffix = _UNIT_SUFFIX.get(unit)
+    if suffix is None:
+        suffix = "_" + unit.replace(" ", "").replace("/", "_per_")
+    return name + suffix
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -414,7 +469,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, metavar="S", help="override the protocol duration")
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
-    s.add_argument("--csv", metavar="FILE", help="write the samples as CSV")
+    s.add_argument("--csv", metavar="FILE", help="write the samples as CSV (units in the header)")
+    s.add_argument("--force", action="store_true", help="replace existing --csv/--plot/--log")
+    s.add_argument("--record-every", type=int, default=1, metavar="K",
+                   help="keep every K-th sample (long runs; default 1)")  # fmt: skip
     s.add_argument("--log", metavar="FILE.csv",
                    help="write an identification log (CSV + TOML beside it)")  # fmt: skip
     s.add_argument("--excite", choices=("prbs", "chirp"),
@@ -511,6 +569,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -522,7 +584,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (CliError, MwipError, ValueError, FileExistsError) as exc:
-        print(f"mwip {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mwip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f" {str(exc.filename)!r}" if exc.filename else ""
+        print(f"mwip {args.command}: error: cannot use{where}: {exc.strerror or exc}",
+              file=sys.stderr)  # fmt: skip
         return 2
     except KeyboardInterrupt:
         print(f"mwip {args.command}: interrupted", file=sys.stderr)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import save_with, write_file
 from .cases import CASES, Case
 from .control.catalog import (
     CONTROLLER_LABELS,
@@ -339,6 +340,11 @@ def _default_out_dir() -> Path:
     return Path("results") / datetime.now().strftime("reproduce-%Y%m%d-%H%M%S")
 
 
+#: Written first into a study folder and removed when the study has finished: a folder
+#: that still holds it is partial.
+INCOMPLETE = "INCOMPLETE"
+
+
 def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputExistsError(f"output path {str(out_dir)!r} exists and is not a folder")
@@ -357,7 +363,7 @@ def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResul
         for name, values in res.columns().items():
             arrays[f"{case}/{ctrl}/{name}"] = values
         arrays[f"{case}/{ctrl}/final_state"] = res.state[-1]
-    np.savez_compressed(path, **arrays)
+    save_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def reproduce(
@@ -384,6 +390,12 @@ def reproduce(
     """
     out = Path(out_dir) if out_dir is not None else _default_out_dir()
     _prepare_out_dir(out, overwrite)
+    marker = out / INCOMPLETE
+    write_file(
+        marker,
+        "This study was interrupted or failed before it finished; its files are partial.\n"
+        "Run it again (mwip reproduce --out THIS_FOLDER --force).\n",
+    )
     protocol = protocol or paper_protocol()
     t0 = time.perf_counter()
     n_variant = len(CASES) * len(CONTROLLERS)
@@ -409,7 +421,7 @@ def reproduce(
 
     def write(name: str, text: str) -> None:
         path = out / name
-        path.write_text(text, encoding="utf-8")
+        write_file(path, text)
         files.append(path)
 
     write(
@@ -438,4 +450,5 @@ def reproduce(
         info = f"animation time: {time.perf_counter() - t_anim:.2f} s\n"
     elapsed = time.perf_counter() - t0
     write("run_info.txt", f"runs: {2 * n_variant}\nwall time: {elapsed:.2f} s\n{info}")
+    marker.unlink()
     return replace(study, files=tuple(files))

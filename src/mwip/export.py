@@ -53,8 +53,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import write_file
 from .control import _kernels as k
 from .control.base import CompiledController
+from .errors import ParameterError
 from .params import PARAM_LAYOUT
 
 __all__ = ["export_c"]
@@ -127,8 +129,13 @@ def export_c(
         folder = target
         name = name if name is not None else "mwip_ctrl"
     if not _C_NAME.match(name):
-        raise ValueError(
+        raise ParameterError(
             f"name = {name!r}: must be a C identifier (a letter, then letters, digits or _)"
+        )
+    if name in _RESERVED_C_NAMES:
+        raise ParameterError(
+            f"name = {name!r}: is a C keyword or a standard header's name ({name}.h would "
+            "hide <" + name + ".h> from the generated code); choose another name"
         )
     if form == "fast":
         from ._export_fast import render_fast
@@ -143,10 +150,33 @@ def export_c(
             raise FileExistsError(
                 f"{existing[0]} already exists; pass overwrite=True to replace it"
             )
+    _check_finite_code(header + source, controller)
     folder.mkdir(parents=True, exist_ok=True)
     for path, text in zip(paths, (header, source), strict=True):
-        path.write_text(text, encoding="utf-8")
+        write_file(path, text)
     return paths
+
+
+def _check_finite_code(text: str, controller) -> None:
+    """Refuse code whose constants are not finite (it would compute NaN torques)."""
+    code = re.sub(r"/\*.*?\*/|//[^\n]*", "", text, flags=re.DOTALL)  # without comments
+    bad = re.search(r"(?<![A-Za-z_])(nan|inf)(?![A-Za-z_(])", code)  # repr() of a float
+    if bad:
+        raise ParameterError(
+            f"controller {controller.name!r}: a constant of the generated code is "
+            f"{bad.group(0)}; check the nominal parameters and gains"
+        )
+
+
+#: C keywords and the C standard library's header names: a module named like one of them
+#: would break the generated code's own #include of that header.
+_RESERVED_C_NAMES = frozenset(
+    """auto break case char const continue default do double else enum extern float for goto
+    if inline int long register restrict return short signed sizeof static struct switch
+    typedef union unsigned void volatile while assert complex ctype errno fenv inttypes
+    iso646 limits locale math setjmp signal stdalign stdarg stdatomic stdbool stddef stdint
+    stdio stdlib stdnoreturn string tgmath threads time uchar wchar wctype""".split()
+)
 
 
 # --------------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ import numpy as np
 from ._validate import real_number
 from .errors import ParameterError
 
-__all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD"]
+__all__ = ["RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD", "PARAM_UNITS"]
 
 _POSITIVE = ("mb", "mw", "r", "b", "l", "g", "Ixx", "Iyy", "Iwa", "Iwd", "gear_ratio")
 _NON_NEGATIVE = ("Izz", "Dw", "Db", "rotor_inertia")
@@ -64,6 +64,11 @@ _RANGES = {
     "Iwd": ((0.0, _INERTIA_MAX), "kg m^2"),
     "Dw": ((0.0, _FRICTION_MAX), "N m s"), "Db": ((0.0, _FRICTION_MAX), "N m s"),
     "rotor_inertia": ((0.0, _INERTIA_MAX), "kg m^2"), "gear_ratio": ((1e-3, 1e4), ""),
+}  # fmt: skip
+#: Unit of every field and derived constant of RobotParams (SI).
+PARAM_UNITS = {name: unit for name, (_, unit) in _RANGES.items()} | {
+    "m11": "kg m^2", "m12": "kg m^2", "m12c": "kg m^2", "m22": "kg m^2", "m33": "kg m^2",
+    "Ibl": "kg m^2", "Gb": "N m",
 }  # fmt: skip
 _WHY = "plausible range for a wheeled inverted pendulum, see mwip.params"
 # Relative slack on the rigid-body triangle inequalities, so that a body built from

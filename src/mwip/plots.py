@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import save_with
 from .animation import animate  # noqa: F401  (mwip.plots.animate; matplotlib loaded lazily)
 
 __all__ = [
@@ -177,8 +178,7 @@ def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
     n = _FIG_NUMBER.get(case.name)
     head = f"Fig. {n} (simulated). " if n else ""
     fig.suptitle(f"{head}{case.title}: balance with LQR, DSC and DSCNDO ({_PUSH_NOTE})")
-    fig.savefig(path, dpi=110)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=110))
 
 
 def _torque_panels(ax, zoom, result, *, title: str) -> None:
@@ -256,8 +256,7 @@ def drive_figure(results: dict, case, path: Path) -> Path:
     torque_axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"{case.title}: forward speed and wheel torques", fontsize=11)
     fig.supxlabel(_envelope_note(), fontsize=8)
-    fig.savefig(path, dpi=100)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
 
 
 def rms_figure(table, path: Path) -> Path:
@@ -300,8 +299,7 @@ def rms_figure(table, path: Path) -> Path:
         "(hatched: the robot fell; RMS over the run before the fall)",
         fontsize=11,
     )
-    fig.savefig(path, dpi=100)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
 
 
 def study_figures(study, out_dir: Path) -> list[Path]:
@@ -394,8 +392,7 @@ def plot_result(result, path: str | Path) -> Path:
         fontsize=10,
     )
     fig.supxlabel(_envelope_note(), fontsize=8)
-    fig.savefig(path, dpi=100)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
 
 
 # --------------------------------------------------------------------------------------
@@ -510,5 +507,4 @@ def distributions_figure(
         "max; over the runs that did not fail"
     )
     fig.suptitle(f"{title}\n{note}" if title else note, fontsize=10)
-    fig.savefig(path, dpi=100)
-    return path
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))

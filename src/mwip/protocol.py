@@ -45,6 +45,7 @@ from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 
+from ._validate import real_number
 from .cases import Case, custom_case
 from .errors import ScenarioFileError
 from .params import RobotParams
@@ -245,21 +246,33 @@ def _robot_case(where: str, robot: dict, nominal: dict) -> Case:
         nom = plant.replace(**nominal_values) if nominal else plant
     except ValueError as exc:
         raise _fail(where, str(exc)) from None
-    slope = math.radians(
-        _number(f"{where} [robot]", "slope_deg", robot.get("slope_deg", 0.0), float)
-    )
-    return custom_case(plant, nom, slope, name="custom", title="User robot")
+    slope_deg = _number(f"{where} [robot]", "slope_deg", robot.get("slope_deg", 0.0), float)
+    try:
+        real_number("", "slope_deg", slope_deg, lo=-90.0, hi=90.0, lo_open=True, hi_open=True,
+                    unit="deg")  # fmt: skip
+    except ValueError as exc:
+        raise _fail(f"{where} [robot]", str(exc)) from None
+    return custom_case(plant, nom, math.radians(slope_deg), name="custom", title="User robot")
 
 
 def load_protocol(path: str | Path) -> Protocol:
     """Read a TOML scenario file; a bad file raises :class:`ScenarioFileError`."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as exc:
         raise ScenarioFileError(
             f"cannot read scenario file {str(path)!r}: {exc.strerror}"
         ) from None
+    try:
+        text = raw.decode("utf-8-sig")  # a byte-order mark, as some editors write, is fine
+    except UnicodeDecodeError as exc:
+        raise ScenarioFileError(
+            f"{path}: not a UTF-8 text file (byte {exc.start} is {raw[exc.start]:#04x}); "
+            "a scenario file is TOML text"
+        ) from None
+    if "\x00" in text:
+        raise ScenarioFileError(f"{path}: holds NUL bytes; a scenario file is TOML text")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

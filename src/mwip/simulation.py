@@ -49,8 +49,8 @@ __all__ = [
 
 #: Most sampling periods one run may cover (about 580 days at Ts = 5 ms).
 MAX_STEPS = 10**10
-#: Most RK4 substeps one run may take (about an hour of computing on one core).
-MAX_SUBSTEPS = 10**10
+#: Most RK4 substeps one run may take (about ten minutes of computing on one core).
+MAX_SUBSTEPS = 2 * 10**9
 #: A wheel counts as at the torque limit from this fraction of the limit on (round-off).
 AT_LIMIT = 1.0 - 1e-9
 
@@ -565,6 +565,17 @@ class SimulationResult:
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise ImportError("to_dataframe() needs pandas: pip install pandas") from exc
         return pd.DataFrame(self.columns())
+
+    def column_units(self) -> dict[str, str]:
+        """The unit of every column of :meth:`columns` ("" where none is known)."""
+        y_units = ("rad", "rad/s", "rad/s", "rad", "rad/s")
+        units = {"time": "s"}
+        units.update({n: self.units[n] for n in STATE_NAMES})
+        units.update({f"meas_{n}": u for n, u in zip(MEASUREMENT_NAMES, y_units, strict=True)})
+        units.update(u_r="N m", u_l="N m")
+        known = dict(zip(k.SIGNAL_NAMES, k.SIGNAL_UNITS, strict=True))
+        units.update({n: known.get(n, "") for n in self.signals})
+        return units
 
     def columns(self) -> dict[str, np.ndarray]:
         """Flat named columns, one row per controller sample (the final state dropped)."""

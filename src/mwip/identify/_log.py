@@ -40,13 +40,13 @@ from __future__ import annotations
 import csv
 import difflib
 import math
-import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .._files import write_file
 from ..errors import LogError
 
 __all__ = [
@@ -320,12 +320,9 @@ def read_log(path: str | Path) -> ExperimentLog:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
     try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
+        write_file(path, text)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise LogError(f"cannot write {str(path)!r}: {exc.strerror}") from None
 
 

@@ -165,11 +165,11 @@ def simulate_segments(kind, values, r, b, g, X0, starts, lengths, U, n_sub, h) -
 def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, seed, masses):
     from types import SimpleNamespace
 
-    from ..simulation import _noise
+    from ..simulation import _NoiseStream
     from ._log import ExperimentLog
 
     n = len(torque)
-    noise = _noise(SimpleNamespace(sensors=sensors, seed=seed, n_steps=n))
+    noise = _NoiseStream(SimpleNamespace(sensors=sensors, seed=seed)).take(n)
     cpr = sensors.encoder_cpr
     res = 2.0 * math.pi / cpr
     return ExperimentLog(

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
+from .._files import save_with, write_file
 from ..errors import LogError, OutputExistsError
 from ._result import IdentificationResult, Validation
 
@@ -198,7 +198,7 @@ def plot_validation(validation: Validation, path: Path, *, window: float = 6.0) 
     )
     handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=8, frameon=False)
-    fig.savefig(path, dpi=130)
+    save_with(path, lambda tmp: fig.savefig(tmp, dpi=130))
 
 
 def _gapped(t, y, length):
@@ -224,7 +224,7 @@ def plot_residuals(validation: Validation, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"Residuals, measured - identified model, on {validation.log.name}", fontsize=10)
-    fig.savefig(path, dpi=130)
+    save_with(path, lambda tmp: fig.savefig(tmp, dpi=130))
 
 
 def write_outputs(
@@ -263,6 +263,4 @@ def write_outputs(
 
 
 def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_file(path, text)
