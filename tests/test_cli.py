@@ -43,7 +43,7 @@ def test_simulate_writes_plot_and_csv(tmp_path):
     assert "dscndo on case2: completed 2 s" in out.stdout
     assert png.read_bytes()[:4] == b"\x89PNG"
     lines = csv_path.read_text().splitlines()
-    assert lines[0].startswith("time,psi,theta,alpha")
+    assert lines[0].startswith("time_s,psi_rad,theta_rad,alpha_rad")
     assert len(lines) == 401
 
 
