@@ -69,3 +69,19 @@ def test_cli_tune(tmp_path):
                           timeout=180)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "held-out (2 robots" in done.stdout and (tmp_path / "t" / "tune.json").exists()
+
+
+def test_design_limits_keep_the_best_inside_them():
+    from mwip import RobotParams
+    from mwip.control import observer_rates, stability_margins
+    from mwip.design import RATE_TS_MAX
+
+    r = tn.tune("dscndo", tn.Objective(tilt=1.0), n=3, n_holdout=3, start=BAD, max_evals=25,
+                workers=1, design_limits=True)  # fmt: skip
+    assert r.best is not None and r.best.failed == 0 and r.best.J < r.start.J
+    s = tn._settings(r.best.settings)
+    g = s.gains
+    rates = [g.k11, g.k12, g.k21, g.k22, 1 / g.T11, 1 / g.T12,
+             *observer_rates(RobotParams.reference(), s.x_inv)]  # fmt: skip
+    assert max(rates) * 0.005 <= RATE_TS_MAX
+    assert stability_margins(RobotParams.reference(), g).gamma > 0

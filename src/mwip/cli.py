@@ -386,7 +386,8 @@ def _cmd_tune(args) -> int:
     result = tune(
         args.controller, Objective.parse(args.objective), n=args.n, n_holdout=args.holdout,
         seed=args.seed, perturb=args.perturb, slope_range=args.slope_range, protocol=protocol,
-        start=start, max_evals=args.evals, workers=args.workers, out=out, resume=args.resume,
+        start=start, max_evals=args.evals, design_limits=args.design_limits,
+        workers=args.workers, out=out, resume=args.resume,
         progress=_Progress("tune"),
     )  # fmt: skip
     print(result.to_text(), end="")
@@ -588,6 +589,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
     s.add_argument("--resume", action="store_true", help="reuse the evaluations in --out")
+    s.add_argument("--design-limits", action="store_true",
+                   help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5")  # fmt: skip
     s.set_defaults(func=_cmd_tune)
 
     s = sub.add_parser(

@@ -232,6 +232,7 @@ def tune(
     protocol: Protocol | None = None,
     start: ControllerGains | None = None,
     max_evals: int = 60,
+    design_limits: bool = False,
     workers: int | None = None,
     out: str | Path | None = None,
     resume: bool = False,
@@ -257,6 +258,10 @@ def tune(
         Starting gains (default: the protocol's, else the paper's).
     max_evals : int
         Candidates evaluated (each one run on the ``n`` training robots).
+    design_limits : bool
+        Also require what :mod:`mwip.design` checks on the gains: Theorem 1's gamma > 0 and
+        every rate x Ts <= :data:`mwip.design.RATE_TS_MAX` (DSC rates; the NDO's for
+        DSCNDO). A candidate outside is infeasible without being simulated.
     out : path
         Folder for ``evaluations.jsonl``, ``tune.json``, ``best.toml``.
     resume : bool
@@ -289,7 +294,7 @@ def tune(
             "n_holdout": n_holdout, "seed": seed, "perturb": spec.perturb,
             "slope_range_deg": spec.slope_range, "protocol": repr(protocol),
             "gains": protocol.controllers.as_dict(), "start": s0.as_dict(),
-            "max_evals": max_evals}  # fmt: skip
+            "max_evals": max_evals, "design_limits": bool(design_limits)}  # fmt: skip
     cache: dict[str, Evaluation] = {}
     journal = None
     if out is not None:
@@ -321,7 +326,12 @@ def tune(
     def f(v):
         if len(history) >= max_evals:
             return PENALTY * 10  # budget spent: a value the optimiser will not prefer
-        return evaluate(_vector_to_settings(v, ndo, x_fixed)).score
+        settings = _vector_to_settings(v, ndo, x_fixed)
+        if design_limits:
+            excess = _limit_excess(settings, nominal, protocol.sampling_period, ndo)
+            if excess > 0.0:
+                return 2 * PENALTY + excess  # outside the design limits: not simulated
+        return evaluate(settings).score
 
     import scipy.optimize
 
@@ -330,7 +340,13 @@ def tune(
         scipy.optimize.minimize(f, v0, method="Nelder-Mead",
                                 options={"maxfev": max_evals - 1, "initial_simplex":
                                          _simplex(v0), "xatol": 1e-3, "fatol": 1e-6})  # fmt: skip
-    best = best_evaluation(history)
+    Ts = protocol.sampling_period
+
+    def allowed(e: Evaluation) -> bool:
+        return not design_limits or _limit_excess(e.settings, nominal, Ts, ndo) == 0.0
+
+    inside = [e for e in history if allowed(e)]
+    best = best_evaluation(inside)
     paper = DSCSettings(DSCGains(), (PAPER_X_INV,) * 3).as_dict()
     holdout_paper = run_on(paper, seed + 1, n_holdout)
     holdout_best = run_on(best.settings, seed + 1, n_holdout) if best is not None else None
@@ -339,6 +355,21 @@ def tune(
     if out is not None:
         _write_result(Path(out), args, result, protocol)
     return result
+
+
+def _limit_excess(settings: dict, nominal, Ts: float, ndo: bool) -> float:
+    """How far ``settings`` are outside the design limits (0 inside)."""
+    from .control import observer_rates, stability_margins
+    from .design import RATE_TS_MAX
+
+    s = _settings(settings)
+    g = s.gains
+    rates = [g.k11, g.k12, g.k21, g.k22, 1 / g.T11, 1 / g.T12]
+    if ndo:
+        rates.append(float(np.max(observer_rates(nominal, s.x_inv))))
+    excess = max(0.0, max(rates) * Ts - RATE_TS_MAX)
+    gamma = stability_margins(nominal, g).gamma
+    return excess + max(0.0, -gamma) + (1e-9 if gamma == 0.0 else 0.0)
 
 
 def _simplex(v0: np.ndarray) -> np.ndarray:
