@@ -33,11 +33,36 @@ from ._validate import is_real, real_number, whole_number
 from .control import _kernels as k
 from .control.base import MEASUREMENT_NAMES, CompiledController
 from .errors import ControllerError, ParameterError, ResourceError
-from .model import I_B, I_R, STATE_NAMES, _forward_speeds, _rk4_step, _slope_terms
+from .estimators import (
+    _complementary_step,
+    _difference_step,
+    _lowpass_step,
+    _observer_step,
+    _tilt_kalman_step,
+)
+from .model import I_B, I_NG, I_R, STATE_NAMES, _deriv8, _forward_speeds, _rk4_step, _slope_terms
+from .motor import I_IMAX as I_MIMAX
+from .motor import I_IND as I_MIND
+from .motor import I_RES as I_MRES
+from .motor import I_TC as I_MTC
+from .motor import I_WC as I_MWC
+from .motor import MOTOR_LAYOUT, MotorParams, _drive, _shaft_speeds, _torque_to_duty
 from .params import RobotParams
+from .sensors import I_GBX as I_GB0
+from .sensors import (
+    IMU_LAYOUT,
+    IMUParams,
+    _body_rates,
+    _imu_sample,
+    _quantise,
+    _specific_force_at,
+    encoder_resolution,
+)
 
 __all__ = [
     "SensorModel",
+    "EstimatorModel",
+    "VoltageDrive",
     "Pulse",
     "Scenario",
     "SimulationResult",
@@ -74,8 +99,13 @@ class SensorModel:
     gyro_noise : float
         Standard deviation of the pitch-rate gyro's additive noise (rad/s).
     encoder_cpr : int
-        Wheel encoder counts per revolution of the motor shaft; 0 means ideal encoders
+        Encoder counts per revolution of the shaft it sits on; 0 means ideal encoders
         (exact angles and rates).
+    encoder_on_motor_shaft : bool
+        False (default, today's model): ``encoder_cpr`` counts per revolution of the
+        wheel relative to the body. True: the encoder is on the motor shaft, so a wheel
+        revolution is ``encoder_cpr x gear_ratio`` counts
+        (:func:`mwip.sensors.encoder_resolution`).
 
     The tilt sensor reads theta; the gyro reads the body's pitch rate (theta_dot on flat
     ground). Wheel speed is the mean encoder rate (backward difference over Ts) plus the
@@ -86,8 +116,14 @@ class SensorModel:
     tilt_noise: float = 0.002
     gyro_noise: float = 0.01
     encoder_cpr: int = 1024
+    encoder_on_motor_shaft: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.encoder_on_motor_shaft, bool):
+            raise ParameterError(
+                f"SensorModel.encoder_on_motor_shaft = {self.encoder_on_motor_shaft!r}: "
+                "must be true or false"
+            )
         for name, unit in (("tilt_noise", "rad"), ("gyro_noise", "rad/s")):
             value = real_number("SensorModel", name, getattr(self, name), lo=0.0, unit=unit)
             object.__setattr__(self, name, value)
@@ -105,6 +141,110 @@ class SensorModel:
     @property
     def is_ideal(self) -> bool:
         return self.tilt_noise == 0 and self.gyro_noise == 0 and self.encoder_cpr == 0
+
+    def resolution(self, gear_ratio: float) -> float:
+        """Wheel angle relative to the body per count (rad); 0 for ideal encoders."""
+        if self.encoder_cpr == 0:
+            return 0.0
+        if not self.encoder_on_motor_shaft:
+            return 2.0 * math.pi / self.encoder_cpr  # today's expression, bit for bit
+        return encoder_resolution(self.encoder_cpr, gear_ratio=gear_ratio, on_motor_shaft=True)
+
+
+TILT_ESTIMATORS = ("noise", "complementary", "kalman")
+SPEED_ESTIMATORS = ("difference", "lowpass", "observer")
+
+
+@dataclass(frozen=True)
+class EstimatorModel:
+    """How the robot's firmware turns IMU and encoder readings into the measurement.
+
+    Used only with an IMU (``Scenario.imu``); the kernels are in
+    :mod:`mwip.estimators` (docs/imu.md, section 5).
+
+    Parameters
+    ----------
+    tilt : str
+        ``"noise"`` (today's tilt sensor: theta plus ``SensorModel.tilt_noise``),
+        ``"complementary"`` or ``"kalman"`` (gyro + accelerometer).
+    time_constant : float
+        Complementary filter crossover tau (s), >= 0.
+    kalman_tilt_noise : float
+        Kalman filter: standard deviation of the accelerometer tilt (rad), > 0; it must
+        cover the robot's own acceleration as well as the sensor noise.
+    kalman_initial_bias_std : float
+        Kalman filter: prior standard deviation of the gyro bias (rad/s).
+    speed : str
+        Wheel speed from the encoders: ``"difference"``, ``"lowpass"`` or ``"observer"``.
+    speed_time_constant : float
+        Low-pass time constant (s), >= 0.
+    observer_jerk_density : float
+        Observer white-jerk spectral density (rad^2/s^5), > 0.
+    observer_initial_rate_std : float
+        Observer prior on the rate (rad/s).
+
+    The Kalman filter's gyro noise and bias walk are the IMU's (the firmware is assumed
+    to know its sensor's datasheet).
+    """
+
+    tilt: str = "complementary"
+    time_constant: float = 0.5
+    kalman_tilt_noise: float = 0.05
+    kalman_initial_bias_std: float = 0.05
+    speed: str = "difference"
+    speed_time_constant: float = 0.01
+    observer_jerk_density: float = 1e6
+    observer_initial_rate_std: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, kinds in (("tilt", TILT_ESTIMATORS), ("speed", SPEED_ESTIMATORS)):
+            if getattr(self, name) not in kinds:
+                raise ParameterError(
+                    f"EstimatorModel.{name} = {getattr(self, name)!r}: choose one of "
+                    f"{', '.join(repr(x) for x in kinds)}"
+                )
+        rules = {
+            "time_constant": dict(lo=0.0, unit="s"),
+            "kalman_tilt_noise": dict(lo=0.0, lo_open=True, unit="rad"),
+            "kalman_initial_bias_std": dict(lo=0.0, unit="rad/s"),
+            "speed_time_constant": dict(lo=0.0, unit="s"),
+            "observer_jerk_density": dict(lo=0.0, lo_open=True, unit="rad^2/s^5"),
+            "observer_initial_rate_std": dict(lo=0.0, unit="rad/s"),
+        }
+        for name, rule in rules.items():
+            value = real_number("EstimatorModel", name, getattr(self, name), **rule)
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class VoltageDrive:
+    """A torque controller driving voltage-controlled motors through the firmware's
+    torque-to-duty conversion (:func:`mwip.motor.torque_to_duty`, docs/motor.md).
+
+    Every sample the wrapped controller's wheel torque (clipped to the torque limit) is
+    turned into a PWM duty with the NOMINAL motor ``motor_nominal`` and the ESTIMATED
+    wheel rate relative to the body; the duty is held over the period and drives the
+    scenario's true motor (``Scenario.motor``). The controller is told the torque it
+    asked for (the real one is not measured); the difference is a disturbance.
+    """
+
+    controller: Any
+    motor_nominal: MotorParams
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.motor_nominal, MotorParams):
+            raise ParameterError(
+                "VoltageDrive.motor_nominal must be a MotorParams, got "
+                f"{type(self.motor_nominal).__name__}"
+            )
+
+    @property
+    def name(self) -> str:
+        return str(getattr(self.controller, "name", type(self.controller).__name__))
+
+    @property
+    def sampling_period(self):
+        return getattr(self.controller, "sampling_period", None)
 
 
 @dataclass(frozen=True)
@@ -196,6 +336,16 @@ class Scenario:
         Time (s) from sampling to the new torque taking effect (computation, bus, PWM
         update); the previous torque acts until then. A multiple of ``substep`` in
         [0, sampling_period]; 0 is the ideal zero-order hold.
+    motor : MotorParams or None
+        The true DC gearmotor of each wheel (docs/motor.md); None (default) is today's
+        ideal torque source. With a motor the controller must drive voltage
+        (:class:`VoltageDrive`); the actuation delay then applies to the duty.
+    imu : IMUParams or None
+        Accelerometer and gyro (docs/imu.md); None (default) is today's tilt sensor with
+        noise (``sensors.tilt_noise``, ``sensors.gyro_noise``).
+    estimator : EstimatorModel or None
+        Tilt and wheel-speed estimation from the IMU and encoders; used with ``imu``
+        (default ``EstimatorModel()`` when an IMU is given).
     """
 
     params: RobotParams = field(default_factory=RobotParams.reference)
@@ -211,8 +361,30 @@ class Scenario:
     seed: int = 0
     name: str = "scenario"
     actuation_delay: float = 0.0
+    motor: MotorParams | None = None
+    imu: IMUParams | None = None
+    estimator: EstimatorModel | None = None
 
     def __post_init__(self) -> None:
+        for name, kind in (("motor", MotorParams), ("imu", IMUParams),
+                           ("estimator", EstimatorModel)):  # fmt: skip
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, kind):
+                raise ParameterError(
+                    f"Scenario.{name} must be a {kind.__name__} or None, got {type(value).__name__}"
+                )
+        if self.estimator is not None and self.imu is None:
+            raise ParameterError("Scenario.estimator needs an imu (Scenario.imu is None)")
+        if self.imu is not None and self.estimator is None:
+            object.__setattr__(self, "estimator", EstimatorModel())
+        if self.motor is not None and self.motor.inductance > 0.0:
+            limit = 2.5 * self.motor.inductance / self.motor.resistance
+            if self.substep >= limit:
+                raise ParameterError(
+                    f"Scenario.substep = {self.substep!r}: with motor inductance "
+                    f"{self.motor.inductance!r} H it must be < 2.5 L/R = {limit:.3g} s "
+                    "(RK4 stability of the current, docs/motor.md)"
+                )
         if not isinstance(self.params, RobotParams):
             raise ValueError(
                 f"Scenario.params must be a RobotParams, got {type(self.params).__name__}"
@@ -400,6 +572,55 @@ class LoopInputs(NamedTuple):
     torque_limit: float  # actuator limit per wheel, N m
     fall_angle: float  # |theta| beyond this is a fall, rad
     n_delay: int  # actuation delay, substeps
+    act: np.ndarray  # actuator configuration, A_* slots (torque mode: all zeros)
+    sense: np.ndarray  # sensing/estimation configuration, Z_* slots (today's: zeros)
+    imu: np.ndarray  # IMUParams.to_array() (IMU_LAYOUT), zeros without an IMU
+    imu_noise: np.ndarray  # standard normals per sample, (n_steps, 9) or (0, 9) w/o IMU
+    aux: np.ndarray  # OUTPUT: per-sample actuator/estimator record, (n_steps, X_SIZE)
+    # or (0, X_SIZE) when neither a motor nor an IMU is simulated (written by the loop)
+
+
+# Actuator configuration slots (LoopInputs.act).
+A_MODE = 0  # 0: ideal torque source (today's); 1: DC motors driven by a duty
+A_TRUE = 1  # the true motor, MOTOR_LAYOUT (len(MOTOR_LAYOUT) slots)
+A_NOM = A_TRUE + len(MOTOR_LAYOUT)  # the nominal motor of the firmware conversion
+A_SIZE = A_NOM + len(MOTOR_LAYOUT)
+
+# Sensing configuration slots (LoopInputs.sense).
+Z_MODE = 0  # 0: today's tilt sensor with noise; 1: IMU + estimators
+Z_TILT = 1  # index into TILT_ESTIMATORS
+Z_SPEED = 2  # index into SPEED_ESTIMATORS
+Z_COMP_A = 3  # complementary a = tau / (tau + Ts)
+Z_KQA = 4  # Kalman process variance of the tilt per step, (gyro_noise Ts)^2
+Z_KQB = 5  # Kalman process variance of the bias per step, walk^2 Ts
+Z_KR = 6  # Kalman accelerometer tilt variance, rad^2
+Z_KB0 = 7  # Kalman prior bias variance
+Z_LP_A = 8  # low-pass exp(-Ts / T)
+Z_OBS_Q = 9  # observer jerk density
+Z_OBS_V0 = 10  # observer prior rate variance
+Z_SIZE = 11
+
+# Per-sample record slots (LoopInputs.aux).
+X_DUTY_R = 0  # duty commanded this period (before clipping to [-1, 1])
+X_DUTY_L = 1
+X_I_R = 2  # motor currents at the sample instant, A
+X_I_L = 3
+X_VBUS = 4  # bus voltage at the sample instant, V
+X_VLIM = 5  # 1 when a wheel's duty command reached |d| >= 1 (voltage limit)
+X_ILIM = 6  # 1 when a wheel's current is at current_limit at the sample instant
+X_U_R = 7  # true wheel torques at the sample instant, N m
+X_U_L = 8
+X_TILT_EST = 9  # estimated tilt, rad
+X_BIAS_EST = 10  # estimated gyro bias (Kalman), rad/s
+X_E_EL = 11  # since t = 0: electrical energy into the motor terminals, both wheels, J
+X_E_CU = 12  # copper loss R i^2, J
+X_E_FR = 13  # Coulomb friction tau_c tanh(w/w_c) w, J
+X_E_MECH = 14  # mechanical work on the wheels sum u_i (psi_i' - theta'), J
+X_ACC_X = 15  # accelerometer reading, body forward / lateral / axial, m/s^2
+X_ACC_Y = 16
+X_ACC_Z = 17
+X_GYRO = 18  # pitch gyro reading (with bias and noise), rad/s
+X_SIZE = 19
 
 
 # Slots of the loop's carried state (``carry``), so a run can continue in a later window.
@@ -408,7 +629,18 @@ K_PREV_R = 8  # encoder readings of the previous sample (rad)
 K_PREV_L = 9
 K_UR = 10  # torque applied over the previous period (N m)
 K_UL = 11
-K_SIZE = 12
+K_IR = 12  # motor currents (A; states when the inductance is > 0)
+K_IL = 13
+K_DR = 14  # duty held over the previous period
+K_DL = 15
+K_BIAS = 16  # gyro bias state (3, rad/s)
+K_TILT = 19  # tilt estimator state (5: theta^, b^, P11, P12, P22)
+K_RATE_R = 24  # estimated wheel rates relative to the body (rad/s)
+K_RATE_L = 25
+K_OBS_R = 26  # wheel-speed observer states (9 each)
+K_OBS_L = 35
+K_E = 44  # energy accumulators (4: electrical, copper, friction, mechanical), J
+K_SIZE = 48
 
 #: Status codes of the compiled loop, indexed by code.
 STATUS_NAMES = (STATUS_COMPLETED, STATUS_FELL, STATUS_DIVERGED)
@@ -420,7 +652,7 @@ def _with_plant(L, P, slope, noise):
     """``L`` with another plant, slope and sensor noise (the batch kernel's runs)."""
     return LoopInputs(
         P, slope, L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, L.D, noise, L.enc_res,
-        L.torque_limit, L.fall_angle, L.n_delay,
+        L.torque_limit, L.fall_angle, L.n_delay, L.act, L.sense, L.imu, L.imu_noise, L.aux,
     )  # fmt: skip
 
 
@@ -434,6 +666,245 @@ def _loop_start(L, carry):
     carry[K_PREV_R], carry[K_PREV_L] = _initial_encoders(L.P, s, L.enc_res, L.Ts)
     carry[K_UR] = 0.0
     carry[K_UL] = 0.0
+    for i in range(K_IR, K_SIZE):
+        carry[i] = 0.0
+    for i in range(3):
+        carry[K_BIAS + i] = L.imu[I_GB0 + i]
+
+
+@njit(cache=True)
+def _sense(L, c, s, j, y):
+    """Sensing stage: write sample ``j``'s measurement of state ``s`` into ``y``.
+
+    Today's tilt sensor with noise (``sense[Z_MODE] == 0``) is :func:`_measure`
+    unchanged; with an IMU the accelerometer sees the specific force under the torques
+    acting at t_k, the gyro the body rates, both with errors, and the chosen estimators
+    make the tilt and the wheel rates (docs/rotor.md, "One sample, in order").
+    """
+    Z = L.sense
+    if Z[Z_MODE] == 0.0:
+        c[K_PREV_R], c[K_PREV_L] = _measure(
+            L.P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], c[K_PREV_R],
+            c[K_PREV_L], y,
+        )  # fmt: skip
+        half_track = L.P[I_R] / (2.0 * L.P[I_B])
+        mean = y[2] - y[1]
+        diff = y[4] / half_track
+        c[K_RATE_R] = mean + 0.5 * diff
+        c[K_RATE_L] = mean - 0.5 * diff
+        return
+    P = L.P
+    Ip = L.imu
+    first = L.first_step + j == 0
+    # Wheel torques acting at t_k (before the new command).
+    u_r, u_l = c[K_UR], c[K_UL]
+    if L.act[A_MODE] != 0.0:
+        out = _motor_at(L, c, s, c[K_DR], c[K_DL])
+        u_r, u_l = out[0], out[1]
+    d = L.D[j * L.n_sub]
+    f = _specific_force_at(P, L.slope, s, u_r, u_l, d[0], d[1], d[2], Ip[0], Ip[1], Ip[2])
+    w = _body_rates(L.slope, s)
+    n = L.imu_noise[j]
+    bias = (c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2])
+    acc, gyro, nxt = _imu_sample(Ip, L.Ts, f, w, bias, n)
+    c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2] = nxt
+    g = gyro[1]
+    kind = Z[Z_TILT]
+    b_est = 0.0
+    if kind == 0.0:
+        th = s[1] + L.noise[j, 0]
+    elif kind == 1.0:
+        if first:
+            th = math.atan2(-acc[0], acc[2])
+        else:
+            th = _complementary_step(Z[Z_COMP_A], L.Ts, c[K_TILT], g, acc[0], acc[2])
+        c[K_TILT] = th
+    else:
+        if first:
+            x = (math.atan2(-acc[0], acc[2]), 0.0, Z[Z_KR], 0.0, Z[Z_KB0])
+        else:
+            x = (c[K_TILT], c[K_TILT + 1], c[K_TILT + 2], c[K_TILT + 3], c[K_TILT + 4])
+            x = _tilt_kalman_step(L.Ts, Z[Z_KQA], Z[Z_KQB], Z[Z_KR], x, g, acc[0], acc[2])
+        for i in range(5):
+            c[K_TILT + i] = x[i]
+        th = x[0]
+        b_est = x[1]
+    gyro_est = g - b_est
+    phi_r, phi_l = _encoder_angles(P, s)
+    res = L.enc_res
+    enc_r = _quantise(phi_r, res)
+    enc_l = _quantise(phi_l, res)
+    rate_r = _wheel_rate(L, c, K_OBS_R, K_PREV_R, K_RATE_R, enc_r, first)
+    rate_l = _wheel_rate(L, c, K_OBS_L, K_PREV_L, K_RATE_L, enc_l, first)
+    half_track = P[I_R] / (2.0 * P[I_B])
+    y[0] = th
+    y[1] = gyro_est
+    y[2] = 0.5 * (rate_r + rate_l) + gyro_est
+    y[3] = half_track * (enc_r - enc_l)
+    y[4] = half_track * (rate_r - rate_l)
+    if L.aux.shape[0] > 0:
+        L.aux[j, X_TILT_EST] = th
+        L.aux[j, X_BIAS_EST] = b_est
+        L.aux[j, X_ACC_X] = acc[0]
+        L.aux[j, X_ACC_Y] = acc[1]
+        L.aux[j, X_ACC_Z] = acc[2]
+        L.aux[j, X_GYRO] = g
+
+
+@njit(cache=True)
+def _wheel_rate(L, c, k_obs, k_prev, k_rate, angle, first):
+    """One wheel's estimated rate relative to the body from its encoder reading."""
+    Z = L.sense
+    kind = Z[Z_SPEED]
+    if kind == 0.0:
+        rate, c[k_prev] = _difference_step(L.Ts, c[k_prev], angle)
+    elif kind == 1.0:
+        prev_rate = 0.0 if first else c[k_rate]
+        rate, c[k_prev] = _lowpass_step(Z[Z_LP_A], L.Ts, c[k_prev], prev_rate, angle)
+    else:
+        res = L.enc_res
+        if first:
+            var0 = res * res / 12.0 + 1e-18
+            x = (angle + 0.5 * res, 0.0, 0.0, var0, 0.0, 0.0, Z[Z_OBS_V0], 0.0,
+                 100.0 * Z[Z_OBS_V0])  # fmt: skip
+        else:
+            x = (c[k_obs], c[k_obs + 1], c[k_obs + 2], c[k_obs + 3], c[k_obs + 4],
+                 c[k_obs + 5], c[k_obs + 6], c[k_obs + 7], c[k_obs + 8])  # fmt: skip
+            x = _observer_step(L.Ts, Z[Z_OBS_Q], res, x, angle)
+        for i in range(9):
+            c[k_obs + i] = x[i]
+        rate = x[1]
+        c[k_prev] = angle
+    c[k_rate] = rate
+    return rate
+
+
+@njit(cache=True)
+def _motor_at(L, c, s, d_r, d_l):
+    """Both motors at state ``s`` with duties held: ``motor._drive``'s output."""
+    Mp = L.act[A_TRUE:A_NOM]
+    P = L.P
+    w_r, w_l = _shaft_speeds(P[I_NG], P[I_B] / P[I_R], s[3], s[4], s[5])
+    return _drive(Mp, P[I_NG], d_r, d_l, w_r, w_l, c[K_IR], c[K_IL])
+
+
+@njit(cache=True)
+def _motor_deriv(L, s, i_r, i_l, d_r, d_l, tau):
+    """Derivative of the 8-state, the currents and the energy accumulators with the
+    motors driven at duties (d_r, d_l)."""
+    Mp = L.act[A_TRUE:A_NOM]
+    P = L.P
+    N = P[I_NG]
+    w_r, w_l = _shaft_speeds(N, P[I_B] / P[I_R], s[3], s[4], s[5])
+    out = _drive(Mp, N, d_r, d_l, w_r, w_l, i_r, i_l)
+    u_r, u_l = out[0], out[1]
+    ds = _deriv8(P, L.slope, s, u_r, u_l, tau[0], tau[1], tau[2])
+    a_r, a_l = out[2], out[3]
+    e_el = out[7] * a_r + out[8] * a_l
+    e_cu = Mp[I_MRES] * (a_r * a_r + a_l * a_l)
+    e_fr = Mp[I_MTC] * (math.tanh(w_r / Mp[I_MWC]) * w_r + math.tanh(w_l / Mp[I_MWC]) * w_l)
+    e_me = (u_r * w_r + u_l * w_l) / N
+    return ds, out[4], out[5], e_el, e_cu, e_fr, e_me
+
+
+@njit(cache=True)
+def _motor_rk4(L, s, cur, e, d_r, d_l, tau_a, tau_m, tau_b, h):
+    """One RK4 step of the plant, the currents (when L > 0) and the energies."""
+    inductive = L.act[A_TRUE + I_MIND] > 0.0
+    h2 = 0.5 * h
+    k1 = _motor_deriv(L, s, cur[0], cur[1], d_r, d_l, tau_a)
+    s2 = _axpy(s, h2, k1[0])
+    c2 = (cur[0] + h2 * k1[1], cur[1] + h2 * k1[2]) if inductive else cur
+    k2 = _motor_deriv(L, s2, c2[0], c2[1], d_r, d_l, tau_m)
+    s3 = _axpy(s, h2, k2[0])
+    c3 = (cur[0] + h2 * k2[1], cur[1] + h2 * k2[2]) if inductive else cur
+    k3 = _motor_deriv(L, s3, c3[0], c3[1], d_r, d_l, tau_m)
+    s4 = _axpy(s, h, k3[0])
+    c4 = (cur[0] + h * k3[1], cur[1] + h * k3[2]) if inductive else cur
+    k4 = _motor_deriv(L, s4, c4[0], c4[1], d_r, d_l, tau_b)
+    h6 = h / 6.0
+    sn = (
+        s[0] + h6 * (k1[0][0] + 2.0 * k2[0][0] + 2.0 * k3[0][0] + k4[0][0]),
+        s[1] + h6 * (k1[0][1] + 2.0 * k2[0][1] + 2.0 * k3[0][1] + k4[0][1]),
+        s[2] + h6 * (k1[0][2] + 2.0 * k2[0][2] + 2.0 * k3[0][2] + k4[0][2]),
+        s[3] + h6 * (k1[0][3] + 2.0 * k2[0][3] + 2.0 * k3[0][3] + k4[0][3]),
+        s[4] + h6 * (k1[0][4] + 2.0 * k2[0][4] + 2.0 * k3[0][4] + k4[0][4]),
+        s[5] + h6 * (k1[0][5] + 2.0 * k2[0][5] + 2.0 * k3[0][5] + k4[0][5]),
+        s[6] + h6 * (k1[0][6] + 2.0 * k2[0][6] + 2.0 * k3[0][6] + k4[0][6]),
+        s[7] + h6 * (k1[0][7] + 2.0 * k2[0][7] + 2.0 * k3[0][7] + k4[0][7]),
+    )
+    if inductive:
+        cn = (
+            cur[0] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            cur[1] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+        )
+    else:
+        cn = cur
+    en = (
+        e[0] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+        e[1] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+        e[2] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+        e[3] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+    )
+    return sn, cn, en
+
+
+@njit(cache=True)
+def _axpy(s, a, d):
+    return (
+        s[0] + a * d[0], s[1] + a * d[1], s[2] + a * d[2], s[3] + a * d[3],
+        s[4] + a * d[4], s[5] + a * d[5], s[6] + a * d[6], s[7] + a * d[7],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _actuate(L, c, s, ur, ul, j):
+    """Actuation stage: turn the controller's (clipped) wheel torques into the plant's
+    motion over sample ``j``'s period; returns the state at its end.
+
+    Torque mode (``act[A_MODE] == 0``) is :func:`_advance` unchanged. Voltage mode: the
+    firmware conversion (nominal motor, estimated wheel rates) gives the duties, held
+    over the period after the actuation delay; the true motors drive the wheels in every
+    RK4 stage.
+    """
+    i0 = j * L.n_sub
+    if L.act[A_MODE] == 0.0:
+        return _advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D, i0,
+                        L.n_sub, L.h)  # fmt: skip
+    Mn = L.act[A_NOM:A_SIZE]
+    N = L.P[I_NG]
+    d_r = _torque_to_duty(Mn, N, ur, c[K_RATE_R])
+    d_l = _torque_to_duty(Mn, N, ul, c[K_RATE_L])
+    record = L.aux.shape[0] > 0
+    if record:
+        now = _motor_at(L, c, s, c[K_DR], c[K_DL])
+        a = L.aux[j]
+        a[X_DUTY_R] = d_r
+        a[X_DUTY_L] = d_l
+        a[X_I_R] = now[2]
+        a[X_I_L] = now[3]
+        a[X_VBUS] = now[6]
+        a[X_VLIM] = 1.0 if (abs(d_r) >= AT_LIMIT or abs(d_l) >= AT_LIMIT) else 0.0
+        imax = L.act[A_TRUE + I_MIMAX] * AT_LIMIT
+        a[X_ILIM] = 1.0 if (abs(now[2]) >= imax or abs(now[3]) >= imax) else 0.0
+        a[X_U_R] = now[0]
+        a[X_U_L] = now[1]
+        for i in range(4):
+            a[X_E_EL + i] = c[K_E + i]
+    cur = (c[K_IR], c[K_IL])
+    e = (c[K_E], c[K_E + 1], c[K_E + 2], c[K_E + 3])
+    for m in range(L.n_sub):
+        d = L.D[i0 + m]
+        a_r = c[K_DR] if m < L.n_delay else d_r
+        a_l = c[K_DL] if m < L.n_delay else d_l
+        s, cur, e = _motor_rk4(L, s, cur, e, a_r, a_l, (d[0], d[1], d[2]),
+                               (d[3], d[4], d[5]), (d[6], d[7], d[8]), L.h)  # fmt: skip
+    c[K_IR], c[K_IL] = cur  # states when L > 0; unused (algebraic) when L = 0
+    c[K_DR] = d_r
+    c[K_DL] = d_l
+    for i in range(4):
+        c[K_E + i] = e[i]
+    return s
 
 
 @njit(cache=True)
@@ -449,19 +920,12 @@ def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
     for i in range(8):
         states[0, i] = s[i]
     mem_next = np.empty(k.M_SIZE)
-    prev_r = c[K_PREV_R]
-    prev_l = c[K_PREV_L]
-    ur_prev = c[K_UR]
-    ul_prev = c[K_UL]
-    P = L.P
     limit = L.torque_limit
     n_done = L.n_steps
     status = _CODE_COMPLETED
     for j in range(L.n_steps):
         y = ys[j]
-        prev_r, prev_l = _measure(
-            P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], prev_r, prev_l, y
-        )
+        _sense(L, c, s, j, y)
         if L.first_step + j == 0:
             k.ctrl_reset(C, y, mem)
         ur, ul = k.ctrl_step(C, mem, y, mem_next, sigs[j])
@@ -471,10 +935,9 @@ def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
         mem[:] = mem_next
         us[j, 0] = ur
         us[j, 1] = ul
-        s = _advance(P, L.slope, s, ur_prev, ul_prev, ur, ul, L.n_delay, L.D, j * L.n_sub,
-                     L.n_sub, L.h)  # fmt: skip
-        ur_prev = ur
-        ul_prev = ul
+        s = _actuate(L, c, s, ur, ul, j)
+        c[K_UR] = ur
+        c[K_UL] = ul
         for i in range(8):
             states[j + 1, i] = s[i]
         if not _finite(s):
@@ -485,10 +948,6 @@ def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
             break
     for i in range(8):
         c[K_S + i] = s[i]
-    c[K_PREV_R] = prev_r
-    c[K_PREV_L] = prev_l
-    c[K_UR] = ur_prev
-    c[K_UL] = ul_prev
     return n_done, status
 
 
@@ -515,6 +974,7 @@ class SimulationResult:
     message: str
     scenario: Scenario
     controller: str
+    aux: dict[str, np.ndarray] = field(default_factory=dict)
 
     units = {
         "psi": "rad", "theta": "rad", "alpha": "rad", "psi_dot": "rad/s",
@@ -631,8 +1091,55 @@ class _NoiseStream:
         return self._rng.standard_normal((count, 2)) * self._scale
 
 
+class _IMUNoiseStream:
+    """The IMU's standard normals (9 per sample), from a second generator spawned from
+    the scenario's seed, so today's two noise columns stay exactly what they are."""
+
+    def __init__(self, scenario: Scenario):
+        self._on = scenario.imu is not None
+        seq = np.random.SeedSequence(scenario.seed, spawn_key=(1,))
+        self._rng = np.random.default_rng(seq)
+
+    def take(self, count: int) -> np.ndarray:
+        if not self._on:
+            return np.zeros((0, 9))
+        return self._rng.standard_normal((count, 9))
+
+
+def _act_config(scenario: Scenario, motor_nominal: MotorParams | None) -> np.ndarray:
+    act = np.zeros(A_SIZE)
+    if scenario.motor is not None:
+        act[A_MODE] = 1.0
+        act[A_TRUE:A_NOM] = scenario.motor.to_array()
+        act[A_NOM:A_SIZE] = (motor_nominal or scenario.motor).to_array()
+    return act
+
+
+def _sense_config(scenario: Scenario) -> np.ndarray:
+    Z = np.zeros(Z_SIZE)
+    if scenario.imu is None:
+        return Z
+    e = scenario.estimator
+    imu = scenario.imu
+    Ts = scenario.sampling_period
+    Z[Z_MODE] = 1.0
+    Z[Z_TILT] = TILT_ESTIMATORS.index(e.tilt)
+    Z[Z_SPEED] = SPEED_ESTIMATORS.index(e.speed)
+    Z[Z_COMP_A] = e.time_constant / (e.time_constant + Ts)
+    Z[Z_KQA] = (imu.gyro_noise * Ts) ** 2
+    Z[Z_KQB] = imu.gyro_bias_walk**2 * Ts
+    Z[Z_KR] = e.kalman_tilt_noise**2
+    Z[Z_KB0] = e.kalman_initial_bias_std**2
+    T = e.speed_time_constant
+    Z[Z_LP_A] = math.exp(-Ts / T) if T > 0 else 0.0
+    Z[Z_OBS_Q] = e.observer_jerk_density
+    Z[Z_OBS_V0] = e.observer_initial_rate_std**2
+    return Z
+
+
 def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
-                noise: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
+                noise: np.ndarray | None = None, imu_noise: np.ndarray | None = None,
+                motor_nominal: MotorParams | None = None) -> LoopInputs:  # fmt: skip
     """The compiled loop's inputs for samples ``first .. first + count - 1`` (default:
     the whole run) of ``scenario``.
 
@@ -644,7 +1151,11 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         if first != 0:
             raise ValueError("loop_inputs: pass the window's noise when first > 0")
         noise = _NoiseStream(scenario).take(count)
-    cpr = scenario.sensors.encoder_cpr
+    if imu_noise is None:
+        if first != 0 and scenario.imu is not None:
+            raise ValueError("loop_inputs: pass the window's imu_noise when first > 0")
+        imu_noise = _IMUNoiseStream(scenario).take(count)
+    recorded = scenario.motor is not None or scenario.imu is not None
     s0 = np.zeros(8)
     s0[: len(scenario.initial_state)] = scenario.initial_state
     return LoopInputs(
@@ -658,21 +1169,31 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         Ts=scenario.sampling_period,
         D=_disturbance_table(scenario, first, count),
         noise=np.ascontiguousarray(noise, dtype=np.float64),
-        enc_res=2.0 * math.pi / cpr if cpr > 0 else 0.0,
+        enc_res=scenario.sensors.resolution(scenario.params.gear_ratio),
         torque_limit=scenario.torque_limit,
         fall_angle=scenario.fall_angle,
         n_delay=scenario.n_delay_substeps,
+        act=_act_config(scenario, motor_nominal),
+        sense=_sense_config(scenario),
+        imu=scenario.imu.to_array() if scenario.imu is not None else np.zeros(len(IMU_LAYOUT)),
+        imu_noise=np.ascontiguousarray(imu_noise, dtype=np.float64),
+        aux=np.full((int(count) if recorded else 0, X_SIZE), np.nan),
     )
 
 
-def _windows(scenario: Scenario):
+def _windows(scenario: Scenario, motor_nominal: MotorParams | None = None):
     """Yield the loop inputs of consecutive windows covering the whole run."""
     per_window = max(1, min(WINDOW_STEPS, _WINDOW_SUBSTEPS // scenario.n_substeps))
     stream = _NoiseStream(scenario)
+    imu_stream = _IMUNoiseStream(scenario)
     first = 0
     while first < scenario.n_steps:
         count = min(per_window, scenario.n_steps - first)
-        yield loop_inputs(scenario, first, count, noise=stream.take(count))
+        noise = stream.take(count)
+        imu_noise = imu_stream.take(count)
+        yield loop_inputs(
+            scenario, first, count, noise=noise, imu_noise=imu_noise, motor_nominal=motor_nominal
+        )
         first += count
 
 
@@ -810,6 +1331,7 @@ def simulate(
             "build the controller with sampling_period equal to the scenario's"
         )
     _check_memory(scenario, record_every)
+    controller, motor_nominal = _unwrap_drive(controller, scenario)
     compiled = isinstance(controller, CompiledController)
     if compiled:
         signal_names = controller.signal_names
@@ -820,7 +1342,8 @@ def simulate(
     carry = np.empty(K_SIZE)
     status = _CODE_COMPLETED
     n_done = 0
-    for index, L in enumerate(_windows(scenario)):
+    aux_parts = []
+    for index, L in enumerate(_windows(scenario, motor_nominal)):
         if index == 0:
             _loop_start(L, carry)
         states = np.full((L.n_steps + 1, 8), np.nan)
@@ -829,6 +1352,9 @@ def simulate(
         sigs = np.full((L.n_steps, k.N_SIGNALS), np.nan)
         done, status = run_window(L, carry, states, ys, us, sigs)
         record.add(L.first_step, done, states, ys, us, sigs)
+        if L.aux.shape[0]:
+            j = np.arange(done)
+            aux_parts.append(L.aux[j[(L.first_step + j) % record_every == 0]])
         n_done = L.first_step + done
         if status != _CODE_COMPLETED:
             break
@@ -849,7 +1375,45 @@ def simulate(
         message=_message(status, n_done, scenario, carry[K_S : K_S + 8]),
         scenario=scenario,
         controller=str(name),
+        aux=_aux_columns(aux_parts, scenario, carry),
     )
+
+
+def _unwrap_drive(controller, scenario: Scenario):
+    """The torque controller and the nominal motor of a :class:`VoltageDrive`."""
+    if isinstance(controller, VoltageDrive):
+        if scenario.motor is None:
+            raise ParameterError(
+                f"controller {controller.name!r} drives voltage (VoltageDrive) but the "
+                "scenario has no motor (Scenario.motor / [motor] table)"
+            )
+        return controller.controller, controller.motor_nominal
+    if scenario.motor is not None:
+        raise ParameterError(
+            f"the scenario has DC motors (Scenario.motor) but controller "
+            f"{getattr(controller, 'name', controller)!r} outputs torque; wrap it: "
+            "VoltageDrive(controller, motor_nominal)"
+        )
+    return controller, None
+
+
+#: Names of the per-sample actuator/estimator record (SimulationResult.aux), X_* order.
+AUX_NAMES = (
+    "duty_r", "duty_l", "current_r", "current_l", "bus_voltage", "at_voltage_limit",
+    "at_current_limit", "wheel_torque_r", "wheel_torque_l", "tilt_estimate",
+    "gyro_bias_estimate", "energy_electrical", "energy_copper", "energy_friction",
+    "energy_mechanical", "accel_x", "accel_y", "accel_z", "gyro_pitch",
+)  # fmt: skip
+
+
+def _aux_columns(parts, scenario: Scenario, carry) -> dict[str, np.ndarray]:
+    if not parts:
+        return {}
+    a = np.concatenate(parts)
+    out = {n: a[:, i].copy() for i, n in enumerate(AUX_NAMES)}
+    if scenario.motor is not None:
+        out["final_energies"] = carry[K_E : K_E + 4].copy()
+    return out
 
 
 class _Record:
@@ -905,21 +1469,16 @@ def _python_runner(controller):
     collected: dict[str, list] = {n: [] for n in names}
 
     def run_window(L, carry, states, ys, us, sigs):
-        P = L.P
         c = carry
         s = tuple(c[K_S : K_S + 8])
         states[0] = s
-        prev_r, prev_l = c[K_PREV_R], c[K_PREV_L]
-        u_prev = (c[K_UR], c[K_UL])
         limit = L.torque_limit
         memory = box["memory"]
         n_done, status = L.n_steps, _CODE_COMPLETED
         for j in range(L.n_steps):
             step = L.first_step + j
             y = ys[j]
-            prev_r, prev_l = _measure(
-                P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], prev_r, prev_l, y
-            )
+            _sense(L, c, s, j, y)
             y_view = y.copy()
             if step == 0:
                 memory = controller.reset(y_view)
@@ -931,9 +1490,8 @@ def _python_runner(controller):
             if applied is not None:
                 memory = applied(memory, u)
             us[j] = u
-            s = _advance(P, L.slope, s, u_prev[0], u_prev[1], u[0], u[1], L.n_delay, L.D,
-                         j * L.n_sub, L.n_sub, L.h)  # fmt: skip
-            u_prev = (u[0], u[1])
+            s = _actuate(L, c, s, u[0], u[1], j)
+            c[K_UR], c[K_UL] = u[0], u[1]
             states[j + 1] = s
             if not _finite(s):
                 n_done, status = j + 1, _CODE_DIVERGED
@@ -943,8 +1501,6 @@ def _python_runner(controller):
                 break
         box["memory"] = memory
         c[K_S : K_S + 8] = s
-        c[K_PREV_R], c[K_PREV_L] = prev_r, prev_l
-        c[K_UR], c[K_UL] = u_prev
         return n_done, status
 
     run_window.collected = collected
