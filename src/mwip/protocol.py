@@ -33,6 +33,36 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     [nominal]                # optional: the controllers' model (default: [robot])
     slope_deg = 0.0          # optional, in [robot]'s file: see below
 
+The robot as built (all optional; without them the plant is an ideal torque source and
+the controller reads today's tilt sensor)::
+
+    [protocol]
+    robot = "reference-gearmotor"   # a preset (mwip.robots): its rotor inertia and gear
+                                    # ratio on every case, its motor, IMU and encoder
+    [sensors]
+    encoder_on_motor_shaft = true   # encoder_cpr counts per MOTOR revolution (x N)
+    [motor]                         # DC gearmotor per wheel (MotorParams), voltage drive
+    supply_voltage_V = 12.0
+    resistance_ohm = 2.18
+    torque_constant_Nm_per_A = 0.0112
+    back_emf_constant_Vs_per_rad = 0.0112
+    inductance_H = 0.0              # also: gear_efficiency, coulomb_friction_Nm,
+                                    # coulomb_speed_rad_per_s, deadband_voltage_V,
+                                    # current_limit_A, supply_resistance_ohm
+    [imu]                           # accelerometer + gyro (IMUParams)
+    position_m = [0.0, 0.0, 0.1]    # also: accel_noise_m_per_s2, accel_bias_m_per_s2,
+    gyro_noise_rad_per_s = 8.7e-4   # gyro_bias_rad_per_s, gyro_bias_walk_rad_per_s_sqrt_s
+    [estimator]                     # EstimatorModel (needs an IMU)
+    tilt = "kalman"                 # "noise", "complementary", "kalman"
+    speed = "difference"            # "difference", "lowpass", "observer"
+    time_constant_s = 0.5           # also: kalman_tilt_noise_rad,
+                                    # kalman_initial_bias_std_rad_per_s,
+                                    # speed_time_constant_s, observer_jerk_density_rad2_per_s5,
+                                    # observer_initial_rate_std_rad_per_s
+
+A preset's values are the starting point; ``[motor]``/``[imu]``/``[estimator]`` keys
+change them. The firmware's nominal motor (torque-to-duty) is the ``[motor]`` motor.
+
 ``[robot]`` takes any subset of :class:`~mwip.RobotParams` fields (the rest come from the
 reference robot) plus ``slope_deg``.
 """
@@ -46,9 +76,11 @@ from importlib import resources
 from pathlib import Path
 
 from .cases import Case, custom_case
-from .errors import ScenarioFileError
+from .errors import ParameterError, ScenarioFileError
+from .motor import MotorParams
 from .params import RobotParams
-from .simulation import Pulse, Scenario, SensorModel
+from .sensors import IMUParams
+from .simulation import EstimatorModel, Pulse, Scenario, SensorModel, VoltageDrive
 
 __all__ = ["Protocol", "load_protocol", "paper_protocol", "protocol_from_dict"]
 
@@ -71,15 +103,38 @@ class Protocol:
         Pulse(6.0, 6.2, (0.0, 0.0, 0.05)),
     )
     robot: Case | None = None  # a user robot from the file's [robot] table
+    motor: MotorParams | None = None  # DC motors (voltage drive); None: torque source
+    imu: IMUParams | None = None  # IMU + estimators; None: today's tilt sensor
+    estimator: EstimatorModel | None = None
+    rotor_inertia: float | None = None  # J_m (kg m^2) put on every case; None: the case's
+    gear_ratio: float | None = None  # N put on every case; None: the case's
+    preset: str | None = None  # the [protocol] robot preset's name, for to_toml
 
     def __post_init__(self) -> None:
         # Scenario validates the shared fields; build one to fail early with its message.
         self.scenario(custom_case(RobotParams.reference()))
 
+    def as_built(self, robot: RobotParams) -> RobotParams:
+        """``robot`` with this protocol's rotor inertia and gear ratio (if set)."""
+        changes = {}
+        if self.rotor_inertia is not None:
+            changes["rotor_inertia"] = self.rotor_inertia
+        if self.gear_ratio is not None:
+            changes["gear_ratio"] = self.gear_ratio
+        return robot.replace(**changes) if changes else robot
+
+    def drive(self, controller):
+        """``controller`` as it runs under this protocol: through the firmware's
+        torque-to-duty conversion when the protocol has motors."""
+        return VoltageDrive(controller, self.motor) if self.motor is not None else controller
+
     def scenario(self, case: Case, *, seed: int | None = None) -> Scenario:
         """The scenario of this protocol on ``case``'s true plant."""
         return Scenario(
-            params=case.plant,
+            params=self.as_built(case.plant),
+            motor=self.motor,
+            imu=self.imu,
+            estimator=self.estimator,
             slope=case.slope,
             initial_state=(0.0, self.initial_tilt, 0.0, 0.0, 0.0, 0.0),
             duration=self.duration,
@@ -115,6 +170,19 @@ class Protocol:
             f"gyro_noise = {self.sensors.gyro_noise!r}",
             f"encoder_cpr = {self.sensors.encoder_cpr}",
         ]
+        if self.sensors.encoder_on_motor_shaft:
+            lines.append("encoder_on_motor_shaft = true")
+        if self.preset is not None:
+            lines.insert(1, f"robot = {self.preset!r}")
+        for table, keys, obj in (("motor", _MOTOR_KEYS, self.motor),
+                                 ("imu", _IMU_KEYS, self.imu),
+                                 ("estimator", _ESTIMATOR_KEYS, self.estimator)):  # fmt: skip
+            if obj is not None:
+                lines += ["", f"[{table}]"]
+                for key, name in keys.items():
+                    v = getattr(obj, name)
+                    v = list(v) if isinstance(v, tuple) else v
+                    lines.append(f"{key} = {_toml_value(v)}")
         for p in self.pushes:
             lines += ["", "[[push]]", f"start = {p.start!r}", f"stop = {p.stop!r}",
                       f"torque = [{', '.join(repr(v) for v in p.torque)}]"]  # fmt: skip
@@ -137,9 +205,60 @@ _PROTOCOL_KEYS = {
     "seed": ("seed", int, None),
     "actuation_delay": ("actuation_delay", float, 1.0),
 }
-_SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int}
+_SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int,
+                "encoder_on_motor_shaft": bool}  # fmt: skip
 _PUSH_KEYS = {"start", "stop", "torque"}
-_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal"}
+_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal", "motor", "imu", "estimator"}
+#: File key (unit in the name) -> MotorParams field.
+_MOTOR_KEYS = {
+    "supply_voltage_V": "supply_voltage",
+    "resistance_ohm": "resistance",
+    "torque_constant_Nm_per_A": "torque_constant",
+    "back_emf_constant_Vs_per_rad": "back_emf_constant",
+    "inductance_H": "inductance",
+    "gear_efficiency": "gear_efficiency",
+    "coulomb_friction_Nm": "coulomb_friction",
+    "coulomb_speed_rad_per_s": "coulomb_speed",
+    "deadband_voltage_V": "deadband_voltage",
+    "current_limit_A": "current_limit",
+    "supply_resistance_ohm": "supply_resistance",
+}
+_MOTOR_REQUIRED = ("supply_voltage_V", "resistance_ohm", "torque_constant_Nm_per_A",
+                   "back_emf_constant_Vs_per_rad")  # fmt: skip
+_IMU_KEYS = {
+    "position_m": "position",
+    "accel_noise_m_per_s2": "accel_noise",
+    "accel_bias_m_per_s2": "accel_bias",
+    "gyro_noise_rad_per_s": "gyro_noise",
+    "gyro_bias_rad_per_s": "gyro_bias",
+    "gyro_bias_walk_rad_per_s_sqrt_s": "gyro_bias_walk",
+}
+_IMU_VECTORS = {"position_m", "accel_bias_m_per_s2", "gyro_bias_rad_per_s"}
+_ESTIMATOR_KEYS = {
+    "tilt": "tilt",
+    "time_constant_s": "time_constant",
+    "kalman_tilt_noise_rad": "kalman_tilt_noise",
+    "kalman_initial_bias_std_rad_per_s": "kalman_initial_bias_std",
+    "speed": "speed",
+    "speed_time_constant_s": "speed_time_constant",
+    "observer_jerk_density_rad2_per_s5": "observer_jerk_density",
+    "observer_initial_rate_std_rad_per_s": "observer_initial_rate_std",
+}
+_ESTIMATOR_NAMES = {"tilt", "speed"}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(v)
+
+
 _ROBOT_FIELDS = {f.name for f in fields(RobotParams)}
 
 
@@ -157,6 +276,10 @@ def _unknown(where: str, table: dict, allowed) -> None:
 
 
 def _number(where: str, key: str, value, kind):
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise _fail(where, f"{key} = {value!r} must be true or false")
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _fail(where, f"{key} = {value!r} must be a number")
     if kind is int:
@@ -177,8 +300,11 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     """Build a :class:`Protocol` from parsed TOML, validating every key."""
     _unknown(where, data, _TOP_KEYS)
     kwargs: dict = {}
-    proto = _table(where, data, "protocol")
-    _unknown(f"{where} [protocol]", proto, _PROTOCOL_KEYS)
+    proto = dict(_table(where, data, "protocol"))
+    _unknown(f"{where} [protocol]", proto, set(_PROTOCOL_KEYS) | {"robot"})
+    preset = proto.pop("robot", None)
+    if preset is not None:
+        _preset(f"{where} [protocol]", preset, kwargs)
     for key, value in proto.items():
         name, kind, scale = _PROTOCOL_KEYS[key]
         number = _number(f"{where} [protocol]", key, value, kind)
@@ -190,7 +316,7 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
             k: _number(f"{where} [sensors]", k, v, _SENSOR_KEYS[k]) for k, v in sensors.items()
         }
         try:
-            kwargs["sensors"] = replace(SensorModel(), **values)
+            kwargs["sensors"] = replace(kwargs.get("sensors", SensorModel()), **values)
         except ValueError as exc:
             raise _fail(f"{where} [sensors]", str(exc)) from None
     if "push" in data:
@@ -224,10 +350,66 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     nominal = _table(where, data, "nominal")
     if robot or nominal:
         kwargs["robot"] = _robot_case(where, robot, nominal)
+    _as_built(where, data, kwargs)
     try:
         return Protocol(**kwargs)
     except ValueError as exc:
         raise _fail(f"{where} [protocol]", str(exc)) from None
+
+
+def _preset(where: str, name, kwargs: dict) -> None:
+    """Start from preset robot ``name``: rotor, motor, IMU (Kalman tilt), encoder."""
+    from .robots import ROBOTS
+
+    if not isinstance(name, str) or name not in ROBOTS:
+        raise _fail(where, f"robot = {name!r}: choose one of {', '.join(map(repr, ROBOTS))}")
+    p = ROBOTS[name]
+    kwargs["preset"] = name
+    kwargs["rotor_inertia"] = p.params.rotor_inertia
+    kwargs["gear_ratio"] = p.params.gear_ratio
+    kwargs["motor"] = p.motor
+    kwargs["imu"] = p.imu
+    kwargs["estimator"] = EstimatorModel(tilt="kalman" if p.accelerometer else "noise")
+    kwargs["sensors"] = replace(SensorModel(), encoder_cpr=p.encoder_cpr,
+                                encoder_on_motor_shaft=p.encoder_on_motor_shaft)  # fmt: skip
+
+
+def _as_built(where: str, data: dict, kwargs: dict) -> None:
+    """The [motor], [imu] and [estimator] tables (on top of a preset's values)."""
+    for table, keys, kind in (("motor", _MOTOR_KEYS, MotorParams), ("imu", _IMU_KEYS, IMUParams),
+                              ("estimator", _ESTIMATOR_KEYS, EstimatorModel)):  # fmt: skip
+        values = _table(where, data, table)
+        w = f"{where} [{table}]"
+        _unknown(w, values, keys)
+        if not values:
+            continue
+        fields_ = {}
+        for key, value in values.items():
+            if table == "imu" and key in _IMU_VECTORS:
+                if not isinstance(value, list) or len(value) != 3:
+                    raise _fail(w, f"{key} = {value!r} must be 3 numbers [x, y, z]")
+                fields_[keys[key]] = tuple(_number(w, key, v, float) for v in value)
+            elif table == "estimator" and key in _ESTIMATOR_NAMES:
+                if not isinstance(value, str):
+                    raise _fail(w, f"{key} = {value!r} must be a string")
+                fields_[keys[key]] = value
+            else:
+                fields_[keys[key]] = _number(w, key, value, float)
+        try:
+            base = kwargs.get(table)
+            if base is not None:
+                kwargs[table] = replace(base, **fields_)
+            elif table == "motor":
+                missing = [k for k in _MOTOR_REQUIRED if k not in values]
+                if missing:
+                    raise _fail(w, f"missing key(s) {', '.join(missing)} (no robot preset)")
+                kwargs[table] = MotorParams(**fields_)
+            else:
+                kwargs[table] = kind(**fields_)
+        except (ValueError, ParameterError) as exc:
+            if isinstance(exc, ScenarioFileError):
+                raise
+            raise _fail(w, str(exc)) from None
 
 
 def _robot_case(where: str, robot: dict, nominal: dict) -> Case:

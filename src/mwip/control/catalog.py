@@ -42,16 +42,25 @@ def controller_label(name: str) -> str:
 
 
 def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit."""
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit.
+
+    Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
+    the protocol's rotor inertia and gear ratio, and the controller drives the motors
+    through the firmware's torque-to-duty conversion (:meth:`Protocol.drive`).
+    """
+    return protocol.drive(_design(name, protocol.as_built(case.nominal), protocol))
+
+
+def _design(name: str, nominal, protocol: Protocol):
     kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
     if name == "lqr-paper":
         return LQR.paper(**kw)
     if name == "lqr":
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
-        return LQR.design(case.nominal, discrete=True, **kw)
+        return LQR.design(nominal, discrete=True, **kw)
     if name == "dsc":
-        return DSC(case.nominal, **kw)
+        return DSC(nominal, **kw)
     if name == "dscndo":
-        return DSCNDO(case.nominal, **kw)
+        return DSCNDO(nominal, **kw)
     raise ParameterError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
