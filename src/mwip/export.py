@@ -55,6 +55,8 @@ import numpy as np
 
 from .control import _kernels as k
 from .control.base import CompiledController
+from .errors import ParameterError
+from .model import I_M12C
 from .params import PARAM_LAYOUT
 
 __all__ = ["export_c"]
@@ -117,6 +119,13 @@ def export_c(
         )
     if precision not in _PRECISIONS:
         raise ValueError(f"precision = {precision!r}: must be 'double' or 'float'")
+    m12c = float(controller.config[k.C_NOM + I_M12C])
+    if m12c != 0.0:
+        raise ParameterError(
+            f"export_c: controller {controller.name!r} has a nominal robot with rotor inertia "
+            f"(m12c = {m12c:.3g} kg m^2); the C code does not carry the rotors' coupling yet "
+            "(docs/rotor.md, section 4, item 7): export a design on rotor_inertia = 0"
+        )
     if form not in _FORMS:
         raise ValueError(f"form = {form!r}: must be 'exact' or 'fast'")
     target = Path(path_or_dir)

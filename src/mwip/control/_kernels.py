@@ -14,7 +14,7 @@ import math
 
 from numba import njit
 
-from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_R, _bias
+from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22, I_M33, I_R, _bias
 from ..params import PARAM_LAYOUT
 
 KIND_ZERO = 0
@@ -129,7 +129,7 @@ def _ndo_update(C, mem, mem_out):
     w2 = N2 + (ur + ul) - xi2 * thd
     w3 = N3 - kbr * (ur - ul) - xi3 * ald
     # L = X^-1 M^-1: the psi-theta block and the yaw scalar.
-    mc = m12 * c
+    mc = m12 * c + nominal(C, I_M12C)  # M12 with the rotors' constant coupling (docs/rotor.md)
     det = m11 * m22 - mc * mc
     l11 = xi1 * m22 / det
     l12 = -xi1 * mc / det
@@ -173,7 +173,7 @@ def _dsc_virtual(C, y):
     x2 = y[Y_THETA]
     x3 = y[Y_THETA_DOT]
     x4 = y[Y_PSI_DOT]
-    Mc12 = m12 * math.cos(x2)  # (19)
+    Mc12 = m12 * math.cos(x2) + nominal(C, I_M12C)  # (19), + m12c (docs/rotor.md, 4)
     x1 = (m11 + Mc12) * x4 + (m22 + Mc12) * x3  # (18)
     S11 = x2  # (24)
     S12 = y[Y_ALPHA]
@@ -204,7 +204,8 @@ def _dsc_law(C, mem, y, mem_out, sig):
     x5 = y[Y_ALPHA_DOT]
     s = math.sin(x2)
     c = math.cos(x2)
-    Mc12 = m12 * c  # (19)
+    m12c = nominal(C, I_M12C)
+    Mc12 = m12 * c + m12c  # (19), + m12c (docs/rotor.md, 4)
     Ms12 = m12 * s
     Gs12 = Gb * s
     A = m11 * m22 - Mc12 * Mc12
@@ -218,9 +219,13 @@ def _dsc_law(C, mem, y, mem_out, sig):
     x4d_dot = (x4_bar - x4d) / T11  # (27)
     x5d_dot = (x5_bar - x5d) / T12
     m22c = m22 + Mc12
+    if m12c == 0.0:
+        yaw_term = Ms12 * (Ibl * c * c - m22) * x5 * x5  # the paper's (33)
+    else:
+        yaw_term = (Mc12 * Ibl * s * c - m22 * Ms12) * x5 * x5  # general form, docs/rotor.md
     uA = (
         -m22 * Ms12 * x3 * x3 / m22c
-        + (Ms12 * (Ibl * c * c - m22) * x5 * x5 + Mc12 * Gs12) / m22c
+        + (yaw_term + Mc12 * Gs12) / m22c
         + A * x4d_dot / m22c
         - A * k21 * S21 / m22c
     )  # (33)
@@ -280,7 +285,7 @@ def ctrl_step(C, mem, y, mem_out, sig):
     sig[S_TAU2] = tau2
     sig[S_TAU3] = tau3
     if C[C_NDO] != 0.0:
-        Mc12 = nominal(C, I_M12) * math.cos(y[Y_THETA])
+        Mc12 = nominal(C, I_M12) * math.cos(y[Y_THETA]) + nominal(C, I_M12C)
         m22 = nominal(C, I_M22)
         half_rb = 0.5 * nominal(C, I_R) / nominal(C, I_B)
         common = (-m22 * tau1 + Mc12 * tau2) / (2.0 * (m22 + Mc12))  # (23)

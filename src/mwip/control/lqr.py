@@ -94,7 +94,8 @@ def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     # At theta = 0 facing uphill the plane pitch is phi = slope (mwip.model): M is M(phi).
     c = math.cos(slope)
     s = math.sin(slope)
-    M0 = np.array([[p.m11, p.m12 * c], [p.m12 * c, p.m22]])
+    mc = p.m12 * c + p.m12c  # with the rotors' constant coupling (docs/rotor.md)
+    M0 = np.array([[p.m11, mc], [mc, p.m22]])
     Minv = np.linalg.inv(M0)
     # Right-hand sides of the psi and theta rows of (1), linear in x and u.
     F = np.array(

@@ -50,7 +50,8 @@ def sigma2(params: RobotParams) -> float:
     form Ibl = Ixx - Izz + mb l^2 the yaw entry is ``Ibl sin^2 + m33``, whose sup is
     ``Ibl + m33`` when Ibl >= 0 and ``m33`` otherwise.
     """
-    m11, m12, m22 = params.m11, params.m12, params.m22
+    # The largest |M12| = m12 + |m12c| (at theta = 0 or pi) with rotors (docs/rotor.md, 4).
+    m11, m12, m22 = params.m11, params.m12 + abs(params.m12c), params.m22
     J1 = m11**2 + 2.0 * m12**2 + m22**2
     J2 = (m11**2 - m22**2) ** 2
     J3 = (m11 + m22) ** 2

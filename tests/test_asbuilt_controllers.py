@@ -1,0 +1,58 @@
+"""The controllers' nominal model with rotor inertia (m12c != 0, docs/rotor.md section 4):
+NDO, DSC and the LQR linearisation carry the constant coupling; at J_m = 0 nothing
+changes (the reproduction and export tests check that bit for bit)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mwip.control import DSCNDO, LQR
+from mwip.control.lqr import linearize
+from mwip.control.ndo import sigma2
+from mwip.errors import ParameterError
+from mwip.export import export_c
+from mwip.model import mass_matrix
+from mwip.params import RobotParams
+from mwip.simulation import Pulse, Scenario, SensorModel, simulate
+
+ROTOR = RobotParams.reference().replace(rotor_inertia=3e-6, gear_ratio=30.0, Dw=0.0, Db=0.0)
+TAU = (0.02, -0.02, 0.01)
+
+
+def test_rotor_robot_has_a_large_coupling():
+    assert ROTOR.m12c < 0 and abs(ROTOR.m12c) > 0.1 * ROTOR.m12
+
+
+def test_sigma2_with_rotors_is_the_sup_of_the_mass_matrix_norm():
+    grid = np.linspace(-math.pi, math.pi, 20001)
+    numeric = max(np.linalg.norm(mass_matrix(ROTOR, th), 2) for th in grid)
+    assert sigma2(ROTOR) == pytest.approx(numeric, rel=1e-9)
+
+
+def test_ndo_estimate_is_the_external_torque_with_rotors():
+    """Plant = nominal (rotors, no friction), ideal sensors, a constant external torque
+    whose psi and theta rows cancel: the lumped disturbance IS the external torque, and
+    the estimate converges to it (in steady state the mass matrix drops out, so this
+    checks the kernels run consistently with rotors, not the m12c term itself)."""
+    sc = Scenario(params=ROTOR, duration=15.0, sensors=SensorModel.ideal(),
+                  disturbance=(Pulse(0.0, 100.0, TAU),), torque_limit=math.inf)  # fmt: skip
+    r = simulate(DSCNDO(ROTOR), sc)
+    assert r.success
+    est = np.array([r.signals[f"tau_hat_{i}"][-1] for i in (1, 2, 3)])
+    np.testing.assert_allclose(est, TAU, rtol=1e-4, atol=1e-7)
+    assert abs(r.theta[-1]) < 1e-4
+
+
+def test_lqr_linearisation_uses_the_rotor_coupling():
+    lin = linearize(ROTOR)
+    lin0 = linearize(ROTOR.replace(rotor_inertia=0.0))
+    assert not np.allclose(lin.A, lin0.A)
+    LQR.design(ROTOR, discrete=True)  # designs without error
+
+
+def test_export_refuses_rotor_nominal(tmp_path):
+    with pytest.raises(ParameterError, match="m12c"):
+        export_c(DSCNDO(ROTOR), tmp_path)
