@@ -24,11 +24,12 @@ from .cases import CASES, Case
 from .control.catalog import (
     CONTROLLER_LABELS,
     CONTROLLERS,
+    PAPER_CONTROLLERS,
     make_controller,
 )
 from .errors import OutputExistsError
 from .metrics import RunMetrics, run_metrics
-from .protocol import Protocol, paper_protocol
+from .protocol import Protocol, asbuilt_protocol, paper_protocol
 from .simulation import STATUS_COMPLETED, SimulationResult, simulate
 
 __all__ = [
@@ -133,6 +134,111 @@ class StudyTable:
 
 
 @dataclass(frozen=True, eq=False)
+class AsBuiltStudy:
+    """Table IV on the robot as built (:func:`mwip.protocol.asbuilt_protocol`): the
+    table, the runs, and per run the fraction of samples at the voltage or current
+    limit (from the loop's actuator record)."""
+
+    table: StudyTable
+    results: dict[tuple[str, str], SimulationResult]
+    protocol: Protocol
+
+    def drive_limit(self, case: str, controller: str) -> float:
+        """Fraction of samples with a wheel's duty at |d| = 1 or its current at the limit."""
+        aux = self.results[(case, controller)].aux
+        hit = (aux["at_voltage_limit"] > 0) | (aux["at_current_limit"] > 0)
+        return float(np.mean(hit)) if hit.size else 0.0
+
+    def records(self) -> list[dict]:
+        out = []
+        for rec, row in zip(self.table.records(), self.table.rows, strict=True):
+            rec = dict(rec)
+            rec["drive_limit_pct"] = 100.0 * self.drive_limit(row.case, row.controller)
+            out.append(rec)
+        return out
+
+    FIELDS = ("case", "controller", "rms_tilt_deg", "rms_yaw_deg", "peak_tilt_deg",
+              "rms_torque_Nm", "drive_limit_pct", "saturation_pct", "final_speed_mps",
+              "distance_m", "fell")  # fmt: skip
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=self.FIELDS, lineterminator="\n")
+        writer.writeheader()
+        for rec in self.records():
+            writer.writerow(
+                {k: (f"{rec[k]:.6g}" if isinstance(rec[k], float) else rec[k])
+                 for k in self.FIELDS}
+            )  # fmt: skip
+        return buf.getvalue()
+
+    def to_markdown(self) -> str:
+        head = (
+            "| case | controller | RMS tilt (deg) | RMS yaw (deg) | peak tilt (deg) | "
+            "RMS torque command (N m) | at voltage or current limit (% of samples) | "
+            "torque command at its limit (% of samples) | final speed (m/s) | "
+            "distance (m) | fell |"
+        )
+        lines = [head, "|" + "|".join("---" for _ in self.FIELDS) + "|"]
+        for r in self.records():
+            lines.append(
+                f"| {r['case']} | {CONTROLLER_LABELS.get(r['controller'], r['controller'])} | "
+                f"{r['rms_tilt_deg']:.3f} | {r['rms_yaw_deg']:.3f} | {r['peak_tilt_deg']:.2f} | "
+                f"{r['rms_torque_Nm']:.3f} | {r['drive_limit_pct']:.1f} | "
+                f"{r['saturation_pct']:.1f} | {r['final_speed_mps']:+.3f} | "
+                f"{r['distance_m']:.3f} | {'yes' if r['fell'] else 'no'} |"
+            )
+        return "\n".join(lines) + "\n"
+
+
+def run_asbuilt(
+    protocol: Protocol | None = None,
+    *,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> AsBuiltStudy:
+    """Cases 0-2 x the paper's controllers on the robot as built (default:
+    :func:`mwip.protocol.asbuilt_protocol`, the paper's pushes)."""
+    protocol = protocol or asbuilt_protocol()
+    table, results = run_study(
+        protocol, controllers=PAPER_CONTROLLERS, progress=progress,
+        title="Robot as built: 12 V 30:1 gearmotors with rotor inertia, IMU with a Kalman "
+        "tilt filter, 64-count encoders on the motor shafts",
+    )  # fmt: skip
+    return AsBuiltStudy(table, results, protocol)
+
+
+def asbuilt_summary(ab: AsBuiltStudy) -> list[str]:
+    """The as-built section of the summary, stated from its numbers."""
+    t = ab.table
+    lines = [f"## {t.title}", ""]
+    p = ab.protocol
+    lines.append(
+        f"Same cases, pushes and seed; the plant has rotor inertia J_m = "
+        f"{p.rotor_inertia:g} kg m^2 at N = {p.gear_ratio:g} (in the controllers' nominal "
+        "model too), each wheel a DC gearmotor driven by a PWM duty from the firmware's "
+        "torque-to-duty conversion, tilt from a Kalman filter on gyro + accelerometer, "
+        f"wheel speed differenced from {p.sensors.encoder_cpr} counts per motor revolution "
+        f"({p.sensors.encoder_cpr * p.gear_ratio:g} per wheel revolution)."
+    )
+    lines.append("")
+    for case in t.cases:
+        checks = claim_holds(t, case)
+        failed = [k for k, ok in checks.items() if not ok]
+        parts = ", ".join(
+            f"{CONTROLLER_LABELS[c]} {math.degrees(t.get(case, c).rms_tilt):.3f} / "
+            f"{math.degrees(t.get(case, c).rms_yaw):.3f} deg, "
+            f"{100 * ab.drive_limit(case, c):.1f}% at the voltage/current limit"
+            + (" (fell)" if t.get(case, c).fell else "")
+            for c in t.controllers
+        )
+        verdict = "holds" if not failed else "does not hold (fails: " + ", ".join(failed) + ")"
+        lines.append(f"- {case}: claim {verdict}. RMS tilt / yaw: {parts}.")
+    lines.append("")
+    lines.append(ab.to_markdown())
+    return lines
+
+
+@dataclass(frozen=True, eq=False)
 class Study:
     """A study's table and the runs behind it."""
 
@@ -143,6 +249,7 @@ class Study:
     out_dir: Path | None = None
     files: tuple[Path, ...] = field(default_factory=tuple)
     variant_table: StudyTable | None = None
+    asbuilt: AsBuiltStudy | None = None
 
 
 def run_study(
@@ -295,6 +402,8 @@ def summary_markdown(study: Study) -> str:
             )
         lines.append("")
         lines.append(v.to_markdown())
+    if study.asbuilt is not None:
+        lines.extend(asbuilt_summary(study.asbuilt))
     return "\n".join(lines) + "\n"
 
 
@@ -404,8 +513,15 @@ def reproduce(
         progress=variant_progress,
         title="Variant: lag-free wheel speed (ideal encoders; IMU noise as in the protocol)",
     )
+    n_asbuilt = len(CASES) * len(PAPER_CONTROLLERS)
+
+    def asbuilt_progress(i, n, msg):
+        if progress:
+            progress(2 * n_variant + i, 2 * n_variant + n, "as built " + msg)
+
+    asbuilt = run_asbuilt(progress=asbuilt_progress) if protocol == paper_protocol() else None
     files: list[Path] = []
-    study = Study(table, results, protocol, dict(CASES), out, (), variant)
+    study = Study(table, results, protocol, dict(CASES), out, (), variant, asbuilt)
 
     def write(name: str, text: str) -> None:
         path = out / name
@@ -418,6 +534,9 @@ def reproduce(
     write("table4.csv", table.to_csv())
     write("table4_lagfree.md", f"# {variant.title}\n\n" + variant.to_markdown())
     write("table4_lagfree.csv", variant.to_csv())
+    if asbuilt is not None:
+        write("table4_asbuilt.md", f"# {asbuilt.table.title}\n\n" + asbuilt.to_markdown())
+        write("table4_asbuilt.csv", asbuilt.to_csv())
     write("summary.md", summary_markdown(study))
     traj = out / "trajectories.npz"
     save_trajectories(traj, results)
@@ -437,5 +556,6 @@ def reproduce(
                                  size=(480, 300)))  # fmt: skip
         info = f"animation time: {time.perf_counter() - t_anim:.2f} s\n"
     elapsed = time.perf_counter() - t0
-    write("run_info.txt", f"runs: {2 * n_variant}\nwall time: {elapsed:.2f} s\n{info}")
+    runs = 2 * n_variant + (n_asbuilt if asbuilt is not None else 0)
+    write("run_info.txt", f"runs: {runs}\nwall time: {elapsed:.2f} s\n{info}")
     return replace(study, files=tuple(files))

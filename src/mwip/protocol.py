@@ -82,7 +82,8 @@ from .params import RobotParams
 from .sensors import IMUParams
 from .simulation import EstimatorModel, Pulse, Scenario, SensorModel, VoltageDrive
 
-__all__ = ["Protocol", "load_protocol", "paper_protocol", "protocol_from_dict"]
+__all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
+           "protocol_from_dict"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -453,3 +454,14 @@ def paper_protocol() -> Protocol:
     """The reproduction study's protocol (``mwip/data/paper_protocol.toml``)."""
     text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
     return protocol_from_dict(tomllib.loads(text), where="paper_protocol.toml")
+
+
+def asbuilt_protocol(preset: str = "reference-gearmotor") -> Protocol:
+    """The reproduction protocol on the robot as built: the paper's pushes, seed and
+    timing with preset ``preset``'s rotor inertia, motors, IMU (Kalman tilt) and
+    encoders (``[protocol] robot = ...`` on top of ``paper_protocol.toml``)."""
+    text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
+    data = tomllib.loads(text)
+    data["protocol"]["robot"] = preset
+    data.pop("sensors", None)  # the preset's encoder; the IMU replaces the tilt sensor
+    return protocol_from_dict(data, where=f"paper_protocol.toml + robot = {preset!r}")
