@@ -240,6 +240,7 @@ def _cmd_design(args) -> int:
         LQR,
         PAPER_X_INV,
         DSCGains,
+        asbuilt_loop_eigenvalues,
         ndo_gain,
         ndo_rate,
         observer_rates,
@@ -250,7 +251,8 @@ def _cmd_design(args) -> int:
 
     protocol = _protocol(args.scenario)
     nominal = protocol.robot.nominal if protocol.robot else RobotParams.reference()
-    plant = protocol.robot.plant if protocol.robot else nominal
+    plant = protocol.as_built(protocol.robot.plant if protocol.robot else nominal)
+    nominal = protocol.as_built(nominal)
     Ts = protocol.sampling_period
     where = "the [nominal] robot of " + args.scenario if protocol.robot else "the reference robot"
     print(
@@ -288,6 +290,13 @@ def _cmd_design(args) -> int:
         print(f"  {label:<22} K_r = [{k}]")
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
               f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
+        if protocol.motor is not None or protocol.imu is not None:
+            built = _radius(
+                asbuilt_loop_eigenvalues(
+                    plant, c, motor=protocol.motor, imu=protocol.imu, estimator=protocol.estimator
+                )
+            )
+            print(f"  {'':<22} as built (motors, tilt estimator, accelerometer): {built:.4f}")
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
     return 0
 

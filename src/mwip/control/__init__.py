@@ -12,6 +12,7 @@ from .lqr import (
     LQR_STATE_NAMES,
     PAPER_LQR_GAIN,
     LinearModel,
+    asbuilt_loop_eigenvalues,
     linearize,
     lqr_gain,
     sampled_loop_eigenvalues,
@@ -23,5 +24,6 @@ __all__ = [
     "DSC", "DSCNDO", "DSCGains", "StabilityMargins", "stability_margins",
     "LQR", "LQR_STATE_NAMES", "PAPER_LQR_GAIN", "LinearModel", "linearize", "lqr_gain",
     "sampled_loop_eigenvalues",
+    "asbuilt_loop_eigenvalues",
     "NDO", "PAPER_X_INV", "ndo_gain", "ndo_rate", "observer_rates", "sigma2",
 ]  # fmt: skip

@@ -26,7 +26,7 @@ from .base import MEASUREMENT_NAMES, StateFeedback
 
 __all__ = [
     "LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES",
-    "sampled_loop_eigenvalues",
+    "sampled_loop_eigenvalues", "asbuilt_loop_eigenvalues",
 ]  # fmt: skip
 
 LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
@@ -346,4 +346,175 @@ def sampled_loop_eigenvalues(
     if tau > 0.0:
         keep += [8, 9]
     eig = np.linalg.eigvals(F[np.ix_(keep, keep)])
+    return eig[np.argsort(-np.abs(eig))]
+
+
+def _plant_rows(params: RobotParams):
+    """Continuous upright model on z = [theta, psi, alpha, theta', psi', alpha'] (the
+    one sampled_loop_eigenvalues uses)."""
+    lm = linearize(params)
+    A = np.zeros((6, 6))
+    B = np.zeros((6, 2))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    for zrow, lrow in zip([3, 4, 5], [2, 1, 3], strict=True):
+        A[zrow, 0] = lm.A[lrow, 0]
+        A[zrow, 3] = lm.A[lrow, 2]
+        A[zrow, 4] = lm.A[lrow, 1]
+        A[zrow, 5] = lm.A[lrow, 3]
+        B[zrow] = lm.B[lrow]
+    return A, B
+
+
+def _kalman_gains(Ts, q_angle, q_bias, r_tilt, p0, n_iter=200_000):
+    """Steady-state gains (k1, k2) of the [tilt, bias] Kalman filter (estimators.py)."""
+    p11, p12, p22 = r_tilt, 0.0, p0
+    k1 = k2 = 0.0
+    for _ in range(n_iter):
+        p11 = p11 - 2.0 * Ts * p12 + Ts * Ts * p22 + q_angle
+        p12 = p12 - Ts * p22
+        p22 = p22 + q_bias
+        s = p11 + r_tilt
+        n1, n2 = p11 / s, p12 / s
+        p22 = p22 - n2 * p12
+        p12 = p12 - n1 * p12
+        p11 = p11 - n1 * p11
+        if abs(n1 - k1) < 1e-15 and abs(n2 - k2) < 1e-15:
+            break
+        k1, k2 = n1, n2
+    return n1, n2
+
+
+def asbuilt_loop_eigenvalues(
+    params: RobotParams,
+    controller: StateFeedback,
+    *,
+    motor=None,
+    motor_nominal=None,
+    imu=None,
+    estimator=None,
+) -> np.ndarray:
+    """Eigenvalues of the linearised sampled loop of the robot as built: DC motors driven
+    through the firmware's torque-to-duty conversion, the tilt estimator and the
+    accelerometer seeing the robot's acceleration, encoder-differenced wheel speed.
+
+    Linearised about upright rest (docs/motor.md, docs/imu.md): the motor's wheel torque
+    is ``u = h - c w`` with the duty-held part ``h = N eta K_t V_s d / R`` and the
+    back-EMF and friction damping ``c = N^2 eta (K_t K_b / R + tau_c / w_c)`` on the wheel
+    rate relative to the body ``w`` (continuous, inside the period); the conversion of
+    the NOMINAL motor computes ``d`` from the torque command and the ESTIMATED rate
+    (friction compensated, linearised the same way). Gear efficiency is taken in the
+    motoring direction; deadband, current limit and supply sag are left out (at rest
+    they are inactive or second order). The accelerometer's tilt is
+    ``theta - (r psi'' + up theta'') / g`` with the accelerations under the torque
+    acting at the sample; the gyro reads theta' (biases drop out of a linear model).
+    Tilt estimators: ``"noise"`` (exact theta), ``"complementary"``, ``"kalman"``
+    (steady-state gains). Wheel speed: differencing only. No actuation delay.
+
+    ``motor=None``: torque source; ``imu=None``: the tilt is exact theta.
+    Returns the eigenvalues sorted by decreasing magnitude.
+    """
+    p = params
+    Ts = controller.sampling_period
+    A, B = _plant_rows(p)
+    kb = p.b / p.r
+    N = p.gear_ratio
+    # Rates of the wheels relative to the body, w_i = psi' +- kb alpha' - theta'.
+    Wd = np.array([[0.0, 0, 0, -1.0, 1.0, kb], [0.0, 0, 0, -1.0, 1.0, -kb]])
+    if motor is not None:
+        mn = motor_nominal or motor
+        c = (
+            N
+            * N
+            * motor.gear_efficiency
+            * (
+                motor.torque_constant * motor.back_emf_constant / motor.resistance
+                + motor.coulomb_friction / motor.coulomb_speed
+            )
+        )
+        g_true = N * motor.gear_efficiency * motor.torque_constant / motor.resistance
+        # Nominal conversion: d V_s = R_n (u / (N eta_n) + tau_cn N w^ / w_cn) / K_tn
+        #                              + K_bn N w^
+        g_cmd = mn.resistance / (N * mn.gear_efficiency * mn.torque_constant)
+        g_w = mn.resistance * mn.coulomb_friction * N / (mn.coulomb_speed * mn.torque_constant)
+        g_w += mn.back_emf_constant * N
+        Gh = g_true * g_cmd  # h = Gh u_cmd + Hw w^
+        Hw = g_true * g_w
+    else:
+        c, Gh, Hw = 0.0, 1.0, 0.0
+    Ac = A - c * B @ Wd
+    E = scipy.linalg.expm(np.block([[Ac, B], [np.zeros((2, 8))]]) * Ts)
+    Ad, Bd = E[:6, :6], E[:6, 6:]
+    tilt = "noise" if imu is None else "complementary"
+    if imu is not None and estimator is not None:
+        tilt = estimator.tilt
+    if estimator is not None and estimator.speed != "difference":
+        raise ParameterError(
+            f"asbuilt_loop_eigenvalues: speed estimator {estimator.speed!r} is not modelled; "
+            "only 'difference'"
+        )
+    n_e = {"noise": 0, "complementary": 1, "kalman": 2}[tilt]
+    # Loop state X = [z (6), previous encoder angles (2), held drive input h (2), est].
+    n = 10 + n_e
+    iz, ih, ie = slice(0, 6), slice(8, 10), slice(10, n)
+    Mr = np.array([-1.0, 1.0, kb, 0, 0, 0])
+    Ml = np.array([-1.0, 1.0, -kb, 0, 0, 0])
+    # Rows (on X) of the quantities the firmware computes at the sample.
+    theta = np.zeros(n)
+    theta[0] = 1.0
+    gyro = np.zeros(n)
+    gyro[3] = 1.0
+    zdd = np.zeros((6, n))  # accelerations under the torque acting at t_k
+    zdd[:, iz] = Ac
+    zdd[:, ih] = B
+    up = imu.position[2] if imu is not None else 0.0
+    tilt_acc = theta - (p.r * zdd[4] + up * zdd[3]) / p.g
+    rate_r = np.zeros(n)
+    rate_l = np.zeros(n)
+    rate_r[iz] = Mr / Ts
+    rate_r[6] = -1.0 / Ts
+    rate_l[iz] = Ml / Ts
+    rate_l[7] = -1.0 / Ts
+    e_new = np.zeros((n_e, n))
+    if tilt == "noise":
+        th_hat = theta
+        gyro_hat = gyro
+    elif tilt == "complementary":
+        tau_c = estimator.time_constant if estimator is not None else 0.5
+        a = tau_c / (tau_c + Ts)
+        prev = np.zeros(n)
+        prev[10] = 1.0
+        th_hat = a * (prev + Ts * gyro) + (1.0 - a) * tilt_acc
+        e_new[0] = th_hat
+        gyro_hat = gyro
+    else:
+        q_a = (imu.gyro_noise * Ts) ** 2
+        q_b = imu.gyro_bias_walk**2 * Ts
+        r_t = estimator.kalman_tilt_noise**2
+        k1, k2 = _kalman_gains(Ts, q_a, q_b, r_t, estimator.kalman_initial_bias_std**2)
+        prev_th = np.zeros(n)
+        prev_th[10] = 1.0
+        prev_b = np.zeros(n)
+        prev_b[11] = 1.0
+        pred = prev_th + Ts * (gyro - prev_b)
+        th_hat = pred + k1 * (tilt_acc - pred)
+        b_hat = prev_b + k2 * (tilt_acc - pred)
+        e_new[0] = th_hat
+        e_new[1] = b_hat
+        gyro_hat = gyro - b_hat
+    half = 0.5 / kb
+    Cy = np.zeros((5, n))
+    Cy[0] = th_hat
+    Cy[1] = gyro_hat
+    Cy[2] = 0.5 * (rate_r + rate_l) + gyro_hat
+    Cy[3, iz] = half * (Mr - Ml)
+    Cy[4] = half * (rate_r - rate_l)
+    K = controller.K
+    H = Gh * (K @ Cy) + Hw * np.vstack([rate_r, rate_l])  # new held drive input
+    F = np.zeros((n, n))
+    F[iz] = Ad @ np.eye(6, n) + Bd @ H
+    F[6, iz] = Mr
+    F[7, iz] = Ml
+    F[ih] = H
+    F[ie] = e_new
+    eig = np.linalg.eigvals(F)
     return eig[np.argsort(-np.abs(eig))]
