@@ -112,24 +112,21 @@ def test_energy_balance_with_motors(motor, slope_deg):
     robot = ROBOT.params.replace(Dw=0.0, Db=0.0)
     sc = Scenario(
         params=robot, slope=math.radians(slope_deg), duration=1.0, motor=motor,
-        sensors=SensorModel.ideal(), substep=0.0001, torque_limit=1.0,
+        sensors=SensorModel.ideal(), torque_limit=1.0,
+        # the current's time constant L/R = 0.1 ms must be resolved by RK4
+        substep=0.00001 if motor.inductance > 0 else 0.0001,
         initial_state=(0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
     )  # fmt: skip
     r = simulate(VoltageDrive(DSCNDO(robot), motor), sc)
     assert r.success
     e_el, e_cu, e_fr, e_me = r.aux["final_energies"]
     assert e_cu > 0.01 and e_me != 0.0
-    magnetic = 0.0
+    magnetic = 0.0  # 1/2 L i^2 at the end (the currents start at 0)
     if motor.inductance > 0:
-        # final current state from the loop's carried state is not exposed; the record
-        # has the current at the last sample; bound the magnetic term by it instead.
-        magnetic = (
-            0.5
-            * motor.inductance
-            * float(np.sum(r.aux["current_r"][-1:] ** 2 + r.aux["current_l"][-1:] ** 2))
-        )
+        magnetic = 0.5 * motor.inductance * float(np.sum(r.aux["final_currents"] ** 2))
+        assert magnetic > 1e-7
     resid = e_el - (e_cu + e_fr + e_me)
-    assert abs(resid) <= 1e-9 * e_el + 2 * magnetic + 1e-12
+    assert abs(resid - magnetic) <= 1e-7 * e_el
     de = model.energy(robot, r.state[-1], slope=sc.slope) - model.energy(
         robot, r.state[0], slope=sc.slope
     )

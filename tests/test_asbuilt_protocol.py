@@ -38,6 +38,10 @@ def test_preset_sets_the_robot_as_built(name):
     assert p.estimator.tilt == ("kalman" if r.accelerometer else "noise")
     back = protocol_from_dict(tomllib.loads(p.to_toml()))
     assert back == p
+    if name == "nxtway-gs":  # a robot of its own: the file's robot is the preset's
+        assert p.robot.plant == r.params and p.robot.nominal == r.params
+    else:
+        assert p.robot is None
 
 
 def test_tables_override_the_preset_and_round_trip():

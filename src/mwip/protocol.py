@@ -366,6 +366,10 @@ def _preset(where: str, name, kwargs: dict) -> None:
     if not isinstance(name, str) or name not in ROBOTS:
         raise _fail(where, f"robot = {name!r}: choose one of {', '.join(map(repr, ROBOTS))}")
     p = ROBOTS[name]
+    rigid = p.params.replace(rotor_inertia=0.0, gear_ratio=1.0)
+    if rigid != RobotParams.reference():
+        # A robot of its own (NXTway-GS): it is the file's robot, as a [robot] table is.
+        kwargs["robot"] = custom_case(p.params, name="custom", title="User robot")
     kwargs["preset"] = name
     kwargs["rotor_inertia"] = p.params.rotor_inertia
     kwargs["gear_ratio"] = p.params.gear_ratio

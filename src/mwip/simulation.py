@@ -1424,6 +1424,7 @@ def _aux_columns(parts, scenario: Scenario, carry) -> dict[str, np.ndarray]:
     out = {n: a[:, i].copy() for i, n in enumerate(AUX_NAMES)}
     if scenario.motor is not None:
         out["final_energies"] = carry[K_E : K_E + 4].copy()
+        out["final_currents"] = carry[K_IR : K_IL + 1].copy()  # states when L > 0
     return out
 
 
