@@ -1,7 +1,8 @@
 """The compiled loop for a :class:`mwip.control.numba_controller.NumbaController`.
 
-The same sample as ``simulation._run_compiled`` (measure, step, clip, tell, advance,
-check), built from the same helpers, with the user's step function in place of the
+The same sample as ``simulation._run_compiled`` (sense, step, clip, actuate, check),
+built from the same stage helpers (``_sense``, ``_actuate``: sensors, IMU and estimators,
+motors), with the user's step function in place of the
 built-in kernels. Kept next to it deliberately small: a change to the loop's order of
 operations must be made in both (``tests/test_numba_controller.py`` compares them bit
 for bit).
@@ -20,16 +21,14 @@ from .simulation import (
     _CODE_DIVERGED,
     _CODE_FELL,
     AT_LIMIT,
-    K_PREV_L,
-    K_PREV_R,
     K_S,
     K_SIZE,
     K_UL,
     K_UR,
-    _advance,
+    _actuate,
     _finite,
     _loop_start,
-    _measure,
+    _sense,
     _with_plant,
 )
 
@@ -45,19 +44,12 @@ def run_numba(L, step, reset, params, carry, mem, states, ys, us):
     for i in range(8):
         states[0, i] = s[i]
     mem_next = np.empty(mem.shape[0])
-    prev_r = c[K_PREV_R]
-    prev_l = c[K_PREV_L]
-    ur_prev = c[K_UR]
-    ul_prev = c[K_UL]
-    P = L.P
     limit = L.torque_limit
     n_done = L.n_steps
     status = _CODE_COMPLETED
     for j in range(L.n_steps):
         y = ys[j]
-        prev_r, prev_l = _measure(
-            P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], prev_r, prev_l, y
-        )
+        _sense(L, c, s, j, y)
         if L.first_step + j == 0:
             reset(params, y, mem)
         ur, ul = step(params, mem, y, mem_next)
@@ -66,10 +58,9 @@ def run_numba(L, step, reset, params, carry, mem, states, ys, us):
         mem[:] = mem_next
         us[j, 0] = ur
         us[j, 1] = ul
-        s = _advance(P, L.slope, s, ur_prev, ul_prev, ur, ul, L.n_delay, L.D, j * L.n_sub,
-                     L.n_sub, L.h)  # fmt: skip
-        ur_prev = ur
-        ul_prev = ul
+        s = _actuate(L, c, s, ur, ul, j)
+        c[K_UR] = ur
+        c[K_UL] = ul
         for i in range(8):
             states[j + 1, i] = s[i]
         if not _finite(s):
@@ -80,10 +71,6 @@ def run_numba(L, step, reset, params, carry, mem, states, ys, us):
             break
     for i in range(8):
         c[K_S + i] = s[i]
-    c[K_PREV_R] = prev_r
-    c[K_PREV_L] = prev_l
-    c[K_UR] = ur_prev
-    c[K_UL] = ul_prev
     return n_done, status
 
 

@@ -44,7 +44,16 @@ def controller_label(name: str) -> str:
 def make_controller(name: str, case: Case, protocol: Protocol):
     """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
     with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
-    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them."""
+    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them.
+
+    Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
+    the protocol's rotor inertia and gear ratio, and the controller drives the motors
+    through the firmware's torque-to-duty conversion (:meth:`Protocol.drive`).
+    """
+    return protocol.drive(_design(name, protocol.as_built(case.nominal), protocol))
+
+
+def _design(name: str, nominal, protocol: Protocol):
     kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
     settings = getattr(protocol, "controllers", None)
     own = settings.get(name) if settings is not None else None
@@ -56,10 +65,10 @@ def make_controller(name: str, case: Case, protocol: Protocol):
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
         Q, R = (own.Q, own.R) if own is not None else (None, None)
-        return LQR.design(case.nominal, Q, R, discrete=True, **kw)
+        return LQR.design(nominal, Q, R, discrete=True, **kw)
     if name in ("dsc", "dscndo"):
         cls = DSC if name == "dsc" else DSCNDO
         if own is not None:
-            return cls(case.nominal, own.gains, x_inv=own.x_inv, **kw)
-        return cls(case.nominal, **kw)
+            return cls(nominal, own.gains, x_inv=own.x_inv, **kw)
+        return cls(nominal, **kw)
     raise ParameterError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
