@@ -54,9 +54,9 @@ def run_batch(Ps, slopes, noises, L, C, out):
     states = np.empty((n_steps + 1, 8))
     ys = np.empty((n_steps, 5))
     us = np.empty((n_steps, 2))
-    sigs = np.empty((n_steps, k.N_SIGNALS))
+    sigs = np.empty((n_steps, k.N_SIGNALS_ALL))
     carry = np.empty(K_SIZE)
-    mem = np.empty(k.M_SIZE)
+    mem = np.zeros(k.M_SIZE_TRACK)
     for i in range(Ps.shape[0]):
         run = _with_plant(L, Ps[i], slopes[i], noises[i])
         _loop_start(run, carry)

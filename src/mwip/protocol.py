@@ -27,6 +27,11 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     stop = 3.2
     torque = [0.0, 0.3, 0.0]
 
+    [command]                # optional: drive command (mwip.commands), piecewise linear
+    time_s = [0.0, 2.0, 6.0, 8.0]          # knots; a repeated time is a step
+    speed_m_per_s = [0.0, 0.5, 0.5, 0.0]   # forward speed v_d at the knots
+    yaw_rate_rad_per_s = [0.0, 0.0, 1.0, 0.0]
+
     [robot]                  # optional: your own robot (RobotParams fields, SI)
     mb = 1.5
     ...
@@ -46,6 +51,7 @@ from importlib import resources
 from pathlib import Path
 
 from .cases import Case, custom_case
+from .commands import CommandProfile
 from .errors import ScenarioFileError
 from .params import RobotParams
 from .simulation import Pulse, Scenario, SensorModel
@@ -71,6 +77,7 @@ class Protocol:
         Pulse(6.0, 6.2, (0.0, 0.0, 0.05)),
     )
     robot: Case | None = None  # a user robot from the file's [robot] table
+    command: CommandProfile | None = None  # the file's [command] table (None: no command)
 
     def __post_init__(self) -> None:
         # Scenario validates the shared fields; build one to fail early with its message.
@@ -92,6 +99,7 @@ class Protocol:
             seed=self.seed if seed is None else seed,
             name=case.name,
             actuation_delay=self.actuation_delay,
+            command=self.command,
         )
 
     def replace(self, **changes) -> Protocol:
@@ -124,6 +132,8 @@ class Protocol:
             lines.append(f"slope_deg = {math.degrees(self.robot.slope)!r}")
             lines += ["", "[nominal]"]
             lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
+        if self.command is not None:
+            lines += [""] + self.command.to_toml().rstrip("\n").split("\n")
         return "\n".join(lines) + "\n"
 
 
@@ -139,7 +149,8 @@ _PROTOCOL_KEYS = {
 }
 _SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int}
 _PUSH_KEYS = {"start", "stop", "torque"}
-_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal"}
+_TOP_KEYS = {"protocol", "sensors", "push", "robot", "nominal", "command"}
+_COMMAND_KEYS = ("time_s", "speed_m_per_s", "yaw_rate_rad_per_s")
 _ROBOT_FIELDS = {f.name for f in fields(RobotParams)}
 
 
@@ -224,6 +235,8 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     nominal = _table(where, data, "nominal")
     if robot or nominal:
         kwargs["robot"] = _robot_case(where, robot, nominal)
+    if "command" in data:
+        kwargs["command"] = _command(f"{where} [command]", _table(where, data, "command"))
     try:
         return Protocol(**kwargs)
     except ValueError as exc:
@@ -249,6 +262,23 @@ def _robot_case(where: str, robot: dict, nominal: dict) -> Case:
         _number(f"{where} [robot]", "slope_deg", robot.get("slope_deg", 0.0), float)
     )
     return custom_case(plant, nom, slope, name="custom", title="User robot")
+
+
+def _command(where: str, table: dict) -> CommandProfile:
+    _unknown(where, table, _COMMAND_KEYS)
+    missing = [key for key in _COMMAND_KEYS if key not in table]
+    if missing:
+        raise _fail(where, f"missing key(s) {', '.join(missing)}")
+    columns = {}
+    for key in _COMMAND_KEYS:
+        values = table[key]
+        if not isinstance(values, list):
+            raise _fail(where, f"{key} = {values!r} must be an array of numbers")
+        columns[key] = tuple(_number(where, key, v, float) for v in values)
+    try:
+        return CommandProfile(**columns)
+    except ValueError as exc:
+        raise _fail(where, str(exc)) from None
 
 
 def load_protocol(path: str | Path) -> Protocol:

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from ._validate import is_real, real_number, whole_number
+from .commands import CommandProfile
 from .control import _kernels as k
 from .control.base import MEASUREMENT_NAMES, CompiledController
 from .errors import ControllerError, ParameterError, ResourceError
@@ -196,6 +197,10 @@ class Scenario:
         Time (s) from sampling to the new torque taking effect (computation, bus, PWM
         update); the previous torque acts until then. A multiple of ``substep`` in
         [0, sampling_period]; 0 is the ideal zero-order hold.
+    command : CommandProfile or None
+        Forward-speed and yaw-rate command handed to the controller at every sample
+        (:mod:`mwip.commands`); None (default): no command, the loop hands zeros, and
+        controllers that do not track commands never see it.
     """
 
     params: RobotParams = field(default_factory=RobotParams.reference)
@@ -211,8 +216,14 @@ class Scenario:
     seed: int = 0
     name: str = "scenario"
     actuation_delay: float = 0.0
+    command: CommandProfile | None = None
 
     def __post_init__(self) -> None:
+        if self.command is not None and not isinstance(self.command, CommandProfile):
+            raise ParameterError(
+                "Scenario.command must be a CommandProfile or None, got "
+                f"{type(self.command).__name__}"
+            )
         if not isinstance(self.params, RobotParams):
             raise ValueError(
                 f"Scenario.params must be a RobotParams, got {type(self.params).__name__}"
@@ -400,6 +411,7 @@ class LoopInputs(NamedTuple):
     torque_limit: float  # actuator limit per wheel, N m
     fall_angle: float  # |theta| beyond this is a fall, rad
     n_delay: int  # actuation delay, substeps
+    command: np.ndarray  # command per sample, (n_steps, 2): v_d (m/s), omega_d (rad/s)
 
 
 # Slots of the loop's carried state (``carry``), so a run can continue in a later window.
@@ -420,7 +432,7 @@ def _with_plant(L, P, slope, noise):
     """``L`` with another plant, slope and sensor noise (the batch kernel's runs)."""
     return LoopInputs(
         P, slope, L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, L.D, noise, L.enc_res,
-        L.torque_limit, L.fall_angle, L.n_delay,
+        L.torque_limit, L.fall_angle, L.n_delay, L.command,
     )  # fmt: skip
 
 
@@ -448,7 +460,7 @@ def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
     s = (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7])
     for i in range(8):
         states[0, i] = s[i]
-    mem_next = np.empty(k.M_SIZE)
+    mem_next = np.empty(k.M_SIZE_TRACK)
     prev_r = c[K_PREV_R]
     prev_l = c[K_PREV_L]
     ur_prev = c[K_UR]
@@ -464,7 +476,7 @@ def _run_compiled(L, C, carry, mem, states, ys, us, sigs):
         )
         if L.first_step + j == 0:
             k.ctrl_reset(C, y, mem)
-        ur, ul = k.ctrl_step(C, mem, y, mem_next, sigs[j])
+        ur, ul = k.ctrl_step(C, mem, y, mem_next, sigs[j], L.command[j, 0], L.command[j, 1])
         ur = min(max(ur, -limit), limit)
         ul = min(max(ul, -limit), limit)
         k.ctrl_applied(mem_next, ur, ul)
@@ -592,7 +604,7 @@ WINDOW_STEPS = 20_000
 #: of very fine substeps).
 _WINDOW_SUBSTEPS = 2_000_000
 #: Bytes recorded per kept sample: state, measurement, torque and internal signals.
-_BYTES_PER_SAMPLE = 8 * (8 + 5 + 2 + k.N_SIGNALS)
+_BYTES_PER_SAMPLE = 8 * (8 + 5 + 2 + k.N_SIGNALS_ALL)
 
 
 def _stage_times(scenario: Scenario, first: int = 0, count: int | None = None) -> np.ndarray:
@@ -662,7 +674,17 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         torque_limit=scenario.torque_limit,
         fall_angle=scenario.fall_angle,
         n_delay=scenario.n_delay_substeps,
+        command=_command_table(scenario, first, count),
     )
+
+
+def _command_table(scenario: Scenario, first: int, count: int) -> np.ndarray:
+    """The command at the sampling instants of samples ``first .. first+count-1``
+    (zeros without a command), shape (count, 2)."""
+    if scenario.command is None:
+        return np.zeros((count, 2))
+    t = (first + np.arange(count)) * scenario.sampling_period
+    return np.ascontiguousarray(scenario.command.sample(t))
 
 
 def _windows(scenario: Scenario):
@@ -826,7 +848,7 @@ def simulate(
         states = np.full((L.n_steps + 1, 8), np.nan)
         ys = np.full((L.n_steps, 5), np.nan)
         us = np.full((L.n_steps, 2), np.nan)
-        sigs = np.full((L.n_steps, k.N_SIGNALS), np.nan)
+        sigs = np.full((L.n_steps, k.N_SIGNALS_ALL), np.nan)
         done, status = run_window(L, carry, states, ys, us, sigs)
         record.add(L.first_step, done, states, ys, us, sigs)
         n_done = L.first_step + done
@@ -835,7 +857,7 @@ def simulate(
     name = getattr(controller, "name", type(controller).__name__)
     kept, state, ys, us, sigs = record.arrays()
     if compiled:
-        signals = {n: sigs[:, k.SIGNAL_NAMES.index(n)].copy() for n in signal_names}
+        signals = {n: sigs[:, k.ALL_SIGNAL_NAMES.index(n)].copy() for n in signal_names}
     else:
         steps = kept[:-1]
         signals = {n: np.asarray(v)[steps] for n, v in run_window.collected.items()}
@@ -883,7 +905,7 @@ class _Record:
 
 def _compiled_runner(controller):
     C = controller.config
-    mem = np.empty(k.M_SIZE)
+    mem = np.zeros(k.M_SIZE_TRACK)
 
     def run_window(L, carry, states, ys, us, sigs):
         return _run_compiled(L, C, carry, mem, states, ys, us, sigs)
@@ -900,6 +922,7 @@ def _python_runner(controller):
                 "reset(y0) -> memory and step(memory, y) -> (torque, memory)"
             )
     applied = getattr(controller, "applied", None)
+    takes_command = bool(getattr(controller, "accepts_command", False))
     names = tuple(getattr(controller, "signal_names", ()))
     box: dict[str, Any] = {"memory": None}
     collected: dict[str, list] = {n: [] for n in names}
@@ -926,7 +949,8 @@ def _python_runner(controller):
             if names:
                 for n, v in controller.signals(memory, y_view).items():
                     collected[n].append(v)
-            torque, memory = _step_output(controller, memory, y_view, step)
+            command = L.command[j].copy() if takes_command else None
+            torque, memory = _step_output(controller, memory, y_view, step, command)
             u = np.clip(torque, -limit, limit)
             if applied is not None:
                 memory = applied(memory, u)
@@ -951,9 +975,13 @@ def _python_runner(controller):
     return names, run_window
 
 
-def _step_output(controller, memory, y, step: int):
-    """``controller.step``'s torque as 2 finite floats, or a ControllerError saying why."""
-    out = controller.step(memory, y)
+def _step_output(controller, memory, y, step: int, command=None):
+    """``controller.step``'s torque as 2 finite floats, or a ControllerError saying why.
+
+    ``command`` ([v_d, omega_d]) is passed only to controllers that declare
+    ``accepts_command = True``; the others are called ``step(memory, y)`` as always.
+    """
+    out = controller.step(memory, y) if command is None else controller.step(memory, y, command)
     if not isinstance(out, tuple) or len(out) != 2:
         got = f"{len(out)} values" if isinstance(out, tuple) else type(out).__name__
         raise ControllerError(

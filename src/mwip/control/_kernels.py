@@ -20,6 +20,8 @@ from ..params import PARAM_LAYOUT
 KIND_ZERO = 0
 KIND_LINEAR = 1  # u = K y, K 2x5 row-major
 KIND_DSC = 2  # dynamic surface control (24)-(34)
+KIND_DRIVE = 3  # DSC with speed/position and yaw references (docs/drive.md)
+KIND_LQI = 4  # linear feedback with odometry and integral action (docs/drive.md)
 
 # Layout of the configuration array C.
 C_KIND = 0
@@ -29,9 +31,17 @@ C_NDO = 3  # 1.0: add the NDO compensation (22)-(23)
 C_XINV = 4  # diagonal of X^-1 (3 values), (12)
 C_NOM = 7  # nominal parameters, RobotParams.to_array() layout
 C_GAIN = C_NOM + len(PARAM_LAYOUT)  # controller gains: LINEAR K (10) | DSC, below
-C_SIZE = C_GAIN + 10
+C_SIZE = C_GAIN + 16
 # DSC gains, from C_GAIN: surface gains (1/s) and filter time constants (s), (24)-(29).
 G_K11, G_K12, G_K21, G_K22, G_T11, G_T12 = range(C_GAIN, C_GAIN + 6)
+# DRIVE outer loop, after the DSC gains (docs/drive.md): position (rad/m), speed
+# (rad s/m) and integral (rad/(m s)) gains of the tilt reference, the tilt-reference
+# filter's time constant (s), the tilt reference's bound (rad), 1.0 to use the NDO lean
+# feedforward.
+G_KX, G_KV, G_KI, G_TTH, G_THMAX, G_FF = range(C_GAIN + 6, C_GAIN + 12)
+# LQI: K is 2x7 row-major on [theta, theta_dot, psi_dot - v_d/r, alpha - alpha_d,
+# alpha_dot - omega_d, e_psi, integral of e_psi] (docs/drive.md).
+LQI_N = 7
 
 # Layout of the memory array.
 M_UR = 0  # torque applied over the last interval (told by the loop), N m
@@ -41,7 +51,13 @@ M_X4D = 5  # DSC filter states (27)
 M_X5D = 6
 M_PREV = 7  # previous measurement (5)
 M_COUNT = 12  # steps taken since reset
-M_SIZE = 13
+M_SIZE = 13  # the paper's controllers' memory (the exported C struct)
+# Command tracking (KIND_DRIVE, KIND_LQI only), after the paper's layout:
+M_EPOS = 13  # odometry position error: integral of (r psi_dot - v_d), m
+M_AREF = 14  # yaw reference alpha_d: integral of omega_d, rad
+M_THF = 15  # filtered tilt reference theta_d, rad (DRIVE)
+M_XI = 16  # integral of the position error, m s
+M_SIZE_TRACK = 17  # memory of the tracking kinds; the loop always allocates this many
 
 # Internal signals written per step.
 SIGNAL_NAMES = (
@@ -57,10 +73,16 @@ SIGNAL_UNITS = (
     "N m", "N m", "N m", "N m",
 )  # fmt: skip
 N_SIGNALS = len(SIGNAL_NAMES)
+# Signals of the tracking kinds only, after the paper's (the loop records all of them).
+TRACK_SIGNAL_NAMES = ("theta_d", "alpha_d", "pos_err", "theta_ff")
+TRACK_SIGNAL_UNITS = ("rad", "rad", "m", "rad")
+ALL_SIGNAL_NAMES = SIGNAL_NAMES + TRACK_SIGNAL_NAMES
+ALL_SIGNAL_UNITS = SIGNAL_UNITS + TRACK_SIGNAL_UNITS
+N_SIGNALS_ALL = len(ALL_SIGNAL_NAMES)
 (
     S_TAU1, S_TAU2, S_TAU3, S_S11, S_S12, S_S21, S_S22, S_X4D, S_X5D, S_X4_BAR, S_X5_BAR,
-    S_UD_R, S_UD_L, S_URAW_R, S_URAW_L,
-) = range(N_SIGNALS)  # fmt: skip
+    S_UD_R, S_UD_L, S_URAW_R, S_URAW_L, S_THETA_D, S_ALPHA_D, S_POS_ERR, S_THETA_FF,
+) = range(N_SIGNALS_ALL)  # fmt: skip
 # The measurement y, by name (base.MEASUREMENT_NAMES).
 Y_THETA, Y_THETA_DOT, Y_PSI_DOT, Y_ALPHA, Y_ALPHA_DOT = range(5)
 
@@ -147,8 +169,9 @@ def _ndo_update(C, mem, mem_out):
 
 @njit(cache=True)
 def ctrl_reset(C, y, mem_out):
-    """Initial memory for first measurement ``y``."""
-    for i in range(M_SIZE):
+    """Initial memory for first measurement ``y`` (``mem_out``: M_SIZE entries, or
+    M_SIZE_TRACK for the tracking kinds)."""
+    for i in range(mem_out.shape[0]):
         mem_out[i] = 0.0
     # (11)-(12): z(0) = -X^-1 q'(0), so tau_d^(0) = 0.
     mem_out[M_Z] = -C[C_XINV] * y[Y_PSI_DOT]
@@ -157,6 +180,12 @@ def ctrl_reset(C, y, mem_out):
     if C[C_KIND] == KIND_DSC:
         x4_bar, x5_bar = _dsc_virtual(C, y)
         mem_out[M_X4D] = x4_bar  # (27): x4d(0) = x4_bar(0)
+        mem_out[M_X5D] = x5_bar
+    if C[C_KIND] == KIND_DRIVE or C[C_KIND] == KIND_LQI:
+        mem_out[M_AREF] = y[Y_ALPHA]  # hold the initial heading
+    if C[C_KIND] == KIND_DRIVE:
+        x4_bar, x5_bar = _drive_virtual(C, y, 0.0, 0.0, 0.0, mem_out[M_AREF])
+        mem_out[M_X4D] = x4_bar
         mem_out[M_X5D] = x5_bar
     for i in range(5):
         mem_out[M_PREV + i] = y[i]
@@ -183,8 +212,33 @@ def _dsc_virtual(C, y):
 
 
 @njit(cache=True)
+def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
+    """Virtual controls of the tracking DSC (docs/drive.md): (26) with the surfaces
+    S11 = theta - theta_d, S12 = alpha - alpha_d and the references' rates fed forward."""
+    m11 = nominal(C, I_M11)
+    m12 = nominal(C, I_M12)
+    m22 = nominal(C, I_M22)
+    Mc12 = m12 * math.cos(y[Y_THETA])  # (19)
+    x1 = (m11 + Mc12) * y[Y_PSI_DOT] + (m22 + Mc12) * y[Y_THETA_DOT]  # (18)
+    S11 = y[Y_THETA] - theta_d
+    S12 = y[Y_ALPHA] - alpha_d
+    x4_bar = ((m22 + Mc12) * (C[G_K11] * S11 - theta_d_dot) + x1) / (m11 + Mc12)
+    x5_bar = omega_d - C[G_K12] * S12
+    return x4_bar, x5_bar
+
+
+@njit(cache=True)
 def _dsc_law(C, mem, y, mem_out, sig):
     """u_DSC (32)-(34) and the filter update (27); returns (u_rDSC, u_lDSC)."""
+    x4_bar, x5_bar = _dsc_virtual(C, y)
+    sig[S_S11] = y[Y_THETA]
+    sig[S_S12] = y[Y_ALPHA]
+    return _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar)
+
+
+@njit(cache=True)
+def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
+    """Step 2 of DSC, (27)-(34), for given virtual controls x4_bar, x5_bar."""
     m11 = nominal(C, I_M11)
     m12 = nominal(C, I_M12)
     m22 = nominal(C, I_M22)
@@ -210,7 +264,6 @@ def _dsc_law(C, mem, y, mem_out, sig):
     A = m11 * m22 - Mc12 * Mc12
     B = m33 + Ibl * s * s
 
-    x4_bar, x5_bar = _dsc_virtual(C, y)
     x4d = mem[M_X4D]
     x5d = mem[M_X5D]
     S21 = x4 - x4d  # (29)
@@ -234,8 +287,6 @@ def _dsc_law(C, mem, y, mem_out, sig):
     mem_out[M_X4D] = x4_bar + (x4d - x4_bar) * a4
     mem_out[M_X5D] = x5_bar + (x5d - x5_bar) * a5
 
-    sig[S_S11] = x2
-    sig[S_S12] = y[Y_ALPHA]
     sig[S_S21] = S21
     sig[S_S22] = S22
     sig[S_X4D] = x4d
@@ -246,14 +297,16 @@ def _dsc_law(C, mem, y, mem_out, sig):
 
 
 @njit(cache=True)
-def ctrl_step(C, mem, y, mem_out, sig):
+def ctrl_step(C, mem, y, mem_out, sig, v_d=0.0, omega_d=0.0):
     """One controller sample: returns the commanded (u_r, u_l), saturated to C_LIMIT.
 
     ``mem`` is read only; the next memory goes to ``mem_out``; internal signals to ``sig``.
+    ``v_d`` (m/s) and ``omega_d`` (rad/s) are the command at this sample; only the
+    tracking kinds (KIND_DRIVE, KIND_LQI) read them.
     """
-    for i in range(M_SIZE):
+    for i in range(min(mem.shape[0], mem_out.shape[0])):
         mem_out[i] = mem[i]
-    for i in range(N_SIGNALS):
+    for i in range(sig.shape[0]):
         sig[i] = math.nan
     if mem[M_COUNT] > 0.0:
         _ndo_update(C, mem, mem_out)
@@ -267,6 +320,10 @@ def ctrl_step(C, mem, y, mem_out, sig):
             ul += C[g + 5 + j] * y[j]
     elif kind == KIND_DSC:
         ur, ul = _dsc_law(C, mem, y, mem_out, sig)
+    elif kind == KIND_DRIVE:
+        ur, ul = _drive_law(C, mem, y, mem_out, sig, v_d, omega_d)
+    elif kind == KIND_LQI:
+        ur, ul = _lqi_law(C, mem, y, mem_out, sig, v_d, omega_d)
     else:
         ur = 0.0
         ul = 0.0
@@ -310,3 +367,74 @@ def ctrl_applied(mem_out, ur, ul):
     """Record the torque actually applied over the coming interval (after saturation)."""
     mem_out[M_UR] = ur
     mem_out[M_UL] = ul
+
+
+@njit(cache=True)
+def _odometry(C, mem, y, mem_out, sig, v_d, omega_d):
+    """Advance the odometry errors and the yaw reference; returns (e_x, e_v, alpha_d).
+
+    e_x (m) is the integral of r psi_dot - v_d (the measured wheel speed, encoder-
+    differenced, against the command); alpha_d (rad) the integral of omega_d. Both are
+    the values at this sample; the memory gets those of the next (forward Euler).
+    """
+    r = nominal(C, I_R)
+    Ts = C[C_TS]
+    e_x = mem[M_EPOS]
+    e_v = r * y[Y_PSI_DOT] - v_d
+    alpha_d = mem[M_AREF]
+    mem_out[M_EPOS] = e_x + e_v * Ts
+    mem_out[M_XI] = mem[M_XI] + e_x * Ts
+    mem_out[M_AREF] = alpha_d + omega_d * Ts
+    sig[S_POS_ERR] = e_x
+    sig[S_ALPHA_D] = alpha_d
+    return e_x, e_v, alpha_d
+
+
+@njit(cache=True)
+def _drive_law(C, mem, y, mem_out, sig, v_d, omega_d):
+    """Tracking DSC (docs/drive.md): outer loop -> tilt reference -> DSC (24)-(34)."""
+    e_x, e_v, alpha_d = _odometry(C, mem, y, mem_out, sig, v_d, omega_d)
+    Ts = C[C_TS]
+    theta_ff = 0.0
+    if C[G_FF] != 0.0:
+        # Lean feedforward: the summed psi and theta rows' disturbance estimate (the
+        # NDO's, already advanced to this sample in mem_out) balanced by gravity, (21a).
+        tau12 = (mem_out[M_Z] + C[C_XINV] * y[Y_PSI_DOT]
+                 + mem_out[M_Z + 1] + C[C_XINV + 1] * y[Y_THETA_DOT])  # fmt: skip
+        ratio = -tau12 / nominal(C, I_GB)
+        ratio = min(max(ratio, -0.9), 0.9)
+        theta_ff = math.asin(ratio)
+    th_max = C[G_THMAX]
+    theta_cmd = theta_ff - (C[G_KX] * e_x + C[G_KV] * e_v + C[G_KI] * mem[M_XI])
+    theta_cmd = min(max(theta_cmd, -th_max), th_max)
+    theta_d = mem[M_THF]
+    T = C[G_TTH]
+    theta_d_dot = (theta_cmd - theta_d) / T
+    mem_out[M_THF] = theta_cmd + (theta_d - theta_cmd) * math.exp(-Ts / T)
+    x4_bar, x5_bar = _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d)
+    sig[S_S11] = y[Y_THETA] - theta_d
+    sig[S_S12] = y[Y_ALPHA] - alpha_d
+    sig[S_THETA_D] = theta_d
+    sig[S_THETA_FF] = theta_ff
+    return _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar)
+
+
+@njit(cache=True)
+def _lqi_law(C, mem, y, mem_out, sig, v_d, omega_d):
+    """u = K z on the tracking-error state z of docs/drive.md (LQR with integral action)."""
+    e_x, e_v, alpha_d = _odometry(C, mem, y, mem_out, sig, v_d, omega_d)
+    r = nominal(C, I_R)
+    z0 = y[Y_THETA]
+    z1 = y[Y_THETA_DOT]
+    z2 = e_v / r
+    z3 = y[Y_ALPHA] - alpha_d
+    z4 = y[Y_ALPHA_DOT] - omega_d
+    z5 = e_x / r
+    z6 = mem[M_XI] / r
+    g = C_GAIN
+    n = LQI_N
+    ur = (C[g] * z0 + C[g + 1] * z1 + C[g + 2] * z2 + C[g + 3] * z3 + C[g + 4] * z4
+          + C[g + 5] * z5 + C[g + 6] * z6)  # fmt: skip
+    ul = (C[g + n] * z0 + C[g + n + 1] * z1 + C[g + n + 2] * z2 + C[g + n + 3] * z3
+          + C[g + n + 4] * z4 + C[g + n + 5] * z5 + C[g + n + 6] * z6)  # fmt: skip
+    return ur, ul

@@ -49,6 +49,17 @@ def _measurement(y) -> np.ndarray:
     return arr
 
 
+def _command(command) -> tuple[float, float]:
+    if command is None:
+        return 0.0, 0.0
+    arr = np.asarray(command, dtype=np.float64)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ParameterError(
+            f"command must be 2 finite values [v_d (m/s), omega_d (rad/s)], got {command!r}"
+        )
+    return float(arr[0]), float(arr[1])
+
+
 def _frozen(arr: np.ndarray) -> np.ndarray:
     arr.flags.writeable = False
     return arr
@@ -77,12 +88,14 @@ class CompiledController:
 
     # --- interface -----------------------------------------------------------------
     def reset(self, y0) -> np.ndarray:
-        mem = np.empty(k.M_SIZE)
+        mem = np.empty(self.memory_size)
         k.ctrl_reset(self.config, _measurement(y0), mem)
         return _frozen(mem)
 
-    def step(self, memory: np.ndarray, y) -> tuple[np.ndarray, np.ndarray]:
-        torque, mem, _ = self._step(memory, y)
+    def step(self, memory: np.ndarray, y, command=None) -> tuple[np.ndarray, np.ndarray]:
+        """One sample: (torque (N m), next memory). ``command`` = [v_d (m/s), omega_d
+        (rad/s)] (default zeros) is read by the tracking controllers only."""
+        torque, mem, _ = self._step(memory, y, command)
         return torque, mem
 
     def applied(self, memory: np.ndarray, torque) -> np.ndarray:
@@ -91,21 +104,34 @@ class CompiledController:
         k.ctrl_applied(mem, float(u[0]), float(u[1]))
         return _frozen(mem)
 
-    def signals(self, memory: np.ndarray, y) -> dict[str, float]:
+    def signals(self, memory: np.ndarray, y, command=None) -> dict[str, float]:
         """Internal signals of the step from ``memory`` with measurement ``y``."""
-        _, _, sig = self._step(memory, y)
-        return {n: float(sig[k.SIGNAL_NAMES.index(n)]) for n in self.signal_names}
+        _, _, sig = self._step(memory, y, command)
+        return {n: float(sig[k.ALL_SIGNAL_NAMES.index(n)]) for n in self.signal_names}
 
-    def _step(self, memory, y):
+    def _step(self, memory, y, command=None):
         mem = np.asarray(memory, dtype=np.float64)
-        if mem.shape != (k.M_SIZE,):
-            raise ParameterError(f"memory must come from reset()/step() ({k.M_SIZE} entries)")
-        out = np.empty(k.M_SIZE)
-        sig = np.empty(k.N_SIGNALS)
-        ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig)
+        n = self.memory_size
+        if mem.shape != (n,):
+            raise ParameterError(f"memory must come from reset()/step() ({n} entries)")
+        out = np.empty(n)
+        sig = np.empty(k.N_SIGNALS_ALL)
+        v_d, omega_d = _command(command)
+        ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig, v_d, omega_d)
         return np.array([ur, ul]), _frozen(out), sig
 
     # --- properties ----------------------------------------------------------------
+    @property
+    def memory_size(self) -> int:
+        """Entries of this controller's memory array."""
+        tracking = self.config[k.C_KIND] in (k.KIND_DRIVE, k.KIND_LQI)
+        return k.M_SIZE_TRACK if tracking else k.M_SIZE
+
+    @property
+    def accepts_command(self) -> bool:
+        """Whether the controller tracks the loop's command (v_d, omega_d)."""
+        return self.config[k.C_KIND] in (k.KIND_DRIVE, k.KIND_LQI)
+
     @property
     def torque_limit(self) -> float:
         return float(self.config[k.C_LIMIT])

@@ -205,7 +205,6 @@ def controller_nlsys(
         separately), which is safe because memory is never changed in place.
     """
     ct = _control()
-    from . import _kernels as k
 
     if memory_size is None:
         if not isinstance(controller, CompiledController):
@@ -213,7 +212,7 @@ def controller_nlsys(
                 "controller_nlsys: give memory_size (the number of memory entries) for a "
                 "controller that is not one of mwip's built-in ones"
             )
-        memory_size = k.M_SIZE
+        memory_size = controller.memory_size
     Ts = sampling_period if sampling_period is not None else controller.sampling_period
     applied = getattr(controller, "applied", None)
 

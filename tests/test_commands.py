@@ -1,0 +1,129 @@
+"""Command profiles, the [command] table, and the loop's command plumbing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mwip import simulate
+from mwip.commands import CommandProfile
+from mwip.control import DSCNDO, LQR
+from mwip.errors import ParameterError, ScenarioFileError
+from mwip.protocol import paper_protocol, protocol_from_dict
+from mwip.simulation import Scenario, loop_inputs
+
+RAMP = CommandProfile((0.0, 1.0, 3.0, 3.0, 4.0), (0.0, 0.5, 0.5, 0.2, 0.2),
+                      (0.0, 0.0, 0.0, 1.0, 1.0))  # fmt: skip
+
+
+def test_profile_samples_ramps_steps_and_holds():
+    t = np.array([-1.0, 0.0, 0.5, 1.0, 2.0, 2.999, 3.0, 3.5, 10.0])
+    got = RAMP.sample(t)
+    np.testing.assert_allclose(got[:, 0], [0, 0, 0.25, 0.5, 0.5, 0.5, 0.2, 0.2, 0.2])
+    np.testing.assert_allclose(got[:, 1], [0, 0, 0, 0, 0, 0, 1.0, 1.0, 1.0])
+
+
+def test_from_segments_matches_knots():
+    p = CommandProfile.from_segments(
+        [("ramp", 1.0, 0.5, 0.0), ("hold", 2.0, None, None), ("step", 1.0, 0.2, 1.0)]
+    )
+    t = np.linspace(0.0, 5.0, 51)
+    np.testing.assert_array_equal(p.sample(t), RAMP.sample(t))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(time_s=(0.0, 1.0), speed_m_per_s=(0.0,), yaw_rate_rad_per_s=(0.0, 0.0)),
+         "speed_m_per_s has 1 values"),
+        (dict(time_s=(1.0, 0.5), speed_m_per_s=(0, 0), yaw_rate_rad_per_s=(0, 0)),
+         r"time_s\[1\] = 0.5"),
+        (dict(time_s=(-1.0,), speed_m_per_s=(0,), yaw_rate_rad_per_s=(0,)), ">= 0 s"),
+        (dict(time_s=(0.0,), speed_m_per_s=(float("nan"),), yaw_rate_rad_per_s=(0,)),
+         r"speed_m_per_s\[0\]"),
+        (dict(time_s=(1.0, 1.0, 1.0), speed_m_per_s=(0, 0, 0), yaw_rate_rad_per_s=(0, 0, 0)),
+         "at most twice"),
+        (dict(time_s=(), speed_m_per_s=(), yaw_rate_rad_per_s=()), "knots"),
+        (dict(time_s="abc"), "sequence of numbers"),
+    ],
+)  # fmt: skip
+def test_profile_validation(kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        CommandProfile(**kwargs)
+
+
+def test_command_table_round_trip_and_errors():
+    base = {"command": {"time_s": [0.0, 2.0], "speed_m_per_s": [0.0, 0.5],
+                        "yaw_rate_rad_per_s": [0.0, 1.0]}}  # fmt: skip
+    proto = protocol_from_dict(base)
+    assert proto.command == CommandProfile((0.0, 2.0), (0.0, 0.5), (0.0, 1.0))
+    import tomllib
+
+    again = protocol_from_dict(tomllib.loads(proto.to_toml()))
+    assert again.command == proto.command
+    bad = {"command": dict(base["command"], speed_mps=[0.0])}
+    with pytest.raises(ScenarioFileError, match="unknown key.*speed_mps"):
+        protocol_from_dict(bad)
+    bad = {"command": {"time_s": [0.0], "speed_m_per_s": [0.0]}}
+    with pytest.raises(ScenarioFileError, match="missing key.*yaw_rate_rad_per_s"):
+        protocol_from_dict(bad)
+    bad = {"command": dict(base["command"], time_s=[0.0, "x"])}
+    with pytest.raises(ScenarioFileError, match=r"\[command\].*must be a number"):
+        protocol_from_dict(bad)
+    bad = {"command": dict(base["command"], time_s=[2.0, 0.0])}
+    with pytest.raises(ScenarioFileError, match="non-decreasing"):
+        protocol_from_dict(bad)
+
+
+def test_loop_inputs_carry_the_sampled_command():
+    sc = Scenario(duration=5.0, command=RAMP)
+    L = loop_inputs(sc)
+    assert L.command.shape == (sc.n_steps, 2)
+    t = np.arange(sc.n_steps) * sc.sampling_period
+    np.testing.assert_array_equal(L.command, RAMP.sample(t))
+    assert not np.any(loop_inputs(Scenario(duration=1.0)).command)
+
+
+@pytest.mark.parametrize("make", [lambda: DSCNDO(), lambda: LQR.paper()])
+def test_paper_controllers_ignore_the_command_bit_for_bit(make):
+    proto = paper_protocol()
+    from mwip.cases import CASES
+
+    sc = proto.scenario(CASES["case2"]).replace(duration=4.0)
+    a = simulate(make(), sc)
+    b = simulate(make(), sc.replace(command=RAMP))
+    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_array_equal(a.torque, b.torque)
+
+
+class _PlainPy:
+    """A Python controller without command support (the old interface)."""
+
+    def reset(self, y0):
+        return None
+
+    def step(self, memory, y):
+        return np.array([-2.0 * y[0] - 0.2 * y[1], -2.0 * y[0] - 0.2 * y[1]]), memory
+
+
+class _CommandPy(_PlainPy):
+    accepts_command = True
+
+    def __init__(self):
+        self.seen = []
+
+    def step(self, memory, y, command):
+        self.seen.append(np.array(command))
+        return super().step(memory, y)
+
+
+def test_python_controllers_and_the_command():
+    sc = Scenario(duration=0.5)
+    a = simulate(_PlainPy(), sc)
+    b = simulate(_PlainPy(), sc.replace(command=RAMP))
+    np.testing.assert_array_equal(a.state, b.state)
+    c = _CommandPy()
+    simulate(c, sc.replace(command=RAMP))
+    seen = np.array(c.seen)
+    t = np.arange(len(seen)) * sc.sampling_period
+    np.testing.assert_array_equal(seen, RAMP.sample(t))
