@@ -6,6 +6,7 @@ parameters, never from the plant's true ones.
 """
 
 from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
+from .drive import LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
 from .dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
 from .lqr import (
     LQR,
@@ -20,6 +21,7 @@ from .ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
 
 __all__ = [
     "CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES",
+    "DriveDSCNDO", "DriveGains", "LQI", "loop_eigenvalues", "loop_jacobian",
     "DSC", "DSCNDO", "DSCGains", "StabilityMargins", "stability_margins",
     "LQR", "LQR_STATE_NAMES", "PAPER_LQR_GAIN", "LinearModel", "linearize", "lqr_gain",
     "sampled_loop_eigenvalues",

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from ..errors import ParameterError
+from .drive import LQI, DriveDSCNDO
 from .dsc import DSC, DSCNDO
 from .lqr import LQR
 
@@ -21,17 +22,26 @@ __all__ = [
     "CONTROLLERS",
     "CONTROLLER_LABELS",
     "PAPER_CONTROLLERS",
+    "DRIVE_CONTROLLERS",
+    "ALL_CONTROLLERS",
     "make_controller",
     "controller_label",
 ]
 
+#: The balancing controllers of the reproduction study.
 CONTROLLERS = ("lqr-paper", "lqr", "dsc", "dscndo")
 CONTROLLER_LABELS = {
     "lqr-paper": "LQR (paper's gains)",
     "lqr": "LQR (designed, Q=5I, R=25I)",
     "dsc": "DSC",
     "dscndo": "DSCNDO",
+    "dscndo-drive": "DSCNDO + drive (tracking)",
+    "lqi": "LQI (tracking baseline)",
 }
+#: The controllers that track the loop's command (docs/drive.md; ``mwip drive``).
+DRIVE_CONTROLLERS = ("dscndo-drive", "lqi")
+#: Every name :func:`make_controller` knows.
+ALL_CONTROLLERS = CONTROLLERS + DRIVE_CONTROLLERS
 #: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
 PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
 
@@ -54,4 +64,10 @@ def make_controller(name: str, case: Case, protocol: Protocol):
         return DSC(case.nominal, **kw)
     if name == "dscndo":
         return DSCNDO(case.nominal, **kw)
-    raise ParameterError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
+    if name == "dscndo-drive":
+        return DriveDSCNDO(case.nominal, **kw)
+    if name == "lqi":
+        return LQI.design(case.nominal, **kw)
+    raise ParameterError(
+        f"unknown controller {name!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
+    )

@@ -1,0 +1,111 @@
+"""The tracking controllers: position hold, speed/yaw tracking, sampled-loop stability."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mwip import simulate
+from mwip.cases import CASES
+from mwip.commands import CommandProfile
+from mwip.control import DSCNDO, LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
+from mwip.control.catalog import make_controller
+from mwip.protocol import paper_protocol
+from mwip.simulation import Scenario, SensorModel
+
+PROTOCOL = paper_protocol()
+BASE = PROTOCOL.scenario(CASES["case0"])
+#: 0 -> 0.5 m/s -> 0 with a 1 rad/s turn while cruising (the study's profile).
+SPEED = CommandProfile((0, 1, 3, 6, 6, 8, 8, 10), (0, 0, 0.5, 0.5, 0.5, 0.5, 0.5, 0),
+                       (0, 0, 0, 0, 1, 1, 0, 0))  # fmt: skip
+
+
+def _excursion(r):
+    return np.hypot(r.x - r.x[0], r.y - r.y[0])
+
+
+@pytest.mark.parametrize("slope_deg, heading", [(5.0, 0.0), (5.0, math.pi / 2), (10.0, 0.0)])
+def test_drive_holds_position_on_a_slope_with_the_pushes(slope_deg, heading):
+    s0 = list(BASE.initial_state)
+    s0[2] = heading
+    sc = BASE.replace(slope=math.radians(slope_deg), initial_state=tuple(s0))
+    r = simulate(DriveDSCNDO(), sc)
+    assert r.success, r.message
+    d = _excursion(r)
+    assert d[-1] <= (0.02 if slope_deg == 5.0 else 0.05)
+    assert d.max() <= 0.15
+    # plain DSCNDO rolls away on the same slope
+    assert _excursion(simulate(DSCNDO(), sc))[-1] > 1.0
+
+
+@pytest.mark.parametrize("sensors", [SensorModel(), SensorModel.ideal()], ids=["sampled", "ideal"])
+def test_drive_tracks_speed_and_yaw_rate(sensors):
+    sc = BASE.replace(duration=12.0, command=SPEED, disturbance=(), sensors=sensors)
+    r = simulate(DriveDSCNDO(), sc)
+    assert r.success
+    t = r.time[:-1]
+    cmd = SPEED.sample(t)
+    v = r.forward_speed[:-1]
+    cruise = (t > 4.0) & (t < 6.0)
+    assert np.sqrt(np.mean((v[cruise] - cmd[cruise, 0]) ** 2)) <= 0.03
+    turn = (t > 6.5) & (t < 8.0)
+    assert np.sqrt(np.mean((r.alpha_dot[:-1][turn] - 1.0) ** 2)) <= 0.05
+    assert abs(r.alpha[-1] - 2.0) < 0.1  # turned by 2 rad
+    assert abs(v[-1]) < 0.05  # and stopped
+
+
+def test_lqi_holds_and_tracks():
+    sc = BASE.replace(slope=math.radians(5.0))
+    r = simulate(LQI.design(), sc)
+    assert r.success and _excursion(r)[-1] < 0.05
+    r = simulate(LQI.design(), BASE.replace(duration=12.0, command=SPEED, disturbance=()))
+    assert r.success and abs(r.alpha[-1] - 2.0) < 0.1
+
+
+def test_catalogue_builds_the_tracking_controllers_on_the_nominal_robot():
+    heavy = CASES["case1"]
+    c = make_controller("dscndo-drive", heavy, PROTOCOL)
+    assert isinstance(c, DriveDSCNDO) and c.nominal == heavy.nominal
+    assert isinstance(make_controller("lqi", heavy, PROTOCOL), LQI)
+
+
+def test_loop_jacobian_agrees_with_the_simulator():
+    """J^n x0 from a small tilt against the simulated loop (unquantised encoders)."""
+    c = DriveDSCNDO()
+    J = loop_jacobian(c)
+    tilt = 1e-4
+    sc = Scenario(initial_state=(0, tilt, 0, 0, 0, 0), duration=2.0, disturbance=(),
+                  sensors=SensorModel(0.0, 0.0, 2**31))  # fmt: skip
+    r = simulate(c, sc)
+    from mwip.control import _kernels as k
+    from mwip.simulation import _initial_encoders
+
+    s = np.array(sc.initial_state + (0.0, 0.0))
+    enc = _initial_encoders(sc.params.to_array(), tuple(s), 0.0, sc.sampling_period)
+    mem = c.reset([tilt, 0, 0, 0, 0])
+    idx = [i for i in range(c.memory_size) if i != k.M_COUNT]
+    x = np.concatenate([s[:6], enc, np.asarray(mem)[idx]])
+    pred = []
+    for _ in range(sc.n_steps):
+        pred.append(x[1])
+        x = J @ x  # the equilibrium is all zeros (memory included)
+    pred = np.array(pred)
+    sim = r.theta[:-1]
+    assert np.max(np.abs(sim - pred)) < 0.03 * np.max(np.abs(sim))
+
+
+def test_stability_prediction_matches_simulation():
+    stable = DriveDSCNDO()
+    unstable = DriveDSCNDO(drive=DriveGains(k_x=0.8, k_v=1.2, k_i=0.1, T_theta=0.05))
+    assert np.max(np.abs(loop_eigenvalues(stable))) < 1.0
+    assert np.max(np.abs(loop_eigenvalues(unstable))) > 1.05
+    assert np.max(np.abs(loop_eigenvalues(LQI.design()))) < 1.0
+    sc = Scenario(initial_state=(0, 1e-3, 0, 0, 0, 0), duration=3.0, disturbance=(),
+                  sensors=SensorModel(0.0, 0.0, 2**31))  # fmt: skip
+    a = simulate(stable, sc)
+    b = simulate(unstable, sc)
+    late = a.time > 2.0
+    assert np.max(np.abs(a.theta[late])) < 1e-3
+    assert not b.success or np.max(np.abs(b.theta[late])) > 2e-2
