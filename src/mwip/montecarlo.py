@@ -83,7 +83,8 @@ from . import _batch
 from ._files import check_subfolder, save_with, write_file
 from ._validate import real_number, whole_number
 from .cases import CHASSIS, custom_case
-from .control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, make_controller
+from .control.catalog import ALL_CONTROLLERS as CONTROLLERS  # the tracking ones too
+from .control.catalog import CONTROLLER_LABELS, PAPER_CONTROLLERS, make_controller
 from .errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
