@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
 OUT ?=
 
-.PHONY: test reproduce bench lint clean
+.PHONY: test reproduce drive bench lint clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -31,6 +31,9 @@ test: $(STAMP)
 
 reproduce: $(BASE_STAMP)
 	$(BIN)/mwip reproduce $(if $(OUT),--out $(OUT),)
+
+drive: $(BASE_STAMP)
+	$(BIN)/mwip drive $(if $(DRIVE_OUT),--out $(DRIVE_OUT),)
 
 bench: $(STAMP)
 	@echo "== installing mwip[bench] (python-control)"

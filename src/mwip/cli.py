@@ -289,6 +289,24 @@ def _cmd_design(args) -> int:
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
               f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
+    from .drive import design_report
+
+    print(design_report(nominal, plant, Ts, protocol.torque_limit))
+    return 0
+
+
+def _cmd_drive(args) -> int:
+    from .drive import run_drive_study
+
+    if args.n < 0:
+        raise CliError(f"--n {args.n}: must be >= 0 robots (0 skips the Monte Carlo study)")
+    out = args.out or f"results/drive-{time.strftime('%Y%m%d-%H%M%S')}"
+    study = run_drive_study(
+        out, protocol=_protocol(args.scenario), n_monte_carlo=args.n, overwrite=args.force,
+        progress=lambda m: print(f"drive: {m}"),
+    )  # fmt: skip
+    print(study.summary)
+    print(f"wrote {len(study.files)} files to {out}/ (summary: {out}/drive_summary.md)")
     return 0
 
 
@@ -376,7 +394,7 @@ def _write_csv(result, path: Path) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .control.catalog import CONTROLLERS, PAPER_CONTROLLERS
+    from .control.catalog import ALL_CONTROLLERS, CONTROLLERS, PAPER_CONTROLLERS
 
     p = argparse.ArgumentParser(
         prog="mwip",
@@ -409,7 +427,7 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
     s.add_argument("--case", required=True, choices=["case0", "case1", "case2", "custom"],
                    help="the plant (custom: the [robot] of --scenario)")  # fmt: skip
-    s.add_argument("--controller", required=True, choices=list(CONTROLLERS))
+    s.add_argument("--controller", required=True, choices=list(ALL_CONTROLLERS))
     s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
     s.add_argument("--duration", type=float, metavar="S", help="override the protocol duration")
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
@@ -426,6 +444,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",
                    help="assumed bound on |theta'| for Lemma 1 (default 2 rad/s)")  # fmt: skip
     s.set_defaults(func=_cmd_design)
+
+    s = sub.add_parser(
+        "drive", help="the driving study: hold on slopes, speed/yaw tracking, path, Monte Carlo",
+        description="Position hold on 0/5/10 deg slopes (Cases 0-2, with the pushes), speed "
+        "and yaw-rate tracking, a square path with pure pursuit, and the hold-mode Monte "
+        "Carlo study, for DSCNDO + drive and LQI (docs/drive.md).",
+    )  # fmt: skip
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/drive-<time>)")
+    s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
+    s.add_argument("--n", type=int, default=1000, metavar="N",
+                   help="Monte Carlo robots (default 1000; 0 skips it)")  # fmt: skip
+    s.set_defaults(func=_cmd_drive)
 
     s = sub.add_parser(
         "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",

@@ -357,8 +357,20 @@ def _summary(hold, tracking, path, mc, ratio, ratio_np, seconds) -> str:
     return "\n".join(lines)
 
 
+def _torque(ax, r, label, color):
+    """Mean wheel torque: raw samples faint, their 0.1 s moving average on top."""
+    u = r.torque.mean(axis=1)
+    t = r.time[: len(u)]
+    n = max(1, int(round(0.1 / r.scenario.sampling_period)))
+    avg = np.convolve(u, np.ones(n) / n, mode="same")
+    ax.plot(t, u, color=color, alpha=0.25, lw=0.5)
+    ax.plot(t, avg, color=color, lw=1.5, label=f"{label} (0.1 s mean)")
+
+
 def _plots(out: Path, hold_results, track_results, path_bundle, files):
     from .plots import _figure
+
+    colors = {"dscndo": "C0", "dscndo-drive": "C1", "lqi": "C2"}
 
     # 1. tracking: speed, yaw rate, tilt, torques
     fig = _figure((10, 8))
@@ -369,19 +381,19 @@ def _plots(out: Path, hold_results, track_results, path_bundle, files):
     ax[1].plot(t_cmd, cmd[:, 1], "k--", lw=1, label="command")
     for name, r in track_results.items():
         lab = controller_label(name)
-        ax[0].plot(r.time, r.forward_speed, label=lab)
-        ax[1].plot(r.time, r.alpha_dot, label=lab)
-        ax[2].plot(r.time, np.degrees(r.theta), label=lab)
-        ax[3].plot(r.time[:-1], r.torque[:, 0], label=f"{lab}, right")
-        ax[3].plot(r.time[:-1], r.torque[:, 1], ls=":", label=f"{lab}, left")
+        c = colors[name]
+        ax[0].plot(r.time, r.forward_speed, color=c, lw=0.8, label=lab)
+        ax[1].plot(r.time, r.alpha_dot, color=c, lw=0.8, label=lab)
+        ax[2].plot(r.time, np.degrees(r.theta), color=c, label=lab)
+        _torque(ax[3], r, lab, c)
     ax[0].set_ylabel("forward speed (m/s)")
     ax[1].set_ylabel("yaw rate (rad/s)")
     ax[2].set_ylabel("tilt theta (deg)")
-    ax[3].set_ylabel("wheel torque (N m)")
+    ax[3].set_ylabel("mean wheel torque\n(u_r + u_l)/2 (N m)")
     ax[3].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(loc="upper right", fontsize=7, ncol=2)
+        a.legend(loc="upper left", fontsize=7, ncol=3)
     ax[0].set_title("Speed and yaw-rate tracking, reference robot, flat ground")
     files.append(save_with(out / "drive_tracking.png", lambda p: fig.savefig(p, dpi=120)))
 
@@ -418,12 +430,16 @@ def _plots(out: Path, hold_results, track_results, path_bundle, files):
         for name in HOLD_CONTROLLERS:
             r = hold_results[("case0", slope, "uphill", name)]
             lab = controller_label(name)
-            ax[0, j].plot(r.time, r.x - r.x[0], label=lab)
-            ax[1, j].plot(r.time, np.degrees(r.theta), label=lab)
-            ax[2, j].plot(r.time[:-1], r.torque.mean(axis=1), label=lab)
+            c = colors[name]
+            ax[0, j].plot(r.time, r.x - r.x[0], color=c, label=lab)
+            ax[1, j].plot(r.time, np.degrees(r.theta), color=c, label=lab)
+            _torque(ax[2, j], r, lab, c)
+        d = hold_results[("case0", slope, "uphill", "dscndo")]
         ax[0, j].set_title(f"Hold on {slope:g} deg, facing uphill, reference robot")
         ax[0, j].set_ylim(-0.3, 0.3)
-        ax[0, j].set_ylabel("position x - x0 (m)\n(DSCNDO leaves the axes)")
+        ax[0, j].text(0.98, 0.04, f"DSCNDO rolls off the axes: {d.x[-1] - d.x[0]:.1f} m "
+                      "at 10 s", transform=ax[0, j].transAxes, ha="right", fontsize=8)  # fmt: skip
+        ax[0, j].set_ylabel("position x - x0 (m)")
         ax[1, j].set_ylabel("tilt theta (deg)")
         ax[2, j].set_ylabel("mean wheel torque (N m)")
         ax[2, j].set_xlabel("time (s)")
@@ -431,7 +447,8 @@ def _plots(out: Path, hold_results, track_results, path_bundle, files):
             a.grid(alpha=0.3)
             for t0 in (3.0, 6.0):
                 a.axvspan(t0, t0 + 0.2, color="0.85")
-        ax[0, j].legend(loc="lower left", fontsize=7)
+        ax[0, j].legend(loc="upper left", fontsize=7)
+        ax[2, j].legend(loc="upper right", fontsize=7)
     files.append(save_with(out / "drive_hold.png", lambda p: fig.savefig(p, dpi=120)))
 
 
@@ -477,3 +494,30 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
     say("figures")
     _plots(out, hold_results, track_results, (r_path, follower, square), files)
     return DriveStudy(hold, tracking, path, mc, summary, files, seconds)
+
+
+def design_report(nominal, plant, sampling_period: float, torque_limit: float) -> str:
+    """The tracking controllers' section of ``mwip design``: gains and the largest
+    |eigenvalue| of the linearised sampled loop (:func:`mwip.control.loop_eigenvalues`,
+    encoder-differenced speed, no actuation delay) on ``plant``."""
+    from .control import LQI, DriveDSCNDO, loop_eigenvalues
+
+    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
+    drive = DriveDSCNDO(nominal, **kw)
+    lqi = LQI.design(nominal, **kw)
+    g = drive.drive
+    lines = ["", "Tracking controllers (docs/drive.md), linearised sampled loop through the "
+             "simulator's code (encoder-differenced speed, no actuation delay)",
+             f"  DSCNDO + drive: k_x = {g.k_x:g} rad/m, k_v = {g.k_v:g} rad s/m, k_i = {g.k_i:g} "
+             f"rad/(m s), T_theta = {g.T_theta:g} s, |theta_d| <= {g.theta_max_rad:g} rad, "
+             f"lean feedforward {'on' if g.lean_feedforward else 'off'}"]  # fmt: skip
+    for label, c in (("DSCNDO + drive", drive), ("LQI", lqi)):
+        eig = loop_eigenvalues(c, plant)
+        rho = float(np.max(np.abs(eig)))
+        verdict = "stable" if rho < 1.0 else "UNSTABLE"
+        lines.append(f"  {label:<15} largest |eigenvalue| {rho:.5f} ({verdict}; "
+                     f"{len(eig)} modes, absolute wheel angle and heading left out)")  # fmt: skip
+    k = ", ".join(f"{v:.4f}" for v in lqi.K[0])
+    lines.append(f"  LQI K_r = [{k}] on [theta, theta_dot, e_psi_dot, e_alpha, e_alpha_dot, "
+                 "e_psi, int e_psi]")  # fmt: skip
+    return "\n".join(lines)
