@@ -109,3 +109,24 @@ def test_stability_prediction_matches_simulation():
     late = a.time > 2.0
     assert np.max(np.abs(a.theta[late])) < 1e-3
     assert not b.success or np.max(np.abs(b.theta[late])) > 2e-2
+
+
+def test_cli_design_prints_the_tracking_section_and_drive_refuses_bad_n(capsys):
+    from mwip.cli import main
+
+    assert main(["design"]) == 0
+    out = capsys.readouterr().out
+    assert "DSCNDO + drive  largest |eigenvalue| 0.99" in out and "(stable;" in out
+    assert "LQI             largest |eigenvalue| 0.99" in out
+    assert main(["drive", "--n", "-1"]) == 2
+    assert "--n -1: must be >= 0" in capsys.readouterr().err
+
+
+def test_cli_simulate_runs_a_tracking_controller_with_a_command_file(tmp_path, capsys):
+    from mwip.cli import main
+
+    f = tmp_path / "cmd.toml"
+    f.write_text("[protocol]\nduration = 4.0\n\n" + SPEED.to_toml())
+    assert main(["simulate", "--case", "case0", "--controller", "dscndo-drive",
+                 "--scenario", str(f)]) == 0  # fmt: skip
+    assert "completed" in capsys.readouterr().out
