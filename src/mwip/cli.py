@@ -312,9 +312,18 @@ def _cmd_drive(args) -> int:
 
 def _cmd_export_c(args) -> int:
     from .cases import CASES
-    from .control.catalog import make_controller
+    from .control.catalog import CONTROLLERS, DRIVE_CONTROLLERS, make_controller
     from .export import export_c
 
+    if args.controller in DRIVE_CONTROLLERS:
+        raise CliError(
+            f"--controller {args.controller}: the C export of the tracking "
+            f"controllers is not done yet; exportable: {', '.join(CONTROLLERS)}"
+        )
+    if args.controller not in CONTROLLERS:
+        raise CliError(
+            f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}"
+        )
     protocol = _protocol(args.scenario)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
