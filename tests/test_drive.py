@@ -130,3 +130,12 @@ def test_cli_simulate_runs_a_tracking_controller_with_a_command_file(tmp_path, c
     assert main(["simulate", "--case", "case0", "--controller", "dscndo-drive",
                  "--scenario", str(f)]) == 0  # fmt: skip
     assert "completed" in capsys.readouterr().out
+
+
+def test_drive_and_lqi_hold_with_ideal_sensors():
+    """The continuous-measurement case: exact rates and angles, no noise, a finer RK4."""
+    sc = BASE.replace(slope=math.radians(5.0), sensors=SensorModel.ideal(), substep=0.0005)
+    for c in (DriveDSCNDO(), LQI.design()):
+        r = simulate(c, sc)
+        assert r.success, r.message
+        assert _excursion(r)[-1] < 0.02
