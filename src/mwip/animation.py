@@ -38,7 +38,15 @@ from ._files import save_with
 from .errors import ParameterError
 from .params import RobotParams
 
-__all__ = ["Trajectory", "trajectory", "RobotAnimation", "animate", "frame_times", "gif_fps"]
+__all__ = [
+    "SideView",
+    "Trajectory",
+    "trajectory",
+    "RobotAnimation",
+    "animate",
+    "frame_times",
+    "gif_fps",
+]
 
 BODY_COLOR = "#1f4e99"
 TORQUE_COLOR = "#d62728"
@@ -281,6 +289,94 @@ def _check(name: str, value, rule, text: str):
     return float(value)
 
 
+class SideView:
+    """The robot in its pitch plane, robot-fixed (axle at the origin, gravity vertical
+    up): ground at its apparent slope with marks that move as the wheels roll, the wheel
+    with a spoke, the body at its tilt, and the mean wheel torque as an arc arrow.
+
+    Built once on an axes; :meth:`update` moves its (animated) artists to a state. The
+    animation's side panel and the environments' ``render()`` are this class.
+    """
+
+    def __init__(self, ax, params: RobotParams, slope: float, torque_limit: float,
+                 *, psi0: float = 0.0, label_size: float = 7) -> None:  # fmt: skip
+        from matplotlib.patches import Circle, Polygon
+
+        self.ax, self.params, self.slope = ax, params, float(slope)
+        self.torque_limit, self.psi0 = float(torque_limit), float(psi0)
+        p = params
+        self.body_len = 2.0 * p.l
+        half = max(1.6 * self.body_len, 5.0 * p.r)
+        ax.set_xlim(-half, half)
+        ax.set_ylim(-1.6 * p.r, 1.25 * self.body_len + 0.3 * p.r)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        self._ground_fill = Polygon(np.zeros((4, 2)), closed=True, color="#e8dcc8",
+                                    animated=True, zorder=1)  # fmt: skip
+        ax.add_patch(self._ground_fill)
+        (self._ground,) = ax.plot([], [], color=GROUND_COLOR, lw=1.5, animated=True, zorder=2)
+        (self._marks,) = ax.plot([], [], color=GROUND_COLOR, lw=1.0, animated=True, zorder=2)
+        ax.add_patch(Circle((0, 0), p.r, facecolor="#444444", edgecolor="black", zorder=3))
+        (self._spoke,) = ax.plot([], [], color="#dddddd", lw=2.0, animated=True, zorder=4)
+        (self._body,) = ax.plot([], [], color=BODY_COLOR, lw=7.0, solid_capstyle="butt",
+                                animated=True, zorder=5)  # fmt: skip
+        (self._com,) = ax.plot([], [], "o", color="white", ms=3, animated=True, zorder=6)
+        (self._arc,) = ax.plot([], [], color=TORQUE_COLOR, lw=2.0, animated=True, zorder=6)
+        (self._arc_head,) = ax.plot([], [], color=TORQUE_COLOR, ms=6, animated=True, zorder=6)
+        self._text = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", ha="left",
+                             fontsize=label_size, animated=True)  # fmt: skip
+        ax.plot([0, 0], [0, self.body_len * 1.15], color="0.6", lw=0.6, ls=":", zorder=2)
+
+    def body_line(self, theta: float) -> np.ndarray:
+        """Body segment at tilt ``theta``: [[x0, z0], [x1, z1]] (m)."""
+        top = self.body_len * np.array([math.sin(theta), math.cos(theta)])
+        return np.array([[0.0, 0.0], top])
+
+    def update(self, theta: float, psi: float, alpha: float, u, text: str) -> None:
+        """Move the artists to tilt ``theta``, wheel angle ``psi``, heading ``alpha``
+        (rad) with wheel torques ``u = [u_r, u_l]`` (N m; NaN if unknown)."""
+        from .model import slope_angles
+
+        p = self.params
+        gamma = slope_angles(self.slope, alpha)[0]  # ground's apparent slope
+        along = np.array([math.cos(gamma), math.sin(gamma)])
+        normal = np.array([-math.sin(gamma), math.cos(gamma)])
+        contact = -p.r * normal
+        far = 10.0 * self.body_len
+        a, b = contact - far * along, contact + far * along
+        self._ground.set_data([a[0], b[0]], [a[1], b[1]])
+        self._ground_fill.set_xy([a, b, b - far * normal, a - far * normal])
+        # Marks every 2r along the ground, moving back as the robot rolls forward.
+        spacing = 2.0 * p.r
+        travelled = p.r * (psi - self.psi0)
+        offsets = np.arange(-20, 21) * spacing - (travelled % spacing)
+        pts = contact[None, :] + offsets[:, None] * along[None, :]
+        ends = pts - 0.35 * p.r * (normal + 0.6 * along)[None, :]
+        xs = np.column_stack([pts[:, 0], ends[:, 0], np.full(len(pts), np.nan)]).ravel()
+        zs = np.column_stack([pts[:, 1], ends[:, 1], np.full(len(pts), np.nan)]).ravel()
+        self._marks.set_data(xs, zs)
+        body = self.body_line(theta)
+        self._body.set_data(body[:, 0], body[:, 1])
+        self._com.set_data([0.5 * body[1, 0]], [0.5 * body[1, 1]])
+        spoke = 0.9 * p.r * np.array([math.sin(psi), math.cos(psi)])
+        self._spoke.set_data([-spoke[0], spoke[0]], [-spoke[1], spoke[1]])
+        mean_u = 0.5 * (u[0] + u[1]) if np.all(np.isfinite(u)) else 0.0
+        frac = float(np.clip(mean_u / self.torque_limit, -1.0, 1.0))
+        if abs(frac) > 0.05:  # below 5 % of the limit the arc would be a dot
+            # Positive torque rolls the wheel forward: clockwise in this view.
+            ang = math.pi / 2 - np.linspace(0.0, frac * math.pi, 24)
+            rad = 1.4 * p.r
+            self._arc.set_data(rad * np.cos(ang), rad * np.sin(ang))
+            tangent = math.degrees(ang[-1]) - 90.0 * np.sign(frac)
+            self._arc_head.set_data([rad * math.cos(ang[-1])], [rad * math.sin(ang[-1])])
+            self._arc_head.set_marker((3, 0, tangent - 90.0))
+        else:
+            self._arc.set_data([], [])
+            self._arc_head.set_data([], [])
+        self._text.set_text(text)
+
+
 class RobotAnimation:
     """The figure of an animation and its frames.
 
@@ -345,31 +441,8 @@ class RobotAnimation:
         small = {"fontsize": 7}
 
         # Side view, robot-fixed: axle at the origin, gravity vertical up.
-        self._body_len = 2.0 * p.l
-        half = max(1.6 * self._body_len, 5.0 * p.r)
-        side.set_xlim(-half, half)
-        side.set_ylim(-1.6 * p.r, 1.25 * self._body_len + 0.3 * p.r)
-        side.set_aspect("equal", adjustable="box")
-        side.set_xticks([])
-        side.set_yticks([])
+        self._side = SideView(side, p, tr.slope, tr.torque_limit, psi0=float(tr.psi[0]))
         side.set_title("side view (pitch plane)", **small)
-        from matplotlib.patches import Circle, Polygon
-
-        self._ground_fill = Polygon(np.zeros((4, 2)), closed=True, color="#e8dcc8",
-                                    animated=True, zorder=1)  # fmt: skip
-        side.add_patch(self._ground_fill)
-        (self._ground,) = side.plot([], [], color=GROUND_COLOR, lw=1.5, animated=True, zorder=2)
-        (self._marks,) = side.plot([], [], color=GROUND_COLOR, lw=1.0, animated=True, zorder=2)
-        side.add_patch(Circle((0, 0), p.r, facecolor="#444444", edgecolor="black", zorder=3))
-        (self._spoke,) = side.plot([], [], color="#dddddd", lw=2.0, animated=True, zorder=4)
-        (self._body,) = side.plot([], [], color=BODY_COLOR, lw=7.0, solid_capstyle="butt",
-                                  animated=True, zorder=5)  # fmt: skip
-        (self._com,) = side.plot([], [], "o", color="white", ms=3, animated=True, zorder=6)
-        (self._arc,) = side.plot([], [], color=TORQUE_COLOR, lw=2.0, animated=True, zorder=6)
-        (self._arc_head,) = side.plot([], [], color=TORQUE_COLOR, ms=6, animated=True, zorder=6)
-        self._text = side.text(0.02, 0.97, "", transform=side.transAxes, va="top", ha="left",
-                               fontsize=7, animated=True)  # fmt: skip
-        side.plot([0, 0], [0, self._body_len * 1.15], color="0.6", lw=0.6, ls=":", zorder=2)
 
         # Top view: path and heading (plane coordinates; x uphill on a slope).
         x, y = tr.x, tr.y
@@ -427,54 +500,17 @@ class RobotAnimation:
 
     def body_line(self, t: float) -> np.ndarray:
         """Side-view body segment at run time ``t``: [[x0, z0], [x1, z1]] (m)."""
-        theta = self._at(t)["theta"]
-        top = self._body_len * np.array([math.sin(theta), math.cos(theta)])
-        return np.array([[0.0, 0.0], top])
+        return self._side.body_line(self._at(t)["theta"])
 
     def _update(self, t: float) -> None:
-        from .model import slope_angles
-
         tr = self.traj
         p = tr.params
         s = self._at(t)
-        gamma = slope_angles(tr.slope, s["alpha"])[0]  # ground's apparent slope
-        along = np.array([math.cos(gamma), math.sin(gamma)])
-        normal = np.array([-math.sin(gamma), math.cos(gamma)])
-        contact = -p.r * normal
-        far = 10.0 * self._body_len
-        a, b = contact - far * along, contact + far * along
-        self._ground.set_data([a[0], b[0]], [a[1], b[1]])
-        self._ground_fill.set_xy([a, b, b - far * normal, a - far * normal])
-        # Marks every 2r along the ground, moving back as the robot rolls forward.
-        spacing = 2.0 * p.r
-        travelled = p.r * (s["psi"] - tr.psi[0])
-        offsets = np.arange(-20, 21) * spacing - (travelled % spacing)
-        pts = contact[None, :] + offsets[:, None] * along[None, :]
-        ends = pts - 0.35 * p.r * (normal + 0.6 * along)[None, :]
-        xs = np.column_stack([pts[:, 0], ends[:, 0], np.full(len(pts), np.nan)]).ravel()
-        zs = np.column_stack([pts[:, 1], ends[:, 1], np.full(len(pts), np.nan)]).ravel()
-        self._marks.set_data(xs, zs)
-        body = self.body_line(t)
-        self._body.set_data(body[:, 0], body[:, 1])
-        self._com.set_data([0.5 * body[1, 0]], [0.5 * body[1, 1]])
-        spoke = 0.9 * p.r * np.array([math.sin(s["psi"]), math.cos(s["psi"])])
-        self._spoke.set_data([-spoke[0], spoke[0]], [-spoke[1], spoke[1]])
         u = s["u"]
         mean_u = 0.5 * (u[0] + u[1]) if np.all(np.isfinite(u)) else 0.0
-        frac = float(np.clip(mean_u / tr.torque_limit, -1.0, 1.0))
-        if abs(frac) > 0.05:  # below 5 % of the limit the arc would be a dot
-            # Positive torque rolls the wheel forward: clockwise in this view.
-            ang = math.pi / 2 - np.linspace(0.0, frac * math.pi, 24)
-            rad = 1.4 * p.r
-            self._arc.set_data(rad * np.cos(ang), rad * np.sin(ang))
-            tangent = math.degrees(ang[-1]) - 90.0 * np.sign(frac)
-            self._arc_head.set_data([rad * math.cos(ang[-1])], [rad * math.sin(ang[-1])])
-            self._arc_head.set_marker((3, 0, tangent - 90.0))
-        else:
-            self._arc.set_data([], [])
-            self._arc_head.set_data([], [])
-        self._text.set_text(f"t = {t:5.2f} s   tilt {math.degrees(s['theta']):+5.1f} deg   "
-                            f"torque {mean_u:+.2f} N m")  # fmt: skip
+        self._side.update(s["theta"], s["psi"], s["alpha"], u,
+                          f"t = {t:5.2f} s   tilt {math.degrees(s['theta']):+5.1f} deg   "
+                          f"torque {mean_u:+.2f} N m")  # fmt: skip
 
         # Top view.
         k = np.searchsorted(tr.time, t, side="right")

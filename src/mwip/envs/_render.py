@@ -1,9 +1,10 @@
 """A minimal side-view frame of the robot for the environments' ``render()``.
 
-The interface is :func:`frame` (state, params, slope -> RGB array); the animation module
-can replace the drawing behind it. Drawn with matplotlib's Agg canvas (no pyplot, so the
-user's backend and figures are left alone); :func:`show` opens a pyplot window for
-``render_mode="human"``.
+The interface is :func:`frame` (state, params, slope -> RGB array); the drawing is the
+animation module's side view (:class:`mwip.animation.SideView`), built once per robot
+and size, so a frame redraws only the moving parts. Drawn with matplotlib's Agg canvas
+(no pyplot, so the user's backend and figures are left alone); :func:`show` opens a
+pyplot window for ``render_mode="human"``.
 """
 
 from __future__ import annotations
@@ -16,22 +17,13 @@ from ..params import RobotParams
 
 __all__ = ["frame", "show"]
 
-_VIEW = 0.3  # m of ground shown either side of the axle
-
-
-def _matplotlib():
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
-        raise ImportError("rendering needs matplotlib: pip install matplotlib") from exc
-    return Figure, FigureCanvasAgg
-
 
 def frame(
-    state, params: RobotParams, slope: float, *, width: int = 480, height: int = 320
-) -> np.ndarray:
-    """The robot seen from its right side, the camera following the axle.
+    state, params: RobotParams, slope: float, *, width: int = 480, height: int = 320,
+    torque=(math.nan, math.nan), torque_limit: float = 1.5,
+) -> np.ndarray:  # fmt: skip
+    """The robot seen from its right side in its pitch plane, drawn by the animation's
+    side view (:class:`mwip.animation.SideView`).
 
     Parameters
     ----------
@@ -43,42 +35,57 @@ def frame(
         Ground inclination (rad), > 0 rising ahead.
     width, height : int
         Size of the image in pixels.
+    torque : (2,) array_like
+        Wheel torques applied over the last step (N m), drawn as the torque arrow.
+    torque_limit : float
+        The torque of a full arrow (N m).
 
     Returns
     -------
     ndarray of uint8, shape (height, width, 3)
     """
-    Figure, FigureCanvasAgg = _matplotlib()
     s = np.asarray(state, dtype=np.float64)
-    psi, theta, x = float(s[0]), float(s[1]), float(s[6])
-    r, l = params.r, params.l
-    dpi = 100
-    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-    cs, ss = math.cos(slope), math.sin(slope)
-    # Axle: the contact point x along the incline, lifted r along the plane normal.
-    ax_x, ax_z = x * cs - r * ss, x * ss + r * cs
-    along = np.array([-_VIEW, _VIEW]) * 2.0 + x
-    ax.plot(along * cs, along * ss, color="0.35", lw=2)
-    wheel_angle = np.linspace(0.0, 2.0 * math.pi, 60)
-    ax.fill(ax_x + r * np.cos(wheel_angle), ax_z + r * np.sin(wheel_angle), color="0.75")
-    # A spoke at the wheel angle psi (forward roll turns it clockwise in this view).
-    ax.plot([ax_x, ax_x + r * math.sin(psi)], [ax_z, ax_z + r * math.cos(psi)], color="0.2")
-    top = 2.0 * l  # the body drawn as a rod twice the CoM height, theta from the vertical
-    ax.plot([ax_x, ax_x + top * math.sin(theta)], [ax_z, ax_z + top * math.cos(theta)],
-            color="tab:blue", lw=6, solid_capstyle="round")  # fmt: skip
-    ax.plot(ax_x + l * math.sin(theta), ax_z + l * math.cos(theta), "o", color="tab:red")
-    ax.text(0.02, 0.95, f"tilt {math.degrees(theta):+.1f} deg", transform=ax.transAxes,
-            va="top", fontsize=10)  # fmt: skip
-    aspect = height / width
-    ax.set_xlim(ax_x - _VIEW, ax_x + _VIEW)
-    ax.set_ylim(ax_z - 0.3 * 2 * _VIEW * aspect, ax_z + 0.7 * 2 * _VIEW * aspect)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_axis_off()
-    fig.canvas.draw()
-    rgba = np.asarray(fig.canvas.buffer_rgba())
+    view = _view(params, float(slope), int(width), int(height), float(torque_limit))
+    theta = float(s[1])
+    view.side.update(theta, float(s[0]), float(s[2]), np.asarray(torque, dtype=float),
+                     f"tilt {math.degrees(theta):+.1f} deg")  # fmt: skip
+    view.canvas.restore_region(view.background)
+    for artist in view.animated:
+        artist.axes.draw_artist(artist)
+    rgba = np.asarray(view.canvas.buffer_rgba())
     return np.ascontiguousarray(rgba[:height, :width, :3])
+
+
+class _View:
+    """A figure with a side view, drawn once; frames redraw only its moving artists."""
+
+    def __init__(self, params, slope, width, height, torque_limit):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        from ..animation import SideView
+
+        dpi = 100
+        fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+        self.canvas = FigureCanvasAgg(fig)
+        ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        self.side = SideView(ax, params, slope, torque_limit, label_size=10)
+        self.canvas.draw()
+        self.background = self.canvas.copy_from_bbox(fig.bbox)
+        self.animated = [a for a in ax.get_children() if a.get_animated()]
+
+
+_VIEWS: dict = {}
+
+
+def _view(params, slope, width, height, torque_limit) -> _View:
+    key = (params, slope, width, height, torque_limit)
+    view = _VIEWS.get(key)
+    if view is None:
+        if len(_VIEWS) >= 8:  # a few robots at a time (a vector env's, a random draw's)
+            _VIEWS.pop(next(iter(_VIEWS)))
+        view = _VIEWS[key] = _View(params, slope, width, height, torque_limit)
+    return view
 
 
 class _Window:

@@ -294,7 +294,10 @@ class BalanceEnv(gym.Env):
         scenario = self._scenario
         params = scenario.params if scenario is not None else self.case.plant
         slope = scenario.slope if scenario is not None else self.case.slope
-        image = _render.frame(self._W[kn.W_STATE : kn.W_STATE + 8], params, slope)
+        W = self._W
+        image = _render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
+                              torque=(W[kn.W_U_R], W[kn.W_U_L]),
+                              torque_limit=self.torque_limit)  # fmt: skip
         if self.render_mode == "rgb_array":
             return image
         self._window = _render.show(self._window, image, self.metadata["render_fps"])

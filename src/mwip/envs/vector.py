@@ -205,7 +205,10 @@ class BalanceVectorEnv(VectorEnv):
             sc = self._scenarios[i]
             params = sc.params if sc is not None else self._episodes.case.plant
             slope = sc.slope if sc is not None else self._episodes.case.slope
-            frames.append(_render.frame(self._W[i, kn.W_STATE : kn.W_STATE + 8], params, slope))
+            W = self._W[i]
+            frames.append(_render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
+                                        torque=(W[kn.W_U_R], W[kn.W_U_L]),
+                                        torque_limit=self.torque_limit))  # fmt: skip
         return tuple(frames)
 
     # --- what the episodes are -----------------------------------------------------------
