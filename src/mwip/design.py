@@ -201,18 +201,19 @@ def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
     # quantisation far below eps.
     L = loop_inputs(sc, 1, 1, noise=np.zeros((1, 2)))._replace(enc_res=1e-13)
     C = controller.config
-    n_mem = k.M_COUNT  # every memory entry but the step counter
-    n = K_SIZE + n_mem
+    size = getattr(k, "M_SIZE_TRACK", k.M_SIZE)  # what the loop allocates
+    mem_idx = [i for i in range(size) if i != k.M_COUNT]  # all but the step counter
+    n = K_SIZE + len(mem_idx)
 
     def step(v):
         carry = v[:K_SIZE].copy()
-        mem = np.zeros(k.M_SIZE)
-        mem[:n_mem] = v[K_SIZE:]
+        mem = np.zeros(size)
+        mem[mem_idx] = v[K_SIZE:]
         mem[k.M_COUNT] = 100.0
         states = np.empty((2, 8))
         ys, us, sigs = np.empty((1, 5)), np.empty((1, 2)), np.empty((1, k.N_SIGNALS))
         _run_compiled(L, C, carry, mem, states, ys, us, sigs)
-        return np.concatenate([carry, mem[:n_mem]])
+        return np.concatenate([carry, mem[mem_idx]])
 
     J = np.empty((n, n))
     for i in range(n):

@@ -27,6 +27,11 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     stop = 3.2
     torque = [0.0, 0.3, 0.0]
 
+    [command]                # optional: drive command (mwip.commands), piecewise linear
+    time_s = [0.0, 2.0, 6.0, 8.0]          # knots; a repeated time is a step
+    speed_m_per_s = [0.0, 0.5, 0.5, 0.0]   # forward speed v_d at the knots
+    yaw_rate_rad_per_s = [0.0, 0.0, 1.0, 0.0]
+
     [robot]                  # optional: your own robot (RobotParams fields, SI)
     mb = 1.5
     ...
@@ -82,6 +87,7 @@ from pathlib import Path
 
 from ._validate import real_number
 from .cases import Case, custom_case
+from .commands import CommandProfile
 from .control.gains import ControllerGains, gains_from_dict
 from .errors import ParameterError, ScenarioFileError
 from .motor import MotorParams
@@ -117,6 +123,7 @@ class Protocol:
     rotor_inertia: float | None = None  # J_m (kg m^2) put on every case; None: the case's
     gear_ratio: float | None = None  # N put on every case; None: the case's
     preset: str | None = None  # the [protocol] robot preset's name, for to_toml
+    command: CommandProfile | None = None  # the file's [command] table (None: no command)
     #: Gains of the built-in controllers, the file's [controller.*] tables
     #: (:mod:`mwip.control.gains`). Not in the repr, which studies written before it
     #: carry in their identity; a study adds them to its identity when set.
@@ -159,6 +166,7 @@ class Protocol:
             seed=self.seed if seed is None else seed,
             name=case.name,
             actuation_delay=self.actuation_delay,
+            command=self.command,
         )
 
     def replace(self, **changes) -> Protocol:
@@ -204,6 +212,8 @@ class Protocol:
             lines.append(f"slope_deg = {math.degrees(self.robot.slope)!r}")
             lines += ["", "[nominal]"]
             lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
+        if self.command is not None:
+            lines += [""] + self.command.to_toml().rstrip("\n").split("\n")
         return "\n".join(lines) + "\n" + self.controllers.to_toml()
 
 
@@ -220,6 +230,7 @@ _PROTOCOL_KEYS = {
 _SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int,
                 "encoder_on_motor_shaft": bool}  # fmt: skip
 _PUSH_KEYS = {"start", "stop", "torque"}
+_COMMAND_KEYS = ("time_s", "speed_m_per_s", "yaw_rate_rad_per_s")
 _TOP_KEYS = {
     "protocol",
     "sensors",
@@ -230,6 +241,7 @@ _TOP_KEYS = {
     "imu",
     "estimator",
     "controller",
+    "command",
 }
 #: File key (unit in the name) -> MotorParams field.
 _MOTOR_KEYS = {
@@ -372,6 +384,8 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     nominal = _table(where, data, "nominal")
     if robot or nominal:
         kwargs["robot"] = _robot_case(where, robot, nominal)
+    if "command" in data:
+        kwargs["command"] = _command(f"{where} [command]", _table(where, data, "command"))
     _as_built(where, data, kwargs)
     if "controller" in data:
         try:
@@ -467,6 +481,23 @@ def _robot_case(where: str, robot: dict, nominal: dict) -> Case:
     except ValueError as exc:
         raise _fail(f"{where} [robot]", str(exc)) from None
     return custom_case(plant, nom, math.radians(slope_deg), name="custom", title="User robot")
+
+
+def _command(where: str, table: dict) -> CommandProfile:
+    _unknown(where, table, _COMMAND_KEYS)
+    missing = [key for key in _COMMAND_KEYS if key not in table]
+    if missing:
+        raise _fail(where, f"missing key(s) {', '.join(missing)}")
+    columns = {}
+    for key in _COMMAND_KEYS:
+        values = table[key]
+        if not isinstance(values, list):
+            raise _fail(where, f"{key} = {values!r} must be an array of numbers")
+        columns[key] = tuple(_number(where, key, v, float) for v in values)
+    try:
+        return CommandProfile(**columns)
+    except ValueError as exc:
+        raise _fail(where, str(exc)) from None
 
 
 def load_protocol(path: str | Path) -> Protocol:

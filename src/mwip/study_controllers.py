@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from .control.base import CompiledController
-from .control.catalog import CONTROLLERS, make_controller
+from .control.catalog import ALL_CONTROLLERS as CONTROLLERS
+from .control.catalog import make_controller
 from .control.numba_controller import NumbaController
 from .errors import ParameterError
 
