@@ -97,12 +97,17 @@ def _cmd_montecarlo(args) -> int:
     values = {k: (v if v is not None else _MC_DEFAULTS[k]) for k, v in values.items()}
     if values["n"] is None:
         raise ValueError("--n N is required (the number of robots to draw)")
+    scenario = args.scenario
+    if scenario is None and args.resume and (out / "protocol.toml").exists():
+        scenario = str(out / "protocol.toml")  # the protocol the study was started with
+    protocol = _protocol(scenario, args.gain)
     progress = _Progress("montecarlo")
     t0 = time.perf_counter()
     try:
         table = montecarlo.run(
             values["n"], values["controllers"], perturb=values["perturb"],
-            slope_range=values["slope_range"], seed=values["seed"], workers=args.workers,
+            slope_range=values["slope_range"], seed=values["seed"], protocol=protocol,
+            workers=args.workers,
             executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
             chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
         )  # fmt: skip
@@ -185,10 +190,24 @@ def _output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...]
     return path
 
 
-def _protocol(path: str | None):
+def _protocol(path: str | None, gains=None, controller: str | None = None):
+    """The scenario file's protocol (default the paper's) with the ``--gain`` settings
+    ``gains`` applied (``controller``: the NAME of a ``--gain KEY=VALUE``)."""
     from .protocol import load_protocol, paper_protocol
 
-    return load_protocol(path) if path else paper_protocol()
+    protocol = load_protocol(path) if path else paper_protocol()
+    if gains:
+        from .control.gains import apply_gains
+
+        default = controller if controller in ("dsc", "dscndo", "lqr") else None
+        protocol = protocol.replace(controllers=apply_gains(protocol.controllers, gains, default))
+    return protocol
+
+
+_GAIN_HELP = (
+    "set a gain, NAME.KEY=VALUE (e.g. dscndo.k11_per_s=40, dscndo.x_inv=0.05, "
+    "lqr.Q=[1,1,1,1]); repeatable; overrides the --scenario's [controller.NAME]"
+)
 
 
 def _cmd_reproduce(args) -> int:
@@ -216,7 +235,7 @@ def _cmd_simulate(args) -> int:
     from .metrics import run_metrics
     from .simulation import simulate
 
-    protocol = _protocol(args.scenario)
+    protocol = _protocol(args.scenario, args.gain, args.controller)
     if args.case == "custom":
         if protocol.robot is None:
             raise CliError("--case custom needs a --scenario file with a [robot] table")
@@ -280,7 +299,9 @@ def _cmd_design(args) -> int:
     )
     from .params import RobotParams
 
-    protocol = _protocol(args.scenario)
+    if args.write:  # checked before any work
+        _output_file(args.write, args.force, "--write", (".toml",))
+    protocol = _protocol(args.scenario, args.gain)
     nominal = protocol.robot.nominal if protocol.robot else RobotParams.reference()
     plant = protocol.as_built(protocol.robot.plant if protocol.robot else nominal)
     nominal = protocol.as_built(nominal)
@@ -332,6 +353,60 @@ def _cmd_design(args) -> int:
     from .drive import design_report
 
     print(design_report(nominal, plant, Ts, protocol.torque_limit))
+    return _design_verdicts(args, protocol)
+
+
+def _design_verdicts(args, protocol) -> int:
+    from ._files import write_file
+    from .design import design_report, suggest_gains
+
+    report = design_report(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+    print("\nVerdicts (the protocol's gains; mwip.design):")
+    print(report.to_text(), end="")
+    if args.write:
+        path = Path(args.write)
+        gains = suggest_gains(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+        new = protocol.replace(controllers=gains)
+        header = (f"# Written by mwip design: DSC/DSCNDO gains passing Theorem 1 and the sampling "
+                  f"limits, X^-1 for beta >= {args.beta:g} 1/s\n")  # fmt: skip
+        try:
+            write_file(path, header + new.to_toml())
+        except OSError as exc:
+            raise CliError(f"cannot write {str(path)!r}: {exc.strerror}") from None
+        again = design_report(new, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+        print(f"\nwrote {path}; its verdicts:")
+        print(again.to_text(), end="")
+    return 0
+
+
+def _cmd_tune(args) -> int:
+    from datetime import datetime
+
+    from .tune import Objective, tune
+
+    if args.resume and not args.out:
+        raise CliError("--resume needs --out DIR, the folder of the run to continue")
+    out = Path(args.out) if args.out else (
+        Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
+    )  # fmt: skip
+    protocol = _protocol(args.scenario)
+    start = None
+    if args.start:
+        from .control.gains import apply_gains
+
+        start = apply_gains(protocol.controllers, args.start, args.controller)
+    result = tune(
+        args.controller, Objective.parse(args.objective), n=args.n, n_holdout=args.holdout,
+        seed=args.seed, perturb=args.perturb, slope_range=args.slope_range, protocol=protocol,
+        start=start, max_evals=args.evals, design_limits=args.design_limits,
+        workers=args.workers, out=out, resume=args.resume,
+        progress=_Progress("tune"),
+    )  # fmt: skip
+    print(result.to_text(), end="")
+    written = ["tune.json", "summary.txt", "evaluations.jsonl"]
+    if result.best is not None:
+        written.append("best.toml")
+    print(f"wrote {', '.join(written)} to {out}/")
     return 0
 
 
@@ -371,7 +446,7 @@ def _cmd_export_c(args) -> int:
         )
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise CliError(f"--out {args.out}: exists and is not a folder")
-    protocol = _protocol(args.scenario)
+    protocol = _protocol(args.scenario, args.gain, args.controller)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
     precision = "float" if args.float else "double"
@@ -513,13 +588,46 @@ def _parser() -> argparse.ArgumentParser:
                    help="write an identification log (CSV + TOML beside it)")  # fmt: skip
     s.add_argument("--excite", choices=("prbs", "chirp"),
                    help="add an identification excitation to the controller's torque")  # fmt: skip
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
     s.add_argument("--scenario", metavar="FILE", help="TOML file whose [nominal]/[robot] to check")
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",
                    help="assumed bound on |theta'| for Lemma 1 (default 2 rad/s)")  # fmt: skip
+    s.add_argument("--beta", type=float, default=5.0, metavar="PER_S",
+                   help="NDO rate (1/s) the advice and --write aim at (default 5)")  # fmt: skip
+    s.add_argument("--write", metavar="FILE",
+                   help="write the scenario with gains that pass the gain conditions")  # fmt: skip
+    s.add_argument("--force", action="store_true", help="replace an existing --write FILE")
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_design)
+
+    s = sub.add_parser(
+        "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
+        description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
+        "objective J = weighted mean RMS tilt (deg), distance (m), RMS torque (N m); any fall "
+        "makes a candidate infeasible (never the best). The best is compared with the "
+        "paper's gains on a held-out population (seed + 1). See mwip.tune.",
+    )  # fmt: skip
+    s.add_argument("--controller", choices=("dsc", "dscndo"), default="dscndo")
+    s.add_argument("--objective", default="tilt=1", metavar="tilt=W,drift=W,torque=W",
+                   help="weights of the objective (default tilt=1)")  # fmt: skip
+    s.add_argument("--n", type=int, default=20, help="training robots (default 20)")
+    s.add_argument("--holdout", type=int, default=40, help="held-out robots (default 40)")
+    s.add_argument("--evals", type=int, default=60, help="candidates evaluated (default 60)")
+    s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    s.add_argument("--perturb", type=float, default=0.2, help="factors in [1-P, 1+P]")
+    s.add_argument("--slope-range", type=float, default=0.0, metavar="DEG")
+    s.add_argument("--scenario", metavar="FILE", help="protocol, base robot, starting gains")
+    s.add_argument("--start", action="append", metavar="KEY=VALUE",
+                   help="starting gain (e.g. k11_per_s=10); repeatable")  # fmt: skip
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
+    s.add_argument("--resume", action="store_true", help="reuse the evaluations in --out")
+    s.add_argument("--design-limits", action="store_true",
+                   help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5")  # fmt: skip
+    s.set_defaults(func=_cmd_tune)
 
     s = sub.add_parser(
         "drive", help="the driving study: hold on slopes, speed/yaw tracking, path, Monte Carlo",
@@ -549,6 +657,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.add_argument("--excitation", action="store_true",
                    help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_export_c)
 
     s = sub.add_parser(
@@ -580,14 +689,18 @@ def _parser() -> argparse.ArgumentParser:
         "montecarlo",
         help="robustness study: many perturbed robots, per-controller statistics",
         description=(
-            "Draw N robots around the reference robot (parameters scaled by factors in "
-            "[1-p, 1+p], a payload of 0-0.8 kg, a slope), run every controller on each "
-            "under the paper's protocol, and write the per-run table, summary.md and "
-            "distributions.png to --out. Finished chunks are written as they arrive; "
+            "Draw N robots around the reference robot or --scenario's [robot] (parameters "
+            "scaled by factors in [1-p, 1+p], a payload of 0-0.8 kg, a slope), run every "
+            "controller on each under the paper's protocol or --scenario's, and write the "
+            "per-run table, summary.md and distributions.png to --out. Finished chunks "
+            "are written as they arrive; "
             "--resume continues an interrupted study."
         ),
     )
     s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
+    s.add_argument("--scenario", metavar="FILE",
+                   help="TOML protocol; its [robot] is the robot the draws perturb around "
+                   "(default: the paper's protocol and the reference robot)")  # fmt: skip
     s.add_argument("--controllers", metavar="LIST",
                    help=f"comma-separated, from {','.join(CONTROLLERS)} "
                    f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip
@@ -607,6 +720,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true",
                    help="continue the study in --out; missing arguments come from it")  # fmt: skip
     s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_montecarlo)
 
     from .firmware.cli import register_cli as _register_firmware

@@ -68,8 +68,13 @@ the controller reads today's tilt sensor)::
 A preset's values are the starting point; ``[motor]``/``[imu]``/``[estimator]`` keys
 change them. The firmware's nominal motor (torque-to-duty) is the ``[motor]`` motor.
 
+    [controller.dscndo]      # optional: gains, see mwip.control.gains
+    k11_per_s = 35.0
+    ...
+
 ``[robot]`` takes any subset of :class:`~mwip.RobotParams` fields (the rest come from the
-reference robot) plus ``slope_deg``.
+reference robot) plus ``slope_deg``. ``[controller.dsc]``, ``[controller.dscndo]`` and
+``[controller.lqr]`` set the built-in controllers' gains (:mod:`mwip.control.gains`).
 """
 
 from __future__ import annotations
@@ -83,6 +88,7 @@ from pathlib import Path
 from ._validate import real_number
 from .cases import Case, custom_case
 from .commands import CommandProfile
+from .control.gains import ControllerGains, gains_from_dict
 from .errors import ParameterError, ScenarioFileError
 from .motor import MotorParams
 from .params import RobotParams
@@ -118,6 +124,10 @@ class Protocol:
     gear_ratio: float | None = None  # N put on every case; None: the case's
     preset: str | None = None  # the [protocol] robot preset's name, for to_toml
     command: CommandProfile | None = None  # the file's [command] table (None: no command)
+    #: Gains of the built-in controllers, the file's [controller.*] tables
+    #: (:mod:`mwip.control.gains`). Not in the repr, which studies written before it
+    #: carry in their identity; a study adds them to its identity when set.
+    controllers: ControllerGains = field(default_factory=ControllerGains, repr=False)
 
     def __post_init__(self) -> None:
         # Scenario validates the shared fields; build one to fail early with its message.
@@ -204,7 +214,7 @@ class Protocol:
             lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
         if self.command is not None:
             lines += [""] + self.command.to_toml().rstrip("\n").split("\n")
-        return "\n".join(lines) + "\n"
+        return "\n".join(lines) + "\n" + self.controllers.to_toml()
 
 
 _PROTOCOL_KEYS = {
@@ -230,6 +240,7 @@ _TOP_KEYS = {
     "motor",
     "imu",
     "estimator",
+    "controller",
     "command",
 }
 #: File key (unit in the name) -> MotorParams field.
@@ -376,6 +387,13 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     if "command" in data:
         kwargs["command"] = _command(f"{where} [command]", _table(where, data, "command"))
     _as_built(where, data, kwargs)
+    if "controller" in data:
+        try:
+            kwargs["controllers"] = gains_from_dict(data["controller"], f"{where} [controller]")
+        except ScenarioFileError:
+            raise
+        except ValueError as exc:
+            raise ScenarioFileError(str(exc)) from None
     try:
         return Protocol(**kwargs)
     except ValueError as exc:

@@ -52,7 +52,9 @@ def controller_label(name: str) -> str:
 
 
 def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit.
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
+    with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
+    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them.
 
     Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
     the protocol's rotor inertia and gear ratio, and the controller drives the motors
@@ -63,16 +65,22 @@ def make_controller(name: str, case: Case, protocol: Protocol):
 
 def _design(name: str, nominal, protocol: Protocol):
     kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
+    settings = getattr(protocol, "controllers", None)
+    own = settings.get(name) if settings is not None else None
     if name == "lqr-paper":
         return LQR.paper(**kw)
     if name == "lqr":
+        if own is not None and own.K is not None:
+            return LQR(own.K, **kw)
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
-        return LQR.design(nominal, discrete=True, **kw)
-    if name == "dsc":
-        return DSC(nominal, **kw)
-    if name == "dscndo":
-        return DSCNDO(nominal, **kw)
+        Q, R = (own.Q, own.R) if own is not None else (None, None)
+        return LQR.design(nominal, Q, R, discrete=True, **kw)
+    if name in ("dsc", "dscndo"):
+        cls = DSC if name == "dsc" else DSCNDO
+        if own is not None:
+            return cls(nominal, own.gains, x_inv=own.x_inv, **kw)
+        return cls(nominal, **kw)
     if name == "dscndo-drive":
         return DriveDSCNDO(nominal, **kw)
     if name == "lqi":
