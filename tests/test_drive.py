@@ -139,3 +139,32 @@ def test_drive_and_lqi_hold_with_ideal_sensors():
         r = simulate(c, sc)
         assert r.success, r.message
         assert _excursion(r)[-1] < 0.02
+
+
+def test_extra_controllers_appear_as_rows_with_the_same_numbers():
+    from mwip import drive
+
+    class Wrapped:  # a Python controller: DSCNDO behind the plain interface
+        def __init__(self, inner):
+            self.inner = inner
+
+        def reset(self, y0):
+            return self.inner.reset(y0)
+
+        def step(self, memory, y):
+            return self.inner.step(memory, y)
+
+        def applied(self, memory, torque):
+            return self.inner.applied(memory, torque)
+
+    short = PROTOCOL.replace(duration=1.0)
+    rows, _ = drive._hold_runs(short, [("mine", lambda nominal, protocol: Wrapped(
+        DSCNDO(nominal, sampling_period=protocol.sampling_period,
+               torque_limit=protocol.torque_limit)))])  # fmt: skip
+    mine = [r for r in rows if r["controller"] == "mine"]
+    ref = [r for r in rows if r["controller"] == "dscndo"]
+    assert mine and len(mine) == len(ref)
+    for a, b in zip(mine, ref, strict=True):
+        assert {k: v for k, v in a.items() if k != "controller"} == {
+            k: v for k, v in b.items() if k != "controller"
+        }

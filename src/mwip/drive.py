@@ -155,8 +155,17 @@ def _rms(a) -> float:
     return float(np.sqrt(np.mean(a * a))) if a.size else math.nan
 
 
-def _hold_runs(protocol: Protocol):
+def _entries(names, extra) -> tuple:
+    """The study's built-in controllers by name, then the user's extra entries
+    (:func:`mwip.study_controllers.study_controllers`), names unique."""
+    from .study_controllers import study_controllers
+
+    return study_controllers([*names, *extra])
+
+
+def _hold_runs(protocol: Protocol, extra=()):
     rows, results = [], {}
+    entries = _entries(HOLD_CONTROLLERS, extra)
     for case_name, case in CASES.items():
         for slope_deg in HOLD_SLOPES_DEG:
             for head_name, heading in HEADINGS.items():
@@ -166,8 +175,9 @@ def _hold_runs(protocol: Protocol):
                 s0 = list(sc.initial_state)
                 s0[2] = heading
                 sc = sc.replace(slope=math.radians(slope_deg), initial_state=tuple(s0))
-                for name in HOLD_CONTROLLERS:
-                    r = simulate(make_controller(name, case, protocol), sc)
+                for entry in entries:
+                    name = entry.name
+                    r = simulate(entry.build(case, protocol), sc)
                     d = _excursion(r)
                     rows.append({
                         "case": case_name, "slope_deg": slope_deg, "facing": head_name,
@@ -181,12 +191,13 @@ def _hold_runs(protocol: Protocol):
     return rows, results
 
 
-def _tracking_runs(protocol: Protocol):
+def _tracking_runs(protocol: Protocol, extra=()):
     out, results = {}, {}
     case = CASES["case0"]
     sc = protocol.scenario(case).replace(duration=12.0, command=SPEED_PROFILE, disturbance=())
-    for name in TRACK_CONTROLLERS:
-        r = simulate(make_controller(name, case, protocol), sc)
+    for entry in _entries(TRACK_CONTROLLERS, extra):
+        name = entry.name
+        r = simulate(entry.build(case, protocol), sc)
         t = r.time[:-1]
         cmd = SPEED_PROFILE.sample(t)
         v = r.forward_speed[:-1]
@@ -454,7 +465,8 @@ def _plots(out: Path, hold_results, track_results, path_bundle, files):
 
 def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
                     n_monte_carlo: int = 1000, overwrite: bool = False,
-                    progress: Callable[[str], None] | None = None) -> DriveStudy:  # fmt: skip
+                    progress: Callable[[str], None] | None = None,
+                    extra_controllers=()) -> DriveStudy:  # fmt: skip
     """Run the driving study and write its files into ``out_dir``.
 
     Parameters
@@ -465,18 +477,25 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
         Default :func:`mwip.paper_protocol`.
     n_monte_carlo : int
         Robots of the hold-mode Monte Carlo study (0: skip it).
+    extra_controllers : sequence, optional
+        More rows for the hold and tracking runs, given as to
+        :func:`mwip.montecarlo.run` (catalogue names, controller objects, or
+        ``(name, controller or factory)`` pairs; a factory is called with each case's
+        nominal robot). A controller that takes no command (``accepts_command``) is
+        handed none, so it shows how it drifts rather than how it tracks.
     """
     from .experiments import _prepare_out_dir
 
+    _entries((), extra_controllers)  # check them before any work
     out = Path(out_dir)
     _prepare_out_dir(out, overwrite)
     protocol = protocol or paper_protocol()
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     say("hold on slopes")
-    hold, hold_results = _hold_runs(protocol)
+    hold, hold_results = _hold_runs(protocol, extra_controllers)
     say("speed and yaw-rate tracking")
-    tracking, track_results = _tracking_runs(protocol)
+    tracking, track_results = _tracking_runs(protocol, extra_controllers)
     say("square path")
     path, r_path, follower, square = _path_run(protocol)
     ratio = _flat_ratio(hold)
