@@ -282,3 +282,19 @@ def test_smooth_disturbance_is_sampled_at_the_stage_times(slope):
         errors.append(np.max(np.abs(res.state - ref)))
     assert np.max(_normalised_error(simulate(ZeroController(), sc).state, ref)) < 3e-8
     assert 10.0 < errors[0] / errors[1] < 25.0
+
+
+def test_integrated_speed_is_the_forward_speed_helper():
+    """_deriv8's x', y' use r psi_n' from _accel; it is _forward_speed bit for bit."""
+    import math
+
+    from mwip.model import _deriv8, _forward_speed
+
+    P = RobotParams.reference().to_array()
+    rng = np.random.default_rng(5)
+    for slope in (0.0, 0.09, -0.2):
+        for _ in range(50):
+            s = tuple(rng.normal(size=8))
+            d = _deriv8(P, slope, s, 0.1, -0.2, 0.0, 0.0, 0.0)
+            v = _forward_speed(P, slope, s[2], s[3], s[5])
+            assert d[6] == v * math.cos(s[2]) and d[7] == v * math.sin(s[2])

@@ -194,10 +194,13 @@ def _forward_speeds(P, slope, states):
 @njit(cache=True)
 def _deriv8(P, slope, s, u_r, u_l, tau1, tau2, tau3):
     """Time derivative of the 8-state (tuple in, tuple out)."""
-    psi_dd, theta_dd, alpha_dd, _ = _accel(
+    psi_dd, theta_dd, alpha_dd, psin_dot = _accel(
         P, slope, s[1], s[2], s[3], s[4], s[5], u_r, u_l, tau1, tau2, tau3
     )
-    v = _forward_speed(P, slope, s[2], s[3], s[5])
+    # The forward speed r psi_n' (_forward_speed), from the psi_n' that _accel has just
+    # computed: calling _forward_speed here would evaluate the slope angles again at
+    # every RK4 stage (a third of the loop's time); a test checks the two agree.
+    v = P[I_R] * psin_dot
     return (
         s[3], s[4], s[5], psi_dd, theta_dd, alpha_dd,
         v * math.cos(s[2]), v * math.sin(s[2]),
