@@ -61,44 +61,47 @@ def run_batch(Ps, slopes, noises, L, C, out):
         run = _with_plant(L, Ps[i], slopes[i], noises[i])
         _loop_start(run, carry)
         n_done, status = _run_compiled(run, C, carry, mem, states, ys, us, sigs)
-        P = run.P
-        slope = run.slope
-        sq_tilt = 0.0
-        sq_yaw = 0.0
-        peak = 0.0
-        any_nan = False
-        for j in range(n_done + 1):
-            th = states[j, 1]
-            al = states[j, 2]
-            sq_tilt += th * th
-            sq_yaw += al * al
-            a = abs(th)
-            if a > peak:
-                peak = a
-            elif math.isnan(a):
-                any_nan = True
-        if any_nan:  # as numpy's max: a NaN anywhere makes it NaN
-            peak = math.nan
-        sq_u = 0.0
-        n_limit = 0
-        limit = run.torque_limit * AT_LIMIT  # as run_metrics counts it
-        for j in range(n_done):
-            ur = us[j, 0]
-            ul = us[j, 1]
-            sq_u += ur * ur + ul * ul
-            if abs(ur) >= limit or abs(ul) >= limit:
-                n_limit += 1
-        fin = states[n_done]
-        speed = _forward_speed(P, slope, fin[2], fin[3], fin[5])
-        o = out[i]
-        o[O_STATUS] = status
-        o[O_RMS_TILT] = math.sqrt(sq_tilt / (n_done + 1))
-        o[O_RMS_YAW] = math.sqrt(sq_yaw / (n_done + 1))
-        o[O_PEAK_TILT] = peak
-        o[O_RMS_TORQUE] = math.sqrt(sq_u / (2 * n_done)) if n_done > 0 else math.nan
-        o[O_FINAL_SPEED] = speed
-        dx = states[n_done, 6] - states[0, 6]
-        dy = states[n_done, 7] - states[0, 7]
-        o[O_DISTANCE] = math.hypot(dx, dy)
-        o[O_SATURATION] = n_limit / n_done if n_done > 0 else 0.0
-        o[O_DURATION] = n_done * run.Ts
+        reduce_run(run, states, us, n_done, status, out[i])
+
+
+@njit(cache=True, nogil=True)
+def reduce_run(run, states, us, n_done, status, o):
+    """The metrics of one run (``n_done`` samples, ``status``) into the row ``o``
+    (:data:`METRIC_COLUMNS`), as :func:`mwip.metrics.run_metrics` computes them."""
+    sq_tilt = 0.0
+    sq_yaw = 0.0
+    peak = 0.0
+    any_nan = False
+    for j in range(n_done + 1):
+        th = states[j, 1]
+        al = states[j, 2]
+        sq_tilt += th * th
+        sq_yaw += al * al
+        a = abs(th)
+        if a > peak:
+            peak = a
+        elif math.isnan(a):
+            any_nan = True
+    if any_nan:  # as numpy's max: a NaN anywhere makes it NaN
+        peak = math.nan
+    sq_u = 0.0
+    n_limit = 0
+    limit = run.torque_limit * AT_LIMIT  # as run_metrics counts it
+    for j in range(n_done):
+        ur = us[j, 0]
+        ul = us[j, 1]
+        sq_u += ur * ur + ul * ul
+        if abs(ur) >= limit or abs(ul) >= limit:
+            n_limit += 1
+    fin = states[n_done]
+    o[O_STATUS] = status
+    o[O_RMS_TILT] = math.sqrt(sq_tilt / (n_done + 1))
+    o[O_RMS_YAW] = math.sqrt(sq_yaw / (n_done + 1))
+    o[O_PEAK_TILT] = peak
+    o[O_RMS_TORQUE] = math.sqrt(sq_u / (2 * n_done)) if n_done > 0 else math.nan
+    o[O_FINAL_SPEED] = _forward_speed(run.P, run.slope, fin[2], fin[3], fin[5])
+    dx = states[n_done, 6] - states[0, 6]
+    dy = states[n_done, 7] - states[0, 7]
+    o[O_DISTANCE] = math.hypot(dx, dy)
+    o[O_SATURATION] = n_limit / n_done if n_done > 0 else 0.0
+    o[O_DURATION] = n_done * run.Ts

@@ -10,17 +10,14 @@ for bit).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
-from .model import _forward_speed
+from ._batch import reduce_run
 from .simulation import (
     _CODE_COMPLETED,
     _CODE_DIVERGED,
     _CODE_FELL,
-    AT_LIMIT,
     K_S,
     K_SIZE,
     K_UL,
@@ -88,46 +85,4 @@ def run_batch_numba(Ps, slopes, noises, L, step, reset, params, mem_size, out):
         run = _with_plant(L, Ps[i], slopes[i], noises[i])
         _loop_start(run, carry)
         n_done, status = run_numba(run, step, reset, params, carry, mem, states, ys, us)
-        _reduce(run, states, us, n_done, status, out[i])
-
-
-@njit(nogil=True)
-def _reduce(run, states, us, n_done, status, o):
-    # The reductions of mwip._batch.run_batch, in the same order.
-    sq_tilt = 0.0
-    sq_yaw = 0.0
-    peak = 0.0
-    any_nan = False
-    for j in range(n_done + 1):
-        th = states[j, 1]
-        al = states[j, 2]
-        sq_tilt += th * th
-        sq_yaw += al * al
-        a = abs(th)
-        if a > peak:
-            peak = a
-        elif math.isnan(a):
-            any_nan = True
-    if any_nan:
-        peak = math.nan
-    sq_u = 0.0
-    n_limit = 0
-    limit = run.torque_limit * AT_LIMIT
-    for j in range(n_done):
-        ur = us[j, 0]
-        ul = us[j, 1]
-        sq_u += ur * ur + ul * ul
-        if abs(ur) >= limit or abs(ul) >= limit:
-            n_limit += 1
-    fin = states[n_done]
-    o[0] = status
-    o[1] = math.sqrt(sq_tilt / (n_done + 1))
-    o[2] = math.sqrt(sq_yaw / (n_done + 1))
-    o[3] = peak
-    o[4] = math.sqrt(sq_u / (2 * n_done)) if n_done > 0 else math.nan
-    o[5] = _forward_speed(run.P, run.slope, fin[2], fin[3], fin[5])
-    dx = states[n_done, 6] - states[0, 6]
-    dy = states[n_done, 7] - states[0, 7]
-    o[6] = math.hypot(dx, dy)
-    o[7] = n_limit / n_done if n_done > 0 else 0.0
-    o[8] = n_done * run.Ts
+        reduce_run(run, states, us, n_done, status, out[i])
