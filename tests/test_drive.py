@@ -168,3 +168,15 @@ def test_extra_controllers_appear_as_rows_with_the_same_numbers():
         assert {k: v for k, v in a.items() if k != "controller"} == {
             k: v for k, v in b.items() if k != "controller"
         }
+
+
+def test_the_drive_command_runs_and_writes_its_files(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "drive"
+    done = subprocess.run([sys.executable, "-m", "mwip.cli", "drive", "--n", "0", "--out",
+                           str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    for name in ("drive_hold.md", "drive_hold.csv", "drive_summary.md", "drive_hold.png"):
+        assert (out / name).stat().st_size > 0

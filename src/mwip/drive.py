@@ -486,7 +486,8 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
     """
     from .experiments import _prepare_out_dir
 
-    _entries((), extra_controllers)  # check them before any work
+    extra_controllers = tuple(extra_controllers)
+    _entries(HOLD_CONTROLLERS, extra_controllers)  # check them before any work
     out = Path(out_dir)
     _prepare_out_dir(out, overwrite)
     protocol = protocol or paper_protocol()
