@@ -343,3 +343,20 @@ def test_cli_uses_the_scenario_robot(tmp_path):
     assert "#define MWIP_CTRL_TORQUE_LIMIT 0.8" in text
     assert re.search(r"\bl 0\.09\b", text)
     assert "mb 2.2" in text
+
+
+def test_export_c_fast_form_from_the_command_line(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "mwip.cli", "export-c", "--controller",
+                           "dscndo", "--fast", "--out", str(tmp_path)], capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    fast = (tmp_path / "mwip_ctrl.c").read_text()
+    from mwip.control import DSCNDO
+    from mwip.export import export_c
+
+    export_c(DSCNDO(), tmp_path / "exact", name="mwip_ctrl")
+    exact = (tmp_path / "exact" / "mwip_ctrl.c").read_text()
+    assert fast != exact and "mwip_ctrl_step" in fast

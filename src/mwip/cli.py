@@ -455,7 +455,7 @@ def _cmd_export_c(args) -> int:
             raise CliError(f"{path} already exists; use --force to replace it")
     try:
         paths = export_c(controller, Path(args.out), name=args.name, precision=precision,
-                         overwrite=args.force)  # fmt: skip
+                         overwrite=args.force, form="fast" if args.fast else "exact")  # fmt: skip
     except OSError as exc:
         raise CliError(f"cannot write into {args.out!r}: {exc.strerror or exc}") from None
     print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
@@ -654,6 +654,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
     s.add_argument("--float", action="store_true", help="single precision (default double)")
+    s.add_argument("--fast", action="store_true",
+                   help="the optimised step (docs/firmware.md; agrees with Python to 1e-12 in "
+                   "double) instead of the exact one (bit for bit)")  # fmt: skip
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.add_argument("--excitation", action="store_true",
                    help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
