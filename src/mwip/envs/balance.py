@@ -151,7 +151,39 @@ def _action(action) -> np.ndarray:
     return a
 
 
-class BalanceEnv(gym.Env):
+class _EpisodeFacts:
+    """What a single and a vector environment say alike about their episodes
+    (``self._episodes``) and how they draw one robot (loop memory ``W``)."""
+
+    @property
+    def case(self) -> Case:
+        """The robot of episodes that are not randomised."""
+        return self._episodes.case
+
+    @property
+    def protocol(self) -> Protocol:
+        return self._episodes.protocol
+
+    @property
+    def sampling_period(self) -> float:
+        """Ts (s): the time one step covers."""
+        return self._episodes.sampling_period
+
+    @property
+    def torque_limit(self) -> float:
+        """U (N m per wheel): the torque of an action of 1."""
+        return self._episodes.torque_limit
+
+    def _frame(self, W: np.ndarray, scenario: Scenario | None) -> np.ndarray:
+        """The robot of loop memory ``W`` in episode ``scenario`` (None: the default case)."""
+        params = scenario.params if scenario is not None else self.case.plant
+        slope = scenario.slope if scenario is not None else self.case.slope
+        return _render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
+                             torque=(W[kn.W_U_R], W[kn.W_U_L]),
+                             torque_limit=self.torque_limit)  # fmt: skip
+
+
+class BalanceEnv(_EpisodeFacts, gym.Env):
     """Balance the MWIP and hold its position: the simulator's loop as an environment.
 
     The plant, sensors and actuator are those of :func:`mwip.simulate`, compiled (one
@@ -291,13 +323,7 @@ class BalanceEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
-        scenario = self._scenario
-        params = scenario.params if scenario is not None else self.case.plant
-        slope = scenario.slope if scenario is not None else self.case.slope
-        W = self._W
-        image = _render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
-                              torque=(W[kn.W_U_R], W[kn.W_U_L]),
-                              torque_limit=self.torque_limit)  # fmt: skip
+        image = self._frame(self._W, self._scenario)
         if self.render_mode == "rgb_array":
             return image
         self._window = _render.show(self._window, image, self.metadata["render_fps"])
@@ -308,26 +334,7 @@ class BalanceEnv(gym.Env):
             self._window.close()
             self._window = None
 
-    # --- what the episode is -------------------------------------------------------------
-    @property
-    def case(self) -> Case:
-        """The robot of episodes that are not randomised."""
-        return self._episodes.case
-
-    @property
-    def protocol(self) -> Protocol:
-        return self._episodes.protocol
-
-    @property
-    def sampling_period(self) -> float:
-        """Ts (s): the time one step covers."""
-        return self._episodes.sampling_period
-
-    @property
-    def torque_limit(self) -> float:
-        """U (N m per wheel): the torque of an action of 1."""
-        return self._episodes.torque_limit
-
+    # --- what the episode is (and case, protocol, ...: _EpisodeFacts) --------------------
     @property
     def scenario(self) -> Scenario:
         """The current episode as a :class:`mwip.Scenario` (rerun it with ``simulate``)."""

@@ -16,8 +16,7 @@ from ..errors import ParameterError
 from ..protocol import Protocol
 from ..simulation import STATUS_COMPLETED, SensorModel
 from . import _kernel as kn
-from . import _render
-from .balance import _STATUS_TEXT, _Episodes
+from .balance import _STATUS_TEXT, _EpisodeFacts, _Episodes
 
 __all__ = ["BalanceVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 
@@ -28,7 +27,7 @@ __all__ = ["BalanceVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 MIN_ROBOTS_PER_THREAD = 1024
 
 
-class BalanceVectorEnv(VectorEnv):
+class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
     """``num_envs`` robots of :class:`BalanceEnv` as one ``gymnasium.vector.VectorEnv``.
 
     One ``step`` advances every robot by one sampling period: the robots are split into
@@ -200,34 +199,9 @@ class BalanceVectorEnv(VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
-        frames = []
-        for i in range(self.num_envs):
-            sc = self._scenarios[i]
-            params = sc.params if sc is not None else self._episodes.case.plant
-            slope = sc.slope if sc is not None else self._episodes.case.slope
-            W = self._W[i]
-            frames.append(_render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
-                                        torque=(W[kn.W_U_R], W[kn.W_U_L]),
-                                        torque_limit=self.torque_limit))  # fmt: skip
-        return tuple(frames)
+        return tuple(self._frame(self._W[i], self._scenarios[i]) for i in range(self.num_envs))
 
-    # --- what the episodes are -----------------------------------------------------------
-    @property
-    def case(self) -> Case:
-        return self._episodes.case
-
-    @property
-    def protocol(self) -> Protocol:
-        return self._episodes.protocol
-
-    @property
-    def sampling_period(self) -> float:
-        return self._episodes.sampling_period
-
-    @property
-    def torque_limit(self) -> float:
-        return self._episodes.torque_limit
-
+    # --- what the episodes are (and case, protocol, ...: _EpisodeFacts) ------------------
     @property
     def scenarios(self) -> tuple:
         """Each robot's current episode as a :class:`mwip.Scenario`."""
