@@ -165,7 +165,7 @@ def test_ndo_polynomials_against_scipy_expm():
                                                mwip.model.I_M22))  # fmt: skip
         xi = controller.config[k.C_XINV : k.C_XINV + 3]
         ts = controller.sampling_period
-        from mwip.export import _Config
+        from mwip._c_common import _Config
 
         cfg = _Config(controller)
         for precision in ("double", "float"):

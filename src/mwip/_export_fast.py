@@ -39,9 +39,9 @@ import re
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
+from ._c_common import _Config, _emit_gain, _fill, _header, _intro, _literal
 from .control import _kernels as k
 from .control.base import CompiledController
-from .export import _Config, _fill, _header, _intro, _literal
 
 __all__ = ["render_fast", "ndo_series", "NdoSeries"]
 
@@ -665,8 +665,6 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
                 f"static const real {cname} = {_literal(value, precision)};",
             ]
     if cfg.kind == k.KIND_LINEAR and "K_LINEAR" in code:
-        from .export import _emit_gain
-
         lines.append(_emit_gain(cfg.gains.reshape(2, 5), precision))
 
     intro = _intro(controller, cfg, name, precision)

@@ -48,30 +48,23 @@ from __future__ import annotations
 
 import math
 import re
-import textwrap
 from pathlib import Path
 
 import numpy as np
 
+from ._c_common import _Config, _emit_gain, _fill, _header, _intro, _literal
+from ._export_fast import render_fast
 from ._files import write_file
 from .control import _kernels as k
 from .control.base import CompiledController
 from .errors import ParameterError
 from .model import I_M12C
-from .params import PARAM_LAYOUT
 
 __all__ = ["export_c"]
 
 _PRECISIONS = ("double", "float")
 _FORMS = ("exact", "fast")
 _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
-_KIND_NAMES = {k.KIND_ZERO: "zero torque", k.KIND_LINEAR: "linear feedback u = K y",
-               k.KIND_DSC: "dynamic surface control (24)-(34)"}  # fmt: skip
-_PAPER = (
-    'Huang, Ri, Liu, Wang, Kim, Pak, "Nonlinear Disturbance Observer-Based Dynamic Surface '
-    'Control of Mobile Wheeled Inverted Pendulum", IEEE Trans. Control Systems Technology, '
-    "2015, doi 10.1109/TCST.2015.2404897"
-)
 
 
 def export_c(
@@ -146,8 +139,6 @@ def export_c(
             "hide <" + name + ".h> from the generated code); choose another name"
         )
     if form == "fast":
-        from ._export_fast import render_fast
-
         header, source = render_fast(controller, name, precision)
     else:
         header, source = _render(controller, name, precision)
@@ -189,46 +180,6 @@ _RESERVED_C_NAMES = frozenset(
 
 # --------------------------------------------------------------------------------------
 # Rendering
-
-
-def _literal(value: float, precision: str) -> str:
-    """A C literal that parses to exactly ``value`` (double) or its nearest float."""
-    value = float(value)
-    if math.isinf(value):
-        text = "HUGE_VAL" if precision == "double" else "HUGE_VALF"
-        return text if value > 0 else "-" + text
-    if precision == "double":
-        text = repr(value)
-    else:
-        text = str(np.float32(value))  # shortest digits that give back this float
-    if not any(ch in text for ch in ".eE"):
-        text += ".0"
-    return text if precision == "double" else text + "f"
-
-
-def _fill(template: str, subs: dict[str, str], precision: str) -> str:
-    """``@key@`` -> ``subs[key]``; ```1.5``` -> a literal of the precision."""
-    text = re.sub(r"`([^`]+)`", lambda m: _literal(float(m.group(1)), precision), template)
-    return re.sub(r"@(\w+)@", lambda m: subs[m.group(1)], text)
-
-
-class _Config:
-    """The configuration array C, read through names."""
-
-    def __init__(self, controller: CompiledController):
-        C = np.asarray(controller.config, dtype=np.float64)
-        self.kind = int(C[k.C_KIND])
-        if self.kind not in _KIND_NAMES or float(self.kind) != C[k.C_KIND]:
-            raise ValueError(f"controller kind {C[k.C_KIND]!r} is not one export_c knows")
-        self.ndo = C[k.C_NDO] != 0.0
-        self.x_inv = tuple(float(v) for v in C[k.C_XINV : k.C_XINV + 3])
-        # With X^-1 = 0 the observer state z stays 0 and tau_d^ = 0 exactly.
-        self.observer = self.ndo or any(v != 0.0 for v in self.x_inv)
-        self.Ts = float(C[k.C_TS])
-        self.limit = float(C[k.C_LIMIT])
-        self.nominal = {n: float(C[k.C_NOM + i]) for i, n in enumerate(PARAM_LAYOUT)}
-        self.gains = C[k.C_GAIN : k.C_GAIN + 10].copy()
-        self.uses_nominal = self.observer or self.kind == k.KIND_DSC
 
 
 def _constants(cfg: _Config) -> list[tuple[str, object, str]]:
@@ -289,20 +240,6 @@ def _emit_constants(cfg: _Config, body: str, upper: str, precision: str) -> str:
         lines.append(f"/* {comment} */")
         lines.append(f"static const real {cname} = {lit};")
     return "\n".join(lines)
-
-
-def _emit_gain(K: np.ndarray, precision: str) -> str:
-    rows = []
-    for i, wheel in enumerate(("u_r", "u_l")):
-        vals = ", ".join(_literal(v, precision) for v in K[i])
-        rows.append(f"    {{{vals}}}, /* {wheel} */")
-    return (
-        "/* Gain K of u = K y, N m per unit of y; columns on y = [theta (rad), theta_dot (rad/s),\n"
-        " * psi_dot (rad/s), alpha (rad), alpha_dot (rad/s)].\n"
-        " * An LQR u = +K x on x = [theta, psi_dot, theta_dot, alpha_dot] (Sec. V-B) is K\n"
-        " * with its columns moved to y's places and 0 on alpha. */\n"
-        "static const real K_LINEAR[2][5] = {\n" + "\n".join(rows) + "\n};"
-    )
 
 
 _EXPM2 = """\
@@ -625,215 +562,3 @@ def _render(controller: CompiledController, name: str, precision: str) -> tuple[
         code,
     ])  # fmt: skip
     return _header(cfg, name, precision, intro), source
-
-
-def _intro(controller: CompiledController, cfg: _Config, name: str, precision: str) -> str:
-    """The comment that opens both files: what generated them, from what."""
-    from . import __version__
-
-    what = _KIND_NAMES[cfg.kind] + (", plus the NDO compensation (22)-(23)" if cfg.ndo else "")
-    text = [
-        f"{name}: balance controller of a mobile wheeled inverted pendulum, in C99.",
-        "",
-        *textwrap.wrap(
-            f"Generated by mwip {__version__} (mwip.export.export_c) from {controller!r}: "
-            f"{what}; {precision} precision. Do not edit: regenerate. The per-sample "
-            "algorithm is that of mwip.control._kernels (ctrl_reset, ctrl_step, "
-            "ctrl_applied); equation numbers are those of " + _PAPER + ".",
-            84,
-            break_on_hyphens=False,
-        ),
-        "",
-        f"Sampling period Ts = {cfg.Ts!r} s; "
-        + (
-            "no torque limit."
-            if math.isinf(cfg.limit)
-            else f"torque limit {cfg.limit!r} N m per wheel."
-        ),
-    ]
-    if cfg.kind == k.KIND_LINEAR:
-        gain = getattr(controller, "gain", None)
-        if gain is not None and np.shape(gain) == (2, 4):
-            text.append("LQR gain K of u = +K x, x = [theta, psi_dot, theta_dot, alpha_dot]:")
-            for wheel, row in zip(("u_r", "u_l"), np.asarray(gain), strict=True):
-                text.append(f"  {wheel}: [{', '.join(repr(float(v)) for v in row)}]")
-    if cfg.kind == k.KIND_DSC:
-        g = [repr(float(v)) for v in cfg.gains[:6]]
-        text.append(
-            f"DSC gains k11 {g[0]}, k12 {g[1]}, k21 {g[2]}, k22 {g[3]} 1/s; "
-            f"T11 {g[4]}, T12 {g[5]} s."
-        )
-    if cfg.observer:
-        use = "" if cfg.ndo else " (estimate for monitoring only, not compensated)"
-        text.append(f"NDO X^-1 = diag({', '.join(repr(v) for v in cfg.x_inv)}) kg m^2/s{use}.")
-    if cfg.uses_nominal:
-        nom = cfg.nominal
-        primaries = [f"{n} {nom[n]!r}" for n in PARAM_LAYOUT[:13]]
-        text.append("Nominal robot (the controller's model; SI units, b = HALF the track):")
-        text += ["  " + ", ".join(primaries[i : i + 5]) for i in range(0, len(primaries), 5)]
-    text = [ln.replace("*/", "* /") for ln in text]  # a controller name cannot end the comment
-    lines = ["/* " + text[0]] + [(" * " + ln).rstrip() for ln in text[1:]] + [" */"]
-    return "\n".join(lines)
-
-
-_HEADER = """\
-
-#ifndef @U@H
-#define @U@H
-
-#include <stdint.h>
-
-/*
- * Conventions (SI units, angles in rad)
- *   y[5] = {theta, theta_dot, psi_dot, alpha, alpha_dot}, rad and rad/s:
- *     theta      body tilt from upright; > 0 leans FORWARD (the sense of forward roll)
- *     theta_dot  pitch rate (gyro)
- *     psi_dot    mean wheel speed against the vertical, (phi_r' + phi_l')/2 + theta_dot,
- *                where phi_i = psi_i - theta is motor i's (encoder) angle
- *     alpha      yaw, r (phi_r - phi_l) / (2 b); > 0 when the right wheel runs ahead;
- *                b is HALF the distance between the wheels
- *     alpha_dot  yaw rate, r (phi_r' - phi_l') / (2 b)
- *   torque[2] = {u_r, u_l}, N m: motor torque from the body on the right/left wheel;
- *     > 0 drives that wheel forward (its reaction tilts the body backward).
- *
- * Call @P@step() once every sampling period, @ts_text@ s; a different period
- * breaks the design (regenerate for yours):
- *
-@usage@
- *
- * The step's torque is already clipped to +-@U@TORQUE_LIMIT. The observer needs the
- * torque ACTUALLY applied over the coming period: report it with @P@applied()
- * after any further saturation (drive current or voltage limit, motors off); without
- * the call the clipped command is assumed. After a fall or a pause, reset again.
- */
-
-/* Scalar type of the whole module (@precision@ precision). */
-typedef @precision@ @P@real;
-
-/* Sampling period Ts, s. */
-#define @U@SAMPLING_PERIOD @ts@
-/* Torque limit per wheel, N m: the commanded torque is clipped to +-this value.@inf_note@ */
-#define @U@TORQUE_LIMIT @limit@
-/* Kind of controller (numbering of mwip.control._kernels): 0 zero torque,
- * 1 linear feedback u = K y (LQR), 2 dynamic surface control (24)-(34). */
-#define @U@KIND @kind@
-/* 1: the NDO compensation (22)-(23) is added to the control; 0: it is not. */
-#define @U@USES_NDO @ndo@
-
-/* Internal signals of a step (NaN where this controller has no such signal). */
-#define @U@N_SIGNALS @nsig@
-enum {
-@signals@
-};
-
-/* Controller memory, carried by the caller from one step to the next. */
-typedef struct {
-@fields@
-} @P@mem;
-
-#ifdef __cplusplus
-extern "C" {
-#endif
-
-/* Memory for the first measurement y (taken upright, with the encoders zeroed). */
-void @P@reset(@P@mem *mem, const @P@real y[5]);
-
-/* One sample: reads *in and the measurement y, writes the next memory to *out (in and
- * out may be the same struct), the clipped torque {u_r, u_l} (N m) and, unless signals
- * is a null pointer, the @U@N_SIGNALS internal signals. */
-void @P@step(const @P@mem *in, @P@mem *out,
-@step_indent@const @P@real y[5], @P@real torque[2],
-@step_indent@@P@real signals[@U@N_SIGNALS]);
-
-/* Report the torque actually applied over the coming period (after all saturation). */
-void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
-
-#ifdef __cplusplus
-}
-#endif
-
-#endif /* @U@H */
-"""
-
-
-_INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
-
-
-def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
-    """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
-    (declaration, comment) pairs, before ``count``)."""
-    P = f"{name}_"
-    usage = [
-        (f"static {P}mem mem;", ""),
-        (f"{P}real y[5], torque[2];", ""),
-        ("read_sensors(y);", "upright, encoders zeroed"),
-        (f"{P}reset(&mem, y);", "once"),
-        ("for (;;) {", "once per period"),
-        (f"    {P}step(&mem, &mem, y, torque, 0);", ""),
-        ("    drive_motors(torque);", "may clip more"),
-        (f"    {P}applied(&mem, u_r_actual, u_l_actual);", ""),
-        ("    if (fabs(y[0]) > FALL_CUTOFF) break;", "motors off"),
-        ("    wait_for_next_period();", ""),
-        ("    read_sensors(y);", ""),
-        ("}", ""),
-    ]
-    width = max(len(code) for code, _ in usage) + 2
-    usage_text = "\n".join(
-        (f" *     {code:<{width}}({note})" if note else f" *     {code}").rstrip()
-        for code, note in usage
-    )
-    fields_ = [
-        ("u_r_applied;", "torque applied over the last interval (after saturation), N m"),
-        ("u_l_applied;", ""),
-        ("z[3];", "NDO auxiliary state z (11), psi/theta/alpha rows, N m"),
-        ("x4d;", "DSC filter state x4d (27), rad/s"),
-        ("x5d;", "DSC filter state x5d (27), rad/s"),
-        ("prev_y[5];", "previous measurement y"),
-        *extra_fields,
-    ]
-    rows = [f"{P}real {f}" for f, _ in fields_] + ["uint32_t count;"]
-    notes = [n for _, n in fields_] + ["steps since reset (saturates)"]
-    width = max(len(r) for r in rows) + 1
-    field_text = "\n".join(
-        (f"    {r:<{width}}/* {n} */" if n else f"    {r}")
-        for r, n in zip(rows, notes, strict=True)
-    )
-    upper = name.upper() + "_"
-    subs = {
-        "P": P,
-        "U": upper,
-        "precision": precision,
-        "ts": _literal(cfg.Ts, precision),
-        "ts_text": repr(cfg.Ts),
-        "limit": _literal(cfg.limit, precision),
-        "inf_note": _INF_NOTE if math.isinf(cfg.limit) else "",
-        "kind": str(cfg.kind),
-        "ndo": "1" if cfg.ndo else "0",
-        "nsig": str(k.N_SIGNALS),
-        "signals": _signal_enum(upper),
-        "fields": field_text,
-        "usage": usage_text,
-        "step_indent": " " * len(f"void {name}_step("),
-    }
-    return intro + "\n" + _fill(_HEADER, subs, precision)
-
-
-def _signal_enum(upper: str) -> str:
-    units = dict(zip(k.SIGNAL_NAMES, k.SIGNAL_UNITS, strict=True))
-    meaning = {
-        "tau_hat_1": "NDO estimate tau_d^ (11), psi row",
-        "tau_hat_2": "NDO estimate tau_d^ (11), theta row",
-        "tau_hat_3": "NDO estimate tau_d^ (11), alpha row",
-        "S11": "surface S11 = theta (24)", "S12": "surface S12 = alpha (24)",
-        "S21": "surface S21 = x4 - x4d (29)", "S22": "surface S22 = x5 - x5d (29)",
-        "x4d": "filtered virtual control x4d (27)", "x5d": "filtered virtual control x5d (27)",
-        "x4_bar": "virtual control x4_bar (26)", "x5_bar": "virtual control x5_bar (26)",
-        "u_d_r": "NDO compensation u_rd (23)", "u_d_l": "NDO compensation u_ld (23)",
-        "u_raw_r": "u_r before saturation", "u_raw_l": "u_l before saturation",
-    }  # fmt: skip
-    rows = []
-    last = len(k.SIGNAL_NAMES) - 1
-    for i, s in enumerate(k.SIGNAL_NAMES):
-        comma = "," if i < last else ""
-        rows.append(f"    {upper}SIG_{s.upper()} = {i}{comma} /* {meaning[s]}, {units[s]} */")
-    return "\n".join(rows)
