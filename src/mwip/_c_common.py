@@ -11,11 +11,14 @@ from __future__ import annotations
 import math
 import re
 import textwrap
+from pathlib import Path
 
 import numpy as np
 
+from ._files import write_file
 from .control import _kernels as k
 from .control.base import CompiledController
+from .errors import ParameterError
 from .params import PARAM_LAYOUT
 
 _KIND_NAMES = {k.KIND_ZERO: "zero torque", k.KIND_LINEAR: "linear feedback u = K y",
@@ -291,3 +294,53 @@ def _signal_enum(upper: str) -> str:
         comma = "," if i < last else ""
         rows.append(f"    {upper}SIG_{s.upper()} = {i}{comma} /* {meaning[s]}, {units[s]} */")
     return "\n".join(rows)
+
+
+#: C keywords and the C standard library's header names: a module named like one of them
+#: would break the generated code's own #include of that header.
+_RESERVED_C_NAMES = frozenset(
+    """auto break case char const continue default do double else enum extern float for goto
+    if inline int long register restrict return short signed sizeof static struct switch
+    typedef union unsigned void volatile while assert complex ctype errno fenv inttypes
+    iso646 limits locale math setjmp signal stdalign stdarg stdatomic stdbool stddef stdint
+    stdio stdlib stdnoreturn string tgmath threads time uchar wchar wctype""".split()
+)
+_C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+
+
+def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
+    """(folder, module name) of a generated module: a folder, or a ``.h``/``.c`` path
+    whose folder receives the files and whose stem is the default name."""
+    target = Path(path_or_dir)
+    if target.suffix in (".h", ".c"):
+        folder = target.parent
+        name = name if name is not None else target.stem
+    else:
+        folder = target
+        name = name if name is not None else default
+    if not _C_NAME.match(name):
+        raise ParameterError(
+            f"name = {name!r}: must be a C identifier (a letter, then letters, digits or _)"
+        )
+    if name in _RESERVED_C_NAMES:
+        raise ParameterError(
+            f"name = {name!r}: is a C keyword or a standard header's name ({name}.h would "
+            "hide <" + name + ".h> from the generated code); choose another name"
+        )
+    return folder, name
+
+
+def _write_module(folder: Path, name: str, header: str, source: str,
+                  overwrite: bool) -> list[Path]:  # fmt: skip
+    """Write ``<name>.h`` and ``<name>.c`` (neither, if one exists and not ``overwrite``)."""
+    paths = [folder / f"{name}.h", folder / f"{name}.c"]
+    if not overwrite:
+        existing = [p for p in paths if p.exists()]
+        if existing:
+            raise FileExistsError(
+                f"{existing[0]} already exists; pass overwrite=True to replace it"
+            )
+    folder.mkdir(parents=True, exist_ok=True)
+    for path, text in zip(paths, (header, source), strict=True):
+        write_file(path, text)
+    return paths

@@ -52,9 +52,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ._c_common import _Config, _emit_gain, _fill, _header, _intro, _literal
+from ._c_common import (
+    _Config,
+    _emit_gain,
+    _fill,
+    _header,
+    _intro,
+    _literal,
+    _module_place,
+    _write_module,
+)
 from ._export_fast import render_fast
-from ._files import write_file
 from .control import _kernels as k
 from .control.base import CompiledController
 from .errors import ParameterError
@@ -64,7 +72,6 @@ __all__ = ["export_c"]
 
 _PRECISIONS = ("double", "float")
 _FORMS = ("exact", "fast")
-_C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 
 
 def export_c(
@@ -122,37 +129,13 @@ def export_c(
         )
     if form not in _FORMS:
         raise ValueError(f"form = {form!r}: must be 'exact' or 'fast'")
-    target = Path(path_or_dir)
-    if target.suffix in (".h", ".c"):
-        folder = target.parent
-        name = name if name is not None else target.stem
-    else:
-        folder = target
-        name = name if name is not None else "mwip_ctrl"
-    if not _C_NAME.match(name):
-        raise ParameterError(
-            f"name = {name!r}: must be a C identifier (a letter, then letters, digits or _)"
-        )
-    if name in _RESERVED_C_NAMES:
-        raise ParameterError(
-            f"name = {name!r}: is a C keyword or a standard header's name ({name}.h would "
-            "hide <" + name + ".h> from the generated code); choose another name"
-        )
+    folder, name = _module_place(path_or_dir, name, "mwip_ctrl")
     if form == "fast":
         header, source = render_fast(controller, name, precision)
     else:
         header, source = _render(controller, name, precision)
-    paths = [folder / f"{name}.h", folder / f"{name}.c"]
-    if not overwrite:
-        existing = [p for p in paths if p.exists()]
-        if existing:
-            raise FileExistsError(
-                f"{existing[0]} already exists; pass overwrite=True to replace it"
-            )
     _check_finite_code(header + source, controller)
-    folder.mkdir(parents=True, exist_ok=True)
-    for path, text in zip(paths, (header, source), strict=True):
-        write_file(path, text)
+    paths = _write_module(folder, name, header, source, overwrite)
     return paths
 
 
@@ -165,17 +148,6 @@ def _check_finite_code(text: str, controller) -> None:
             f"controller {controller.name!r}: a constant of the generated code is "
             f"{bad.group(0)}; check the nominal parameters and gains"
         )
-
-
-#: C keywords and the C standard library's header names: a module named like one of them
-#: would break the generated code's own #include of that header.
-_RESERVED_C_NAMES = frozenset(
-    """auto break case char const continue default do double else enum extern float for goto
-    if inline int long register restrict return short signed sizeof static struct switch
-    typedef union unsigned void volatile while assert complex ctype errno fenv inttypes
-    iso646 limits locale math setjmp signal stdalign stdarg stdatomic stdbool stddef stdint
-    stdio stdlib stdnoreturn string tgmath threads time uchar wchar wctype""".split()
-)
 
 
 # --------------------------------------------------------------------------------------

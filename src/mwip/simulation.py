@@ -722,39 +722,11 @@ def _sense(L, c, s, j, y):
     acc, gyro, nxt = _imu_sample(Ip, L.Ts, f, w, bias, n)
     c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2] = nxt
     g = gyro[1]
-    kind = Z[Z_TILT]
-    b_est = 0.0
-    if kind == 0.0:
-        th = s[1] + L.noise[j, 0]
-    elif kind == 1.0:
-        if first:
-            th = math.atan2(-acc[0], acc[2])
-        else:
-            th = _complementary_step(Z[Z_COMP_A], L.Ts, c[K_TILT], g, acc[0], acc[2])
-        c[K_TILT] = th
-    else:
-        if first:
-            x = (math.atan2(-acc[0], acc[2]), 0.0, Z[Z_KR], 0.0, Z[Z_KB0])
-        else:
-            x = (c[K_TILT], c[K_TILT + 1], c[K_TILT + 2], c[K_TILT + 3], c[K_TILT + 4])
-            x = _tilt_kalman_step(L.Ts, Z[Z_KQA], Z[Z_KQB], Z[Z_KR], x, g, acc[0], acc[2])
-        for i in range(5):
-            c[K_TILT + i] = x[i]
-        th = x[0]
-        b_est = x[1]
-    gyro_est = g - b_est
     phi_r, phi_l = _encoder_angles(P, s)
     res = L.enc_res
-    enc_r = _quantise(phi_r, res)
-    enc_l = _quantise(phi_l, res)
-    rate_r = _wheel_rate(L, c, K_OBS_R, K_PREV_R, K_RATE_R, enc_r, first)
-    rate_l = _wheel_rate(L, c, K_OBS_L, K_PREV_L, K_RATE_L, enc_l, first)
-    half_track = P[I_R] / (2.0 * P[I_B])
-    y[0] = th
-    y[1] = gyro_est
-    y[2] = 0.5 * (rate_r + rate_l) + gyro_est
-    y[3] = half_track * (enc_r - enc_l)
-    y[4] = half_track * (rate_r - rate_l)
+    tilt_sensor = s[1] + L.noise[j, 0] if Z[Z_TILT] == 0.0 else 0.0
+    th, b_est = _estimate(L, c, g, acc[0], acc[2], _quantise(phi_r, res),
+                          _quantise(phi_l, res), first, tilt_sensor, y)  # fmt: skip
     if L.aux.shape[0] > 0:
         L.aux[j, X_TILT_EST] = th
         L.aux[j, X_BIAS_EST] = b_est
@@ -762,6 +734,67 @@ def _sense(L, c, s, j, y):
         L.aux[j, X_ACC_Y] = acc[1]
         L.aux[j, X_ACC_Z] = acc[2]
         L.aux[j, X_GYRO] = g
+
+
+@njit(cache=True)
+def _estimate(L, c, g, f_x, f_z, enc_r, enc_l, first, tilt_sensor, y):
+    """The firmware's estimation from one sample of raw readings; returns the tilt and
+    gyro bias estimates and writes the measurement ``y``.
+
+    ``g`` the pitch gyro (rad/s), ``f_x``, ``f_z`` the accelerometer's forward and axial
+    components (m/s^2), ``enc_r``, ``enc_l`` the encoder readings (rad: whole counts
+    times ``L.enc_res``), ``first`` whether this is the run's first sample;
+    ``tilt_sensor`` is today's tilt sensor reading, used by the ``"noise"`` kind only.
+    Updates the estimator states in ``c``. The generated C module of
+    :mod:`mwip.export_io` computes exactly this, in the same order.
+    """
+    Z = L.sense
+    kind = Z[Z_TILT]
+    b_est = 0.0
+    if kind == 0.0:
+        th = tilt_sensor
+    elif kind == 1.0:
+        if first:
+            th = math.atan2(-f_x, f_z)
+        else:
+            th = _complementary_step(Z[Z_COMP_A], L.Ts, c[K_TILT], g, f_x, f_z)
+        c[K_TILT] = th
+    else:
+        if first:
+            x = (math.atan2(-f_x, f_z), 0.0, Z[Z_KR], 0.0, Z[Z_KB0])
+        else:
+            x = (c[K_TILT], c[K_TILT + 1], c[K_TILT + 2], c[K_TILT + 3], c[K_TILT + 4])
+            x = _tilt_kalman_step(L.Ts, Z[Z_KQA], Z[Z_KQB], Z[Z_KR], x, g, f_x, f_z)
+        for i in range(5):
+            c[K_TILT + i] = x[i]
+        th = x[0]
+        b_est = x[1]
+    gyro_est = g - b_est
+    rate_r = _wheel_rate(L, c, K_OBS_R, K_PREV_R, K_RATE_R, enc_r, first)
+    rate_l = _wheel_rate(L, c, K_OBS_L, K_PREV_L, K_RATE_L, enc_l, first)
+    half_track = L.P[I_R] / (2.0 * L.P[I_B])
+    y[0] = th
+    y[1] = gyro_est
+    y[2] = 0.5 * (rate_r + rate_l) + gyro_est
+    y[3] = half_track * (enc_r - enc_l)
+    y[4] = half_track * (rate_r - rate_l)
+    return th, b_est
+
+
+@njit(cache=True)
+def _replay_io(L, c, raw, torque, ys, duties):
+    """The firmware's sensing and actuation over recorded raw readings (``raw``, rows of
+    :data:`RAW_NAMES`) and wheel torque commands (N m): ``ys`` the measurements,
+    ``duties`` the PWM duties (nominal motor ``act[A_NOM]``, estimated wheel rates), as
+    the loop computes them. ``c`` holds the carried state (previous encoder readings)."""
+    res = L.enc_res
+    Mn = L.act[A_NOM:A_SIZE]
+    N = L.P[I_NG]
+    for j in range(raw.shape[0]):
+        r = raw[j]
+        _estimate(L, c, r[0], r[1], r[2], r[3] * res, r[4] * res, j == 0, 0.0, ys[j])
+        duties[j, 0] = _torque_to_duty(Mn, N, torque[j, 0], c[K_RATE_R])
+        duties[j, 1] = _torque_to_duty(Mn, N, torque[j, 1], c[K_RATE_L])
 
 
 @njit(cache=True)
@@ -888,6 +921,15 @@ def _actuate(L, c, s, ur, ul, j):
     N = L.P[I_NG]
     d_r = _torque_to_duty(Mn, N, ur, c[K_RATE_R])
     d_l = _torque_to_duty(Mn, N, ul, c[K_RATE_L])
+    return _drive_period(L, c, s, d_r, d_l, j)
+
+
+@njit(cache=True)
+def _drive_period(L, c, s, d_r, d_l, j):
+    """Voltage mode: the duties ``d_r``, ``d_l`` held over sample ``j``'s period after
+    the actuation delay, the true motors driving the wheels in every RK4 stage; records
+    the sample's actuator row and returns the state at the period's end."""
+    i0 = j * L.n_sub
     record = L.aux.shape[0] > 0
     if record:
         now = _motor_at(L, c, s, c[K_DR], c[K_DL])
@@ -1417,6 +1459,14 @@ def simulate(
 
 def _unwrap_drive(controller, scenario: Scenario):
     """The torque controller and the nominal motor of a :class:`VoltageDrive`."""
+    if getattr(controller, "raw_io", False):
+        if scenario.motor is None or scenario.imu is None or scenario.sensors.encoder_cpr == 0:
+            raise ParameterError(
+                f"controller {getattr(controller, 'name', controller)!r} reads the raw IMU and "
+                "encoder counts and returns PWM duties: the scenario needs motors "
+                "(Scenario.motor), an IMU (Scenario.imu) and encoders (encoder_cpr > 0)"
+            )
+        return controller, None
     if isinstance(controller, VoltageDrive):
         if scenario.motor is None:
             raise ParameterError(
@@ -1432,6 +1482,11 @@ def _unwrap_drive(controller, scenario: Scenario):
         )
     return controller, None
 
+
+#: The raw readings handed to a ``raw_io`` controller each sample: pitch gyro (rad/s),
+#: accelerometer forward and axial (m/s^2), encoder counts right and left (whole numbers;
+#: the wheel angle relative to the body over ``SensorModel.resolution``).
+RAW_NAMES = ("gyro", "accel_x", "accel_z", "count_r", "count_l")
 
 #: Names of the per-sample actuator/estimator record (SimulationResult.aux), X_* order.
 AUX_NAMES = (
@@ -1513,7 +1568,15 @@ def _numba_runner(controller):
 
 
 def _python_runner(controller):
-    """The loop for controllers written in Python (same plant and sensor code)."""
+    """The loop for controllers written in Python (same plant and sensor code).
+
+    A controller with ``raw_io = True`` is firmware with its own sensing and actuation
+    (:mod:`mwip.firmware`, :mod:`mwip.export_io`): it is reset with the encoder counts
+    one period before t = 0 and stepped with the raw readings (:data:`RAW_NAMES`) in
+    place of y; after each step its ``duty(memory)`` gives the PWM duties that drive the
+    motors (the loop's own torque-to-duty conversion is not used). The measurement the
+    run records is the loop's own estimate from the same readings.
+    """
     for attr in ("reset", "step"):
         if not callable(getattr(controller, attr, None)):
             raise ParameterError(
@@ -1522,6 +1585,7 @@ def _python_runner(controller):
             )
     applied = getattr(controller, "applied", None)
     takes_command = bool(getattr(controller, "accepts_command", False))
+    raw_io = bool(getattr(controller, "raw_io", False))
     names = tuple(getattr(controller, "signal_names", ()))
     box: dict[str, Any] = {"memory": None}
     collected: dict[str, list] = {n: [] for n in names}
@@ -1536,9 +1600,14 @@ def _python_runner(controller):
         for j in range(L.n_steps):
             step = L.first_step + j
             y = ys[j]
+            if raw_io and step == 0:
+                memory = controller.reset(_counts(L, c))  # the counts one period before t = 0
             _sense(L, c, s, j, y)
             y_view = y.copy()
-            if step == 0:
+            if raw_io:
+                y_view = np.concatenate(([L.aux[j, X_GYRO], L.aux[j, X_ACC_X],
+                                          L.aux[j, X_ACC_Z]], _counts(L, c)))  # fmt: skip
+            elif step == 0:
                 memory = controller.reset(y_view)
             if names:
                 for n, v in controller.signals(memory, y_view).items():
@@ -1549,7 +1618,11 @@ def _python_runner(controller):
             if applied is not None:
                 memory = applied(memory, u)
             us[j] = u
-            s = _actuate(L, c, s, u[0], u[1], j)
+            if raw_io:
+                duty = _duty_output(controller, memory, step)
+                s = _drive_period(L, c, s, duty[0], duty[1], j)
+            else:
+                s = _actuate(L, c, s, u[0], u[1], j)
             c[K_UR], c[K_UL] = u[0], u[1]
             states[j + 1] = s
             if not _finite(s):
@@ -1564,6 +1637,26 @@ def _python_runner(controller):
 
     run_window.collected = collected
     return names, run_window
+
+
+def _counts(L, c) -> np.ndarray:
+    """The encoder readings of the carried state as whole counts (exact: a reading is
+    ``floor(phi / res) res``, and |count| < 2^51)."""
+    return np.array([round(c[K_PREV_R] / L.enc_res), round(c[K_PREV_L] / L.enc_res)], dtype=float)
+
+
+def _duty_output(controller, memory, step: int) -> np.ndarray:
+    """A raw-io controller's PWM duties of this step, 2 finite floats, or a ControllerError."""
+    try:
+        d = np.asarray(controller.duty(memory), dtype=np.float64)
+        ok = d.shape == (2,) and bool(np.all(np.isfinite(d)))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ControllerError(
+            f"controller duty() must return 2 finite PWM duties [d_r, d_l] at step {step}"
+        )
+    return d
 
 
 def _step_output(controller, memory, y, step: int, command=None):
