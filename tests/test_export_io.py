@@ -174,3 +174,79 @@ def test_precision_and_name_are_checked(tmp_path):
         export_io(scenario, tmp_path, precision="half")
     with pytest.raises(ParameterError, match="C keyword"):
         export_io(scenario, tmp_path, name="math")
+
+
+class _RawIOInPython:
+    """A raw_io controller made of the loop's own pieces (estimation, torque law,
+    torque-to-duty): run by the Python loop it must retrace the compiled loop's run of
+    the same controller behind VoltageDrive exactly."""
+
+    raw_io = True
+
+    def __init__(self, controller, scenario, motor):
+        from mwip.simulation import loop_inputs
+
+        self.ctl = controller
+        self.L = loop_inputs(scenario, 0, 1, motor_nominal=motor)
+        self.sampling_period = controller.sampling_period
+
+    def reset(self, counts):
+        from mwip.simulation import K_PREV_L, K_PREV_R, K_SIZE
+
+        self.c = np.zeros(K_SIZE)
+        self.c[K_PREV_R], self.c[K_PREV_L] = np.asarray(counts) * self.L.enc_res
+        self.first = True
+        return None
+
+    def step(self, mem, raw):
+        from mwip.model import I_NG
+        from mwip.motor import _torque_to_duty
+        from mwip.simulation import A_NOM, K_RATE_L, K_RATE_R, _estimate
+
+        L, c, res = self.L, self.c, self.L.enc_res
+        y = np.empty(5)
+        _estimate(L, c, raw[0], raw[1], raw[2], raw[3] * res, raw[4] * res, self.first, 0.0, y)
+        if self.first:
+            mem = self.ctl.reset(y)
+            self.first = False
+        u, mem = self.ctl.step(mem, y)
+        mem = self.ctl.applied(mem, u)
+        Mn, N = L.act[A_NOM:], L.P[I_NG]
+        self._duty = [_torque_to_duty(Mn, N, u[0], c[K_RATE_R]),
+                      _torque_to_duty(Mn, N, u[1], c[K_RATE_L])]  # fmt: skip
+        return u, mem
+
+    def duty(self, mem):
+        return self._duty
+
+
+def test_the_loop_runs_raw_io_controllers_exactly():
+    protocol = asbuilt_protocol().replace(duration=1.5)
+    scenario = protocol.scenario(_CASE)
+    drive = make_controller("dscndo", _CASE, protocol)
+    reference = mwip.simulate(drive, scenario)
+    raw_io = mwip.simulate(_RawIOInPython(drive.controller, scenario, protocol.motor), scenario)
+    assert np.array_equal(raw_io.state, reference.state)
+    assert np.array_equal(raw_io.measurement, reference.measurement)
+    assert np.array_equal(raw_io.torque, reference.torque)
+    assert np.array_equal(raw_io.aux["duty_r"], reference.aux["duty_r"])
+    with pytest.raises(ParameterError, match="raw IMU"):
+        mwip.simulate(_RawIOInPython(drive.controller, scenario, protocol.motor),
+                      mwip.Scenario(duration=0.1))  # fmt: skip
+
+
+def test_cli_export_c_writes_the_io_module_beside_the_controller(tmp_path):
+    import sys
+
+    toml = tmp_path / "asbuilt.toml"
+    toml.write_text('[protocol]\nrobot = "reference-gearmotor"\n')
+    cmd = [sys.executable, "-m", "mwip.cli", "export-c", "--controller", "lqr-paper", "--io"]
+    out = subprocess.run([*cmd, "--scenario", str(toml), "--out", str(tmp_path / "a")],
+                         capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert names == ["mwip_ctrl.c", "mwip_ctrl.h", "mwip_io.c", "mwip_io.h"]
+    # without the robot as built: one line, exit 2, nothing written
+    bad = subprocess.run([*cmd, "--out", str(tmp_path / "b")], capture_output=True, text=True,
+                         timeout=120, check=False)  # fmt: skip
+    assert bad.returncode == 2 and "no IMU" in bad.stderr and not (tmp_path / "b").exists()

@@ -449,13 +449,23 @@ def _cmd_export_c(args) -> int:
     protocol = _protocol(args.scenario, args.gain, args.controller)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
+    controller = getattr(controller, "controller", controller)  # a VoltageDrive's torque law
     precision = "float" if args.float else "double"
-    for path in (Path(args.out) / f"{args.name}{ext}" for ext in (".h", ".c")):
+    names = [args.name] + (["mwip_io"] if args.io else [])
+    for path in (Path(args.out) / f"{n}{ext}" for n in names for ext in (".h", ".c")):
         if path.exists() and not args.force:
             raise CliError(f"{path} already exists; use --force to replace it")
     try:
+        if args.io:  # checked before anything is written
+            from .export_io import check_io, export_io
+
+            scenario = protocol.scenario(case)
+            check_io(scenario, protocol.motor)
         paths = export_c(controller, Path(args.out), name=args.name, precision=precision,
                          overwrite=args.force, form="fast" if args.fast else "exact")  # fmt: skip
+        if args.io:
+            paths += export_io(scenario, Path(args.out), motor_nominal=protocol.motor,
+                               precision=precision, overwrite=args.force)  # fmt: skip
     except OSError as exc:
         raise CliError(f"cannot write into {args.out!r}: {exc.strerror or exc}") from None
     print(f"{controller.name} for {case.name}: Ts = {1e3 * controller.sampling_period:g} ms, "
@@ -660,6 +670,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace existing files")
     s.add_argument("--excitation", action="store_true",
                    help="also write mwip_excite.h/.c, the identification excitation")  # fmt: skip
+    s.add_argument("--io", action="store_true",
+                   help="also write mwip_io.h/.c, the firmware's sensing (tilt filter, wheel "
+                   "speed, y from raw gyro/accelerometer/encoder counts) and torque-to-duty "
+                   "conversion, from the robot as built of --scenario")  # fmt: skip
     s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=_GAIN_HELP)
     s.set_defaults(func=_cmd_export_c)
 

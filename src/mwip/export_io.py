@@ -62,13 +62,14 @@ from .simulation import (
     loop_inputs,
 )
 
-__all__ = ["export_io", "io_replay", "raw_readings"]
+__all__ = ["check_io", "export_io", "io_replay", "raw_readings"]
 
 _PRECISIONS = ("double", "float")
 
 
-def _check(scenario: Scenario, motor_nominal: MotorParams | None) -> MotorParams:
-    """The nominal motor of an exportable scenario, or a ParameterError saying why not."""
+def check_io(scenario: Scenario, motor_nominal: MotorParams | None = None) -> MotorParams:
+    """The nominal motor of a scenario :func:`export_io` can write, or a ParameterError
+    saying why it cannot."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"export_io needs a Scenario, got {type(scenario).__name__}")
     if scenario.imu is None:
@@ -642,7 +643,7 @@ def export_io(
     list of Path
         ``[header, source]``.
     """
-    nominal = _check(scenario, motor_nominal)
+    nominal = check_io(scenario, motor_nominal)
     if precision not in _PRECISIONS:
         raise ParameterError(f"precision = {precision!r}: must be 'double' or 'float'")
     folder, name = _module_place(path_or_dir, name, "mwip_io")
@@ -708,7 +709,7 @@ def io_replay(
     -------
     (y, duty) : ndarrays of shapes (n, 5) and (n, 2)
     """
-    nominal = _check(scenario, motor_nominal)
+    nominal = check_io(scenario, motor_nominal)
     r = np.ascontiguousarray(raw, dtype=np.float64)
     u = np.ascontiguousarray(torque, dtype=np.float64)
     if r.ndim != 2 or r.shape[1] != len(RAW_NAMES) or u.shape != (r.shape[0], 2):

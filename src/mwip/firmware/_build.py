@@ -11,6 +11,9 @@ from pathlib import Path
 from ..control.base import CompiledController
 from ..errors import OutputExistsError, ParameterError, ToolchainError
 from ..export import export_c
+from ..export_io import check_io, export_io
+from ..motor import MotorParams
+from ..simulation import Scenario
 from ._targets import INSTALL_COMMAND, Target, get_target, require_tools
 
 __all__ = ["Firmware", "build_firmware", "WARNING_FLAGS"]
@@ -18,6 +21,7 @@ __all__ = ["Firmware", "build_firmware", "WARNING_FLAGS"]
 #: The firmware and the generated controller compile without a warning under these.
 WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror")
 _CTRL = "mwip_ctrl"  # the C prefix fw_main.c calls
+_IO = "mwip_io"  # the C prefix of the sensing and actuation block (fw_io_frames.h)
 _FORMS = ("exact", "fast")
 
 
@@ -46,6 +50,9 @@ class Firmware:
         Addresses of ``fw_mark_begin`` and ``fw_mark_end`` (the counted section).
     link_program : Path or None
         The host program that runs the ATmega328P image in simavr (None for Cortex-M3).
+    io : bool
+        Whether the image has the sensing and actuation block (``mwip_io``,
+        :mod:`mwip.export_io`): raw readings in, duties out (frames 'I' and 'T').
     """
 
     elf: Path
@@ -58,6 +65,7 @@ class Firmware:
     static_ram_bytes: int
     markers: tuple[int, int]
     link_program: Path | None
+    io: bool = False
 
     @property
     def real_size(self) -> int:
@@ -78,22 +86,27 @@ def _run(cmd: list[str], what: str) -> str:
     return out.stdout
 
 
-def _compile_cmd(target: Target, out: Path, elf: Path) -> list[str]:
+def _compile_cmd(target: Target, out: Path, elf: Path, io: bool = False) -> list[str]:
     c = _source()
     common = ["-O2", *WARNING_FLAGS, "-ffunction-sections", "-fdata-sections",
               f"-DFW_TARGET={target.code}u", f"-I{out}", f"-I{c}"]  # fmt: skip
     ctrl = str(out / f"{_CTRL}.c")
+    if io:
+        common.append("-DFW_IO")
+        ctrl = [ctrl, str(out / f"{_IO}.c")]
+    else:
+        ctrl = [ctrl]
     main = str(c / "fw_main.c")
     if target.name == "cortex-m3":
         return [
             "arm-none-eabi-gcc", "-std=c99", "-mcpu=cortex-m3", "-mthumb", "-ffreestanding",
             "-nostartfiles", *common, "-T", str(c / "cortex_m3" / "lm3s6965.ld"),
-            str(c / "cortex_m3" / "startup.c"), str(c / "cortex_m3" / "hal.c"), main, ctrl,
+            str(c / "cortex_m3" / "startup.c"), str(c / "cortex_m3" / "hal.c"), main, *ctrl,
             "-Wl,--gc-sections", "-o", str(elf), "-lm", "-lc", "-lgcc",
         ]  # fmt: skip
     return [
         "avr-gcc", "-std=c99", "-mmcu=atmega328p", "-DF_CPU=16000000UL", *common,
-        str(c / "atmega328p" / "hal.c"), main, ctrl, "-Wl,--gc-sections", "-o", str(elf), "-lm",
+        str(c / "atmega328p" / "hal.c"), main, *ctrl, "-Wl,--gc-sections", "-o", str(elf), "-lm",
     ]  # fmt: skip
 
 
@@ -148,6 +161,8 @@ def build_firmware(
     precision: str = "double",
     form: str = "exact",
     overwrite: bool = False,
+    io: Scenario | None = None,
+    motor_nominal: MotorParams | None = None,
 ) -> Firmware:
     """Export ``controller`` and link it into a firmware image for ``target``.
 
@@ -166,6 +181,12 @@ def build_firmware(
         fast one (:mod:`mwip.export`).
     overwrite : bool
         Replace an existing ``firmware.elf``.
+    io : Scenario, optional
+        A scenario of the robot as built: the image then also has its sensing and
+        actuation (:func:`mwip.export_io.export_io`, ``mwip_io.h``/``.c``), so the chip
+        takes raw readings and returns duties.
+    motor_nominal : MotorParams, optional
+        The io block's nominal motor (default ``io.motor``).
 
     Returns
     -------
@@ -178,6 +199,8 @@ def build_firmware(
         raise ParameterError(f"form = {form!r}: must be one of {', '.join(_FORMS)}")
     if tgt.float_only:
         precision = "float"
+    if io is not None:
+        check_io(io, motor_nominal)
     require_tools(tgt)
     out = Path(out_dir)
     elf = out / "firmware.elf"
@@ -187,7 +210,10 @@ def build_firmware(
         )
     extra = {"form": form} if form != "exact" else {}
     export_c(controller, out, name=_CTRL, precision=precision, overwrite=True, **extra)
-    _run(_compile_cmd(tgt, out, elf), f"building the {tgt.name} firmware")
+    if io is not None:
+        export_io(io, out, name=_IO, precision=precision, overwrite=True,
+                  motor_nominal=motor_nominal)  # fmt: skip
+    _run(_compile_cmd(tgt, out, elf, io is not None), f"building the {tgt.name} firmware")
     flash, ram = _sizes(tgt, elf)
     markers = _markers(tgt, elf)
     link = _link_program(out) if tgt.name == "atmega328p" else None
@@ -195,5 +221,5 @@ def build_firmware(
         elf=elf, target=tgt, precision=precision, form=form,
         controller=getattr(controller, "name", type(controller).__name__),
         sampling_period=controller.sampling_period, flash_bytes=flash,
-        static_ram_bytes=ram, markers=markers, link_program=link,
+        static_ram_bytes=ram, markers=markers, link_program=link, io=io is not None,
     )  # fmt: skip

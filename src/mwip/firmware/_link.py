@@ -181,6 +181,23 @@ class Link:
         self._write(b"A" + struct.pack("<2" + self._real, *torque))
         self._acks += 1
 
+    def io_reset(self, counts) -> None:
+        """``mwip_io_reset`` with the encoder counts one period before the first sample;
+        the next :meth:`io_step` also resets the controller."""
+        self._exchange(b"I" + struct.pack("<2i", *(int(c) for c in counts)), b"i", 0)
+
+    def io_step(self, raw) -> tuple[tuple, tuple, tuple, tuple[int, int, int]]:
+        """One sample of the firmware with the io block: raw readings (gyro rad/s,
+        accelerometer x and z m/s^2, encoder counts right and left) -> (y, torque, duty,
+        counters of the three sections: sense, controller, duty)."""
+        self._marked += ["IS", "S", "ID"]
+        r = self._real
+        frame = b"T" + struct.pack("<3" + r + "2i", raw[0], raw[1], raw[2], int(raw[3]),
+                                   int(raw[4]))  # fmt: skip
+        data = self._exchange(frame, b"t", 9 * self.firmware.real_size + 12)
+        v = struct.unpack("<9" + r + "3I", data)
+        return v[0:5], v[5:7], v[7:9], v[9:12]
+
     def known_loop(self, n: int) -> int:
         """Run the target's calibration loop of ``n`` >= 1 passes; the chip's counter."""
         self._marked.append("L")
@@ -193,9 +210,9 @@ class Link:
     # --- counts and shutdown ---------------------------------------------------------
     @property
     def instruction_counts(self) -> dict[str, list[int]]:
-        """Instructions of each marked section by kind ("S" steps, "L" loops); only
-        complete after :meth:`close`."""
-        out: dict[str, list[int]] = {"S": [], "L": []}
+        """Instructions of each marked section by kind ("S" steps, "L" loops, "IS" and
+        "ID" the io block's sense and duty); only complete after :meth:`close`."""
+        out: dict[str, list[int]] = {"S": [], "L": [], "IS": [], "ID": []}
         for kind, count in zip(self._marked, self._counts, strict=False):
             out[kind].append(count)
         return out

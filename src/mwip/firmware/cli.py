@@ -44,6 +44,10 @@ def register_cli(sub) -> None:
         s.add_argument(
             "--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)"
         )
+        s.add_argument("--io", action="store_true",
+                       help="the whole firmware: also the sensing and torque-to-duty "
+                       "conversion (mwip_io), raw gyro/accelerometer/encoder counts in, PWM "
+                       "duties out; needs the robot as built in --scenario")  # fmt: skip
 
     s = fw_sub.add_parser("build", help="build a firmware image and report its size")
     common(s)
@@ -72,6 +76,7 @@ def _setup(args):
     from ..cases import get_case
     from ..cli import _protocol
     from ..control.catalog import make_controller
+    from ..simulation import VoltageDrive
     from ._targets import get_target
 
     protocol = _protocol(args.scenario)
@@ -84,9 +89,23 @@ def _setup(args):
             raise ParameterError(f"--duration {duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=duration)
     controller = make_controller(args.controller, case, protocol)
+    if isinstance(controller, VoltageDrive):  # the robot as built: the torque law
+        if not args.io:
+            raise ParameterError(
+                "the scenario has DC motors: the firmware must convert torque to duty; "
+                "add --io (sensing and actuation on the chip)"
+            )
+        controller = controller.controller
     target = get_target(args.target)
     precision = "float" if (args.float or target.float_only) else "double"
     return protocol, case, controller, target, precision
+
+
+def _io_options(args, protocol, case) -> dict:
+    """build_firmware's io options for ``--io``: the scenario and nominal motor."""
+    if not args.io:
+        return {}
+    return {"io": protocol.scenario(case), "motor_nominal": protocol.motor}
 
 
 def _size_lines(fw, stack_bytes: int | None = None) -> list[str]:
@@ -111,19 +130,20 @@ def _out_dir(args, target) -> Path:
 def _cmd_build(args) -> int:
     from ._build import build_firmware
 
-    _, case, controller, target, precision = _setup(args)
+    protocol, case, controller, target, precision = _setup(args)
     out = _out_dir(args, target)
     try:
         form = "fast" if args.fast else "exact"
         fw = build_firmware(controller, target, out, precision=precision, form=form,
-                            overwrite=args.force)  # fmt: skip
+                            overwrite=args.force, **_io_options(args, protocol, case))  # fmt: skip
     except OutputExistsError:
         raise
     except OSError as exc:
         raise ParameterError(f"cannot write into {str(out)!r}: {exc.strerror}") from None
     note = " (avr-gcc's double is 32-bit)" if target.float_only and not args.float else ""
     print(f"{controller.name} for {case.name} on {target.name}: {fw.precision} precision{note}, "
-          f"{fw.form} form, Ts = {1e3 * controller.sampling_period:g} ms")  # fmt: skip
+          f"{fw.form} form{', with sensing and actuation (mwip_io)' if fw.io else ''}, "
+          f"Ts = {1e3 * controller.sampling_period:g} ms")  # fmt: skip
     print("\n".join(_size_lines(fw)))
     print(f"wrote {fw.elf}")
     return 0
@@ -138,6 +158,10 @@ def _cmd_pil(args) -> int:
 
     protocol, case, controller, target, precision = _setup(args)
     form = "fast" if args.fast else "exact"
+    if args.io:
+        from .pil_io import pil_io_report
+
+        return pil_io_report(args, protocol, case, controller, target, precision, form)
     with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         fw = build_firmware(controller, target, out, precision=precision, form=form,

@@ -11,6 +11,8 @@
  *   'L' u32 n                         'l' u32 counter          the known loop of n passes
  *   'M'                               'm' u32 unused u32 size  stack never touched / size
  *   'Q'                               (the emulation ends)
+ *   'I', 'T'                          the raw-sensor frames (fw_io_frames.h), when
+ *                                     the firmware has the io block (-DFW_IO)
  *   anything else                     '?'
  *
  * "counter" is the target's hardware count of the measured section, minus the count of

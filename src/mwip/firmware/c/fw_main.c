@@ -54,6 +54,10 @@ static uint32_t net_count(uint32_t raw)
     return raw > count_overhead ? raw - count_overhead : 0u;
 }
 
+#ifdef FW_IO
+#include "fw_io_frames.h" /* raw sensor readings in, duties out (mwip_io.h) */
+#endif
+
 int main(void)
 {
     real y[5];
@@ -116,6 +120,11 @@ int main(void)
             hal_exit();
             break;
         default:
+#ifdef FW_IO
+            if (io_frame(cmd)) {
+                break;
+            }
+#endif
             hal_putc('?');
             break;
         }

@@ -1,0 +1,246 @@
+"""Processor-in-the-loop with the whole firmware on the chip: raw sensor readings in, PWM
+duties out.
+
+The image holds the controller and its sensing and actuation (:mod:`mwip.export_io`):
+every period the simulated robot's raw readings (pitch gyro, accelerometer, encoder
+counts) go to the chip over the emulated serial port, which runs the tilt filter, the
+wheel-speed estimator, the controller and the torque-to-duty conversion and answers with
+the duties that drive the simulated motors. :class:`PILIOController` is a ``raw_io``
+controller for :func:`mwip.simulate` (see ``mwip.simulation._python_runner``), so the
+plant, the sensors and the protocol are those of any other run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.base import CompiledController
+from ..errors import ControllerError, ParameterError
+from ..export_io import io_replay
+from ..metrics import run_metrics
+from ..motor import MotorParams
+from ..simulation import Scenario, SimulationResult, VoltageDrive, simulate
+from ._build import Firmware
+from ._link import Link
+from .pil import replay_python
+
+__all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
+
+
+class PILIOController:
+    """The firmware with its io block on an emulated chip, as a ``raw_io`` controller.
+
+    ``reset(counts)`` sends the encoder counts one period before the first sample,
+    ``step(memory, raw)`` one sample of raw readings (``mwip.simulation.RAW_NAMES``) and
+    returns the chip's torque command; ``duty(memory)`` the duties it answered with. The
+    chip's y, duties and section counters are kept per step.
+    """
+
+    raw_io = True
+
+    def __init__(self, link: Link, reference: CompiledController):
+        self.link = link
+        fw = link.firmware
+        self.name = f"{reference.name} with io on {fw.target.name} ({fw.precision}, {fw.form})"
+        self.sampling_period = reference.sampling_period
+        self.torque_limit = reference.torque_limit
+        self.raw: list = []
+        self.y: list = []
+        self.duties: list = []
+        self.counters: list = []
+        self.counts_before = None
+        self._steps = 0
+        self._duty = None
+
+    def reset(self, counts) -> int:
+        self.link.io_reset(counts)
+        self.counts_before = np.array(counts, dtype=np.float64)
+        self._steps = 0
+        return 0
+
+    def step(self, memory: int, raw) -> tuple[np.ndarray, int]:
+        if memory != self._steps:
+            raise ControllerError(
+                f"PILIOController.step: memory {memory!r} is not the chip's current state "
+                f"(step {self._steps}); each step must continue from the previous one"
+            )
+        y, torque, duty, counters = self.link.io_step(raw)
+        self.raw.append(np.array(raw, dtype=np.float64))
+        self.y.append(y)
+        self.duties.append(duty)
+        self.counters.append(counters)
+        self._duty = np.array(duty, dtype=np.float64)
+        self._steps += 1
+        return np.array(torque, dtype=np.float64), self._steps
+
+    def duty(self, memory: int) -> np.ndarray:
+        return self._duty
+
+    def applied(self, memory: int, torque) -> int:
+        self.link.applied(np.asarray(torque, dtype=np.float64))
+        return memory
+
+
+@dataclass(frozen=True)
+class PILIORun:
+    """A closed-loop run with the whole firmware on the emulated chip.
+
+    Attributes
+    ----------
+    result : SimulationResult
+        The run; ``result.measurement`` is the loop's own estimate from the same readings.
+    firmware : Firmware
+    raw : ndarray, shape (n, 5)
+        The readings sent to the chip (``mwip.simulation.RAW_NAMES``).
+    counts_before : ndarray, shape (2,)
+        The encoder counts sent with the reset.
+    y_chip, duty_chip : ndarrays, shapes (n, 5) and (n, 2)
+        What the chip computed.
+    cost : dict of ndarray or None
+        Per step, ``"sense"``, ``"controller"``, ``"duty"``: CPU cycles (ATmega328P) or
+        executed instructions (Cortex-M3 when counted); None when not counted.
+    stack_bytes : int
+    wall_time_s : float
+    """
+
+    result: SimulationResult
+    firmware: Firmware
+    raw: np.ndarray
+    counts_before: np.ndarray
+    y_chip: np.ndarray
+    duty_chip: np.ndarray
+    cost: dict | None
+    stack_bytes: int
+    wall_time_s: float
+
+
+def run_pil_io(
+    controller: CompiledController,
+    scenario: Scenario,
+    firmware: Firmware,
+    *,
+    count_instructions: bool = False,
+) -> PILIORun:
+    """Run ``scenario`` (the robot as built) with the firmware image ``firmware`` (built
+    with ``io=``) in the loop; ``controller`` is the torque law it was built from."""
+    if not firmware.io:
+        raise ParameterError(
+            "run_pil_io: the firmware has no io block; build it with io=<scenario> (--io)"
+        )
+    t0 = time.perf_counter()
+    with Link(firmware, count_instructions=count_instructions) as link:
+        pil = PILIOController(link, controller)
+        result = simulate(pil, scenario)
+        unused, size = link.stack()
+    wall = time.perf_counter() - t0
+    sections = ("sense", "controller", "duty")
+    if firmware.target.name == "atmega328p":
+        c = np.asarray(pil.counters, dtype=np.int64)
+        cost = {name: c[:, i] for i, name in enumerate(sections)}
+    elif count_instructions:
+        counts = link.instruction_counts
+        cost = {name: np.asarray(counts[kind], dtype=np.int64)
+                for name, kind in zip(sections, ("IS", "S", "ID"), strict=True)}  # fmt: skip
+    else:
+        cost = None
+    return PILIORun(
+        result=result, firmware=firmware, raw=np.array(pil.raw),
+        counts_before=pil.counts_before, y_chip=np.array(pil.y),
+        duty_chip=np.array(pil.duties), cost=cost, stack_bytes=int(size - unused),
+        wall_time_s=wall,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class IOAgreement:
+    """The chip against the simulator's loop and the Python controller (double).
+
+    Per step, same inputs (the run's raw readings and the chip's clipped torques through
+    :func:`mwip.export_io.io_replay`; the loop's y through the Python controller):
+    ``y_abs`` max |y_chip - y_python| per component (5,); ``duty_abs`` max |duty
+    difference|; ``torque_abs`` max |torque difference| (N m). Closed loop against the
+    run of the Python controller with the loop's own sensing and conversion
+    (:class:`~mwip.simulation.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
+    ``rms_tilt_rel`` |RMS tilt ratio - 1|, ``same_outcome``.
+    """
+
+    y_abs: np.ndarray
+    duty_abs: float
+    torque_abs: float
+    tilt_abs_rad: float
+    rms_tilt_rel: float
+    same_outcome: bool
+
+
+def io_agreement(
+    run: PILIORun, controller: CompiledController, motor_nominal: MotorParams | None = None
+) -> IOAgreement:
+    """Compare a :func:`run_pil_io` run with the Python loop on the same scenario."""
+    res = run.result
+    sc = res.scenario
+    nominal = motor_nominal if motor_nominal is not None else sc.motor
+    y_py, duty_py = io_replay(sc, run.raw, res.torque, run.counts_before, motor_nominal=nominal)
+    limit = sc.torque_limit
+    u_py = np.clip(replay_python(controller, res.measurement, res.torque), -limit, limit)
+    reference = simulate(VoltageDrive(controller, nominal), sc)
+    n = min(len(reference.state), len(res.state))
+    rms_ref = run_metrics(reference).rms_tilt
+    return IOAgreement(
+        y_abs=np.max(np.abs(run.y_chip - y_py), axis=0),
+        duty_abs=float(np.max(np.abs(run.duty_chip - duty_py))),
+        torque_abs=float(np.max(np.abs(res.torque - u_py))),
+        tilt_abs_rad=float(np.max(np.abs(reference.state[:n, 1] - res.state[:n, 1]))),
+        rms_tilt_rel=abs(run_metrics(res).rms_tilt / rms_ref - 1.0) if rms_ref > 0 else np.nan,
+        same_outcome=reference.status == res.status,
+    )
+
+
+def pil_io_report(args, protocol, case, controller, target, precision, form) -> int:
+    """``mwip firmware pil --io``: build, run, compare and print (the CLI's command)."""
+    import math
+    import tempfile
+    from pathlib import Path
+
+    from ._build import build_firmware
+    from .cli import _size_lines
+
+    scenario = protocol.scenario(case)
+    with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:
+        out = Path(args.out) if args.out else Path(tmp)
+        fw = build_firmware(controller, target, out, precision=precision, form=form,
+                            overwrite=True, io=scenario, motor_nominal=protocol.motor)  # fmt: skip
+        run = run_pil_io(controller, scenario, fw, count_instructions=args.count)
+    res = run.result
+    agree = io_agreement(run, controller, protocol.motor)
+    n = len(res.measurement)
+    ys = ", ".join(f"{v:.2g}" for v in agree.y_abs)
+    print(f"{controller.name} with sensing and actuation on {target.name} ({fw.precision}, "
+          f"{form}) in the loop, {case.name}: {res.message}")  # fmt: skip
+    print(f"  {n} steps, raw readings in and duties out over the emulated UART in "
+          f"{run.wall_time_s:.1f} s")  # fmt: skip
+    print(f"  RMS tilt     {math.degrees(run_metrics(res).rms_tilt):9.4f} deg (Python loop: "
+          f"{100 * agree.rms_tilt_rel:.2g} % apart)")  # fmt: skip
+    print(
+        f"  vs Python, same readings: max |y difference| [{ys}] (rad, rad/s), max duty "
+        f"difference {agree.duty_abs:.3g}, max torque difference {agree.torque_abs:.3g} N m"
+    )
+    print(f"  vs Python, closed loop: max tilt difference {agree.tilt_abs_rad:.3g} rad; "
+          f"{'same outcome' if agree.same_outcome else 'DIFFERENT outcome'}")  # fmt: skip
+    if run.cost is not None:
+        budget = target.cycles_per_period(controller.sampling_period)
+        unit = target.counter_unit
+        parts = {k: v[1:] if v.size > 1 else v for k, v in run.cost.items()}  # step 0: resets
+        io = parts["sense"] + parts["duty"]
+        for label, v in (("io sense", parts["sense"]), ("controller", parts["controller"]),
+                         ("io duty", parts["duty"]), ("io block", io)):  # fmt: skip
+            print(
+                f"  {label:<12} mean {v.mean():9,.0f}, max {v.max():9,} {unit} = "
+                f"{100 * v.max() / budget:.1f} % of the {budget:,.0f} cycles of a period"
+            )
+    elif target.name == "cortex-m3":
+        print("  step cost    not counted (add --count)")
+    print("\n".join(_size_lines(fw, run.stack_bytes)))
+    return 0
