@@ -25,34 +25,31 @@ from ..motor import MotorParams
 from ..simulation import Scenario, SimulationResult, VoltageDrive, simulate
 from ._build import Firmware
 from ._link import Link
-from .pil import replay_python
+from .pil import PILController, replay_python
 
 __all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
 
 
-class PILIOController:
+class PILIOController(PILController):
     """The firmware with its io block on an emulated chip, as a ``raw_io`` controller.
 
     ``reset(counts)`` sends the encoder counts one period before the first sample,
     ``step(memory, raw)`` one sample of raw readings (``mwip.simulation.RAW_NAMES``) and
-    returns the chip's torque command; ``duty(memory)`` the duties it answered with. The
-    chip's y, duties and section counters are kept per step.
+    returns the chip's torque command; ``duty(memory)`` the duties it answered with;
+    ``applied`` is :class:`~mwip.firmware.pil.PILController`'s. The chip's y, duties and
+    section counters are kept per step.
     """
 
     raw_io = True
 
     def __init__(self, link: Link, reference: CompiledController):
-        self.link = link
+        super().__init__(link, reference)
         fw = link.firmware
         self.name = f"{reference.name} with io on {fw.target.name} ({fw.precision}, {fw.form})"
-        self.sampling_period = reference.sampling_period
-        self.torque_limit = reference.torque_limit
         self.raw: list = []
         self.y: list = []
         self.duties: list = []
-        self.counters: list = []
         self.counts_before = None
-        self._steps = 0
         self._duty = None
 
     def reset(self, counts) -> int:
@@ -78,10 +75,6 @@ class PILIOController:
 
     def duty(self, memory: int) -> np.ndarray:
         return self._duty
-
-    def applied(self, memory: int, torque) -> int:
-        self.link.applied(np.asarray(torque, dtype=np.float64))
-        return memory
 
 
 @dataclass(frozen=True)
