@@ -559,7 +559,8 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         f"/* sampling period Ts, s */\nstatic const real TS = {name.upper()}_SAMPLING_PERIOD;"
     ]
     for cname, value, comment in _constants(cfg):
-        consts.append(f"/* {comment} */\nstatic const real {cname} = {_literal(value, precision)};")
+        text = "\n * ".join(textwrap.wrap(comment, 84, break_on_hyphens=False))
+        consts.append(f"/* {text} */\nstatic const real {cname} = {_literal(value, precision)};")
     intro = _intro(cfg, name, precision)
     rule = "/* ---- {} " + "-" * 60
     source = "\n".join([
