@@ -180,3 +180,15 @@ def test_the_drive_command_runs_and_writes_its_files(tmp_path):
     assert done.returncode == 0, done.stderr
     for name in ("drive_hold.md", "drive_hold.csv", "drive_summary.md", "drive_hold.png"):
         assert (out / name).stat().st_size > 0
+
+
+def test_outer_loop_adds_little_tilt_when_standing_upright():
+    """From upright with sensor noise only, holding position costs DSCNDO + drive a small
+    fraction more RMS tilt than plain DSCNDO (docs/drive.md: 1.16-1.29 x over seeds 1-5;
+    the earlier defaults k_x = 1, k_v = 1.5, T_theta = 0.2 s gave 3.2-4.0 x)."""
+    sc = PROTOCOL.replace(initial_tilt=0.0).scenario(CASES["case0"]).replace(disturbance=())
+    rms = lambda r: float(np.sqrt(np.mean(r.theta**2)))  # noqa: E731
+    ratio = rms(simulate(DriveDSCNDO(), sc)) / rms(simulate(DSCNDO(), sc))
+    assert 1.0 < ratio < 1.5
+    noisy = DriveDSCNDO(drive=DriveGains(k_x=1.0, k_v=1.5, k_i=0.1, T_theta=0.2))
+    assert rms(simulate(noisy, sc)) / rms(simulate(DSCNDO(), sc)) > 2.5

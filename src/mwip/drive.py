@@ -245,16 +245,18 @@ def _flat_ratio(hold_rows):
 
 
 def _flat_ratio_no_push(protocol: Protocol):
-    """The same ratio without the pushes (initial tilt only), for the discussion."""
+    """The tilt ratio without the pushes, for the discussion: from the protocol's initial
+    tilt, and from upright (sensor noise and quantisation the only excitation, which
+    isolates what the outer loop does to the balance)."""
     case = CASES["case0"]
-    sc = protocol.scenario(case).replace(disturbance=())
-    ref = simulate(make_controller("dscndo", case, protocol), sc)
     out = {}
-    for name in ("dscndo-drive", "lqi"):
-        r = simulate(make_controller(name, case, protocol), sc)
-        yaw_ref = _rms(ref.alpha)  # 0 without the yaw push: the ratio is then undefined
-        out[name] = (_rms(r.theta) / _rms(ref.theta),
-                     _rms(r.alpha) / yaw_ref if yaw_ref > 0 else math.nan)  # fmt: skip
+    for start in ("tilted", "upright"):
+        prot = protocol if start == "tilted" else protocol.replace(initial_tilt=0.0)
+        sc = prot.scenario(case).replace(disturbance=())
+        ref = _rms(simulate(make_controller("dscndo", case, prot), sc).theta)
+        for name in ("dscndo-drive", "lqi"):
+            r = simulate(make_controller(name, case, prot), sc)
+            out.setdefault(name, {})[start] = _rms(r.theta) / ref
     return out
 
 
@@ -344,7 +346,11 @@ def _summary(hold, tracking, path, mc, ratio, ratio_np, seconds) -> str:
             f"- flat ground, no command, with the pushes: {controller_label(name)} RMS tilt "
             f"{rt:.2f} x and RMS yaw {ry:.2f} x plain DSCNDO's (<= {T['flat_rms_ratio']}: "
             f"{_mark(rt <= T['flat_rms_ratio'] and ry <= T['flat_rms_ratio'])}); without the "
-            f"pushes the tilt ratio is {ratio_np[name][0]:.2f} x (no yaw motion to compare)"
+            f"pushes the tilt ratio is {ratio_np[name]['tilted']:.2f} x from the initial tilt "
+            f"({_mark(ratio_np[name]['tilted'] <= T['flat_rms_ratio'])}) and "
+            f"{ratio_np[name]['upright']:.2f} x from upright, sensor noise only "
+            f"({_mark(ratio_np[name]['upright'] <= T['flat_rms_ratio'])}; no yaw motion to "
+            "compare without the yaw push)"
         )
     if mc is not None:
         for name, m in mc.items():
@@ -363,7 +369,7 @@ def _summary(hold, tracking, path, mc, ratio, ratio_np, seconds) -> str:
               "Plain DSCNDO does not regulate position: under the 0.3 N m pitch push it rolls "
               "away (0.7 m in 10 s) and keeps its tilt small. A controller that holds its "
               "position must lean against the push to stop and come back, and that lean is "
-              "the tilt RMS. Without the pushes the ratio is the one printed above.", "",
+              "the tilt RMS. Without the pushes the ratios are the ones printed above.", "",
               f"Study time on this machine: {seconds:.1f} s.", ""]  # fmt: skip
     return "\n".join(lines)
 

@@ -42,10 +42,10 @@ class DriveGains:
     ``+-theta_max_rad``, then filtered with time constant ``T_theta`` (s).
     """
 
-    k_x: float = 1.0  # rad/m
-    k_v: float = 1.5  # rad s/m
+    k_x: float = 0.6  # rad/m
+    k_v: float = 0.6  # rad s/m
     k_i: float = 0.1  # rad/(m s)
-    T_theta: float = 0.2  # s
+    T_theta: float = 0.4  # s
     theta_max_rad: float = 0.35
     lean_feedforward: bool = True
 
