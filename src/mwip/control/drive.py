@@ -156,7 +156,7 @@ class LQI(CompiledController):
         nominal = nominal if nominal is not None else RobotParams.reference()
         A, B = lqi_model(nominal)
         Q = np.diag([5.0, 0.1, 10.0, 20.0, 0.5, 5.0, 1.25]) if Q is None else np.asarray(Q)
-        R = 400.0 * np.eye(2) if R is None else np.asarray(R)
+        R = 800.0 * np.eye(2) if R is None else np.asarray(R)
         import scipy.linalg
 
         Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, sampling_period)
