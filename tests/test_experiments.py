@@ -15,10 +15,15 @@ from mwip.protocol import paper_protocol
 from mwip.simulation import SensorModel
 
 DATA = Path(__file__).parent / "data"
-# Runs whose wheels sit at the torque limit chatter; tiny floating-point differences
-# (another libm, say) move their RMS values more than those of smooth runs.
+# Runs whose wheels sit at the torque limit chatter, and chattering is chaotic: a change
+# of the initial tilt in its 15th digit moves the designed LQR's RMS yaw in Case 0 between
+# 2.7 and 6.3 deg (README, "How to read it"), and another CPU's libraries (LAPACK, libm
+# variants) do the same. A chattering run's values are therefore compared with the range
+# of an ensemble of such runs, with CHATTER_RTOL around it; smooth runs to SMOOTH_RTOL.
 SMOOTH_RTOL = 1e-4
 CHATTER_RTOL = 0.15
+#: Relative changes of the protocol's initial tilt that span the chattering runs' spread.
+CHATTER_ENSEMBLE = (0.0, 1e-15, -1e-15, 2e-15, 1e-14, -1e-14, 1e-13)
 
 
 def _reference(name):
@@ -32,26 +37,47 @@ def study():
     return table, results
 
 
+def _lagfree_protocol():
+    p = paper_protocol()
+    return p.replace(sensors=SensorModel(p.sensors.tilt_noise, p.sensors.gyro_noise, 0))
+
+
 @pytest.fixture(scope="module")
 def lagfree():
-    p = paper_protocol()
-    p = p.replace(sensors=SensorModel(p.sensors.tilt_noise, p.sensors.gyro_noise, 0))
-    table, _ = run_study(p)
+    table, _ = run_study(_lagfree_protocol())
     return table
 
 
-def _compare(table, reference):
+def _chatter_ranges(protocol):
+    """(case, controller) -> key -> (min, max) over the initial-tilt ensemble."""
+    out = {}
+    for e in CHATTER_ENSEMBLE:
+        table, _ = run_study(protocol.replace(initial_tilt=protocol.initial_tilt * (1.0 + e)))
+        for rec in table.records():
+            row = out.setdefault((rec["case"], rec["controller"]), {})
+            for key in ("rms_tilt_deg", "rms_yaw_deg", "rms_torque_Nm"):
+                lo, hi = row.get(key, (math.inf, -math.inf))
+                row[key] = (min(lo, rec[key]), max(hi, rec[key]))
+    return out
+
+
+def _compare(table, reference, protocol):
+    ranges = None
     for rec in table.records():
         ref = reference[(rec["case"], rec["controller"])]
         chatter = float(ref["saturation_pct"]) > 5.0 or ref["fell"] == "True"
-        rtol = CHATTER_RTOL if chatter else SMOOTH_RTOL
         for key in ("rms_tilt_deg", "rms_yaw_deg", "rms_torque_Nm"):
             want = float(ref[key])
-            assert rec[key] == pytest.approx(want, rel=rtol, abs=1e-6), (
-                rec["case"],
-                rec["controller"],
-                key,
-            )
+            if chatter:
+                ranges = ranges if ranges is not None else _chatter_ranges(protocol)
+                lo, hi = ranges[(rec["case"], rec["controller"])][key]
+                assert lo * (1 - CHATTER_RTOL) - 1e-6 <= want <= hi * (1 + CHATTER_RTOL) + 1e-6, (
+                    rec["case"], rec["controller"], key, want, (lo, hi),
+                )  # fmt: skip
+            else:
+                assert rec[key] == pytest.approx(want, rel=SMOOTH_RTOL, abs=1e-6), (
+                    rec["case"], rec["controller"], key,
+                )  # fmt: skip
         if not chatter:
             for key in ("peak_tilt_deg", "final_speed_mps", "distance_m"):
                 assert rec[key] == pytest.approx(float(ref[key]), rel=1e-3, abs=1e-5), key
@@ -59,11 +85,11 @@ def _compare(table, reference):
 
 
 def test_table4_matches_stored_reference(study):
-    _compare(study[0], _reference("table4_reference.csv"))
+    _compare(study[0], _reference("table4_reference.csv"), paper_protocol())
 
 
 def test_lagfree_variant_matches_stored_reference(lagfree):
-    _compare(lagfree, _reference("table4_lagfree_reference.csv"))
+    _compare(lagfree, _reference("table4_lagfree_reference.csv"), _lagfree_protocol())
 
 
 @pytest.mark.parametrize("case", ["case0", "case1", "case2"])

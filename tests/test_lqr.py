@@ -192,7 +192,7 @@ def test_yaw_gain_obeys_its_closed_form():
         assert k14 == pytest.approx((-c + math.sqrt(c * c + 0.4)) / 2, rel=1e-10)
         assert K[0, 3] < 0 < K[1, 3] and K[0, 3] == pytest.approx(-K[1, 3], rel=1e-12)
         assert np.all(K[:, :3] == pytest.approx(K[::-1, :3], rel=1e-12))  # symmetric wheels
-        assert k14 <= math.sqrt(0.1)
+        assert k14 <= math.sqrt(0.1) * (1 + 1e-14)  # equal when Dw = Db = 0, up to rounding
     # The printed 0.3177 exceeds the bound sqrt(5/50) for any friction >= 0.
     assert abs(PAPER_LQR_GAIN[0, 3]) > math.sqrt(0.1)
     assert abs(LQR.design(REF, discrete=False).gain[0, 3]) == pytest.approx(0.3091097216, rel=1e-9)
