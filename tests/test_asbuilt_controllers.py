@@ -53,6 +53,10 @@ def test_lqr_linearisation_uses_the_rotor_coupling():
     LQR.design(ROTOR, discrete=True)  # designs without error
 
 
-def test_export_refuses_rotor_nominal(tmp_path):
+def test_fast_export_refuses_rotor_nominal(tmp_path):
+    """The exact form carries m12c (tests/test_export.py checks it bit for bit); the fast
+    form does not yet."""
     with pytest.raises(ParameterError, match="m12c"):
-        export_c(DSCNDO(ROTOR), tmp_path)
+        export_c(DSCNDO(ROTOR), tmp_path, form="fast")
+    header, source = export_c(DSCNDO(ROTOR), tmp_path)
+    assert "M12C_HAT" in source.read_text()

@@ -18,9 +18,14 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.control import DSC, DSCNDO, LQR, NDO, ZeroController
+from mwip.commands import CommandProfile
+from mwip.control import DSC, DSCNDO, LQI, LQR, NDO, DriveDSCNDO, DriveGains, ZeroController
 from mwip.control import _kernels as k
+from mwip.errors import ParameterError
 from mwip.export import export_c
+from mwip.model import I_M12C
+from mwip.robots import get_robot
+from mwip.simulation import loop_inputs
 
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not on PATH")
@@ -52,6 +57,33 @@ CONTROLLERS = {
 }
 
 
+# The tracking controllers (docs/drive.md) over whole closed-loop runs with commands:
+# a speed ramp 0 -> 0.5 m/s with a 1 rad/s turn and back to a stop; position hold on a
+# 5 degree slope (uphill, then across) with a push; and designs on the "reference-
+# gearmotor" robot, whose rotors couple psi and theta (m12c != 0), driven on that robot.
+RAMP_TURN = CommandProfile.from_segments([
+    ("hold", 0.5, None, None), ("ramp", 1.5, 0.5, 0.0), ("hold", 0.5, None, None),
+    ("step", 1.5, 0.5, 1.0), ("ramp", 1.0, 0.0, 0.0), ("hold", 1.0, None, None),
+])  # fmt: skip
+_SLOPE = math.radians(5.0)
+_ROTOR = get_robot("reference-gearmotor").params
+DRIVE_AND_ROTOR = {
+    "drive-ramp-turn": (DriveDSCNDO, {"command": RAMP_TURN}),
+    "drive-slope-hold": (DriveDSCNDO, {"slope": _SLOPE}),
+    "drive-slope-across": (DriveDSCNDO, {"slope": _SLOPE, "initial_state": (0.0, 0.05,
+                                                                           math.pi / 2, 0.0,
+                                                                           0.0, 0.0)}),
+    "drive-no-lean-ff": (lambda: DriveDSCNDO(drive=DriveGains(lean_feedforward=False)),
+                         {"slope": _SLOPE, "command": RAMP_TURN}),
+    "lqi-ramp-turn": (LQI.design, {"command": RAMP_TURN}),
+    "lqi-slope-hold": (LQI.design, {"slope": _SLOPE}),
+    "drive-rotor": (lambda: DriveDSCNDO(_ROTOR), {"params": _ROTOR, "command": RAMP_TURN}),
+    "dscndo-rotor": (lambda: DSCNDO(_ROTOR), {"params": _ROTOR}),
+    "lqi-rotor": (lambda: LQI.design(_ROTOR), {"params": _ROTOR, "slope": _SLOPE}),
+}
+_TRACK_SECONDS = 7.0
+
+
 def _closed_loop(controller, **changes):
     scenario = mwip.Scenario(
         duration=2.5,
@@ -65,8 +97,10 @@ def _closed_loop(controller, **changes):
 
 
 def _run_for(key):
-    factory, changes = CONTROLLERS[key]
+    factory, changes = CONTROLLERS[key] if key in CONTROLLERS else DRIVE_AND_ROTOR[key]
     controller = factory()
+    if key in DRIVE_AND_ROTOR:
+        changes = {"duration": _TRACK_SECONDS, **changes}
     # The zero controller falls within 0.4 s: drive it with a DSCNDO run's samples.
     source = DSCNDO() if key == "zero" else controller
     return controller, _closed_loop(source, **changes)
@@ -74,6 +108,7 @@ def _run_for(key):
 
 def _library(controller, folder: Path, precision: str, name: str = "ctl"):
     export_c(controller, folder, name=name, precision=precision)
+    tracking = controller.accepts_command
     lib = folder / f"lib{name}.so"
     subprocess.run(
         [GCC, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
@@ -85,7 +120,9 @@ def _library(controller, folder: Path, precision: str, name: str = "ctl"):
     class Mem(ctypes.Structure):
         _fields_ = [
             ("u_r_applied", real), ("u_l_applied", real), ("z", real * 3),
-            ("x4d", real), ("x5d", real), ("prev_y", real * 5), ("count", ctypes.c_uint32),
+            ("x4d", real), ("x5d", real), ("prev_y", real * 5),
+            *([(f, real) for f in _TRACK_FIELDS] if tracking else []),
+            ("count", ctypes.c_uint32),
         ]  # fmt: skip
 
     dll = ctypes.CDLL(str(lib))
@@ -95,9 +132,17 @@ def _library(controller, folder: Path, precision: str, name: str = "ctl"):
     return dll, Mem, real
 
 
+#: The tracking kinds' C memory fields and their kernel slots.
+_TRACK_FIELDS = {"e_x": k.M_EPOS, "alpha_d": k.M_AREF, "theta_d": k.M_THF, "xi": k.M_XI}
+
+
 def _as_array(mem) -> np.ndarray:
     """The C struct in the kernel's memory layout (M_UR, M_UL, M_Z, ...)."""
-    out = np.empty(k.M_SIZE)
+    tracking = hasattr(mem, "e_x")
+    out = np.empty(k.M_SIZE_TRACK if tracking else k.M_SIZE)
+    if tracking:
+        for field, slot in _TRACK_FIELDS.items():
+            out[slot] = getattr(mem, field)
     out[k.M_UR] = mem.u_r_applied
     out[k.M_UL] = mem.u_l_applied
     out[k.M_Z : k.M_Z + 3] = list(mem.z)
@@ -114,7 +159,12 @@ def _replay(controller, result, precision, folder):
     ys = result.measurement
     applied = result.torque
     n = len(ys)
-    py = {"torque": np.empty((n, 2)), "mem": np.empty((n, k.M_SIZE)), "sig": np.empty((n, 15))}
+    tracking = controller.accepts_command
+    n_mem = controller.memory_size
+    n_sig = k.N_SIGNALS_ALL if tracking else k.N_SIGNALS
+    # The command the loop handed to the controller at each sample (zeros without one).
+    command = loop_inputs(result.scenario).command[:n]
+    py = {"torque": np.empty((n, 2)), "mem": np.empty((n, n_mem)), "sig": np.empty((n, n_sig))}
     c = {key: np.empty_like(v) for key, v in py.items()}
 
     mem = controller.reset(ys[0])
@@ -123,18 +173,21 @@ def _replay(controller, result, precision, folder):
     dll.ctl_reset(ctypes.byref(cmem), y_c)
     reset_py, reset_c = np.array(mem), _as_array(cmem)
     torque_c = (real * 2)()
-    sig_c = (real * k.N_SIGNALS)()
+    sig_c = (real * n_sig)()
     for i in range(n):
-        # All 15 kernel signals (the controller's signals() returns only its named ones).
-        k.ctrl_step(controller.config, mem, ys[i], np.empty(k.M_SIZE), py["sig"][i])
-        torque, mem = controller.step(mem, ys[i])
+        # All kernel signals (the controller's signals() returns only its named ones).
+        sig = np.empty(k.N_SIGNALS_ALL)
+        k.ctrl_step(controller.config, mem, ys[i], np.empty(n_mem), sig, *command[i])
+        py["sig"][i] = sig[:n_sig]
+        torque, mem = controller.step(mem, ys[i], command[i] if tracking else None)
         mem = controller.applied(mem, applied[i])
         py["torque"][i] = torque
         py["mem"][i] = mem
 
         y_c = (real * 5)(*ys[i])
         # in == out: the documented in-place use.
-        dll.ctl_step(ctypes.byref(cmem), ctypes.byref(cmem), y_c, torque_c, sig_c)
+        args = (real(command[i, 0]), real(command[i, 1])) if tracking else ()
+        dll.ctl_step(ctypes.byref(cmem), ctypes.byref(cmem), y_c, *args, torque_c, sig_c)
         dll.ctl_applied(ctypes.byref(cmem), applied[i, 0], applied[i, 1])
         c["torque"][i] = list(torque_c)
         c["mem"][i] = _as_array(cmem)
@@ -153,7 +206,7 @@ def _rel_error(c: np.ndarray, py: np.ndarray) -> float:
 
 @needs_gcc
 @pytest.mark.parametrize("precision", ["double", "float"])
-@pytest.mark.parametrize("key", list(CONTROLLERS))
+@pytest.mark.parametrize("key", list(CONTROLLERS) + list(DRIVE_AND_ROTOR))
 def test_c_code_matches_python_kernel(key, precision, tmp_path):
     controller, result = _run_for(key)
     n = len(result.measurement)
@@ -176,12 +229,42 @@ def test_c_code_matches_python_kernel(key, precision, tmp_path):
     # Signals: the same ones are NaN (absent), the others agree.
     assert np.array_equal(np.isnan(c["sig"]), np.isnan(py["sig"]))
     present = ~np.isnan(py["sig"][0])
+    if controller.accepts_command and precision == "float" and present[k.S_S12]:
+        # S12 = alpha - alpha_d cancels two headings of up to 2.6 rad (the turn); its float
+        # error is that of the headings (measured 1.9e-4 of S12's own 8e-3 rad peak, 6e-7
+        # of the headings'), so it is measured against the headings' peak.
+        err = np.max(np.abs(c["sig"][:, k.S_S12] - py["sig"][:, k.S_S12]))
+        heading = max(np.max(np.abs(py["sig"][:, k.S_ALPHA_D])),
+                      np.max(np.abs(result.measurement[:, 3])))  # fmt: skip
+        assert err / heading <= rtol
+        present[k.S_S12] = False
     assert _rel_error(c["sig"][:, present], py["sig"][:, present]) <= rtol
     if precision == "double":
         # Not vacuous: the runs exercise the saturation and (where present) the observer.
         assert np.max(np.abs(py["torque"])) > 0.0 or key == "zero"
         if controller.uses_ndo:
             assert np.max(np.abs(py["mem"][:, k.M_Z : k.M_Z + 3])) > 1e-3
+    if precision == "double" and key in DRIVE_AND_ROTOR:
+        # Bit for bit: the same operations in the same order, the same libm.
+        assert np.array_equal(c["torque"], py["torque"])
+        assert np.array_equal(c["mem"], py["mem"])
+        assert np.array_equal(c["sig"], py["sig"], equal_nan=True)
+        assert result.status == "completed", result.message
+        _assert_exercised(key, controller, py["sig"])
+
+
+def _assert_exercised(key, controller, sig):
+    """The tracking runs use what they are meant to test: the command (speed, turn),
+    the slope's lean and the rotors' coupling."""
+    if "ramp-turn" in key or key == "drive-rotor":
+        assert np.max(np.abs(sig[:, k.S_ALPHA_D])) > 2.0  # rad: turned
+        assert np.max(np.abs(sig[:, k.S_POS_ERR])) > 1e-3  # m: tracked a moving reference
+    if controller.config[k.C_KIND] == k.KIND_DRIVE and "slope" in key:
+        assert np.max(np.abs(sig[:, k.S_THETA_FF])) > 0.05  # rad: leaned against the slope
+    if key == "drive-no-lean-ff":
+        assert np.all(sig[:, k.S_THETA_FF] == 0.0)
+    if "rotor" in key:
+        assert controller.config[k.C_NOM + I_M12C] < -1e-3
 
 
 class _CInTheLoop:
@@ -195,11 +278,12 @@ class _CInTheLoop:
         self.dll.ctl_reset(ctypes.byref(mem), (self.real * 5)(*y0))
         return mem
 
-    def step(self, memory, y):
+    def step(self, memory, y, command=None):
         out = self.Mem()
         torque = (self.real * 2)()
-        self.dll.ctl_step(ctypes.byref(memory), ctypes.byref(out), (self.real * 5)(*y), torque,
-                          None)  # fmt: skip
+        cmd = () if command is None else (self.real(command[0]), self.real(command[1]))
+        self.dll.ctl_step(ctypes.byref(memory), ctypes.byref(out), (self.real * 5)(*y), *cmd,
+                          torque, None)  # fmt: skip
         return np.array(list(torque)), out
 
     def applied(self, memory, torque):
@@ -208,11 +292,17 @@ class _CInTheLoop:
         return out
 
 
+class _CTrackingInTheLoop(_CInTheLoop):
+    accepts_command = True  # the loop hands it the command (v_d, omega_d)
+
+
 @needs_gcc
-def test_c_controller_in_the_closed_loop_gives_the_same_run(tmp_path):
+@pytest.mark.parametrize("key", ["dscndo-nominal", "drive-rotor", "lqi-ramp-turn"])
+def test_c_controller_in_the_closed_loop_gives_the_same_run(key, tmp_path):
     """C in the loop (double) flies the same trajectory as the compiled Python loop."""
-    controller, reference = _run_for("dscndo-nominal")
-    c_run = mwip.simulate(_CInTheLoop(*_library(controller, tmp_path, "double")),
+    controller, reference = _run_for(key)
+    loop = _CTrackingInTheLoop if controller.accepts_command else _CInTheLoop
+    c_run = mwip.simulate(loop(*_library(controller, tmp_path, "double")),
                           reference.scenario)  # fmt: skip
     assert c_run.status == reference.status == "completed"
     scale = np.max(np.abs(reference.state), axis=0)
@@ -224,8 +314,9 @@ def test_c_controller_in_the_closed_loop_gives_the_same_run(tmp_path):
 def test_exports_compile_pedantic_and_link_together(tmp_path):
     """Every kind, both precisions, one program: no warnings, no clashing symbols."""
     sources = []
-    for i, key in enumerate(CONTROLLERS):
-        controller = CONTROLLERS[key][0]()
+    kinds = {**CONTROLLERS, **DRIVE_AND_ROTOR}
+    for i, key in enumerate(kinds):
+        controller = kinds[key][0]()
         for precision in ("double", "float"):
             name = f"ctl{i}_{precision}"
             _, source = export_c(controller, tmp_path, name=name, precision=precision)
@@ -243,7 +334,7 @@ def test_exports_compile_pedantic_and_link_together(tmp_path):
     out = subprocess.run([GCC, "-shared", *map(str, sources), "-o", str(lib), "-lm"],
                          capture_output=True, text=True, check=False)  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert len(sources) == 2 * len(CONTROLLERS)
+    assert len(sources) == 2 * len(kinds)
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
@@ -277,6 +368,45 @@ def test_only_the_exported_kind_has_code_and_constants_are_exact(tmp_path):
     _, f_c = (p.read_text() for p in export_c(DSCNDO(), tmp_path, name="f", precision="float"))
     assert "sinf(" in f_c and "sin(" not in f_c.replace("sinf(", "")
     assert float(re.search(r"M12_HAT = ([^;]+)f;", f_c).group(1)) == np.float32(0.006)
+
+
+def test_tracking_export_takes_the_command_and_carries_the_rotors(tmp_path):
+    drv_h, drv_c = (p.read_text() for p in export_c(DriveDSCNDO(), tmp_path, name="drv"))
+    assert "#define DRV_KIND 3" in drv_h and "#define DRV_TAKES_COMMAND 1" in drv_h
+    assert "#define DRV_N_SIGNALS 19" in drv_h and "DRV_SIG_THETA_FF = 18" in drv_h
+    assert re.search(r"const drv_real y\[5\],\s+drv_real v_d, drv_real omega_d, "
+                     r"drv_real torque\[2\],", drv_h)  # fmt: skip
+    assert "drive_law" in drv_c and "asin(" in drv_c and "K_LINEAR" not in drv_c
+    a_th = float(re.search(r"FILTER_ATH = ([^;]+);", drv_c).group(1))
+    assert a_th == math.exp(-0.005 / DriveGains().T_theta)
+    # The paper's kinds keep their API: no command, 15 signals.
+    dsc_h = export_c(DSCNDO(), tmp_path, name="dscndo")[0].read_text()
+    assert "TAKES_COMMAND" not in dsc_h and "#define DSCNDO_N_SIGNALS 15" in dsc_h
+    assert "const dscndo_real y[5], dscndo_real torque[2]," in dsc_h
+
+    lqi = LQI.design()
+    lqi_h, lqi_c = (p.read_text() for p in export_c(lqi, tmp_path, name="lqi"))
+    assert "#define LQI_KIND 4" in lqi_h and "#define LQI_USES_NDO 0" in lqi_h
+    row = re.search(r"\{([^{}]*)\}, /\* u_l \*/", lqi_c).group(1)
+    assert [float(v) for v in row.split(",")] == list(lqi.K[1])
+    assert "dsc_inner" not in lqi_c and "drive_law" not in lqi_c
+
+    # Rotor coupling: m12c^ is a constant of the exact form, with (33)'s general yaw term.
+    rot_c = export_c(DSCNDO(_ROTOR), tmp_path, name="rot")[1].read_text()
+    assert float(re.search(r"M12C_HAT = ([^;]+);", rot_c).group(1)) == _ROTOR.m12c
+    assert rot_c.count("+ M12C_HAT") == 4  # NDO's M, (26), (33) and the compensation (23)
+    assert "(Mc12 * IBL_HAT * s * c - M22_HAT * Ms12) * x5 * x5" in rot_c
+    assert "rotor_inertia 3e-06, gear_ratio 30.0" in rot_c
+    plain_c = export_c(DSCNDO(), tmp_path, name="plain")[1].read_text()
+    assert "M12C_HAT" not in plain_c and "rotor_inertia" not in plain_c
+
+    # The fast form knows neither.
+    for controller in (DriveDSCNDO(), lqi):
+        with pytest.raises(ParameterError, match="form = 'fast'.*tracks a command"):
+            export_c(controller, tmp_path / "fast", form="fast")
+    with pytest.raises(ParameterError, match="form = 'fast'.*m12c"):
+        export_c(DSCNDO(_ROTOR), tmp_path / "fast", form="fast")
+    assert not (tmp_path / "fast").exists()
 
 
 def test_export_errors(tmp_path):

@@ -218,7 +218,7 @@ def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
     m11 = nominal(C, I_M11)
     m12 = nominal(C, I_M12)
     m22 = nominal(C, I_M22)
-    Mc12 = m12 * math.cos(y[Y_THETA])  # (19)
+    Mc12 = m12 * math.cos(y[Y_THETA]) + nominal(C, I_M12C)  # (19), + m12c (docs/rotor.md, 4)
     x1 = (m11 + Mc12) * y[Y_PSI_DOT] + (m22 + Mc12) * y[Y_THETA_DOT]  # (18)
     S11 = y[Y_THETA] - theta_d
     S12 = y[Y_ALPHA] - alpha_d
