@@ -458,9 +458,34 @@ def test_cli_unknown_controller_is_one_line(tmp_path):
     out = _cli("--controller", "pid", "--out", str(tmp_path))
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
-        "mwip export-c: error: unknown controller 'pid'; choose one of: lqr-paper, lqr, dsc, dscndo"
+        "mwip export-c: error: unknown controller 'pid'; choose one of: lqr-paper, lqr, dsc, "
+        "dscndo, dscndo-drive, lqi"
     ]
     assert not list(tmp_path.iterdir())
+
+
+def test_cli_exports_the_tracking_controllers(tmp_path):
+    from mwip.control.catalog import make_controller
+
+    out = _cli("--controller", "dscndo-drive", "--out", str(tmp_path), "--name", "drv")
+    assert out.returncode == 0, out.stderr
+    assert "dscndo-drive for" in out.stdout
+    header = (tmp_path / "drv.h").read_text()
+    assert "#define DRV_KIND 3" in header and "#define DRV_TAKES_COMMAND 1" in header
+    # The same code as export_c of the catalogue's design on the paper protocol's robot.
+    own = make_controller("dscndo-drive", mwip.CASES["case0"], mwip.paper_protocol())
+    export_c(own, tmp_path / "py", name="drv")
+    for ext in (".h", ".c"):
+        assert (tmp_path / f"drv{ext}").read_text() == (tmp_path / "py" / f"drv{ext}").read_text()
+
+    lqi = _cli("--controller", "lqi", "--out", str(tmp_path), "--name", "lqi", "--float")
+    assert lqi.returncode == 0, lqi.stderr
+    assert "#define LQI_KIND 4" in (tmp_path / "lqi.h").read_text()
+
+    fast = _cli("--controller", "lqi", "--fast", "--out", str(tmp_path / "fast"))
+    assert fast.returncode == 2
+    assert len(fast.stderr.strip().splitlines()) == 1 and "exact form" in fast.stderr
+    assert not (tmp_path / "fast").exists()
 
 
 def test_cli_uses_the_scenario_robot(tmp_path):

@@ -427,17 +427,17 @@ def _cmd_drive(args) -> int:
 
 def _cmd_export_c(args) -> int:
     from .cases import CASES
-    from .control.catalog import CONTROLLERS, DRIVE_CONTROLLERS, make_controller
+    from .control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, make_controller
     from .export import export_c
 
-    if args.controller in DRIVE_CONTROLLERS:
+    if args.controller not in ALL_CONTROLLERS:
         raise CliError(
-            f"--controller {args.controller}: the C export of the tracking "
-            f"controllers is not done yet; exportable: {', '.join(CONTROLLERS)}"
+            f"unknown controller {args.controller!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
         )
-    if args.controller not in CONTROLLERS:
+    if args.fast and args.controller in DRIVE_CONTROLLERS:
         raise CliError(
-            f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}"
+            f"--fast --controller {args.controller}: the fast form knows the paper's "
+            "controllers only; export the tracking controllers without --fast (exact form)"
         )
     if Path(args.out).suffix.lower() in (".h", ".c"):
         raise CliError(
@@ -648,8 +648,10 @@ def _parser() -> argparse.ArgumentParser:
         "(default: the reference robot of case0) for the scenario's sampling period and "
         "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
     )  # fmt: skip
-    s.add_argument("--controller", required=True, metavar="{" + ",".join(CONTROLLERS) + "}",
-                   help="the controller to export")  # fmt: skip
+    s.add_argument("--controller", required=True,
+                   metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
+                   help="the controller to export (dscndo-drive and lqi track the command "
+                   "(v_d, omega_d) passed to their step, docs/drive.md)")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
