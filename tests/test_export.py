@@ -70,11 +70,14 @@ _ROTOR = get_robot("reference-gearmotor").params
 DRIVE_AND_ROTOR = {
     "drive-ramp-turn": (DriveDSCNDO, {"command": RAMP_TURN}),
     "drive-slope-hold": (DriveDSCNDO, {"slope": _SLOPE}),
-    "drive-slope-across": (DriveDSCNDO, {"slope": _SLOPE, "initial_state": (0.0, 0.05,
-                                                                           math.pi / 2, 0.0,
-                                                                           0.0, 0.0)}),
-    "drive-no-lean-ff": (lambda: DriveDSCNDO(drive=DriveGains(lean_feedforward=False)),
-                         {"slope": _SLOPE, "command": RAMP_TURN}),
+    "drive-slope-across": (
+        DriveDSCNDO,
+        {"slope": _SLOPE, "initial_state": (0.0, 0.05, math.pi / 2, 0.0, 0.0, 0.0)},
+    ),
+    "drive-no-lean-ff": (
+        lambda: DriveDSCNDO(drive=DriveGains(lean_feedforward=False)),
+        {"slope": _SLOPE, "command": RAMP_TURN},
+    ),
     "lqi-ramp-turn": (LQI.design, {"command": RAMP_TURN}),
     "lqi-slope-hold": (LQI.design, {"slope": _SLOPE}),
     "drive-rotor": (lambda: DriveDSCNDO(_ROTOR), {"params": _ROTOR, "command": RAMP_TURN}),
