@@ -17,10 +17,11 @@ from scipy.linalg import expm
 
 import mwip
 from mwip._export_fast import _sincos_float, ndo_series
+from mwip.commands import CommandProfile
 from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
-from mwip.control.catalog import CONTROLLERS, make_controller
-from mwip.errors import ControllerError
+from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS, make_controller
+from mwip.errors import ControllerError, EmulationError
 from mwip.export import export_c
 from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
 from mwip.firmware._link import Link
@@ -49,6 +50,15 @@ def _controller(name, protocol=None):
 
 def _scenario(duration):
     return mwip.paper_protocol().replace(duration=duration).scenario(_CASE)
+
+
+# The tracking controllers' PIL runs: the paper protocol (its pushes, noise and encoders)
+# with a command: a speed ramp to 0.5 m/s, a 1 rad/s turn at speed, a ramp back to a stop.
+_DRIVE_COMMAND = CommandProfile.from_segments([
+    ("hold", 0.3, None, None), ("ramp", 0.7, 0.5, 0.0), ("step", 0.5, 0.5, 1.0),
+    ("ramp", 0.5, 0.0, 0.0),
+])  # fmt: skip
+_DRIVE_PROTOCOL = mwip.paper_protocol().replace(duration=2.0, command=_DRIVE_COMMAND)
 
 
 # --- the fast form on the host: per step against the Python kernel ----------------------
@@ -212,7 +222,8 @@ def test_exact_form_is_the_default(tmp_path):
 @needs_avr
 @pytest.mark.parametrize("form", ["exact", "fast"])
 def test_every_controller_builds_for_both_targets_without_warnings(form, tmp_path):
-    for name in CONTROLLERS:
+    # The fast form knows the paper's controllers only (tests/test_export.py).
+    for name in ALL_CONTROLLERS if form == "exact" else CONTROLLERS:
         controller = _controller(name)
         for target, precision in (("cortex-m3", "double"), ("cortex-m3", "float"),
                                   ("atmega328p", "float")):  # fmt: skip
@@ -265,6 +276,36 @@ def test_pil_cortex_m3_double_matches_python(tmp_path):
 
 
 @needs_m3
+@pytest.mark.parametrize("name", ["dscndo-drive", "lqi"])
+def test_pil_cortex_m3_tracking_double_matches_python(name, tmp_path):
+    """The command travels with y in every 'S' frame; the chip tracks it like Python."""
+    controller = _controller(name, _DRIVE_PROTOCOL)
+    fw = build_firmware(controller, "cortex-m3", tmp_path)
+    run = run_pil(controller, _DRIVE_PROTOCOL.scenario(_CASE), fw)
+    assert run.result.status == "completed" and len(run.result.measurement) == 400
+    a = agreement(run, controller)
+    assert a.torque_rel <= 1e-12
+    assert a.tilt_abs_rad <= 1e-9
+    assert a.same_outcome
+    # Not vacuous: the robot drove off (about 0.35 m) and turned.
+    assert run.result.state[-1, 0] * _CASE.plant.r > 0.2
+    assert run.result.state[-1, 2] > 0.3
+
+
+@needs_m3
+@needs_avr
+@pytest.mark.parametrize("target", ["cortex-m3", "atmega328p"])
+def test_pil_tracking_float_same_outcome_and_rms_tilt(target, tmp_path):
+    controller = _controller("dscndo-drive", _DRIVE_PROTOCOL)
+    fw = build_firmware(controller, target, tmp_path, precision="float")
+    run = run_pil(controller, _DRIVE_PROTOCOL.scenario(_CASE), fw)
+    a = agreement(run, controller)
+    assert run.result.status == "completed" and a.same_outcome
+    assert a.rms_tilt_rel <= 0.01
+    assert 0.0 < a.torque_abs <= 1e-4  # N m, per step on the same inputs
+
+
+@needs_m3
 @needs_avr
 @pytest.mark.parametrize("target", ["cortex-m3", "atmega328p"])
 def test_pil_float_same_outcome_and_rms_tilt(target, tmp_path):
@@ -307,6 +348,8 @@ def test_pil_controller_refuses_a_repeated_step(tmp_path):
         assert np.allclose(u, controller.step(controller.reset(y), y)[0], rtol=1e-12)
         with pytest.raises(ControllerError, match="chip's current state"):
             pil.step(mem, y)
+        with pytest.raises(EmulationError, match="takes no command"):
+            link.step(y, (0.5, 0.0))
 
 
 # --- CLI -----------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import tempfile
 import threading
 from pathlib import Path
 
+from .._c_common import TRACKING_KINDS
 from ..errors import EmulationError
 from ._build import Firmware
 
@@ -165,11 +166,27 @@ class Link:
         """``mwip_ctrl_reset`` with measurement ``y`` (5 values)."""
         self._exchange(b"R" + struct.pack("<5" + self._real, *y), b"r", 0)
 
-    def step(self, y) -> tuple[tuple[float, float], int]:
-        """``mwip_ctrl_step``: ((u_r, u_l) in N m, the chip's counter of the step)."""
+    @property
+    def takes_command(self) -> bool:
+        """Whether the firmware's controller tracks a command (its 'S' frame carries it)."""
+        return self.kind in TRACKING_KINDS
+
+    def step(self, y, command=None) -> tuple[tuple[float, float], int]:
+        """``mwip_ctrl_step``: ((u_r, u_l) in N m, the chip's counter of the step).
+
+        ``command`` = (v_d (m/s), omega_d (rad/s)) goes with y to a controller that tracks
+        one (:attr:`takes_command`; default zeros: hold); the others take none."""
         self._marked.append("S")
         n = 2 * self.firmware.real_size + 4
-        data = self._exchange(b"S" + struct.pack("<5" + self._real, *y), b"u", n)
+        values = list(y)
+        if self.takes_command:
+            values += [0.0, 0.0] if command is None else list(command)
+        elif command is not None:
+            raise EmulationError(
+                f"the firmware's controller (kind {self.kind}) takes no command; got {command!r}"
+            )
+        frame = b"S" + struct.pack(f"<{len(values)}" + self._real, *values)
+        data = self._exchange(frame, b"u", n)
         ur, ul, counter = struct.unpack("<2" + self._real + "I", data)
         return (ur, ul), counter
 

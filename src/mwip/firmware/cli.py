@@ -20,7 +20,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 def register_cli(sub) -> None:
     """Add the ``firmware`` command to the ``mwip`` subparsers ``sub``."""
-    from ..control.catalog import CONTROLLERS
+    from ..control.catalog import ALL_CONTROLLERS
 
     fw = sub.add_parser(
         "firmware",
@@ -33,8 +33,10 @@ def register_cli(sub) -> None:
 
     def common(s: argparse.ArgumentParser) -> None:
         s.add_argument("--target", required=True, choices=_TARGET_NAMES)
-        s.add_argument("--controller", required=True, metavar="{" + ",".join(CONTROLLERS) + "}",
-                       help="the controller to build in")  # fmt: skip
+        s.add_argument("--controller", required=True,
+                       metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
+                       help="the controller to build in (dscndo-drive and lqi read the "
+                       "scenario's [command]; exact form only)")  # fmt: skip
         s.add_argument("--float", action="store_true",
                        help="single precision (default double; always float on "
                        "atmega328p)")  # fmt: skip

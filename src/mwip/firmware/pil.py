@@ -18,7 +18,7 @@ import numpy as np
 from ..control.base import CompiledController
 from ..errors import ControllerError
 from ..metrics import run_metrics
-from ..simulation import Scenario, SimulationResult, simulate
+from ..simulation import Scenario, SimulationResult, loop_inputs, simulate
 from ._build import Firmware
 from ._link import Link
 
@@ -44,6 +44,8 @@ class PILController:
         self.name = f"{reference.name} on {fw.target.name} ({fw.precision}, {fw.form})"
         self.sampling_period = reference.sampling_period
         self.torque_limit = reference.torque_limit
+        # The loop hands the command (v_d, omega_d) to controllers that track one.
+        self.accepts_command = bool(getattr(reference, "accepts_command", False))
         self.counters: list[int] = []
         self._steps = 0
 
@@ -53,14 +55,14 @@ class PILController:
         self.counters = []
         return 0
 
-    def step(self, memory: int, y) -> tuple[np.ndarray, int]:
+    def step(self, memory: int, y, command=None) -> tuple[np.ndarray, int]:
         if memory != self._steps:
             raise ControllerError(
                 f"PILController.step: memory {memory!r} is not the chip's current state "
                 f"(step {self._steps}); the chip holds one controller memory, so each step "
                 "must continue from the memory the previous call returned"
             )
-        torque, counter = self.link.step(np.asarray(y, dtype=np.float64))
+        torque, counter = self.link.step(np.asarray(y, dtype=np.float64), command)
         self.counters.append(counter)
         self._steps += 1
         return np.array(torque, dtype=np.float64), self._steps
@@ -142,18 +144,20 @@ def run_pil(
 
 
 def replay_python(
-    controller: CompiledController, measurements: np.ndarray, applied: np.ndarray
-) -> np.ndarray:
+    controller: CompiledController, measurements: np.ndarray, applied: np.ndarray,
+    commands: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """The Python kernel's torque (N m) for given measurements and applied torques.
 
-    Open loop: step ``i`` sees ``measurements[i]`` and is told ``applied[i]``, as the
-    chip was, so the difference to the chip's commands is the codes' own round-off.
+    Open loop: step ``i`` sees ``measurements[i]`` (and ``commands[i]``, (v_d, omega_d),
+    for a controller that tracks a command) and is told ``applied[i]``, as the chip was,
+    so the difference to the chip's commands is the codes' own round-off.
     """
     ys = np.asarray(measurements, dtype=np.float64)
     out = np.empty((len(ys), 2))
     mem = controller.reset(ys[0])
     for i, y in enumerate(ys):
-        out[i], mem = controller.step(mem, y)
+        out[i], mem = controller.step(mem, y, None if commands is None else commands[i])
         mem = controller.applied(mem, applied[i])
     return out
 
@@ -189,7 +193,9 @@ def agreement(run: PILRun, controller: CompiledController) -> Agreement:
     res = run.result
     # The chip answered with the commanded torque before the plant's clip; replay the
     # same measurements and applied (clipped) torques through the kernel.
-    py_cmd = replay_python(controller, res.measurement, res.torque)
+    n_steps = len(res.measurement)
+    commands = loop_inputs(res.scenario).command[:n_steps] if controller.accepts_command else None
+    py_cmd = replay_python(controller, res.measurement, res.torque, commands)
     limit = res.scenario.torque_limit
     chip_cmd = res.torque  # clipped by the loop, as is py_cmd below
     py_clipped = np.clip(py_cmd, -limit, limit)

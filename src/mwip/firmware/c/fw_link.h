@@ -6,12 +6,15 @@
  *   host -> chip                      chip -> host
  *   'H'                               'h' u8 sizeof(real) u8 KIND u8 USES_NDO u8 target
  *   'R' real y[5]                     'r'                      mwip_ctrl_reset
- *   'S' real y[5]                     'u' real torque[2] u32 counter
+ *   'S' real y[5] [real cmd[2]]       'u' real torque[2] u32 counter
  *   'A' real u_r, real u_l            'a'                      mwip_ctrl_applied
  *   'L' u32 n                         'l' u32 counter          the known loop of n passes
  *   'M'                               'm' u32 unused u32 size  stack never touched / size
  *   'Q'                               (the emulation ends)
  *   anything else                     '?'
+ *
+ * cmd = {v_d (m/s), omega_d (rad/s)}: only for the controllers that track a command
+ * (mwip_ctrl.h defines MWIP_CTRL_TAKES_COMMAND; KIND 3 and 4); the others' 'S' frame is y.
  *
  * "counter" is the target's hardware count of the measured section, minus the count of
  * an empty section: CPU cycles from Timer1 on the ATmega328P; the DWT cycle counter on a

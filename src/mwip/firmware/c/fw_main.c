@@ -58,6 +58,9 @@ int main(void)
 {
     real y[5];
     real torque[2];
+#ifdef MWIP_CTRL_TAKES_COMMAND
+    real command[2]; /* v_d (m/s), omega_d (rad/s), after y in the 'S' frame */
+#endif
     uint32_t n;
 
     hal_init();
@@ -82,9 +85,16 @@ int main(void)
             break;
         case 'S':
             read_bytes(y, (uint8_t)sizeof y);
+#ifdef MWIP_CTRL_TAKES_COMMAND
+            read_bytes(command, (uint8_t)sizeof command);
+#endif
             hal_count_start();
             fw_mark_begin();
+#ifdef MWIP_CTRL_TAKES_COMMAND
+            mwip_ctrl_step(&mem, &mem, y, command[0], command[1], torque, 0);
+#else
             mwip_ctrl_step(&mem, &mem, y, torque, 0);
+#endif
             fw_mark_end();
             n = net_count(hal_count_stop());
             hal_putc('u');
