@@ -1,14 +1,16 @@
 """Cost of a controller step on the emulated chips, and the time of a full PIL run.
 
-    python benchmarks/bench_firmware.py [--steps N]
+    python benchmarks/bench_firmware.py [--steps N] [--controllers a,b] [--no-full]
 
 Per controller, form and precision: instructions per step on the Cortex-M3 (QEMU
 lm3s6965evb, single-step trace) and CPU cycles on the ATmega328P (simavr, Timer1), over
 the first N steps (default 100, the first one without an NDO update left out) of the
 paper protocol on case0 with the chip in the loop; % of a 5 ms period at 25 MHz /
 16 MHz (the Cortex-M3 needs at least one cycle per instruction, so its % is a lower
-bound); flash and RAM (static + measured peak stack). Then the host time of the whole
-10 s protocol (2000 steps) in the loop.
+bound); flash and RAM (static + measured peak stack). The tracking controllers
+(dscndo-drive, lqi; exact form only) run the same steps with a command: a speed ramp
+0 -> 0.5 m/s over the N steps with a 1 rad/s turn. Then the host time of the whole
+10 s protocol (2000 steps) in the loop (``--no-full`` skips it).
 """
 
 import argparse
@@ -16,7 +18,8 @@ import tempfile
 import time
 
 import mwip
-from mwip.control.catalog import CONTROLLERS, make_controller
+from mwip.commands import CommandProfile
+from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, make_controller
 from mwip.firmware import build_firmware
 from mwip.firmware.pil import agreement, run_pil
 
@@ -24,10 +27,15 @@ from mwip.firmware.pil import agreement, run_pil
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--controllers", default=",".join(ALL_CONTROLLERS),
+                    help="comma-separated names (default: all)")  # fmt: skip
+    ap.add_argument("--no-full", action="store_true", help="skip the full-protocol runs")
     args = ap.parse_args()
     proto = mwip.paper_protocol()
     case = mwip.CASES["case0"]
-    short = proto.replace(duration=args.steps * proto.sampling_period).scenario(case)
+    duration = args.steps * proto.sampling_period
+    short = proto.replace(duration=duration).scenario(case)
+    drive = CommandProfile((0.0, duration), (0.0, 0.5), (1.0, 1.0))
     print(
         "| controller | form | precision | Cortex-M3 instructions/step (mean, max) | % of 5 ms "
         "at 25 MHz | flash / RAM, B | ATmega328P cycles/step (mean, max) | % of 5 ms at "
@@ -35,9 +43,11 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in CONTROLLERS:
+        for name in args.controllers.split(","):
             c = make_controller(name, case, proto)
-            for form in ("exact", "fast"):
+            tracking = name in DRIVE_CONTROLLERS  # the fast form knows the paper's only
+            scenario = short.replace(command=drive) if tracking else short
+            for form in ("exact",) if tracking else ("exact", "fast"):
                 for precision in ("double", "float"):
                     cells = []
                     for target in ("cortex-m3", "atmega328p"):
@@ -46,7 +56,7 @@ def main() -> None:
                             continue
                         fw = build_firmware(c, target, f"{tmp}/{name}{form}{precision}{target}",
                                             precision=precision, form=form)  # fmt: skip
-                        run = run_pil(c, short, fw, count_instructions=True)
+                        run = run_pil(c, scenario, fw, count_instructions=True)
                         cost = run.step_cost[1:]
                         budget = fw.target.cycles_per_period(proto.sampling_period)
                         cells += [f"{cost.mean():,.0f}, {cost.max():,}",
@@ -54,6 +64,8 @@ def main() -> None:
                                   f"{fw.flash_bytes:,} / {run.ram_bytes:,}"]  # fmt: skip
                     print(f"| {name} | {form} | {precision} | " + " | ".join(cells) + " |",
                           flush=True)  # fmt: skip
+        if args.no_full:
+            return
         print()
         full = proto.scenario(case)
         c = make_controller("dscndo", case, proto)

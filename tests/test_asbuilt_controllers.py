@@ -14,6 +14,7 @@ from mwip.control.lqr import linearize
 from mwip.control.ndo import sigma2
 from mwip.errors import ParameterError
 from mwip.export import export_c
+from mwip import model
 from mwip.model import mass_matrix
 from mwip.params import RobotParams
 from mwip.simulation import Pulse, Scenario, SensorModel, simulate
@@ -60,3 +61,21 @@ def test_fast_export_refuses_rotor_nominal(tmp_path):
         export_c(DSCNDO(ROTOR), tmp_path, form="fast")
     header, source = export_c(DSCNDO(ROTOR), tmp_path)
     assert "M12C_HAT" in source.read_text()
+
+
+def test_tracking_virtual_controls_are_the_papers_with_rotors_at_zero_references():
+    """docs/drive.md: with theta_d = theta_d' = omega_d = alpha_d = 0 the tracking DSC's
+    virtual controls are (26); with rotors both must use Mc12 = m12 cos + m12c."""
+    from mwip.control import DriveDSCNDO
+    from mwip.control import _kernels as k
+
+    C = DriveDSCNDO(ROTOR).config
+    for y in ([0.1, 0.5, -2.0, 0.3, 0.4], [-0.3, -1.0, 4.0, -0.2, 1.0]):
+        y = np.array(y)
+        drive = k._drive_virtual(C, y, 0.0, 0.0, 0.0, 0.0)
+        paper = k._dsc_virtual(C, y)
+        np.testing.assert_allclose(drive, paper, rtol=1e-14)
+        # and the rotor term matters at this size: without it x4_bar differs by percent
+        C0 = C.copy()
+        C0[k.C_NOM + model.I_M12C] = 0.0
+        assert abs(k._dsc_virtual(C0, y)[0] / paper[0] - 1.0) > 1e-2
