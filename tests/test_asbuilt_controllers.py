@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
+from mwip import model
 from mwip.control import DSCNDO, LQR
 from mwip.control.lqr import linearize
 from mwip.control.ndo import sigma2
 from mwip.errors import ParameterError
 from mwip.export import export_c
-from mwip import model
 from mwip.model import mass_matrix
 from mwip.params import RobotParams
 from mwip.simulation import Pulse, Scenario, SensorModel, simulate

@@ -77,18 +77,23 @@ class _Config:
         self.uses_nominal = self.observer or self.kind in (k.KIND_DSC, *TRACKING_KINDS)
 
 
-def _emit_gain(K: np.ndarray, precision: str) -> str:
+def _gain_table(cname: str, K: np.ndarray, precision: str, comment: str) -> str:
+    """``comment`` (C comment lines), then ``static const real cname[2][n]``: a row per wheel."""
     rows = []
     for i, wheel in enumerate(("u_r", "u_l")):
         vals = ", ".join(_literal(v, precision) for v in K[i])
         rows.append(f"    {{{vals}}}, /* {wheel} */")
-    return (
+    return comment + f"static const real {cname}[2][{K.shape[1]}] = {{\n" + "\n".join(rows) + "\n};"
+
+
+def _emit_gain(K: np.ndarray, precision: str) -> str:
+    return _gain_table(
+        "K_LINEAR", K, precision,
         "/* Gain K of u = K y, N m per unit of y; columns on y = [theta (rad), theta_dot (rad/s),\n"
         " * psi_dot (rad/s), alpha (rad), alpha_dot (rad/s)].\n"
         " * An LQR u = +K x on x = [theta, psi_dot, theta_dot, alpha_dot] (Sec. V-B) is K\n"
-        " * with its columns moved to y's places and 0 on alpha. */\n"
-        "static const real K_LINEAR[2][5] = {\n" + "\n".join(rows) + "\n};"
-    )
+        " * with its columns moved to y's places and 0 on alpha. */\n",
+    )  # fmt: skip
 
 
 def _intro(controller: CompiledController, cfg: _Config, name: str, precision: str) -> str:

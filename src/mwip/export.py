@@ -52,7 +52,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._c_common import TRACKING_KINDS, _Config, _emit_gain, _fill, _header, _intro, _literal
+from ._c_common import (
+    TRACKING_KINDS,
+    _Config,
+    _emit_gain,
+    _fill,
+    _gain_table,
+    _header,
+    _intro,
+    _literal,
+)
 from ._export_fast import render_fast
 from ._files import write_file
 from .control import _kernels as k
@@ -258,16 +267,12 @@ def _constants(cfg: _Config) -> list[tuple[str, object, str]]:
 
 
 def _emit_lqi_gain(K: np.ndarray, precision: str) -> str:
-    rows = []
-    for i, wheel in enumerate(("u_r", "u_l")):
-        vals = ", ".join(_literal(v, precision) for v in K[i])
-        rows.append(f"    {{{vals}}}, /* {wheel} */")
-    return (
+    return _gain_table(
+        "K_LQI", K, precision,
         "/* Gain K of the LQI u = K z (docs/drive.md), N m per unit of z; columns on\n"
         " * z = [theta (rad), theta_dot (rad/s), psi_dot - v_d/r^ (rad/s), alpha - alpha_d\n"
-        " * (rad), alpha_dot - omega_d (rad/s), e_x/r^ (rad), xi/r^ (rad s)]. */\n"
-        f"static const real K_LQI[2][{k.LQI_N}] = {{\n" + "\n".join(rows) + "\n};"
-    )
+        " * (rad), alpha_dot - omega_d (rad/s), e_x/r^ (rad), xi/r^ (rad s)]. */\n",
+    )  # fmt: skip
 
 
 def _emit_constants(cfg: _Config, body: str, upper: str, precision: str) -> str:
