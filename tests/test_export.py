@@ -341,8 +341,9 @@ def test_exports_compile_pedantic_and_link_together(tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
-def test_float_export_cross_compiles_for_cortex_m4f(tmp_path):
-    _, source = export_c(DSCNDO(), tmp_path, precision="float")
+@pytest.mark.parametrize("factory", [DSCNDO, DriveDSCNDO, LQI.design])
+def test_float_export_cross_compiles_for_cortex_m4f(factory, tmp_path):
+    _, source = export_c(factory(), tmp_path, precision="float")
     out = subprocess.run(
         ["arm-none-eabi-gcc", "-std=c99", "-O2", "-mcpu=cortex-m4", "-mthumb",
          "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Wall", "-Wextra", "-Wpedantic",
