@@ -234,7 +234,7 @@ def test_c_code_matches_python_kernel(key, precision, tmp_path):
     present = ~np.isnan(py["sig"][0])
     if controller.accepts_command and precision == "float" and present[k.S_S12]:
         # S12 = alpha - alpha_d cancels two headings of up to 2 rad (the turn); its float
-        # error is that of the headings (measured 1.9e-4 of S12's own 8e-3 rad peak, 6e-7
+        # error is that of the headings (measured 1.8e-4 of S12's own 8e-3 rad peak, 7e-7
         # of the headings'), so it is measured against the headings' peak.
         err = np.max(np.abs(c["sig"][:, k.S_S12] - py["sig"][:, k.S_S12]))
         heading = max(np.max(np.abs(py["sig"][:, k.S_ALPHA_D])),
