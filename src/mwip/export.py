@@ -167,7 +167,7 @@ def _check_fast(controller: CompiledController) -> None:
         raise ParameterError(
             f"form = 'fast': controller {controller.name!r} tracks a command (kind "
             f"{int(kind)}, docs/drive.md); the fast form knows the paper's controllers only: "
-            "export it with form='exact' (the default; mwip export-c without --fast)"
+            "export it with form='exact' (the default; without --fast)"
         )
     m12c = float(controller.config[k.C_NOM + I_M12C])
     if m12c != 0.0:
