@@ -68,7 +68,8 @@ def _host_library(controller, folder: Path, precision: str, form: str):
     fields = [("u_r_applied", real), ("u_l_applied", real), ("z", real * 3), ("x4d", real),
               ("x5d", real), ("prev_y", real * 5)]  # fmt: skip
     if form == "fast":
-        fields += [(f, real) for f in ("sin_prev", "cos_prev", "inv_det_prev", "inv_b_prev")]
+        fields += [("w_prev", real * 3)]
+        fields += [(f, real) for f in ("mc_prev", "inv_det_prev", "inv_b_prev")]
 
     class Mem(ctypes.Structure):
         _fields_ = [*fields, ("count", ctypes.c_uint32)]
@@ -200,7 +201,7 @@ def test_exact_form_is_the_default(tmp_path):
     fast = [p.read_text() for p in export_c(DSCNDO(), tmp_path / "c", form="fast")]
     assert exact == default and fast != exact
     assert "expm2" in exact[1] and "cosh" in exact[1]
-    assert "cosh" not in fast[1] and "expm2" not in fast[1] and "sin_prev" in fast[0]
+    assert "cosh" not in fast[1] and "expm2" not in fast[1] and "w_prev" in fast[0]
     with pytest.raises(ValueError, match="form"):
         export_c(DSC(), tmp_path / "d", form="quick")
 
