@@ -16,7 +16,7 @@ import pytest
 from scipy.linalg import expm
 
 import mwip
-from mwip._export_fast import _sincos_float, ndo_series
+from mwip._export_fast import _sincos_float, ndo_series, render_fast
 from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
 from mwip.control.catalog import CONTROLLERS, make_controller
@@ -25,6 +25,7 @@ from mwip.export import export_c
 from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, agreement, run_pil
+from mwip.robots import get_robot
 
 _TOOLS = {name: [exe for exe, _ in t.tools] for name, t in TARGETS.items()}
 
@@ -41,6 +42,7 @@ needs_avr = _needs("atmega328p")
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason=f"no gcc: {INSTALL_COMMAND}")
 
 _CASE = mwip.CASES["case0"]
+GEARMOTOR = get_robot("reference-gearmotor").params  # m12c = 2 J_m N (1 - N) != 0
 
 
 def _controller(name, protocol=None):
@@ -55,7 +57,13 @@ def _scenario(duration):
 
 
 def _host_library(controller, folder: Path, precision: str, form: str):
-    export_c(controller, folder, name="ctl", precision=precision, form=form)
+    if form == "fast":  # straight from the renderer: export_c still refuses rotor coupling
+        header, source = render_fast(controller, "ctl", precision)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "ctl.h").write_text(header)
+        (folder / "ctl.c").write_text(source)
+    else:
+        export_c(controller, folder, name="ctl", precision=precision, form=form)
     lib = folder / "libctl.so"
     extra = ["-Wdouble-promotion", "-Wfloat-conversion"] if precision == "float" else []
     out = subprocess.run(
@@ -126,6 +134,10 @@ _FAST_CASES = {
     "lqr-paper+ndo": lambda: NDO.paper().wrap(LQR.paper()),
     # X^-1 = 0.5: ||L Ts|| about 1.6, higher polynomial degrees; Ts = 4 ms, limit 0.8 N m
     "dscndo-strong-observer": lambda: DSCNDO(x_inv=0.5, sampling_period=0.004, torque_limit=0.8),
+    # rotor inertia in the nominal model: M12 = m12 cos(theta) + m12c (docs/rotor.md)
+    "dscndo-gearmotor": lambda: DSCNDO(GEARMOTOR),
+    "dsc-gearmotor": lambda: DSC(GEARMOTOR),
+    "lqr-gearmotor+ndo": lambda: NDO.paper(GEARMOTOR).wrap(LQR.design(GEARMOTOR, discrete=True)),
 }
 
 
@@ -133,8 +145,9 @@ _FAST_CASES = {
 @pytest.mark.parametrize("key", list(_FAST_CASES))
 def test_fast_form_matches_python_kernel_per_step(key, tmp_path):
     controller = _FAST_CASES[key]()
+    plant = {"params": GEARMOTOR} if "gearmotor" in key else {}
     scenario = mwip.Scenario(
-        duration=2.0, sampling_period=controller.sampling_period,
+        **plant, duration=2.0, sampling_period=controller.sampling_period,
         initial_state=(0.0, 0.12, 0.05, 0.0, 0.0, 0.3), torque_limit=controller.torque_limit,
         disturbance=[mwip.Pulse(1.0, 1.1, (0.05, 0.3, 0.05))], seed=3,
     )  # fmt: skip
@@ -151,40 +164,52 @@ def test_fast_form_matches_python_kernel_per_step(key, tmp_path):
 
 
 @needs_gcc
-def test_fast_form_float_stays_close(tmp_path):
-    controller = _controller("dscndo")
-    result = mwip.simulate(controller, _scenario(2.0))
+@pytest.mark.parametrize("key", ["dscndo", "dscndo-gearmotor"])
+def test_fast_form_float_stays_close(key, tmp_path):
+    if key == "dscndo":
+        controller, scenario = _controller("dscndo"), _scenario(2.0)
+    else:
+        controller = _FAST_CASES[key]()
+        scenario = mwip.Scenario(params=GEARMOTOR, duration=2.0,
+                                 initial_state=(0.0, 0.05, 0.0, 0.0, 0.0, 0.0),
+                                 disturbance=[mwip.Pulse(1.0, 1.2, (0.0, 0.3, 0.05))])  # fmt: skip
+    result = mwip.simulate(controller, scenario)
+    assert result.success, result.message
     py, c = _replay_host(controller, result, tmp_path, precision="float")
     assert _rel(c["u"], py["u"]) <= 1e-4  # the bound test_export holds the exact float to
 
 
 def test_ndo_polynomials_against_scipy_expm():
-    """exp(-L Ts) from the fast form's polynomials, over every tilt, within the bound."""
-    for controller in (_controller("dscndo"), DSCNDO(x_inv=0.5, sampling_period=0.004)):
-        cfg_nom = controller.config[k.C_NOM : k.C_GAIN]
-        m11, m12, m22 = (cfg_nom[i] for i in (mwip.model.I_M11, mwip.model.I_M12,
-                                               mwip.model.I_M22))  # fmt: skip
-        xi = controller.config[k.C_XINV : k.C_XINV + 3]
-        ts = controller.sampling_period
-        from mwip._c_common import _Config
+    """exp(-L Ts) and exp(-l33 Ts) from the fast form's polynomials, over every tilt,
+    within the stated bounds."""
+    from mwip._c_common import _Config
 
+    for controller in (_controller("dscndo"), DSCNDO(x_inv=0.5, sampling_period=0.004),
+                       DSCNDO(GEARMOTOR)):  # fmt: skip
         cfg = _Config(controller)
+        nom = cfg.nominal
+        m11, m12, m22, m33, ibl = (nom[n] for n in ("m11", "m12", "m22", "m33", "Ibl"))
+        xi = np.array(cfg.x_inv)
+        ts = controller.sampling_period
         for precision in ("double", "float"):
             series = ndo_series(controller, precision)
             u = 2.0**-53 if precision == "double" else 2.0**-24
             # double: within the float64 resolution of the fit (a few 1e-16)
             assert series.bound_2x2 <= (4 * u if precision == "double" else u)
             assert series.bound_33 <= u
-            worst = 0.0
+            worst = worst33 = 0.0
             for theta in np.linspace(-math.pi, math.pi, 181):
-                mc = m12 * math.cos(theta)
+                mc = m12 * math.cos(theta) + nom["m12c"]
                 det = m11 * m22 - mc * mc
                 M_inv = np.array([[m22, -mc], [-mc, m11]]) / det
                 exact = expm(-ts * np.diag(xi[:2]) @ M_inv)
                 approx = series.expm(1.0 / det, mc, cfg)
                 worst = max(worst, np.max(np.abs(approx - exact).sum(axis=0)))
+                ib = 1.0 / (m33 + ibl * math.sin(theta) ** 2)
+                worst33 = max(worst33, abs(series.e33(ib) - math.exp(-ts * xi[2] * ib)))
             # scipy's expm and the float64 evaluation add a few ulps to the bound
             assert worst <= series.bound_2x2 + 8 * 2.0**-53, (precision, worst)
+            assert worst33 <= series.bound_33 + 4 * 2.0**-53, (precision, worst33)
 
 
 def test_float_sincos_accuracy():

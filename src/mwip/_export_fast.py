@@ -484,7 +484,8 @@ def _reset(cfg: _Config, mc: str) -> str:
         lines += ["    sincos_(y[0], &s, &c);"]
     lines += ["    mem->u_r_applied = `0.0`;", "    mem->u_l_applied = `0.0`;"]
     if cfg.observer:
-        lines += ["    mem->z[0] = -XINV1 * y[2]; /* (11)-(12): z(0) = -X^-1 q'(0), tau_d^(0) = 0 */",
+        lines += ["    /* (11)-(12): z(0) = -X^-1 q'(0), tau_d^(0) = 0 */",
+                  "    mem->z[0] = -XINV1 * y[2];",
                   "    mem->z[1] = -XINV2 * y[1];",
                   "    mem->z[2] = -XINV3 * y[4];"]  # fmt: skip
     else:
@@ -511,7 +512,8 @@ def _step(cfg: _Config, mc: str) -> str:
     L = ["void @P@step(const @P@mem *in, @P@mem *out, const real y[5], real torque[2],",
          "@step_indent@real signals[@U@N_SIGNALS])",
          "{",
-         "    /* everything is read from *in before *out is written: they may be the same struct */",
+         "    /* everything is read from *in before *out is written: they may be the same"
+         " struct */",
          "    real ur, ul;",
          "    int i;"]  # fmt: skip
     if trig:
@@ -548,7 +550,8 @@ def _step(cfg: _Config, mc: str) -> str:
               "    tau1 = z[0] + p1; /* (11): tau_d^ = z + p(q') */",
               "    tau2 = z[1] + p2;",
               "    tau3 = z[2] + p3;",
-              "    r_db = `1.0` / (det * bb); /* 1/det M = B r_db, 1/B = det M r_db */"]  # fmt: skip
+              "    r_db = `1.0` / (det * bb); /* 1/det M = B r_db, 1/B = det M r_db */",
+              ]  # fmt: skip
     if dsc or ndo:
         L += ["    h = `0.5` / (M22_HAT + mc); /* 1/(2 (m22^ + Mc12)) of (33), (23) */"]
     if dsc:
@@ -589,7 +592,8 @@ def _step(cfg: _Config, mc: str) -> str:
     else:
         L += [f"    out->z[{j}] = `0.0`;" for j in range(3)]
     if dsc:
-        L += ["    out->x4d = x4_bar + (x4d - x4_bar) * FILTER_A4; /* (27), exact for a held input */",
+        L += ["    /* (27), exact for a held input */",
+              "    out->x4d = x4_bar + (x4d - x4_bar) * FILTER_A4;",
               "    out->x5d = x5_bar + (x5d - x5_bar) * FILTER_A5;"]  # fmt: skip
     else:
         L += ["    out->x4d = `0.0`;", "    out->x5d = `0.0`;"]
@@ -608,7 +612,8 @@ def _step(cfg: _Config, mc: str) -> str:
           "        out->prev_y[i] = y[i];",
           "    }",
           "    out->count = (in->count < UINT32_MAX) ? in->count + 1u : in->count;",
-          "    /* until the application reports the applied torque, assume the command was applied */",
+          "    /* until the application reports the applied torque, assume the command was"
+          " applied */",
           "    out->u_r_applied = ur;",
           "    out->u_l_applied = ul;",
           "    torque[0] = ur;",
