@@ -36,8 +36,8 @@ at generation time from the controller's configuration:
 - **No float comparisons in float**: |x| > limit on the bit pattern (IEEE binary32),
   for the saturation and the sine's range test.
 
-The memory struct has the six extra fields above; everything else is as in the exact
-form, so an application switches form by regenerating.
+The memory struct has the four extra fields above (six values); everything else is as in
+the exact form, so an application switches form by regenerating.
 """
 
 from __future__ import annotations
@@ -145,6 +145,9 @@ class NdoSeries:
                     key = (dx + dy, bound)
                     if best is None or key < best[0]:
                         best = (key, dx, dy)
+        if best is None:  # not resolved within deg_max: state the bound that is reached
+            dx = dy = deg_max
+            best = ((2 * deg_max, tail_x[dx] + self.rho * tail_y[dy] + noise), dx, dy)
         (_, self.bound_2x2), dx, dy = best
         scale = self.g_half if self.g_half > 0.0 else 1.0
         self.x_coef = cheb.cheb2poly(a_x[: dx + 1]) * scale ** -np.arange(dx + 1)
