@@ -57,7 +57,7 @@ def _scenario(duration):
 
 
 def _host_library(controller, folder: Path, precision: str, form: str):
-    if form == "fast":  # straight from the renderer: export_c still refuses rotor coupling
+    if form == "fast":  # the renderer itself: also for rotor coupling, which export_c refuses
         header, source = render_fast(controller, "ctl", precision)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "ctl.h").write_text(header)
