@@ -404,13 +404,14 @@ def test_tracking_export_takes_the_command_and_carries_the_rotors(tmp_path):
     plain_c = export_c(DSCNDO(), tmp_path, name="plain")[1].read_text()
     assert "M12C_HAT" not in plain_c and "rotor_inertia" not in plain_c
 
-    # The fast form knows neither.
+    # The fast form does not know the tracking kinds; it carries the rotor coupling
+    # (tests/test_firmware.py compares it with the kernel step by step).
     for controller in (DriveDSCNDO(), lqi):
         with pytest.raises(ParameterError, match="form = 'fast'.*tracks a command"):
             export_c(controller, tmp_path / "fast", form="fast")
-    with pytest.raises(ParameterError, match="form = 'fast'.*m12c"):
-        export_c(DSCNDO(_ROTOR), tmp_path / "fast", form="fast")
     assert not (tmp_path / "fast").exists()
+    fast_c = export_c(DSCNDO(_ROTOR), tmp_path / "fast", form="fast")[1].read_text()
+    assert float(re.search(r"M12C_HAT = ([^;]+);", fast_c).group(1)) == _ROTOR.m12c
 
 
 def test_export_errors(tmp_path):

@@ -67,7 +67,6 @@ from ._files import write_file
 from .control import _kernels as k
 from .control.base import CompiledController
 from .errors import ParameterError
-from .model import I_M12C
 
 __all__ = ["export_c"]
 
@@ -161,21 +160,13 @@ def export_c(
 
 
 def _check_fast(controller: CompiledController) -> None:
-    """Refuse what the fast form does not carry (the exact form carries both)."""
+    """Refuse what the fast form does not carry: the tracking kinds (the exact form does)."""
     kind = float(controller.config[k.C_KIND])
     if kind in TRACKING_KINDS:
         raise ParameterError(
             f"form = 'fast': controller {controller.name!r} tracks a command (kind "
             f"{int(kind)}, docs/drive.md); the fast form knows the paper's controllers only: "
             "export it with form='exact' (the default; without --fast)"
-        )
-    m12c = float(controller.config[k.C_NOM + I_M12C])
-    if m12c != 0.0:
-        raise ParameterError(
-            f"form = 'fast': controller {controller.name!r} has a nominal robot with rotor "
-            f"inertia (m12c = {m12c:.3g} kg m^2); the fast form does not carry the rotors' "
-            "coupling yet (docs/rotor.md, section 4): use form='exact' (the default) or a "
-            "design on rotor_inertia = 0"
         )
 
 
