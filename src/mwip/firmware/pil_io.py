@@ -22,7 +22,7 @@ from ..errors import ControllerError, ParameterError
 from ..export_io import io_replay
 from ..metrics import run_metrics
 from ..motor import MotorParams
-from ..simulation import Scenario, SimulationResult, VoltageDrive, simulate
+from ..simulation import Scenario, SimulationResult, VoltageDrive, loop_inputs, simulate
 from ._build import Firmware
 from ._link import Link
 from .pil import PILController, replay_python
@@ -58,13 +58,13 @@ class PILIOController(PILController):
         self._steps = 0
         return 0
 
-    def step(self, memory: int, raw) -> tuple[np.ndarray, int]:
+    def step(self, memory: int, raw, command=None) -> tuple[np.ndarray, int]:
         if memory != self._steps:
             raise ControllerError(
                 f"PILIOController.step: memory {memory!r} is not the chip's current state "
                 f"(step {self._steps}); each step must continue from the previous one"
             )
-        y, torque, duty, counters = self.link.io_step(raw)
+        y, torque, duty, counters = self.link.io_step(raw, command)
         self.raw.append(np.array(raw, dtype=np.float64))
         self.y.append(y)
         self.duties.append(duty)
@@ -177,7 +177,11 @@ def io_agreement(
     nominal = motor_nominal if motor_nominal is not None else sc.motor
     y_py, duty_py = io_replay(sc, run.raw, res.torque, run.counts_before, motor_nominal=nominal)
     limit = sc.torque_limit
-    u_py = np.clip(replay_python(controller, res.measurement, res.torque), -limit, limit)
+    commands = None
+    if controller.accepts_command:
+        commands = loop_inputs(sc, 0, len(res.torque)).command
+    u_py = replay_python(controller, res.measurement, res.torque, commands)
+    u_py = np.clip(u_py, -limit, limit)
     reference = simulate(VoltageDrive(controller, nominal), sc)
     n = min(len(reference.state), len(res.state))
     rms_ref = run_metrics(reference).rms_tilt

@@ -7,6 +7,7 @@
  *                                                          period before the first 'T')
  *   'T' real gyro, real accel_x, real accel_z,     't' real y[5], real torque[2],
  *       i32 count_r, i32 count_l                       real duty[2], u32 counter[3]
+ *       [real v_d, real omega_d]  (a tracking controller's command, MWIP_CTRL_TAKES_COMMAND)
  *
  * 'T' is one sample of a builder's firmware: mwip_io_sense, mwip_ctrl_reset on the first
  * sample after 'I', mwip_ctrl_step, mwip_io_duty; counter[] are the three sections'
@@ -24,6 +25,9 @@ static uint8_t io_frame(uint8_t cmd)
     real torque[2];
     real duty[2];
     uint32_t n[3];
+#ifdef MWIP_CTRL_TAKES_COMMAND
+    real command[2];
+#endif
 
     if (cmd == 'I') {
         read_bytes(counts, (uint8_t)sizeof counts);
@@ -37,6 +41,9 @@ static uint8_t io_frame(uint8_t cmd)
     }
     read_bytes(raw, (uint8_t)sizeof raw);
     read_bytes(counts, (uint8_t)sizeof counts);
+#ifdef MWIP_CTRL_TAKES_COMMAND
+    read_bytes(command, (uint8_t)sizeof command);
+#endif
     hal_count_start();
     fw_mark_begin();
     mwip_io_sense(&io, raw[0], raw[1], raw[2], counts[0], counts[1], y);
@@ -48,7 +55,11 @@ static uint8_t io_frame(uint8_t cmd)
         mwip_ctrl_reset(&mem, y);
         io_first = 0u;
     }
+#ifdef MWIP_CTRL_TAKES_COMMAND
+    mwip_ctrl_step(&mem, &mem, y, command[0], command[1], torque, 0);
+#else
     mwip_ctrl_step(&mem, &mem, y, torque, 0);
+#endif
     fw_mark_end();
     n[1] = net_count(hal_count_stop());
     hal_count_start();
