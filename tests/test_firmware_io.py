@@ -27,12 +27,13 @@ def _setup(duration, name="lqr-paper", **changes):
 
 
 @needs_m3
-def test_pil_io_cortex_m3_double_matches_the_python_loop(tmp_path):
-    protocol, controller, scenario = _setup(4.0)
+@pytest.mark.parametrize("name", ["lqr-paper", "dscndo", "dscndo-drive"])
+def test_pil_io_cortex_m3_double_matches_the_python_loop(name, tmp_path):
+    protocol, controller, scenario = _setup(2.0, name)
     fw = build_firmware(controller, "cortex-m3", tmp_path, io=scenario)
     run = run_pil_io(controller, scenario, fw)
     res = run.result
-    assert res.status == "completed" and len(res.measurement) == 800
+    assert res.status == "completed" and len(res.measurement) == 400
     a = io_agreement(run, controller, protocol.motor)
     # newlib's atan2/tanh on the chip, glibc's on the host: round-off, not bit for bit
     scale = np.max(np.abs(res.measurement), axis=0)
