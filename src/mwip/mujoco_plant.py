@@ -577,6 +577,7 @@ def simulate_mujoco(
     scenario = scenario or sim.Scenario()
     if changes:
         scenario = scenario.replace(**changes)
+    sim.require_exact_grid(scenario, "the MuJoCo plant")
     ts = getattr(controller, "sampling_period", None)
     if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
         raise ParameterError(

@@ -21,6 +21,8 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     tilt_noise = 0.002       # rad (standard deviation)
     gyro_noise = 0.01        # rad/s
     encoder_cpr = 1024       # counts per revolution, 0 = ideal
+    sampling_jitter_s = 0.0  # optional: std of the sampling instants about k Ts
+    jitter_distribution = "uniform"   # or "gaussian" (clipped at 3 std)
 
     [[push]]                 # external torque pulses, N m on the rows of (1)
     start = 3.0
@@ -192,6 +194,9 @@ class Protocol:
         ]
         if self.sensors.encoder_on_motor_shaft:
             lines.append("encoder_on_motor_shaft = true")
+        if self.sensors.sampling_jitter > 0.0:
+            lines.append(f"sampling_jitter_s = {self.sensors.sampling_jitter!r}")
+            lines.append(f"jitter_distribution = {self.sensors.jitter_distribution!r}")
         if self.preset is not None:
             lines.insert(1, f"robot = {self.preset!r}")
         for table, keys, obj in (("motor", _MOTOR_KEYS, self.motor),
@@ -228,7 +233,10 @@ _PROTOCOL_KEYS = {
     "actuation_delay": ("actuation_delay", float, 1.0),
 }
 _SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int,
-                "encoder_on_motor_shaft": bool}  # fmt: skip
+                "encoder_on_motor_shaft": bool, "sampling_jitter_s": float,
+                "jitter_distribution": str}  # fmt: skip
+#: File keys of [sensors] whose SensorModel field is named without the unit.
+_SENSOR_FIELDS = {"sampling_jitter_s": "sampling_jitter"}
 _PUSH_KEYS = {"start", "stop", "torque"}
 _COMMAND_KEYS = ("time_s", "speed_m_per_s", "yaw_rate_rad_per_s")
 _TOP_KEYS = {
@@ -310,6 +318,10 @@ def _unknown(where: str, table: dict, allowed) -> None:
 
 
 def _number(where: str, key: str, value, kind):
+    if kind is str:
+        if not isinstance(value, str):
+            raise _fail(where, f"{key} = {value!r} must be a string")
+        return value
     if kind is bool:
         if not isinstance(value, bool):
             raise _fail(where, f"{key} = {value!r} must be true or false")
@@ -347,7 +359,8 @@ def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
     _unknown(f"{where} [sensors]", sensors, _SENSOR_KEYS)
     if sensors:
         values = {
-            k: _number(f"{where} [sensors]", k, v, _SENSOR_KEYS[k]) for k, v in sensors.items()
+            _SENSOR_FIELDS.get(k, k): _number(f"{where} [sensors]", k, v, _SENSOR_KEYS[k])
+            for k, v in sensors.items()
         }
         try:
             kwargs["sensors"] = replace(kwargs.get("sensors", SensorModel()), **values)

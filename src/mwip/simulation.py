@@ -89,6 +89,11 @@ STATUS_DIVERGED = "diverged"
 # Inputs
 
 
+JITTER_DISTRIBUTIONS = ("uniform", "gaussian")
+#: Gaussian sampling jitter is clipped at this many standard deviations.
+JITTER_CLIP = 3.0
+
+
 @dataclass(frozen=True)
 class SensorModel:
     """What the robot's sensors deliver to the controller.
@@ -107,6 +112,14 @@ class SensorModel:
         wheel relative to the body. True: the encoder is on the motor shaft, so a wheel
         revolution is ``encoder_cpr x gear_ratio`` counts
         (:func:`mwip.sensors.encoder_resolution`).
+    sampling_jitter : float
+        Standard deviation (s) of the sampling instants about the nominal grid: sample
+        k is taken at ``t_k = k Ts + e_k`` (e_0 = 0, time counts from the first sample)
+        and its torque takes effect at ``t_k + actuation_delay``; the controller still
+        assumes the nominal Ts. 0 (default) is today's exact grid, bit for bit.
+    jitter_distribution : str
+        ``"uniform"`` (e_k uniform on +-sqrt(3) std) or ``"gaussian"`` (normal, clipped
+        at +-3 std so the instants stay ordered); see :attr:`jitter_bound`.
 
     The tilt sensor reads theta; the gyro reads the body's pitch rate (theta_dot on flat
     ground). Wheel speed is the mean encoder rate (backward difference over Ts) plus the
@@ -118,6 +131,8 @@ class SensorModel:
     gyro_noise: float = 0.01
     encoder_cpr: int = 1024
     encoder_on_motor_shaft: bool = False
+    sampling_jitter: float = 0.0
+    jitter_distribution: str = "uniform"
 
     def __post_init__(self) -> None:
         if not isinstance(self.encoder_on_motor_shaft, bool):
@@ -133,6 +148,35 @@ class SensorModel:
             why="counts per revolution; 0 = ideal",
         )  # fmt: skip
         object.__setattr__(self, "encoder_cpr", cpr)
+        jitter = real_number("SensorModel", "sampling_jitter", self.sampling_jitter, lo=0.0,
+                             unit="s (standard deviation)")  # fmt: skip
+        object.__setattr__(self, "sampling_jitter", jitter)
+        if self.jitter_distribution not in JITTER_DISTRIBUTIONS:
+            raise ParameterError(
+                f"SensorModel.jitter_distribution = {self.jitter_distribution!r}: choose one "
+                f"of {', '.join(repr(x) for x in JITTER_DISTRIBUTIONS)}"
+            )
+
+    def __repr__(self) -> str:
+        # Without jitter the repr is the one written before it existed: a study's
+        # identity (montecarlo.StudySpec.identity) carries it.
+        text = (
+            f"SensorModel(tilt_noise={self.tilt_noise!r}, gyro_noise={self.gyro_noise!r}, "
+            f"encoder_cpr={self.encoder_cpr!r}, "
+            f"encoder_on_motor_shaft={self.encoder_on_motor_shaft!r}"
+        )
+        if self.sampling_jitter > 0.0:
+            text += (
+                f", sampling_jitter={self.sampling_jitter!r}, "
+                f"jitter_distribution={self.jitter_distribution!r}"
+            )
+        return text + ")"
+
+    @property
+    def jitter_bound(self) -> float:
+        """Largest |e_k| (s): sqrt(3) std (uniform) or 3 std (gaussian, clipped)."""
+        scale = math.sqrt(3.0) if self.jitter_distribution == "uniform" else JITTER_CLIP
+        return scale * self.sampling_jitter
 
     @classmethod
     def ideal(cls) -> SensorModel:
@@ -425,6 +469,15 @@ class Scenario:
                 f"{self.substep!r} s in [0, sampling_period = {self.sampling_period!r} s]"
             )
         object.__setattr__(self, "actuation_delay", float(delay))
+        bound = self.sensors.jitter_bound
+        if 2.0 * bound + self.actuation_delay > self.sampling_period * (1 + 1e-9):
+            raise ParameterError(
+                f"Scenario.sensors.sampling_jitter = {self.sensors.sampling_jitter!r} s "
+                f"({self.sensors.jitter_distribution}): the instants move by up to "
+                f"{bound:.3g} s; 2 x {bound:.3g} s + actuation_delay {self.actuation_delay:g} s "
+                f"must be <= sampling_period = {self.sampling_period!r} s, so that every "
+                "torque takes effect before the next sample"
+            )
         ratio = self.sampling_period / self.substep
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
             raise ParameterError(
@@ -590,6 +643,11 @@ class LoopInputs(NamedTuple):
     aux: np.ndarray  # OUTPUT: per-sample actuator/estimator record, (n_steps, X_SIZE)
     # or (0, X_SIZE) when neither a motor nor an IMU is simulated (written by the loop)
     command: np.ndarray  # command per sample, (n_steps, 2): v_d (m/s), omega_d (rad/s)
+    # Sampling jitter (SensorModel.sampling_jitter); all three empty without it:
+    jitter: np.ndarray  # offsets e_k of the instants from k Ts, s, (n_steps + 1,) or (0,)
+    pieces: np.ndarray  # RK4 step lengths of each period t_k .. t_k+1, s, (n_steps, M)
+    # (0 marks an unused slot); D then has M rows per sample, one per piece
+    switch: np.ndarray  # per period: pieces before this index carry the previous torque
 
 
 # Actuator configuration slots (LoopInputs.act).
@@ -665,7 +723,7 @@ def _with_plant(L, P, slope, noise):
     return LoopInputs(
         P, slope, L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, L.D, noise, L.enc_res,
         L.torque_limit, L.fall_angle, L.n_delay, L.act, L.sense, L.imu, L.imu_noise, L.aux,
-        L.command,
+        L.command, L.jitter, L.pieces, L.switch,
     )  # fmt: skip
 
 
@@ -714,7 +772,7 @@ def _sense(L, c, s, j, y):
     if L.act[A_MODE] != 0.0:
         out = _motor_at(L, c, s, c[K_DR], c[K_DL])
         u_r, u_l = out[0], out[1]
-    d = L.D[j * L.n_sub]
+    d = L.D[j * _rows_per_sample(L)]
     f = _specific_force_at(P, L.slope, s, u_r, u_l, d[0], d[1], d[2], Ip[0], Ip[1], Ip[2])
     w = _body_rates(L.slope, s)
     n = L.imu_noise[j]
@@ -871,19 +929,40 @@ def _axpy(s, a, d):
 
 
 @njit(cache=True)
+def _rows_per_sample(L):
+    """Rows of ``L.D`` per sample: RK4 substeps, or with jitter the period's pieces."""
+    return L.pieces.shape[1] if L.jitter.shape[0] > 0 else L.n_sub
+
+
+@njit(cache=True)
 def _actuate(L, c, s, ur, ul, j):
     """Actuation stage: turn the controller's (clipped) wheel torques into the plant's
     motion over sample ``j``'s period; returns the state at its end.
 
-    Torque mode (``act[A_MODE] == 0``) is :func:`_advance` unchanged. Voltage mode: the
-    firmware conversion (nominal motor, estimated wheel rates) gives the duties, held
-    over the period after the actuation delay; the true motors drive the wheels in every
-    RK4 stage.
+    Torque mode (``act[A_MODE] == 0``) without jitter is :func:`_advance` unchanged.
+    Voltage mode: the firmware conversion (nominal motor, estimated wheel rates) gives
+    the duties, held over the period after the actuation delay; the true motors drive
+    the wheels in every RK4 stage. With sampling jitter the period runs from t_k to
+    t_k+1 in the pieces of ``L.pieces[j]`` (the substep grid cut at t_k, at the
+    switching instant t_k + delay and at t_k+1), the previous input before the switch.
     """
-    i0 = j * L.n_sub
-    if L.act[A_MODE] == 0.0:
-        return _advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D, i0,
-                        L.n_sub, L.h)  # fmt: skip
+    jittered = L.jitter.shape[0] > 0
+    torque_mode = L.act[A_MODE] == 0.0
+    if torque_mode and not jittered:
+        return _advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D,
+                        j * L.n_sub, L.n_sub, L.h)  # fmt: skip
+    n_pieces = _rows_per_sample(L)
+    i0 = j * n_pieces
+    switch = L.switch[j] if jittered else L.n_delay
+    if torque_mode:
+        for m in range(n_pieces):
+            h = L.pieces[j, m]
+            if h > 0.0:
+                d = L.D[i0 + m]
+                a, b = (c[K_UR], c[K_UL]) if m < switch else (ur, ul)
+                s = _rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
+                              (d[6], d[7], d[8]), h)  # fmt: skip
+        return s
     Mn = L.act[A_NOM:A_SIZE]
     N = L.P[I_NG]
     d_r = _torque_to_duty(Mn, N, ur, c[K_RATE_R])
@@ -906,12 +985,14 @@ def _actuate(L, c, s, ur, ul, j):
             a[X_E_EL + i] = c[K_E + i]
     cur = (c[K_IR], c[K_IL])
     e = (c[K_E], c[K_E + 1], c[K_E + 2], c[K_E + 3])
-    for m in range(L.n_sub):
-        d = L.D[i0 + m]
-        a_r = c[K_DR] if m < L.n_delay else d_r
-        a_l = c[K_DL] if m < L.n_delay else d_l
-        s, cur, e = _motor_rk4(L, s, cur, e, a_r, a_l, (d[0], d[1], d[2]),
-                               (d[3], d[4], d[5]), (d[6], d[7], d[8]), L.h)  # fmt: skip
+    for m in range(n_pieces):
+        h = L.pieces[j, m] if jittered else L.h
+        if h > 0.0:
+            d = L.D[i0 + m]
+            a_r = c[K_DR] if m < switch else d_r
+            a_l = c[K_DL] if m < switch else d_l
+            s, cur, e = _motor_rk4(L, s, cur, e, a_r, a_l, (d[0], d[1], d[2]),
+                                   (d[3], d[4], d[5]), (d[6], d[7], d[8]), h)  # fmt: skip
     c[K_IR], c[K_IL] = cur  # states when L > 0; unused (algebraic) when L = 0
     c[K_DR] = d_r
     c[K_DL] = d_l
@@ -1130,6 +1211,67 @@ class _IMUNoiseStream:
         return self._rng.standard_normal((count, 9))
 
 
+class _JitterStream:
+    """The offsets e_k (s) of the sampling instants t_k = k Ts + e_k, window by window,
+    from a third generator spawned from the scenario's seed (the sensor noise streams
+    stay what they are); e_0 = 0. ``take(count)`` gives the window's count + 1 offsets,
+    its samples' and the next sample's (where its last period ends)."""
+
+    def __init__(self, scenario: Scenario):
+        sens = scenario.sensors
+        self._std = sens.sampling_jitter
+        self._uniform = sens.jitter_distribution == "uniform"
+        seq = np.random.SeedSequence(scenario.seed, spawn_key=(2,))
+        self._rng = np.random.default_rng(seq)
+        self._last = 0.0
+
+    def take(self, count: int) -> np.ndarray:
+        if self._std == 0.0:
+            return np.zeros(0)
+        if self._uniform:
+            e = math.sqrt(3.0) * self._std * (2.0 * self._rng.random(count) - 1.0)
+        else:
+            bound = JITTER_CLIP * self._std
+            e = np.clip(self._std * self._rng.standard_normal(count), -bound, bound)
+        out = np.concatenate([[self._last], e])
+        self._last = float(out[-1])
+        return out
+
+
+def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray):
+    """The RK4 pieces of the jittered periods ``first .. first + count - 1`` (count =
+    len(offsets) - 1): the fixed substep grid i h cut at t_k, at the switching instant
+    t_k + delay and at t_k+1. Returns the piece lengths (count, M), the index of the
+    first piece after the switch (count,) and the external torques at the pieces' stage
+    times (count * M, 9).
+
+    Grid points within 1e-9 h of an instant are dropped (no sliver steps); unused
+    slots have length 0 and are skipped by the loop.
+    """
+    Ts, h = scenario.sampling_period, scenario.substep
+    count = offsets.size - 1
+    t = (first + np.arange(count + 1)) * Ts + offsets
+    t0, t1 = t[:-1], t[1:]
+    t_sw = t0 + scenario.actuation_delay
+    span = Ts + 2.0 * scenario.sensors.jitter_bound
+    n_grid = int(math.ceil(span / h)) + 1
+    grid = (np.floor(t0 / h)[:, None] + 1.0 + np.arange(n_grid)[None, :]) * h
+    tol = 1e-9 * h
+    bad = grid >= (t1 - tol)[:, None]
+    for instant in (t0, t_sw):
+        bad |= np.abs(grid - instant[:, None]) <= tol
+    grid[bad] = np.broadcast_to(t1[:, None], grid.shape)[bad]
+    bounds = np.sort(np.concatenate([t0[:, None], t_sw[:, None], grid, t1[:, None]], axis=1))
+    pieces = np.ascontiguousarray(np.diff(bounds, axis=1))
+    switch = np.sum(bounds[:, 1:] <= t_sw[:, None], axis=1).astype(np.int64)
+    start = bounds[:, :-1]
+    inset = 1e-9 * pieces  # as _stage_times: just inside each piece
+    times = np.stack([start + inset, start + 0.5 * pieces, start + pieces - inset], axis=2)
+    values = _sample_disturbance(scenario.disturbance, times.ravel())
+    D = np.ascontiguousarray(values.reshape(count * pieces.shape[1], 9))
+    return pieces, switch, D
+
+
 def _act_config(scenario: Scenario, motor_nominal: MotorParams | None) -> np.ndarray:
     act = np.zeros(A_SIZE)
     if scenario.motor is not None:
@@ -1163,12 +1305,15 @@ def _sense_config(scenario: Scenario) -> np.ndarray:
 
 def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
                 noise: np.ndarray | None = None, imu_noise: np.ndarray | None = None,
-                motor_nominal: MotorParams | None = None) -> LoopInputs:  # fmt: skip
+                motor_nominal: MotorParams | None = None,
+                jitter: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
     """The compiled loop's inputs for samples ``first .. first + count - 1`` (default:
     the whole run) of ``scenario``.
 
-    ``noise`` (shape (count, 2)) is the window's sensor noise; by default it is drawn
-    from the scenario's seed, which is right for a whole run (``first = 0``).
+    ``noise`` (shape (count, 2)) is the window's sensor noise, ``imu_noise`` its IMU
+    normals and ``jitter`` its count + 1 sampling-instant offsets (:class:`_JitterStream`);
+    by default they are drawn from the scenario's seed, which is right for a whole run
+    (``first = 0``).
     """
     count = scenario.n_steps - first if count is None else count
     if noise is None:
@@ -1179,6 +1324,15 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         if first != 0 and scenario.imu is not None:
             raise ValueError("loop_inputs: pass the window's imu_noise when first > 0")
         imu_noise = _IMUNoiseStream(scenario).take(count)
+    if jitter is None:
+        if first != 0 and scenario.sensors.sampling_jitter > 0.0:
+            raise ValueError("loop_inputs: pass the window's jitter when first > 0")
+        jitter = _JitterStream(scenario).take(count)
+    if jitter.size:
+        pieces, switch, D = _jitter_schedule(scenario, first, jitter)
+    else:
+        pieces, switch = np.zeros((0, 0)), np.zeros(0, dtype=np.int64)
+        D = _disturbance_table(scenario, first, count)
     recorded = scenario.motor is not None or scenario.imu is not None
     s0 = np.zeros(8)
     s0[: len(scenario.initial_state)] = scenario.initial_state
@@ -1191,27 +1345,32 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         n_sub=scenario.n_substeps,
         h=scenario.substep,
         Ts=scenario.sampling_period,
-        D=_disturbance_table(scenario, first, count),
+        D=D,
         noise=np.ascontiguousarray(noise, dtype=np.float64),
         enc_res=scenario.sensors.resolution(scenario.params.gear_ratio),
         torque_limit=scenario.torque_limit,
         fall_angle=scenario.fall_angle,
         n_delay=scenario.n_delay_substeps,
-        command=_command_table(scenario, first, count),
+        command=_command_table(scenario, first, count, jitter),
         act=_act_config(scenario, motor_nominal),
         sense=_sense_config(scenario),
         imu=scenario.imu.to_array() if scenario.imu is not None else np.zeros(len(IMU_LAYOUT)),
         imu_noise=np.ascontiguousarray(imu_noise, dtype=np.float64),
         aux=np.full((int(count) if recorded else 0, X_SIZE), np.nan),
+        jitter=np.ascontiguousarray(jitter, dtype=np.float64),
+        pieces=pieces,
+        switch=switch,
     )
 
 
-def _command_table(scenario: Scenario, first: int, count: int) -> np.ndarray:
+def _command_table(scenario: Scenario, first: int, count: int, jitter=()) -> np.ndarray:
     """The command at the sampling instants of samples ``first .. first+count-1``
-    (zeros without a command), shape (count, 2)."""
+    (zeros without a command), shape (count, 2); ``jitter``: their offsets (s), if any."""
     if scenario.command is None:
         return np.zeros((count, 2))
     t = (first + np.arange(count)) * scenario.sampling_period
+    if len(jitter):
+        t = t + jitter[:count]
     return np.ascontiguousarray(scenario.command.sample(t))
 
 
@@ -1220,14 +1379,14 @@ def _windows(scenario: Scenario, motor_nominal: MotorParams | None = None):
     per_window = max(1, min(WINDOW_STEPS, _WINDOW_SUBSTEPS // scenario.n_substeps))
     stream = _NoiseStream(scenario)
     imu_stream = _IMUNoiseStream(scenario)
+    jitter_stream = _JitterStream(scenario)
     first = 0
     while first < scenario.n_steps:
         count = min(per_window, scenario.n_steps - first)
-        noise = stream.take(count)
-        imu_noise = imu_stream.take(count)
         yield loop_inputs(
-            scenario, first, count, noise=noise, imu_noise=imu_noise, motor_nominal=motor_nominal
-        )
+            scenario, first, count, noise=stream.take(count), imu_noise=imu_stream.take(count),
+            motor_nominal=motor_nominal, jitter=jitter_stream.take(count),
+        )  # fmt: skip
         first += count
 
 
@@ -1387,7 +1546,7 @@ def simulate(
         us = np.full((L.n_steps, 2), np.nan)
         sigs = np.full((L.n_steps, k.N_SIGNALS_ALL), np.nan)
         done, status = run_window(L, carry, states, ys, us, sigs)
-        record.add(L.first_step, done, states, ys, us, sigs)
+        record.add(L.first_step, done, states, ys, us, sigs, L.jitter)
         if L.aux.shape[0]:
             j = np.arange(done)
             aux_parts.append(L.aux[j[(L.first_step + j) % record_every == 0]])
@@ -1396,13 +1555,16 @@ def simulate(
             break
     name = getattr(controller, "name", type(controller).__name__)
     kept, state, ys, us, sigs = record.arrays()
+    time = kept * scenario.sampling_period
+    if record.offsets:  # sampling jitter: the instants the samples were taken at
+        time = time + np.concatenate(record.offsets + [record.final_offset])
     if compiled:
         signals = {n: sigs[:, k.ALL_SIGNAL_NAMES.index(n)].copy() for n in signal_names}
     else:
         steps = kept[:-1]
         signals = {n: np.asarray(v)[steps] for n, v in run_window.collected.items()}
     return SimulationResult(
-        time=kept * scenario.sampling_period,
+        time=time,
         state=state,
         measurement=ys,
         torque=us,
@@ -1413,6 +1575,15 @@ def simulate(
         controller=str(name),
         aux=_aux_columns(aux_parts, scenario, carry),
     )
+
+
+def require_exact_grid(scenario: Scenario, where: str) -> None:
+    """Refuse sampling jitter in a loop that samples on the exact grid only."""
+    if scenario.sensors.sampling_jitter > 0.0:
+        raise ParameterError(
+            f"{where} samples on the exact grid: Scenario.sensors.sampling_jitter = "
+            f"{scenario.sensors.sampling_jitter!r} s must be 0 here (mwip.simulate runs it)"
+        )
 
 
 def _unwrap_drive(controller, scenario: Scenario):
@@ -1461,13 +1632,18 @@ class _Record:
         self.index: list[np.ndarray] = []
         self.parts: list[tuple[np.ndarray, ...]] = []
         self.final: tuple | None = None
+        self.offsets: list[np.ndarray] = []  # jitter of the kept instants
+        self.final_offset = np.zeros(0)
 
-    def add(self, first, done, states, ys, us, sigs):
+    def add(self, first, done, states, ys, us, sigs, jitter):
         j = np.arange(done)
         keep = j[(first + j) % self.every == 0]
         self.index.append(first + keep)
         self.parts.append((states[keep], ys[keep], us[keep], sigs[keep]))
         self.final = (first + done, states[done])
+        if jitter.shape[0]:
+            self.offsets.append(jitter[keep])
+            self.final_offset = jitter[done : done + 1]
 
     def arrays(self):
         n_final, s_final = self.final

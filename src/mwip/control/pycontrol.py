@@ -69,8 +69,9 @@ def _control():
 def _loop_data(scenario):
     # The scenario's external torques at the RK4 stage times and its sensor noise, as
     # mwip.simulate draws them.
-    from ..simulation import loop_inputs
+    from ..simulation import loop_inputs, require_exact_grid
 
+    require_exact_grid(scenario, "the python-control plant")
     inputs = loop_inputs(scenario)
     return inputs.D, inputs.noise, inputs.enc_res
 
