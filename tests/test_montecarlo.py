@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +16,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mwip import RobotParams, paper_protocol, run_metrics, simulate
+from mwip import RobotParams, run_metrics, simulate
 from mwip import montecarlo as mc
 from mwip.cases import CHASSIS
 from mwip.control.catalog import make_controller
 from mwip.errors import OutputExistsError
+from mwip.protocol import asbuilt_protocol
 
 CTRLS = ("lqr-paper", "dsc", "dscndo")
 
@@ -96,14 +98,8 @@ def test_redraw_keeps_factors_uniform_over_the_valid_region():
 # --- the fast path equals simulate() + run_metrics() ------------------------------------
 
 
-def test_batch_path_equals_simulate_and_run_metrics():
-    protocol = paper_protocol()
-    spec = mc.StudySpec(n=24, controllers=("lqr-paper", "lqr", "dsc", "dscndo"), perturb=0.3,
-                        slope_range=6.0, seed=11)  # fmt: skip
-    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
-    fell = np.flatnonzero(table["fell"])
-    assert fell.size > 0, "the comparison should include runs that fell"
-    rows = list(fell[:3]) + [0, 1, 2, 3, 6, 7]
+def _assert_rows_are_simulate(spec, table, rows):
+    protocol = spec.protocol
     for i in rows:
         row = {n: table[n][i] for n in table.names}
         draw = spec.draw(int(row["run"]))
@@ -123,6 +119,33 @@ def test_batch_path_equals_simulate_and_run_metrics():
         for col, value in close.items():
             assert row[col] == pytest.approx(value, rel=1e-12, abs=1e-15), (where, col)
         assert row["slope_deg"] == pytest.approx(math.degrees(draw.scenario().slope), rel=1e-15)
+
+
+def test_batch_path_equals_simulate_and_run_metrics():
+    spec = mc.StudySpec(n=24, controllers=("lqr-paper", "lqr", "dsc", "dscndo"), perturb=0.3,
+                        slope_range=6.0, seed=11)  # fmt: skip
+    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
+    fell = np.flatnonzero(table["fell"])
+    assert fell.size > 0, "the comparison should include runs that fell"
+    _assert_rows_are_simulate(spec, table, list(fell[:3]) + [0, 1, 2, 3, 6, 7])
+
+
+@pytest.mark.parametrize("jitter", [0.0, 3e-4], ids=["grid", "jitter"])
+def test_batch_path_runs_the_robot_as_built(jitter):
+    # Motors driven through the firmware conversion, IMU + Kalman tilt, motor-side
+    # encoders (and sampling jitter): the batch runs each drawn robot exactly as
+    # simulate() does, with the run's own IMU noise and jitter.
+    base = asbuilt_protocol()
+    sensors = replace(base.sensors, sampling_jitter=jitter)
+    protocol = base.replace(sensors=sensors, duration=3.0)
+    spec = mc.StudySpec(n=6, controllers=("lqr-paper", "dsc", "dscndo"), perturb=0.3,
+                        slope_range=4.0, seed=5, protocol=protocol)  # fmt: skip
+    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
+    assert len(set(np.round(table["rms_tilt_rad"], 12))) == len(table)  # all runs differ
+    _assert_rows_are_simulate(spec, table, range(len(table)))
+    # gains.json: the gains of the torque controllers inside the voltage drive.
+    gains = mc.study_gains(spec)
+    assert gains == mc.study_gains(mc.StudySpec(n=1, controllers=spec.controllers))
 
 
 # --- determinism ------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from numba import njit
 
 from .control import _kernels as k
 from .model import _forward_speed
-from .simulation import AT_LIMIT, K_SIZE, _loop_start, _run_compiled, _with_plant
+from .simulation import AT_LIMIT, K_SIZE, _loop_start, _run_compiled, _with_run
 
 __all__ = ["run_batch", "METRIC_COLUMNS"]
 
@@ -43,12 +43,12 @@ __doc__ += "\n" + "\n".join(f"- ``{name}``" for name in METRIC_COLUMNS) + "\n"
 
 
 @njit(cache=True, nogil=True)
-def run_batch(Ps, slopes, noises, L, C, out):
-    """Run controller ``C`` on every plant ``Ps[i]`` on slope ``slopes[i]`` with sensor
-    noise ``noises[i]``; write the metrics of run ``i`` into ``out[i]``.
+def run_batch(R, L, C, out):
+    """Run controller ``C`` on every run ``i`` of ``R`` (:class:`mwip.simulation.BatchRuns`:
+    plant, slope, sensor and IMU noise, sampling jitter); write its metrics into ``out[i]``.
 
-    ``L`` (:func:`mwip.simulation.loop_inputs`) gives everything else; its external
-    torques ``D`` are shared by all runs.
+    ``L`` (:func:`mwip.simulation.batch_runs`) gives everything the runs share: the
+    protocol, the motors and the firmware's nominal motor, the IMU and estimators.
     """
     n_steps = L.n_steps
     states = np.empty((n_steps + 1, 8))
@@ -57,8 +57,8 @@ def run_batch(Ps, slopes, noises, L, C, out):
     sigs = np.empty((n_steps, k.N_SIGNALS_ALL))
     carry = np.empty(K_SIZE)
     mem = np.zeros(k.M_SIZE_TRACK)
-    for i in range(Ps.shape[0]):
-        run = _with_plant(L, Ps[i], slopes[i], noises[i])
+    for i in range(R.P.shape[0]):
+        run = _with_run(L, R, i)
         _loop_start(run, carry)
         n_done, status = _run_compiled(run, C, carry, mem, states, ys, us, sigs)
         reduce_run(run, states, us, n_done, status, out[i])
@@ -105,3 +105,5 @@ def reduce_run(run, states, us, n_done, status, o):
     o[O_DISTANCE] = math.hypot(dx, dy)
     o[O_SATURATION] = n_limit / n_done if n_done > 0 else 0.0
     o[O_DURATION] = n_done * run.Ts
+    if run.jitter.shape[0] > 0:  # the run (one window) ends at the jittered instant
+        o[O_DURATION] += run.jitter[n_done]

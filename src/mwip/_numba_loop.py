@@ -26,7 +26,7 @@ from .simulation import (
     _finite,
     _loop_start,
     _sense,
-    _with_plant,
+    _with_run,
 )
 
 __all__ = ["run_numba", "run_batch_numba"]
@@ -72,17 +72,17 @@ def run_numba(L, step, reset, params, carry, mem, states, ys, us):
 
 
 @njit(nogil=True)
-def run_batch_numba(Ps, slopes, noises, L, step, reset, params, mem_size, out):
-    """:func:`mwip._batch.run_batch` for a numba controller: the metrics of every plant
-    ``Ps[i]`` into ``out[i]`` (same columns and reductions)."""
+def run_batch_numba(R, L, step, reset, params, mem_size, out):
+    """:func:`mwip._batch.run_batch` for a numba controller: the metrics of every run
+    ``i`` of ``R`` into ``out[i]`` (same columns and reductions)."""
     n_steps = L.n_steps
     states = np.empty((n_steps + 1, 8))
     ys = np.empty((n_steps, 5))
     us = np.empty((n_steps, 2))
     carry = np.empty(K_SIZE)
     mem = np.zeros(mem_size)
-    for i in range(Ps.shape[0]):
-        run = _with_plant(L, Ps[i], slopes[i], noises[i])
+    for i in range(R.P.shape[0]):
+        run = _with_run(L, R, i)
         _loop_start(run, carry)
         n_done, status = run_numba(run, step, reset, params, carry, mem, states, ys, us)
         reduce_run(run, states, us, n_done, status, out[i])

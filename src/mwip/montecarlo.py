@@ -102,7 +102,15 @@ from .control.numba_controller import NumbaController
 from .errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from .params import BodyPart, RobotParams, body_from_parts
 from .protocol import Protocol, paper_protocol
-from .simulation import STATUS_COMPLETED, STATUS_NAMES, Scenario, loop_inputs, memory_limit
+from .simulation import (
+    STATUS_COMPLETED,
+    STATUS_NAMES,
+    Scenario,
+    _act_config,
+    _unwrap_drive,
+    batch_runs,
+    memory_limit,
+)
 from .study_controllers import StudyController, study_controllers
 
 __all__ = [
@@ -567,11 +575,9 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
     draws = [spec.draw(i) for i in range(start, stop)]
     scenarios = [d.scenario(protocol) for d in draws]
     m = len(draws)
-    Ps = np.ascontiguousarray(np.stack([s.params.to_array() for s in scenarios]))
-    slopes = np.array([s.slope for s in scenarios], dtype=np.float64)
-    noise = np.ascontiguousarray(np.stack([loop_inputs(s).noise for s in scenarios]))
-    # The protocol's pushes, initial state and sensors are the same for every run.
-    shared = loop_inputs(scenarios[0])
+    # The protocol's pushes, initial state, sensors and motors are the same for every
+    # run; the plant, slope and noise (and jitter) are the run's own.
+    shared, runs = batch_runs(scenarios)
     # make_controller designs on case.nominal, the base robot's for every run, so one
     # design per controller serves the whole chunk (the LQR design costs more than a run).
     nominal_case = draws[0].case()
@@ -581,19 +587,13 @@ def _run_chunk(spec: StudySpec, start: int, stop: int) -> dict[str, np.ndarray]:
         if entry.compiled:
             controller = entry.build(nominal_case, protocol)
             _check_period(entry.name, controller, protocol)
-            if isinstance(controller, NumbaController):
-                _run_numba_batch(controller, Ps, slopes, noise, shared, metrics[ci])
-            else:
-                _batch.run_batch(Ps, slopes, noise, shared, controller.config, metrics[ci])
+            _batch_metrics(controller, scenarios[0], shared, runs, metrics[ci])
             continue
         for j, (d, sc) in enumerate(zip(draws, scenarios, strict=True)):
             # A factory designs on the drawn robot's own parameters.
             controller = entry.build(d.case(), protocol, params=d.plant)
-            if isinstance(controller, CompiledController):
-                _check_period(entry.name, controller, protocol)
-                _batch.run_batch(Ps[j : j + 1], slopes[j : j + 1], noise[j : j + 1], shared,
-                                 controller.config, metrics[ci, j : j + 1])  # fmt: skip
-            else:
+            if not _batch_metrics(controller, sc, shared, runs.take(j), metrics[ci, j : j + 1],
+                                  name=entry.name, protocol=protocol):  # fmt: skip
                 _python_metrics(controller, sc, metrics[ci, j])
     # Rows run-major: run start with every controller, then run start + 1, ...
     flat = metrics.transpose(1, 0, 2).reshape(m * n_ctrl, -1)
@@ -636,11 +636,26 @@ def study_gains(spec: StudySpec) -> dict:
     return out
 
 
-def _run_numba_batch(c, Ps, slopes, noise, shared, out) -> None:
-    from ._numba_loop import run_batch_numba
+def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protocol=None) -> bool:
+    """The metrics of ``runs`` with ``controller`` from the compiled batch, True; False
+    for a controller written in Python. A :class:`~mwip.simulation.VoltageDrive` runs
+    its torque controller with its nominal motor in the loop, as :func:`mwip.simulate`
+    does. With ``name``, the controller's sampling period is checked against
+    ``protocol``'s first."""
+    inner, motor_nominal = _unwrap_drive(controller, scenario)
+    if not isinstance(inner, (CompiledController, NumbaController)):
+        return False
+    if name is not None:
+        _check_period(name, inner, protocol)
+    L = shared._replace(act=_act_config(scenario, motor_nominal))
+    if isinstance(inner, NumbaController):
+        from ._numba_loop import run_batch_numba
 
-    run_batch_numba(Ps, slopes, noise, shared, c.step_fn, c.reset_fn, c.params,
-                    c.memory_size, out)  # fmt: skip
+        run_batch_numba(runs, L, inner.step_fn, inner.reset_fn, inner.params,
+                        inner.memory_size, out)  # fmt: skip
+    else:
+        _batch.run_batch(runs, L, inner.config, out)
+    return True
 
 
 def _check_period(name: str, controller, protocol: Protocol) -> None:
@@ -1347,6 +1362,24 @@ def _factory_words(spec: StudySpec) -> str:
     return f"{', '.join(names)} designed on each drawn robot's own parameters. "
 
 
+def _sensor_words(pr: Protocol) -> str:
+    sens = pr.sensors
+    shaft = "motor shaft" if sens.encoder_on_motor_shaft else "wheel"
+    if pr.imu is None:
+        words = (f"sensor noise (tilt {sens.tilt_noise:g} rad, gyro {sens.gyro_noise:g} rad/s, "
+                 f"{sens.encoder_cpr} counts/rev encoders)")  # fmt: skip
+    else:
+        words = (f"IMU ({pr.estimator.tilt} tilt estimate), {sens.encoder_cpr} counts/rev "
+                 f"encoders on the {shaft}")  # fmt: skip
+    if pr.motor is not None:
+        words += (f", DC gearmotors (N = {pr.as_built(RobotParams.reference()).gear_ratio:g}) "
+                  "driven by voltage through the firmware's torque-to-duty conversion")  # fmt: skip
+    if sens.sampling_jitter > 0.0:
+        words += (f", sampling jitter {1e6 * sens.sampling_jitter:g} us std "
+                  f"({sens.jitter_distribution})")  # fmt: skip
+    return words
+
+
 def summary_markdown(table: MonteCarloTable) -> str:
     """The study summary as Markdown: what was drawn, and the per-controller table."""
     summaries = summarize(table)
@@ -1366,9 +1399,8 @@ def summary_markdown(table: MonteCarloTable) -> str:
             "Protocol: "
             f"{pr.duration:g} s, Ts = {1e3 * pr.sampling_period:g} ms, RK4 substep "
             f"{1e3 * pr.substep:g} ms, torque limit {pr.torque_limit:g} N m per wheel, "
-            f"initial tilt {pr.initial_tilt:g} rad, {len(pr.pushes)} pushes, sensor noise "
-            f"(tilt {pr.sensors.tilt_noise:g} rad, gyro {pr.sensors.gyro_noise:g} rad/s, "
-            f"{pr.sensors.encoder_cpr} counts/rev encoders), each run its own noise seed.",
+            f"initial tilt {pr.initial_tilt:g} rad, {len(pr.pushes)} pushes, "
+            f"{_sensor_words(pr)}, each run its own noise seed.",
             "",
         ]
     lines += [

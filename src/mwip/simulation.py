@@ -717,13 +717,62 @@ STATUS_NAMES = (STATUS_COMPLETED, STATUS_FELL, STATUS_DIVERGED)
 _CODE_COMPLETED, _CODE_FELL, _CODE_DIVERGED = range(3)
 
 
+class BatchRuns(NamedTuple):
+    """What differs between the runs of a batch (:mod:`mwip._batch`), run ``i`` in row
+    ``i`` of every field; the rest of the loop's inputs is one :class:`LoopInputs`.
+
+    Built by :func:`batch_runs`. Without sampling jitter the external torques are the
+    same for every run (``D`` has one row) and the jitter fields are empty.
+    """
+
+    P: np.ndarray  # plant parameters, (m, len(RobotParams.to_array()))
+    slope: np.ndarray  # ground inclination, rad, (m,)
+    noise: np.ndarray  # sensor noise, (m, n_steps, 2)
+    imu_noise: np.ndarray  # IMU standard normals, (m, n_steps, 9), or (m, 0, 9)
+    jitter: np.ndarray  # sampling-instant offsets, s, (m, n_steps + 1), or (m, 0)
+    pieces: np.ndarray  # RK4 piece lengths, s, (m, n_steps, M), or (m, 0, 0)
+    switch: np.ndarray  # switching piece per period, (m, n_steps), or (m, 0)
+    D: np.ndarray  # external torques, (m, rows, 9) with jitter, else (1, rows, 9)
+
+    def take(self, i: int) -> BatchRuns:
+        """Run ``i`` alone, as a batch of one."""
+        one = slice(i, i + 1)
+        shared_d = self.D.shape[0] == 1
+        return BatchRuns(*(v[one] for v in self[:-1]), self.D if shared_d else self.D[one])
+
+
+def batch_runs(scenarios: Sequence[Scenario], motor_nominal: MotorParams | None = None):
+    """The shared :class:`LoopInputs` (of ``scenarios[0]``) and the :class:`BatchRuns` of
+    ``scenarios``, which must differ only in plant, slope and seed (a study's runs)."""
+    Ls = [loop_inputs(s, motor_nominal=motor_nominal) for s in scenarios]
+    L = Ls[0]
+    jittered = L.jitter.shape[0] > 0
+
+    def stack(name):
+        return np.ascontiguousarray(np.stack([getattr(x, name) for x in Ls]))
+
+    runs = BatchRuns(
+        P=stack("P"), slope=np.array([x.slope for x in Ls], dtype=np.float64),
+        noise=stack("noise"), imu_noise=stack("imu_noise"), jitter=stack("jitter"),
+        pieces=stack("pieces"), switch=stack("switch"),
+        D=stack("D") if jittered else np.ascontiguousarray(L.D[None]),
+    )  # fmt: skip
+    return L, runs
+
+
 @njit(cache=True)
-def _with_plant(L, P, slope, noise):
-    """``L`` with another plant, slope and sensor noise (the batch kernel's runs)."""
+def _with_run(L, R, i):
+    """``L`` with run ``i`` of the batch ``R`` (:class:`BatchRuns`)."""
+    jittered = R.jitter.shape[1] > 0
+    D = R.D[i] if jittered else R.D[0]
+    jitter = R.jitter[i] if jittered else L.jitter
+    pieces = R.pieces[i] if jittered else L.pieces
+    switch = R.switch[i] if jittered else L.switch
+    imu_noise = R.imu_noise[i] if R.imu_noise.shape[1] > 0 else L.imu_noise
     return LoopInputs(
-        P, slope, L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, L.D, noise, L.enc_res,
-        L.torque_limit, L.fall_angle, L.n_delay, L.act, L.sense, L.imu, L.imu_noise, L.aux,
-        L.command, L.jitter, L.pieces, L.switch,
+        R.P[i], R.slope[i], L.s0, L.first_step, L.n_steps, L.n_sub, L.h, L.Ts, D, R.noise[i],
+        L.enc_res, L.torque_limit, L.fall_angle, L.n_delay, L.act, L.sense, L.imu, imu_noise,
+        L.aux, L.command, jitter, pieces, switch,
     )  # fmt: skip
 
 

@@ -258,11 +258,16 @@ def apply_gains(gains: ControllerGains, texts, default_controller: str | None = 
 def controller_gains(controller) -> dict:
     """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
     keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
-    nothing for other controllers."""
+    nothing for other controllers. A :class:`mwip.simulation.VoltageDrive` has the gains
+    of the torque controller it wraps."""
+    from ..simulation import VoltageDrive
     from . import _kernels as k
     from .base import StateFeedback
     from .dsc import DSC
     from .lqr import LQR
+
+    if isinstance(controller, VoltageDrive):
+        controller = controller.controller
 
     if isinstance(controller, DSC):
         x = tuple(float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
