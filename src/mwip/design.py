@@ -46,6 +46,7 @@ from ._validate import real_number
 from .cases import Case, custom_case
 from .control import DSCGains, ndo_gain, ndo_rate, observer_rates, stability_margins
 from .control.catalog import CONTROLLERS, make_controller
+from .control.dsc import theorem1_rho
 from .control.gains import ControllerGains, DSCSettings
 from .errors import ParameterError
 from .params import RobotParams
@@ -108,10 +109,6 @@ class DesignReport:
         return "\n".join([head] + ["  " + c.line() for c in self.checks]) + "\n"
 
 
-def _rho(p: RobotParams) -> float:
-    return (p.m11 + p.m12) / p.m22
-
-
 def _dsc_settings(protocol: Protocol, name: str) -> DSCSettings:
     return protocol.controllers.get(name) or DSCSettings()
 
@@ -119,7 +116,7 @@ def _dsc_settings(protocol: Protocol, name: str) -> DSCSettings:
 def _gamma_check(name: str, nominal: RobotParams, s: DSCSettings) -> Check:
     g = s.gains
     m = stability_margins(nominal, g)
-    rho = _rho(nominal)
+    rho = theorem1_rho(nominal)
     need = {
         "a1": f"k11 > rho = {rho:.4g} 1/s",
         "a2": "k12 > 1 1/s",
@@ -295,7 +292,9 @@ def design_report(
     target_beta = real_number("design", "target_beta", target_beta, lo=0.0, lo_open=True,
                               unit="1/s")  # fmt: skip
     case = protocol.robot or custom_case(RobotParams.reference(), name="reference")
-    nominal, plant, Ts = case.nominal, case.plant, protocol.sampling_period
+    # The controllers' model as make_controller designs on it: with the protocol's rotor
+    # inertia and gear ratio (m12c) under the robot as built.
+    nominal, plant, Ts = protocol.as_built(case.nominal), case.plant, protocol.sampling_period
     checks = []
     for name in ("dsc", "dscndo"):
         s = _dsc_settings(protocol, name)
@@ -322,8 +321,8 @@ def suggest_gains(
     """Gains for the protocol's nominal robot that pass the gain conditions (see the
     module docstring); a ParameterError says why none exist at this Ts."""
     case: Case = protocol.robot or custom_case(RobotParams.reference())
-    nominal, Ts = case.nominal, protocol.sampling_period
-    rho = _rho(nominal)
+    nominal, Ts = protocol.as_built(case.nominal), protocol.sampling_period
+    rho = theorem1_rho(nominal)
     out = protocol.controllers
     for name in ("dsc", "dscndo"):
         g = _dsc_settings(protocol, name).gains

@@ -286,7 +286,7 @@ def tune(
         seed=seed,
         protocol=protocol,
     )  # validates; fmt: skip
-    nominal = spec.draw(0).case().nominal
+    nominal = protocol.as_built(spec.draw(0).case().nominal)  # as make_controller designs
     ndo = controller == "dscndo"
     s0 = (start or protocol.controllers).get(controller) or DSCSettings()
     x_fixed = min(s0.x_inv)

@@ -25,7 +25,7 @@ from . import _kernels as k
 from .base import CompiledController, _config
 from .ndo import PAPER_X_INV, check_x_inv
 
-__all__ = ["DSCGains", "DSC", "DSCNDO", "StabilityMargins", "stability_margins"]
+__all__ = ["DSCGains", "DSC", "DSCNDO", "StabilityMargins", "stability_margins", "theorem1_rho"]
 
 
 @dataclass(frozen=True)
@@ -139,10 +139,25 @@ class StabilityMargins:
         return (self.a1, self.a2, self.a3, self.a4, self.a5, self.a6)
 
 
+def theorem1_rho(params: RobotParams) -> float:
+    """rho of Theorem 1 (35)-(36): the bound on the coupling of S11 to S21 and e1.
+
+    Step 1 gives ``S11' = -k11 S11 - c(x2) (S21 + e1)`` with
+    ``c = (m11 + Mc12) / (m22 + Mc12)``, ``Mc12 = m12 cos x2 + m12c``. The proof bounds
+    |c| by sup |m11 + Mc12| / inf (m22 + Mc12) over the upright half |x2| <= pi/2, where
+    Mc12 runs over [m12c, m12 + m12c]: ``max(|m11 + m12c|, |m11 + m12 + m12c|) /
+    (m22 + m12c)``. Without rotors (m12c = 0) this is the paper's (m11 + m12)/m22
+    exactly (docs/rotor.md, section 4).
+    """
+    lo, hi = params.m12c, params.m12 + params.m12c
+    return max(abs(params.m11 + lo), abs(params.m11 + hi)) / (params.m22 + min(lo, hi))
+
+
 def stability_margins(params: RobotParams, gains: DSCGains | None = None) -> StabilityMargins:
-    """The conditions (35)-(36) of Theorem 1 for nominal ``params`` and ``gains``."""
+    """The conditions (35)-(36) of Theorem 1 for nominal ``params`` and ``gains``, with
+    rho from :func:`theorem1_rho` (the rotors' coupling m12c included)."""
     g = gains or DSCGains()
-    rho = (params.m11 + params.m12) / params.m22
+    rho = theorem1_rho(params)
     return StabilityMargins(
         a1=g.k11 - rho,
         a2=g.k12 - 1.0,
