@@ -87,3 +87,70 @@ def test_theorem1_rho_is_the_papers_without_rotors_and_design_uses_the_rotors():
     detail = report.get("theorem1_gamma", "dsc").detail
     a1_rot, a1_rigid = stability_margins(rot).a1, stability_margins(REF).a1
     assert f"a1..a6 = {a1_rot:.4g}," in detail and f"{a1_rot:.4g}" != f"{a1_rigid:.4g}"
+
+
+@pytest.mark.parametrize("case", ["case0", "case1"])
+def test_the_simulators_loop_linearised_as_built_is_asbuilt_loop_eigenvalues(case):
+    """mwip design's verdict (central differences of the compiled as-built loop, motors
+    in the motoring direction, the Kalman covariance settled) and the closed-form
+    linearisation agree: two derivations of one prediction."""
+    import mwip
+    from mwip.control.catalog import make_controller
+    from mwip.design import sampled_loop_radius
+
+    c = mwip.CASES[case]
+    for name in ("lqr-paper", "lqr"):
+        drive = make_controller(name, c, P)
+        fd, _ = sampled_loop_radius(drive, c.plant, P)
+        full = asbuilt_loop_eigenvalues(P.as_built(c.plant), drive.controller, motor=P.motor,
+                                        imu=P.imu, estimator=P.estimator)  # fmt: skip
+        assert fd == pytest.approx(_radius(full), abs=2e-6), name
+
+
+def test_quantised_rate_makes_the_friction_compensation_a_relay():
+    """Case 1 as built: the paper's LQR is predicted unstable (1.0035 at 3.35 Hz) with a
+    continuous rate estimate, stable (0.9994) with the encoder's 0.654 rad/s step, and the
+    simulation shows both: with ideal encoders the 3.3 Hz mode grows from the start-up's
+    remainder to degrees, with the robot's encoders it stays a small bounded wobble."""
+    from dataclasses import replace
+
+    import mwip
+    from mwip.control.catalog import make_controller
+    from mwip.simulation import simulate
+
+    case = mwip.CASES["case1"]
+    plant = P.as_built(case.plant)
+    kw = dict(motor=P.motor, imu=P.imu, estimator=P.estimator)
+    step = P.sensors.resolution(plant.gear_ratio) / P.sampling_period
+    assert step * plant.gear_ratio > P.motor.coulomb_speed
+    c = LQR.paper()
+    lam = asbuilt_loop_eigenvalues(plant, c, **kw)
+    assert _radius(lam) == pytest.approx(1.0035, abs=1e-4)
+    coarse = asbuilt_loop_eigenvalues(plant, c, rate_resolution=step, **kw)
+    assert _radius(coarse) < 1.0
+    # Without its slope the compensation is as if the firmware compensated no friction.
+    no_comp = replace(P.motor, coulomb_friction=0.0)
+    none = asbuilt_loop_eigenvalues(plant, c, motor_nominal=no_comp, **kw)
+    np.testing.assert_allclose(np.sort_complex(coarse), np.sort_complex(none), atol=1e-12)
+    quiet = replace(P.imu, accel_bias=(0.0,) * 3, gyro_bias=(0.0,) * 3, accel_noise=0.0,
+                    gyro_noise=0.0, gyro_bias_walk=0.0)  # fmt: skip
+    sc = P.scenario(case).replace(disturbance=(), imu=quiet, duration=16.0)
+    ctrl = make_controller("lqr-paper", case, P)
+    ideal = simulate(ctrl, sc.replace(sensors=replace(sc.sensors, encoder_cpr=0)))
+    built = simulate(ctrl, sc)
+    peak = [np.max(np.abs(r.theta[-200:])) for r in (ideal, built)]
+    early = np.max(np.abs(ideal.theta[800:1000]))  # 4-5 s, after the start-up
+    assert peak[0] > 100.0 * early and peak[0] > np.radians(2.0)  # e^(0.70 * 11) = 2200
+    assert peak[1] < np.radians(1.5) and built.success
+
+
+def test_mwip_design_gives_verdicts_for_the_robot_as_built(tmp_path, capsys):
+    from mwip.cli import main
+
+    path = tmp_path / "asbuilt.toml"
+    path.write_text('[protocol]\nrobot = "reference-gearmotor"\n')
+    assert main(["design", "--scenario", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "with the encoder's rate step (0.654 rad/s a count)" in out
+    for name in ("lqr-paper", "lqr", "dsc", "dscndo"):
+        assert f"PASS sampled_loop [{name}]" in out

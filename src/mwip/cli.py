@@ -343,12 +343,17 @@ def _cmd_design(args) -> int:
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
               f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
         if protocol.motor is not None or protocol.imu is not None:
-            built = _radius(
-                asbuilt_loop_eigenvalues(
-                    plant, c, motor=protocol.motor, imu=protocol.imu, estimator=protocol.estimator
-                )
-            )
+            kw = dict(motor=protocol.motor, imu=protocol.imu, estimator=protocol.estimator)
+            built = _radius(asbuilt_loop_eigenvalues(plant, c, **kw))
             print(f"  {'':<22} as built (motors, tilt estimator, accelerometer): {built:.4f}")
+            step = protocol.sensors.resolution(plant.gear_ratio) / Ts  # one count per Ts
+            if (
+                protocol.motor is not None
+                and step * plant.gear_ratio > protocol.motor.coulomb_speed
+            ):
+                coarse = _radius(asbuilt_loop_eigenvalues(plant, c, rate_resolution=step, **kw))
+                print(f"  {'':<22} with the encoder's rate step ({step:.3g} rad/s a count): "
+                      f"{coarse:.4f} (the friction compensation acts as a relay)")  # fmt: skip
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
     from .drive import design_report
 

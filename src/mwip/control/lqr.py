@@ -392,6 +392,7 @@ def asbuilt_loop_eigenvalues(
     motor_nominal=None,
     imu=None,
     estimator=None,
+    rate_resolution: float = 0.0,
 ) -> np.ndarray:
     """Eigenvalues of the linearised sampled loop of the robot as built: DC motors driven
     through the firmware's torque-to-duty conversion, the tilt estimator and the
@@ -411,6 +412,13 @@ def asbuilt_loop_eigenvalues(
     (steady-state gains). Wheel speed: differencing only. No actuation delay.
 
     ``motor=None``: torque source; ``imu=None``: the tilt is exact theta.
+
+    ``rate_resolution`` (rad/s): the wheel-rate estimate's step, one encoder count per
+    period (``SensorModel.resolution(N) / Ts``); 0 (default) treats it as continuous.
+    When one step at the motor shaft, ``N rate_resolution``, exceeds the nominal motor's
+    ``coulomb_speed``, the firmware's friction compensation ``tau_c tanh(N w^ / w_c)`` is
+    0 below one count and saturated from one count on: a relay, with no small-signal
+    slope, so its term is left out (docs/asbuilt.md, "Case 1 as built").
     Returns the eigenvalues sorted by decreasing magnitude.
     """
     p = params
@@ -436,6 +444,8 @@ def asbuilt_loop_eigenvalues(
         #                              + K_bn N w^
         g_cmd = mn.resistance / (N * mn.gear_efficiency * mn.torque_constant)
         g_w = mn.resistance * mn.coulomb_friction * N / (mn.coulomb_speed * mn.torque_constant)
+        if N * rate_resolution > mn.coulomb_speed:  # quantised: the compensation is a relay
+            g_w = 0.0
         g_w += mn.back_emf_constant * N
         Gh = g_true * g_cmd  # h = Gh u_cmd + Hw w^
         Hw = g_true * g_w
