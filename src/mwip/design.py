@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,7 +54,7 @@ from .params import RobotParams
 from .protocol import Protocol
 
 __all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "sampled_loop_radius",
-           "RATE_TS_MAX"]  # fmt: skip
+           "sampled_loop_jacobian", "LoopJacobian", "RATE_TS_MAX"]  # fmt: skip
 
 #: Largest rate x Ts accepted for a continuous-time design rate (DSC gains, NDO).
 RATE_TS_MAX = 0.5
@@ -174,23 +175,28 @@ def _dsc_ts_check(name: str, s: DSCSettings, Ts: float) -> Check:
     return Check("dsc_rates_vs_Ts", name, ok, v, f"<= {RATE_TS_MAX:g}", detail, advice)
 
 
-def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
-                        eps: float = 1e-6) -> tuple[float, int]:  # fmt: skip
-    """Spectral radius of the linearised sampled loop of a compiled ``controller`` on
-    ``plant`` (see the module docstring), and the number of modes at exactly 1 left out.
+class LoopJacobian(NamedTuple):
+    """The Jacobian of one sample of the simulator's loop (:func:`sampled_loop_jacobian`):
+    ``J`` on the vector of the loop's carried state entries ``carry`` (slots of
+    ``simulation.K_*``) followed by the controller memory entries ``memory`` (slots of
+    ``control._kernels.M_*``), in that order."""
 
-    Parameters
-    ----------
-    controller : CompiledController or VoltageDrive
-        Any compiled controller (its per-sample kernel is what is linearised); under a
-        protocol with motors, the controller driving them (:meth:`Protocol.drive`).
-    plant : RobotParams
-        The simulated robot, upright at rest on flat ground.
-    protocol : Protocol
-        Ts, RK4 substep and actuation delay; the robot as built when it has motors and
-        an IMU (:func:`_rest_loop`).
-    eps : float
-        Central-difference step on every state and memory entry.
+    J: np.ndarray
+    carry: tuple[int, ...]
+    memory: tuple[int, ...]
+
+
+def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
+                          eps: float = 1e-6) -> LoopJacobian:  # fmt: skip
+    """The linearised sampled loop of a compiled ``controller`` on ``plant``: the
+    Jacobian, by central differences, of one sample of the simulator's own compiled loop
+    (``simulation._run_compiled``: sensing, the controller with its memory, the
+    actuation, RK4) about the upright rest on flat ground (:func:`_rest_loop`).
+
+    This is the one linearisation of the loop: :func:`sampled_loop_radius` (mwip design)
+    and :func:`mwip.control.loop_jacobian` (the tracking controllers) are read from it.
+    Every carried entry but the estimators' covariances and every memory entry but the
+    step counter is perturbed by ``eps``.
     """
     from .control import _kernels as k
     from .simulation import _run_compiled
@@ -209,7 +215,7 @@ def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
         mem = mem0.copy()
         mem[mem_idx] = v[n_free:]
         states = np.empty((2, 8))
-        ys, us, sigs = np.empty((1, 5)), np.empty((1, 2)), np.empty((1, k.N_SIGNALS))
+        ys, us, sigs = np.empty((1, 5)), np.empty((1, 2)), np.empty((1, k.N_SIGNALS_ALL))
         _run_compiled(L, C, carry, mem, states, ys, us, sigs)
         return np.concatenate([carry[free], mem[mem_idx]])
 
@@ -218,7 +224,29 @@ def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
         e = np.zeros(n)
         e[i] = eps
         J[:, i] = (step(v0 + e) - step(v0 - e)) / (2 * eps)
-    lam = np.linalg.eigvals(J)
+    return LoopJacobian(J, tuple(free), tuple(mem_idx))
+
+
+def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
+                        eps: float = 1e-6) -> tuple[float, int]:  # fmt: skip
+    """Spectral radius of the linearised sampled loop of a compiled ``controller`` on
+    ``plant`` (see the module docstring; :func:`sampled_loop_jacobian`), and the number
+    of modes at exactly 1 left out.
+
+    Parameters
+    ----------
+    controller : CompiledController or VoltageDrive
+        Any compiled controller (its per-sample kernel is what is linearised); under a
+        protocol with motors, the controller driving them (:meth:`Protocol.drive`).
+    plant : RobotParams
+        The simulated robot, upright at rest on flat ground.
+    protocol : Protocol
+        Ts, RK4 substep and actuation delay; the robot as built when it has motors and
+        an IMU (:func:`_rest_loop`).
+    eps : float
+        Central-difference step on every state and memory entry.
+    """
+    lam = np.linalg.eigvals(sampled_loop_jacobian(controller, plant, protocol, eps).J)
     ones = np.abs(lam - 1.0) < _ONE
     rest = np.abs(lam[~ones])
     return (float(rest.max()) if rest.size else 0.0), int(ones.sum())

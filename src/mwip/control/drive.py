@@ -188,56 +188,27 @@ def loop_jacobian(controller: CompiledController, params: RobotParams | None = N
                   eps: float = 1e-6) -> np.ndarray:  # fmt: skip
     """Jacobian of the sampled loop's one-period map at the upright equilibrium.
 
-    The map is the simulator's: measurement (``simulation._measure``, encoders
-    differenced over Ts at a resolution of 1e-15 rad, i.e. unquantised), one controller
-    sample (``ctrl_step``, ``ctrl_applied``), the plant over Ts (``simulation._advance``,
-    RK4, zero-order hold), flat ground, no noise. Its state is the plant's 6 coordinates
-    and rates, the previous encoder readings (2) and the controller memory. The modes of
-    absolute wheel angle and heading, which no controller here observes except through
-    the memory, appear as eigenvalues at exactly 1 and are removed by
+    The map is the simulator's own loop linearised by :func:`mwip.design.sampled_loop_jacobian`
+    (encoders differenced over Ts, unquantised; the controller with its memory; RK4 at
+    Ts/5, zero-order hold, no delay; flat ground, no noise), read on the plant's 6
+    coordinates and rates, the previous encoder readings (2) and the controller memory
+    (the other carried entries do not act on these without an actuation delay). The
+    modes of absolute wheel angle and heading, which no controller here observes except
+    through the memory, appear as eigenvalues at exactly 1 and are removed by
     :func:`loop_eigenvalues`.
     """
-    from ..simulation import _advance, _measure
+    from ..design import sampled_loop_jacobian
+    from ..protocol import Protocol
+    from ..simulation import K_PREV_L, K_PREV_R
 
-    P = (params or RobotParams.reference()).to_array()
-    C = controller.config
     Ts = controller.sampling_period
-    n_sub = 5
-    h = Ts / n_sub
-    D = np.zeros((n_sub, 9))
-    nm = controller.memory_size
-    res = 1e-15
-
-    # memory entries that evolve (M_COUNT is a counter; it stays > 0)
-    mem_idx = [i for i in range(nm) if i != k.M_COUNT]
-    n = 6 + 2 + len(mem_idx)
-
-    y0 = np.zeros(5)
-    mem0 = np.empty(nm)
-    k.ctrl_reset(C, y0, mem0)
-    mem0[k.M_COUNT] = 10.0
-
-    def f(x):
-        s = (x[0], x[1], x[2], x[3], x[4], x[5], 0.0, 0.0)
-        y = np.empty(5)
-        enc = _measure(P, 0.0, s, res, Ts, 0.0, 0.0, x[6], x[7], y)
-        mem = mem0.copy()
-        mem[mem_idx] = x[8:]
-        out = np.empty(nm)
-        sig = np.empty(k.N_SIGNALS_ALL)
-        ur, ul = k.ctrl_step(C, mem, y, out, sig, 0.0, 0.0)
-        k.ctrl_applied(out, ur, ul)
-        s1 = _advance(P, 0.0, s, ur, ul, ur, ul, 0, D, 0, n_sub, h)
-        return np.concatenate([np.asarray(s1[:6]), enc, out[mem_idx]])
-
-    x0 = np.zeros(n)
-    x0[8:] = mem0[mem_idx]
-    J = np.empty((n, n))
-    for j in range(n):
-        dx = np.zeros(n)
-        dx[j] = eps
-        J[:, j] = (f(x0 + dx) - f(x0 - dx)) / (2 * eps)
-    return J
+    protocol = Protocol(sampling_period=Ts, substep=Ts / 5, pushes=())
+    lin = sampled_loop_jacobian(controller, params or RobotParams.reference(), protocol, eps)
+    where = {slot: i for i, slot in enumerate(lin.carry)}
+    rows = [where[i] for i in (0, 1, 2, 3, 4, 5, K_PREV_R, K_PREV_L)]
+    n_carry = len(lin.carry)
+    rows += [n_carry + i for i, m in enumerate(lin.memory) if m < controller.memory_size]
+    return lin.J[np.ix_(rows, rows)]
 
 
 def loop_eigenvalues(controller: CompiledController, params: RobotParams | None = None,
