@@ -10,6 +10,10 @@ One sample of the loop, every ``sampling_period`` (Ts):
 4. the plant is integrated over Ts with the torque held (zero-order hold) by classical
    RK4 at a substep that divides Ts, external torques evaluated at the RK4 stage times.
 
+With sampling jitter (``SensorModel.sampling_jitter``) sample k is taken at
+``k Ts + e_k`` and the period is integrated in the substep grid's pieces between the
+jittered instants and the switching instant (docs/asbuilt.md).
+
 A robot whose tilt leaves ``fall_angle`` has fallen: the run ends there and the result
 says so. Non-finite states end the run the same way, with a message.
 
