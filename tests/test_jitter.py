@@ -234,3 +234,29 @@ def test_exact_grid_loops_refuse_jitter():
     sc = _jittered(Scenario(), 1e-4)
     with pytest.raises(ParameterError, match="exact grid"):
         simulation.require_exact_grid(sc, "this loop")
+
+
+class _PyDSCNDO:
+    """The compiled DSCNDO behind a Python step (exercises the Python loop)."""
+
+    def __init__(self):
+        self.inner = DSCNDO(CASE.nominal)
+        self.sampling_period = self.inner.sampling_period
+
+    def reset(self, y0):
+        return self.inner.reset(y0)
+
+    def step(self, memory, y):
+        return self.inner.step(memory, y)
+
+    def applied(self, memory, u):
+        return self.inner.applied(memory, u)
+
+
+def test_python_loop_takes_the_same_jittered_schedule():
+    sc = _jittered(PROTOCOL.scenario(CASE).replace(duration=1.0, actuation_delay=0.001), 4e-4)
+    compiled = simulate(DSCNDO(CASE.nominal), sc)
+    python = simulate(_PyDSCNDO(), sc)
+    np.testing.assert_array_equal(python.time, compiled.time)
+    np.testing.assert_allclose(python.state, compiled.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(python.torque, compiled.torque, rtol=0, atol=1e-12)
