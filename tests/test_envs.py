@@ -155,6 +155,21 @@ def test_any_actions_replayed_in_simulate_give_the_same_trajectory():
     assert np.array_equal(result.torque, torques)
 
 
+def test_without_the_motor_model_the_env_is_what_it_was_bit_for_bit():
+    """tests/data/envs_balance_golden.npz was recorded by the env before the motor model
+    and Drive-v0 (tests/data/envs_golden.py): random actions, falls, resets."""
+    sys.path.insert(0, str(Path(__file__).parent / "data"))
+    try:
+        import envs_golden
+    finally:
+        sys.path.pop(0)
+    stored = np.load(Path(__file__).parent / "data" / "envs_balance_golden.npz")
+    now = envs_golden.record()
+    assert sorted(now) == sorted(stored.files)
+    for key in stored.files:
+        assert np.array_equal(now[key], stored[key]), key
+
+
 def test_fall_terminates_where_simulate_says_the_robot_fell():
     env = BalanceEnv()
     obs, _ = env.reset(seed=0)

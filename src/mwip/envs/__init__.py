@@ -4,16 +4,20 @@ Importing this module registers
 
 - ``mwip/Balance-v0``: stay upright and hold position under the protocol's pushes
   (:class:`BalanceEnv`; ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``
-  gives :class:`BalanceVectorEnv`, N robots stepped in one compiled, threaded call).
+  gives :class:`BalanceVectorEnv`, N robots stepped in one compiled, threaded call);
+- ``mwip/Drive-v0``: track random forward-speed and yaw-rate commands
+  (:class:`DriveEnv`, :class:`DriveVectorEnv`; the command is drawn as
+  :class:`CommandDistribution` says and appended to the observation).
 
-``mwip/Drive-v0`` (tracking speed and yaw-rate commands) comes with the driving
-controller. :class:`ControllerPolicy` runs any mwip controller as a policy::
+Both take the DC-motor actuator model and its randomisation (``motor=``,
+``motor_spread=``). :class:`ControllerPolicy` runs any mwip controller as a policy (the
+tracking controllers read Drive-v0's command from the observation)::
 
     import gymnasium as gym
     import mwip.envs
 
-    env = gym.make("mwip/Balance-v0")
-    policy = mwip.envs.ControllerPolicy.from_name("dscndo", env)
+    env = gym.make("mwip/Drive-v0")
+    policy = mwip.envs.ControllerPolicy.from_name("dscndo-drive", env)
     obs, info = env.reset(seed=0)
     done = False
     while not done:
@@ -30,17 +34,31 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
         "mwip.envs needs gymnasium: pip install 'mwip[rl]' (or pip install gymnasium)"
     ) from exc
 
+from ._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
 from .balance import RESET_OPTIONS, BalanceEnv
+from .drive import DriveEnv
 from .policy import ControllerPolicy
-from .vector import BalanceVectorEnv
+from .vector import BalanceVectorEnv, DriveVectorEnv
 
-__all__ = ["BalanceEnv", "BalanceVectorEnv", "ControllerPolicy", "RESET_OPTIONS", "BALANCE_ID"]
+__all__ = [
+    "BalanceEnv",
+    "BalanceVectorEnv",
+    "DriveEnv",
+    "DriveVectorEnv",
+    "CommandDistribution",
+    "ControllerPolicy",
+    "RESET_OPTIONS",
+    "MOTOR_SPREAD_KEYS",
+    "BALANCE_ID",
+    "DRIVE_ID",
+]
 
 BALANCE_ID = "mwip/Balance-v0"
+DRIVE_ID = "mwip/Drive-v0"
 
-if BALANCE_ID not in _gym.registry:
-    _gym.register(
-        id=BALANCE_ID,
-        entry_point="mwip.envs.balance:BalanceEnv",
-        vector_entry_point="mwip.envs.vector:BalanceVectorEnv",
-    )
+for _id, _single, _vector in (
+    (BALANCE_ID, "mwip.envs.balance:BalanceEnv", "mwip.envs.vector:BalanceVectorEnv"),
+    (DRIVE_ID, "mwip.envs.drive:DriveEnv", "mwip.envs.vector:DriveVectorEnv"),
+):
+    if _id not in _gym.registry:
+        _gym.register(id=_id, entry_point=_single, vector_entry_point=_vector)

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control.catalog import make_controller
 from ..errors import ControllerError, ParameterError
+from ..simulation import VoltageDrive
 
 __all__ = ["ControllerPolicy"]
 
@@ -24,10 +25,13 @@ def _action_for(u: float, limit: float) -> float:
 
 
 class ControllerPolicy:
-    """A discrete-time mwip controller acting in a :class:`~mwip.envs.BalanceEnv`.
+    """A discrete-time mwip controller acting in a :class:`~mwip.envs.BalanceEnv` or a
+    :class:`~mwip.envs.DriveEnv`.
 
     Each call is one sample of :func:`mwip.simulate`'s loop: the controller's ``step``
-    on the observation (the measurement y), the torque clipped to the actuator limit,
+    on the observation's measurement y (and, for a controller that tracks commands,
+    ``accepts_command``, the observation's command [v_d, omega_d] in Drive-v0; zeros in
+    Balance-v0, as ``simulate`` hands without a command), the torque clipped to the limit,
     the controller told the applied torque (``applied``), and the torque returned as an
     action (a fraction of the limit). The first call of an episode (or after
     :meth:`reset`) starts the controller's memory from that observation, as ``simulate``
@@ -41,7 +45,13 @@ class ControllerPolicy:
     torque_limit : float
         The environment's U (N m per wheel), ``env.torque_limit``.
 
-    Also usable with vectorised observations, shape (n, 5): one memory per robot, and
+    With the DC-motor model the env itself does the firmware's torque-to-duty conversion,
+    so the policy runs the torque controller (:meth:`from_name` unwraps the protocol's
+    :class:`~mwip.VoltageDrive`; rerun an episode with
+    ``simulate(env.protocol.drive(policy.controller), env.scenario)``).
+
+    Also usable with vectorised observations, shape (n, 5) or (n, 7): one memory per
+    robot, and
     :meth:`predict` follows stable-baselines3's ``predict(obs, state, episode_start)``.
     """
 
@@ -60,15 +70,20 @@ class ControllerPolicy:
         self.torque_limit = limit
         self.sampling_period = ts
         self._applied = getattr(controller, "applied", None)
+        self._tracks = bool(getattr(controller, "accepts_command", False))
         self._memory: list = []
 
     @classmethod
     def from_name(cls, name: str, env) -> ControllerPolicy:
         """Controller ``name`` of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
-        ``"dsc"``, ``"lqr"``, ``"lqr-paper"``) designed for ``env``: on its case's nominal
-        robot, for its protocol's sampling period and torque limit."""
+        ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``)
+        designed for ``env``: on its case's nominal robot (as built), for its protocol's
+        sampling period and torque limit."""
         env = getattr(env, "unwrapped", env)
-        policy = cls(make_controller(name, env.case, env.protocol), env.torque_limit)
+        controller = make_controller(name, env.case, env.protocol)
+        if isinstance(controller, VoltageDrive):  # the env converts torque to duty
+            controller = controller.controller
+        policy = cls(controller, env.torque_limit)
         if not math.isclose(policy.sampling_period, env.sampling_period, rel_tol=1e-9):
             raise ParameterError(  # pragma: no cover - make_controller uses the protocol's Ts
                 f"controller {name!r} samples every {policy.sampling_period} s, the env every "
@@ -84,10 +99,15 @@ class ControllerPolicy:
         """Forget the controller's memory: the next call starts a new episode."""
         self._memory = []
 
-    def _one(self, i: int, y: np.ndarray, start: bool) -> np.ndarray:
+    def _one(self, i: int, obs: np.ndarray, start: bool) -> np.ndarray:
+        y = obs[:5].copy()
         if start:
             self._memory[i] = self.controller.reset(y)
-        torque, memory = self.controller.step(self._memory[i], y)
+        if self._tracks:
+            command = obs[5:7].copy() if obs.size == 7 else np.zeros(2)
+            torque, memory = self.controller.step(self._memory[i], y, command)
+        else:
+            torque, memory = self.controller.step(self._memory[i], y)
         u = np.asarray(torque, dtype=np.float64).reshape(-1)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             raise ControllerError(
@@ -102,7 +122,8 @@ class ControllerPolicy:
         return np.array([_action_for(ur, lim), _action_for(ul, lim)])
 
     def __call__(self, observation, episode_start=None) -> np.ndarray:
-        """The action for ``observation`` (shape (5,) or (n, 5)).
+        """The action for ``observation`` (shape (5,) or (n, 5); Drive-v0: 7 columns, the
+        measurement then the command).
 
         ``episode_start`` (bool, or one per robot) marks a first observation; without it
         a robot starts when it has no memory yet (first call, after :meth:`reset`).
@@ -110,9 +131,10 @@ class ControllerPolicy:
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         batch = obs.reshape(1, -1) if single else obs
-        if batch.ndim != 2 or batch.shape[1] != 5:
+        if batch.ndim != 2 or batch.shape[1] not in (5, 7):
             raise ParameterError(
-                f"observation has shape {obs.shape}: must be (5,) or (n, 5) measurements"
+                f"observation has shape {obs.shape}: must be (5,) or (n, 5) measurements, "
+                "or (7,) or (n, 7) measurements and commands"
             )
         n = batch.shape[0]
         if len(self._memory) != n:
@@ -123,7 +145,7 @@ class ControllerPolicy:
             starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,)).tolist()
         actions = np.empty((n, 2))
         for i in range(n):
-            actions[i] = self._one(i, batch[i].copy(), bool(starts[i] or self._memory[i] is None))
+            actions[i] = self._one(i, batch[i], bool(starts[i] or self._memory[i] is None))
         return actions[0] if single else actions
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):

@@ -1,4 +1,4 @@
-"""N robots of ``mwip/Balance-v0`` stepped in one compiled call."""
+"""N robots of ``mwip/Balance-v0`` or ``mwip/Drive-v0`` stepped in one compiled call."""
 
 from __future__ import annotations
 
@@ -13,12 +13,13 @@ from gymnasium.vector.utils import batch_space
 
 from ..cases import Case
 from ..errors import ParameterError
+from ..motor import MotorParams
 from ..protocol import Protocol
 from ..simulation import STATUS_COMPLETED, SensorModel
 from . import _kernel as kn
-from .balance import _STATUS_TEXT, _EpisodeFacts, _Episodes
+from ._episodes import _STATUS_TEXT, CommandDistribution, _EpisodeFacts, _Episodes
 
-__all__ = ["BalanceVectorEnv", "MIN_ROBOTS_PER_THREAD"]
+__all__ = ["BalanceVectorEnv", "DriveVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 
 #: By default a thread is added per this many robots (up to the usable cores). Handing a
 #: chunk to a pool thread and waiting for it costs about 170 us on the 2-core machine the
@@ -67,6 +68,8 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
         study_seed: int = 0,
         slope: float | None = None,
         sensors: SensorModel | None = None,
+        motor: str | MotorParams | None = None,
+        motor_spread: dict[str, float] | None = None,
         render_mode: str | None = None,
         threads: int | None = None,
     ) -> None:
@@ -83,22 +86,22 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ParameterError(f"render_mode = {render_mode!r}: choose rgb_array or None")
         self._episodes = _Episodes(
-            case, protocol, randomize, perturb, slope_range_deg, study_seed, slope, sensors
-        )
+            case, protocol, randomize, perturb, slope_range_deg, study_seed, slope, sensors,
+            motor, motor_spread, self._commands,
+        )  # fmt: skip
         n = int(num_envs)
         self.num_envs = n
         self.render_mode = render_mode
         ts = self._episodes.sampling_period
         self.metadata = {**self.metadata, "render_fps": round(1.0 / ts)}
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (5,), np.float64)
+        size = self._episodes.obs_size
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float64)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float64)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
-        self._P = np.zeros((n, len(self._episodes.case.plant.to_array())))
-        self._K = np.zeros((n, kn.K_SIZE))
-        self._W = np.zeros((n, kn.W_SIZE))
-        self._noise = np.zeros((n, self._episodes.n_steps + 1, 2))
-        self._obs = np.zeros((n, 5))
+        self._robots = self._episodes.robots(n)
+        self._W = self._robots.W
+        self._obs = self._robots.obs
         self._rewards = np.zeros(n)
         self._status = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator | None] = [None] * n
@@ -119,9 +122,7 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
         if seed is not None or self._rngs[i] is None:
             self._rngs[i], _ = seeding.np_random(seed)
         scenario, info = self._episodes.draw(self._rngs[i], options)
-        self._episodes.load(
-            scenario, self._P[i], self._K[i], self._W[i], self._noise[i], self._obs[i]
-        )
+        self._episodes.load(scenario, self._robots, i)
         self._scenarios[i] = scenario
         return info
 
@@ -169,9 +170,10 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
             raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
         active = ~self._autoreset
+        r = self._robots
         args = (
-            self._P, self._K, self._W, self._episodes.disturbance, self._noise,
-            np.ascontiguousarray(a), active, self._obs, self._rewards, self._status,
+            r.P, r.K, r.X, r.W, self._episodes.disturbance, r.noise, r.imu_noise, r.command,
+            np.ascontiguousarray(a), active, r.obs, self._rewards, self._status,
         )  # fmt: skip
         others = [self._pool.submit(kn.batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
         kn.batch_step(*args, *self._chunks[0])
@@ -211,3 +213,19 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
     def states(self) -> np.ndarray:
         """True 8-states of the robots, shape (num_envs, 8)."""
         return self._W[:, kn.W_STATE : kn.W_STATE + 8].copy()
+
+
+class DriveVectorEnv(BalanceVectorEnv):
+    """``num_envs`` robots of :class:`~mwip.envs.DriveEnv` as one
+    ``gymnasium.vector.VectorEnv``: :class:`BalanceVectorEnv` with Drive-v0's command,
+    observation and reward (robot ``i`` is exactly a ``DriveEnv`` seeded with ``s + i``).
+
+    Parameters: ``commands`` (:class:`~mwip.envs.CommandDistribution`) and those of
+    :class:`BalanceVectorEnv`.
+    """
+
+    def __init__(
+        self, num_envs: int = 1, *, commands: CommandDistribution | None = None, **kwargs
+    ) -> None:
+        self._commands = CommandDistribution() if commands is None else commands
+        super().__init__(num_envs, **kwargs)

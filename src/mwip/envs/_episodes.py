@@ -1,0 +1,388 @@
+"""What the single and the vector environments share: each episode's scenario (the
+robot, the motors, the command), the compiled arrays of the robots, and what the envs
+report about their episodes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._validate import real_number
+from ..cases import CASES, Case, get_case
+from ..commands import CommandProfile
+from ..errors import ParameterError
+from ..montecarlo import draw_run
+from ..motor import MotorParams
+from ..protocol import Protocol, paper_protocol
+from ..robots import ROBOTS, get_robot
+from ..sensors import IMU_LAYOUT
+from ..simulation import (
+    A_SIZE,
+    STATUS_DIVERGED,
+    STATUS_FELL,
+    Z_SIZE,
+    Scenario,
+    SensorModel,
+)
+from . import _kernel as kn
+from . import _render
+
+#: Keys ``reset(options=...)`` accepts (Drive-v0 also takes ``command``).
+RESET_OPTIONS = ("run", "slope", "sensors", "noise_seed")
+#: Motor parameters ``motor_spread`` may randomise (relative half-ranges).
+MOTOR_SPREAD_KEYS = ("resistance", "torque_constant", "coulomb_friction", "supply_voltage")
+#: Largest relative half-range of ``motor_spread``.
+MAX_MOTOR_SPREAD = 0.5
+_STATUS_TEXT = {kn.ST_FELL: STATUS_FELL, kn.ST_DIVERGED: STATUS_DIVERGED}
+_INT64_MAX = int(np.iinfo(np.int64).max)
+
+
+def _whole(name: str, value, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ParameterError(f"{name} = {value!r}: must be a whole number >= {minimum}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class CommandDistribution:
+    """How ``mwip/Drive-v0`` draws each episode's command (a
+    :class:`mwip.commands.CommandProfile`).
+
+    From rest (``v_d = omega_d = 0`` at t = 0), segment after segment until the episode
+    is covered: a ramp over ``ramp_s`` to a target drawn uniformly, ``v_d`` in
+    [-``max_speed_m_per_s``, ``max_speed_m_per_s``] and ``omega_d`` in
+    [-``max_yaw_rate_rad_per_s``, ``max_yaw_rate_rad_per_s``], then a hold of a duration
+    drawn uniformly in ``hold_s = (shortest, longest)``. All draws come from the env's
+    ``np_random``, so ``reset(seed=...)`` reproduces the command.
+
+    Parameters
+    ----------
+    max_speed_m_per_s : float
+        Largest commanded forward speed (m/s), >= 0 (0: yaw commands only).
+    max_yaw_rate_rad_per_s : float
+        Largest commanded yaw rate (rad/s), >= 0.
+    hold_s : (float, float)
+        Shortest and longest hold of a segment's target (s), 0 < shortest <= longest.
+    ramp_s : float
+        Duration of the ramp to each new target (s), >= 0 (0: steps).
+    """
+
+    max_speed_m_per_s: float = 0.5
+    max_yaw_rate_rad_per_s: float = 1.0
+    hold_s: tuple[float, float] = (1.0, 3.0)
+    ramp_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        o = "CommandDistribution"
+        for name, unit in (("max_speed_m_per_s", "m/s"), ("max_yaw_rate_rad_per_s", "rad/s"),
+                           ("ramp_s", "s")):  # fmt: skip
+            object.__setattr__(self, name, real_number(o, name, getattr(self, name), lo=0.0,
+                                                       unit=unit))  # fmt: skip
+        hold = self.hold_s
+        if isinstance(hold, (str, bytes)) or not hasattr(hold, "__len__") or len(hold) != 2:
+            raise ParameterError(
+                f"{o}.hold_s = {hold!r}: must be 2 durations (shortest, longest) in s"
+            )
+        lo = real_number(o, "hold_s[0]", hold[0], lo=0.0, lo_open=True, unit="s")
+        hi = real_number(o, "hold_s[1]", hold[1], lo=lo, unit="s (>= hold_s[0])")
+        object.__setattr__(self, "hold_s", (lo, hi))
+
+    def draw(self, rng: np.random.Generator, duration: float) -> CommandProfile:
+        """A command covering ``duration`` (s), drawn from ``rng``."""
+        segments: list[tuple[str, float, Any, Any]] = []
+        t = 0.0
+        v_max, w_max = self.max_speed_m_per_s, self.max_yaw_rate_rad_per_s
+        lo, hi = self.hold_s
+        while t < duration:
+            v = float(rng.uniform(-v_max, v_max))
+            w = float(rng.uniform(-w_max, w_max))
+            hold = float(rng.uniform(lo, hi))
+            segments += [("ramp", self.ramp_s, v, w), ("hold", hold, None, None)]
+            t += self.ramp_s + hold
+        return CommandProfile.from_segments(segments)
+
+
+def _check_motor_spread(spread) -> dict[str, float]:
+    if spread is None:
+        return {}
+    if not isinstance(spread, dict):
+        raise ParameterError(
+            f"motor_spread = {spread!r}: must be a dict of relative half-ranges, keys among "
+            f"{', '.join(MOTOR_SPREAD_KEYS)}"
+        )
+    unknown = sorted(set(spread) - set(MOTOR_SPREAD_KEYS))
+    if unknown:
+        raise ParameterError(
+            f"motor_spread key(s) {', '.join(map(repr, unknown))} unknown; allowed: "
+            f"{', '.join(MOTOR_SPREAD_KEYS)}"
+        )
+    return {
+        key: real_number("", f"motor_spread[{key!r}]", spread[key], lo=0.0,
+                         hi=MAX_MOTOR_SPREAD, unit="(relative)")
+        for key in MOTOR_SPREAD_KEYS
+        if key in spread
+    }  # fmt: skip
+
+
+def _with_motor(protocol: Protocol, motor) -> Protocol:
+    """``protocol`` with the motor option: a preset's name (its motor, rotor inertia and
+    gear ratio) or a MotorParams (the protocol's gear ratio)."""
+    if motor is None:
+        return protocol
+    if isinstance(motor, str):
+        p = get_robot(motor)
+        return protocol.replace(motor=p.motor, rotor_inertia=p.params.rotor_inertia,
+                                gear_ratio=p.params.gear_ratio)  # fmt: skip
+    if isinstance(motor, MotorParams):
+        return protocol.replace(motor=motor)
+    raise ParameterError(
+        f"motor must be a MotorParams, a robot preset ({', '.join(ROBOTS)}) or None, got "
+        f"{type(motor).__name__}"
+    )
+
+
+def spread_motor(nominal: MotorParams, spread: dict[str, float], rng) -> MotorParams:
+    """A motor drawn around ``nominal``: each parameter of ``spread`` scaled by a factor
+    uniform in [1 - f, 1 + f], in :data:`MOTOR_SPREAD_KEYS` order; ``torque_constant``
+    scales the back-EMF constant by the same factor (one constant of the motor)."""
+    changes = {}
+    for key in MOTOR_SPREAD_KEYS:
+        if key in spread:
+            f = spread[key]
+            scale = 1.0 + float(rng.uniform(-f, f))
+            changes[key] = getattr(nominal, key) * scale
+            if key == "torque_constant":
+                changes["back_emf_constant"] = nominal.back_emf_constant * scale
+    return nominal.replace(**changes)
+
+
+class _Robots:
+    """The compiled arrays of ``n`` robots (:mod:`mwip.envs._kernel`), one row each."""
+
+    def __init__(self, n: int, n_params: int, n_steps: int, imu: bool, obs_size: int):
+        rows = n_steps + 1
+        self.P = np.zeros((n, n_params))
+        self.K = np.zeros((n, kn.K_SIZE))
+        self.X = np.zeros((n, A_SIZE + Z_SIZE + len(IMU_LAYOUT)))
+        self.W = np.zeros((n, kn.W_SIZE))
+        self.noise = np.zeros((n, rows, 2))
+        self.imu_noise = np.zeros((n, rows if imu else 0, 9))
+        self.command = np.zeros((n, rows, 2))
+        self.obs = np.zeros((n, obs_size))
+
+    def row(self, i: int) -> tuple[np.ndarray, ...]:
+        """Robot ``i``'s arrays in :func:`~mwip.envs._kernel.env_step`'s order (P, K, X,
+        W, then D goes between W and noise)."""
+        return (self.P[i], self.K[i], self.X[i], self.W[i], self.noise[i],
+                self.imu_noise[i], self.command[i])  # fmt: skip
+
+
+class _Episodes:
+    """Builds each episode's :class:`~mwip.Scenario`; shared by the single and the vector
+    environment, so that one robot of a vector env is the same as a single env."""
+
+    def __init__(
+        self,
+        case: str | Case | None,
+        protocol: Protocol | None,
+        randomize: bool,
+        perturb: float,
+        slope_range_deg: float,
+        study_seed: int,
+        slope: float | None,
+        sensors: SensorModel | None,
+        motor: MotorParams | str | None = None,
+        motor_spread: dict[str, float] | None = None,
+        commands: CommandDistribution | None = None,
+    ) -> None:
+        protocol = paper_protocol() if protocol is None else protocol
+        if not isinstance(protocol, Protocol):
+            raise ParameterError(f"protocol must be a Protocol, got {type(protocol).__name__}")
+        if not math.isfinite(protocol.torque_limit):
+            raise ParameterError(
+                f"protocol.torque_limit = {protocol.torque_limit!r}: must be finite for an "
+                "environment (an action of 1 is the limit's torque)"
+            )
+        protocol = _with_motor(protocol, motor)
+        self.motor_spread = _check_motor_spread(motor_spread)
+        if self.motor_spread and protocol.motor is None:
+            raise ParameterError(
+                "motor_spread needs the motor model: pass motor= (a MotorParams or a robot "
+                f"preset: {', '.join(ROBOTS)}) or a protocol with a [motor] table"
+            )
+        if commands is not None and not isinstance(commands, CommandDistribution):
+            raise ParameterError(
+                f"commands must be a CommandDistribution, got {type(commands).__name__}"
+            )
+        if case is None:
+            case = protocol.robot if protocol.robot is not None else CASES["case0"]
+        elif isinstance(case, str):
+            case = get_case(case)
+        elif not isinstance(case, Case):
+            raise ParameterError(f"case must be a case name or a Case, got {type(case).__name__}")
+        if not isinstance(randomize, bool):
+            raise ParameterError(f"randomize = {randomize!r}: must be True or False")
+        if sensors is not None and not isinstance(sensors, SensorModel):
+            raise ParameterError(f"sensors must be a SensorModel, got {type(sensors).__name__}")
+        if randomize and protocol.robot is not None:
+            raise ParameterError(
+                "randomize=True with a protocol that has a [robot] table: the Monte Carlo "
+                "draws are around the reference robot; remove [robot]/[nominal] or do not "
+                "randomise"
+            )
+        self.study_seed = _whole("study_seed", study_seed)
+        try:  # validates perturb and the slope range with the Monte Carlo study's rules
+            draw_run(0, seed=self.study_seed, perturb=perturb, slope_range=slope_range_deg)
+        except ValueError as exc:
+            raise ParameterError(str(exc).replace("slope_range =", "slope_range_deg =")) from None
+        self.case = case
+        self.protocol = protocol
+        self.randomize = randomize
+        self.perturb = float(perturb)
+        self.slope_range_deg = float(slope_range_deg)
+        self.slope = slope
+        self.sensors = sensors
+        self.commands = commands
+        self.task = kn.TASK_BALANCE if commands is None else kn.TASK_DRIVE
+        self.obs_size = 5 if commands is None else kn.OBS_OMEGA_D + 1
+        self.reset_options = RESET_OPTIONS + (() if commands is None else ("command",))
+        base = self._apply(protocol.scenario(case), slope, sensors)
+        self.n_steps = base.n_steps
+        self.sampling_period = base.sampling_period
+        self.torque_limit = base.torque_limit
+        self.duration = base.n_steps * base.sampling_period
+        # The pushes, timing and actuator are the protocol's in every episode.
+        self.disturbance = kn.disturbance_table(base)
+
+    @staticmethod
+    def _apply(scenario: Scenario, slope, sensors) -> Scenario:
+        changes: dict[str, Any] = {}
+        if slope is not None:
+            changes["slope"] = slope
+        if sensors is not None:
+            changes["sensors"] = sensors
+        return scenario.replace(**changes) if changes else scenario
+
+    def robots(self, n: int) -> _Robots:
+        """Arrays for ``n`` robots of these episodes."""
+        n_params = len(self.case.plant.to_array())
+        return _Robots(n, n_params, self.n_steps, self.protocol.imu is not None, self.obs_size)
+
+    def draw(self, rng: np.random.Generator, options: dict | None) -> tuple[Scenario, dict]:
+        """The next episode's scenario and the reset info, drawing from ``rng``."""
+        options = {} if options is None else dict(options)
+        unknown = sorted(set(options) - set(self.reset_options))
+        if unknown:
+            raise ParameterError(
+                f"reset options {', '.join(map(repr, unknown))} unknown; allowed: "
+                f"{', '.join(self.reset_options)}"
+            )
+        sensors = options.get("sensors", self.sensors)
+        if sensors is not None and not isinstance(sensors, SensorModel):
+            raise ParameterError(
+                f"reset option sensors must be a SensorModel, got {type(sensors).__name__}"
+            )
+        command = options.get("command")
+        if command is not None and not isinstance(command, CommandProfile):
+            raise ParameterError(
+                f"reset option command must be a CommandProfile, got {type(command).__name__}"
+            )
+        run = options.get("run")
+        if run is None and self.randomize:
+            run = int(rng.integers(0, _INT64_MAX))
+        if run is not None:
+            run = _whole("reset option run", run)
+            d = draw_run(
+                run, seed=self.study_seed, perturb=self.perturb, slope_range=self.slope_range_deg
+            )
+            scenario = d.scenario(self.protocol)
+        else:
+            noise_seed = int(rng.integers(0, _INT64_MAX))
+            scenario = self.protocol.scenario(self.case, seed=noise_seed)
+        if "noise_seed" in options:
+            seed = _whole("reset option noise_seed", options["noise_seed"])
+            scenario = scenario.replace(seed=seed)
+        scenario = self._apply(scenario, options.get("slope", self.slope), sensors)
+        changes: dict[str, Any] = {}
+        if self.motor_spread:
+            changes["motor"] = spread_motor(self.protocol.motor, self.motor_spread, rng)
+        if self.commands is not None:
+            changes["command"] = command or self.commands.draw(rng, self.duration)
+        elif scenario.command is not None:
+            changes["command"] = None  # Balance-v0 holds position: no command
+        if changes:
+            scenario = scenario.replace(**changes)
+        info = {"run": -1 if run is None else run, "noise_seed": scenario.seed,
+                "slope": scenario.slope}  # fmt: skip
+        return scenario, info
+
+    def load(self, scenario: Scenario, robots: _Robots, i: int) -> None:
+        """Fill robot ``i``'s arrays for ``scenario`` and take the first observation."""
+        robots.P[i] = scenario.params.to_array()
+        robots.K[i] = kn.configuration(scenario, self.task)
+        robots.X[i] = kn.devices(scenario, self.protocol.motor)
+        robots.W[i] = kn.initial_memory(scenario)
+        robots.noise[i] = kn.noise_table(scenario)
+        robots.imu_noise[i] = kn.imu_noise_table(scenario)
+        robots.command[i] = kn.command_table(scenario)
+        P, K, X, W, noise, imu_noise, command = robots.row(i)
+        kn.env_reset(P, K, X, W, self.disturbance, noise, imu_noise, command, robots.obs[i])
+
+
+def _action(action) -> np.ndarray:
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (2,):
+        raise ParameterError(
+            f"action has shape {a.shape}: must be 2 numbers [u_r, u_l] in [-1, 1] "
+            "(fractions of the torque limit)"
+        )
+    return a
+
+
+class _EpisodeFacts:
+    """What a single and a vector environment say alike about their episodes
+    (``self._episodes``) and how they draw one robot (loop memory ``W``)."""
+
+    #: The command distribution of Drive-v0 (None: Balance-v0), set before __init__ runs.
+    _commands: CommandDistribution | None = None
+
+    @property
+    def case(self) -> Case:
+        """The robot of episodes that are not randomised."""
+        return self._episodes.case
+
+    @property
+    def protocol(self) -> Protocol:
+        """The protocol of every episode (with the ``motor`` option applied)."""
+        return self._episodes.protocol
+
+    @property
+    def sampling_period(self) -> float:
+        """Ts (s): the time one step covers."""
+        return self._episodes.sampling_period
+
+    @property
+    def torque_limit(self) -> float:
+        """U (N m per wheel): the torque of an action of 1."""
+        return self._episodes.torque_limit
+
+    @property
+    def motor_nominal(self) -> MotorParams | None:
+        """The motor of the firmware's torque-to-duty conversion (None: torque source)."""
+        return self._episodes.protocol.motor
+
+    @property
+    def commands(self) -> CommandDistribution | None:
+        """How commands are drawn (Drive-v0), None for Balance-v0."""
+        return self._episodes.commands
+
+    def _frame(self, W: np.ndarray, scenario: Scenario | None) -> np.ndarray:
+        """The robot of loop memory ``W`` in episode ``scenario`` (None: the default case)."""
+        params = scenario.params if scenario is not None else self.case.plant
+        slope = scenario.slope if scenario is not None else self.case.slope
+        return _render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
+                             torque=(W[kn.W_U_R], W[kn.W_U_L]),
+                             torque_limit=self.torque_limit)  # fmt: skip
