@@ -14,6 +14,7 @@ from mwip.cases import CASES
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ParameterError
 from mwip.params import RobotParams
+from mwip.robots import ROBOTS
 
 mujoco = pytest.importorskip(
     "mujoco", reason="needs MuJoCo: pip install 'mwip[mujoco]' (or: pip install mujoco)"
@@ -28,7 +29,39 @@ from mwip.mujoco_plant import (  # noqa: E402
 )
 
 REF = RobotParams.reference()
-PRESETS = {"reference": (REF, 0.0)} | {n: (c.plant, c.slope) for n, c in CASES.items()}
+#: Every robot preset: the reference robot, the cases (with their slopes) and the robots
+#: as built (mwip.robots: rotor inertia and gear ratio).
+PRESETS = (
+    {"reference": (REF, 0.0)}
+    | {n: (c.plant, c.slope) for n, c in CASES.items()}
+    | {n: (p.params, 0.0) for n, p in ROBOTS.items()}
+)
+
+
+def _rigid_bodies(m, names):
+    """Total mass, CoM and inertia tensor about the CoM (chassis frame) of the chassis'
+    bodies ``names``, computed from MuJoCo's compiled per-body values."""
+    total, first, second = 0.0, np.zeros(3), np.zeros((3, 3))
+    parts = []
+    for n in names:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
+        frame = np.eye(3) if n == "chassis" else np.empty(9)
+        if n != "chassis":
+            mujoco.mju_quat2Mat(frame, m.body_quat[i])
+            frame = frame.reshape(3, 3)
+        offset = np.zeros(3) if n == "chassis" else m.body_pos[i]
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, m.body_iquat[i])
+        rot = frame @ rot.reshape(3, 3)
+        com = offset + frame @ m.body_ipos[i]
+        parts.append((m.body_mass[i], com, rot @ np.diag(m.body_inertia[i]) @ rot.T))
+        total += m.body_mass[i]
+        first += m.body_mass[i] * com
+    com = first / total
+    for mass, c, inertia in parts:
+        d = c - com
+        second += inertia + mass * (d @ d * np.eye(3) - np.outer(d, d))
+    return total, com, second
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
@@ -38,13 +71,31 @@ def test_mjcf_compiles_with_the_parameters_of_every_preset(name):
     ET.fromstring(xml)  # well-formed
     m = mujoco.MjModel.from_xml_string(xml)
     body = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
-    chassis, wr, wl = body("chassis"), body("wheel_r"), body("wheel_l")
-    assert m.body_mass[chassis] == pytest.approx(params.mb, rel=1e-12)
-    assert m.body_mass[wr] == m.body_mass[wl] == pytest.approx(params.mw, rel=1e-12)
-    np.testing.assert_allclose(m.body_ipos[chassis], [0, 0, params.l], rtol=1e-12)
+    wr, wl = body("wheel_r"), body("wheel_l")
+    rotors = params.rotor_inertia > 0
+    assert (body("rotor_r") >= 0) == (body("rotor_l") >= 0) == rotors
+    names = ["chassis"] + (["rotor_r", "rotor_l"] if rotors else [])
+    # The body (with the rotors, whose mass and transverse inertia RobotParams counts in
+    # mb, Ixx and Izz) is the robot's: total mass, CoM, inertia about the CoM.
+    mass, com, inertia = _rigid_bodies(m, names)
+    assert mass == pytest.approx(params.mb, rel=1e-12)
+    np.testing.assert_allclose(com, [0, 0, params.l], rtol=1e-12, atol=1e-15)
+    spin = 2.0 * params.rotor_inertia  # the rotors' spin-axis inertia is not part of Iyy
     np.testing.assert_allclose(
-        sorted(m.body_inertia[chassis]), sorted([params.Ixx, params.Iyy, params.Izz]), rtol=1e-9
+        inertia, np.diag([params.Ixx, params.Iyy + spin, params.Izz]), rtol=1e-9, atol=1e-15
     )
+    if rotors:  # each rotor: J_m about the axle direction, geared N:1 to its wheel
+        for side in ("r", "l"):
+            rotor = body(f"rotor_{side}")
+            assert sorted(m.body_inertia[rotor])[-1] == pytest.approx(params.rotor_inertia)
+            eq = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"gear_{side}")
+            assert m.eq_data[eq][1] == pytest.approx(params.gear_ratio)
+            assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.eq_obj1id[eq]) == (
+                f"rotor_{side}"
+            )
+            assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.eq_obj2id[eq]) == (
+                f"wheel_{side}"
+            )
     np.testing.assert_allclose(
         sorted(m.body_inertia[wr]), sorted([params.Iwd, params.Iwd, params.Iwa]), rtol=1e-9
     )
@@ -131,6 +182,29 @@ def test_wheel_friction_is_applied_as_in_the_model():
     effect = np.abs(actual - frictionless).max(axis=0)
     for k, i in (("psi_dot", 3), ("alpha_dot", 5)):
         assert with_friction.error[k] < 0.02 * effect[i], (k, with_friction.error, effect)
+
+
+def test_rotor_inertia_is_mujocos_own_and_agrees_with_the_model():
+    """The 30:1 gearmotor's rotors (N^2 J_m = 7 Iwa): MuJoCo's rotor bodies and gears
+    follow the model's rotor terms (docs/rotor.md); without them MuJoCo would not."""
+    p = ROBOTS["reference-gearmotor"].params
+    state, torque = (0, 0.05, 0.5, 1.0, -0.69, 2.0), (0.05, -0.01)
+    r = open_loop_residual(p, state, torque, slope=D5, duration=0.3)
+    assert r.horizon == pytest.approx(0.3)
+    t, geared = open_loop(p, state, torque, slope=D5, duration=0.3)
+    t, bare = open_loop(p.replace(rotor_inertia=0.0), state, torque, slope=D5, duration=0.3)
+    effect = np.abs(geared - bare).max(axis=0)
+    for k, i in (("psi", 0), ("theta", 1), ("psi_dot", 3), ("theta_dot", 4), ("x", 6)):
+        assert r.error[k] < 0.1 * effect[i], (k, r.error, effect)
+    plant = MujocoPlant(p)
+    s = np.array([0.3, 0.07, 2.5, 1.2, -0.4, 0.8, 0.25, -0.1])
+    plant.set_state(s)
+    np.testing.assert_allclose(plant.state(), s, atol=1e-12)
+
+
+def test_mjcf_refuses_rotors_larger_than_the_body_allows():
+    with pytest.raises(ParameterError, match="rotor_inertia = 0.005"):
+        mjcf(REF.replace(rotor_inertia=0.005, gear_ratio=30.0))
 
 
 def _short(case, **kw):
