@@ -13,6 +13,12 @@
   fixed hand-off cost is small next to its chunk. Target: >= 200k env steps/s on 2
   cores.
 
+- Drive-v0 and the motor model: ``step()`` calls per second of ``DriveEnv`` and of
+  ``BalanceEnv``/``DriveEnv`` with the DC-motor model (``motor="reference-gearmotor"``),
+  against ``BalanceEnv`` in the same run (all without wrappers, the same linear
+  feedback on the measurement), and ``DriveVectorEnv(256)`` against
+  ``BalanceVectorEnv(256)``.
+
 Run: ``python benchmarks/bench_envs.py`` (needs ``pip install 'gymnasium[mujoco]'``, in
 the ``bench`` extra). Takes about a minute.
 """
@@ -30,7 +36,7 @@ import numpy as np
 import mwip
 import mwip.envs
 from mwip.control.catalog import make_controller
-from mwip.envs import BalanceEnv, BalanceVectorEnv
+from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
 
 N_ROBOTS = 256
 
@@ -169,8 +175,52 @@ def main() -> None:
     line(f"  best vector / SyncVectorEnv         {top / sync_rate:10.1f}x")
     line(f"  2 threads / 1 thread                {vec_rates[2] / vec_rates[1]:10.2f}x")
     line(f"  target >= 200 000 env steps/s: {'met' if top >= 200_000 else 'NOT met'}")
+    line()
+    drive_and_motor(gain)
     load = os.getloadavg()
     line(f"load average at end (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+
+def drive_and_motor(gain: np.ndarray) -> None:
+    """Drive-v0 and the motor model against Balance-v0, interleaved in this run."""
+
+    def feedback(obs):  # the measurement only; Drive's command columns are not fed back
+        return np.clip(gain @ obs[:5], -1.0, 1.0)
+
+    cases = {
+        "BalanceEnv": BalanceEnv(),
+        "DriveEnv": DriveEnv(),
+        "BalanceEnv, motor model": BalanceEnv(motor="reference-gearmotor"),
+        "DriveEnv, motor model": DriveEnv(motor="reference-gearmotor"),
+    }
+    for e in cases.values():
+        step_rate(e, feedback, 2000)  # warm
+    rates = dict.fromkeys(cases, 0.0)
+    for _ in range(3):
+        for name, e in cases.items():
+            rates[name] = max(rates[name], step_rate(e, feedback, 20_000))
+    line("Drive-v0 and the DC-motor model, step() calls per second (no wrappers, best of 3):")
+    ref = rates["BalanceEnv"]
+    for name, rate in rates.items():
+        line(f"  {name:34s} {rate:10.0f}   ({rate / ref:.2f}x BalanceEnv)")
+    vec_gain = gain.T
+
+    def vec_feedback(obs):
+        return np.clip(obs[:, :5] @ vec_gain, -1.0, 1.0)
+
+    vecs = {
+        "BalanceVectorEnv": BalanceVectorEnv(N_ROBOTS, threads=1),
+        "DriveVectorEnv": DriveVectorEnv(N_ROBOTS, threads=1),
+    }
+    for vec in vecs.values():
+        vector_rate(vec, vec_feedback, 50)  # warm
+    vec_rates = dict.fromkeys(vecs, 0.0)
+    for _ in range(3):
+        for name, vec in vecs.items():
+            vec_rates[name] = max(vec_rates[name], vector_rate(vec, vec_feedback, 1000)[0])
+    ref = vec_rates["BalanceVectorEnv"]
+    for name, rate in vec_rates.items():
+        line(f"  {name}({N_ROBOTS}), 1 thread {rate:14.0f}   ({rate / ref:.2f}x BalanceVectorEnv)")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ gym = pytest.importorskip(
 )
 
 import mwip  # noqa: E402
+from _env_helpers import Replay, lockstep, run_policy  # noqa: E402
 from mwip.control import ZeroController  # noqa: E402
 from mwip.control.catalog import CONTROLLERS  # noqa: E402
 from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy  # noqa: E402
@@ -32,34 +33,6 @@ EXACT_LIMIT = 2.0
 
 def protocol(**changes):
     return mwip.paper_protocol().replace(**changes)
-
-
-def run_policy(env, policy, *, seed=None, options=None, max_steps=None):
-    """Run one episode; observations (incl. the first), actions, rewards, last info."""
-    obs, info = env.reset(seed=seed, options=options)
-    policy.reset()
-    observations, actions, rewards = [obs], [], []
-    while True:
-        a = policy(obs)
-        obs, reward, terminated, truncated, info = env.step(a)
-        observations.append(obs)
-        actions.append(a)
-        rewards.append(reward)
-        if terminated or truncated or (max_steps and len(actions) >= max_steps):
-            return np.array(observations), np.array(actions), np.array(rewards), info
-
-
-class Replay:
-    """A Python controller that outputs given torques (N m), one per sample."""
-
-    def __init__(self, torques):
-        self.torques = np.asarray(torques)
-
-    def reset(self, y0):
-        return 0
-
-    def step(self, memory, y):
-        return self.torques[memory], memory + 1
 
 
 # --------------------------------------------------------------------------------------
@@ -282,19 +255,13 @@ def test_vector_env_equals_sync_vector_env_of_single_envs(threads):
     kw = {"randomize": True, "slope_range_deg": 5.0}
     vec = BalanceVectorEnv(n, threads=threads, **kw)
     sync = gym.vector.SyncVectorEnv([lambda: BalanceEnv(**kw) for _ in range(n)])
-    o1, i1 = vec.reset(seed=3)
-    o2, i2 = sync.reset(seed=3)
-    assert np.array_equal(o1, o2) and np.array_equal(i1["run"], i2["run"])
-    rng = np.random.default_rng(1)
-    ends = 0
-    for _ in range(300):  # random torques: robots fall and restart
-        a = rng.uniform(-0.4, 0.4, (n, 2))
-        r1, r2 = vec.step(a), sync.step(a)
-        for x, y in zip(r1[:4], r2[:4], strict=True):
-            assert np.array_equal(x, y)
-        if r1[2].any():
-            assert list(r1[4]["status"][r1[2]]) == ["fell"] * int(r1[2].sum())
-        ends += int(r1[2].sum() + r1[3].sum())
+
+    def fell_is_reported(out):
+        if out[2].any():
+            assert list(out[4]["status"][out[2]]) == ["fell"] * int(out[2].sum())
+
+    (i1, i2), ends = lockstep(vec, sync, seed=3, steps=300, spread=0.4, check=fell_is_reported)
+    assert np.array_equal(i1["run"], i2["run"])
     assert ends >= 5
     assert np.array_equal(vec.states, np.array([e.unwrapped.state for e in sync.envs]))
 

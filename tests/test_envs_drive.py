@@ -14,6 +14,7 @@ gym = pytest.importorskip(
 )
 
 import mwip  # noqa: E402
+from _env_helpers import Replay, lockstep, run_policy  # noqa: E402
 from mwip.commands import CommandProfile  # noqa: E402
 from mwip.envs import (  # noqa: E402
     MOTOR_SPREAD_KEYS,
@@ -37,34 +38,6 @@ SPREAD = {"resistance": 0.2, "torque_constant": 0.1, "coulomb_friction": 0.5,
 
 def exact(protocol=None):
     return (protocol or mwip.paper_protocol()).replace(torque_limit=EXACT_LIMIT)
-
-
-def run_policy(env, policy, *, seed=None, options=None, max_steps=None):
-    """Run one episode; observations (incl. the first), actions, rewards, last info."""
-    obs, info = env.reset(seed=seed, options=options)
-    policy.reset()
-    observations, actions, rewards = [obs], [], []
-    while True:
-        a = policy(obs)
-        obs, reward, terminated, truncated, info = env.step(a)
-        observations.append(obs)
-        actions.append(a)
-        rewards.append(reward)
-        if terminated or truncated or (max_steps and len(actions) >= max_steps):
-            return np.array(observations), np.array(actions), np.array(rewards), info
-
-
-class Replay:
-    """A Python controller that outputs given torques (N m), one per sample."""
-
-    def __init__(self, torques):
-        self.torques = np.asarray(torques)
-
-    def reset(self, y0):
-        return 0
-
-    def step(self, memory, y):
-        return self.torques[memory], memory + 1
 
 
 # --------------------------------------------------------------------------------------
@@ -331,17 +304,8 @@ def test_drive_vector_env_equals_sync_vector_env_of_single_envs():
           "motor_spread": SPREAD}  # fmt: skip
     vec = DriveVectorEnv(n, threads=2, **kw)
     sync = gym.vector.SyncVectorEnv([lambda: DriveEnv(**kw) for _ in range(n)])
-    o1, _ = vec.reset(seed=3)
-    o2, _ = sync.reset(seed=3)
-    assert np.array_equal(o1, o2) and o1.shape == (n, 7)
-    rng = np.random.default_rng(1)
-    ends = 0
-    for _ in range(300):  # random torques: robots fall and restart
-        a = rng.uniform(-0.5, 0.5, (n, 2))
-        r1, r2 = vec.step(a), sync.step(a)
-        for x, y in zip(r1[:4], r2[:4], strict=True):
-            assert np.array_equal(x, y)
-        ends += int(r1[2].sum() + r1[3].sum())
+    _, ends = lockstep(vec, sync, seed=3, steps=300, spread=0.5)
+    assert vec.observation_space.shape == (n, 7)
     assert ends >= 3
     assert vec.scenarios[0] == sync.envs[0].unwrapped.scenario
 

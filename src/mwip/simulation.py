@@ -1209,7 +1209,7 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
 def _command_table(scenario: Scenario, first: int, count: int) -> np.ndarray:
     """The command at the sampling instants of samples ``first .. first+count-1``
     (zeros without a command), shape (count, 2)."""
-    if scenario.command is None:
+    if scenario.command is None or count == 0:
         return np.zeros((count, 2))
     t = (first + np.arange(count)) * scenario.sampling_period
     return np.ascontiguousarray(scenario.command.sample(t))

@@ -321,9 +321,10 @@ class _Episodes:
 
     def load(self, scenario: Scenario, robots: _Robots, i: int) -> None:
         """Fill robot ``i``'s arrays for ``scenario`` and take the first observation."""
-        robots.P[i] = scenario.params.to_array()
-        robots.K[i] = kn.configuration(scenario, self.task)
-        robots.X[i] = kn.devices(scenario, self.protocol.motor)
+        L = kn.loop_scalars(scenario, self.protocol.motor)
+        robots.P[i] = L.P
+        robots.K[i] = kn.configuration(L, scenario.n_steps, self.task)
+        robots.X[i] = kn.devices(L)
         robots.W[i] = kn.initial_memory(scenario)
         robots.noise[i] = kn.noise_table(scenario)
         robots.imu_noise[i] = kn.imu_noise_table(scenario)

@@ -130,9 +130,15 @@ YAW_RATE_WEIGHT = 0.25
 DRIVE_TILT_WEIGHT = 0.3
 
 
-def configuration(scenario: Scenario, task: float) -> np.ndarray:
-    """The configuration row ``K`` of ``scenario`` (see the ``K_*`` slots)."""
-    L = loop_inputs(scenario, count=0)  # the loop's scalars; no samples needed
+def loop_scalars(scenario: Scenario, motor_nominal) -> LoopInputs:
+    """The simulator's loop inputs of ``scenario`` without samples: its scalars and
+    device arrays (``act`` with the true and the nominal motor, ``sense``, ``imu``)."""
+    return loop_inputs(scenario, count=0, motor_nominal=motor_nominal)
+
+
+def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
+    """The configuration row ``K`` (see the ``K_*`` slots) of an episode of ``n_steps``
+    steps whose loop inputs are ``L`` (:func:`loop_scalars`)."""
     K = np.empty(K_SIZE)
     K[K_SLOPE] = L.slope
     K[K_RES] = L.enc_res
@@ -142,15 +148,14 @@ def configuration(scenario: Scenario, task: float) -> np.ndarray:
     K[K_NDELAY] = L.n_delay
     K[K_LIMIT] = L.torque_limit
     K[K_FALL] = L.fall_angle
-    K[K_NSTEPS] = scenario.n_steps
+    K[K_NSTEPS] = n_steps
     K[K_TASK] = task
     return K
 
 
-def devices(scenario: Scenario, motor_nominal) -> np.ndarray:
-    """The device row ``X`` of ``scenario``: actuator (true and nominal motor), sensing
-    and IMU configuration, as the simulator's ``loop_inputs`` builds them."""
-    L = loop_inputs(scenario, count=0, motor_nominal=motor_nominal)
+def devices(L: LoopInputs) -> np.ndarray:
+    """The device row ``X`` of loop inputs ``L``: actuator (true and nominal motor),
+    sensing and IMU configuration, as the simulator's ``loop_inputs`` builds them."""
     return np.concatenate([L.act, L.sense, L.imu])
 
 
@@ -174,6 +179,8 @@ def noise_table(scenario: Scenario) -> np.ndarray:
 def imu_noise_table(scenario: Scenario) -> np.ndarray:
     """The IMU's standard normals of the ``n_steps + 1`` observations (no rows without
     an IMU), extending ``simulate``'s draws as :func:`noise_table` does."""
+    if scenario.imu is None:
+        return np.zeros((0, 9))
     return _IMUNoiseStream(scenario).take(scenario.n_steps + 1)
 
 
