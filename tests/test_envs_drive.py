@@ -287,6 +287,10 @@ def test_bad_motor_and_command_options_are_refused_in_one_line():
         (lambda: DriveEnv(commands={"max_speed": 1.0}), "commands must be a CommandDistribution"),
         (lambda: DriveEnv().reset(options={"command": [0.5, 0.0]}),
          "reset option command must be a CommandProfile"),
+        (lambda: DriveEnv(sensors=mwip.SensorModel(sampling_jitter=1e-4)),
+         "sensors.sampling_jitter = 0.0001"),
+        (lambda: BalanceEnv().reset(options={"sensors": mwip.SensorModel(sampling_jitter=1e-4)}),
+         "reset option sensors.sampling_jitter"),
     ]  # fmt: skip
     for make, message in cases:
         with pytest.raises(ParameterError, match=message) as err:

@@ -343,12 +343,17 @@ def _cmd_design(args) -> int:
         print(f"  {'':<22} largest |eigenvalue| of the sampled loop: {diff:.4f} with "
               f"encoder-differenced speed, {exact:.4f} with exact speed")  # fmt: skip
         if protocol.motor is not None or protocol.imu is not None:
-            built = _radius(
-                asbuilt_loop_eigenvalues(
-                    plant, c, motor=protocol.motor, imu=protocol.imu, estimator=protocol.estimator
-                )
-            )
+            kw = dict(motor=protocol.motor, imu=protocol.imu, estimator=protocol.estimator)
+            built = _radius(asbuilt_loop_eigenvalues(plant, c, **kw))
             print(f"  {'':<22} as built (motors, tilt estimator, accelerometer): {built:.4f}")
+            step = protocol.sensors.resolution(plant.gear_ratio) / Ts  # one count per Ts
+            if (
+                protocol.motor is not None
+                and step * plant.gear_ratio > protocol.motor.coulomb_speed
+            ):
+                coarse = _radius(asbuilt_loop_eigenvalues(plant, c, rate_resolution=step, **kw))
+                print(f"  {'':<22} with the encoder's rate step ({step:.3g} rad/s a count): "
+                      f"{coarse:.4f} (the friction compensation acts as a relay)")  # fmt: skip
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
     from .drive import design_report
 
@@ -427,17 +432,17 @@ def _cmd_drive(args) -> int:
 
 def _cmd_export_c(args) -> int:
     from .cases import CASES
-    from .control.catalog import CONTROLLERS, DRIVE_CONTROLLERS, make_controller
+    from .control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, make_controller
     from .export import export_c
 
-    if args.controller in DRIVE_CONTROLLERS:
+    if args.controller not in ALL_CONTROLLERS:
         raise CliError(
-            f"--controller {args.controller}: the C export of the tracking "
-            f"controllers is not done yet; exportable: {', '.join(CONTROLLERS)}"
+            f"unknown controller {args.controller!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
         )
-    if args.controller not in CONTROLLERS:
+    if args.fast and args.controller in DRIVE_CONTROLLERS:
         raise CliError(
-            f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}"
+            f"--fast --controller {args.controller}: the fast form knows the paper's "
+            "controllers only; export the tracking controllers without --fast (exact form)"
         )
     if Path(args.out).suffix.lower() in (".h", ".c"):
         raise CliError(
@@ -648,8 +653,10 @@ def _parser() -> argparse.ArgumentParser:
         "(default: the reference robot of case0) for the scenario's sampling period and "
         "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
     )  # fmt: skip
-    s.add_argument("--controller", required=True, metavar="{" + ",".join(CONTROLLERS) + "}",
-                   help="the controller to export")  # fmt: skip
+    s.add_argument("--controller", required=True,
+                   metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
+                   help="the controller to export (dscndo-drive and lqi track the command "
+                   "(v_d, omega_d) passed to their step, docs/drive.md)")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")

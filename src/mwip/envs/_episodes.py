@@ -127,6 +127,14 @@ def _check_motor_spread(spread) -> dict[str, float]:
     }  # fmt: skip
 
 
+def _check_no_jitter(sensors: SensorModel, where: str) -> None:
+    if sensors.sampling_jitter > 0.0:
+        raise ParameterError(
+            f"{where}.sampling_jitter = {sensors.sampling_jitter!r}: the environments step "
+            "at exact multiples of Ts; use 0 (simulate and the studies model the jitter)"
+        )
+
+
 def _with_motor(protocol: Protocol, motor) -> Protocol:
     """``protocol`` with the motor option: a preset's name (its motor, rotor inertia and
     gear ratio) or a MotorParams (the protocol's gear ratio)."""
@@ -227,6 +235,9 @@ class _Episodes:
             raise ParameterError(f"randomize = {randomize!r}: must be True or False")
         if sensors is not None and not isinstance(sensors, SensorModel):
             raise ParameterError(f"sensors must be a SensorModel, got {type(sensors).__name__}")
+        _check_no_jitter(protocol.sensors, "protocol.sensors")
+        if sensors is not None:
+            _check_no_jitter(sensors, "sensors")
         if randomize and protocol.robot is not None:
             raise ParameterError(
                 "randomize=True with a protocol that has a [robot] table: the Monte Carlo "
@@ -285,6 +296,8 @@ class _Episodes:
             raise ParameterError(
                 f"reset option sensors must be a SensorModel, got {type(sensors).__name__}"
             )
+        if sensors is not None:
+            _check_no_jitter(sensors, "reset option sensors")
         command = options.get("command")
         if command is not None and not isinstance(command, CommandProfile):
             raise ParameterError(

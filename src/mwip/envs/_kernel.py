@@ -228,6 +228,9 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
         imu_noise=imu_noise,
         aux=np.empty((0, X_SIZE)),  # nothing recorded
         command=command,
+        jitter=np.empty(0),  # no sampling jitter (refused by the envs)
+        pieces=np.empty((0, 0)),
+        switch=np.empty(0, dtype=np.int64),
     )
 
 
