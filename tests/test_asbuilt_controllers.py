@@ -13,7 +13,6 @@ from mwip import model
 from mwip.control import DSCNDO, LQR
 from mwip.control.lqr import linearize
 from mwip.control.ndo import sigma2
-from mwip.errors import ParameterError
 from mwip.export import export_c
 from mwip.model import mass_matrix
 from mwip.params import RobotParams
@@ -54,13 +53,12 @@ def test_lqr_linearisation_uses_the_rotor_coupling():
     LQR.design(ROTOR, discrete=True)  # designs without error
 
 
-def test_fast_export_refuses_rotor_nominal(tmp_path):
-    """The exact form carries m12c (tests/test_export.py checks it bit for bit); the fast
-    form does not yet."""
-    with pytest.raises(ParameterError, match="m12c"):
-        export_c(DSCNDO(ROTOR), tmp_path, form="fast")
-    header, source = export_c(DSCNDO(ROTOR), tmp_path)
-    assert "M12C_HAT" in source.read_text()
+def test_both_export_forms_carry_the_rotor_coupling(tmp_path):
+    """The exact form carries m12c bit for bit (tests/test_export.py), the fast form up to
+    rounding (tests/test_firmware.py); both write the constant."""
+    for form in ("exact", "fast"):
+        _, source = export_c(DSCNDO(ROTOR), tmp_path / form, form=form)
+        assert "M12C_HAT" in source.read_text()
 
 
 def test_tracking_virtual_controls_are_the_papers_with_rotors_at_zero_references():
