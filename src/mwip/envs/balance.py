@@ -86,7 +86,8 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
     slope : float, optional
         Ground slope (rad) for every episode, replacing the case's or the draw's.
     sensors : SensorModel, optional
-        Sensor model for every episode, replacing the protocol's.
+        Sensor model for every episode, replacing the protocol's (without sampling
+        jitter: the envs step at exact multiples of Ts, and refuse it).
     motor : str or MotorParams, optional
         The DC-motor actuator model: a robot preset's name (:data:`mwip.robots.ROBOTS`,
         e.g. ``"reference-gearmotor"``: its motor, rotor inertia and gear ratio on the
