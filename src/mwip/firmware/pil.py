@@ -55,13 +55,17 @@ class PILController:
         self.counters = []
         return 0
 
-    def step(self, memory: int, y, command=None) -> tuple[np.ndarray, int]:
+    def _check_continues(self, memory: int) -> None:
+        """The chip holds one controller memory: a step must continue from the last."""
         if memory != self._steps:
             raise ControllerError(
-                f"PILController.step: memory {memory!r} is not the chip's current state "
-                f"(step {self._steps}); the chip holds one controller memory, so each step "
-                "must continue from the memory the previous call returned"
+                f"{type(self).__name__}.step: memory {memory!r} is not the chip's current "
+                f"state (step {self._steps}); the chip holds one controller memory, so each "
+                "step must continue from the memory the previous call returned"
             )
+
+    def step(self, memory: int, y, command=None) -> tuple[np.ndarray, int]:
+        self._check_continues(memory)
         torque, counter = self.link.step(np.asarray(y, dtype=np.float64), command)
         self.counters.append(counter)
         self._steps += 1

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..control.base import CompiledController
-from ..errors import ControllerError, ParameterError
+from ..errors import ParameterError
 from ..export_io import io_replay
 from ..metrics import run_metrics
 from ..motor import MotorParams
@@ -59,11 +59,7 @@ class PILIOController(PILController):
         return 0
 
     def step(self, memory: int, raw, command=None) -> tuple[np.ndarray, int]:
-        if memory != self._steps:
-            raise ControllerError(
-                f"PILIOController.step: memory {memory!r} is not the chip's current state "
-                f"(step {self._steps}); each step must continue from the previous one"
-            )
+        self._check_continues(memory)
         y, torque, duty, counters = self.link.io_step(raw, command)
         self.raw.append(np.array(raw, dtype=np.float64))
         self.y.append(y)
