@@ -19,6 +19,7 @@ import pytest
 import scipy.optimize
 
 import mwip
+from _loop_helpers import PyWrap
 from mwip import model, simulation
 from mwip.control import DSCNDO, ZeroController
 from mwip.errors import ParameterError
@@ -57,22 +58,6 @@ def _asbuilt(duration=2.0, **changes):
 
 def _controller(sc):
     return VoltageDrive(DSCNDO(sc.params, sampling_period=sc.sampling_period), ROBOT.motor)
-
-
-class PyWrap:
-    """A built-in controller driven through the Python loop."""
-
-    def __init__(self, inner):
-        self.inner = inner
-
-    def reset(self, y0):
-        return self.inner.reset(y0)
-
-    def step(self, memory, y):
-        return self.inner.step(memory, y)
-
-    def applied(self, memory, u):
-        return self.inner.applied(memory, u)
 
 
 def test_defaults_are_todays_loop():

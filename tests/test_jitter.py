@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import mwip
+from _loop_helpers import PyWrap
 from mwip import simulation
 from mwip.control import DSCNDO
 from mwip.control import _kernels as k
@@ -236,27 +237,10 @@ def test_exact_grid_loops_refuse_jitter():
         simulation.require_exact_grid(sc, "this loop")
 
 
-class _PyDSCNDO:
-    """The compiled DSCNDO behind a Python step (exercises the Python loop)."""
-
-    def __init__(self):
-        self.inner = DSCNDO(CASE.nominal)
-        self.sampling_period = self.inner.sampling_period
-
-    def reset(self, y0):
-        return self.inner.reset(y0)
-
-    def step(self, memory, y):
-        return self.inner.step(memory, y)
-
-    def applied(self, memory, u):
-        return self.inner.applied(memory, u)
-
-
 def test_python_loop_takes_the_same_jittered_schedule():
     sc = _jittered(PROTOCOL.scenario(CASE).replace(duration=1.0, actuation_delay=0.001), 4e-4)
     compiled = simulate(DSCNDO(CASE.nominal), sc)
-    python = simulate(_PyDSCNDO(), sc)
+    python = simulate(PyWrap(DSCNDO(CASE.nominal)), sc)  # the Python loop
     np.testing.assert_array_equal(python.time, compiled.time)
     np.testing.assert_allclose(python.state, compiled.state, rtol=0, atol=1e-12)
     np.testing.assert_allclose(python.torque, compiled.torque, rtol=0, atol=1e-12)
