@@ -131,12 +131,9 @@ def run_pil(
     -------
     PILRun
     """
-    t0 = time.perf_counter()
-    with Link(firmware, count_instructions=count_instructions) as link:
-        pil = PILController(link, controller)
-        result = simulate(pil, scenario)
-        unused, size = link.stack()
-    wall = time.perf_counter() - t0
+    pil, link, result, stack, wall = _closed_loop(
+        PILController, firmware, controller, scenario, count_instructions
+    )
     if firmware.target.name == "atmega328p":
         cost = np.asarray(pil.counters, dtype=np.int64)
     elif count_instructions:
@@ -144,7 +141,18 @@ def run_pil(
     else:
         cost = None
     return PILRun(result=result, firmware=firmware, step_cost=cost,
-                  stack_bytes=int(size - unused), wall_time_s=wall)  # fmt: skip
+                  stack_bytes=stack, wall_time_s=wall)  # fmt: skip
+
+
+def _closed_loop(pil_class, firmware, controller, scenario, count_instructions):
+    """``simulate`` with ``pil_class(link, controller)`` on the emulated chip: (the PIL
+    controller, its closed link, the result, the peak stack in bytes, the wall time, s)."""
+    t0 = time.perf_counter()
+    with Link(firmware, count_instructions=count_instructions) as link:
+        pil = pil_class(link, controller)
+        result = simulate(pil, scenario)
+        unused, size = link.stack()
+    return pil, link, result, int(size - unused), time.perf_counter() - t0
 
 
 def replay_python(

@@ -12,7 +12,6 @@ plant, the sensors and the protocol are those of any other run.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +24,7 @@ from ..motor import MotorParams
 from ..simulation import Scenario, SimulationResult, VoltageDrive, loop_inputs, simulate
 from ._build import Firmware
 from ._link import Link
-from .pil import PILController, replay_python
+from .pil import PILController, _closed_loop, replay_python
 
 __all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
 
@@ -119,12 +118,9 @@ def run_pil_io(
         raise ParameterError(
             "run_pil_io: the firmware has no io block; build it with io=<scenario> (--io)"
         )
-    t0 = time.perf_counter()
-    with Link(firmware, count_instructions=count_instructions) as link:
-        pil = PILIOController(link, controller)
-        result = simulate(pil, scenario)
-        unused, size = link.stack()
-    wall = time.perf_counter() - t0
+    pil, link, result, stack, wall = _closed_loop(
+        PILIOController, firmware, controller, scenario, count_instructions
+    )
     sections = ("sense", "controller", "duty")
     if firmware.target.name == "atmega328p":
         c = np.asarray(pil.counters, dtype=np.int64)
@@ -138,7 +134,7 @@ def run_pil_io(
     return PILIORun(
         result=result, firmware=firmware, raw=np.array(pil.raw),
         counts_before=pil.counts_before, y_chip=np.array(pil.y),
-        duty_chip=np.array(pil.duties), cost=cost, stack_bytes=int(size - unused),
+        duty_chip=np.array(pil.duties), cost=cost, stack_bytes=stack,
         wall_time_s=wall,
     )  # fmt: skip
 
