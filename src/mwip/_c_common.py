@@ -391,6 +391,19 @@ _RESERVED_C_NAMES = frozenset(
 _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 
 
+def _source(
+    intro: str, name: str, constants: str, code: str, config_title: str = "configuration"
+) -> str:
+    """A generated ``.c`` file: the opening comment, the includes, the scalar type, the
+    configuration constants and the per-sample code, under ruled section titles."""
+    rule = "/* ---- {} " + "-" * 60
+    return "\n".join([
+        intro, f'#include "{name}.h"', "", "#include <math.h>", "#include <stdint.h>", "",
+        f"typedef {name}_real real;", "", rule.format(config_title)[:88] + " */",
+        constants, "", rule.format("per-sample code")[:88] + " */", code,
+    ])  # fmt: skip
+
+
 def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
     """(folder, module name) of a generated module: a folder, or a ``.h``/``.c`` path
     whose folder receives the files and whose stem is the default name."""

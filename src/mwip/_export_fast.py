@@ -49,7 +49,7 @@ import struct
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
-from ._c_common import _Config, _emit_gain, _fill, _header, _intro, _literal
+from ._c_common import _Config, _emit_gain, _fill, _header, _intro, _literal, _source
 from .control import _kernels as k
 from .control.base import CompiledController
 
@@ -717,15 +717,9 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         " * a small chip (one sin/cos per step, constants folded, the NDO exponentials as\n"
         " * polynomials with the error bounds stated at ndo_update). */", 1,
     ) if intro.endswith(" */") else intro  # fmt: skip
-    rule = "/* ---- {} " + "-" * 60
-    source = "\n".join([
-        intro, f'#include "{name}.h"', "", "#include <math.h>", "#include <stdint.h>", "",
-        f"typedef {name}_real real;", "",
-        rule.format("configuration (folded at generation time)")[:88] + " */",
-        "\n".join(lines), "",
-        rule.format("per-sample code")[:88] + " */",
-        code,
-    ])  # fmt: skip
+    source = _source(
+        intro, name, "\n".join(lines), code, "configuration (folded at generation time)"
+    )
     extra = [
         ("w_prev[3];", "N^(q, q') - X^-1 q' of the previous sample, N m (fast form)"),
         ("mc_prev;", "Mc12 = m12^ cos(theta) + m12c^ of the previous sample, kg m^2"),

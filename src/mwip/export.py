@@ -62,6 +62,7 @@ from ._c_common import (
     _intro,
     _literal,
     _module_place,
+    _source,
     _write_module,
 )
 from ._export_fast import render_fast
@@ -732,20 +733,5 @@ def _render(controller: CompiledController, name: str, precision: str) -> tuple[
     constants = _emit_constants(cfg, code, subs["U"], precision)
 
     intro = _intro(controller, cfg, name, precision)
-    rule = "/* ---- {} " + "-" * 60
-    source = "\n".join([
-        intro,
-        f'#include "{name}.h"',
-        "",
-        "#include <math.h>",
-        "#include <stdint.h>",
-        "",
-        f"typedef {name}_real real;",
-        "",
-        rule.format("configuration")[:88] + " */",
-        constants,
-        "",
-        rule.format("per-sample code")[:88] + " */",
-        code,
-    ])  # fmt: skip
+    source = _source(intro, name, constants, code)
     return _header(cfg, name, precision, intro), source

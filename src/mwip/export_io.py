@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._c_common import _fill, _literal, _module_place, _write_module
+from ._c_common import _fill, _literal, _module_place, _source, _write_module
 from .errors import ParameterError
 from .motor import MOTOR_LAYOUT, MotorParams
 from .simulation import (
@@ -562,12 +562,7 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         text = "\n * ".join(textwrap.wrap(comment, 84, break_on_hyphens=False))
         consts.append(f"/* {text} */\nstatic const real {cname} = {_literal(value, precision)};")
     intro = _intro(cfg, name, precision)
-    rule = "/* ---- {} " + "-" * 60
-    source = "\n".join([
-        intro, f'#include "{name}.h"', "", "#include <math.h>", "#include <stdint.h>", "",
-        f"typedef {name}_real real;", "", rule.format("configuration")[:88] + " */",
-        "\n".join(consts), "", rule.format("per-sample code")[:88] + " */", code,
-    ])  # fmt: skip
+    source = _source(intro, name, "\n".join(consts), code)
     sens = cfg.scenario.sensors
     fields = [
         (f"{name}_real tilt[{ntilt}];",
