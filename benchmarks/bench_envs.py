@@ -35,8 +35,8 @@ import numpy as np
 
 import mwip
 import mwip.envs
-from mwip.control.catalog import make_controller
 from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
+from mwip.studies.catalog import make_controller
 
 N_ROBOTS = 256
 

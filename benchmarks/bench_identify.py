@@ -21,7 +21,7 @@ import numpy as np
 import mwip
 from mwip.control import DSCNDO
 from mwip.identify import Excitation, Excited, fit, log_from_result
-from mwip.montecarlo import draw_run
+from mwip.studies.montecarlo import draw_run
 
 REPEATS = 3
 

@@ -17,10 +17,11 @@ import time
 import numpy as np
 from numba import njit
 
-from mwip import montecarlo, paper_protocol, simulate
-from mwip.cases import CASES
+from mwip import paper_protocol, simulate
 from mwip.control import DSCNDO, LQR, StateFeedback
 from mwip.control.numba_controller import NumbaController
+from mwip.plant.cases import CASES
+from mwip.studies import montecarlo
 
 
 @njit(cache=True)

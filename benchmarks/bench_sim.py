@@ -24,11 +24,18 @@ import time
 import numpy as np
 
 import mwip
-from mwip import RobotParams, custom_case, montecarlo, paper_protocol, run_metrics, simulate
+from mwip import RobotParams, custom_case, paper_protocol, run_metrics, simulate
 from mwip.control import LQR
-from mwip.control.catalog import make_controller
-from mwip.model import bias_vector, friction_vector, input_matrix, mass_matrix, state_derivative
-from mwip.simulation import loop_inputs
+from mwip.plant.model import (
+    bias_vector,
+    friction_vector,
+    input_matrix,
+    mass_matrix,
+    state_derivative,
+)
+from mwip.sim.simulation import loop_inputs
+from mwip.studies import montecarlo
+from mwip.studies.catalog import make_controller
 
 PROTOCOL = paper_protocol()
 CASE = custom_case(RobotParams.reference())
@@ -98,8 +105,9 @@ _FIRST_CALLS = textwrap.dedent(
     """
     import time
     t0 = time.perf_counter()
-    from mwip import RobotParams, custom_case, montecarlo, paper_protocol, simulate
-    from mwip.control.catalog import make_controller
+    from mwip import RobotParams, custom_case, paper_protocol, simulate
+    from mwip.studies import montecarlo
+    from mwip.studies.catalog import make_controller
     t1 = time.perf_counter()
     p = paper_protocol(); case = custom_case(RobotParams.reference())
     for name in ("lqr-paper", "dscndo"):
@@ -236,7 +244,7 @@ def python_control_comparison(dscndo_ms: float) -> None:
     params = scenario.params
     reference = simulate(controller, scenario)
     variants = (
-        ("mwip.model.state_derivative (compiled inside)",
+        ("mwip.plant.model.state_derivative (compiled inside)",
          lambda s, u, tau: state_derivative(params, s, u, tau_ext=tau, slope=scenario.slope)),
         ("a pure-numpy right-hand side", lambda s, u, tau: numpy_rhs(0.0, s, params, u, tau)),
     )  # fmt: skip

@@ -1,6 +1,6 @@
 """Identification study: 20 simulated robots the fit has never seen (docs/identification.md).
 
-Each robot is drawn as in the Monte Carlo study (``mwip.montecarlo.draw_run``, seed 0,
+Each robot is drawn as in the Monte Carlo study (``mwip.studies.montecarlo.draw_run``, seed 0,
 flat ground). It balances for 60 s under DSCNDO designed on the REFERENCE robot (what a
 builder starts from) with ``Excitation.identification()`` added, with the reproduction
 protocol's sensors (IMU noise 0.002 rad, 0.01 rad/s; 1024 counts/rev) and no pushes.
@@ -23,7 +23,7 @@ import numpy as np
 import mwip
 from mwip.control import DSCNDO
 from mwip.identify import Excitation, Excited, fit, log_from_result
-from mwip.montecarlo import draw_run
+from mwip.studies.montecarlo import draw_run
 
 PARAMS = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
 TARGET = {"m11": 3.0, "m12": 3.0, "m22": 2.0, "m33": 3.0, "Gb": 2.0, "Dw": 20.0, "Db": 20.0}
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     ok = [r for r in rows if "failed" not in r]
     pushed = " with the protocol's two pushes (not in the log)" if args.pushes else ""
     lines = [
-        f"{len(ok)} of {len(rows)} robots (mwip.montecarlo.draw_run(0..{args.n - 1})), "
+        f"{len(ok)} of {len(rows)} robots (mwip.studies.montecarlo.draw_run(0..{args.n - 1})), "
         f"60 s closed-loop logs each{pushed}; errors of the output-error estimates in % of the "
         "true value.",
         "",

@@ -1,5 +1,5 @@
-"""Open-loop residual of the MuJoCo plant against mwip.model for the robots as built
-(mwip.robots: geared motors with rotor inertia), with the rotors, without them on both
+"""Open-loop residual of the MuJoCo plant against mwip.plant.model for the robots as built
+(mwip.plant.robots: geared motors with rotor inertia), with the rotors, without them on both
 sides, and the MJCF without rotors against the model with them (what the plant did
 before the rotors were modelled). The "5 deg slope, turning" start of docs/mujoco.md.
 
@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from mwip.model import STATE_NAMES
-from mwip.mujoco_plant import open_loop, open_loop_residual
-from mwip.robots import ROBOTS
+from mwip.mujoco.plant import open_loop, open_loop_residual
+from mwip.plant.model import STATE_NAMES
+from mwip.plant.robots import ROBOTS
 
 STATE = (0, 0.05, 0.5, 1.0, -0.69, 2.0)
 TORQUE = (0.05, -0.01)

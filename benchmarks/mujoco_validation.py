@@ -12,8 +12,8 @@ import time
 from dataclasses import replace
 
 import mwip
-from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS, make_controller
-from mwip.mujoco_plant import MujocoOptions, open_loop_residual, simulate_mujoco
+from mwip.mujoco.plant import MujocoOptions, open_loop_residual, simulate_mujoco
+from mwip.studies.catalog import CONTROLLER_LABELS, CONTROLLERS, make_controller
 
 D5 = math.radians(5.0)
 # (label, state [psi, theta, alpha, psi', theta', alpha'], torque [u_r, u_l], slope)

@@ -12,9 +12,9 @@ from __future__ import annotations
 from numba import njit
 
 import mwip
-from mwip import montecarlo
 from mwip.control import LQR
 from mwip.control.numba_controller import NumbaController
+from mwip.studies import montecarlo
 
 
 @njit(cache=True)

@@ -36,7 +36,9 @@ result = mwip.simulate(
     DSCNDO(heavy.nominal), protocol.scenario(heavy), sensors=mwip.SensorModel.ideal()
 )
 i = 500  # t = 2.5 s, between the start and the first push
-true = mwip.model.lumped_disturbance(heavy.nominal, heavy.plant, result.state[i], result.torque[i])
+true = mwip.plant.model.lumped_disturbance(
+    heavy.nominal, heavy.plant, result.state[i], result.torque[i]
+)
 est = [result.signals[f"tau_hat_{j}"][i] for j in (1, 2, 3)]
 print("tau_d at t = 2.5 s, true:     ", " ".join(f"{v:+.5f}" for v in true), "N m")
 print("tau_d at t = 2.5 s, estimated:", " ".join(f"{v:+.5f}" for v in est), "N m")
@@ -49,7 +51,7 @@ if len(sys.argv) > 1:
     pushes = sum(pulse.sample(t) for pulse in result.scenario.disturbance)
     tau_d = np.array(
         [
-            mwip.model.lumped_disturbance(
+            mwip.plant.model.lumped_disturbance(
                 heavy.nominal, heavy.plant, result.state[k], result.torque[k], tau_ext=pushes[k]
             )
             for k in range(result.torque.shape[0])

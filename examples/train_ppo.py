@@ -7,7 +7,7 @@ encoders) and torque limit, the protocol's pushes. PPO trains with domain random
 a slope in +-5 deg); both are then evaluated on runs 0..N-1 of that study (seed 0), which
 the training never picks on purpose (it draws run indices at random in [0, 2**63)).
 DSCNDO is designed on the nominal robot, as everywhere in mwip; its numbers here are
-checked against mwip.montecarlo.run on the same runs.
+checked against mwip.studies.montecarlo.run on the same runs.
 
 Needs stable-baselines3 (``pip install torch==2.13.0`` first for the CPU build, then
 ``pip install 'mwip[rl-train]'``)::
@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from mwip import montecarlo
 from mwip.envs import BalanceEnv, ControllerPolicy
+from mwip.studies import montecarlo
 
 SLOPE_RANGE_DEG = 5.0
 PERTURB = 0.2
@@ -106,7 +106,7 @@ def main() -> None:
     mc = table["rms_tilt_rad"]
     env_tilt = np.array([r["rms_tilt_rad"] for r in base])
     print(
-        "DSCNDO in the env vs mwip.montecarlo.run, same runs: max |RMS tilt difference| = "
+        "DSCNDO in the env vs mwip.studies.montecarlo.run, same runs: max |RMS tilt difference| = "
         f"{np.max(np.abs(env_tilt - mc)):.1e} rad; falls {sum(r['fell'] for r in base)} vs "
         f"{int(table['fell'].sum())}"
     )

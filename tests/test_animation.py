@@ -8,14 +8,14 @@ import math
 
 import numpy as np
 import pytest
+from mwip.cli.commands import main
 
 import mwip
-from mwip import animation
-from mwip.animation import BODY_COLOR, animate, frame_times, gif_fps, trajectory
-from mwip.cli import main
 from mwip.control import DSCNDO, LQR, ZeroController
 from mwip.errors import ParameterError
-from mwip.experiments import save_trajectories
+from mwip.studies.reproduce import save_trajectories
+from mwip.viz import animation
+from mwip.viz.animation import BODY_COLOR, animate, frame_times, gif_fps, trajectory
 
 CASE = mwip.CASES["case0"]
 SIZE = (320, 200)
@@ -181,7 +181,7 @@ def test_cli_animate_writes_a_gif_and_fails_in_one_line(tmp_path, result, capsys
 
 
 def test_plots_reexports_animate():
-    from mwip import plots
+    from mwip.viz import figures as plots
 
     assert plots.animate is animation.animate
 
@@ -189,7 +189,7 @@ def test_plots_reexports_animate():
 def test_reproduce_writes_one_gif_per_case_when_asked(tmp_path):
     from PIL import Image
 
-    from mwip.experiments import reproduce
+    from mwip.studies.reproduce import reproduce
 
     proto = mwip.paper_protocol().replace(duration=1.0, pushes=())
     study = reproduce(tmp_path / "study", protocol=proto, figures=False, animations=True)
@@ -208,7 +208,7 @@ def test_animating_leaves_pyplot_alone(tmp_path):
 
     code = (
         "import sys, mwip\n"
-        "from mwip.plots import animate\n"
+        "from mwip.viz.figures import animate\n"
         "assert 'matplotlib' not in sys.modules\n"
         "from mwip.control import DSCNDO\n"
         "r = mwip.simulate(DSCNDO(), duration=0.3)\n"

@@ -9,14 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from mwip import model
+from mwip.codegen.exact import export_c
 from mwip.control import DSCNDO, LQR
 from mwip.control.lqr import linearize
 from mwip.control.ndo import sigma2
-from mwip.export import export_c
-from mwip.model import mass_matrix
-from mwip.params import RobotParams
-from mwip.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.plant import model
+from mwip.plant.model import mass_matrix
+from mwip.plant.params import RobotParams
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
 
 ROTOR = RobotParams.reference().replace(rotor_inertia=3e-6, gear_ratio=30.0, Dw=0.0, Db=0.0)
 TAU = (0.02, -0.02, 0.01)

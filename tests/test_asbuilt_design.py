@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mwip.cli.commands import _radius
 
-from mwip.cli import _radius
 from mwip.control import LQR, asbuilt_loop_eigenvalues, sampled_loop_eigenvalues
-from mwip.params import RobotParams
-from mwip.protocol import asbuilt_protocol
-from mwip.simulation import EstimatorModel
+from mwip.plant.params import RobotParams
+from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.simulation import EstimatorModel
 
 REF = RobotParams.reference()
 P = asbuilt_protocol()
@@ -55,7 +55,7 @@ def test_unmodelled_speed_estimator_is_refused():
 
 def _coupling_on_grid(p: RobotParams):
     """|m11 + Mc12| and m22 + Mc12 over the upright half, from the mass matrix."""
-    from mwip.model import mass_matrix
+    from mwip.plant.model import mass_matrix
 
     th = np.linspace(-np.pi / 2, np.pi / 2, 2001)  # includes 0 and +-pi/2
     M = np.array([mass_matrix(p, t) for t in th])
@@ -74,9 +74,9 @@ def test_theorem1_rho_bounds_the_step1_coupling_from_the_mass_matrix(robot):
 
 
 def test_theorem1_rho_is_the_papers_without_rotors_and_design_uses_the_rotors():
+    from mwip.analysis.design import design_report
     from mwip.control import stability_margins
     from mwip.control.dsc import theorem1_rho
-    from mwip.design import design_report
 
     assert theorem1_rho(REF) == (REF.m11 + REF.m12) / REF.m22  # bit for bit
     rot = P.as_built(REF)
@@ -95,8 +95,8 @@ def test_the_simulators_loop_linearised_as_built_is_asbuilt_loop_eigenvalues(cas
     in the motoring direction, the Kalman covariance settled) and the closed-form
     linearisation agree: two derivations of one prediction."""
     import mwip
-    from mwip.control.catalog import make_controller
-    from mwip.design import sampled_loop_radius
+    from mwip.analysis.design import sampled_loop_radius
+    from mwip.studies.catalog import make_controller
 
     c = mwip.CASES[case]
     for name in ("lqr-paper", "lqr"):
@@ -115,8 +115,8 @@ def test_quantised_rate_makes_the_friction_compensation_a_relay():
     from dataclasses import replace
 
     import mwip
-    from mwip.control.catalog import make_controller
-    from mwip.simulation import simulate
+    from mwip.sim.simulation import simulate
+    from mwip.studies.catalog import make_controller
 
     case = mwip.CASES["case1"]
     plant = P.as_built(case.plant)
@@ -145,7 +145,7 @@ def test_quantised_rate_makes_the_friction_compensation_a_relay():
 
 
 def test_mwip_design_gives_verdicts_for_the_robot_as_built(tmp_path, capsys):
-    from mwip.cli import main
+    from mwip.cli.commands import main
 
     path = tmp_path / "asbuilt.toml"
     path.write_text('[protocol]\nrobot = "reference-gearmotor"\n')

@@ -20,13 +20,14 @@ import scipy.optimize
 
 import mwip
 from _loop_helpers import PyWrap
-from mwip import model, simulation
 from mwip.control import DSCNDO, ZeroController
 from mwip.errors import ParameterError
-from mwip.motor import MotorParams
-from mwip.robots import get_robot
-from mwip.sensors import IMUParams
-from mwip.simulation import (
+from mwip.plant import model
+from mwip.plant.motor import MotorParams
+from mwip.plant.robots import get_robot
+from mwip.plant.sensors import IMUParams
+from mwip.sim import simulation
+from mwip.sim.simulation import (
     EstimatorModel,
     Scenario,
     SensorModel,

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mwip.experiments import run_asbuilt
-from mwip.protocol import asbuilt_protocol, paper_protocol
-from mwip.simulation import VoltageDrive
+from mwip.sim.protocol import asbuilt_protocol, paper_protocol
+from mwip.sim.simulation import VoltageDrive
+from mwip.studies.reproduce import run_asbuilt
 
 
 def test_asbuilt_protocol_is_the_paper_protocol_on_the_preset():

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-MWIP = [sys.executable, "-m", "mwip.cli"]
+MWIP = [sys.executable, "-m", "mwip"]
 
 
 def run(*args, cwd=None):
@@ -102,7 +102,7 @@ def test_design_reports_margins_rates_and_lqr_stability():
 
 
 def test_montecarlo_cli_default_controllers_are_the_papers():
-    from mwip import cli
-    from mwip.control.catalog import PAPER_CONTROLLERS
+    from mwip.cli import commands as cli
+    from mwip.studies.catalog import PAPER_CONTROLLERS
 
     assert cli._MC_DEFAULTS["controllers"] == ",".join(PAPER_CONTROLLERS)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-MWIP = [sys.executable, "-m", "mwip.cli"]
+MWIP = [sys.executable, "-m", "mwip"]
 
 
 def run(*args, cwd):
@@ -164,7 +164,7 @@ def test_links_planted_in_an_output_folder_are_replaced_not_followed(tmp_path):
 
 
 def test_a_finished_reproduction_leaves_no_incomplete_marker(tmp_path):
-    from mwip import experiments
+    from mwip.studies import reproduce as experiments
 
     study = experiments.reproduce(tmp_path / "r", figures=False)
     assert not (study.out_dir / experiments.INCOMPLETE).exists()

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from mwip import simulate
-from mwip.commands import CommandProfile
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ParameterError, ScenarioFileError
-from mwip.protocol import paper_protocol, protocol_from_dict
-from mwip.simulation import Scenario, loop_inputs
+from mwip.sim.profiles import CommandProfile
+from mwip.sim.protocol import paper_protocol, protocol_from_dict
+from mwip.sim.simulation import Scenario, loop_inputs
 
 RAMP = CommandProfile((0.0, 1.0, 3.0, 3.0, 4.0), (0.0, 0.5, 0.5, 0.2, 0.2),
                       (0.0, 0.0, 0.0, 1.0, 1.0))  # fmt: skip
@@ -87,7 +87,7 @@ def test_loop_inputs_carry_the_sampled_command():
 @pytest.mark.parametrize("make", [lambda: DSCNDO(), lambda: LQR.paper()])
 def test_paper_controllers_ignore_the_command_bit_for_bit(make):
     proto = paper_protocol()
-    from mwip.cases import CASES
+    from mwip.plant.cases import CASES
 
     sc = proto.scenario(CASES["case2"]).replace(duration=4.0)
     a = simulate(make(), sc)

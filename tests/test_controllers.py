@@ -15,17 +15,9 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.control import (
-    DSC,
-    DSCNDO,
-    LQR,
-    NDO,
-    DSCGains,
-    StateFeedback,
-    ZeroController,
-)
+from mwip.control import DSC, DSCNDO, LQR, NDO, DSCGains, StateFeedback, ZeroController
 from mwip.control import _kernels as k
-from mwip.simulation import Scenario, SensorModel, simulate
+from mwip.sim.simulation import Scenario, SensorModel, simulate
 
 REF = mwip.RobotParams.reference()
 

@@ -1,4 +1,4 @@
-"""Design verdicts and gains that pass (mwip.design, mwip design; issue 12)."""
+"""Design verdicts and gains that pass (mwip.analysis.design, mwip design; issue 12)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from mwip import RobotParams, paper_protocol
-from mwip.cases import custom_case
+from mwip.analysis.design import design_report, sampled_loop_radius, suggest_gains
 from mwip.control import LQR, ndo_rate, sampled_loop_eigenvalues
 from mwip.control.gains import apply_gains
-from mwip.design import design_report, sampled_loop_radius, suggest_gains
 from mwip.errors import ParameterError
-from mwip.protocol import load_protocol
+from mwip.plant.cases import custom_case
+from mwip.sim.protocol import load_protocol
 
 SCENARIO = Path(__file__).parents[1] / "scenarios" / "my_robot.toml"
 REF = RobotParams.reference()

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from mwip import simulate
-from mwip.cases import CASES
-from mwip.commands import CommandProfile
 from mwip.control import DSCNDO, LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
-from mwip.control.catalog import make_controller
-from mwip.protocol import paper_protocol
-from mwip.simulation import Scenario, SensorModel
+from mwip.plant.cases import CASES
+from mwip.sim.profiles import CommandProfile
+from mwip.sim.protocol import paper_protocol
+from mwip.sim.simulation import Scenario, SensorModel
+from mwip.studies.catalog import make_controller
 
 PROTOCOL = paper_protocol()
 BASE = PROTOCOL.scenario(CASES["case0"])
@@ -80,7 +80,7 @@ def test_loop_jacobian_agrees_with_the_simulator():
                   sensors=SensorModel(0.0, 0.0, 2**31))  # fmt: skip
     r = simulate(c, sc)
     from mwip.control import _kernels as k
-    from mwip.simulation import _initial_encoders
+    from mwip.sim.simulation import _initial_encoders
 
     s = np.array(sc.initial_state + (0.0, 0.0))
     enc = _initial_encoders(sc.params.to_array(), tuple(s), 0.0, sc.sampling_period)
@@ -112,7 +112,7 @@ def test_stability_prediction_matches_simulation():
 
 
 def test_cli_design_prints_the_tracking_section_and_drive_refuses_bad_n(capsys):
-    from mwip.cli import main
+    from mwip.cli.commands import main
 
     assert main(["design"]) == 0
     out = capsys.readouterr().out
@@ -123,7 +123,7 @@ def test_cli_design_prints_the_tracking_section_and_drive_refuses_bad_n(capsys):
 
 
 def test_cli_simulate_runs_a_tracking_controller_with_a_command_file(tmp_path, capsys):
-    from mwip.cli import main
+    from mwip.cli.commands import main
 
     f = tmp_path / "cmd.toml"
     f.write_text("[protocol]\nduration = 4.0\n\n" + SPEED.to_toml())
@@ -142,7 +142,7 @@ def test_drive_and_lqi_hold_with_ideal_sensors():
 
 
 def test_extra_controllers_appear_as_rows_with_the_same_numbers():
-    from mwip import drive
+    from mwip.studies import driving as drive
 
     class Wrapped:  # a Python controller: DSCNDO behind the plain interface
         def __init__(self, inner):
@@ -175,7 +175,7 @@ def test_the_drive_command_runs_and_writes_its_files(tmp_path):
     import sys
 
     out = tmp_path / "drive"
-    done = subprocess.run([sys.executable, "-m", "mwip.cli", "drive", "--n", "0", "--out",
+    done = subprocess.run([sys.executable, "-m", "mwip", "drive", "--n", "0", "--out",
                            str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     for name in ("drive_hold.md", "drive_hold.csv", "drive_summary.md", "drive_hold.png"):

@@ -3,7 +3,7 @@
 Layers:
 
 - closed form on the continuous model: the torque of (32)-(34) + (23), fed into
-  ``mwip.model.state_derivative``, makes the surfaces obey S21' = -k21 S21 and
+  ``mwip.plant.model.state_derivative``, makes the surfaces obey S21' = -k21 S21 and
   S22' = -k22 S22 exactly when the disturbance is known exactly (even with a plant/model
   mismatch), and leaves the residual (m22^ tau1 - Mc12 tau2)/A, tau3/B of corrected (40)
   when it is not compensated; the step-1 surfaces obey S11' = -k11 S11, S12' = -k12 S12 on
@@ -27,13 +27,8 @@ from scipy.optimize import brentq
 import mwip
 from mwip.control import DSC, DSCNDO, DSCGains, stability_margins
 from mwip.control import _kernels as k
-from mwip.model import (
-    friction_vector,
-    lumped_disturbance,
-    mass_matrix,
-    state_derivative,
-)
-from mwip.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.plant.model import friction_vector, lumped_disturbance, mass_matrix, state_derivative
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
 
 REF = mwip.RobotParams.reference()
 # Case-1-like plant: the test load replaced by a heavier, higher one.
@@ -82,7 +77,7 @@ def _memory(ctrl, x4d, x5d, tau_hat=(0.0, 0.0, 0.0), y=None):
 
 
 def _lumped(nominal, plant, state, torque, tau_ext):
-    """tau_d of (5)-(7), from the plant's acceleration (mwip.model.lumped_disturbance)."""
+    """tau_d of (5)-(7), from the plant's acceleration (mwip.plant.model.lumped_disturbance)."""
     return lumped_disturbance(nominal, plant, state, torque, tau_ext=tau_ext)
 
 

@@ -17,9 +17,9 @@ import math
 import numpy as np
 import pytest
 
-from mwip import model
-from mwip.model import _rk4_step
-from mwip.params import RobotParams
+from mwip.plant import model
+from mwip.plant.model import _rk4_step
+from mwip.plant.params import RobotParams
 
 SLOPES = (0.0, math.radians(5.0), math.radians(15.0))
 SLOPE_IDS = ("flat", "slope5deg", "slope15deg")

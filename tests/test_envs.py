@@ -19,12 +19,12 @@ gym = pytest.importorskip(
 import mwip  # noqa: E402
 from _env_helpers import Replay, lockstep, run_policy  # noqa: E402
 from mwip.control import ZeroController  # noqa: E402
-from mwip.control.catalog import CONTROLLERS  # noqa: E402
 from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy  # noqa: E402
 from mwip.envs import _kernel as kn  # noqa: E402
 from mwip.errors import ParameterError  # noqa: E402
-from mwip.montecarlo import draw_run  # noqa: E402
-from mwip.simulation import loop_inputs  # noqa: E402
+from mwip.sim.simulation import loop_inputs  # noqa: E402
+from mwip.studies.catalog import CONTROLLERS  # noqa: E402
+from mwip.studies.montecarlo import draw_run  # noqa: E402
 
 # A power-of-two limit makes a * U exact, so the policy's actions give the controller's
 # torques bit for bit; the protocol's 1.5 N m is tested to round-off.
@@ -217,7 +217,7 @@ def test_run_option_is_the_monte_carlo_draw():
 
 
 def test_dscndo_in_the_env_gives_the_monte_carlo_tables_numbers():
-    from mwip import montecarlo
+    from mwip.studies import montecarlo
 
     env = BalanceEnv(slope_range_deg=5.0)
     policy = ControllerPolicy.from_name("dscndo", env)
@@ -358,7 +358,7 @@ def test_bad_input_is_refused_with_the_field_named():
         BalanceEnv(randomize=True, perturb=1.5)
     with pytest.raises(ParameterError, match="slope_range_deg = 95"):
         BalanceEnv(slope_range_deg=95)
-    own_robot = mwip.protocol.protocol_from_dict({"robot": {"mb": 1.6}})
+    own_robot = mwip.sim.protocol.protocol_from_dict({"robot": {"mb": 1.6}})
     assert BalanceEnv(protocol=own_robot).case.plant.mb == 1.6  # the protocol's robot
     with pytest.raises(ParameterError, match=r"\[robot\]"):
         BalanceEnv(protocol=own_robot, randomize=True)

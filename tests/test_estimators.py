@@ -5,7 +5,7 @@
   acceleration (differencing lags Ts/2, the low-pass its known lag, the observer none).
 - Recorded signals: a closed-loop DSCNDO run of the reference robot with the paper's
   pushes (ideal sensors), its true states turned into IMU and encoder readings with
-  noise, bias and quantisation by mwip.sensors; every estimator is compared with the
+  noise, bias and quantisation by mwip.plant.sensors; every estimator is compared with the
   true tilt and wheel rate.
 """
 
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip import estimators as est
-from mwip.control.catalog import make_controller
 from mwip.errors import ParameterError
-from mwip.sensors import IMUParams, body_rates, imu_sample, quantise, specific_force
-from mwip.simulation import _sample_disturbance
+from mwip.plant import estimators as est
+from mwip.plant.sensors import IMUParams, body_rates, imu_sample, quantise, specific_force
+from mwip.sim.simulation import _sample_disturbance
+from mwip.studies.catalog import make_controller
 
 TS = 0.005
 G = 9.81

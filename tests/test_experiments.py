@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mwip.cases import CASES
-from mwip.control.catalog import CONTROLLERS, make_controller
 from mwip.errors import OutputExistsError
-from mwip.experiments import claim_holds, reproduce, run_study
-from mwip.protocol import paper_protocol
-from mwip.simulation import SensorModel
+from mwip.plant.cases import CASES
+from mwip.sim.protocol import paper_protocol
+from mwip.sim.simulation import SensorModel
+from mwip.studies.catalog import CONTROLLERS, make_controller
+from mwip.studies.reproduce import claim_holds, reproduce, run_study
 
 DATA = Path(__file__).parent / "data"
 # Runs whose wheels sit at the torque limit chatter, and chattering is chaotic: a change
@@ -171,7 +171,7 @@ def test_reproduce_writes_every_output(tmp_path):
     got = float(rows[3]["rms_tilt_deg"])
     assert got == pytest.approx(math.degrees(study.table.get("case0", "dscndo").rms_tilt), rel=1e-5)
     # The written protocol reads back as the one used.
-    from mwip.protocol import load_protocol
+    from mwip.sim.protocol import load_protocol
 
     assert load_protocol(out / "protocol.toml") == study.protocol
 
@@ -202,7 +202,7 @@ def test_import_is_light_and_plotting_leaves_pyplot_alone(tmp_path):
     code = (
         "import sys, mwip\n"
         "assert 'matplotlib' not in sys.modules\n"
-        "from mwip.plots import plot_result\n"
+        "from mwip.viz.figures import plot_result\n"
         "from mwip.control import DSCNDO\n"
         f"plot_result(mwip.simulate(DSCNDO(), duration=0.5), {str(tmp_path / 'r.png')!r})\n"
         "assert 'matplotlib' in sys.modules and 'matplotlib.pyplot' not in sys.modules\n"

@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.commands import CommandProfile
+from mwip.codegen.exact import export_c
 from mwip.control import DSC, DSCNDO, LQI, LQR, NDO, DriveDSCNDO, DriveGains, ZeroController
 from mwip.control import _kernels as k
 from mwip.errors import ParameterError
-from mwip.export import export_c
-from mwip.model import I_M12C
-from mwip.robots import get_robot
-from mwip.simulation import loop_inputs
+from mwip.plant.model import I_M12C
+from mwip.plant.robots import get_robot
+from mwip.sim.profiles import CommandProfile
+from mwip.sim.simulation import loop_inputs
 
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not on PATH")
@@ -430,7 +430,7 @@ def test_export_errors(tmp_path):
 
 # --- CLI ---------------------------------------------------------------------------------
 
-MWIP = [sys.executable, "-m", "mwip.cli"]
+MWIP = [sys.executable, "-m", "mwip"]
 
 
 def _cli(*args, cwd=None):
@@ -470,7 +470,7 @@ def test_cli_unknown_controller_is_one_line(tmp_path):
 
 
 def test_cli_exports_the_tracking_controllers(tmp_path):
-    from mwip.control.catalog import make_controller
+    from mwip.studies.catalog import make_controller
 
     out = _cli("--controller", "dscndo-drive", "--out", str(tmp_path), "--name", "drv")
     assert out.returncode == 0, out.stderr
@@ -509,13 +509,13 @@ def test_export_c_fast_form_from_the_command_line(tmp_path):
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "mwip.cli", "export-c", "--controller",
+    done = subprocess.run([sys.executable, "-m", "mwip", "export-c", "--controller",
                            "dscndo", "--fast", "--out", str(tmp_path)], capture_output=True,
                           text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     fast = (tmp_path / "mwip_ctrl.c").read_text()
+    from mwip.codegen.exact import export_c
     from mwip.control import DSCNDO
-    from mwip.export import export_c
 
     export_c(DSCNDO(), tmp_path / "exact", name="mwip_ctrl")
     exact = (tmp_path / "exact" / "mwip_ctrl.c").read_text()

@@ -1,4 +1,4 @@
-"""The firmware's sensing and actuation in C (mwip.export_io) against the simulator's loop.
+"""The firmware's sensing and actuation in C (mwip.codegen.io) against the simulator's loop.
 
 A closed-loop run of the robot as built records the raw readings (gyro, accelerometer,
 encoder counts) the loop's estimators saw, the measurement y they made and the duties
@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.control.catalog import make_controller
+from mwip.codegen.io import export_io, io_replay, raw_readings
 from mwip.errors import ParameterError
-from mwip.export_io import export_io, io_replay, raw_readings
-from mwip.protocol import asbuilt_protocol
-from mwip.simulation import EstimatorModel
+from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.simulation import EstimatorModel
+from mwip.studies.catalog import make_controller
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 _CASE = mwip.CASES["case0"]
@@ -184,14 +184,14 @@ class _RawIOInPython:
     raw_io = True
 
     def __init__(self, controller, scenario, motor):
-        from mwip.simulation import loop_inputs
+        from mwip.sim.simulation import loop_inputs
 
         self.ctl = controller
         self.L = loop_inputs(scenario, 0, 1, motor_nominal=motor)
         self.sampling_period = controller.sampling_period
 
     def reset(self, counts):
-        from mwip.simulation import K_PREV_L, K_PREV_R, K_SIZE
+        from mwip.sim.simulation import K_PREV_L, K_PREV_R, K_SIZE
 
         self.c = np.zeros(K_SIZE)
         self.c[K_PREV_R], self.c[K_PREV_L] = np.asarray(counts) * self.L.enc_res
@@ -199,9 +199,9 @@ class _RawIOInPython:
         return None
 
     def step(self, mem, raw):
-        from mwip.model import I_NG
-        from mwip.motor import _torque_to_duty
-        from mwip.simulation import A_NOM, K_RATE_L, K_RATE_R, _estimate
+        from mwip.plant.model import I_NG
+        from mwip.plant.motor import _torque_to_duty
+        from mwip.sim.simulation import A_NOM, K_RATE_L, K_RATE_R, _estimate
 
         L, c, res = self.L, self.c, self.L.enc_res
         y = np.empty(5)
@@ -240,7 +240,7 @@ def test_cli_export_c_writes_the_io_module_beside_the_controller(tmp_path):
 
     toml = tmp_path / "asbuilt.toml"
     toml.write_text('[protocol]\nrobot = "reference-gearmotor"\n')
-    cmd = [sys.executable, "-m", "mwip.cli", "export-c", "--controller", "lqr-paper", "--io"]
+    cmd = [sys.executable, "-m", "mwip", "export-c", "--controller", "lqr-paper", "--io"]
     out = subprocess.run([*cmd, "--scenario", str(toml), "--out", str(tmp_path / "a")],
                          capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
     assert out.returncode == 0, out.stderr

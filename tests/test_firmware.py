@@ -16,17 +16,17 @@ import pytest
 from scipy.linalg import expm
 
 import mwip
-from mwip._export_fast import _sincos_float, ndo_series, render_fast
-from mwip.commands import CommandProfile
+from mwip.codegen.exact import export_c
+from mwip.codegen.fast import _sincos_float, ndo_series, render_fast
 from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
-from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS, make_controller
 from mwip.errors import ControllerError, EmulationError
-from mwip.export import export_c
 from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, agreement, run_pil
-from mwip.robots import get_robot
+from mwip.plant.robots import get_robot
+from mwip.sim.profiles import CommandProfile
+from mwip.studies.catalog import ALL_CONTROLLERS, CONTROLLERS, make_controller
 
 _TOOLS = {name: [exe for exe, _ in t.tools] for name, t in TARGETS.items()}
 
@@ -192,7 +192,7 @@ def test_fast_form_float_stays_close(key, tmp_path):
 def test_ndo_polynomials_against_scipy_expm():
     """exp(-L Ts) and exp(-l33 Ts) from the fast form's polynomials, over every tilt,
     within the stated bounds."""
-    from mwip._c_common import _Config
+    from mwip.codegen._common import _Config
 
     for controller in (_controller("dscndo"), DSCNDO(x_inv=0.5, sampling_period=0.004),
                        DSCNDO(GEARMOTOR)):  # fmt: skip
@@ -380,7 +380,7 @@ def test_pil_controller_refuses_a_repeated_step(tmp_path):
 
 # --- CLI -----------------------------------------------------------------------------------
 
-MWIP = [sys.executable, "-m", "mwip.cli"]
+MWIP = [sys.executable, "-m", "mwip"]
 
 
 @needs_avr

@@ -1,5 +1,5 @@
 """The whole firmware on emulated chips: the controller with its sensing and actuation
-(mwip.export_io), raw readings in and PWM duties out, in closed loop with the robot as
+(mwip.codegen.io), raw readings in and PWM duties out, in closed loop with the robot as
 built. Skips, naming the install command, without the cross toolchains and emulators.
 """
 
@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.control.catalog import make_controller
 from mwip.firmware import build_firmware
 from mwip.firmware.pil_io import io_agreement, run_pil_io
-from mwip.protocol import asbuilt_protocol
-from mwip.simulation import EstimatorModel
+from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.simulation import EstimatorModel
+from mwip.studies.catalog import make_controller
 from test_firmware import needs_avr, needs_m3
 
 _CASE = mwip.CASES["case0"]
-MWIP = [sys.executable, "-m", "mwip.cli"]
+MWIP = [sys.executable, "-m", "mwip"]
 
 
 def _setup(duration, name="lqr-paper", **changes):
@@ -100,8 +100,8 @@ def test_templates_compile_against_the_generated_modules(tmp_path):
     declared) compile without a warning against an --io export."""
     from importlib import resources
 
-    from mwip.export import export_c
-    from mwip.export_io import export_io
+    from mwip.codegen.exact import export_c
+    from mwip.codegen.io import export_io
 
     protocol, controller, scenario = _setup(1.0)
     templates = resources.files("mwip.firmware") / "templates"

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from mwip import RobotParams, paper_protocol
-from mwip import montecarlo as mc
-from mwip.cases import CASES
 from mwip.control import DSC, DSCNDO, LQR, DSCGains
-from mwip.control.catalog import make_controller
 from mwip.control.gains import ControllerGains, apply_gains, gains_from_dict
 from mwip.errors import ParameterError, ScenarioFileError
-from mwip.protocol import load_protocol, protocol_from_dict
+from mwip.plant.cases import CASES
+from mwip.sim.protocol import load_protocol, protocol_from_dict
+from mwip.studies import montecarlo as mc
+from mwip.studies.catalog import make_controller
 
 TOML = """
 [controller.dscndo]

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip import model
 from mwip.control import DSCNDO
 from mwip.errors import LogError, OutputExistsError, ParameterError
 from mwip.identify import (
@@ -36,7 +35,8 @@ from mwip.identify import (
     write_outputs,
 )
 from mwip.identify._models import swing_accel
-from mwip.montecarlo import draw_run
+from mwip.plant import model
+from mwip.studies.montecarlo import draw_run
 
 PLANT = mwip.RobotParams.reference().replace(Dw=0.003, Db=0.0015, Izz=4.0e-3)
 BASE = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
@@ -498,7 +498,7 @@ def test_other_log_errors():
 
 def _mwip(*args, cwd):
     return subprocess.run(
-        [sys.executable, "-m", "mwip.cli", *args],
+        [sys.executable, "-m", "mwip", *args],
         capture_output=True,
         text=True,
         cwd=cwd,

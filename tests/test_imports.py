@@ -82,7 +82,7 @@ def test_no_import_circles_at_module_level():
 def test_layers_even_through_lazy_imports():
     graph = _graph(lazy_too=True)
     for name, deps in graph.items():
-        if name not in ("mwip.cli", "mwip.__main__") and not name.endswith(("cli", "_cli")):
-            assert "mwip.cli" not in deps, f"{name} imports the command line"
-    assert "mwip.experiments" not in graph["mwip.plots"]
-    assert "mwip.cli" not in graph["mwip.montecarlo"]
+        if name not in ("mwip.cli.commands", "mwip.__main__") and not name.endswith(("cli", "_cli")):
+            assert "mwip.cli.commands" not in deps, f"{name} imports the command line"
+    assert "mwip.studies.reproduce" not in graph["mwip.viz.figures"]
+    assert "mwip.cli.commands" not in graph["mwip.studies.montecarlo"]

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from mwip import model
 from mwip.errors import ParameterError
-from mwip.model import _rk4_step
-from mwip.params import RobotParams
-from mwip.sensors import (
+from mwip.plant import model
+from mwip.plant.model import _rk4_step
+from mwip.plant.params import RobotParams
+from mwip.plant.sensors import (
     IMUParams,
     _specific_force,
     body_rates,

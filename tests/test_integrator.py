@@ -1,7 +1,7 @@
 """The simulator's fixed-step integration against scipy's solve_ivp (DOP853, tight
 tolerances) on the same zero-order-hold inputs.
 
-The reference integrates ``mwip.model.state_derivative`` segment by segment between the
+The reference integrates ``mwip.plant.model.state_derivative`` segment by segment between the
 instants where the inputs jump, so it is smooth on every segment. What is tested is the
 simulator's loop: RK4 substeps, the torque held over the sampling period, external torques
 sampled at the RK4 stage times, and the position states x, y. Each comparison is repeated
@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from mwip import model
 from mwip.control import LQR, ZeroController
-from mwip.model import _rk4_step
-from mwip.params import RobotParams
-from mwip.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.plant import model
+from mwip.plant.model import _rk4_step
+from mwip.plant.params import RobotParams
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
 
 PARAMS = RobotParams.reference()
 TS = 0.005
@@ -288,7 +288,7 @@ def test_integrated_speed_is_the_forward_speed_helper():
     """_deriv8's x', y' use r psi_n' from _accel; it is _forward_speed bit for bit."""
     import math
 
-    from mwip.model import _deriv8, _forward_speed
+    from mwip.plant.model import _deriv8, _forward_speed
 
     P = RobotParams.reference().to_array()
     rng = np.random.default_rng(5)

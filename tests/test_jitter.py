@@ -11,14 +11,13 @@ from scipy.integrate import solve_ivp
 
 import mwip
 from _loop_helpers import PyWrap
-from mwip import simulation
 from mwip.control import DSCNDO
 from mwip.control import _kernels as k
-from mwip.control.catalog import make_controller
 from mwip.errors import ParameterError
-from mwip.model import _deriv8
-from mwip.protocol import asbuilt_protocol, protocol_from_dict
-from mwip.simulation import (
+from mwip.plant.model import _deriv8
+from mwip.sim import simulation
+from mwip.sim.protocol import asbuilt_protocol, protocol_from_dict
+from mwip.sim.simulation import (
     K_SIZE,
     Scenario,
     SensorModel,
@@ -28,6 +27,7 @@ from mwip.simulation import (
     loop_inputs,
     simulate,
 )
+from mwip.studies.catalog import make_controller
 
 CASE = mwip.CASES["case0"]
 PROTOCOL = mwip.paper_protocol()

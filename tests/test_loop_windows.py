@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip import simulation
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ControllerError, ResourceError
-from mwip.simulation import Scenario, loop_inputs, simulate
+from mwip.sim import simulation
+from mwip.sim.simulation import Scenario, loop_inputs, simulate
 
 CASE = mwip.CASES["case2"]
 SCENARIO = mwip.paper_protocol().scenario(CASE, seed=3)

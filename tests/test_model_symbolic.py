@@ -1,4 +1,4 @@
-"""An independent derivation of the MWIP dynamics, compared with :mod:`mwip.model`.
+"""An independent derivation of the MWIP dynamics, compared with :mod:`mwip.plant.model`.
 
 The robot is built here from rigid bodies with ``sympy.physics.mechanics`` and Kane's
 method, without using any formula from the model module:
@@ -54,8 +54,8 @@ from sympy.physics.mechanics import (
     inertia,
 )
 
-from mwip import model
-from mwip.params import RobotParams
+from mwip.plant import model
+from mwip.plant.params import RobotParams
 
 PARAM_NAMES = tuple(f.name for f in fields(RobotParams))
 SLOPES = (0.0, math.radians(5.0), math.radians(15.0), math.radians(-10.0))

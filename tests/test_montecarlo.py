@@ -17,11 +17,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mwip import RobotParams, run_metrics, simulate
-from mwip import montecarlo as mc
-from mwip.cases import CHASSIS
-from mwip.control.catalog import make_controller
 from mwip.errors import OutputExistsError
-from mwip.protocol import asbuilt_protocol
+from mwip.plant.cases import CHASSIS
+from mwip.sim.protocol import asbuilt_protocol
+from mwip.studies import montecarlo as mc
+from mwip.studies.catalog import make_controller
 
 CTRLS = ("lqr-paper", "dsc", "dscndo")
 
@@ -295,7 +295,7 @@ def test_bad_input_fails_before_any_work(tmp_path, monkeypatch, kwargs, match):
 
 def _mwip() -> list[str]:
     script = Path(sys.executable).with_name("mwip")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "mwip.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "mwip"]
 
 
 def test_cli_writes_table_summary_and_figure(tmp_path):

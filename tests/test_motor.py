@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from mwip import model
 from mwip.errors import ParameterError
-from mwip.motor import (
+from mwip.plant import model
+from mwip.plant.motor import (
     MotorParams,
     _drive,
     drive,
@@ -25,7 +25,7 @@ from mwip.motor import (
     shaft_speeds,
     torque_to_duty,
 )
-from mwip.params import RobotParams
+from mwip.plant.params import RobotParams
 
 N = 30.0
 BASE = MotorParams(
@@ -210,8 +210,8 @@ def test_battery_energy_goes_to_losses_and_robot_energy():
     together (RK4, 10-state plus energy integrals): the battery's energy equals the
     motor and gear losses, the robot's friction, the magnetic energy and the robot's
     energy change (model.energy, rotor kinetic energy included)."""
-    from mwip.model import _deriv8
-    from mwip.motor import _gear_input_torque, _shaft_speeds
+    from mwip.plant.model import _deriv8
+    from mwip.plant.motor import _gear_input_torque, _shaft_speeds
 
     robot = RobotParams.reference().replace(rotor_inertia=1.5e-6, gear_ratio=N)
     P = robot.to_array()

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.cases import CASES
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ParameterError
-from mwip.params import RobotParams
-from mwip.robots import ROBOTS
+from mwip.plant.cases import CASES
+from mwip.plant.params import RobotParams
+from mwip.plant.robots import ROBOTS
 
 mujoco = pytest.importorskip(
     "mujoco", reason="needs MuJoCo: pip install 'mwip[mujoco]' (or: pip install mujoco)"
 )
-from mwip.mujoco_plant import (  # noqa: E402
+from mwip.mujoco.plant import (  # noqa: E402
     MujocoOptions,
     MujocoPlant,
     mjcf,
@@ -30,7 +30,7 @@ from mwip.mujoco_plant import (  # noqa: E402
 
 REF = RobotParams.reference()
 #: Every robot preset: the reference robot, the cases (with their slopes) and the robots
-#: as built (mwip.robots: rotor inertia and gear ratio).
+#: as built (mwip.plant.robots: rotor inertia and gear ratio).
 PRESETS = (
     {"reference": (REF, 0.0)}
     | {n: (c.plant, c.slope) for n, c in CASES.items()}

@@ -22,25 +22,16 @@ import pytest
 import scipy.linalg
 
 import mwip
-from mwip.control import (
-    DSCNDO,
-    LQR,
-    NDO,
-    PAPER_X_INV,
-    ndo_gain,
-    ndo_rate,
-    observer_rates,
-    sigma2,
-)
+from mwip.control import DSCNDO, LQR, NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
 from mwip.control import _kernels as k
-from mwip.model import (
+from mwip.plant.model import (
     bias_vector,
     input_matrix,
     lumped_disturbance,
     mass_matrix,
     state_derivative,
 )
-from mwip.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
 
 REF = mwip.RobotParams.reference()
 HEAVY = REF.with_body(REF.body - mwip.REFERENCE_LOAD + mwip.BodyPart(0.8, 0.18))
@@ -49,7 +40,7 @@ TS = 0.005
 
 
 def _lumped(nominal, plant, state, torque, tau_ext):
-    """tau_d of (5)-(7), from the plant's acceleration (mwip.model.lumped_disturbance)."""
+    """tau_d of (5)-(7), from the plant's acceleration (mwip.plant.model.lumped_disturbance)."""
     return lumped_disturbance(nominal, plant, state, torque, tau_ext=tau_ext)
 
 

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mwip import montecarlo as mc
 from mwip import paper_protocol, simulate
-from mwip.cases import CASES
 from mwip.control import LQR, StateFeedback
 from mwip.control.numba_controller import NumbaController
 from mwip.errors import ParameterError
+from mwip.plant.cases import CASES
+from mwip.studies import montecarlo as mc
 
 
 @njit(cache=True)

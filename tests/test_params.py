@@ -8,13 +8,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from mwip.params import (
-    PARAM_LAYOUT,
-    REFERENCE_LOAD,
-    BodyPart,
-    RobotParams,
-    body_from_parts,
-)
+from mwip.plant.params import PARAM_LAYOUT, REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
 
 REF = RobotParams.reference()
 NAMES = tuple(f.name for f in fields(RobotParams))

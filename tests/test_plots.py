@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip import montecarlo, plots
 from mwip.control import DSCNDO, LQR
-from mwip.experiments import StudyRow, StudyTable, claim_holds
-from mwip.metrics import RunMetrics
+from mwip.sim.metrics import RunMetrics
+from mwip.studies import montecarlo
+from mwip.studies.reproduce import StudyRow, StudyTable, claim_holds
+from mwip.viz import figures as plots
 
 
 def _metrics(rms_tilt_deg, rms_yaw_deg, status="completed", duration=10.0):

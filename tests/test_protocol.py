@@ -6,7 +6,7 @@ import tomllib
 import pytest
 
 from mwip.errors import ScenarioFileError
-from mwip.protocol import Protocol, load_protocol, paper_protocol, protocol_from_dict
+from mwip.sim.protocol import Protocol, load_protocol, paper_protocol, protocol_from_dict
 
 
 def test_paper_protocol_is_the_issue_protocol():

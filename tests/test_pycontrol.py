@@ -8,7 +8,7 @@ import pytest
 
 import mwip
 from mwip.control import DSCNDO, LQR, linearize
-from mwip.simulation import Pulse
+from mwip.sim.simulation import Pulse
 
 ct = pytest.importorskip("control", reason="needs python-control: pip install 'mwip[control]'")
 
@@ -47,7 +47,7 @@ def test_python_control_loop_reproduces_simulate(scenario, name, python_rhs):
         p, slope = scenario.params, scenario.slope
 
         def rhs(s, u, tau):
-            return mwip.model.state_derivative(p, s, u, tau_ext=tau, slope=slope)
+            return mwip.plant.model.state_derivative(p, s, u, tau_ext=tau, slope=slope)
 
     loop = pycontrol.closed_loop(controller, scenario, rhs=rhs)
     np.testing.assert_array_equal(loop.timepts, reference.time)

@@ -1,4 +1,4 @@
-"""Preset robots as built: numbers traced to their sources (mwip.robots)."""
+"""Preset robots as built: numbers traced to their sources (mwip.plant.robots)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from mwip.errors import ParameterError
-from mwip.robots import ROBOTS, get_robot
+from mwip.plant.robots import ROBOTS, get_robot
 
 
 def test_pololu_gearmotor_reproduces_its_datasheet_points():
@@ -70,7 +70,7 @@ def test_every_preset_states_sources_and_is_valid():
 
 
 def test_cases_command_lists_the_robots():
-    out = subprocess.run([sys.executable, "-m", "mwip.cli", "cases"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "mwip", "cases"], capture_output=True,
                          text=True, timeout=300, check=False)  # fmt: skip
     assert out.returncode == 0
     for name in ROBOTS:

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from mwip import model
-from mwip.params import PARAM_LAYOUT, RobotParams
+from mwip.plant import model
+from mwip.plant.params import PARAM_LAYOUT, RobotParams
 
 REF = RobotParams.reference()
 

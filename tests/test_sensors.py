@@ -8,8 +8,8 @@ import pytest
 from mwip import RobotParams, simulate
 from mwip.control import DSCNDO, LQR
 from mwip.control import _kernels as k
-from mwip.model import slope_angles
-from mwip.simulation import Pulse, SensorModel
+from mwip.plant.model import slope_angles
+from mwip.sim.simulation import Pulse, SensorModel
 
 P = RobotParams.reference()
 KB = P.b / P.r
@@ -111,8 +111,8 @@ def test_torque_limit_is_applied_and_reported_to_the_controller():
 
 def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
     """With a 2-substep delay, each period integrates 2 substeps of the old torque."""
-    from mwip.model import _rk4_step
-    from mwip.simulation import Scenario, _disturbance_table
+    from mwip.plant.model import _rk4_step
+    from mwip.sim.simulation import Scenario, _disturbance_table
 
     c = LQR.paper()
     sc = Scenario(sensors=SensorModel.ideal(), duration=0.5, actuation_delay=0.002,
@@ -137,7 +137,7 @@ def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
 
 
 def test_actuation_delay_must_be_a_multiple_of_the_substep_within_a_period():
-    from mwip.simulation import Scenario
+    from mwip.sim.simulation import Scenario
 
     for bad in (-0.001, 0.0015, 0.006, math.nan, True):
         with pytest.raises(ValueError, match="Scenario.actuation_delay"):

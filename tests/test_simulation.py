@@ -8,16 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from mwip import model
 from mwip.control import LQR, StateFeedback, ZeroController
-from mwip.params import RobotParams
-from mwip.simulation import (
-    Pulse,
-    Scenario,
-    SensorModel,
-    _disturbance_table,
-    simulate,
-)
+from mwip.plant import model
+from mwip.plant.params import RobotParams
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, _disturbance_table, simulate
 
 REF = RobotParams.reference()
 

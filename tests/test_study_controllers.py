@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from mwip import RobotParams, paper_protocol, run_metrics, simulate
-from mwip import montecarlo as mc
-from mwip.cases import custom_case
 from mwip.control import DSCNDO, LQR
 from mwip.control.base import StateFeedback
 from mwip.errors import ParameterError
+from mwip.plant.cases import custom_case
+from mwip.studies import montecarlo as mc
 
 
 class PyPD:
@@ -127,7 +127,7 @@ def test_bad_controllers_are_one_line_errors():
 
 
 def test_reproduction_takes_an_extra_controller_as_an_extra_row(tmp_path):
-    from mwip.experiments import reproduce, run_study
+    from mwip.studies.reproduce import reproduce, run_study
 
     base, _ = run_study()
     sf = StateFeedback(1.1 * LQR.paper().K, name="my-sf")
@@ -163,7 +163,7 @@ def test_cli_montecarlo_on_a_scenarios_robot_and_resume(tmp_path):
                             "--no-figure"], capture_output=True, text=True, env=env,
                            timeout=120)  # fmt: skip
     assert grown.returncode == 0, grown.stderr
-    from mwip.protocol import load_protocol
+    from mwip.sim.protocol import load_protocol
 
     fresh = mc.run(5, "dscndo", protocol=load_protocol(scen), workers=1)
     assert mc.read_table(out).equals(fresh)

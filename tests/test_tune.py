@@ -1,4 +1,4 @@
-"""The gain tuner (mwip.tune, mwip tune; issue 12)."""
+"""The gain tuner (mwip.studies.tune, mwip tune; issue 12)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from mwip import tune as tn
 from mwip.control.gains import gains_from_dict
 from mwip.errors import ParameterError
+from mwip.studies import tune as tn
 
 BAD = gains_from_dict({"dscndo": {"k11_per_s": 8.0, "k12_per_s": 8.0, "k21_per_s": 10.0,
                                   "k22_per_s": 10.0, "T11_s": 0.05, "T12_s": 0.05,
@@ -73,8 +73,8 @@ def test_cli_tune(tmp_path):
 
 def test_design_limits_keep_the_best_inside_them():
     from mwip import RobotParams
+    from mwip.analysis.design import RATE_TS_MAX
     from mwip.control import observer_rates, stability_margins
-    from mwip.design import RATE_TS_MAX
 
     r = tn.tune("dscndo", tn.Objective(tilt=1.0), n=3, n_holdout=3, start=BAD, max_evals=25,
                 workers=1, design_limits=True)  # fmt: skip

@@ -2,18 +2,19 @@
 
 The public API: parameters and cases, the model, the sampled-data simulator, the
 controllers (in :mod:`mwip.control`), metrics and the reproduction study; the robot as
-built in :mod:`mwip.motor`, :mod:`mwip.sensors`, :mod:`mwip.estimators` and
-:mod:`mwip.robots`. Plotting lives
-in :mod:`mwip.plots` and imports matplotlib only when used.
+built in :mod:`mwip.plant.motor`, :mod:`mwip.plant.sensors`, :mod:`mwip.plant.estimators` and
+:mod:`mwip.plant.robots`. Plotting lives
+in :mod:`mwip.viz.figures` and imports matplotlib only when used.
 """
 
-from . import _numba_cache  # noqa: F401, I001  (keys the kernel cache; before any kernel)
-from . import control, errors, estimators, model, motor, robots, sensors
-from .cases import CASES, Case, custom_case, get_case
-from .metrics import RunMetrics, run_metrics
-from .params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
-from .protocol import Protocol, load_protocol, paper_protocol
-from .simulation import Pulse, Scenario, SensorModel, SimulationResult, simulate
+from mwip import _numba_cache  # noqa: F401, I001  (keys the kernel cache; before any kernel)
+from mwip import control, errors
+from mwip.plant import estimators, model, motor, robots, sensors
+from mwip.plant.cases import CASES, Case, custom_case, get_case
+from mwip.sim.metrics import RunMetrics, run_metrics
+from mwip.plant.params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
+from mwip.sim.protocol import Protocol, load_protocol, paper_protocol
+from mwip.sim.simulation import Pulse, Scenario, SensorModel, SimulationResult, simulate
 
 __all__ = [
     "RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD",

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .errors import ParameterError
+from mwip.errors import ParameterError
 
 _REAL = (int, float, np.integer, np.floating)
 

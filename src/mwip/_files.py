@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import ParameterError
+from mwip.errors import ParameterError
 
 __all__ = ["write_file", "save_with", "check_subfolder", "OUTPUT_ERRORS"]
 

@@ -14,7 +14,7 @@ import numbers
 
 import numpy as np
 
-from .errors import ParameterError
+from mwip.errors import ParameterError
 
 __all__ = ["is_real", "real_number", "whole_number"]
 

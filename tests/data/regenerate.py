@@ -7,8 +7,8 @@ regenerate the README figures too (mwip reproduce --out docs/figures --force):
 
 from pathlib import Path
 
-from mwip.experiments import run_study
-from mwip.protocol import paper_protocol
+from mwip.sim.protocol import paper_protocol
+from mwip.studies.reproduce import run_study
 
 HERE = Path(__file__).parent
 

@@ -5,10 +5,9 @@ All are discrete-time controllers behind the simulator's interface
 parameters, never from the plant's true ones.
 """
 
-from .base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
-from .drive import LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
-from .dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
-from .lqr import (
+from mwip.control.base import MEASUREMENT_NAMES, CompiledController, StateFeedback, ZeroController
+from mwip.control.dsc import DSC, DSCNDO, DSCGains, StabilityMargins, stability_margins
+from mwip.control.lqr import (
     LQR,
     LQR_STATE_NAMES,
     PAPER_LQR_GAIN,
@@ -18,7 +17,8 @@ from .lqr import (
     lqr_gain,
     sampled_loop_eigenvalues,
 )
-from .ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
+from mwip.control.ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
+from mwip.control.tracking import LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
 
 __all__ = [
     "CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES",

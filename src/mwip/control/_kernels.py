@@ -14,8 +14,8 @@ import math
 
 from numba import njit
 
-from ..model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22, I_M33, I_R, _bias
-from ..params import PARAM_LAYOUT
+from mwip.plant.model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22, I_M33, I_R, _bias
+from mwip.plant.params import PARAM_LAYOUT
 
 KIND_ZERO = 0
 KIND_LINEAR = 1  # u = K y, K 2x5 row-major
@@ -89,7 +89,7 @@ Y_THETA, Y_THETA_DOT, Y_PSI_DOT, Y_ALPHA, Y_ALPHA_DOT = range(5)
 
 @njit(cache=True)
 def nominal(C, i):
-    """Nominal parameter ``i`` (an ``mwip.model.I_*`` index) of configuration ``C``."""
+    """Nominal parameter ``i`` (an ``mwip.plant.model.I_*`` index) of configuration ``C``."""
     return C[C_NOM + i]
 
 

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import real_number
-from ..errors import ParameterError
-from ..params import RobotParams
-from . import _kernels as k
+from mwip._validate import real_number
+from mwip.control import _kernels as k
+from mwip.errors import ParameterError
+from mwip.plant.params import RobotParams
 
 __all__ = ["CompiledController", "ZeroController", "StateFeedback", "MEASUREMENT_NAMES"]
 

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from .._validate import real_number
-from ..errors import ParameterError
-from ..params import RobotParams
-from . import _kernels as k
-from .base import CompiledController, _config
-from .ndo import PAPER_X_INV, check_x_inv
+from mwip._validate import real_number
+from mwip.control import _kernels as k
+from mwip.control.base import CompiledController, _config
+from mwip.control.ndo import PAPER_X_INV, check_x_inv
+from mwip.errors import ParameterError
+from mwip.plant.params import RobotParams
 
 __all__ = ["DSCGains", "DSC", "DSCNDO", "StabilityMargins", "stability_margins", "theorem1_rho"]
 

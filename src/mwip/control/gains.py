@@ -19,7 +19,7 @@ A scenario file may hold, next to its protocol::
 Every key is optional (missing ones keep the defaults: the paper's k = 35 1/s, T = 0.015 s,
 X^-1 = 0.0345; LQR Q = 5 I4, R = 25 I2); keys with a unit carry it in their name; Q, R
 and K mix the units of x's entries and carry none. ``lqr-paper`` keeps the paper's printed
-gain. :func:`mwip.control.catalog.make_controller` takes the settings from the protocol
+gain. :func:`mwip.studies.catalog.make_controller` takes the settings from the protocol
 (:attr:`mwip.Protocol.controllers`).
 
 On the command line: ``--gain dscndo.k11_per_s=40`` (``NAME.KEY=VALUE``; for a command with
@@ -33,10 +33,10 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .._validate import real_number
-from ..errors import ParameterError
-from .dsc import DSCGains
-from .ndo import PAPER_X_INV, check_x_inv
+from mwip._validate import real_number
+from mwip.control.dsc import DSCGains
+from mwip.control.ndo import PAPER_X_INV, check_x_inv
+from mwip.errors import ParameterError
 
 __all__ = ["DSCSettings", "LQRSettings", "ControllerGains", "gains_from_dict",
            "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS", "LQR_KEYS",
@@ -258,13 +258,13 @@ def apply_gains(gains: ControllerGains, texts, default_controller: str | None = 
 def controller_gains(controller) -> dict:
     """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
     keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
-    nothing for other controllers. A :class:`mwip.simulation.VoltageDrive` has the gains
+    nothing for other controllers. A :class:`mwip.sim.simulation.VoltageDrive` has the gains
     of the torque controller it wraps."""
-    from ..simulation import VoltageDrive
-    from . import _kernels as k
-    from .base import StateFeedback
-    from .dsc import DSC
-    from .lqr import LQR
+    from mwip.control import _kernels as k
+    from mwip.control.base import StateFeedback
+    from mwip.control.dsc import DSC
+    from mwip.control.lqr import LQR
+    from mwip.sim.simulation import VoltageDrive
 
     if isinstance(controller, VoltageDrive):
         controller = controller.controller

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .._validate import real_number
-from ..errors import ParameterError
-from ..params import RobotParams
-from .base import MEASUREMENT_NAMES, StateFeedback
+from mwip._validate import real_number
+from mwip.control.base import MEASUREMENT_NAMES, StateFeedback
+from mwip.errors import ParameterError
+from mwip.plant.params import RobotParams
 
 __all__ = [
     "LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES",
@@ -91,7 +91,7 @@ class LinearModel:
 def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     """Analytic linearisation of (1) at theta = 0, all rates zero, heading uphill."""
     p = params
-    # At theta = 0 facing uphill the plane pitch is phi = slope (mwip.model): M is M(phi).
+    # At theta = 0 facing uphill the plane pitch is phi = slope (mwip.plant.model): M is M(phi).
     c = math.cos(slope)
     s = math.sin(slope)
     mc = p.m12 * c + p.m12c  # with the rotors' constant coupling (docs/rotor.md)

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import real_number
-from ..errors import ParameterError
-from ..params import RobotParams
-from . import _kernels as k
-from .base import CompiledController, _check_period, _config
+from mwip._validate import real_number
+from mwip.control import _kernels as k
+from mwip.control.base import CompiledController, _check_period, _config
+from mwip.errors import ParameterError
+from mwip.plant.params import RobotParams
 
 __all__ = [
     "NDO", "ndo_gain", "ndo_rate", "sigma2", "observer_rates", "check_x_inv", "PAPER_X_INV",
@@ -93,7 +93,7 @@ def observer_rates(params: RobotParams, x_inv, theta: float = 0.0) -> np.ndarray
     """Eigenvalues (1/s) of L = X^-1 M^-1(theta): the rates at which the estimate
     tracks a constant disturbance. Compare them with 1/Ts."""
     x = np.broadcast_to(np.asarray(x_inv, dtype=np.float64), (3,))
-    from ..model import mass_matrix
+    from mwip.plant.model import mass_matrix
 
     L = np.diag(x) @ np.linalg.inv(mass_matrix(params, theta))
     return np.sort(np.linalg.eigvals(L).real)

@@ -18,7 +18,7 @@ Recipe::
     ctrl = NumbaController(pd_step, np.array([-3.0, -0.25]), memory_size=1,
                            sampling_period=0.005, torque_limit=1.5, name="pd")
     result = mwip.simulate(ctrl, scenario)            # the compiled loop
-    table = mwip.montecarlo.run(1000, ["dscndo", ctrl])  # the batch kernel
+    table = mwip.studies.montecarlo.run(1000, ["dscndo", ctrl])  # the batch kernel
 
 Rules for the step function: ``@njit`` (nopython), arguments ``(params, mem, y, mem_next)``
 as float64 arrays, returns two floats, uses only what numba compiles (numpy on arrays,
@@ -26,8 +26,8 @@ as float64 arrays, returns two floats, uses only what numba compiles (numpy on a
 ``reset(params, y0, mem)`` (also ``@njit``) fills the memory for the first measurement
 (default: zeros). The loop clips the torques to the limit and hands nothing else back.
 
-:func:`mwip._numba_loop.run_numba` runs a window with the sensing and actuation stages
-of :mod:`mwip.simulation` (``_sense``, ``_actuate``) in the same order as
+:func:`mwip.sim.numba_loop.run_numba` runs a window with the sensing and actuation stages
+of :mod:`mwip.sim.simulation` (``_sense``, ``_actuate``) in the same order as
 ``_run_compiled``; a test checks that a numba state feedback gives trajectories
 bit-identical to the built-in :class:`~mwip.control.StateFeedback`. numba compiles the
 loop once per step function (first call only, a few seconds); the loop is not cached on
@@ -39,9 +39,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._validate import whole_number
-from ..errors import ParameterError
-from .base import _check_limit, _check_period, _frozen, _measurement
+from mwip._validate import whole_number
+from mwip.control.base import _check_limit, _check_period, _frozen, _measurement
+from mwip.errors import ParameterError
 
 __all__ = ["NumbaController", "zero_reset"]
 

@@ -11,7 +11,7 @@ reproduce :func:`mwip.simulate`'s run::
     response = loop.simulate()           # control.input_output_response
     theta = response.states[1]           # the plant's tilt at loop.timepts (rad)
 
-One sample of the python-control loop is one sample of :mod:`mwip.simulation`: the plant's
+One sample of the python-control loop is one sample of :mod:`mwip.sim.simulation`: the plant's
 outputs are the measurement ``y`` (noise, quantised encoders differenced over Ts, read by
 the same compiled sensor code), the controller's outputs the torque it asks for, and the
 plant's update clips it to the torque limit, holds it over Ts (after the actuation delay)
@@ -30,8 +30,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..model import STATE_NAMES
-from .base import MEASUREMENT_NAMES, CompiledController
+from mwip.control.base import MEASUREMENT_NAMES, CompiledController
+from mwip.plant.model import STATE_NAMES
 
 __all__ = [
     "plant_nlsys",
@@ -69,7 +69,7 @@ def _control():
 def _loop_data(scenario):
     # The scenario's external torques at the RK4 stage times and its sensor noise, as
     # mwip.simulate draws them.
-    from ..simulation import loop_inputs, require_exact_grid
+    from mwip.sim.simulation import loop_inputs, require_exact_grid
 
     require_exact_grid(scenario, "the python-control plant")
     inputs = loop_inputs(scenario)
@@ -80,7 +80,7 @@ def plant_initial_state(scenario) -> np.ndarray:
     """The plant's state at t = 0 (:data:`PLANT_STATE_NAMES`): the scenario's initial
     state, encoders read one period earlier (extrapolated with the initial rates, as
     :func:`mwip.simulate` does) and no torque applied before."""
-    from ..simulation import _initial_encoders
+    from mwip.sim.simulation import _initial_encoders
 
     _, _, resolution = _loop_data(scenario)
     s0 = np.zeros(8)
@@ -102,7 +102,7 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
     rhs : callable(state, torque, tau_ext) -> state derivative, optional
         The right-hand side to integrate, with the 8-state (SI units), ``[u_r, u_l]``
         (N m) and the external torques on the rows of (1) (N m); e.g.
-        ``lambda s, u, tau: mwip.model.state_derivative(p, s, u, tau_ext=tau,
+        ``lambda s, u, tau: mwip.plant.model.state_derivative(p, s, u, tau_ext=tau,
         slope=scenario.slope)``. Integrated by RK4 in Python. Default: mwip's compiled RK4
         step of eqs. (1)-(4) with the slope, the one :func:`mwip.simulate` uses.
     name : str
@@ -116,7 +116,7 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
         :data:`PLANT_STATE_NAMES`; start it from :func:`plant_initial_state`.
     """
     ct = _control()
-    from ..simulation import _advance, _measure
+    from mwip.sim.simulation import _advance, _measure
 
     P = scenario.params.to_array()
     slope = scenario.slope
@@ -272,7 +272,7 @@ def closed_loop(controller, scenario, *, rhs: Rhs | None = None, memory_size: in
     -------
     ClosedLoop
         ``loop.simulate()`` runs it; ``response.states[:8]`` is the plant's state
-        (``mwip.model.STATE_NAMES``) at ``loop.timepts``, the samples of
+        (``mwip.plant.model.STATE_NAMES``) at ``loop.timepts``, the samples of
         :func:`mwip.simulate`'s run (which ends early at a fall; this does not).
     """
     ct = _control()

@@ -34,11 +34,11 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
         "mwip.envs needs gymnasium: pip install 'mwip[rl]' (or pip install gymnasium)"
     ) from exc
 
-from ._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
-from .balance import RESET_OPTIONS, BalanceEnv
-from .drive import DriveEnv
-from .policy import ControllerPolicy
-from .vector import BalanceVectorEnv, DriveVectorEnv
+from mwip.envs._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
+from mwip.envs.balance import RESET_OPTIONS, BalanceEnv
+from mwip.envs.drive import DriveEnv
+from mwip.envs.policy import ControllerPolicy
+from mwip.envs.vector import BalanceVectorEnv, DriveVectorEnv
 
 __all__ = [
     "BalanceEnv",

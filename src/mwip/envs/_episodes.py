@@ -10,25 +10,18 @@ from typing import Any
 
 import numpy as np
 
-from .._validate import real_number
-from ..cases import CASES, Case, get_case
-from ..commands import CommandProfile
-from ..errors import ParameterError
-from ..montecarlo import draw_run
-from ..motor import MotorParams
-from ..protocol import Protocol, paper_protocol
-from ..robots import ROBOTS, get_robot
-from ..sensors import IMU_LAYOUT
-from ..simulation import (
-    A_SIZE,
-    STATUS_DIVERGED,
-    STATUS_FELL,
-    Z_SIZE,
-    Scenario,
-    SensorModel,
-)
-from . import _kernel as kn
-from . import _render
+from mwip._validate import real_number
+from mwip.envs import _kernel as kn
+from mwip.envs import _render
+from mwip.errors import ParameterError
+from mwip.plant.cases import CASES, Case, get_case
+from mwip.plant.motor import MotorParams
+from mwip.plant.robots import ROBOTS, get_robot
+from mwip.plant.sensors import IMU_LAYOUT
+from mwip.sim.profiles import CommandProfile
+from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.sim.simulation import A_SIZE, STATUS_DIVERGED, STATUS_FELL, Z_SIZE, Scenario, SensorModel
+from mwip.studies.montecarlo import draw_run
 
 #: Keys ``reset(options=...)`` accepts (Drive-v0 also takes ``command``).
 RESET_OPTIONS = ("run", "slope", "sensors", "noise_seed")
@@ -49,7 +42,7 @@ def _whole(name: str, value, minimum: int = 0) -> int:
 @dataclass(frozen=True)
 class CommandDistribution:
     """How ``mwip/Drive-v0`` draws each episode's command (a
-    :class:`mwip.commands.CommandProfile`).
+    :class:`mwip.sim.profiles.CommandProfile`).
 
     From rest (``v_d = omega_d = 0`` at t = 0), segment after segment until the episode
     is covered: a ramp over ``ramp_s`` to a target drawn uniformly, ``v_d`` in

@@ -1,7 +1,7 @@
 """Compiled step of the environments: the simulator's plant, sensors and actuator.
 
 This module is the ONLY place in :mod:`mwip.envs` that uses the simulator's private
-kernels (``mwip.simulation._loop_start``, ``_sense``, ``_actuate``, ``_finite``, the
+kernels (``mwip.sim.simulation._loop_start``, ``_sense``, ``_actuate``, ``_finite``, the
 noise streams and the command table). One environment step is one sample of
 :func:`mwip.simulate`'s loop, cut where the controller sits:
 
@@ -23,7 +23,7 @@ Arrays are read and written through the named slots below, never bare indices:
 
 - ``P``: the plant, :meth:`mwip.RobotParams.to_array` layout;
 - ``K``: a robot's configuration (``K_*`` slots);
-- ``X``: a robot's devices, ``LoopInputs.act`` (``A_*`` slots of :mod:`mwip.simulation`),
+- ``X``: a robot's devices, ``LoopInputs.act`` (``A_*`` slots of :mod:`mwip.sim.simulation`),
   ``.sense`` (``Z_*``) and ``.imu`` one after the other (``X_ACT``, ``X_SENSE``,
   ``X_IMU``);
 - ``W``: a robot's loop memory: the simulator's carried state (its ``K_*`` slots,
@@ -41,9 +41,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .. import simulation as _sim
-from ..model import _forward_speed
-from ..simulation import (
+from mwip.plant.model import _forward_speed
+from mwip.sim import simulation as _sim
+from mwip.sim.simulation import (
     A_SIZE,
     X_SIZE,
     Z_SIZE,

@@ -1,7 +1,7 @@
 """A minimal side-view frame of the robot for the environments' ``render()``.
 
 The interface is :func:`frame` (state, params, slope -> RGB array); the drawing is the
-animation module's side view (:class:`mwip.animation.SideView`), built once per robot
+animation module's side view (:class:`mwip.viz.animation.SideView`), built once per robot
 and size, so a frame redraws only the moving parts. Drawn with matplotlib's Agg canvas
 (no pyplot, so the user's backend and figures are left alone); :func:`show` opens a
 pyplot window for ``render_mode="human"``.
@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from ..params import RobotParams
+from mwip.plant.params import RobotParams
 
 __all__ = ["frame", "show"]
 
@@ -23,7 +23,7 @@ def frame(
     torque=(math.nan, math.nan), torque_limit: float = 1.5,
 ) -> np.ndarray:  # fmt: skip
     """The robot seen from its right side in its pitch plane, drawn by the animation's
-    side view (:class:`mwip.animation.SideView`).
+    side view (:class:`mwip.viz.animation.SideView`).
 
     Parameters
     ----------
@@ -63,7 +63,7 @@ class _View:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
-        from ..animation import SideView
+        from mwip.viz.animation import SideView
 
         dpi = 100
         fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)

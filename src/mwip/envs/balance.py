@@ -6,14 +6,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..cases import Case
-from ..errors import ParameterError
-from ..motor import MotorParams
-from ..protocol import Protocol
-from ..simulation import STATUS_COMPLETED, Scenario, SensorModel
-from . import _kernel as kn
-from . import _render
-from ._episodes import _STATUS_TEXT, RESET_OPTIONS, _action, _EpisodeFacts, _Episodes
+from mwip.envs import _kernel as kn
+from mwip.envs import _render
+from mwip.envs._episodes import _STATUS_TEXT, RESET_OPTIONS, _action, _EpisodeFacts, _Episodes
+from mwip.errors import ParameterError
+from mwip.plant.cases import Case
+from mwip.plant.motor import MotorParams
+from mwip.sim.protocol import Protocol
+from mwip.sim.simulation import STATUS_COMPLETED, Scenario, SensorModel
 
 __all__ = ["BalanceEnv", "RESET_OPTIONS"]
 
@@ -38,7 +38,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
     fractions of the torque limit U; values outside [-1, 1] are clipped, as the actuator
     clips a controller's torque. With the DC-motor model (``motor=``, or a protocol with
     a ``[motor]`` table) the action stays a torque REQUEST: the firmware turns it into a
-    PWM duty (:func:`mwip.motor.torque_to_duty`, with the NOMINAL motor and the
+    PWM duty (:func:`mwip.plant.motor.torque_to_duty`, with the NOMINAL motor and the
     encoder-estimated wheel rate), and the duty drives the TRUE motors through the
     period (current, back-EMF, friction, supply sag: docs/motor.md), as
     :class:`mwip.VoltageDrive` does in ``simulate``. A policy therefore learns on the
@@ -67,7 +67,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
     between episodes is drawn from the env's ``np_random`` (so ``reset(seed=...)``
     reproduces an episode): the sensor-noise seed, and with ``randomize=True`` the whole
     robot, drawn exactly as run ``i`` of a Monte Carlo study
-    (:func:`mwip.montecarlo.draw_run`: parameters scaled by up to +-``perturb``, a payload,
+    (:func:`mwip.studies.montecarlo.draw_run`: parameters scaled by up to +-``perturb``, a payload,
     a slope in +-``slope_range_deg``, the noise seed) for a random ``i``; with
     ``motor_spread`` the true motor, each named parameter scaled by a factor uniform in
     [1 - f, 1 + f] around the nominal one (drawn after the robot, in the order of
@@ -89,7 +89,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
         Sensor model for every episode, replacing the protocol's (without sampling
         jitter: the envs step at exact multiples of Ts, and refuse it).
     motor : str or MotorParams, optional
-        The DC-motor actuator model: a robot preset's name (:data:`mwip.robots.ROBOTS`,
+        The DC-motor actuator model: a robot preset's name (:data:`mwip.plant.robots.ROBOTS`,
         e.g. ``"reference-gearmotor"``: its motor, rotor inertia and gear ratio on the
         robot) or a :class:`mwip.MotorParams` (the protocol's gear ratio). Default: the
         protocol's (``[motor]``; none in the paper's protocol: an ideal torque source).

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ._episodes import CommandDistribution
-from .balance import BalanceEnv
+from mwip.envs._episodes import CommandDistribution
+from mwip.envs.balance import BalanceEnv
 
 __all__ = ["DriveEnv", "CommandDistribution"]
 
@@ -15,7 +15,7 @@ class DriveEnv(BalanceEnv):
     pushes, sensors and actuator, the options, ``randomize``, the motor model and its
     randomisation, termination and truncation) except what the task changes:
 
-    **Command**: each episode draws a piecewise-linear :class:`mwip.commands.CommandProfile`
+    **Command**: each episode draws a piecewise-linear :class:`mwip.sim.profiles.CommandProfile`
     of forward speed ``v_d`` (m/s, along the heading) and yaw rate ``omega_d`` (rad/s)
     from the env's ``np_random`` (after the robot and the motor), as ``commands`` says
     (:class:`CommandDistribution`; default: ramps of 0.5 s to targets uniform in

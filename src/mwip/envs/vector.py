@@ -11,13 +11,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..cases import Case
-from ..errors import ParameterError
-from ..motor import MotorParams
-from ..protocol import Protocol
-from ..simulation import STATUS_COMPLETED, SensorModel
-from . import _kernel as kn
-from ._episodes import _STATUS_TEXT, CommandDistribution, _EpisodeFacts, _Episodes
+from mwip.envs import _kernel as kn
+from mwip.envs._episodes import _STATUS_TEXT, CommandDistribution, _EpisodeFacts, _Episodes
+from mwip.errors import ParameterError
+from mwip.plant.cases import Case
+from mwip.plant.motor import MotorParams
+from mwip.sim.protocol import Protocol
+from mwip.sim.simulation import STATUS_COMPLETED, SensorModel
 
 __all__ = ["BalanceVectorEnv", "DriveVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 

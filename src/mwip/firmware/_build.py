@@ -8,13 +8,13 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from ..control.base import CompiledController
-from ..errors import OutputExistsError, ParameterError, ToolchainError
-from ..export import export_c
-from ..export_io import check_io, export_io
-from ..motor import MotorParams
-from ..simulation import Scenario
-from ._targets import INSTALL_COMMAND, Target, get_target, require_tools
+from mwip.codegen.exact import export_c
+from mwip.codegen.io import check_io, export_io
+from mwip.control.base import CompiledController
+from mwip.errors import OutputExistsError, ParameterError, ToolchainError
+from mwip.firmware._targets import INSTALL_COMMAND, Target, get_target, require_tools
+from mwip.plant.motor import MotorParams
+from mwip.sim.simulation import Scenario
 
 __all__ = ["Firmware", "build_firmware", "WARNING_FLAGS"]
 
@@ -52,7 +52,7 @@ class Firmware:
         The host program that runs the ATmega328P image in simavr (None for Cortex-M3).
     io : bool
         Whether the image has the sensing and actuation block (``mwip_io``,
-        :mod:`mwip.export_io`): raw readings in, duties out (frames 'I' and 'T').
+        :mod:`mwip.codegen.io`): raw readings in, duties out (frames 'I' and 'T').
     """
 
     elf: Path
@@ -169,7 +169,7 @@ def build_firmware(
     Parameters
     ----------
     controller : CompiledController
-        A built-in controller (see :func:`mwip.export.export_c`).
+        A built-in controller (see :func:`mwip.codegen.exact.export_c`).
     target : {"cortex-m3", "atmega328p"} or Target
     out_dir : str or Path
         Receives ``mwip_ctrl.h``, ``mwip_ctrl.c``, ``firmware.elf`` (and, for the
@@ -178,12 +178,12 @@ def build_firmware(
         Forced to ``"float"`` on the ATmega328P, whose ``double`` is 32 bits.
     form : {"exact", "fast"}
         The generated step: the exact form (same operations as the Python kernel) or the
-        fast one (:mod:`mwip.export`).
+        fast one (:mod:`mwip.codegen.exact`).
     overwrite : bool
         Replace an existing ``firmware.elf``.
     io : Scenario, optional
         A scenario of the robot as built: the image then also has its sensing and
-        actuation (:func:`mwip.export_io.export_io`, ``mwip_io.h``/``.c``), so the chip
+        actuation (:func:`mwip.codegen.io.export_io`, ``mwip_io.h``/``.c``), so the chip
         takes raw readings and returns duties.
     motor_nominal : MotorParams, optional
         The io block's nominal motor (default ``io.motor``).

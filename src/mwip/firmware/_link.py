@@ -21,9 +21,9 @@ import tempfile
 import threading
 from pathlib import Path
 
-from .._c_common import TRACKING_KINDS
-from ..errors import EmulationError
-from ._build import Firmware
+from mwip.codegen._common import TRACKING_KINDS
+from mwip.errors import EmulationError
+from mwip.firmware._build import Firmware
 
 __all__ = ["Link"]
 

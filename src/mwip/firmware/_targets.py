@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 from dataclasses import dataclass
 
-from ..errors import ParameterError, ToolchainError
+from mwip.errors import ParameterError, ToolchainError
 
 __all__ = ["Target", "TARGETS", "get_target", "require_tools", "INSTALL_COMMAND"]
 

@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.base import CompiledController
-from ..errors import ControllerError
-from ..metrics import run_metrics
-from ..simulation import Scenario, SimulationResult, loop_inputs, simulate
-from ._build import Firmware
-from ._link import Link
+from mwip.control.base import CompiledController
+from mwip.errors import ControllerError
+from mwip.firmware._build import Firmware
+from mwip.firmware._link import Link
+from mwip.sim.metrics import run_metrics
+from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
 
 __all__ = ["PILController", "PILRun", "Agreement", "run_pil", "replay_python", "agreement"]
 

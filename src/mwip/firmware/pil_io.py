@@ -1,12 +1,12 @@
 """Processor-in-the-loop with the whole firmware on the chip: raw sensor readings in, PWM
 duties out.
 
-The image holds the controller and its sensing and actuation (:mod:`mwip.export_io`):
+The image holds the controller and its sensing and actuation (:mod:`mwip.codegen.io`):
 every period the simulated robot's raw readings (pitch gyro, accelerometer, encoder
 counts) go to the chip over the emulated serial port, which runs the tilt filter, the
 wheel-speed estimator, the controller and the torque-to-duty conversion and answers with
 the duties that drive the simulated motors. :class:`PILIOController` is a ``raw_io``
-controller for :func:`mwip.simulate` (see ``mwip.simulation._python_runner``), so the
+controller for :func:`mwip.simulate` (see ``mwip.sim.simulation._python_runner``), so the
 plant, the sensors and the protocol are those of any other run.
 """
 
@@ -16,15 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.base import CompiledController
-from ..errors import ParameterError
-from ..export_io import io_replay
-from ..metrics import run_metrics
-from ..motor import MotorParams
-from ..simulation import Scenario, SimulationResult, VoltageDrive, loop_inputs, simulate
-from ._build import Firmware
-from ._link import Link
-from .pil import PILController, _closed_loop, replay_python
+from mwip.codegen.io import io_replay
+from mwip.control.base import CompiledController
+from mwip.errors import ParameterError
+from mwip.firmware._build import Firmware
+from mwip.firmware._link import Link
+from mwip.firmware.pil import PILController, _closed_loop, replay_python
+from mwip.plant.motor import MotorParams
+from mwip.sim.metrics import run_metrics
+from mwip.sim.simulation import Scenario, SimulationResult, VoltageDrive, loop_inputs, simulate
 
 __all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
 
@@ -33,7 +33,7 @@ class PILIOController(PILController):
     """The firmware with its io block on an emulated chip, as a ``raw_io`` controller.
 
     ``reset(counts)`` sends the encoder counts one period before the first sample,
-    ``step(memory, raw)`` one sample of raw readings (``mwip.simulation.RAW_NAMES``) and
+    ``step(memory, raw)`` one sample of raw readings (``mwip.sim.simulation.RAW_NAMES``) and
     returns the chip's torque command; ``duty(memory)`` the duties it answered with;
     ``applied`` is :class:`~mwip.firmware.pil.PILController`'s. The chip's y, duties and
     section counters are kept per step.
@@ -82,7 +82,7 @@ class PILIORun:
         The run; ``result.measurement`` is the loop's own estimate from the same readings.
     firmware : Firmware
     raw : ndarray, shape (n, 5)
-        The readings sent to the chip (``mwip.simulation.RAW_NAMES``).
+        The readings sent to the chip (``mwip.sim.simulation.RAW_NAMES``).
     counts_before : ndarray, shape (2,)
         The encoder counts sent with the reset.
     y_chip, duty_chip : ndarrays, shapes (n, 5) and (n, 2)
@@ -144,11 +144,11 @@ class IOAgreement:
     """The chip against the simulator's loop and the Python controller (double).
 
     Per step, same inputs (the run's raw readings and the chip's clipped torques through
-    :func:`mwip.export_io.io_replay`; the loop's y through the Python controller):
+    :func:`mwip.codegen.io.io_replay`; the loop's y through the Python controller):
     ``y_abs`` max |y_chip - y_python| per component (5,); ``duty_abs`` max |duty
     difference|; ``torque_abs`` max |torque difference| (N m). Closed loop against the
     run of the Python controller with the loop's own sensing and conversion
-    (:class:`~mwip.simulation.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
+    (:class:`~mwip.sim.simulation.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
     ``rms_tilt_rel`` |RMS tilt ratio - 1|, ``same_outcome``.
     """
 
@@ -193,8 +193,8 @@ def pil_io_report(args, protocol, case, controller, target, precision, form) -> 
     import tempfile
     from pathlib import Path
 
-    from ._build import build_firmware
-    from .cli import _size_lines
+    from mwip.cli.firmware import _size_lines
+    from mwip.firmware._build import build_firmware
 
     scenario = protocol.scenario(case)
     with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:

@@ -13,13 +13,13 @@ on a log that was not fitted::
 Command line: ``mwip identify balance.csv swing.csv --out ident``.
 """
 
-from ._excitation import PRBS, Chirp, Excitation, Excited, export_excitation_c
-from ._fit import FIT_PARAMETERS, FitOptions, noise_level
-from ._log import ExperimentLog, log_from_result, read_log, write_log
-from ._models import spin_test, swing_test
-from ._outputs import report_markdown, scenario_toml, write_outputs
-from ._realize import realize
-from ._result import Estimate, IdentificationResult, Validation, fit, validate
+from mwip.identify._excitation import PRBS, Chirp, Excitation, Excited, export_excitation_c
+from mwip.identify._fit import FIT_PARAMETERS, FitOptions, noise_level
+from mwip.identify._log import ExperimentLog, log_from_result, read_log, write_log
+from mwip.identify._models import spin_test, swing_test
+from mwip.identify._outputs import report_markdown, scenario_toml, write_outputs
+from mwip.identify._realize import realize
+from mwip.identify._result import Estimate, IdentificationResult, Validation, fit, validate
 
 __all__ = [
     "fit",

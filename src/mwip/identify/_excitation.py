@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputExistsError, ParameterError
+from mwip.errors import OutputExistsError, ParameterError
 
 __all__ = ["PRBS", "Chirp", "Excitation", "Excited", "export_excitation_c"]
 

@@ -4,7 +4,7 @@ See ``docs/identification.md`` for the method; in short:
 
 1. **Linear least squares on filtered equations.** (1) is linear in the base parameters,
    and in momentum form ``d/dt(Ym(q, q') beta) + Ya(q, q') beta = Eu u``
-   (:func:`mwip.model.momentum_regressor`, :func:`mwip.model.regressor_rest`) it needs
+   (:func:`mwip.plant.model.momentum_regressor`, :func:`mwip.plant.model.regressor_rest`) it needs
    velocities only. The raw signals (encoder angles, gyro, tilt) AND the torque pass
    through the same zero-phase low-pass filter; the regressor is built from the filtered
    states, the momentum columns are differentiated, and the torque side is the filtered
@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LogError, ParameterError
-from ..model import momentum_regressor, regressor_rest
-from ._log import ExperimentLog
-from ._models import simulate_segments
+from mwip.errors import LogError, ParameterError
+from mwip.identify._log import ExperimentLog
+from mwip.identify._models import simulate_segments
+from mwip.plant.model import momentum_regressor, regressor_rest
 
 __all__ = ["FitOptions", "FIT_PARAMETERS", "fit_parameters", "noise_level"]
 
@@ -722,7 +722,7 @@ def _check_same_robot(logs) -> None:
 def _placeholders(values, fixed, log, masses_r2) -> dict[str, float]:
     """Values for the parameters the logs cannot see, from an assumed realisation
     (see :func:`mwip.identify.realize`); marked as placeholders in the report."""
-    from ._realize import realize
+    from mwip.identify._realize import realize
 
     known = {p: v for p, v in values.items()}
     if not fixed:

@@ -46,8 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._files import write_file
-from ..errors import LogError
+from mwip._files import write_file
+from mwip.errors import LogError
 
 __all__ = [
     "ExperimentLog",
@@ -185,7 +185,7 @@ class ExperimentLog:
 
     def saturated(self) -> np.ndarray:
         """Per sample: whether a wheel's torque is at the logged torque limit."""
-        from ..simulation import AT_LIMIT
+        from mwip.sim.simulation import AT_LIMIT
 
         return np.any(np.abs(self.torque) >= self.torque_limit * AT_LIMIT, axis=1)
 
@@ -380,11 +380,11 @@ def log_from_result(result, *, name: str = "simulated", with_masses: bool = Fals
     """The identification log of a closed-loop simulation (``experiment = "balance"``).
 
     The encoder counts are ``floor(angle / res)`` of the motor angles the simulated
-    sensors saw (:func:`mwip.simulation._encoder_angles` and the floor of ``_measure``), so
+    sensors saw (:func:`mwip.sim.simulation._encoder_angles` and the floor of ``_measure``), so
     they reproduce the run's measured yaw and wheel speed; ``gyro`` and ``tilt`` are the
     measurement's, noise included; ``u`` the applied torques.
     """
-    from ..simulation import _encoder_angles
+    from mwip.sim.simulation import _encoder_angles
 
     scenario = result.scenario
     cpr = scenario.sensors.encoder_cpr

@@ -1,12 +1,12 @@
 """The models the fit simulates, one per experiment, compiled (numba, ``cache=True``).
 
 - **balance**: the full flat-ground model (1)-(4), integrated by the simulator's own
-  :func:`mwip.model._rk4_step` with the packed parameters built from the base parameters
+  :func:`mwip.plant.model._rk4_step` with the packed parameters built from the base parameters
   (the kernel reads only m11, m12, m22, m33, Ibl, Gb, Dw, Db, r, b on flat ground).
 - **swing** (robot hung by its axle, wheels held by the fixture): the theta row of (1)
   with psi' = psi'' = alpha' = 0, ``m22 theta'' - Gb sin(theta) + 2 Db theta' = -(u_r + u_l)``;
   the psi row is the fixture's reaction and is not used. ``tests/test_identify.py`` checks
-  it against :func:`mwip.model.mass_matrix`, ``bias_vector`` and ``friction_vector``.
+  it against :func:`mwip.plant.model.mass_matrix`, ``bias_vector`` and ``friction_vector``.
 - **spin** (body held, wheels in the air): (1) does not apply (no rolling constraint).
   Each wheel turns against the body, ``Iwa phi_i'' = u_i - Db phi_i'``, with the bearing
   friction Db of the dissipation function (2) (checked against ``friction_vector``).
@@ -25,8 +25,20 @@ import math
 import numpy as np
 from numba import njit
 
-from ..model import I_B, I_DB, I_DW, I_GB, I_IBL, I_M11, I_M12, I_M22, I_M33, I_R, _rk4_step
-from ..params import PARAM_LAYOUT
+from mwip.plant.model import (
+    I_B,
+    I_DB,
+    I_DW,
+    I_GB,
+    I_IBL,
+    I_M11,
+    I_M12,
+    I_M22,
+    I_M33,
+    I_R,
+    _rk4_step,
+)
+from mwip.plant.params import PARAM_LAYOUT
 
 __all__ = ["packed_params", "N_STATES", "N_OUTPUTS"]
 
@@ -165,8 +177,8 @@ def simulate_segments(kind, values, r, b, g, X0, starts, lengths, U, n_sub, h) -
 def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, seed, masses):
     from types import SimpleNamespace
 
-    from ..simulation import _NoiseStream
-    from ._log import ExperimentLog
+    from mwip.identify._log import ExperimentLog
+    from mwip.sim.simulation import _NoiseStream
 
     n = len(torque)
     noise = _NoiseStream(SimpleNamespace(sensors=sensors, seed=seed)).take(n)
@@ -195,7 +207,7 @@ def spin_test(
 ):
     """A simulated wheels-up spin test: body held upside down (theta = pi), each wheel
     driven by ``torque`` (N, 2) N m from rest. Returns an :class:`ExperimentLog`."""
-    from ..simulation import SensorModel
+    from mwip.sim.simulation import SensorModel
 
     sensors = sensors or SensorModel()
     U = np.ascontiguousarray(torque, dtype=np.float64)
@@ -243,7 +255,7 @@ def swing_test(
     """A simulated hanging-pendulum swing test: robot hung by its axle, wheels held, body
     released ``initial_angle`` rad from hanging straight down (theta = pi) and driven by
     the motor torques ``torque`` (N, 2). Returns an :class:`ExperimentLog`."""
-    from ..simulation import SensorModel
+    from mwip.sim.simulation import SensorModel
 
     sensors = sensors or SensorModel()
     U = np.ascontiguousarray(torque, dtype=np.float64)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._files import save_with, write_file
-from ..errors import LogError, OutputExistsError
-from ._result import IdentificationResult, Validation
+from mwip._files import save_with, write_file
+from mwip.errors import LogError, OutputExistsError
+from mwip.identify._result import IdentificationResult, Validation
 
 __all__ = ["scenario_toml", "report_markdown", "write_outputs", "plot_validation"]
 

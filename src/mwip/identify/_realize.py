@@ -8,8 +8,8 @@ and l, or Ixx and Izz, is an assumption the logs cannot check, and the report sa
 
 from __future__ import annotations
 
-from ..errors import LogError
-from ..params import RobotParams
+from mwip.errors import LogError
+from mwip.plant.params import RobotParams
 
 __all__ = ["realize"]
 

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import LogError, ParameterError
-from ..model import BASE_PARAMETERS
-from ..params import RobotParams
-from . import _fit
-from ._log import ExperimentLog, read_log
-from ._realize import realize
+from mwip.errors import LogError, ParameterError
+from mwip.identify import _fit
+from mwip.identify._log import ExperimentLog, read_log
+from mwip.identify._realize import realize
+from mwip.plant.model import BASE_PARAMETERS
+from mwip.plant.params import RobotParams
 
 __all__ = ["Estimate", "IdentificationResult", "Validation", "fit", "validate"]
 

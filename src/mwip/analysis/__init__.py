@@ -1,0 +1,1 @@
+"""Analysis of a designed loop: design verdicts and the sampled-loop linearisation."""

@@ -1,0 +1,1 @@
+"""C export of the built-in controllers and of the firmware's sensing and actuation."""

@@ -1,0 +1,1 @@
+"""The robot in MuJoCo: an independent engine that plugs into the sampled-data loop."""

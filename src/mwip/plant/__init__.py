@@ -1,0 +1,1 @@
+"""The robot: parameters, the equations of motion, motors, sensors, estimators, presets."""

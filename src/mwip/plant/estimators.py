@@ -1,0 +1,286 @@
+"""Estimators as robot firmware runs them: tilt from gyro + accelerometer, wheel speed
+from encoder counts (docs/imu.md, section 5).
+
+Every estimator is a scalar numba kernel ``_x_step(config..., state..., measurement...)
+-> new state`` with its memory explicit (tuples in, tuples out), and a numpy wrapper that
+runs it over a recorded signal.
+
+Tilt (measurement: the pitch gyro rate and the accelerometer's forward and axial
+components; the accelerometer's tilt is ``atan2(-f_x, f_z)``, exact at rest):
+
+- complementary filter with time constant ``tau``:
+  ``theta^ = a (theta^ + Ts w) + (1 - a) atan2(-f_x, f_z)``, ``a = tau / (tau + Ts)``;
+- Kalman filter on ``[theta, gyro bias]``: ``theta+ = theta + Ts (w - b)``, ``b+ = b``,
+  process noise from the gyro's white noise and bias walk, measurement the accelerometer
+  tilt.
+
+Wheel speed (measurement: the quantised encoder angle, rad):
+
+- differencing: ``(phi_k - phi_{k-1}) / Ts``;
+- low-pass: the difference through a first-order filter with time constant ``T``;
+- observer: a Kalman filter on ``[angle, rate, acceleration]`` (constant acceleration
+  driven by white jerk), measuring the centre of the encoder count interval with the
+  quantisation variance ``res^2 / 12``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from mwip import _checks
+from mwip.errors import ParameterError
+
+__all__ = [
+    "complementary_filter",
+    "tilt_kalman",
+    "wheel_speed_difference",
+    "wheel_speed_lowpass",
+    "wheel_speed_observer",
+]
+
+
+# --------------------------------------------------------------------------------------
+# Kernels
+
+
+@njit(cache=True)
+def _accel_tilt(f_x, f_z):
+    """Tilt seen by the accelerometer: atan2(-f_x, f_z) (exact at rest, docs/imu.md)."""
+    return math.atan2(-f_x, f_z)
+
+
+@njit(cache=True)
+def _complementary_step(a, Ts, theta, gyro, f_x, f_z):
+    """Complementary filter: next tilt estimate (rad); ``a = tau / (tau + Ts)``."""
+    return a * (theta + Ts * gyro) + (1.0 - a) * _accel_tilt(f_x, f_z)
+
+
+@njit(cache=True)
+def _tilt_kalman_step(Ts, q_angle, q_bias, r_tilt, x, gyro, f_x, f_z):
+    """Kalman filter on [tilt, gyro bias]; ``x = (theta, bias, P11, P12, P22)``.
+
+    ``q_angle``, ``q_bias``: process noise variances per step (rad^2, (rad/s)^2);
+    ``r_tilt``: variance of the accelerometer tilt (rad^2). Returns the next ``x``.
+    """
+    th, b, p11, p12, p22 = x
+    # Predict: F = [[1, -Ts], [0, 1]].
+    th = th + Ts * (gyro - b)
+    p11 = p11 - 2.0 * Ts * p12 + Ts * Ts * p22 + q_angle
+    p12 = p12 - Ts * p22
+    p22 = p22 + q_bias
+    # Update with z = accelerometer tilt, H = [1, 0].
+    innov = _accel_tilt(f_x, f_z) - th
+    s = p11 + r_tilt
+    k1 = p11 / s
+    k2 = p12 / s
+    th = th + k1 * innov
+    b = b + k2 * innov
+    p22 = p22 - k2 * p12
+    p12 = p12 - k1 * p12
+    p11 = p11 - k1 * p11
+    return th, b, p11, p12, p22
+
+
+@njit(cache=True)
+def _difference_step(Ts, prev_angle, angle):
+    """Backward difference: (rate, new previous angle)."""
+    return (angle - prev_angle) / Ts, angle
+
+
+@njit(cache=True)
+def _lowpass_step(a, Ts, prev_angle, rate, angle):
+    """Differenced rate through a first-order low-pass, ``a = exp(-Ts / T)``:
+    (filtered rate, new previous angle)."""
+    raw = (angle - prev_angle) / Ts
+    return a * rate + (1.0 - a) * raw, angle
+
+
+@njit(cache=True)
+def _observer_step(Ts, q_jerk, res, x, angle):
+    """Constant-acceleration Kalman filter on the encoder angle.
+
+    ``x = (angle, rate, acc, P11, P12, P13, P22, P23, P33)``; ``q_jerk`` the white jerk's
+    spectral density (rad^2/s^5); ``res`` the encoder resolution (rad per count; the
+    measurement is the count interval's centre with variance res^2/12; res = 0: exact
+    angle with a tiny variance). Returns the next ``x``.
+    """
+    a0, a1, a2, p11, p12, p13, p22, p23, p33 = x
+    T = Ts
+    T2 = T * T
+    # Predict: F = [[1, T, T^2/2], [0, 1, T], [0, 0, 1]].
+    a0 = a0 + T * a1 + 0.5 * T2 * a2
+    a1 = a1 + T * a2
+    # F P F^T, written out (P symmetric).
+    f11 = p11 + 2.0 * T * p12 + T2 * (p13 + p22) + T2 * T * p23 + 0.25 * T2 * T2 * p33
+    f12 = p12 + T * (p13 + p22) + 1.5 * T2 * p23 + 0.5 * T2 * T * p33
+    f13 = p13 + T * p23 + 0.5 * T2 * p33
+    f22 = p22 + 2.0 * T * p23 + T2 * p33
+    f23 = p23 + T * p33
+    f33 = p33
+    q = q_jerk
+    p11 = f11 + q * T2 * T2 * T / 20.0
+    p12 = f12 + q * T2 * T2 / 8.0
+    p13 = f13 + q * T2 * T / 6.0
+    p22 = f22 + q * T2 * T / 3.0
+    p23 = f23 + q * T2 / 2.0
+    p33 = f33 + q * T
+    if res > 0.0:
+        z = angle + 0.5 * res  # floor quantisation: the true angle is in [z - res/2, z + res/2)
+        r = res * res / 12.0
+    else:
+        z = angle
+        r = 1e-18
+    innov = z - a0
+    s = p11 + r
+    k1 = p11 / s
+    k2 = p12 / s
+    k3 = p13 / s
+    a0 = a0 + k1 * innov
+    a1 = a1 + k2 * innov
+    a2 = a2 + k3 * innov
+    # P - K H P, H = [1, 0, 0].
+    n11 = p11 - k1 * p11
+    n12 = p12 - k1 * p12
+    n13 = p13 - k1 * p13
+    n22 = p22 - k2 * p12
+    n23 = p23 - k2 * p13
+    n33 = p33 - k3 * p13
+    return a0, a1, a2, n11, n12, n13, n22, n23, n33
+
+
+# --------------------------------------------------------------------------------------
+# Wrappers over recorded signals
+
+
+def _signal(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 1 or arr.size == 0:
+        raise ParameterError(f"{name} must be a non-empty 1-D signal, got shape {arr.shape}")
+    return arr
+
+
+def _period(Ts) -> float:
+    return _checks.real("estimator", "sampling_period", Ts, low=0.0, strict=True)
+
+
+@njit(cache=True)
+def _run_complementary(a, Ts, theta0, gyro, f_x, f_z, out):
+    th = theta0
+    for k in range(gyro.size):
+        th = _complementary_step(a, Ts, th, gyro[k], f_x[k], f_z[k])
+        out[k] = th
+
+
+def complementary_filter(
+    gyro, accel_x, accel_z, *, sampling_period: float, time_constant: float,
+    initial_tilt: float | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Tilt estimates (rad) of a complementary filter, one per sample.
+
+    Parameters
+    ----------
+    gyro : pitch rate samples (rad/s). accel_x, accel_z : specific force along the body's
+    forward axis and long axis (m/s^2). sampling_period : s. time_constant : the
+    crossover ``tau`` (s): the gyro dominates faster than tau, the accelerometer slower.
+    initial_tilt : start value (rad); default the first accelerometer tilt.
+    """
+    Ts = _period(sampling_period)
+    tau = _checks.real("complementary_filter", "time_constant", time_constant, low=0.0)
+    g = _signal(gyro, "gyro")
+    fx = _signal(accel_x, "accel_x")
+    fz = _signal(accel_z, "accel_z")
+    th0 = math.atan2(-fx[0], fz[0]) if initial_tilt is None else float(initial_tilt)
+    out = np.empty(g.size)
+    _run_complementary(tau / (tau + Ts), Ts, th0, g, fx, fz, out)
+    return out
+
+
+@njit(cache=True)
+def _run_tilt_kalman(Ts, qa, qb, r, x, gyro, f_x, f_z, out_th, out_b):
+    for k in range(gyro.size):
+        x = _tilt_kalman_step(Ts, qa, qb, r, x, gyro[k], f_x[k], f_z[k])
+        out_th[k] = x[0]
+        out_b[k] = x[1]
+
+
+def tilt_kalman(
+    gyro, accel_x, accel_z, *, sampling_period: float, gyro_noise: float,
+    gyro_bias_walk: float, tilt_noise: float, initial_bias_std: float = 0.05,
+    initial_tilt: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Kalman filter on [tilt, gyro bias]: returns (tilt, bias) estimates per sample.
+
+    ``gyro_noise``: the gyro's white noise per sample (rad/s); ``gyro_bias_walk``
+    (rad/s/sqrt(s)); ``tilt_noise``: standard deviation of the accelerometer tilt (rad),
+    which must cover the robot's own acceleration as well as the sensor noise;
+    ``initial_bias_std`` (rad/s): the prior on the bias.
+    """
+    Ts = _period(sampling_period)
+    gn = _checks.real("tilt_kalman", "gyro_noise", gyro_noise, low=0.0)
+    bw = _checks.real("tilt_kalman", "gyro_bias_walk", gyro_bias_walk, low=0.0)
+    tn = _checks.real("tilt_kalman", "tilt_noise", tilt_noise, low=0.0, strict=True)
+    b0 = _checks.real("tilt_kalman", "initial_bias_std", initial_bias_std, low=0.0)
+    g = _signal(gyro, "gyro")
+    fx = _signal(accel_x, "accel_x")
+    fz = _signal(accel_z, "accel_z")
+    th0 = math.atan2(-fx[0], fz[0]) if initial_tilt is None else float(initial_tilt)
+    x = (th0, 0.0, tn * tn, 0.0, b0 * b0)
+    th = np.empty(g.size)
+    b = np.empty(g.size)
+    _run_tilt_kalman(Ts, (gn * Ts) ** 2, bw * bw * Ts, tn * tn, x, g, fx, fz, th, b)
+    return th, b
+
+
+def wheel_speed_difference(angle, *, sampling_period: float) -> np.ndarray:
+    """Backward differences (rad/s) of encoder angles (rad); the first is 0."""
+    Ts = _period(sampling_period)
+    a = _signal(angle, "angle")
+    out = np.zeros(a.size)
+    prev = a[0]
+    for k in range(1, a.size):
+        out[k], prev = _difference_step(Ts, prev, a[k])
+    return out
+
+
+def wheel_speed_lowpass(angle, *, sampling_period: float, time_constant: float) -> np.ndarray:
+    """Differenced encoder rate through a first-order low-pass (time constant, s)."""
+    Ts = _period(sampling_period)
+    T = _checks.real("wheel_speed_lowpass", "time_constant", time_constant, low=0.0)
+    a = _signal(angle, "angle")
+    c = math.exp(-Ts / T) if T > 0 else 0.0
+    out = np.zeros(a.size)
+    prev = a[0]
+    rate = 0.0
+    for k in range(1, a.size):
+        rate, prev = _lowpass_step(c, Ts, prev, rate, a[k])
+        out[k] = rate
+    return out
+
+
+@njit(cache=True)
+def _run_observer(Ts, q, res, x, angle, out):
+    for k in range(angle.size):
+        x = _observer_step(Ts, q, res, x, angle[k])
+        out[k] = x[1]
+
+
+def wheel_speed_observer(
+    angle, *, sampling_period: float, resolution: float, jerk_density: float,
+    initial_rate_std: float = 10.0,
+) -> np.ndarray:  # fmt: skip
+    """Rate estimates (rad/s) of the constant-acceleration Kalman filter on encoder
+    angles (rad) with ``resolution`` (rad per count) and white jerk of spectral density
+    ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise)."""
+    Ts = _period(sampling_period)
+    res = _checks.real("wheel_speed_observer", "resolution", resolution, low=0.0)
+    q = _checks.real("wheel_speed_observer", "jerk_density", jerk_density, low=0.0, strict=True)
+    v0 = _checks.real("wheel_speed_observer", "initial_rate_std", initial_rate_std, low=0.0)
+    a = _signal(angle, "angle")
+    z0 = a[0] + 0.5 * res
+    x = (z0, 0.0, 0.0, res * res / 12.0 + 1e-18, 0.0, 0.0, v0 * v0, 0.0, (10.0 * v0) ** 2)
+    out = np.empty(a.size)
+    _run_observer(Ts, q, res, x, a, out)
+    return out

@@ -1,0 +1,1 @@
+"""Studies: the reproduction, driving, Monte Carlo and tuning, and the controller catalogue."""

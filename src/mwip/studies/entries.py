@@ -1,0 +1,173 @@
+"""Controllers of a study: built-in names, controller objects and factories.
+
+A study (:func:`mwip.studies.montecarlo.run`, :func:`mwip.studies.reproduce.run_study`) takes a list
+whose items are
+
+- a built-in name (:data:`mwip.studies.catalog.CONTROLLERS`), designed by
+  :func:`mwip.studies.catalog.make_controller` on the nominal robot;
+- a compiled controller object (:class:`mwip.control.CompiledController`), used as it is
+  (named by its ``name``);
+- ``(name, controller)``: any controller object (a Python one with ``reset``/``step``, or
+  a compiled one under another name);
+- ``(name, factory)``: ``factory(params, protocol) -> controller``, called with the robot
+  parameters the controller is designed on (in a Monte Carlo study each drawn robot's own
+  parameters, so "design an LQR per robot" is ``("lqr-per-robot", lambda p, pr:
+  LQR.design(p, sampling_period=pr.sampling_period, torque_limit=pr.torque_limit))``;
+  in the reproduction study the case's nominal robot);
+- a :class:`StudyController` built directly.
+
+What identifies an entry in a study's identity (what ``resume`` checks): a built-in name
+by its name and gains; a compiled object by a hash of its configuration array (gains,
+nominal model, limits); a Python object or a factory by the NAME the user gave it only.
+Resuming a study trusts that a Python controller or factory of the same name computes
+the same thing; give it a new name when you change it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from mwip.control.base import CompiledController
+from mwip.control.numba_controller import NumbaController
+from mwip.errors import ParameterError
+from mwip.studies.catalog import ALL_CONTROLLERS as CONTROLLERS
+from mwip.studies.catalog import make_controller
+
+__all__ = ["StudyController", "study_controllers", "KIND_BUILTIN", "KIND_OBJECT",
+           "KIND_FACTORY"]  # fmt: skip
+
+KIND_BUILTIN, KIND_OBJECT, KIND_FACTORY = "builtin", "object", "factory"
+
+
+def _is_controller(obj) -> bool:
+    return callable(getattr(obj, "reset", None)) and callable(getattr(obj, "step", None))
+
+
+@dataclass(frozen=True, eq=False)
+class StudyController:
+    """One controller of a study: ``kind`` is ``builtin`` (``name`` from the catalogue),
+    ``object`` (``target`` is the controller) or ``factory`` (``target(params, protocol)``
+    builds it)."""
+
+    name: str
+    kind: str = KIND_BUILTIN
+    target: Any = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ParameterError(f"controller name {self.name!r}: must be a non-empty string")
+        if self.kind == KIND_BUILTIN:
+            if self.name not in CONTROLLERS:
+                raise ParameterError(
+                    f"unknown controller {self.name!r}; choose from: {', '.join(CONTROLLERS)}"
+                    " (or give a controller object or a (name, controller) pair)"
+                )
+        elif self.kind == KIND_OBJECT:
+            if not _is_controller(self.target):
+                raise ParameterError(
+                    f"controller {self.name!r}: {self.target!r} has no reset()/step() methods"
+                )
+        elif self.kind == KIND_FACTORY:
+            if not callable(self.target):
+                raise ParameterError(f"controller {self.name!r}: the factory is not callable")
+        else:
+            raise ParameterError(
+                f"controller {self.name!r}: kind {self.kind!r}; choose builtin, object or factory"
+            )
+
+    @property
+    def compiled(self) -> bool:
+        """True when one compiled configuration serves every run (built-in or compiled
+        object): the study runs it in the batch kernel."""
+        return self.kind == KIND_BUILTIN or isinstance(
+            self.target, (CompiledController, NumbaController)
+        )
+
+    def identity(self) -> dict:
+        """What identifies this entry's results (JSON-ready)."""
+        if self.kind == KIND_BUILTIN:
+            return {"kind": KIND_BUILTIN}
+        if isinstance(self.target, CompiledController):
+            digest = hashlib.sha256(self.target.config.tobytes()).hexdigest()[:16]
+            return {"kind": "compiled", "config_sha256": digest}
+        if isinstance(self.target, NumbaController):
+            return self.target.identity()
+        # A Python object or factory: only its name identifies it (documented).
+        return {"kind": self.kind, "python": True}
+
+    def build(self, case, protocol, params=None):
+        """The controller for ``case`` (built-ins design on ``case.nominal``) under
+        ``protocol``; a factory is called with ``params`` (default ``case.nominal``)."""
+        if self.kind == KIND_BUILTIN:
+            return make_controller(self.name, case, protocol)
+        if self.kind == KIND_OBJECT:
+            return self.target
+        controller = self.target(case.nominal if params is None else params, protocol)
+        if not _is_controller(controller):
+            raise ParameterError(
+                f"controller {self.name!r}: its factory returned {controller!r}, which has "
+                "no reset()/step() methods"
+            )
+        return controller
+
+
+def _entry(item) -> StudyController:
+    if isinstance(item, StudyController):
+        return item
+    if isinstance(item, str):
+        return StudyController(item.strip())
+    if isinstance(item, (CompiledController, NumbaController)):
+        return StudyController(item.name, KIND_OBJECT, item)
+    if isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str):
+        name, target = item
+        if _is_controller(target):
+            return StudyController(name, KIND_OBJECT, target)
+        if callable(target):
+            return StudyController(name, KIND_FACTORY, target)
+        raise ParameterError(
+            f"controller {name!r}: {target!r} is neither a controller (reset/step) nor a "
+            "factory(params, protocol)"
+        )
+    if _is_controller(item):
+        raise ParameterError(
+            f"controller {item!r}: a Python controller needs a name; pass (name, controller)"
+        )
+    raise ParameterError(
+        f"controllers: {item!r} is not a controller; give a name from "
+        f"{', '.join(CONTROLLERS)}, a controller object, or a (name, controller or factory) pair"
+    )
+
+
+def study_controllers(
+    controllers: Iterable | Mapping | str | None, default: Iterable[str] = ()
+) -> tuple[StudyController, ...]:
+    """The entries of ``controllers`` (see the module docstring), checked: at least one,
+    names unique."""
+    if controllers is None:
+        controllers = tuple(default)
+    if isinstance(controllers, str):
+        controllers = [c.strip() for c in controllers.split(",") if c.strip()]
+    elif isinstance(controllers, Mapping):
+        controllers = list(controllers.items())
+    elif isinstance(controllers, (CompiledController, NumbaController, StudyController)):
+        controllers = [controllers]
+    try:
+        items = list(controllers)
+    except TypeError:
+        raise ParameterError(
+            f"controllers = {controllers!r}: must be a list of names, controller objects or "
+            f"(name, controller) pairs; the built-in names are {', '.join(CONTROLLERS)}"
+        ) from None
+    entries = tuple(_entry(item) for item in items)
+    if not entries:
+        raise ParameterError(f"controllers: give at least one of {', '.join(CONTROLLERS)}")
+    names = [e.name for e in entries]
+    if len(set(names)) != len(names):
+        raise ParameterError(f"controllers {', '.join(names)}: each name may appear only once")
+    return entries
+
+
+Factory = Callable[..., Any]

@@ -1,0 +1,424 @@
+"""Tuning a controller's gains over a Monte Carlo population (``mwip tune``).
+
+The search runs :func:`scipy.optimize.minimize` (Nelder-Mead, deterministic) over the
+logarithms of the DSC/DSCNDO gains ``k11, k12, k21, k22`` (1/s), ``T11, T12`` (s) and, for
+DSCNDO, the scalar of ``X^-1 = x I3``, so every candidate is positive. Each candidate is
+run on every robot of a TRAINING population (:func:`mwip.studies.montecarlo.run`: ``n`` robots
+drawn with seed ``seed``, the same robots for every candidate), and scored by the stated
+objective
+
+    J = w_tilt * mean RMS tilt (deg) + w_drift * mean distance (m)
+        + w_torque * mean RMS torque (N m)
+
+over the population. **Falls are a hard constraint**: a candidate with any run that falls
+or diverges is infeasible, whatever its mean; the optimiser sees ``PENALTY`` plus the number
+of failed runs less the mean fraction of the run survived (so it is pushed towards fewer
+and later failures), and such a candidate can never be
+reported as the best (:func:`best_evaluation`). If no candidate is fall-free, the result
+says so and reports no best.
+
+The result is then checked on a HELD-OUT population (``n_holdout`` robots drawn with seed
+``seed + 1``, none of them seen by the search): the objective and the failures of the best
+gains against the paper's (``k = 35 1/s``, ``T = 0.015 s``, ``X^-1 = 0.0345``).
+
+With ``out`` every evaluation is appended to ``evaluations.jsonl`` as it finishes; with
+``resume`` those are read back and reused, so an interrupted search replays (the optimiser
+is deterministic) to where it stopped without simulating again, then continues. The
+study's arguments are checked against ``tune.json``'s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mwip._files import write_file
+from mwip._validate import real_number, whole_number
+from mwip.control import DSC, DSCNDO, PAPER_X_INV, DSCGains
+from mwip.control.gains import ControllerGains, DSCSettings
+from mwip.errors import OutputExistsError, ParameterError
+from mwip.sim.protocol import Protocol, paper_protocol
+
+__all__ = ["Objective", "TuneResult", "Evaluation", "tune", "best_evaluation", "PENALTY",
+           "TUNABLE_CONTROLLERS"]  # fmt: skip
+
+PENALTY = 1.0e6
+TUNABLE_CONTROLLERS = ("dsc", "dscndo")
+_NAMES = ("k11", "k12", "k21", "k22", "T11", "T12")
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Weights of the objective (see the module docstring); at least one > 0."""
+
+    tilt: float = 1.0  # per deg of mean RMS tilt
+    drift: float = 0.0  # per m of mean distance travelled
+    torque: float = 0.0  # per N m of mean RMS torque
+
+    def __post_init__(self) -> None:
+        for name in ("tilt", "drift", "torque"):
+            object.__setattr__(self, name, real_number("objective", name, getattr(self, name),
+                                                       lo=0.0))  # fmt: skip
+        if self.tilt == self.drift == self.torque == 0.0:
+            raise ParameterError("objective: give at least one weight > 0 (tilt, drift, torque)")
+
+    @classmethod
+    def parse(cls, text: str) -> Objective:
+        """``"tilt=1,drift=0.5,torque=0"`` (missing weights 0)."""
+        values = {}
+        for part in filter(None, (p.strip() for p in str(text).split(","))):
+            key, _, value = part.partition("=")
+            if key not in ("tilt", "drift", "torque") or not value:
+                raise ParameterError(
+                    f"--objective {text!r}: each term must be tilt=W, drift=W or torque=W"
+                )
+            try:
+                values[key] = float(value)
+            except ValueError:
+                raise ParameterError(f"--objective {text!r}: {value!r} is not a number") from None
+        return cls(**{"tilt": 0.0, "drift": 0.0, "torque": 0.0, **values})
+
+    def text(self) -> str:
+        terms = [f"{w:g} x mean RMS tilt (deg)" if n == "tilt" else
+                 f"{w:g} x mean distance (m)" if n == "drift" else
+                 f"{w:g} x mean RMS torque (N m)"
+                 for n, w in (("tilt", self.tilt), ("drift", self.drift),
+                              ("torque", self.torque)) if w > 0]  # fmt: skip
+        return "J = " + " + ".join(terms) + "; any fall makes a candidate infeasible"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One candidate on a population: its settings, objective and failed runs."""
+
+    settings: dict  # scenario-file keys (mwip.control.gains)
+    J: float  # the objective (nan if any run failed)
+    failed: int  # runs that fell or diverged
+    runs: int
+    metrics: dict = field(default_factory=dict)  # mean rms_tilt_deg, distance_m, rms_torque_Nm
+
+    @property
+    def feasible(self) -> bool:
+        return self.failed == 0 and math.isfinite(self.J)
+
+    @property
+    def score(self) -> float:
+        """What the optimiser minimises: J, or when infeasible PENALTY + failures - the
+        mean fraction of the run survived (so fewer and later falls rank better)."""
+        if self.feasible:
+            return self.J
+        return PENALTY + self.failed - self.metrics.get("survived_frac", 0.0)
+
+
+def best_evaluation(evaluations) -> Evaluation | None:
+    """The fall-free evaluation of lowest J (ties: the first); None if none is fall-free.
+    An evaluation with any failed run is never the best, whatever its mean."""
+    feasible = [e for e in evaluations if e.feasible]
+    return min(feasible, key=lambda e: e.J) if feasible else None
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    controller: str
+    objective: Objective
+    start: Evaluation
+    best: Evaluation | None  # None: no fall-free candidate found
+    evaluations: int
+    holdout_best: Evaluation | None
+    holdout_paper: Evaluation
+    holdout_runs: int
+
+    @property
+    def improvement(self) -> float:
+        """Relative held-out improvement of the best over the paper's gains (J)."""
+        if self.holdout_best is None or not self.holdout_best.feasible:
+            return math.nan
+        if not self.holdout_paper.feasible:
+            return math.nan
+        return 1.0 - self.holdout_best.J / self.holdout_paper.J
+
+    def gains(self) -> ControllerGains | None:
+        if self.best is None:
+            return None
+        return ControllerGains(**{self.controller: _settings(self.best.settings)})
+
+    def to_text(self) -> str:
+        lines = [f"mwip tune {self.controller}: {self.objective.text()}",
+                 f"  start  J = {_j(self.start)} ({self.start.failed}/{self.start.runs} "
+                 "training runs failed)"]  # fmt: skip
+        if self.best is None:
+            lines.append(f"  no fall-free gains in {self.evaluations} evaluations; no best")
+        else:
+            lines.append(f"  best   J = {_j(self.best)} after {self.evaluations} evaluations: "
+                         + ", ".join(f"{k} = {v:.4g}" for k, v in self.best.settings.items()
+                                     if not isinstance(v, list)))  # fmt: skip
+        hp = self.holdout_paper
+        lines.append(f"  held-out ({self.holdout_runs} robots not used by the search): paper's "
+                     f"gains J = {_j(hp)} ({hp.failed} failed)")  # fmt: skip
+        if self.holdout_best is not None:
+            hb = self.holdout_best
+            imp = self.improvement
+            imp_text = f"{100 * imp:+.1f}% better" if math.isfinite(imp) else "not comparable"
+            lines.append(f"  held-out: best gains J = {_j(hb)} ({hb.failed} failed): {imp_text}"
+                         " than the paper's")  # fmt: skip
+        return "\n".join(lines) + "\n"
+
+
+def _j(e: Evaluation) -> str:
+    return f"{e.J:.4g}" if e.feasible else "infeasible"
+
+
+def _settings(values: dict) -> DSCSettings:
+    from mwip.control.gains import _settings as parse
+
+    return parse("dscndo", values, "tune")
+
+
+def _vector_to_settings(v: np.ndarray, ndo: bool, x_fixed: float) -> dict:
+    e = np.exp(v)
+    gains = dict(zip(("k11_per_s", "k12_per_s", "k21_per_s", "k22_per_s", "T11_s", "T12_s"),
+                     map(float, e[:6]), strict=True))  # fmt: skip
+    gains["x_inv"] = float(e[6]) if ndo else x_fixed
+    return gains
+
+
+def _settings_to_vector(s: DSCSettings, ndo: bool) -> np.ndarray:
+    v = [*s.gains.as_tuple()] + ([min(s.x_inv)] if ndo else [])
+    return np.log(np.array(v, dtype=np.float64))
+
+
+def _evaluate(controller_name, settings: dict, protocol, case_nominal, n, seed, perturb,
+              slope_range, objective, workers) -> Evaluation:  # fmt: skip
+    from mwip.studies import montecarlo as mc
+
+    s = _settings(settings)
+    cls = DSCNDO if controller_name == "dscndo" else DSC
+    ctrl = cls(case_nominal, s.gains, x_inv=s.x_inv, sampling_period=protocol.sampling_period,
+               torque_limit=protocol.torque_limit, name=controller_name)  # fmt: skip
+    table = mc.run(n, [("candidate", ctrl)], perturb=perturb, slope_range=slope_range,
+                   seed=seed, protocol=protocol, workers=workers, figure=False)  # fmt: skip
+    failed = int(np.sum(table["status"] != "completed"))
+    metrics = {
+        "rms_tilt_deg": float(np.degrees(np.mean(table["rms_tilt_rad"]))),
+        "distance_m": float(np.mean(table["distance_m"])),
+        "rms_torque_Nm": float(np.mean(table["rms_torque_Nm"])),
+        "survived_frac": float(np.mean(table["duration_s"]) / protocol.duration),
+    }
+    J = (objective.tilt * metrics["rms_tilt_deg"] + objective.drift * metrics["distance_m"]
+         + objective.torque * metrics["rms_torque_Nm"])  # fmt: skip
+    if failed or not math.isfinite(J):
+        J = math.nan
+    return Evaluation(dict(settings), J, failed, n, metrics)
+
+
+def _key(settings: dict) -> str:
+    return json.dumps({k: float(v).hex() for k, v in sorted(settings.items())}, sort_keys=True)
+
+
+def tune(
+    controller: str = "dscndo",
+    objective: Objective | None = None,
+    *,
+    n: int = 20,
+    n_holdout: int = 40,
+    seed: int = 0,
+    perturb: float = 0.2,
+    slope_range: float = 0.0,
+    protocol: Protocol | None = None,
+    start: ControllerGains | None = None,
+    max_evals: int = 60,
+    design_limits: bool = False,
+    workers: int | None = None,
+    out: str | Path | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> TuneResult:
+    """Search ``controller``'s gains over a Monte Carlo population (module docstring).
+
+    Parameters
+    ----------
+    controller : {"dsc", "dscndo"}
+    objective : Objective
+        Weights; default RMS tilt alone.
+    n, n_holdout : int
+        Robots of the training population (seed ``seed``) and of the held-out one
+        (seed ``seed + 1``).
+    seed : int
+        Population seed; the search itself is deterministic.
+    perturb, slope_range : float
+        As in :func:`mwip.studies.montecarlo.run` (slope range in degrees).
+    protocol : Protocol
+        Default the paper's; its ``[robot]`` is the base robot, its gains the start.
+    start : ControllerGains
+        Starting gains (default: the protocol's, else the paper's).
+    max_evals : int
+        Candidates evaluated (each one run on the ``n`` training robots).
+    design_limits : bool
+        Also require what :mod:`mwip.analysis.design` checks on the gains: Theorem 1's gamma > 0 and
+        every rate x Ts <= :data:`mwip.analysis.design.RATE_TS_MAX` (DSC rates; the NDO's for
+        DSCNDO). A candidate outside is infeasible without being simulated.
+    out : path
+        Folder for ``evaluations.jsonl``, ``tune.json``, ``best.toml``.
+    resume : bool
+        Reuse the evaluations in ``out``.
+    """
+    if controller not in TUNABLE_CONTROLLERS:
+        raise ParameterError(f"controller = {controller!r}: tune supports "
+                             f"{', '.join(TUNABLE_CONTROLLERS)}")  # fmt: skip
+    objective = objective or Objective()
+    n = whole_number("tune", "n", n, minimum=1)
+    n_holdout = whole_number("tune", "n_holdout", n_holdout, minimum=1)
+    seed = whole_number("tune", "seed", seed, minimum=0)
+    max_evals = whole_number("tune", "max_evals", max_evals, minimum=1)
+    protocol = protocol or paper_protocol()
+    from mwip.studies import montecarlo as mc
+
+    spec = mc.StudySpec(
+        n=n,
+        controllers=("dscndo",),
+        perturb=perturb,
+        slope_range=slope_range,
+        seed=seed,
+        protocol=protocol,
+    )  # validates; fmt: skip
+    nominal = protocol.as_built(spec.draw(0).case().nominal)  # as make_controller designs
+    ndo = controller == "dscndo"
+    s0 = (start or protocol.controllers).get(controller) or DSCSettings()
+    x_fixed = min(s0.x_inv)
+    args = {"controller": controller, "objective": asdict(objective), "n": n,
+            "n_holdout": n_holdout, "seed": seed, "perturb": spec.perturb,
+            "slope_range_deg": spec.slope_range, "protocol": repr(protocol),
+            "gains": protocol.controllers.as_dict(), "start": s0.as_dict(),
+            "max_evals": max_evals, "design_limits": bool(design_limits)}  # fmt: skip
+    cache: dict[str, Evaluation] = {}
+    journal = None
+    if out is not None:
+        journal = _open_folder(Path(out), args, resume, cache)
+
+    def run_on(settings, population_seed, runs):
+        return _evaluate(controller, settings, protocol, nominal, runs, population_seed,
+                         spec.perturb, spec.slope_range, objective, workers)  # fmt: skip
+
+    history: list[Evaluation] = []
+
+    def evaluate(settings: dict) -> Evaluation:
+        key = _key(settings)
+        e = cache.get(key)
+        if e is None:
+            e = run_on(settings, seed, n)
+            cache[key] = e
+            if journal is not None:
+                with journal.open("a", encoding="utf-8") as f:
+                    f.write(json.dumps(asdict(e)) + "\n")
+        history.append(e)
+        if progress is not None:
+            progress(len(history), max_evals, f"J = {_j(e)}")
+        return e
+
+    start_settings = _vector_to_settings(_settings_to_vector(s0, ndo), ndo, x_fixed)
+    start_eval = evaluate(start_settings)
+
+    def f(v):
+        if len(history) >= max_evals:
+            return PENALTY * 10  # budget spent: a value the optimiser will not prefer
+        settings = _vector_to_settings(v, ndo, x_fixed)
+        if design_limits:
+            excess = _limit_excess(settings, nominal, protocol.sampling_period, ndo)
+            if excess > 0.0:
+                return 2 * PENALTY + excess  # outside the design limits: not simulated
+        return evaluate(settings).score
+
+    import scipy.optimize
+
+    v0 = _settings_to_vector(_settings(start_settings), ndo)
+    if max_evals > 1:
+        scipy.optimize.minimize(f, v0, method="Nelder-Mead",
+                                options={"maxfev": max_evals - 1, "initial_simplex":
+                                         _simplex(v0), "xatol": 1e-3, "fatol": 1e-6})  # fmt: skip
+    Ts = protocol.sampling_period
+
+    def allowed(e: Evaluation) -> bool:
+        return not design_limits or _limit_excess(e.settings, nominal, Ts, ndo) == 0.0
+
+    inside = [e for e in history if allowed(e)]
+    best = best_evaluation(inside)
+    paper = DSCSettings(DSCGains(), (PAPER_X_INV,) * 3).as_dict()
+    holdout_paper = run_on(paper, seed + 1, n_holdout)
+    holdout_best = run_on(best.settings, seed + 1, n_holdout) if best is not None else None
+    result = TuneResult(controller, objective, start_eval, best, len(history), holdout_best,
+                        holdout_paper, n_holdout)  # fmt: skip
+    if out is not None:
+        _write_result(Path(out), args, result, protocol)
+    return result
+
+
+def _limit_excess(settings: dict, nominal, Ts: float, ndo: bool) -> float:
+    """How far ``settings`` are outside the design limits (0 inside)."""
+    from mwip.analysis.design import RATE_TS_MAX
+    from mwip.control import observer_rates, stability_margins
+
+    s = _settings(settings)
+    g = s.gains
+    rates = [g.k11, g.k12, g.k21, g.k22, 1 / g.T11, 1 / g.T12]
+    if ndo:
+        rates.append(float(np.max(observer_rates(nominal, s.x_inv))))
+    excess = max(0.0, max(rates) * Ts - RATE_TS_MAX)
+    gamma = stability_margins(nominal, g).gamma
+    return excess + max(0.0, -gamma) + (1e-9 if gamma == 0.0 else 0.0)
+
+
+def _simplex(v0: np.ndarray) -> np.ndarray:
+    # Steps of a factor e^0.5 on each log-gain: large enough to leave a bad start.
+    return np.vstack([v0] + [v0 + 0.5 * np.eye(len(v0))[i] for i in range(len(v0))])
+
+
+def _open_folder(out: Path, args: dict, resume: bool, cache: dict) -> Path:
+    journal = out / "evaluations.jsonl"
+    manifest = out / "tune.json"
+    if out.exists() and any(out.iterdir()):
+        if not resume:
+            raise OutputExistsError(f"{str(out)!r} holds a tuning run; pass --resume to "
+                                    "continue it, or choose another --out")  # fmt: skip
+        try:
+            stored = json.loads(manifest.read_text(encoding="utf-8"))["arguments"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ParameterError(f"{manifest}: not a tuning run ({exc})") from None
+        diff = sorted(k for k in set(stored) | set(args) if stored.get(k) != args.get(k))
+        if diff:
+            raise ParameterError(f"cannot resume {str(out)!r}: the arguments differ from the "
+                                 f"run on disk ({', '.join(diff)})")  # fmt: skip
+        if journal.exists():
+            for line in journal.read_text(encoding="utf-8").splitlines():
+                try:
+                    e = Evaluation(**json.loads(line))
+                except (ValueError, TypeError):
+                    continue  # a line cut by an interruption: evaluated again
+                cache[_key(e.settings)] = e
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+    write_file(manifest, json.dumps({"arguments": args}, indent=2) + "\n")
+    return journal
+
+
+def _write_result(out: Path, args: dict, result: TuneResult, protocol: Protocol) -> None:
+    doc = {"arguments": args, "objective": result.objective.text(),
+           "start": asdict(result.start),
+           "best": asdict(result.best) if result.best else None,
+           "evaluations": result.evaluations,
+           "holdout": {"runs": result.holdout_runs, "paper": asdict(result.holdout_paper),
+                       "best": asdict(result.holdout_best) if result.holdout_best else None,
+                       "improvement_frac": result.improvement}}  # fmt: skip
+    write_file(out / "tune.json", json.dumps(doc, indent=2, allow_nan=True) + "\n")
+    write_file(out / "summary.txt", result.to_text())
+    gains = result.gains()
+    if gains is not None:
+        merged = protocol.controllers
+        merged = merged.__class__(**{**{k: merged.get(k) for k in ("dsc", "dscndo", "lqr")},
+                                     result.controller: gains.get(result.controller)})  # fmt: skip
+        write_file(out / "best.toml", "# mwip tune: best fall-free gains on the training "
+                   "population\n" + protocol.replace(controllers=merged).to_toml())  # fmt: skip

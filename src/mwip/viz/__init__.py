@@ -1,0 +1,1 @@
+"""Figures and animations: they consume results and never drive a computation."""

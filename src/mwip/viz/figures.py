@@ -1,0 +1,523 @@
+"""Figures. Consumes results; never drives a computation. matplotlib is imported here
+only, and only inside the functions, so ``import mwip`` stays light.
+
+Wheel torques, and the speed of a run that chatters at the torque limit (a wheel at the
+limit in more than :data:`CHATTER_FRAC` of the samples), change sign from one sample to
+the next and would fill their panel as a solid block; they are drawn as an envelope
+instead: a band from the minimum to the maximum over consecutive
+:data:`ENVELOPE_WINDOW` windows and a line at the window mean, with the raw samples of a
+short stretch in a zoom panel beside the torques.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mwip._files import save_with
+from mwip.viz.animation import animate  # noqa: F401  (mwip.viz.figures.animate; matplotlib loaded lazily)
+
+__all__ = [
+    "plot_result",
+    "case_figure",
+    "drive_figure",
+    "rms_figure",
+    "study_figures",
+    "distributions_figure",
+    "animate",
+    "CHATTER_FRAC",
+    "ENVELOPE_WINDOW",
+]
+
+#: A run is drawn as an envelope when a wheel is at the torque limit in more than this
+#: fraction of its samples (the same 5 % the reproduction summary reports).
+CHATTER_FRAC = 0.05
+#: Window of the envelope's min/max band and mean line (s).
+ENVELOPE_WINDOW = 0.05
+#: Length of the raw-sample zoom beside a torque panel (s).
+_ZOOM_SPAN = 0.1
+
+_COLORS = {"lqr-paper": "#1f77b4", "lqr": "#9467bd", "dsc": "#ff7f0e", "dscndo": "#2ca02c"}
+# A user's controllers (extra rows of a study) get these, in the order they are first drawn.
+_EXTRA_COLORS = ("#d62728", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f")
+_extra_assigned: dict[str, str] = {}
+
+
+def _color(name: str) -> str:
+    if name in _COLORS:
+        return _COLORS[name]
+    if name not in _extra_assigned:
+        _extra_assigned[name] = _EXTRA_COLORS[len(_extra_assigned) % len(_EXTRA_COLORS)]
+    return _extra_assigned[name]
+
+
+_WHEELS = (("right wheel u_r", "0.1", "-"), ("left wheel u_l", "#d62728", "--"))
+_FIG_NUMBER = {"case0": 5, "case1": 6, "case2": 7}
+_SHORT = {"lqr-paper": "LQR\n(paper's gains)", "lqr": "LQR\n(designed)"}
+# Zoomed in the case figures: the controllers whose errors the LQR's scale hides.
+_ZOOMED = ("dsc", "dscndo")
+_PUSH_NOTE = "grey: pushes"
+
+
+def _figure(figsize, *, layout: str | None = "constrained"):
+    """A figure without pyplot: no global backend or figure state is touched, so plotting
+    from mwip never changes a notebook's or GUI's backend."""
+    try:
+        from matplotlib.figure import Figure
+    except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
+        raise ImportError("plotting needs matplotlib: pip install matplotlib") from exc
+    return Figure(figsize=figsize, layout=layout)
+
+
+def _subplots(nrows: int, ncols: int, *, figsize, sharex: bool = False, layout="constrained"):
+    fig = _figure(figsize, layout=layout)
+    return fig, fig.subplots(nrows, ncols, sharex=sharex)
+
+
+def _label(name: str) -> str:
+    from mwip.studies.catalog import controller_label
+
+    return controller_label(name)
+
+
+def _at_limit_frac(result) -> float:
+    at = result.at_limit
+    return float(np.mean(at)) if at.size else 0.0
+
+
+def _chatters(result) -> bool:
+    return _at_limit_frac(result) > CHATTER_FRAC
+
+
+def _windows(result) -> int:
+    """Samples per envelope window."""
+    return max(1, int(round(ENVELOPE_WINDOW / result.scenario.sampling_period)))
+
+
+def _envelope(t: np.ndarray, v: np.ndarray, n: int):
+    """Window centres, minimum, maximum and mean of ``v`` over consecutive windows of n."""
+    m = (v.size // n) * n
+    if m == 0:
+        return t, v, v, v
+    blocks = v[:m].reshape(-1, n)
+    centres = t[:m].reshape(-1, n).mean(axis=1)
+    return centres, blocks.min(axis=1), blocks.max(axis=1), blocks.mean(axis=1)
+
+
+def _trace(ax, t, v, *, chatter: bool, n: int, color, label=None, ls="-", lw=1.1, zorder=2):
+    """Plot ``v(t)``, as an envelope when ``chatter``."""
+    if not chatter:
+        ax.plot(t, v, color=color, ls=ls, lw=lw, label=label, zorder=zorder)
+        return
+    tc, lo, hi, mean = _envelope(t, v, n)
+    ax.fill_between(tc, lo, hi, color=color, alpha=0.2, lw=0, zorder=zorder - 0.5)
+    ax.plot(tc, mean, color=color, ls=ls, lw=lw, label=label, zorder=zorder)
+
+
+def _shade_pushes(ax, pushes) -> None:
+    for p in pushes:
+        ax.axvspan(p.start, p.stop, color="0.88", zorder=0, lw=0)
+
+
+def _pulses(scenario) -> tuple:
+    """The scenario's pushes when they are pulses (a callable disturbance has none)."""
+    dist = scenario.disturbance
+    if dist is None or callable(dist):
+        return ()
+    return tuple(dist)
+
+
+def _envelope_note() -> str:
+    n_ms = 1e3 * ENVELOPE_WINDOW
+    return (
+        f"Torques, and speeds of runs at the torque limit in > {100 * CHATTER_FRAC:.0f} % of "
+        f"the samples: band = min-max over {n_ms:g} ms,\nline = {n_ms:g} ms mean; zooms: "
+        "the raw samples"
+    )
+
+
+# --------------------------------------------------------------------------------------
+# The reproduction study
+
+
+def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
+    """The paper's layout, (a) tilt and (b) yaw vs time with the controllers overlaid, and
+    beside them (c), (d) the same for DSC and DSCNDO alone on their own scale.
+
+    Parameters
+    ----------
+    results : dict of controller name -> SimulationResult
+    case : Case
+        For the title.
+    path : Path
+        PNG file to write.
+    pushes : sequence of Pulse
+        Shaded in grey.
+    """
+    zoomed = [c for c in _ZOOMED if c in results]
+    ncols = 2 if zoomed and len(zoomed) < len(results) else 1
+    fig = _figure((12.5 if ncols == 2 else 8, 6.8))
+    axes = np.atleast_2d(fig.subplots(2, ncols, sharex=True)).reshape(2, ncols)
+    columns = [(axes[:, 0], list(results))]
+    if ncols == 2:
+        columns.append((axes[:, 1], zoomed))
+    for col, names in columns:
+        for name in names:
+            res = results[name]
+            kw = {"color": _color(name), "lw": 1.1, "label": _label(name)}
+            kw["zorder"] = 3 if name in _ZOOMED else 2
+            if res.fell:
+                kw["label"] += f" (fell at {res.time[-1]:.2f} s)"
+            col[0].plot(res.time, np.degrees(res.state[:, 1]), **kw)
+            col[1].plot(res.time, np.degrees(res.state[:, 2]), **kw)
+        for ax in col:
+            _shade_pushes(ax, pushes)
+            ax.grid(alpha=0.3)
+            ax.axhline(0.0, color="0.4", lw=0.6, zorder=1)
+        col[0].set_ylabel("tilt angle theta (deg)")
+        col[1].set_ylabel("yaw angle alpha (deg)")
+        col[1].set_xlabel("time (s)")
+    axes[0, 0].set_title("(a) Tilt angle", loc="left", fontsize=10)
+    axes[1, 0].set_title("(b) Yaw angle", loc="left", fontsize=10)
+    if ncols == 2:
+        who = " and ".join(_label(c) for c in zoomed)
+        axes[0, 1].set_title(f"(c) Tilt angle, {who} only (zoomed)", loc="left", fontsize=10)
+        axes[1, 1].set_title(f"(d) Yaw angle, {who} only (zoomed)", loc="left", fontsize=10)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    n = _FIG_NUMBER.get(case.name)
+    head = f"Fig. {n} (simulated). " if n else ""
+    fig.suptitle(f"{head}{case.title}: balance with LQR, DSC and DSCNDO ({_PUSH_NOTE})")
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=110))
+
+
+def _torque_panels(ax, zoom, result, *, title: str) -> None:
+    """Both wheels' torques of one run on ``ax``, and a raw-sample stretch on ``zoom``."""
+    t = result.time[:-1]
+    u = result.torque
+    lim = result.scenario.torque_limit
+    n = _windows(result)
+    for j, (label, color, ls) in enumerate(_WHEELS):
+        _trace(ax, t, u[:, j], chatter=True, n=n, color=color, ls=ls, lw=1.4 - 0.5 * j,
+               label=label)  # fmt: skip
+    peak = float(np.max(np.abs(u))) if u.size else 0.0
+    if math.isfinite(lim) and peak > 0.5 * lim:
+        for sign in (1, -1):
+            ax.axhline(sign * lim, color="k", lw=0.7, ls=":")
+        ax.set_ylim(-1.2 * lim, 1.2 * lim)
+        limit_text = f"dotted: limit \u00b1{lim:g} N m"
+    else:
+        limit_text = f"limit \u00b1{lim:g} N m off scale"
+    frac = _at_limit_frac(result)
+    if result.fell:
+        title += f" (fell at {result.time[-1]:.2f} s)"
+    ax.set_title(
+        f"{title}: a wheel at the torque limit in {100 * frac:.1f} % of samples ({limit_text})",
+        loc="left", fontsize=9,
+    )  # fmt: skip
+    ax.set_ylabel("torque (N m)")
+    ax.grid(alpha=0.3)
+    # The zoom: raw samples (zero-order hold) over a stretch in the middle of the run.
+    if t.size:
+        mid = t[t.size // 2]
+        sel = (t >= mid) & (t <= mid + _ZOOM_SPAN)
+        for j, (_, color, ls) in enumerate(_WHEELS):
+            zoom.step(t[sel], u[sel, j], where="post", color=color, ls=ls, lw=1.6 - 0.7 * j)
+        zoom.set_title(f"raw samples, {mid:.2f}-{mid + _ZOOM_SPAN:.2f} s", fontsize=8)
+        zoom.tick_params(labelsize=7)
+        zoom.set_xticks([mid, mid + _ZOOM_SPAN], [f"{mid:.2f}", f"{mid + _ZOOM_SPAN:.2f}"])
+        zoom.grid(alpha=0.3)
+
+
+def drive_figure(results: dict, case, path: Path) -> Path:
+    """Forward speed and both wheels' torques of every controller, with the time at the
+    torque limit; runs that chatter at the limit drawn as envelopes (module docstring)."""
+    names = list(results)
+    fig = _figure((10, 3.2 + 1.75 * len(names)))
+    grid = fig.add_gridspec(
+        1 + len(names), 2, width_ratios=(5.0, 1.0), height_ratios=(1.5,) + (1.0,) * len(names)
+    )
+    speed = fig.add_subplot(grid[0, 0])
+    key = fig.add_subplot(grid[0, 1])
+    key.axis("off")
+    for name, res in results.items():
+        label = _label(name) + (f" (fell at {res.time[-1]:.2f} s)" if res.fell else "")
+        _trace(speed, res.time, res.forward_speed, chatter=_chatters(res), n=_windows(res),
+               color=_color(name), label=label)  # fmt: skip
+    speed.set_ylabel("forward speed (m/s)")
+    speed.grid(alpha=0.3)
+    speed.set_title("forward speed of the axle midpoint", loc="left", fontsize=9)
+    handles, labels = speed.get_legend_handles_labels()
+    first = key.legend(handles, labels, loc="upper center", fontsize=7.5, frameon=False,
+                       title="controllers", title_fontsize=8)  # fmt: skip
+    key.add_artist(first)
+    wheels = [key.plot([], [], color=c, ls=ls, lw=1.4 - 0.5 * j)[0]
+              for j, (_, c, ls) in enumerate(_WHEELS)]  # fmt: skip
+    key.legend(wheels, [label for label, _, _ in _WHEELS], loc="lower center", fontsize=7.5,
+               frameon=False, title="torques", title_fontsize=8)  # fmt: skip
+    torque_axes = []
+    for row, (name, res) in enumerate(results.items(), start=1):
+        ax = fig.add_subplot(grid[row, 0], sharex=speed)
+        zoom = fig.add_subplot(grid[row, 1])
+        _torque_panels(ax, zoom, res, title=_label(name))
+        torque_axes.append(ax)
+    for ax in [speed, *torque_axes[:-1]]:
+        ax.tick_params(labelbottom=False)
+    torque_axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"{case.title}: forward speed and wheel torques", fontsize=11)
+    fig.supxlabel(_envelope_note(), fontsize=8)
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
+
+
+def rms_figure(table, path: Path) -> Path:
+    """Table IV as grouped bars, each labelled with its value; a fallen run is hatched and
+    marked with the time it fell."""
+    fig = _figure((11, 4.4))
+    axes = fig.subplots(1, 2)
+    cases = table.cases
+    ctrls = table.controllers
+    width = 0.8 / len(ctrls)
+    x = np.arange(len(cases))
+    for ax, metric in zip(axes, ("rms_tilt", "rms_yaw"), strict=True):
+        top = max(math.degrees(getattr(table.get(k, c), metric)) for k in cases for c in ctrls)
+        for i, c in enumerate(ctrls):
+            xs = x + (i - (len(ctrls) - 1) / 2) * width
+            rows = [table.get(k, c) for k in cases]
+            vals = [math.degrees(getattr(m, metric)) for m in rows]
+            bars = ax.bar(xs, vals, width, label=_label(c), color=_color(c))
+            for bar, xi, v, m in zip(bars, xs, vals, rows, strict=True):
+                text, color = f"{v:.3g}", "k"
+                if m.fell:
+                    bar.set_hatch("///")
+                    bar.set_edgecolor("k")
+                    text, color = f"{v:.3g}, fell at {m.duration:.2f} s", "#b00000"
+                ax.annotate(
+                    text, (xi, v), xytext=(0, 2), textcoords="offset points", rotation=90,
+                    ha="center", va="bottom", fontsize=7, color=color,
+                )  # fmt: skip
+        ax.set_ylim(0, 1.45 * top)
+        ax.set_xticks(x, cases)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_title("RMS tilt error")
+    axes[0].set_ylabel("RMS tilt (deg)")
+    axes[1].set_title("RMS yaw error")
+    axes[1].set_ylabel("RMS yaw (deg)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9)
+    fig.suptitle(
+        "Table IV (simulated): RMS errors per case and controller "
+        "(hatched: the robot fell; RMS over the run before the fall)",
+        fontsize=11,
+    )
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
+
+
+def study_figures(study, out_dir: Path) -> list[Path]:
+    """All figures of a reproduction study."""
+    files = []
+    for case_name in study.table.cases:
+        case = study.cases[case_name]
+        res = {c: study.results[(case_name, c)] for c in study.table.controllers}
+        n = _FIG_NUMBER.get(case_name)
+        stem = f"fig{n}_{case_name}" if n else f"tilt_yaw_{case_name}"
+        files.append(case_figure(res, case, out_dir / f"{stem}.png",
+                                 pushes=study.protocol.pushes))  # fmt: skip
+        files.append(drive_figure(res, case, out_dir / f"drive_{case_name}.png"))
+    files.append(rms_figure(study.table, out_dir / "table4.png"))
+    return files
+
+
+# --------------------------------------------------------------------------------------
+# One run
+
+
+_OBSERVER_ROWS = (
+    ("tau_hat_1", "psi row (wheels)", "#1f77b4", "-"),
+    ("tau_hat_2", "theta row (tilt)", "#9467bd", "-"),
+    ("tau_hat_3", "alpha row (yaw)", "#2ca02c", "-"),
+)
+
+
+def plot_result(result, path: str | Path) -> Path:
+    """One run: tilt, yaw, forward speed, wheel torques and, when the controller has an
+    observer, its disturbance estimate; pushes shaded.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    path : str or Path
+        PNG file to write.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    observer = all(name in result.signals for name, *_ in _OBSERVER_ROWS)
+    n_rows = 5 if observer else 4
+    fig = _figure((9, 1.9 * n_rows + 1.2))
+    grid = fig.add_gridspec(n_rows, 2, width_ratios=(5.0, 1.0))
+    t = result.time
+    axes = [fig.add_subplot(grid[0, 0])]
+    axes += [fig.add_subplot(grid[i, 0], sharex=axes[0]) for i in range(1, n_rows)]
+    axes[0].plot(t, np.degrees(result.state[:, 1]), color="k", lw=1.0)
+    axes[0].set_ylabel("tilt theta (deg)")
+    axes[1].plot(t, np.degrees(result.state[:, 2]), color="k", lw=1.0)
+    axes[1].set_ylabel("yaw alpha (deg)")
+    _trace(axes[2], t, result.forward_speed, chatter=_chatters(result), n=_windows(result),
+           color="k", lw=1.0)  # fmt: skip
+    axes[2].set_ylabel("forward speed (m/s)")
+    zoom = fig.add_subplot(grid[3, 1])
+    _torque_panels(axes[3], zoom, result, title="wheel torques")
+    key = fig.add_subplot(grid[2, 1])
+    key.axis("off")
+    handles = [key.plot([], [], color=c, ls=ls, lw=1.4 - 0.5 * j)[0]
+               for j, (_, c, ls) in enumerate(_WHEELS)]  # fmt: skip
+    key.legend(handles, [label for label, _, _ in _WHEELS], loc="lower center", fontsize=8,
+               frameon=False, title="torques", title_fontsize=8)  # fmt: skip
+    if observer:
+        ax = axes[4]
+        for name, label, color, ls in _OBSERVER_ROWS:
+            ax.plot(t[:-1], result.signals[name], color=color, ls=ls, lw=0.9, label=label)
+        ax.set_ylabel("disturbance\nestimate (N m)")
+        ax.set_title(
+            "NDO estimate of the lumped disturbance tau_d (model error, friction, pushes)",
+            loc="left", fontsize=9,
+        )  # fmt: skip
+        obs_key = fig.add_subplot(grid[4, 1])
+        obs_key.axis("off")
+        handles, labels = ax.get_legend_handles_labels()
+        obs_key.legend(handles, labels, loc="center", fontsize=8, frameon=False,
+                       title="row of (1)", title_fontsize=8)  # fmt: skip
+    pushes = _pulses(result.scenario)
+    for ax in axes:
+        _shade_pushes(ax, pushes)
+        ax.grid(alpha=0.3)
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("time (s)")
+    note = f"; {_PUSH_NOTE}" if pushes else ""
+    fig.suptitle(
+        f"{_label(result.controller)} on {result.scenario.name}: {result.message}{note}",
+        fontsize=10,
+    )
+    fig.supxlabel(_envelope_note(), fontsize=8)
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
+
+
+# --------------------------------------------------------------------------------------
+# Monte Carlo
+
+
+def _log_ticks(ax, lo: float, hi: float) -> None:
+    """Decade ticks on a log axis, labelled as plain numbers (0.01, 2, 50), with 2 and 5
+    in between when the axis spans at most two decades."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    subs = (1.0, 2.0, 5.0) if math.log10(hi / lo) <= 2.0 else (1.0,)
+    ax.yaxis.set_major_locator(LogLocator(base=10.0, subs=subs))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def distributions_figure(
+    summaries: Sequence,
+    values: Mapping[str, Mapping[str, np.ndarray]],
+    path: str | Path,
+    *,
+    labels: Mapping[str, str] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Distributions of a Monte Carlo study's metrics per controller, and its failure rate.
+
+    Each metric panel draws, per controller, a box from the quartiles with the median
+    (a black line), whiskers from the 5th to the 95th percentile and dots at the minimum
+    and maximum, over the runs that did not fail. The median and the 95th percentile are
+    the summary's, so the figure and the table agree. The last panel is the failure rate
+    with its 95 % Wilson interval. A fixed layout and a handful of artists per panel keep
+    it cheap whatever the number of runs.
+
+    Parameters
+    ----------
+    summaries : sequence of mwip.studies.montecarlo.ControllerSummary
+        From :func:`mwip.studies.montecarlo.summarize`; sets the controllers and their order.
+    values : mapping key -> (mapping controller -> 1-D array)
+        Per-run values of each metric in the summary's printed unit, keyed as
+        ``ControllerSummary.stats`` (``rms_tilt_deg``, ...), over the runs that did not
+        fail; one panel per key, in this order (at most five).
+    path : str or Path
+        PNG file to write.
+    labels : mapping key -> str, optional
+        Panel titles (default: the keys).
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    labels = dict(labels or {})
+    names = [s.controller for s in summaries]
+    ticks = [_SHORT.get(c, _label(c)) for c in names]
+    colors = [_color(c) for c in names]
+    fig, axes = _subplots(2, 3, figsize=(13, 7.5), layout=None)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.08, top=0.88, wspace=0.22, hspace=0.38)
+    columns = list(values)
+    if len(columns) > 5:
+        raise ValueError(f"distributions_figure: at most 5 metric panels, got {len(columns)}")
+    for ax, column in zip(axes.flat, columns, strict=False):
+        stats, positive = [], True
+        for s in summaries:
+            v = np.asarray(values[column].get(s.controller, ()), dtype=float)
+            v = v[np.isfinite(v)]
+            if v.size == 0:
+                stats.append({"med": np.nan, "q1": np.nan, "q3": np.nan, "whislo": np.nan,
+                              "whishi": np.nan, "fliers": []})  # fmt: skip
+                continue
+            med, p95 = s.stats[column]
+            p5, q1, q3 = np.percentile(v, [5.0, 25.0, 75.0])
+            stats.append({"med": med, "q1": q1, "q3": q3, "whislo": p5, "whishi": p95,
+                          "fliers": [v.min(), v.max()]})  # fmt: skip
+            positive &= bool(v.min() > 0)
+        box = ax.bxp(
+            stats, positions=range(1, len(names) + 1), patch_artist=True, widths=0.5,
+            medianprops={"color": "k", "lw": 1.6},
+            flierprops={"marker": "o", "markersize": 3, "markerfacecolor": "0.3", "lw": 0},
+        )  # fmt: skip
+        for patch, color in zip(box["boxes"], colors, strict=True):
+            patch.set_facecolor(color)
+            patch.set_alpha(0.55)
+        ax.set_xticks(range(1, len(names) + 1), ticks, fontsize=8)
+        finite = [d for st in stats for d in (st["whislo"], *st["fliers"]) if np.isfinite(d)]
+        if positive and finite:
+            lo, hi = min(finite), max(finite)
+            if hi / lo > 10.0:
+                ax.set_yscale("log")
+                _log_ticks(ax, lo, hi)
+        ax.set_title(labels.get(column, column), fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    for ax in list(axes.flat)[len(columns) : 5]:
+        ax.axis("off")
+    ax = axes.flat[5]
+    rates = [100 * s.failure_rate for s in summaries]
+    lo = [max(0.0, 100 * (s.failure_rate - s.failure_interval[0])) for s in summaries]
+    hi = [max(0.0, 100 * (s.failure_interval[1] - s.failure_rate)) for s in summaries]
+    ax.bar(range(len(names)), rates, color=colors, alpha=0.8, yerr=[lo, hi], capsize=4)
+    for i, s in enumerate(summaries):
+        ax.annotate(f"{s.failed}/{s.runs}", (i, rates[i] + hi[i]), ha="center", va="bottom",
+                    fontsize=8, xytext=(0, 3), textcoords="offset points")  # fmt: skip
+    ax.set_xticks(range(len(names)), ticks, fontsize=8)
+    ax.set_ylabel("failed runs (%)")
+    ax.set_title("failure rate (fell or diverged), 95% CI", fontsize=10)
+    ax.set_ylim(0, max(5.0, 1.25 * max((hi[i] + rates[i] for i in range(len(names))), default=0)))
+    ax.grid(axis="y", alpha=0.3)
+    note = (
+        "box: quartiles, black line: median, whiskers: 5th-95th percentile, dots: min and "
+        "max; over the runs that did not fail"
+    )
+    fig.suptitle(f"{title}\n{note}" if title else note, fontsize=10)
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
