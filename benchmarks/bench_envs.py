@@ -36,7 +36,7 @@ import numpy as np
 import mwip
 import mwip.envs
 from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
-from mwip.studies.catalog import make_controller
+from mwip.sim.protocol import make_controller
 
 N_ROBOTS = 256
 

@@ -21,7 +21,8 @@ import mwip
 from mwip.firmware import build_firmware
 from mwip.firmware.pil import agreement, run_pil
 from mwip.sim.profiles import CommandProfile
-from mwip.studies.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, make_controller
+from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
+from mwip.sim.protocol import make_controller
 
 
 def main() -> None:

@@ -35,7 +35,7 @@ from mwip.plant.model import (
 )
 from mwip.sim.simulation import loop_inputs
 from mwip.studies import montecarlo
-from mwip.studies.catalog import make_controller
+from mwip.sim.protocol import make_controller
 
 PROTOCOL = paper_protocol()
 CASE = custom_case(RobotParams.reference())
@@ -107,7 +107,7 @@ _FIRST_CALLS = textwrap.dedent(
     t0 = time.perf_counter()
     from mwip import RobotParams, custom_case, paper_protocol, simulate
     from mwip.studies import montecarlo
-    from mwip.studies.catalog import make_controller
+    from mwip.sim.protocol import make_controller
     t1 = time.perf_counter()
     p = paper_protocol(); case = custom_case(RobotParams.reference())
     for name in ("lqr-paper", "dscndo"):
@@ -232,12 +232,12 @@ def python_control_comparison(dscndo_ms: float) -> None:
     except ImportError:
         line("\n## python-control comparison skipped: pip install 'mwip[bench]'")
         return
-    from mwip.control.pycontrol import closed_loop
+    from mwip.analysis.pycontrol import closed_loop
 
     scenario = SCENARIO
     line(
         f"\n## DSCNDO {scenario.duration:g} s run vs the same sampled-data loop in "
-        "python-control (mwip.control.pycontrol: discrete-time nlsys plant and controller, "
+        "python-control (mwip.analysis.pycontrol: discrete-time nlsys plant and controller, "
         "interconnect, input_output_response)"
     )
     controller = make_controller("dscndo", CASE, PROTOCOL)

@@ -13,7 +13,8 @@ from dataclasses import replace
 
 import mwip
 from mwip.mujoco.plant import MujocoOptions, open_loop_residual, simulate_mujoco
-from mwip.studies.catalog import CONTROLLER_LABELS, CONTROLLERS, make_controller
+from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS
+from mwip.sim.protocol import make_controller
 
 D5 = math.radians(5.0)
 # (label, state [psi, theta, alpha, psi', theta', alpha'], torque [u_r, u_l], slope)

@@ -22,7 +22,7 @@ import numpy as np
 
 import mwip.envs  # noqa: F401 - registers mwip/Balance-v0
 from mwip.envs import ControllerPolicy
-from mwip.studies.catalog import ALL_CONTROLLERS, CONTROLLERS, controller_label
+from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS, controller_label
 
 
 def episode_return(env, policy, **reset) -> tuple[float, bool]:

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
-from mwip.cli.commands import main
 
 import mwip
+from mwip.cli.commands import main
 from mwip.control import DSCNDO, LQR, ZeroController
 from mwip.errors import ParameterError
 from mwip.studies.reproduce import save_trajectories

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mwip.cli.commands import _radius
 
+from mwip.cli.commands import _radius
 from mwip.control import LQR, asbuilt_loop_eigenvalues, sampled_loop_eigenvalues
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import asbuilt_protocol
@@ -95,8 +95,8 @@ def test_the_simulators_loop_linearised_as_built_is_asbuilt_loop_eigenvalues(cas
     in the motoring direction, the Kalman covariance settled) and the closed-form
     linearisation agree: two derivations of one prediction."""
     import mwip
-    from mwip.analysis.design import sampled_loop_radius
-    from mwip.studies.catalog import make_controller
+    from mwip.analysis.linearise import sampled_loop_radius
+    from mwip.sim.protocol import make_controller
 
     c = mwip.CASES[case]
     for name in ("lqr-paper", "lqr"):
@@ -115,8 +115,8 @@ def test_quantised_rate_makes_the_friction_compensation_a_relay():
     from dataclasses import replace
 
     import mwip
+    from mwip.sim.protocol import make_controller
     from mwip.sim.simulation import simulate
-    from mwip.studies.catalog import make_controller
 
     case = mwip.CASES["case1"]
     plant = P.as_built(case.plant)

@@ -21,20 +21,14 @@ import scipy.optimize
 import mwip
 from _loop_helpers import PyWrap
 from mwip.control import DSCNDO, ZeroController
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ParameterError
 from mwip.plant import model
 from mwip.plant.motor import MotorParams
 from mwip.plant.robots import get_robot
 from mwip.plant.sensors import IMUParams
 from mwip.sim import simulation
-from mwip.sim.simulation import (
-    EstimatorModel,
-    Scenario,
-    SensorModel,
-    VoltageDrive,
-    loop_inputs,
-    simulate,
-)
+from mwip.sim.simulation import EstimatorModel, Scenario, SensorModel, loop_inputs, simulate
 
 ROBOT = get_robot("reference-gearmotor")
 CASE = mwip.CASES["case0"]

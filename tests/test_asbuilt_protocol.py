@@ -8,10 +8,10 @@ import tomllib
 
 import pytest
 
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ScenarioFileError
 from mwip.plant.robots import ROBOTS
 from mwip.sim.protocol import _ESTIMATOR_KEYS, _IMU_KEYS, _MOTOR_KEYS, protocol_from_dict
-from mwip.sim.simulation import VoltageDrive
 
 MOTOR = {
     "supply_voltage_V": 12.0,
@@ -63,7 +63,7 @@ def test_tables_override_the_preset_and_round_trip():
     assert p.sensors.encoder_cpr == 128 and p.sensors.encoder_on_motor_shaft
     assert protocol_from_dict(tomllib.loads(p.to_toml())) == p
     from mwip.plant.cases import CASES
-    from mwip.studies.catalog import make_controller
+    from mwip.sim.protocol import make_controller
 
     c = make_controller("dscndo", CASES["case1"], p)
     assert isinstance(c, VoltageDrive)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mwip.control.motor_drive import VoltageDrive
 from mwip.sim.protocol import asbuilt_protocol, paper_protocol
-from mwip.sim.simulation import VoltageDrive
 from mwip.studies.reproduce import run_asbuilt
 
 

@@ -103,6 +103,6 @@ def test_design_reports_margins_rates_and_lqr_stability():
 
 def test_montecarlo_cli_default_controllers_are_the_papers():
     from mwip.cli import commands as cli
-    from mwip.studies.catalog import PAPER_CONTROLLERS
+    from mwip.control.catalog import PAPER_CONTROLLERS
 
     assert cli._MC_DEFAULTS["controllers"] == ",".join(PAPER_CONTROLLERS)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from mwip import RobotParams, paper_protocol
-from mwip.analysis.design import design_report, sampled_loop_radius, suggest_gains
+from mwip.analysis.design import design_report, suggest_gains
+from mwip.analysis.linearise import sampled_loop_radius
 from mwip.control import LQR, ndo_rate, sampled_loop_eigenvalues
 from mwip.control.gains import apply_gains
 from mwip.errors import ParameterError

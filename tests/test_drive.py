@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from mwip import simulate
-from mwip.control import DSCNDO, LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
+from mwip.analysis.linearise import loop_eigenvalues, loop_jacobian
+from mwip.control import DSCNDO, LQI, DriveDSCNDO, DriveGains
 from mwip.plant.cases import CASES
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.protocol import paper_protocol
+from mwip.sim.protocol import make_controller, paper_protocol
 from mwip.sim.simulation import Scenario, SensorModel
-from mwip.studies.catalog import make_controller
 
 PROTOCOL = paper_protocol()
 BASE = PROTOCOL.scenario(CASES["case0"])

@@ -15,6 +15,7 @@ gym = pytest.importorskip(
 
 import mwip  # noqa: E402
 from _env_helpers import Replay, lockstep, run_policy  # noqa: E402
+from mwip.control.motor_drive import VoltageDrive  # noqa: E402
 from mwip.envs import (  # noqa: E402
     MOTOR_SPREAD_KEYS,
     BalanceEnv,
@@ -27,7 +28,6 @@ from mwip.errors import ParameterError  # noqa: E402
 from mwip.plant.robots import get_robot  # noqa: E402
 from mwip.sim.profiles import CommandProfile  # noqa: E402
 from mwip.sim.protocol import asbuilt_protocol  # noqa: E402
-from mwip.sim.simulation import VoltageDrive  # noqa: E402
 
 # A power-of-two limit makes a * U exact, so the policy's actions give the controller's
 # torques bit for bit (tests/test_envs.py says why).

@@ -20,8 +20,8 @@ import mwip
 from mwip.errors import ParameterError
 from mwip.plant import estimators as est
 from mwip.plant.sensors import IMUParams, body_rates, imu_sample, quantise, specific_force
+from mwip.sim.protocol import make_controller
 from mwip.sim.simulation import _sample_disturbance
-from mwip.studies.catalog import make_controller
 
 TS = 0.005
 G = 9.81

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mwip.control.catalog import CONTROLLERS
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CASES
-from mwip.sim.protocol import paper_protocol
+from mwip.sim.protocol import make_controller, paper_protocol
 from mwip.sim.simulation import SensorModel
-from mwip.studies.catalog import CONTROLLERS, make_controller
 from mwip.studies.reproduce import claim_holds, reproduce, run_study
 
 DATA = Path(__file__).parent / "data"

@@ -470,7 +470,7 @@ def test_cli_unknown_controller_is_one_line(tmp_path):
 
 
 def test_cli_exports_the_tracking_controllers(tmp_path):
-    from mwip.studies.catalog import make_controller
+    from mwip.sim.protocol import make_controller
 
     out = _cli("--controller", "dscndo-drive", "--out", str(tmp_path), "--name", "drv")
     assert out.returncode == 0, out.stderr

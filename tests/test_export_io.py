@@ -18,9 +18,8 @@ import pytest
 import mwip
 from mwip.codegen.io import export_io, io_replay, raw_readings
 from mwip.errors import ParameterError
-from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.sim.simulation import EstimatorModel
-from mwip.studies.catalog import make_controller
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 _CASE = mwip.CASES["case0"]

@@ -20,13 +20,14 @@ from mwip.codegen.exact import export_c
 from mwip.codegen.fast import _sincos_float, ndo_series, render_fast
 from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
+from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS
 from mwip.errors import ControllerError, EmulationError
 from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, agreement, run_pil
 from mwip.plant.robots import get_robot
 from mwip.sim.profiles import CommandProfile
-from mwip.studies.catalog import ALL_CONTROLLERS, CONTROLLERS, make_controller
+from mwip.sim.protocol import make_controller
 
 _TOOLS = {name: [exe for exe, _ in t.tools] for name, t in TARGETS.items()}
 

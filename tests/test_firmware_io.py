@@ -12,9 +12,8 @@ import pytest
 import mwip
 from mwip.firmware import build_firmware
 from mwip.firmware.pil_io import io_agreement, run_pil_io
-from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.sim.simulation import EstimatorModel
-from mwip.studies.catalog import make_controller
 from test_firmware import needs_avr, needs_m3
 
 _CASE = mwip.CASES["case0"]

@@ -16,9 +16,8 @@ from mwip.control import DSC, DSCNDO, LQR, DSCGains
 from mwip.control.gains import ControllerGains, apply_gains, gains_from_dict
 from mwip.errors import ParameterError, ScenarioFileError
 from mwip.plant.cases import CASES
-from mwip.sim.protocol import load_protocol, protocol_from_dict
+from mwip.sim.protocol import load_protocol, make_controller, protocol_from_dict
 from mwip.studies import montecarlo as mc
-from mwip.studies.catalog import make_controller
 
 TOML = """
 [controller.dscndo]

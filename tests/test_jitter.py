@@ -16,7 +16,7 @@ from mwip.control import _kernels as k
 from mwip.errors import ParameterError
 from mwip.plant.model import _deriv8
 from mwip.sim import simulation
-from mwip.sim.protocol import asbuilt_protocol, protocol_from_dict
+from mwip.sim.protocol import asbuilt_protocol, make_controller, protocol_from_dict
 from mwip.sim.simulation import (
     K_SIZE,
     Scenario,
@@ -27,7 +27,6 @@ from mwip.sim.simulation import (
     loop_inputs,
     simulate,
 )
-from mwip.studies.catalog import make_controller
 
 CASE = mwip.CASES["case0"]
 PROTOCOL = mwip.paper_protocol()

@@ -19,9 +19,8 @@ from hypothesis import strategies as st
 from mwip import RobotParams, run_metrics, simulate
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CHASSIS
-from mwip.sim.protocol import asbuilt_protocol
+from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.studies import montecarlo as mc
-from mwip.studies.catalog import make_controller
 
 CTRLS = ("lqr-paper", "dsc", "dscndo")
 

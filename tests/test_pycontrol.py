@@ -1,4 +1,4 @@
-"""The python-control form of the loop (mwip.control.pycontrol) reproduces mwip.simulate,
+"""The python-control form of the loop (mwip.analysis.pycontrol) reproduces mwip.simulate,
 and LinearModel.to_statespace is what its docstring says."""
 
 import sys
@@ -12,7 +12,7 @@ from mwip.sim.simulation import Pulse
 
 ct = pytest.importorskip("control", reason="needs python-control: pip install 'mwip[control]'")
 
-from mwip.control import pycontrol  # noqa: E402
+from mwip.analysis import pycontrol  # noqa: E402
 
 # Same compiled plant step and sensor code, same noise and pushes: the states agree to
 # round-off (they are in fact identical on the machines we run on).

@@ -8,7 +8,9 @@ in :mod:`mwip.viz.figures` and imports matplotlib only when used.
 """
 
 from mwip import _numba_cache  # noqa: F401, I001  (keys the kernel cache; before any kernel)
+from mwip._version import VERSION
 from mwip import control, errors
+from mwip import mujoco  # noqa: F401  (registers simulate(..., plant="mujoco"))
 from mwip.plant import estimators, model, motor, robots, sensors
 from mwip.plant.cases import CASES, Case, custom_case, get_case
 from mwip.sim.metrics import RunMetrics, run_metrics
@@ -24,4 +26,4 @@ __all__ = [
     "RunMetrics", "run_metrics",
     "control", "errors", "model", "motor", "sensors", "estimators", "robots",
 ]  # fmt: skip
-__version__ = "0.1.0"
+__version__ = VERSION

@@ -232,8 +232,8 @@ def _cmd_reproduce(args) -> int:
 def _cmd_simulate(args) -> int:
     from mwip.plant.cases import get_case
     from mwip.sim.metrics import run_metrics
+    from mwip.sim.protocol import make_controller
     from mwip.sim.simulation import simulate
-    from mwip.studies.catalog import make_controller
 
     protocol = _protocol(args.scenario, args.gain, args.controller)
     if args.case == "custom":
@@ -432,8 +432,9 @@ def _cmd_drive(args) -> int:
 
 def _cmd_export_c(args) -> int:
     from mwip.codegen.exact import export_c
+    from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
     from mwip.plant.cases import CASES
-    from mwip.studies.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, make_controller
+    from mwip.sim.protocol import make_controller
 
     if args.controller not in ALL_CONTROLLERS:
         raise CliError(
@@ -454,7 +455,7 @@ def _cmd_export_c(args) -> int:
     protocol = _protocol(args.scenario, args.gain, args.controller)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
     controller = make_controller(args.controller, case, protocol)
-    from mwip.sim.simulation import VoltageDrive
+    from mwip.control.motor_drive import VoltageDrive
 
     if isinstance(controller, VoltageDrive):  # the robot as built: export the torque law
         controller = controller.controller
@@ -560,7 +561,7 @@ def _with_unit(name: str, unit: str) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from mwip.studies.catalog import ALL_CONTROLLERS, CONTROLLERS, PAPER_CONTROLLERS
+    from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS, PAPER_CONTROLLERS
 
     p = argparse.ArgumentParser(
         prog="mwip",

@@ -20,7 +20,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 def register_cli(sub) -> None:
     """Add the ``firmware`` command to the ``mwip`` subparsers ``sub``."""
-    from mwip.studies.catalog import ALL_CONTROLLERS
+    from mwip.control.catalog import ALL_CONTROLLERS
 
     fw = sub.add_parser(
         "firmware",
@@ -76,10 +76,10 @@ def register_cli(sub) -> None:
 
 def _setup(args):
     from mwip.cli.commands import _protocol
+    from mwip.control.motor_drive import VoltageDrive
     from mwip.firmware._targets import get_target
     from mwip.plant.cases import get_case
-    from mwip.sim.simulation import VoltageDrive
-    from mwip.studies.catalog import make_controller
+    from mwip.sim.protocol import make_controller
 
     protocol = _protocol(args.scenario)
     case = get_case(getattr(args, "case", None) or "case0")
@@ -161,9 +161,7 @@ def _cmd_pil(args) -> int:
     protocol, case, controller, target, precision = _setup(args)
     form = "fast" if args.fast else "exact"
     if args.io:
-        from mwip.firmware.pil_io import pil_io_report
-
-        return pil_io_report(args, protocol, case, controller, target, precision, form)
+        return _pil_io_report(args, protocol, case, controller, target, precision, form)
     with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         fw = build_firmware(controller, target, out, precision=precision, form=form,
@@ -191,6 +189,55 @@ def _cmd_pil(args) -> int:
         print(f"  step cost    mean {cost.mean():,.0f}, max {cost.max():,} {target.counter_unit} "
               f"= {100 * cost.max() / budget:.1f} %{bound} of the {budget:,.0f} cycles of a "
               f"period at {target.clock_hz / 1e6:g} MHz")  # fmt: skip
+    elif target.name == "cortex-m3":
+        print("  step cost    not counted (add --count)")
+    print("\n".join(_size_lines(fw, run.stack_bytes)))
+    return 0
+
+
+def _pil_io_report(args, protocol, case, controller, target, precision, form) -> int:
+    """``mwip firmware pil --io``: build, run, compare and print (the CLI's command)."""
+    import math
+    import tempfile
+    from pathlib import Path
+
+    from mwip.firmware import build_firmware
+    from mwip.firmware.pil_io import io_agreement, run_pil_io
+    from mwip.sim.metrics import run_metrics
+
+    scenario = protocol.scenario(case)
+    with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:
+        out = Path(args.out) if args.out else Path(tmp)
+        fw = build_firmware(controller, target, out, precision=precision, form=form,
+                            overwrite=True, io=scenario, motor_nominal=protocol.motor)  # fmt: skip
+        run = run_pil_io(controller, scenario, fw, count_instructions=args.count)
+    res = run.result
+    agree = io_agreement(run, controller, protocol.motor)
+    n = len(res.measurement)
+    ys = ", ".join(f"{v:.2g}" for v in agree.y_abs)
+    print(f"{controller.name} with sensing and actuation on {target.name} ({fw.precision}, "
+          f"{form}) in the loop, {case.name}: {res.message}")  # fmt: skip
+    print(f"  {n} steps, raw readings in and duties out over the emulated UART in "
+          f"{run.wall_time_s:.1f} s")  # fmt: skip
+    print(f"  RMS tilt     {math.degrees(run_metrics(res).rms_tilt):9.4f} deg (Python loop: "
+          f"{100 * agree.rms_tilt_rel:.2g} % apart)")  # fmt: skip
+    print(
+        f"  vs Python, same readings: max |y difference| [{ys}] (rad, rad/s), max duty "
+        f"difference {agree.duty_abs:.3g}, max torque difference {agree.torque_abs:.3g} N m"
+    )
+    print(f"  vs Python, closed loop: max tilt difference {agree.tilt_abs_rad:.3g} rad; "
+          f"{'same outcome' if agree.same_outcome else 'DIFFERENT outcome'}")  # fmt: skip
+    if run.cost is not None:
+        budget = target.cycles_per_period(controller.sampling_period)
+        unit = target.counter_unit
+        parts = {k: v[1:] if v.size > 1 else v for k, v in run.cost.items()}  # step 0: resets
+        io = parts["sense"] + parts["duty"]
+        for label, v in (("io sense", parts["sense"]), ("controller", parts["controller"]),
+                         ("io duty", parts["duty"]), ("io block", io)):  # fmt: skip
+            print(
+                f"  {label:<12} mean {v.mean():9,.0f}, max {v.max():9,} {unit} = "
+                f"{100 * v.max() / budget:.1f} % of the {budget:,.0f} cycles of a period"
+            )
     elif target.name == "cortex-m3":
         print("  step cost    not counted (add --count)")
     print("\n".join(_size_lines(fw, run.stack_bytes)))

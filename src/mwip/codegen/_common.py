@@ -101,7 +101,7 @@ def _emit_gain(K: np.ndarray, precision: str) -> str:
 
 def _intro(controller: CompiledController, cfg: _Config, name: str, precision: str) -> str:
     """The comment that opens both files: what generated them, from what."""
-    from mwip import __version__
+    from mwip._version import VERSION as __version__
 
     what = _KIND_NAMES[cfg.kind] + (", plus the NDO compensation (22)-(23)" if cfg.ndo else "")
     text = [

@@ -485,7 +485,7 @@ void @P@duty(const @P@state *st, const @P@real torque[2],
 
 
 def _intro(cfg: _IOConfig, name: str, precision: str) -> str:
-    from mwip import __version__
+    from mwip._version import VERSION as __version__
 
     sc = cfg.scenario
     n = cfg.nominal
@@ -629,7 +629,7 @@ def export_io(
         A folder, or a ``.h``/``.c`` path whose stem is the default name.
     motor_nominal : MotorParams, optional
         The firmware's model of the motor (default ``scenario.motor``), as in
-        :class:`mwip.sim.simulation.VoltageDrive`.
+        :class:`mwip.control.motor_drive.VoltageDrive`.
     name : str, optional
         C prefix and file name (default ``mwip_io``).
     precision : {"double", "float"}

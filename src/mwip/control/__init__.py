@@ -18,11 +18,11 @@ from mwip.control.lqr import (
     sampled_loop_eigenvalues,
 )
 from mwip.control.ndo import NDO, PAPER_X_INV, ndo_gain, ndo_rate, observer_rates, sigma2
-from mwip.control.tracking import LQI, DriveDSCNDO, DriveGains, loop_eigenvalues, loop_jacobian
+from mwip.control.tracking import LQI, DriveDSCNDO, DriveGains
 
 __all__ = [
     "CompiledController", "StateFeedback", "ZeroController", "MEASUREMENT_NAMES",
-    "DriveDSCNDO", "DriveGains", "LQI", "loop_eigenvalues", "loop_jacobian",
+    "DriveDSCNDO", "DriveGains", "LQI",
     "DSC", "DSCNDO", "DSCGains", "StabilityMargins", "stability_margins",
     "LQR", "LQR_STATE_NAMES", "PAPER_LQR_GAIN", "LinearModel", "linearize", "lqr_gain",
     "sampled_loop_eigenvalues",

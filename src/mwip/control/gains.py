@@ -19,7 +19,7 @@ A scenario file may hold, next to its protocol::
 Every key is optional (missing ones keep the defaults: the paper's k = 35 1/s, T = 0.015 s,
 X^-1 = 0.0345; LQR Q = 5 I4, R = 25 I2); keys with a unit carry it in their name; Q, R
 and K mix the units of x's entries and carry none. ``lqr-paper`` keeps the paper's printed
-gain. :func:`mwip.studies.catalog.make_controller` takes the settings from the protocol
+gain. :func:`mwip.control.catalog.make_controller` takes the settings from the protocol
 (:attr:`mwip.Protocol.controllers`).
 
 On the command line: ``--gain dscndo.k11_per_s=40`` (``NAME.KEY=VALUE``; for a command with
@@ -258,13 +258,13 @@ def apply_gains(gains: ControllerGains, texts, default_controller: str | None = 
 def controller_gains(controller) -> dict:
     """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
     keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
-    nothing for other controllers. A :class:`mwip.sim.simulation.VoltageDrive` has the gains
+    nothing for other controllers. A :class:`mwip.control.motor_drive.VoltageDrive` has the gains
     of the torque controller it wraps."""
     from mwip.control import _kernels as k
     from mwip.control.base import StateFeedback
     from mwip.control.dsc import DSC
     from mwip.control.lqr import LQR
-    from mwip.sim.simulation import VoltageDrive
+    from mwip.control.motor_drive import VoltageDrive
 
     if isinstance(controller, VoltageDrive):
         controller = controller.controller

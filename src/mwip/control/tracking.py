@@ -10,9 +10,8 @@ state with integral action on the position error.
 Both read the loop's command ``(v_d, omega_d)`` and never the true position: their
 position is the integral of the encoder-differenced wheel speed (odometry).
 
-:func:`loop_jacobian` linearises the sampled loop of any built-in controller
-numerically, through the simulator's own plant, sensor and controller code, and
-:func:`loop_eigenvalues` gives its eigenvalues (stability: all inside the unit circle).
+Their sampled loop is linearised by :func:`mwip.analysis.linearise.loop_eigenvalues`
+(stability: all eigenvalues inside the unit circle).
 """
 
 from __future__ import annotations
@@ -30,8 +29,7 @@ from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
-__all__ = ["DriveGains", "DriveDSCNDO", "LQI", "LQI_STATE_NAMES", "loop_jacobian",
-           "loop_eigenvalues"]  # fmt: skip
+__all__ = ["DriveGains", "DriveDSCNDO", "LQI", "LQI_STATE_NAMES"]
 
 
 @dataclass(frozen=True)
@@ -182,58 +180,3 @@ def lqi_model(nominal: RobotParams) -> tuple[np.ndarray, np.ndarray]:
     A[5, 2] = 1.0  # wheel-angle error' = wheel-speed error
     A[6, 5] = 1.0  # its integral
     return A, B
-
-
-def loop_jacobian(controller: CompiledController, params: RobotParams | None = None, *,
-                  eps: float = 1e-6) -> np.ndarray:  # fmt: skip
-    """Jacobian of the sampled loop's one-period map at the upright equilibrium.
-
-    The map is the simulator's own loop linearised by
-    :func:`mwip.analysis.design.sampled_loop_jacobian`
-    (encoders differenced over Ts, unquantised; the controller with its memory; RK4 at
-    Ts/5, zero-order hold, no delay; flat ground, no noise), read on the plant's 6
-    coordinates and rates, the previous encoder readings (2) and the controller memory
-    (the other carried entries do not act on these without an actuation delay). The
-    modes of absolute wheel angle and heading, which no controller here observes except
-    through the memory, appear as eigenvalues at exactly 1 and are removed by
-    :func:`loop_eigenvalues`.
-    """
-    from mwip.analysis.design import sampled_loop_jacobian
-    from mwip.sim.protocol import Protocol
-    from mwip.sim.simulation import K_PREV_L, K_PREV_R
-
-    Ts = controller.sampling_period
-    protocol = Protocol(sampling_period=Ts, substep=Ts / 5, pushes=())
-    lin = sampled_loop_jacobian(controller, params or RobotParams.reference(), protocol, eps)
-    where = {slot: i for i, slot in enumerate(lin.carry)}
-    rows = [where[i] for i in (0, 1, 2, 3, 4, 5, K_PREV_R, K_PREV_L)]
-    n_carry = len(lin.carry)
-    rows += [n_carry + i for i, m in enumerate(lin.memory) if m < controller.memory_size]
-    return lin.J[np.ix_(rows, rows)]
-
-
-def loop_eigenvalues(controller: CompiledController, params: RobotParams | None = None,
-                     *, drop_unit: int = 2) -> np.ndarray:  # fmt: skip
-    """Eigenvalues of :func:`loop_jacobian`, sorted by decreasing magnitude, without the
-    memory entries the controller does not use (they map to themselves) and without the
-    ``drop_unit`` eigenvalues closest to 1 (absolute wheel angle and heading, see there).
-    """
-    J = loop_jacobian(controller, params)
-    # Memory entries this controller never uses map to themselves and touch nothing.
-    n = J.shape[0]
-    idle = [
-        j
-        for j in range(8, n)
-        if np.array_equal(J[:, j], np.eye(n)[j]) and np.array_equal(J[j], np.eye(n)[j])
-    ]
-    keep = [j for j in range(n) if j not in idle]
-    eig = np.linalg.eigvals(J[np.ix_(keep, keep)])
-    if drop_unit:
-        order = np.argsort(np.abs(eig - 1.0))
-        eig = np.delete(eig, order[:drop_unit])
-    return eig[np.argsort(-np.abs(eig))]
-
-
-def spectral_radius(controller: CompiledController, params: RobotParams | None = None) -> float:
-    """Largest |eigenvalue| of the sampled loop (:func:`loop_eigenvalues`)."""
-    return float(np.max(np.abs(loop_eigenvalues(controller, params))))

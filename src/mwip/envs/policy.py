@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ControllerError, ParameterError
-from mwip.sim.simulation import VoltageDrive
-from mwip.studies.catalog import make_controller
+from mwip.sim.protocol import make_controller
 
 __all__ = ["ControllerPolicy"]
 
@@ -75,7 +75,7 @@ class ControllerPolicy:
 
     @classmethod
     def from_name(cls, name: str, env) -> ControllerPolicy:
-        """Controller ``name`` of :func:`mwip.studies.catalog.make_controller` (``"dscndo"``,
+        """Controller ``name`` of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
         ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``)
         designed for ``env``: on its case's nominal robot (as built), for its protocol's
         sampling period and torque limit."""

@@ -18,13 +18,14 @@ import numpy as np
 
 from mwip.codegen.io import io_replay
 from mwip.control.base import CompiledController
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ParameterError
 from mwip.firmware._build import Firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, _closed_loop, replay_python
 from mwip.plant.motor import MotorParams
 from mwip.sim.metrics import run_metrics
-from mwip.sim.simulation import Scenario, SimulationResult, VoltageDrive, loop_inputs, simulate
+from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
 
 __all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
 
@@ -148,7 +149,7 @@ class IOAgreement:
     ``y_abs`` max |y_chip - y_python| per component (5,); ``duty_abs`` max |duty
     difference|; ``torque_abs`` max |torque difference| (N m). Closed loop against the
     run of the Python controller with the loop's own sensing and conversion
-    (:class:`~mwip.sim.simulation.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
+    (:class:`~mwip.control.motor_drive.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
     ``rms_tilt_rel`` |RMS tilt ratio - 1|, ``same_outcome``.
     """
 
@@ -185,51 +186,3 @@ def io_agreement(
         rms_tilt_rel=abs(run_metrics(res).rms_tilt / rms_ref - 1.0) if rms_ref > 0 else np.nan,
         same_outcome=reference.status == res.status,
     )
-
-
-def pil_io_report(args, protocol, case, controller, target, precision, form) -> int:
-    """``mwip firmware pil --io``: build, run, compare and print (the CLI's command)."""
-    import math
-    import tempfile
-    from pathlib import Path
-
-    from mwip.cli.firmware import _size_lines
-    from mwip.firmware._build import build_firmware
-
-    scenario = protocol.scenario(case)
-    with tempfile.TemporaryDirectory(prefix="mwip-fw-") as tmp:
-        out = Path(args.out) if args.out else Path(tmp)
-        fw = build_firmware(controller, target, out, precision=precision, form=form,
-                            overwrite=True, io=scenario, motor_nominal=protocol.motor)  # fmt: skip
-        run = run_pil_io(controller, scenario, fw, count_instructions=args.count)
-    res = run.result
-    agree = io_agreement(run, controller, protocol.motor)
-    n = len(res.measurement)
-    ys = ", ".join(f"{v:.2g}" for v in agree.y_abs)
-    print(f"{controller.name} with sensing and actuation on {target.name} ({fw.precision}, "
-          f"{form}) in the loop, {case.name}: {res.message}")  # fmt: skip
-    print(f"  {n} steps, raw readings in and duties out over the emulated UART in "
-          f"{run.wall_time_s:.1f} s")  # fmt: skip
-    print(f"  RMS tilt     {math.degrees(run_metrics(res).rms_tilt):9.4f} deg (Python loop: "
-          f"{100 * agree.rms_tilt_rel:.2g} % apart)")  # fmt: skip
-    print(
-        f"  vs Python, same readings: max |y difference| [{ys}] (rad, rad/s), max duty "
-        f"difference {agree.duty_abs:.3g}, max torque difference {agree.torque_abs:.3g} N m"
-    )
-    print(f"  vs Python, closed loop: max tilt difference {agree.tilt_abs_rad:.3g} rad; "
-          f"{'same outcome' if agree.same_outcome else 'DIFFERENT outcome'}")  # fmt: skip
-    if run.cost is not None:
-        budget = target.cycles_per_period(controller.sampling_period)
-        unit = target.counter_unit
-        parts = {k: v[1:] if v.size > 1 else v for k, v in run.cost.items()}  # step 0: resets
-        io = parts["sense"] + parts["duty"]
-        for label, v in (("io sense", parts["sense"]), ("controller", parts["controller"]),
-                         ("io duty", parts["duty"]), ("io block", io)):  # fmt: skip
-            print(
-                f"  {label:<12} mean {v.mean():9,.0f}, max {v.max():9,} {unit} = "
-                f"{100 * v.max() / budget:.1f} % of the {budget:,.0f} cycles of a period"
-            )
-    elif target.name == "cortex-m3":
-        print("  step cost    not counted (add --count)")
-    print("\n".join(_size_lines(fw, run.stack_bytes)))
-    return 0

@@ -77,6 +77,7 @@ import numpy as np
 from mwip.errors import ParameterError
 from mwip.plant.model import STATE_NAMES, _slope_terms
 from mwip.plant.params import RobotParams
+from mwip.sim.simulation import register_plant
 
 __all__ = [
     "MujocoOptions",
@@ -732,3 +733,6 @@ def simulate_mujoco(
         scenario=scenario,
         controller=str(name),
     )
+
+
+register_plant("mujoco", simulate_mujoco)

@@ -88,14 +88,16 @@ from importlib import resources
 from pathlib import Path
 
 from mwip._validate import real_number
+from mwip.control.catalog import design_controller
 from mwip.control.gains import ControllerGains, gains_from_dict
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ParameterError, ScenarioFileError
 from mwip.plant.cases import Case, custom_case
 from mwip.plant.motor import MotorParams
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import IMUParams
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.simulation import EstimatorModel, Pulse, Scenario, SensorModel, VoltageDrive
+from mwip.sim.simulation import EstimatorModel, Pulse, Scenario, SensorModel
 
 __all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
            "protocol_from_dict"]  # fmt: skip
@@ -553,3 +555,22 @@ def asbuilt_protocol(preset: str = "reference-gearmotor") -> Protocol:
     data["protocol"]["robot"] = preset
     data.pop("sensors", None)  # the preset's encoder; the IMU replaces the tilt sensor
     return protocol_from_dict(data, where=f"paper_protocol.toml + robot = {preset!r}")
+
+
+def make_controller(name: str, case: Case, protocol: Protocol):
+    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
+    with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
+    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them
+    (:func:`mwip.control.catalog.design_controller`).
+
+    Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
+    the protocol's rotor inertia and gear ratio, and the controller drives the motors
+    through the firmware's torque-to-duty conversion (:meth:`Protocol.drive`).
+    """
+    gains = getattr(protocol, "controllers", None)
+    settings = gains.get(name) if gains is not None else None
+    controller = design_controller(
+        name, protocol.as_built(case.nominal), sampling_period=protocol.sampling_period,
+        torque_limit=protocol.torque_limit, settings=settings,
+    )  # fmt: skip
+    return protocol.drive(controller)

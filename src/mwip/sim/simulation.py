@@ -36,6 +36,7 @@ from numba import njit
 from mwip._validate import is_real, real_number, whole_number
 from mwip.control import _kernels as k
 from mwip.control.base import MEASUREMENT_NAMES, CompiledController
+from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ControllerError, ParameterError, ResourceError
 from mwip.plant.estimators import (
     _complementary_step,
@@ -76,7 +77,6 @@ from mwip.sim.profiles import CommandProfile
 __all__ = [
     "SensorModel",
     "EstimatorModel",
-    "VoltageDrive",
     "Pulse",
     "Scenario",
     "SimulationResult",
@@ -272,37 +272,6 @@ class EstimatorModel:
         for name, rule in rules.items():
             value = real_number("EstimatorModel", name, getattr(self, name), **rule)
             object.__setattr__(self, name, value)
-
-
-@dataclass(frozen=True)
-class VoltageDrive:
-    """A torque controller driving voltage-controlled motors through the firmware's
-    torque-to-duty conversion (:func:`mwip.plant.motor.torque_to_duty`, docs/motor.md).
-
-    Every sample the wrapped controller's wheel torque (clipped to the torque limit) is
-    turned into a PWM duty with the NOMINAL motor ``motor_nominal`` and the ESTIMATED
-    wheel rate relative to the body; the duty is held over the period and drives the
-    scenario's true motor (``Scenario.motor``). The controller is told the torque it
-    asked for (the real one is not measured); the difference is a disturbance.
-    """
-
-    controller: Any
-    motor_nominal: MotorParams
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.motor_nominal, MotorParams):
-            raise ParameterError(
-                "VoltageDrive.motor_nominal must be a MotorParams, got "
-                f"{type(self.motor_nominal).__name__}"
-            )
-
-    @property
-    def name(self) -> str:
-        return str(getattr(self.controller, "name", type(self.controller).__name__))
-
-    @property
-    def sampling_period(self):
-        return getattr(self.controller, "sampling_period", None)
 
 
 @dataclass(frozen=True)
@@ -1573,6 +1542,20 @@ def _message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) ->
     )
 
 
+#: Engines other than mwip's own model that :func:`simulate` runs the loop on, by the
+#: name of its ``plant`` argument: each takes ``(controller, scenario, **changes)`` and
+#: returns a :class:`SimulationResult`. An engine registers itself from above the loop
+#: (:func:`register_plant`), so the loop imports none of them.
+PLANTS: dict[str, Callable[..., SimulationResult]] = {}
+
+
+def register_plant(name: str, run: Callable[..., SimulationResult]) -> None:
+    """Make ``simulate(..., plant=name)`` run the loop on ``run``'s engine."""
+    if name == "mwip":
+        raise ValueError("plant 'mwip' is the built-in model and cannot be replaced")
+    PLANTS[name] = run
+
+
 def simulate(
     controller,
     scenario: Scenario | None = None,
@@ -1595,8 +1578,9 @@ def simulate(
         Keep every k-th sample in the result (and the last one), for long soak runs whose
         full record would not fit in memory. The run itself is the same.
     plant : str
-        ``"mwip"`` (the model (1)-(4), compiled) or ``"mujoco"`` (the robot in MuJoCo,
-        :func:`mwip.mujoco.plant.simulate_mujoco`; needs ``mwip[mujoco]``; keeps every
+        ``"mwip"`` (the model (1)-(4), compiled) or another engine registered in
+        :data:`PLANTS` (:func:`register_plant`): ``"mujoco"`` is the robot in MuJoCo
+        (:func:`mwip.mujoco.plant.simulate_mujoco`; needs ``mwip[mujoco]``; keeps every
         sample).
     **changes
         Fields of :class:`Scenario` to override, e.g. ``duration=3.0``.
@@ -1613,13 +1597,12 @@ def simulate(
         which ``record_every`` would.
     """
     if plant != "mwip":
-        if plant != "mujoco":
-            raise ValueError(f"plant = {plant!r}: choose 'mwip' or 'mujoco'")
+        if plant not in PLANTS:
+            known = ", ".join(repr(p) for p in ("mwip", *PLANTS))
+            raise ValueError(f"plant = {plant!r}: choose one of {known}")
         if record_every != 1:
             raise ValueError("record_every applies to plant='mwip' only")
-        from mwip.mujoco.plant import simulate_mujoco
-
-        return simulate_mujoco(controller, scenario, **changes)
+        return PLANTS[plant](controller, scenario, **changes)
     scenario = scenario or Scenario()
     if changes:
         scenario = scenario.replace(**changes)

@@ -35,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import save_with, write_file
+from mwip.control.catalog import controller_label
 from mwip.plant.cases import CASES
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.sim.protocol import Protocol, make_controller, paper_protocol
 from mwip.sim.simulation import SimulationResult, simulate
-from mwip.studies.catalog import controller_label, make_controller
 
 __all__ = ["run_drive_study", "PurePursuit", "SPEED_PROFILE", "square_path", "TARGETS"]
 
@@ -524,9 +524,10 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
 
 def design_report(nominal, plant, sampling_period: float, torque_limit: float) -> str:
     """The tracking controllers' section of ``mwip design``: gains and the largest
-    |eigenvalue| of the linearised sampled loop (:func:`mwip.control.loop_eigenvalues`,
+    |eigenvalue| of the linearised sampled loop (:func:`mwip.analysis.linearise.loop_eigenvalues`,
     encoder-differenced speed, no actuation delay) on ``plant``."""
-    from mwip.control import LQI, DriveDSCNDO, loop_eigenvalues
+    from mwip.analysis.linearise import loop_eigenvalues
+    from mwip.control import LQI, DriveDSCNDO
 
     kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
     drive = DriveDSCNDO(nominal, **kw)

@@ -3,8 +3,8 @@
 A study (:func:`mwip.studies.montecarlo.run`, :func:`mwip.studies.reproduce.run_study`) takes a list
 whose items are
 
-- a built-in name (:data:`mwip.studies.catalog.CONTROLLERS`), designed by
-  :func:`mwip.studies.catalog.make_controller` on the nominal robot;
+- a built-in name (:data:`mwip.control.catalog.CONTROLLERS`), designed by
+  :func:`mwip.control.catalog.make_controller` on the nominal robot;
 - a compiled controller object (:class:`mwip.control.CompiledController`), used as it is
   (named by its ``name``);
 - ``(name, controller)``: any controller object (a Python one with ``reset``/``step``, or
@@ -31,10 +31,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from mwip.control.base import CompiledController
+from mwip.control.catalog import ALL_CONTROLLERS as CONTROLLERS
 from mwip.control.numba_controller import NumbaController
 from mwip.errors import ParameterError
-from mwip.studies.catalog import ALL_CONTROLLERS as CONTROLLERS
-from mwip.studies.catalog import make_controller
+from mwip.sim.protocol import make_controller
 
 __all__ = ["StudyController", "study_controllers", "KIND_BUILTIN", "KIND_OBJECT",
            "KIND_FACTORY"]  # fmt: skip

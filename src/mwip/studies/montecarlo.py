@@ -29,7 +29,7 @@ motor fields kept, and its ``[nominal]`` (default: the robot) is the controllers
 
 Every controller runs on every drawn plant (the same draws for all) under the protocol
 (default :func:`mwip.paper_protocol`) with the run's own noise seed. Controllers are given
-as built-in names, designed on the NOMINAL robot (:func:`mwip.studies.catalog.make_controller`),
+as built-in names, designed on the NOMINAL robot (:func:`mwip.control.catalog.make_controller`),
 controller objects, or ``(name, factory)`` pairs called with each drawn robot's own
 parameters (:mod:`mwip.studies.entries`). Built-in and compiled controllers
 (:class:`mwip.control.CompiledController`) run in the compiled batch kernel; Python
@@ -95,6 +95,7 @@ import numpy as np
 from mwip._files import check_subfolder, save_with, write_file
 from mwip._validate import real_number, whole_number
 from mwip.control.base import CompiledController
+from mwip.control.catalog import CONTROLLER_LABELS, PAPER_CONTROLLERS
 from mwip.control.numba_controller import NumbaController
 from mwip.errors import OutputExistsError, ParameterError, ResourceError, SchedulerError
 from mwip.plant.cases import CHASSIS, Case, custom_case
@@ -110,7 +111,6 @@ from mwip.sim.simulation import (
     batch_runs,
     memory_limit,
 )
-from mwip.studies.catalog import CONTROLLER_LABELS, PAPER_CONTROLLERS
 from mwip.studies.entries import StudyController, study_controllers
 
 __all__ = [
@@ -638,7 +638,7 @@ def study_gains(spec: StudySpec) -> dict:
 
 def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protocol=None) -> bool:
     """The metrics of ``runs`` with ``controller`` from the compiled batch, True; False
-    for a controller written in Python. A :class:`~mwip.sim.simulation.VoltageDrive` runs
+    for a controller written in Python. A :class:`~mwip.control.motor_drive.VoltageDrive` runs
     its torque controller with its nominal motor in the loop, as :func:`mwip.simulate`
     does. With ``name``, the controller's sampling period is checked against
     ``protocol``'s first."""
@@ -1005,7 +1005,7 @@ def _prepare(out: Path, spec: StudySpec, resume: bool, fmt: str) -> tuple[str, i
     try:
         stored_fmt = _check_stored(out, manifest_path, spec, fmt) if has_files else fmt
         check_subfolder(out, "chunks")
-        from mwip import __version__
+        from mwip._version import VERSION as __version__
 
         manifest = {"study": spec.identity(), "n": spec.n, "format": stored_fmt,
                     "mwip_version": __version__}  # fmt: skip
@@ -1093,7 +1093,7 @@ def run(
     n : int
         Number of drawn robots; every controller runs on each.
     controllers : names or comma-separated string
-        From :data:`mwip.studies.catalog.CONTROLLERS`; default the paper's three.
+        From :data:`mwip.control.catalog.CONTROLLERS`; default the paper's three.
     perturb : float
         p in [0, 1): every parameter scaled by an independent factor in [1 - p, 1 + p).
     slope_range : float

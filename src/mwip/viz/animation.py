@@ -118,7 +118,7 @@ def _from_result(result) -> Trajectory:
 
 
 def _title(controller: str, case: str, slope: float) -> str:
-    from mwip.studies.catalog import controller_label
+    from mwip.control.catalog import controller_label
 
     label = controller_label(controller)
     ground = f", {math.degrees(slope):g} deg slope" if slope else ", flat ground"

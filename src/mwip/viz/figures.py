@@ -78,7 +78,7 @@ def _subplots(nrows: int, ncols: int, *, figsize, sharex: bool = False, layout="
 
 
 def _label(name: str) -> str:
-    from mwip.studies.catalog import controller_label
+    from mwip.control.catalog import controller_label
 
     return controller_label(name)
 

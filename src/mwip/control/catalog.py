@@ -1,22 +1,17 @@
 """The built-in controllers by name, as the studies and the command line know them.
 
-:func:`make_controller` designs each one on a case's NOMINAL robot for a protocol's
-sampling period and torque limit; :data:`CONTROLLER_LABELS` are the names printed in
-tables and figures.
+:func:`design_controller` designs each one on a NOMINAL robot for a sampling period and
+torque limit, with the scenario file's gain settings where it has them;
+:data:`CONTROLLER_LABELS` are the names printed in tables and figures. Designing one for
+a case under a protocol is :func:`mwip.sim.protocol.make_controller`.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 from mwip.control.dsc import DSC, DSCNDO
 from mwip.control.lqr import LQR
 from mwip.control.tracking import LQI, DriveDSCNDO
 from mwip.errors import ParameterError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from mwip.plant.cases import Case
-    from mwip.sim.protocol import Protocol
 
 __all__ = [
     "CONTROLLERS",
@@ -24,7 +19,7 @@ __all__ = [
     "PAPER_CONTROLLERS",
     "DRIVE_CONTROLLERS",
     "ALL_CONTROLLERS",
-    "make_controller",
+    "design_controller",
     "controller_label",
 ]
 
@@ -40,7 +35,7 @@ CONTROLLER_LABELS = {
 }
 #: The controllers that track the loop's command (docs/drive.md; ``mwip drive``).
 DRIVE_CONTROLLERS = ("dscndo-drive", "lqi")
-#: Every name :func:`make_controller` knows.
+#: Every name :func:`design_controller` knows.
 ALL_CONTROLLERS = CONTROLLERS + DRIVE_CONTROLLERS
 #: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
 PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
@@ -51,22 +46,14 @@ def controller_label(name: str) -> str:
     return CONTROLLER_LABELS.get(name, name)
 
 
-def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
-    with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
-    file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them.
-
-    Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
-    the protocol's rotor inertia and gear ratio, and the controller drives the motors
-    through the firmware's torque-to-duty conversion (:meth:`Protocol.drive`).
+def design_controller(name: str, nominal, *, sampling_period: float, torque_limit: float,
+                      settings=None):  # fmt: skip
+    """Controller ``name`` designed on the robot ``nominal`` for ``sampling_period`` (s)
+    and ``torque_limit`` (N m per wheel), with its scenario-file gain settings
+    ``settings`` (an entry of :class:`mwip.control.gains.ControllerGains`) where given.
     """
-    return protocol.drive(_design(name, protocol.as_built(case.nominal), protocol))
-
-
-def _design(name: str, nominal, protocol: Protocol):
-    kw = {"sampling_period": protocol.sampling_period, "torque_limit": protocol.torque_limit}
-    settings = getattr(protocol, "controllers", None)
-    own = settings.get(name) if settings is not None else None
+    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
+    own = settings
     if name == "lqr-paper":
         return LQR.paper(**kw)
     if name == "lqr":

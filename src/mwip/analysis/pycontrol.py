@@ -5,7 +5,7 @@ a controller, both discrete-time ``nlsys`` at the sampling period Ts; :func:`clo
 connects them with ``interconnect`` and gives the initial state and sample times that
 reproduce :func:`mwip.simulate`'s run::
 
-    from mwip.control.pycontrol import closed_loop
+    from mwip.analysis.pycontrol import closed_loop
 
     loop = closed_loop(DSCNDO(case.nominal), protocol.scenario(case))
     response = loop.simulate()           # control.input_output_response
@@ -61,7 +61,7 @@ def _control():
         import control
     except ImportError as exc:
         raise ImportError(
-            "mwip.control.pycontrol needs python-control: pip install 'mwip[control]'"
+            "mwip.analysis.pycontrol needs python-control: pip install 'mwip[control]'"
         ) from exc
     return control
 
