@@ -18,10 +18,10 @@ import tempfile
 import time
 
 import mwip
+from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
 from mwip.firmware import build_firmware
 from mwip.firmware.pil import agreement, run_pil
 from mwip.sim.profiles import CommandProfile
-from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
 from mwip.sim.protocol import make_controller
 
 

@@ -33,9 +33,9 @@ from mwip.plant.model import (
     mass_matrix,
     state_derivative,
 )
+from mwip.sim.protocol import make_controller
 from mwip.sim.simulation import loop_inputs
 from mwip.studies import montecarlo
-from mwip.sim.protocol import make_controller
 
 PROTOCOL = paper_protocol()
 CASE = custom_case(RobotParams.reference())

@@ -12,8 +12,8 @@ import time
 from dataclasses import replace
 
 import mwip
-from mwip.mujoco.plant import MujocoOptions, open_loop_residual, simulate_mujoco
 from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS
+from mwip.mujoco.plant import MujocoOptions, open_loop_residual, simulate_mujoco
 from mwip.sim.protocol import make_controller
 
 D5 = math.radians(5.0)

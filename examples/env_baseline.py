@@ -21,8 +21,8 @@ import gymnasium as gym
 import numpy as np
 
 import mwip.envs  # noqa: F401 - registers mwip/Balance-v0
-from mwip.envs import ControllerPolicy
 from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS, controller_label
+from mwip.envs import ControllerPolicy
 
 
 def episode_return(env, policy, **reset) -> tuple[float, bool]:

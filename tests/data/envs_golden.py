@@ -2,7 +2,7 @@
 vector env) under random actions, with falls, resets, randomised robots and slopes.
 
 The stored file was written by the env of commit 7033cbe (before the DC-motor option
-and Drive-v0); tests/test_envs.py checks that today's env reproduces it bit for bit when
+and Drive-v0); tests/envs/test_envs.py checks that today's env reproduces it bit for bit when
 the motor model and its randomisation are off. Regenerate only when a change is meant
 to move these numbers, and say so in the commit:
     .venv/bin/python tests/data/envs_golden.py

@@ -16,7 +16,7 @@ outputs are the measurement ``y`` (noise, quantised encoders differenced over Ts
 the same compiled sensor code), the controller's outputs the torque it asks for, and the
 plant's update clips it to the torque limit, holds it over Ts (after the actuation delay)
 and integrates RK4 at the scenario's substep with the same external torques. So the
-states at ``timepts`` equal the run's (``tests/test_pycontrol.py`` checks them).
+states at ``timepts`` equal the run's (``tests/analysis/test_pycontrol.py`` checks them).
 
 What python-control does not do here: stop at a fall. ``input_output_response`` runs to
 the end; a tilt beyond the scenario's fall angle is where :func:`mwip.simulate` stops.

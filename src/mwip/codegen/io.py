@@ -18,7 +18,7 @@ It is what the simulator's loop does (``mwip.sim.simulation._estimate`` and
 ``mwip.plant.motor._torque_to_duty``), in the same operations and operand order, with the
 constants taken from the loop's own configuration (``_sense_config``, ``_act_config``,
 ``SensorModel.resolution``): in double on the host it reproduces the loop bit for bit
-(``tests/test_export_io.py`` over a whole closed-loop run). :func:`io_replay` runs the
+(``tests/codegen/test_export_io.py`` over a whole closed-loop run). :func:`io_replay` runs the
 loop's own code over recorded raw readings, the reference of the C module;
 :func:`raw_readings` takes those readings out of a run.
 

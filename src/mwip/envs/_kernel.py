@@ -16,7 +16,7 @@ noise streams and the command table). One environment step is one sample of
   sensor, or the IMU and its estimators).
 
 So an environment driven with a controller's torques gives ``simulate``'s numbers bit for
-bit (``tests/test_envs.py``). :func:`batch_step` runs :func:`env_step` for a range of
+bit (``tests/envs/test_envs.py``). :func:`batch_step` runs :func:`env_step` for a range of
 robots in one compiled call that releases the GIL, so threads can share a batch.
 
 Arrays are read and written through the named slots below, never bare indices:

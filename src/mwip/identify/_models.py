@@ -5,7 +5,7 @@
   (the kernel reads only m11, m12, m22, m33, Ibl, Gb, Dw, Db, r, b on flat ground).
 - **swing** (robot hung by its axle, wheels held by the fixture): the theta row of (1)
   with psi' = psi'' = alpha' = 0, ``m22 theta'' - Gb sin(theta) + 2 Db theta' = -(u_r + u_l)``;
-  the psi row is the fixture's reaction and is not used. ``tests/test_identify.py`` checks
+  the psi row is the fixture's reaction and is not used. ``tests/identify/test_identify.py`` checks
   it against :func:`mwip.plant.model.mass_matrix`, ``bias_vector`` and ``friction_vector``.
 - **spin** (body held, wheels in the air): (1) does not apply (no rolling constraint).
   Each wheel turns against the body, ``Iwa phi_i'' = u_i - Db phi_i'``, with the bearing

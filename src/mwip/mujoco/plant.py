@@ -33,7 +33,7 @@ The generated model (``mjcf``):
   its virtual work is the model's ``u d(psi_i - theta)``; the gear passes it to the
   rotor without work. The rotor's spin energy ``1/2 J_m (phi' + N (psi_i' - theta'))^2``
   is then MuJoCo's own, an independent check of docs/rotor.md's terms
-  (``tests/test_mujoco_plant.py``).
+  (``tests/mujoco/test_mujoco_plant.py``).
 - the ground: a plane through the origin, tilted by ``slope`` about the world y axis
   (rising along +x); condim 3 (Coulomb friction in the tangent plane, no torsional or
   rolling friction: the paper's point contact).
@@ -57,7 +57,7 @@ with the step. ``cone="elliptic"`` with ``impratio = 10`` makes the friction row
 "harder" than the normal one (the reference's advice against slip; not recommended with
 pyramidal cones). ``friction = 1`` (rubber on a floor). ``integrator="RK4"`` at 0.5 ms:
 with the friction inside MuJoCo's force evaluation, RK4 converges at about second order
-(Euler: first). The residuals are bounded by ``tests/test_mujoco_plant.py``.
+(Euler: first). The residuals are bounded by ``tests/mujoco/test_mujoco_plant.py``.
 
 State mapping (conventions of :mod:`mwip.plant.model`): the plane frame P has P.x uphill,
 P.y across, P.z the normal; the heading h = axle x normal; ``alpha`` is the angle of h

@@ -4,7 +4,7 @@ The same sample as ``simulation._run_compiled`` (sense, step, clip, actuate, che
 built from the same stage helpers (``_sense``, ``_actuate``: sensors, IMU and estimators,
 motors), with the user's step function in place of the
 built-in kernels. Kept next to it deliberately small: a change to the loop's order of
-operations must be made in both (``tests/test_numba_controller.py`` compares them bit
+operations must be made in both (``tests/control/test_numba_controller.py`` compares them bit
 for bit).
 """
 

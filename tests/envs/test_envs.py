@@ -131,12 +131,12 @@ def test_any_actions_replayed_in_simulate_give_the_same_trajectory():
 def test_without_the_motor_model_the_env_is_what_it_was_bit_for_bit():
     """tests/data/envs_balance_golden.npz was recorded by the env before the motor model
     and Drive-v0 (tests/data/envs_golden.py): random actions, falls, resets."""
-    sys.path.insert(0, str(Path(__file__).parent / "data"))
+    sys.path.insert(0, str(Path(__file__).parents[1] / "data"))
     try:
         import envs_golden
     finally:
         sys.path.pop(0)
-    stored = np.load(Path(__file__).parent / "data" / "envs_balance_golden.npz")
+    stored = np.load(Path(__file__).parents[1] / "data" / "envs_balance_golden.npz")
     now = envs_golden.record()
     assert sorted(now) == sorted(stored.files)
     for key in stored.files:
@@ -378,7 +378,7 @@ def test_ppo_example_smoke_runs(tmp_path):
         "stable_baselines3",
         reason="needs stable-baselines3: pip install torch==2.13.0 'mwip[rl-train]'",
     )
-    example = Path(__file__).parents[1] / "examples" / "train_ppo.py"
+    example = Path(__file__).parents[2] / "examples" / "train_ppo.py"
     out = subprocess.run(
         [sys.executable, str(example), "--timesteps", "512", "--runs", "1", "--envs", "2"],
         capture_output=True, text=True, timeout=300, check=False,
@@ -390,7 +390,7 @@ def test_ppo_example_smoke_runs(tmp_path):
 
 
 def test_baseline_example_prints_each_controllers_return():
-    example = Path(__file__).parents[1] / "examples" / "env_baseline.py"
+    example = Path(__file__).parents[2] / "examples" / "env_baseline.py"
     out = subprocess.run(
         [sys.executable, str(example), "--seeds", "1", "--runs", "1"],
         capture_output=True, text=True, timeout=300, check=False,

@@ -249,7 +249,7 @@ def test_exact_form_is_the_default(tmp_path):
 @needs_avr
 @pytest.mark.parametrize("form", ["exact", "fast"])
 def test_every_controller_builds_for_both_targets_without_warnings(form, tmp_path):
-    # The fast form knows the paper's controllers only (tests/test_export.py).
+    # The fast form knows the paper's controllers only (tests/codegen/test_export.py).
     for name in ALL_CONTROLLERS if form == "exact" else CONTROLLERS:
         controller = _controller(name)
         for target, precision in (("cortex-m3", "double"), ("cortex-m3", "float"),

@@ -54,8 +54,8 @@ def test_lqr_linearisation_uses_the_rotor_coupling():
 
 
 def test_both_export_forms_carry_the_rotor_coupling(tmp_path):
-    """The exact form carries m12c bit for bit (tests/test_export.py), the fast form up to
-    rounding (tests/test_firmware.py); both write the constant."""
+    """The exact form carries m12c bit for bit (tests/codegen/test_export.py), the fast form up to
+    rounding (tests/firmware/test_firmware.py); both write the constant."""
     for form in ("exact", "fast"):
         _, source = export_c(DSCNDO(ROTOR), tmp_path / form, form=form)
         assert "M12C_HAT" in source.read_text()

@@ -14,7 +14,7 @@ from mwip.sim.protocol import make_controller, paper_protocol
 from mwip.sim.simulation import SensorModel
 from mwip.studies.reproduce import claim_holds, reproduce, run_study
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 # Runs whose wheels sit at the torque limit chatter, and chattering is chaotic: a change
 # of the initial tilt in its 15th digit moves the designed LQR's RMS yaw in Case 0 between
 # 2.7 and 6.3 deg (README, "How to read it"), and another CPU's libraries (LAPACK, libm
@@ -188,7 +188,7 @@ def test_reproduce_refuses_to_overwrite(tmp_path):
 
 def test_committed_readme_tables_match_the_stored_reference():
     """docs/figures (shown in the README) must come from the code the reference pins."""
-    docs = Path(__file__).parents[1] / "docs" / "figures"
+    docs = Path(__file__).parents[2] / "docs" / "figures"
     assert (docs / "table4.csv").read_text() == (DATA / "table4_reference.csv").read_text()
     lagfree = (docs / "table4_lagfree.csv").read_text()
     assert lagfree == (DATA / "table4_lagfree_reference.csv").read_text()

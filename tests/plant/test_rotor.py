@@ -1,7 +1,7 @@
 """Rotor inertia and gear ratio in RobotParams and the model (docs/rotor.md).
 
 The physics is checked against the independent Kane derivation in
-``tests/test_model_symbolic.py`` and by the energy tests in ``tests/test_energy.py``;
+``tests/plant/test_model_symbolic.py`` and by the energy tests in ``tests/plant/test_energy.py``;
 here: the derived constants by hand, and J_m = 0 giving the paper's model bit for bit.
 """
 

@@ -405,7 +405,7 @@ def test_tracking_export_takes_the_command_and_carries_the_rotors(tmp_path):
     assert "M12C_HAT" not in plain_c and "rotor_inertia" not in plain_c
 
     # The fast form does not know the tracking kinds; it carries the rotor coupling
-    # (tests/test_firmware.py compares it with the kernel step by step).
+    # (tests/firmware/test_firmware.py compares it with the kernel step by step).
     for controller in (DriveDSCNDO(), lqi):
         with pytest.raises(ParameterError, match="form = 'fast'.*tracks a command"):
             export_c(controller, tmp_path / "fast", form="fast")
@@ -494,7 +494,7 @@ def test_cli_exports_the_tracking_controllers(tmp_path):
 
 
 def test_cli_uses_the_scenario_robot(tmp_path):
-    root = Path(__file__).parents[1]
+    root = Path(__file__).parents[2]
     out = _cli("--controller", "dsc", "--scenario", "scenarios/my_robot.toml", "--out",
                str(tmp_path), cwd=root)  # fmt: skip
     assert out.returncode == 0, out.stderr

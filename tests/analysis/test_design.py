@@ -18,7 +18,7 @@ from mwip.errors import ParameterError
 from mwip.plant.cases import custom_case
 from mwip.sim.protocol import load_protocol
 
-SCENARIO = Path(__file__).parents[1] / "scenarios" / "my_robot.toml"
+SCENARIO = Path(__file__).parents[2] / "scenarios" / "my_robot.toml"
 REF = RobotParams.reference()
 
 

@@ -151,7 +151,7 @@ def test_cli_montecarlo_on_a_scenarios_robot_and_resume(tmp_path):
     script = Path(sys.executable).with_name("mwip")
     out = tmp_path / "mc"
     env = dict(os.environ, MPLBACKEND="Agg")
-    scen = Path(__file__).parents[1] / "scenarios" / "my_robot.toml"
+    scen = Path(__file__).parents[2] / "scenarios" / "my_robot.toml"
     cmd = [str(script), "montecarlo", "--n", "3", "--controllers", "dscndo", "--workers", "1",
            "--scenario", str(scen), "--out", str(out), "--no-figure"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)

@@ -30,7 +30,7 @@ from mwip.sim.profiles import CommandProfile  # noqa: E402
 from mwip.sim.protocol import asbuilt_protocol  # noqa: E402
 
 # A power-of-two limit makes a * U exact, so the policy's actions give the controller's
-# torques bit for bit (tests/test_envs.py says why).
+# torques bit for bit (tests/envs/test_envs.py says why).
 EXACT_LIMIT = 2.0
 SPREAD = {"resistance": 0.2, "torque_constant": 0.1, "coulomb_friction": 0.5,
           "supply_voltage": 0.1}  # fmt: skip

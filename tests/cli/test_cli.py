@@ -49,7 +49,7 @@ def test_simulate_writes_plot_and_csv(tmp_path):
 
 def test_simulate_custom_robot_from_scenario_file():
     out = run("simulate", "--case", "custom", "--controller", "dsc", "--scenario",
-              "scenarios/my_robot.toml", cwd=Path(__file__).parents[1])  # fmt: skip
+              "scenarios/my_robot.toml", cwd=Path(__file__).parents[2])  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "dsc on custom: completed 8 s" in out.stdout
 
