@@ -6,6 +6,10 @@ destination. A rename replaces a link at the destination, not its target, so a l
 planted in an output folder cannot redirect a write elsewhere; an interrupted write
 leaves the previous file, never half a file. Subfolders of an output folder that are
 links are refused.
+
+A result file gets the permissions any new file of the process gets (``0o666`` less the
+umask), although the temporary file is created private (``0o600``) until it is complete.
+A failed write (a full disk, a read-only folder) names the file it was writing.
 """
 
 from __future__ import annotations
@@ -23,6 +27,20 @@ __all__ = ["write_file", "save_with", "check_subfolder", "OUTPUT_ERRORS"]
 OUTPUT_ERRORS = (OSError,)
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where the system says it (Linux)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def save_with(path: str | Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp)`` to write a temporary file, then rename it to ``path``.
 
@@ -31,12 +49,22 @@ def save_with(path: str | Path, write: Callable[[Path], object]) -> Path:
     """
     path = Path(path)
     folder = path.parent
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}",
+                                   dir=folder)  # fmt: skip
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write {str(path)!r}: {exc.strerror}") from exc
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         write(tmp_path)
+        os.chmod(tmp_path, 0o666 & ~_umask())
         os.replace(tmp_path, path)
+    except OSError as exc:
+        tmp_path.unlink(missing_ok=True)
+        if exc.filename in (None, str(tmp_path), tmp):
+            raise OSError(exc.errno, f"cannot write {str(path)!r}: {exc.strerror}") from exc
+        raise
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
