@@ -75,10 +75,12 @@ def main() -> None:
         print(f"  {label:<32} {1e3 * t:8.2f} ms  {t / ref:5.2f}x DSCNDO")
     print("Monte Carlo batch, 50 runs, 1 worker:")
     ref = None
+    serial = montecarlo.Execution(workers=1)
     for label in ("DSCNDO (built-in, reference)", "state feedback, numba step"):
         c = ctrls[label]
         entry = "dscndo" if label.startswith("DSCNDO") else c
-        t = timed(lambda e=entry: montecarlo.run(50, [e], workers=1, seed=0), 3)
+        spec = montecarlo.MonteCarloSpec(n=50, controllers=(entry,), seed=0)
+        t = timed(lambda s=spec: montecarlo.run(s, execution=serial), 3)
         ref = ref or t
         print(f"  {label:<32} {1e3 * t:8.1f} ms  {t / ref:5.2f}x DSCNDO")
     print(f"(numpy {np.__version__})")

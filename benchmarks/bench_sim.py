@@ -20,6 +20,7 @@ import sys
 import tempfile
 import textwrap
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -113,7 +114,8 @@ _FIRST_CALLS = textwrap.dedent(
     for name in ("lqr-paper", "dscndo"):
         simulate(make_controller(name, case, p), p.scenario(case, seed=1))
     t2 = time.perf_counter()
-    montecarlo.run(1, ["dscndo"], workers=1)
+    montecarlo.run(montecarlo.MonteCarloSpec(n=1, controllers=("dscndo",)),
+                   execution=montecarlo.Execution(workers=1))
     t3 = time.perf_counter()
     print(t1 - t0, t2 - t1, t3 - t2)
     """
@@ -268,19 +270,21 @@ def python_control_comparison(dscndo_ms: float) -> None:
 
 def batch() -> None:
     line("\n## Batch: Monte Carlo runs (default study: p = 0.2, payload 0-0.8 kg, flat)")
-    montecarlo.run(4, ["dscndo"], workers=2)  # load the kernels in both threads
+    dscndo = montecarlo.MonteCarloSpec(n=1000, controllers=("dscndo",), seed=0)
+    two = montecarlo.Execution(workers=2)
+    montecarlo.run(replace(dscndo, n=4), execution=two)  # load the kernels in both threads
     configs = (
-        ("1 worker", {"workers": 1}),
-        ("2 workers, threads", {"workers": 2}),
-        ("2 workers, processes", {"workers": 2, "executor": "processes"}),
+        ("1 worker", montecarlo.Execution(workers=1)),
+        ("2 workers, threads", two),
+        ("2 workers, processes", montecarlo.Execution(workers=2, executor="processes")),
     )
     walls: dict[str, list[float]] = {label: [] for label, _ in configs}
     cpu: dict[str, list[float]] = {label: [] for label, _ in configs}
     substeps = 0.0
     for _ in range(3):  # interleaved repeats, so that a busy moment hits every config
-        for label, kw in configs:
+        for label, execution in configs:
             t0, c0 = time.perf_counter(), time.process_time()
-            table = montecarlo.run(1000, ["dscndo"], seed=0, **kw)
+            table = montecarlo.run(dscndo, execution=execution)
             walls[label].append(time.perf_counter() - t0)
             cpu[label].append(time.process_time() - c0)
             substeps = float(np.sum(table["duration_s"])) / SCENARIO.substep
@@ -303,7 +307,8 @@ def batch() -> None:
         "per study: their start-up is included)"
     )
     t0 = time.perf_counter()
-    table = montecarlo.run(1000, ["lqr-paper", "dsc", "dscndo"], seed=0, workers=2)
+    table = montecarlo.run(replace(dscndo, controllers=("lqr-paper", "dsc", "dscndo")),
+                           execution=two)  # fmt: skip
     wall = time.perf_counter() - t0
     substeps = float(np.sum(table["duration_s"])) / SCENARIO.substep
     line(

@@ -36,7 +36,7 @@ def main() -> None:
     ctrl = NumbaController(my_step, K.ravel(), memory_size=1, name="my-numba")
     result = mwip.simulate(ctrl, mwip.paper_protocol().scenario(case))
     print(f"{ctrl.name}: {result.message}")
-    table = montecarlo.run(20, ["dscndo", ctrl], seed=0)
+    table = montecarlo.run(montecarlo.MonteCarloSpec(n=20, controllers=("dscndo", ctrl), seed=0))
     print(montecarlo.summary_table_markdown(montecarlo.summarize(table)))
 
 

@@ -99,10 +99,11 @@ def main() -> None:
     env = make_env()
     dscndo = ControllerPolicy.from_name("dscndo", env)
     base = [episode(env, lambda o, s: dscndo(o, episode_start=s), i) for i in range(args.runs)]
-    table = montecarlo.run(
-        args.runs, controllers=["dscndo"], perturb=PERTURB, slope_range=SLOPE_RANGE_DEG,
-        seed=STUDY_SEED, workers=1,
+    spec = montecarlo.MonteCarloSpec(
+        n=args.runs, controllers=("dscndo",), perturb=PERTURB, slope_range=SLOPE_RANGE_DEG,
+        seed=STUDY_SEED,
     )  # fmt: skip
+    table = montecarlo.run(spec, execution=montecarlo.Execution(workers=1))
     mc = table["rms_tilt_rad"]
     env_tilt = np.array([r["rms_tilt_rad"] for r in base])
     print(

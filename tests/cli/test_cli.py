@@ -101,8 +101,9 @@ def test_design_reports_margins_rates_and_lqr_stability():
     assert "2.9149 with encoder-differenced speed" in out.stdout
 
 
-def test_montecarlo_cli_default_controllers_are_the_papers():
-    from mwip.cli import commands as cli
+def test_montecarlo_cli_default_controllers_are_the_papers(tmp_path):
+    from mwip.cli.commands import _montecarlo_spec, _parser
     from mwip.control.catalog import PAPER_CONTROLLERS
 
-    assert cli._MC_DEFAULTS["controllers"] == ",".join(PAPER_CONTROLLERS)
+    args = _parser().parse_args(["montecarlo", "--n", "2"])
+    assert _montecarlo_spec(args, tmp_path).controllers == PAPER_CONTROLLERS

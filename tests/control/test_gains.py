@@ -126,7 +126,10 @@ def test_cli_gain_reaches_simulate_export_and_montecarlo(tmp_path):
     manifest = json.loads((study / "study.json").read_text())
     assert manifest["study"]["gains"]["dscndo"]["k21_per_s"] == 40.0
     proto = load_protocol(study / "protocol.toml")
-    table = mc.run(2, "dscndo,lqr", protocol=proto, workers=1)
+    serial = mc.Execution(workers=1)
+    table = mc.run(
+        mc.MonteCarloSpec(n=2, controllers="dscndo,lqr", protocol=proto), execution=serial
+    )
     assert table.equals(mc.read_table(study))
-    other = mc.run(2, "dscndo,lqr", workers=1)
+    other = mc.run(mc.MonteCarloSpec(n=2, controllers="dscndo,lqr"), execution=serial)
     assert not np.array_equal(other["rms_tilt_rad"], table["rms_tilt_rad"])

@@ -44,15 +44,15 @@ def test_numba_state_feedback_equals_the_built_in_bit_for_bit():
 
 def test_numba_controller_in_the_batch_kernel_equals_the_built_in():
     K = LQR.paper().K
-    t = mc.run(6, [StateFeedback(K, name="sf"),
-                   NumbaController(linear_step, K.ravel(), name="mine")],
-               perturb=0.3, seed=2, workers=1)  # fmt: skip
+    both = (StateFeedback(K, name="sf"), NumbaController(linear_step, K.ravel(), name="mine"))
+    study = mc.MonteCarloSpec(n=6, controllers=both, perturb=0.3, seed=2)
+    t = mc.run(study, execution=mc.Execution(workers=1))
     a, b = t.for_controller("sf"), t.for_controller("mine")
     for col in ("status", "rms_tilt_rad", "peak_tilt_rad", "rms_torque_Nm", "distance_m",
                 "saturation_frac", "duration_s", "final_speed_mps"):  # fmt: skip
         assert np.array_equal(a[col], b[col]), col
-    spec = mc.StudySpec(n=2, controllers=(NumbaController(linear_step, K.ravel(), name="m"),))
-    other = mc.StudySpec(n=2, controllers=(NumbaController(linear_step, 2 * K.ravel(),
+    spec = mc.MonteCarloSpec(n=2, controllers=(NumbaController(linear_step, K.ravel(), name="m"),))
+    other = mc.MonteCarloSpec(n=2, controllers=(NumbaController(linear_step, 2 * K.ravel(),
                                                            name="m"),))  # fmt: skip
     assert spec.digest() != other.digest()
 

@@ -221,7 +221,8 @@ def test_dscndo_in_the_env_gives_the_monte_carlo_tables_numbers():
 
     env = BalanceEnv(slope_range_deg=5.0)
     policy = ControllerPolicy.from_name("dscndo", env)
-    table = montecarlo.run(3, controllers=["dscndo"], slope_range=5.0, workers=1)
+    spec = montecarlo.MonteCarloSpec(n=3, controllers=("dscndo",), slope_range=5.0)
+    table = montecarlo.run(spec, execution=montecarlo.Execution(workers=1))
     for run in range(3):
         obs, _ = env.reset(options={"run": run})
         theta = [env.state[1]]

@@ -17,18 +17,29 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mwip import RobotParams, run_metrics, simulate
-from mwip.errors import OutputExistsError
+from mwip.errors import OutputExistsError, SchedulerError
 from mwip.plant.cases import CHASSIS
 from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.studies import montecarlo as mc
+from mwip.studies.montecarlo import chunk, execute, store
 
 CTRLS = ("lqr-paper", "dsc", "dscndo")
+#: The study every executor must reproduce: 10 runs of CTRLS, seed 7.
+SPEC = mc.MonteCarloSpec(n=10, controllers=CTRLS, seed=7)
+
+
+def on(workers=None, **kwargs) -> mc.Execution:
+    return mc.Execution(workers=workers, **kwargs)
+
+
+def dsc_study(n: int, seed: int = 0) -> mc.MonteCarloSpec:
+    return mc.MonteCarloSpec(n=n, controllers=("dsc",), seed=seed)
 
 
 @pytest.fixture(scope="module")
 def reference_table() -> mc.MonteCarloTable:
     """10 runs, serial, in memory: what every other executor must reproduce."""
-    return mc.run(10, CTRLS, seed=7, workers=1, chunk_size=10)
+    return mc.run(SPEC, execution=on(1, chunk_size=10))
 
 
 # --- the draw --------------------------------------------------------------------------
@@ -121,9 +132,9 @@ def _assert_rows_are_simulate(spec, table, rows):
 
 
 def test_batch_path_equals_simulate_and_run_metrics():
-    spec = mc.StudySpec(n=24, controllers=("lqr-paper", "lqr", "dsc", "dscndo"), perturb=0.3,
+    spec = mc.MonteCarloSpec(n=24, controllers=("lqr-paper", "lqr", "dsc", "dscndo"), perturb=0.3,
                         slope_range=6.0, seed=11)  # fmt: skip
-    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
+    table = mc.MonteCarloTable(chunk.run_chunk(spec, 0, spec.n), spec)
     fell = np.flatnonzero(table["fell"])
     assert fell.size > 0, "the comparison should include runs that fell"
     _assert_rows_are_simulate(spec, table, list(fell[:3]) + [0, 1, 2, 3, 6, 7])
@@ -137,14 +148,14 @@ def test_batch_path_runs_the_robot_as_built(jitter):
     base = asbuilt_protocol()
     sensors = replace(base.sensors, sampling_jitter=jitter)
     protocol = base.replace(sensors=sensors, duration=3.0)
-    spec = mc.StudySpec(n=6, controllers=("lqr-paper", "dsc", "dscndo"), perturb=0.3,
+    spec = mc.MonteCarloSpec(n=6, controllers=("lqr-paper", "dsc", "dscndo"), perturb=0.3,
                         slope_range=4.0, seed=5, protocol=protocol)  # fmt: skip
-    table = mc.MonteCarloTable(mc._run_chunk(spec, 0, spec.n), spec)
+    table = mc.MonteCarloTable(chunk.run_chunk(spec, 0, spec.n), spec)
     assert len(set(np.round(table["rms_tilt_rad"], 12))) == len(table)  # all runs differ
     _assert_rows_are_simulate(spec, table, range(len(table)))
     # gains.json: the gains of the torque controllers inside the voltage drive.
     gains = mc.study_gains(spec)
-    assert gains == mc.study_gains(mc.StudySpec(n=1, controllers=spec.controllers))
+    assert gains == mc.study_gains(mc.MonteCarloSpec(n=1, controllers=spec.controllers))
 
 
 # --- determinism ------------------------------------------------------------------------
@@ -155,12 +166,12 @@ def test_same_seed_same_table_for_any_workers_chunks_executor(reference_table):
     assert len(t) == 10 * len(CTRLS)
     assert np.array_equal(t["run"], np.repeat(np.arange(10), len(CTRLS)))
     assert t["controller"].tolist()[:3] == list(CTRLS)
-    again = mc.run(10, CTRLS, seed=7, workers=1, chunk_size=10)
-    threads = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=3)
-    processes = mc.run(10, CTRLS, seed=7, workers=2, executor="processes", chunk_size=4)
+    again = mc.run(SPEC, execution=on(1, chunk_size=10))
+    threads = mc.run(SPEC, execution=on(2, chunk_size=3))
+    processes = mc.run(SPEC, execution=on(2, executor="processes", chunk_size=4))
     for other in (again, threads, processes):
         assert t.equals(other)
-    other_seed = mc.run(10, CTRLS, seed=8, workers=1)
+    other_seed = mc.run(replace(SPEC, seed=8), execution=on(1))
     assert not t.equals(other_seed)
     assert not np.array_equal(t["rms_tilt_rad"], other_seed["rms_tilt_rad"])
 
@@ -172,7 +183,7 @@ def test_local_dask_cluster_equals_serial(reference_table):
         dashboard_address=None,
     ) as cluster:  # fmt: skip
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        table = mc.run(10, CTRLS, seed=7, scheduler=cluster.scheduler_address, chunk_size=3)
+        table = mc.run(SPEC, execution=on(scheduler=cluster.scheduler_address, chunk_size=3))
     assert table.equals(reference_table)
 
 
@@ -180,7 +191,7 @@ def test_local_dask_cluster_equals_serial(reference_table):
 
 
 def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
-    full = mc.run(10, CTRLS, seed=7, workers=1, chunk_size=4, out=tmp_path / "full")
+    full = mc.run(SPEC, execution=on(1, chunk_size=4), out=tmp_path / "full")
     assert full.equals(reference_table)
 
     out = tmp_path / "cut"
@@ -189,17 +200,17 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        mc.run(10, CTRLS, seed=7, workers=1, chunk_size=4, out=out,
+        mc.run(SPEC, execution=on(1, chunk_size=4), out=out,
                progress=interrupt_after_first_chunk)  # fmt: skip
     chunks = sorted((out / "chunks").iterdir())
     assert [p.name.rsplit("-", 1)[0] for p in chunks] == ["runs-0000000-0000004"]
-    digest = mc.StudySpec(n=10, controllers=CTRLS, seed=7).digest()
+    digest = SPEC.digest()
     assert chunks[0].name == f"runs-0000000-0000004-{digest}{chunks[0].suffix}"
     assert not list(out.glob("runs.*"))
     stamp = chunks[0].stat().st_mtime_ns
 
     calls = []
-    resumed = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=2, out=out, resume=True,
+    resumed = mc.run(SPEC, execution=on(2, chunk_size=2), out=out, resume=True,
                      progress=lambda d, n, m: calls.append(d))  # fmt: skip
     assert resumed.equals(reference_table)
     assert calls[0] == 4  # the finished runs, reported before any new work
@@ -211,21 +222,21 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
 
     # A resumed study must be the same study; and a study folder is not overwritten.
     with pytest.raises(ValueError, match=r"perturb: on disk 0\.2, given 0\.3"):
-        mc.run(10, CTRLS, seed=7, perturb=0.3, out=out, resume=True)
+        mc.run(replace(SPEC, perturb=0.3), out=out, resume=True)
     with pytest.raises(OutputExistsError, match="--resume"):
-        mc.run(10, CTRLS, seed=7, out=out)
+        mc.run(SPEC, out=out)
 
 
 def test_csv_fallback_round_trips_exactly(tmp_path, monkeypatch, reference_table):
-    monkeypatch.setattr(mc, "_have_pyarrow", lambda: False)
-    table = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=5, out=tmp_path, figure=False)
+    monkeypatch.setattr(store, "have_pyarrow", lambda: False)
+    table = mc.run(SPEC, execution=on(2, chunk_size=5), out=tmp_path, figure=False)
     assert (tmp_path / "runs.csv").is_file() and not (tmp_path / "runs.parquet").exists()
     assert all(p.suffix == ".csv" for p in (tmp_path / "chunks").iterdir())
     assert table.equals(reference_table)
     assert mc.read_table(tmp_path / "runs.csv").equals(reference_table)
     # Resuming a CSV study works without pyarrow; asking for Parquet is refused.
     with pytest.raises(ValueError, match="pyarrow"):
-        mc.run(10, CTRLS, seed=7, out=tmp_path / "pq", format="parquet")
+        mc.run(SPEC, out=tmp_path / "pq", format="parquet")
 
 
 def test_parquet_round_trips_exactly(tmp_path, reference_table):
@@ -280,11 +291,12 @@ def test_bad_input_fails_before_any_work(tmp_path, monkeypatch, kwargs, match):
     def no_work(*args):  # pragma: no cover - reached only if validation is missing
         raise AssertionError("work started before the input was checked")
 
-    monkeypatch.setattr(mc, "_run_chunk", no_work)
-    args = {"n": 4, "controllers": CTRLS, "out": tmp_path / "study"} | kwargs
+    monkeypatch.setattr(execute, "run_chunk", no_work)
+    runtime = {k: kwargs.pop(k) for k in ("workers", "scheduler") if k in kwargs}
+    study = {"n": 4, "controllers": CTRLS} | kwargs
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match=match):
-        mc.run(args.pop("n"), args.pop("controllers"), **args)
+        mc.run(mc.MonteCarloSpec(**study), execution=on(**runtime), out=tmp_path / "study")
     assert time.perf_counter() - t0 < 5.0
     assert not (tmp_path / "study").exists()
 
@@ -316,10 +328,9 @@ def test_cli_writes_table_summary_and_figure(tmp_path):
                            capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
     assert again.returncode == 0, again.stderr
     assert mc.read_table(out).equals(table)
-    spec = mc.StudySpec(n=6, controllers=("lqr-paper", "dscndo"), perturb=0.1,
+    spec = mc.MonteCarloSpec(n=6, controllers=("lqr-paper", "dscndo"), perturb=0.1,
                         slope_range=2.0, seed=3)  # fmt: skip
-    assert table.equals(mc.run(6, spec.controllers, perturb=0.1, slope_range=2.0, seed=3,
-                               workers=1))  # fmt: skip
+    assert table.equals(mc.run(spec, execution=on(1)))
 
 
 @pytest.mark.parametrize(
@@ -343,7 +354,7 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, message):
 def test_a_study_whose_table_would_not_fit_is_refused(monkeypatch):
     monkeypatch.setenv("MWIP_MAX_MEMORY", str(2**30))
     with pytest.raises(ValueError, match=r"n = 99999999999999999999999: .* at most n = \d+"):
-        mc.run(99999999999999999999999, ["dscndo"])
+        mc.run(mc.MonteCarloSpec(n=99999999999999999999999, controllers=("dscndo",)))
 
 
 @pytest.mark.parametrize(
@@ -353,7 +364,7 @@ def test_a_study_whose_table_would_not_fit_is_refused(monkeypatch):
 )  # fmt: skip
 def test_bad_controller_lists_are_named(controllers, match):
     with pytest.raises(ValueError, match=match):
-        mc.StudySpec(n=2, controllers=controllers)
+        mc.MonteCarloSpec(n=2, controllers=controllers)
 
 
 @pytest.mark.parametrize(
@@ -363,7 +374,7 @@ def test_bad_controller_lists_are_named(controllers, match):
 def test_bad_study_arguments_are_named(field, value):
     args = {"n": 2, field: value}
     with pytest.raises(ValueError, match=rf"{field.split()[0]}.* = {value!r}"):
-        mc.StudySpec(**args)
+        mc.MonteCarloSpec(**args)
 
 
 # --- growing, and a study folder that cannot be trusted ---------------------------------
@@ -371,29 +382,28 @@ def test_bad_study_arguments_are_named(field, value):
 
 def test_growing_a_study_equals_a_fresh_one(tmp_path, reference_table):
     out = tmp_path / "grow"
-    mc.run(6, CTRLS, seed=7, workers=1, chunk_size=4, out=out, figure=False)
-    grown = mc.run(10, CTRLS, seed=7, workers=2, chunk_size=3, out=out, resume=True,
-                   figure=False)  # fmt: skip
+    mc.run(replace(SPEC, n=6), execution=on(1, chunk_size=4), out=out, figure=False)
+    grown = mc.run(SPEC, execution=on(2, chunk_size=3), out=out, resume=True, figure=False)
     assert grown.equals(reference_table)
     assert mc.read_manifest(out)["n"] == 10
     with pytest.raises(ValueError, match="can grow but not shrink"):
-        mc.run(8, CTRLS, seed=7, out=out, resume=True)
+        mc.run(replace(SPEC, n=8), out=out, resume=True)
 
 
 def test_a_chunk_of_another_study_is_refused(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=a, figure=False)
-    mc.run(4, ["dsc"], seed=2, workers=1, chunk_size=2, out=b, figure=False)
+    mc.run(dsc_study(4, seed=1), execution=on(1, chunk_size=2), out=a, figure=False)
+    mc.run(dsc_study(4, seed=2), execution=on(1, chunk_size=2), out=b, figure=False)
     foreign = sorted((b / "chunks").iterdir())[0]
     mine = sorted((a / "chunks").iterdir())[0]
     mine.unlink()
     shutil.copy(foreign, a / "chunks" / foreign.name)
     with pytest.raises(ValueError, match="a chunk of another study"):
-        mc.run(4, ["dsc"], seed=1, out=a, resume=True)
+        mc.run(dsc_study(4, seed=1), out=a, resume=True)
     # Renamed to look like this study's: its draws give it away.
     (a / "chunks" / foreign.name).rename(mine)
     with pytest.raises(ValueError, match="does not hold runs 0..1 of this study"):
-        mc.run(4, ["dsc"], seed=1, out=a, resume=True)
+        mc.run(dsc_study(4, seed=1), out=a, resume=True)
 
 
 @pytest.mark.parametrize(
@@ -414,7 +424,7 @@ def test_a_bad_manifest_is_named_and_nothing_is_written(tmp_path, text, match):
     (out / "study.json").write_text(text, encoding="utf-8")
     before = sorted(p.name for p in out.iterdir())
     with pytest.raises(ValueError, match=match):
-        mc.run(4, ["dsc"], out=out, resume=True)
+        mc.run(dsc_study(4), out=out, resume=True)
     with pytest.raises(ValueError, match=match):
         mc.read_manifest(out)
     assert sorted(p.name for p in out.iterdir() if p.name != ".lock") == before
@@ -425,22 +435,22 @@ def test_links_planted_in_the_study_folder_are_not_followed(tmp_path):
     out = tmp_path / "s"
     victim = tmp_path / "victim.txt"
     victim.write_text("keep me", encoding="utf-8")
-    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=out, figure=False)
+    mc.run(dsc_study(4, seed=1), execution=on(1, chunk_size=2), out=out, figure=False)
     for name in ("summary.md", "runs.parquet", "runs.csv"):
         target = out / name
         if target.exists():
             target.unlink()
             target.symlink_to(victim)
-    mc.run(4, ["dsc"], seed=1, out=out, resume=True, figure=False)
+    mc.run(dsc_study(4, seed=1), out=out, resume=True, figure=False)
     assert victim.read_text(encoding="utf-8") == "keep me"
     assert not (out / "summary.md").is_symlink()
     # A chunks folder that is a link is refused.
     other = tmp_path / "other"
-    mc.run(2, ["dsc"], seed=1, workers=1, out=other, figure=False)
+    mc.run(dsc_study(2, seed=1), execution=on(1), out=other, figure=False)
     shutil.rmtree(other / "chunks")
     (other / "chunks").symlink_to(tmp_path)
     with pytest.raises(ValueError, match="is a symbolic link"):
-        mc.run(2, ["dsc"], seed=1, out=other, resume=True)
+        mc.run(dsc_study(2, seed=1), out=other, resume=True)
 
 
 def test_a_second_study_on_the_same_folder_is_refused_while_the_first_runs(tmp_path):
@@ -450,12 +460,12 @@ def test_a_second_study_on_the_same_folder_is_refused_while_the_first_runs(tmp_p
     def second(done, total, message):
         if not seen:
             with pytest.raises(ValueError, match="in use by another Monte Carlo study"):
-                mc.run(4, ["dsc"], seed=1, out=out, resume=True)
+                mc.run(dsc_study(4, seed=1), out=out, resume=True)
             seen.append(done)
 
-    mc.run(4, ["dsc"], seed=1, workers=1, chunk_size=2, out=out, progress=second)
+    mc.run(dsc_study(4, seed=1), execution=on(1, chunk_size=2), out=out, progress=second)
     assert seen == [2]
-    mc.run(4, ["dsc"], seed=1, out=out, resume=True)  # the lock is released at the end
+    mc.run(dsc_study(4, seed=1), out=out, resume=True)  # the lock is released at the end
 
 
 def test_a_server_that_is_not_a_dask_scheduler_is_reported_in_time():
@@ -473,8 +483,8 @@ def test_a_server_that_is_not_a_dask_scheduler_is_reported_in_time():
     try:
         address = f"tcp://127.0.0.1:{server.server_address[1]}"
         t0 = time.monotonic()
-        with pytest.raises(mc.SchedulerError, match="no Dask scheduler answered within 1 s"):
-            mc.run(2, ["dsc"], scheduler=address, scheduler_timeout=1.0)
+        with pytest.raises(SchedulerError, match="no Dask scheduler answered within 1 s"):
+            mc.run(dsc_study(2), execution=on(scheduler=address, scheduler_timeout=1.0))
         assert time.monotonic() - t0 < 8.0
     finally:
         server.shutdown()
@@ -482,8 +492,8 @@ def test_a_server_that_is_not_a_dask_scheduler_is_reported_in_time():
 
 @pytest.mark.parametrize("address", ["inproc://x", "ws://127.0.0.1:1", "tcp://nohost", ""])
 def test_unsupported_scheduler_addresses_are_named(address):
-    with pytest.raises(mc.SchedulerError, match="scheduler"):
-        mc.run(2, ["dsc"], scheduler=address)
+    with pytest.raises(SchedulerError, match="scheduler"):
+        mc.run(dsc_study(2), execution=on(scheduler=address))
 
 
 def test_losing_every_dask_worker_stops_the_study_with_its_runs_saved(tmp_path):
@@ -497,8 +507,9 @@ def test_losing_every_dask_worker_stops_the_study_with_its_runs_saved(tmp_path):
         def kill_workers(done, total, message):
             cluster.scale(0)
 
-        with pytest.raises(mc.SchedulerError, match="no workers for 2 s"):
-            mc.run(40, ["dsc"], seed=1, scheduler=cluster.scheduler_address, chunk_size=2,
-                   out=out, progress=kill_workers, lost_worker_timeout=2.0)  # fmt: skip
+        with pytest.raises(SchedulerError, match="no workers for 2 s"):
+            execution = on(scheduler=cluster.scheduler_address, chunk_size=2,
+                           lost_worker_timeout=2.0)  # fmt: skip
+            mc.run(dsc_study(40, seed=1), execution=execution, out=out, progress=kill_workers)
     saved = mc.saved_run_count(out)
     assert 2 <= saved < 40

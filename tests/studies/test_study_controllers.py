@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -62,13 +64,12 @@ def test_objects_and_factories_equal_a_hand_written_loop():
     K = LQR.paper().K * 1.1
     sf = StateFeedback(K, name="sf")
     py = PyPD()
-    spec = mc.StudySpec(
+    spec = mc.MonteCarloSpec(
         n=6, controllers=("dscndo", sf, ("pd", py), ("lqr-own", lqr_factory)),
         perturb=0.3, slope_range=4.0, seed=3,
     )  # fmt: skip
     assert spec.controllers == ("dscndo", "sf", "pd", "lqr-own")
-    table = mc.run(spec.n, list(spec.entries), perturb=0.3, slope_range=4.0, seed=3,
-                   workers=2, chunk_size=2)  # fmt: skip
+    table = mc.run(spec, execution=mc.Execution(workers=2, chunk_size=2))
     assert table.controllers == spec.controllers
     _assert_rows_match(table, "sf", _hand_loop(spec, "sf", lambda d: sf), exact=False)
     _assert_rows_match(table, "pd", _hand_loop(spec, "pd", lambda d: py), exact=True)
@@ -80,28 +81,30 @@ def test_objects_and_factories_equal_a_hand_written_loop():
 
 
 def test_identity_covers_compiled_config_and_python_names():
-    a = mc.StudySpec(n=2, controllers=(StateFeedback(LQR.paper().K, name="sf"),))
-    b = mc.StudySpec(n=2, controllers=(StateFeedback(2 * LQR.paper().K, name="sf"),))
+    a = mc.MonteCarloSpec(n=2, controllers=(StateFeedback(LQR.paper().K, name="sf"),))
+    b = mc.MonteCarloSpec(n=2, controllers=(StateFeedback(2 * LQR.paper().K, name="sf"),))
     assert a.digest() != b.digest()
-    c = mc.StudySpec(n=2, controllers=(("pd", PyPD()),))
-    d = mc.StudySpec(n=2, controllers=(("pd", PyPD(kp=-9.0)),))
+    c = mc.MonteCarloSpec(n=2, controllers=(("pd", PyPD()),))
+    d = mc.MonteCarloSpec(n=2, controllers=(("pd", PyPD(kp=-9.0)),))
     assert c.digest() == d.digest()  # documented: a Python controller is trusted by name
     # Built-in names only: the identity is the one studies were written with before.
-    assert "controller_defs" not in mc.StudySpec(n=2).identity()
+    assert "controller_defs" not in mc.MonteCarloSpec(n=2).identity()
 
 
 def test_resume_refuses_a_changed_compiled_controller(tmp_path):
     sf = StateFeedback(LQR.paper().K, name="sf")
-    mc.run(2, [sf], out=tmp_path / "s", workers=1, figure=False)
+    serial = mc.Execution(workers=1)
+    mc.run(mc.MonteCarloSpec(n=2, controllers=(sf,)), execution=serial, out=tmp_path / "s",
+           figure=False)  # fmt: skip
+    changed = mc.MonteCarloSpec(n=2, controllers=(StateFeedback(1.5 * LQR.paper().K, name="sf"),))
     with pytest.raises(ParameterError, match="controller_defs"):
-        mc.run(2, [StateFeedback(1.5 * LQR.paper().K, name="sf")], out=tmp_path / "s",
-               resume=True, workers=1, figure=False)  # fmt: skip
+        mc.run(changed, execution=serial, out=tmp_path / "s", resume=True, figure=False)
 
 
 def test_draws_perturb_around_the_scenarios_robot():
     big = RobotParams.reference().replace(mb=2.2, r=0.065, rotor_inertia=1e-5)
     protocol = paper_protocol().replace(robot=custom_case(big, slope=np.radians(2.0)))
-    spec = mc.StudySpec(n=40, controllers=("dscndo",), perturb=0.1, seed=5, protocol=protocol)
+    spec = mc.MonteCarloSpec(n=40, controllers=("dscndo",), perturb=0.1, seed=5, protocol=protocol)
     draws = [spec.draw(i) for i in range(spec.n)]
     r = np.array([d.plant.r for d in draws])
     assert np.all((r >= 0.065 * 0.9) & (r <= 0.065 * 1.1))
@@ -110,20 +113,21 @@ def test_draws_perturb_around_the_scenarios_robot():
     assert all(d.plant.rotor_inertia == 1e-5 for d in draws)
     assert all(d.slope_deg == pytest.approx(2.0) for d in draws)
     assert all(d.case().nominal == big for d in draws)  # designed on the file's nominal
-    t = mc.run(3, "dscndo", protocol=protocol, perturb=0.1, seed=5, workers=1)
+    t = mc.run(replace(spec, n=3), execution=mc.Execution(workers=1))
     m = run_metrics(simulate(DSCNDO(big), spec.draw(0).scenario(protocol)))
     assert t["peak_tilt_rad"][0] == m.peak_tilt
 
 
 def test_bad_controllers_are_one_line_errors():
     with pytest.raises(ParameterError, match="needs a name"):
-        mc.StudySpec(n=1, controllers=(PyPD(),))
+        mc.MonteCarloSpec(n=1, controllers=(PyPD(),))
     with pytest.raises(ParameterError, match="unknown controller 'pid'"):
-        mc.StudySpec(n=1, controllers=("pid",))
+        mc.MonteCarloSpec(n=1, controllers=("pid",))
     with pytest.raises(ParameterError, match="only once"):
-        mc.StudySpec(n=1, controllers=("dsc", ("dsc", PyPD())))
+        mc.MonteCarloSpec(n=1, controllers=("dsc", ("dsc", PyPD())))
     with pytest.raises(ParameterError, match="sampling period"):
-        mc.run(1, [StateFeedback(LQR.paper().K, sampling_period=0.01, name="x")], workers=1)
+        slow = StateFeedback(LQR.paper().K, sampling_period=0.01, name="x")
+        mc.run(mc.MonteCarloSpec(n=1, controllers=(slow,)), execution=mc.Execution(workers=1))
 
 
 def test_reproduction_takes_an_extra_controller_as_an_extra_row(tmp_path):
@@ -165,5 +169,6 @@ def test_cli_montecarlo_on_a_scenarios_robot_and_resume(tmp_path):
     assert grown.returncode == 0, grown.stderr
     from mwip.sim.protocol import load_protocol
 
-    fresh = mc.run(5, "dscndo", protocol=load_protocol(scen), workers=1)
+    spec = mc.MonteCarloSpec(n=5, controllers="dscndo", protocol=load_protocol(scen))
+    fresh = mc.run(spec, execution=mc.Execution(workers=1))
     assert mc.read_table(out).equals(fresh)

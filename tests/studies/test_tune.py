@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -28,8 +29,9 @@ def test_a_falling_candidate_is_never_the_best():
 
 def test_improves_a_bad_start_without_falls_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "tune"
-    r = tn.tune("dscndo", tn.Objective(tilt=1.0), n=4, n_holdout=6, start=BAD, max_evals=16,
-                workers=1, out=out)  # fmt: skip
+    spec = tn.TuneSpec("dscndo", tn.Objective(tilt=1.0), n=4, n_holdout=6, start=BAD,
+                       max_evals=16)  # fmt: skip
+    r = tn.tune(spec, workers=1, out=out)
     assert r.start.feasible and r.best is not None and r.best.failed == 0
     assert r.best.J < 0.5 * r.start.J
     assert r.holdout_best.failed == 0 and math.isfinite(r.improvement)
@@ -43,12 +45,10 @@ def test_improves_a_bad_start_without_falls_and_resumes(tmp_path, monkeypatch):
         return real(*args, **kw)
 
     monkeypatch.setattr(tn, "_evaluate", counting)
-    again = tn.tune("dscndo", tn.Objective(tilt=1.0), n=4, n_holdout=6, start=BAD,
-                    max_evals=16, workers=1, out=out, resume=True)  # fmt: skip
+    again = tn.tune(spec, workers=1, out=out, resume=True)
     assert len(calls) == 2 and again.best == r.best
     with pytest.raises(ParameterError, match="arguments differ"):
-        tn.tune("dscndo", tn.Objective(tilt=1.0), n=5, n_holdout=6, start=BAD, max_evals=16,
-                workers=1, out=out, resume=True)  # fmt: skip
+        tn.tune(replace(spec, n=5), workers=1, out=out, resume=True)
 
 
 def test_objective_is_parsed_and_checked():
@@ -58,7 +58,7 @@ def test_objective_is_parsed_and_checked():
     with pytest.raises(ParameterError, match="each term"):
         tn.Objective.parse("speed=1")
     with pytest.raises(ParameterError, match="tune supports"):
-        tn.tune("lqr")
+        tn.TuneSpec("lqr")
 
 
 def test_cli_tune(tmp_path):
@@ -76,8 +76,9 @@ def test_design_limits_keep_the_best_inside_them():
     from mwip.analysis.design import RATE_TS_MAX
     from mwip.control import observer_rates, stability_margins
 
-    r = tn.tune("dscndo", tn.Objective(tilt=1.0), n=3, n_holdout=3, start=BAD, max_evals=25,
-                workers=1, design_limits=True)  # fmt: skip
+    spec = tn.TuneSpec("dscndo", tn.Objective(tilt=1.0), n=3, n_holdout=3, start=BAD,
+                       max_evals=25, design_limits=True)  # fmt: skip
+    r = tn.tune(spec, workers=1)
     assert r.best is not None and r.best.failed == 0 and r.best.J < r.start.J
     s = tn._settings(r.best.settings)
     g = s.gains

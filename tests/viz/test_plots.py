@@ -172,7 +172,10 @@ def test_plot_result_labels_and_observer_panel(runs, figures, tmp_path):
 
 @pytest.fixture(scope="module")
 def mc_table():
-    return montecarlo.run(24, ["lqr-paper", "dsc", "dscndo"], slope_range=5.0, workers=1)
+    spec = montecarlo.MonteCarloSpec(
+        n=24, controllers=("lqr-paper", "dsc", "dscndo"), slope_range=5.0
+    )
+    return montecarlo.run(spec, execution=montecarlo.Execution(workers=1))
 
 
 def test_distributions_figure_medians_and_plain_log_ticks(mc_table, figures, tmp_path):

@@ -62,13 +62,25 @@ class _Progress:
         self.stream.flush()
 
 
-_MC_DEFAULTS = {
-    "n": None,
-    "controllers": "lqr-paper,dsc,dscndo",  # catalog.PAPER_CONTROLLERS (checked by a test)
-    "perturb": 0.2,
-    "slope_range": 0.0,
-    "seed": 0,
-}
+#: The MonteCarloSpec fields that ``mwip montecarlo`` takes as options of the same name;
+#: an option not given comes from the study on disk (--resume), else the spec's default.
+_MC_SPEC_OPTIONS = ("n", "controllers", "perturb", "slope_range", "seed")
+
+
+def _montecarlo_spec(args, out: Path):
+    """The study ``mwip montecarlo`` was asked for: the options given, then (with
+    --resume) the study's in ``out``, then the spec's defaults."""
+    from mwip.studies import montecarlo
+
+    given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS if getattr(args, k) is not None}
+    if args.resume and (out / "study.json").exists():
+        given = montecarlo.stored_arguments(out) | given
+    if "n" not in given:
+        raise ValueError("--n N is required (the number of robots to draw)")
+    scenario = args.scenario
+    if scenario is None and args.resume and (out / "protocol.toml").exists():
+        scenario = str(out / "protocol.toml")  # the protocol the study was started with
+    return montecarlo.MonteCarloSpec(**given, protocol=_protocol(scenario, args.gain))
 
 
 def _cmd_montecarlo(args) -> int:
@@ -83,34 +95,16 @@ def _cmd_montecarlo(args) -> int:
         if args.out
         else Path("results") / datetime.now().strftime("montecarlo-%Y%m%d-%H%M%S")
     )
-    values = {k: getattr(args, k) for k in _MC_DEFAULTS}
-    if args.resume and (out / "study.json").exists():
-        stored = montecarlo.read_manifest(out)
-        from_disk = {
-            "n": stored.get("n"),
-            "controllers": ",".join(stored.get("controllers", [])),
-            "perturb": stored.get("perturb"),
-            "slope_range": stored.get("slope_range_deg"),
-            "seed": stored.get("seed"),
-        }
-        values = {k: (v if v is not None else from_disk[k]) for k, v in values.items()}
-    values = {k: (v if v is not None else _MC_DEFAULTS[k]) for k, v in values.items()}
-    if values["n"] is None:
-        raise ValueError("--n N is required (the number of robots to draw)")
-    scenario = args.scenario
-    if scenario is None and args.resume and (out / "protocol.toml").exists():
-        scenario = str(out / "protocol.toml")  # the protocol the study was started with
-    protocol = _protocol(scenario, args.gain)
+    spec = _montecarlo_spec(args, out)
+    execution = montecarlo.Execution(
+        workers=args.workers, executor=args.executor, scheduler=args.scheduler,
+        chunk_size=args.chunk_size,
+    )  # fmt: skip
     progress = _Progress("montecarlo")
     t0 = time.perf_counter()
     try:
-        table = montecarlo.run(
-            values["n"], values["controllers"], perturb=values["perturb"],
-            slope_range=values["slope_range"], seed=values["seed"], protocol=protocol,
-            workers=args.workers,
-            executor=args.executor, scheduler=args.scheduler, out=out, resume=args.resume,
-            chunk_size=args.chunk_size, figure=not args.no_figure, progress=progress,
-        )  # fmt: skip
+        table = montecarlo.run(spec, execution=execution, out=out, resume=args.resume,
+                               figure=not args.no_figure, progress=progress)  # fmt: skip
     except KeyboardInterrupt:
         saved = montecarlo.saved_run_count(out)
         if saved == 0:
@@ -387,7 +381,7 @@ def _design_verdicts(args, protocol) -> int:
 def _cmd_tune(args) -> int:
     from datetime import datetime
 
-    from mwip.studies.tune import Objective, tune
+    from mwip.studies.tune import Objective, TuneSpec, tune
 
     if args.resume and not args.out:
         raise CliError("--resume needs --out DIR, the folder of the run to continue")
@@ -400,13 +394,14 @@ def _cmd_tune(args) -> int:
         from mwip.control.gains import apply_gains
 
         start = apply_gains(protocol.controllers, args.start, args.controller)
-    result = tune(
-        args.controller, Objective.parse(args.objective), n=args.n, n_holdout=args.holdout,
-        seed=args.seed, perturb=args.perturb, slope_range=args.slope_range, protocol=protocol,
-        start=start, max_evals=args.evals, design_limits=args.design_limits,
-        workers=args.workers, out=out, resume=args.resume,
-        progress=_Progress("tune"),
+    spec = TuneSpec(
+        controller=args.controller, objective=Objective.parse(args.objective), n=args.n,
+        n_holdout=args.holdout, seed=args.seed, perturb=args.perturb,
+        slope_range=args.slope_range, protocol=protocol, start=start, max_evals=args.evals,
+        design_limits=args.design_limits,
     )  # fmt: skip
+    result = tune(spec, workers=args.workers, out=out, resume=args.resume,
+                  progress=_Progress("tune"))  # fmt: skip
     print(result.to_text(), end="")
     written = ["tune.json", "summary.txt", "evaluations.jsonl"]
     if result.best is not None:

@@ -18,7 +18,8 @@ Recipe::
     ctrl = NumbaController(pd_step, np.array([-3.0, -0.25]), memory_size=1,
                            sampling_period=0.005, torque_limit=1.5, name="pd")
     result = mwip.simulate(ctrl, scenario)            # the compiled loop
-    table = mwip.studies.montecarlo.run(1000, ["dscndo", ctrl])  # the batch kernel
+    study = mwip.studies.montecarlo.MonteCarloSpec(n=1000, controllers=("dscndo", ctrl))
+    table = mwip.studies.montecarlo.run(study)        # the batch kernel
 
 Rules for the step function: ``@njit`` (nopython), arguments ``(params, mem, y, mem_next)``
 as float64 arrays, returns two floats, uses only what numba compiles (numpy on arrays,

@@ -21,7 +21,7 @@ from mwip.plant.sensors import IMU_LAYOUT
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, paper_protocol
 from mwip.sim.simulation import A_SIZE, STATUS_DIVERGED, STATUS_FELL, Z_SIZE, Scenario, SensorModel
-from mwip.studies.montecarlo import draw_run
+from mwip.studies.montecarlo.draws import draw_run
 
 #: Keys ``reset(options=...)`` accepts (Drive-v0 also takes ``command``).
 RESET_OPTIONS = ("run", "slope", "sensors", "noise_seed")

@@ -263,8 +263,9 @@ def _flat_ratio_no_push(protocol: Protocol):
 def _monte_carlo(n: int, progress):
     from mwip.studies import montecarlo
 
-    table = montecarlo.run(n, ("dscndo", "dscndo-drive", "lqi"), perturb=0.2, slope_range=5.0,
-                           seed=0, figure=False)  # fmt: skip
+    spec = montecarlo.MonteCarloSpec(n=n, controllers=("dscndo", "dscndo-drive", "lqi"),
+                                     perturb=0.2, slope_range=5.0, seed=0)  # fmt: skip
+    table = montecarlo.run(spec)
     out = {}
     names = np.asarray(table["controller"])
     for name in ("dscndo", "dscndo-drive", "lqi"):
@@ -490,12 +491,12 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
         nominal robot). A controller that takes no command (``accepts_command``) is
         handed none, so it shows how it drifts rather than how it tracks.
     """
-    from mwip.studies.reproduce import _prepare_out_dir
+    from mwip.studies.reproduce import prepare_out_dir
 
     extra_controllers = tuple(extra_controllers)
     _entries(HOLD_CONTROLLERS, extra_controllers)  # check them before any work
     out = Path(out_dir)
-    _prepare_out_dir(out, overwrite)
+    prepare_out_dir(out, overwrite)
     protocol = protocol or paper_protocol()
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()

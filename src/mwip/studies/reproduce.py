@@ -451,7 +451,9 @@ def _default_out_dir() -> Path:
 INCOMPLETE = "INCOMPLETE"
 
 
-def _prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
+def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
+    """Create the study folder ``out_dir``; an existing non-empty one only with
+    ``overwrite`` (the driving study's too)."""
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputExistsError(f"output path {str(out_dir)!r} exists and is not a folder")
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
@@ -520,7 +522,7 @@ def reproduce(
         ``study.table`` is Table IV as data.
     """
     out = Path(out_dir) if out_dir is not None else _default_out_dir()
-    _prepare_out_dir(out, overwrite)
+    prepare_out_dir(out, overwrite)
     marker = out / INCOMPLETE
     write_file(
         marker,

@@ -44,8 +44,8 @@ from mwip.control.gains import ControllerGains, DSCSettings
 from mwip.errors import OutputExistsError, ParameterError
 from mwip.sim.protocol import Protocol, paper_protocol
 
-__all__ = ["Objective", "TuneResult", "Evaluation", "tune", "best_evaluation", "PENALTY",
-           "TUNABLE_CONTROLLERS"]  # fmt: skip
+__all__ = ["Objective", "TuneSpec", "TuneResult", "Evaluation", "tune", "best_evaluation",
+           "PENALTY", "TUNABLE_CONTROLLERS"]  # fmt: skip
 
 PENALTY = 1.0e6
 TUNABLE_CONTROLLERS = ("dsc", "dscndo")
@@ -192,16 +192,100 @@ def _settings_to_vector(s: DSCSettings, ndo: bool) -> np.ndarray:
     return np.log(np.array(v, dtype=np.float64))
 
 
-def _evaluate(controller_name, settings: dict, protocol, case_nominal, n, seed, perturb,
-              slope_range, objective, workers) -> Evaluation:  # fmt: skip
+@dataclass(frozen=True)
+class TuneSpec:
+    """What a gain search is (validated on construction; see the module docstring).
+
+    Parameters
+    ----------
+    controller : {"dsc", "dscndo"}
+    objective : Objective
+        Weights; default RMS tilt alone.
+    n, n_holdout : int
+        Robots of the training population (seed ``seed``) and of the held-out one
+        (seed ``seed + 1``).
+    seed : int
+        Population seed; the search itself is deterministic.
+    perturb, slope_range : float
+        As in :class:`mwip.studies.montecarlo.MonteCarloSpec` (slope range in degrees).
+    protocol : Protocol
+        Default the paper's; its ``[robot]`` is the base robot, its gains the start.
+    start : ControllerGains
+        Starting gains (default: the protocol's, else the paper's).
+    max_evals : int
+        Candidates evaluated (each one run on the ``n`` training robots).
+    design_limits : bool
+        Also require what :mod:`mwip.analysis.design` checks on the gains: Theorem 1's gamma > 0 and
+        every rate x Ts <= :data:`mwip.analysis.design.RATE_TS_MAX` (DSC rates; the NDO's for
+        DSCNDO). A candidate outside is infeasible without being simulated.
+    """
+
+    controller: str = "dscndo"
+    objective: Objective | None = None
+    n: int = 20
+    n_holdout: int = 40
+    seed: int = 0
+    perturb: float = 0.2
+    slope_range: float = 0.0  # deg
+    protocol: Protocol | None = None
+    start: ControllerGains | None = None
+    max_evals: int = 60
+    design_limits: bool = False
+
+    def __post_init__(self) -> None:
+        if self.controller not in TUNABLE_CONTROLLERS:
+            raise ParameterError(f"controller = {self.controller!r}: tune supports "
+                                 f"{', '.join(TUNABLE_CONTROLLERS)}")  # fmt: skip
+        checked = {
+            "objective": self.objective or Objective(),
+            "n": whole_number("tune", "n", self.n, minimum=1),
+            "n_holdout": whole_number("tune", "n_holdout", self.n_holdout, minimum=1),
+            "seed": whole_number("tune", "seed", self.seed, minimum=0),
+            "max_evals": whole_number("tune", "max_evals", self.max_evals, minimum=1),
+            "protocol": self.protocol or paper_protocol(),
+            "design_limits": bool(self.design_limits),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+        population = self.population(self.seed, self.n)  # validates perturb and slope_range
+        object.__setattr__(self, "perturb", population.perturb)
+        object.__setattr__(self, "slope_range", population.slope_range)
+
+    def population(self, seed: int, n: int, controllers=("dscndo",)):
+        """The Monte Carlo study of ``n`` robots drawn with ``seed`` that evaluates
+        ``controllers`` (:class:`mwip.studies.montecarlo.MonteCarloSpec`)."""
+        from mwip.studies.montecarlo import MonteCarloSpec
+
+        return MonteCarloSpec(n=n, controllers=controllers, perturb=self.perturb,
+                              slope_range=self.slope_range, seed=seed,
+                              protocol=self.protocol)  # fmt: skip
+
+    @property
+    def start_settings(self) -> DSCSettings:
+        """The search's starting gains: ``start``'s, else the protocol's, else the paper's."""
+        return (self.start or self.protocol.controllers).get(self.controller) or DSCSettings()
+
+    def identity(self) -> dict:
+        """The arguments that ``tune.json`` stores (JSON-ready; checked on resume)."""
+        return {"controller": self.controller, "objective": asdict(self.objective),
+                "n": self.n, "n_holdout": self.n_holdout, "seed": self.seed,
+                "perturb": self.perturb, "slope_range_deg": self.slope_range,
+                "protocol": repr(self.protocol), "gains": self.protocol.controllers.as_dict(),
+                "start": self.start_settings.as_dict(), "max_evals": self.max_evals,
+                "design_limits": self.design_limits}  # fmt: skip
+
+
+def _evaluate(spec: TuneSpec, settings: dict, case_nominal, seed: int, n: int,
+              workers) -> Evaluation:  # fmt: skip
     from mwip.studies import montecarlo as mc
 
+    protocol, objective = spec.protocol, spec.objective
     s = _settings(settings)
-    cls = DSCNDO if controller_name == "dscndo" else DSC
+    cls = DSCNDO if spec.controller == "dscndo" else DSC
     ctrl = cls(case_nominal, s.gains, x_inv=s.x_inv, sampling_period=protocol.sampling_period,
-               torque_limit=protocol.torque_limit, name=controller_name)  # fmt: skip
-    table = mc.run(n, [("candidate", ctrl)], perturb=perturb, slope_range=slope_range,
-                   seed=seed, protocol=protocol, workers=workers, figure=False)  # fmt: skip
+               torque_limit=protocol.torque_limit, name=spec.controller)  # fmt: skip
+    population = spec.population(seed, n, controllers=(("candidate", ctrl),))
+    table = mc.run(population, execution=mc.Execution(workers=workers))
     failed = int(np.sum(table["status"] != "completed"))
     metrics = {
         "rms_tilt_deg": float(np.degrees(np.mean(table["rms_tilt_rad"]))),
@@ -221,88 +305,45 @@ def _key(settings: dict) -> str:
 
 
 def tune(
-    controller: str = "dscndo",
-    objective: Objective | None = None,
+    spec: TuneSpec,
     *,
-    n: int = 20,
-    n_holdout: int = 40,
-    seed: int = 0,
-    perturb: float = 0.2,
-    slope_range: float = 0.0,
-    protocol: Protocol | None = None,
-    start: ControllerGains | None = None,
-    max_evals: int = 60,
-    design_limits: bool = False,
     workers: int | None = None,
     out: str | Path | None = None,
     resume: bool = False,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> TuneResult:
-    """Search ``controller``'s gains over a Monte Carlo population (module docstring).
+    """Search a controller's gains over a Monte Carlo population (module docstring).
 
     Parameters
     ----------
-    controller : {"dsc", "dscndo"}
-    objective : Objective
-        Weights; default RMS tilt alone.
-    n, n_holdout : int
-        Robots of the training population (seed ``seed``) and of the held-out one
-        (seed ``seed + 1``).
-    seed : int
-        Population seed; the search itself is deterministic.
-    perturb, slope_range : float
-        As in :func:`mwip.studies.montecarlo.run` (slope range in degrees).
-    protocol : Protocol
-        Default the paper's; its ``[robot]`` is the base robot, its gains the start.
-    start : ControllerGains
-        Starting gains (default: the protocol's, else the paper's).
-    max_evals : int
-        Candidates evaluated (each one run on the ``n`` training robots).
-    design_limits : bool
-        Also require what :mod:`mwip.analysis.design` checks on the gains: Theorem 1's gamma > 0 and
-        every rate x Ts <= :data:`mwip.analysis.design.RATE_TS_MAX` (DSC rates; the NDO's for
-        DSCNDO). A candidate outside is infeasible without being simulated.
+    spec : TuneSpec
+        The search: controller, objective, populations, start and budget.
+    workers : int, optional
+        Local workers of each candidate's Monte Carlo runs (default: the CPUs).
     out : path
         Folder for ``evaluations.jsonl``, ``tune.json``, ``best.toml``.
     resume : bool
         Reuse the evaluations in ``out``.
+    progress : callable(done, total, message), optional
+        Called after each evaluation.
     """
-    if controller not in TUNABLE_CONTROLLERS:
-        raise ParameterError(f"controller = {controller!r}: tune supports "
-                             f"{', '.join(TUNABLE_CONTROLLERS)}")  # fmt: skip
-    objective = objective or Objective()
-    n = whole_number("tune", "n", n, minimum=1)
-    n_holdout = whole_number("tune", "n_holdout", n_holdout, minimum=1)
-    seed = whole_number("tune", "seed", seed, minimum=0)
-    max_evals = whole_number("tune", "max_evals", max_evals, minimum=1)
-    protocol = protocol or paper_protocol()
-    from mwip.studies import montecarlo as mc
-
-    spec = mc.StudySpec(
-        n=n,
-        controllers=("dscndo",),
-        perturb=perturb,
-        slope_range=slope_range,
-        seed=seed,
-        protocol=protocol,
-    )  # validates; fmt: skip
-    nominal = protocol.as_built(spec.draw(0).case().nominal)  # as make_controller designs
+    if not isinstance(spec, TuneSpec):
+        raise ParameterError(f"spec must be a TuneSpec, got {type(spec).__name__}")
+    controller, protocol, seed = spec.controller, spec.protocol, spec.seed
+    max_evals, design_limits = spec.max_evals, spec.design_limits
+    # As make_controller designs: the base robot's nominal model as built.
+    nominal = protocol.as_built(spec.population(seed, spec.n).draw(0).case().nominal)
     ndo = controller == "dscndo"
-    s0 = (start or protocol.controllers).get(controller) or DSCSettings()
+    s0 = spec.start_settings
     x_fixed = min(s0.x_inv)
-    args = {"controller": controller, "objective": asdict(objective), "n": n,
-            "n_holdout": n_holdout, "seed": seed, "perturb": spec.perturb,
-            "slope_range_deg": spec.slope_range, "protocol": repr(protocol),
-            "gains": protocol.controllers.as_dict(), "start": s0.as_dict(),
-            "max_evals": max_evals, "design_limits": bool(design_limits)}  # fmt: skip
+    args = spec.identity()
     cache: dict[str, Evaluation] = {}
     journal = None
     if out is not None:
         journal = _open_folder(Path(out), args, resume, cache)
 
     def run_on(settings, population_seed, runs):
-        return _evaluate(controller, settings, protocol, nominal, runs, population_seed,
-                         spec.perturb, spec.slope_range, objective, workers)  # fmt: skip
+        return _evaluate(spec, settings, nominal, population_seed, runs, workers)
 
     history: list[Evaluation] = []
 
@@ -310,7 +351,7 @@ def tune(
         key = _key(settings)
         e = cache.get(key)
         if e is None:
-            e = run_on(settings, seed, n)
+            e = run_on(settings, seed, spec.n)
             cache[key] = e
             if journal is not None:
                 with journal.open("a", encoding="utf-8") as f:
@@ -348,10 +389,10 @@ def tune(
     inside = [e for e in history if allowed(e)]
     best = best_evaluation(inside)
     paper = DSCSettings(DSCGains(), (PAPER_X_INV,) * 3).as_dict()
-    holdout_paper = run_on(paper, seed + 1, n_holdout)
-    holdout_best = run_on(best.settings, seed + 1, n_holdout) if best is not None else None
-    result = TuneResult(controller, objective, start_eval, best, len(history), holdout_best,
-                        holdout_paper, n_holdout)  # fmt: skip
+    holdout_paper = run_on(paper, seed + 1, spec.n_holdout)
+    holdout_best = run_on(best.settings, seed + 1, spec.n_holdout) if best is not None else None
+    result = TuneResult(controller, spec.objective, start_eval, best, len(history), holdout_best,
+                        holdout_paper, spec.n_holdout)  # fmt: skip
     if out is not None:
         _write_result(Path(out), args, result, protocol)
     return result

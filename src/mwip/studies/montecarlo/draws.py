@@ -1,0 +1,182 @@
+"""The draw of a Monte Carlo run: a true plant around the base robot, a slope, a noise seed.
+
+Each run ``i`` of a study with seed ``S`` draws from ``numpy.random.default_rng([S, i])``
+alone, so a run's draw, and hence its result, never depends on how the study was split
+into chunks, on the number of workers or on the executor. The draw, in this order:
+
+1. the sensor-noise seed of the run (an integer in [0, 2**63 - 1));
+2. a payload, a point mass of ``PAYLOAD_MASS`` kg (uniform) at ``PAYLOAD_HEIGHT`` m
+   above the axle (uniform);
+3. the ground slope, uniform in [-slope_range, +slope_range] degrees, the robot facing
+   uphill (a negative slope is downhill);
+4. a factor ``f = 1 + p (2 u - 1)`` in [1 - p, 1 + p), independent uniform ``u``, for each
+   of the 12 primary parameters but ``g`` (``PERTURBED``). The body factors (``mb``, ``l``,
+   ``Ixx``, ``Iyy``, ``Izz``) scale the chassis (:data:`mwip.plant.cases.CHASSIS`, the reference
+   body without its 0.35 kg test load); the payload is then added to it
+   (:func:`mwip.body_from_parts`). Factors that give an impossible rigid body are
+   **redrawn** (all 12, from the same stream, so deterministically): the chassis inertias
+   must satisfy the triangle inequalities, and the wheel ``Iwa <= 2 Iwd`` (axisymmetric
+   body) and ``Iwa <= mw r^2`` (no mass outside the radius). The reference wheel is a thin
+   solid disc (``Iwa = 2 Iwd``), so about half the first draws are redrawn; the accepted
+   factors are uniform over the physically valid part of the box, and every factor stays
+   in [1 - p, 1 + p).
+
+The base robot is the reference robot, or the ``[robot]`` of the protocol's scenario file
+(:attr:`mwip.Protocol.robot`): the draws then perturb around it, its whole body playing
+the chassis (no test load is known to take off), its slope added to the drawn one, its
+motor fields kept, and its ``[nominal]`` (default: the robot) is the controllers' model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mwip._validate import real_number, whole_number
+from mwip.plant.cases import CHASSIS, Case, custom_case
+from mwip.plant.params import BodyPart, RobotParams, body_from_parts
+from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.sim.simulation import Scenario
+
+__all__ = ["RunDraw", "draw_run", "check_perturb", "check_slope_range", "PERTURBED",
+           "BODY_FIELDS", "PAYLOAD_MASS", "PAYLOAD_HEIGHT", "DRAW_SCHEME"]  # fmt: skip
+
+#: Primary parameters scaled by the perturbation (all but g).
+PERTURBED = ("mb", "mw", "r", "b", "l", "Ixx", "Iyy", "Izz", "Iwa", "Iwd", "Dw", "Db")
+#: The perturbed parameters that scale the chassis (the rest scale the wheels and axle).
+BODY_FIELDS = ("mb", "l", "Ixx", "Iyy", "Izz")
+#: Payload mass range (kg) and height range above the axle (m), uniform.
+PAYLOAD_MASS = (0.0, 0.8)
+PAYLOAD_HEIGHT = (0.10, 0.20)
+#: Version of the draw, part of a study's identity: bump it when the draw changes, so
+#: that resume refuses the studies drawn before.
+DRAW_SCHEME = 1
+_MAX_DRAWS = 10_000
+_RTOL = 1e-12  # slack on the inertia inequalities, as RobotParams allows
+
+
+def check_perturb(value) -> float:
+    """``perturb`` as a float in [0, 1), or a ParameterError that says why."""
+    return real_number(
+        "", "perturb", value, lo=0.0, hi=1.0, hi_open=True,
+        why="each parameter is scaled by a factor in [1 - p, 1 + p], which must stay positive",
+    )  # fmt: skip
+
+
+def check_slope_range(value) -> float:
+    """``slope_range`` (deg) as a float in [0, 90), or a ParameterError."""
+    return real_number("", "slope_range", value, lo=0.0, hi=90.0, hi_open=True, unit="deg")
+
+
+@dataclass(frozen=True)
+class RunDraw:
+    """What run ``index`` of a study draws: the true plant, slope and noise seed."""
+
+    index: int
+    factors: dict[str, float]
+    payload_mass: float  # kg
+    payload_height: float  # m
+    slope_deg: float
+    noise_seed: int
+    plant: RobotParams
+    nominal: RobotParams | None = None  # the controllers' model; None: the reference
+
+    @property
+    def slope(self) -> float:
+        """Ground slope (rad)."""
+        return math.radians(self.slope_deg)
+
+    def case(self):
+        """This run as a :class:`mwip.Case`: the drawn plant, the base robot's nominal
+        model (the reference robot's by default) as nominal."""
+        return custom_case(
+            self.plant, nominal=self.nominal or RobotParams.reference(), slope=self.slope,
+            name=f"run{self.index}", title=f"Monte Carlo run {self.index}",
+        )  # fmt: skip
+
+    def scenario(self, protocol: Protocol | None = None) -> Scenario:
+        """The run's scenario under ``protocol`` (default: the paper's), own noise seed."""
+        return (protocol or paper_protocol()).scenario(self.case(), seed=self.noise_seed)
+
+
+def _uniform(rng, lo: float, hi: float) -> float:
+    return lo + (hi - lo) * float(rng.random())
+
+
+def _valid(chassis: BodyPart, mw: float, r: float, Iwa: float, Iwd: float) -> bool:
+    a, b, c = chassis.Ixx, chassis.Iyy, chassis.Izz
+    slack = 1.0 + _RTOL
+    if a > (b + c) * slack or b > (a + c) * slack or c > (a + b) * slack:
+        return False
+    return Iwa <= 2.0 * Iwd * slack and Iwa <= mw * r * r * slack
+
+
+def draw_run(
+    index: int,
+    *,
+    seed: int = 0,
+    perturb: float = 0.2,
+    slope_range: float = 0.0,
+    base: Case | None = None,
+) -> RunDraw:
+    """The draw of run ``index`` of a study (see the module docstring).
+
+    Parameters
+    ----------
+    index : int
+        Run index, >= 0.
+    seed : int
+        Study seed, >= 0.
+    perturb : float
+        p: each parameter is scaled by a factor in [1 - p, 1 + p), 0 <= p < 1.
+    slope_range : float
+        Slopes are uniform in [-slope_range, slope_range] degrees.
+    base : Case, optional
+        The robot the draws perturb around (a scenario file's ``[robot]``,
+        :attr:`mwip.Protocol.robot`); default the reference robot. For a user robot the
+        body factors scale its whole body (no test load is known to take off), the
+        payload is added to it, the drawn slope is added to its slope, and its motor
+        fields (rotor inertia, gear ratio) are kept.
+    """
+    whole_number("", "index", index, minimum=0)
+    whole_number("", "seed", seed, minimum=0)
+    check_perturb(perturb)
+    check_slope_range(slope_range)
+    rng = np.random.default_rng([seed, index])
+    noise_seed = int(rng.integers(0, np.iinfo(np.int64).max))
+    payload_mass = _uniform(rng, *PAYLOAD_MASS)
+    payload_height = _uniform(rng, *PAYLOAD_HEIGHT)
+    u_slope = float(rng.random())
+    slope_deg = slope_range * (2.0 * u_slope - 1.0) if slope_range > 0.0 else 0.0
+    ref = RobotParams.reference() if base is None else base.plant
+    body0 = CHASSIS if base is None else base.plant.body
+    for _ in range(_MAX_DRAWS):
+        u = rng.random(len(PERTURBED))
+        f = {
+            name: 1.0 + perturb * (2.0 * float(ui) - 1.0)
+            for name, ui in zip(PERTURBED, u, strict=True)
+        }
+        chassis = BodyPart(
+            mass=body0.mass * f["mb"], height=body0.height * f["l"],
+            Ixx=body0.Ixx * f["Ixx"], Iyy=body0.Iyy * f["Iyy"], Izz=body0.Izz * f["Izz"],
+        )  # fmt: skip
+        wheel = {n: getattr(ref, n) * f[n] for n in PERTURBED if n not in BODY_FIELDS}
+        if _valid(chassis, wheel["mw"], wheel["r"], wheel["Iwa"], wheel["Iwd"]):
+            break
+    else:  # pragma: no cover - the valid region has a large share of the box for p < 1
+        raise RuntimeError(f"no physically valid plant in {_MAX_DRAWS} draws (perturb={perturb})")
+    if payload_mass > 0.0:
+        body = body_from_parts(chassis, BodyPart(payload_mass, payload_height))
+    else:
+        body = chassis
+    plant = ref.replace(
+        mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz, **wheel
+    )
+    if base is None:
+        return RunDraw(index, f, payload_mass, payload_height, slope_deg, noise_seed, plant)
+    return RunDraw(
+        index, f, payload_mass, payload_height, base.slope_deg + slope_deg, noise_seed, plant,
+        base.nominal,
+    )  # fmt: skip

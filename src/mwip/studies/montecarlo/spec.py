@@ -1,0 +1,210 @@
+"""What defines a Monte Carlo study: :class:`MonteCarloSpec`, and its record ``study.json``.
+
+A spec holds the arguments that decide a study's results (the number of runs, the
+controllers, the perturbation, the slope range, the seed and the protocol), validated on
+construction. How the runs execute (:class:`~mwip.studies.montecarlo.execute.Execution`)
+and where they are written are not part of it: they never change a number.
+
+``study.json``, written into a study folder, holds the spec's :meth:`~MonteCarloSpec.identity`
+(what must match for the study to be resumed or grown), its number of runs, the chunk
+format and the version of mwip::
+
+    {"study": {"controllers": [...], "perturb": 0.2, "slope_range_deg": 0.0, "seed": 0,
+               "protocol": "...", "draw_scheme": 1, "gains": {...}, "controller_defs": {...}},
+     "n": 1000, "format": "parquet", "mwip_version": "..."}
+
+``gains`` is absent when the protocol sets no gains, ``controller_defs`` when every
+controller is a built-in name. The protocol itself is written beside it as
+``protocol.toml``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mwip._validate import whole_number
+from mwip._version import VERSION
+from mwip.control.catalog import PAPER_CONTROLLERS
+from mwip.errors import ParameterError
+from mwip.plant.cases import Case
+from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.studies.entries import study_controllers
+from mwip.studies.montecarlo.draws import (
+    DRAW_SCHEME,
+    RunDraw,
+    check_perturb,
+    check_slope_range,
+    draw_run,
+)
+
+__all__ = ["MonteCarloSpec", "DEFAULT_CONTROLLERS", "FORMATS", "study_gains", "load_manifest",
+           "read_manifest", "stored_arguments"]  # fmt: skip
+
+#: The paper's three controllers.
+DEFAULT_CONTROLLERS = PAPER_CONTROLLERS
+#: The formats of a study's chunks and table.
+FORMATS = ("parquet", "csv")
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """The arguments that define a Monte Carlo study's results (validated on construction).
+
+    Parameters
+    ----------
+    n : int
+        Number of drawn robots, >= 1; every controller runs on each.
+    controllers : sequence
+        Names (:data:`mwip.control.catalog.CONTROLLERS`, or one comma-separated string),
+        controller objects, ``(name, controller or factory)`` pairs or
+        :class:`~mwip.studies.entries.StudyController` (:mod:`mwip.studies.entries`);
+        default the paper's three. Stored as the entries (``entries``); ``controllers``
+        holds their names.
+    perturb : float
+        p in [0, 1): every parameter scaled by an independent factor in [1 - p, 1 + p).
+    slope_range : float
+        Slopes uniform in [-slope_range, slope_range] degrees (default 0: flat).
+    seed : int
+        Study seed, >= 0. The same seed gives the same table bit for bit, whatever the
+        workers, chunk size or executor (on machines with the same CPU and libraries).
+    protocol : Protocol
+        Default :func:`mwip.paper_protocol`; each run uses its own noise seed. Its
+        ``[robot]`` is the robot the draws perturb around.
+    """
+
+    n: int
+    controllers: tuple = DEFAULT_CONTROLLERS
+    perturb: float = 0.2
+    slope_range: float = 0.0  # deg
+    seed: int = 0
+    protocol: Protocol = field(default_factory=paper_protocol)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n", whole_number("", "n (number of runs)", self.n, minimum=1))
+        object.__setattr__(self, "entries", study_controllers(self.controllers,
+                                                              DEFAULT_CONTROLLERS))  # fmt: skip
+        object.__setattr__(self, "controllers", tuple(e.name for e in self.entries))
+        object.__setattr__(self, "perturb", check_perturb(self.perturb))
+        object.__setattr__(self, "slope_range", check_slope_range(self.slope_range))
+        object.__setattr__(self, "seed", whole_number("", "seed", self.seed, minimum=0))
+        if not isinstance(self.protocol, Protocol):
+            raise ParameterError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
+
+    @property
+    def base(self) -> Case | None:
+        """The robot the draws perturb around: the protocol's ``[robot]`` (None: the
+        reference robot)."""
+        return self.protocol.robot
+
+    def draw(self, index: int) -> RunDraw:
+        """The draw of run ``index`` (:func:`~mwip.studies.montecarlo.draws.draw_run`)."""
+        return draw_run(
+            index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range,
+            base=self.base,
+        )  # fmt: skip
+
+    def identity(self) -> dict:
+        """What must match for a study on disk to be resumed or grown (JSON-ready). The
+        number of runs is not part of it: run ``i`` is the same whatever ``n`` is.
+
+        Built-in controllers are identified by their names (and gains); a compiled
+        controller object by a hash of its configuration; a Python controller or factory
+        by its name alone (resume trusts that the same name computes the same thing)."""
+        ident = {
+            "controllers": list(self.controllers),
+            "perturb": self.perturb,
+            "slope_range_deg": self.slope_range,
+            "seed": self.seed,
+            "protocol": repr(self.protocol),
+            "draw_scheme": DRAW_SCHEME,
+        }
+        gains = self.protocol.controllers.as_dict()
+        if gains:  # absent without settings, as studies written before it
+            ident["gains"] = gains
+        defs = {e.name: e.identity() for e in self.entries if e.kind != "builtin"}
+        if defs:  # absent for built-in names only, as studies written before it
+            ident["controller_defs"] = defs
+        return ident
+
+    def digest(self) -> str:
+        """A short hash of :meth:`identity`, carried in the study's chunk file names."""
+        text = json.dumps(self.identity(), sort_keys=True)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
+
+    def manifest(self, fmt: str) -> dict:
+        """The content of ``study.json`` for this study with chunks in format ``fmt``."""
+        return {"study": self.identity(), "n": self.n, "format": fmt, "mwip_version": VERSION}
+
+
+def study_gains(spec: MonteCarloSpec) -> dict:
+    """Each controller's gains in ``spec`` (:func:`mwip.control.gains.controller_gains`),
+    as designed on the nominal robot; a factory's vary per run and are not listed."""
+    from mwip.control.gains import controller_gains
+
+    nominal_case = spec.draw(0).case()
+    out = {}
+    for e in spec.entries:
+        if e.kind == "factory":
+            out[e.name] = {"designed per drawn robot": True}
+        else:
+            out[e.name] = controller_gains(e.build(nominal_case, spec.protocol))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# study.json read back
+
+
+def load_manifest(path: Path) -> dict:
+    """``study.json`` read and checked field by field (it is input like any other)."""
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ParameterError(f"{path}: not a Monte Carlo study manifest ({exc})") from None
+
+    def bad(what: str) -> ParameterError:
+        return ParameterError(f"{path}: not a Monte Carlo study manifest: {what}")
+
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("study"), dict):
+        raise bad("it must be a JSON object with a 'study' object")
+    study = manifest["study"]
+    if manifest.get("format") not in FORMATS:
+        raise bad(f"'format' = {manifest.get('format')!r}, must be one of {', '.join(FORMATS)}")
+    n = manifest.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise bad(f"'n' = {n!r}, must be a whole number >= 1")
+    ctrls = study.get("controllers")
+    if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
+        raise bad(f"'controllers' = {ctrls!r}, must be a list of controller names")
+    for key in ("perturb", "slope_range_deg"):
+        v = study.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise bad(f"{key!r} = {v!r}, must be a number")
+    seed = study.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise bad(f"'seed' = {seed!r}, must be a whole number >= 0")
+    return manifest
+
+
+def read_manifest(out: str | Path) -> dict:
+    """The arguments of the study in folder ``out``: its ``study.json``'s ``study``
+    entries and ``n``, checked."""
+    manifest = load_manifest(Path(out) / "study.json")
+    return dict(manifest["study"], n=manifest["n"])
+
+
+def stored_arguments(out: str | Path) -> dict:
+    """The :class:`MonteCarloSpec` arguments that the study in folder ``out`` stores by
+    value (``n``, ``controllers`` by name, ``perturb``, ``slope_range``, ``seed``), keyed
+    as the spec's fields; its protocol is the folder's ``protocol.toml``."""
+    stored = read_manifest(out)
+    return {
+        "n": stored["n"],
+        "controllers": tuple(stored["controllers"]),
+        "perturb": stored["perturb"],
+        "slope_range": stored["slope_range_deg"],
+        "seed": stored["seed"],
+    }

@@ -1,0 +1,208 @@
+"""The study folder: chunks written as they finish, so that a study can be resumed.
+
+::
+
+    study.json                 the study (:meth:`MonteCarloSpec.manifest`; checked on resume)
+    protocol.toml              the protocol and base robot, as a scenario file
+    gains.json                 each controller's gains as designed on the nominal robot
+    chunks/runs-<a>-<b>-<digest>.<ext>
+                               runs a..b-1 (Parquet with pyarrow, else CSV); the digest
+                               is the study's (:meth:`MonteCarloSpec.digest`)
+    .lock                      held while a study runs on the folder
+
+A folder is created for one study; resuming it needs the same identity (a study can grow
+its number of runs, never shrink), and every chunk read back is checked against the
+study's draws. Files are written atomically and links planted in the folder are replaced,
+not followed (:mod:`mwip._files`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from mwip._files import check_subfolder, write_file
+from mwip.errors import OutputExistsError, ParameterError
+from mwip.studies.montecarlo.spec import FORMATS, MonteCarloSpec, load_manifest, study_gains
+from mwip.studies.montecarlo.table import MonteCarloTable, have_pyarrow, read_table
+
+__all__ = ["check_format", "prepare_folder", "finished_chunks", "missing_tasks", "read_chunk",
+           "chunk_name", "saved_run_count", "LOCK"]  # fmt: skip
+
+_CHUNK_RE = re.compile(r"^runs-(\d{7,})-(\d{7,})-([0-9a-f]{12})\.(parquet|csv)$")
+#: The folder's lock file.
+LOCK = ".lock"
+
+
+def check_format(fmt: str) -> None:
+    """Refuse a table format other than auto, parquet (with pyarrow installed) or csv."""
+    if fmt not in ("auto", *FORMATS):
+        raise ParameterError(f"format = {fmt!r}: choose auto, parquet or csv")
+    if fmt == "parquet" and not have_pyarrow():
+        raise ParameterError("format = 'parquet' needs pyarrow: pip install 'mwip[parquet]'")
+
+
+def chunk_name(a: int, b: int, digest: str, ext: str) -> str:
+    """The file name of the chunk of runs ``a..b-1`` of the study ``digest``."""
+    return f"runs-{a:07d}-{b:07d}-{digest}.{ext}"
+
+
+def finished_chunks(out: Path, spec: MonteCarloSpec, ext: str) -> list[tuple[int, int, Path]]:
+    """The chunks of this study in ``out/chunks``; a chunk of another study is an error."""
+    found = []
+    chunk_dir = out / "chunks"
+    if not chunk_dir.is_dir():
+        return found
+    digest = spec.digest()
+    for p in chunk_dir.iterdir():
+        match = _CHUNK_RE.match(p.name)
+        if not match or match.group(4) != ext:
+            continue
+        if match.group(3) != digest:
+            raise ParameterError(
+                f"{p}: a chunk of another study (identity {match.group(3)}, this study "
+                f"{digest}); remove it from {chunk_dir}/"
+            )
+        if p.is_symlink() or not p.is_file():
+            raise ParameterError(f"{p}: not a regular file; remove it from {chunk_dir}/")
+        a, b = int(match.group(1)), int(match.group(2))
+        if not (0 <= a < b <= spec.n):
+            raise ParameterError(f"{p}: runs {a}..{b - 1} are outside this study of {spec.n} runs")
+        found.append((a, b, p))
+    found.sort()
+    for (_, b0, p0), (a1, _, p1) in zip(found, found[1:], strict=False):
+        if a1 < b0:
+            raise ParameterError(f"{p0.name} and {p1.name} overlap; remove one of them")
+    return found
+
+
+def read_chunk(spec: MonteCarloSpec, a: int, b: int, path: Path) -> MonteCarloTable:
+    """A chunk read back and checked: its runs, controllers and draws are this study's."""
+    try:
+        part = read_table(path, spec)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ParameterError(f"{path}: not a readable chunk ({exc}); remove it") from None
+    expected = np.repeat(np.arange(a, b), len(spec.controllers))
+    ok = np.array_equal(part["run"], expected) and part.controllers == spec.controllers
+    if ok:
+        seeds = np.repeat([spec.draw(i).noise_seed for i in range(a, b)], len(spec.controllers))
+        ok = np.array_equal(part["noise_seed"], seeds)
+    if not ok:
+        raise ParameterError(f"{path}: does not hold runs {a}..{b - 1} of this study; remove it")
+    return part
+
+
+def missing_tasks(
+    done: list[tuple[int, int, Path]], n: int, chunk_size: int
+) -> list[tuple[int, int]]:
+    """The (start, stop) chunks of up to ``chunk_size`` runs that cover the runs of
+    ``0..n-1`` outside the finished chunks ``done``."""
+    tasks = []
+    pos = 0
+    for a, b, _ in done + [(n, n, None)]:
+        for s in range(pos, a, chunk_size):
+            tasks.append((s, min(s + chunk_size, a)))
+        pos = max(pos, b)
+    return tasks
+
+
+def _lock(out: Path) -> int:
+    """Hold the study folder's lock file; a second study on the same folder is refused."""
+    import fcntl
+
+    path = out / LOCK
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        raise ParameterError(f"cannot lock {str(out)!r} ({exc.strerror})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ParameterError(
+            f"{str(out)!r} is in use by another Monte Carlo study (its lock {LOCK} is held); "
+            "wait for it to finish"
+        ) from None
+    return fd
+
+
+def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> tuple[str, int]:
+    """Create or check the study folder and take its lock; returns the chunk format
+    (``parquet``/``csv``) and the lock's file descriptor (close it to release the lock)."""
+    manifest_path = out / "study.json"
+    if out.is_symlink() and not out.is_dir():
+        raise OutputExistsError(f"output path {str(out)!r} is a link to no folder")
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"output path {str(out)!r} exists and is not a folder")
+    entries = [p.name for p in out.iterdir()] if out.is_dir() else []
+    has_files = any(name != LOCK for name in entries)
+    if has_files and not manifest_path.exists():
+        raise OutputExistsError(
+            f"output folder {str(out)!r} is not empty and holds no study.json; choose another --out"
+        )
+    if has_files and not resume:
+        raise OutputExistsError(
+            f"output folder {str(out)!r} holds a study; pass --resume (resume=True) to "
+            "continue it, or choose another --out"
+        )
+    if not has_files:
+        if fmt == "auto":
+            fmt = "parquet" if have_pyarrow() else "csv"
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"cannot create {str(out)!r}: {exc.strerror}") from None
+    lock = _lock(out)
+    try:
+        stored_fmt = _check_stored(out, manifest_path, spec, fmt) if has_files else fmt
+        check_subfolder(out, "chunks")
+        write_file(manifest_path, json.dumps(spec.manifest(stored_fmt), indent=2) + "\n")
+        write_file(out / "protocol.toml", spec.protocol.to_toml())
+        write_file(out / "gains.json", json.dumps(study_gains(spec), indent=2) + "\n")
+    except BaseException:
+        os.close(lock)
+        raise
+    return stored_fmt, lock
+
+
+def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str) -> str:
+    """The format of the study on disk, after checking that ``spec`` continues it."""
+    manifest = load_manifest(manifest_path)
+    stored = manifest["study"]
+    wanted = spec.identity()
+    diff = [k for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k)]
+    if diff:
+        details = "; ".join(
+            f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
+        )
+        raise ParameterError(
+            f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
+            f"({details}); give the same arguments or choose another --out"
+        )
+    if spec.n < manifest["n"]:
+        raise ParameterError(
+            f"cannot resume {str(out)!r} with n = {spec.n}: it holds a study of "
+            f"{manifest['n']} runs, and a study can grow but not shrink"
+        )
+    stored_fmt = manifest["format"]
+    if fmt not in ("auto", stored_fmt):
+        raise ParameterError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
+    if stored_fmt == "parquet" and not have_pyarrow():
+        raise ParameterError(
+            f"{str(out)!r} is a Parquet study and pyarrow is not installed: "
+            "pip install 'mwip[parquet]'"
+        )
+    return stored_fmt
+
+
+def saved_run_count(out: str | Path) -> int:
+    """Number of finished runs saved in the chunks of the study folder ``out``."""
+    chunks = Path(out) / "chunks"
+    if not chunks.is_dir():
+        return 0
+    ranges = [m.groups()[:2] for m in map(_CHUNK_RE.match, (p.name for p in chunks.iterdir())) if m]
+    return sum(int(b) - int(a) for a, b in ranges)
