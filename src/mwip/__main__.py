@@ -1,5 +1,5 @@
 import sys
 
-from mwip.cli.commands import main
+from mwip.cli import main
 
 sys.exit(main())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mwip.cli.commands import _radius
+from mwip.cli.design import _radius
 from mwip.control import LQR, asbuilt_loop_eigenvalues, sampled_loop_eigenvalues
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import asbuilt_protocol
@@ -145,7 +145,7 @@ def test_quantised_rate_makes_the_friction_compensation_a_relay():
 
 
 def test_mwip_design_gives_verdicts_for_the_robot_as_built(tmp_path, capsys):
-    from mwip.cli.commands import main
+    from mwip.cli import main
 
     path = tmp_path / "asbuilt.toml"
     path.write_text('[protocol]\nrobot = "reference-gearmotor"\n')

@@ -102,8 +102,9 @@ def test_design_reports_margins_rates_and_lqr_stability():
 
 
 def test_montecarlo_cli_default_controllers_are_the_papers(tmp_path):
-    from mwip.cli.commands import _montecarlo_spec, _parser
+    from mwip.cli.parser import build_parser
+    from mwip.cli.study import _montecarlo_spec
     from mwip.control.catalog import PAPER_CONTROLLERS
 
-    args = _parser().parse_args(["montecarlo", "--n", "2"])
+    args = build_parser().parse_args(["montecarlo", "--n", "2"])
     assert _montecarlo_spec(args, tmp_path).controllers == PAPER_CONTROLLERS

@@ -112,7 +112,7 @@ def test_stability_prediction_matches_simulation():
 
 
 def test_cli_design_prints_the_tracking_section_and_drive_refuses_bad_n(capsys):
-    from mwip.cli.commands import main
+    from mwip.cli import main
 
     assert main(["design"]) == 0
     out = capsys.readouterr().out
@@ -123,7 +123,7 @@ def test_cli_design_prints_the_tracking_section_and_drive_refuses_bad_n(capsys):
 
 
 def test_cli_simulate_runs_a_tracking_controller_with_a_command_file(tmp_path, capsys):
-    from mwip.cli.commands import main
+    from mwip.cli import main
 
     f = tmp_path / "cmd.toml"
     f.write_text("[protocol]\nduration = 4.0\n\n" + SPEED.to_toml())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mwip
-from mwip.cli.commands import main
+from mwip.cli import main
 from mwip.control import DSCNDO, LQR, ZeroController
 from mwip.errors import ParameterError
 from mwip.studies.reproduce import save_trajectories

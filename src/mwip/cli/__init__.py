@@ -1,5 +1,48 @@
-"""The command line: ``mwip COMMAND``."""
+"""The command line: ``mwip COMMAND`` (:func:`main`).
 
-from mwip.cli.commands import main
+One module per command group: :mod:`~mwip.cli.cases`, :mod:`~mwip.cli.study` (reproduce,
+montecarlo, drive, tune), :mod:`~mwip.cli.run` (simulate, animate),
+:mod:`~mwip.cli.design`, :mod:`~mwip.cli.export` (export-c), :mod:`~mwip.cli.firmware`
+and :mod:`~mwip.cli.identify`; :mod:`~mwip.cli.parser` builds the parser from them and
+:mod:`~mwip.cli._common` holds what they share.
+
+Errors in arguments or files are reported in one line on stderr with exit status 2,
+without a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from mwip.cli._common import CliError
+from mwip.cli.parser import build_parser
 
 __all__ = ["main"]
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``mwip`` with the arguments ``argv`` (default ``sys.argv[1:]``); the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    from mwip.errors import MwipError
+
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, MwipError, ValueError, FileExistsError) as exc:
+        print(f"mwip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f" {str(exc.filename)!r}" if exc.filename else ""
+        print(f"mwip {args.command}: error: cannot use{where}: {exc.strerror or exc}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    except KeyboardInterrupt:
+        print(f"mwip {args.command}: interrupted", file=sys.stderr)
+        return 130

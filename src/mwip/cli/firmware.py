@@ -1,8 +1,6 @@
-"""``mwip firmware build`` and ``mwip firmware pil`` (registered by :func:`register_cli`).
+"""``mwip firmware build`` and ``mwip firmware pil`` (registered by :func:`add_firmware`).
 
-Errors are mwip.errors exceptions (never ``cli.CliError``: under ``python -m mwip``
-that module is ``__main__`` and its class would be a different one), which the CLI prints
-as one line with exit status 2.
+Errors are mwip.errors exceptions, which the CLI prints as one line with exit status 2.
 """
 
 from __future__ import annotations
@@ -13,12 +11,12 @@ from pathlib import Path
 
 from mwip.errors import OutputExistsError, ParameterError
 
-__all__ = ["register_cli"]
+__all__ = ["add_firmware"]
 
 _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 
-def register_cli(sub) -> None:
+def add_firmware(sub) -> None:
     """Add the ``firmware`` command to the ``mwip`` subparsers ``sub``."""
     from mwip.control.catalog import ALL_CONTROLLERS
 
@@ -75,13 +73,13 @@ def register_cli(sub) -> None:
 
 
 def _setup(args):
-    from mwip.cli.commands import _protocol
+    from mwip.cli._common import scenario_protocol
     from mwip.control.motor_drive import VoltageDrive
     from mwip.firmware._targets import get_target
     from mwip.plant.cases import get_case
     from mwip.sim.protocol import make_controller
 
-    protocol = _protocol(args.scenario)
+    protocol = scenario_protocol(args.scenario)
     case = get_case(getattr(args, "case", None) or "case0")
     if getattr(args, "case", None) is None and protocol.robot is not None:
         case = protocol.robot

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["register", "EXCITATIONS", "excitation"]
+__all__ = ["add_identify", "EXCITATIONS", "excitation"]
 
 EXCITATIONS = ("prbs", "chirp")
 
@@ -19,7 +19,7 @@ def excitation(name: str):
     return Excitation(common=Chirp(0.06, 0.2, 5.0, 20.0), differential=Chirp(0.2, 0.1, 2.0, 30.0))
 
 
-def register(sub) -> None:
+def add_identify(sub) -> None:
     """Add the ``identify`` command to the CLI's subparsers."""
     s = sub.add_parser(
         "identify",

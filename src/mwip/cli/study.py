@@ -1,0 +1,244 @@
+"""The studies on the command line: ``mwip reproduce``, ``mwip tune``, ``mwip drive`` and
+``mwip montecarlo``."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from mwip.cli._common import GAIN_HELP, CliError, Progress, scenario_protocol
+
+__all__ = ["add_reproduce", "add_tune", "add_drive", "add_montecarlo"]
+
+#: The MonteCarloSpec fields that ``mwip montecarlo`` takes as options of the same name;
+#: an option not given comes from the study on disk (--resume), else the spec's default.
+_MC_SPEC_OPTIONS = ("n", "controllers", "perturb", "slope_range", "seed")
+
+
+def add_reproduce(sub) -> None:
+    """Add ``mwip reproduce`` to the subparsers ``sub``."""
+    s = sub.add_parser(
+        "reproduce", help="run the paper's study: Figs. 5-7, Table IV, summary",
+        description="Run Cases 0-2 x {LQR (paper), LQR (designed), DSC, DSCNDO} under the "
+        "paper protocol and write figures, tables, summary and trajectories.",
+    )  # fmt: skip
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/reproduce-<time>)")
+    s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.add_argument("--animate", action="store_true",
+                   help="also write anim_<case>.gif of DSCNDO per case (~3 s each)")  # fmt: skip
+    s.set_defaults(func=_cmd_reproduce)
+
+
+def add_tune(sub) -> None:
+    """Add ``mwip tune`` to the subparsers ``sub``."""
+    s = sub.add_parser(
+        "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
+        description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
+        "objective J = weighted mean RMS tilt (deg), distance (m), RMS torque (N m); any fall "
+        "makes a candidate infeasible (never the best). The best is compared with the "
+        "paper's gains on a held-out population (seed + 1). See mwip.studies.tune.",
+    )  # fmt: skip
+    s.add_argument("--controller", choices=("dsc", "dscndo"), default="dscndo")
+    s.add_argument("--objective", default="tilt=1", metavar="tilt=W,drift=W,torque=W",
+                   help="weights of the objective (default tilt=1)")  # fmt: skip
+    s.add_argument("--n", type=int, default=20, help="training robots (default 20)")
+    s.add_argument("--holdout", type=int, default=40, help="held-out robots (default 40)")
+    s.add_argument("--evals", type=int, default=60, help="candidates evaluated (default 60)")
+    s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    s.add_argument("--perturb", type=float, default=0.2, help="factors in [1-P, 1+P]")
+    s.add_argument("--slope-range", type=float, default=0.0, metavar="DEG")
+    s.add_argument("--scenario", metavar="FILE", help="protocol, base robot, starting gains")
+    s.add_argument("--start", action="append", metavar="KEY=VALUE",
+                   help="starting gain (e.g. k11_per_s=10); repeatable")  # fmt: skip
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
+    s.add_argument("--resume", action="store_true", help="reuse the evaluations in --out")
+    s.add_argument("--design-limits", action="store_true",
+                   help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5")  # fmt: skip
+    s.set_defaults(func=_cmd_tune)
+
+
+def add_drive(sub) -> None:
+    """Add ``mwip drive`` to the subparsers ``sub``."""
+    s = sub.add_parser(
+        "drive", help="the driving study: hold on slopes, speed/yaw tracking, path, Monte Carlo",
+        description="Position hold on 0/5/10 deg slopes (Cases 0-2, with the pushes), speed "
+        "and yaw-rate tracking, a square path with pure pursuit, and the hold-mode Monte "
+        "Carlo study, for DSCNDO + drive and LQI (docs/drive.md).",
+    )  # fmt: skip
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/drive-<time>)")
+    s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
+    s.add_argument("--n", type=int, default=1000, metavar="N",
+                   help="Monte Carlo robots (default 1000; 0 skips it)")  # fmt: skip
+    s.set_defaults(func=_cmd_drive)
+
+
+def add_montecarlo(sub) -> None:
+    """Add ``mwip montecarlo`` to the subparsers ``sub``."""
+    from mwip.control.catalog import CONTROLLERS, PAPER_CONTROLLERS
+
+    s = sub.add_parser(
+        "montecarlo",
+        help="robustness study: many perturbed robots, per-controller statistics",
+        description=(
+            "Draw N robots around the reference robot or --scenario's [robot] (parameters "
+            "scaled by factors in [1-p, 1+p], a payload of 0-0.8 kg, a slope), run every "
+            "controller on each under the paper's protocol or --scenario's, and write the "
+            "per-run table, summary.md and distributions.png to --out. Finished chunks "
+            "are written as they arrive; "
+            "--resume continues an interrupted study."
+        ),
+    )
+    s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
+    s.add_argument("--scenario", metavar="FILE",
+                   help="TOML protocol; its [robot] is the robot the draws perturb around "
+                   "(default: the paper's protocol and the reference robot)")  # fmt: skip
+    s.add_argument("--controllers", metavar="LIST",
+                   help=f"comma-separated, from {','.join(CONTROLLERS)} "
+                   f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip
+    s.add_argument("--perturb", type=float, metavar="P",
+                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
+    s.add_argument("--slope-range", type=float, metavar="DEG",
+                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
+    s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--executor", choices=("threads", "processes"), default="threads",
+                   help="local pool (default threads; the kernel releases the GIL)")  # fmt: skip
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
+    s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
+    s.add_argument("--out", metavar="DIR",
+                   help="study folder (default results/montecarlo-<time>)")  # fmt: skip
+    s.add_argument("--resume", action="store_true",
+                   help="continue the study in --out; missing arguments come from it")  # fmt: skip
+    s.add_argument("--no-figure", action="store_true", help="skip distributions.png")
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=GAIN_HELP)
+    s.set_defaults(func=_cmd_montecarlo)
+
+
+def _cmd_reproduce(args) -> int:
+    from mwip.studies.reproduce import reproduce
+
+    progress = Progress("reproduce")
+    try:
+        study = reproduce(args.out, overwrite=args.force, progress=progress,
+                          animations=args.animate)  # fmt: skip
+    except KeyboardInterrupt:
+        where = f" {args.out}/" if args.out else ""
+        print(f"\nmwip reproduce: interrupted; the study folder{where} is partial and says so "
+              "in its INCOMPLETE file; run it again with --force", file=sys.stderr)  # fmt: skip
+        return 130
+    print(study.table.to_markdown())
+    print(
+        f"wrote {len(study.files)} files to {study.out_dir}/ (summary: {study.out_dir}/summary.md)"
+    )
+    return 0
+
+
+def _cmd_tune(args) -> int:
+    from datetime import datetime
+
+    from mwip.studies.tune import Objective, TuneSpec, tune
+
+    if args.resume and not args.out:
+        raise CliError("--resume needs --out DIR, the folder of the run to continue")
+    out = Path(args.out) if args.out else (
+        Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
+    )  # fmt: skip
+    protocol = scenario_protocol(args.scenario)
+    start = None
+    if args.start:
+        from mwip.control.gains import apply_gains
+
+        start = apply_gains(protocol.controllers, args.start, args.controller)
+    spec = TuneSpec(
+        controller=args.controller, objective=Objective.parse(args.objective), n=args.n,
+        n_holdout=args.holdout, seed=args.seed, perturb=args.perturb,
+        slope_range=args.slope_range, protocol=protocol, start=start, max_evals=args.evals,
+        design_limits=args.design_limits,
+    )  # fmt: skip
+    result = tune(spec, workers=args.workers, out=out, resume=args.resume,
+                  progress=Progress("tune"))  # fmt: skip
+    print(result.to_text(), end="")
+    written = ["tune.json", "summary.txt", "evaluations.jsonl"]
+    if result.best is not None:
+        written.append("best.toml")
+    print(f"wrote {', '.join(written)} to {out}/")
+    return 0
+
+
+def _cmd_drive(args) -> int:
+    from mwip.studies.driving import run_drive_study
+
+    if args.n < 0:
+        raise CliError(f"--n {args.n}: must be >= 0 robots (0 skips the Monte Carlo study)")
+    out = args.out or f"results/drive-{time.strftime('%Y%m%d-%H%M%S')}"
+    study = run_drive_study(
+        out, protocol=scenario_protocol(args.scenario), n_monte_carlo=args.n, overwrite=args.force,
+        progress=lambda m: print(f"drive: {m}"),
+    )  # fmt: skip
+    print(study.summary)
+    print(f"wrote {len(study.files)} files to {out}/ (summary: {out}/drive_summary.md)")
+    return 0
+
+
+def _montecarlo_spec(args, out: Path):
+    """The study ``mwip montecarlo`` was asked for: the options given, then (with
+    --resume) the study's in ``out``, then the spec's defaults."""
+    from mwip.studies import montecarlo
+
+    given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS if getattr(args, k) is not None}
+    if args.resume and (out / "study.json").exists():
+        given = montecarlo.stored_arguments(out) | given
+    if "n" not in given:
+        raise ValueError("--n N is required (the number of robots to draw)")
+    scenario = args.scenario
+    if scenario is None and args.resume and (out / "protocol.toml").exists():
+        scenario = str(out / "protocol.toml")  # the protocol the study was started with
+    return montecarlo.MonteCarloSpec(**given, protocol=scenario_protocol(scenario, args.gain))
+
+
+def _cmd_montecarlo(args) -> int:
+    from datetime import datetime
+
+    from mwip.studies import montecarlo
+
+    if args.resume and not args.out:
+        raise ValueError("--resume needs --out DIR, the folder of the study to continue")
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("results") / datetime.now().strftime("montecarlo-%Y%m%d-%H%M%S")
+    )
+    spec = _montecarlo_spec(args, out)
+    execution = montecarlo.Execution(
+        workers=args.workers, executor=args.executor, scheduler=args.scheduler,
+        chunk_size=args.chunk_size,
+    )  # fmt: skip
+    progress = Progress("montecarlo")
+    t0 = time.perf_counter()
+    try:
+        table = montecarlo.run(spec, execution=execution, out=out, resume=args.resume,
+                               figure=not args.no_figure, progress=progress)  # fmt: skip
+    except KeyboardInterrupt:
+        saved = montecarlo.saved_run_count(out)
+        if saved == 0:
+            where = f"{out}/ holds no finished run" if out.exists() else f"{out}/ was not created"
+            print(f"\nmwip montecarlo: interrupted before any run finished; {where}",
+                  file=sys.stderr)  # fmt: skip
+        else:
+            print(
+                f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
+                f"Continue with: mwip montecarlo --out {out} --resume",
+                file=sys.stderr,
+            )
+        return 130
+    elapsed = time.perf_counter() - t0
+    print(montecarlo.summary_markdown(table))
+    ext = "parquet" if (out / "runs.parquet").exists() else "csv"
+    files = [f"runs.{ext}", "summary.md"] + ([] if args.no_figure else ["distributions.png"])
+    print(f"{len(table)} rows ({table.spec.n} runs x {len(table.controllers)} controllers) "
+          f"in {elapsed:.1f} s; wrote {', '.join(files)} to {out}/")  # fmt: skip
+    return 0
