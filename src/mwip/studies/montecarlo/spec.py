@@ -25,7 +25,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mwip._validate import whole_number
+from mwip._validate import is_real, whole_number
 from mwip._version import VERSION
 from mwip.control.catalog import PAPER_CONTROLLERS
 from mwip.errors import ParameterError
@@ -173,19 +173,21 @@ def load_manifest(path: Path) -> dict:
     study = manifest["study"]
     if manifest.get("format") not in FORMATS:
         raise bad(f"'format' = {manifest.get('format')!r}, must be one of {', '.join(FORMATS)}")
-    n = manifest.get("n")
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise bad(f"'n' = {n!r}, must be a whole number >= 1")
+
+    def whole(key: str, value, minimum: int) -> None:
+        try:
+            whole_number("", key, value, minimum=minimum)
+        except ParameterError:
+            raise bad(f"{key!r} = {value!r}, must be a whole number >= {minimum}") from None
+
+    whole("n", manifest.get("n"), 1)
     ctrls = study.get("controllers")
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
         raise bad(f"'controllers' = {ctrls!r}, must be a list of controller names")
     for key in ("perturb", "slope_range_deg"):
-        v = study.get(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise bad(f"{key!r} = {v!r}, must be a number")
-    seed = study.get("seed")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise bad(f"'seed' = {seed!r}, must be a whole number >= 0")
+        if not is_real(study.get(key)):
+            raise bad(f"{key!r} = {study.get(key)!r}, must be a number")
+    whole("seed", study.get("seed"), 0)
     return manifest
 
 
