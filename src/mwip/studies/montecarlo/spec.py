@@ -84,8 +84,8 @@ class MonteCarloSpec:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n", whole_number("", "n (number of runs)", self.n, minimum=1))
-        object.__setattr__(self, "entries", study_controllers(self.controllers,
-                                                              DEFAULT_CONTROLLERS))  # fmt: skip
+        entries = study_controllers(self.controllers, DEFAULT_CONTROLLERS)
+        object.__setattr__(self, "entries", entries)
         object.__setattr__(self, "controllers", tuple(e.name for e in self.entries))
         object.__setattr__(self, "perturb", check_perturb(self.perturb))
         object.__setattr__(self, "slope_range", check_slope_range(self.slope_range))
