@@ -21,7 +21,6 @@ LAYERS = (
     (
         "mwip.errors",
         "mwip._validate",
-        "mwip._checks",
         "mwip._files",
         "mwip._numba_cache",
         "mwip._version",

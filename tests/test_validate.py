@@ -101,3 +101,13 @@ def test_kernel_signal_slots_match_the_names():
         slot = slot.replace("U_RAW_", "URAW_")
         assert getattr(k, slot) == k.SIGNAL_NAMES.index(name), name
     assert (k.G_K11, k.G_T12) == (k.C_GAIN, k.C_GAIN + 5)
+
+
+def test_bounds_are_printed_exactly():
+    """Short where that is exact (0, 0.5, 1e-06), the full repr where it is not."""
+    with pytest.raises(ParameterError, match=r"X\.f = 1\.0: must be a finite value <= 1e-06$"):
+        real_number("X", "f", 1.0, hi=1e-6)
+    with pytest.raises(ParameterError, match=r"must lie in \[0, 0\.30000000000000004\) V$"):
+        real_number("X", "f", 1.0, lo=0.0, hi=0.1 + 0.2, hi_open=True, unit="V")
+    with pytest.raises(ParameterError, match=r"X\.n = 0: must be a whole number >= 1 and <= 9$"):
+        whole_number("X", "n", 0, minimum=1, maximum=9)

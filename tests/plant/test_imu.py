@@ -212,14 +212,14 @@ def test_encoder_resolution_and_quantisation():
     np.testing.assert_array_equal(quantise([0.5 * res, -0.5 * res, 3.2 * res], res),
                                   [0.0, -res, 3 * res])  # fmt: skip
     np.testing.assert_array_equal(quantise([0.123], 0.0), [0.123])
-    with pytest.raises(ParameterError, match="counts_per_rev = 0: must be >= 1"):
+    with pytest.raises(ParameterError, match="counts_per_rev = 0: must be a whole number >= 1"):
         encoder_resolution(0)
 
 
 def test_imu_params_validation():
     with pytest.raises(ParameterError, match=r"IMUParams.position = \(0.1, 0.2\): must be 3"):
         IMUParams(position=(0.1, 0.2))
-    with pytest.raises(ParameterError, match="IMUParams.gyro_noise = -0.1: must be >= 0.0"):
+    with pytest.raises(ParameterError, match="IMUParams.gyro_noise = -0.1: must be a finite value >= 0"):
         IMUParams(gyro_noise=-0.1)
-    with pytest.raises(ParameterError, match=r"IMUParams.accel_bias\[2\] = nan: must be finite"):
+    with pytest.raises(ParameterError, match=r"IMUParams.accel_bias\[2\] = nan: must be a finite value"):
         IMUParams(accel_bias=(0, 0, math.nan))

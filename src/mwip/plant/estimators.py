@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from mwip import _checks
+from mwip._validate import real_number
 from mwip.errors import ParameterError
 
 __all__ = [
@@ -163,7 +163,7 @@ def _signal(value, name: str) -> np.ndarray:
 
 
 def _period(Ts) -> float:
-    return _checks.real("estimator", "sampling_period", Ts, low=0.0, strict=True)
+    return real_number("estimator", "sampling_period", Ts, lo=0.0, lo_open=True)
 
 
 @njit(cache=True)
@@ -188,7 +188,7 @@ def complementary_filter(
     initial_tilt : start value (rad); default the first accelerometer tilt.
     """
     Ts = _period(sampling_period)
-    tau = _checks.real("complementary_filter", "time_constant", time_constant, low=0.0)
+    tau = real_number("complementary_filter", "time_constant", time_constant, lo=0.0)
     g = _signal(gyro, "gyro")
     fx = _signal(accel_x, "accel_x")
     fz = _signal(accel_z, "accel_z")
@@ -219,10 +219,10 @@ def tilt_kalman(
     ``initial_bias_std`` (rad/s): the prior on the bias.
     """
     Ts = _period(sampling_period)
-    gn = _checks.real("tilt_kalman", "gyro_noise", gyro_noise, low=0.0)
-    bw = _checks.real("tilt_kalman", "gyro_bias_walk", gyro_bias_walk, low=0.0)
-    tn = _checks.real("tilt_kalman", "tilt_noise", tilt_noise, low=0.0, strict=True)
-    b0 = _checks.real("tilt_kalman", "initial_bias_std", initial_bias_std, low=0.0)
+    gn = real_number("tilt_kalman", "gyro_noise", gyro_noise, lo=0.0)
+    bw = real_number("tilt_kalman", "gyro_bias_walk", gyro_bias_walk, lo=0.0)
+    tn = real_number("tilt_kalman", "tilt_noise", tilt_noise, lo=0.0, lo_open=True)
+    b0 = real_number("tilt_kalman", "initial_bias_std", initial_bias_std, lo=0.0)
     g = _signal(gyro, "gyro")
     fx = _signal(accel_x, "accel_x")
     fz = _signal(accel_z, "accel_z")
@@ -248,7 +248,7 @@ def wheel_speed_difference(angle, *, sampling_period: float) -> np.ndarray:
 def wheel_speed_lowpass(angle, *, sampling_period: float, time_constant: float) -> np.ndarray:
     """Differenced encoder rate through a first-order low-pass (time constant, s)."""
     Ts = _period(sampling_period)
-    T = _checks.real("wheel_speed_lowpass", "time_constant", time_constant, low=0.0)
+    T = real_number("wheel_speed_lowpass", "time_constant", time_constant, lo=0.0)
     a = _signal(angle, "angle")
     c = math.exp(-Ts / T) if T > 0 else 0.0
     out = np.zeros(a.size)
@@ -275,9 +275,9 @@ def wheel_speed_observer(
     angles (rad) with ``resolution`` (rad per count) and white jerk of spectral density
     ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise)."""
     Ts = _period(sampling_period)
-    res = _checks.real("wheel_speed_observer", "resolution", resolution, low=0.0)
-    q = _checks.real("wheel_speed_observer", "jerk_density", jerk_density, low=0.0, strict=True)
-    v0 = _checks.real("wheel_speed_observer", "initial_rate_std", initial_rate_std, low=0.0)
+    res = real_number("wheel_speed_observer", "resolution", resolution, lo=0.0)
+    q = real_number("wheel_speed_observer", "jerk_density", jerk_density, lo=0.0, lo_open=True)
+    v0 = real_number("wheel_speed_observer", "initial_rate_std", initial_rate_std, lo=0.0)
     a = _signal(angle, "angle")
     z0 = a[0] + 0.5 * res
     x = (z0, 0.0, 0.0, res * res / 12.0 + 1e-18, 0.0, 0.0, v0 * v0, 0.0, (10.0 * v0) ** 2)

@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba import njit
 
-from mwip import _checks
+from mwip._validate import real_number
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
@@ -108,21 +108,22 @@ class MotorParams:
 
     def __post_init__(self) -> None:
         o = "MotorParams"
-        c = _checks.real
+        c = real_number
         for name in ("supply_voltage", "resistance", "torque_constant", "back_emf_constant",
                      "coulomb_speed"):  # fmt: skip
-            object.__setattr__(self, name, c(o, name, getattr(self, name), low=0.0, strict=True))
+            object.__setattr__(self, name, c(o, name, getattr(self, name), lo=0.0, lo_open=True))
         for name in ("inductance", "coulomb_friction"):
-            object.__setattr__(self, name, c(o, name, getattr(self, name), low=0.0))
-        eta = c(o, "gear_efficiency", self.gear_efficiency, low=0.0, strict=True, high=1.0)
+            object.__setattr__(self, name, c(o, name, getattr(self, name), lo=0.0))
+        eta = c(o, "gear_efficiency", self.gear_efficiency, lo=0.0, lo_open=True, hi=1.0)
         object.__setattr__(self, "gear_efficiency", eta)
-        limit = c(o, "current_limit", self.current_limit, low=0.0, strict=True, allow_inf=True)
+        limit = c(o, "current_limit", self.current_limit, lo=0.0, lo_open=True, finite=False,
+                  unit="A", why="inf: no limit")  # fmt: skip
         object.__setattr__(self, "current_limit", limit)
-        vdb = c(o, "deadband_voltage", self.deadband_voltage, low=0.0,
-                high=self.supply_voltage, high_strict=True)  # fmt: skip
+        vdb = c(o, "deadband_voltage", self.deadband_voltage, lo=0.0,
+                hi=self.supply_voltage, hi_open=True)  # fmt: skip
         object.__setattr__(self, "deadband_voltage", vdb)
-        rs = c(o, "supply_resistance", self.supply_resistance, low=0.0,
-               high=0.5 * self.resistance, high_strict=True)  # fmt: skip
+        rs = c(o, "supply_resistance", self.supply_resistance, lo=0.0,
+               hi=0.5 * self.resistance, hi_open=True)  # fmt: skip
         object.__setattr__(self, "supply_resistance", rs)
 
     def to_array(self) -> np.ndarray:
@@ -312,7 +313,7 @@ def _motor_array(motor: MotorParams) -> np.ndarray:
 def _gear(gear_ratio) -> float:
     if isinstance(gear_ratio, RobotParams):
         return gear_ratio.gear_ratio
-    return _checks.real("drive", "gear_ratio", gear_ratio, low=0.0, strict=True)
+    return real_number("drive", "gear_ratio", gear_ratio, lo=0.0, lo_open=True)
 
 
 def _pair(value, name: str) -> np.ndarray:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba import njit
 
-from mwip import _checks
+from mwip._validate import real_number, whole_number
 from mwip.errors import ParameterError
 from mwip.plant.model import I_G, I_R, _accel, _params_array, _slope_terms, _state, _vector
 from mwip.plant.params import RobotParams
@@ -97,10 +97,10 @@ class IMUParams:
             if len(items) != 3:
                 raise ParameterError(f"{o}.{name} = {value!r}: must be 3 numbers (x, y, z)")
             object.__setattr__(
-                self, name, tuple(_checks.real(o, f"{name}[{i}]", v) for i, v in enumerate(items))
+                self, name, tuple(real_number(o, f"{name}[{i}]", v) for i, v in enumerate(items))
             )
         for name in ("accel_noise", "gyro_noise", "gyro_bias_walk"):
-            object.__setattr__(self, name, _checks.real(o, name, getattr(self, name), low=0.0))
+            object.__setattr__(self, name, real_number(o, name, getattr(self, name), lo=0.0))
 
     def to_array(self) -> np.ndarray:
         """Pack into the float64 layout of the kernels (``IMU_LAYOUT``)."""
@@ -271,7 +271,7 @@ def imu_sample(
     """
     if not isinstance(imu, IMUParams):
         raise TypeError(f"imu must be an IMUParams, got {type(imu).__name__}")
-    Ts = _checks.real("imu_sample", "sampling_period", sampling_period, low=0.0, strict=True)
+    Ts = real_number("imu_sample", "sampling_period", sampling_period, lo=0.0, lo_open=True)
     f = _vector(specific_force, 3, "specific_force")
     w = _vector(rates, 3, "rates")
     b = _vector(bias, 3, "bias")
@@ -288,13 +288,13 @@ def encoder_resolution(counts_per_rev: int, *, gear_ratio: float = 1.0,
     quadrature decoding). On the motor shaft a wheel revolution is ``gear_ratio`` motor
     revolutions: ``2 pi / (counts_per_rev N)``; on the wheel, ``2 pi / counts_per_rev``.
     """
-    cpr = _checks.whole("encoder_resolution", "counts_per_rev", counts_per_rev, low=1)
-    n = _checks.real("encoder_resolution", "gear_ratio", gear_ratio, low=0.0, strict=True)
+    cpr = whole_number("encoder_resolution", "counts_per_rev", counts_per_rev, minimum=1)
+    n = real_number("encoder_resolution", "gear_ratio", gear_ratio, lo=0.0, lo_open=True)
     return 2.0 * math.pi / (cpr * n if on_motor_shaft else cpr)
 
 
 def quantise(angle, resolution: float) -> np.ndarray:
     """Encoder readings ``floor(angle / resolution) resolution`` (rad), elementwise."""
-    res = _checks.real("quantise", "resolution", resolution, low=0.0)
+    res = real_number("quantise", "resolution", resolution, lo=0.0)
     a = np.asarray(angle, dtype=np.float64)
     return np.floor(a / res) * res if res > 0 else a.copy()
