@@ -193,11 +193,11 @@ def test_fast_form_float_stays_close(key, tmp_path):
 def test_ndo_polynomials_against_scipy_expm():
     """exp(-L Ts) and exp(-l33 Ts) from the fast form's polynomials, over every tilt,
     within the stated bounds."""
-    from mwip.codegen._common import _Config
+    from mwip.codegen._common import Config
 
     for controller in (_controller("dscndo"), DSCNDO(x_inv=0.5, sampling_period=0.004),
                        DSCNDO(GEARMOTOR)):  # fmt: skip
-        cfg = _Config(controller)
+        cfg = Config(controller)
         nom = cfg.nominal
         m11, m12, m22, m33, ibl = (nom[n] for n in ("m11", "m12", "m22", "m33", "Ibl"))
         xi = np.array(cfg.x_inv)

@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mwip.control.base import MEASUREMENT_NAMES, CompiledController
+from mwip.errors import ParameterError
 from mwip.plant.model import STATE_NAMES
 
 __all__ = [
@@ -209,7 +210,7 @@ def controller_nlsys(
 
     if memory_size is None:
         if not isinstance(controller, CompiledController):
-            raise ValueError(
+            raise ParameterError(
                 "controller_nlsys: give memory_size (the number of memory entries) for a "
                 "controller that is not one of mwip's built-in ones"
             )
@@ -278,7 +279,7 @@ def closed_loop(controller, scenario, *, rhs: Rhs | None = None, memory_size: in
     ct = _control()
     ts = getattr(controller, "sampling_period", None)
     if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
-        raise ValueError(
+        raise ParameterError(
             f"controller built for a sampling period of {ts!r} s, scenario samples every "
             f"{scenario.sampling_period!r} s"
         )

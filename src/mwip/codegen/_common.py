@@ -18,7 +18,7 @@ import numpy as np
 from mwip._files import write_file
 from mwip.control import _kernels as k
 from mwip.control.base import CompiledController
-from mwip.errors import ParameterError
+from mwip.errors import OutputExistsError, ParameterError
 from mwip.plant.params import PARAM_LAYOUT
 
 _KIND_NAMES = {k.KIND_ZERO: "zero torque", k.KIND_LINEAR: "linear feedback u = K y",
@@ -38,7 +38,7 @@ _PAPER = (
 )
 
 
-def _literal(value: float, precision: str) -> str:
+def literal(value: float, precision: str) -> str:
     """A C literal that parses to exactly ``value`` (double) or its nearest float."""
     value = float(value)
     if math.isinf(value):
@@ -53,20 +53,20 @@ def _literal(value: float, precision: str) -> str:
     return text if precision == "double" else text + "f"
 
 
-def _fill(template: str, subs: dict[str, str], precision: str) -> str:
+def fill(template: str, subs: dict[str, str], precision: str) -> str:
     """``@key@`` -> ``subs[key]``; ```1.5``` -> a literal of the precision."""
-    text = re.sub(r"`([^`]+)`", lambda m: _literal(float(m.group(1)), precision), template)
+    text = re.sub(r"`([^`]+)`", lambda m: literal(float(m.group(1)), precision), template)
     return re.sub(r"@(\w+)@", lambda m: subs[m.group(1)], text)
 
 
-class _Config:
+class Config:
     """The configuration array C, read through names."""
 
     def __init__(self, controller: CompiledController):
         C = np.asarray(controller.config, dtype=np.float64)
         self.kind = int(C[k.C_KIND])
         if self.kind not in _KIND_NAMES or float(self.kind) != C[k.C_KIND]:
-            raise ValueError(f"controller kind {C[k.C_KIND]!r} is not one export_c knows")
+            raise ParameterError(f"controller kind {C[k.C_KIND]!r} is not one export_c knows")
         self.ndo = C[k.C_NDO] != 0.0
         self.x_inv = tuple(float(v) for v in C[k.C_XINV : k.C_XINV + 3])
         # With X^-1 = 0 the observer state z stays 0 and tau_d^ = 0 exactly.
@@ -80,17 +80,17 @@ class _Config:
         self.uses_nominal = self.observer or self.kind in (k.KIND_DSC, *TRACKING_KINDS)
 
 
-def _gain_table(cname: str, K: np.ndarray, precision: str, comment: str) -> str:
+def gain_table(cname: str, K: np.ndarray, precision: str, comment: str) -> str:
     """``comment`` (C comment lines), then ``static const real cname[2][n]``: a row per wheel."""
     rows = []
     for i, wheel in enumerate(("u_r", "u_l")):
-        vals = ", ".join(_literal(v, precision) for v in K[i])
+        vals = ", ".join(literal(v, precision) for v in K[i])
         rows.append(f"    {{{vals}}}, /* {wheel} */")
     return comment + f"static const real {cname}[2][{K.shape[1]}] = {{\n" + "\n".join(rows) + "\n};"
 
 
-def _emit_gain(K: np.ndarray, precision: str) -> str:
-    return _gain_table(
+def emit_gain(K: np.ndarray, precision: str) -> str:
+    return gain_table(
         "K_LINEAR", K, precision,
         "/* Gain K of u = K y, N m per unit of y; columns on y = [theta (rad), theta_dot (rad/s),\n"
         " * psi_dot (rad/s), alpha (rad), alpha_dot (rad/s)].\n"
@@ -99,7 +99,7 @@ def _emit_gain(K: np.ndarray, precision: str) -> str:
     )  # fmt: skip
 
 
-def _intro(controller: CompiledController, cfg: _Config, name: str, precision: str) -> str:
+def controller_intro(controller: CompiledController, cfg: Config, name: str, precision: str) -> str:
     """The comment that opens both files: what generated them, from what."""
     from mwip._version import VERSION as __version__
 
@@ -254,7 +254,7 @@ void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
 _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
 
 
-def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
+def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
     """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
     (declaration, comment) pairs, before ``count``)."""
     P = f"{name}_"
@@ -301,9 +301,9 @@ def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
         "P": P,
         "U": upper,
         "precision": precision,
-        "ts": _literal(cfg.Ts, precision),
+        "ts": literal(cfg.Ts, precision),
         "ts_text": repr(cfg.Ts),
-        "limit": _literal(cfg.limit, precision),
+        "limit": literal(cfg.limit, precision),
         "inf_note": _INF_NOTE if math.isinf(cfg.limit) else "",
         "kind": str(cfg.kind),
         "ndo": "1" if cfg.ndo else "0",
@@ -322,7 +322,7 @@ def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
         if track
         else "",
     }
-    return intro + "\n" + _fill(_HEADER, subs, precision)
+    return intro + "\n" + fill(_HEADER, subs, precision)
 
 
 _CONV_COMMAND = """\
@@ -391,7 +391,7 @@ _RESERVED_C_NAMES = frozenset(
 _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 
 
-def _source(
+def source_text(
     intro: str, name: str, constants: str, code: str, config_title: str = "configuration"
 ) -> str:
     """A generated ``.c`` file: the opening comment, the includes, the scalar type, the
@@ -404,7 +404,7 @@ def _source(
     ])  # fmt: skip
 
 
-def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
+def module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
     """(folder, module name) of a generated module: a folder, or a ``.h``/``.c`` path
     whose folder receives the files and whose stem is the default name."""
     target = Path(path_or_dir)
@@ -426,14 +426,14 @@ def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, st
     return folder, name
 
 
-def _write_module(folder: Path, name: str, header: str, source: str,
+def write_module(folder: Path, name: str, header: str, source: str,
                   overwrite: bool) -> list[Path]:  # fmt: skip
     """Write ``<name>.h`` and ``<name>.c`` (neither, if one exists and not ``overwrite``)."""
     paths = [folder / f"{name}.h", folder / f"{name}.c"]
     if not overwrite:
         existing = [p for p in paths if p.exists()]
         if existing:
-            raise FileExistsError(
+            raise OutputExistsError(
                 f"{existing[0]} already exists; pass overwrite=True to replace it"
             )
     folder.mkdir(parents=True, exist_ok=True)

@@ -54,16 +54,16 @@ import numpy as np
 
 from mwip.codegen._common import (
     TRACKING_KINDS,
-    _Config,
-    _emit_gain,
-    _fill,
-    _gain_table,
-    _header,
-    _intro,
-    _literal,
-    _module_place,
-    _source,
-    _write_module,
+    Config,
+    controller_intro,
+    emit_gain,
+    fill,
+    gain_table,
+    header_text,
+    literal,
+    module_place,
+    source_text,
+    write_module,
 )
 from mwip.codegen.fast import render_fast
 from mwip.control import _kernels as k
@@ -102,7 +102,8 @@ def export_c(
     precision : {"double", "float"}
         Scalar type of the C code.
     overwrite : bool
-        Replace existing files; otherwise an existing file raises ``FileExistsError``.
+        Replace existing files; otherwise an existing file raises
+        :class:`~mwip.errors.OutputExistsError` (a ``FileExistsError``).
     form : {"exact", "fast"}
         ``"exact"``: the kernel's operations in the kernel's order (bit for bit with the
         Python kernel in double on the host). ``"fast"``: the same algorithm rearranged
@@ -116,23 +117,23 @@ def export_c(
         ``[header, source]``.
     """
     if not isinstance(controller, CompiledController):
-        raise TypeError(
+        raise ParameterError(
             "export_c needs a built-in controller (mwip.control.CompiledController), "
             f"got {type(controller).__name__}"
         )
     if precision not in _PRECISIONS:
-        raise ValueError(f"precision = {precision!r}: must be 'double' or 'float'")
+        raise ParameterError(f"precision = {precision!r}: must be 'double' or 'float'")
     if form not in _FORMS:
-        raise ValueError(f"form = {form!r}: must be 'exact' or 'fast'")
+        raise ParameterError(f"form = {form!r}: must be 'exact' or 'fast'")
     if form == "fast":
         _check_fast(controller)
-    folder, name = _module_place(path_or_dir, name, "mwip_ctrl")
+    folder, name = module_place(path_or_dir, name, "mwip_ctrl")
     if form == "fast":
         header, source = render_fast(controller, name, precision)
     else:
         header, source = _render(controller, name, precision)
     _check_finite_code(header + source, controller)
-    paths = _write_module(folder, name, header, source, overwrite)
+    paths = write_module(folder, name, header, source, overwrite)
     return paths
 
 
@@ -162,7 +163,7 @@ def _check_finite_code(text: str, controller) -> None:
 # Rendering
 
 
-def _constants(cfg: _Config) -> list[tuple[str, object, str]]:
+def _constants(cfg: Config) -> list[tuple[str, object, str]]:
     """(name, value or 2x5 array, comment) of every configuration constant."""
     nom = cfg.nominal
     out: list[tuple[str, object, str]] = [
@@ -224,7 +225,7 @@ def _constants(cfg: _Config) -> list[tuple[str, object, str]]:
 
 
 def _emit_lqi_gain(K: np.ndarray, precision: str) -> str:
-    return _gain_table(
+    return gain_table(
         "K_LQI", K, precision,
         "/* Gain K of the LQI u = K z (docs/drive.md), N m per unit of z; columns on\n"
         " * z = [theta (rad), theta_dot (rad/s), psi_dot - v_d/r^ (rad/s), alpha - alpha_d\n"
@@ -232,7 +233,7 @@ def _emit_lqi_gain(K: np.ndarray, precision: str) -> str:
     )  # fmt: skip
 
 
-def _emit_constants(cfg: _Config, body: str, upper: str, precision: str) -> str:
+def _emit_constants(cfg: Config, body: str, upper: str, precision: str) -> str:
     """Definitions of the configuration constants that ``body`` uses."""
     lines = []
     for cname, value, comment in _constants(cfg):
@@ -243,13 +244,13 @@ def _emit_constants(cfg: _Config, body: str, upper: str, precision: str) -> str:
         elif cname == "TORQUE_LIMIT":
             lit = f"{upper}TORQUE_LIMIT"
         elif cname == "K_LINEAR":
-            lines.append(_emit_gain(np.asarray(value), precision))
+            lines.append(emit_gain(np.asarray(value), precision))
             continue
         elif cname == "K_LQI":
             lines.append(_emit_lqi_gain(np.asarray(value), precision))
             continue
         else:
-            lit = _literal(float(value), precision)
+            lit = literal(float(value), precision)
         lines.append(f"/* {comment} */")
         lines.append(f"static const real {cname} = {lit};")
     return "\n".join(lines)
@@ -686,7 +687,7 @@ def _law(template: str, *, inner: bool) -> str:
 
 def _render(controller: CompiledController, name: str, precision: str) -> tuple[str, str]:
     """The header and source text of ``controller``."""
-    cfg = _Config(controller)
+    cfg = Config(controller)
     fn = {f: f if precision == "double" else f + "f"
           for f in ("sin", "cos", "exp", "cosh", "sinh", "sqrt", "asin")}  # fmt: skip
     rotors = cfg.nominal["m12c"] != 0.0  # the kernel's m12c terms; + 0.0 is left out
@@ -729,9 +730,9 @@ def _render(controller: CompiledController, name: str, precision: str) -> tuple[
     step = step.replace("@step_body@", "".join(body).rstrip("\n"))
     step = step.replace("@step_decl@", "    real tau1, tau2, tau3;\n" if cfg.observer else "")
     parts += [reset, step]
-    code = _fill("\n".join(parts), subs, precision)
+    code = fill("\n".join(parts), subs, precision)
     constants = _emit_constants(cfg, code, subs["U"], precision)
 
-    intro = _intro(controller, cfg, name, precision)
-    source = _source(intro, name, constants, code)
-    return _header(cfg, name, precision, intro), source
+    intro = controller_intro(controller, cfg, name, precision)
+    source = source_text(intro, name, constants, code)
+    return header_text(cfg, name, precision, intro), source

@@ -49,7 +49,15 @@ import struct
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
-from mwip.codegen._common import _Config, _emit_gain, _fill, _header, _intro, _literal, _source
+from mwip.codegen._common import (
+    Config,
+    controller_intro,
+    emit_gain,
+    fill,
+    header_text,
+    literal,
+    source_text,
+)
 from mwip.control import _kernels as k
 from mwip.control.base import CompiledController
 
@@ -107,7 +115,7 @@ class NdoSeries:
         max |Ts xi3 ib|.
     """
 
-    def __init__(self, cfg: _Config, precision: str):
+    def __init__(self, cfg: Config, precision: str):
         nom = cfg.nominal
         m11, m22, m33, ibl = (nom[n] for n in ("m11", "m22", "m33", "Ibl"))
         xi1, xi2, xi3 = cfg.x_inv
@@ -179,7 +187,7 @@ class NdoSeries:
         self.e33_degree = n
         self.bound_33 = tail
 
-    def expm(self, g: float, mc: float, cfg: _Config) -> np.ndarray:
+    def expm(self, g: float, mc: float, cfg: Config) -> np.ndarray:
         """exp(A) from the polynomials (float64), A = -Ts X^-1 M^-1 at g, mc = Mc12."""
         xi1, xi2, _ = cfg.x_inv
         nom = cfg.nominal
@@ -211,15 +219,15 @@ def _exp_xy(tr, det):
 
 def ndo_series(controller: CompiledController, precision: str = "double") -> NdoSeries:
     """The fast form's NDO polynomials and error bounds for ``controller``."""
-    return NdoSeries(_Config(controller), precision)
+    return NdoSeries(Config(controller), precision)
 
 
 def _horner(coef, var: str, precision: str) -> str:
     """``c0 + var * (c1 + var * (...))`` as a C expression."""
     coef = [float(c) for c in coef]
-    text = _literal(coef[-1], precision)
+    text = literal(coef[-1], precision)
     for c in reversed(coef[:-1]):
-        text = f"{_literal(c, precision)} + {var} * ({text})"
+        text = f"{literal(c, precision)} + {var} * ({text})"
     return f"({text})"
 
 
@@ -355,7 +363,7 @@ def _bits(value: float, precision: str) -> int:
     return struct.unpack("<Q", struct.pack("<d", float(value)))[0]
 
 
-def _signals_block(cfg: _Config) -> str:
+def _signals_block(cfg: Config) -> str:
     lines = ["    if (signals != 0) {",
              "        for (i = 0; i < @U@N_SIGNALS; ++i) {",
              "            signals[i] = @nan@;",
@@ -380,7 +388,7 @@ def _signals_block(cfg: _Config) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _constants(cfg: _Config, series: NdoSeries | None) -> list[tuple[str, float, str]]:
+def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, str]]:
     nom = cfg.nominal
     xi1, xi2, xi3 = cfg.x_inv
     out = [
@@ -425,14 +433,14 @@ def _constants(cfg: _Config, series: NdoSeries | None) -> list[tuple[str, float,
     return out
 
 
-def _ndo_scale(cfg: _Config) -> float:
+def _ndo_scale(cfg: Config) -> float:
     """The factor folded into y's polynomial: Ts xi when xi1 = xi2 (then the off-diagonal
     entries of -L Ts are both (y g Ts xi) Mc12), else Ts."""
     xi1, xi2, _ = cfg.x_inv
     return cfg.Ts * xi1 if xi1 == xi2 and xi1 != 0.0 else cfg.Ts
 
 
-def _ndo_diagonal(cfg: _Config) -> tuple[float, float]:
+def _ndo_diagonal(cfg: Config) -> tuple[float, float]:
     xi1, xi2, _ = cfg.x_inv
     nom = cfg.nominal
     f = cfg.Ts / _ndo_scale(cfg)
@@ -477,7 +485,7 @@ def _sincos_float(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s.astype(np.float64), c.astype(np.float64)
 
 
-def _reset(cfg: _Config, mc: str) -> str:
+def _reset(cfg: Config, mc: str) -> str:
     dsc = cfg.kind == k.KIND_DSC
     lines = ["void @P@reset(@P@mem *mem, const real y[5])", "{"]
     if dsc:
@@ -509,7 +517,7 @@ def _reset(cfg: _Config, mc: str) -> str:
     return "\n".join(lines)
 
 
-def _step(cfg: _Config, mc: str) -> str:
+def _step(cfg: Config, mc: str) -> str:
     obs, dsc, ndo = cfg.observer, cfg.kind == k.KIND_DSC, cfg.ndo
     trig = obs or dsc
     L = ["void @P@step(const @P@mem *in, @P@mem *out, const real y[5], real torque[2],",
@@ -632,7 +640,7 @@ def _step(cfg: _Config, mc: str) -> str:
     return "\n".join(L)
 
 
-def _ndo_text(cfg: _Config, series: NdoSeries, precision: str) -> str:
+def _ndo_text(cfg: Config, series: NdoSeries, precision: str) -> str:
     xi1, xi2, _ = cfg.x_inv
     scale = _ndo_scale(cfg)
     shared = scale != cfg.Ts
@@ -659,7 +667,7 @@ def _ndo_text(cfg: _Config, series: NdoSeries, precision: str) -> str:
 
 def render_fast(controller: CompiledController, name: str, precision: str) -> tuple[str, str]:
     """The header and source text of the fast form of ``controller``."""
-    cfg = _Config(controller)
+    cfg = Config(controller)
     series = NdoSeries(cfg, precision) if cfg.observer else None
     dsc = cfg.kind == k.KIND_DSC
     trig = cfg.observer or dsc
@@ -680,9 +688,9 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         else:
             p1, p2, p3 = _pio2_parts()
             parts.append(
-                _SINCOS_FLOAT.replace("@PIO2_1@", _literal(p1, precision))
-                .replace("@PIO2_2@", _literal(p2, precision))
-                .replace("@PIO2_3@", _literal(p3, precision))
+                _SINCOS_FLOAT.replace("@PIO2_1@", literal(p1, precision))
+                .replace("@PIO2_2@", literal(p2, precision))
+                .replace("@PIO2_3@", literal(p3, precision))
                 .replace("@PIO4_BITS@", f"0x{_bits(math.pi / 4, precision):08x}")
                 .replace("@sincos_err@", _sincos_error(precision))
             )  # fmt: skip
@@ -698,26 +706,26 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         parts.append(_DSC_VIRTUAL)
     parts.append(_reset(cfg, mc))
     parts.append(_step(cfg, mc))
-    code = _fill("\n".join(parts), subs, precision)
+    code = fill("\n".join(parts), subs, precision)
 
     lines = []
     for cname, value, comment in _constants(cfg, series):
         if re.search(rf"\b{cname}\b", code):
             lines += [
                 f"/* {comment} */",
-                f"static const real {cname} = {_literal(value, precision)};",
+                f"static const real {cname} = {literal(value, precision)};",
             ]
     if cfg.kind == k.KIND_LINEAR and "K_LINEAR" in code:
-        lines.append(_emit_gain(cfg.gains.reshape(2, 5), precision))
+        lines.append(emit_gain(cfg.gains.reshape(2, 5), precision))
 
-    intro = _intro(controller, cfg, name, precision)
+    intro = controller_intro(controller, cfg, name, precision)
     intro = intro.replace(
         " */",
         " *\n * FAST FORM (mwip.codegen.fast): the same algorithm up to rounding, arranged for\n"
         " * a small chip (one sin/cos per step, constants folded, the NDO exponentials as\n"
         " * polynomials with the error bounds stated at ndo_update). */", 1,
     ) if intro.endswith(" */") else intro  # fmt: skip
-    source = _source(
+    source = source_text(
         intro, name, "\n".join(lines), code, "configuration (folded at generation time)"
     )
     extra = [
@@ -726,4 +734,4 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
         ("inv_det_prev;", "1/det M(theta) of the previous sample, 1/(kg^2 m^4)"),
         ("inv_b_prev;", "1/(m33^ + Ibl^ sin^2 theta) of the previous sample, 1/(kg m^2)"),
     ]
-    return _header(cfg, name, precision, intro, extra), source
+    return header_text(cfg, name, precision, intro, extra), source

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip.codegen._common import _fill, _literal, _module_place, _source, _write_module
+from mwip.codegen._common import fill, literal, module_place, source_text, write_module
 from mwip.errors import ParameterError
 from mwip.plant.motor import MOTOR_LAYOUT, MotorParams
 from mwip.sim.simulation import (
@@ -71,7 +71,7 @@ def check_io(scenario: Scenario, motor_nominal: MotorParams | None = None) -> Mo
     """The nominal motor of a scenario :func:`export_io` can write, or a ParameterError
     saying why it cannot."""
     if not isinstance(scenario, Scenario):
-        raise TypeError(f"export_io needs a Scenario, got {type(scenario).__name__}")
+        raise ParameterError(f"export_io needs a Scenario, got {type(scenario).__name__}")
     if scenario.imu is None:
         raise ParameterError(
             "export_io: the scenario has no IMU (Scenario.imu / [imu]); the firmware's "
@@ -555,15 +555,15 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
     parts += [_TORQUE_TO_DUTY, _API]
     text = "\n".join(parts)
     text = text.replace("@tilt_code@", subs.pop("tilt_code"))
-    code = _fill(text, subs, precision)
+    code = fill(text, subs, precision)
     consts = [
         f"/* sampling period Ts, s */\nstatic const real TS = {name.upper()}_SAMPLING_PERIOD;"
     ]
     for cname, value, comment in _constants(cfg):
         text = "\n * ".join(textwrap.wrap(comment, 84, break_on_hyphens=False))
-        consts.append(f"/* {text} */\nstatic const real {cname} = {_literal(value, precision)};")
+        consts.append(f"/* {text} */\nstatic const real {cname} = {literal(value, precision)};")
     intro = _intro(cfg, name, precision)
-    source = _source(intro, name, "\n".join(consts), code)
+    source = source_text(intro, name, "\n".join(consts), code)
     sens = cfg.scenario.sensors
     fields = [
         (f"{name}_real tilt[{ntilt}];",
@@ -580,7 +580,7 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         "P": f"{name}_",
         "U": f"{name.upper()}_",
         "precision": precision,
-        "ts": _literal(cfg.Ts, precision),
+        "ts": literal(cfg.Ts, precision),
         "ts_text": repr(cfg.Ts),
         "tilt_kind": str(TILT_ESTIMATORS.index(cfg.tilt)),
         "speed_kind": str(SPEED_ESTIMATORS.index(cfg.speed)),
@@ -643,9 +643,9 @@ def export_io(
     nominal = check_io(scenario, motor_nominal)
     if precision not in _PRECISIONS:
         raise ParameterError(f"precision = {precision!r}: must be 'double' or 'float'")
-    folder, name = _module_place(path_or_dir, name, "mwip_io")
+    folder, name = module_place(path_or_dir, name, "mwip_io")
     header, source = _render(_IOConfig(scenario, nominal), name, precision)
-    return _write_module(folder, name, header, source, overwrite)
+    return write_module(folder, name, header, source, overwrite)
 
 
 def raw_readings(result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:

@@ -20,33 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mwip._validate import real_number
 from mwip.control import _kernels as k
+from mwip.control._config import as_measurement, config_array, read_only
 from mwip.errors import ParameterError
-from mwip.plant.params import RobotParams
 
 __all__ = ["CompiledController", "ZeroController", "StateFeedback", "MEASUREMENT_NAMES"]
 
 MEASUREMENT_NAMES = ("theta", "theta_dot", "psi_dot", "alpha", "alpha_dot")
-
-
-def _check_limit(torque_limit: float) -> float:
-    return real_number("", "torque_limit", torque_limit, lo=0.0, lo_open=True, finite=False,
-                       unit="N m per wheel (inf for none)")  # fmt: skip
-
-
-def _check_period(sampling_period: float) -> float:
-    return real_number("", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s")
-
-
-def _measurement(y) -> np.ndarray:
-    arr = np.asarray(y, dtype=np.float64)
-    if arr.shape != (5,):
-        raise ParameterError(
-            "measurement y must have 5 entries [theta, theta_dot, psi_dot, alpha, alpha_dot], "
-            f"got shape {arr.shape}"
-        )
-    return arr
 
 
 def _command(command) -> tuple[float, float]:
@@ -58,11 +38,6 @@ def _command(command) -> tuple[float, float]:
             f"command must be 2 finite values [v_d (m/s), omega_d (rad/s)], got {command!r}"
         )
     return float(arr[0]), float(arr[1])
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr.flags.writeable = False
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,13 +59,13 @@ class CompiledController:
                 f"controller {self.name!r}: its configuration (gains, nominal parameters "
                 "and the constants derived from them) is not finite"
             )
-        _frozen(self.config)
+        read_only(self.config)
 
     # --- interface -----------------------------------------------------------------
     def reset(self, y0) -> np.ndarray:
         mem = np.empty(self.memory_size)
-        k.ctrl_reset(self.config, _measurement(y0), mem)
-        return _frozen(mem)
+        k.ctrl_reset(self.config, as_measurement(y0), mem)
+        return read_only(mem)
 
     def step(self, memory: np.ndarray, y, command=None) -> tuple[np.ndarray, np.ndarray]:
         """One sample: (torque (N m), next memory). ``command`` = [v_d (m/s), omega_d
@@ -102,7 +77,7 @@ class CompiledController:
         mem = np.array(memory, dtype=np.float64)
         u = np.asarray(torque, dtype=np.float64)
         k.ctrl_applied(mem, float(u[0]), float(u[1]))
-        return _frozen(mem)
+        return read_only(mem)
 
     def signals(self, memory: np.ndarray, y, command=None) -> dict[str, float]:
         """Internal signals of the step from ``memory`` with measurement ``y``."""
@@ -117,8 +92,8 @@ class CompiledController:
         out = np.empty(n)
         sig = np.empty(k.N_SIGNALS_ALL)
         v_d, omega_d = _command(command)
-        ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig, v_d, omega_d)
-        return np.array([ur, ul]), _frozen(out), sig
+        ur, ul = k.ctrl_step(self.config, mem, as_measurement(y), out, sig, v_d, omega_d)
+        return np.array([ur, ul]), read_only(out), sig
 
     # --- properties ----------------------------------------------------------------
     @property
@@ -148,36 +123,13 @@ class CompiledController:
         return f"<{type(self).__name__} {self.name!r}>"
 
 
-def _config(
-    kind: int,
-    *,
-    nominal: RobotParams | None,
-    sampling_period: float,
-    torque_limit: float,
-    x_inv=(0.0, 0.0, 0.0),
-    ndo: bool = False,
-    gains=(),
-) -> np.ndarray:
-    C = np.zeros(k.C_SIZE)
-    C[k.C_KIND] = kind
-    C[k.C_LIMIT] = _check_limit(torque_limit)
-    C[k.C_TS] = _check_period(sampling_period)
-    C[k.C_NDO] = 1.0 if ndo else 0.0
-    C[k.C_XINV : k.C_XINV + 3] = x_inv
-    nom = nominal if nominal is not None else RobotParams.reference()
-    C[k.C_NOM : k.C_GAIN] = nom.to_array()
-    gains = np.asarray(gains, dtype=np.float64).ravel()
-    C[k.C_GAIN : k.C_GAIN + gains.size] = gains
-    return C
-
-
 class ZeroController(CompiledController):
     """Applies no torque (open loop)."""
 
     def __init__(self, *, sampling_period: float = 0.005, torque_limit: float = math.inf):
         super().__init__(
-            _config(k.KIND_ZERO, nominal=None, sampling_period=sampling_period,
-                    torque_limit=torque_limit),
+            config_array(k.KIND_ZERO, nominal=None, sampling_period=sampling_period,
+                         torque_limit=torque_limit),
             name="zero",
         )  # fmt: skip
 
@@ -197,8 +149,8 @@ class StateFeedback(CompiledController):
         if K.shape != (2, 5) or not np.all(np.isfinite(K)):
             raise ParameterError(f"K must be a finite (2, 5) array on y = {MEASUREMENT_NAMES}")
         super().__init__(
-            _config(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
-                    torque_limit=torque_limit, gains=K),
+            config_array(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
+                         torque_limit=torque_limit, gains=K),
             name=name,
         )  # fmt: skip
 

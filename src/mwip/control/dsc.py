@@ -20,7 +20,8 @@ from dataclasses import dataclass, fields
 
 from mwip._validate import real_number
 from mwip.control import _kernels as k
-from mwip.control.base import CompiledController, _config
+from mwip.control._config import config_array
+from mwip.control.base import CompiledController
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
@@ -93,7 +94,7 @@ class DSC(CompiledController):
         nominal = nominal if nominal is not None else RobotParams.reference()
         x = check_x_inv(x_inv)
         ndo = self.compensates
-        C = _config(
+        C = config_array(
             k.KIND_DSC, nominal=nominal, sampling_period=sampling_period,
             torque_limit=torque_limit, x_inv=x, ndo=ndo, gains=gains.as_tuple(),
         )  # fmt: skip

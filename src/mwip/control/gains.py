@@ -39,8 +39,8 @@ from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 
 __all__ = ["DSCSettings", "LQRSettings", "ControllerGains", "gains_from_dict",
-           "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS", "LQR_KEYS",
-           "TUNABLE"]  # fmt: skip
+           "settings_from_dict", "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS",
+           "LQR_KEYS", "TUNABLE"]  # fmt: skip
 
 #: Scenario-file keys of the DSC settings and the DSCGains field each sets.
 DSC_KEYS = {
@@ -164,10 +164,28 @@ class ControllerGains:
         elif name == "lqr" and ("Q" in values or "R" in values):
             merged.pop("K", None)
         merged.update(values)
-        return replace(self, **{name: _settings(name, merged, f"controller.{name}")})
+        return replace(self, **{name: settings_from_dict(name, merged, f"controller.{name}")})
 
 
-def _settings(name: str, table: dict, where: str):
+def settings_from_dict(
+    name: str, table: dict, where: str = "controller"
+) -> DSCSettings | LQRSettings:
+    """The settings of controller ``name`` from its scenario-file table, validated.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`TUNABLE` (``"dsc"``, ``"dscndo"``, ``"lqr"``).
+    table : dict
+        The table's keys and values (``{"k11_per_s": 40.0, "x_inv": 0.03}``, ``{"Q": ...}``).
+    where : str
+        Where the table comes from, for the error messages (``"controller.dscndo"``).
+
+    Returns
+    -------
+    DSCSettings or LQRSettings
+        Missing keys keep the defaults.
+    """
     if name in ("dsc", "dscndo"):
         allowed = set(DSC_KEYS) | {"x_inv"}
         _unknown_keys(where, table, allowed)
@@ -213,7 +231,7 @@ def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
             )
         if not isinstance(table, dict):
             raise ParameterError(f"{where}: controller.{name} must be a table")
-        out = replace(out, **{name: _settings(name, table, f"{where}.{name}")})
+        out = replace(out, **{name: settings_from_dict(name, table, f"{where}.{name}")})
     return out
 
 

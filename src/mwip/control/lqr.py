@@ -20,6 +20,8 @@ import numpy as np
 import scipy.linalg
 
 from mwip._validate import real_number
+from mwip.control._config import check_sampling_period
+from mwip.control._zoh import zoh_cost
 from mwip.control.base import MEASUREMENT_NAMES, StateFeedback
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
@@ -122,24 +124,6 @@ def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     return LinearModel(A, B, offset)
 
 
-def _zoh_cost(A, B, Q, R, Ts):
-    """Exact sampled-data equivalent of the continuous cost (Van Loan)."""
-    n, m = B.shape
-    Az = np.zeros((n + m, n + m))
-    Az[:n, :n] = A
-    Az[:n, n:] = B
-    Qz = scipy.linalg.block_diag(Q, R)
-    big = np.zeros((2 * (n + m), 2 * (n + m)))
-    big[: n + m, : n + m] = -Az.T
-    big[: n + m, n + m :] = Qz
-    big[n + m :, n + m :] = Az
-    E = scipy.linalg.expm(big * Ts)
-    Phi_z = E[n + m :, n + m :]
-    Qd_z = Phi_z.T @ E[: n + m, n + m :]
-    Qd_z = 0.5 * (Qd_z + Qd_z.T)
-    return Phi_z[:n, :n], Phi_z[:n, n:], Qd_z[:n, :n], Qd_z[n:, n:], Qd_z[:n, n:]
-
-
 def lqr_gain(
     model: LinearModel,
     Q=None,
@@ -169,10 +153,8 @@ def lqr_gain(
                 P = scipy.linalg.solve_continuous_are(A, B, Q, R)
                 K = np.linalg.solve(R, B.T @ P) * -1.0
             else:
-                Ts = real_number(
-                    "", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s"
-                )
-                Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, Ts)
+                Ts = check_sampling_period(sampling_period)
+                Phi, Gam, Qd, Rd, Nd = zoh_cost(A, B, Q, R, Ts)
                 P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
                 K = -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -282,11 +264,8 @@ def sampled_loop_eigenvalues(
     """
     p = params
     Ts = controller.sampling_period
-    tau = float(actuation_delay)
-    if not 0.0 <= tau <= Ts:
-        raise ParameterError(
-            f"actuation_delay = {actuation_delay!r}: must lie in [0, Ts = {Ts!r}] s"
-        )
+    tau = real_number("", "actuation_delay", actuation_delay, lo=0.0, hi=Ts, unit="s",
+                      why="at most the sampling period Ts")  # fmt: skip
     lm = linearize(p)
     # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
     A = np.zeros((6, 6))

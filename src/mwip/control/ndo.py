@@ -19,7 +19,8 @@ import numpy as np
 
 from mwip._validate import real_number
 from mwip.control import _kernels as k
-from mwip.control.base import CompiledController, _check_period, _config
+from mwip.control._config import check_sampling_period, config_array
+from mwip.control.base import CompiledController
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
@@ -122,7 +123,7 @@ class NDO:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x_inv", check_x_inv(self.x_inv, owner="NDO"))
-        object.__setattr__(self, "sampling_period", _check_period(self.sampling_period))
+        object.__setattr__(self, "sampling_period", check_sampling_period(self.sampling_period))
         if not isinstance(self.nominal, RobotParams):
             raise ParameterError(
                 f"NDO.nominal must be a RobotParams, got {type(self.nominal).__name__}"
@@ -143,7 +144,9 @@ class NDO:
         and yaw channels; it is the paper's for DSC and applies to any controller.
         """
         if not isinstance(controller, CompiledController):
-            raise TypeError("NDO.wrap needs a built-in (compiled) controller")
+            raise ParameterError(
+                f"NDO.wrap needs a built-in (compiled) controller, got {type(controller).__name__}"
+            )
         C = np.array(controller.config)
         C[k.C_NDO] = 1.0
         C[k.C_XINV : k.C_XINV + 3] = self.x_inv
@@ -170,7 +173,7 @@ class NDO:
         u = np.asarray(torque, dtype=np.float64)
         if y.ndim != 2 or y.shape[1] != 5 or u.shape != (y.shape[0], 2):
             raise ParameterError("estimate needs measurement (n, 5) and torque (n, 2)")
-        C = _config(
+        C = config_array(
             k.KIND_ZERO, nominal=self.nominal, sampling_period=self.sampling_period,
             torque_limit=math.inf, x_inv=self.x_inv,
         )  # fmt: skip

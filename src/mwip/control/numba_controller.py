@@ -40,7 +40,12 @@ import numpy as np
 from numba import njit
 
 from mwip._validate import whole_number
-from mwip.control.base import _check_limit, _check_period, _frozen, _measurement
+from mwip.control._config import (
+    as_measurement,
+    check_sampling_period,
+    check_torque_limit,
+    read_only,
+)
 from mwip.errors import ParameterError
 
 __all__ = ["NumbaController", "zero_reset"]
@@ -71,25 +76,25 @@ class NumbaController:
             raise ParameterError("params: every entry must be finite")
         self.step_fn = step
         self.reset_fn = reset if reset is not None else zero_reset
-        self.params = _frozen(p)
+        self.params = read_only(p)
         self.memory_size = whole_number("NumbaController", "memory_size", memory_size,
                                         minimum=1)  # fmt: skip
-        self.sampling_period = _check_period(sampling_period)
-        self.torque_limit = _check_limit(torque_limit)
+        self.sampling_period = check_sampling_period(sampling_period)
+        self.torque_limit = check_torque_limit(torque_limit)
         self.name = str(name)
         self.signal_names = ()
 
     # --- the Python interface (slow path, e.g. for python-control) ---------------------
     def reset(self, y0) -> np.ndarray:
         mem = np.zeros(self.memory_size)
-        self.reset_fn(self.params, _measurement(y0), mem)
-        return _frozen(mem)
+        self.reset_fn(self.params, as_measurement(y0), mem)
+        return read_only(mem)
 
     def step(self, memory, y):
         nxt = np.empty(self.memory_size)
         ur, ul = self.step_fn(self.params, np.asarray(memory, dtype=np.float64),
-                              _measurement(y), nxt)  # fmt: skip
-        return np.array([ur, ul]), _frozen(nxt)
+                              as_measurement(y), nxt)  # fmt: skip
+        return np.array([ur, ul]), read_only(nxt)
 
     def identity(self) -> dict:
         """What a study's identity records: the name, a hash of the parameters and of

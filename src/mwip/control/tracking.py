@@ -22,9 +22,11 @@ import numpy as np
 
 from mwip._validate import real_number
 from mwip.control import _kernels as k
-from mwip.control.base import CompiledController, _config
+from mwip.control._config import check_sampling_period, config_array
+from mwip.control._zoh import zoh_cost
+from mwip.control.base import CompiledController
 from mwip.control.dsc import DSCGains
-from mwip.control.lqr import _zoh_cost, linearize
+from mwip.control.lqr import linearize
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
@@ -103,7 +105,7 @@ class DriveDSCNDO(CompiledController):
         if not isinstance(drive, DriveGains):
             raise ParameterError(f"drive must be a DriveGains, got {type(drive).__name__}")
         nominal = nominal if nominal is not None else RobotParams.reference()
-        C = _config(
+        C = config_array(
             k.KIND_DRIVE, nominal=nominal, sampling_period=sampling_period,
             torque_limit=torque_limit, x_inv=check_x_inv(x_inv), ndo=True,
             gains=gains.as_tuple() + drive.as_tuple(),
@@ -135,8 +137,9 @@ class LQI(CompiledController):
         if K.shape != (2, k.LQI_N) or not np.all(np.isfinite(K)):
             raise ParameterError(f"K must be a finite (2, {k.LQI_N}) array on {LQI_STATE_NAMES}")
         nominal = nominal if nominal is not None else RobotParams.reference()
-        C = _config(k.KIND_LQI, nominal=nominal, sampling_period=sampling_period,
-                    torque_limit=torque_limit, x_inv=(PAPER_X_INV,) * 3, gains=K)  # fmt: skip
+        C = config_array(k.KIND_LQI, nominal=nominal, sampling_period=sampling_period,
+                         torque_limit=torque_limit, x_inv=(PAPER_X_INV,) * 3,
+                         gains=K)  # fmt: skip
         super().__init__(C, name=str(name),
                          signal_names=("tau_hat_1", "tau_hat_2", "tau_hat_3", "alpha_d",
                                        "pos_err"))  # fmt: skip
@@ -157,7 +160,8 @@ class LQI(CompiledController):
         R = 800.0 * np.eye(2) if R is None else np.asarray(R)
         import scipy.linalg
 
-        Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, sampling_period)
+        Ts = check_sampling_period(sampling_period)
+        Phi, Gam, Qd, Rd, Nd = zoh_cost(A, B, Q, R, Ts)
         P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
         K = -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
         return cls(K, nominal=nominal, sampling_period=sampling_period,

@@ -19,13 +19,18 @@ import struct
 import subprocess
 import tempfile
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from mwip.codegen._common import TRACKING_KINDS
+from mwip.control.base import CompiledController
 from mwip.errors import EmulationError
 from mwip.firmware._build import Firmware
+from mwip.sim.simulation import Scenario, SimulationResult, simulate
 
-__all__ = ["Link"]
+__all__ = ["Link", "closed_loop"]
 
 _TIMEOUT_S = 60.0  # per reply: generous for the instruction-tracing mode
 
@@ -276,3 +281,29 @@ class Link:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_PIL = TypeVar("_PIL")
+
+
+def closed_loop(
+    pil_class: Callable[[Link, CompiledController], _PIL],
+    firmware: Firmware,
+    controller: CompiledController,
+    scenario: Scenario,
+    count_instructions: bool,
+) -> tuple[_PIL, Link, SimulationResult, int, float]:
+    """``simulate`` with ``pil_class(link, controller)`` on the emulated chip.
+
+    Returns
+    -------
+    tuple
+        (the PIL controller, its closed link, the result, the peak stack in bytes, the
+        wall time in s).
+    """
+    t0 = time.perf_counter()
+    with Link(firmware, count_instructions=count_instructions) as link:
+        pil = pil_class(link, controller)
+        result = simulate(pil, scenario)
+        unused, size = link.stack()
+    return pil, link, result, int(size - unused), time.perf_counter() - t0

@@ -10,7 +10,6 @@ checked on every call, so a step cannot silently be repeated or skipped.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 from mwip.control.base import CompiledController
 from mwip.errors import ControllerError
 from mwip.firmware._build import Firmware
-from mwip.firmware._link import Link
+from mwip.firmware._link import Link, closed_loop
 from mwip.sim.metrics import run_metrics
 from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
 
@@ -131,7 +130,7 @@ def run_pil(
     -------
     PILRun
     """
-    pil, link, result, stack, wall = _closed_loop(
+    pil, link, result, stack, wall = closed_loop(
         PILController, firmware, controller, scenario, count_instructions
     )
     if firmware.target.name == "atmega328p":
@@ -142,17 +141,6 @@ def run_pil(
         cost = None
     return PILRun(result=result, firmware=firmware, step_cost=cost,
                   stack_bytes=stack, wall_time_s=wall)  # fmt: skip
-
-
-def _closed_loop(pil_class, firmware, controller, scenario, count_instructions):
-    """``simulate`` with ``pil_class(link, controller)`` on the emulated chip: (the PIL
-    controller, its closed link, the result, the peak stack in bytes, the wall time, s)."""
-    t0 = time.perf_counter()
-    with Link(firmware, count_instructions=count_instructions) as link:
-        pil = pil_class(link, controller)
-        result = simulate(pil, scenario)
-        unused, size = link.stack()
-    return pil, link, result, int(size - unused), time.perf_counter() - t0
 
 
 def replay_python(

@@ -21,8 +21,8 @@ from mwip.control.base import CompiledController
 from mwip.control.motor_drive import VoltageDrive
 from mwip.errors import ParameterError
 from mwip.firmware._build import Firmware
-from mwip.firmware._link import Link
-from mwip.firmware.pil import PILController, _closed_loop, replay_python
+from mwip.firmware._link import Link, closed_loop
+from mwip.firmware.pil import PILController, replay_python
 from mwip.plant.motor import MotorParams
 from mwip.sim.metrics import run_metrics
 from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
@@ -119,7 +119,7 @@ def run_pil_io(
         raise ParameterError(
             "run_pil_io: the firmware has no io block; build it with io=<scenario> (--io)"
         )
-    pil, link, result, stack, wall = _closed_loop(
+    pil, link, result, stack, wall = closed_loop(
         PILIOController, firmware, controller, scenario, count_instructions
     )
     sections = ("sense", "controller", "duty")

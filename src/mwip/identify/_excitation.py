@@ -17,18 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip.errors import OutputExistsError, ParameterError
+from mwip._validate import real_number, whole_number
+from mwip.errors import OutputExistsError
 
 __all__ = ["PRBS", "Chirp", "Excitation", "Excited", "export_excitation_c"]
 
 _LFSR_TAPS = 0xB400  # x^16 + x^14 + x^13 + x^11 + 1, maximal length (Galois form)
-
-
-def _positive(owner: str, name: str, value, *, integer: bool = False) -> None:
-    ok = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok or not math.isfinite(value) or value <= 0:
-        kind = "a whole number >= 1" if integer else "a finite number > 0"
-        raise ParameterError(f"{owner}.{name} = {value!r}: must be {kind}")
 
 
 @dataclass(frozen=True)
@@ -44,14 +38,12 @@ class PRBS:
     seed: int = 1
 
     def __post_init__(self) -> None:
-        _positive("PRBS", "amplitude", self.amplitude)
-        _positive("PRBS", "hold", self.hold, integer=True)
-        if (
-            isinstance(self.seed, bool)
-            or not isinstance(self.seed, int)
-            or not 1 <= self.seed <= 0xFFFF
-        ):
-            raise ParameterError(f"PRBS.seed = {self.seed!r}: must be a whole number in 1..65535")
+        a = real_number("PRBS", "amplitude", self.amplitude, lo=0.0, lo_open=True, unit="N m")
+        hold = whole_number("PRBS", "hold", self.hold, minimum=1, why="control periods per bit")
+        seed = whole_number("PRBS", "seed", self.seed, minimum=1, maximum=0xFFFF)
+        object.__setattr__(self, "amplitude", a)
+        object.__setattr__(self, "hold", hold)
+        object.__setattr__(self, "seed", seed)
 
     def values(self, n: int, sampling_period: float) -> np.ndarray:
         """The first ``n`` samples (N m); the same as ``mwip_prbs_next`` in C."""
@@ -79,8 +71,10 @@ class Chirp:
     period: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("amplitude", "f0", "f1", "period"):
-            _positive("Chirp", name, getattr(self, name))
+        for name, unit in (("amplitude", "N m"), ("f0", "Hz"), ("f1", "Hz"), ("period", "s")):
+            value = real_number("Chirp", name, getattr(self, name), lo=0.0, lo_open=True,
+                                unit=unit)  # fmt: skip
+            object.__setattr__(self, name, value)
 
     def values(self, n: int, sampling_period: float) -> np.ndarray:
         """The first ``n`` samples (N m); the same as ``mwip_chirp_next`` in C."""

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mwip._validate import real_number, whole_number
 from mwip.errors import LogError, ParameterError
 from mwip.identify._log import ExperimentLog
 from mwip.identify._models import simulate_segments
@@ -84,12 +85,9 @@ class FitOptions:
     refine: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("segment_duration", "cutoff"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ParameterError(f"FitOptions.{name} = {v!r}: must be a finite number > 0")
-        if not isinstance(self.substeps, int) or self.substeps < 1:
-            raise ParameterError(f"FitOptions.substeps = {self.substeps!r}: must be >= 1")
+        for name, unit in (("segment_duration", "s"), ("cutoff", "Hz")):
+            real_number("FitOptions", name, getattr(self, name), lo=0.0, lo_open=True, unit=unit)
+        whole_number("FitOptions", "substeps", self.substeps, minimum=1)
 
 
 def noise_level(x: np.ndarray) -> float:

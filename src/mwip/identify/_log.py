@@ -47,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import write_file
-from mwip.errors import LogError
+from mwip._validate import is_real, real_number, whole_number
+from mwip.errors import LogError, ParameterError
 
 __all__ = [
     "ExperimentLog",
@@ -102,19 +103,17 @@ class ExperimentLog:
             raise LogError(
                 f"{where}: experiment = {self.experiment!r}; allowed: {', '.join(EXPERIMENTS)}"
             )
-        for key in ("sampling_period", "r", "b", "g"):
-            value = getattr(self, key)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise LogError(f"{where}: {key} = {value!r}; must be a finite number > 0")
-        for key in ("mb", "mw"):
-            value = getattr(self, key)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise LogError(f"{where}: {key} = {value!r}; must be a finite number > 0")
-        if not (isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0):
-            raise LogError(f"{where}: torque_limit = {self.torque_limit!r}; must be > 0 N m")
-        cpr = self.encoder_cpr
-        if isinstance(cpr, bool) or not isinstance(cpr, (int, np.integer)) or cpr < 1:
-            raise LogError(f"{where}: encoder_cpr = {cpr!r}; must be a whole number >= 1")
+        units = {"sampling_period": "s", "r": "m", "b": "m", "g": "m/s^2", "mb": "kg", "mw": "kg"}
+        try:
+            for key, unit in units.items():
+                value = getattr(self, key)
+                if value is not None or key not in ("mb", "mw"):  # the masses are optional
+                    real_number("", key, value, lo=0.0, lo_open=True, unit=unit)
+            real_number("", "torque_limit", self.torque_limit, lo=0.0, lo_open=True,
+                        finite=False, unit="N m", why="inf: no limit")  # fmt: skip
+            whole_number("", "encoder_cpr", self.encoder_cpr, minimum=1)
+        except ParameterError as exc:
+            raise LogError(f"{where}: {exc}") from None
         n = len(self.time)
         shapes = {"torque": (n, 2), "counts": (n, 2), "gyro": (n,), "tilt": (n,)}
         for key, shape in shapes.items():
@@ -231,7 +230,7 @@ def _toml(path: Path) -> dict:
         ("measured", k) for k in _MEASURED_KEYS
     ]:
         value = data.get(table, {}).get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        if value is not None and not is_real(value):
             raise _fail(path, f"[{table}] {key} = {value!r} must be a number")
     return data
 

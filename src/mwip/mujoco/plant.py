@@ -74,7 +74,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from mwip.errors import ParameterError
+from mwip._validate import real_number, whole_number
+from mwip.errors import ControllerError, ParameterError
 from mwip.plant.model import STATE_NAMES, _slope_terms
 from mwip.plant.params import RobotParams
 from mwip.sim.simulation import register_plant
@@ -138,25 +139,19 @@ class MujocoOptions:
     integrator: str = "RK4"
 
     def __post_init__(self) -> None:
-        for name in ("timestep", "friction"):
-            value = getattr(self, name)
-            if not _positive(value):
-                raise ParameterError(
-                    f"MujocoOptions.{name} = {value!r}: must be a finite value > 0"
-                )
-        if not _positive(self.impratio) or self.impratio < 1.0:
-            raise ParameterError(f"MujocoOptions.impratio = {self.impratio!r}: must be >= 1")
+        o = "MujocoOptions"
+        real_number(o, "timestep", self.timestep, lo=0.0, lo_open=True, unit="s")
+        real_number(o, "friction", self.friction, lo=0.0, lo_open=True)
+        real_number(o, "impratio", self.impratio, lo=1.0)
         tc = self.contact_timeconst
-        if tc is not None and (not _positive(tc) or tc < 2.0 * self.timestep * (1 - 1e-9)):
-            raise ParameterError(
-                f"MujocoOptions.contact_timeconst = {tc!r}: must be >= 2 x timestep = "
-                f"{2 * self.timestep!r} s (or None)"
-            )
-        it = self.noslip_iterations
-        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 0:
-            raise ParameterError(
-                f"MujocoOptions.noslip_iterations = {it!r}: must be a whole number >= 0"
-            )
+        if tc is not None:
+            real_number(o, "contact_timeconst", tc, lo=0.0, lo_open=True, unit="s", why="or None")
+            if tc < 2.0 * self.timestep * (1 - 1e-9):
+                raise ParameterError(
+                    f"MujocoOptions.contact_timeconst = {tc!r}: must be >= 2 x timestep = "
+                    f"{2 * self.timestep!r} s (or None)"
+                )
+        whole_number(o, "noslip_iterations", self.noslip_iterations, minimum=0)
         if self.integrator not in _INTEGRATORS:
             raise ParameterError(
                 f"MujocoOptions.integrator = {self.integrator!r}: choose one of "
@@ -175,15 +170,6 @@ class MujocoOptions:
                 f"MujocoOptions has no field(s) {sorted(unknown)}; allowed: {', '.join(allowed)}"
             )
         return replace(self, **changes)
-
-
-def _positive(value) -> bool:
-    return (
-        not isinstance(value, bool)
-        and isinstance(value, (int, float, np.integer, np.floating))
-        and math.isfinite(value)
-        and value > 0
-    )
 
 
 def _plane_frame(slope: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,7 +206,7 @@ def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | No
     """
     if not isinstance(params, RobotParams):
         raise ParameterError(f"params must be a RobotParams, got {type(params).__name__}")
-    if not (isinstance(slope, (int, float, np.floating)) and abs(slope) < math.pi / 2):
+    if not abs(real_number("", "slope", slope, unit="rad")) < math.pi / 2:
         raise ParameterError(f"slope = {slope!r}: must be a finite angle in (-pi/2, pi/2) rad")
     o = options or MujocoOptions()
     p = params
@@ -650,7 +636,7 @@ def simulate_mujoco(
         )
     for attr in ("reset", "step"):
         if not callable(getattr(controller, attr, None)):
-            raise TypeError(
+            raise ParameterError(
                 f"controller {controller!r} has no {attr}() method; a controller needs "
                 "reset(y0) -> memory and step(memory, y) -> (torque, memory)"
             )
@@ -701,7 +687,9 @@ def simulate_mujoco(
         torque, memory = controller.step(memory, y_view)
         u = np.clip(np.asarray(torque, dtype=np.float64).reshape(2), -limit, limit)
         if not np.all(np.isfinite(u)):
-            raise ValueError(f"controller returned a non-finite torque {torque!r} at step {step}")
+            raise ControllerError(
+                f"controller returned a non-finite torque {torque!r} at step {step}"
+            )
         if applied is not None:
             memory = applied(memory, u)
         us[step] = u

@@ -115,7 +115,7 @@ def get_case(name: str) -> Case:
     try:
         return CASES[name]
     except KeyError:
-        raise ValueError(f"unknown case {name!r}; choose one of: {', '.join(CASES)}") from None
+        raise ParameterError(f"unknown case {name!r}; choose one of: {', '.join(CASES)}") from None
 
 
 def custom_case(

@@ -53,6 +53,7 @@ import math
 import numpy as np
 from numba import njit
 
+from mwip.errors import ParameterError
 from mwip.plant.params import PARAM_LAYOUT, RobotParams
 
 __all__ = [
@@ -274,21 +275,21 @@ def _energy(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, x):
 
 def _params_array(params: RobotParams) -> np.ndarray:
     if not isinstance(params, RobotParams):
-        raise TypeError(f"params must be a RobotParams, got {type(params).__name__}")
+        raise ParameterError(f"params must be a RobotParams, got {type(params).__name__}")
     return params.to_array()
 
 
 def _vector(value, n: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+        raise ParameterError(f"{name} must have shape ({n},), got {arr.shape}")
     return arr
 
 
 def _state(state) -> np.ndarray:
     arr = np.asarray(state, dtype=np.float64)
     if arr.shape not in ((6,), (8,)):
-        raise ValueError(
+        raise ParameterError(
             f"state must have 6 entries [psi, theta, alpha, psi_dot, theta_dot, alpha_dot] "
             f"or 8 (plus x, y); got shape {arr.shape}"
         )
@@ -465,7 +466,7 @@ def _rates(theta, q_dot):
     theta = np.asarray(theta, dtype=np.float64)
     q_dot = np.asarray(q_dot, dtype=np.float64)
     if q_dot.shape[-1:] != (3,) or q_dot.shape[:-1] != theta.shape:
-        raise ValueError(
+        raise ParameterError(
             f"q_dot must have shape theta.shape + (3,) = {theta.shape + (3,)}, got {q_dot.shape}"
         )
     return theta, q_dot[..., 0], q_dot[..., 1], q_dot[..., 2]
@@ -540,7 +541,7 @@ def regressor(theta, q_dot, q_ddot, *, b_over_r: float) -> np.ndarray:
     theta, psi_d, theta_d, alpha_d = _rates(theta, q_dot)
     q_ddot = np.asarray(q_ddot, dtype=np.float64)
     if q_ddot.shape != theta.shape + (3,):
-        raise ValueError(f"q_ddot must have the shape of q_dot, got {q_ddot.shape}")
+        raise ParameterError(f"q_ddot must have the shape of q_dot, got {q_ddot.shape}")
     psi_dd, theta_dd, alpha_dd = q_ddot[..., 0], q_ddot[..., 1], q_ddot[..., 2]
     c = np.cos(theta)
     s = np.sin(theta)

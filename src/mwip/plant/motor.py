@@ -306,7 +306,7 @@ class DriveOutput:
 
 def _motor_array(motor: MotorParams) -> np.ndarray:
     if not isinstance(motor, MotorParams):
-        raise TypeError(f"motor must be a MotorParams, got {type(motor).__name__}")
+        raise ParameterError(f"motor must be a MotorParams, got {type(motor).__name__}")
     return motor.to_array()
 
 

@@ -270,7 +270,7 @@ def imu_sample(
     ``normals``: 9 standard-normal draws (accelerometer, gyro, bias walk).
     """
     if not isinstance(imu, IMUParams):
-        raise TypeError(f"imu must be an IMUParams, got {type(imu).__name__}")
+        raise ParameterError(f"imu must be an IMUParams, got {type(imu).__name__}")
     Ts = real_number("imu_sample", "sampling_period", sampling_period, lo=0.0, lo_open=True)
     f = _vector(specific_force, 3, "specific_force")
     w = _vector(rates, 3, "rates")

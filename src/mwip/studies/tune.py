@@ -174,7 +174,7 @@ def _j(e: Evaluation) -> str:
 
 
 def _settings(values: dict) -> DSCSettings:
-    from mwip.control.gains import _settings as parse
+    from mwip.control.gains import settings_from_dict as parse
 
     return parse("dscndo", values, "tune")
 

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import save_with
+from mwip._validate import real_number, whole_number
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
@@ -275,18 +276,15 @@ def trajectory(
     raise ParameterError(f"{str(path)!r}: unknown kind of file; use a .npz or a log .csv")
 
 
+def _check_fps(fps: object) -> float:
+    return real_number("", "fps", fps, lo=0.0, lo_open=True, hi=100.0, unit="frames/s")
+
+
 def frame_times(duration: float, fps: float, speed: float = 1.0) -> np.ndarray:
     """Run times (s, from the start) shown by the frames: one every ``speed / fps`` s of
     the run, from 0 to the end inclusive when it falls on a frame."""
     n = int(math.floor(duration * fps / speed + 1e-9)) + 1
     return np.arange(n) * (speed / fps)
-
-
-def _check(name: str, value, rule, text: str):
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or not rule(value):
-        raise ParameterError(f"{name} = {value!r}: {text}")
-    return float(value)
 
 
 class SideView:
@@ -407,13 +405,11 @@ class RobotAnimation:
         except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
             raise ImportError("animation needs matplotlib: pip install matplotlib") from exc
         self.traj = traj
-        self.fps = _check("fps", fps, lambda v: 0 < v <= 100, "must lie in (0, 100] frames/s")
-        self.speed = _check("speed", speed, lambda v: v > 0, "must be > 0 (1 = real time)")
+        self.fps = _check_fps(fps)
+        self.speed = real_number("", "speed", speed, lo=0.0, lo_open=True, why="1 = real time")
         w, h = size
         for name, v in (("width", w), ("height", h)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 64 <= v <= 4096:
-                raise ParameterError(f"frame {name} = {v!r}: must be a whole number of "
-                                     "pixels in [64, 4096]")  # fmt: skip
+            whole_number("", f"frame {name}", v, minimum=64, maximum=4096, why="pixels")
         self.size = (int(w), int(h))
         self.times = traj.time[0] + frame_times(traj.duration, self.fps, self.speed)
         fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi)
@@ -670,7 +666,7 @@ def animate(
 def gif_fps(fps: float) -> float:
     """The frame rate a GIF can play exactly: its frame delays are whole hundredths of a
     second, so ``fps`` becomes ``100 / round(100 / fps)`` (10, 12.5, 14.3, 16.7, 20, 25...)."""
-    fps = _check("fps", fps, lambda v: 0 < v <= 100, "must lie in (0, 100] frames/s")
+    fps = _check_fps(fps)
     return 100.0 / max(1, round(100.0 / fps))
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import save_with
+from mwip.errors import ParameterError
 from mwip.viz.animation import animate  # noqa: F401  (mwip.viz.figures.animate; matplotlib loaded lazily)
 
 __all__ = [
@@ -468,7 +469,7 @@ def distributions_figure(
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.08, top=0.88, wspace=0.22, hspace=0.38)
     columns = list(values)
     if len(columns) > 5:
-        raise ValueError(f"distributions_figure: at most 5 metric panels, got {len(columns)}")
+        raise ParameterError(f"distributions_figure: at most 5 metric panels, got {len(columns)}")
     for ax, column in zip(axes.flat, columns, strict=False):
         stats, positive = [], True
         for s in summaries:
