@@ -1,3 +1,5 @@
+"""``python -m mwip``: the command line (:mod:`mwip.cli`)."""
+
 import sys
 
 from mwip.cli.commands import main

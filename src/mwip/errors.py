@@ -1,5 +1,6 @@
-"""Every exception mwip raises on purpose, in one place (as python-control's
-``control/exception.py``).
+"""Every exception mwip raises on purpose, in one place.
+
+As python-control's ``control/exception.py``.
 
 All derive from :class:`MwipError`. A bad argument, of a wrong value or of a wrong type,
 is a :class:`ParameterError`, which derives from both :class:`ValueError` and
@@ -62,6 +63,8 @@ class EmulationError(MwipError):
 
 
 class LogError(ParameterError):
-    """An identification log (CSV + TOML) is missing, malformed or cannot identify the
-    parameters asked for: bad columns, non-uniform time, too short, no excitation,
-    saturated torque."""
+    """An identification log (CSV + TOML) is missing, malformed or cannot identify.
+
+    Bad columns, non-uniform time, too short, no excitation, saturated torque: the log
+    cannot identify the parameters asked for.
+    """

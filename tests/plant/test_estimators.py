@@ -136,10 +136,11 @@ def test_wheel_speed_estimators_on_recorded_run(recording, cpr):
 
 
 def test_estimator_arguments_validated():
-    with pytest.raises(ParameterError, match="estimator.sampling_period = 0.0: must be a finite value > 0"):
+    finite_positive = "must be a finite value > 0"
+    with pytest.raises(ParameterError, match=f"estimator.sampling_period = 0.0: {finite_positive}"):
         est.wheel_speed_difference([0.0, 1.0], sampling_period=0.0)
     with pytest.raises(ParameterError, match="angle must be a non-empty 1-D signal"):
         est.wheel_speed_difference([], sampling_period=TS)
-    with pytest.raises(ParameterError, match="tilt_kalman.tilt_noise = 0.0: must be a finite value > 0"):
+    with pytest.raises(ParameterError, match=f"tilt_kalman.tilt_noise = 0.0: {finite_positive}"):
         est.tilt_kalman([0.0], [0.0], [G], sampling_period=TS, gyro_noise=0.0,
                         gyro_bias_walk=0.0, tilt_noise=0.0)  # fmt: skip

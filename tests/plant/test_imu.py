@@ -219,7 +219,11 @@ def test_encoder_resolution_and_quantisation():
 def test_imu_params_validation():
     with pytest.raises(ParameterError, match=r"IMUParams.position = \(0.1, 0.2\): must be 3"):
         IMUParams(position=(0.1, 0.2))
-    with pytest.raises(ParameterError, match="IMUParams.gyro_noise = -0.1: must be a finite value >= 0"):
+    with pytest.raises(
+        ParameterError, match="IMUParams.gyro_noise = -0.1: must be a finite value >= 0"
+    ):
         IMUParams(gyro_noise=-0.1)
-    with pytest.raises(ParameterError, match=r"IMUParams.accel_bias\[2\] = nan: must be a finite value"):
+    with pytest.raises(
+        ParameterError, match=r"IMUParams.accel_bias\[2\] = nan: must be a finite value"
+    ):
         IMUParams(accel_bias=(0, 0, math.nan))

@@ -191,11 +191,17 @@ def test_firmware_conversion_clips():
         ({"resistance": 0.0}, "MotorParams.resistance = 0.0: must be a finite value > 0"),
         ({"gear_efficiency": 1.2}, "MotorParams.gear_efficiency = 1.2: must lie in (0, 1]"),
         ({"inductance": -1e-3}, "MotorParams.inductance = -0.001: must be a finite value >= 0"),
-        ({"current_limit": math.nan}, "MotorParams.current_limit = nan: must be a value > 0 A (inf: no limit)"),
+        (
+            {"current_limit": math.nan},
+            "MotorParams.current_limit = nan: must be a value > 0 A (inf: no limit)",
+        ),
         ({"deadband_voltage": 12.0}, "MotorParams.deadband_voltage = 12.0: must lie in [0, 12)"),
         ({"supply_resistance": 1.1}, "MotorParams.supply_resistance = 1.1: must lie in [0, 1.1)"),
         ({"torque_constant": "0.01"}, "MotorParams.torque_constant = '0.01': must be a real"),
-        ({"coulomb_speed": math.inf}, "MotorParams.coulomb_speed = inf: must be a finite value > 0"),
+        (
+            {"coulomb_speed": math.inf},
+            "MotorParams.coulomb_speed = inf: must be a finite value > 0",
+        ),
     ],
 )
 def test_validation(change, message):

@@ -63,8 +63,11 @@ _AFTER_PUSH = 0.5  # s after a push still counted as its response
 
 @dataclass(frozen=True)
 class Check:
-    """One condition: ``value`` against ``limit`` (text), ``passed``, and ``advice`` (what
-    to change; empty when it passes)."""
+    """One condition of the design checks.
+
+    ``value`` against ``limit`` (text), ``passed``, and ``advice`` (what to change; empty
+    when it passes).
+    """
 
     name: str
     controller: str
@@ -75,6 +78,7 @@ class Check:
     advice: str = ""
 
     def line(self) -> str:
+        """Return the check as one report line (two with advice): PASS/FAIL, name, detail."""
         mark = "PASS" if self.passed else "FAIL"
         who = f" [{self.controller}]" if self.controller else ""
         text = f"{mark} {self.name}{who}: {self.detail} (needs {self.limit})"
@@ -91,18 +95,22 @@ class DesignReport:
 
     @property
     def passed(self) -> bool:
+        """Whether every check passes."""
         return all(c.passed for c in self.checks)
 
     def failures(self) -> tuple[Check, ...]:
+        """Return the checks that fail."""
         return tuple(c for c in self.checks if not c.passed)
 
     def get(self, name: str, controller: str = "") -> Check:
+        """Return the check ``name`` of ``controller`` (``""``: a robot check); KeyError if none."""
         for c in self.checks:
             if c.name == name and c.controller == controller:
                 return c
         raise KeyError((name, controller))
 
     def to_text(self) -> str:
+        """Return the report as text: a heading, then one line per check."""
         head = (f"Design checks for {self.robot}, Ts = {1e3 * self.sampling_period:g} ms: "
                 f"{len(self.failures())} of {len(self.checks)} fail")  # fmt: skip
         return "\n".join([head] + ["  " + c.line() for c in self.checks]) + "\n"
@@ -218,8 +226,10 @@ def design_report(
     controllers=CONTROLLERS,
     headroom: bool = True,
 ) -> DesignReport:
-    """Every check of the module docstring for ``protocol`` (its ``[robot]``, default the
-    reference robot) and its gains (:attr:`mwip.Protocol.controllers`).
+    """Run every check of the module docstring for ``protocol``.
+
+    The robot is the protocol's ``[robot]`` (default the reference robot), the gains its
+    own (:attr:`mwip.Protocol.controllers`).
 
     Parameters
     ----------
@@ -264,8 +274,11 @@ def design_report(
 def suggest_gains(
     protocol: Protocol, *, max_tilt_rate: float = 2.0, target_beta: float = 5.0
 ) -> ControllerGains:
-    """Gains for the protocol's nominal robot that pass the gain conditions (see the
-    module docstring); a ParameterError says why none exist at this Ts."""
+    """Find gains for the protocol's nominal robot that pass the gain conditions.
+
+    The conditions are those of the module docstring; a ParameterError says why no
+    gains exist at this Ts.
+    """
     case: Case = protocol.robot or custom_case(RobotParams.reference())
     nominal, Ts = protocol.as_built(case.nominal), protocol.sampling_period
     rho = theorem1_rho(nominal)

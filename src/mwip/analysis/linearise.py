@@ -30,10 +30,12 @@ _ONE = 1e-5
 
 
 class LoopJacobian(NamedTuple):
-    """The Jacobian of one sample of the simulator's loop (:func:`sampled_loop_jacobian`):
+    """The Jacobian of one sample of the simulator's loop (:func:`sampled_loop_jacobian`).
+
     ``J`` on the vector of the loop's carried state entries ``carry`` (slots of
     ``simulation.K_*``) followed by the controller memory entries ``memory`` (slots of
-    ``control._kernels.M_*``), in that order."""
+    ``control._kernels.M_*``), in that order.
+    """
 
     J: np.ndarray
     carry: tuple[int, ...]
@@ -42,8 +44,9 @@ class LoopJacobian(NamedTuple):
 
 def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
                           eps: float = 1e-6) -> LoopJacobian:  # fmt: skip
-    """The linearised sampled loop of a compiled ``controller`` on ``plant``: the
-    Jacobian, by central differences, of one sample of the simulator's own compiled loop
+    """Linearise the sampled loop of a compiled ``controller`` on ``plant``.
+
+    The Jacobian, by central differences, of one sample of the simulator's own compiled loop
     (``simulation._run_compiled``: sensing, the controller with its memory, the
     actuation, RK4) about the upright rest on flat ground (:func:`_rest_loop`).
 
@@ -83,9 +86,10 @@ def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
 
 def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
                         eps: float = 1e-6) -> tuple[float, int]:  # fmt: skip
-    """Spectral radius of the linearised sampled loop of a compiled ``controller`` on
-    ``plant`` (see the module docstring; :func:`sampled_loop_jacobian`), and the number
-    of modes at exactly 1 left out.
+    """Return the spectral radius of the linearised sampled loop and the modes left out.
+
+    The loop is that of a compiled ``controller`` on ``plant`` (see the module docstring;
+    :func:`sampled_loop_jacobian`); the modes left out are those at exactly 1.
 
     Parameters
     ----------
@@ -141,8 +145,9 @@ def _motoring_branch(motor):
 
 
 def _rest_loop(controller, plant: RobotParams, protocol: Protocol):
-    """One sample of the simulator's loop at upright rest on flat ground and its
-    operating point: (loop inputs, controller config, carry, memory).
+    """Set up one sample of the simulator's loop at upright rest on flat ground.
+
+    Returns its operating point: (loop inputs, controller config, carry, memory).
 
     Sensors noise-free, encoders differenced over Ts with a quantisation far below any
     perturbation. Without an IMU the operating point is all zeros (the step counter at
@@ -229,9 +234,11 @@ def loop_jacobian(controller: CompiledController, params: RobotParams | None = N
 
 def loop_eigenvalues(controller: CompiledController, params: RobotParams | None = None,
                      *, drop_unit: int = 2) -> np.ndarray:  # fmt: skip
-    """Eigenvalues of :func:`loop_jacobian`, sorted by decreasing magnitude, without the
-    memory entries the controller does not use (they map to themselves) and without the
-    ``drop_unit`` eigenvalues closest to 1 (absolute wheel angle and heading, see there).
+    """Return the eigenvalues of :func:`loop_jacobian`, sorted by decreasing magnitude.
+
+    Left out are the memory entries the controller does not use (they map to themselves)
+    and the ``drop_unit`` eigenvalues closest to 1 (absolute wheel angle and heading, see
+    there).
     """
     J = loop_jacobian(controller, params)
     # Memory entries this controller never uses map to themselves and touch nothing.

@@ -78,9 +78,11 @@ def _loop_data(scenario):
 
 
 def plant_initial_state(scenario) -> np.ndarray:
-    """The plant's state at t = 0 (:data:`PLANT_STATE_NAMES`): the scenario's initial
-    state, encoders read one period earlier (extrapolated with the initial rates, as
-    :func:`mwip.simulate` does) and no torque applied before."""
+    """Return the plant's state at t = 0 (:data:`PLANT_STATE_NAMES`).
+
+    The scenario's initial state, encoders read one period earlier (extrapolated with the
+    initial rates, as :func:`mwip.simulate` does) and no torque applied before.
+    """
     from mwip.sim.simulation import _initial_encoders
 
     _, _, resolution = _loop_data(scenario)
@@ -92,8 +94,9 @@ def plant_initial_state(scenario) -> np.ndarray:
 
 
 def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
-    """The robot of ``scenario`` with its sensors and actuators, as a discrete-time
-    python-control ``nlsys`` with period ``scenario.sampling_period``.
+    """Build the robot of ``scenario``, with its sensors and actuators, in python-control.
+
+    A discrete-time ``nlsys`` with period ``scenario.sampling_period``.
 
     Parameters
     ----------
@@ -179,8 +182,10 @@ def controller_nlsys(
     sampling_period: float | None = None,
     name: str | None = None,
 ):
-    """A controller with explicit memory (``reset``/``step``/``applied``) as a discrete-time
-    python-control ``nlsys`` whose states are its memory.
+    """Wrap a controller with explicit memory as a python-control system.
+
+    The controller (``reset``/``step``/``applied``) becomes a discrete-time ``nlsys``
+    whose states are its memory.
 
     Parameters
     ----------
@@ -255,9 +260,10 @@ class ClosedLoop(NamedTuple):
 
 
 def closed_loop(controller, scenario, *, rhs: Rhs | None = None, memory_size: int | None = None):
-    """``controller`` in closed loop on ``scenario`` in python-control: the plant of
-    :func:`plant_nlsys` and the controller of :func:`controller_nlsys`, ``interconnect``-ed
-    by signal name.
+    """Close the loop of ``controller`` on ``scenario`` in python-control.
+
+    The plant of :func:`plant_nlsys` and the controller of :func:`controller_nlsys`,
+    ``interconnect``-ed by signal name.
 
     Parameters
     ----------

@@ -1,5 +1,7 @@
-"""What the exact and the fast C forms share: literals, templates, the configuration read
-through names, the opening comment, the header file and the signal enum.
+"""What the exact and the fast C forms share.
+
+Literals, templates, the configuration read through names, the opening comment, the
+header file and the signal enum.
 
 :mod:`mwip.codegen.exact` (the exact form and :func:`~mwip.codegen.exact.export_c`) and
 :mod:`mwip.codegen.fast` (the fast form) both build on these; neither imports the other's
@@ -39,7 +41,7 @@ _PAPER = (
 
 
 def literal(value: float, precision: str) -> str:
-    """A C literal that parses to exactly ``value`` (double) or its nearest float."""
+    """Write ``value`` as a C literal that parses to exactly it (double) or its nearest float."""
     value = float(value)
     if math.isinf(value):
         text = "HUGE_VAL" if precision == "double" else "HUGE_VALF"
@@ -100,7 +102,7 @@ def emit_gain(K: np.ndarray, precision: str) -> str:
 
 
 def controller_intro(controller: CompiledController, cfg: Config, name: str, precision: str) -> str:
-    """The comment that opens both files: what generated them, from what."""
+    """Write the comment that opens both files: what generated them, from what."""
     from mwip._version import VERSION as __version__
 
     what = _KIND_NAMES[cfg.kind] + (", plus the NDO compensation (22)-(23)" if cfg.ndo else "")
@@ -255,8 +257,10 @@ _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>).
 
 
 def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
-    """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
-    (declaration, comment) pairs, before ``count``)."""
+    """Write the header: conventions, usage, API and the memory struct.
+
+    ``extra_fields``, (declaration, comment) pairs, go into the struct before ``count``.
+    """
     P = f"{name}_"
     track = cfg.tracking
     usage = [
@@ -394,8 +398,11 @@ _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 def source_text(
     intro: str, name: str, constants: str, code: str, config_title: str = "configuration"
 ) -> str:
-    """A generated ``.c`` file: the opening comment, the includes, the scalar type, the
-    configuration constants and the per-sample code, under ruled section titles."""
+    """Lay out a generated ``.c`` file.
+
+    The opening comment, the includes, the scalar type, the configuration constants and
+    the per-sample code, under ruled section titles.
+    """
     rule = "/* ---- {} " + "-" * 60
     return "\n".join([
         intro, f'#include "{name}.h"', "", "#include <math.h>", "#include <stdint.h>", "",
@@ -405,8 +412,11 @@ def source_text(
 
 
 def module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
-    """(folder, module name) of a generated module: a folder, or a ``.h``/``.c`` path
-    whose folder receives the files and whose stem is the default name."""
+    """Return (folder, module name) of a generated module.
+
+    ``path_or_dir`` is a folder, or a ``.h``/``.c`` path whose folder receives the files
+    and whose stem is the default name.
+    """
     target = Path(path_or_dir)
     if target.suffix in (".h", ".c"):
         folder = target.parent

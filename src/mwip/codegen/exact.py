@@ -673,8 +673,11 @@ _STEP_COMPENSATION = """\
 
 
 def _law(template: str, *, inner: bool) -> str:
-    """The body of dsc_law (virtual controls (26) computed inside) or of dsc_inner (the
-    tracking DSC's virtual controls passed in; its S11, S12 are set by the caller)."""
+    """Write the body of dsc_law or of dsc_inner.
+
+    dsc_law computes the virtual controls (26) inside; dsc_inner takes the tracking DSC's
+    virtual controls (its S11, S12 are set by the caller).
+    """
     if inner:
         return (template.replace("@law_decl@", "").replace("@law_virtual@", "")
                 .replace("@law_sig@", ""))  # fmt: skip
@@ -686,7 +689,7 @@ def _law(template: str, *, inner: bool) -> str:
 
 
 def _render(controller: CompiledController, name: str, precision: str) -> tuple[str, str]:
-    """The header and source text of ``controller``."""
+    """Render the header and source text of ``controller``."""
     cfg = Config(controller)
     fn = {f: f if precision == "double" else f + "f"
           for f in ("sin", "cos", "exp", "cosh", "sinh", "sqrt", "asin")}  # fmt: skip

@@ -73,7 +73,7 @@ def _mc_range(nom: dict) -> tuple[float, float]:
 
 
 def _bessel_i(n: int, x: float) -> float:
-    """Modified Bessel function I_n(x) by its power series (|x| small here)."""
+    """Evaluate the modified Bessel function I_n(x) by its power series (|x| small here)."""
     term = (0.5 * x) ** n / math.factorial(n)
     total, m = term, 0
     while abs(term) > 1e-30 * abs(total) and m < 60:
@@ -203,8 +203,10 @@ class NdoSeries:
 
 
 def _exp_xy(tr, det):
-    """x, y of exp(A) = x I + y A for a 2x2 A with trace tr and determinant det
-    (the cosh/sinh form of the kernel's ``_expm2``)."""
+    """Return x, y of exp(A) = x I + y A for a 2x2 A with trace tr and determinant det.
+
+    This is the cosh/sinh form of the kernel's ``_expm2``.
+    """
     m = 0.5 * tr
     d2 = m * m - det
     w = np.sqrt(np.abs(d2))
@@ -218,7 +220,7 @@ def _exp_xy(tr, det):
 
 
 def ndo_series(controller: CompiledController, precision: str = "double") -> NdoSeries:
-    """The fast form's NDO polynomials and error bounds for ``controller``."""
+    """Return the fast form's NDO polynomials and error bounds for ``controller``."""
     return NdoSeries(Config(controller), precision)
 
 
@@ -357,7 +359,7 @@ static real dsc_dx4(const real y[5], real mc)
 
 
 def _bits(value: float, precision: str) -> int:
-    """The IEEE bit pattern of ``value`` rounded to the precision."""
+    """Return the IEEE bit pattern of ``value`` rounded to the precision."""
     if precision == "float":
         return struct.unpack("<I", struct.pack("<f", float(np.float32(value))))[0]
     return struct.unpack("<Q", struct.pack("<d", float(value)))[0]
@@ -434,8 +436,11 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
 
 
 def _ndo_scale(cfg: Config) -> float:
-    """The factor folded into y's polynomial: Ts xi when xi1 = xi2 (then the off-diagonal
-    entries of -L Ts are both (y g Ts xi) Mc12), else Ts."""
+    """Return the factor folded into y's polynomial.
+
+    Ts xi when xi1 = xi2 (then the off-diagonal entries of -L Ts are both
+    (y g Ts xi) Mc12), else Ts.
+    """
     xi1, xi2, _ = cfg.x_inv
     return cfg.Ts * xi1 if xi1 == xi2 and xi1 != 0.0 else cfg.Ts
 
@@ -465,7 +470,7 @@ def _pio2_parts() -> tuple[float, float, float]:
 
 
 def _sincos_float(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """numpy float32 mirror of the generated sincos_ (for the stated error)."""
+    """Numpy float32 mirror of the generated sincos_ (for the stated error)."""
     f = np.float32
     x = np.asarray(x, dtype=f)
     p1, p2, p3 = (f(v) for v in _pio2_parts())
@@ -666,7 +671,7 @@ def _ndo_text(cfg: Config, series: NdoSeries, precision: str) -> str:
 
 
 def render_fast(controller: CompiledController, name: str, precision: str) -> tuple[str, str]:
-    """The header and source text of the fast form of ``controller``."""
+    """Render the header and source text of the fast form of ``controller``."""
     cfg = Config(controller)
     series = NdoSeries(cfg, precision) if cfg.observer else None
     dsc = cfg.kind == k.KIND_DSC

@@ -1,5 +1,6 @@
-"""C99 sensing and actuation of the robot as built: raw sensor readings to the
-controller's measurement y, wheel torques to PWM duties.
+"""C99 sensing and actuation of the robot as built.
+
+Raw sensor readings to the controller's measurement y, wheel torques to PWM duties.
 
 :func:`export_io` writes, from a scenario's IMU, encoder, estimator and motor
 configuration, the firmware half that :func:`mwip.codegen.exact.export_c` leaves to the builder,
@@ -68,8 +69,10 @@ _PRECISIONS = ("double", "float")
 
 
 def check_io(scenario: Scenario, motor_nominal: MotorParams | None = None) -> MotorParams:
-    """The nominal motor of a scenario :func:`export_io` can write, or a ParameterError
-    saying why it cannot."""
+    """Return the nominal motor of a scenario that :func:`export_io` can write.
+
+    A scenario it cannot write raises a ParameterError saying why.
+    """
     if not isinstance(scenario, Scenario):
         raise ParameterError(f"export_io needs a Scenario, got {type(scenario).__name__}")
     if scenario.imu is None:
@@ -615,8 +618,9 @@ def export_io(
     precision: str = "double",
     overwrite: bool = False,
 ) -> list[Path]:
-    """Write the firmware's sensing and actuation for ``scenario`` as ``<name>.h`` +
-    ``<name>.c``.
+    """Write the firmware's sensing and actuation for ``scenario`` as a C99 module.
+
+    The module is ``<name>.h`` + ``<name>.c``.
 
     Parameters
     ----------
@@ -649,7 +653,7 @@ def export_io(
 
 
 def raw_readings(result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
-    """The raw sensor readings of an as-built run, as the firmware receives them.
+    """Return the raw sensor readings of an as-built run, as the firmware receives them.
 
     Returns ``(raw, counts_before)``: ``raw`` of shape (n, 5), columns
     :data:`mwip.sim.simulation.RAW_NAMES` (gyro rad/s, accelerometer x and z m/s^2, encoder
@@ -688,8 +692,9 @@ def io_replay(
     *,
     motor_nominal: MotorParams | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The simulator loop's own sensing and actuation over recorded readings: what the
-    module of :func:`export_io` must compute.
+    """Run the simulator loop's own sensing and actuation over recorded readings.
+
+    This is what the module of :func:`export_io` must compute.
 
     Parameters
     ----------

@@ -1,5 +1,7 @@
-"""What the built-in controllers share: their configuration array and the checks of the
-controller interface (sampling period, torque limit, measurement).
+"""What the built-in controllers share.
+
+Their configuration array and the checks of the controller interface (sampling period,
+torque limit, measurement).
 
 :mod:`mwip.control.base` (the interface and the simple feedbacks), :mod:`~mwip.control.ndo`,
 :mod:`~mwip.control.dsc`, :mod:`~mwip.control.tracking` and
@@ -28,18 +30,18 @@ __all__ = [
 
 
 def check_torque_limit(torque_limit: object) -> float:
-    """The torque limit per wheel (N m) as a float: > 0, inf for none."""
+    """Check the torque limit per wheel (N m): > 0, inf for none; return it as a float."""
     return real_number("", "torque_limit", torque_limit, lo=0.0, lo_open=True, finite=False,
                        unit="N m per wheel (inf for none)")  # fmt: skip
 
 
 def check_sampling_period(sampling_period: object) -> float:
-    """The sampling period (s) as a float: finite and > 0."""
+    """Check the sampling period (s): finite and > 0; return it as a float."""
     return real_number("", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s")
 
 
 def as_measurement(y: object) -> np.ndarray:
-    """The measurement ``y`` as a float64 array of its 5 entries, or a ParameterError."""
+    """Return the measurement ``y`` as a float64 array of its 5 entries, or raise."""
     arr = np.asarray(y, dtype=np.float64)
     if arr.shape != (5,):
         raise ParameterError(
@@ -50,7 +52,7 @@ def as_measurement(y: object) -> np.ndarray:
 
 
 def read_only(arr: np.ndarray) -> np.ndarray:
-    """``arr``, made read-only (a controller's configuration or memory)."""
+    """Make ``arr`` (a controller's configuration or memory) read-only and return it."""
     arr.flags.writeable = False
     return arr
 
@@ -65,7 +67,7 @@ def config_array(
     ndo: bool = False,
     gains: Iterable[float] | np.ndarray = (),
 ) -> np.ndarray:
-    """The configuration array of a built-in controller of ``kind`` (``_kernels.KIND_*``).
+    """Build the configuration array of a built-in controller of ``kind`` (``KIND_*``).
 
     ``nominal`` None is the reference robot; ``gains`` fill the gain slots from
     ``C_GAIN`` on (flattened); ``sampling_period`` and ``torque_limit`` are checked.

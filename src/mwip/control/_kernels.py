@@ -95,7 +95,7 @@ def nominal(C, i):
 
 @njit(cache=True)
 def _expm2(a11, a12, a21, a22):
-    """exp of a real 2x2 matrix with real eigenvalues (cosh/sinh form, no cancellation)."""
+    """Exp of a real 2x2 matrix with real eigenvalues (cosh/sinh form, no cancellation)."""
     m = 0.5 * (a11 + a22)
     d2 = 0.25 * (a11 - a22) ** 2 + a12 * a21  # ((l1 - l2)/2)^2
     if d2 < 0.0:  # complex pair; cannot happen for X^-1 M^-1 with M SPD, kept for safety
@@ -169,8 +169,10 @@ def _ndo_update(C, mem, mem_out):
 
 @njit(cache=True)
 def ctrl_reset(C, y, mem_out):
-    """Initial memory for first measurement ``y`` (``mem_out``: M_SIZE entries, or
-    M_SIZE_TRACK for the tracking kinds)."""
+    """Write the initial memory for the first measurement ``y`` into ``mem_out``.
+
+    ``mem_out`` has M_SIZE entries, or M_SIZE_TRACK for the tracking kinds.
+    """
     for i in range(mem_out.shape[0]):
         mem_out[i] = 0.0
     # (11)-(12): z(0) = -X^-1 q'(0), so tau_d^(0) = 0.
@@ -213,8 +215,11 @@ def _dsc_virtual(C, y):
 
 @njit(cache=True)
 def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
-    """Virtual controls of the tracking DSC (docs/drive.md): (26) with the surfaces
-    S11 = theta - theta_d, S12 = alpha - alpha_d and the references' rates fed forward."""
+    """Virtual controls of the tracking DSC (docs/drive.md).
+
+    (26) with the surfaces S11 = theta - theta_d, S12 = alpha - alpha_d and the
+    references' rates fed forward.
+    """
     m11 = nominal(C, I_M11)
     m12 = nominal(C, I_M12)
     m22 = nominal(C, I_M22)
@@ -426,7 +431,7 @@ def _drive_law(C, mem, y, mem_out, sig, v_d, omega_d):
 
 @njit(cache=True)
 def _lqi_law(C, mem, y, mem_out, sig, v_d, omega_d):
-    """u = K z on the tracking-error state z of docs/drive.md (LQR with integral action)."""
+    """U = K z on the tracking-error state z of docs/drive.md (LQR with integral action)."""
     e_x, e_v, alpha_d = _odometry(C, mem, y, mem_out, sig, v_d, omega_d)
     r = nominal(C, I_R)
     z0 = y[Y_THETA]

@@ -1,6 +1,8 @@
-"""The zero-order-hold equivalent of a continuous LQ cost, shared by the sampled-data
-designs (the discrete LQR of :mod:`mwip.control.lqr`, the LQI of
-:mod:`mwip.control.tracking`)."""
+"""The zero-order-hold equivalent of a continuous LQ cost.
+
+Shared by the sampled-data designs: the discrete LQR of :mod:`mwip.control.lqr` and the
+LQI of :mod:`mwip.control.tracking`.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ __all__ = ["zoh_cost"]
 def zoh_cost(
     A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Ts: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Exact sampled-data equivalent of the continuous cost (Van Loan).
+    """Return the exact sampled-data equivalent of the continuous cost (Van Loan).
 
     Parameters
     ----------

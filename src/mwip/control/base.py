@@ -63,24 +63,29 @@ class CompiledController:
 
     # --- interface -----------------------------------------------------------------
     def reset(self, y0) -> np.ndarray:
+        """Return the memory for the first measurement ``y0`` (read-only)."""
         mem = np.empty(self.memory_size)
         k.ctrl_reset(self.config, as_measurement(y0), mem)
         return read_only(mem)
 
     def step(self, memory: np.ndarray, y, command=None) -> tuple[np.ndarray, np.ndarray]:
-        """One sample: (torque (N m), next memory). ``command`` = [v_d (m/s), omega_d
-        (rad/s)] (default zeros) is read by the tracking controllers only."""
+        """Run one sample: return (torque (N m), next memory).
+
+        ``command`` = [v_d (m/s), omega_d (rad/s)] (default zeros) is read by the tracking
+        controllers only.
+        """
         torque, mem, _ = self._step(memory, y, command)
         return torque, mem
 
     def applied(self, memory: np.ndarray, torque) -> np.ndarray:
+        """Return ``memory`` told the torque (N m) actually applied over the next period."""
         mem = np.array(memory, dtype=np.float64)
         u = np.asarray(torque, dtype=np.float64)
         k.ctrl_applied(mem, float(u[0]), float(u[1]))
         return read_only(mem)
 
     def signals(self, memory: np.ndarray, y, command=None) -> dict[str, float]:
-        """Internal signals of the step from ``memory`` with measurement ``y``."""
+        """Return the internal signals of the step from ``memory`` with measurement ``y``."""
         _, _, sig = self._step(memory, y, command)
         return {n: float(sig[k.ALL_SIGNAL_NAMES.index(n)]) for n in self.signal_names}
 
@@ -109,14 +114,17 @@ class CompiledController:
 
     @property
     def torque_limit(self) -> float:
+        """Output saturation per wheel (N m; inf for none)."""
         return float(self.config[k.C_LIMIT])
 
     @property
     def sampling_period(self) -> float:
+        """The period Ts (s) the controller was designed for."""
         return float(self.config[k.C_TS])
 
     @property
     def uses_ndo(self) -> bool:
+        """Whether the NDO compensation (22)-(23) is added to the law."""
         return bool(self.config[k.C_NDO])
 
     def __repr__(self) -> str:
@@ -156,4 +164,5 @@ class StateFeedback(CompiledController):
 
     @property
     def K(self) -> np.ndarray:
+        """The (2, 5) gain of ``torque = K y`` (a copy)."""
         return self.config[k.C_GAIN : k.C_GAIN + 10].reshape(2, 5).copy()

@@ -42,15 +42,17 @@ PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
 
 
 def controller_label(name: str) -> str:
-    """The printed label of controller ``name`` (the name itself when it has none)."""
+    """Return the printed label of controller ``name`` (the name itself when it has none)."""
     return CONTROLLER_LABELS.get(name, name)
 
 
 def design_controller(name: str, nominal, *, sampling_period: float, torque_limit: float,
                       settings=None):  # fmt: skip
-    """Controller ``name`` designed on the robot ``nominal`` for ``sampling_period`` (s)
-    and ``torque_limit`` (N m per wheel), with its scenario-file gain settings
-    ``settings`` (an entry of :class:`mwip.control.gains.ControllerGains`) where given.
+    """Design controller ``name`` on the robot ``nominal``.
+
+    For ``sampling_period`` (s) and ``torque_limit`` (N m per wheel), with its
+    scenario-file gain settings ``settings`` (an entry of
+    :class:`mwip.control.gains.ControllerGains`) where given.
     """
     kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
     own = settings

@@ -48,6 +48,7 @@ class DSCGains:
             object.__setattr__(self, f.name, value)
 
     def as_tuple(self) -> tuple[float, ...]:
+        """Return (k11, k12, k21, k22, T11, T12), the order of the gain slots."""
         return tuple(getattr(self, f.name) for f in fields(self))
 
 
@@ -106,8 +107,11 @@ class DSC(CompiledController):
 
 
 class DSCNDO(DSC):
-    """DSC plus NDO compensation (22)-(23). Paper defaults: k = 35, T = 0.015 s,
-    X^-1 = 0.0345 I3, Ts = 5 ms. Same parameters as :class:`DSC`."""
+    """DSC plus NDO compensation (22)-(23).
+
+    Paper defaults: k = 35, T = 0.015 s, X^-1 = 0.0345 I3, Ts = 5 ms. Same parameters as
+    :class:`DSC`.
+    """
 
     compensates = True
 
@@ -130,18 +134,21 @@ class StabilityMargins:
 
     @property
     def gamma(self) -> float:
+        """The margin gamma = min(a1, ..., a6) of (35)."""
         return min(self.a1, self.a2, self.a3, self.a4, self.a5, self.a6)
 
     @property
     def satisfied(self) -> bool:
+        """Whether the theorem's condition ``gamma > 0`` holds."""
         return self.gamma > 0.0
 
     def as_tuple(self) -> tuple[float, float, float, float, float, float]:
+        """Return (a1, ..., a6)."""
         return (self.a1, self.a2, self.a3, self.a4, self.a5, self.a6)
 
 
 def theorem1_rho(params: RobotParams) -> float:
-    """rho of Theorem 1 (35)-(36): the bound on the coupling of S11 to S21 and e1.
+    """Rho of Theorem 1 (35)-(36): the bound on the coupling of S11 to S21 and e1.
 
     Step 1 gives ``S11' = -k11 S11 - c(x2) (S21 + e1)`` with
     ``c = (m11 + Mc12) / (m22 + Mc12)``, ``Mc12 = m12 cos x2 + m12c``. The proof bounds
@@ -155,8 +162,10 @@ def theorem1_rho(params: RobotParams) -> float:
 
 
 def stability_margins(params: RobotParams, gains: DSCGains | None = None) -> StabilityMargins:
-    """The conditions (35)-(36) of Theorem 1 for nominal ``params`` and ``gains``, with
-    rho from :func:`theorem1_rho` (the rotors' coupling m12c included)."""
+    """Evaluate the conditions (35)-(36) of Theorem 1 for nominal ``params`` and ``gains``.
+
+    rho is :func:`theorem1_rho`'s (the rotors' coupling m12c included).
+    """
     g = gains or DSCGains()
     rho = theorem1_rho(params)
     return StabilityMargins(

@@ -65,7 +65,7 @@ class DSCSettings:
         object.__setattr__(self, "x_inv", check_x_inv(self.x_inv))
 
     def as_dict(self) -> dict:
-        """The scenario-file keys and values."""
+        """Return the scenario-file keys and values."""
         out = {key: getattr(self.gains, f) for key, f in DSC_KEYS.items()}
         x = self.x_inv
         out["x_inv"] = x[0] if x[0] == x[1] == x[2] else list(x)
@@ -73,8 +73,10 @@ class DSCSettings:
 
 
 def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> tuple:
-    """``value`` as an (n, m) tuple of tuples: a list of n numbers is a diagonal when
-    ``diagonal``; every entry finite."""
+    """Return ``value`` as an (n, m) tuple of tuples, every entry finite.
+
+    A list of n numbers is a diagonal when ``diagonal``.
+    """
     try:
         arr = np.asarray(value, dtype=object)
     except (TypeError, ValueError):
@@ -95,8 +97,11 @@ def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> 
 
 @dataclass(frozen=True)
 class LQRSettings:
-    """The designed LQR's weights Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'],
-    or its gain K (2x4, ``u = K x``); None keeps the default (Q = 5 I4, R = 25 I2)."""
+    """The designed LQR's weights, or its gain.
+
+    Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'], or K (2x4, ``u = K x``); None
+    keeps the default (Q = 5 I4, R = 25 I2).
+    """
 
     Q: tuple | None = None
     R: tuple | None = None
@@ -122,6 +127,7 @@ class LQRSettings:
                 raise ParameterError(f"controller.lqr.{name} = {v!r}: must be symmetric")
 
     def as_dict(self) -> dict:
+        """Return the scenario-file keys and values (the matrices as nested lists)."""
         return {n: [list(r) for r in getattr(self, n)] for n in LQR_KEYS
                 if getattr(self, n) is not None}  # fmt: skip
 
@@ -138,16 +144,16 @@ class ControllerGains:
         return any(getattr(self, f.name) is not None for f in fields(self))
 
     def get(self, name: str):
-        """The settings of controller ``name`` (None for the defaults or no settings)."""
+        """Return the settings of controller ``name`` (None: the defaults, or no settings)."""
         return getattr(self, name, None) if name in TUNABLE else None
 
     def as_dict(self) -> dict:
-        """``{controller: {key: value}}`` for the controllers with settings (JSON-ready)."""
+        """Return ``{controller: {key: value}}`` of the controllers with settings (JSON)."""
         return {f.name: getattr(self, f.name).as_dict() for f in fields(self)
                 if getattr(self, f.name) is not None}  # fmt: skip
 
     def to_toml(self) -> str:
-        """The ``[controller.*]`` tables of a scenario file (empty without settings)."""
+        """Write the ``[controller.*]`` tables of a scenario file (empty without settings)."""
         lines = []
         for name, table in self.as_dict().items():
             lines += ["", f"[controller.{name}]"]
@@ -155,8 +161,10 @@ class ControllerGains:
         return "\n".join(lines) + ("\n" if lines else "")
 
     def with_values(self, name: str, values: dict) -> ControllerGains:
-        """A copy with scenario-file ``values`` set on controller ``name`` (the other keys
-        kept), validated."""
+        """Return a copy with scenario-file ``values`` set on controller ``name``, validated.
+
+        The controller's other keys are kept.
+        """
         merged = dict(self.as_dict().get(name, {}))
         if name == "lqr" and "K" in values:
             merged.pop("Q", None)
@@ -170,7 +178,7 @@ class ControllerGains:
 def settings_from_dict(
     name: str, table: dict, where: str = "controller"
 ) -> DSCSettings | LQRSettings:
-    """The settings of controller ``name`` from its scenario-file table, validated.
+    """Read the settings of controller ``name`` from its scenario-file table, validated.
 
     Parameters
     ----------
@@ -219,7 +227,7 @@ def _unknown_keys(where: str, table: dict, allowed: set) -> None:
 
 
 def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
-    """The ``[controller]`` table of a scenario file (parsed TOML), validated."""
+    """Read the ``[controller]`` table of a scenario file (parsed TOML), validated."""
     if not isinstance(data, dict):
         raise ParameterError(f"{where}: [controller] must hold tables [controller.NAME]")
     out = ControllerGains()
@@ -236,8 +244,10 @@ def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
 
 
 def parse_gain(text: str, default_controller: str | None = None) -> tuple[str, str, object]:
-    """``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller) as (name, key,
-    value); VALUE is a number or a JSON array."""
+    """Parse ``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller).
+
+    Returns (name, key, value); VALUE is a number or a JSON array.
+    """
     if not isinstance(text, str) or "=" not in text:
         raise ParameterError(f"--gain {text!r}: must be NAME.KEY=VALUE, e.g. dscndo.k11_per_s=40")
     lhs, rhs = text.split("=", 1)
@@ -274,10 +284,13 @@ def apply_gains(gains: ControllerGains, texts, default_controller: str | None = 
 
 
 def controller_gains(controller) -> dict:
-    """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
-    keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
-    nothing for other controllers. A :class:`mwip.control.motor_drive.VoltageDrive` has the gains
-    of the torque controller it wraps."""
+    """Return the gains a controller object runs with (JSON-ready).
+
+    A DSC/DSCNDO's scenario-file keys and X^-1, an LQR's ``K`` (2x4 on x), any state
+    feedback's ``K_y`` (2x5 on y), nothing for other controllers. A
+    :class:`mwip.control.motor_drive.VoltageDrive` has the gains of the torque controller
+    it wraps.
+    """
     from mwip.control import _kernels as k
     from mwip.control.base import StateFeedback
     from mwip.control.dsc import DSC

@@ -59,8 +59,9 @@ class LinearModel:
     input_names: tuple[str, ...] = ("u_r", "u_l")
 
     def to_statespace(self):
-        """The linear model as a continuous-time python-control ``StateSpace`` (needs the
-        ``control`` extra).
+        """Return the linear model as a continuous-time python-control ``StateSpace``.
+
+        Needs the ``control`` extra.
 
         Returns
         -------
@@ -213,7 +214,7 @@ class LQR(StateFeedback):
     def paper(
         cls, *, sampling_period: float = 0.005, torque_limit: float = 1.5, name: str = "lqr-paper"
     ) -> LQR:
-        """The paper's printed gains (Sec. V-B)."""
+        """Build the LQR with the paper's printed gains (Sec. V-B)."""
         return cls(
             PAPER_LQR_GAIN, sampling_period=sampling_period, torque_limit=torque_limit, name=name
         )
@@ -329,8 +330,10 @@ def sampled_loop_eigenvalues(
 
 
 def _plant_rows(params: RobotParams):
-    """Continuous upright model on z = [theta, psi, alpha, theta', psi', alpha'] (the
-    one sampled_loop_eigenvalues uses)."""
+    """Continuous upright model on z = [theta, psi, alpha, theta', psi', alpha'].
+
+    The one sampled_loop_eigenvalues uses.
+    """
     lm = linearize(params)
     A = np.zeros((6, 6))
     B = np.zeros((6, 2))
@@ -373,9 +376,11 @@ def asbuilt_loop_eigenvalues(
     estimator=None,
     rate_resolution: float = 0.0,
 ) -> np.ndarray:
-    """Eigenvalues of the linearised sampled loop of the robot as built: DC motors driven
-    through the firmware's torque-to-duty conversion, the tilt estimator and the
-    accelerometer seeing the robot's acceleration, encoder-differenced wheel speed.
+    """Eigenvalues of the linearised sampled loop of the robot as built.
+
+    DC motors driven through the firmware's torque-to-duty conversion, the tilt estimator
+    and the accelerometer seeing the robot's acceleration, encoder-differenced wheel
+    speed.
 
     Linearised about upright rest (docs/motor.md, docs/imu.md): the motor's wheel torque
     is ``u = h - c w`` with the duty-held part ``h = N eta K_t V_s d / R`` and the

@@ -13,8 +13,10 @@ __all__ = ["VoltageDrive"]
 
 @dataclass(frozen=True)
 class VoltageDrive:
-    """A torque controller driving voltage-controlled motors through the firmware's
-    torque-to-duty conversion (:func:`mwip.plant.motor.torque_to_duty`, docs/motor.md).
+    """A torque controller driving voltage-controlled motors.
+
+    The firmware's torque-to-duty conversion (:func:`mwip.plant.motor.torque_to_duty`,
+    docs/motor.md) turns the wrapped controller's torque into a duty.
 
     Every sample the wrapped controller's wheel torque (clipped to the torque limit) is
     turned into a PWM duty with the NOMINAL motor ``motor_nominal`` and the ESTIMATED
@@ -35,8 +37,10 @@ class VoltageDrive:
 
     @property
     def name(self) -> str:
+        """The wrapped controller's name."""
         return str(getattr(self.controller, "name", type(self.controller).__name__))
 
     @property
-    def sampling_period(self):
+    def sampling_period(self) -> float | None:
+        """The wrapped controller's sampling period (s), None if it has none."""
         return getattr(self.controller, "sampling_period", None)

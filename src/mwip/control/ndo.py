@@ -45,7 +45,7 @@ def check_x_inv(x_inv, owner: str = "") -> tuple[float, float, float]:
 
 
 def sigma2(params: RobotParams) -> float:
-    """sup over theta of ||M^(theta)||_2, in the closed form of (14) (corrected (17)).
+    """Sup over theta of ||M^(theta)||_2, in the closed form of (14) (corrected (17)).
 
     ``max(sqrt((J1 + sqrt(J2 + 4 m12^2 J3)) / 2), Ibl + m33)``. With the general inertia
     form Ibl = Ixx - Izz + mb l^2 the yaw entry is ``Ibl sin^2 + m33``, whose sup is
@@ -67,7 +67,7 @@ def _xi(params: RobotParams, max_tilt_rate: float) -> float:
 
 
 def ndo_gain(params: RobotParams, beta: float, max_tilt_rate: float) -> float:
-    """The scalar of X^-1 = x I3 from Lemma 1 (13): ``x = (xi + 2 beta sigma2) / 2``.
+    """Return the scalar of X^-1 = x I3 from Lemma 1 (13): ``x = (xi + 2 beta sigma2) / 2``.
 
     Parameters
     ----------
@@ -84,15 +84,20 @@ def ndo_gain(params: RobotParams, beta: float, max_tilt_rate: float) -> float:
 
 
 def ndo_rate(params: RobotParams, x_inv: float, max_tilt_rate: float) -> float:
-    """Inverse of :func:`ndo_gain`: the convergence rate beta (1/s) that Lemma 1
-    guarantees for X^-1 = x_inv I3. Negative means the lemma guarantees nothing."""
+    """Invert :func:`ndo_gain`: the rate beta (1/s) that Lemma 1 guarantees for x_inv.
+
+    For X^-1 = x_inv I3. Negative means the lemma guarantees nothing.
+    """
     real_number("ndo_rate", "x_inv", x_inv, lo=0.0, lo_open=True)
     return (2.0 * x_inv - _xi(params, max_tilt_rate)) / (2.0 * sigma2(params))
 
 
 def observer_rates(params: RobotParams, x_inv, theta: float = 0.0) -> np.ndarray:
-    """Eigenvalues (1/s) of L = X^-1 M^-1(theta): the rates at which the estimate
-    tracks a constant disturbance. Compare them with 1/Ts."""
+    """Eigenvalues (1/s) of L = X^-1 M^-1(theta).
+
+    The rates at which the estimate tracks a constant disturbance. Compare them with
+    1/Ts.
+    """
     x = np.broadcast_to(np.asarray(x_inv, dtype=np.float64), (3,))
     from mwip.plant.model import mass_matrix
 
@@ -131,6 +136,7 @@ class NDO:
 
     @classmethod
     def paper(cls, nominal: RobotParams | None = None, sampling_period: float = 0.005) -> NDO:
+        """Build the paper's observer, X^-1 = 0.0345 I3 (default: the reference robot)."""
         return cls(nominal or RobotParams.reference(), (PAPER_X_INV,) * 3, sampling_period)
 
     def rates(self, theta: float = 0.0) -> np.ndarray:
@@ -138,7 +144,7 @@ class NDO:
         return observer_rates(self.nominal, self.x_inv, theta)
 
     def wrap(self, controller: CompiledController) -> CompiledController:
-        """``controller`` plus the NDO compensation (22)-(23), as a new controller.
+        """Return ``controller`` plus the NDO compensation (22)-(23), as a new controller.
 
         The compensation (23) cancels the estimated disturbance in the psi-theta momentum
         and yaw channels; it is the paper's for DSC and applies to any controller.

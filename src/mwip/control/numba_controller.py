@@ -53,7 +53,7 @@ __all__ = ["NumbaController", "zero_reset"]
 
 @njit(cache=True)
 def zero_reset(params, y0, mem):
-    """The default reset: memory all zeros."""
+    """Reset the memory to all zeros (the default reset)."""
     for i in range(mem.shape[0]):
         mem[i] = 0.0
 
@@ -86,19 +86,24 @@ class NumbaController:
 
     # --- the Python interface (slow path, e.g. for python-control) ---------------------
     def reset(self, y0) -> np.ndarray:
+        """Return the memory for the first measurement ``y0`` (read-only)."""
         mem = np.zeros(self.memory_size)
         self.reset_fn(self.params, as_measurement(y0), mem)
         return read_only(mem)
 
-    def step(self, memory, y):
+    def step(self, memory, y) -> tuple[np.ndarray, np.ndarray]:
+        """Run one sample: return (torque (N m), next memory)."""
         nxt = np.empty(self.memory_size)
         ur, ul = self.step_fn(self.params, np.asarray(memory, dtype=np.float64),
                               as_measurement(y), nxt)  # fmt: skip
         return np.array([ur, ul]), read_only(nxt)
 
     def identity(self) -> dict:
-        """What a study's identity records: the name, a hash of the parameters and of
-        the step function's source (resume trusts the functions it calls)."""
+        """Return what a study's identity records of this controller.
+
+        The kind and a hash of the parameters and of the step function's source (resume
+        trusts the functions it calls).
+        """
         import hashlib
         import inspect
 

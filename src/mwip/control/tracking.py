@@ -64,6 +64,7 @@ class DriveGains:
             )
 
     def as_tuple(self) -> tuple[float, ...]:
+        """Return the fields in the order of the gain slots (lean_feedforward as 0 or 1)."""
         return tuple(float(getattr(self, f.name)) for f in fields(self))
 
 
@@ -147,6 +148,7 @@ class LQI(CompiledController):
 
     @property
     def K(self) -> np.ndarray:
+        """The (2, 7) gain of ``u = K z`` on :data:`LQI_STATE_NAMES` (a copy)."""
         return self.config[k.C_GAIN : k.C_GAIN + 2 * k.LQI_N].reshape(2, k.LQI_N).copy()
 
     @classmethod
@@ -169,7 +171,7 @@ class LQI(CompiledController):
 
 
 def lqi_model(nominal: RobotParams) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the linearised robot (flat ground, upright) on the LQI state."""
+    """Return (A, B) of the linearised robot (flat ground, upright) on the LQI state."""
     lm = linearize(nominal)  # on [theta, psi_dot, theta_dot, alpha_dot]
     A = np.zeros((7, 7))
     B = np.zeros((7, 2))

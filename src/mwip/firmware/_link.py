@@ -180,7 +180,8 @@ class Link:
         """``mwip_ctrl_step``: ((u_r, u_l) in N m, the chip's counter of the step).
 
         ``command`` = (v_d (m/s), omega_d (rad/s)) goes with y to a controller that tracks
-        one (:attr:`takes_command`; default zeros: hold); the others take none."""
+        one (:attr:`takes_command`; default zeros: hold); the others take none.
+        """
         self._marked.append("S")
         n = 2 * self.firmware.real_size + 4
         values = list(y)
@@ -199,20 +200,25 @@ class Link:
         """``mwip_ctrl_applied`` with the torque actually applied (N m).
 
         Sent without waiting: its acknowledgement is read with the next reply, so a
-        period costs one round trip."""
+        period costs one round trip.
+        """
         self._write(b"A" + struct.pack("<2" + self._real, *torque))
         self._acks += 1
 
     def io_reset(self, counts) -> None:
-        """``mwip_io_reset`` with the encoder counts one period before the first sample;
-        the next :meth:`io_step` also resets the controller."""
+        """Call ``mwip_io_reset`` with the encoder counts one period before the first sample.
+
+        The next :meth:`io_step` also resets the controller.
+        """
         self._exchange(b"I" + struct.pack("<2i", *(int(c) for c in counts)), b"i", 0)
 
     def io_step(self, raw, command=None) -> tuple[tuple, tuple, tuple, tuple[int, int, int]]:
-        """One sample of the firmware with the io block: raw readings (gyro rad/s,
-        accelerometer x and z m/s^2, encoder counts right and left) and, for a tracking
-        controller, the command (v_d, omega_d; default zeros) -> (y, torque, duty,
-        counters of the three sections: sense, controller, duty)."""
+        """Run one sample of the firmware with the io block.
+
+        Raw readings (gyro rad/s, accelerometer x and z m/s^2, encoder counts right and
+        left) and, for a tracking controller, the command (v_d, omega_d; default zeros)
+        -> (y, torque, duty, counters of the three sections: sense, controller, duty).
+        """
         self._marked += ["IS", "S", "ID"]
         r = self._real
         frame = b"T" + struct.pack("<3" + r + "2i", raw[0], raw[1], raw[2], int(raw[3]),
@@ -235,8 +241,11 @@ class Link:
     # --- counts and shutdown ---------------------------------------------------------
     @property
     def instruction_counts(self) -> dict[str, list[int]]:
-        """Instructions of each marked section by kind ("S" steps, "L" loops, "IS" and
-        "ID" the io block's sense and duty); only complete after :meth:`close`."""
+        """Instructions of each marked section by kind.
+
+        "S" steps, "L" loops, "IS" and "ID" the io block's sense and duty; only complete
+        after :meth:`close`.
+        """
         out: dict[str, list[int]] = {"S": [], "L": [], "IS": [], "ID": []}
         for kind, count in zip(self._marked, self._counts, strict=False):
             out[kind].append(count)

@@ -90,7 +90,7 @@ TARGETS = {
 
 
 def get_target(name: str) -> Target:
-    """The :class:`Target` called ``name``."""
+    """Return the :class:`Target` called ``name``."""
     try:
         return TARGETS[name]
     except KeyError:
@@ -98,8 +98,10 @@ def get_target(name: str) -> Target:
 
 
 def require_tools(target: Target) -> None:
-    """Raise :class:`~mwip.errors.ToolchainError` naming the install command when a
-    tool that ``target`` needs is not on PATH."""
+    """Raise :class:`~mwip.errors.ToolchainError` when a tool ``target`` needs is missing.
+
+    A tool is missing when it is not on PATH; the error names the install command.
+    """
     missing = [exe for exe, _ in target.tools if shutil.which(exe) is None]
     if missing:
         raise ToolchainError(

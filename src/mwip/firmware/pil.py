@@ -1,5 +1,7 @@
-"""Processor-in-the-loop runs: the plant and sensors in Python, the controller on the
-emulated chip, y and u exchanged every period over the emulated serial port.
+"""Processor-in-the-loop runs.
+
+The plant and sensors in Python, the controller on the emulated chip, y and u exchanged
+every period over the emulated serial port.
 
 :class:`PILController` is an ordinary controller for :func:`mwip.simulate` (``reset``,
 ``step``, ``applied``) whose every step is a round trip to the chip, so the loop, the
@@ -49,13 +51,14 @@ class PILController:
         self._steps = 0
 
     def reset(self, y0) -> int:
+        """Reset the chip's controller with the first measurement ``y0``; memory 0."""
         self.link.reset(np.asarray(y0, dtype=np.float64))
         self._steps = 0
         self.counters = []
         return 0
 
     def _check_continues(self, memory: int) -> None:
-        """The chip holds one controller memory: a step must continue from the last."""
+        """Check that a step continues from the last: the chip holds one controller memory."""
         if memory != self._steps:
             raise ControllerError(
                 f"{type(self).__name__}.step: memory {memory!r} is not the chip's current "
@@ -64,6 +67,7 @@ class PILController:
             )
 
     def step(self, memory: int, y, command=None) -> tuple[np.ndarray, int]:
+        """Run one step on the chip: return (torque (N m), the next step number)."""
         self._check_continues(memory)
         torque, counter = self.link.step(np.asarray(y, dtype=np.float64), command)
         self.counters.append(counter)
@@ -71,6 +75,7 @@ class PILController:
         return np.array(torque, dtype=np.float64), self._steps
 
     def applied(self, memory: int, torque) -> int:
+        """Tell the chip the torque (N m) actually applied; the memory is unchanged."""
         self.link.applied(np.asarray(torque, dtype=np.float64))
         return memory
 
@@ -147,7 +152,7 @@ def replay_python(
     controller: CompiledController, measurements: np.ndarray, applied: np.ndarray,
     commands: np.ndarray | None = None,
 ) -> np.ndarray:  # fmt: skip
-    """The Python kernel's torque (N m) for given measurements and applied torques.
+    """Return the Python kernel's torque (N m) for given measurements and applied torques.
 
     Open loop: step ``i`` sees ``measurements[i]`` (and ``commands[i]``, (v_d, omega_d),
     for a controller that tracks a command) and is told ``applied[i]``, as the chip was,

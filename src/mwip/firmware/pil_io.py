@@ -1,5 +1,6 @@
-"""Processor-in-the-loop with the whole firmware on the chip: raw sensor readings in, PWM
-duties out.
+"""Processor-in-the-loop with the whole firmware on the chip.
+
+Raw sensor readings in, PWM duties out.
 
 The image holds the controller and its sensing and actuation (:mod:`mwip.codegen.io`):
 every period the simulated robot's raw readings (pitch gyro, accelerometer, encoder
@@ -53,12 +54,14 @@ class PILIOController(PILController):
         self._duty = None
 
     def reset(self, counts) -> int:
+        """Reset the firmware with the encoder counts one period before the first sample."""
         self.link.io_reset(counts)
         self.counts_before = np.array(counts, dtype=np.float64)
         self._steps = 0
         return 0
 
     def step(self, memory: int, raw, command=None) -> tuple[np.ndarray, int]:
+        """Run one sample on the chip from raw readings: (torque (N m), next step number)."""
         self._check_continues(memory)
         y, torque, duty, counters = self.link.io_step(raw, command)
         self.raw.append(np.array(raw, dtype=np.float64))
@@ -70,6 +73,7 @@ class PILIOController(PILController):
         return np.array(torque, dtype=np.float64), self._steps
 
     def duty(self, memory: int) -> np.ndarray:
+        """Return the PWM duties [d_r, d_l] the chip computed at the last step."""
         return self._duty
 
 
@@ -113,8 +117,11 @@ def run_pil_io(
     *,
     count_instructions: bool = False,
 ) -> PILIORun:
-    """Run ``scenario`` (the robot as built) with the firmware image ``firmware`` (built
-    with ``io=``) in the loop; ``controller`` is the torque law it was built from."""
+    """Run ``scenario`` (the robot as built) with the whole firmware in the loop.
+
+    ``firmware`` must be built with ``io=``; ``controller`` is the torque law it was
+    built from.
+    """
     if not firmware.io:
         raise ParameterError(
             "run_pil_io: the firmware has no io block; build it with io=<scenario> (--io)"

@@ -27,8 +27,10 @@ _LFSR_TAPS = 0xB400  # x^16 + x^14 + x^13 + x^11 + 1, maximal length (Galois for
 
 @dataclass(frozen=True)
 class PRBS:
-    """Pseudo-random binary sequence: ``+-amplitude`` (N m), a new bit every ``hold``
-    control periods, from a 16-bit maximal-length LFSR started at ``seed`` (1-65535).
+    """Pseudo-random binary sequence of ``+-amplitude`` (N m).
+
+    A new bit every ``hold`` control periods, from a 16-bit maximal-length LFSR started
+    at ``seed`` (1-65535).
 
     The bit rate sets the band: the spectrum is flat to about ``0.4 / (hold Ts)`` Hz.
     """
@@ -46,7 +48,7 @@ class PRBS:
         object.__setattr__(self, "seed", seed)
 
     def values(self, n: int, sampling_period: float) -> np.ndarray:
-        """The first ``n`` samples (N m); the same as ``mwip_prbs_next`` in C."""
+        """Return the first ``n`` samples (N m); the same as ``mwip_prbs_next`` in C."""
         n_bits = -(-n // self.hold)
         bits = np.empty(n_bits, dtype=np.int8)
         x = self.seed
@@ -62,8 +64,11 @@ class PRBS:
 
 @dataclass(frozen=True)
 class Chirp:
-    """Linear sweep ``amplitude sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 period)))`` (N m)
-    from ``f0`` to ``f1`` Hz, repeated every ``period`` s (tau: time into the sweep)."""
+    """Linear sweep from ``f0`` to ``f1`` Hz, repeated every ``period`` s.
+
+    ``amplitude sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 period)))`` (N m), tau the time
+    into the sweep.
+    """
 
     amplitude: float
     f0: float = 0.2
@@ -77,7 +82,7 @@ class Chirp:
             object.__setattr__(self, name, value)
 
     def values(self, n: int, sampling_period: float) -> np.ndarray:
-        """The first ``n`` samples (N m); the same as ``mwip_chirp_next`` in C."""
+        """Return the first ``n`` samples (N m); the same as ``mwip_chirp_next`` in C."""
         n_sweep = max(int(math.floor(self.period / sampling_period + 0.5)), 1)
         tau = (np.arange(n) % n_sweep) * sampling_period
         phase = self.f0 * tau + (self.f1 - self.f0) * tau * tau / (2.0 * self.period)
@@ -103,10 +108,13 @@ class Excitation:
 
     @classmethod
     def identification(cls, scale: float = 1.0) -> Excitation:
-        """PRBS of 0.06 N m common mode (a bit every 10 periods, 50 ms at Ts = 5 ms) and
+        """Build the default excitation of an identification experiment.
+
+        PRBS of 0.06 N m common mode (a bit every 10 periods, 50 ms at Ts = 5 ms) and
         0.2 N m differential (every 40 periods), times ``scale``: sized for the reference
         robot under DSCNDO at Ts = 5 ms (tilt about 1.5 deg RMS, yaw within +-4 deg, torque
-        below 0.6 N m of the 1.5 N m limit)."""
+        below 0.6 N m of the 1.5 N m limit).
+        """
         return cls(
             common=PRBS(0.06 * scale, hold=10, seed=0xACE1),
             differential=PRBS(0.2 * scale, hold=40, seed=0x1D2B),
@@ -114,8 +122,9 @@ class Excitation:
 
 
 class Excited:
-    """``controller`` with ``excitation`` added to its torque (the
-    :mod:`mwip.control.base` interface: ``reset``/``step``/``applied``).
+    """``controller`` with ``excitation`` added to its torque.
+
+    A controller of the :mod:`mwip.control.base` interface (``reset``/``step``/``applied``).
 
     The wrapped controller is told the torque actually applied (controller plus
     excitation, after the actuator limit), so an observer inside it knows the excitation
@@ -131,7 +140,7 @@ class Excited:
         self._table = excitation.torques(1 << 14, self.sampling_period)
 
     def torque(self, k: int) -> np.ndarray:
-        """The added torque [u_r, u_l] (N m) at sample ``k``."""
+        """Return the added torque [u_r, u_l] (N m) at sample ``k``."""
         if k >= len(self._table):  # each sequence's prefix is fixed: extend by doubling
             n = len(self._table)
             while n <= k:

@@ -91,9 +91,12 @@ class FitOptions:
 
 
 def noise_level(x: np.ndarray) -> float:
-    """Standard deviation of the white noise on a smooth signal, from its fourth
-    difference (variance 70 sigma^2 for white noise; a smooth signal contributes
-    (omega Ts)^4 of its amplitude), robust to outliers (median absolute deviation)."""
+    """Estimate the standard deviation of the white noise on a smooth signal.
+
+    From its fourth difference (variance 70 sigma^2 for white noise; a smooth signal
+    contributes (omega Ts)^4 of its amplitude), robust to outliers (median absolute
+    deviation).
+    """
     d4 = np.diff(np.asarray(x, dtype=np.float64), 4)
     if d4.size == 0:
         return 0.0
@@ -134,8 +137,11 @@ def _filter(x: np.ndarray, cutoff: float, Ts: float) -> np.ndarray:
 
 
 def _centred_torque(u: np.ndarray) -> np.ndarray:
-    """The held torque averaged over +-Ts/2 around each sample: the torque side at the
-    sample instants that matches sampled states (a held u_k acts on [t_k, t_k+1))."""
+    """Average the held torque over +-Ts/2 around each sample.
+
+    The torque side at the sample instants that matches sampled states (a held u_k acts
+    on [t_k, t_k+1)).
+    """
     prev = np.vstack([u[:1], u[:-1]])
     return 0.5 * (prev + u)
 
@@ -550,8 +556,10 @@ def _drop_outliers(preps, res, Xs, q: int) -> bool:
 
 
 def _reweight(preps, res) -> bool:
-    """Scale each channel's noise level by its residual RMS (outlier segments already
-    left out); True if one moved by more than 5%."""
+    """Scale each channel's noise level by its residual RMS; True if one moved by > 5%.
+
+    Outlier segments are already left out.
+    """
     changed = False
     for prep, r in zip(preps, res, strict=True):
         factor = np.sqrt(np.mean(r.reshape(-1, len(prep.sigma)) ** 2, axis=0))
@@ -576,11 +584,13 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
 
 
 def _output_error(preps, free, fixed, p0, masses_r2, options):
-    """Multiple-shooting output-error fit, with continuation in the segment length:
-    quarter segments first (nearly linear even for the unstable upright robot, so
+    """Multiple-shooting output-error fit, with continuation in the segment length.
+
+    Quarter segments first (nearly linear even for the unstable upright robot, so
     Gauss-Newton converges from smoothed states), then halves, then full segments, each
     level from the previous one's states. At each level, outlier segments are left out
-    and the noise levels re-estimated from the residuals, then the level is refitted."""
+    and the noise levels re-estimated from the residuals, then the level is refitted.
+    """
     xp = np.ones(len(free))
     Xs = [_subdivided(prep, 4).x0.copy() for prep in preps]
     n_sims = 0
@@ -718,8 +728,10 @@ def _check_same_robot(logs) -> None:
 
 
 def _placeholders(values, fixed, log, masses_r2) -> dict[str, float]:
-    """Values for the parameters the logs cannot see, from an assumed realisation
-    (see :func:`mwip.identify.realize`); marked as placeholders in the report."""
+    """Values for the parameters the logs cannot see, from an assumed realisation.
+
+    See :func:`mwip.identify.realize`; they are marked as placeholders in the report.
+    """
     from mwip.identify._realize import realize
 
     known = {p: v for p, v in values.items()}

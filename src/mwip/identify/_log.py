@@ -161,12 +161,14 @@ class ExperimentLog:
 
     @property
     def encoder_angles(self) -> np.ndarray:
-        """Motor angles psi_i - theta (rad), (N, 2): the middle of each count's interval,
-        since a count ``n`` means the angle lies in ``[n res, (n + 1) res)``."""
+        """Motor angles psi_i - theta (rad), (N, 2), at the middle of each count's interval.
+
+        A count ``n`` means the angle lies in ``[n res, (n + 1) res)``.
+        """
         return (self.counts + 0.5) * self.resolution
 
     def part(self, start: float, stop: float, *, name: str | None = None) -> ExperimentLog:
-        """The samples with ``start <= t - t[0] < stop`` (s) as a log of their own."""
+        """Return the samples with ``start <= t - t[0] < stop`` (s) as a log of their own."""
         from dataclasses import replace
 
         rel = self.time - self.time[0]
@@ -254,8 +256,11 @@ def _column_error(path, header: list[str]) -> LogError | None:
 
 
 def read_log(path: str | Path) -> ExperimentLog:
-    """Read ``FILE.csv`` and the ``FILE.toml`` beside it; a bad log raises
-    :class:`~mwip.errors.LogError` naming the file, the column or row and the rule."""
+    """Read ``FILE.csv`` and the ``FILE.toml`` beside it.
+
+    A bad log raises :class:`~mwip.errors.LogError` naming the file, the column or row
+    and the rule.
+    """
     path = Path(path)
     meta = _toml(path.with_suffix(".toml"))
     try:
@@ -376,7 +381,7 @@ def write_log(log: ExperimentLog, path: str | Path) -> tuple[Path, Path]:
 
 
 def log_from_result(result, *, name: str = "simulated", with_masses: bool = False) -> ExperimentLog:
-    """The identification log of a closed-loop simulation (``experiment = "balance"``).
+    """Make the identification log of a closed-loop simulation (``experiment = "balance"``).
 
     The encoder counts are ``floor(angle / res)`` of the motor angles the simulated
     sensors saw (:func:`mwip.sim.simulation._encoder_angles` and the floor of ``_measure``), so

@@ -48,8 +48,11 @@ _BAD = 1e3  # output written for a segment that diverged (keeps the residual fin
 
 
 def packed_params(base: dict[str, float], r: float, b: float) -> np.ndarray:
-    """The kernels' parameter array from base parameters (``m11``, ``m12``, ``m22``, ``m33``,
-    ``Ibl``, ``Gb``, ``Dw``, ``Db``) and the measured r, b (m)."""
+    """Build the kernels' parameter array from base parameters and the measured r, b.
+
+    Base parameters ``m11``, ``m12``, ``m22``, ``m33``, ``Ibl``, ``Gb``, ``Dw``, ``Db``;
+    r and b in m.
+    """
     P = np.zeros(len(PARAM_LAYOUT))
     for index, name in (
         (I_M11, "m11"),
@@ -93,7 +96,7 @@ def balance_outputs(P, X0, starts, lengths, U, n_sub, h, out):
 
 @njit(cache=True)
 def swing_accel(m22, Gb, Db, theta, theta_dot, u_sum):
-    """theta'' of the swing test: the theta row of (1) with the wheels held."""
+    """Theta'' of the swing test: the theta row of (1) with the wheels held."""
     return (Gb * math.sin(theta) - 2.0 * Db * theta_dot - u_sum) / m22
 
 
@@ -122,8 +125,10 @@ def swing_outputs(m22, Gb, Db, X0, starts, lengths, U, n_sub, h, out):
 
 @njit(cache=True)
 def spin_outputs(Iwa, Db, X0, starts, lengths, U, n_sub, h, out):
-    """Multiple-shooting simulation of the spin test (exact for a held torque); fills
-    ``out`` (N, 2). X0 rows are ``[phi_r, phi_l, phi_r', phi_l']``."""
+    """Multiple-shooting simulation of the spin test (exact for a held torque).
+
+    Fills ``out`` (N, 2). X0 rows are ``[phi_r, phi_l, phi_r', phi_l']``.
+    """
     tau = Iwa / Db if Db > 0.0 else math.inf
     T = n_sub * h
     for seg in range(X0.shape[0]):
@@ -146,7 +151,7 @@ def spin_outputs(Iwa, Db, X0, starts, lengths, U, n_sub, h, out):
 
 
 def simulate_segments(kind, values, r, b, g, X0, starts, lengths, U, n_sub, h) -> np.ndarray:
-    """Outputs of experiment ``kind`` for fit values (``m11``, ``mbl``, ... or ``Iwa``)."""
+    """Simulate the outputs of experiment ``kind`` for fit values (``m11``, ``mbl``, ...)."""
     n = int(starts[-1] + lengths[-1]) if len(starts) else 0
     out = np.zeros((n, N_OUTPUTS[kind]))
     if kind == "balance":
@@ -205,8 +210,11 @@ def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, 
 def spin_test(
     params, torque, *, sampling_period=0.005, sensors=None, seed=0, with_masses=False, name="spin"
 ):
-    """A simulated wheels-up spin test: body held upside down (theta = pi), each wheel
-    driven by ``torque`` (N, 2) N m from rest. Returns an :class:`ExperimentLog`."""
+    """Simulate a wheels-up spin test; return its :class:`ExperimentLog`.
+
+    The body is held upside down (theta = pi), each wheel driven by ``torque`` (N, 2)
+    N m from rest.
+    """
     from mwip.sim.simulation import SensorModel
 
     sensors = sensors or SensorModel()
@@ -252,9 +260,12 @@ def swing_test(
     with_masses=False,
     name="swing",
 ):
-    """A simulated hanging-pendulum swing test: robot hung by its axle, wheels held, body
-    released ``initial_angle`` rad from hanging straight down (theta = pi) and driven by
-    the motor torques ``torque`` (N, 2). Returns an :class:`ExperimentLog`."""
+    """Simulate a hanging-pendulum swing test; return its :class:`ExperimentLog`.
+
+    The robot hangs by its axle, wheels held, the body released ``initial_angle`` rad
+    from hanging straight down (theta = pi) and driven by the motor torques ``torque``
+    (N, 2).
+    """
     from mwip.sim.simulation import SensorModel
 
     sensors = sensors or SensorModel()

@@ -17,9 +17,11 @@ OUTPUT_FILES = ("identified.toml", "report.md", "residuals.csv", "validation.png
 
 
 def scenario_toml(result: IdentificationResult) -> str:
-    """A scenario file whose [robot] and [nominal] are the identified robot, with the
-    logs' sampling period, torque limit, encoder resolution and measured noise: ready for
-    ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``."""
+    """Write a scenario file whose [robot] and [nominal] are the identified robot.
+
+    With the logs' sampling period, torque limit, encoder resolution and measured noise:
+    ready for ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``.
+    """
     if result.robot is None:
         raise LogError("no scenario file: " + "; ".join(result.assumptions))
     log = next((lg for lg in result.logs if lg.experiment == "balance"), result.logs[0])
@@ -55,7 +57,7 @@ def scenario_toml(result: IdentificationResult) -> str:
 def report_markdown(
     result: IdentificationResult, validation: Validation | None, figures: list[str]
 ) -> str:
-    """The identification report (markdown)."""
+    """Write the identification report (markdown)."""
     raw = result._raw
     out = ["# Parameter identification", ""]
     out.append("Logs fitted:")
@@ -234,8 +236,11 @@ def write_outputs(
     validation: Validation | None = None,
     overwrite: bool = False,
 ) -> list[Path]:
-    """Write identified.toml, report.md, residuals.csv and (with a validation) the figures
-    validation.png and residuals.png into ``out``; returns the paths written."""
+    """Write identified.toml, report.md, residuals.csv and the figures into ``out``.
+
+    The figures validation.png and residuals.png come with a validation. Returns the paths
+    written.
+    """
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise OutputExistsError(f"{out}/ is not empty; choose another --out or use --force")

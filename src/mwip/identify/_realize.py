@@ -23,7 +23,7 @@ def realize(
     mb: float | None = None,
     mw: float | None = None,
 ) -> tuple[RobotParams, list[str]]:
-    """A rigid-body robot with the identified values; returns (params, assumptions).
+    """Build a rigid-body robot with the identified values; return (params, assumptions).
 
     ``values`` holds any of ``m11``, ``mbl`` (= mb l), ``m22``, ``m33``, ``Ibl``, ``Dw``,
     ``Db``, ``Iwa``; missing ones get placeholders (listed in the assumptions). Choices:

@@ -38,10 +38,13 @@ _CHANNELS = {
 
 @dataclass(frozen=True)
 class Estimate:
-    """One identified parameter: ``value`` with standard error ``std`` (SI units, see
-    ``unit``), ``status`` one of "identified", "weak" (95% interval wider than +-10%),
-    "placeholder" (not identifiable from the logs: an assumed value), and ``source``:
-    which logs carry its information (share of the Fisher information)."""
+    """One identified parameter.
+
+    ``value`` with standard error ``std`` (SI units, see ``unit``), ``status`` one of
+    "identified", "weak" (95% interval wider than +-10%), "placeholder" (not identifiable
+    from the logs: an assumed value), and ``source``: which logs carry its information
+    (share of the Fisher information).
+    """
 
     name: str
     value: float
@@ -66,11 +69,14 @@ class Estimate:
 
 @dataclass(frozen=True, eq=False)
 class IdentificationResult:
-    """What :func:`fit` found. ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db
-    (and Iwa when a spin test saw it) to :class:`Estimate`; ``robot`` is a rigid-body
-    :class:`~mwip.RobotParams` that reproduces the estimates exactly (``assumptions``
-    lists the choices the logs cannot check); ``noise`` the sensor noise levels found in
-    each log; ``least_squares`` the first-stage values."""
+    """What :func:`fit` found.
+
+    ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db (and Iwa when a spin test saw
+    it) to :class:`Estimate`; ``robot`` is a rigid-body :class:`~mwip.RobotParams` that
+    reproduces the estimates exactly (``assumptions`` lists the choices the logs cannot
+    check); ``noise`` the sensor noise levels found in each log; ``least_squares`` the
+    first-stage values.
+    """
 
     estimates: dict[str, Estimate]
     robot: RobotParams
@@ -328,8 +334,11 @@ def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.
 def validate(
     result: IdentificationResult, log, *, reference: RobotParams | None = None
 ) -> Validation:
-    """Predict ``log`` (not used in the fit) with the identified model and, optionally,
-    a ``reference`` robot (e.g. the nominal model before identification)."""
+    """Predict ``log`` (not used in the fit) with the identified model.
+
+    Optionally also with a ``reference`` robot (e.g. the nominal model before
+    identification).
+    """
     log = _as_log(log)
     values = {**result._raw["values"]}
     if result.robot is not None:

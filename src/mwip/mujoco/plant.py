@@ -1,5 +1,7 @@
-"""The robot in MuJoCo: MJCF generated from :class:`~mwip.RobotParams`, and the
-sampled-data loop of :func:`mwip.simulate` run on it (extra ``mwip[mujoco]``).
+"""The robot in MuJoCo (extra ``mwip[mujoco]``).
+
+MJCF generated from :class:`~mwip.RobotParams`, and the sampled-data loop of
+:func:`mwip.simulate` run on it.
 
 MuJoCo is an independent engine: it integrates Newton-Euler dynamics of three rigid
 bodies (body on a free joint, two wheels on hinges) with contacts against the ground,
@@ -99,7 +101,7 @@ _INSTALL = "pip install 'mwip[mujoco]' (or: pip install mujoco)"
 
 
 def require_mujoco():
-    """The ``mujoco`` module, or an ImportError that names the extra to install."""
+    """Return the ``mujoco`` module, or raise an ImportError that names the extra to install."""
     try:
         import mujoco
     except ImportError as exc:
@@ -160,9 +162,11 @@ class MujocoOptions:
 
     @property
     def timeconst(self) -> float:
+        """The wheel contacts' ``solref`` time constant (s): the option, or twice the step."""
         return self.contact_timeconst if self.contact_timeconst is not None else 2 * self.timestep
 
     def replace(self, **changes) -> MujocoOptions:
+        """Return a copy with some fields changed (validated again)."""
         allowed = {f.name for f in fields(self)}
         unknown = set(changes) - allowed
         if unknown:
@@ -173,8 +177,10 @@ class MujocoOptions:
 
 
 def _plane_frame(slope: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """P.x (uphill), P.y (across), P.z (normal) in world coordinates: E turned by
-    -slope about E.y (docs/slope.md, section 1)."""
+    """Return P.x (uphill), P.y (across), P.z (normal) in world coordinates.
+
+    The frame P is E turned by -slope about E.y (docs/slope.md, section 1).
+    """
     s, c = math.sin(slope), math.cos(slope)
     return np.array([c, 0.0, s]), np.array([0.0, 1.0, 0.0]), np.array([-s, 0.0, c])
 
@@ -188,7 +194,7 @@ def _vec(v) -> str:
 
 
 def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | None = None) -> str:
-    """The robot and the ground as an MJCF document (text).
+    """Write the robot and the ground as an MJCF document (text).
 
     Parameters
     ----------
@@ -272,8 +278,11 @@ def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | No
 
 
 def _rotors(p: RobotParams, *, contact_timeconst: float):
-    """The body's mass and inertia without the rotors, the rotor bodies and the gear
-    equalities (empty without rotor inertia); see the module docstring."""
+    """Split the rotors off the body: (body mass, body inertia, rotor bodies, gear equalities).
+
+    The body's mass and inertia without the rotors, and the MJCF of the rotor bodies and
+    of the gear equalities (empty without rotor inertia); see the module docstring.
+    """
     if p.rotor_inertia == 0.0:
         return p.mb, (p.Ixx, p.Iyy, p.Izz), "", ""
     jm = p.rotor_inertia
@@ -317,8 +326,9 @@ def _rot_z(angle: float) -> np.ndarray:
 
 
 class MujocoPlant:
-    """A MuJoCo model of the robot with the state, input and sensor mapping of
-    :mod:`mwip.plant.model`.
+    """A MuJoCo model of the robot.
+
+    With the state, input and sensor mapping of :mod:`mwip.plant.model`.
 
     Parameters
     ----------
@@ -365,12 +375,15 @@ class MujocoPlant:
 
     @property
     def time(self) -> float:
+        """MuJoCo's simulated time (s) since :meth:`set_state`."""
         return float(self.data.time)
 
     # --- state ------------------------------------------------------------------------
     def set_state(self, state) -> None:
-        """Place the robot at the 6- or 8-entry state of :mod:`mwip.plant.model` (rolling
-        without slip, both wheels on the ground, no roll), time 0."""
+        """Place the robot at the 6- or 8-entry state of :mod:`mwip.plant.model`, time 0.
+
+        Rolling without slip, both wheels on the ground, no roll.
+        """
         s = np.zeros(8)
         given = np.asarray(state, dtype=np.float64)
         s[: given.size] = given
@@ -407,7 +420,7 @@ class MujocoPlant:
         return R.reshape(3, 3)
 
     def state(self) -> np.ndarray:
-        """The 8-state of :mod:`mwip.plant.model` read from MuJoCo's qpos/qvel."""
+        """Return the 8-state of :mod:`mwip.plant.model` read from MuJoCo's qpos/qvel."""
         d = self.data
         R = self._frame()
         axle, up = R[:, 1], R[:, 2]
@@ -441,7 +454,7 @@ class MujocoPlant:
         )
 
     def sensor_state(self) -> np.ndarray:
-        """The 8-state whose sensor readings (``simulation._measure``) are MuJoCo's.
+        """Return the 8-state whose sensor readings (``simulation._measure``) are MuJoCo's.
 
         The encoders read the hinge angles and the gyro the body's pitch rate about the
         axle. With slip, the hinge difference is not ``2 (b/r) alpha``; this state has
@@ -469,8 +482,11 @@ class MujocoPlant:
 
     # --- dynamics ---------------------------------------------------------------------
     def step(self, torque, tau_ext=(0.0, 0.0, 0.0)) -> None:
-        """One MuJoCo step with motor torques ``[u_r, u_l]`` (N m) and external
-        generalised torques ``tau_ext`` (N m, on the psi, theta, alpha rows of (1))."""
+        """Advance one MuJoCo step with motor torques ``[u_r, u_l]`` (N m).
+
+        ``tau_ext``: external generalised torques (N m, on the psi, theta, alpha rows of
+        (1)).
+        """
         mj = self._mj
         m, d = self.model, self.data
         d.ctrl[0] = torque[0]
@@ -553,8 +569,9 @@ def open_loop_residual(
     options: MujocoOptions | None = None,
     sample_period: float = 0.005,
 ) -> OpenLoopResidual:
-    """Run MuJoCo and the model (1)-(4) from ``state`` with constant motor torques and
-    compare them at every ``sample_period``.
+    """Run MuJoCo and the model (1)-(4) from ``state`` with constant motor torques.
+
+    The two are compared at every ``sample_period``.
 
     The model side is integrated by scipy's DOP853 at rtol 1e-11 (an integrator
     independent of both the simulator's RK4 and MuJoCo's).

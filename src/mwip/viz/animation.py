@@ -89,11 +89,12 @@ class Trajectory:
 
     @property
     def duration(self) -> float:
+        """Time from the first to the last sample (s)."""
         return float(self.time[-1] - self.time[0])
 
 
 def _forward_speed(params: RobotParams, slope: float, alpha, psi_dot, alpha_dot) -> np.ndarray:
-    """r psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
+    """R psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
     from mwip.plant.model import _forward_speeds
 
     states = np.zeros((len(alpha), 8))
@@ -240,7 +241,7 @@ def trajectory(
     counts_per_rev: int | None = None,
     torque_limit: float = 1.5,
 ) -> Trajectory:
-    """A :class:`Trajectory` from a SimulationResult, a ``.npz`` or a log ``.csv``.
+    """Read a :class:`Trajectory` from a SimulationResult, a ``.npz`` or a log ``.csv``.
 
     Parameters
     ----------
@@ -281,16 +282,20 @@ def _check_fps(fps: object) -> float:
 
 
 def frame_times(duration: float, fps: float, speed: float = 1.0) -> np.ndarray:
-    """Run times (s, from the start) shown by the frames: one every ``speed / fps`` s of
-    the run, from 0 to the end inclusive when it falls on a frame."""
+    """Return the run times (s, from the start) shown by the frames.
+
+    One every ``speed / fps`` s of the run, from 0 to the end inclusive when it falls on
+    a frame.
+    """
     n = int(math.floor(duration * fps / speed + 1e-9)) + 1
     return np.arange(n) * (speed / fps)
 
 
 class SideView:
-    """The robot in its pitch plane, robot-fixed (axle at the origin, gravity vertical
-    up): ground at its apparent slope with marks that move as the wheels roll, the wheel
-    with a spoke, the body at its tilt, and the mean wheel torque as an arc arrow.
+    """The robot in its pitch plane, robot-fixed (axle at the origin, gravity vertical up).
+
+    Ground at its apparent slope with marks that move as the wheels roll, the wheel with
+    a spoke, the body at its tilt, and the mean wheel torque as an arc arrow.
 
     Built once on an axes; :meth:`update` moves its (animated) artists to a state. The
     animation's side panel and the environments' ``render()`` are this class.
@@ -332,8 +337,10 @@ class SideView:
         return np.array([[0.0, 0.0], top])
 
     def update(self, theta: float, psi: float, alpha: float, u, text: str) -> None:
-        """Move the artists to tilt ``theta``, wheel angle ``psi``, heading ``alpha``
-        (rad) with wheel torques ``u = [u_r, u_l]`` (N m; NaN if unknown)."""
+        """Move the artists to tilt ``theta``, wheel angle ``psi``, heading ``alpha`` (rad).
+
+        ``u = [u_r, u_l]``: the wheel torques (N m; NaN if unknown).
+        """
         from mwip.plant.model import slope_angles
 
         p = self.params
@@ -547,6 +554,7 @@ class RobotAnimation:
         return rgba[..., :3].copy()
 
     def frames(self) -> Iterator[np.ndarray]:
+        """Yield every frame as an RGB array (rows, columns, 3)."""
         for i in range(len(self.times)):
             yield self.frame(i)
 
@@ -557,8 +565,10 @@ class RobotAnimation:
 
     # --- files --------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write a ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg). Nothing half-written is
-        left at ``path`` if drawing or encoding fails."""
+        """Write a ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg).
+
+        Nothing half-written is left at ``path`` if drawing or encoding fails.
+        """
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix not in (".gif", ".mp4"):
@@ -587,6 +597,7 @@ class RobotAnimation:
 
     @property
     def frame_duration_ms(self) -> int:
+        """How long each frame is shown (ms)."""
         return int(round(1000.0 / self.fps))
 
     @property
@@ -664,8 +675,11 @@ def animate(
 
 
 def gif_fps(fps: float) -> float:
-    """The frame rate a GIF can play exactly: its frame delays are whole hundredths of a
-    second, so ``fps`` becomes ``100 / round(100 / fps)`` (10, 12.5, 14.3, 16.7, 20, 25...)."""
+    """Return the frame rate a GIF can play exactly.
+
+    Its frame delays are whole hundredths of a second, so ``fps`` becomes
+    ``100 / round(100 / fps)`` (10, 12.5, 14.3, 16.7, 20, 25...).
+    """
     fps = _check_fps(fps)
     return 100.0 / max(1, round(100.0 / fps))
 

@@ -1,5 +1,7 @@
-"""Figures. Consumes results; never drives a computation. matplotlib is imported here
-only, and only inside the functions, so ``import mwip`` stays light.
+"""Figures: they consume results and never drive a computation.
+
+matplotlib is imported here only, and only inside the functions, so ``import mwip``
+stays light.
 
 Wheel torques, and the speed of a run that chatters at the torque limit (a wheel at the
 limit in more than :data:`CHATTER_FRAC` of the samples), change sign from one sample to
@@ -64,8 +66,11 @@ _PUSH_NOTE = "grey: pushes"
 
 
 def _figure(figsize, *, layout: str | None = "constrained"):
-    """A figure without pyplot: no global backend or figure state is touched, so plotting
-    from mwip never changes a notebook's or GUI's backend."""
+    """Make a figure without pyplot.
+
+    No global backend or figure state is touched, so plotting from mwip never changes a
+    notebook's or GUI's backend.
+    """
     try:
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
@@ -94,7 +99,7 @@ def _chatters(result) -> bool:
 
 
 def _windows(result) -> int:
-    """Samples per envelope window."""
+    """Return the samples per envelope window."""
     return max(1, int(round(ENVELOPE_WINDOW / result.scenario.sampling_period)))
 
 
@@ -124,7 +129,7 @@ def _shade_pushes(ax, pushes) -> None:
 
 
 def _pulses(scenario) -> tuple:
-    """The scenario's pushes when they are pulses (a callable disturbance has none)."""
+    """Return the scenario's pushes when they are pulses (a callable disturbance has none)."""
     dist = scenario.disturbance
     if dist is None or callable(dist):
         return ()
@@ -145,8 +150,10 @@ def _envelope_note() -> str:
 
 
 def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
-    """The paper's layout, (a) tilt and (b) yaw vs time with the controllers overlaid, and
-    beside them (c), (d) the same for DSC and DSCNDO alone on their own scale.
+    """Draw a case in the paper's layout.
+
+    (a) tilt and (b) yaw vs time with the controllers overlaid, and beside them (c), (d)
+    the same for DSC and DSCNDO alone on their own scale.
 
     Parameters
     ----------
@@ -234,8 +241,11 @@ def _torque_panels(ax, zoom, result, *, title: str) -> None:
 
 
 def drive_figure(results: dict, case, path: Path) -> Path:
-    """Forward speed and both wheels' torques of every controller, with the time at the
-    torque limit; runs that chatter at the limit drawn as envelopes (module docstring)."""
+    """Draw the forward speed and both wheels' torques of every controller.
+
+    With the time at the torque limit; runs that chatter at the limit are drawn as
+    envelopes (module docstring).
+    """
     names = list(results)
     fig = _figure((10, 3.2 + 1.75 * len(names)))
     grid = fig.add_gridspec(
@@ -274,8 +284,10 @@ def drive_figure(results: dict, case, path: Path) -> Path:
 
 
 def rms_figure(table, path: Path) -> Path:
-    """Table IV as grouped bars, each labelled with its value; a fallen run is hatched and
-    marked with the time it fell."""
+    """Draw Table IV as grouped bars, each labelled with its value.
+
+    A fallen run is hatched and marked with the time it fell.
+    """
     fig = _figure((11, 4.4))
     axes = fig.subplots(1, 2)
     cases = table.cases
@@ -343,8 +355,9 @@ _OBSERVER_ROWS = (
 
 
 def plot_result(result, path: str | Path) -> Path:
-    """One run: tilt, yaw, forward speed, wheel torques and, when the controller has an
-    observer, its disturbance estimate; pushes shaded.
+    """Plot one run: tilt, yaw, forward speed, wheel torques, pushes shaded.
+
+    When the controller has an observer, its disturbance estimate too.
 
     Parameters
     ----------
@@ -414,8 +427,10 @@ def plot_result(result, path: str | Path) -> Path:
 
 
 def _log_ticks(ax, lo: float, hi: float) -> None:
-    """Decade ticks on a log axis, labelled as plain numbers (0.01, 2, 50), with 2 and 5
-    in between when the axis spans at most two decades."""
+    """Put decade ticks on a log axis, labelled as plain numbers (0.01, 2, 50).
+
+    With 2 and 5 in between when the axis spans at most two decades.
+    """
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     subs = (1.0, 2.0, 5.0) if math.log10(hi / lo) <= 2.0 else (1.0,)
