@@ -5,7 +5,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
+LINT_STAMP := $(VENV)/.installed-lint
 OUT ?=
+# The packages mypy keeps free of errors (make lint); the others follow as they are fixed.
+TYPED := mwip.control mwip.codegen
+LINTED := src tests benchmarks examples
 
 .PHONY: test reproduce drive bench lint clean
 
@@ -41,10 +45,17 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_envs.py
 
-lint: $(STAMP)
-	$(BIN)/python -m pip install --quiet ruff
-	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/ruff format --check src tests benchmarks examples
+$(LINT_STAMP): $(STAMP) pyproject.toml
+	@echo "== installing the checkers of mwip[lint] (ruff, mypy, codespell) into $(VENV)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test,lint]'
+	touch $(LINT_STAMP)
+
+# The checks of .pre-commit-config.yaml, on the whole tree.
+lint: $(LINT_STAMP)
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+	$(BIN)/codespell $(LINTED) docs README.md scenarios pyproject.toml
+	$(BIN)/mypy $(addprefix -p ,$(TYPED))
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache

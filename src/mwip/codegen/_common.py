@@ -162,7 +162,7 @@ def controller_intro(controller: CompiledController, cfg: Config, name: str, pre
         text.append(f"NDO X^-1 = diag({', '.join(repr(v) for v in cfg.x_inv)}) kg m^2/s{use}.")
     if cfg.uses_nominal:
         nom = cfg.nominal
-        names = PARAM_LAYOUT[:13]
+        names: tuple[str, ...] = PARAM_LAYOUT[:13]
         if nom["rotor_inertia"] != 0.0:  # docs/rotor.md: J_m and N enter m11, m22, m33, m12c
             names += ("rotor_inertia", "gear_ratio")
         primaries = [f"{n} {nom[n]!r}" for n in names]

@@ -163,12 +163,15 @@ def _check_finite_code(text: str, controller) -> None:
 # Rendering
 
 
-def _constants(cfg: Config) -> list[tuple[str, object, str]]:
-    """(name, value or 2x5 array, comment) of every configuration constant."""
+def _constants(cfg: Config) -> list[tuple[str, float | np.ndarray, str]]:
+    """(name, value or gain array, comment) of every configuration constant.
+
+    TS and TORQUE_LIMIT are written as the header's macros, not as their values.
+    """
     nom = cfg.nominal
-    out: list[tuple[str, object, str]] = [
-        ("TS", None, "sampling period Ts, s (zero-order hold; paper: 5 ms, Sec. V-B)"),
-        ("TORQUE_LIMIT", None,
+    out: list[tuple[str, float | np.ndarray, str]] = [
+        ("TS", cfg.Ts, "sampling period Ts, s (zero-order hold; paper: 5 ms, Sec. V-B)"),
+        ("TORQUE_LIMIT", cfg.limit,
          "saturation of the commanded torque per wheel, N m (output is clipped to it)"),
         ("XINV1", cfg.x_inv[0],
          "X^-1 (12), psi row, kg m^2/s; X constant, diagonal (paper: 0.0345 I3, Sec. V-B)"),

@@ -75,7 +75,7 @@ def check_io(scenario: Scenario, motor_nominal: MotorParams | None = None) -> Mo
     """
     if not isinstance(scenario, Scenario):
         raise ParameterError(f"export_io needs a Scenario, got {type(scenario).__name__}")
-    if scenario.imu is None:
+    if scenario.imu is None or scenario.estimator is None:
         raise ParameterError(
             "export_io: the scenario has no IMU (Scenario.imu / [imu]); the firmware's "
             "sensing starts from gyro and accelerometer readings"
@@ -112,8 +112,13 @@ class _IOConfig:
         # The loop's nominal motor slots (act[A_NOM:]) are this array.
         self.motor = dict(zip(MOTOR_LAYOUT, nominal.to_array(), strict=True))
         self.nominal = nominal
-        self.tilt = scenario.estimator.tilt
-        self.speed = scenario.estimator.speed
+        estimator, imu = scenario.estimator, scenario.imu
+        if estimator is None or imu is None:  # check_io refuses such a scenario
+            raise ParameterError("export_io: the scenario has no IMU (Scenario.imu / [imu])")
+        self.estimator = estimator
+        self.imu = imu
+        self.tilt = estimator.tilt
+        self.speed = estimator.speed
         p = scenario.params
         self.Ts = scenario.sampling_period
         self.res = scenario.sensors.resolution(p.gear_ratio)
@@ -129,8 +134,8 @@ def _constants(cfg: _IOConfig) -> list[tuple[str, float, str]]:
     per_rev = f"{sens.encoder_cpr} x N = {sens.encoder_cpr * cfg.gear_ratio:g}" if (
         sens.encoder_on_motor_shaft) else f"{sens.encoder_cpr}"  # fmt: skip
     Z = cfg.Z
-    e = sc.estimator
-    imu = sc.imu
+    e = cfg.estimator
+    imu = cfg.imu
     out = [
         ("ENC_RES", cfg.res,
          f"wheel angle relative to the body per encoder count, rad: 2 pi / ({per_rev} counts "
@@ -604,8 +609,8 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         "duty_indent": " " * len(f"void {name}_duty("),
     }
     header = intro + "\n" + _HEADER
-    for key, value in hsubs.items():
-        header = header.replace(f"@{key}@", value)
+    for key, sub in hsubs.items():
+        header = header.replace(f"@{key}@", sub)
     return header, source
 
 

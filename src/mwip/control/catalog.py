@@ -54,26 +54,27 @@ def design_controller(name: str, nominal, *, sampling_period: float, torque_limi
     scenario-file gain settings ``settings`` (an entry of
     :class:`mwip.control.gains.ControllerGains`) where given.
     """
-    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
+    Ts, limit = sampling_period, torque_limit
     own = settings
     if name == "lqr-paper":
-        return LQR.paper(**kw)
+        return LQR.paper(sampling_period=Ts, torque_limit=limit)
     if name == "lqr":
         if own is not None and own.K is not None:
-            return LQR(own.K, **kw)
+            return LQR(own.K, sampling_period=Ts, torque_limit=limit)
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
         Q, R = (own.Q, own.R) if own is not None else (None, None)
-        return LQR.design(nominal, Q, R, discrete=True, **kw)
+        return LQR.design(nominal, Q, R, discrete=True, sampling_period=Ts, torque_limit=limit)
     if name in ("dsc", "dscndo"):
         cls = DSC if name == "dsc" else DSCNDO
         if own is not None:
-            return cls(nominal, own.gains, x_inv=own.x_inv, **kw)
-        return cls(nominal, **kw)
+            return cls(nominal, own.gains, x_inv=own.x_inv, sampling_period=Ts,
+                       torque_limit=limit)  # fmt: skip
+        return cls(nominal, sampling_period=Ts, torque_limit=limit)
     if name == "dscndo-drive":
-        return DriveDSCNDO(nominal, **kw)
+        return DriveDSCNDO(nominal, sampling_period=Ts, torque_limit=limit)
     if name == "lqi":
-        return LQI.design(nominal, **kw)
+        return LQI.design(nominal, sampling_period=Ts, torque_limit=limit)
     raise ParameterError(
         f"unknown controller {name!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
     )

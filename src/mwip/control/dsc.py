@@ -78,6 +78,9 @@ class DSC(CompiledController):
 
     #: Whether the NDO compensation (22)-(23) is added to the law.
     compensates = False
+    #: The design model and the gains the controller was built with.
+    nominal: RobotParams
+    gains: DSCGains
 
     def __init__(
         self,

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, fields, replace
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -172,9 +173,18 @@ class ControllerGains:
         elif name == "lqr" and ("Q" in values or "R" in values):
             merged.pop("K", None)
         merged.update(values)
-        return replace(self, **{name: settings_from_dict(name, merged, f"controller.{name}")})
+        changes: dict[str, Any] = {name: settings_from_dict(name, merged, f"controller.{name}")}
+        return replace(self, **changes)
 
 
+@overload
+def settings_from_dict(
+    name: Literal["dsc", "dscndo"], table: dict, where: str = ...
+) -> DSCSettings: ...
+@overload
+def settings_from_dict(name: Literal["lqr"], table: dict, where: str = ...) -> LQRSettings: ...
+@overload
+def settings_from_dict(name: str, table: dict, where: str = ...) -> DSCSettings | LQRSettings: ...
 def settings_from_dict(
     name: str, table: dict, where: str = "controller"
 ) -> DSCSettings | LQRSettings:
@@ -239,7 +249,8 @@ def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
             )
         if not isinstance(table, dict):
             raise ParameterError(f"{where}: controller.{name} must be a table")
-        out = replace(out, **{name: settings_from_dict(name, table, f"{where}.{name}")})
+        changes: dict[str, Any] = {name: settings_from_dict(name, table, f"{where}.{name}")}
+        out = replace(out, **changes)
     return out
 
 
@@ -301,8 +312,8 @@ def controller_gains(controller) -> dict:
         controller = controller.controller
 
     if isinstance(controller, DSC):
-        x = tuple(float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
-        return DSCSettings(controller.gains, x).as_dict()
+        x1, x2, x3 = (float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
+        return DSCSettings(controller.gains, (x1, x2, x3)).as_dict()
     if isinstance(controller, LQR):
         return {"K": [list(map(float, row)) for row in controller.gain]}
     if isinstance(controller, StateFeedback):

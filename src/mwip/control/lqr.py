@@ -181,6 +181,9 @@ class LQR(StateFeedback):
     column must then be zero; so ``LQR(lqr.K)`` and ``LQR(lqr.gain)`` rebuild ``lqr``.
     """
 
+    #: The (2, 4) gain of ``u = +K x`` on :data:`LQR_STATE_NAMES`.
+    gain: np.ndarray
+
     def __init__(
         self,
         K,

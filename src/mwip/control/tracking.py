@@ -88,6 +88,11 @@ class DriveDSCNDO(CompiledController):
         As :class:`mwip.control.DSCNDO`.
     """
 
+    #: The design model and the inner and outer loops' gains.
+    nominal: RobotParams
+    gains: DSCGains
+    drive: DriveGains
+
     def __init__(
         self,
         nominal: RobotParams | None = None,
@@ -131,6 +136,9 @@ class LQI(CompiledController):
     linearised nominal model augmented with the wheel-angle error and its integral, at
     the sampling period, with the exactly sampled continuous cost.
     """
+
+    #: The design model.
+    nominal: RobotParams
 
     def __init__(self, K, *, nominal: RobotParams | None = None, sampling_period: float = 0.005,
                  torque_limit: float = 1.5, name: str = "lqi"):  # fmt: skip
