@@ -149,14 +149,17 @@ class Excited:
         return self._table[k]
 
     def reset(self, y0):
+        """Return the memory for the first measurement ``y0``: (inner memory, 0)."""
         return (self.controller.reset(y0), 0)
 
     def step(self, memory, y):
+        """Run one sample: the controller's torque plus the excitation, next memory."""
         inner, k = memory
         torque, inner = self.controller.step(inner, y)
         return np.asarray(torque, dtype=np.float64) + self.torque(k), (inner, k + 1)
 
     def applied(self, memory, torque):
+        """Tell the wrapped controller the torque actually applied (N m)."""
         inner, k = memory
         applied = getattr(self.controller, "applied", None)
         if applied is not None:

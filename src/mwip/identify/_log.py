@@ -153,10 +153,12 @@ class ExperimentLog:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples (rows of the CSV)."""
         return len(self.time)
 
     @property
     def duration(self) -> float:
+        """Length of the log, samples times the sampling period (s)."""
         return self.n_samples * self.sampling_period
 
     @property

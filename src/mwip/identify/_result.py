@@ -92,9 +92,11 @@ class IdentificationResult:
 
     @property
     def values(self) -> dict[str, float]:
+        """The estimates' values by parameter name (SI units)."""
         return {k: e.value for k, e in self.estimates.items()}
 
     def table_markdown(self) -> str:
+        """Return the estimates as a markdown table: value, 95% interval, status, source."""
         lines = [
             "| parameter | estimate | 95% interval | +- | status | from |",
             "|---|---|---|---|---|---|",
@@ -126,7 +128,9 @@ def fit(logs, *, options: _fit.FitOptions | None = None, **changes) -> Identific
     logs : ExperimentLog, path, or a sequence of them
         Logs of one robot (any mix of balance, spin and swing experiments).
     options : FitOptions, optional
-        Method settings; keyword arguments override single fields.
+        Method settings.
+    **changes
+        Single fields of ``options`` to override (``cutoff=3.0``).
 
     Returns
     -------
