@@ -24,7 +24,7 @@ repos:
         exclude: ^tests/data/
       - id: mypy
         name: mypy (the typed packages of make lint)
-        entry: .venv/bin/mypy -p mwip.control -p mwip.codegen
+        entry: make --no-print-directory typecheck
         language: system
         types: [python]
         pass_filenames: false

@@ -7,11 +7,14 @@ STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
 OUT ?=
-# The packages mypy keeps free of errors (make lint); the others follow as they are fixed.
-TYPED := mwip.control mwip.codegen
+# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); sim, plant,
+# envs, studies and cli follow as they are fixed.
+TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
+	mwip.control mwip.analysis mwip.mujoco mwip.identify mwip.codegen mwip.viz mwip.firmware
 LINTED := src tests benchmarks examples
+MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
-.PHONY: test reproduce drive bench lint clean
+.PHONY: test reproduce drive bench lint typecheck clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -55,7 +58,11 @@ lint: $(LINT_STAMP)
 	$(BIN)/ruff check $(LINTED)
 	$(BIN)/ruff format --check $(LINTED)
 	$(BIN)/codespell $(LINTED) docs README.md scenarios pyproject.toml
-	$(BIN)/mypy $(addprefix -p ,$(TYPED))
+	$(MYPY)
+
+# mypy alone (the pre-commit hook).
+typecheck: $(LINT_STAMP)
+	$(MYPY)
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from typing import TypeGuard
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from mwip.errors import ParameterError
 __all__ = ["is_real", "real_number", "whole_number"]
 
 
-def is_real(value: object) -> bool:
+def is_real(value: object) -> TypeGuard[numbers.Real | np.integer | np.floating]:
     """Whether ``value`` is a real number that is not a bool (Python or numpy).
 
     Parameters
@@ -104,7 +105,7 @@ def real_number(
     tail = f" ({why})" if why else ""
     if not is_real(value):
         raise ParameterError(f"{where} = {value!r}: must be a real number{tail}")
-    v = float(value)  # type: ignore[arg-type]  # is_real: a numbers.Real or numpy number
+    v = float(value)
     below = lo is not None and (v <= lo if lo_open else v < lo)
     above = hi is not None and (v >= hi if hi_open else v > hi)
     if math.isnan(v) or (finite and math.isinf(v)) or below or above:

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -166,7 +167,7 @@ def _dsc_ts_check(name: str, s: DSCSettings, Ts: float) -> Check:
     g = s.gains
     rates = {"k11": g.k11, "k12": g.k12, "k21": g.k21, "k22": g.k22,
              "1/T11": 1 / g.T11, "1/T12": 1 / g.T12}  # fmt: skip
-    worst = max(rates, key=rates.get)
+    worst = max(rates, key=lambda n: rates[n])
     v = rates[worst] * Ts
     ok = v <= RATE_TS_MAX
     detail = f"fastest rate {worst} = {rates[worst]:.4g} 1/s x Ts = {v:.3g}"
@@ -312,5 +313,6 @@ def suggest_gains(
                     f"for a smaller beta or sample faster (Ts <= "
                     f"{RATE_TS_MAX / fastest_ndo * 1e3:.3g} ms)"
                 )
-        out = replace(out, **{name: DSCSettings(new, x_inv)})
+        changes: dict[str, Any] = {name: DSCSettings(new, x_inv)}
+        out = replace(out, **changes)
     return out

@@ -90,12 +90,10 @@ def _compile_cmd(target: Target, out: Path, elf: Path, io: bool = False) -> list
     c = _source()
     common = ["-O2", *WARNING_FLAGS, "-ffunction-sections", "-fdata-sections",
               f"-DFW_TARGET={target.code}u", f"-I{out}", f"-I{c}"]  # fmt: skip
-    ctrl = str(out / f"{_CTRL}.c")
+    ctrl = [str(out / f"{_CTRL}.c")]
     if io:
         common.append("-DFW_IO")
-        ctrl = [ctrl, str(out / f"{_IO}.c")]
-    else:
-        ctrl = [ctrl]
+        ctrl.append(str(out / f"{_IO}.c"))
     main = str(c / "fw_main.c")
     if target.name == "cortex-m3":
         return [

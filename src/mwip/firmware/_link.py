@@ -60,6 +60,9 @@ class Link:
         self.count_instructions = count_instructions and firmware.target.name == "cortex-m3"
         self._stderr = Path(self._tmp.name) / "stderr.txt"
         self._acks = 0  # 'a' replies not yet read (applied() does not wait for its reply)
+        # The byte stream to the chip: the simavr program's pipes or QEMU's UART socket.
+        self._write: Callable[[bytes], object]
+        self._read: Callable[[int], bytes]
         try:
             self._start()
             self._hello()
@@ -75,8 +78,11 @@ class Link:
                 [str(self.firmware.link_program), str(self.firmware.elf), "16000000"],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, bufsize=0,
             )  # fmt: skip
-            self._write = self._proc.stdin.write
-            self._read = self._proc.stdout.read
+            stdin, stdout = self._proc.stdin, self._proc.stdout
+            if stdin is None or stdout is None:  # never: both are pipes
+                raise EmulationError("the simavr link program has no stdin/stdout pipe")
+            self._write = stdin.write
+            self._read = stdout.read
             return
         path = os.path.join(self._tmp.name, "uart0")
         server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

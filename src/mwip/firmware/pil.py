@@ -47,7 +47,8 @@ class PILController:
         self.torque_limit = reference.torque_limit
         # The loop hands the command (v_d, omega_d) to controllers that track one.
         self.accepts_command = bool(getattr(reference, "accepts_command", False))
-        self.counters: list[int] = []
+        # Per step: the chip's counter; with the io block, one per section (a tuple).
+        self.counters: list = []
         self._steps = 0
 
     def reset(self, y0) -> int:

@@ -20,7 +20,7 @@ import numpy as np
 from mwip.codegen.io import io_replay
 from mwip.control.base import CompiledController
 from mwip.control.motor_drive import VoltageDrive
-from mwip.errors import ParameterError
+from mwip.errors import ControllerError, ParameterError
 from mwip.firmware._build import Firmware
 from mwip.firmware._link import Link, closed_loop
 from mwip.firmware.pil import PILController, replay_python
@@ -50,8 +50,8 @@ class PILIOController(PILController):
         self.raw: list = []
         self.y: list = []
         self.duties: list = []
-        self.counts_before = None
-        self._duty = None
+        self.counts_before: np.ndarray | None = None
+        self._duty: np.ndarray | None = None
 
     def reset(self, counts) -> int:
         """Reset the firmware with the encoder counts one period before the first sample."""
@@ -74,6 +74,8 @@ class PILIOController(PILController):
 
     def duty(self, memory: int) -> np.ndarray:
         """Return the PWM duties [d_r, d_l] the chip computed at the last step."""
+        if self._duty is None:
+            raise ControllerError(f"{type(self).__name__}.duty: no step has run yet")
         return self._duty
 
 
@@ -141,7 +143,7 @@ def run_pil_io(
         cost = None
     return PILIORun(
         result=result, firmware=firmware, raw=np.array(pil.raw),
-        counts_before=pil.counts_before, y_chip=np.array(pil.y),
+        counts_before=np.asarray(pil.counts_before), y_chip=np.array(pil.y),
         duty_chip=np.array(pil.duties), cost=cost, stack_bytes=stack,
         wall_time_s=wall,
     )  # fmt: skip
@@ -175,6 +177,10 @@ def io_agreement(
     res = run.result
     sc = res.scenario
     nominal = motor_nominal if motor_nominal is not None else sc.motor
+    if nominal is None:
+        raise ParameterError(
+            "io_agreement: the scenario has no motor (Scenario.motor); pass motor_nominal"
+        )
     y_py, duty_py = io_replay(sc, run.raw, res.torque, run.counts_before, motor_nominal=nominal)
     limit = sc.torque_limit
     commands = None

@@ -132,8 +132,8 @@ def report_markdown(
             ref = validation.rms_reference.get(c)
             out.append(f"| {c} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
         out.append("")
-        for f in figures:
-            out.append(f"![{f}]({f})")
+        for figure in figures:
+            out.append(f"![{figure}]({figure})")
     out += [
         "",
         "## Fit",

@@ -73,13 +73,13 @@ class IdentificationResult:
 
     ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db (and Iwa when a spin test saw
     it) to :class:`Estimate`; ``robot`` is a rigid-body :class:`~mwip.RobotParams` that
-    reproduces the estimates exactly (``assumptions`` lists the choices the logs cannot
-    check); ``noise`` the sensor noise levels found in each log; ``least_squares`` the
-    first-stage values.
+    reproduces the estimates exactly, None when none can be built (``assumptions`` lists
+    the choices the logs cannot check, or why there is no robot); ``noise`` the sensor
+    noise levels found in each log; ``least_squares`` the first-stage values.
     """
 
     estimates: dict[str, Estimate]
-    robot: RobotParams
+    robot: RobotParams | None
     assumptions: list[str]
     logs: list[ExperimentLog]
     noise: dict[str, dict[str, float]]
@@ -324,7 +324,9 @@ def _model_values(params: RobotParams | dict) -> dict[str, float]:
     return dict(params)
 
 
-def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.ndarray]:
+def _predict(
+    log: ExperimentLog, values: dict, options
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     prep = _fit._prepare(log, options)
     if values.get("Iwa") is None and prep.kind == "spin":
         raise LogError(f"log {log.name!r}: the result has no Iwa to predict a spin test")
@@ -355,7 +357,7 @@ def validate(
     rms = {
         c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2))) for i, c in enumerate(channels)
     }
-    rms_ref = (
+    rms_ref: dict[str, float] = (
         {}
         if ref is None
         else {

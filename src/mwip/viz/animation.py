@@ -441,11 +441,11 @@ class RobotAnimation:
         speed_ax = fig.add_subplot(gs[1, 1])
         self.side_ax, self.top_ax = side, top
         fig.suptitle(tr.title, fontsize=9)
-        small = {"fontsize": 7}
+        small = 7  # fontsize of the panel titles
 
         # Side view, robot-fixed: axle at the origin, gravity vertical up.
         self._side = SideView(side, p, tr.slope, tr.torque_limit, psi0=float(tr.psi[0]))
-        side.set_title("side view (pitch plane)", **small)
+        side.set_title("side view (pitch plane)", fontsize=small)
 
         # Top view: path and heading (plane coordinates; x uphill on a slope).
         x, y = tr.x, tr.y
@@ -464,7 +464,7 @@ class RobotAnimation:
         (self._heading,) = top.plot([], [], color=BODY_COLOR, lw=2.0, animated=True)
         (self._torque_top,) = top.plot([], [], color=TORQUE_COLOR, lw=1.8, animated=True)
         enlarged = f", robot x{self._glyph:.0f}" if self._glyph > 1.5 else ""
-        top.set_title(f"top view (m{enlarged})", **small)
+        top.set_title(f"top view (m{enlarged})", fontsize=small)
         top.tick_params(labelsize=6)
         if tr.slope != 0.0:
             top.annotate("uphill", xy=(0.95, 0.06), xytext=(0.62, 0.06),
@@ -489,7 +489,7 @@ class RobotAnimation:
             self._traces.append((values, cursor, dot))
         self.canvas.draw()
         self._background = self.canvas.copy_from_bbox(fig.bbox)
-        self._animated = [a for ax in fig.axes for a in ax.get_children()
+        self._animated = [(ax, a) for ax in fig.axes for a in ax.get_children()
                           if getattr(a, "get_animated", lambda: False)()]  # fmt: skip
 
     # --- one frame ----------------------------------------------------------------------
@@ -524,19 +524,19 @@ class RobotAnimation:
         mid = np.array([s["x"], s["y"]])
         wr, wl = mid - g * p.b * left, mid + g * p.b * left
         self._axle.set_data([wr[0], wl[0]], [wr[1], wl[1]])
-        wheels = []
+        ends = []
         for w in (wr, wl):
-            wheels += [w - g * p.r * head, w + g * p.r * head, [np.nan, np.nan]]
-        wheels = np.array(wheels)
+            ends += [w - g * p.r * head, w + g * p.r * head, [np.nan, np.nan]]
+        wheels = np.array(ends)
         self._wheels_top.set_data(wheels[:, 0], wheels[:, 1])
         nose = mid + 2.5 * g * p.b * head
         self._heading.set_data([mid[0], nose[0]], [mid[1], nose[1]])
-        arrows = []
+        points = []
         for w, ui in ((wr, u[0]), (wl, u[1])):
             if np.isfinite(ui) and abs(ui) > 1e-6:
                 end = w + 2.0 * g * p.b * float(np.clip(ui / tr.torque_limit, -1, 1)) * head
-                arrows += [w, end, [np.nan, np.nan]]
-        arrows = np.array(arrows) if arrows else np.empty((0, 2))
+                points += [w, end, [np.nan, np.nan]]
+        arrows = np.array(points) if points else np.empty((0, 2))
         self._torque_top.set_data(arrows[:, 0], arrows[:, 1])
         for values, cursor, dot in self._traces:
             cursor.set_xdata([t, t])
@@ -548,8 +548,8 @@ class RobotAnimation:
             raise IndexError(f"frame {index} of {len(self.times)}")
         self._update(float(self.times[index]))
         self.canvas.restore_region(self._background)
-        for artist in self._animated:
-            artist.axes.draw_artist(artist)
+        for ax, artist in self._animated:
+            ax.draw_artist(artist)
         rgba = np.asarray(self.canvas.buffer_rgba())
         return rgba[..., :3].copy()
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
@@ -65,7 +66,9 @@ _ZOOMED = ("dsc", "dscndo")
 _PUSH_NOTE = "grey: pushes"
 
 
-def _figure(figsize, *, layout: str | None = "constrained"):
+def _figure(
+    figsize, *, layout: Literal["constrained", "compressed", "tight"] | None = "constrained"
+):
     """Make a figure without pyplot.
 
     No global backend or figure state is touched, so plotting from mwip never changes a
@@ -175,7 +178,7 @@ def case_figure(results: dict, case, path: Path, *, pushes=()) -> Path:
     for col, names in columns:
         for name in names:
             res = results[name]
-            kw = {"color": _color(name), "lw": 1.1, "label": _label(name)}
+            kw: dict[str, Any] = {"color": _color(name), "lw": 1.1, "label": _label(name)}
             kw["zorder"] = 3 if name in _ZOOMED else 2
             if res.fell:
                 kw["label"] += f" (fell at {res.time[-1]:.2f} s)"
@@ -486,7 +489,8 @@ def distributions_figure(
     if len(columns) > 5:
         raise ParameterError(f"distributions_figure: at most 5 metric panels, got {len(columns)}")
     for ax, column in zip(axes.flat, columns, strict=False):
-        stats, positive = [], True
+        stats: list[dict[str, Any]] = []
+        positive = True
         for s in summaries:
             v = np.asarray(values[column].get(s.controller, ()), dtype=float)
             v = v[np.isfinite(v)]
