@@ -5,9 +5,16 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
+LINT_STAMP := $(VENV)/.installed-lint
 OUT ?=
+# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); sim, plant,
+# envs, studies and cli follow as they are fixed.
+TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
+	mwip.control mwip.analysis mwip.mujoco mwip.identify mwip.codegen mwip.viz mwip.firmware
+LINTED := src tests benchmarks examples
+MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
-.PHONY: test reproduce drive bench lint clean
+.PHONY: test reproduce drive bench lint typecheck clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -41,10 +48,21 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_envs.py
 
-lint: $(STAMP)
-	$(BIN)/python -m pip install --quiet ruff
-	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/ruff format --check src tests benchmarks examples
+$(LINT_STAMP): $(STAMP) pyproject.toml
+	@echo "== installing the checkers of mwip[lint] (ruff, mypy, codespell) into $(VENV)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test,lint]'
+	touch $(LINT_STAMP)
+
+# The checks of .pre-commit-config.yaml, on the whole tree.
+lint: $(LINT_STAMP)
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+	$(BIN)/codespell $(LINTED) docs README.md scenarios pyproject.toml
+	$(MYPY)
+
+# mypy alone (the pre-commit hook).
+typecheck: $(LINT_STAMP)
+	$(MYPY)
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache

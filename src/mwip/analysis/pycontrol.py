@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mwip.control.base import MEASUREMENT_NAMES, CompiledController
+from mwip.errors import ParameterError
 from mwip.plant.model import STATE_NAMES
 
 __all__ = [
@@ -77,9 +78,11 @@ def _loop_data(scenario):
 
 
 def plant_initial_state(scenario) -> np.ndarray:
-    """The plant's state at t = 0 (:data:`PLANT_STATE_NAMES`): the scenario's initial
-    state, encoders read one period earlier (extrapolated with the initial rates, as
-    :func:`mwip.simulate` does) and no torque applied before."""
+    """Return the plant's state at t = 0 (:data:`PLANT_STATE_NAMES`).
+
+    The scenario's initial state, encoders read one period earlier (extrapolated with the
+    initial rates, as :func:`mwip.simulate` does) and no torque applied before.
+    """
     from mwip.sim.simulation import _initial_encoders
 
     _, _, resolution = _loop_data(scenario)
@@ -91,8 +94,9 @@ def plant_initial_state(scenario) -> np.ndarray:
 
 
 def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
-    """The robot of ``scenario`` with its sensors and actuators, as a discrete-time
-    python-control ``nlsys`` with period ``scenario.sampling_period``.
+    """Build the robot of ``scenario``, with its sensors and actuators, in python-control.
+
+    A discrete-time ``nlsys`` with period ``scenario.sampling_period``.
 
     Parameters
     ----------
@@ -178,8 +182,10 @@ def controller_nlsys(
     sampling_period: float | None = None,
     name: str | None = None,
 ):
-    """A controller with explicit memory (``reset``/``step``/``applied``) as a discrete-time
-    python-control ``nlsys`` whose states are its memory.
+    """Wrap a controller with explicit memory as a python-control system.
+
+    The controller (``reset``/``step``/``applied``) becomes a discrete-time ``nlsys``
+    whose states are its memory.
 
     Parameters
     ----------
@@ -209,7 +215,7 @@ def controller_nlsys(
 
     if memory_size is None:
         if not isinstance(controller, CompiledController):
-            raise ValueError(
+            raise ParameterError(
                 "controller_nlsys: give memory_size (the number of memory entries) for a "
                 "controller that is not one of mwip's built-in ones"
             )
@@ -254,9 +260,10 @@ class ClosedLoop(NamedTuple):
 
 
 def closed_loop(controller, scenario, *, rhs: Rhs | None = None, memory_size: int | None = None):
-    """``controller`` in closed loop on ``scenario`` in python-control: the plant of
-    :func:`plant_nlsys` and the controller of :func:`controller_nlsys`, ``interconnect``-ed
-    by signal name.
+    """Close the loop of ``controller`` on ``scenario`` in python-control.
+
+    The plant of :func:`plant_nlsys` and the controller of :func:`controller_nlsys`,
+    ``interconnect``-ed by signal name.
 
     Parameters
     ----------
@@ -278,7 +285,7 @@ def closed_loop(controller, scenario, *, rhs: Rhs | None = None, memory_size: in
     ct = _control()
     ts = getattr(controller, "sampling_period", None)
     if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
-        raise ValueError(
+        raise ParameterError(
             f"controller built for a sampling period of {ts!r} s, scenario samples every "
             f"{scenario.sampling_period!r} s"
         )

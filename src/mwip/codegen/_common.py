@@ -1,5 +1,7 @@
-"""What the exact and the fast C forms share: literals, templates, the configuration read
-through names, the opening comment, the header file and the signal enum.
+"""What the exact and the fast C forms share.
+
+Literals, templates, the configuration read through names, the opening comment, the
+header file and the signal enum.
 
 :mod:`mwip.codegen.exact` (the exact form and :func:`~mwip.codegen.exact.export_c`) and
 :mod:`mwip.codegen.fast` (the fast form) both build on these; neither imports the other's
@@ -18,7 +20,7 @@ import numpy as np
 from mwip._files import write_file
 from mwip.control import _kernels as k
 from mwip.control.base import CompiledController
-from mwip.errors import ParameterError
+from mwip.errors import OutputExistsError, ParameterError
 from mwip.plant.params import PARAM_LAYOUT
 
 _KIND_NAMES = {k.KIND_ZERO: "zero torque", k.KIND_LINEAR: "linear feedback u = K y",
@@ -38,8 +40,8 @@ _PAPER = (
 )
 
 
-def _literal(value: float, precision: str) -> str:
-    """A C literal that parses to exactly ``value`` (double) or its nearest float."""
+def literal(value: float, precision: str) -> str:
+    """Write ``value`` as a C literal that parses to exactly it (double) or its nearest float."""
     value = float(value)
     if math.isinf(value):
         text = "HUGE_VAL" if precision == "double" else "HUGE_VALF"
@@ -53,20 +55,20 @@ def _literal(value: float, precision: str) -> str:
     return text if precision == "double" else text + "f"
 
 
-def _fill(template: str, subs: dict[str, str], precision: str) -> str:
+def fill(template: str, subs: dict[str, str], precision: str) -> str:
     """``@key@`` -> ``subs[key]``; ```1.5``` -> a literal of the precision."""
-    text = re.sub(r"`([^`]+)`", lambda m: _literal(float(m.group(1)), precision), template)
+    text = re.sub(r"`([^`]+)`", lambda m: literal(float(m.group(1)), precision), template)
     return re.sub(r"@(\w+)@", lambda m: subs[m.group(1)], text)
 
 
-class _Config:
+class Config:
     """The configuration array C, read through names."""
 
     def __init__(self, controller: CompiledController):
         C = np.asarray(controller.config, dtype=np.float64)
         self.kind = int(C[k.C_KIND])
         if self.kind not in _KIND_NAMES or float(self.kind) != C[k.C_KIND]:
-            raise ValueError(f"controller kind {C[k.C_KIND]!r} is not one export_c knows")
+            raise ParameterError(f"controller kind {C[k.C_KIND]!r} is not one export_c knows")
         self.ndo = C[k.C_NDO] != 0.0
         self.x_inv = tuple(float(v) for v in C[k.C_XINV : k.C_XINV + 3])
         # With X^-1 = 0 the observer state z stays 0 and tau_d^ = 0 exactly.
@@ -80,17 +82,17 @@ class _Config:
         self.uses_nominal = self.observer or self.kind in (k.KIND_DSC, *TRACKING_KINDS)
 
 
-def _gain_table(cname: str, K: np.ndarray, precision: str, comment: str) -> str:
+def gain_table(cname: str, K: np.ndarray, precision: str, comment: str) -> str:
     """``comment`` (C comment lines), then ``static const real cname[2][n]``: a row per wheel."""
     rows = []
     for i, wheel in enumerate(("u_r", "u_l")):
-        vals = ", ".join(_literal(v, precision) for v in K[i])
+        vals = ", ".join(literal(v, precision) for v in K[i])
         rows.append(f"    {{{vals}}}, /* {wheel} */")
     return comment + f"static const real {cname}[2][{K.shape[1]}] = {{\n" + "\n".join(rows) + "\n};"
 
 
-def _emit_gain(K: np.ndarray, precision: str) -> str:
-    return _gain_table(
+def emit_gain(K: np.ndarray, precision: str) -> str:
+    return gain_table(
         "K_LINEAR", K, precision,
         "/* Gain K of u = K y, N m per unit of y; columns on y = [theta (rad), theta_dot (rad/s),\n"
         " * psi_dot (rad/s), alpha (rad), alpha_dot (rad/s)].\n"
@@ -99,8 +101,8 @@ def _emit_gain(K: np.ndarray, precision: str) -> str:
     )  # fmt: skip
 
 
-def _intro(controller: CompiledController, cfg: _Config, name: str, precision: str) -> str:
-    """The comment that opens both files: what generated them, from what."""
+def controller_intro(controller: CompiledController, cfg: Config, name: str, precision: str) -> str:
+    """Write the comment that opens both files: what generated them, from what."""
     from mwip._version import VERSION as __version__
 
     what = _KIND_NAMES[cfg.kind] + (", plus the NDO compensation (22)-(23)" if cfg.ndo else "")
@@ -160,7 +162,7 @@ def _intro(controller: CompiledController, cfg: _Config, name: str, precision: s
         text.append(f"NDO X^-1 = diag({', '.join(repr(v) for v in cfg.x_inv)}) kg m^2/s{use}.")
     if cfg.uses_nominal:
         nom = cfg.nominal
-        names = PARAM_LAYOUT[:13]
+        names: tuple[str, ...] = PARAM_LAYOUT[:13]
         if nom["rotor_inertia"] != 0.0:  # docs/rotor.md: J_m and N enter m11, m22, m33, m12c
             names += ("rotor_inertia", "gear_ratio")
         primaries = [f"{n} {nom[n]!r}" for n in names]
@@ -254,9 +256,11 @@ void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
 _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
 
 
-def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
-    """The header: conventions, usage, API and the memory struct (plus ``extra_fields``,
-    (declaration, comment) pairs, before ``count``)."""
+def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
+    """Write the header: conventions, usage, API and the memory struct.
+
+    ``extra_fields``, (declaration, comment) pairs, go into the struct before ``count``.
+    """
     P = f"{name}_"
     track = cfg.tracking
     usage = [
@@ -301,9 +305,9 @@ def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
         "P": P,
         "U": upper,
         "precision": precision,
-        "ts": _literal(cfg.Ts, precision),
+        "ts": literal(cfg.Ts, precision),
         "ts_text": repr(cfg.Ts),
-        "limit": _literal(cfg.limit, precision),
+        "limit": literal(cfg.limit, precision),
         "inf_note": _INF_NOTE if math.isinf(cfg.limit) else "",
         "kind": str(cfg.kind),
         "ndo": "1" if cfg.ndo else "0",
@@ -322,7 +326,7 @@ def _header(cfg: _Config, name: str, precision: str, intro: str, extra_fields=()
         if track
         else "",
     }
-    return intro + "\n" + _fill(_HEADER, subs, precision)
+    return intro + "\n" + fill(_HEADER, subs, precision)
 
 
 _CONV_COMMAND = """\
@@ -391,11 +395,14 @@ _RESERVED_C_NAMES = frozenset(
 _C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 
 
-def _source(
+def source_text(
     intro: str, name: str, constants: str, code: str, config_title: str = "configuration"
 ) -> str:
-    """A generated ``.c`` file: the opening comment, the includes, the scalar type, the
-    configuration constants and the per-sample code, under ruled section titles."""
+    """Lay out a generated ``.c`` file.
+
+    The opening comment, the includes, the scalar type, the configuration constants and
+    the per-sample code, under ruled section titles.
+    """
     rule = "/* ---- {} " + "-" * 60
     return "\n".join([
         intro, f'#include "{name}.h"', "", "#include <math.h>", "#include <stdint.h>", "",
@@ -404,9 +411,12 @@ def _source(
     ])  # fmt: skip
 
 
-def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
-    """(folder, module name) of a generated module: a folder, or a ``.h``/``.c`` path
-    whose folder receives the files and whose stem is the default name."""
+def module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, str]:
+    """Return (folder, module name) of a generated module.
+
+    ``path_or_dir`` is a folder, or a ``.h``/``.c`` path whose folder receives the files
+    and whose stem is the default name.
+    """
     target = Path(path_or_dir)
     if target.suffix in (".h", ".c"):
         folder = target.parent
@@ -426,14 +436,14 @@ def _module_place(path_or_dir, name: str | None, default: str) -> tuple[Path, st
     return folder, name
 
 
-def _write_module(folder: Path, name: str, header: str, source: str,
+def write_module(folder: Path, name: str, header: str, source: str,
                   overwrite: bool) -> list[Path]:  # fmt: skip
     """Write ``<name>.h`` and ``<name>.c`` (neither, if one exists and not ``overwrite``)."""
     paths = [folder / f"{name}.h", folder / f"{name}.c"]
     if not overwrite:
         existing = [p for p in paths if p.exists()]
         if existing:
-            raise FileExistsError(
+            raise OutputExistsError(
                 f"{existing[0]} already exists; pass overwrite=True to replace it"
             )
     folder.mkdir(parents=True, exist_ok=True)

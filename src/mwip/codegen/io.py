@@ -1,5 +1,6 @@
-"""C99 sensing and actuation of the robot as built: raw sensor readings to the
-controller's measurement y, wheel torques to PWM duties.
+"""C99 sensing and actuation of the robot as built.
+
+Raw sensor readings to the controller's measurement y, wheel torques to PWM duties.
 
 :func:`export_io` writes, from a scenario's IMU, encoder, estimator and motor
 configuration, the firmware half that :func:`mwip.codegen.exact.export_c` leaves to the builder,
@@ -35,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip.codegen._common import _fill, _literal, _module_place, _source, _write_module
+from mwip.codegen._common import fill, literal, module_place, source_text, write_module
 from mwip.errors import ParameterError
 from mwip.plant.motor import MOTOR_LAYOUT, MotorParams
 from mwip.sim.simulation import (
@@ -68,11 +69,13 @@ _PRECISIONS = ("double", "float")
 
 
 def check_io(scenario: Scenario, motor_nominal: MotorParams | None = None) -> MotorParams:
-    """The nominal motor of a scenario :func:`export_io` can write, or a ParameterError
-    saying why it cannot."""
+    """Return the nominal motor of a scenario that :func:`export_io` can write.
+
+    A scenario it cannot write raises a ParameterError saying why.
+    """
     if not isinstance(scenario, Scenario):
-        raise TypeError(f"export_io needs a Scenario, got {type(scenario).__name__}")
-    if scenario.imu is None:
+        raise ParameterError(f"export_io needs a Scenario, got {type(scenario).__name__}")
+    if scenario.imu is None or scenario.estimator is None:
         raise ParameterError(
             "export_io: the scenario has no IMU (Scenario.imu / [imu]); the firmware's "
             "sensing starts from gyro and accelerometer readings"
@@ -109,8 +112,13 @@ class _IOConfig:
         # The loop's nominal motor slots (act[A_NOM:]) are this array.
         self.motor = dict(zip(MOTOR_LAYOUT, nominal.to_array(), strict=True))
         self.nominal = nominal
-        self.tilt = scenario.estimator.tilt
-        self.speed = scenario.estimator.speed
+        estimator, imu = scenario.estimator, scenario.imu
+        if estimator is None or imu is None:  # check_io refuses such a scenario
+            raise ParameterError("export_io: the scenario has no IMU (Scenario.imu / [imu])")
+        self.estimator = estimator
+        self.imu = imu
+        self.tilt = estimator.tilt
+        self.speed = estimator.speed
         p = scenario.params
         self.Ts = scenario.sampling_period
         self.res = scenario.sensors.resolution(p.gear_ratio)
@@ -126,8 +134,8 @@ def _constants(cfg: _IOConfig) -> list[tuple[str, float, str]]:
     per_rev = f"{sens.encoder_cpr} x N = {sens.encoder_cpr * cfg.gear_ratio:g}" if (
         sens.encoder_on_motor_shaft) else f"{sens.encoder_cpr}"  # fmt: skip
     Z = cfg.Z
-    e = sc.estimator
-    imu = sc.imu
+    e = cfg.estimator
+    imu = cfg.imu
     out = [
         ("ENC_RES", cfg.res,
          f"wheel angle relative to the body per encoder count, rad: 2 pi / ({per_rev} counts "
@@ -555,15 +563,15 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
     parts += [_TORQUE_TO_DUTY, _API]
     text = "\n".join(parts)
     text = text.replace("@tilt_code@", subs.pop("tilt_code"))
-    code = _fill(text, subs, precision)
+    code = fill(text, subs, precision)
     consts = [
         f"/* sampling period Ts, s */\nstatic const real TS = {name.upper()}_SAMPLING_PERIOD;"
     ]
     for cname, value, comment in _constants(cfg):
         text = "\n * ".join(textwrap.wrap(comment, 84, break_on_hyphens=False))
-        consts.append(f"/* {text} */\nstatic const real {cname} = {_literal(value, precision)};")
+        consts.append(f"/* {text} */\nstatic const real {cname} = {literal(value, precision)};")
     intro = _intro(cfg, name, precision)
-    source = _source(intro, name, "\n".join(consts), code)
+    source = source_text(intro, name, "\n".join(consts), code)
     sens = cfg.scenario.sensors
     fields = [
         (f"{name}_real tilt[{ntilt}];",
@@ -580,7 +588,7 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         "P": f"{name}_",
         "U": f"{name.upper()}_",
         "precision": precision,
-        "ts": _literal(cfg.Ts, precision),
+        "ts": literal(cfg.Ts, precision),
         "ts_text": repr(cfg.Ts),
         "tilt_kind": str(TILT_ESTIMATORS.index(cfg.tilt)),
         "speed_kind": str(SPEED_ESTIMATORS.index(cfg.speed)),
@@ -601,8 +609,8 @@ def _render(cfg: _IOConfig, name: str, precision: str) -> tuple[str, str]:
         "duty_indent": " " * len(f"void {name}_duty("),
     }
     header = intro + "\n" + _HEADER
-    for key, value in hsubs.items():
-        header = header.replace(f"@{key}@", value)
+    for key, sub in hsubs.items():
+        header = header.replace(f"@{key}@", sub)
     return header, source
 
 
@@ -615,8 +623,9 @@ def export_io(
     precision: str = "double",
     overwrite: bool = False,
 ) -> list[Path]:
-    """Write the firmware's sensing and actuation for ``scenario`` as ``<name>.h`` +
-    ``<name>.c``.
+    """Write the firmware's sensing and actuation for ``scenario`` as a C99 module.
+
+    The module is ``<name>.h`` + ``<name>.c``.
 
     Parameters
     ----------
@@ -643,13 +652,13 @@ def export_io(
     nominal = check_io(scenario, motor_nominal)
     if precision not in _PRECISIONS:
         raise ParameterError(f"precision = {precision!r}: must be 'double' or 'float'")
-    folder, name = _module_place(path_or_dir, name, "mwip_io")
+    folder, name = module_place(path_or_dir, name, "mwip_io")
     header, source = _render(_IOConfig(scenario, nominal), name, precision)
-    return _write_module(folder, name, header, source, overwrite)
+    return write_module(folder, name, header, source, overwrite)
 
 
 def raw_readings(result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
-    """The raw sensor readings of an as-built run, as the firmware receives them.
+    """Return the raw sensor readings of an as-built run, as the firmware receives them.
 
     Returns ``(raw, counts_before)``: ``raw`` of shape (n, 5), columns
     :data:`mwip.sim.simulation.RAW_NAMES` (gyro rad/s, accelerometer x and z m/s^2, encoder
@@ -688,8 +697,9 @@ def io_replay(
     *,
     motor_nominal: MotorParams | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The simulator loop's own sensing and actuation over recorded readings: what the
-    module of :func:`export_io` must compute.
+    """Run the simulator loop's own sensing and actuation over recorded readings.
+
+    This is what the module of :func:`export_io` must compute.
 
     Parameters
     ----------

@@ -20,33 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mwip._validate import real_number
 from mwip.control import _kernels as k
+from mwip.control._config import as_measurement, config_array, read_only
 from mwip.errors import ParameterError
-from mwip.plant.params import RobotParams
 
 __all__ = ["CompiledController", "ZeroController", "StateFeedback", "MEASUREMENT_NAMES"]
 
 MEASUREMENT_NAMES = ("theta", "theta_dot", "psi_dot", "alpha", "alpha_dot")
-
-
-def _check_limit(torque_limit: float) -> float:
-    return real_number("", "torque_limit", torque_limit, lo=0.0, lo_open=True, finite=False,
-                       unit="N m per wheel (inf for none)")  # fmt: skip
-
-
-def _check_period(sampling_period: float) -> float:
-    return real_number("", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s")
-
-
-def _measurement(y) -> np.ndarray:
-    arr = np.asarray(y, dtype=np.float64)
-    if arr.shape != (5,):
-        raise ParameterError(
-            "measurement y must have 5 entries [theta, theta_dot, psi_dot, alpha, alpha_dot], "
-            f"got shape {arr.shape}"
-        )
-    return arr
 
 
 def _command(command) -> tuple[float, float]:
@@ -58,11 +38,6 @@ def _command(command) -> tuple[float, float]:
             f"command must be 2 finite values [v_d (m/s), omega_d (rad/s)], got {command!r}"
         )
     return float(arr[0]), float(arr[1])
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr.flags.writeable = False
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,28 +59,33 @@ class CompiledController:
                 f"controller {self.name!r}: its configuration (gains, nominal parameters "
                 "and the constants derived from them) is not finite"
             )
-        _frozen(self.config)
+        read_only(self.config)
 
     # --- interface -----------------------------------------------------------------
     def reset(self, y0) -> np.ndarray:
+        """Return the memory for the first measurement ``y0`` (read-only)."""
         mem = np.empty(self.memory_size)
-        k.ctrl_reset(self.config, _measurement(y0), mem)
-        return _frozen(mem)
+        k.ctrl_reset(self.config, as_measurement(y0), mem)
+        return read_only(mem)
 
     def step(self, memory: np.ndarray, y, command=None) -> tuple[np.ndarray, np.ndarray]:
-        """One sample: (torque (N m), next memory). ``command`` = [v_d (m/s), omega_d
-        (rad/s)] (default zeros) is read by the tracking controllers only."""
+        """Run one sample: return (torque (N m), next memory).
+
+        ``command`` = [v_d (m/s), omega_d (rad/s)] (default zeros) is read by the tracking
+        controllers only.
+        """
         torque, mem, _ = self._step(memory, y, command)
         return torque, mem
 
     def applied(self, memory: np.ndarray, torque) -> np.ndarray:
+        """Return ``memory`` told the torque (N m) actually applied over the next period."""
         mem = np.array(memory, dtype=np.float64)
         u = np.asarray(torque, dtype=np.float64)
         k.ctrl_applied(mem, float(u[0]), float(u[1]))
-        return _frozen(mem)
+        return read_only(mem)
 
     def signals(self, memory: np.ndarray, y, command=None) -> dict[str, float]:
-        """Internal signals of the step from ``memory`` with measurement ``y``."""
+        """Return the internal signals of the step from ``memory`` with measurement ``y``."""
         _, _, sig = self._step(memory, y, command)
         return {n: float(sig[k.ALL_SIGNAL_NAMES.index(n)]) for n in self.signal_names}
 
@@ -117,8 +97,8 @@ class CompiledController:
         out = np.empty(n)
         sig = np.empty(k.N_SIGNALS_ALL)
         v_d, omega_d = _command(command)
-        ur, ul = k.ctrl_step(self.config, mem, _measurement(y), out, sig, v_d, omega_d)
-        return np.array([ur, ul]), _frozen(out), sig
+        ur, ul = k.ctrl_step(self.config, mem, as_measurement(y), out, sig, v_d, omega_d)
+        return np.array([ur, ul]), read_only(out), sig
 
     # --- properties ----------------------------------------------------------------
     @property
@@ -134,41 +114,21 @@ class CompiledController:
 
     @property
     def torque_limit(self) -> float:
+        """Output saturation per wheel (N m; inf for none)."""
         return float(self.config[k.C_LIMIT])
 
     @property
     def sampling_period(self) -> float:
+        """The period Ts (s) the controller was designed for."""
         return float(self.config[k.C_TS])
 
     @property
     def uses_ndo(self) -> bool:
+        """Whether the NDO compensation (22)-(23) is added to the law."""
         return bool(self.config[k.C_NDO])
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
-
-
-def _config(
-    kind: int,
-    *,
-    nominal: RobotParams | None,
-    sampling_period: float,
-    torque_limit: float,
-    x_inv=(0.0, 0.0, 0.0),
-    ndo: bool = False,
-    gains=(),
-) -> np.ndarray:
-    C = np.zeros(k.C_SIZE)
-    C[k.C_KIND] = kind
-    C[k.C_LIMIT] = _check_limit(torque_limit)
-    C[k.C_TS] = _check_period(sampling_period)
-    C[k.C_NDO] = 1.0 if ndo else 0.0
-    C[k.C_XINV : k.C_XINV + 3] = x_inv
-    nom = nominal if nominal is not None else RobotParams.reference()
-    C[k.C_NOM : k.C_GAIN] = nom.to_array()
-    gains = np.asarray(gains, dtype=np.float64).ravel()
-    C[k.C_GAIN : k.C_GAIN + gains.size] = gains
-    return C
 
 
 class ZeroController(CompiledController):
@@ -176,8 +136,8 @@ class ZeroController(CompiledController):
 
     def __init__(self, *, sampling_period: float = 0.005, torque_limit: float = math.inf):
         super().__init__(
-            _config(k.KIND_ZERO, nominal=None, sampling_period=sampling_period,
-                    torque_limit=torque_limit),
+            config_array(k.KIND_ZERO, nominal=None, sampling_period=sampling_period,
+                         torque_limit=torque_limit),
             name="zero",
         )  # fmt: skip
 
@@ -197,11 +157,12 @@ class StateFeedback(CompiledController):
         if K.shape != (2, 5) or not np.all(np.isfinite(K)):
             raise ParameterError(f"K must be a finite (2, 5) array on y = {MEASUREMENT_NAMES}")
         super().__init__(
-            _config(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
-                    torque_limit=torque_limit, gains=K),
+            config_array(k.KIND_LINEAR, nominal=None, sampling_period=sampling_period,
+                         torque_limit=torque_limit, gains=K),
             name=name,
         )  # fmt: skip
 
     @property
     def K(self) -> np.ndarray:
+        """The (2, 5) gain of ``torque = K y`` (a copy)."""
         return self.config[k.C_GAIN : k.C_GAIN + 10].reshape(2, 5).copy()

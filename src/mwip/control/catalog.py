@@ -42,36 +42,39 @@ PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
 
 
 def controller_label(name: str) -> str:
-    """The printed label of controller ``name`` (the name itself when it has none)."""
+    """Return the printed label of controller ``name`` (the name itself when it has none)."""
     return CONTROLLER_LABELS.get(name, name)
 
 
 def design_controller(name: str, nominal, *, sampling_period: float, torque_limit: float,
                       settings=None):  # fmt: skip
-    """Controller ``name`` designed on the robot ``nominal`` for ``sampling_period`` (s)
-    and ``torque_limit`` (N m per wheel), with its scenario-file gain settings
-    ``settings`` (an entry of :class:`mwip.control.gains.ControllerGains`) where given.
+    """Design controller ``name`` on the robot ``nominal``.
+
+    For ``sampling_period`` (s) and ``torque_limit`` (N m per wheel), with its
+    scenario-file gain settings ``settings`` (an entry of
+    :class:`mwip.control.gains.ControllerGains`) where given.
     """
-    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
+    Ts, limit = sampling_period, torque_limit
     own = settings
     if name == "lqr-paper":
-        return LQR.paper(**kw)
+        return LQR.paper(sampling_period=Ts, torque_limit=limit)
     if name == "lqr":
         if own is not None and own.K is not None:
-            return LQR(own.K, **kw)
+            return LQR(own.K, sampling_period=Ts, torque_limit=limit)
         # Designed for the sampling period (ZOH, exactly sampled cost): the continuous
         # gain's fast wheel mode (~140-240 rad/s) is not realisable at Ts = 5 ms.
         Q, R = (own.Q, own.R) if own is not None else (None, None)
-        return LQR.design(nominal, Q, R, discrete=True, **kw)
+        return LQR.design(nominal, Q, R, discrete=True, sampling_period=Ts, torque_limit=limit)
     if name in ("dsc", "dscndo"):
         cls = DSC if name == "dsc" else DSCNDO
         if own is not None:
-            return cls(nominal, own.gains, x_inv=own.x_inv, **kw)
-        return cls(nominal, **kw)
+            return cls(nominal, own.gains, x_inv=own.x_inv, sampling_period=Ts,
+                       torque_limit=limit)  # fmt: skip
+        return cls(nominal, sampling_period=Ts, torque_limit=limit)
     if name == "dscndo-drive":
-        return DriveDSCNDO(nominal, **kw)
+        return DriveDSCNDO(nominal, sampling_period=Ts, torque_limit=limit)
     if name == "lqi":
-        return LQI.design(nominal, **kw)
+        return LQI.design(nominal, sampling_period=Ts, torque_limit=limit)
     raise ParameterError(
         f"unknown controller {name!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
     )

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, fields, replace
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -39,8 +40,8 @@ from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 
 __all__ = ["DSCSettings", "LQRSettings", "ControllerGains", "gains_from_dict",
-           "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS", "LQR_KEYS",
-           "TUNABLE"]  # fmt: skip
+           "settings_from_dict", "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS",
+           "LQR_KEYS", "TUNABLE"]  # fmt: skip
 
 #: Scenario-file keys of the DSC settings and the DSCGains field each sets.
 DSC_KEYS = {
@@ -65,7 +66,7 @@ class DSCSettings:
         object.__setattr__(self, "x_inv", check_x_inv(self.x_inv))
 
     def as_dict(self) -> dict:
-        """The scenario-file keys and values."""
+        """Return the scenario-file keys and values."""
         out = {key: getattr(self.gains, f) for key, f in DSC_KEYS.items()}
         x = self.x_inv
         out["x_inv"] = x[0] if x[0] == x[1] == x[2] else list(x)
@@ -73,8 +74,10 @@ class DSCSettings:
 
 
 def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> tuple:
-    """``value`` as an (n, m) tuple of tuples: a list of n numbers is a diagonal when
-    ``diagonal``; every entry finite."""
+    """Return ``value`` as an (n, m) tuple of tuples, every entry finite.
+
+    A list of n numbers is a diagonal when ``diagonal``.
+    """
     try:
         arr = np.asarray(value, dtype=object)
     except (TypeError, ValueError):
@@ -95,8 +98,11 @@ def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> 
 
 @dataclass(frozen=True)
 class LQRSettings:
-    """The designed LQR's weights Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'],
-    or its gain K (2x4, ``u = K x``); None keeps the default (Q = 5 I4, R = 25 I2)."""
+    """The designed LQR's weights, or its gain.
+
+    Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'], or K (2x4, ``u = K x``); None
+    keeps the default (Q = 5 I4, R = 25 I2).
+    """
 
     Q: tuple | None = None
     R: tuple | None = None
@@ -122,6 +128,7 @@ class LQRSettings:
                 raise ParameterError(f"controller.lqr.{name} = {v!r}: must be symmetric")
 
     def as_dict(self) -> dict:
+        """Return the scenario-file keys and values (the matrices as nested lists)."""
         return {n: [list(r) for r in getattr(self, n)] for n in LQR_KEYS
                 if getattr(self, n) is not None}  # fmt: skip
 
@@ -138,16 +145,16 @@ class ControllerGains:
         return any(getattr(self, f.name) is not None for f in fields(self))
 
     def get(self, name: str):
-        """The settings of controller ``name`` (None for the defaults or no settings)."""
+        """Return the settings of controller ``name`` (None: the defaults, or no settings)."""
         return getattr(self, name, None) if name in TUNABLE else None
 
     def as_dict(self) -> dict:
-        """``{controller: {key: value}}`` for the controllers with settings (JSON-ready)."""
+        """Return ``{controller: {key: value}}`` of the controllers with settings (JSON)."""
         return {f.name: getattr(self, f.name).as_dict() for f in fields(self)
                 if getattr(self, f.name) is not None}  # fmt: skip
 
     def to_toml(self) -> str:
-        """The ``[controller.*]`` tables of a scenario file (empty without settings)."""
+        """Write the ``[controller.*]`` tables of a scenario file (empty without settings)."""
         lines = []
         for name, table in self.as_dict().items():
             lines += ["", f"[controller.{name}]"]
@@ -155,8 +162,10 @@ class ControllerGains:
         return "\n".join(lines) + ("\n" if lines else "")
 
     def with_values(self, name: str, values: dict) -> ControllerGains:
-        """A copy with scenario-file ``values`` set on controller ``name`` (the other keys
-        kept), validated."""
+        """Return a copy with scenario-file ``values`` set on controller ``name``, validated.
+
+        The controller's other keys are kept.
+        """
         merged = dict(self.as_dict().get(name, {}))
         if name == "lqr" and "K" in values:
             merged.pop("Q", None)
@@ -164,10 +173,37 @@ class ControllerGains:
         elif name == "lqr" and ("Q" in values or "R" in values):
             merged.pop("K", None)
         merged.update(values)
-        return replace(self, **{name: _settings(name, merged, f"controller.{name}")})
+        changes: dict[str, Any] = {name: settings_from_dict(name, merged, f"controller.{name}")}
+        return replace(self, **changes)
 
 
-def _settings(name: str, table: dict, where: str):
+@overload
+def settings_from_dict(
+    name: Literal["dsc", "dscndo"], table: dict, where: str = ...
+) -> DSCSettings: ...
+@overload
+def settings_from_dict(name: Literal["lqr"], table: dict, where: str = ...) -> LQRSettings: ...
+@overload
+def settings_from_dict(name: str, table: dict, where: str = ...) -> DSCSettings | LQRSettings: ...
+def settings_from_dict(
+    name: str, table: dict, where: str = "controller"
+) -> DSCSettings | LQRSettings:
+    """Read the settings of controller ``name`` from its scenario-file table, validated.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`TUNABLE` (``"dsc"``, ``"dscndo"``, ``"lqr"``).
+    table : dict
+        The table's keys and values (``{"k11_per_s": 40.0, "x_inv": 0.03}``, ``{"Q": ...}``).
+    where : str
+        Where the table comes from, for the error messages (``"controller.dscndo"``).
+
+    Returns
+    -------
+    DSCSettings or LQRSettings
+        Missing keys keep the defaults.
+    """
     if name in ("dsc", "dscndo"):
         allowed = set(DSC_KEYS) | {"x_inv"}
         _unknown_keys(where, table, allowed)
@@ -201,7 +237,7 @@ def _unknown_keys(where: str, table: dict, allowed: set) -> None:
 
 
 def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
-    """The ``[controller]`` table of a scenario file (parsed TOML), validated."""
+    """Read the ``[controller]`` table of a scenario file (parsed TOML), validated."""
     if not isinstance(data, dict):
         raise ParameterError(f"{where}: [controller] must hold tables [controller.NAME]")
     out = ControllerGains()
@@ -213,13 +249,16 @@ def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
             )
         if not isinstance(table, dict):
             raise ParameterError(f"{where}: controller.{name} must be a table")
-        out = replace(out, **{name: _settings(name, table, f"{where}.{name}")})
+        changes: dict[str, Any] = {name: settings_from_dict(name, table, f"{where}.{name}")}
+        out = replace(out, **changes)
     return out
 
 
 def parse_gain(text: str, default_controller: str | None = None) -> tuple[str, str, object]:
-    """``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller) as (name, key,
-    value); VALUE is a number or a JSON array."""
+    """Parse ``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller).
+
+    Returns (name, key, value); VALUE is a number or a JSON array.
+    """
     if not isinstance(text, str) or "=" not in text:
         raise ParameterError(f"--gain {text!r}: must be NAME.KEY=VALUE, e.g. dscndo.k11_per_s=40")
     lhs, rhs = text.split("=", 1)
@@ -256,10 +295,13 @@ def apply_gains(gains: ControllerGains, texts, default_controller: str | None = 
 
 
 def controller_gains(controller) -> dict:
-    """The gains a controller object runs with (JSON-ready): a DSC/DSCNDO's scenario-file
-    keys and X^-1, an LQR's ``K`` (2x4 on x), any state feedback's ``K_y`` (2x5 on y),
-    nothing for other controllers. A :class:`mwip.control.motor_drive.VoltageDrive` has the gains
-    of the torque controller it wraps."""
+    """Return the gains a controller object runs with (JSON-ready).
+
+    A DSC/DSCNDO's scenario-file keys and X^-1, an LQR's ``K`` (2x4 on x), any state
+    feedback's ``K_y`` (2x5 on y), nothing for other controllers. A
+    :class:`mwip.control.motor_drive.VoltageDrive` has the gains of the torque controller
+    it wraps.
+    """
     from mwip.control import _kernels as k
     from mwip.control.base import StateFeedback
     from mwip.control.dsc import DSC
@@ -270,8 +312,8 @@ def controller_gains(controller) -> dict:
         controller = controller.controller
 
     if isinstance(controller, DSC):
-        x = tuple(float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
-        return DSCSettings(controller.gains, x).as_dict()
+        x1, x2, x3 = (float(v) for v in controller.config[k.C_XINV : k.C_XINV + 3])
+        return DSCSettings(controller.gains, (x1, x2, x3)).as_dict()
     if isinstance(controller, LQR):
         return {"K": [list(map(float, row)) for row in controller.gain]}
     if isinstance(controller, StateFeedback):

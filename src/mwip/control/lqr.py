@@ -20,6 +20,8 @@ import numpy as np
 import scipy.linalg
 
 from mwip._validate import real_number
+from mwip.control._config import check_sampling_period
+from mwip.control._zoh import zoh_cost
 from mwip.control.base import MEASUREMENT_NAMES, StateFeedback
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
@@ -57,8 +59,9 @@ class LinearModel:
     input_names: tuple[str, ...] = ("u_r", "u_l")
 
     def to_statespace(self):
-        """The linear model as a continuous-time python-control ``StateSpace`` (needs the
-        ``control`` extra).
+        """Return the linear model as a continuous-time python-control ``StateSpace``.
+
+        Needs the ``control`` extra.
 
         Returns
         -------
@@ -122,24 +125,6 @@ def linearize(params: RobotParams, *, slope: float = 0.0) -> LinearModel:
     return LinearModel(A, B, offset)
 
 
-def _zoh_cost(A, B, Q, R, Ts):
-    """Exact sampled-data equivalent of the continuous cost (Van Loan)."""
-    n, m = B.shape
-    Az = np.zeros((n + m, n + m))
-    Az[:n, :n] = A
-    Az[:n, n:] = B
-    Qz = scipy.linalg.block_diag(Q, R)
-    big = np.zeros((2 * (n + m), 2 * (n + m)))
-    big[: n + m, : n + m] = -Az.T
-    big[: n + m, n + m :] = Qz
-    big[n + m :, n + m :] = Az
-    E = scipy.linalg.expm(big * Ts)
-    Phi_z = E[n + m :, n + m :]
-    Qd_z = Phi_z.T @ E[: n + m, n + m :]
-    Qd_z = 0.5 * (Qd_z + Qd_z.T)
-    return Phi_z[:n, :n], Phi_z[:n, n:], Qd_z[:n, :n], Qd_z[n:, n:], Qd_z[:n, n:]
-
-
 def lqr_gain(
     model: LinearModel,
     Q=None,
@@ -169,10 +154,8 @@ def lqr_gain(
                 P = scipy.linalg.solve_continuous_are(A, B, Q, R)
                 K = np.linalg.solve(R, B.T @ P) * -1.0
             else:
-                Ts = real_number(
-                    "", "sampling_period", sampling_period, lo=0.0, lo_open=True, unit="s"
-                )
-                Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, Ts)
+                Ts = check_sampling_period(sampling_period)
+                Phi, Gam, Qd, Rd, Nd = zoh_cost(A, B, Q, R, Ts)
                 P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
                 K = -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -197,6 +180,9 @@ class LQR(StateFeedback):
     measurement ``y`` (``lqr.K``, as every :class:`StateFeedback` has it), whose yaw-angle
     column must then be zero; so ``LQR(lqr.K)`` and ``LQR(lqr.gain)`` rebuild ``lqr``.
     """
+
+    #: The (2, 4) gain of ``u = +K x`` on :data:`LQR_STATE_NAMES`.
+    gain: np.ndarray
 
     def __init__(
         self,
@@ -231,7 +217,7 @@ class LQR(StateFeedback):
     def paper(
         cls, *, sampling_period: float = 0.005, torque_limit: float = 1.5, name: str = "lqr-paper"
     ) -> LQR:
-        """The paper's printed gains (Sec. V-B)."""
+        """Build the LQR with the paper's printed gains (Sec. V-B)."""
         return cls(
             PAPER_LQR_GAIN, sampling_period=sampling_period, torque_limit=torque_limit, name=name
         )
@@ -282,11 +268,8 @@ def sampled_loop_eigenvalues(
     """
     p = params
     Ts = controller.sampling_period
-    tau = float(actuation_delay)
-    if not 0.0 <= tau <= Ts:
-        raise ParameterError(
-            f"actuation_delay = {actuation_delay!r}: must lie in [0, Ts = {Ts!r}] s"
-        )
+    tau = real_number("", "actuation_delay", actuation_delay, lo=0.0, hi=Ts, unit="s",
+                      why="at most the sampling period Ts")  # fmt: skip
     lm = linearize(p)
     # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
     A = np.zeros((6, 6))
@@ -350,8 +333,10 @@ def sampled_loop_eigenvalues(
 
 
 def _plant_rows(params: RobotParams):
-    """Continuous upright model on z = [theta, psi, alpha, theta', psi', alpha'] (the
-    one sampled_loop_eigenvalues uses)."""
+    """Continuous upright model on z = [theta, psi, alpha, theta', psi', alpha'].
+
+    The one sampled_loop_eigenvalues uses.
+    """
     lm = linearize(params)
     A = np.zeros((6, 6))
     B = np.zeros((6, 2))
@@ -394,9 +379,11 @@ def asbuilt_loop_eigenvalues(
     estimator=None,
     rate_resolution: float = 0.0,
 ) -> np.ndarray:
-    """Eigenvalues of the linearised sampled loop of the robot as built: DC motors driven
-    through the firmware's torque-to-duty conversion, the tilt estimator and the
-    accelerometer seeing the robot's acceleration, encoder-differenced wheel speed.
+    """Eigenvalues of the linearised sampled loop of the robot as built.
+
+    DC motors driven through the firmware's torque-to-duty conversion, the tilt estimator
+    and the accelerometer seeing the robot's acceleration, encoder-differenced wheel
+    speed.
 
     Linearised about upright rest (docs/motor.md, docs/imu.md): the motor's wheel torque
     is ``u = h - c w`` with the duty-held part ``h = N eta K_t V_s d / R`` and the

@@ -22,9 +22,11 @@ import numpy as np
 
 from mwip._validate import real_number
 from mwip.control import _kernels as k
-from mwip.control.base import CompiledController, _config
+from mwip.control._config import check_sampling_period, config_array
+from mwip.control._zoh import zoh_cost
+from mwip.control.base import CompiledController
 from mwip.control.dsc import DSCGains
-from mwip.control.lqr import _zoh_cost, linearize
+from mwip.control.lqr import linearize
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
@@ -62,6 +64,7 @@ class DriveGains:
             )
 
     def as_tuple(self) -> tuple[float, ...]:
+        """Return the fields in the order of the gain slots (lean_feedforward as 0 or 1)."""
         return tuple(float(getattr(self, f.name)) for f in fields(self))
 
 
@@ -85,6 +88,11 @@ class DriveDSCNDO(CompiledController):
         As :class:`mwip.control.DSCNDO`.
     """
 
+    #: The design model and the inner and outer loops' gains.
+    nominal: RobotParams
+    gains: DSCGains
+    drive: DriveGains
+
     def __init__(
         self,
         nominal: RobotParams | None = None,
@@ -103,7 +111,7 @@ class DriveDSCNDO(CompiledController):
         if not isinstance(drive, DriveGains):
             raise ParameterError(f"drive must be a DriveGains, got {type(drive).__name__}")
         nominal = nominal if nominal is not None else RobotParams.reference()
-        C = _config(
+        C = config_array(
             k.KIND_DRIVE, nominal=nominal, sampling_period=sampling_period,
             torque_limit=torque_limit, x_inv=check_x_inv(x_inv), ndo=True,
             gains=gains.as_tuple() + drive.as_tuple(),
@@ -129,14 +137,18 @@ class LQI(CompiledController):
     the sampling period, with the exactly sampled continuous cost.
     """
 
+    #: The design model.
+    nominal: RobotParams
+
     def __init__(self, K, *, nominal: RobotParams | None = None, sampling_period: float = 0.005,
                  torque_limit: float = 1.5, name: str = "lqi"):  # fmt: skip
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (2, k.LQI_N) or not np.all(np.isfinite(K)):
             raise ParameterError(f"K must be a finite (2, {k.LQI_N}) array on {LQI_STATE_NAMES}")
         nominal = nominal if nominal is not None else RobotParams.reference()
-        C = _config(k.KIND_LQI, nominal=nominal, sampling_period=sampling_period,
-                    torque_limit=torque_limit, x_inv=(PAPER_X_INV,) * 3, gains=K)  # fmt: skip
+        C = config_array(k.KIND_LQI, nominal=nominal, sampling_period=sampling_period,
+                         torque_limit=torque_limit, x_inv=(PAPER_X_INV,) * 3,
+                         gains=K)  # fmt: skip
         super().__init__(C, name=str(name),
                          signal_names=("tau_hat_1", "tau_hat_2", "tau_hat_3", "alpha_d",
                                        "pos_err"))  # fmt: skip
@@ -144,6 +156,7 @@ class LQI(CompiledController):
 
     @property
     def K(self) -> np.ndarray:
+        """The (2, 7) gain of ``u = K z`` on :data:`LQI_STATE_NAMES` (a copy)."""
         return self.config[k.C_GAIN : k.C_GAIN + 2 * k.LQI_N].reshape(2, k.LQI_N).copy()
 
     @classmethod
@@ -157,7 +170,8 @@ class LQI(CompiledController):
         R = 800.0 * np.eye(2) if R is None else np.asarray(R)
         import scipy.linalg
 
-        Phi, Gam, Qd, Rd, Nd = _zoh_cost(A, B, Q, R, sampling_period)
+        Ts = check_sampling_period(sampling_period)
+        Phi, Gam, Qd, Rd, Nd = zoh_cost(A, B, Q, R, Ts)
         P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
         K = -np.linalg.solve(Rd + Gam.T @ P @ Gam, Gam.T @ P @ Phi + Nd.T)
         return cls(K, nominal=nominal, sampling_period=sampling_period,
@@ -165,7 +179,7 @@ class LQI(CompiledController):
 
 
 def lqi_model(nominal: RobotParams) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the linearised robot (flat ground, upright) on the LQI state."""
+    """Return (A, B) of the linearised robot (flat ground, upright) on the LQI state."""
     lm = linearize(nominal)  # on [theta, psi_dot, theta_dot, alpha_dot]
     A = np.zeros((7, 7))
     B = np.zeros((7, 2))

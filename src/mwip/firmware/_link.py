@@ -19,13 +19,18 @@ import struct
 import subprocess
 import tempfile
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from mwip.codegen._common import TRACKING_KINDS
+from mwip.control.base import CompiledController
 from mwip.errors import EmulationError
 from mwip.firmware._build import Firmware
+from mwip.sim.simulation import Scenario, SimulationResult, simulate
 
-__all__ = ["Link"]
+__all__ = ["Link", "closed_loop"]
 
 _TIMEOUT_S = 60.0  # per reply: generous for the instruction-tracing mode
 
@@ -55,6 +60,9 @@ class Link:
         self.count_instructions = count_instructions and firmware.target.name == "cortex-m3"
         self._stderr = Path(self._tmp.name) / "stderr.txt"
         self._acks = 0  # 'a' replies not yet read (applied() does not wait for its reply)
+        # The byte stream to the chip: the simavr program's pipes or QEMU's UART socket.
+        self._write: Callable[[bytes], object]
+        self._read: Callable[[int], bytes]
         try:
             self._start()
             self._hello()
@@ -70,8 +78,11 @@ class Link:
                 [str(self.firmware.link_program), str(self.firmware.elf), "16000000"],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, bufsize=0,
             )  # fmt: skip
-            self._write = self._proc.stdin.write
-            self._read = self._proc.stdout.read
+            stdin, stdout = self._proc.stdin, self._proc.stdout
+            if stdin is None or stdout is None:  # never: both are pipes
+                raise EmulationError("the simavr link program has no stdin/stdout pipe")
+            self._write = stdin.write
+            self._read = stdout.read
             return
         path = os.path.join(self._tmp.name, "uart0")
         server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -175,7 +186,8 @@ class Link:
         """``mwip_ctrl_step``: ((u_r, u_l) in N m, the chip's counter of the step).
 
         ``command`` = (v_d (m/s), omega_d (rad/s)) goes with y to a controller that tracks
-        one (:attr:`takes_command`; default zeros: hold); the others take none."""
+        one (:attr:`takes_command`; default zeros: hold); the others take none.
+        """
         self._marked.append("S")
         n = 2 * self.firmware.real_size + 4
         values = list(y)
@@ -194,20 +206,25 @@ class Link:
         """``mwip_ctrl_applied`` with the torque actually applied (N m).
 
         Sent without waiting: its acknowledgement is read with the next reply, so a
-        period costs one round trip."""
+        period costs one round trip.
+        """
         self._write(b"A" + struct.pack("<2" + self._real, *torque))
         self._acks += 1
 
     def io_reset(self, counts) -> None:
-        """``mwip_io_reset`` with the encoder counts one period before the first sample;
-        the next :meth:`io_step` also resets the controller."""
+        """Call ``mwip_io_reset`` with the encoder counts one period before the first sample.
+
+        The next :meth:`io_step` also resets the controller.
+        """
         self._exchange(b"I" + struct.pack("<2i", *(int(c) for c in counts)), b"i", 0)
 
     def io_step(self, raw, command=None) -> tuple[tuple, tuple, tuple, tuple[int, int, int]]:
-        """One sample of the firmware with the io block: raw readings (gyro rad/s,
-        accelerometer x and z m/s^2, encoder counts right and left) and, for a tracking
-        controller, the command (v_d, omega_d; default zeros) -> (y, torque, duty,
-        counters of the three sections: sense, controller, duty)."""
+        """Run one sample of the firmware with the io block.
+
+        Raw readings (gyro rad/s, accelerometer x and z m/s^2, encoder counts right and
+        left) and, for a tracking controller, the command (v_d, omega_d; default zeros)
+        -> (y, torque, duty, counters of the three sections: sense, controller, duty).
+        """
         self._marked += ["IS", "S", "ID"]
         r = self._real
         frame = b"T" + struct.pack("<3" + r + "2i", raw[0], raw[1], raw[2], int(raw[3]),
@@ -230,8 +247,11 @@ class Link:
     # --- counts and shutdown ---------------------------------------------------------
     @property
     def instruction_counts(self) -> dict[str, list[int]]:
-        """Instructions of each marked section by kind ("S" steps, "L" loops, "IS" and
-        "ID" the io block's sense and duty); only complete after :meth:`close`."""
+        """Instructions of each marked section by kind.
+
+        "S" steps, "L" loops, "IS" and "ID" the io block's sense and duty; only complete
+        after :meth:`close`.
+        """
         out: dict[str, list[int]] = {"S": [], "L": [], "IS": [], "ID": []}
         for kind, count in zip(self._marked, self._counts, strict=False):
             out[kind].append(count)
@@ -276,3 +296,29 @@ class Link:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_PIL = TypeVar("_PIL")
+
+
+def closed_loop(
+    pil_class: Callable[[Link, CompiledController], _PIL],
+    firmware: Firmware,
+    controller: CompiledController,
+    scenario: Scenario,
+    count_instructions: bool,
+) -> tuple[_PIL, Link, SimulationResult, int, float]:
+    """``simulate`` with ``pil_class(link, controller)`` on the emulated chip.
+
+    Returns
+    -------
+    tuple
+        (the PIL controller, its closed link, the result, the peak stack in bytes, the
+        wall time in s).
+    """
+    t0 = time.perf_counter()
+    with Link(firmware, count_instructions=count_instructions) as link:
+        pil = pil_class(link, controller)
+        result = simulate(pil, scenario)
+        unused, size = link.stack()
+    return pil, link, result, int(size - unused), time.perf_counter() - t0

@@ -1,5 +1,7 @@
-"""Processor-in-the-loop runs: the plant and sensors in Python, the controller on the
-emulated chip, y and u exchanged every period over the emulated serial port.
+"""Processor-in-the-loop runs.
+
+The plant and sensors in Python, the controller on the emulated chip, y and u exchanged
+every period over the emulated serial port.
 
 :class:`PILController` is an ordinary controller for :func:`mwip.simulate` (``reset``,
 ``step``, ``applied``) whose every step is a round trip to the chip, so the loop, the
@@ -10,7 +12,6 @@ checked on every call, so a step cannot silently be repeated or skipped.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from mwip.control.base import CompiledController
 from mwip.errors import ControllerError
 from mwip.firmware._build import Firmware
-from mwip.firmware._link import Link
+from mwip.firmware._link import Link, closed_loop
 from mwip.sim.metrics import run_metrics
 from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
 
@@ -46,17 +47,19 @@ class PILController:
         self.torque_limit = reference.torque_limit
         # The loop hands the command (v_d, omega_d) to controllers that track one.
         self.accepts_command = bool(getattr(reference, "accepts_command", False))
-        self.counters: list[int] = []
+        # Per step: the chip's counter; with the io block, one per section (a tuple).
+        self.counters: list = []
         self._steps = 0
 
     def reset(self, y0) -> int:
+        """Reset the chip's controller with the first measurement ``y0``; memory 0."""
         self.link.reset(np.asarray(y0, dtype=np.float64))
         self._steps = 0
         self.counters = []
         return 0
 
     def _check_continues(self, memory: int) -> None:
-        """The chip holds one controller memory: a step must continue from the last."""
+        """Check that a step continues from the last: the chip holds one controller memory."""
         if memory != self._steps:
             raise ControllerError(
                 f"{type(self).__name__}.step: memory {memory!r} is not the chip's current "
@@ -65,6 +68,7 @@ class PILController:
             )
 
     def step(self, memory: int, y, command=None) -> tuple[np.ndarray, int]:
+        """Run one step on the chip: return (torque (N m), the next step number)."""
         self._check_continues(memory)
         torque, counter = self.link.step(np.asarray(y, dtype=np.float64), command)
         self.counters.append(counter)
@@ -72,6 +76,7 @@ class PILController:
         return np.array(torque, dtype=np.float64), self._steps
 
     def applied(self, memory: int, torque) -> int:
+        """Tell the chip the torque (N m) actually applied; the memory is unchanged."""
         self.link.applied(np.asarray(torque, dtype=np.float64))
         return memory
 
@@ -131,7 +136,7 @@ def run_pil(
     -------
     PILRun
     """
-    pil, link, result, stack, wall = _closed_loop(
+    pil, link, result, stack, wall = closed_loop(
         PILController, firmware, controller, scenario, count_instructions
     )
     if firmware.target.name == "atmega328p":
@@ -144,22 +149,11 @@ def run_pil(
                   stack_bytes=stack, wall_time_s=wall)  # fmt: skip
 
 
-def _closed_loop(pil_class, firmware, controller, scenario, count_instructions):
-    """``simulate`` with ``pil_class(link, controller)`` on the emulated chip: (the PIL
-    controller, its closed link, the result, the peak stack in bytes, the wall time, s)."""
-    t0 = time.perf_counter()
-    with Link(firmware, count_instructions=count_instructions) as link:
-        pil = pil_class(link, controller)
-        result = simulate(pil, scenario)
-        unused, size = link.stack()
-    return pil, link, result, int(size - unused), time.perf_counter() - t0
-
-
 def replay_python(
     controller: CompiledController, measurements: np.ndarray, applied: np.ndarray,
     commands: np.ndarray | None = None,
 ) -> np.ndarray:  # fmt: skip
-    """The Python kernel's torque (N m) for given measurements and applied torques.
+    """Return the Python kernel's torque (N m) for given measurements and applied torques.
 
     Open loop: step ``i`` sees ``measurements[i]`` (and ``commands[i]``, (v_d, omega_d),
     for a controller that tracks a command) and is told ``applied[i]``, as the chip was,

@@ -1,5 +1,6 @@
-"""Processor-in-the-loop with the whole firmware on the chip: raw sensor readings in, PWM
-duties out.
+"""Processor-in-the-loop with the whole firmware on the chip.
+
+Raw sensor readings in, PWM duties out.
 
 The image holds the controller and its sensing and actuation (:mod:`mwip.codegen.io`):
 every period the simulated robot's raw readings (pitch gyro, accelerometer, encoder
@@ -19,10 +20,10 @@ import numpy as np
 from mwip.codegen.io import io_replay
 from mwip.control.base import CompiledController
 from mwip.control.motor_drive import VoltageDrive
-from mwip.errors import ParameterError
+from mwip.errors import ControllerError, ParameterError
 from mwip.firmware._build import Firmware
-from mwip.firmware._link import Link
-from mwip.firmware.pil import PILController, _closed_loop, replay_python
+from mwip.firmware._link import Link, closed_loop
+from mwip.firmware.pil import PILController, replay_python
 from mwip.plant.motor import MotorParams
 from mwip.sim.metrics import run_metrics
 from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
@@ -49,16 +50,18 @@ class PILIOController(PILController):
         self.raw: list = []
         self.y: list = []
         self.duties: list = []
-        self.counts_before = None
-        self._duty = None
+        self.counts_before: np.ndarray | None = None
+        self._duty: np.ndarray | None = None
 
     def reset(self, counts) -> int:
+        """Reset the firmware with the encoder counts one period before the first sample."""
         self.link.io_reset(counts)
         self.counts_before = np.array(counts, dtype=np.float64)
         self._steps = 0
         return 0
 
     def step(self, memory: int, raw, command=None) -> tuple[np.ndarray, int]:
+        """Run one sample on the chip from raw readings: (torque (N m), next step number)."""
         self._check_continues(memory)
         y, torque, duty, counters = self.link.io_step(raw, command)
         self.raw.append(np.array(raw, dtype=np.float64))
@@ -70,6 +73,9 @@ class PILIOController(PILController):
         return np.array(torque, dtype=np.float64), self._steps
 
     def duty(self, memory: int) -> np.ndarray:
+        """Return the PWM duties [d_r, d_l] the chip computed at the last step."""
+        if self._duty is None:
+            raise ControllerError(f"{type(self).__name__}.duty: no step has run yet")
         return self._duty
 
 
@@ -113,13 +119,16 @@ def run_pil_io(
     *,
     count_instructions: bool = False,
 ) -> PILIORun:
-    """Run ``scenario`` (the robot as built) with the firmware image ``firmware`` (built
-    with ``io=``) in the loop; ``controller`` is the torque law it was built from."""
+    """Run ``scenario`` (the robot as built) with the whole firmware in the loop.
+
+    ``firmware`` must be built with ``io=``; ``controller`` is the torque law it was
+    built from.
+    """
     if not firmware.io:
         raise ParameterError(
             "run_pil_io: the firmware has no io block; build it with io=<scenario> (--io)"
         )
-    pil, link, result, stack, wall = _closed_loop(
+    pil, link, result, stack, wall = closed_loop(
         PILIOController, firmware, controller, scenario, count_instructions
     )
     sections = ("sense", "controller", "duty")
@@ -134,7 +143,7 @@ def run_pil_io(
         cost = None
     return PILIORun(
         result=result, firmware=firmware, raw=np.array(pil.raw),
-        counts_before=pil.counts_before, y_chip=np.array(pil.y),
+        counts_before=np.asarray(pil.counts_before), y_chip=np.array(pil.y),
         duty_chip=np.array(pil.duties), cost=cost, stack_bytes=stack,
         wall_time_s=wall,
     )  # fmt: skip
@@ -168,6 +177,10 @@ def io_agreement(
     res = run.result
     sc = res.scenario
     nominal = motor_nominal if motor_nominal is not None else sc.motor
+    if nominal is None:
+        raise ParameterError(
+            "io_agreement: the scenario has no motor (Scenario.motor); pass motor_nominal"
+        )
     y_py, duty_py = io_replay(sc, run.raw, res.torque, run.counts_before, motor_nominal=nominal)
     limit = sc.torque_limit
     commands = None

@@ -47,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import write_file
-from mwip.errors import LogError
+from mwip._validate import is_real, real_number, whole_number
+from mwip.errors import LogError, ParameterError
 
 __all__ = [
     "ExperimentLog",
@@ -102,19 +103,17 @@ class ExperimentLog:
             raise LogError(
                 f"{where}: experiment = {self.experiment!r}; allowed: {', '.join(EXPERIMENTS)}"
             )
-        for key in ("sampling_period", "r", "b", "g"):
-            value = getattr(self, key)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise LogError(f"{where}: {key} = {value!r}; must be a finite number > 0")
-        for key in ("mb", "mw"):
-            value = getattr(self, key)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise LogError(f"{where}: {key} = {value!r}; must be a finite number > 0")
-        if not (isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0):
-            raise LogError(f"{where}: torque_limit = {self.torque_limit!r}; must be > 0 N m")
-        cpr = self.encoder_cpr
-        if isinstance(cpr, bool) or not isinstance(cpr, (int, np.integer)) or cpr < 1:
-            raise LogError(f"{where}: encoder_cpr = {cpr!r}; must be a whole number >= 1")
+        units = {"sampling_period": "s", "r": "m", "b": "m", "g": "m/s^2", "mb": "kg", "mw": "kg"}
+        try:
+            for key, unit in units.items():
+                value = getattr(self, key)
+                if value is not None or key not in ("mb", "mw"):  # the masses are optional
+                    real_number("", key, value, lo=0.0, lo_open=True, unit=unit)
+            real_number("", "torque_limit", self.torque_limit, lo=0.0, lo_open=True,
+                        finite=False, unit="N m", why="inf: no limit")  # fmt: skip
+            whole_number("", "encoder_cpr", self.encoder_cpr, minimum=1)
+        except ParameterError as exc:
+            raise LogError(f"{where}: {exc}") from None
         n = len(self.time)
         shapes = {"torque": (n, 2), "counts": (n, 2), "gyro": (n,), "tilt": (n,)}
         for key, shape in shapes.items():
@@ -154,20 +153,24 @@ class ExperimentLog:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples (rows of the CSV)."""
         return len(self.time)
 
     @property
     def duration(self) -> float:
+        """Length of the log, samples times the sampling period (s)."""
         return self.n_samples * self.sampling_period
 
     @property
     def encoder_angles(self) -> np.ndarray:
-        """Motor angles psi_i - theta (rad), (N, 2): the middle of each count's interval,
-        since a count ``n`` means the angle lies in ``[n res, (n + 1) res)``."""
+        """Motor angles psi_i - theta (rad), (N, 2), at the middle of each count's interval.
+
+        A count ``n`` means the angle lies in ``[n res, (n + 1) res)``.
+        """
         return (self.counts + 0.5) * self.resolution
 
     def part(self, start: float, stop: float, *, name: str | None = None) -> ExperimentLog:
-        """The samples with ``start <= t - t[0] < stop`` (s) as a log of their own."""
+        """Return the samples with ``start <= t - t[0] < stop`` (s) as a log of their own."""
         from dataclasses import replace
 
         rel = self.time - self.time[0]
@@ -231,7 +234,7 @@ def _toml(path: Path) -> dict:
         ("measured", k) for k in _MEASURED_KEYS
     ]:
         value = data.get(table, {}).get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        if value is not None and not is_real(value):
             raise _fail(path, f"[{table}] {key} = {value!r} must be a number")
     return data
 
@@ -255,8 +258,11 @@ def _column_error(path, header: list[str]) -> LogError | None:
 
 
 def read_log(path: str | Path) -> ExperimentLog:
-    """Read ``FILE.csv`` and the ``FILE.toml`` beside it; a bad log raises
-    :class:`~mwip.errors.LogError` naming the file, the column or row and the rule."""
+    """Read ``FILE.csv`` and the ``FILE.toml`` beside it.
+
+    A bad log raises :class:`~mwip.errors.LogError` naming the file, the column or row
+    and the rule.
+    """
     path = Path(path)
     meta = _toml(path.with_suffix(".toml"))
     try:
@@ -377,7 +383,7 @@ def write_log(log: ExperimentLog, path: str | Path) -> tuple[Path, Path]:
 
 
 def log_from_result(result, *, name: str = "simulated", with_masses: bool = False) -> ExperimentLog:
-    """The identification log of a closed-loop simulation (``experiment = "balance"``).
+    """Make the identification log of a closed-loop simulation (``experiment = "balance"``).
 
     The encoder counts are ``floor(angle / res)`` of the motor angles the simulated
     sensors saw (:func:`mwip.sim.simulation._encoder_angles` and the floor of ``_measure``), so

@@ -38,10 +38,13 @@ _CHANNELS = {
 
 @dataclass(frozen=True)
 class Estimate:
-    """One identified parameter: ``value`` with standard error ``std`` (SI units, see
-    ``unit``), ``status`` one of "identified", "weak" (95% interval wider than +-10%),
-    "placeholder" (not identifiable from the logs: an assumed value), and ``source``:
-    which logs carry its information (share of the Fisher information)."""
+    """One identified parameter.
+
+    ``value`` with standard error ``std`` (SI units, see ``unit``), ``status`` one of
+    "identified", "weak" (95% interval wider than +-10%), "placeholder" (not identifiable
+    from the logs: an assumed value), and ``source``: which logs carry its information
+    (share of the Fisher information).
+    """
 
     name: str
     value: float
@@ -66,14 +69,17 @@ class Estimate:
 
 @dataclass(frozen=True, eq=False)
 class IdentificationResult:
-    """What :func:`fit` found. ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db
-    (and Iwa when a spin test saw it) to :class:`Estimate`; ``robot`` is a rigid-body
-    :class:`~mwip.RobotParams` that reproduces the estimates exactly (``assumptions``
-    lists the choices the logs cannot check); ``noise`` the sensor noise levels found in
-    each log; ``least_squares`` the first-stage values."""
+    """What :func:`fit` found.
+
+    ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db (and Iwa when a spin test saw
+    it) to :class:`Estimate`; ``robot`` is a rigid-body :class:`~mwip.RobotParams` that
+    reproduces the estimates exactly, None when none can be built (``assumptions`` lists
+    the choices the logs cannot check, or why there is no robot); ``noise`` the sensor
+    noise levels found in each log; ``least_squares`` the first-stage values.
+    """
 
     estimates: dict[str, Estimate]
-    robot: RobotParams
+    robot: RobotParams | None
     assumptions: list[str]
     logs: list[ExperimentLog]
     noise: dict[str, dict[str, float]]
@@ -86,9 +92,11 @@ class IdentificationResult:
 
     @property
     def values(self) -> dict[str, float]:
+        """The estimates' values by parameter name (SI units)."""
         return {k: e.value for k, e in self.estimates.items()}
 
     def table_markdown(self) -> str:
+        """Return the estimates as a markdown table: value, 95% interval, status, source."""
         lines = [
             "| parameter | estimate | 95% interval | +- | status | from |",
             "|---|---|---|---|---|---|",
@@ -120,7 +128,9 @@ def fit(logs, *, options: _fit.FitOptions | None = None, **changes) -> Identific
     logs : ExperimentLog, path, or a sequence of them
         Logs of one robot (any mix of balance, spin and swing experiments).
     options : FitOptions, optional
-        Method settings; keyword arguments override single fields.
+        Method settings.
+    **changes
+        Single fields of ``options`` to override (``cutoff=3.0``).
 
     Returns
     -------
@@ -314,7 +324,9 @@ def _model_values(params: RobotParams | dict) -> dict[str, float]:
     return dict(params)
 
 
-def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.ndarray]:
+def _predict(
+    log: ExperimentLog, values: dict, options
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     prep = _fit._prepare(log, options)
     if values.get("Iwa") is None and prep.kind == "spin":
         raise LogError(f"log {log.name!r}: the result has no Iwa to predict a spin test")
@@ -328,8 +340,11 @@ def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.
 def validate(
     result: IdentificationResult, log, *, reference: RobotParams | None = None
 ) -> Validation:
-    """Predict ``log`` (not used in the fit) with the identified model and, optionally,
-    a ``reference`` robot (e.g. the nominal model before identification)."""
+    """Predict ``log`` (not used in the fit) with the identified model.
+
+    Optionally also with a ``reference`` robot (e.g. the nominal model before
+    identification).
+    """
     log = _as_log(log)
     values = {**result._raw["values"]}
     if result.robot is not None:
@@ -342,7 +357,7 @@ def validate(
     rms = {
         c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2))) for i, c in enumerate(channels)
     }
-    rms_ref = (
+    rms_ref: dict[str, float] = (
         {}
         if ref is None
         else {

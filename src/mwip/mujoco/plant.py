@@ -1,5 +1,7 @@
-"""The robot in MuJoCo: MJCF generated from :class:`~mwip.RobotParams`, and the
-sampled-data loop of :func:`mwip.simulate` run on it (extra ``mwip[mujoco]``).
+"""The robot in MuJoCo (extra ``mwip[mujoco]``).
+
+MJCF generated from :class:`~mwip.RobotParams`, and the sampled-data loop of
+:func:`mwip.simulate` run on it.
 
 MuJoCo is an independent engine: it integrates Newton-Euler dynamics of three rigid
 bodies (body on a free joint, two wheels on hinges) with contacts against the ground,
@@ -74,7 +76,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from mwip.errors import ParameterError
+from mwip._validate import real_number, whole_number
+from mwip.errors import ControllerError, ParameterError
 from mwip.plant.model import STATE_NAMES, _slope_terms
 from mwip.plant.params import RobotParams
 from mwip.sim.simulation import register_plant
@@ -98,7 +101,7 @@ _INSTALL = "pip install 'mwip[mujoco]' (or: pip install mujoco)"
 
 
 def require_mujoco():
-    """The ``mujoco`` module, or an ImportError that names the extra to install."""
+    """Return the ``mujoco`` module, or raise an ImportError that names the extra to install."""
     try:
         import mujoco
     except ImportError as exc:
@@ -138,25 +141,19 @@ class MujocoOptions:
     integrator: str = "RK4"
 
     def __post_init__(self) -> None:
-        for name in ("timestep", "friction"):
-            value = getattr(self, name)
-            if not _positive(value):
-                raise ParameterError(
-                    f"MujocoOptions.{name} = {value!r}: must be a finite value > 0"
-                )
-        if not _positive(self.impratio) or self.impratio < 1.0:
-            raise ParameterError(f"MujocoOptions.impratio = {self.impratio!r}: must be >= 1")
+        o = "MujocoOptions"
+        real_number(o, "timestep", self.timestep, lo=0.0, lo_open=True, unit="s")
+        real_number(o, "friction", self.friction, lo=0.0, lo_open=True)
+        real_number(o, "impratio", self.impratio, lo=1.0)
         tc = self.contact_timeconst
-        if tc is not None and (not _positive(tc) or tc < 2.0 * self.timestep * (1 - 1e-9)):
-            raise ParameterError(
-                f"MujocoOptions.contact_timeconst = {tc!r}: must be >= 2 x timestep = "
-                f"{2 * self.timestep!r} s (or None)"
-            )
-        it = self.noslip_iterations
-        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 0:
-            raise ParameterError(
-                f"MujocoOptions.noslip_iterations = {it!r}: must be a whole number >= 0"
-            )
+        if tc is not None:
+            real_number(o, "contact_timeconst", tc, lo=0.0, lo_open=True, unit="s", why="or None")
+            if tc < 2.0 * self.timestep * (1 - 1e-9):
+                raise ParameterError(
+                    f"MujocoOptions.contact_timeconst = {tc!r}: must be >= 2 x timestep = "
+                    f"{2 * self.timestep!r} s (or None)"
+                )
+        whole_number(o, "noslip_iterations", self.noslip_iterations, minimum=0)
         if self.integrator not in _INTEGRATORS:
             raise ParameterError(
                 f"MujocoOptions.integrator = {self.integrator!r}: choose one of "
@@ -165,9 +162,11 @@ class MujocoOptions:
 
     @property
     def timeconst(self) -> float:
+        """The wheel contacts' ``solref`` time constant (s): the option, or twice the step."""
         return self.contact_timeconst if self.contact_timeconst is not None else 2 * self.timestep
 
     def replace(self, **changes) -> MujocoOptions:
+        """Return a copy with some fields changed (validated again)."""
         allowed = {f.name for f in fields(self)}
         unknown = set(changes) - allowed
         if unknown:
@@ -177,18 +176,11 @@ class MujocoOptions:
         return replace(self, **changes)
 
 
-def _positive(value) -> bool:
-    return (
-        not isinstance(value, bool)
-        and isinstance(value, (int, float, np.integer, np.floating))
-        and math.isfinite(value)
-        and value > 0
-    )
-
-
 def _plane_frame(slope: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """P.x (uphill), P.y (across), P.z (normal) in world coordinates: E turned by
-    -slope about E.y (docs/slope.md, section 1)."""
+    """Return P.x (uphill), P.y (across), P.z (normal) in world coordinates.
+
+    The frame P is E turned by -slope about E.y (docs/slope.md, section 1).
+    """
     s, c = math.sin(slope), math.cos(slope)
     return np.array([c, 0.0, s]), np.array([0.0, 1.0, 0.0]), np.array([-s, 0.0, c])
 
@@ -202,7 +194,7 @@ def _vec(v) -> str:
 
 
 def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | None = None) -> str:
-    """The robot and the ground as an MJCF document (text).
+    """Write the robot and the ground as an MJCF document (text).
 
     Parameters
     ----------
@@ -220,7 +212,7 @@ def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | No
     """
     if not isinstance(params, RobotParams):
         raise ParameterError(f"params must be a RobotParams, got {type(params).__name__}")
-    if not (isinstance(slope, (int, float, np.floating)) and abs(slope) < math.pi / 2):
+    if not abs(real_number("", "slope", slope, unit="rad")) < math.pi / 2:
         raise ParameterError(f"slope = {slope!r}: must be a finite angle in (-pi/2, pi/2) rad")
     o = options or MujocoOptions()
     p = params
@@ -286,8 +278,11 @@ def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | No
 
 
 def _rotors(p: RobotParams, *, contact_timeconst: float):
-    """The body's mass and inertia without the rotors, the rotor bodies and the gear
-    equalities (empty without rotor inertia); see the module docstring."""
+    """Split the rotors off the body: (body mass, body inertia, rotor bodies, gear equalities).
+
+    The body's mass and inertia without the rotors, and the MJCF of the rotor bodies and
+    of the gear equalities (empty without rotor inertia); see the module docstring.
+    """
     if p.rotor_inertia == 0.0:
         return p.mb, (p.Ixx, p.Iyy, p.Izz), "", ""
     jm = p.rotor_inertia
@@ -331,8 +326,9 @@ def _rot_z(angle: float) -> np.ndarray:
 
 
 class MujocoPlant:
-    """A MuJoCo model of the robot with the state, input and sensor mapping of
-    :mod:`mwip.plant.model`.
+    """A MuJoCo model of the robot.
+
+    With the state, input and sensor mapping of :mod:`mwip.plant.model`.
 
     Parameters
     ----------
@@ -379,12 +375,15 @@ class MujocoPlant:
 
     @property
     def time(self) -> float:
+        """MuJoCo's simulated time (s) since :meth:`set_state`."""
         return float(self.data.time)
 
     # --- state ------------------------------------------------------------------------
     def set_state(self, state) -> None:
-        """Place the robot at the 6- or 8-entry state of :mod:`mwip.plant.model` (rolling
-        without slip, both wheels on the ground, no roll), time 0."""
+        """Place the robot at the 6- or 8-entry state of :mod:`mwip.plant.model`, time 0.
+
+        Rolling without slip, both wheels on the ground, no roll.
+        """
         s = np.zeros(8)
         given = np.asarray(state, dtype=np.float64)
         s[: given.size] = given
@@ -421,7 +420,7 @@ class MujocoPlant:
         return R.reshape(3, 3)
 
     def state(self) -> np.ndarray:
-        """The 8-state of :mod:`mwip.plant.model` read from MuJoCo's qpos/qvel."""
+        """Return the 8-state of :mod:`mwip.plant.model` read from MuJoCo's qpos/qvel."""
         d = self.data
         R = self._frame()
         axle, up = R[:, 1], R[:, 2]
@@ -455,7 +454,7 @@ class MujocoPlant:
         )
 
     def sensor_state(self) -> np.ndarray:
-        """The 8-state whose sensor readings (``simulation._measure``) are MuJoCo's.
+        """Return the 8-state whose sensor readings (``simulation._measure``) are MuJoCo's.
 
         The encoders read the hinge angles and the gyro the body's pitch rate about the
         axle. With slip, the hinge difference is not ``2 (b/r) alpha``; this state has
@@ -483,8 +482,11 @@ class MujocoPlant:
 
     # --- dynamics ---------------------------------------------------------------------
     def step(self, torque, tau_ext=(0.0, 0.0, 0.0)) -> None:
-        """One MuJoCo step with motor torques ``[u_r, u_l]`` (N m) and external
-        generalised torques ``tau_ext`` (N m, on the psi, theta, alpha rows of (1))."""
+        """Advance one MuJoCo step with motor torques ``[u_r, u_l]`` (N m).
+
+        ``tau_ext``: external generalised torques (N m, on the psi, theta, alpha rows of
+        (1)).
+        """
         mj = self._mj
         m, d = self.model, self.data
         d.ctrl[0] = torque[0]
@@ -567,8 +569,9 @@ def open_loop_residual(
     options: MujocoOptions | None = None,
     sample_period: float = 0.005,
 ) -> OpenLoopResidual:
-    """Run MuJoCo and the model (1)-(4) from ``state`` with constant motor torques and
-    compare them at every ``sample_period``.
+    """Run MuJoCo and the model (1)-(4) from ``state`` with constant motor torques.
+
+    The two are compared at every ``sample_period``.
 
     The model side is integrated by scipy's DOP853 at rtol 1e-11 (an integrator
     independent of both the simulator's RK4 and MuJoCo's).
@@ -650,7 +653,7 @@ def simulate_mujoco(
         )
     for attr in ("reset", "step"):
         if not callable(getattr(controller, attr, None)):
-            raise TypeError(
+            raise ParameterError(
                 f"controller {controller!r} has no {attr}() method; a controller needs "
                 "reset(y0) -> memory and step(memory, y) -> (torque, memory)"
             )
@@ -701,7 +704,9 @@ def simulate_mujoco(
         torque, memory = controller.step(memory, y_view)
         u = np.clip(np.asarray(torque, dtype=np.float64).reshape(2), -limit, limit)
         if not np.all(np.isfinite(u)):
-            raise ValueError(f"controller returned a non-finite torque {torque!r} at step {step}")
+            raise ControllerError(
+                f"controller returned a non-finite torque {torque!r} at step {step}"
+            )
         if applied is not None:
             memory = applied(memory, u)
         us[step] = u

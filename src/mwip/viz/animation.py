@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from mwip._files import save_with
+from mwip._validate import real_number, whole_number
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
@@ -88,11 +89,12 @@ class Trajectory:
 
     @property
     def duration(self) -> float:
+        """Time from the first to the last sample (s)."""
         return float(self.time[-1] - self.time[0])
 
 
 def _forward_speed(params: RobotParams, slope: float, alpha, psi_dot, alpha_dot) -> np.ndarray:
-    """r psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
+    """R psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
     from mwip.plant.model import _forward_speeds
 
     states = np.zeros((len(alpha), 8))
@@ -239,7 +241,7 @@ def trajectory(
     counts_per_rev: int | None = None,
     torque_limit: float = 1.5,
 ) -> Trajectory:
-    """A :class:`Trajectory` from a SimulationResult, a ``.npz`` or a log ``.csv``.
+    """Read a :class:`Trajectory` from a SimulationResult, a ``.npz`` or a log ``.csv``.
 
     Parameters
     ----------
@@ -275,24 +277,25 @@ def trajectory(
     raise ParameterError(f"{str(path)!r}: unknown kind of file; use a .npz or a log .csv")
 
 
+def _check_fps(fps: object) -> float:
+    return real_number("", "fps", fps, lo=0.0, lo_open=True, hi=100.0, unit="frames/s")
+
+
 def frame_times(duration: float, fps: float, speed: float = 1.0) -> np.ndarray:
-    """Run times (s, from the start) shown by the frames: one every ``speed / fps`` s of
-    the run, from 0 to the end inclusive when it falls on a frame."""
+    """Return the run times (s, from the start) shown by the frames.
+
+    One every ``speed / fps`` s of the run, from 0 to the end inclusive when it falls on
+    a frame.
+    """
     n = int(math.floor(duration * fps / speed + 1e-9)) + 1
     return np.arange(n) * (speed / fps)
 
 
-def _check(name: str, value, rule, text: str):
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or not rule(value):
-        raise ParameterError(f"{name} = {value!r}: {text}")
-    return float(value)
-
-
 class SideView:
-    """The robot in its pitch plane, robot-fixed (axle at the origin, gravity vertical
-    up): ground at its apparent slope with marks that move as the wheels roll, the wheel
-    with a spoke, the body at its tilt, and the mean wheel torque as an arc arrow.
+    """The robot in its pitch plane, robot-fixed (axle at the origin, gravity vertical up).
+
+    Ground at its apparent slope with marks that move as the wheels roll, the wheel with
+    a spoke, the body at its tilt, and the mean wheel torque as an arc arrow.
 
     Built once on an axes; :meth:`update` moves its (animated) artists to a state. The
     animation's side panel and the environments' ``render()`` are this class.
@@ -334,8 +337,10 @@ class SideView:
         return np.array([[0.0, 0.0], top])
 
     def update(self, theta: float, psi: float, alpha: float, u, text: str) -> None:
-        """Move the artists to tilt ``theta``, wheel angle ``psi``, heading ``alpha``
-        (rad) with wheel torques ``u = [u_r, u_l]`` (N m; NaN if unknown)."""
+        """Move the artists to tilt ``theta``, wheel angle ``psi``, heading ``alpha`` (rad).
+
+        ``u = [u_r, u_l]``: the wheel torques (N m; NaN if unknown).
+        """
         from mwip.plant.model import slope_angles
 
         p = self.params
@@ -407,13 +412,11 @@ class RobotAnimation:
         except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
             raise ImportError("animation needs matplotlib: pip install matplotlib") from exc
         self.traj = traj
-        self.fps = _check("fps", fps, lambda v: 0 < v <= 100, "must lie in (0, 100] frames/s")
-        self.speed = _check("speed", speed, lambda v: v > 0, "must be > 0 (1 = real time)")
+        self.fps = _check_fps(fps)
+        self.speed = real_number("", "speed", speed, lo=0.0, lo_open=True, why="1 = real time")
         w, h = size
         for name, v in (("width", w), ("height", h)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 64 <= v <= 4096:
-                raise ParameterError(f"frame {name} = {v!r}: must be a whole number of "
-                                     "pixels in [64, 4096]")  # fmt: skip
+            whole_number("", f"frame {name}", v, minimum=64, maximum=4096, why="pixels")
         self.size = (int(w), int(h))
         self.times = traj.time[0] + frame_times(traj.duration, self.fps, self.speed)
         fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi)
@@ -438,11 +441,11 @@ class RobotAnimation:
         speed_ax = fig.add_subplot(gs[1, 1])
         self.side_ax, self.top_ax = side, top
         fig.suptitle(tr.title, fontsize=9)
-        small = {"fontsize": 7}
+        small = 7  # fontsize of the panel titles
 
         # Side view, robot-fixed: axle at the origin, gravity vertical up.
         self._side = SideView(side, p, tr.slope, tr.torque_limit, psi0=float(tr.psi[0]))
-        side.set_title("side view (pitch plane)", **small)
+        side.set_title("side view (pitch plane)", fontsize=small)
 
         # Top view: path and heading (plane coordinates; x uphill on a slope).
         x, y = tr.x, tr.y
@@ -461,7 +464,7 @@ class RobotAnimation:
         (self._heading,) = top.plot([], [], color=BODY_COLOR, lw=2.0, animated=True)
         (self._torque_top,) = top.plot([], [], color=TORQUE_COLOR, lw=1.8, animated=True)
         enlarged = f", robot x{self._glyph:.0f}" if self._glyph > 1.5 else ""
-        top.set_title(f"top view (m{enlarged})", **small)
+        top.set_title(f"top view (m{enlarged})", fontsize=small)
         top.tick_params(labelsize=6)
         if tr.slope != 0.0:
             top.annotate("uphill", xy=(0.95, 0.06), xytext=(0.62, 0.06),
@@ -486,7 +489,7 @@ class RobotAnimation:
             self._traces.append((values, cursor, dot))
         self.canvas.draw()
         self._background = self.canvas.copy_from_bbox(fig.bbox)
-        self._animated = [a for ax in fig.axes for a in ax.get_children()
+        self._animated = [(ax, a) for ax in fig.axes for a in ax.get_children()
                           if getattr(a, "get_animated", lambda: False)()]  # fmt: skip
 
     # --- one frame ----------------------------------------------------------------------
@@ -521,19 +524,19 @@ class RobotAnimation:
         mid = np.array([s["x"], s["y"]])
         wr, wl = mid - g * p.b * left, mid + g * p.b * left
         self._axle.set_data([wr[0], wl[0]], [wr[1], wl[1]])
-        wheels = []
+        ends = []
         for w in (wr, wl):
-            wheels += [w - g * p.r * head, w + g * p.r * head, [np.nan, np.nan]]
-        wheels = np.array(wheels)
+            ends += [w - g * p.r * head, w + g * p.r * head, [np.nan, np.nan]]
+        wheels = np.array(ends)
         self._wheels_top.set_data(wheels[:, 0], wheels[:, 1])
         nose = mid + 2.5 * g * p.b * head
         self._heading.set_data([mid[0], nose[0]], [mid[1], nose[1]])
-        arrows = []
+        points = []
         for w, ui in ((wr, u[0]), (wl, u[1])):
             if np.isfinite(ui) and abs(ui) > 1e-6:
                 end = w + 2.0 * g * p.b * float(np.clip(ui / tr.torque_limit, -1, 1)) * head
-                arrows += [w, end, [np.nan, np.nan]]
-        arrows = np.array(arrows) if arrows else np.empty((0, 2))
+                points += [w, end, [np.nan, np.nan]]
+        arrows = np.array(points) if points else np.empty((0, 2))
         self._torque_top.set_data(arrows[:, 0], arrows[:, 1])
         for values, cursor, dot in self._traces:
             cursor.set_xdata([t, t])
@@ -545,12 +548,13 @@ class RobotAnimation:
             raise IndexError(f"frame {index} of {len(self.times)}")
         self._update(float(self.times[index]))
         self.canvas.restore_region(self._background)
-        for artist in self._animated:
-            artist.axes.draw_artist(artist)
+        for ax, artist in self._animated:
+            ax.draw_artist(artist)
         rgba = np.asarray(self.canvas.buffer_rgba())
         return rgba[..., :3].copy()
 
     def frames(self) -> Iterator[np.ndarray]:
+        """Yield every frame as an RGB array (rows, columns, 3)."""
         for i in range(len(self.times)):
             yield self.frame(i)
 
@@ -561,8 +565,10 @@ class RobotAnimation:
 
     # --- files --------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write a ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg). Nothing half-written is
-        left at ``path`` if drawing or encoding fails."""
+        """Write a ``.gif`` (Pillow) or ``.mp4`` (imageio-ffmpeg).
+
+        Nothing half-written is left at ``path`` if drawing or encoding fails.
+        """
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix not in (".gif", ".mp4"):
@@ -591,6 +597,7 @@ class RobotAnimation:
 
     @property
     def frame_duration_ms(self) -> int:
+        """How long each frame is shown (ms)."""
         return int(round(1000.0 / self.fps))
 
     @property
@@ -668,9 +675,12 @@ def animate(
 
 
 def gif_fps(fps: float) -> float:
-    """The frame rate a GIF can play exactly: its frame delays are whole hundredths of a
-    second, so ``fps`` becomes ``100 / round(100 / fps)`` (10, 12.5, 14.3, 16.7, 20, 25...)."""
-    fps = _check("fps", fps, lambda v: 0 < v <= 100, "must lie in (0, 100] frames/s")
+    """Return the frame rate a GIF can play exactly.
+
+    Its frame delays are whole hundredths of a second, so ``fps`` becomes
+    ``100 / round(100 / fps)`` (10, 12.5, 14.3, 16.7, 20, 25...).
+    """
+    fps = _check_fps(fps)
     return 100.0 / max(1, round(100.0 / fps))
 
 
