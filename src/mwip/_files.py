@@ -28,7 +28,7 @@ OUTPUT_ERRORS = (OSError,)
 
 
 def _umask() -> int:
-    """The process's umask, read without changing it where the system says it (Linux)."""
+    """Return the process's umask, read without changing it where the system says it (Linux)."""
     try:
         with open("/proc/self/status", encoding="ascii") as status:
             for line in status:
