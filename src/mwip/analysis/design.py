@@ -54,7 +54,8 @@ from mwip.plant.cases import Case, custom_case
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import Protocol, make_controller
 
-__all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "RATE_TS_MAX"]
+__all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "tracking_report",
+           "RATE_TS_MAX"]  # fmt: skip
 
 #: Largest rate x Ts accepted for a continuous-time design rate (DSC gains, NDO).
 RATE_TS_MAX = 0.5
@@ -316,3 +317,46 @@ def suggest_gains(
         changes: dict[str, Any] = {name: DSCSettings(new, x_inv)}
         out = replace(out, **changes)
     return out
+
+
+def tracking_report(nominal: RobotParams, plant: RobotParams, sampling_period: float,
+                    torque_limit: float) -> str:  # fmt: skip
+    """Report the tracking controllers' section of ``mwip design``.
+
+    Their gains and the largest |eigenvalue| of the linearised sampled loop
+    (:func:`mwip.analysis.linearise.loop_eigenvalues`, encoder-differenced speed, no
+    actuation delay) on ``plant``.
+
+    Parameters
+    ----------
+    nominal : RobotParams
+        The controllers' model.
+    plant : RobotParams
+        The robot the loop is linearised on.
+    sampling_period : float
+        Ts, s.
+    torque_limit : float
+        Per wheel, N m.
+    """
+    from mwip.analysis.linearise import loop_eigenvalues
+    from mwip.control import LQI, DriveDSCNDO
+
+    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
+    drive = DriveDSCNDO(nominal, **kw)
+    lqi = LQI.design(nominal, **kw)
+    g = drive.drive
+    lines = ["", "Tracking controllers (docs/drive.md), linearised sampled loop through the "
+             "simulator's code (encoder-differenced speed, no actuation delay)",
+             f"  DSCNDO + drive: k_x = {g.k_x:g} rad/m, k_v = {g.k_v:g} rad s/m, k_i = {g.k_i:g} "
+             f"rad/(m s), T_theta = {g.T_theta:g} s, |theta_d| <= {g.theta_max_rad:g} rad, "
+             f"lean feedforward {'on' if g.lean_feedforward else 'off'}"]  # fmt: skip
+    for label, c in (("DSCNDO + drive", drive), ("LQI", lqi)):
+        eig = loop_eigenvalues(c, plant)
+        rho = float(np.max(np.abs(eig)))
+        verdict = "stable" if rho < 1.0 else "UNSTABLE"
+        lines.append(f"  {label:<15} largest |eigenvalue| {rho:.5f} ({verdict}; "
+                     f"{len(eig)} modes, absolute wheel angle and heading left out)")  # fmt: skip
+    k = ", ".join(f"{v:.4f}" for v in lqi.K[0])
+    lines.append(f"  LQI K_r = [{k}] on [theta, theta_dot, e_psi_dot, e_alpha, e_alpha_dot, "
+                 "e_psi, int e_psi]")  # fmt: skip
+    return "\n".join(lines)

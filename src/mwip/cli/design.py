@@ -96,9 +96,9 @@ def _cmd_design(args) -> int:
                 print(f"  {'':<22} with the encoder's rate step ({step:.3g} rad/s a count): "
                       f"{coarse:.4f} (the friction compensation acts as a relay)")  # fmt: skip
     print("  (> 1: unstable; the wheel-angle and yaw-angle integrators at exactly 1 are left out)")
-    from mwip.studies.driving import design_report
+    from mwip.analysis.design import tracking_report
 
-    print(design_report(nominal, plant, Ts, protocol.torque_limit))
+    print(tracking_report(nominal, plant, Ts, protocol.torque_limit))
     return _design_verdicts(args, protocol)
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip._files import save_with, write_file
+from mwip._files import write_file
 from mwip.control.catalog import controller_label
 from mwip.plant.cases import CASES
 from mwip.sim.profiles import CommandProfile
@@ -375,101 +375,6 @@ def _summary(hold, tracking, path, mc, ratio, ratio_np, seconds) -> str:
     return "\n".join(lines)
 
 
-def _torque(ax, r, label, color):
-    """Mean wheel torque: raw samples faint, their 0.1 s moving average on top."""
-    u = r.torque.mean(axis=1)
-    t = r.time[: len(u)]
-    n = max(1, int(round(0.1 / r.scenario.sampling_period)))
-    avg = np.convolve(u, np.ones(n) / n, mode="same")
-    ax.plot(t, u, color=color, alpha=0.25, lw=0.5)
-    ax.plot(t, avg, color=color, lw=1.5, label=f"{label} (0.1 s mean)")
-
-
-def _plots(out: Path, hold_results, track_results, path_bundle, files):
-    from mwip.viz.figures import _figure
-
-    colors = {"dscndo": "C0", "dscndo-drive": "C1", "lqi": "C2"}
-
-    # 1. tracking: speed, yaw rate, tilt, torques
-    fig = _figure((10, 8))
-    ax = fig.subplots(4, 1, sharex=True)
-    t_cmd = np.linspace(0, 12, 1201)
-    cmd = SPEED_PROFILE.sample(t_cmd)
-    ax[0].plot(t_cmd, cmd[:, 0], "k--", lw=1, label="command")
-    ax[1].plot(t_cmd, cmd[:, 1], "k--", lw=1, label="command")
-    for name, r in track_results.items():
-        lab = controller_label(name)
-        c = colors[name]
-        ax[0].plot(r.time, r.forward_speed, color=c, lw=0.8, label=lab)
-        ax[1].plot(r.time, r.alpha_dot, color=c, lw=0.8, label=lab)
-        ax[2].plot(r.time, np.degrees(r.theta), color=c, label=lab)
-        _torque(ax[3], r, lab, c)
-    ax[0].set_ylabel("forward speed (m/s)")
-    ax[1].set_ylabel("yaw rate (rad/s)")
-    ax[2].set_ylabel("tilt theta (deg)")
-    ax[3].set_ylabel("mean wheel torque\n(u_r + u_l)/2 (N m)")
-    ax[3].set_xlabel("time (s)")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(loc="upper left", fontsize=7, ncol=3)
-    ax[0].set_title("Speed and yaw-rate tracking, reference robot, flat ground")
-    files.append(save_with(out / "drive_tracking.png", lambda p: fig.savefig(p, dpi=120)))
-
-    # 2. top view: square path and the tracking run
-    r, follower, path = path_bundle
-    fig = _figure((10, 5))
-    ax = fig.subplots(1, 2)
-    ax[0].plot(path[:, 0], path[:, 1], "k--", lw=1, label="reference path")
-    ax[0].plot(r.x, r.y, label="actual (true position)")
-    odo = np.array(follower.poses)
-    ax[0].plot(odo[:, 0], odo[:, 1], ls=":", label="odometry (controller)")
-    ax[0].set_title("2 m square, pure pursuit + DSCNDO drive")
-    for name, tr in track_results.items():
-        ax[1].plot(tr.x, tr.y, label=controller_label(name))
-    # the ideal path of the speed profile (integrated command)
-    dt = t_cmd[1] - t_cmd[0]
-    heading = np.cumsum(cmd[:, 1]) * dt
-    xr = np.cumsum(cmd[:, 0] * np.cos(heading)) * dt
-    yr = np.cumsum(cmd[:, 0] * np.sin(heading)) * dt
-    ax[1].plot(xr, yr, "k--", lw=1, label="commanded (integrated)")
-    ax[1].set_title("Speed profile with a 1 rad/s turn")
-    for a in ax:
-        a.set_xlabel("x (m)")
-        a.set_ylabel("y (m)")
-        a.set_aspect("equal", adjustable="datalim")
-        a.grid(alpha=0.3)
-        a.legend(loc="best", fontsize=7)
-    files.append(save_with(out / "drive_path.png", lambda p: fig.savefig(p, dpi=120)))
-
-    # 3. slope hold: DSCNDO vs the tracking controllers, 5 and 10 deg uphill, case0
-    fig = _figure((10, 7))
-    ax = fig.subplots(3, 2, sharex=True)
-    for j, slope in enumerate((5.0, 10.0)):
-        for name in HOLD_CONTROLLERS:
-            r = hold_results[("case0", slope, "uphill", name)]
-            lab = controller_label(name)
-            c = colors[name]
-            ax[0, j].plot(r.time, r.x - r.x[0], color=c, label=lab)
-            ax[1, j].plot(r.time, np.degrees(r.theta), color=c, label=lab)
-            _torque(ax[2, j], r, lab, c)
-        d = hold_results[("case0", slope, "uphill", "dscndo")]
-        ax[0, j].set_title(f"Hold on {slope:g} deg, facing uphill, reference robot")
-        ax[0, j].set_ylim(-0.3, 0.3)
-        ax[0, j].text(0.98, 0.04, f"DSCNDO rolls off the axes: {d.x[-1] - d.x[0]:.1f} m "
-                      "at 10 s", transform=ax[0, j].transAxes, ha="right", fontsize=8)  # fmt: skip
-        ax[0, j].set_ylabel("position x - x0 (m)")
-        ax[1, j].set_ylabel("tilt theta (deg)")
-        ax[2, j].set_ylabel("mean wheel torque (N m)")
-        ax[2, j].set_xlabel("time (s)")
-        for a in ax[:, j]:
-            a.grid(alpha=0.3)
-            for t0 in (3.0, 6.0):
-                a.axvspan(t0, t0 + 0.2, color="0.85")
-        ax[0, j].legend(loc="upper left", fontsize=7)
-        ax[2, j].legend(loc="upper right", fontsize=7)
-    files.append(save_with(out / "drive_hold.png", lambda p: fig.savefig(p, dpi=120)))
-
-
 def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
                     n_monte_carlo: int = 1000, overwrite: bool = False,
                     progress: Callable[[str], None] | None = None,
@@ -519,33 +424,8 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
     summary = _summary(hold, tracking, path, mc, ratio, ratio_np, seconds)
     files.append(write_file(out / "drive_summary.md", summary))
     say("figures")
-    _plots(out, hold_results, track_results, (r_path, follower, square), files)
+    from mwip.viz.figures import driving_figures
+
+    files += driving_figures(out, hold_results, track_results, (r_path, follower, square),
+                             command=SPEED_PROFILE, hold_controllers=HOLD_CONTROLLERS)  # fmt: skip
     return DriveStudy(hold, tracking, path, mc, summary, files, seconds)
-
-
-def design_report(nominal, plant, sampling_period: float, torque_limit: float) -> str:
-    """The tracking controllers' section of ``mwip design``: gains and the largest
-    |eigenvalue| of the linearised sampled loop (:func:`mwip.analysis.linearise.loop_eigenvalues`,
-    encoder-differenced speed, no actuation delay) on ``plant``."""
-    from mwip.analysis.linearise import loop_eigenvalues
-    from mwip.control import LQI, DriveDSCNDO
-
-    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
-    drive = DriveDSCNDO(nominal, **kw)
-    lqi = LQI.design(nominal, **kw)
-    g = drive.drive
-    lines = ["", "Tracking controllers (docs/drive.md), linearised sampled loop through the "
-             "simulator's code (encoder-differenced speed, no actuation delay)",
-             f"  DSCNDO + drive: k_x = {g.k_x:g} rad/m, k_v = {g.k_v:g} rad s/m, k_i = {g.k_i:g} "
-             f"rad/(m s), T_theta = {g.T_theta:g} s, |theta_d| <= {g.theta_max_rad:g} rad, "
-             f"lean feedforward {'on' if g.lean_feedforward else 'off'}"]  # fmt: skip
-    for label, c in (("DSCNDO + drive", drive), ("LQI", lqi)):
-        eig = loop_eigenvalues(c, plant)
-        rho = float(np.max(np.abs(eig)))
-        verdict = "stable" if rho < 1.0 else "UNSTABLE"
-        lines.append(f"  {label:<15} largest |eigenvalue| {rho:.5f} ({verdict}; "
-                     f"{len(eig)} modes, absolute wheel angle and heading left out)")  # fmt: skip
-    k = ", ".join(f"{v:.4f}" for v in lqi.K[0])
-    lines.append(f"  LQI K_r = [{k}] on [theta, theta_dot, e_psi_dot, e_alpha, e_alpha_dot, "
-                 "e_psi, int e_psi]")  # fmt: skip
-    return "\n".join(lines)

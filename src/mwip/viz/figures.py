@@ -31,6 +31,7 @@ __all__ = [
     "rms_figure",
     "study_figures",
     "distributions_figure",
+    "driving_figures",
     "animate",
     "CHATTER_FRAC",
     "ENVELOPE_WINDOW",
@@ -541,3 +542,118 @@ def distributions_figure(
     )
     fig.suptitle(f"{title}\n{note}" if title else note, fontsize=10)
     return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
+
+
+def _mean_torque(ax, r, label, color):
+    """Mean wheel torque: raw samples faint, their 0.1 s moving average on top."""
+    u = r.torque.mean(axis=1)
+    t = r.time[: len(u)]
+    n = max(1, int(round(0.1 / r.scenario.sampling_period)))
+    avg = np.convolve(u, np.ones(n) / n, mode="same")
+    ax.plot(t, u, color=color, alpha=0.25, lw=0.5)
+    ax.plot(t, avg, color=color, lw=1.5, label=f"{label} (0.1 s mean)")
+
+
+def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bundle, *,
+                    command, hold_controllers: Sequence[str]) -> list[Path]:  # fmt: skip
+    """Draw the driving study's three figures into ``out``; return their paths.
+
+    Parameters
+    ----------
+    out : Path
+        The study's folder.
+    hold_results : dict
+        The position-hold runs by ``(case, slope_deg, facing, controller)``.
+    track_results : dict
+        The speed and yaw-rate tracking runs by controller name.
+    path_bundle : tuple
+        ``(result, follower, path)`` of the square-path run (pure pursuit).
+    command : CommandProfile
+        The speed profile the tracking runs were commanded (drawn as the reference).
+    hold_controllers : sequence of str
+        The controllers of the position-hold panels, in the legend's order.
+    """
+    from mwip.control.catalog import controller_label
+
+    files: list[Path] = []
+    colors = {"dscndo": "C0", "dscndo-drive": "C1", "lqi": "C2"}
+
+    # 1. tracking: speed, yaw rate, tilt, torques
+    fig = _figure((10, 8))
+    ax = fig.subplots(4, 1, sharex=True)
+    t_cmd = np.linspace(0, 12, 1201)
+    cmd = command.sample(t_cmd)
+    ax[0].plot(t_cmd, cmd[:, 0], "k--", lw=1, label="command")
+    ax[1].plot(t_cmd, cmd[:, 1], "k--", lw=1, label="command")
+    for name, r in track_results.items():
+        lab = controller_label(name)
+        c = colors[name]
+        ax[0].plot(r.time, r.forward_speed, color=c, lw=0.8, label=lab)
+        ax[1].plot(r.time, r.alpha_dot, color=c, lw=0.8, label=lab)
+        ax[2].plot(r.time, np.degrees(r.theta), color=c, label=lab)
+        _mean_torque(ax[3], r, lab, c)
+    ax[0].set_ylabel("forward speed (m/s)")
+    ax[1].set_ylabel("yaw rate (rad/s)")
+    ax[2].set_ylabel("tilt theta (deg)")
+    ax[3].set_ylabel("mean wheel torque\n(u_r + u_l)/2 (N m)")
+    ax[3].set_xlabel("time (s)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(loc="upper left", fontsize=7, ncol=3)
+    ax[0].set_title("Speed and yaw-rate tracking, reference robot, flat ground")
+    files.append(save_with(out / "drive_tracking.png", lambda p: fig.savefig(p, dpi=120)))
+
+    # 2. top view: square path and the tracking run
+    r, follower, path = path_bundle
+    fig = _figure((10, 5))
+    ax = fig.subplots(1, 2)
+    ax[0].plot(path[:, 0], path[:, 1], "k--", lw=1, label="reference path")
+    ax[0].plot(r.x, r.y, label="actual (true position)")
+    odo = np.array(follower.poses)
+    ax[0].plot(odo[:, 0], odo[:, 1], ls=":", label="odometry (controller)")
+    ax[0].set_title("2 m square, pure pursuit + DSCNDO drive")
+    for name, tr in track_results.items():
+        ax[1].plot(tr.x, tr.y, label=controller_label(name))
+    # the ideal path of the speed profile (integrated command)
+    dt = t_cmd[1] - t_cmd[0]
+    heading = np.cumsum(cmd[:, 1]) * dt
+    xr = np.cumsum(cmd[:, 0] * np.cos(heading)) * dt
+    yr = np.cumsum(cmd[:, 0] * np.sin(heading)) * dt
+    ax[1].plot(xr, yr, "k--", lw=1, label="commanded (integrated)")
+    ax[1].set_title("Speed profile with a 1 rad/s turn")
+    for a in ax:
+        a.set_xlabel("x (m)")
+        a.set_ylabel("y (m)")
+        a.set_aspect("equal", adjustable="datalim")
+        a.grid(alpha=0.3)
+        a.legend(loc="best", fontsize=7)
+    files.append(save_with(out / "drive_path.png", lambda p: fig.savefig(p, dpi=120)))
+
+    # 3. slope hold: DSCNDO vs the tracking controllers, 5 and 10 deg uphill, case0
+    fig = _figure((10, 7))
+    ax = fig.subplots(3, 2, sharex=True)
+    for j, slope in enumerate((5.0, 10.0)):
+        for name in hold_controllers:
+            r = hold_results[("case0", slope, "uphill", name)]
+            lab = controller_label(name)
+            c = colors[name]
+            ax[0, j].plot(r.time, r.x - r.x[0], color=c, label=lab)
+            ax[1, j].plot(r.time, np.degrees(r.theta), color=c, label=lab)
+            _mean_torque(ax[2, j], r, lab, c)
+        d = hold_results[("case0", slope, "uphill", "dscndo")]
+        ax[0, j].set_title(f"Hold on {slope:g} deg, facing uphill, reference robot")
+        ax[0, j].set_ylim(-0.3, 0.3)
+        ax[0, j].text(0.98, 0.04, f"DSCNDO rolls off the axes: {d.x[-1] - d.x[0]:.1f} m "
+                      "at 10 s", transform=ax[0, j].transAxes, ha="right", fontsize=8)  # fmt: skip
+        ax[0, j].set_ylabel("position x - x0 (m)")
+        ax[1, j].set_ylabel("tilt theta (deg)")
+        ax[2, j].set_ylabel("mean wheel torque (N m)")
+        ax[2, j].set_xlabel("time (s)")
+        for a in ax[:, j]:
+            a.grid(alpha=0.3)
+            for t0 in (3.0, 6.0):
+                a.axvspan(t0, t0 + 0.2, color="0.85")
+        ax[0, j].legend(loc="upper left", fontsize=7)
+        ax[2, j].legend(loc="upper right", fontsize=7)
+    files.append(save_with(out / "drive_hold.png", lambda p: fig.savefig(p, dpi=120)))
+    return files
