@@ -153,4 +153,33 @@ def test_private_names_stay_in_their_file():
             private = [n for n in names if n.startswith("_") and f"{target}.{n}" not in MODULES]
             if private:
                 offenders.append(f"{module}:{line} takes {', '.join(private)} from {target}")
+        offenders += _private_attributes(module)
     assert not offenders, "\n".join(offenders)
+
+
+def _private_attributes(module: str) -> list[str]:
+    """``alias._name`` where ``alias`` is another mwip module bound by an import."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text(), str(path))
+    aliases = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in MODULES and a.asname:
+                    aliases[a.asname] = a.name
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            for a in node.names:
+                if f"{node.module}.{a.name}" in MODULES:
+                    aliases[a.asname or a.name] = f"{node.module}.{a.name}"
+    found = []
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in aliases
+            and aliases[node.value.id] != module
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+        ):
+            found.append(f"{module}:{node.lineno} uses {aliases[node.value.id]}.{node.attr}")
+    return found
