@@ -6,6 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
+BENCH_STAMP := $(VENV)/.installed-bench
 OUT ?=
 # The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); sim, plant,
 # envs, studies and cli follow as they are fixed.
@@ -28,9 +29,14 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --progress-bar on -e '.[test]'
 	touch $(STAMP)
 
+# An install with the test tools (make test) already holds everything the main jobs need.
 $(BASE_STAMP): $(BIN)/python pyproject.toml
-	@echo "== installing mwip into $(VENV) (editable)"
-	$(BIN)/python -m pip install --progress-bar on -e .
+	@if [ -f $(STAMP) ] && [ $(STAMP) -nt pyproject.toml ]; then \
+		echo "== mwip is installed in $(VENV) (with the test tools)"; \
+	else \
+		echo "== installing mwip into $(VENV) (editable)"; \
+		$(BIN)/python -m pip install --progress-bar on -e . ; \
+	fi
 	touch $(BASE_STAMP)
 
 test: $(STAMP)
@@ -42,9 +48,12 @@ reproduce: $(BASE_STAMP)
 drive: $(BASE_STAMP)
 	$(BIN)/mwip drive $(if $(DRIVE_OUT),--out $(DRIVE_OUT),)
 
-bench: $(STAMP)
-	@echo "== installing mwip[bench] (python-control)"
-	$(BIN)/python -m pip install -e '.[bench]'
+$(BENCH_STAMP): $(STAMP) pyproject.toml
+	@echo "== installing mwip[bench] (python-control, Gymnasium's MuJoCo environments)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_envs.py
 
