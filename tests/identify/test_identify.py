@@ -7,11 +7,11 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _identify_helpers import PLANT, closed_loop, mwip_cli
 
 import mwip
 from mwip.control import DSCNDO
@@ -38,18 +38,7 @@ from mwip.identify._models import swing_accel
 from mwip.plant import model
 from mwip.studies.montecarlo import draw_run
 
-PLANT = mwip.RobotParams.reference().replace(Dw=0.003, Db=0.0015, Izz=4.0e-3)
 BASE = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
-
-
-def closed_loop(plant, duration, *, sensors=None, excitation=None, seed=1, pushes=()):
-    """A DSCNDO log (designed on the reference robot) with the identification excitation."""
-    protocol = mwip.paper_protocol().replace(duration=duration, pushes=pushes)
-    if sensors is not None:
-        protocol = protocol.replace(sensors=sensors)
-    case = mwip.custom_case(plant, mwip.RobotParams.reference())
-    ctrl = Excited(DSCNDO(case.nominal), excitation or Excitation.identification())
-    return mwip.simulate(ctrl, protocol.scenario(case, seed=seed))
 
 
 # --------------------------------------------------------------------------------------
@@ -496,15 +485,7 @@ def test_other_log_errors():
 # Command line
 
 
-def _mwip(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "mwip", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-        check=False,
-    )
+_mwip = mwip_cli
 
 
 def test_cli_round_trip_simulate_identify_design_simulate(tmp_path):
@@ -560,4 +541,4 @@ def test_cli_round_trip_simulate_identify_design_simulate(tmp_path):
     assert out.returncode == 0, out.stderr
     assert {p.name for p in (tmp_path / "fw").iterdir()} >= {"mwip_excite.c", "mwip_excite.h"}
     out = _mwip("identify", "missing.csv", "--out", "x", cwd=tmp_path)
-    assert out.returncode == 2 and "missing.toml: the log's TOML is missing" in out.stderr
+    assert out.returncode == 2 and "missing.csv: no such log file" in out.stderr

@@ -1,12 +1,24 @@
-"""``mwip identify``: the command-line face of :mod:`mwip.identify`."""
+"""``mwip identify``: the command-line face of :mod:`mwip.identify`.
+
+Exit status: 0 when the fit passed its checks and ``identified.toml`` was written; 2 for
+bad input, refused before anything is written (an argument, a log, an output folder that
+is not empty or whose outputs would replace an input); :data:`NOT_USABLE_EXIT` (3) when
+the fit ran but its result is not usable (it failed its own checks, its validation
+failed, or the logs do not determine a whole robot): ``report.md`` says why and no
+``identified.toml`` is written. Every error is one line on stderr.
+"""
 
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
-__all__ = ["register", "EXCITATIONS", "excitation"]
+__all__ = ["register", "EXCITATIONS", "excitation", "NOT_USABLE_EXIT"]
 
 EXCITATIONS = ("prbs", "chirp")
+#: Exit status of an identification whose result is not usable (2 is bad input).
+NOT_USABLE_EXIT = 3
 
 
 def excitation(name: str):
@@ -27,7 +39,9 @@ def register(sub) -> None:
         description="Fit m11, m12, m22, m33, Ibl, Gb, Dw, Db to one or more logs (CSV + "
         "TOML beside it) of one robot; write identified.toml (a scenario for mwip design, "
         "simulate --case custom, export-c), report.md, residuals.csv and validation "
-        "figures into --out.",
+        "figures into --out. The fit checks its own result; exit status 0: identified, "
+        "2: bad input (nothing written), 3: fit not usable (report.md says why, no "
+        "identified.toml).",
     )
     s.add_argument("logs", nargs="+", metavar="LOG.csv", help="logs to fit together")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -66,18 +80,33 @@ def register(sub) -> None:
     s.set_defaults(func=_cmd_identify)
 
 
+def _inputs(args) -> list[Path]:
+    """Every file the command reads: the logs with their TOML files, --validate, --compare."""
+    logs = [*args.logs, *([args.validate] if args.validate else [])]
+    paths = [Path(p) for log in logs for p in (log, Path(log).with_suffix(".toml"))]
+    return paths + ([Path(args.compare)] if args.compare else [])
+
+
 def _cmd_identify(args) -> int:
-    from mwip.errors import OutputExistsError, ParameterError
-    from mwip.identify import FitOptions, fit, read_log, validate, write_outputs
+    from mwip.errors import ParameterError
+    from mwip.identify import (
+        IDENTIFIED,
+        MIN_DURATION,
+        FitOptions,
+        check_outputs,
+        fit,
+        read_log,
+        scenario_problem,
+        validate,
+        write_outputs,
+    )
     from mwip.sim.protocol import load_protocol
 
     out = args.out
-    from pathlib import Path
-
-    if Path(out).exists() and any(Path(out).iterdir()) and not args.force:
-        raise OutputExistsError(f"{out}/ is not empty; choose another --out or use --force")
     if not (math.isfinite(args.holdout) and 0 <= args.holdout < 1):
         raise ParameterError(f"--holdout {args.holdout!r}: must lie in [0, 1)")
+    inputs = _inputs(args)
+    check_outputs(out, inputs=inputs, overwrite=args.force)
     reference = None
     if args.compare:
         proto = load_protocol(args.compare)
@@ -91,12 +120,30 @@ def _cmd_identify(args) -> int:
     elif args.holdout > 0:
         first = logs[0]
         cut = first.duration * (1 - args.holdout)
+        if min(cut, first.duration - cut) < MIN_DURATION:
+            raise ParameterError(
+                f"--holdout {args.holdout:g} of the {first.duration:g} s log {first.name} "
+                f"leaves {first.duration - cut:.3g} s to validate on and {cut:.3g} s to fit "
+                f"(each needs {MIN_DURATION:g} s): give a longer log, --validate LOG, or "
+                "--holdout 0"
+            )
         held = first.part(cut, first.duration + 1, name=f"{first.name} (last {args.holdout:g})")
         logs[0] = first.part(0, cut, name=f"{first.name} (first {1 - args.holdout:g})")
     options = FitOptions(segment_duration=args.segment, drop_saturated=args.drop_saturated)
     result = fit(logs, options=options)
-    validation = validate(result, held, reference=reference) if held is not None else None
-    files = write_outputs(result, out, validation=validation, overwrite=args.force)
+    validation = None
+    if held is not None and result.usable:
+        validation = validate(result, held, reference=reference)
+    files = write_outputs(result, out, validation=validation, overwrite=args.force, inputs=inputs)
+    problem = scenario_problem(result, validation)
+    if problem is not None:
+        verdict = "partial" if result.usable and result.status != IDENTIFIED else "not usable"
+        print(
+            f"mwip identify: fit {verdict}, no identified.toml (report in {out}/report.md): "
+            f"{' '.join(problem.split())}",
+            file=sys.stderr,
+        )
+        return NOT_USABLE_EXIT
     print(result.table_markdown())
     for line in result.identifiability[1:]:
         print(f"- {line}")

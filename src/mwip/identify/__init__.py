@@ -8,18 +8,36 @@ on a log that was not fitted::
 
     from mwip.identify import fit, read_log, validate, write_outputs
     result = fit(["balance.csv", "swing.csv"])
+    print(result.status, result.message)   # the fit checks itself: "identified", or why not
     write_outputs(result, "ident", validation=validate(result, "balance2.csv"))
 
 Command line: ``mwip identify balance.csv swing.csv --out ident``.
 """
 
+from mwip.identify._diagnosis import CAUSES, MEASURED, PLAUSIBLE
 from mwip.identify._excitation import PRBS, Chirp, Excitation, Excited, export_excitation_c
 from mwip.identify._fit import FIT_PARAMETERS, FitOptions, noise_level
-from mwip.identify._log import ExperimentLog, log_from_result, read_log, write_log
+from mwip.identify._log import MIN_DURATION, ExperimentLog, log_from_result, read_log, write_log
 from mwip.identify._models import spin_test, swing_test
-from mwip.identify._outputs import report_markdown, scenario_toml, write_outputs
+from mwip.identify._outputs import (
+    OUTPUT_FILES,
+    check_outputs,
+    report_markdown,
+    scenario_problem,
+    scenario_toml,
+    write_outputs,
+)
 from mwip.identify._realize import realize
-from mwip.identify._result import Estimate, IdentificationResult, Validation, fit, validate
+from mwip.identify._result import (
+    IDENTIFIED,
+    NOT_USABLE,
+    PARTIAL,
+    Estimate,
+    IdentificationResult,
+    Validation,
+    fit,
+    validate,
+)
 
 __all__ = [
     "fit",
@@ -45,4 +63,14 @@ __all__ = [
     "report_markdown",
     "noise_level",
     "FIT_PARAMETERS",
+    "IDENTIFIED",
+    "PARTIAL",
+    "NOT_USABLE",
+    "check_outputs",
+    "scenario_problem",
+    "OUTPUT_FILES",
+    "MEASURED",
+    "PLAUSIBLE",
+    "CAUSES",
+    "MIN_DURATION",
 ]

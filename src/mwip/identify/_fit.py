@@ -31,16 +31,28 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mwip.errors import LogError, ParameterError
+from mwip.identify import _diagnosis as diagnosis
 from mwip.identify._log import ExperimentLog
 from mwip.identify._models import simulate_segments
 from mwip.plant.model import momentum_regressor, regressor_rest
 
-__all__ = ["FitOptions", "FIT_PARAMETERS", "fit_parameters", "noise_level"]
+__all__ = [
+    "FitOptions",
+    "FIT_PARAMETERS",
+    "CHANNELS",
+    "fit_parameters",
+    "noise_level",
+    "prepare",
+    "output_error",
+    "segment_rows",
+    "check_same_robot",
+    "SEEN_BY",
+]
 
 #: What the fit estimates: the base parameters with m12 = mbl r, Gb = mbl g (one rigid
 #: body: mbl = mb l), and the wheel inertia Iwa when a spin test is given without masses.
 FIT_PARAMETERS = ("m11", "mbl", "m22", "m33", "Ibl", "Dw", "Db", "Iwa")
-_SEEN_BY = {
+SEEN_BY = {
     "balance": ("m11", "mbl", "m22", "m33", "Ibl", "Dw", "Db"),
     "swing": ("mbl", "m22", "Db"),
     "spin": ("Iwa", "Db"),
@@ -56,6 +68,15 @@ _SIGMA_FLOOR = {"balance": (1e-5, 1e-4, 1e-5, 1e-5), "swing": (1e-5, 1e-4), "spi
 #: segment's is left out as an outlier (a push, a bump: a torque the log does not have).
 OUTLIER_RATIO = 10.0
 _MIN_COUNTS = 8  # peak-to-peak encoder motion below this many counts is "no motion"
+#: The outputs the fit compares, per experiment (the columns of ``_Prepared.y``).
+CHANNELS = {
+    "balance": ("tilt (rad)", "gyro (rad/s)", "enc_r angle (rad)", "enc_l angle (rad)"),
+    "swing": ("swing angle (rad)", "gyro (rad/s)"),
+    "spin": ("enc_r angle (rad)", "enc_l angle (rad)"),
+}
+#: What a balance log must determine for its model to be simulated at all: without the
+#: inertias and the gravity term no placeholder robot exists (its m11, m12, m22, Gb).
+_BALANCE_CORE = ("m11", "mbl", "m22")
 
 
 @dataclass(frozen=True)
@@ -112,7 +133,7 @@ class _Prepared:
     log: ExperimentLog
     kind: str
     y: np.ndarray  # (N, n_out) measured outputs
-    sigma: np.ndarray  # (n_out,)
+    sigma: np.ndarray  # (n_out,) the weights: noise levels, then residual RMS
     starts: np.ndarray
     lengths: np.ndarray
     x0: np.ndarray  # (n_seg, n_states) initial guesses
@@ -121,6 +142,7 @@ class _Prepared:
     seen: tuple = ()
     unseen_reason: dict = field(default_factory=dict)
     dropped: list = field(default_factory=list)  # start times (s) of outlier segments
+    noise: np.ndarray | None = None  # (n_out,) the log's noise levels, found before the fit
 
 
 def _filter(x: np.ndarray, cutoff: float, Ts: float) -> np.ndarray:
@@ -148,9 +170,17 @@ def _segments(n: int, length: int, keep: np.ndarray) -> tuple[np.ndarray, np.nda
     return starts, np.full(starts.size, length, dtype=np.int64)
 
 
-def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
+def prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
+    """One log made ready for the fit: outputs, noise levels, segments, smoothed states.
+
+    Checks the log first (:mod:`mwip.identify._diagnosis`): a log that contradicts its
+    own declarations (units, experiment type, encoder resolution), is saturated or has no
+    excitation raises :class:`~mwip.errors.LogError`.
+    """
     Ts = log.sampling_period
     n = log.n_samples
+    where = f"log {log.name!r}"
+    _refuse(diagnosis.torque_finding(where, log.torque, log.torque_limit))
     sat = log.saturated()
     if sat.any() and not options.drop_saturated:
         i = int(np.flatnonzero(sat)[0])
@@ -174,6 +204,7 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
     U = np.ascontiguousarray(log.torque, dtype=np.float64)
     ptp_counts = np.ptp(log.counts, axis=0)
     k = log.r / (2.0 * log.b)  # alpha = k (phi_r - phi_l)
+    in_band = math.sqrt(2.0 * options.cutoff * Ts)  # white noise RMS kept by the filter
     reasons: dict[str, str] = {}
     if log.experiment == "balance":
         y = np.column_stack([log.tilt, log.gyro, phi[:, 0], phi[:, 1]])
@@ -186,7 +217,7 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         alpha_d = k * d(diff_phi)
         x0 = np.column_stack([mean_phi + theta, theta, k * diff_phi, psi_d, theta_d, alpha_d])
         smooth = {"theta": theta, "q_dot": np.column_stack([psi_d, theta_d, alpha_d])}
-        seen = list(_SEEN_BY["balance"])
+        seen = list(SEEN_BY["balance"])
         drive = np.ptp(log.counts.sum(axis=1)) / 2.0
         pitch = np.std(log.tilt - np.mean(log.tilt)) > 3.0 * sigma[0]
         if drive < _MIN_COUNTS and not pitch:
@@ -200,6 +231,8 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
             for p in ("m33", "Ibl"):
                 seen.remove(p)
                 reasons[p] = f"no yaw motion in {log.name} ({yaw} counts between the wheels)"
+        gyro_noise = sigma[1] * in_band
+        _refuse(diagnosis.tilt_findings(where, "balance", log.tilt, d(theta), theta_d, gyro_noise))
     elif log.experiment == "swing":
         mean_phi = phi.mean(axis=1)
         offset = float(np.mean(log.tilt + mean_phi))  # psi0 of the held wheels
@@ -210,24 +243,32 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         theta_d = d(theta)
         x0 = np.column_stack([theta, theta_d])
         smooth = {"theta": theta, "q_dot": np.column_stack([0 * theta, theta_d, 0 * theta])}
-        seen = list(_SEEN_BY["swing"])
+        seen = list(SEEN_BY["swing"])
         if np.ptp(log.counts.mean(axis=1)) < _MIN_COUNTS:
             raise LogError(
                 f"log {log.name!r}: no excitation: the body does not swing "
                 f"(< {_MIN_COUNTS} counts); it cannot see m22, Gb, Db"
             )
+        gyro = sm(log.gyro)
+        gyro_noise = sigma[1] * in_band
+        _refuse(
+            diagnosis.tilt_findings(where, "swing", log.tilt, d(sm(log.tilt)), gyro, gyro_noise)
+        )
+        _refuse(diagnosis.swing_encoder_finding(where, theta_d, gyro, gyro_noise, log.encoder_cpr))
     else:  # spin
         y = phi.copy()
         sigma = np.array([sig_enc, sig_enc])
         phis = sm(phi)
         x0 = np.column_stack([phis, d(phis)])
         smooth = {"phi": phis}
-        seen = list(_SEEN_BY["spin"])
+        seen = list(SEEN_BY["spin"])
         if np.min(ptp_counts) < _MIN_COUNTS:
             raise LogError(
                 f"log {log.name!r}: no excitation: a wheel does not turn "
                 f"(< {_MIN_COUNTS} counts); it cannot see Iwa, Db"
             )
+        gyro_noise = noise_level(log.gyro) * in_band
+        _refuse(diagnosis.still_body_finding(where, sm(log.gyro), gyro_noise))
     if not np.any(np.abs(log.torque) > 0):
         raise LogError(
             f"log {log.name!r}: no excitation: the torque is zero throughout, so the log "
@@ -248,7 +289,14 @@ def _prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
         smooth,
         tuple(seen),
         reasons,
+        noise=sigma.copy(),
     )
+
+
+def _refuse(finding: diagnosis.Finding | None) -> None:
+    """A log that fails a check before the fit is bad input: refused in one line."""
+    if finding is not None:
+        raise LogError(finding.message)
 
 
 def _names(fit_names) -> list[str]:
@@ -262,18 +310,24 @@ def _names(fit_names) -> list[str]:
 # Stage 1: linear least squares on filtered equations
 
 
-def _ls_rows(prep: _Prepared, options: FitOptions, masses_r2: float | None):
-    """Rows (A, rhs, group) of the filtered linear equations, columns FIT_PARAMETERS."""
+def _ls_rows(prep: _Prepared, options: FitOptions, masses_r2: float | None, *, states=None):
+    """Rows (A, rhs, group) of the filtered linear equations, columns FIT_PARAMETERS.
+
+    ``states`` = (theta, q_dot, r) replaces the smoothed states and the wheel radius of a
+    balance or swing log (the unit and setting corrections of :func:`_consistency`).
+    """
     log = prep.log
     Ts = log.sampling_period
     r, b, g = log.r, log.b, log.g
+    if states is not None:
+        r = states[2]
     n = log.n_samples
     u = _filter(_centred_torque(log.torque), options.cutoff, Ts)
     trim = slice(min(int(0.5 / Ts), n // 4), n - min(int(0.5 / Ts), n // 4))
     col = {p: i for i, p in enumerate(FIT_PARAMETERS)}
+    smooth = prep.smooth
     if prep.kind in ("balance", "swing"):
-        theta = prep.smooth["theta"]
-        q_dot = prep.smooth["q_dot"]
+        theta, q_dot = states[:2] if states is not None else (smooth["theta"], smooth["q_dot"])
         Ym = momentum_regressor(theta, q_dot)
         Y = np.gradient(Ym, Ts, axis=0) + regressor_rest(theta, q_dot, b_over_r=b / r)
         base = np.zeros(Y.shape[:2] + (len(FIT_PARAMETERS),))
@@ -336,6 +390,66 @@ def _least_squares(blocks, free: list[str]):
     return dict(zip(free, beta, strict=True)), dict(zip(free, std, strict=True))
 
 
+def _unexplained(A, rhs, group, cols) -> float:
+    """Fraction of the torque side the least squares leaves unexplained, each row group
+    (equation) scaled to unit RMS so that pitch, drive and yaw count alike. As in
+    :func:`_least_squares`, rows beyond 5 robust standard deviations (a push, a bump) are
+    left out, refitting twice."""
+    idx = [FIT_PARAMETERS.index(p) for p in cols]
+    unit = np.ones_like(rhs)
+    for gid in np.unique(group):
+        m = group == gid
+        unit[m] = 1.0 / (math.sqrt(float(np.mean(rhs[m] ** 2))) or 1.0)
+    A = A[:, idx] * unit[:, None]
+    b = rhs * unit
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    keep = np.ones(b.size, dtype=bool)
+    for _ in range(3):
+        sol, *_ = np.linalg.lstsq(A[keep] / scale, b[keep], rcond=None)
+        resid = b - (A / scale) @ sol
+        for gid in np.unique(group):
+            m = group == gid
+            sigma = 1.4826 * float(np.median(np.abs(resid[m])))
+            keep[m] = np.abs(resid[m]) <= 5.0 * sigma if sigma > 0 else True
+    total = float(np.sum(b[keep] ** 2))
+    return float(np.sum(resid[keep] ** 2)) / total if total > 0 else math.nan
+
+
+def _consistency(prep: _Prepared, options: FitOptions) -> diagnosis.Check:
+    """The equations of motion on a balance log as declared and after each simple unit or
+    setting correction (encoder_cpr wrong by a quadrature factor, the diameter or the
+    wrong unit for r, tilt and gyro in degrees): a correction that explains the log far
+    better is the likely error. Filtering is linear, so each correction rescales the
+    smoothed states instead of filtering again."""
+    log = prep.log
+    theta = prep.smooth["theta"]
+    psi_d, theta_d, alpha_d = prep.smooth["q_dot"].T
+    wheel_d = psi_d - theta_d  # d/dt of the mean motor angle
+    cols = list(prep.seen)
+
+    def rows(theta, psi_d, theta_d, alpha_d, r):
+        q_dot = np.column_stack([psi_d, theta_d, alpha_d])
+        return _ls_rows(prep, options, None, states=(theta, q_dot, r))
+
+    unexplained = {"as logged": _unexplained(*_ls_rows(prep, options, None), cols)}
+    implied = {}
+    for s in diagnosis.ENCODER_SCALES:
+        key = f"encoder_scale:x{s:g}"
+        implied[key] = (f"encoder_cpr = {log.encoder_cpr / s:.6g}", f"not {log.encoder_cpr}")
+        A = rows(theta, s * wheel_d + theta_d, theta_d, s * alpha_d, log.r)
+        unexplained[key] = _unexplained(*A, cols)
+    for c in diagnosis.RADIUS_SCALES:
+        key = f"radius_scale:x{c:g}"
+        implied[key] = (f"r = {c * log.r:.4g} m", f"not {log.r:g} m")
+        unexplained[key] = _unexplained(*rows(theta, psi_d, theta_d, c * alpha_d, c * log.r), cols)
+    deg = diagnosis.DEGREE
+    implied["degrees"] = ("tilt and gyro read as degrees", "")
+    A = rows(deg * theta, wheel_d + deg * theta_d, deg * theta_d, alpha_d, log.r)
+    unexplained["degrees"] = _unexplained(*A, cols)
+    return diagnosis.correction_check(f"log {log.name!r}", unexplained, implied)
+
+
 # --------------------------------------------------------------------------------------
 # Stage 2: output error, multiple shooting
 
@@ -386,7 +500,7 @@ class _Problem:
         """(n_seg, L * n_out) weighted residuals of log i."""
         prep = self.preps[i]
         pred = self.outputs(i, values, X)
-        rows = _rows(prep)
+        rows = segment_rows(prep)
         res = (pred[rows] - prep.y[rows]) / prep.sigma
         return res.reshape(len(prep.starts), -1)
 
@@ -434,7 +548,8 @@ class _Problem:
         return Jp, JX
 
 
-def _rows(prep: _Prepared) -> np.ndarray:
+def segment_rows(prep: _Prepared) -> np.ndarray:
+    """The sample indices the segments of ``prep`` cover, in order."""
     return np.concatenate(
         [np.arange(s, s + n) for s, n in zip(prep.starts, prep.lengths, strict=True)]
     )
@@ -443,7 +558,7 @@ def _rows(prep: _Prepared) -> np.ndarray:
 def _depends(prep: _Prepared, p: str, masses_r2) -> bool:
     if prep.kind == "spin" and p == "m11":
         return masses_r2 is not None
-    return p in _SEEN_BY[prep.kind]
+    return p in SEEN_BY[prep.kind]
 
 
 def _reduced_step(Jp, JX, res, lam, *, back: bool = True):
@@ -577,7 +692,7 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
     )
 
 
-def _output_error(preps, free, fixed, p0, masses_r2, options):
+def output_error(preps, free, fixed, p0, masses_r2, options):
     """Multiple-shooting output-error fit, with continuation in the segment length:
     quarter segments first (nearly linear even for the unstable upright robot, so
     Gauss-Newton converges from smoothed states), then halves, then full segments, each
@@ -617,10 +732,17 @@ def _output_error(preps, free, fixed, p0, masses_r2, options):
 
 
 def fit_parameters(logs, options: FitOptions):
-    """Run both stages on prepared logs; returns a dict the result object is built from."""
+    """Run both stages on prepared logs; returns a dict the result object is built from.
+
+    ``checks`` in it lists the fit's checks of itself (:mod:`mwip.identify._diagnosis`):
+    the consistency of each balance log with the equations of motion, that a balance log
+    determines the inertias, that the numerics succeeded, and each channel's residual
+    against the log's noise level. A failed one makes the result not usable; the
+    estimates are then those of the stage that got furthest.
+    """
     t0 = time.perf_counter()
-    _check_same_robot(logs)
-    preps = [_prepare(log, options) for log in logs]
+    check_same_robot(logs)
+    preps = [prepare(log, options) for log in logs]
     masses = [(lg.mb, lg.mw) for lg in logs if lg.mb is not None and lg.mw is not None]
     masses_r2 = (masses[0][0] + 2 * masses[0][1]) * logs[0].r ** 2 if masses else None
     seen = set()
@@ -635,53 +757,74 @@ def fit_parameters(logs, options: FitOptions):
         for p, why in prep.unseen_reason.items():
             if p not in seen:
                 reasons[p] = why
-    blocks = [_ls_rows(prep, options, masses_r2) for prep in preps]
-    ls_values, ls_std = _least_squares(blocks, free)
-    weak = [
-        p for p in free if not (ls_values[p] > 0 and ls_std[p] < MAX_RELATIVE_STD * ls_values[p])
-    ]
-    for p in weak:
-        reasons[p] = (
-            f"not identifiable from these logs: least squares gives "
-            f"{ls_values[p]:.3g} +- {1.96 * ls_std[p]:.2g} (95%)"
-        )
-    free = [p for p in free if p not in weak]
-    if free:
-        ls_values_free, ls_std_free = _least_squares(blocks, free)
-    else:
-        ls_values_free, ls_std_free = {}, {}
-    t_ls = time.perf_counter() - t0
-    fixed = {p: None for p in FIT_PARAMETERS if p not in free}
-    placeholders = _placeholders(ls_values_free, fixed, logs[0], masses_r2)
     out = {
         "preps": preps,
-        "free": free,
+        "free": [],
         "reasons": reasons,
-        "ls_values": ls_values,
-        "ls_std": ls_std,
-        "ls_free_values": ls_values_free,
-        "ls_free_std": ls_std_free,
-        "fixed": placeholders,
+        "ls_values": {},
+        "ls_std": {},
+        "ls_free_values": {},
+        "ls_free_std": {},
+        "fixed": {},
         "masses_r2": masses_r2,
-        "time_ls": t_ls,
+        "checks": [],
     }
-    if not options.refine or not free:
-        out.update(
-            values={**placeholders, **ls_values_free},
-            std=ls_std_free,
-            shares={},
-            problem=None,
-            time_oe=0.0,
-            n_eval=0,
-            cost=math.nan,
-        )
-        return out
-    problem, xp, Xs, cost, per_log, n_eval, dof = _output_error(
-        preps, free, placeholders, ls_values_free, masses_r2, options
+    checks = out["checks"]
+    try:
+        checks += [_consistency(prep, options) for prep in preps if prep.kind == "balance"]
+        blocks = [_ls_rows(prep, options, masses_r2) for prep in preps]
+        ls_values, ls_std = _least_squares(blocks, free)
+        weak = [
+            p
+            for p in free
+            if not (ls_values[p] > 0 and ls_std[p] < MAX_RELATIVE_STD * ls_values[p])
+        ]
+        for p in weak:
+            reasons[p] = (
+                f"not identifiable from these logs: least squares gives "
+                f"{ls_values[p]:.3g} +- {1.96 * ls_std[p]:.2g} (95%)"
+            )
+        free = [p for p in free if p not in weak]
+        if free:
+            ls_values_free, ls_std_free = _least_squares(blocks, free)
+        else:
+            ls_values_free, ls_std_free = {}, {}
+    except np.linalg.LinAlgError as exc:
+        checks.append(_numerical_check(exc, "the least squares"))
+        return _without_refinement(out, {p: math.nan for p in free}, {}, t0)
+    fixed = {p: None for p in FIT_PARAMETERS if p not in free}
+    placeholders, no_robot = _placeholders(ls_values_free, fixed, logs[0], masses_r2)
+    out.update(
+        free=free,
+        ls_values=ls_values,
+        ls_std=ls_std,
+        ls_free_values=ls_values_free,
+        ls_free_std=ls_std_free,
+        fixed=placeholders,
     )
-    info = sum(per_log)
-    s2 = 2.0 * cost / max(dof, 1)
-    cov_scaled = np.linalg.pinv(info) * s2
+    unseen = _balance_unseen(preps, free, ls_values, ls_std)
+    if unseen is not None:  # no robot to simulate the balance log with
+        checks.append(unseen)
+    elif no_robot and any(p.kind == "balance" for p in preps):
+        # The balance model needs every base parameter, and the estimates make no robot
+        # to take the placeholders from: the measured values contradict the log.
+        seen = f"the estimates make no rigid body: {no_robot}"
+        finding = diagnosis.Finding("not_rigid_body", "fit", seen)
+        checks.append(diagnosis.Check("rigid body", seen, "a rigid body", finding))
+    failed = any(not c.passed for c in checks)  # the output error would refine nonsense
+    if not options.refine or not free or failed:
+        return _without_refinement(out, {**placeholders, **ls_values_free}, ls_std_free, t0)
+    t_ls = time.perf_counter() - t0
+    try:
+        problem, xp, Xs, cost, per_log, n_eval, dof = output_error(
+            preps, free, placeholders, ls_values_free, masses_r2, options
+        )
+        info = sum(per_log)
+        s2 = 2.0 * cost / max(dof, 1)
+        cov_scaled = np.linalg.pinv(info) * s2
+    except np.linalg.LinAlgError as exc:
+        checks.append(_numerical_check(exc, "the output-error fit"))
+        return _without_refinement(out, {**placeholders, **ls_values_free}, ls_std_free, t0)
     values = problem.values(xp)
     std = {p: float(math.sqrt(abs(cov_scaled[j, j])) * problem.p0[j]) for j, p in enumerate(free)}
     total = np.diag(info)
@@ -689,6 +832,16 @@ def fit_parameters(logs, options: FitOptions):
         p: [float(pl[j, j] / total[j]) if total[j] > 0 else 0.0 for pl in per_log]
         for j, p in enumerate(free)
     }
+    bad = [p for p in free if not (math.isfinite(values[p]) and math.isfinite(std[p]))]
+    if bad or not np.all(np.isfinite(info)):
+        checks.append(
+            _numerical_check(None, f"the output-error fit (not finite: {', '.join(bad)})")
+        )
+    for prep in preps:
+        channels = CHANNELS[prep.kind]
+        checks += diagnosis.residual_checks(
+            f"log {prep.log.name!r}", channels, prep.noise, prep.sigma
+        )
     out.update(
         values=values,
         std=std,
@@ -699,13 +852,61 @@ def fit_parameters(logs, options: FitOptions):
         cov_scaled=cov_scaled,
         s2=s2,
         n_eval=n_eval,
+        time_ls=t_ls,
         time_oe=time.perf_counter() - t0 - t_ls,
         cost=float(cost),
     )
     return out
 
 
-def _check_same_robot(logs) -> None:
+def _without_refinement(out: dict, values: dict, std: dict, t0: float) -> dict:
+    """``out`` finished with the least-squares ``values`` (no output-error stage)."""
+    out.update(
+        values=values,
+        std=std,
+        shares={},
+        problem=None,
+        time_ls=time.perf_counter() - t0,
+        time_oe=0.0,
+        n_eval=0,
+        cost=math.nan,
+    )
+    return out
+
+
+def _numerical_check(exc: Exception | None, stage: str) -> diagnosis.Check:
+    what = f"{stage} failed numerically" + (f" ({exc})" if exc is not None else "")
+    finding = diagnosis.Finding("numerical", "fit", what)
+    return diagnosis.Check("numerics", what, "finite estimates", finding)
+
+
+def _balance_unseen(preps, free, ls_values, ls_std) -> diagnosis.Check | None:
+    """A balance log must determine m11, m12 / Gb and m22: the balance model cannot be
+    simulated without them (no robot to take placeholders from). Whether the log moved
+    enough tells too little excitation from a log that does not follow the model."""
+    balance = [p for p in preps if p.kind == "balance"]
+    missing = [p for p in _BALANCE_CORE if p not in free]
+    if not balance or not missing:
+        return None
+    snr = max(float(np.std(p.log.tilt) / p.noise[0]) for p in balance)
+    tilt = max(float(np.std(p.log.tilt)) for p in balance)
+    ls = ", ".join(
+        f"{'mb l' if p == 'mbl' else p} = {ls_values[p]:.3g} +- {1.96 * ls_std[p]:.2g}"
+        for p in missing
+    )
+    seen = (
+        f"the balance log does not determine {', '.join(_names(missing))} (least squares: "
+        f"{ls}, 95%); its tilt moves {snr:.3g} times its noise, {math.degrees(tilt):.3g} deg "
+        f"RMS (the excitation of docs/identification.md: about 12 times, 1.5 deg)"
+    )
+    symptom = "balance_unseen" if snr < diagnosis.EXCITED_TILT else "balance_mismatch"
+    finding = diagnosis.Finding(symptom, "fit", seen)
+    return diagnosis.Check("balance log determines m11, m12, m22, Gb", seen, "determined", finding)
+
+
+def check_same_robot(logs) -> None:
+    """Logs fitted (or validated) together must declare one robot: the same r, b, g, and
+    the same masses where given."""
     if not logs:
         raise ParameterError("fit needs at least one log")
     first = logs[0]
@@ -719,18 +920,19 @@ def _check_same_robot(logs) -> None:
                 )
 
 
-def _placeholders(values, fixed, log, masses_r2) -> dict[str, float]:
+def _placeholders(values, fixed, log, masses_r2) -> tuple[dict[str, float], str]:
     """Values for the parameters the logs cannot see, from an assumed realisation
-    (see :func:`mwip.identify.realize`); marked as placeholders in the report."""
+    (see :func:`mwip.identify.realize`); marked as placeholders in the report. Returns
+    them and, when no robot could be realised (NaN placeholders), why not."""
     from mwip.identify._realize import realize
 
     known = {p: v for p, v in values.items()}
     if not fixed:
-        return {}
+        return {}, ""
     try:
         robot, _ = realize(known, r=log.r, b=log.b, g=log.g, mb=log.mb, mw=log.mw)
-    except LogError:  # no robot to take them from: the fitted logs do not use them
-        return {p: math.nan for p in fixed}
+    except ParameterError as exc:  # no robot to take them from
+        return {p: math.nan for p in fixed}, str(exc)
     full = {
         "m11": robot.m11,
         "mbl": robot.mb * robot.l,
@@ -741,4 +943,4 @@ def _placeholders(values, fixed, log, masses_r2) -> dict[str, float]:
         "Db": robot.Db,
         "Iwa": robot.Iwa,
     }
-    return {p: float(full[p]) for p in fixed}
+    return {p: float(full[p]) for p in fixed}, ""

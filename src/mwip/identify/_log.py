@@ -48,6 +48,7 @@ import numpy as np
 
 from mwip._files import write_file
 from mwip.errors import LogError
+from mwip.identify._diagnosis import MEASURED
 
 __all__ = [
     "ExperimentLog",
@@ -95,6 +96,9 @@ class ExperimentLog:
     mw: float | None = None
     torque_limit: float = math.inf
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    #: The CSV the log was read from (None for a log made in Python): outputs never
+    #: replace it.
+    source: Path | None = None
 
     def __post_init__(self) -> None:
         where = f"log {self.name!r}"
@@ -110,12 +114,21 @@ class ExperimentLog:
             value = getattr(self, key)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise LogError(f"{where}: {key} = {value!r}; must be a finite number > 0")
+        for key, plausible in MEASURED.items():
+            value = getattr(self, key)
+            if value is not None and not plausible.contains(value):
+                raise LogError(
+                    f"{where}: [measured] {key} = {value!r}: outside the plausible "
+                    f"{plausible.text()} ({plausible.reason})"
+                )
         if not (isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0):
             raise LogError(f"{where}: torque_limit = {self.torque_limit!r}; must be > 0 N m")
         cpr = self.encoder_cpr
         if isinstance(cpr, bool) or not isinstance(cpr, (int, np.integer)) or cpr < 1:
             raise LogError(f"{where}: encoder_cpr = {cpr!r}; must be a whole number >= 1")
         n = len(self.time)
+        if n == 0:
+            raise LogError(f"{where}: no samples")
         shapes = {"torque": (n, 2), "counts": (n, 2), "gyro": (n,), "tilt": (n,)}
         for key, shape in shapes.items():
             if np.shape(getattr(self, key)) != shape:
@@ -254,38 +267,83 @@ def _column_error(path, header: list[str]) -> LogError | None:
     return None
 
 
-def read_log(path: str | Path) -> ExperimentLog:
-    """Read ``FILE.csv`` and the ``FILE.toml`` beside it; a bad log raises
-    :class:`~mwip.errors.LogError` naming the file, the column or row and the rule."""
-    path = Path(path)
-    meta = _toml(path.with_suffix(".toml"))
+def _rows(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
+    """The header, the non-empty rows and the line each row starts on."""
+    rows, lines = [], []
     try:
         with path.open(newline="", encoding="utf-8") as f:
             reader = csv.reader(f)
-            header = [h.strip() for h in next(reader, [])]
-            rows = [row for row in reader if row]
+            start = 1
+            try:
+                header = [h.strip() for h in next(reader, [])]
+                start = reader.line_num + 1
+                for row in reader:
+                    if row:
+                        rows.append(row)
+                        lines.append(start)
+                    start = reader.line_num + 1
+            except csv.Error as exc:
+                # A stray quote opens a field that runs on to the next quote (or the end
+                # of the file) and grows past the reader's field limit.
+                what = str(exc)
+                if "field larger than field limit" in what:
+                    what = (
+                        f"a field longer than {csv.field_size_limit()} characters (a stray "
+                        'quote " makes the lines after it one field)'
+                    )
+                raise _fail(path, f"line {start}: not a valid CSV row: {what}") from None
     except OSError as exc:
         raise _fail(path, f"cannot read: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise _fail(path, "not a text CSV file") from None
+    return header, rows, lines
+
+
+def _short(value: str, limit: int = 40) -> str:
+    return repr(value if len(value) <= limit else value[:limit] + "...")
+
+
+def read_log(path: str | Path) -> ExperimentLog:
+    """Read ``FILE.csv`` and the ``FILE.toml`` beside it; a bad log raises
+    :class:`~mwip.errors.LogError` naming the file, the column or row and the rule."""
+    path = Path(path)
+    if path.suffix == ".toml":
+        raise _fail(path, "give the log's CSV; its TOML is read from beside it")
+    if not path.exists():
+        raise _fail(path, "no such log file (a CSV with its TOML beside it)")
+    meta = _toml(path.with_suffix(".toml"))
+    header, rows, lines = _rows(path)
     error = _column_error(path, header)
     if error is not None:
         raise error
+    if not rows:
+        raise _fail(path, "no samples: the file holds only its header line")
     data = np.empty((len(rows), len(header)))
     for i, row in enumerate(rows):
+        hint = ""
+        if any("\n" in value for value in row):
+            hint = ' (a stray quote " joins the lines after it into one field)'
         if len(row) != len(header):
-            raise _fail(path, f"row {i + 2} has {len(row)} values, the header {len(header)}")
-        try:
-            data[i] = [float(v) for v in row]
-        except ValueError:
-            raise _fail(path, f"row {i + 2} has a value that is not a number: {row}") from None
+            raise _fail(
+                path, f"row {lines[i]} has {len(row)} values, the header {len(header)}{hint}"
+            )
+        for j, value in enumerate(row):
+            try:
+                data[i, j] = float(value)
+            except ValueError:
+                raise _fail(
+                    path,
+                    f"row {lines[i]}, column {header[j]}: {_short(value)} is not a number{hint}",
+                ) from None
     col = {name: data[:, j] for j, name in enumerate(header)}
     counts = np.stack([col["enc_r"], col["enc_l"]], axis=1)
-    if not np.all(np.isfinite(counts)) or np.any(counts != np.round(counts)):
-        bad = int(np.flatnonzero(~np.all(counts == np.round(counts), axis=1))[0])
+    whole = np.isfinite(counts) & (counts == np.round(counts))
+    if not np.all(whole):
+        bad = int(np.flatnonzero(~np.all(whole, axis=1))[0])
         raise _fail(
             path,
-            f"enc_r/enc_l must be whole encoder counts; row {bad + 2} has {counts[bad].tolist()}",
+            f"enc_r/enc_l must be whole encoder counts; row {lines[bad]} has "
+            f"{counts[bad].tolist()}",
         )
     log_table = meta.get("log", {})
     measured = meta.get("measured", {})
@@ -310,6 +368,7 @@ def read_log(path: str | Path) -> ExperimentLog:
             mw=None if "mw" not in measured else float(measured["mw"]),
             torque_limit=float(log_table.get("torque_limit", math.inf)),
             extra={k: col[k] for k in OPTIONAL_COLUMNS if k in col},
+            source=path,
         )
     except LogError as exc:
         raise LogError(str(exc).replace(f"log {path.name!r}", str(path), 1)) from None

@@ -3,25 +3,46 @@
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 from mwip._files import save_with, write_file
-from mwip.errors import LogError, OutputExistsError
-from mwip.identify._result import IdentificationResult, Validation
+from mwip.errors import LogError, OutputExistsError, ParameterError
+from mwip.identify._result import IDENTIFIED, PARTIAL, IdentificationResult, Validation
 
-__all__ = ["scenario_toml", "report_markdown", "write_outputs", "plot_validation"]
+__all__ = [
+    "scenario_toml",
+    "report_markdown",
+    "write_outputs",
+    "check_outputs",
+    "scenario_problem",
+    "plot_validation",
+    "OUTPUT_FILES",
+    "INCOMPLETE",
+]
 
+#: Every file an identification may write into its folder: one output set. A run
+#: replaces the whole set (``overwrite``), so no file of an earlier run stays beside the
+#: new ones; identified.toml is written only for a usable, validated result.
 OUTPUT_FILES = ("identified.toml", "report.md", "residuals.csv", "validation.png", "residuals.png")
+#: Written first into the folder and removed when every output is written: a folder that
+#: holds it is partial.
+INCOMPLETE = "INCOMPLETE"
 
 
 def scenario_toml(result: IdentificationResult) -> str:
     """A scenario file whose [robot] and [nominal] are the identified robot, with the
     logs' sampling period, torque limit, encoder resolution and measured noise: ready for
-    ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``."""
-    if result.robot is None:
-        raise LogError("no scenario file: " + "; ".join(result.assumptions))
+    ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``.
+
+    Raises :class:`~mwip.errors.LogError` for a result that is not usable or has no
+    robot."""
+    problem = scenario_problem(result)
+    if problem is not None:
+        raise LogError(f"no scenario file: {problem}")
     log = next((lg for lg in result.logs if lg.experiment == "balance"), result.logs[0])
     Ts = log.sampling_period
     n_sub = max(int(round(Ts / 0.001)), 1)
@@ -58,6 +79,17 @@ def report_markdown(
     """The identification report (markdown)."""
     raw = result._raw
     out = ["# Parameter identification", ""]
+    problem = scenario_problem(result, validation)
+    if problem is None:
+        out += [f"Status: **{result.status}**; every check passed (see Checks).", ""]
+    else:
+        if result.status == PARTIAL:
+            what = "**partial**: the estimates passed their checks but make no whole robot"
+        elif result.status == IDENTIFIED:
+            what = "**NOT USABLE**: the validation failed"
+        else:
+            what = "**NOT USABLE**: a check failed"
+        out += [f"Status: {what}; no identified.toml was written.", "", f"> {problem}", ""]
     out.append("Logs fitted:")
     for lg in result.logs:
         out.append(
@@ -92,6 +124,22 @@ def report_markdown(
                 out.append(f"| {name} | {v * f:.6g} | {final} |")
         out.append("")
     out += ["## Identifiability", ""] + [f"- {line}" for line in result.identifiability]
+    checks = list(result.checks) + (list(validation.checks) if validation is not None else [])
+    out += [
+        "",
+        "## Checks",
+        "",
+        "The fit checks its own result (docs/identification.md, section 7): the logs "
+        "against the equations of motion and against simple unit or setting mistakes, the "
+        "residual against each log's noise level, the identified robot against plausible "
+        "ranges, and the validation error against the fit's residual.",
+        "",
+        "| check | found | limit | result |",
+        "|---|---|---|---|",
+    ]
+    for c in checks:
+        verdict = "passed" if c.passed else f"FAILED: likely {c.finding.cause.what}"
+        out.append(f"| {c.name} | {c.found} | {c.limit} | {verdict} |")
     out += [
         "",
         "## Sensor noise found in the logs",
@@ -103,7 +151,9 @@ def report_markdown(
         out.append(f"- `{name}`: " + ", ".join(f"{c} {v:.3g}" for c, v in channels.items()))
     out += [
         "",
-        "## The robot written to identified.toml",
+        "## The robot written to identified.toml"
+        if problem is None
+        else "## The robot the estimates make (NOT written: see Status)",
         "",
         "One rigid body that reproduces the estimates exactly. Assumptions (the logs "
         "cannot check them; they do not change the model):",
@@ -227,19 +277,91 @@ def plot_residuals(validation: Validation, path: Path) -> None:
     save_with(path, lambda tmp: fig.savefig(tmp, dpi=130))
 
 
+def scenario_problem(result: IdentificationResult, validation: Validation | None = None):
+    """Why ``result`` (with ``validation``) gives no usable scenario file, in one line;
+    None when it does."""
+    if result.status != IDENTIFIED:
+        return result.message
+    if validation is not None and not validation.passed:
+        return validation.message
+    return None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist
+        return False
+
+
+def check_outputs(out: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False):
+    """The output set of an identification in ``out``, checked before anything is written:
+    ``out`` is a folder (or does not exist), empty unless ``overwrite``, and none of its
+    outputs (:data:`OUTPUT_FILES`, :data:`INCOMPLETE`) is one of the ``inputs`` (the
+    logs, their TOML files, a compared scenario). Returns the output paths."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder; choose another --out")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise OutputExistsError(f"{out}/ is not empty; choose another --out or use --force")
+    targets = [out / name for name in (*OUTPUT_FILES, INCOMPLETE)]
+    if len({t.name for t in targets}) != len(targets):  # one output per path
+        raise ParameterError(f"two outputs share a name: {[t.name for t in targets]}")
+    for path in inputs:
+        path = Path(path)
+        for target in targets:
+            if _same_file(target, path):
+                raise ParameterError(
+                    f"{target} is an input of this identification ({path}); its output "
+                    "would replace it: choose another --out"
+                )
+    return targets
+
+
+def _inputs_of(result: IdentificationResult, validation: Validation | None) -> list[Path]:
+    logs = list(result.logs) + ([validation.log] if validation is not None else [])
+    found = []
+    for log in logs:
+        if log.source is not None:
+            found += [log.source, log.source.with_suffix(".toml")]
+    return found
+
+
 def write_outputs(
     result: IdentificationResult,
     out: str | Path,
     *,
     validation: Validation | None = None,
     overwrite: bool = False,
+    inputs: Iterable[str | Path] = (),
 ) -> list[Path]:
-    """Write identified.toml, report.md, residuals.csv and (with a validation) the figures
-    validation.png and residuals.png into ``out``; returns the paths written."""
+    """Write report.md, and with a validation residuals.csv and the figures
+    validation.png and residuals.png, into ``out``; identified.toml only when the result
+    is identified and the validation (if any) passed (:func:`scenario_problem`). Returns
+    the paths written.
+
+    The folder holds one output set: ``overwrite`` replaces the whole set (files of an
+    earlier identification that this one does not write are removed), and while the
+    files are written an ``INCOMPLETE`` file says that the set is partial. No output
+    replaces an input: the logs the result was read from, their TOML files, or any of
+    ``inputs`` (:func:`check_outputs`).
+    """
     out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise OutputExistsError(f"{out}/ is not empty; choose another --out or use --force")
+    targets = check_outputs(
+        out, inputs=[*_inputs_of(result, validation), *inputs], overwrite=overwrite
+    )
     out.mkdir(parents=True, exist_ok=True)
+    marker = out / INCOMPLETE
+    write_file(
+        marker,
+        "This identification was interrupted or failed before all its files were written; "
+        "they are partial.\nRun it again (mwip identify ... --out THIS_FOLDER --force).\n",
+    )
+    for path in targets[:-1]:  # the earlier run's set, the marker kept
+        if path.is_symlink() or path.exists():
+            path.unlink()
     written = []
     figures = []
     if validation is not None:
@@ -254,11 +376,12 @@ def write_outputs(
             rows.append(",".join([repr(float(ti))] + [f"{v:.6g}" for v in ri]))
         _write(out / "residuals.csv", "\n".join(rows) + "\n")
         written.append(out / "residuals.csv")
-    if result.robot is not None:
+    if scenario_problem(result, validation) is None:
         _write(out / "identified.toml", scenario_toml(result))
         written.append(out / "identified.toml")
     _write(out / "report.md", report_markdown(result, validation, figures))
     written.append(out / "report.md")
+    marker.unlink()
     return written
 
 

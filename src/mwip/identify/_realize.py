@@ -11,7 +11,24 @@ from __future__ import annotations
 from mwip.errors import LogError
 from mwip.plant.params import RobotParams
 
-__all__ = ["realize"]
+__all__ = ["realize", "missing_for_robot"]
+
+
+def missing_for_robot(
+    values: dict[str, float], *, mb: float | None = None, mw: float | None = None
+) -> str | None:
+    """What the logs would have to identify before :func:`realize` can build a robot
+    (None: nothing is missing; a robot may still fail to be a rigid body)."""
+    for key in ("mbl", "m22"):
+        if key not in values:
+            missing = "m12, Gb" if key == "mbl" else key
+            return f"the logs do not identify {missing}; add a balance or swing log"
+    if "m11" not in values and (mb is None or mw is None):
+        return (
+            "the logs do not identify m11; add a balance log, or a spin test with mb and "
+            "mw in [measured]"
+        )
+    return None
 
 
 def realize(
@@ -33,24 +50,15 @@ def realize(
     it, with a note.
     """
     notes: list[str] = []
-    for key in ("mbl", "m22"):
-        if key not in values:
-            missing = "m12, Gb" if key == "mbl" else key
-            raise LogError(
-                f"cannot build a robot: the logs do not identify {missing}; "
-                "add a balance or swing log"
-            )
+    gap = missing_for_robot(values, mb=mb, mw=mw)
+    if gap is not None:
+        raise LogError(f"cannot build a robot: {gap}")
     mbl = values["mbl"]
     m22 = values["m22"]
     Iwa = values.get("Iwa")
     m11 = values.get("m11")
     r2 = r * r
     if m11 is None:
-        if mb is None or mw is None:
-            raise LogError(
-                "cannot build a robot: the logs do not identify m11; add a balance log, or "
-                "a spin test with mb and mw in [measured]"
-            )
         Iwa = Iwa if Iwa is not None else 0.5 * mw * r2
         m11 = (mb + 2 * mw) * r2 + 2 * Iwa
         notes.append("m11 from the measured masses and Iwa (no balance log)")

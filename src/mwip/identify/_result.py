@@ -9,13 +9,31 @@ from pathlib import Path
 import numpy as np
 
 from mwip.errors import LogError, ParameterError
+from mwip.identify import _diagnosis as diagnosis
 from mwip.identify import _fit
 from mwip.identify._log import ExperimentLog, read_log
-from mwip.identify._realize import realize
+from mwip.identify._realize import missing_for_robot, realize
 from mwip.plant.model import BASE_PARAMETERS
 from mwip.plant.params import RobotParams
 
-__all__ = ["Estimate", "IdentificationResult", "Validation", "fit", "validate"]
+__all__ = [
+    "Estimate",
+    "IdentificationResult",
+    "Validation",
+    "fit",
+    "validate",
+    "IDENTIFIED",
+    "PARTIAL",
+    "NOT_USABLE",
+]
+
+#: Result statuses. IDENTIFIED: every check passed and the estimates make a robot (a
+#: scenario file). PARTIAL: every check passed, but the logs do not determine a whole
+#: robot (e.g. a spin test alone). NOT_USABLE: a check failed; ``message`` names the
+#: likely cause.
+IDENTIFIED = "identified"
+PARTIAL = "partial"
+NOT_USABLE = "not usable"
 
 _Z95 = 1.959963984540054
 _UNITS = {
@@ -29,18 +47,14 @@ _UNITS = {
     "Db": "N m s",
     "Iwa": "kg m^2",
 }
-_CHANNELS = {
-    "balance": ("tilt (rad)", "gyro (rad/s)", "enc_r angle (rad)", "enc_l angle (rad)"),
-    "swing": ("swing angle (rad)", "gyro (rad/s)"),
-    "spin": ("enc_r angle (rad)", "enc_l angle (rad)"),
-}
 
 
 @dataclass(frozen=True)
 class Estimate:
     """One identified parameter: ``value`` with standard error ``std`` (SI units, see
     ``unit``), ``status`` one of "identified", "weak" (95% interval wider than +-10%),
-    "placeholder" (not identifiable from the logs: an assumed value), and ``source``:
+    "placeholder" (not identifiable from the logs: an assumed value), "rejected" (the
+    fit failed its checks, see :attr:`IdentificationResult.message`), and ``source``:
     which logs carry its information (share of the Fisher information)."""
 
     name: str
@@ -70,10 +84,16 @@ class IdentificationResult:
     (and Iwa when a spin test saw it) to :class:`Estimate`; ``robot`` is a rigid-body
     :class:`~mwip.RobotParams` that reproduces the estimates exactly (``assumptions``
     lists the choices the logs cannot check); ``noise`` the sensor noise levels found in
-    each log; ``least_squares`` the first-stage values."""
+    each log; ``least_squares`` the first-stage values.
+
+    ``status`` is :data:`IDENTIFIED`, :data:`PARTIAL` or :data:`NOT_USABLE` (a check
+    failed: the estimates are marked "rejected" and ``robot`` must not be used);
+    ``message`` says what happened in one line (for a failure: what was seen and the
+    likely cause); ``checks`` every check the fit made of itself
+    (:mod:`mwip.identify._diagnosis`)."""
 
     estimates: dict[str, Estimate]
-    robot: RobotParams
+    robot: RobotParams | None
     assumptions: list[str]
     logs: list[ExperimentLog]
     noise: dict[str, dict[str, float]]
@@ -83,10 +103,18 @@ class IdentificationResult:
     simulations: int
     options: _fit.FitOptions
     _raw: dict = field(repr=False, default_factory=dict)
+    status: str = IDENTIFIED
+    message: str = ""
+    checks: tuple[diagnosis.Check, ...] = ()
 
     @property
     def values(self) -> dict[str, float]:
         return {k: e.value for k, e in self.estimates.items()}
+
+    @property
+    def usable(self) -> bool:
+        """Whether the estimates passed every check (IDENTIFIED or PARTIAL)."""
+        return self.status != NOT_USABLE
 
     def table_markdown(self) -> str:
         lines = [
@@ -151,10 +179,27 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
     known = {p: values[p] for p in raw["free"]}
     if raw["masses_r2"] is not None and "m11" in known:
         known["Iwa"] = 0.5 * (known["m11"] - raw["masses_r2"])
+    checks = list(raw["checks"])
+    gap = missing_for_robot(known, mb=log0.mb, mw=log0.mw)
     try:
         robot, notes = realize(known, r=r, b=log0.b, g=g, mb=log0.mb, mw=log0.mw)
-    except LogError as exc:
+    except ParameterError as exc:
         robot, notes = None, [f"no robot could be built: {exc}"]
+        if gap is None and diagnosis.first_failure(checks) is None:
+            # Everything a robot needs was identified, and it makes no rigid body.
+            seen = f"the estimates make no rigid body: {exc}"
+            finding = diagnosis.Finding("not_rigid_body", "fit", seen)
+            checks.append(diagnosis.Check("rigid body", seen, "a rigid body", finding))
+    if robot is not None:
+        measured = log0.mb is not None and log0.mw is not None
+        checks += diagnosis.plausibility_checks(robot, masses_measured=measured)
+    failure = diagnosis.first_failure(checks)
+    if failure is not None:
+        status, message = NOT_USABLE, failure.message
+    elif robot is None:
+        status, message = PARTIAL, f"no robot to write: {gap}"
+    else:
+        status, message = IDENTIFIED, "identified; every check passed"
     names = [lg.name for lg in logs]
 
     def source(p: str) -> str:
@@ -201,8 +246,15 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
             )
     noise = {}
     for prep in raw["preps"]:
-        channels = _CHANNELS[prep.kind]
+        channels = _fit.CHANNELS[prep.kind]
         noise[prep.log.name] = {c: float(s) for c, s in zip(channels, prep.sigma, strict=True)}
+    identifiability = _identifiability(raw, estimates, r, g, logs)
+    if status == NOT_USABLE:
+        from dataclasses import replace
+
+        for name, e in estimates.items():
+            if e.status in ("identified", "weak"):
+                estimates[name] = replace(e, status="rejected", reason="the fit failed its checks")
     return IdentificationResult(
         estimates=estimates,
         robot=robot,
@@ -210,11 +262,14 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
         logs=list(logs),
         noise=noise,
         least_squares={p: raw["ls_values"][p] for p in raw["ls_values"]},
-        identifiability=_identifiability(raw, estimates, r, g, logs),
+        identifiability=identifiability,
         seconds=raw["time_ls"] + raw["time_oe"],
         simulations=raw["n_eval"],
         options=options,
         _raw=raw,
+        status=status,
+        message=message,
+        checks=tuple(checks),
     )
 
 
@@ -257,7 +312,8 @@ def _identifiability(raw, estimates, r, g, logs) -> list[str]:
             "swing tests do not see Ibl at all; see docs/identification.md."
         )
     info = raw.get("information")
-    if info is not None and len(raw["free"]) > 1:
+    finite = info is not None and np.all(np.isfinite(info)) and np.all(np.diag(info) > 0)
+    if finite and len(raw["free"]) > 1:
         w, v = np.linalg.eigh(info / np.sqrt(np.outer(np.diag(info), np.diag(info))))
         worst = v[:, 0]
         order = np.argsort(-np.abs(worst))
@@ -286,6 +342,8 @@ class Validation:
     from the validation log (the unstable open-loop model cannot be run over a whole log),
     so ``simulated`` is the model's prediction over each ``segment_duration`` from there.
     ``rms`` per channel (SI units), for the identified model and, when given, a reference.
+    ``status`` is "passed" or "failed": each channel's RMS error against the fit's own
+    residual on that channel (``checks``); ``message`` names the likely cause of a failure.
     """
 
     log: ExperimentLog
@@ -297,6 +355,13 @@ class Validation:
     rms: dict[str, float]
     rms_reference: dict[str, float]
     segment_length: int = 1
+    status: str = "passed"
+    message: str = ""
+    checks: tuple[diagnosis.Check, ...] = ()
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "passed"
 
 
 def _model_values(params: RobotParams | dict) -> dict[str, float]:
@@ -314,31 +379,51 @@ def _model_values(params: RobotParams | dict) -> dict[str, float]:
     return dict(params)
 
 
-def _predict(log: ExperimentLog, values: dict, options) -> tuple[np.ndarray, np.ndarray]:
-    prep = _fit._prepare(log, options)
-    if values.get("Iwa") is None and prep.kind == "spin":
-        raise LogError(f"log {log.name!r}: the result has no Iwa to predict a spin test")
-    problem, xp, Xs, cost, *_ = _fit._output_error([prep], [], values, {}, None, options)
+def _predict(log: ExperimentLog, values: dict, options):
+    """(rows, predicted, measured, prepared log) of the segment predictions of ``log``."""
+    prep = _fit.prepare(log, options)
+    needed = [p for p in _fit.SEEN_BY[prep.kind] if not math.isfinite(values.get(p, math.nan))]
+    if needed:
+        raise LogError(
+            f"log {log.name!r}: the result has no {', '.join(needed)} to predict a "
+            f"{prep.kind} log; validate on a log of an experiment that was fitted"
+        )
+    problem, xp, Xs, cost, *_ = _fit.output_error([prep], [], values, {}, None, options)
     values = problem.values(xp)
     pred = problem.outputs(0, values, Xs[0])
-    rows = _fit._rows(prep)
-    return rows, pred[rows], prep.y[rows]
+    rows = _fit.segment_rows(prep)
+    return rows, pred[rows], prep.y[rows], prep
 
 
 def validate(
     result: IdentificationResult, log, *, reference: RobotParams | None = None
 ) -> Validation:
     """Predict ``log`` (not used in the fit) with the identified model and, optionally,
-    a ``reference`` robot (e.g. the nominal model before identification)."""
+    a ``reference`` robot (e.g. the nominal model before identification).
+
+    The validation checks itself: each channel's RMS error must stay within
+    :data:`~mwip.identify._diagnosis.VALIDATION_RATIO` times the fit's residual on the
+    same channel (or, for an experiment that was not fitted, the log's own noise level);
+    otherwise ``status`` is "failed" and ``message`` names the likely cause.
+
+    Raises
+    ------
+    LogError
+        The log is bad, comes from a robot with other ``[measured]`` values, or the
+        result cannot predict it (not usable, or the experiment was not fitted).
+    """
     log = _as_log(log)
+    if not result.usable:
+        raise LogError(f"nothing to validate: the fit is not usable ({result.message})")
+    _fit.check_same_robot([*result.logs, log])
     values = {**result._raw["values"]}
     if result.robot is not None:
         values.setdefault("Iwa", result.robot.Iwa)
-    rows, sim, meas = _predict(log, values, result.options)
+    rows, sim, meas, prep = _predict(log, values, result.options)
     ref = None
     if reference is not None:
-        _, ref, _ = _predict(log, _model_values(reference), result.options)
-    channels = _CHANNELS[log.experiment]
+        _, ref, _, _ = _predict(log, _model_values(reference), result.options)
+    channels = _fit.CHANNELS[log.experiment]
     rms = {
         c: float(np.sqrt(np.mean((meas[:, i] - sim[:, i]) ** 2))) for i, c in enumerate(channels)
     }
@@ -350,5 +435,27 @@ def validate(
             for i, c in enumerate(channels)
         }
     )
+    fitted = next(
+        (result.noise[lg.name] for lg in result.logs if lg.experiment == log.experiment), None
+    )
+    level = {
+        c: fitted[c] if fitted is not None else float(prep.noise[i]) for i, c in enumerate(channels)
+    }
+    checks = diagnosis.validation_checks(f"validation log {log.name!r}", rms, level)
+    failure = diagnosis.first_failure(checks)
+    status, message = ("passed", "validated") if failure is None else ("failed", failure.message)
     length = int(round(result.options.segment_duration / log.sampling_period / 4)) * 4
-    return Validation(log, log.time[rows], meas, sim, ref, channels, rms, rms_ref, max(length, 4))
+    return Validation(
+        log,
+        log.time[rows],
+        meas,
+        sim,
+        ref,
+        channels,
+        rms,
+        rms_ref,
+        max(length, 4),
+        status,
+        message,
+        tuple(checks),
+    )
