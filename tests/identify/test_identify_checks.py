@@ -74,10 +74,13 @@ MISTAKES = {
     "balance-declared-swing": lambda g: replace(g, experiment="swing"),
     "zero-torque": lambda g: replace(g, torque=0 * g.torque),
     "masses-contradict": lambda g: replace(g, mb=100.0, mw=0.15),
+    "torque-in-mNm-masses-measured": lambda g: replace(
+        g, torque=1000 * g.torque, torque_limit=math.inf, mb=PLANT.mb, mw=PLANT.mw
+    ),
 }
 # (mistake, refused before the fit?, symptom, words of the message)
 EXPECTED = [
-    ("torque-in-mNm", False, "mass_high", "torque in mN m"),
+    ("torque-in-mNm", False, "torque_unit", "the torque is likely in mN m or oz in or N cm"),
     ("torque-in-mNm-with-limit", True, "torque_above_limit", "the torque not in N m"),
     ("tilt-in-degrees", True, "tilt_in_degrees", "units, tilt in degrees"),
     ("gyro-in-degrees", True, "gyro_in_degrees", "units, gyro in deg/s"),
@@ -91,6 +94,7 @@ EXPECTED = [
     ("balance-declared-swing", True, "upright_in_swing", "experiment type"),
     ("zero-torque", True, None, "the torque is zero throughout"),
     ("masses-contradict", False, "not_rigid_body", "below (mb + 2 mw) r^2"),
+    ("torque-in-mNm-masses-measured", False, "torque_unit", "the torque is likely in mN m;"),
 ]
 
 
@@ -131,7 +135,10 @@ def test_mistakes_are_named(good, mistake, refused, symptom, words):
 def test_mNm_torque_names_the_masses(good):
     result = fit(MISTAKES["torque-in-mNm"](good[0]))
     assert result.robot.mb + 2 * result.robot.mw == pytest.approx(1800, rel=0.02)
-    assert first_failure(result.checks).symptom == "mass_high"
+    assert {c.finding.symptom for c in result.checks if not c.passed} == {
+        "mass_high",
+        "torque_unit",
+    }
     assert result.estimates["m11"].status == "rejected"
 
 
@@ -291,7 +298,7 @@ def _setup(tmp_path, good, heavy, mistake):
 
 # (case, exit status, words of the one-line message)
 CLI_CASES = [
-    ("torque-in-mNm", 3, "the torque in mN m or N cm"),
+    ("torque-in-mNm", 3, "the torque is likely in mN m"),
     ("torque-in-mNm-with-limit", 2, "384 times the logged torque_limit"),
     ("tilt-in-degrees", 2, "units, tilt in degrees"),
     ("encoder_cpr-4x", 3, "encoder_cpr = 1024, not 4096"),

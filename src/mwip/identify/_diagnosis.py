@@ -42,6 +42,9 @@ __all__ = [
     "ENCODER_SCALES",
     "RADIUS_SCALES",
     "DEGREE",
+    "TORQUE_UNITS",
+    "TYPICAL_DENSITY",
+    "TORQUE_SCALE_SYMPTOMS",
     "EXCITED_TILT",
     "first_failure",
     "torque_finding",
@@ -77,6 +80,14 @@ ENCODER_SCALES = (0.25, 0.5, 2.0, 4.0)
 #: Wheel radius scales tried (diameter for radius; cm for mm, mm for cm).
 RADIUS_SCALES = (0.1, 0.5, 2.0, 10.0)
 DEGREE = math.pi / 180.0
+#: Torque units met in motor and servo data sheets, in N m: a log in one of them scales
+#: every identified base parameter by the same factor.
+TORQUE_UNITS = {"mN m": 1e-3, "N cm": 1e-2, "oz in": 7.0615518e-3, "kgf cm": 0.0980665}
+#: Density of the reference robot in the cube of its track (kg/m^3): the most likely of
+#: several plausible torque units is the one whose robot comes closest to it.
+TYPICAL_DENSITY = 309.0
+#: Failed checks that a torque in another unit than N m explains.
+TORQUE_SCALE_SYMPTOMS = ("mass_high", "mass_low", "wheel_inertia", "geometry", "not_rigid_body")
 #: A torque above this many times the logged torque_limit cannot have been applied.
 TORQUE_OVER_LIMIT = 1.5
 #: A balancing robot stays within +-90 deg; a hanging or upside-down body within this of pi.
@@ -174,10 +185,10 @@ PLAUSIBLE = {
         "wheel inertia in mw r^2, Iwa / (mw r^2), with the measured masses",
         Range(
             None,
-            50.0,
+            500.0,
             "",
             "a wheel alone is at most 1 (a ring); the rotors through the gearbox, "
-            "J_m N^2, add a few times that",
+            "J_m N^2, add up to a few hundred times that at high gear ratios",
         ),
         lambda p: p.Iwa / (p.mw * p.r**2),
         "wheel_inertia",
@@ -217,7 +228,8 @@ CAUSES = {
     ),
     "tilt_out_of_range": Cause(
         "units, tilt and gyro in degrees",
-        "a balancing robot stays within 1.57 rad (90 deg) of upright; log rad and rad/s",
+        "a balancing robot stays within 1.57 rad (90 deg) of upright: log rad and rad/s, "
+        "and cut a log that holds a fall before the fall",
     ),
     "hanging_in_balance": Cause(
         "experiment type, a swing or spin test",
@@ -247,6 +259,10 @@ CAUSES = {
     ),
     "radius_scale": Cause("wheel radius", "[measured] r is the wheel RADIUS in m"),
     "degrees": Cause("units, tilt and gyro in degrees", "log the tilt in rad, the gyro in rad/s"),
+    "torque_unit": Cause(
+        "units, the torque not in N m",
+        "log the torque at the wheels in N m (every identified inertia scales with its unit)",
+    ),
     "mass_high": Cause(
         "units, the torque in mN m or N cm",
         "every identified inertia, and so every mass, scales with the torque's unit: log "

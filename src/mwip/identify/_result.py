@@ -153,11 +153,15 @@ def fit(logs, *, options: _fit.FitOptions | None = None, **changes) -> Identific
     Returns
     -------
     IdentificationResult
+        With ``status`` "identified", "partial" (the logs determine no whole robot) or
+        "not usable" (the fit failed one of its own checks: ``message`` names what was
+        seen and the likely cause, e.g. the torque's unit or encoder_cpr).
 
     Raises
     ------
     LogError
-        A log is malformed, too short, saturated or has no excitation.
+        A log is malformed, too short, saturated, has no excitation, or contradicts its
+        own declarations (units, experiment type; docs/identification.md, section 7).
     """
     if isinstance(logs, (ExperimentLog, str, Path)):
         logs = [logs]
@@ -190,10 +194,15 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
             seen = f"the estimates make no rigid body: {exc}"
             finding = diagnosis.Finding("not_rigid_body", "fit", seen)
             checks.append(diagnosis.Check("rigid body", seen, "a rigid body", finding))
+    measured = log0.mb is not None and log0.mw is not None
     if robot is not None:
-        measured = log0.mb is not None and log0.mw is not None
         checks += diagnosis.plausibility_checks(robot, masses_measured=measured)
     failure = diagnosis.first_failure(checks)
+    if failure is not None and failure.symptom in diagnosis.TORQUE_SCALE_SYMPTOMS:
+        unit = _torque_unit(known, log0, measured, failure)
+        if unit is not None:
+            checks.append(unit)
+            failure = diagnosis.first_failure(checks)
     if failure is not None:
         status, message = NOT_USABLE, failure.message
     elif robot is None:
@@ -271,6 +280,35 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
         message=message,
         checks=tuple(checks),
     )
+
+
+def _torque_unit(
+    known: dict, log0: ExperimentLog, measured: bool, failure: diagnosis.Finding
+) -> diagnosis.Check | None:
+    """The common torque units (mN m, N cm, ...) that, converted to N m, turn the
+    estimates into a rigid body of plausible mass and size: every base parameter scales
+    with the torque's unit, the measured r, b, g and masses do not."""
+    found = []
+    for unit, factor in diagnosis.TORQUE_UNITS.items():
+        scaled = {p: v * factor for p, v in known.items()}
+        try:
+            robot, _ = realize(scaled, r=log0.r, b=log0.b, g=log0.g, mb=log0.mb, mw=log0.mw)
+        except ParameterError:
+            continue
+        if all(c.passed for c in diagnosis.plausibility_checks(robot, masses_measured=measured)):
+            density = diagnosis.PLAUSIBLE["density"].value(robot)
+            found.append((abs(math.log(density / diagnosis.TYPICAL_DENSITY)), unit, factor))
+    if not found:
+        return None
+    found.sort()
+    units = " or ".join(unit for _, unit, _ in found)
+    _, unit, factor = found[0]
+    seen = (
+        f"{failure.seen}, while read as {unit} ({factor:g} N m) the torque makes the "
+        "estimates a rigid body of plausible mass and size"
+    )
+    finding = diagnosis.Finding("torque_unit", "fit", seen, f"the torque is likely in {units}")
+    return diagnosis.Check("torque unit", seen, "N m", finding)
 
 
 def _identifiability(raw, estimates, r, g, logs) -> list[str]:
@@ -388,7 +426,11 @@ def _predict(log: ExperimentLog, values: dict, options):
             f"log {log.name!r}: the result has no {', '.join(needed)} to predict a "
             f"{prep.kind} log; validate on a log of an experiment that was fitted"
         )
-    problem, xp, Xs, cost, *_ = _fit.output_error([prep], [], values, {}, None, options)
+    try:
+        problem, xp, Xs, cost, *_ = _fit.output_error([prep], [], values, {}, None, options)
+    except np.linalg.LinAlgError as exc:
+        seen = f"the prediction failed numerically ({exc})"
+        raise LogError(diagnosis.Finding("numerical", f"log {log.name!r}", seen).message) from None
     values = problem.values(xp)
     pred = problem.outputs(0, values, Xs[0])
     rows = _fit.segment_rows(prep)
