@@ -25,6 +25,7 @@ from mwip.identify import (
     log_from_result,
     read_log,
     spin_test,
+    swing_test,
     validate,
     write_log,
     write_outputs,
@@ -119,6 +120,8 @@ def test_mistakes_are_named(good, mistake, refused, symptom, words):
         with pytest.raises(LogError) as exc:
             fit(log)
         assert words in str(exc.value) and "\n" not in str(exc.value)
+        if symptom is not None:
+            assert f"likely cause: {CAUSES[symptom].what}" in str(exc.value)
         return
     result = fit(log)
     assert result.status == NOT_USABLE and not result.usable
@@ -169,6 +172,16 @@ def test_spin_test_alone_is_partial():
     assert result.status == PARTIAL and result.usable and result.robot is None
     assert result.estimates["Iwa"].status == "identified"
     assert "no robot to write" in result.message and "add a balance or swing log" in result.message
+
+
+def test_swing_test_checks_its_encoders_and_gyro():
+    Ts = 0.005
+    swing = swing_test(PLANT, Excitation(PRBS(0.02, 40, 11)).torques(800, Ts), seed=4)
+    assert fit(swing).status == PARTIAL  # a swing test alone makes no whole robot
+    with pytest.raises(LogError, match=r"encoder_cpr is likely 1024 \(logged 4096\)"):
+        fit(replace(swing, encoder_cpr=4096))
+    with pytest.raises(LogError, match="likely cause: sign convention"):
+        fit(replace(swing, gyro=-swing.gyro))
 
 
 def test_spin_test_declared_balance_is_refused():

@@ -124,14 +124,16 @@ class Range:
         return f"[{self.lo:g}, {self.hi:g}]{unit}"
 
 
-#: What a log's ``[measured]`` table may declare: inside :class:`~mwip.RobotParams`'
-#: own ranges, so a plausible log always realises a robot.
+#: What a log's ``[measured]`` table may declare: the plausible ranges of
+#: :class:`~mwip.RobotParams` (``mwip.plant.params``), so that every robot the simulator
+#: accepts can write and read a log, and every log declares a robot that can be built.
+_ROBOT = "the range of RobotParams, a palm-sized toy to a ride-on vehicle"
 MEASURED = {
-    "r": Range(1e-3, 2.0, "m", "the wheel RADIUS, from a 1 mm toy wheel to a 2 m wheel"),
-    "b": Range(1e-3, 5.0, "m", "HALF the track width"),
-    "g": Range(1.0, 30.0, "m/s^2", "from the Moon's 1.6 to three times the Earth's 9.81"),
-    "mb": Range(1e-3, 1e3, "kg", "the body, from a 1 g part to a ride-on vehicle with rider"),
-    "mw": Range(1e-4, 1e2, "kg", "ONE wheel"),
+    "r": Range(1e-4, 10.0, "m", f"the wheel RADIUS; {_ROBOT}"),
+    "b": Range(1e-4, 10.0, "m", f"HALF the track width; {_ROBOT}"),
+    "g": Range(1e-3, 100.0, "m/s^2", f"{_ROBOT}, up to about 10 g"),
+    "mb": Range(1e-4, 1e4, "kg", f"the body; {_ROBOT}"),
+    "mw": Range(1e-4, 1e4, "kg", f"ONE wheel; {_ROBOT}"),
 }
 
 
@@ -459,12 +461,13 @@ def swing_encoder_finding(
     k = _ratio(angle_rate, gyro)
     if RATE_RATIO[0] <= k <= RATE_RATIO[1]:
         return None
-    likely = (
-        f"encoder_cpr is likely {abs(k) * encoder_cpr:.0f} (logged {encoder_cpr})"
-        + (", counting the other way" if k < 0 else "")
-        if math.isfinite(k) and k != 0
-        else ""
-    )
+    likely = ""
+    if math.isfinite(k) and k != 0:
+        # A quadrature factor or gear ratio of 2^n is the usual mistake: snap to it.
+        n = round(math.log2(abs(k)))
+        scale = 2.0**n if abs(abs(k) / 2.0**n - 1.0) < 0.1 else abs(k)
+        likely = f"encoder_cpr is likely {scale * encoder_cpr:.6g} (logged {encoder_cpr})"
+        likely += ", counting the other way" if k < 0 else ""
     return Finding(
         "swing_encoder_scale",
         where,
