@@ -59,12 +59,13 @@ __all__ = [
 
 #: A channel whose fit residual exceeds this many times the log's own noise level (the
 #: noise found before the fit: the fourth-difference estimate, the encoder quantisation)
-#: is not described by the model. Good logs give 0.3-1.2 (tests/identify); a real robot's
-#: backlash and Coulomb friction add a few times the quantisation, not ten.
+#: is not described by the model. Good logs give 0.25-1.01 (the identify study's 40
+#: logs, the tests); a real robot's backlash and Coulomb friction add a few times the
+#: quantisation, not ten.
 RESIDUAL_RATIO = 10.0
 #: A validation whose RMS error exceeds this many times the fit's own residual on the
 #: same channel does not carry over to the validation log. A log of the same robot
-#: gives 0.9-1.2; the same robot with twice the body mass 4.6-8.4.
+#: gives about 1.0; the same robot with twice the body mass 4.6-8.4.
 VALIDATION_RATIO = 3.0
 #: A unit or setting correction (encoder_cpr x2, r / 10, degrees, ...) that leaves at
 #: most 1/CORRECTION_GAIN of the unexplained torque of the log as declared, and explains
