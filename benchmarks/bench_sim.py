@@ -33,8 +33,8 @@ from mwip.plant.model import (
     mass_matrix,
     state_derivative,
 )
+from mwip.sim.inputs import loop_inputs
 from mwip.sim.protocol import make_controller
-from mwip.sim.simulation import loop_inputs
 from mwip.studies import montecarlo
 
 PROTOCOL = paper_protocol()

@@ -16,7 +16,9 @@ from mwip.plant.cases import CASES, Case, custom_case, get_case
 from mwip.sim.metrics import RunMetrics, run_metrics
 from mwip.plant.params import REFERENCE_LOAD, BodyPart, RobotParams, body_from_parts
 from mwip.sim.protocol import Protocol, load_protocol, paper_protocol
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, SimulationResult, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.result import SimulationResult
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 __all__ = [
     "RobotParams", "BodyPart", "body_from_parts", "REFERENCE_LOAD",

@@ -9,7 +9,7 @@ from mwip.cli.commands import _radius
 from mwip.control import LQR, asbuilt_loop_eigenvalues, sampled_loop_eigenvalues
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import asbuilt_protocol
-from mwip.sim.simulation import EstimatorModel
+from mwip.sim.scenario import EstimatorModel
 
 REF = RobotParams.reference()
 P = asbuilt_protocol()
@@ -115,8 +115,8 @@ def test_quantised_rate_makes_the_friction_compensation_a_relay():
     from dataclasses import replace
 
     import mwip
+    from mwip.sim.loop import simulate
     from mwip.sim.protocol import make_controller
-    from mwip.sim.simulation import simulate
 
     case = mwip.CASES["case1"]
     plant = P.as_built(case.plant)

@@ -8,7 +8,7 @@ import pytest
 
 import mwip
 from mwip.control import DSCNDO, LQR, linearize
-from mwip.sim.simulation import Pulse
+from mwip.sim.scenario import Pulse
 
 ct = pytest.importorskip("control", reason="needs python-control: pip install 'mwip[control]'")
 

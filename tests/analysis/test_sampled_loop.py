@@ -5,7 +5,7 @@ import pytest
 
 from mwip import CASES, RobotParams, simulate
 from mwip.control import LQR, StateFeedback, linearize, sampled_loop_eigenvalues
-from mwip.sim.simulation import SensorModel
+from mwip.sim.scenario import SensorModel
 
 
 def test_exact_rates_match_zoh_discretisation_of_the_lqr_model():

@@ -22,10 +22,10 @@ from mwip.codegen.exact import export_c
 from mwip.control import DSC, DSCNDO, LQI, LQR, NDO, DriveDSCNDO, DriveGains, ZeroController
 from mwip.control import _kernels as k
 from mwip.errors import ParameterError
-from mwip.plant.model import I_M12C
+from mwip.plant._kernels import I_M12C
 from mwip.plant.robots import get_robot
+from mwip.sim.inputs import loop_inputs
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.simulation import loop_inputs
 
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not on PATH")

@@ -19,7 +19,7 @@ import mwip
 from mwip.codegen.io import export_io, io_replay, raw_readings
 from mwip.errors import ParameterError
 from mwip.sim.protocol import asbuilt_protocol, make_controller
-from mwip.sim.simulation import EstimatorModel
+from mwip.sim.scenario import EstimatorModel
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 _CASE = mwip.CASES["case0"]
@@ -183,14 +183,14 @@ class _RawIOInPython:
     raw_io = True
 
     def __init__(self, controller, scenario, motor):
-        from mwip.sim.simulation import loop_inputs
+        from mwip.sim.inputs import loop_inputs
 
         self.ctl = controller
         self.L = loop_inputs(scenario, 0, 1, motor_nominal=motor)
         self.sampling_period = controller.sampling_period
 
     def reset(self, counts):
-        from mwip.sim.simulation import K_PREV_L, K_PREV_R, K_SIZE
+        from mwip.sim.slots import K_PREV_L, K_PREV_R, K_SIZE
 
         self.c = np.zeros(K_SIZE)
         self.c[K_PREV_R], self.c[K_PREV_L] = np.asarray(counts) * self.L.enc_res
@@ -198,21 +198,21 @@ class _RawIOInPython:
         return None
 
     def step(self, mem, raw):
-        from mwip.plant.model import I_NG
-        from mwip.plant.motor import _torque_to_duty
-        from mwip.sim.simulation import A_NOM, K_RATE_L, K_RATE_R, _estimate
+        from mwip.plant._kernels import I_NG, torque_to_duty
+        from mwip.sim._kernels import estimate
+        from mwip.sim.slots import A_NOM, K_RATE_L, K_RATE_R
 
         L, c, res = self.L, self.c, self.L.enc_res
         y = np.empty(5)
-        _estimate(L, c, raw[0], raw[1], raw[2], raw[3] * res, raw[4] * res, self.first, 0.0, y)
+        estimate(L, c, raw[0], raw[1], raw[2], raw[3] * res, raw[4] * res, self.first, 0.0, y)
         if self.first:
             mem = self.ctl.reset(y)
             self.first = False
         u, mem = self.ctl.step(mem, y)
         mem = self.ctl.applied(mem, u)
         Mn, N = L.act[A_NOM:], L.P[I_NG]
-        self._duty = [_torque_to_duty(Mn, N, u[0], c[K_RATE_R]),
-                      _torque_to_duty(Mn, N, u[1], c[K_RATE_L])]  # fmt: skip
+        self._duty = [torque_to_duty(Mn, N, u[0], c[K_RATE_R]),
+                      torque_to_duty(Mn, N, u[1], c[K_RATE_L])]  # fmt: skip
         return u, mem
 
     def duty(self, mem):

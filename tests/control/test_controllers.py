@@ -17,7 +17,8 @@ import pytest
 import mwip
 from mwip.control import DSC, DSCNDO, LQR, NDO, DSCGains, StateFeedback, ZeroController
 from mwip.control import _kernels as k
-from mwip.sim.simulation import Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Scenario, SensorModel
 
 REF = mwip.RobotParams.reference()
 

@@ -28,7 +28,8 @@ import mwip
 from mwip.control import DSC, DSCNDO, DSCGains, stability_margins
 from mwip.control import _kernels as k
 from mwip.plant.model import friction_vector, lumped_disturbance, mass_matrix, state_derivative
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 REF = mwip.RobotParams.reference()
 # Case-1-like plant: the test load replaced by a heavier, higher one.

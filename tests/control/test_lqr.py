@@ -18,7 +18,8 @@ import scipy.linalg
 import mwip
 from mwip.control import LQR, LQR_STATE_NAMES, PAPER_LQR_GAIN, linearize, lqr_gain
 from mwip.plant.model import mass_matrix, state_derivative
-from mwip.sim.simulation import Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Scenario, SensorModel
 
 REF = mwip.RobotParams.reference()
 HEAVY = REF.with_body(REF.body - mwip.REFERENCE_LOAD + mwip.BodyPart(0.8, 0.18))

@@ -31,7 +31,8 @@ from mwip.plant.model import (
     mass_matrix,
     state_derivative,
 )
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 REF = mwip.RobotParams.reference()
 HEAVY = REF.with_body(REF.body - mwip.REFERENCE_LOAD + mwip.BodyPart(0.8, 0.18))

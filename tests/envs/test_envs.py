@@ -23,7 +23,7 @@ from mwip.control.catalog import CONTROLLERS  # noqa: E402
 from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy  # noqa: E402
 from mwip.envs import _kernel as kn  # noqa: E402
 from mwip.errors import ParameterError  # noqa: E402
-from mwip.sim.simulation import loop_inputs  # noqa: E402
+from mwip.sim.inputs import loop_inputs  # noqa: E402
 from mwip.studies.montecarlo import draw_run  # noqa: E402
 
 # A power-of-two limit makes a * U exact, so the policy's actions give the controller's

@@ -14,7 +14,7 @@ import mwip
 from mwip.firmware import build_firmware
 from mwip.firmware.pil_io import io_agreement, run_pil_io
 from mwip.sim.protocol import asbuilt_protocol, make_controller
-from mwip.sim.simulation import EstimatorModel
+from mwip.sim.scenario import EstimatorModel
 
 _CASE = mwip.CASES["case0"]
 MWIP = [sys.executable, "-m", "mwip"]

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from mwip.plant import model
-from mwip.plant.model import _rk4_step
+from mwip.plant._kernels import rk4_step
 from mwip.plant.params import RobotParams
 
 SLOPES = (0.0, math.radians(5.0), math.radians(15.0))
@@ -57,7 +57,7 @@ def _energy_along(params, state0, slope, h, duration=DURATION):
     tilt = np.empty(n + 1)
     for i in range(n + 1):
         if i:
-            s = _rk4_step(P, slope, s, 0.0, 0.0, NO_TAU, NO_TAU, NO_TAU, h)
+            s = rk4_step(P, slope, s, 0.0, 0.0, NO_TAU, NO_TAU, NO_TAU, h)
         a = np.asarray(s)
         energy[i] = model.energy(params, a, slope=slope)
         at_rest = a.copy()

@@ -21,7 +21,7 @@ from mwip.errors import ParameterError
 from mwip.plant import estimators as est
 from mwip.plant.sensors import IMUParams, body_rates, imu_sample, quantise, specific_force
 from mwip.sim.protocol import make_controller
-from mwip.sim.simulation import _sample_disturbance
+from mwip.sim.scenario import sample_disturbance
 
 TS = 0.005
 G = 9.81
@@ -79,7 +79,7 @@ def recording():
     res = mwip.simulate(make_controller("dscndo", case, protocol), sc)
     assert res.success
     n = res.torque.shape[0]
-    tau = _sample_disturbance(sc.disturbance, res.time[:n])
+    tau = sample_disturbance(sc.disturbance, res.time[:n])
     pos = (0.0, 0.0, 0.1)
     states = res.state[:n]
     f = np.array([

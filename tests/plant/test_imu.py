@@ -20,12 +20,11 @@ import pytest
 import scipy.optimize
 
 from mwip.errors import ParameterError
+from mwip.plant import _kernels as kernels
 from mwip.plant import model
-from mwip.plant.model import _rk4_step
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import (
     IMUParams,
-    _specific_force,
     body_rates,
     encoder_resolution,
     imu_sample,
@@ -69,7 +68,7 @@ def test_at_rest_reads_gravity_components(slope_deg):
         s[:3] = rng.uniform(-1.2, 1.2), rng.uniform(-1.0, 1.0), rng.uniform(-math.pi, math.pi)
         s[6:] = rng.uniform(-3, 3, 2)
         pos = rng.uniform(-0.2, 0.2, 3)
-        f = np.array(_specific_force(P, slope, s, 0.0, 0.0, 0.0, *pos))
+        f = np.array(kernels.specific_force(P, slope, s, 0.0, 0.0, 0.0, *pos))
         expected = G * _body_in_plane(s, slope).T @ _up_in_plane(slope)
         np.testing.assert_allclose(f, expected, rtol=0, atol=1e-14 * G)
         # The tilt convention is the accelerometer's pitch angle at rest.
@@ -103,21 +102,21 @@ def test_prescribed_motions():
     # Constant forward acceleration a, upright, no rotation: f = (a, 0, g) anywhere.
     a = 1.7
     s = np.zeros(8)
-    f = _specific_force(P, 0.0, s, a / r, 0.0, 0.0, *pos)
+    f = kernels.specific_force(P, 0.0, s, a / r, 0.0, 0.0, *pos)
     np.testing.assert_allclose(f, (a, 0.0, G), atol=1e-14)
     # Pure spin at yaw rate W (wheels opposite, psi' = 0), upright: centripetal toward
     # the spin axis, -W^2 times the horizontal offset.
     W = 4.0
     s = np.zeros(8)
     s[5] = W
-    f = _specific_force(P, 0.0, s, 0.0, 0.0, 0.0, *pos)
+    f = kernels.specific_force(P, 0.0, s, 0.0, 0.0, 0.0, *pos)
     np.testing.assert_allclose(f, (-W * W * pos[0], -W * W * pos[1], G), atol=1e-13)
     # Driving a circle at speed v and yaw rate W, IMU on the axle: v W to the left.
     v = 0.8
     s = np.zeros(8)
     s[3] = v / r
     s[5] = W
-    f = _specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    f = kernels.specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     np.testing.assert_allclose(f, (0.0, v * W, G), atol=1e-14)
     # Spinning at a fixed tilt phi0, IMU up the body axis at h: the point circles with
     # radius h sin(phi0); f = R_B^T ((-W^2 h sin phi0, 0, 0) + g E.z).
@@ -125,7 +124,7 @@ def test_prescribed_motions():
     s = np.zeros(8)
     s[1] = phi0
     s[5] = W
-    f = _specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, h)
+    f = kernels.specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, h)
     c, sn = math.cos(phi0), math.sin(phi0)
     ac = -W * W * h * sn
     np.testing.assert_allclose(f, (ac * c - G * sn, 0.0, ac * sn + G * c), atol=1e-13)
@@ -134,7 +133,7 @@ def test_prescribed_motions():
     p = 3.0
     s = np.zeros(8)
     s[4] = p  # psi' = 0: the axle stays put
-    f = _specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, h)
+    f = kernels.specific_force(P, 0.0, s, 0.0, 0.0, 0.0, 0.0, 0.0, h)
     np.testing.assert_allclose(f, (0.0, 0.0, G - p * p * h), atol=1e-13)
 
 
@@ -152,7 +151,7 @@ def test_matches_differentiated_trajectory(slope_deg):
     s = (0.0, 0.5, 0.4, 3.0, -2.0, 5.0, 0.0, 0.0)
     states = [s]
     for _ in range(600):
-        s = _rk4_step(Pr, slope, s, torque[0], torque[1], NO_TAU, NO_TAU, NO_TAU, h)
+        s = kernels.rk4_step(Pr, slope, s, torque[0], torque[1], NO_TAU, NO_TAU, NO_TAU, h)
         states.append(s)
     states = np.array(states)
 

@@ -20,9 +20,10 @@ from scipy.integrate import solve_ivp
 
 from mwip.control import LQR, ZeroController
 from mwip.plant import model
-from mwip.plant.model import _rk4_step
+from mwip.plant._kernels import rk4_step
 from mwip.plant.params import RobotParams
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 PARAMS = RobotParams.reference()
 TS = 0.005
@@ -238,7 +239,7 @@ def test_rk4_kernel_matches_solve_ivp_over_two_seconds(slope):
     no_tau = (0.0, 0.0, 0.0)
     for i in range(2000):
         u = torques[i // 250]
-        s = _rk4_step(P, slope, s, u[0], u[1], no_tau, no_tau, no_tau, h)
+        s = rk4_step(P, slope, s, u[0], u[1], no_tau, no_tau, no_tau, h)
         if (i + 1) % 250 == 0:
             states.append(s)
     states = np.array(states)
@@ -285,16 +286,16 @@ def test_smooth_disturbance_is_sampled_at_the_stage_times(slope):
 
 
 def test_integrated_speed_is_the_forward_speed_helper():
-    """_deriv8's x', y' use r psi_n' from _accel; it is _forward_speed bit for bit."""
+    """deriv8's x', y' use r psi_n' from accel; it is forward_speed bit for bit."""
     import math
 
-    from mwip.plant.model import _deriv8, _forward_speed
+    from mwip.plant._kernels import deriv8, forward_speed
 
     P = RobotParams.reference().to_array()
     rng = np.random.default_rng(5)
     for slope in (0.0, 0.09, -0.2):
         for _ in range(50):
             s = tuple(rng.normal(size=8))
-            d = _deriv8(P, slope, s, 0.1, -0.2, 0.0, 0.0, 0.0)
-            v = _forward_speed(P, slope, s[2], s[3], s[5])
+            d = deriv8(P, slope, s, 0.1, -0.2, 0.0, 0.0, 0.0)
+            v = forward_speed(P, slope, s[2], s[3], s[5])
             assert d[6] == v * math.cos(s[2]) and d[7] == v * math.sin(s[2])

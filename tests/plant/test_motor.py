@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from mwip.errors import ParameterError
+from mwip.plant import _kernels as kernels
 from mwip.plant import model
 from mwip.plant.motor import (
     MotorParams,
-    _drive,
     drive,
     drive_power_balance,
     shaft_speeds,
@@ -146,10 +146,10 @@ def test_inductance_step_response_approaches_the_algebraic_current():
     h = tau / 200
     i = 0.0
     for step in range(1, 1001):
-        k1 = _drive(Mp, N, 0.7, 0.7, w, w, i, i)[4]
-        k2 = _drive(Mp, N, 0.7, 0.7, w, w, i + 0.5 * h * k1, i)[4]
-        k3 = _drive(Mp, N, 0.7, 0.7, w, w, i + 0.5 * h * k2, i)[4]
-        k4 = _drive(Mp, N, 0.7, 0.7, w, w, i + h * k3, i)[4]
+        k1 = kernels.drive(Mp, N, 0.7, 0.7, w, w, i, i)[4]
+        k2 = kernels.drive(Mp, N, 0.7, 0.7, w, w, i + 0.5 * h * k1, i)[4]
+        k3 = kernels.drive(Mp, N, 0.7, 0.7, w, w, i + 0.5 * h * k2, i)[4]
+        k4 = kernels.drive(Mp, N, 0.7, 0.7, w, w, i + h * k3, i)[4]
         i += h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if step == 200:
             assert i == pytest.approx(i_ss * (1 - math.exp(-1.0)), rel=1e-9)
@@ -210,9 +210,6 @@ def test_battery_energy_goes_to_losses_and_robot_energy():
     together (RK4, 10-state plus energy integrals): the battery's energy equals the
     motor and gear losses, the robot's friction, the magnetic energy and the robot's
     energy change (model.energy, rotor kinetic energy included)."""
-    from mwip.plant.model import _deriv8
-    from mwip.plant.motor import _gear_input_torque, _shaft_speeds
-
     robot = RobotParams.reference().replace(rotor_inertia=1.5e-6, gear_ratio=N)
     P = robot.to_array()
     motor = FULL.replace(inductance=2e-3, current_limit=2.5)
@@ -223,18 +220,18 @@ def test_battery_energy_goes_to_losses_and_robot_energy():
 
     def f(x):
         s = tuple(x[:8])
-        w_r, w_l = _shaft_speeds(N, k, s[3], s[4], s[5])
-        u_r, u_l, i_r, i_l, di_r, di_l, v_bus, v_r, v_l = _drive(
+        w_r, w_l = kernels.shaft_speeds(N, k, s[3], s[4], s[5])
+        u_r, u_l, i_r, i_l, di_r, di_l, v_bus, v_r, v_l = kernels.drive(
             Mp, N, duty[0], duty[1], w_r, w_l, x[8], x[9]
         )
-        ds = _deriv8(P, slope, s, u_r, u_l, 0.0, 0.0, 0.0)
+        ds = kernels.deriv8(P, slope, s, u_r, u_l, 0.0, 0.0, 0.0)
         i_bus = (v_r * i_r + v_l * i_l) / v_bus
         losses = motor.supply_resistance * i_bus**2
         for i, w, u in ((i_r, w_r, u_r), (i_l, w_l, u_l)):
             losses += motor.resistance * i * i
             losses += (motor.back_emf_constant - motor.torque_constant) * i * w
             losses += motor.coulomb_friction * math.tanh(w / motor.coulomb_speed) * w
-            losses += _gear_input_torque(Mp, i, w) * w - u * w / N
+            losses += kernels.gear_input_torque(Mp, i, w) * w - u * w / N
         _, robot_friction = model.power_balance(robot, np.array(s), (u_r, u_l), slope=slope)
         return np.array([*ds, di_r, di_l, motor.supply_voltage * i_bus, losses + robot_friction])
 

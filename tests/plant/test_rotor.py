@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mwip.plant import model
+from mwip.plant._kernels import I_JM, I_M12C, I_NG
 from mwip.plant.params import PARAM_LAYOUT, RobotParams
 
 REF = RobotParams.reference()
@@ -41,7 +42,7 @@ def test_layout_appends_rotor_fields():
     assert PARAM_LAYOUT[19:] == ("rotor_inertia", "gear_ratio", "m12c")
     p = REF.replace(rotor_inertia=3e-6, gear_ratio=19.0)
     arr = p.to_array()
-    assert arr[model.I_JM] == 3e-6 and arr[model.I_NG] == 19.0 and arr[model.I_M12C] == p.m12c
+    assert arr[I_JM] == 3e-6 and arr[I_NG] == 19.0 and arr[I_M12C] == p.m12c
 
 
 @pytest.mark.parametrize("gear_ratio", [1.0, 30.0, 0.25])

@@ -9,7 +9,7 @@ from mwip import RobotParams, simulate
 from mwip.control import DSCNDO, LQR
 from mwip.control import _kernels as k
 from mwip.plant.model import slope_angles
-from mwip.sim.simulation import Pulse, SensorModel
+from mwip.sim.scenario import Pulse, SensorModel
 
 P = RobotParams.reference()
 KB = P.b / P.r
@@ -111,15 +111,16 @@ def test_torque_limit_is_applied_and_reported_to_the_controller():
 
 def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
     """With a 2-substep delay, each period integrates 2 substeps of the old torque."""
-    from mwip.plant.model import _rk4_step
-    from mwip.sim.simulation import Scenario, _disturbance_table
+    from mwip.plant._kernels import rk4_step
+    from mwip.sim.inputs import disturbance_table
+    from mwip.sim.scenario import Scenario
 
     c = LQR.paper()
     sc = Scenario(sensors=SensorModel.ideal(), duration=0.5, actuation_delay=0.002,
                   disturbance=[Pulse(0.1, 0.2, (0.0, 0.05, 0.01))])  # fmt: skip
     r = simulate(c, sc)
     P = sc.params.to_array()
-    D = _disturbance_table(sc)
+    D = disturbance_table(sc)
     s = tuple(r.state[0])
     prev = (0.0, 0.0)
     for step in range(sc.n_steps):
@@ -127,7 +128,7 @@ def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
         for j in range(sc.n_substeps):
             d = D[step * sc.n_substeps + j]
             a = prev if j < 2 else u
-            s = _rk4_step(P, 0.0, s, a[0], a[1], tuple(d[0:3]), tuple(d[3:6]), tuple(d[6:9]),
+            s = rk4_step(P, 0.0, s, a[0], a[1], tuple(d[0:3]), tuple(d[3:6]), tuple(d[6:9]),
                           sc.substep)  # fmt: skip
         prev = u
         np.testing.assert_array_equal(np.array(s), r.state[step + 1])
@@ -137,7 +138,7 @@ def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
 
 
 def test_actuation_delay_must_be_a_multiple_of_the_substep_within_a_period():
-    from mwip.sim.simulation import Scenario
+    from mwip.sim.scenario import Scenario
 
     for bad in (-0.001, 0.0015, 0.006, math.nan, True):
         with pytest.raises(ValueError, match="Scenario.actuation_delay"):

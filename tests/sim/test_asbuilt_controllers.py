@@ -13,10 +13,11 @@ from mwip.codegen.exact import export_c
 from mwip.control import DSCNDO, LQR
 from mwip.control.lqr import linearize
 from mwip.control.ndo import sigma2
-from mwip.plant import model
+from mwip.plant._kernels import I_M12C
 from mwip.plant.model import mass_matrix
 from mwip.plant.params import RobotParams
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 ROTOR = RobotParams.reference().replace(rotor_inertia=3e-6, gear_ratio=30.0, Dw=0.0, Db=0.0)
 TAU = (0.02, -0.02, 0.01)
@@ -75,5 +76,5 @@ def test_tracking_virtual_controls_are_the_papers_with_rotors_at_zero_references
         np.testing.assert_allclose(drive, paper, rtol=1e-14)
         # and the rotor term matters at this size: without it x4_bar differs by percent
         C0 = C.copy()
-        C0[k.C_NOM + model.I_M12C] = 0.0
+        C0[k.C_NOM + I_M12C] = 0.0
         assert abs(k._dsc_virtual(C0, y)[0] / paper[0] - 1.0) > 1e-2

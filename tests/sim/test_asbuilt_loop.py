@@ -27,8 +27,10 @@ from mwip.plant import model
 from mwip.plant.motor import MotorParams
 from mwip.plant.robots import get_robot
 from mwip.plant.sensors import IMUParams
-from mwip.sim import simulation
-from mwip.sim.simulation import EstimatorModel, Scenario, SensorModel, loop_inputs, simulate
+from mwip.sim import inputs
+from mwip.sim.inputs import loop_inputs
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import EstimatorModel, Scenario, SensorModel
 
 ROBOT = get_robot("reference-gearmotor")
 CASE = mwip.CASES["case0"]
@@ -198,7 +200,7 @@ def test_bit_identical_across_runs_windows_and_loops(monkeypatch):
     sc = _asbuilt(duration=1.0, seed=7)
     a = simulate(_controller(sc), sc)
     b = simulate(_controller(sc), sc)
-    monkeypatch.setattr(simulation, "WINDOW_STEPS", 37)
+    monkeypatch.setattr(inputs, "WINDOW_STEPS", 37)
     c = simulate(_controller(sc), sc)
     inner = DSCNDO(sc.params, sampling_period=sc.sampling_period)
     d = simulate(VoltageDrive(PyWrap(inner), ROBOT.motor), sc)

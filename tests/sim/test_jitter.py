@@ -14,19 +14,14 @@ from _loop_helpers import PyWrap
 from mwip.control import DSCNDO
 from mwip.control import _kernels as k
 from mwip.errors import ParameterError
-from mwip.plant.model import _deriv8
-from mwip.sim import simulation
+from mwip.plant._kernels import deriv8
+from mwip.sim import inputs
+from mwip.sim._kernels import loop_start, motor_deriv, run_loop
+from mwip.sim.inputs import loop_inputs
+from mwip.sim.loop import simulate
 from mwip.sim.protocol import asbuilt_protocol, make_controller, protocol_from_dict
-from mwip.sim.simulation import (
-    K_SIZE,
-    Scenario,
-    SensorModel,
-    _loop_start,
-    _motor_deriv,
-    _run_compiled,
-    loop_inputs,
-    simulate,
-)
+from mwip.sim.scenario import Scenario, SensorModel, require_exact_grid
+from mwip.sim.slots import K_SIZE
 
 CASE = mwip.CASES["case0"]
 PROTOCOL = mwip.paper_protocol()
@@ -78,12 +73,12 @@ def test_pieces_with_zero_offsets_are_the_substep_grid():
     np.testing.assert_allclose(L.pieces.sum(axis=1), sc.sampling_period, rtol=0, atol=1e-15)
     assert np.all(np.isclose(L.pieces, 0.0) | np.isclose(L.pieces, sc.substep, rtol=1e-9))
     carry = np.empty(K_SIZE)
-    _loop_start(L, carry)
+    loop_start(L, carry)
     n = sc.n_steps
     states, ys = np.empty((n + 1, 8)), np.empty((n, 5))
     us, sigs = np.empty((n, 2)), np.empty((n, k.N_SIGNALS_ALL))
     C = DSCNDO(CASE.nominal).config
-    done, status = _run_compiled(L, C, carry, np.zeros(k.M_SIZE_TRACK), states, ys, us, sigs)
+    done, status = run_loop(L, C, None, None, carry, np.zeros(k.M_SIZE_TRACK), states, ys, us, sigs)
     assert (done, status) == (n, 0)
     np.testing.assert_allclose(states, ref.state, rtol=0, atol=1e-10)
 
@@ -95,7 +90,7 @@ def test_jitter_is_seeded_and_window_independent(monkeypatch, protocol, kind):
     c = make_controller("dscndo", CASE, protocol)
     first = simulate(c, sc)
     _equal(first, simulate(c, sc))
-    monkeypatch.setattr(simulation, "WINDOW_STEPS", 37)
+    monkeypatch.setattr(inputs, "WINDOW_STEPS", 37)
     _equal(first, simulate(c, sc))
     other = simulate(c, sc.replace(seed=sc.seed + 1))
     assert not np.array_equal(first.time, other.time)
@@ -131,7 +126,7 @@ def _torque_rhs(sc):
 
     def rhs(t, x, u):
         d = _disturbance(t)
-        return np.array(_deriv8(P, sc.slope, tuple(x), u[0], u[1], d[0], d[1], d[2]))
+        return np.array(deriv8(P, sc.slope, tuple(x), u[0], u[1], d[0], d[1], d[2]))
 
     return rhs
 
@@ -188,7 +183,7 @@ def test_duty_switches_at_the_jittered_instant():
     olds = np.vstack([[0.0, 0.0], duty[:-1]])
 
     def rhs(t, x, dd):
-        ds = _motor_deriv(L, tuple(x), 0.0, 0.0, dd[0], dd[1], tuple(_disturbance(t)))[0]
+        ds = motor_deriv(L, tuple(x), 0.0, 0.0, dd[0], dd[1], tuple(_disturbance(t)))[0]
         return np.array(ds)
 
     _check_switching(r, rhs, sc, olds, duty, lambda j: (r.state[j], r.state[j + 1]))
@@ -233,7 +228,7 @@ def test_jitter_in_scenario_files():
 def test_exact_grid_loops_refuse_jitter():
     sc = _jittered(Scenario(), 1e-4)
     with pytest.raises(ParameterError, match="exact grid"):
-        simulation.require_exact_grid(sc, "this loop")
+        require_exact_grid(sc, "this loop")
 
 
 def test_python_loop_takes_the_same_jittered_schedule():

@@ -9,8 +9,10 @@ import pytest
 import mwip
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ControllerError, ResourceError
-from mwip.sim import simulation
-from mwip.sim.simulation import Scenario, loop_inputs, simulate
+from mwip.sim import inputs
+from mwip.sim.inputs import loop_inputs
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Scenario
 
 CASE = mwip.CASES["case2"]
 SCENARIO = mwip.paper_protocol().scenario(CASE, seed=3)
@@ -38,7 +40,7 @@ def _arrays(r):
 def test_window_size_does_not_change_the_run(monkeypatch, make, window):
     scenario = SCENARIO.replace(duration=2.0)
     whole = simulate(make(), scenario)
-    monkeypatch.setattr(simulation, "WINDOW_STEPS", window)
+    monkeypatch.setattr(inputs, "WINDOW_STEPS", window)
     cut = simulate(make(), scenario)
     assert cut.status == whole.status and cut.message == whole.message
     for a, b in zip(_arrays(whole), _arrays(cut), strict=True):
@@ -46,13 +48,13 @@ def test_window_size_does_not_change_the_run(monkeypatch, make, window):
 
 
 def test_noise_drawn_per_window_equals_the_whole_draw():
-    stream = simulation._NoiseStream(SCENARIO)
+    stream = inputs.NoiseStream(SCENARIO)
     parts = np.concatenate([stream.take(n) for n in (1, 500, 3, 1496)])
     np.testing.assert_array_equal(parts, loop_inputs(SCENARIO).noise)
 
 
 def test_record_every_keeps_every_kth_sample_and_the_end(monkeypatch):
-    monkeypatch.setattr(simulation, "WINDOW_STEPS", 300)
+    monkeypatch.setattr(inputs, "WINDOW_STEPS", 300)
     full = simulate(DSCNDO(CASE.nominal), SCENARIO)
     thin = simulate(DSCNDO(CASE.nominal), SCENARIO, record_every=7)
     n = full.torque.shape[0]
@@ -78,16 +80,16 @@ def test_record_every_of_a_fall_keeps_the_falling_sample():
 def test_a_run_that_would_not_fit_in_memory_is_refused_before_it_starts(monkeypatch):
     monkeypatch.setenv("MWIP_MAX_MEMORY", str(50 * 2**20))
     long = SCENARIO.replace(duration=2e4)
-    need = simulation.memory_estimate(long)
+    need = inputs.memory_estimate(long)
     assert need > 50 * 2**20
     with pytest.raises(ResourceError, match=r"record_every >= \d+") as info:
         simulate(DSCNDO(CASE.nominal), long)
     k_ = int(str(info.value).rsplit(">= ", 1)[1])
-    assert simulation.memory_estimate(long, k_) <= 50 * 2**20
+    assert inputs.memory_estimate(long, k_) <= 50 * 2**20
 
 
 def test_interrupt_between_windows_stops_the_run(monkeypatch):
-    monkeypatch.setattr(simulation, "WINDOW_STEPS", 100)
+    monkeypatch.setattr(inputs, "WINDOW_STEPS", 100)
     calls = []
 
     def push(t):

@@ -8,9 +8,10 @@ import pytest
 from mwip import simulate
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ParameterError, ScenarioFileError
+from mwip.sim.inputs import loop_inputs
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import paper_protocol, protocol_from_dict
-from mwip.sim.simulation import Scenario, loop_inputs
+from mwip.sim.scenario import Scenario
 
 RAMP = CommandProfile((0.0, 1.0, 3.0, 3.0, 4.0), (0.0, 0.5, 0.5, 0.2, 0.2),
                       (0.0, 0.0, 0.0, 1.0, 1.0))  # fmt: skip

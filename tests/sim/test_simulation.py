@@ -11,7 +11,9 @@ import pytest
 from mwip.control import LQR, StateFeedback, ZeroController
 from mwip.plant import model
 from mwip.plant.params import RobotParams
-from mwip.sim.simulation import Pulse, Scenario, SensorModel, _disturbance_table, simulate
+from mwip.sim.inputs import disturbance_table
+from mwip.sim.loop import simulate
+from mwip.sim.scenario import Pulse, Scenario, SensorModel
 
 REF = RobotParams.reference()
 
@@ -215,7 +217,7 @@ def test_pulse_edges_on_substep_boundaries(substep, period, start, stop):
         duration=0.2, sampling_period=period, substep=substep,
         disturbance=(Pulse(start, stop, (1.0, 2.0, 3.0)),),
     )  # fmt: skip
-    D = _disturbance_table(sc)
+    D = disturbance_table(sc)
     k_on = round(start / substep)
     k_off = round(stop / substep)
     on = np.zeros(D.shape[0], dtype=bool)

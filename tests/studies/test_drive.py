@@ -13,7 +13,7 @@ from mwip.control import DSCNDO, LQI, DriveDSCNDO, DriveGains
 from mwip.plant.cases import CASES
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import make_controller, paper_protocol
-from mwip.sim.simulation import Scenario, SensorModel
+from mwip.sim.scenario import Scenario, SensorModel
 
 PROTOCOL = paper_protocol()
 BASE = PROTOCOL.scenario(CASES["case0"])
@@ -80,10 +80,10 @@ def test_loop_jacobian_agrees_with_the_simulator():
                   sensors=SensorModel(0.0, 0.0, 2**31))  # fmt: skip
     r = simulate(c, sc)
     from mwip.control import _kernels as k
-    from mwip.sim.simulation import _initial_encoders
+    from mwip.sim._kernels import initial_encoders
 
     s = np.array(sc.initial_state + (0.0, 0.0))
-    enc = _initial_encoders(sc.params.to_array(), tuple(s), 0.0, sc.sampling_period)
+    enc = initial_encoders(sc.params.to_array(), tuple(s), 0.0, sc.sampling_period)
     mem = c.reset([tilt, 0, 0, 0, 0])
     idx = [i for i in range(c.memory_size) if i != k.M_COUNT]
     x = np.concatenate([s[:6], enc, np.asarray(mem)[idx]])

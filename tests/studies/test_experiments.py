@@ -11,7 +11,7 @@ from mwip.control.catalog import CONTROLLERS
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CASES
 from mwip.sim.protocol import make_controller, paper_protocol
-from mwip.sim.simulation import SensorModel
+from mwip.sim.scenario import SensorModel
 from mwip.studies.reproduce import claim_holds, reproduce, run_study
 
 DATA = Path(__file__).parents[1] / "data"

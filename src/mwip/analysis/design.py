@@ -182,7 +182,7 @@ def _loop_check(name, controller, plant, protocol) -> Check:
 
 
 def _headroom_check(name, controller, case, protocol, loop_ok: bool = True) -> Check:
-    from mwip.sim.simulation import simulate
+    from mwip.sim.loop import simulate
 
     result = simulate(controller, protocol.scenario(case))
     limit = protocol.torque_limit

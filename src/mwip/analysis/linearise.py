@@ -32,7 +32,7 @@ _ONE = 1e-5
 class LoopJacobian(NamedTuple):
     """The Jacobian of one sample of the simulator's loop (:func:`sampled_loop_jacobian`):
     ``J`` on the vector of the loop's carried state entries ``carry`` (slots of
-    ``simulation.K_*``) followed by the controller memory entries ``memory`` (slots of
+    ``mwip.sim.slots.K_*``) followed by the controller memory entries ``memory`` (slots of
     ``control._kernels.M_*``), in that order."""
 
     J: np.ndarray
@@ -44,7 +44,7 @@ def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
                           eps: float = 1e-6) -> LoopJacobian:  # fmt: skip
     """The linearised sampled loop of a compiled ``controller`` on ``plant``: the
     Jacobian, by central differences, of one sample of the simulator's own compiled loop
-    (``simulation._run_compiled``: sensing, the controller with its memory, the
+    (``mwip.sim._kernels.run_loop``: sensing, the controller with its memory, the
     actuation, RK4) about the upright rest on flat ground (:func:`_rest_loop`).
 
     This is the one linearisation of the loop: :func:`sampled_loop_radius` (mwip design)
@@ -53,7 +53,7 @@ def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
     step counter is perturbed by ``eps``.
     """
     from mwip.control import _kernels as k
-    from mwip.sim.simulation import _run_compiled
+    from mwip.sim._kernels import run_loop
 
     L, C, carry0, mem0 = _rest_loop(controller, plant, protocol)
     size = mem0.size
@@ -70,7 +70,7 @@ def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
         mem[mem_idx] = v[n_free:]
         states = np.empty((2, 8))
         ys, us, sigs = np.empty((1, 5)), np.empty((1, 2)), np.empty((1, k.N_SIGNALS_ALL))
-        _run_compiled(L, C, carry, mem, states, ys, us, sigs)
+        run_loop(L, C, None, None, carry, mem, states, ys, us, sigs)
         return np.concatenate([carry[free], mem[mem_idx]])
 
     J = np.empty((n, n))
@@ -107,7 +107,7 @@ def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
 
 
 def _covariance_slots() -> frozenset:
-    from mwip.sim.simulation import K_OBS_L, K_OBS_R, K_TILT
+    from mwip.sim.slots import K_OBS_L, K_OBS_R, K_TILT
 
     # The Kalman filters' covariances evolve on their own (no measurement enters them):
     # held at their settled values, they are not modes of the loop.
@@ -152,14 +152,11 @@ def _rest_loop(controller, plant: RobotParams, protocol: Protocol):
     Motors are taken in the motoring direction (:func:`_motoring_branch`).
     """
     from mwip.control import _kernels as k
-    from mwip.sim.simulation import (
-        K_SIZE,
-        SensorModel,
-        _loop_start,
-        _run_compiled,
-        _unwrap_drive,
-        loop_inputs,
-    )
+    from mwip.sim._kernels import loop_start, run_loop
+    from mwip.sim.inputs import loop_inputs
+    from mwip.sim.loop import unwrap_drive
+    from mwip.sim.scenario import SensorModel
+    from mwip.sim.slots import K_SIZE
 
     sensors = SensorModel(tilt_noise=0.0, gyro_noise=0.0, encoder_cpr=0)
     imu = protocol.imu
@@ -170,7 +167,7 @@ def _rest_loop(controller, plant: RobotParams, protocol: Protocol):
         sensors=sensors, disturbance=(), duration=(settle + 2) * protocol.sampling_period,
         initial_state=(0.0,) * 6, fall_angle=math.pi, imu=imu,
     )  # fmt: skip
-    inner, motor_nominal = _unwrap_drive(controller, sc)
+    inner, motor_nominal = unwrap_drive(controller, sc)
     if sc.motor is not None:
         sc = sc.replace(motor=_motoring_branch(sc.motor))
         motor_nominal = _motoring_branch(motor_nominal)
@@ -191,10 +188,10 @@ def _rest_loop(controller, plant: RobotParams, protocol: Protocol):
     mem = np.zeros(size)
     if settle:
         L0 = window(0, settle)
-        _loop_start(L0, carry)
+        loop_start(L0, carry)
         states, ys = np.empty((settle + 1, 8)), np.empty((settle, 5))
         us, sigs = np.empty((settle, 2)), np.empty((settle, k.N_SIGNALS_ALL))
-        _run_compiled(L0, C, carry, mem, states, ys, us, sigs)
+        run_loop(L0, C, None, None, carry, mem, states, ys, us, sigs)
     else:
         mem[k.M_COUNT] = 100.0
     # One sample, not the first (no reset).
@@ -215,7 +212,7 @@ def loop_jacobian(controller: CompiledController, params: RobotParams | None = N
     through the memory, appear as eigenvalues at exactly 1 and are removed by
     :func:`loop_eigenvalues`.
     """
-    from mwip.sim.simulation import K_PREV_L, K_PREV_R
+    from mwip.sim.slots import K_PREV_L, K_PREV_R
 
     Ts = controller.sampling_period
     protocol = Protocol(sampling_period=Ts, substep=Ts / 5, pushes=())

@@ -11,7 +11,7 @@ reproduce :func:`mwip.simulate`'s run::
     response = loop.simulate()           # control.input_output_response
     theta = response.states[1]           # the plant's tilt at loop.timepts (rad)
 
-One sample of the python-control loop is one sample of :mod:`mwip.sim.simulation`: the plant's
+One sample of the python-control loop is one sample of :mod:`mwip.sim.loop`: the plant's
 outputs are the measurement ``y`` (noise, quantised encoders differenced over Ts, read by
 the same compiled sensor code), the controller's outputs the torque it asks for, and the
 plant's update clips it to the torque limit, holds it over Ts (after the actuation delay)
@@ -69,7 +69,8 @@ def _control():
 def _loop_data(scenario):
     # The scenario's external torques at the RK4 stage times and its sensor noise, as
     # mwip.simulate draws them.
-    from mwip.sim.simulation import loop_inputs, require_exact_grid
+    from mwip.sim.inputs import loop_inputs
+    from mwip.sim.scenario import require_exact_grid
 
     require_exact_grid(scenario, "the python-control plant")
     inputs = loop_inputs(scenario)
@@ -80,13 +81,13 @@ def plant_initial_state(scenario) -> np.ndarray:
     """The plant's state at t = 0 (:data:`PLANT_STATE_NAMES`): the scenario's initial
     state, encoders read one period earlier (extrapolated with the initial rates, as
     :func:`mwip.simulate` does) and no torque applied before."""
-    from mwip.sim.simulation import _initial_encoders
+    from mwip.sim._kernels import initial_encoders
 
     _, _, resolution = _loop_data(scenario)
     s0 = np.zeros(8)
     s0[: len(scenario.initial_state)] = scenario.initial_state
     P = scenario.params.to_array()
-    enc = _initial_encoders(P, tuple(s0), resolution, scenario.sampling_period)
+    enc = initial_encoders(P, tuple(s0), resolution, scenario.sampling_period)
     return np.concatenate([s0, enc, [0.0, 0.0]])
 
 
@@ -116,7 +117,7 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
         :data:`PLANT_STATE_NAMES`; start it from :func:`plant_initial_state`.
     """
     ct = _control()
-    from mwip.sim.simulation import _advance, _measure
+    from mwip.sim import _kernels as loop_kernels
 
     P = scenario.params.to_array()
     slope = scenario.slope
@@ -131,8 +132,8 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
     def measure(t, x):
         k = min(sample(t), n_steps - 1)
         y = np.empty(5)
-        enc = _measure(P, slope, tuple(x[:8]), resolution, Ts, noise[k, 0], noise[k, 1],
-                       x[8], x[9], y)  # fmt: skip
+        enc = loop_kernels.measure(P, slope, tuple(x[:8]), resolution, Ts, noise[k, 0],
+                                   noise[k, 1], x[8], x[9], y)  # fmt: skip
         return y, enc
 
     def output(t, x, u, params):
@@ -158,8 +159,8 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
         torque = np.clip(np.asarray(u, dtype=np.float64), -limit, limit)
         u_prev = np.asarray(x[10:12], dtype=np.float64)
         if rhs is None:
-            s = _advance(P, slope, tuple(x[:8]), u_prev[0], u_prev[1], torque[0], torque[1],
-                         n_delay, D, k * n_sub, n_sub, h)  # fmt: skip
+            s = loop_kernels.advance(P, slope, tuple(x[:8]), u_prev[0], u_prev[1], torque[0],
+                                     torque[1], n_delay, D, k * n_sub, n_sub, h)  # fmt: skip
         else:
             s = advance_rhs(x[:8], u_prev, torque, k * n_sub)
         return np.concatenate([s, enc, torque])

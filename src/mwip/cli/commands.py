@@ -231,9 +231,9 @@ def _cmd_reproduce(args) -> int:
 
 def _cmd_simulate(args) -> int:
     from mwip.plant.cases import get_case
+    from mwip.sim.loop import simulate
     from mwip.sim.metrics import run_metrics
     from mwip.sim.protocol import make_controller
-    from mwip.sim.simulation import simulate
 
     protocol = _protocol(args.scenario, args.gain, args.controller)
     if args.case == "custom":

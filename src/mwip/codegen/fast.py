@@ -534,7 +534,7 @@ def _step(cfg: _Config, mc: str) -> str:
               f"    mc = {mc}; /* Mc12 (19), + m12c (docs/rotor.md) */",
               "    det = M11M22_HAT - mc * mc; /* det M, psi-theta block */",
               "    bb = M33_HAT + IBL_HAT * (s * s); /* B = m33^ + Ibl^ sin^2 */",
-              "    /* N^(q, q') of (4), nominal, flat ground (mwip.plant.model._bias); the next",
+              "    /* N^(q, q') of (4), nominal, flat ground (mwip.plant._kernels.bias); the next",
               "     * step's observer update reuses it */",
               "    ald2 = y[4] * y[4];",
               "    n1 = NEG_M12_HAT * s * (y[1] * y[1] + ald2);",

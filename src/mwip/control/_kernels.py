@@ -14,7 +14,7 @@ import math
 
 from numba import njit
 
-from mwip.plant.model import I_B, I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22, I_M33, I_R, _bias
+from mwip.plant._kernels import I_B, I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22, I_M33, I_R, bias
 from mwip.plant.params import PARAM_LAYOUT
 
 KIND_ZERO = 0
@@ -89,7 +89,7 @@ Y_THETA, Y_THETA_DOT, Y_PSI_DOT, Y_ALPHA, Y_ALPHA_DOT = range(5)
 
 @njit(cache=True)
 def nominal(C, i):
-    """Nominal parameter ``i`` (an ``mwip.plant.model.I_*`` index) of configuration ``C``."""
+    """Nominal parameter ``i`` (an ``mwip.plant._kernels.I_*`` index) of configuration ``C``."""
     return C[C_NOM + i]
 
 
@@ -146,7 +146,7 @@ def _ndo_update(C, mem, mem_out):
     s = math.sin(th)
     c = math.cos(th)
     # N^(q, q') of (4), nominal, flat ground (the model's one definition).
-    N1, N2, N3 = _bias(m12, Ibl, Gb, s, c, psd, thd, ald)
+    N1, N2, N3 = bias(m12, Ibl, Gb, s, c, psd, thd, ald)
     w1 = N1 - (ur + ul) - xi1 * psd
     w2 = N2 + (ur + ul) - xi2 * thd
     w3 = N3 - kbr * (ur - ul) - xi3 * ald

@@ -26,9 +26,9 @@ as float64 arrays, returns two floats, uses only what numba compiles (numpy on a
 ``reset(params, y0, mem)`` (also ``@njit``) fills the memory for the first measurement
 (default: zeros). The loop clips the torques to the limit and hands nothing else back.
 
-:func:`mwip.sim.numba_loop.run_numba` runs a window with the sensing and actuation stages
-of :mod:`mwip.sim.simulation` (``_sense``, ``_actuate``) in the same order as
-``_run_compiled``; a test checks that a numba state feedback gives trajectories
+:func:`mwip.sim._kernels.run_loop_numba` runs a window: the simulator's one loop (the
+sample written once, the built-in controllers' loop) with this step function in place of
+the built-in kernels; a test checks that a numba state feedback gives trajectories
 bit-identical to the built-in :class:`~mwip.control.StateFeedback`. numba compiles the
 loop once per step function (first call only, a few seconds); the loop is not cached on
 disk (numba cannot cache functions passed as arguments).

@@ -17,10 +17,21 @@ from mwip.errors import ParameterError
 from mwip.plant.cases import CASES, Case, get_case
 from mwip.plant.motor import MotorParams
 from mwip.plant.robots import ROBOTS, get_robot
-from mwip.plant.sensors import IMU_LAYOUT
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, paper_protocol
-from mwip.sim.simulation import A_SIZE, STATUS_DIVERGED, STATUS_FELL, Z_SIZE, Scenario, SensorModel
+from mwip.sim.scenario import Scenario, SensorModel
+from mwip.sim.slots import (
+    CFG_SIZE,
+    DEV_SIZE,
+    K_S,
+    K_SIZE,
+    K_UL,
+    K_UR,
+    OBS_SIZE,
+    OBS_V_D,
+    W_CARRY,
+    W_SIZE,
+)
 from mwip.studies.montecarlo import draw_run
 
 #: Keys ``reset(options=...)`` accepts (Drive-v0 also takes ``command``).
@@ -29,7 +40,6 @@ RESET_OPTIONS = ("run", "slope", "sensors", "noise_seed")
 MOTOR_SPREAD_KEYS = ("resistance", "torque_constant", "coulomb_friction", "supply_voltage")
 #: Largest relative half-range of ``motor_spread``.
 MAX_MOTOR_SPREAD = 0.5
-_STATUS_TEXT = {kn.ST_FELL: STATUS_FELL, kn.ST_DIVERGED: STATUS_DIVERGED}
 _INT64_MAX = int(np.iinfo(np.int64).max)
 
 
@@ -166,9 +176,9 @@ class _Robots:
     def __init__(self, n: int, n_params: int, n_steps: int, imu: bool, obs_size: int):
         rows = n_steps + 1
         self.P = np.zeros((n, n_params))
-        self.K = np.zeros((n, kn.K_SIZE))
-        self.X = np.zeros((n, A_SIZE + Z_SIZE + len(IMU_LAYOUT)))
-        self.W = np.zeros((n, kn.W_SIZE))
+        self.K = np.zeros((n, CFG_SIZE))
+        self.X = np.zeros((n, DEV_SIZE))
+        self.W = np.zeros((n, W_SIZE))
         self.noise = np.zeros((n, rows, 2))
         self.imu_noise = np.zeros((n, rows if imu else 0, 9))
         self.command = np.zeros((n, rows, 2))
@@ -251,7 +261,7 @@ class _Episodes:
         self.sensors = sensors
         self.commands = commands
         self.task = kn.TASK_BALANCE if commands is None else kn.TASK_DRIVE
-        self.obs_size = 5 if commands is None else kn.OBS_OMEGA_D + 1
+        self.obs_size = OBS_V_D if commands is None else OBS_SIZE  # y, then the command
         self.reset_options = RESET_OPTIONS + (() if commands is None else ("command",))
         base = self._apply(protocol.scenario(case), slope, sensors)
         self.n_steps = base.n_steps
@@ -390,6 +400,6 @@ class _EpisodeFacts:
         """The robot of loop memory ``W`` in episode ``scenario`` (None: the default case)."""
         params = scenario.params if scenario is not None else self.case.plant
         slope = scenario.slope if scenario is not None else self.case.slope
-        return _render.frame(W[kn.W_STATE : kn.W_STATE + 8], params, slope,
-                             torque=(W[kn.W_U_R], W[kn.W_U_L]),
+        c = W[W_CARRY : W_CARRY + K_SIZE]
+        return _render.frame(c[K_S : K_S + 8], params, slope, torque=(c[K_UR], c[K_UL]),
                              torque_limit=self.torque_limit)  # fmt: skip

@@ -1,37 +1,40 @@
-"""Compiled step of the environments: the simulator's plant, sensors and actuator.
+"""Compiled step of the environments: the simulator's sample, cut where the controller sits.
 
-This module is the ONLY place in :mod:`mwip.envs` that uses the simulator's private
-kernels (``mwip.sim.simulation._loop_start``, ``_sense``, ``_actuate``, ``_finite``, the
-noise streams and the command table). One environment step is one sample of
-:func:`mwip.simulate`'s loop, cut where the controller sits:
+One environment step is one sample of :func:`mwip.simulate`'s loop, written once in
+:mod:`mwip.sim._kernels` and cut where the controller sits:
 
 - :func:`env_reset` does what ``simulate`` does before its first sample
-  (``_loop_start``: encoders one period before t = 0, no torque, the gyro bias) and
-  takes the first measurement (``_sense``);
-- :func:`env_step` takes the action as the controller's torque (clipped to the actuator
-  limit), moves the plant over one period with ``_actuate`` (zero-order hold, actuation
-  delay, external pushes; with DC motors the firmware's torque-to-duty conversion and
-  the voltage-driven motors), checks for a fall or divergence exactly as the simulator
-  does, and measures the new state for the next observation (``_sense``: today's tilt
-  sensor, or the IMU and its estimators).
+  (``loop_start``: encoders one period before t = 0, no torque, the gyro bias) and
+  takes the first observation with the loop's ``sample_start`` (the sensors);
+- :func:`env_step` takes the action as the controller's torque and runs the loop's
+  ``sample_end`` (the clip to the actuator limit, the plant over one period with the
+  zero-order hold, actuation delay, external pushes, with DC motors the firmware's
+  torque-to-duty conversion and the voltage-driven motors; the check for a fall or a
+  divergence), then ``sample_start`` of the next sample for the new observation
+  (today's tilt sensor, or the IMU and its estimators).
 
 So an environment driven with a controller's torques gives ``simulate``'s numbers bit for
 bit (``tests/envs/test_envs.py``). :func:`batch_step` runs :func:`env_step` for a range of
-robots in one compiled call that releases the GIL, so threads can share a batch.
+robots in one compiled call that releases the GIL, so threads can share a batch. A step
+ends with the loop's status codes (``CODE_*`` of :mod:`mwip.sim.slots`), or
+:data:`CODE_BAD_ACTION`.
 
-Arrays are read and written through the named slots below, never bare indices:
+Arrays are read and written through named slots, never bare indices: a robot's loop
+packed into rows is laid out in :mod:`mwip.sim.slots` (tables ``CONFIG``, ``DEVICES``,
+``MEMORY``, ``OBSERVATION``), with the loop's own slots inside:
 
 - ``P``: the plant, :meth:`mwip.RobotParams.to_array` layout;
-- ``K``: a robot's configuration (``K_*`` slots);
-- ``X``: a robot's devices, ``LoopInputs.act`` (``A_*`` slots of :mod:`mwip.sim.simulation`),
-  ``.sense`` (``Z_*``) and ``.imu`` one after the other (``X_ACT``, ``X_SENSE``,
-  ``X_IMU``);
-- ``W``: a robot's loop memory: the simulator's carried state (its ``K_*`` slots,
-  ``K_SIZE`` of them) then the ``W_*`` slots; changed only by these kernels;
+- ``K``: a robot's configuration (``CFG_*`` slots);
+- ``X``: a robot's devices (``DEV_*``): the loop's ``LoopInputs.act`` (``A_*``),
+  ``.sense`` (``Z_*``) and ``.imu``;
+- ``W``: a robot's loop memory (``W_*``): the loop's carried state (its ``K_*`` slots,
+  from ``W_CARRY``) then the episode's step count and start; changed only by these
+  kernels;
 - ``D``: external torques at the RK4 stage times, the simulator's table over
   ``n_steps + 1`` periods (shared by all robots: the pushes are the protocol's);
 - ``noise``, ``imu_noise``, ``command``: the episode's sensor noise, IMU standard normals
-  (no rows without an IMU) and command, one row per observation (``n_steps + 1``).
+  (no rows without an IMU) and command, one row per observation (``n_steps + 1``);
+- ``obs``: the observation (``OBS_*``): the measurement, in Drive then the command.
 """
 
 from __future__ import annotations
@@ -41,69 +44,46 @@ import math
 import numpy as np
 from numba import njit
 
-from mwip.plant.model import _forward_speed
-from mwip.sim import simulation as _sim
-from mwip.sim.simulation import (
-    A_SIZE,
+from mwip.plant._kernels import forward_speed
+from mwip.sim import inputs as sim_inputs
+from mwip.sim._kernels import loop_start, sample_end, sample_start
+from mwip.sim.inputs import IMUNoiseStream, LoopInputs, NoiseStream, loop_inputs
+from mwip.sim.scenario import Scenario
+from mwip.sim.slots import (
+    CFG_FALL,
+    CFG_H,
+    CFG_LIMIT,
+    CFG_NDELAY,
+    CFG_NSTEPS,
+    CFG_NSUB,
+    CFG_RES,
+    CFG_SIZE,
+    CFG_SLOPE,
+    CFG_TASK,
+    CFG_TS,
+    CODE_DIVERGED,
+    DEV_ACT,
+    DEV_IMU,
+    DEV_SENSE,
+    DEV_SIZE,
+    K_S,
+    K_SIZE,
+    OBS_OMEGA_D,
+    OBS_V_D,
+    W_CARRY,
+    W_SIZE,
+    W_STEP,
+    W_X0,
+    W_Y0,
     X_SIZE,
-    Z_SIZE,
-    LoopInputs,
-    Scenario,
-    _actuate,
-    _command_table,
-    _disturbance_table,
-    _finite,
-    _IMUNoiseStream,
-    _loop_start,
-    _NoiseStream,
-    _sense,
-    loop_inputs,
 )
-
-# Slots of the configuration row K (float64; counts stored as whole numbers).
-(
-    K_SLOPE,  # ground slope (rad)
-    K_RES,  # encoder resolution (rad per count); 0 = ideal encoders
-    K_TS,  # sampling period Ts (s)
-    K_H,  # RK4 substep (s)
-    K_NSUB,  # substeps per period
-    K_NDELAY,  # actuation delay (substeps)
-    K_LIMIT,  # actuator limit per wheel (N m); action 1 is this torque
-    K_FALL,  # fall angle (rad)
-    K_NSTEPS,  # steps per episode (truncation)
-    K_TASK,  # TASK_BALANCE or TASK_DRIVE: the reward, and whether obs carries the command
-) = range(10)
-K_SIZE = 10
 
 TASK_BALANCE = 0.0
 TASK_DRIVE = 1.0
 
-# Slots of the device row X: the simulator's act, sense and imu arrays, in that order.
-X_ACT = 0
-X_SENSE = X_ACT + A_SIZE
-X_IMU = X_SENSE + Z_SIZE
-
-# Slots of the loop memory W (float64): the simulator's carry first.
-W_STATE = _sim.K_S  # true 8-state [psi, theta, alpha, psi_dot, theta_dot, alpha_dot, x, y]
-W_ENC_R = _sim.K_PREV_R  # encoder readings at the last sample (rad of motor angle)
-W_ENC_L = _sim.K_PREV_L
-W_U_R = _sim.K_UR  # torque requested (after the limit) over the last period (N m)
-W_U_L = _sim.K_UL
-W_STEP = _sim.K_SIZE  # steps taken since reset
-W_X0 = W_STEP + 1  # axle position at reset (m)
-W_Y0 = W_STEP + 2
-W_SIZE = W_STEP + 3
-
-# Observation slots: the measurement y (5), then, in Drive, the command.
-OBS_Y = 0
-OBS_V_D = 5  # commanded forward speed (m/s)
-OBS_OMEGA_D = 6  # commanded yaw rate (rad/s)
-
-# Status codes returned by env_step.
-ST_RUNNING = 0
-ST_FELL = 1
-ST_DIVERGED = 2
-ST_BAD_ACTION = -1  # non-finite action: nothing was changed
+#: What :func:`env_step` returns for a non-finite action (nothing was changed); outside
+#: the loop's status codes, which are all >= 0.
+CODE_BAD_ACTION = -1
 
 # Balance reward (documented in BalanceEnv's docstring): each penalty is bounded and the
 # weights sum to 1, so a step's reward lies in [0, 1] and falling early never pays.
@@ -137,33 +117,37 @@ def loop_scalars(scenario: Scenario, motor_nominal) -> LoopInputs:
 
 
 def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
-    """The configuration row ``K`` (see the ``K_*`` slots) of an episode of ``n_steps``
+    """The configuration row ``K`` (the ``CFG_*`` slots) of an episode of ``n_steps``
     steps whose loop inputs are ``L`` (:func:`loop_scalars`)."""
-    K = np.empty(K_SIZE)
-    K[K_SLOPE] = L.slope
-    K[K_RES] = L.enc_res
-    K[K_TS] = L.Ts
-    K[K_H] = L.h
-    K[K_NSUB] = L.n_sub
-    K[K_NDELAY] = L.n_delay
-    K[K_LIMIT] = L.torque_limit
-    K[K_FALL] = L.fall_angle
-    K[K_NSTEPS] = n_steps
-    K[K_TASK] = task
+    K = np.empty(CFG_SIZE)
+    K[CFG_SLOPE] = L.slope
+    K[CFG_RES] = L.enc_res
+    K[CFG_TS] = L.Ts
+    K[CFG_H] = L.h
+    K[CFG_NSUB] = L.n_sub
+    K[CFG_NDELAY] = L.n_delay
+    K[CFG_LIMIT] = L.torque_limit
+    K[CFG_FALL] = L.fall_angle
+    K[CFG_NSTEPS] = n_steps
+    K[CFG_TASK] = task
     return K
 
 
 def devices(L: LoopInputs) -> np.ndarray:
     """The device row ``X`` of loop inputs ``L``: actuator (true and nominal motor),
     sensing and IMU configuration, as the simulator's ``loop_inputs`` builds them."""
-    return np.concatenate([L.act, L.sense, L.imu])
+    X = np.empty(DEV_SIZE)
+    X[DEV_ACT:DEV_SENSE] = L.act
+    X[DEV_SENSE:DEV_IMU] = L.sense
+    X[DEV_IMU:DEV_SIZE] = L.imu
+    return X
 
 
 def disturbance_table(scenario: Scenario) -> np.ndarray:
     """External torques at the RK4 stage times of the episode and one period more
     (``simulate``'s table for the first ``n_steps`` periods; the sensors of the
     observation after the last step read the row after them)."""
-    return _disturbance_table(scenario, 0, scenario.n_steps + 1)
+    return sim_inputs.disturbance_table(scenario, 0, scenario.n_steps + 1)
 
 
 def noise_table(scenario: Scenario) -> np.ndarray:
@@ -173,7 +157,7 @@ def noise_table(scenario: Scenario) -> np.ndarray:
     the last one is for the observation after the final step, which ``simulate`` does not
     take.
     """
-    return _NoiseStream(scenario).take(scenario.n_steps + 1)
+    return NoiseStream(scenario).take(scenario.n_steps + 1)
 
 
 def imu_noise_table(scenario: Scenario) -> np.ndarray:
@@ -181,27 +165,35 @@ def imu_noise_table(scenario: Scenario) -> np.ndarray:
     an IMU), extending ``simulate``'s draws as :func:`noise_table` does."""
     if scenario.imu is None:
         return np.zeros((0, 9))
-    return _IMUNoiseStream(scenario).take(scenario.n_steps + 1)
+    return IMUNoiseStream(scenario).take(scenario.n_steps + 1)
 
 
 def command_table(scenario: Scenario) -> np.ndarray:
     """The command at the ``n_steps + 1`` observation instants (zeros without one)."""
-    return _command_table(scenario, 0, scenario.n_steps + 1)
+    return sim_inputs.command_table(scenario, 0, scenario.n_steps + 1)
 
 
 def initial_memory(scenario: Scenario) -> np.ndarray:
     """The loop memory ``W`` before :func:`env_reset`: the initial state, nothing else."""
     W = np.zeros(W_SIZE)
     s0 = scenario.initial_state
-    W[W_STATE : W_STATE + len(s0)] = s0
-    W[W_X0] = W[W_STATE + 6]
-    W[W_Y0] = W[W_STATE + 7]
+    state = W_CARRY + K_S
+    W[state : state + len(s0)] = s0
+    W[W_X0] = W[state + 6]
+    W[W_Y0] = W[state + 7]
     return W
 
 
 @njit(cache=True, nogil=True)
-def _state(W):
-    return (W[0], W[1], W[2], W[3], W[4], W[5], W[6], W[7])
+def _carry(W):
+    """The loop's carried state inside the memory ``W`` (a view)."""
+    return W[W_CARRY : W_CARRY + K_SIZE]
+
+
+@njit(cache=True, nogil=True)
+def _state(c):
+    return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
+            c[K_S + 7])  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -209,22 +201,22 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
     """The simulator's loop inputs of one robot's episode (one window from sample 0)."""
     return LoopInputs(
         P=P,
-        slope=K[K_SLOPE],
-        s0=W[W_STATE : W_STATE + 8],
+        slope=K[CFG_SLOPE],
+        s0=W[W_CARRY + K_S : W_CARRY + K_S + 8],
         first_step=0,
-        n_steps=int(K[K_NSTEPS]) + 1,
-        n_sub=int(K[K_NSUB]),
-        h=K[K_H],
-        Ts=K[K_TS],
+        n_steps=int(K[CFG_NSTEPS]) + 1,
+        n_sub=int(K[CFG_NSUB]),
+        h=K[CFG_H],
+        Ts=K[CFG_TS],
         D=D,
         noise=noise,
-        enc_res=K[K_RES],
-        torque_limit=K[K_LIMIT],
-        fall_angle=K[K_FALL],
-        n_delay=int(K[K_NDELAY]),
-        act=X[X_ACT:X_SENSE],
-        sense=X[X_SENSE:X_IMU],
-        imu=X[X_IMU:],
+        enc_res=K[CFG_RES],
+        torque_limit=K[CFG_LIMIT],
+        fall_angle=K[CFG_FALL],
+        n_delay=int(K[CFG_NDELAY]),
+        act=X[DEV_ACT:DEV_SENSE],
+        sense=X[DEV_SENSE:DEV_IMU],
+        imu=X[DEV_IMU:DEV_SIZE],
         imu_noise=imu_noise,
         aux=np.empty((0, X_SIZE)),  # nothing recorded
         command=command,
@@ -235,10 +227,11 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
 
 
 @njit(cache=True, nogil=True)
-def _observe(L, K, W, s, step, obs):
-    """The observation at sample ``step``: the measurement, and in Drive the command."""
-    _sense(L, W, s, step, obs)
-    if K[K_TASK] == TASK_DRIVE:
+def _observe(L, K, c, s, step, obs):
+    """The observation at sample ``step``: the loop's start of that sample (the
+    measurement, carried state ``c``), and in Drive the command."""
+    sample_start(L, c, s, step, obs)
+    if K[CFG_TASK] == TASK_DRIVE:
         obs[OBS_V_D] = L.command[step, 0]
         obs[OBS_OMEGA_D] = L.command[step, 1]
 
@@ -247,18 +240,19 @@ def _observe(L, K, W, s, step, obs):
 def env_reset(P, K, X, W, D, noise, imu_noise, command, obs):
     """Start an episode from the state in ``W``: the loop's start, first observation."""
     L = _loop(P, K, X, D, noise, imu_noise, command, W)
-    _loop_start(L, W)
+    c = _carry(W)
+    loop_start(L, c)
     W[W_STEP] = 0.0
-    _observe(L, K, W, _state(W), 0, obs)
+    _observe(L, K, c, _state(c), 0, obs)
 
 
 @njit(cache=True, nogil=True)
 def _reward(P, K, W, s, command, step, u_r, u_l):
-    limit = K[K_LIMIT]
+    limit = K[CFG_LIMIT]
     effort = (u_r * u_r + u_l * u_l) / (2.0 * limit * limit)
     tilt = min(abs(s[1]) / TILT_SCALE, 1.0)
-    if K[K_TASK] == TASK_DRIVE:
-        v = _forward_speed(P, K[K_SLOPE], s[2], s[3], s[5])
+    if K[CFG_TASK] == TASK_DRIVE:
+        v = forward_speed(P, K[CFG_SLOPE], s[2], s[3], s[5])
         speed = min(abs(v - command[step, 0]) / SPEED_SCALE, 1.0)
         turn = min(abs(s[5] - command[step, 1]) / YAW_RATE_SCALE, 1.0)
         return (
@@ -282,30 +276,28 @@ def _reward(P, K, W, s, command, step, u_r, u_l):
 @njit(cache=True, nogil=True)
 def env_step(P, K, X, W, D, noise, imu_noise, command, action, obs):
     """One sample: ``action`` (fractions of the limit) over one period; returns
-    ``(reward, status)``, status one of the ``ST_*`` codes.
+    ``(reward, status)``, status one of the loop's ``CODE_*`` or :data:`CODE_BAD_ACTION`.
 
-    The new observation goes into ``obs``; after a divergence ``obs`` keeps the last one.
+    The end of the loop's sample with the action's torque (``sample_end``), then the
+    start of the next one (``sample_start``) for the new observation, which goes into
+    ``obs``; after a divergence ``obs`` keeps the last one.
     """
     a_r = action[0]
     a_l = action[1]
     if not (math.isfinite(a_r) and math.isfinite(a_l)):
-        return 0.0, ST_BAD_ACTION
-    limit = K[K_LIMIT]
+        return 0.0, CODE_BAD_ACTION
+    limit = K[CFG_LIMIT]
     u_r = min(max(a_r, -1.0), 1.0) * limit
     u_l = min(max(a_l, -1.0), 1.0) * limit
     L = _loop(P, K, X, D, noise, imu_noise, command, W)
+    c = _carry(W)
     step = int(W[W_STEP])
-    s = _actuate(L, W, _state(W), u_r, u_l, step)
-    for i in range(8):
-        W[W_STATE + i] = s[i]
-    W[W_U_R] = u_r
-    W[W_U_L] = u_l
+    s, u_r, u_l, status = sample_end(L, c, _state(c), step, u_r, u_l, None)
     W[W_STEP] = step + 1
-    if not _finite(s):
-        return 0.0, ST_DIVERGED
-    _observe(L, K, W, s, step + 1, obs)
+    if status == CODE_DIVERGED:
+        return 0.0, status
+    _observe(L, K, c, s, step + 1, obs)
     reward = _reward(P, K, W, s, command, step + 1, u_r, u_l)
-    status = ST_FELL if abs(s[1]) > K[K_FALL] else ST_RUNNING
     return reward, status
 
 

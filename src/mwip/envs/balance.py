@@ -8,12 +8,13 @@ from gymnasium import spaces
 
 from mwip.envs import _kernel as kn
 from mwip.envs import _render
-from mwip.envs._episodes import _STATUS_TEXT, RESET_OPTIONS, _action, _EpisodeFacts, _Episodes
+from mwip.envs._episodes import RESET_OPTIONS, _action, _EpisodeFacts, _Episodes
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
 from mwip.sim.protocol import Protocol
-from mwip.sim.simulation import STATUS_COMPLETED, Scenario, SensorModel
+from mwip.sim.scenario import Scenario, SensorModel
+from mwip.sim.slots import CODE_COMPLETED, K_S, STATUS_NAMES, W_CARRY, W_STEP
 
 __all__ = ["BalanceEnv", "RESET_OPTIONS"]
 
@@ -170,14 +171,14 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
         reward, status = kn.env_step(
             P, K, X, W, self._episodes.disturbance, noise, imu_noise, command, a, self._obs
         )
-        if status == kn.ST_BAD_ACTION:
+        if status == kn.CODE_BAD_ACTION:
             raise ParameterError(f"action = {action!r}: must be 2 finite numbers in [-1, 1]")
-        terminated = status != kn.ST_RUNNING
-        truncated = self._W[kn.W_STEP] >= self._episodes.n_steps
+        terminated = status != CODE_COMPLETED
+        truncated = self._W[W_STEP] >= self._episodes.n_steps
         info: dict = {}
         if terminated or truncated:
             self._ended = True
-            info["status"] = _STATUS_TEXT.get(status, STATUS_COMPLETED)
+            info["status"] = STATUS_NAMES[status]
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), reward, terminated, bool(truncated), info
@@ -208,9 +209,9 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
     @property
     def state(self) -> np.ndarray:
         """True 8-state now ``[psi, theta, alpha, psi_dot, theta_dot, alpha_dot, x, y]``."""
-        return self._W[kn.W_STATE : kn.W_STATE + 8].copy()
+        return self._W[W_CARRY + K_S : W_CARRY + K_S + 8].copy()
 
     @property
     def time(self) -> float:
         """Time since the episode started (s)."""
-        return self._W[kn.W_STEP] * self.sampling_period
+        return self._W[W_STEP] * self.sampling_period

@@ -12,12 +12,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mwip.envs import _kernel as kn
-from mwip.envs._episodes import _STATUS_TEXT, CommandDistribution, _EpisodeFacts, _Episodes
+from mwip.envs._episodes import CommandDistribution, _EpisodeFacts, _Episodes
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
 from mwip.sim.protocol import Protocol
-from mwip.sim.simulation import STATUS_COMPLETED, SensorModel
+from mwip.sim.scenario import SensorModel
+from mwip.sim.slots import CODE_COMPLETED, K_S, STATUS_NAMES, W_CARRY, W_STEP
 
 __all__ = ["BalanceVectorEnv", "DriveVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 
@@ -179,12 +180,12 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
         kn.batch_step(*args, *self._chunks[0])
         for future in others:
             future.result()
-        terminated = active & (self._status != kn.ST_RUNNING)
-        truncated = active & (self._W[:, kn.W_STEP] >= self._episodes.n_steps)
+        terminated = active & (self._status != CODE_COMPLETED)
+        truncated = active & (self._W[:, W_STEP] >= self._episodes.n_steps)
         infos: dict = {}
         ended = terminated | truncated
         for i in np.flatnonzero(ended):
-            status = _STATUS_TEXT.get(int(self._status[i]), STATUS_COMPLETED)
+            status = STATUS_NAMES[int(self._status[i])]
             infos = self._add_info(infos, {"status": status}, i)
         for i in np.flatnonzero(self._autoreset):
             self._reset_one(int(i), None, None)
@@ -212,7 +213,7 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
     @property
     def states(self) -> np.ndarray:
         """True 8-states of the robots, shape (num_envs, 8)."""
-        return self._W[:, kn.W_STATE : kn.W_STATE + 8].copy()
+        return self._W[:, W_CARRY + K_S : W_CARRY + K_S + 8].copy()
 
 
 class DriveVectorEnv(BalanceVectorEnv):

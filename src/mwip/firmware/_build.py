@@ -14,7 +14,7 @@ from mwip.control.base import CompiledController
 from mwip.errors import OutputExistsError, ParameterError, ToolchainError
 from mwip.firmware._targets import INSTALL_COMMAND, Target, get_target, require_tools
 from mwip.plant.motor import MotorParams
-from mwip.sim.simulation import Scenario
+from mwip.sim.scenario import Scenario
 
 __all__ = ["Firmware", "build_firmware", "WARNING_FLAGS"]
 

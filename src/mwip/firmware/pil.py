@@ -19,8 +19,11 @@ from mwip.control.base import CompiledController
 from mwip.errors import ControllerError
 from mwip.firmware._build import Firmware
 from mwip.firmware._link import Link
+from mwip.sim.inputs import loop_inputs
+from mwip.sim.loop import simulate
 from mwip.sim.metrics import run_metrics
-from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
+from mwip.sim.result import SimulationResult
+from mwip.sim.scenario import Scenario
 
 __all__ = ["PILController", "PILRun", "Agreement", "run_pil", "replay_python", "agreement"]
 

@@ -6,8 +6,8 @@ every period the simulated robot's raw readings (pitch gyro, accelerometer, enco
 counts) go to the chip over the emulated serial port, which runs the tilt filter, the
 wheel-speed estimator, the controller and the torque-to-duty conversion and answers with
 the duties that drive the simulated motors. :class:`PILIOController` is a ``raw_io``
-controller for :func:`mwip.simulate` (see ``mwip.sim.simulation._python_runner``), so the
-plant, the sensors and the protocol are those of any other run.
+controller for :func:`mwip.simulate` (see :mod:`mwip.sim.loop`, the loop for controllers
+in Python), so the plant, the sensors and the protocol are those of any other run.
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ from mwip.firmware._build import Firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, _closed_loop, replay_python
 from mwip.plant.motor import MotorParams
+from mwip.sim.inputs import loop_inputs
+from mwip.sim.loop import simulate
 from mwip.sim.metrics import run_metrics
-from mwip.sim.simulation import Scenario, SimulationResult, loop_inputs, simulate
+from mwip.sim.result import SimulationResult
+from mwip.sim.scenario import Scenario
 
 __all__ = ["PILIOController", "PILIORun", "IOAgreement", "run_pil_io", "io_agreement"]
 
@@ -34,7 +37,7 @@ class PILIOController(PILController):
     """The firmware with its io block on an emulated chip, as a ``raw_io`` controller.
 
     ``reset(counts)`` sends the encoder counts one period before the first sample,
-    ``step(memory, raw)`` one sample of raw readings (``mwip.sim.simulation.RAW_NAMES``) and
+    ``step(memory, raw)`` one sample of raw readings (``mwip.sim.slots.RAW_NAMES``) and
     returns the chip's torque command; ``duty(memory)`` the duties it answered with;
     ``applied`` is :class:`~mwip.firmware.pil.PILController`'s. The chip's y, duties and
     section counters are kept per step.
@@ -83,7 +86,7 @@ class PILIORun:
         The run; ``result.measurement`` is the loop's own estimate from the same readings.
     firmware : Firmware
     raw : ndarray, shape (n, 5)
-        The readings sent to the chip (``mwip.sim.simulation.RAW_NAMES``).
+        The readings sent to the chip (``mwip.sim.slots.RAW_NAMES``).
     counts_before : ndarray, shape (2,)
         The encoder counts sent with the reset.
     y_chip, duty_chip : ndarrays, shapes (n, 5) and (n, 2)

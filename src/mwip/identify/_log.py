@@ -185,7 +185,7 @@ class ExperimentLog:
 
     def saturated(self) -> np.ndarray:
         """Per sample: whether a wheel's torque is at the logged torque limit."""
-        from mwip.sim.simulation import AT_LIMIT
+        from mwip.sim.scenario import AT_LIMIT
 
         return np.any(np.abs(self.torque) >= self.torque_limit * AT_LIMIT, axis=1)
 
@@ -380,11 +380,11 @@ def log_from_result(result, *, name: str = "simulated", with_masses: bool = Fals
     """The identification log of a closed-loop simulation (``experiment = "balance"``).
 
     The encoder counts are ``floor(angle / res)`` of the motor angles the simulated
-    sensors saw (:func:`mwip.sim.simulation._encoder_angles` and the floor of ``_measure``), so
+    sensors saw (:func:`mwip.sim._kernels.encoder_angles` and the floor of ``measure``), so
     they reproduce the run's measured yaw and wheel speed; ``gyro`` and ``tilt`` are the
     measurement's, noise included; ``u`` the applied torques.
     """
-    from mwip.sim.simulation import _encoder_angles
+    from mwip.sim._kernels import encoder_angles
 
     scenario = result.scenario
     cpr = scenario.sensors.encoder_cpr
@@ -403,7 +403,7 @@ def log_from_result(result, *, name: str = "simulated", with_masses: bool = Fals
     res = 2.0 * math.pi / cpr
     counts = np.empty((n, 2), dtype=np.int64)
     for i in range(n):
-        phi_r, phi_l = _encoder_angles(P, result.state[i])
+        phi_r, phi_l = encoder_angles(P, result.state[i])
         counts[i] = (math.floor(phi_r / res), math.floor(phi_l / res))
     p = scenario.params
     return ExperimentLog(

@@ -1,7 +1,7 @@
 """The models the fit simulates, one per experiment, compiled (numba, ``cache=True``).
 
 - **balance**: the full flat-ground model (1)-(4), integrated by the simulator's own
-  :func:`mwip.plant.model._rk4_step` with the packed parameters built from the base parameters
+  :func:`mwip.plant._kernels.rk4_step` with the packed parameters built from the base parameters
   (the kernel reads only m11, m12, m22, m33, Ibl, Gb, Dw, Db, r, b on flat ground).
 - **swing** (robot hung by its axle, wheels held by the fixture): the theta row of (1)
   with psi' = psi'' = alpha' = 0, ``m22 theta'' - Gb sin(theta) + 2 Db theta' = -(u_r + u_l)``;
@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from mwip.plant.model import (
+from mwip.plant._kernels import (
     I_B,
     I_DB,
     I_DW,
@@ -36,7 +36,7 @@ from mwip.plant.model import (
     I_M22,
     I_M33,
     I_R,
-    _rk4_step,
+    rk4_step,
 )
 from mwip.plant.params import PARAM_LAYOUT
 
@@ -86,7 +86,7 @@ def balance_outputs(P, X0, starts, lengths, U, n_sub, h, out):
             out[i, 2] = s[0] + k_ * s[2] - s[1]
             out[i, 3] = s[0] - k_ * s[2] - s[1]
             for _ in range(n_sub):
-                s = _rk4_step(P, 0.0, s, U[i, 0], U[i, 1], z, z, z, h)
+                s = rk4_step(P, 0.0, s, U[i, 0], U[i, 1], z, z, z, h)
             if not (math.isfinite(s[1]) and abs(s[1]) < 10.0 and abs(s[4]) < 1e3):
                 bad = True
 
@@ -178,10 +178,10 @@ def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, 
     from types import SimpleNamespace
 
     from mwip.identify._log import ExperimentLog
-    from mwip.sim.simulation import _NoiseStream
+    from mwip.sim.inputs import NoiseStream
 
     n = len(torque)
-    noise = _NoiseStream(SimpleNamespace(sensors=sensors, seed=seed)).take(n)
+    noise = NoiseStream(SimpleNamespace(sensors=sensors, seed=seed)).take(n)
     cpr = sensors.encoder_cpr
     res = 2.0 * math.pi / cpr
     return ExperimentLog(
@@ -207,7 +207,7 @@ def spin_test(
 ):
     """A simulated wheels-up spin test: body held upside down (theta = pi), each wheel
     driven by ``torque`` (N, 2) N m from rest. Returns an :class:`ExperimentLog`."""
-    from mwip.sim.simulation import SensorModel
+    from mwip.sim.scenario import SensorModel
 
     sensors = sensors or SensorModel()
     U = np.ascontiguousarray(torque, dtype=np.float64)
@@ -255,7 +255,7 @@ def swing_test(
     """A simulated hanging-pendulum swing test: robot hung by its axle, wheels held, body
     released ``initial_angle`` rad from hanging straight down (theta = pi) and driven by
     the motor torques ``torque`` (N, 2). Returns an :class:`ExperimentLog`."""
-    from mwip.sim.simulation import SensorModel
+    from mwip.sim.scenario import SensorModel
 
     sensors = sensors or SensorModel()
     U = np.ascontiguousarray(torque, dtype=np.float64)

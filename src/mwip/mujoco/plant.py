@@ -75,9 +75,10 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from mwip.errors import ParameterError
-from mwip.plant.model import STATE_NAMES, _slope_terms
+from mwip.plant._kernels import slope_terms
+from mwip.plant.model import STATE_NAMES
 from mwip.plant.params import RobotParams
-from mwip.sim.simulation import register_plant
+from mwip.sim.loop import register_plant
 
 __all__ = [
     "MujocoOptions",
@@ -390,7 +391,7 @@ class MujocoPlant:
         s[: given.size] = given
         psi, theta, alpha, psi_d, theta_d, alpha_d, x, y = s
         p = self.params
-        delta, d1, _ = _slope_terms(self.slope, alpha)
+        delta, d1, _ = slope_terms(self.slope, alpha)
         phi = theta + delta
         heading = self._plane @ _rot_z(alpha)
         R = heading @ _rot_y(phi)
@@ -433,7 +434,7 @@ class MujocoPlant:
         alpha = wrapped + 2 * math.pi * turns
         self._alpha = alpha
         phi = math.atan2(up @ h, up @ n)
-        delta, d1, _ = _slope_terms(self.slope, alpha)
+        delta, d1, _ = slope_terms(self.slope, alpha)
         theta = phi - delta
         omega = R @ d.qvel[3:6]
         alpha_d = float(omega @ n)
@@ -455,7 +456,7 @@ class MujocoPlant:
         )
 
     def sensor_state(self) -> np.ndarray:
-        """The 8-state whose sensor readings (``simulation._measure``) are MuJoCo's.
+        """The 8-state whose sensor readings (``mwip.sim._kernels.measure``) are MuJoCo's.
 
         The encoders read the hinge angles and the gyro the body's pitch rate about the
         axle. With slip, the hinge difference is not ``2 (b/r) alpha``; this state has
@@ -471,7 +472,7 @@ class MujocoPlant:
         pitch_rate = float((R @ d.qvel[3:6]) @ R[:, 1])
         alpha_enc = (qh[0] - qh[1]) / (2 * k)
         alpha_enc_d = (vh[0] - vh[1]) / (2 * k)
-        _, d1, _ = _slope_terms(self.slope, alpha_enc)
+        _, d1, _ = slope_terms(self.slope, alpha_enc)
         theta_d = pitch_rate - d1 * alpha_enc_d
         out = s.copy()
         out[0] = 0.5 * (qh[0] + qh[1]) + s[1]
@@ -493,7 +494,7 @@ class MujocoPlant:
         if t1 or t2 or t3 or self._pushed:
             # Forces whose virtual work on any rolling motion is t1 dpsi + t2 dtheta +
             # t3 dalpha, with psi = mean hinge + theta and theta = phi - delta(alpha).
-            _, d1, _ = _slope_terms(self.slope, self._alpha)
+            _, d1, _ = slope_terms(self.slope, self._alpha)
             d.qfrc_applied[self._qvel_h] = 0.5 * t1
             d.ctrl[_PUSH] = t1 + t2
             d.xfrc_applied[self._body, 3:6] = (t3 - d1 * (t1 + t2)) * self._n
@@ -636,12 +637,16 @@ def simulate_mujoco(
         ``wheel_slip_l``, the speed (m/s) of each wheel's contact point over the ground
         at the sample instants (0 for rolling without slip).
     """
-    from mwip.sim import simulation as sim
+    from mwip.sim import _kernels as loop_kernels
+    from mwip.sim.inputs import NoiseStream
+    from mwip.sim.result import SimulationResult, status_message
+    from mwip.sim.scenario import Scenario, require_exact_grid, sample_disturbance
+    from mwip.sim.slots import CODE_COMPLETED, CODE_DIVERGED, CODE_FELL, STATUS_NAMES
 
-    scenario = scenario or sim.Scenario()
+    scenario = scenario or Scenario()
     if changes:
         scenario = scenario.replace(**changes)
-    sim.require_exact_grid(scenario, "the MuJoCo plant")
+    require_exact_grid(scenario, "the MuJoCo plant")
     ts = getattr(controller, "sampling_period", None)
     if ts is not None and not math.isclose(ts, scenario.sampling_period, rel_tol=1e-9):
         raise ParameterError(
@@ -667,9 +672,9 @@ def simulate_mujoco(
     n_steps = scenario.n_steps
     cpr = scenario.sensors.encoder_cpr
     res = 2.0 * math.pi / cpr if cpr > 0 else 0.0
-    noise = sim._NoiseStream(scenario).take(n_steps)  # the same draws as simulate()
+    noise = NoiseStream(scenario).take(n_steps)  # the same draws as simulate()
     t_mid = (np.arange(n_steps * per) + 0.5) * dt
-    D = sim._sample_disturbance(scenario.disturbance, t_mid)
+    D = sample_disturbance(scenario.disturbance, t_mid)
     limit = scenario.torque_limit
 
     states = np.full((n_steps + 1, 8), np.nan)
@@ -677,19 +682,19 @@ def simulate_mujoco(
     us = np.full((n_steps, 2), np.nan)
     states[0] = plant.state()
     sensed = tuple(plant.sensor_state())
-    prev_r, prev_l = sim._initial_encoders(P, sensed, res, Ts)
+    prev_r, prev_l = loop_kernels.initial_encoders(P, sensed, res, Ts)
     applied = getattr(controller, "applied", None)
     names = tuple(getattr(controller, "signal_names", ()))
     signals: dict[str, list] = {n: [] for n in names}
     slip = np.full((n_steps, 2), np.nan)
     memory = None
     u_prev = np.zeros(2)
-    n_done, status = n_steps, 0
+    n_done, status = n_steps, CODE_COMPLETED
     for step in range(n_steps):
         y = ys[step]
         slip[step] = plant.contact_slip()
         sensed = tuple(plant.sensor_state())
-        prev_r, prev_l = sim._measure(
+        prev_r, prev_l = loop_kernels.measure(
             P, scenario.slope, sensed, res, Ts, noise[step, 0], noise[step, 1], prev_r, prev_l, y
         )
         y_view = y.copy()
@@ -712,13 +717,13 @@ def simulate_mujoco(
         s = plant.state()
         states[step + 1] = s
         if not np.all(np.isfinite(s)):
-            n_done, status = step + 1, 2
+            n_done, status = step + 1, CODE_DIVERGED
             break
         if abs(s[1]) > scenario.fall_angle:
-            n_done, status = step + 1, 1
+            n_done, status = step + 1, CODE_FELL
             break
     name = getattr(controller, "name", type(controller).__name__)
-    return sim.SimulationResult(
+    return SimulationResult(
         time=np.arange(n_done + 1) * Ts,
         state=states[: n_done + 1].copy(),
         measurement=ys[:n_done].copy(),
@@ -728,8 +733,8 @@ def simulate_mujoco(
             "wheel_slip_r": slip[:n_done, 0].copy(),
             "wheel_slip_l": slip[:n_done, 1].copy(),
         },
-        status=sim.STATUS_NAMES[status],
-        message=sim._message(status, n_done, scenario, states[n_done]) + " (MuJoCo plant)",
+        status=STATUS_NAMES[status],
+        message=status_message(status, n_done, scenario, states[n_done]) + " (MuJoCo plant)",
         scenario=scenario,
         controller=str(name),
     )

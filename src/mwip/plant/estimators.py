@@ -1,9 +1,10 @@
 """Estimators as robot firmware runs them: tilt from gyro + accelerometer, wheel speed
 from encoder counts (docs/imu.md, section 5).
 
-Every estimator is a scalar numba kernel ``_x_step(config..., state..., measurement...)
--> new state`` with its memory explicit (tuples in, tuples out), and a numpy wrapper that
-runs it over a recorded signal.
+Every estimator is a scalar numba kernel ``x_step(config..., state..., measurement...)
+-> new state`` with its memory explicit (tuples in, tuples out), in
+:mod:`mwip.plant._kernels` (what the loop runs), and a numpy wrapper here that runs it over
+a recorded signal.
 
 Tilt (measurement: the pitch gyro rate and the accelerometer's forward and axial
 components; the accelerometer's tilt is ``atan2(-f_x, f_z)``, exact at rest):
@@ -32,6 +33,13 @@ from numba import njit
 
 from mwip import _checks
 from mwip.errors import ParameterError
+from mwip.plant._kernels import (
+    complementary_step,
+    difference_step,
+    lowpass_step,
+    observer_step,
+    tilt_kalman_step,
+)
 
 __all__ = [
     "complementary_filter",
@@ -40,115 +48,6 @@ __all__ = [
     "wheel_speed_lowpass",
     "wheel_speed_observer",
 ]
-
-
-# --------------------------------------------------------------------------------------
-# Kernels
-
-
-@njit(cache=True)
-def _accel_tilt(f_x, f_z):
-    """Tilt seen by the accelerometer: atan2(-f_x, f_z) (exact at rest, docs/imu.md)."""
-    return math.atan2(-f_x, f_z)
-
-
-@njit(cache=True)
-def _complementary_step(a, Ts, theta, gyro, f_x, f_z):
-    """Complementary filter: next tilt estimate (rad); ``a = tau / (tau + Ts)``."""
-    return a * (theta + Ts * gyro) + (1.0 - a) * _accel_tilt(f_x, f_z)
-
-
-@njit(cache=True)
-def _tilt_kalman_step(Ts, q_angle, q_bias, r_tilt, x, gyro, f_x, f_z):
-    """Kalman filter on [tilt, gyro bias]; ``x = (theta, bias, P11, P12, P22)``.
-
-    ``q_angle``, ``q_bias``: process noise variances per step (rad^2, (rad/s)^2);
-    ``r_tilt``: variance of the accelerometer tilt (rad^2). Returns the next ``x``.
-    """
-    th, b, p11, p12, p22 = x
-    # Predict: F = [[1, -Ts], [0, 1]].
-    th = th + Ts * (gyro - b)
-    p11 = p11 - 2.0 * Ts * p12 + Ts * Ts * p22 + q_angle
-    p12 = p12 - Ts * p22
-    p22 = p22 + q_bias
-    # Update with z = accelerometer tilt, H = [1, 0].
-    innov = _accel_tilt(f_x, f_z) - th
-    s = p11 + r_tilt
-    k1 = p11 / s
-    k2 = p12 / s
-    th = th + k1 * innov
-    b = b + k2 * innov
-    p22 = p22 - k2 * p12
-    p12 = p12 - k1 * p12
-    p11 = p11 - k1 * p11
-    return th, b, p11, p12, p22
-
-
-@njit(cache=True)
-def _difference_step(Ts, prev_angle, angle):
-    """Backward difference: (rate, new previous angle)."""
-    return (angle - prev_angle) / Ts, angle
-
-
-@njit(cache=True)
-def _lowpass_step(a, Ts, prev_angle, rate, angle):
-    """Differenced rate through a first-order low-pass, ``a = exp(-Ts / T)``:
-    (filtered rate, new previous angle)."""
-    raw = (angle - prev_angle) / Ts
-    return a * rate + (1.0 - a) * raw, angle
-
-
-@njit(cache=True)
-def _observer_step(Ts, q_jerk, res, x, angle):
-    """Constant-acceleration Kalman filter on the encoder angle.
-
-    ``x = (angle, rate, acc, P11, P12, P13, P22, P23, P33)``; ``q_jerk`` the white jerk's
-    spectral density (rad^2/s^5); ``res`` the encoder resolution (rad per count; the
-    measurement is the count interval's centre with variance res^2/12; res = 0: exact
-    angle with a tiny variance). Returns the next ``x``.
-    """
-    a0, a1, a2, p11, p12, p13, p22, p23, p33 = x
-    T = Ts
-    T2 = T * T
-    # Predict: F = [[1, T, T^2/2], [0, 1, T], [0, 0, 1]].
-    a0 = a0 + T * a1 + 0.5 * T2 * a2
-    a1 = a1 + T * a2
-    # F P F^T, written out (P symmetric).
-    f11 = p11 + 2.0 * T * p12 + T2 * (p13 + p22) + T2 * T * p23 + 0.25 * T2 * T2 * p33
-    f12 = p12 + T * (p13 + p22) + 1.5 * T2 * p23 + 0.5 * T2 * T * p33
-    f13 = p13 + T * p23 + 0.5 * T2 * p33
-    f22 = p22 + 2.0 * T * p23 + T2 * p33
-    f23 = p23 + T * p33
-    f33 = p33
-    q = q_jerk
-    p11 = f11 + q * T2 * T2 * T / 20.0
-    p12 = f12 + q * T2 * T2 / 8.0
-    p13 = f13 + q * T2 * T / 6.0
-    p22 = f22 + q * T2 * T / 3.0
-    p23 = f23 + q * T2 / 2.0
-    p33 = f33 + q * T
-    if res > 0.0:
-        z = angle + 0.5 * res  # floor quantisation: the true angle is in [z - res/2, z + res/2)
-        r = res * res / 12.0
-    else:
-        z = angle
-        r = 1e-18
-    innov = z - a0
-    s = p11 + r
-    k1 = p11 / s
-    k2 = p12 / s
-    k3 = p13 / s
-    a0 = a0 + k1 * innov
-    a1 = a1 + k2 * innov
-    a2 = a2 + k3 * innov
-    # P - K H P, H = [1, 0, 0].
-    n11 = p11 - k1 * p11
-    n12 = p12 - k1 * p12
-    n13 = p13 - k1 * p13
-    n22 = p22 - k2 * p12
-    n23 = p23 - k2 * p13
-    n33 = p33 - k3 * p13
-    return a0, a1, a2, n11, n12, n13, n22, n23, n33
 
 
 # --------------------------------------------------------------------------------------
@@ -170,7 +69,7 @@ def _period(Ts) -> float:
 def _run_complementary(a, Ts, theta0, gyro, f_x, f_z, out):
     th = theta0
     for k in range(gyro.size):
-        th = _complementary_step(a, Ts, th, gyro[k], f_x[k], f_z[k])
+        th = complementary_step(a, Ts, th, gyro[k], f_x[k], f_z[k])
         out[k] = th
 
 
@@ -201,7 +100,7 @@ def complementary_filter(
 @njit(cache=True)
 def _run_tilt_kalman(Ts, qa, qb, r, x, gyro, f_x, f_z, out_th, out_b):
     for k in range(gyro.size):
-        x = _tilt_kalman_step(Ts, qa, qb, r, x, gyro[k], f_x[k], f_z[k])
+        x = tilt_kalman_step(Ts, qa, qb, r, x, gyro[k], f_x[k], f_z[k])
         out_th[k] = x[0]
         out_b[k] = x[1]
 
@@ -241,7 +140,7 @@ def wheel_speed_difference(angle, *, sampling_period: float) -> np.ndarray:
     out = np.zeros(a.size)
     prev = a[0]
     for k in range(1, a.size):
-        out[k], prev = _difference_step(Ts, prev, a[k])
+        out[k], prev = difference_step(Ts, prev, a[k])
     return out
 
 
@@ -255,7 +154,7 @@ def wheel_speed_lowpass(angle, *, sampling_period: float, time_constant: float) 
     prev = a[0]
     rate = 0.0
     for k in range(1, a.size):
-        rate, prev = _lowpass_step(c, Ts, prev, rate, a[k])
+        rate, prev = lowpass_step(c, Ts, prev, rate, a[k])
         out[k] = rate
     return out
 
@@ -263,7 +162,7 @@ def wheel_speed_lowpass(angle, *, sampling_period: float, time_constant: float) 
 @njit(cache=True)
 def _run_observer(Ts, q, res, x, angle, out):
     for k in range(angle.size):
-        x = _observer_step(Ts, q, res, x, angle[k])
+        x = observer_step(Ts, q, res, x, angle[k])
         out[k] = x[1]
 
 

@@ -41,9 +41,10 @@ projection of the gravity vertical on the pitch plane. This is a point transform
 ``q'' = q_n'' - (delta'' alpha'^2 + delta' alpha'') [1, 1, 0]``.
 At ``slope = 0``, ``delta = 0`` and everything reduces to (1).
 
-The ``_``-prefixed functions are scalar kernels compiled with numba (``cache=True``); with
-``NUMBA_DISABLE_JIT=1`` they run as the same plain Python. ``P`` is the float64 array from
-:meth:`mwip.RobotParams.to_array` (indices below).
+The equations are written once, as scalar kernels compiled with numba, in
+:mod:`mwip.plant._kernels` (``slope_terms``, ``bias``, ``accel``, ``deriv8``, ``rk4_step``,
+``forward_speed``, ``energy``; equation numbers next to each line); the functions here
+take and return numpy arrays and call them.
 """
 
 from __future__ import annotations
@@ -51,9 +52,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from mwip.plant.params import PARAM_LAYOUT, RobotParams
+from mwip.plant import _kernels as kernels
+from mwip.plant._arrays import params_array, state_array, vector
+from mwip.plant.params import RobotParams
 
 __all__ = [
     "state_derivative",
@@ -74,225 +76,6 @@ __all__ = [
 ]
 
 STATE_NAMES = ("psi", "theta", "alpha", "psi_dot", "theta_dot", "alpha_dot", "x", "y")
-
-# Indices into the packed parameter array P.
-(
-    I_MB, I_MW, I_R, I_B, I_L, I_G, I_IXX, I_IYY, I_IZZ, I_IWA, I_IWD, I_DW, I_DB,
-    I_M11, I_M12, I_M22, I_M33, I_IBL, I_GB, I_JM, I_NG, I_M12C,
-) = range(len(PARAM_LAYOUT))  # fmt: skip
-
-
-@njit(cache=True)
-def _slope_terms(slope, alpha):
-    """delta(alpha) = atan(tan(slope) cos(alpha)) and its first two alpha-derivatives."""
-    if slope == 0.0:
-        return 0.0, 0.0, 0.0
-    t = math.tan(slope)
-    c = math.cos(alpha)
-    s = math.sin(alpha)
-    w = 1.0 + t * t * c * c
-    delta = math.atan(t * c)
-    d1 = -t * s / w
-    d2 = -t * c / w - 2.0 * t**3 * c * s * s / (w * w)
-    return delta, d1, d2
-
-
-@njit(cache=True)
-def _bias(m12, Ibl, Gb, s, c, psi_dot, theta_dot, alpha_dot):
-    """N(q, q') of (4) on flat ground, from ``s = sin(theta)``, ``c = cos(theta)``.
-
-    The nominal N^ of the NDO (:mod:`mwip.control._kernels`, the exported C) and
-    :func:`bias_vector` are this function. (:func:`_accel` writes the same terms in plane
-    coordinates with the slope's gravity; the symbolic test ties the two together.)
-    """
-    N1 = -m12 * s * (theta_dot * theta_dot + alpha_dot * alpha_dot)
-    N2 = -Ibl * s * c * alpha_dot * alpha_dot - Gb * s
-    N3 = 2.0 * Ibl * s * c * alpha_dot * theta_dot + m12 * s * alpha_dot * psi_dot
-    return N1, N2, N3
-
-
-@njit(cache=True)
-def _accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1, tau2, tau3):
-    """Accelerations (psi'', theta'', alpha'') and the plane-frame rate psi_n'.
-
-    Returns ``(psi_dd, theta_dd, alpha_dd, psi_n_dot)``.
-    """
-    m11 = P[I_M11]
-    m12 = P[I_M12]
-    m22 = P[I_M22]
-    m33 = P[I_M33]
-    Ibl = P[I_IBL]
-    Gb = P[I_GB]
-    Dw = P[I_DW]
-    Db = P[I_DB]
-    r = P[I_R]
-    b = P[I_B]
-    m12c = P[I_M12C]
-
-    delta, d1, d2 = _slope_terms(slope, alpha)
-    phi = theta + delta
-    phi_dot = theta_dot + d1 * alpha_dot
-    psin_dot = psi_dot + d1 * alpha_dot
-    sp = math.sin(phi)
-    cp = math.cos(phi)
-    ad2 = alpha_dot * alpha_dot
-
-    # Generalised external torque in plane coordinates: J^-T tau_ext.
-    tau3n = tau3 - d1 * (tau1 + tau2)
-    rel = phi_dot - psin_dot  # = theta' - psi', body rate relative to the wheels
-
-    # Right-hand sides of (1) in plane coordinates; gravity tilted by the slope.
-    rhs1 = m12 * sp * (phi_dot * phi_dot + ad2) - 2.0 * Dw * psin_dot + 2.0 * Db * rel
-    rhs1 += u_r + u_l + tau1  # (1), psi row
-    rhs2 = Ibl * sp * cp * ad2 - 2.0 * Db * rel - u_r - u_l + tau2  # (1), theta row
-    rhs3 = (
-        -2.0 * Ibl * sp * cp * alpha_dot * phi_dot
-        - m12 * sp * alpha_dot * psin_dot
-        - 2.0 * b * b / (r * r) * (Dw + Db) * alpha_dot
-        + b / r * (u_r - u_l)
-        + tau3n
-    )  # (1), alpha row
-    if slope == 0.0:
-        rhs2 += Gb * sp
-    else:
-        ss = math.sin(slope)
-        cs = math.cos(slope)
-        ca = math.cos(alpha)
-        sa = math.sin(alpha)
-        rhs1 -= (P[I_MB] + 2.0 * P[I_MW]) * P[I_G] * r * ss * ca
-        rhs2 += Gb * (sp * cs - cp * ss * ca)
-        rhs3 += Gb * ss * sp * sa
-
-    # M(phi) q_n'' = rhs, M from (4) with the rotors' constant coupling (docs/rotor.md).
-    mc = m12 * cp + m12c
-    det = m11 * m22 - mc * mc
-    psin_dd = (m22 * rhs1 - mc * rhs2) / det
-    phi_dd = (m11 * rhs2 - mc * rhs1) / det
-    alpha_dd = rhs3 / (Ibl * sp * sp + m33)
-
-    shift = d2 * ad2 + d1 * alpha_dd
-    return psin_dd - shift, phi_dd - shift, alpha_dd, psin_dot
-
-
-@njit(cache=True)
-def _forward_speed(P, slope, alpha, psi_dot, alpha_dot):
-    """Forward speed of the axle midpoint over the ground (m/s): ``r psi_n'``, with the
-    plane-frame wheel rate ``psi_n' = psi' + delta'(alpha) alpha'`` (module docstring)."""
-    _, d1, _ = _slope_terms(slope, alpha)
-    return P[I_R] * (psi_dot + d1 * alpha_dot)
-
-
-@njit(cache=True)
-def _forward_speeds(P, slope, states):
-    """:func:`_forward_speed` along a trajectory of 8-states (rows)."""
-    out = np.empty(states.shape[0])
-    for i in range(states.shape[0]):
-        out[i] = _forward_speed(P, slope, states[i, 2], states[i, 3], states[i, 5])
-    return out
-
-
-@njit(cache=True)
-def _deriv8(P, slope, s, u_r, u_l, tau1, tau2, tau3):
-    """Time derivative of the 8-state (tuple in, tuple out)."""
-    psi_dd, theta_dd, alpha_dd, psin_dot = _accel(
-        P, slope, s[1], s[2], s[3], s[4], s[5], u_r, u_l, tau1, tau2, tau3
-    )
-    # The forward speed r psi_n' (_forward_speed), from the psi_n' that _accel has just
-    # computed: calling _forward_speed here would evaluate the slope angles again at
-    # every RK4 stage (a third of the loop's time); a test checks the two agree.
-    v = P[I_R] * psin_dot
-    return (
-        s[3], s[4], s[5], psi_dd, theta_dd, alpha_dd,
-        v * math.cos(s[2]), v * math.sin(s[2]),
-    )  # fmt: skip
-
-
-@njit(cache=True)
-def _rk4_step(P, slope, s, u_r, u_l, tau_a, tau_m, tau_b, h):
-    """One classical RK4 step of the 8-state with the torque held (zero-order hold).
-
-    ``tau_a``, ``tau_m``, ``tau_b`` are the external torques (3-tuples) at the start,
-    middle and end of the step.
-    """
-    k1 = _deriv8(P, slope, s, u_r, u_l, tau_a[0], tau_a[1], tau_a[2])
-    h2 = 0.5 * h
-    s2 = (
-        s[0] + h2 * k1[0], s[1] + h2 * k1[1], s[2] + h2 * k1[2], s[3] + h2 * k1[3],
-        s[4] + h2 * k1[4], s[5] + h2 * k1[5], s[6] + h2 * k1[6], s[7] + h2 * k1[7],
-    )  # fmt: skip
-    k2 = _deriv8(P, slope, s2, u_r, u_l, tau_m[0], tau_m[1], tau_m[2])
-    s3 = (
-        s[0] + h2 * k2[0], s[1] + h2 * k2[1], s[2] + h2 * k2[2], s[3] + h2 * k2[3],
-        s[4] + h2 * k2[4], s[5] + h2 * k2[5], s[6] + h2 * k2[6], s[7] + h2 * k2[7],
-    )  # fmt: skip
-    k3 = _deriv8(P, slope, s3, u_r, u_l, tau_m[0], tau_m[1], tau_m[2])
-    s4 = (
-        s[0] + h * k3[0], s[1] + h * k3[1], s[2] + h * k3[2], s[3] + h * k3[3],
-        s[4] + h * k3[4], s[5] + h * k3[5], s[6] + h * k3[6], s[7] + h * k3[7],
-    )  # fmt: skip
-    k4 = _deriv8(P, slope, s4, u_r, u_l, tau_b[0], tau_b[1], tau_b[2])
-    h6 = h / 6.0
-    return (
-        s[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-        s[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-        s[2] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
-        s[3] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
-        s[4] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
-        s[5] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
-        s[6] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
-        s[7] + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
-    )
-
-
-@njit(cache=True)
-def _energy(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, x):
-    """Kinetic plus potential energy (J); potential measured from the axle height at x = 0."""
-    delta, d1, _ = _slope_terms(slope, alpha)
-    phi = theta + delta
-    phi_dot = theta_dot + d1 * alpha_dot
-    psin_dot = psi_dot + d1 * alpha_dot
-    cp = math.cos(phi)
-    sp = math.sin(phi)
-    kinetic = 0.5 * (
-        P[I_M11] * psin_dot * psin_dot
-        + 2.0 * (P[I_M12] * cp + P[I_M12C]) * psin_dot * phi_dot
-        + P[I_M22] * phi_dot * phi_dot
-        + (P[I_IBL] * sp * sp + P[I_M33]) * alpha_dot * alpha_dot
-    )
-    ss = math.sin(slope)
-    cs = math.cos(slope)
-    # Body CoM height above the axle: l (sin(phi) sin(slope) cos(alpha) + cos(phi) cos(slope)).
-    potential = (P[I_MB] + 2.0 * P[I_MW]) * P[I_G] * ss * x + P[I_GB] * (
-        sp * ss * math.cos(alpha) + cp * cs
-    )
-    return kinetic + potential
-
-
-# --------------------------------------------------------------------------------------
-# Public API (numpy in, numpy out).
-
-
-def _params_array(params: RobotParams) -> np.ndarray:
-    if not isinstance(params, RobotParams):
-        raise TypeError(f"params must be a RobotParams, got {type(params).__name__}")
-    return params.to_array()
-
-
-def _vector(value, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
-    return arr
-
-
-def _state(state) -> np.ndarray:
-    arr = np.asarray(state, dtype=np.float64)
-    if arr.shape not in ((6,), (8,)):
-        raise ValueError(
-            f"state must have 6 entries [psi, theta, alpha, psi_dot, theta_dot, alpha_dot] "
-            f"or 8 (plus x, y); got shape {arr.shape}"
-        )
-    return arr
 
 
 def state_derivative(
@@ -323,13 +106,13 @@ def state_derivative(
     -------
     ndarray, same shape as ``state``.
     """
-    P = _params_array(params)
-    s = _state(state)
-    u = _vector(torque, 2, "torque")
-    tau = _vector(tau_ext, 3, "tau_ext")
+    P = params_array(params)
+    s = state_array(state)
+    u = vector(torque, 2, "torque")
+    tau = vector(tau_ext, 3, "tau_ext")
     full = np.zeros(8)
     full[: s.size] = s
-    d = _deriv8(P, float(slope), tuple(full), u[0], u[1], tau[0], tau[1], tau[2])
+    d = kernels.deriv8(P, float(slope), tuple(full), u[0], u[1], tau[0], tau[1], tau[2])
     return np.array(d[: s.size])
 
 
@@ -339,10 +122,10 @@ def energy(params: RobotParams, state, *, slope: float = 0.0) -> float:
     On a slope the potential depends on the along-slope position ``x``, so pass the
     8-entry state there (a 6-entry state is taken at ``x = 0``).
     """
-    P = _params_array(params)
-    s = _state(state)
+    P = params_array(params)
+    s = state_array(state)
     x = s[6] if s.size == 8 else 0.0
-    return float(_energy(P, float(slope), s[1], s[2], s[3], s[4], s[5], x))
+    return float(kernels.energy(P, float(slope), s[1], s[2], s[3], s[4], s[5], x))
 
 
 def power_balance(
@@ -355,10 +138,10 @@ def power_balance(
     with ``F`` from the dissipation function (2).
     """
     p = params
-    s = _state(state)
-    u = _vector(torque, 2, "torque")
-    tau = _vector(tau_ext, 3, "tau_ext")
-    _, d1, _ = _slope_terms(float(slope), s[2])
+    s = state_array(state)
+    u = vector(torque, 2, "torque")
+    tau = vector(tau_ext, 3, "tau_ext")
+    _, d1, _ = kernels.slope_terms(float(slope), s[2])
     psi_dot, theta_dot, alpha_dot = s[3], s[4], s[5]
     rel_r = psi_dot + p.b / p.r * alpha_dot - theta_dot
     rel_l = psi_dot - p.b / p.r * alpha_dot - theta_dot
@@ -385,17 +168,19 @@ def mass_matrix(params: RobotParams, theta: float) -> np.ndarray:
 
 def bias_vector(params: RobotParams, theta: float, q_dot) -> np.ndarray:
     """N(q, q') of (4): Coriolis, centrifugal, nonholonomic and gravity terms (flat ground)."""
-    psi_dot, theta_dot, alpha_dot = _vector(q_dot, 3, "q_dot")
+    psi_dot, theta_dot, alpha_dot = vector(q_dot, 3, "q_dot")
     theta = float(theta)
     p = params
     return np.array(
-        _bias(p.m12, p.Ibl, p.Gb, math.sin(theta), math.cos(theta), psi_dot, theta_dot, alpha_dot)
+        kernels.bias(
+            p.m12, p.Ibl, p.Gb, math.sin(theta), math.cos(theta), psi_dot, theta_dot, alpha_dot
+        )
     )
 
 
 def friction_vector(params: RobotParams, q_dot) -> np.ndarray:
     """F(q') = dD/dq' of (4), from the dissipation function (2)."""
-    psi_dot, theta_dot, alpha_dot = _vector(q_dot, 3, "q_dot")
+    psi_dot, theta_dot, alpha_dot = vector(q_dot, 3, "q_dot")
     rel = theta_dot - psi_dot
     return np.array(
         [
@@ -418,7 +203,7 @@ def slope_angles(slope: float, alpha: float) -> tuple[float, float, float]:
     ``delta`` is how far the gravity vertical, projected on the pitch plane, leans forward
     from the plane normal: plane pitch ``phi = theta + delta``.
     """
-    return _slope_terms(float(slope), float(alpha))
+    return kernels.slope_terms(float(slope), float(alpha))
 
 
 def lumped_disturbance(
@@ -435,12 +220,12 @@ def lumped_disturbance(
     the rest the ``plant``, and q'' the plant's acceleration at ``state`` under ``torque``:
     what makes ``M^ q'' + N^ = Eu u + tau_d`` hold exactly.
     """
-    s = _state(state)
+    s = state_array(state)
     theta = s[1]
     q_dot = s[3:6]
     q_dd = state_derivative(plant, s[:6], torque, tau_ext=tau_ext)[3:6]
     return (
-        _vector(tau_ext, 3, "tau_ext")
+        vector(tau_ext, 3, "tau_ext")
         + (mass_matrix(nominal, theta) - mass_matrix(plant, theta)) @ q_dd
         + bias_vector(nominal, theta, q_dot)
         - bias_vector(plant, theta, q_dot)

@@ -17,8 +17,9 @@ wheel torque ``u_i`` (N m)   ``N eta tau_in`` when the motor drives (``tau_in w 
 ``N`` the robot's :attr:`mwip.RobotParams.gear_ratio`; the rotor's inertia is part of the
 robot model (``docs/rotor.md``), so ``u_i`` is exactly the model's wheel torque input.
 
-The ``_``-prefixed functions are scalar numba kernels (``cache=True``) with explicit
-state (the two currents when ``L > 0``); ``Mp`` is :meth:`MotorParams.to_array`.
+The compiled scalar kernels (explicit state: the two currents when ``L > 0``; ``Mp`` is
+:meth:`MotorParams.to_array`) are in :mod:`mwip.plant._kernels` (``drive``,
+``shaft_speeds``, ``torque_to_duty``); the functions here wrap them.
 """
 
 from __future__ import annotations
@@ -27,10 +28,11 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import njit
 
 from mwip import _checks
 from mwip.errors import ParameterError
+from mwip.plant import _kernels as kernels
+from mwip.plant._kernels import MOTOR_LAYOUT
 from mwip.plant.params import RobotParams
 
 __all__ = [
@@ -42,20 +44,6 @@ __all__ = [
     "shaft_speeds",
     "torque_to_duty",
 ]
-
-MOTOR_LAYOUT = (
-    "supply_voltage", "resistance", "inductance", "torque_constant", "back_emf_constant",
-    "gear_efficiency", "coulomb_friction", "coulomb_speed", "deadband_voltage",
-    "current_limit", "supply_resistance",
-)  # fmt: skip
-(
-    I_VS, I_RES, I_IND, I_KT, I_KB, I_ETA, I_TC, I_WC, I_VDB, I_IMAX, I_RS,
-) = range(len(MOTOR_LAYOUT))  # fmt: skip
-
-# The supply-sag fixed point: stop when the bus voltage moves by less than this fraction
-# of the supply voltage (it contracts by 2 R_s / R < 1 per pass, see MotorParams).
-_SAG_RTOL = 1e-14
-_SAG_MAX_ITER = 200
 
 
 @dataclass(frozen=True)
@@ -155,136 +143,6 @@ class MotorParams:
 
 
 # --------------------------------------------------------------------------------------
-# Kernels
-
-
-@njit(cache=True)
-def _effective_duty(Mp, duty):
-    """Duty clipped to [-1, 1] with the deadband removed."""
-    d = min(max(duty, -1.0), 1.0)
-    a = abs(d) - Mp[I_VDB] / Mp[I_VS]
-    if a <= 0.0:
-        return 0.0
-    return a if d > 0.0 else -a
-
-
-@njit(cache=True)
-def _wheel_electrics(Mp, d, v_bus, w, i_state):
-    """One motor at bus voltage ``v_bus``: (current, current rate, terminal voltage,
-    bus current).
-
-    With ``L = 0`` the current is algebraic and ``i_state`` is ignored; with ``L > 0`` it
-    is ``i_state``. At the current limit the driver lowers the terminal voltage to hold
-    the current (``L = 0``: ``i = +-I_max``; ``L > 0``: ``i' = 0`` while pushing outward).
-    """
-    R = Mp[I_RES]
-    L = Mp[I_IND]
-    imax = Mp[I_IMAX]
-    emf = Mp[I_KB] * w
-    v = d * v_bus
-    limited = False
-    if L == 0.0:
-        i = (v - emf) / R
-        di = 0.0
-        if i > imax or i < -imax:
-            i = imax if i > 0.0 else -imax
-            limited = True
-    else:
-        i = i_state
-        di = (v - R * i - emf) / L
-        if (i >= imax and di > 0.0) or (i <= -imax and di < 0.0):
-            di = 0.0
-            limited = True
-    if limited:
-        # The driver chops: terminal voltage R i + K_b w, duty v / v_bus; the bridge
-        # passes power unchanged, v_bus i_bus = v i.
-        v = R * i + emf
-        return i, di, v, v * i / v_bus
-    return i, di, v, d * i
-
-
-@njit(cache=True)
-def _drive(Mp, N, duty_r, duty_l, w_r, w_l, i_r, i_l):
-    """Both motors on one supply.
-
-    Parameters: duties (commands in [-1, 1]), motor shaft speeds ``w = N (psi_i' -
-    theta')`` (rad/s), current states (A; used only when ``L > 0``).
-
-    Returns ``(u_r, u_l, i_r, i_l, di_r, di_l, v_bus, v_r, v_l)``: wheel torques (N m),
-    currents (A), current rates (A/s; 0 when ``L = 0``), bus and terminal voltages (V).
-    """
-    d_r = _effective_duty(Mp, duty_r)
-    d_l = _effective_duty(Mp, duty_l)
-    Vs = Mp[I_VS]
-    Rs = Mp[I_RS]
-    v_bus = Vs
-    a_r = _wheel_electrics(Mp, d_r, v_bus, w_r, i_r)
-    a_l = _wheel_electrics(Mp, d_l, v_bus, w_l, i_l)
-    if Rs > 0.0:
-        # v_bus = Vs - Rs i_bus(v_bus): a contraction (factor <= 2 Rs / R < 1).
-        for _ in range(_SAG_MAX_ITER):
-            v_new = Vs - Rs * (a_r[3] + a_l[3])
-            done = abs(v_new - v_bus) <= _SAG_RTOL * Vs
-            v_bus = v_new
-            a_r = _wheel_electrics(Mp, d_r, v_bus, w_r, i_r)
-            a_l = _wheel_electrics(Mp, d_l, v_bus, w_l, i_l)
-            if done:
-                break
-    u_r = _wheel_torque(Mp, N, a_r[0], w_r)
-    u_l = _wheel_torque(Mp, N, a_l[0], w_l)
-    return u_r, u_l, a_r[0], a_l[0], a_r[1], a_l[1], v_bus, a_r[2], a_l[2]
-
-
-@njit(cache=True)
-def _gear_input_torque(Mp, i, w):
-    """Torque into the gearbox: electromagnetic torque minus Coulomb friction."""
-    return Mp[I_KT] * i - Mp[I_TC] * math.tanh(w / Mp[I_WC])
-
-
-@njit(cache=True)
-def _wheel_torque(Mp, N, i, w):
-    """Wheel torque from current ``i`` at shaft speed ``w``, gear efficiency by direction
-    of the power flow."""
-    tau_in = _gear_input_torque(Mp, i, w)
-    if tau_in * w >= 0.0:  # the motor drives the wheel
-        return N * Mp[I_ETA] * tau_in
-    return N * tau_in / Mp[I_ETA]  # the wheel drives the motor
-
-
-@njit(cache=True)
-def _shaft_speeds(N, k, psi_dot, theta_dot, alpha_dot):
-    """Motor shaft speeds ``N (psi_i' - theta')``, ``k = b / r``; the same on a slope
-    (the tilt shift cancels in psi_i - theta, docs/slope.md)."""
-    return (
-        N * (psi_dot + k * alpha_dot - theta_dot),
-        N * (psi_dot - k * alpha_dot - theta_dot),
-    )
-
-
-@njit(cache=True)
-def _torque_to_duty(Mn, N, u, w_rel):
-    """Firmware conversion: the duty that makes the NOMINAL motor ``Mn`` deliver wheel
-    torque ``u`` (N m) at the measured wheel rate relative to the body ``w_rel`` (rad/s).
-
-    Inverts ``_wheel_torque`` and the current law for ``L = 0`` without sag or current
-    limit: gear efficiency by power direction, Coulomb friction and deadband
-    compensated; clipped to [-1, 1].
-    """
-    w = N * w_rel
-    eta = Mn[I_ETA]
-    tau_in = u / (N * eta) if u * w >= 0.0 else u * eta / N
-    i = (tau_in + Mn[I_TC] * math.tanh(w / Mn[I_WC])) / Mn[I_KT]
-    v = Mn[I_RES] * i + Mn[I_KB] * w  # V = R u / (N K_t eta) + K_b N w_rel (motoring)
-    d = v / Mn[I_VS]
-    db = Mn[I_VDB] / Mn[I_VS]
-    if d > 0.0:
-        d += db
-    elif d < 0.0:
-        d -= db
-    return min(max(d, -1.0), 1.0)
-
-
-# --------------------------------------------------------------------------------------
 # Public wrappers
 
 
@@ -343,7 +201,7 @@ def drive(
     d = _pair(duty, "duty")
     w = _pair(shaft_speed, "shaft_speed")
     i = _pair(current, "current")
-    out = _drive(Mp, _gear(gear_ratio), d[0], d[1], w[0], w[1], i[0], i[1])
+    out = kernels.drive(Mp, _gear(gear_ratio), d[0], d[1], w[0], w[1], i[0], i[1])
     return DriveOutput(
         torque=np.array(out[0:2]),
         current=np.array(out[2:4]),
@@ -357,7 +215,7 @@ def shaft_speeds(params: RobotParams, state) -> np.ndarray:
     """Motor shaft speeds ``N (psi_i' - theta')`` (rad/s) of a model state (6 or 8)."""
     s = np.asarray(state, dtype=np.float64)
     k = params.b / params.r
-    return np.array(_shaft_speeds(params.gear_ratio, k, s[3], s[4], s[5]))
+    return np.array(kernels.shaft_speeds(params.gear_ratio, k, s[3], s[4], s[5]))
 
 
 def drive_power_balance(
@@ -384,7 +242,7 @@ def drive_power_balance(
     i = out.current
     di = out.current_rate
     v = out.terminal_voltage
-    tau_in = np.array([_gear_input_torque(Mp, i[j], w[j]) for j in range(2)])
+    tau_in = np.array([kernels.gear_input_torque(Mp, i[j], w[j]) for j in range(2)])
     mech = out.torque * w / N
     bus_current = float(np.sum(v * i)) / out.bus_voltage
     return {
@@ -413,4 +271,4 @@ def torque_to_duty(
     N = _gear(gear_ratio)
     u = _pair(torque, "torque")
     w = _pair(wheel_rate, "wheel_rate")
-    return np.array([_torque_to_duty(Mn, N, u[j], w[j]) for j in range(2)])
+    return np.array([kernels.torque_to_duty(Mn, N, u[j], w[j]) for j in range(2)])

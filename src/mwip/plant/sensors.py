@@ -11,15 +11,17 @@ Body-frame components are ``[B.x, B.y, B.z]``: forward, left, up the body axis.
   accelerations (:func:`mwip.plant.model.state_derivative`), so it contains the robot's own
   acceleration, the yaw terms (turn centripetal, spin, Euler) and the slope.
 - Gyro: the body's angular velocity in body components, ``[-alpha' sin(phi), phi',
-  alpha' cos(phi)]``; its pitch component phi' is what ``mwip.sim.simulation`` feeds the
-  controller as theta_dot.
+  alpha' cos(phi)]``; its pitch component phi' is what the loop (:mod:`mwip.sim.loop`)
+  feeds the controller as theta_dot.
 - Sensor errors (:class:`IMUParams`): white noise per sample, constant accelerometer bias,
   gyro bias with a random walk.
 - Encoders: quantised angle of the wheel relative to the body, counted on the motor shaft
   (``cpr x N`` counts per wheel revolution) or on the wheel.
 
-The ``_``-prefixed functions are numba kernels with explicit state; noise enters as
-standard-normal draws passed in by the caller (seeded by the loop), never drawn inside.
+The compiled scalar kernels (explicit state; noise enters as standard-normal draws passed
+in by the caller, seeded by the loop, never drawn inside) are in :mod:`mwip.plant._kernels`
+(``specific_force_at``, ``body_rates``, ``imu_sample``, ``quantise``); the functions here
+wrap them.
 """
 
 from __future__ import annotations
@@ -28,11 +30,12 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import njit
 
 from mwip import _checks
 from mwip.errors import ParameterError
-from mwip.plant.model import I_G, I_R, _accel, _params_array, _slope_terms, _state, _vector
+from mwip.plant import _kernels as kernels
+from mwip.plant._arrays import params_array, state_array, vector
+from mwip.plant._kernels import IMU_LAYOUT
 from mwip.plant.params import RobotParams
 
 __all__ = [
@@ -44,15 +47,6 @@ __all__ = [
     "encoder_resolution",
     "quantise",
 ]
-
-IMU_LAYOUT = (
-    "forward", "lateral", "up",
-    "accel_noise", "accel_bias_x", "accel_bias_y", "accel_bias_z",
-    "gyro_noise", "gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "gyro_bias_walk",
-)  # fmt: skip
-(
-    I_FWD, I_LAT, I_UP, I_AN, I_ABX, I_ABY, I_ABZ, I_GN, I_GBX, I_GBY, I_GBZ, I_GBW,
-) = range(len(IMU_LAYOUT))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -124,106 +118,6 @@ class IMUParams:
 
 
 # --------------------------------------------------------------------------------------
-# Kernels
-
-
-@njit(cache=True)
-def _cross(a0, a1, a2, b0, b1, b2):
-    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-
-
-@njit(cache=True)
-def _specific_force(P, slope, s, psi_dd, theta_dd, alpha_dd, fwd, lat, up):
-    """Specific force (m/s^2) at the IMU point in body components, from the state ``s``
-    (8-tuple or array) and the accelerations (psi'', theta'', alpha'') of the model.
-
-    Vectors are written in the orthonormal basis (A.x, A.y, P.z) and turned into body
-    components at the end (docs/imu.md).
-    """
-    alpha = s[2]
-    alpha_dot = s[5]
-    delta, d1, d2 = _slope_terms(slope, alpha)
-    phi = s[1] + delta
-    phi_dot = s[4] + d1 * alpha_dot
-    psin_dot = s[3] + d1 * alpha_dot
-    shift = d2 * alpha_dot * alpha_dot + d1 * alpha_dd  # q_n'' - q'' (docs/slope.md)
-    psin_dd = psi_dd + shift
-    phi_dd = theta_dd + shift
-    r = P[I_R]
-    cp = math.cos(phi)
-    sp = math.sin(phi)
-    # IMU offset rho = fwd B.x + lat A.y + up B.z, B.x = (cp, 0, -sp), B.z = (sp, 0, cp).
-    rx = fwd * cp + up * sp
-    ry = lat
-    rz = -fwd * sp + up * cp
-    # Body angular velocity and acceleration (inertial derivative) in (A.x, A.y, P.z).
-    wx, wy, wz = 0.0, phi_dot, alpha_dot
-    ex, ey, ez = -phi_dot * alpha_dot, phi_dd, alpha_dd
-    # Axle midpoint: v = r psi_n' A.x, so a = r psi_n'' A.x + v alpha' A.y.
-    ax = r * psin_dd
-    ay = r * psin_dot * alpha_dot
-    az = 0.0
-    t = _cross(ex, ey, ez, rx, ry, rz)
-    wr = _cross(wx, wy, wz, rx, ry, rz)
-    c = _cross(wx, wy, wz, wr[0], wr[1], wr[2])
-    g = P[I_G]
-    ss = math.sin(slope)
-    # Specific force f = a + g E.z, E.z = (sin b cos alpha, -sin b sin alpha, cos b).
-    fx = ax + t[0] + c[0] + g * ss * math.cos(alpha)
-    fy = ay + t[1] + c[1] - g * ss * math.sin(alpha)
-    fz = az + t[2] + c[2] + g * math.cos(slope)
-    return fx * cp - fz * sp, fy, fx * sp + fz * cp
-
-
-@njit(cache=True)
-def _specific_force_at(P, slope, s, u_r, u_l, tau1, tau2, tau3, fwd, lat, up):
-    """:func:`_specific_force` with the accelerations from the model under the torques."""
-    psi_dd, theta_dd, alpha_dd, _ = _accel(
-        P, slope, s[1], s[2], s[3], s[4], s[5], u_r, u_l, tau1, tau2, tau3
-    )
-    return _specific_force(P, slope, s, psi_dd, theta_dd, alpha_dd, fwd, lat, up)
-
-
-@njit(cache=True)
-def _body_rates(slope, s):
-    """Body angular velocity in body components (rad/s): (B.x, B.y, B.z)."""
-    delta, d1, _ = _slope_terms(slope, s[2])
-    phi = s[1] + delta
-    alpha_dot = s[5]
-    return -alpha_dot * math.sin(phi), s[4] + d1 * alpha_dot, alpha_dot * math.cos(phi)
-
-
-@njit(cache=True)
-def _imu_sample(Ip, Ts, f, w, bias, n):
-    """One IMU sample with errors.
-
-    ``f``, ``w``: true specific force and body rates (3-tuples); ``bias``: the gyro bias
-    state (3-tuple, rad/s); ``n``: 9 standard-normal draws (accel 3, gyro 3, bias walk 3).
-    Returns ``(accel 3-tuple, gyro 3-tuple, next bias 3-tuple)``.
-    """
-    an = Ip[I_AN]
-    gn = Ip[I_GN]
-    walk = Ip[I_GBW] * math.sqrt(Ts)
-    acc = (
-        f[0] + Ip[I_ABX] + an * n[0],
-        f[1] + Ip[I_ABY] + an * n[1],
-        f[2] + Ip[I_ABZ] + an * n[2],
-    )
-    gyro = (w[0] + bias[0] + gn * n[3], w[1] + bias[1] + gn * n[4], w[2] + bias[2] + gn * n[5])
-    nxt = (bias[0] + walk * n[6], bias[1] + walk * n[7], bias[2] + walk * n[8])
-    return acc, gyro, nxt
-
-
-@njit(cache=True)
-def _quantise(angle, res):
-    """Encoder reading of ``angle`` (rad) with resolution ``res`` (rad per count; 0:
-    exact): the angle of the last count passed, ``floor(angle / res) res``."""
-    if res > 0.0:
-        return math.floor(angle / res) * res
-    return angle
-
-
-# --------------------------------------------------------------------------------------
 # Public wrappers
 
 
@@ -244,22 +138,22 @@ def specific_force(
     vertical; with theta the tilt, ``atan2(-f[0], f[2]) = theta`` at rest at any heading
     and slope (docs/imu.md).
     """
-    P = _params_array(params)
+    P = params_array(params)
     s = np.zeros(8)
-    st = _state(state)
+    st = state_array(state)
     s[: st.size] = st
-    u = _vector(torque, 2, "torque")
-    tau = _vector(tau_ext, 3, "tau_ext")
-    pos = _vector(position, 3, "position")
+    u = vector(torque, 2, "torque")
+    tau = vector(tau_ext, 3, "tau_ext")
+    pos = vector(position, 3, "position")
     return np.array(
-        _specific_force_at(P, float(slope), s, u[0], u[1], tau[0], tau[1], tau[2], *pos)
+        kernels.specific_force_at(P, float(slope), s, u[0], u[1], tau[0], tau[1], tau[2], *pos)
     )
 
 
 def body_rates(state, *, slope: float = 0.0) -> np.ndarray:
     """True gyro reading (rad/s) in body components [roll, pitch, yaw-axis]."""
-    s = _state(state)
-    return np.array(_body_rates(float(slope), s))
+    s = state_array(state)
+    return np.array(kernels.body_rates(float(slope), s))
 
 
 def imu_sample(
@@ -272,11 +166,11 @@ def imu_sample(
     if not isinstance(imu, IMUParams):
         raise TypeError(f"imu must be an IMUParams, got {type(imu).__name__}")
     Ts = _checks.real("imu_sample", "sampling_period", sampling_period, low=0.0, strict=True)
-    f = _vector(specific_force, 3, "specific_force")
-    w = _vector(rates, 3, "rates")
-    b = _vector(bias, 3, "bias")
-    n = _vector(normals, 9, "normals")
-    acc, gyro, nxt = _imu_sample(imu.to_array(), Ts, tuple(f), tuple(w), tuple(b), n)
+    f = vector(specific_force, 3, "specific_force")
+    w = vector(rates, 3, "rates")
+    b = vector(bias, 3, "bias")
+    n = vector(normals, 9, "normals")
+    acc, gyro, nxt = kernels.imu_sample(imu.to_array(), Ts, tuple(f), tuple(w), tuple(b), n)
     return np.array(acc), np.array(gyro), np.array(nxt)
 
 

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from mwip.sim.simulation import SimulationResult
+from mwip.sim.result import SimulationResult
 
 __all__ = ["RunMetrics", "run_metrics", "METRIC_UNITS"]
 

@@ -6,7 +6,7 @@ A :class:`CommandProfile` is a list of knots ``(t_i, v_i, omega_i)``: forward sp
 same time are a step: the value jumps there (the later knot holds from that time on).
 
 The sampled loop hands the profile's value at each sampling instant ``t = k Ts`` to the
-controller (:func:`mwip.sim.simulation.loop_inputs`); position hold is the profile that is
+controller (:func:`mwip.sim.inputs.loop_inputs`); position hold is the profile that is
 zero everywhere (:meth:`CommandProfile.hold`).
 """
 

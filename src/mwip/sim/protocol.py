@@ -97,7 +97,7 @@ from mwip.plant.motor import MotorParams
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import IMUParams
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.simulation import EstimatorModel, Pulse, Scenario, SensorModel
+from mwip.sim.scenario import EstimatorModel, Pulse, Scenario, SensorModel
 
 __all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
            "protocol_from_dict"]  # fmt: skip

@@ -37,9 +37,10 @@ import numpy as np
 from mwip._files import save_with, write_file
 from mwip.control.catalog import controller_label
 from mwip.plant.cases import CASES
+from mwip.sim.loop import simulate
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, make_controller, paper_protocol
-from mwip.sim.simulation import SimulationResult, simulate
+from mwip.sim.result import SimulationResult
 
 __all__ = ["run_drive_study", "PurePursuit", "SPEED_PROFILE", "square_path", "TARGETS"]
 

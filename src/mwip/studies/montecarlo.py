@@ -101,16 +101,11 @@ from mwip.errors import OutputExistsError, ParameterError, ResourceError, Schedu
 from mwip.plant.cases import CHASSIS, Case, custom_case
 from mwip.plant.params import BodyPart, RobotParams, body_from_parts
 from mwip.sim import batch as _batch
+from mwip.sim.inputs import act_config, batch_runs, memory_limit
+from mwip.sim.loop import unwrap_drive
 from mwip.sim.protocol import Protocol, paper_protocol
-from mwip.sim.simulation import (
-    STATUS_COMPLETED,
-    STATUS_NAMES,
-    Scenario,
-    _act_config,
-    _unwrap_drive,
-    batch_runs,
-    memory_limit,
-)
+from mwip.sim.scenario import Scenario
+from mwip.sim.slots import STATUS_COMPLETED, STATUS_NAMES
 from mwip.studies.entries import StudyController, study_controllers
 
 __all__ = [
@@ -319,7 +314,7 @@ class StudySpec:
         return self.n * len(self.controllers) * _ROW_BYTES
 
     def check_memory(self) -> None:
-        """Refuse a study whose table would not fit (:func:`mwip.sim.simulation.memory_limit`)."""
+        """Refuse a study whose table would not fit (:func:`mwip.sim.inputs.memory_limit`)."""
         need, limit = self.memory_estimate(), memory_limit()
         if need > limit:
             most = limit // (len(self.controllers) * _ROW_BYTES)
@@ -642,14 +637,14 @@ def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protoc
     its torque controller with its nominal motor in the loop, as :func:`mwip.simulate`
     does. With ``name``, the controller's sampling period is checked against
     ``protocol``'s first."""
-    inner, motor_nominal = _unwrap_drive(controller, scenario)
+    inner, motor_nominal = unwrap_drive(controller, scenario)
     if not isinstance(inner, (CompiledController, NumbaController)):
         return False
     if name is not None:
         _check_period(name, inner, protocol)
-    L = shared._replace(act=_act_config(scenario, motor_nominal))
+    L = shared._replace(act=act_config(scenario, motor_nominal))
     if isinstance(inner, NumbaController):
-        from mwip.sim.numba_loop import run_batch_numba
+        from mwip.sim.batch import run_batch_numba
 
         run_batch_numba(runs, L, inner.step_fn, inner.reset_fn, inner.params,
                         inner.memory_size, out)  # fmt: skip
@@ -671,8 +666,8 @@ def _check_period(name: str, controller, protocol: Protocol) -> None:
 def _python_metrics(controller, scenario: Scenario, out: np.ndarray) -> None:
     """One run of a Python controller through :func:`mwip.simulate` and
     :func:`mwip.run_metrics`, written in :data:`mwip.sim.batch.METRIC_COLUMNS` order."""
+    from mwip.sim.loop import simulate
     from mwip.sim.metrics import run_metrics
-    from mwip.sim.simulation import simulate
 
     rm = run_metrics(simulate(controller, scenario))
     out[_batch.O_STATUS] = STATUS_NAMES.index(rm.status)

@@ -25,9 +25,11 @@ from mwip._files import save_with, write_file
 from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, controller_label
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CASES, Case
+from mwip.sim.loop import simulate
 from mwip.sim.metrics import RunMetrics, run_metrics
 from mwip.sim.protocol import Protocol, asbuilt_protocol, paper_protocol
-from mwip.sim.simulation import STATUS_COMPLETED, SimulationResult, simulate
+from mwip.sim.result import SimulationResult
+from mwip.sim.slots import STATUS_COMPLETED
 from mwip.studies.entries import study_controllers
 
 __all__ = [

@@ -93,11 +93,11 @@ class Trajectory:
 
 def _forward_speed(params: RobotParams, slope: float, alpha, psi_dot, alpha_dot) -> np.ndarray:
     """r psi_n' = r (psi' + delta'(alpha) alpha'), by the model's own helper."""
-    from mwip.plant.model import _forward_speeds
+    from mwip.plant._kernels import forward_speeds
 
     states = np.zeros((len(alpha), 8))
     states[:, 2], states[:, 3], states[:, 5] = alpha, psi_dot, alpha_dot
-    return _forward_speeds(params.to_array(), float(slope), states)
+    return forward_speeds(params.to_array(), float(slope), states)
 
 
 def _from_result(result) -> Trajectory:
