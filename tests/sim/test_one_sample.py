@@ -20,12 +20,12 @@ from mwip.sim.slots import METRIC_COLUMNS, O_DURATION, O_PEAK_TILT, STATUS_NAMES
 
 PACKAGE = Path(mwip.__file__).resolve().parent
 
-#: The stages of a sample and the only functions that call them: the two halves.
+#: Stages of a sample and the only functions that call them: its two halves (and the
+#: firmware's replay of the estimation over recorded readings, mwip.codegen.io).
 STAGES = {
-    "sense": {"sample_start"},
-    "actuate": {"sample_end"},
+    "estimate": {"sample_start", "replay_io"},
+    "drive_period": {"sample_end"},
     "status_of": {"sample_end"},
-    "drive_period": {"sample_end", "actuate"},
 }
 #: Who runs the two halves: the one compiled loop, the Python loop, the environments.
 HALVES_CALLERS = {

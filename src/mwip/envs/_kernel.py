@@ -70,6 +70,7 @@ from mwip.sim.slots import (
     K_SIZE,
     OBS_OMEGA_D,
     OBS_V_D,
+    OBS_Y,
     W_CARRY,
     W_SIZE,
     W_STEP,
@@ -230,7 +231,7 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
 def _observe(L, K, c, s, step, obs):
     """The observation at sample ``step``: the loop's start of that sample (the
     measurement, carried state ``c``), and in Drive the command."""
-    sample_start(L, c, s, step, obs)
+    sample_start(L, c, s, step, obs[OBS_Y:OBS_V_D])
     if K[CFG_TASK] == TASK_DRIVE:
         obs[OBS_V_D] = L.command[step, 0]
         obs[OBS_OMEGA_D] = L.command[step, 1]

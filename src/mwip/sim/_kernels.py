@@ -3,17 +3,17 @@
 One sample of the loop, every ``sampling_period`` (Ts), in this order:
 
 1. :func:`sample_start`, everything before the controller: the sensors read the plant
-   (:func:`sense`: the tilt sensor with noise and quantised encoders differenced over
-   Ts, or the IMU and the firmware's estimators) and write the measurement ``y``;
+   (the tilt sensor with noise and quantised encoders differenced over Ts, or the IMU
+   and the firmware's estimators) and write the measurement ``y``;
 2. the controller computes a torque from ``y`` (its reset at the run's first sample);
 3. :func:`sample_end`, everything after the controller: the torque is clipped to the
    actuator limit per wheel (:func:`clip_torque`), held over the period after the
    actuation delay and the plant integrated by RK4 at a substep that divides Ts, with
-   the external torques at the RK4 stage times (:func:`actuate`: torque source, or the
-   firmware's torque-to-duty conversion and DC motors; with sampling jitter over the
-   pieces of the jittered period); the applied torque and the state are carried, and
-   the sample ends as completed, fallen (``|theta| > fall_angle``) or diverged
-   (non-finite state) (:func:`status_of`);
+   the external torques at the RK4 stage times (a torque source, or the firmware's
+   torque-to-duty conversion and DC motors, :func:`drive_period`; with sampling jitter
+   over the pieces of the jittered period); the applied torque and the state are
+   carried, and the sample ends as completed, fallen (``|theta| > fall_angle``) or
+   diverged (non-finite state) (:func:`status_of`);
 4. the controller is told the applied torque.
 
 Every loop runs its samples through these two halves, so a change to the order of a
@@ -152,9 +152,55 @@ from mwip.sim.slots import (
 @njit(cache=True)
 def sample_start(L, c, s, j, y):
     """Everything before the controller in sample ``j`` of the window of ``L``: the
-    sensors read state ``s`` into the measurement ``y`` (:func:`sense`), updating the
-    carried sensor and estimator states in ``c``."""
-    sense(L, c, s, j, y)
+    sensors read state ``s`` and write the measurement ``y``, updating the carried
+    sensor and estimator states in ``c``.
+
+    The tilt sensor with noise (``sense[Z_MODE] == 0``) is :func:`measure`; with an IMU
+    the accelerometer sees the specific force under the torques acting at t_k, the gyro
+    the body rates, both with errors, and the chosen estimators make the tilt and the
+    wheel rates (:func:`estimate`; docs/asbuilt.md, "One sample").
+    """
+    Z = L.sense
+    if Z[Z_MODE] == 0.0:
+        c[K_PREV_R], c[K_PREV_L] = measure(
+            L.P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], c[K_PREV_R],
+            c[K_PREV_L], y,
+        )  # fmt: skip
+        half_track = L.P[I_R] / (2.0 * L.P[I_B])
+        mean = y[2] - y[1]
+        diff = y[4] / half_track
+        c[K_RATE_R] = mean + 0.5 * diff
+        c[K_RATE_L] = mean - 0.5 * diff
+        return
+    P = L.P
+    Ip = L.imu
+    first = L.first_step + j == 0
+    # Wheel torques acting at t_k (before the new command).
+    u_r, u_l = c[K_UR], c[K_UL]
+    if L.act[A_MODE] != 0.0:
+        out = _motor_at(L, c, s, c[K_DR], c[K_DL])
+        u_r, u_l = out[0], out[1]
+    d = L.D[j * _rows_per_sample(L)]
+    f = specific_force_at(P, L.slope, s, u_r, u_l, d[0], d[1], d[2], Ip[I_FWD], Ip[I_LAT],
+                          Ip[I_UP])  # fmt: skip
+    w = body_rates(L.slope, s)
+    n = L.imu_noise[j]
+    bias = (c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2])
+    acc, gyro, nxt = imu_sample(Ip, L.Ts, f, w, bias, n)
+    c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2] = nxt
+    g = gyro[1]
+    phi_r, phi_l = encoder_angles(P, s)
+    res = L.enc_res
+    tilt_sensor = s[1] + L.noise[j, 0] if Z[Z_TILT] == 0.0 else 0.0
+    th, b_est = estimate(L, c, g, acc[0], acc[2], quantise(phi_r, res),
+                         quantise(phi_l, res), first, tilt_sensor, y)  # fmt: skip
+    if L.aux.shape[0] > 0:
+        L.aux[j, X_TILT_ESTIMATE] = th
+        L.aux[j, X_GYRO_BIAS_ESTIMATE] = b_est
+        L.aux[j, X_ACCEL_X] = acc[0]
+        L.aux[j, X_ACCEL_Y] = acc[1]
+        L.aux[j, X_ACCEL_Z] = acc[2]
+        L.aux[j, X_GYRO_PITCH] = g
 
 
 @njit(cache=True)
@@ -163,16 +209,42 @@ def sample_end(L, c, s, j, ur, ul, duty):
     torques ``ur``, ``ul`` (N m) to the limit, move the plant over the period, carry the
     applied torque and the new state in ``c``, and say how the sample ended.
 
+    Torque mode (``act[A_MODE] == 0``): the torque held after the actuation delay,
+    :func:`advance` over the substeps. Voltage mode: the firmware's conversion (nominal
+    motor, estimated wheel rates) gives the duties, held after the delay, and the true
+    motors drive the wheels in every RK4 stage (:func:`drive_period`). With sampling
+    jitter the period runs from t_k to t_k+1 in the pieces of ``L.pieces[j]`` (the
+    substep grid cut at t_k, at the switching instant t_k + delay and at t_k+1), the
+    previous input before the switch.
+
     ``duty`` is None, or the PWM duties ``(d_r, d_l)`` that a ``raw_io`` controller
     (firmware with its own actuation) computed for the motors; the torques are then
     only recorded. Returns ``(state, ur, ul, status)``: the state at the period's end,
     the applied torques and a status code (:func:`status_of`).
     """
     ur, ul = clip_torque(L.torque_limit, ur, ul)
-    if duty is None:
-        s = actuate(L, c, s, ur, ul, j)
-    else:
+    if duty is not None:
         s = drive_period(L, c, s, duty[0], duty[1], j)
+    elif L.act[A_MODE] != 0.0:
+        Mn = L.act[A_NOM:A_SIZE]
+        N = L.P[I_NG]
+        d_r = torque_to_duty(Mn, N, ur, c[K_RATE_R])
+        d_l = torque_to_duty(Mn, N, ul, c[K_RATE_L])
+        s = drive_period(L, c, s, d_r, d_l, j)
+    elif L.jitter.shape[0] == 0:
+        s = advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D,
+                    j * L.n_sub, L.n_sub, L.h)  # fmt: skip
+    else:
+        n_pieces = _rows_per_sample(L)
+        i0 = j * n_pieces
+        switch = L.switch[j]
+        for m in range(n_pieces):
+            h = L.pieces[j, m]
+            if h > 0.0:
+                d = L.D[i0 + m]
+                a, b = (c[K_UR], c[K_UL]) if m < switch else (ur, ul)
+                s = rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
+                             (d[6], d[7], d[8]), h)  # fmt: skip
     c[K_UR] = ur
     c[K_UL] = ul
     for i in range(8):
@@ -354,58 +426,6 @@ def initial_encoders(P, s, res, Ts):
 
 
 @njit(cache=True)
-def sense(L, c, s, j, y):
-    """Sensing stage: write sample ``j``'s measurement of state ``s`` into ``y``.
-
-    Today's tilt sensor with noise (``sense[Z_MODE] == 0``) is :func:`measure`
-    unchanged; with an IMU the accelerometer sees the specific force under the torques
-    acting at t_k, the gyro the body rates, both with errors, and the chosen estimators
-    make the tilt and the wheel rates (docs/rotor.md, "One sample, in order").
-    """
-    Z = L.sense
-    if Z[Z_MODE] == 0.0:
-        c[K_PREV_R], c[K_PREV_L] = measure(
-            L.P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], c[K_PREV_R],
-            c[K_PREV_L], y,
-        )  # fmt: skip
-        half_track = L.P[I_R] / (2.0 * L.P[I_B])
-        mean = y[2] - y[1]
-        diff = y[4] / half_track
-        c[K_RATE_R] = mean + 0.5 * diff
-        c[K_RATE_L] = mean - 0.5 * diff
-        return
-    P = L.P
-    Ip = L.imu
-    first = L.first_step + j == 0
-    # Wheel torques acting at t_k (before the new command).
-    u_r, u_l = c[K_UR], c[K_UL]
-    if L.act[A_MODE] != 0.0:
-        out = _motor_at(L, c, s, c[K_DR], c[K_DL])
-        u_r, u_l = out[0], out[1]
-    d = L.D[j * _rows_per_sample(L)]
-    f = specific_force_at(P, L.slope, s, u_r, u_l, d[0], d[1], d[2], Ip[I_FWD], Ip[I_LAT],
-                          Ip[I_UP])  # fmt: skip
-    w = body_rates(L.slope, s)
-    n = L.imu_noise[j]
-    bias = (c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2])
-    acc, gyro, nxt = imu_sample(Ip, L.Ts, f, w, bias, n)
-    c[K_BIAS], c[K_BIAS + 1], c[K_BIAS + 2] = nxt
-    g = gyro[1]
-    phi_r, phi_l = encoder_angles(P, s)
-    res = L.enc_res
-    tilt_sensor = s[1] + L.noise[j, 0] if Z[Z_TILT] == 0.0 else 0.0
-    th, b_est = estimate(L, c, g, acc[0], acc[2], quantise(phi_r, res),
-                         quantise(phi_l, res), first, tilt_sensor, y)  # fmt: skip
-    if L.aux.shape[0] > 0:
-        L.aux[j, X_TILT_ESTIMATE] = th
-        L.aux[j, X_GYRO_BIAS_ESTIMATE] = b_est
-        L.aux[j, X_ACCEL_X] = acc[0]
-        L.aux[j, X_ACCEL_Y] = acc[1]
-        L.aux[j, X_ACCEL_Z] = acc[2]
-        L.aux[j, X_GYRO_PITCH] = g
-
-
-@njit(cache=True)
 def estimate(L, c, g, f_x, f_z, enc_r, enc_l, first, tilt_sensor, y):
     """The firmware's estimation from one sample of raw readings; returns the tilt and
     gyro bias estimates and writes the measurement ``y``.
@@ -523,47 +543,11 @@ def _rows_per_sample(L):
 
 
 @njit(cache=True)
-def actuate(L, c, s, ur, ul, j):
-    """Actuation stage: turn the controller's (clipped) wheel torques into the plant's
-    motion over sample ``j``'s period; returns the state at its end.
-
-    Torque mode (``act[A_MODE] == 0``) without jitter is :func:`advance` unchanged.
-    Voltage mode: the firmware conversion (nominal motor, estimated wheel rates) gives
-    the duties, held over the period after the actuation delay; the true motors drive
-    the wheels in every RK4 stage. With sampling jitter the period runs from t_k to
-    t_k+1 in the pieces of ``L.pieces[j]`` (the substep grid cut at t_k, at the
-    switching instant t_k + delay and at t_k+1), the previous input before the switch.
-    """
-    jittered = L.jitter.shape[0] > 0
-    torque_mode = L.act[A_MODE] == 0.0
-    if torque_mode and not jittered:
-        return advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D,
-                       j * L.n_sub, L.n_sub, L.h)  # fmt: skip
-    n_pieces = _rows_per_sample(L)
-    i0 = j * n_pieces
-    switch = L.switch[j] if jittered else L.n_delay
-    if torque_mode:
-        for m in range(n_pieces):
-            h = L.pieces[j, m]
-            if h > 0.0:
-                d = L.D[i0 + m]
-                a, b = (c[K_UR], c[K_UL]) if m < switch else (ur, ul)
-                s = rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
-                             (d[6], d[7], d[8]), h)  # fmt: skip
-        return s
-    Mn = L.act[A_NOM:A_SIZE]
-    N = L.P[I_NG]
-    d_r = torque_to_duty(Mn, N, ur, c[K_RATE_R])
-    d_l = torque_to_duty(Mn, N, ul, c[K_RATE_L])
-    return drive_period(L, c, s, d_r, d_l, j)
-
-
-@njit(cache=True)
 def drive_period(L, c, s, d_r, d_l, j):
     """Voltage mode: the duties ``d_r``, ``d_l`` held over sample ``j``'s period after
     the actuation delay, the true motors driving the wheels in every RK4 stage; records
     the sample's actuator row and returns the state at the period's end (with sampling
-    jitter, over the pieces of ``L.pieces[j]``, as :func:`actuate` says)."""
+    jitter, over the pieces of ``L.pieces[j]``, as :func:`sample_end` says)."""
     jittered = L.jitter.shape[0] > 0
     n_pieces = _rows_per_sample(L)
     i0 = j * n_pieces
