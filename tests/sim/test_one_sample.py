@@ -37,19 +37,30 @@ HALVES_CALLERS = {
 
 
 def _calls():
-    """(file, enclosing function, called name) of every call in the package."""
+    """(file, enclosing function, name) of every call of a function of
+    mwip.sim._kernels in the package, by import name or module alias."""
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
         tree = ast.parse(path.read_text())
         rel = path.relative_to(PACKAGE).as_posix()
+        names = {n: n for n in vars(_kernels)} if rel == "sim/_kernels.py" else {}
+        aliases = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module == "mwip.sim._kernels":
+                names.update({a.asname or a.name: a.name for a in node.names})
+            elif isinstance(node, ast.ImportFrom) and node.module == "mwip.sim":
+                aliases |= {a.asname or a.name for a in node.names if a.name == "_kernels"}
 
-        def visit(node, where, rel=rel):
+        def visit(node, where, rel=rel, names=names, aliases=aliases):
             for child in ast.iter_child_nodes(node):
                 inner = child.name if isinstance(child, ast.FunctionDef) else where
                 if isinstance(child, ast.Call):
                     f = child.func
-                    name = f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)
-                    found.append((rel, where, name))
+                    if isinstance(f, ast.Name) and f.id in names:
+                        found.append((rel, where, names[f.id]))
+                    elif (isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name)
+                          and f.value.id in aliases):  # fmt: skip
+                        found.append((rel, where, f.attr))
                 visit(child, inner)
 
         visit(tree, None)
