@@ -183,3 +183,30 @@ def _private_attributes(module: str) -> list[str]:
         ):
             found.append(f"{module}:{node.lineno} uses {aliases[node.value.id]}.{node.attr}")
     return found
+
+
+def test_the_architecture_page_shows_every_module_and_the_layer_order():
+    """docs/architecture.md lists every module of the package in its tree and the layers
+    in the order of :data:`LAYERS`."""
+    page = (SRC.parent / "docs" / "architecture.md").read_text()
+    tree = page.split("```text", 1)[1].split("```", 1)[0]
+    listed, stack = set(), []
+    for line in tree.strip("\n").split("\n")[1:]:  # under the "mwip/" line
+        depth = (len(line) - len(line.lstrip(" "))) // 2
+        name = line.split()[0]
+        stack[depth - 1 :] = [name.rstrip("/")]
+        if name.endswith(".py"):
+            listed.add(".".join(["mwip", *stack[:-1], name[:-3]]))
+        else:
+            listed.add(".".join(["mwip", *stack]))
+    wanted = {m for m in MODULES if m not in ("mwip",)}
+    wanted = {m.replace(".__init__", "") for m in wanted}
+    assert sorted(wanted - listed) == [], "missing from docs/architecture.md's tree"
+    assert sorted(listed - wanted) == [], "listed in docs/architecture.md but not in the package"
+    rows = [
+        ln for ln in page.split("\n") if ln.startswith("| ") and ln.split("|")[1].strip().isdigit()
+    ]
+    assert [int(r.split("|")[1]) for r in rows] == list(range(len(LAYERS)))
+    for row, prefixes in zip(rows, LAYERS, strict=True):
+        for prefix in prefixes:
+            assert f"`{prefix}`" in row or f"`{prefix.removeprefix('mwip.')}`" in row, (prefix, row)

@@ -28,7 +28,9 @@ from mwip.codegen._common import TRACKING_KINDS
 from mwip.control.base import CompiledController
 from mwip.errors import EmulationError
 from mwip.firmware._build import Firmware
-from mwip.sim.simulation import Scenario, SimulationResult, simulate
+from mwip.sim.loop import simulate
+from mwip.sim.result import SimulationResult
+from mwip.sim.scenario import Scenario
 
 __all__ = ["Link", "closed_loop"]
 

@@ -18,8 +18,11 @@ from mwip.control.base import CompiledController
 from mwip.control.numba_controller import NumbaController
 from mwip.errors import ParameterError
 from mwip.sim import batch as _batch
+from mwip.sim.inputs import act_config, batch_runs
+from mwip.sim.loop import unwrap_drive
 from mwip.sim.protocol import Protocol
-from mwip.sim.simulation import STATUS_NAMES, Scenario, _act_config, _unwrap_drive, batch_runs
+from mwip.sim.scenario import Scenario
+from mwip.sim.slots import STATUS_NAMES
 from mwip.studies.montecarlo.draws import PERTURBED
 from mwip.studies.montecarlo.spec import MonteCarloSpec
 from mwip.studies.montecarlo.table import METRIC_TO_COLUMN, SCHEMA
@@ -85,14 +88,14 @@ def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protoc
     its torque controller with its nominal motor in the loop, as :func:`mwip.simulate`
     does. With ``name``, the controller's sampling period is checked against
     ``protocol``'s first."""
-    inner, motor_nominal = _unwrap_drive(controller, scenario)
+    inner, motor_nominal = unwrap_drive(controller, scenario)
     if not isinstance(inner, (CompiledController, NumbaController)):
         return False
     if name is not None:
         _check_period(name, inner, protocol)
-    L = shared._replace(act=_act_config(scenario, motor_nominal))
+    L = shared._replace(act=act_config(scenario, motor_nominal))
     if isinstance(inner, NumbaController):
-        from mwip.sim.numba_loop import run_batch_numba
+        from mwip.sim.batch import run_batch_numba
 
         run_batch_numba(runs, L, inner.step_fn, inner.reset_fn, inner.params,
                         inner.memory_size, out)  # fmt: skip
@@ -114,8 +117,8 @@ def _check_period(name: str, controller, protocol: Protocol) -> None:
 def _python_metrics(controller, scenario: Scenario, out: np.ndarray) -> None:
     """One run of a Python controller through :func:`mwip.simulate` and
     :func:`mwip.run_metrics`, written in :data:`mwip.sim.batch.METRIC_COLUMNS` order."""
+    from mwip.sim.loop import simulate
     from mwip.sim.metrics import run_metrics
-    from mwip.sim.simulation import simulate
 
     rm = run_metrics(simulate(controller, scenario))
     out[_batch.O_STATUS] = STATUS_NAMES.index(rm.status)

@@ -38,7 +38,7 @@ from mwip._validate import real_number, whole_number
 from mwip.plant.cases import CHASSIS, Case, custom_case
 from mwip.plant.params import BodyPart, RobotParams, body_from_parts
 from mwip.sim.protocol import Protocol, paper_protocol
-from mwip.sim.simulation import Scenario
+from mwip.sim.scenario import Scenario
 
 __all__ = ["RunDraw", "draw_run", "check_perturb", "check_slope_range", "PERTURBED",
            "BODY_FIELDS", "PAYLOAD_MASS", "PAYLOAD_HEIGHT", "DRAW_SCHEME"]  # fmt: skip

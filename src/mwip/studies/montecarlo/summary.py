@@ -19,7 +19,7 @@ import numpy as np
 from mwip.control.catalog import CONTROLLER_LABELS
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import Protocol
-from mwip.sim.simulation import STATUS_COMPLETED
+from mwip.sim.slots import STATUS_COMPLETED
 from mwip.studies.montecarlo.draws import PAYLOAD_HEIGHT, PAYLOAD_MASS
 from mwip.studies.montecarlo.spec import MonteCarloSpec
 from mwip.studies.montecarlo.table import MonteCarloTable

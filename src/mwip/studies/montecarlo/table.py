@@ -34,7 +34,7 @@ import numpy as np
 
 from mwip._files import save_with, write_file
 from mwip.errors import ParameterError, ResourceError
-from mwip.sim.simulation import memory_limit
+from mwip.sim.inputs import memory_limit
 from mwip.studies.montecarlo.draws import PERTURBED
 from mwip.studies.montecarlo.spec import MonteCarloSpec
 
@@ -84,7 +84,7 @@ METRIC_TO_COLUMN = {
 
 def check_table_fits(spec: MonteCarloSpec) -> None:
     """Refuse a study whose table would not fit in memory
-    (:func:`mwip.sim.simulation.memory_limit`)."""
+    (:func:`mwip.sim.inputs.memory_limit`)."""
     need, limit = spec.n * len(spec.controllers) * _ROW_BYTES, memory_limit()
     if need > limit:
         most = limit // (len(spec.controllers) * _ROW_BYTES)
