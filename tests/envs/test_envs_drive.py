@@ -162,7 +162,7 @@ def test_motor_model_through_the_adapter_is_simulate_with_the_firmware_bit_for_b
     assert env.motor_nominal == preset.motor
     assert env.scenario.params.gear_ratio == preset.params.gear_ratio == 30.0
     assert env.scenario.params.rotor_inertia == preset.params.rotor_inertia
-    result = mwip.simulate(env.protocol.drive(policy.controller), env.scenario)
+    result = mwip.simulate(env.protocol.motor_drive(policy.controller), env.scenario)
     assert result.success and set(result.aux) >= {"duty_r", "current_r"}
     assert np.array_equal(obs[:-1, :5], result.measurement)
     assert np.array_equal(actions * EXACT_LIMIT, result.torque)

@@ -139,7 +139,7 @@ def test_the_environment_steps_the_same_sample_as_simulate(asbuilt):
     protocol, _ = asbuilt
     env = BalanceEnv(protocol=protocol)
     obs, _ = env.reset(seed=4)
-    controller = protocol.drive(StateFeedback(LQR.paper().K))
+    controller = protocol.motor_drive(StateFeedback(LQR.paper().K))
     run = mwip.simulate(controller, env.scenario.replace(duration=1.5))
     observations = [obs]
     for u in run.torque:

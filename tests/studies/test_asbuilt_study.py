@@ -31,4 +31,4 @@ def test_asbuilt_study_table():
     assert len(csv) == 10
     md = ab.to_markdown()
     assert "at voltage or current limit" in md and md.count("\n") == 11
-    assert isinstance(ab.protocol.drive(object()), VoltageDrive)
+    assert isinstance(ab.protocol.motor_drive(object()), VoltageDrive)

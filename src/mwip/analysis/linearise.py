@@ -94,7 +94,7 @@ def sampled_loop_radius(controller, plant: RobotParams, protocol: Protocol,
     ----------
     controller : CompiledController or VoltageDrive
         Any compiled controller (its per-sample kernel is what is linearised); under a
-        protocol with motors, the controller driving them (:meth:`Protocol.drive`).
+        protocol with motors, the controller driving them (:meth:`Protocol.motor_drive`).
     plant : RobotParams
         The simulated robot, upright at rest on flat ground.
     protocol : Protocol

@@ -36,7 +36,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 from mwip.envs._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
 from mwip.envs.balance import RESET_OPTIONS, BalanceEnv
-from mwip.envs.drive import DriveEnv
+from mwip.envs.tracking import DriveEnv
 from mwip.envs.policy import ControllerPolicy
 from mwip.envs.vector import BalanceVectorEnv, DriveVectorEnv
 
@@ -58,7 +58,7 @@ DRIVE_ID = "mwip/Drive-v0"
 
 for _id, _single, _vector in (
     (BALANCE_ID, "mwip.envs.balance:BalanceEnv", "mwip.envs.vector:BalanceVectorEnv"),
-    (DRIVE_ID, "mwip.envs.drive:DriveEnv", "mwip.envs.vector:DriveVectorEnv"),
+    (DRIVE_ID, "mwip.envs.tracking:DriveEnv", "mwip.envs.vector:DriveVectorEnv"),
 ):
     if _id not in _gym.registry:
         _gym.register(id=_id, entry_point=_single, vector_entry_point=_vector)

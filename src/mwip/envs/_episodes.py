@@ -191,7 +191,7 @@ class _Robots:
                 self.imu_noise[i], self.command[i])  # fmt: skip
 
 
-class _Episodes:
+class Episodes:
     """Builds each episode's :class:`~mwip.Scenario`; shared by the single and the vector
     environment, so that one robot of a vector env is the same as a single env."""
 
@@ -349,7 +349,7 @@ class _Episodes:
         kn.env_reset(P, K, X, W, self.disturbance, noise, imu_noise, command, robots.obs[i])
 
 
-def _action(action) -> np.ndarray:
+def checked_action(action) -> np.ndarray:
     a = np.asarray(action, dtype=np.float64)
     if a.shape != (2,):
         raise ParameterError(
@@ -359,7 +359,7 @@ def _action(action) -> np.ndarray:
     return a
 
 
-class _EpisodeFacts:
+class EpisodeFacts:
     """What a single and a vector environment say alike about their episodes
     (``self._episodes``) and how they draw one robot (loop memory ``W``)."""
 

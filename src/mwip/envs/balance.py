@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from mwip.envs import _kernel as kn
 from mwip.envs import _render
-from mwip.envs._episodes import RESET_OPTIONS, _action, _EpisodeFacts, _Episodes
+from mwip.envs._episodes import RESET_OPTIONS, EpisodeFacts, Episodes, checked_action
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
@@ -19,7 +19,7 @@ from mwip.sim.slots import CODE_COMPLETED, K_S, STATUS_NAMES, W_CARRY, W_STEP
 __all__ = ["BalanceEnv", "RESET_OPTIONS"]
 
 
-class BalanceEnv(_EpisodeFacts, gym.Env):
+class BalanceEnv(EpisodeFacts, gym.Env):
     """Balance the MWIP and hold its position: the simulator's loop as an environment.
 
     The plant, sensors and actuator are those of :func:`mwip.simulate`, compiled (one
@@ -105,8 +105,8 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
     slope and noise seed), ``slope`` (rad), ``sensors`` (SensorModel), ``noise_seed``;
     the reset info reports ``run`` (-1 when none), ``noise_seed`` and ``slope``, and
     :attr:`scenario` is the episode as a :class:`mwip.Scenario`, so
-    ``mwip.simulate(env.protocol.drive(controller), env.scenario)`` reruns it
-    (``protocol.drive`` adds the firmware conversion when there are motors).
+    ``mwip.simulate(env.protocol.motor_drive(controller), env.scenario)`` reruns it
+    (``protocol.motor_drive`` adds the firmware conversion when there are motors).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 200}
@@ -131,7 +131,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
                 f"render_mode = {render_mode!r}: choose one of "
                 f"{', '.join(self.metadata['render_modes'])} or None"
             )
-        self._episodes = _Episodes(
+        self._episodes = Episodes(
             case, protocol, randomize, perturb, slope_range_deg, study_seed, slope, sensors,
             motor, motor_spread, self._commands,
         )  # fmt: skip
@@ -166,7 +166,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
             raise ParameterError(
                 "step() called before reset() or after the episode ended: call reset()"
             )
-        a = _action(action)
+        a = checked_action(action)
         P, K, X, W, noise, imu_noise, command = self._row
         reward, status = kn.env_step(
             P, K, X, W, self._episodes.disturbance, noise, imu_noise, command, a, self._obs
@@ -198,7 +198,7 @@ class BalanceEnv(_EpisodeFacts, gym.Env):
             self._window.close()
             self._window = None
 
-    # --- what the episode is (and case, protocol, ...: _EpisodeFacts) --------------------
+    # --- what the episode is (and case, protocol, ...: EpisodeFacts) --------------------
     @property
     def scenario(self) -> Scenario:
         """The current episode as a :class:`mwip.Scenario` (rerun it with ``simulate``)."""

@@ -48,7 +48,7 @@ class ControllerPolicy:
     With the DC-motor model the env itself does the firmware's torque-to-duty conversion,
     so the policy runs the torque controller (:meth:`from_name` unwraps the protocol's
     :class:`~mwip.VoltageDrive`; rerun an episode with
-    ``simulate(env.protocol.drive(policy.controller), env.scenario)``).
+    ``simulate(env.protocol.motor_drive(policy.controller), env.scenario)``).
 
     Also usable with vectorised observations, shape (n, 5) or (n, 7): one memory per
     robot, and

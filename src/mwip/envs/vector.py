@@ -12,7 +12,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mwip.envs import _kernel as kn
-from mwip.envs._episodes import CommandDistribution, _EpisodeFacts, _Episodes
+from mwip.envs._episodes import CommandDistribution, EpisodeFacts, Episodes
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
@@ -29,7 +29,7 @@ __all__ = ["BalanceVectorEnv", "DriveVectorEnv", "MIN_ROBOTS_PER_THREAD"]
 MIN_ROBOTS_PER_THREAD = 1024
 
 
-class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
+class BalanceVectorEnv(EpisodeFacts, VectorEnv):
     """``num_envs`` robots of :class:`BalanceEnv` as one ``gymnasium.vector.VectorEnv``.
 
     One ``step`` advances every robot by one sampling period: the robots are split into
@@ -86,7 +86,7 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
             raise ParameterError(f"num_envs = {num_envs!r}: must be a whole number >= 1")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ParameterError(f"render_mode = {render_mode!r}: choose rgb_array or None")
-        self._episodes = _Episodes(
+        self._episodes = Episodes(
             case, protocol, randomize, perturb, slope_range_deg, study_seed, slope, sensors,
             motor, motor_spread, self._commands,
         )  # fmt: skip
@@ -204,7 +204,7 @@ class BalanceVectorEnv(_EpisodeFacts, VectorEnv):
             return None
         return tuple(self._frame(self._W[i], self._scenarios[i]) for i in range(self.num_envs))
 
-    # --- what the episodes are (and case, protocol, ...: _EpisodeFacts) ------------------
+    # --- what the episodes are (and case, protocol, ...: EpisodeFacts) ------------------
     @property
     def scenarios(self) -> tuple:
         """Each robot's current episode as a :class:`mwip.Scenario`."""

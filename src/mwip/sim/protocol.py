@@ -146,7 +146,7 @@ class Protocol:
             changes["gear_ratio"] = self.gear_ratio
         return robot.replace(**changes) if changes else robot
 
-    def drive(self, controller):
+    def motor_drive(self, controller):
         """``controller`` as it runs under this protocol: through the firmware's
         torque-to-duty conversion when the protocol has motors."""
         return VoltageDrive(controller, self.motor) if self.motor is not None else controller
@@ -565,7 +565,7 @@ def make_controller(name: str, case: Case, protocol: Protocol):
 
     Under a protocol of the robot as built (rotor inertia, motors) the nominal robot gets
     the protocol's rotor inertia and gear ratio, and the controller drives the motors
-    through the firmware's torque-to-duty conversion (:meth:`Protocol.drive`).
+    through the firmware's torque-to-duty conversion (:meth:`Protocol.motor_drive`).
     """
     gains = getattr(protocol, "controllers", None)
     settings = gains.get(name) if gains is not None else None
@@ -573,4 +573,4 @@ def make_controller(name: str, case: Case, protocol: Protocol):
         name, protocol.as_built(case.nominal), sampling_period=protocol.sampling_period,
         torque_limit=protocol.torque_limit, settings=settings,
     )  # fmt: skip
-    return protocol.drive(controller)
+    return protocol.motor_drive(controller)

@@ -1,1 +1,1 @@
-"""Studies: the reproduction, driving, Monte Carlo and tuning, and the controller catalogue."""
+"""Studies: the reproduction, the driving study, Monte Carlo studies and tuning."""
