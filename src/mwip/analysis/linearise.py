@@ -44,13 +44,14 @@ class LoopJacobian(NamedTuple):
 
 def sampled_loop_jacobian(controller, plant: RobotParams, protocol: Protocol,
                           eps: float = 1e-6) -> LoopJacobian:  # fmt: skip
-    """The linearised sampled loop of a compiled ``controller`` on ``plant``: the
-    Jacobian, by central differences, of one sample of the simulator's own compiled loop
-    (``mwip.sim._kernels.run_loop``: sensing, the controller with its memory, the
+    """Linearise the sampled loop of a compiled ``controller`` on ``plant``.
+
+    The Jacobian, by central differences, of one sample of the simulator's own compiled
+    loop (``mwip.sim._kernels.run_loop``: sensing, the controller with its memory, the
     actuation, RK4) about the upright rest on flat ground (:func:`_rest_loop`).
 
     This is the one linearisation of the loop: :func:`sampled_loop_radius` (mwip design)
-    and :func:`mwip.control.loop_jacobian` (the tracking controllers) are read from it.
+    and :func:`loop_jacobian` (the tracking controllers) are read from it.
     Every carried entry but the estimators' covariances and every memory entry but the
     step counter is perturbed by ``eps``.
     """

@@ -79,9 +79,10 @@ def _loop_data(scenario):
 
 
 def plant_initial_state(scenario) -> np.ndarray:
-    """The plant's state at t = 0 (:data:`PLANT_STATE_NAMES`): the scenario's initial
-    state, encoders read one period earlier (extrapolated with the initial rates, as
-    :func:`mwip.simulate` does) and no torque applied before.
+    """Return the plant's state at t = 0 (:data:`PLANT_STATE_NAMES`).
+
+    The scenario's initial state, encoders read one period earlier (extrapolated with the
+    initial rates, as :func:`mwip.simulate` does) and no torque applied before.
     """
     from mwip.sim._kernels import initial_encoders
 

@@ -455,7 +455,7 @@ class MujocoPlant:
         )
 
     def sensor_state(self) -> np.ndarray:
-        """The 8-state whose sensor readings (``mwip.sim._kernels.measure``) are MuJoCo's.
+        """Return the 8-state whose sensor readings (``mwip.sim._kernels.measure``) are MuJoCo's.
 
         The encoders read the hinge angles and the gyro the body's pitch rate about the
         axle. With slip, the hinge difference is not ``2 (b/r) alpha``; this state has
