@@ -36,8 +36,8 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 from mwip.envs._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
 from mwip.envs.balance import RESET_OPTIONS, BalanceEnv
-from mwip.envs.tracking import DriveEnv
 from mwip.envs.policy import ControllerPolicy
+from mwip.envs.tracking import DriveEnv
 from mwip.envs.vector import BalanceVectorEnv, DriveVectorEnv
 
 __all__ = [

@@ -1,6 +1,7 @@
 """What the single and the vector environments share: each episode's scenario (the
 robot, the motors, the command), the compiled arrays of the robots, and what the envs
-report about their episodes."""
+report about their episodes.
+"""
 
 from __future__ import annotations
 
@@ -140,7 +141,8 @@ def _check_no_jitter(sensors: SensorModel, where: str) -> None:
 
 def _with_motor(protocol: Protocol, motor) -> Protocol:
     """``protocol`` with the motor option: a preset's name (its motor, rotor inertia and
-    gear ratio) or a MotorParams (the protocol's gear ratio)."""
+    gear ratio) or a MotorParams (the protocol's gear ratio).
+    """
     if motor is None:
         return protocol
     if isinstance(motor, str):
@@ -158,7 +160,8 @@ def _with_motor(protocol: Protocol, motor) -> Protocol:
 def spread_motor(nominal: MotorParams, spread: dict[str, float], rng) -> MotorParams:
     """A motor drawn around ``nominal``: each parameter of ``spread`` scaled by a factor
     uniform in [1 - f, 1 + f], in :data:`MOTOR_SPREAD_KEYS` order; ``torque_constant``
-    scales the back-EMF constant by the same factor (one constant of the motor)."""
+    scales the back-EMF constant by the same factor (one constant of the motor).
+    """
     changes = {}
     for key in MOTOR_SPREAD_KEYS:
         if key in spread:
@@ -186,14 +189,16 @@ class _Robots:
 
     def row(self, i: int) -> tuple[np.ndarray, ...]:
         """Robot ``i``'s arrays in :func:`~mwip.envs._kernel.env_step`'s order (P, K, X,
-        W, then D goes between W and noise)."""
+        W, then D goes between W and noise).
+        """
         return (self.P[i], self.K[i], self.X[i], self.W[i], self.noise[i],
                 self.imu_noise[i], self.command[i])  # fmt: skip
 
 
 class Episodes:
     """Builds each episode's :class:`~mwip.Scenario`; shared by the single and the vector
-    environment, so that one robot of a vector env is the same as a single env."""
+    environment, so that one robot of a vector env is the same as a single env.
+    """
 
     def __init__(
         self,
@@ -361,7 +366,8 @@ def checked_action(action) -> np.ndarray:
 
 class EpisodeFacts:
     """What a single and a vector environment say alike about their episodes
-    (``self._episodes``) and how they draw one robot (loop memory ``W``)."""
+    (``self._episodes``) and how they draw one robot (loop memory ``W``).
+    """
 
     #: The command distribution of Drive-v0 (None: Balance-v0), set before __init__ runs.
     _commands: CommandDistribution | None = None

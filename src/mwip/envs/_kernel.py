@@ -113,13 +113,15 @@ DRIVE_TILT_WEIGHT = 0.3
 
 def loop_scalars(scenario: Scenario, motor_nominal) -> LoopInputs:
     """The simulator's loop inputs of ``scenario`` without samples: its scalars and
-    device arrays (``act`` with the true and the nominal motor, ``sense``, ``imu``)."""
+    device arrays (``act`` with the true and the nominal motor, ``sense``, ``imu``).
+    """
     return loop_inputs(scenario, count=0, motor_nominal=motor_nominal)
 
 
 def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
     """The configuration row ``K`` (the ``CFG_*`` slots) of an episode of ``n_steps``
-    steps whose loop inputs are ``L`` (:func:`loop_scalars`)."""
+    steps whose loop inputs are ``L`` (:func:`loop_scalars`).
+    """
     K = np.empty(CFG_SIZE)
     K[CFG_SLOPE] = L.slope
     K[CFG_RES] = L.enc_res
@@ -136,7 +138,8 @@ def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
 
 def devices(L: LoopInputs) -> np.ndarray:
     """The device row ``X`` of loop inputs ``L``: actuator (true and nominal motor),
-    sensing and IMU configuration, as the simulator's ``loop_inputs`` builds them."""
+    sensing and IMU configuration, as the simulator's ``loop_inputs`` builds them.
+    """
     X = np.empty(DEV_SIZE)
     X[DEV_ACT:DEV_SENSE] = L.act
     X[DEV_SENSE:DEV_IMU] = L.sense
@@ -147,7 +150,8 @@ def devices(L: LoopInputs) -> np.ndarray:
 def disturbance_table(scenario: Scenario) -> np.ndarray:
     """External torques at the RK4 stage times of the episode and one period more
     (``simulate``'s table for the first ``n_steps`` periods; the sensors of the
-    observation after the last step read the row after them)."""
+    observation after the last step read the row after them).
+    """
     return sim_inputs.disturbance_table(scenario, 0, scenario.n_steps + 1)
 
 
@@ -163,7 +167,8 @@ def noise_table(scenario: Scenario) -> np.ndarray:
 
 def imu_noise_table(scenario: Scenario) -> np.ndarray:
     """The IMU's standard normals of the ``n_steps + 1`` observations (no rows without
-    an IMU), extending ``simulate``'s draws as :func:`noise_table` does."""
+    an IMU), extending ``simulate``'s draws as :func:`noise_table` does.
+    """
     if scenario.imu is None:
         return np.zeros((0, 9))
     return IMUNoiseStream(scenario).take(scenario.n_steps + 1)
@@ -230,7 +235,8 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
 @njit(cache=True, nogil=True)
 def _observe(L, K, c, s, step, obs):
     """The observation at sample ``step``: the loop's start of that sample (the
-    measurement, carried state ``c``), and in Drive the command."""
+    measurement, carried state ``c``), and in Drive the command.
+    """
     sample_start(L, c, s, step, obs[OBS_Y:OBS_V_D])
     if K[CFG_TASK] == TASK_DRIVE:
         obs[OBS_V_D] = L.command[step, 0]

@@ -15,7 +15,8 @@ __all__ = ["ControllerPolicy"]
 
 def _action_for(u: float, limit: float) -> float:
     """The action ``a`` in [-1, 1] whose torque ``a * limit`` is ``u`` exactly where a
-    float64 can do it (``u / limit * limit`` can miss ``u`` by one unit of round-off)."""
+    float64 can do it (``u / limit * limit`` can miss ``u`` by one unit of round-off).
+    """
     a = u / limit
     if a * limit != u:
         for b in (math.nextafter(a, math.inf), math.nextafter(a, -math.inf)):
@@ -78,7 +79,8 @@ class ControllerPolicy:
         """Controller ``name`` of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
         ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``)
         designed for ``env``: on its case's nominal robot (as built), for its protocol's
-        sampling period and torque limit."""
+        sampling period and torque limit.
+        """
         env = getattr(env, "unwrapped", env)
         controller = make_controller(name, env.case, env.protocol)
         if isinstance(controller, VoltageDrive):  # the env converts torque to duty

@@ -1,5 +1,6 @@
 """Argument checks that the plant's numpy wrappers share (:mod:`mwip.plant.model`,
-:mod:`mwip.plant.sensors`): the packed parameters, a state, a vector of given length."""
+:mod:`mwip.plant.sensors`): the packed parameters, a state, a vector of given length.
+"""
 
 from __future__ import annotations
 

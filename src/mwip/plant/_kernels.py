@@ -157,7 +157,8 @@ def accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1,
 @njit(cache=True)
 def forward_speed(P, slope, alpha, psi_dot, alpha_dot):
     """Forward speed of the axle midpoint over the ground (m/s): ``r psi_n'``, with the
-    plane-frame wheel rate ``psi_n' = psi' + delta'(alpha) alpha'`` (:mod:`mwip.plant.model`)."""
+    plane-frame wheel rate ``psi_n' = psi' + delta'(alpha) alpha'`` (:mod:`mwip.plant.model`).
+    """
     _, d1, _ = slope_terms(slope, alpha)
     return P[I_R] * (psi_dot + d1 * alpha_dot)
 
@@ -339,7 +340,8 @@ def gear_input_torque(Mp, i, w):
 @njit(cache=True)
 def _wheel_torque(Mp, N, i, w):
     """Wheel torque from current ``i`` at shaft speed ``w``, gear efficiency by direction
-    of the power flow."""
+    of the power flow.
+    """
     tau_in = gear_input_torque(Mp, i, w)
     if tau_in * w >= 0.0:  # the motor drives the wheel
         return N * Mp[I_ETA] * tau_in
@@ -349,7 +351,8 @@ def _wheel_torque(Mp, N, i, w):
 @njit(cache=True)
 def shaft_speeds(N, k, psi_dot, theta_dot, alpha_dot):
     """Motor shaft speeds ``N (psi_i' - theta')``, ``k = b / r``; the same on a slope
-    (the tilt shift cancels in psi_i - theta, docs/slope.md)."""
+    (the tilt shift cancels in psi_i - theta, docs/slope.md).
+    """
     return (
         N * (psi_dot + k * alpha_dot - theta_dot),
         N * (psi_dot - k * alpha_dot - theta_dot),
@@ -473,7 +476,8 @@ def imu_sample(Ip, Ts, f, w, bias, n):
 @njit(cache=True)
 def quantise(angle, res):
     """Encoder reading of ``angle`` (rad) with resolution ``res`` (rad per count; 0:
-    exact): the angle of the last count passed, ``floor(angle / res) res``."""
+    exact): the angle of the last count passed, ``floor(angle / res) res``.
+    """
     if res > 0.0:
         return math.floor(angle / res) * res
     return angle
@@ -531,7 +535,8 @@ def difference_step(Ts, prev_angle, angle):
 @njit(cache=True)
 def lowpass_step(a, Ts, prev_angle, rate, angle):
     """Differenced rate through a first-order low-pass, ``a = exp(-Ts / T)``:
-    (filtered rate, new previous angle)."""
+    (filtered rate, new previous angle).
+    """
     raw = (angle - prev_angle) / Ts
     return a * rate + (1.0 - a) * raw, angle
 

@@ -172,7 +172,8 @@ def wheel_speed_observer(
 ) -> np.ndarray:  # fmt: skip
     """Rate estimates (rad/s) of the constant-acceleration Kalman filter on encoder
     angles (rad) with ``resolution`` (rad per count) and white jerk of spectral density
-    ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise)."""
+    ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise).
+    """
     Ts = _period(sampling_period)
     res = real_number("wheel_speed_observer", "resolution", resolution, lo=0.0)
     q = real_number("wheel_speed_observer", "jerk_density", jerk_density, lo=0.0, lo_open=True)

@@ -154,7 +154,8 @@ def power_balance(
 
 def mass_matrix(params: RobotParams, theta: float) -> np.ndarray:
     """M(q) of (4) at tilt ``theta`` (flat ground), 3x3, with the rotors' constant
-    coupling: ``M12 = m12 cos(theta) + m12c`` (docs/rotor.md)."""
+    coupling: ``M12 = m12 cos(theta) + m12c`` (docs/rotor.md).
+    """
     c = np.cos(theta)
     s = np.sin(theta)
     m12 = params.m12 * c + params.m12c

@@ -139,7 +139,8 @@ class MotorParams:
 
     def stall_torque(self, gear_ratio: float) -> float:
         """Wheel torque (N m) of each motor when both run at full duty against stalled
-        wheels: deadband, current limit, sag and gear efficiency included."""
+        wheels: deadband, current limit, sag and gear efficiency included.
+        """
         return float(drive(self, gear_ratio, (1.0, 1.0), (0.0, 0.0)).torque[0])
 
 

@@ -151,13 +151,15 @@ class RobotParams:
     @property
     def m12c(self) -> float:
         """``2 J_m N (1 - N)``: the constant part of M12 = m12 cos(theta) + m12c
-        (rotors, docs/rotor.md; zero without rotor inertia or with N = 1)."""
+        (rotors, docs/rotor.md; zero without rotor inertia or with N = 1).
+        """
         return 2.0 * self.rotor_inertia * self.gear_ratio * (1.0 - self.gear_ratio)
 
     @property
     def m22(self) -> float:
         """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy, plus ``2 J_m (1 - N)^2``
-        (rotors, docs/rotor.md)."""
+        (rotors, docs/rotor.md).
+        """
         return (
             self.mb * self.l**2 + self.Iyy + 2.0 * self.rotor_inertia * (1.0 - self.gear_ratio) ** 2
         )
@@ -170,7 +172,8 @@ class RobotParams:
     @property
     def m33(self) -> float:
         """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2 + J_m N^2) + Izz``; the paper's (3) when
-        Izz = 0 and J_m = 0 (rotor term: docs/rotor.md)."""
+        Izz = 0 and J_m = 0 (rotor term: docs/rotor.md).
+        """
         return (
             2.0 * self.Iwd
             + 2.0 * self.b**2 / self.r**2 * (self.Iwa + self.mw * self.r**2)

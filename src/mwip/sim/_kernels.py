@@ -262,7 +262,8 @@ def clip_torque(limit, ur, ul):
 def status_of(L, s):
     """How a sample that ends at state ``s`` ended: ``CODE_DIVERGED`` when the state is
     not finite, ``CODE_FELL`` when ``|theta|`` passed the fall angle, else
-    ``CODE_COMPLETED``."""
+    ``CODE_COMPLETED``.
+    """
     if not finite(s):
         return CODE_DIVERGED
     if abs(s[1]) > L.fall_angle:
@@ -503,7 +504,8 @@ def replay_io(L, c, raw, torque, ys, duties):
     """The firmware's sensing and actuation over recorded raw readings (``raw``, rows of
     :data:`RAW_NAMES`) and wheel torque commands (N m): ``ys`` the measurements,
     ``duties`` the PWM duties (nominal motor ``act[A_NOM]``, estimated wheel rates), as
-    the loop computes them. ``c`` holds the carried state (previous encoder readings)."""
+    the loop computes them. ``c`` holds the carried state (previous encoder readings).
+    """
     res = L.enc_res
     Mn = L.act[A_NOM:A_SIZE]
     N = L.P[I_NG]
@@ -547,7 +549,8 @@ def drive_period(L, c, s, d_r, d_l, j):
     """Voltage mode: the duties ``d_r``, ``d_l`` held over sample ``j``'s period after
     the actuation delay, the true motors driving the wheels in every RK4 stage; records
     the sample's actuator row and returns the state at the period's end (with sampling
-    jitter, over the pieces of ``L.pieces[j]``, as :func:`sample_end` says)."""
+    jitter, over the pieces of ``L.pieces[j]``, as :func:`sample_end` says).
+    """
     jittered = L.jitter.shape[0] > 0
     n_pieces = _rows_per_sample(L)
     i0 = j * n_pieces
@@ -598,7 +601,8 @@ def _motor_at(L, c, s, d_r, d_l):
 @njit(cache=True)
 def motor_deriv(L, s, i_r, i_l, d_r, d_l, tau):
     """Derivative of the 8-state, the currents and the energy accumulators with the
-    motors driven at duties (d_r, d_l)."""
+    motors driven at duties (d_r, d_l).
+    """
     Mp = L.act[A_TRUE:A_NOM]
     P = L.P
     N = P[I_NG]

@@ -87,14 +87,16 @@ def run_batch(R, L, C, out):
 def run_batch_numba(R, L, step, reset, params, mem_size, out):
     """:func:`run_batch` for a numba controller (``step``, ``reset``, ``params`` and its
     memory size, :class:`mwip.control.numba_controller.NumbaController`): the metrics of
-    every run ``i`` of ``R`` into ``out[i]`` (same columns and reductions)."""
+    every run ``i`` of ``R`` into ``out[i]`` (same columns and reductions).
+    """
     _runs_numba(R, L, params, step, reset, mem_size, out)
 
 
 @njit(cache=True, nogil=True)
 def reduce_run(run, states, us, n_done, status, o):
     """The metrics of one run (``n_done`` samples, ``status``) into the row ``o``
-    (:data:`METRIC_COLUMNS`), as :func:`mwip.sim.metrics.run_metrics` computes them."""
+    (:data:`METRIC_COLUMNS`), as :func:`mwip.sim.metrics.run_metrics` computes them.
+    """
     sq_tilt = 0.0
     sq_yaw = 0.0
     peak = 0.0

@@ -134,7 +134,8 @@ class BatchRuns(NamedTuple):
 
 def batch_runs(scenarios: Sequence[Scenario], motor_nominal: MotorParams | None = None):
     """The shared :class:`LoopInputs` (of ``scenarios[0]``) and the :class:`BatchRuns` of
-    ``scenarios``, which must differ only in plant, slope and seed (a study's runs)."""
+    ``scenarios``, which must differ only in plant, slope and seed (a study's runs).
+    """
     Ls = [loop_inputs(s, motor_nominal=motor_nominal) for s in scenarios]
     L = Ls[0]
     jittered = L.jitter.shape[0] > 0
@@ -165,7 +166,8 @@ _BYTES_PER_SAMPLE = 8 * (8 + 5 + 2 + N_SIGNALS_ALL)
 def _stage_times(scenario: Scenario, first: int = 0, count: int | None = None) -> np.ndarray:
     """Times at which the external torque is sampled: (right limit of) the start, middle
     and (left limit of) the end of every RK4 substep of samples ``first .. first+count-1``,
-    shape (count * n_substeps, 3)."""
+    shape (count * n_substeps, 3).
+    """
     n_sub = scenario.n_substeps
     count = scenario.n_steps - first if count is None else count
     h = scenario.substep
@@ -187,7 +189,8 @@ def disturbance_table(scenario: Scenario, first: int = 0, count: int | None = No
 
 class NoiseStream:
     """The scenario's sensor noise, drawn window by window from one seeded stream (the
-    same numbers as drawing the whole run at once)."""
+    same numbers as drawing the whole run at once).
+    """
 
     def __init__(self, scenario: Scenario):
         sens = scenario.sensors
@@ -200,7 +203,8 @@ class NoiseStream:
 
 class IMUNoiseStream:
     """The IMU's standard normals (9 per sample), from a second generator spawned from
-    the scenario's seed, so today's two noise columns stay exactly what they are."""
+    the scenario's seed, so today's two noise columns stay exactly what they are.
+    """
 
     def __init__(self, scenario: Scenario):
         self._on = scenario.imu is not None
@@ -217,7 +221,8 @@ class JitterStream:
     """The offsets e_k (s) of the sampling instants t_k = k Ts + e_k, window by window,
     from a third generator spawned from the scenario's seed (the sensor noise streams
     stay what they are); e_0 = 0. ``take(count)`` gives the window's count + 1 offsets,
-    its samples' and the next sample's (where its last period ends)."""
+    its samples' and the next sample's (where its last period ends).
+    """
 
     def __init__(self, scenario: Scenario):
         sens = scenario.sensors
@@ -367,7 +372,8 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
 
 def command_table(scenario: Scenario, first: int, count: int, jitter=()) -> np.ndarray:
     """The command at the sampling instants of samples ``first .. first+count-1``
-    (zeros without a command), shape (count, 2); ``jitter``: their offsets (s), if any."""
+    (zeros without a command), shape (count, 2); ``jitter``: their offsets (s), if any.
+    """
     if scenario.command is None or count == 0:
         return np.zeros((count, 2))
     t = (first + np.arange(count)) * scenario.sampling_period
@@ -394,7 +400,8 @@ def windows(scenario: Scenario, motor_nominal: MotorParams | None = None):
 
 def memory_estimate(scenario: Scenario, record_every: int = 1) -> int:
     """Bytes a run of ``scenario`` needs: what it records (every ``record_every``-th
-    sample and the last) plus one window of the loop."""
+    sample and the last) plus one window of the loop.
+    """
     return _kept_samples(scenario, record_every) * _BYTES_PER_SAMPLE + _window_bytes(scenario)
 
 
@@ -410,7 +417,8 @@ def _window_bytes(scenario: Scenario) -> int:
 
 def memory_limit() -> int:
     """The most a single run may allocate: ``MWIP_MAX_MEMORY`` bytes if set, else half
-    of this machine's physical memory."""
+    of this machine's physical memory.
+    """
     env = os.environ.get("MWIP_MAX_MEMORY")
     if env:
         try:

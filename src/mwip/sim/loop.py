@@ -207,7 +207,8 @@ def unwrap_drive(controller, scenario: Scenario):
     ``scenario``: a :class:`~mwip.control.motor_drive.VoltageDrive` drives the scenario's
     motors with its torque controller through the firmware's conversion at its nominal
     motor; any other controller outputs torque (or, ``raw_io``, the duties itself).
-    A controller that does not fit the scenario's actuators is refused, saying why."""
+    A controller that does not fit the scenario's actuators is refused, saying why.
+    """
     if getattr(controller, "raw_io", False):
         if scenario.motor is None or scenario.imu is None or scenario.sensors.encoder_cpr == 0:
             raise ParameterError(
@@ -389,7 +390,8 @@ def _raw_readings(L, c, j: int) -> np.ndarray:
 
 def _counts(L, c) -> np.ndarray:
     """The encoder readings of the carried state as whole counts (exact: a reading is
-    ``floor(phi / res) res``, and |count| < 2^51)."""
+    ``floor(phi / res) res``, and |count| < 2^51).
+    """
     return np.array([round(c[K_PREV_R] / L.enc_res), round(c[K_PREV_L] / L.enc_res)], dtype=float)
 
 

@@ -130,7 +130,8 @@ class CommandProfile:
     # --- use -----------------------------------------------------------------------
     def sample(self, t) -> np.ndarray:
         """The command at times ``t`` (s): shape (len(t), 2), columns ``v_d`` (m/s),
-        ``omega_d`` (rad/s). At a step time the later value applies."""
+        ``omega_d`` (rad/s). At a step time the later value applies.
+        """
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         knots = np.asarray(self.time_s)
         out = np.empty((t.size, 2))

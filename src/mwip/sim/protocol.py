@@ -148,7 +148,8 @@ class Protocol:
 
     def motor_drive(self, controller):
         """``controller`` as it runs under this protocol: through the firmware's
-        torque-to-duty conversion when the protocol has motors."""
+        torque-to-duty conversion when the protocol has motors.
+        """
         return VoltageDrive(controller, self.motor) if self.motor is not None else controller
 
     def scenario(self, case: Case, *, seed: int | None = None) -> Scenario:
@@ -549,7 +550,8 @@ def paper_protocol() -> Protocol:
 def asbuilt_protocol(preset: str = "reference-gearmotor") -> Protocol:
     """The reproduction protocol on the robot as built: the paper's pushes, seed and
     timing with preset ``preset``'s rotor inertia, motors, IMU (Kalman tilt) and
-    encoders (``[protocol] robot = ...`` on top of ``paper_protocol.toml``)."""
+    encoders (``[protocol] robot = ...`` on top of ``paper_protocol.toml``).
+    """
     text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
     data = tomllib.loads(text)
     data["protocol"]["robot"] = preset

@@ -122,7 +122,8 @@ class SimulationResult:
 
 def status_message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) -> str:
     """What a run that ended with status code ``status`` after ``n_done`` samples says,
-    ``state`` its last state (what the fall or the divergence reads)."""
+    ``state`` its last state (what the fall or the divergence reads).
+    """
     t = n_done * scenario.sampling_period
     if status == CODE_FELL:
         return (

@@ -224,7 +224,8 @@ class EstimatorModel:
 @dataclass(frozen=True)
 class Pulse:
     """A constant external torque ``torque = [tau_psi, tau_theta, tau_alpha]`` (N m) on the
-    rows of (1), active for ``start <= t < stop`` (s)."""
+    rows of (1), active for ``start <= t < stop`` (s).
+    """
 
     start: float
     stop: float
@@ -254,7 +255,8 @@ class Pulse:
 
 def sample_disturbance(disturbance, t: np.ndarray) -> np.ndarray:
     """External torques (N m) at the increasing times ``t`` (s), shape (len(t), 3), of a
-    :attr:`Scenario.disturbance` (pulses, a callable or None)."""
+    :attr:`Scenario.disturbance` (pulses, a callable or None).
+    """
     out = np.zeros((t.size, 3))
     if disturbance is None:
         return out
