@@ -21,6 +21,7 @@ The slots each table defines are listed at the end of this docstring.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from mwip.plant.motor import MOTOR_LAYOUT
 from mwip.plant.sensors import IMU_LAYOUT
@@ -32,6 +33,13 @@ __all__ = [
     "AUX_NAMES", "RAW_NAMES", "METRIC_COLUMNS",
     "STATUS_COMPLETED", "STATUS_FELL", "STATUS_DIVERGED", "STATUS_NAMES",
 ]  # fmt: skip
+
+
+if TYPE_CHECKING:
+    # The slots are made module globals at import (:func:`_define`), which mypy cannot
+    # follow: to it every other name of this module is an int slot. A misspelt slot still
+    # fails at import (``from mwip.sim.slots import K_TYPO`` raises ImportError).
+    def __getattr__(name: str) -> int: ...
 
 
 def layout(prefix: str, table: Sequence[tuple[str, int]]) -> dict[str, int]:
