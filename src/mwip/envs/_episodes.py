@@ -328,8 +328,9 @@ class Episodes:
             scenario = scenario.replace(seed=seed)
         scenario = self._apply(scenario, options.get("slope", self.slope), sensors)
         changes: dict[str, Any] = {}
-        if self.motor_spread:
-            changes["motor"] = spread_motor(self.protocol.motor, self.motor_spread, rng)
+        motor = self.protocol.motor  # not None with a motor_spread (__init__ checks)
+        if self.motor_spread and motor is not None:
+            changes["motor"] = spread_motor(motor, self.motor_spread, rng)
         if self.commands is not None:
             changes["command"] = command or self.commands.draw(rng, self.duration)
         elif scenario.command is not None:
@@ -368,6 +369,8 @@ class EpisodeFacts:
     """What a single and a vector environment say alike about their episodes
     (``self._episodes``) and how they draw one robot (loop memory ``W``).
     """
+
+    _episodes: Episodes  # set by the environment's __init__
 
     #: The command distribution of Drive-v0 (None: Balance-v0), set before __init__ runs.
     _commands: CommandDistribution | None = None

@@ -10,6 +10,7 @@ pyplot window for ``render_mode="human"``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -92,8 +93,9 @@ class _Window:
     """A pyplot window showing frames (``render_mode="human"``)."""
 
     def __init__(self) -> None:
-        self._plt = None
-        self._image = None
+        # matplotlib is imported on the first frame (it is optional): pyplot and its image.
+        self._plt: Any = None
+        self._image: Any = None
 
     def show(self, image: np.ndarray, fps: float) -> None:
         if self._plt is None:

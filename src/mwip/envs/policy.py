@@ -86,7 +86,8 @@ class ControllerPolicy:
         if isinstance(controller, VoltageDrive):  # the env converts torque to duty
             controller = controller.controller
         policy = cls(controller, env.torque_limit)
-        if not math.isclose(policy.sampling_period, env.sampling_period, rel_tol=1e-9):
+        ts = policy.sampling_period
+        if ts is None or not math.isclose(ts, env.sampling_period, rel_tol=1e-9):
             raise ParameterError(  # pragma: no cover - make_controller uses the protocol's Ts
                 f"controller {name!r} samples every {policy.sampling_period} s, the env every "
                 f"{env.sampling_period} s"

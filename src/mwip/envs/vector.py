@@ -120,9 +120,11 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
     # --- one robot ---------------------------------------------------------------------
     def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
-        if seed is not None or self._rngs[i] is None:
-            self._rngs[i], _ = seeding.np_random(seed)
-        scenario, info = self._episodes.draw(self._rngs[i], options)
+        rng = self._rngs[i]
+        if seed is not None or rng is None:
+            rng, _ = seeding.np_random(seed)
+            self._rngs[i] = rng
+        scenario, info = self._episodes.draw(rng, options)
         self._episodes.load(scenario, self._robots, i)
         self._scenarios[i] = scenario
         return info
@@ -131,7 +133,7 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
     def reset(self, *, seed=None, options: dict | None = None):
         n = self.num_envs
         if seed is None:
-            seeds = [None] * n
+            seeds: list[int | None] = [None] * n
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(n)]
         else:
@@ -153,7 +155,9 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
                 )
         infos: dict = {}
         for i in np.flatnonzero(mask):
-            infos = self._add_info(infos, self._reset_one(int(i), seeds[i], options or None), i)
+            infos = self._add_info(
+                infos, self._reset_one(int(i), seeds[i], options or None), int(i)
+            )
         self._autoreset[mask] = False
         self._started = True
         return self._obs.copy(), infos

@@ -36,6 +36,7 @@ four are exactly zero and the constants are the paper's (3).
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -267,7 +268,7 @@ class BodyPart:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            rule = {"lo": 0.0, "lo_open": True} if f.name == "mass" else {}
+            rule: dict[str, Any] = {"lo": 0.0, "lo_open": True} if f.name == "mass" else {}
             if f.name in ("Ixx", "Iyy", "Izz"):
                 rule = {"lo": 0.0}
             value = real_number("BodyPart", f.name, getattr(self, f.name), **rule)

@@ -129,7 +129,7 @@ class BatchRuns(NamedTuple):
         """Run ``i`` alone, as a batch of one."""
         one = slice(i, i + 1)
         shared_d = self.D.shape[0] == 1
-        return BatchRuns(*(v[one] for v in self[:-1]), self.D if shared_d else self.D[one])
+        return BatchRuns._make((*(v[one] for v in self[:-1]), self.D if shared_d else self.D[one]))
 
 
 def batch_runs(scenarios: Sequence[Scenario], motor_nominal: MotorParams | None = None):
@@ -290,10 +290,10 @@ def act_config(scenario: Scenario, motor_nominal: MotorParams | None) -> np.ndar
 
 def sense_config(scenario: Scenario) -> np.ndarray:
     Z = np.zeros(Z_SIZE)
-    if scenario.imu is None:
-        return Z
     e = scenario.estimator
     imu = scenario.imu
+    if imu is None or e is None:  # Scenario gives every IMU an estimator, and only an IMU
+        return Z
     Ts = scenario.sampling_period
     Z[Z_MODE] = 1.0
     Z[Z_TILT] = TILT_ESTIMATORS.index(e.tilt)

@@ -138,8 +138,8 @@ class CommandProfile:
         # Index of the last knot at or before t (the later knot of a step).
         i = np.searchsorted(knots, t, side="right") - 1
         n = knots.size
-        for col, vals in enumerate((self.speed_m_per_s, self.yaw_rate_rad_per_s)):
-            vals = np.asarray(vals)
+        for col, values in enumerate((self.speed_m_per_s, self.yaw_rate_rad_per_s)):
+            vals = np.asarray(values)
             lo = np.clip(i, 0, n - 1)
             hi = np.clip(i + 1, 0, n - 1)
             t0 = knots[lo]

@@ -86,6 +86,7 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from mwip._validate import real_number
 from mwip.control.catalog import design_controller
@@ -446,7 +447,7 @@ def _as_built(where: str, data: dict, kwargs: dict) -> None:
         _unknown(w, values, keys)
         if not values:
             continue
-        fields_ = {}
+        fields_: dict[str, Any] = {}
         for key, value in values.items():
             if table == "imu" and key in _IMU_VECTORS:
                 if not isinstance(value, list) or len(value) != 3:

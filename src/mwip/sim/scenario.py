@@ -208,7 +208,7 @@ class EstimatorModel:
                     f"EstimatorModel.{name} = {getattr(self, name)!r}: choose one of "
                     f"{', '.join(repr(x) for x in kinds)}"
                 )
-        rules = {
+        rules: dict[str, dict[str, Any]] = {
             "time_constant": dict(lo=0.0, unit="s"),
             "kalman_tilt_noise": dict(lo=0.0, lo_open=True, unit="rad"),
             "kalman_initial_bias_std": dict(lo=0.0, unit="rad/s"),
@@ -381,7 +381,7 @@ class Scenario:
             raise ValueError(
                 f"Scenario.sensors must be a SensorModel, got {type(self.sensors).__name__}"
             )
-        rules = {
+        rules: dict[str, dict[str, Any]] = {
             "slope": dict(lo=-math.pi / 2, hi=math.pi / 2, lo_open=True, hi_open=True,
                           unit="rad"),
             "duration": dict(lo=0.0, lo_open=True, unit="s"),
