@@ -1,6 +1,7 @@
-"""What the single and the vector environments share: each episode's scenario (the
-robot, the motors, the command), the compiled arrays of the robots, and what the envs
-report about their episodes.
+"""Share what the single and the vector environments have in common.
+
+Each episode's scenario (the robot, the motors, the command), the compiled arrays of
+the robots, and what the envs report about their episodes.
 """
 
 from __future__ import annotations
@@ -52,8 +53,9 @@ def _whole(name: str, value, minimum: int = 0) -> int:
 
 @dataclass(frozen=True)
 class CommandDistribution:
-    """How ``mwip/Drive-v0`` draws each episode's command (a
-    :class:`mwip.sim.profiles.CommandProfile`).
+    """How ``mwip/Drive-v0`` draws each episode's command.
+
+    The command is a :class:`mwip.sim.profiles.CommandProfile`.
 
     From rest (``v_d = omega_d = 0`` at t = 0), segment after segment until the episode
     is covered: a ramp over ``ramp_s`` to a target drawn uniformly, ``v_d`` in
@@ -95,7 +97,7 @@ class CommandDistribution:
         object.__setattr__(self, "hold_s", (lo, hi))
 
     def draw(self, rng: np.random.Generator, duration: float) -> CommandProfile:
-        """A command covering ``duration`` (s), drawn from ``rng``."""
+        """Draw a command covering ``duration`` (s) from ``rng``."""
         segments: list[tuple[str, float, Any, Any]] = []
         t = 0.0
         v_max, w_max = self.max_speed_m_per_s, self.max_yaw_rate_rad_per_s
@@ -140,8 +142,10 @@ def _check_no_jitter(sensors: SensorModel, where: str) -> None:
 
 
 def _with_motor(protocol: Protocol, motor) -> Protocol:
-    """``protocol`` with the motor option: a preset's name (its motor, rotor inertia and
-    gear ratio) or a MotorParams (the protocol's gear ratio).
+    """Return ``protocol`` with the motor option applied.
+
+    The option is a preset's name (its motor, rotor inertia and gear ratio) or a
+    MotorParams (with the protocol's gear ratio).
     """
     if motor is None:
         return protocol
@@ -158,9 +162,11 @@ def _with_motor(protocol: Protocol, motor) -> Protocol:
 
 
 def spread_motor(nominal: MotorParams, spread: dict[str, float], rng) -> MotorParams:
-    """A motor drawn around ``nominal``: each parameter of ``spread`` scaled by a factor
-    uniform in [1 - f, 1 + f], in :data:`MOTOR_SPREAD_KEYS` order; ``torque_constant``
-    scales the back-EMF constant by the same factor (one constant of the motor).
+    """Draw a motor around ``nominal``.
+
+    Each parameter of ``spread`` is scaled by a factor uniform in [1 - f, 1 + f], in
+    :data:`MOTOR_SPREAD_KEYS` order; ``torque_constant`` scales the back-EMF constant by
+    the same factor (one constant of the motor).
     """
     changes = {}
     for key in MOTOR_SPREAD_KEYS:
@@ -188,16 +194,19 @@ class _Robots:
         self.obs = np.zeros((n, obs_size))
 
     def row(self, i: int) -> tuple[np.ndarray, ...]:
-        """Robot ``i``'s arrays in :func:`~mwip.envs._kernel.env_step`'s order (P, K, X,
-        W, then D goes between W and noise).
+        """Return robot ``i``'s arrays in :func:`~mwip.envs._kernel.env_step`'s order.
+
+        The order is P, K, X, W; D goes between W and noise.
         """
         return (self.P[i], self.K[i], self.X[i], self.W[i], self.noise[i],
                 self.imu_noise[i], self.command[i])  # fmt: skip
 
 
 class Episodes:
-    """Builds each episode's :class:`~mwip.Scenario`; shared by the single and the vector
-    environment, so that one robot of a vector env is the same as a single env.
+    """The builder of each episode's :class:`~mwip.Scenario`.
+
+    Shared by the single and the vector environment, so that one robot of a vector env is
+    the same as a single env.
     """
 
     def __init__(
@@ -291,7 +300,7 @@ class Episodes:
         return _Robots(n, n_params, self.n_steps, self.protocol.imu is not None, self.obs_size)
 
     def draw(self, rng: np.random.Generator, options: dict | None) -> tuple[Scenario, dict]:
-        """The next episode's scenario and the reset info, drawing from ``rng``."""
+        """Draw the next episode's scenario and the reset info from ``rng``."""
         options = {} if options is None else dict(options)
         unknown = sorted(set(options) - set(self.reset_options))
         if unknown:
@@ -366,8 +375,9 @@ def checked_action(action) -> np.ndarray:
 
 
 class EpisodeFacts:
-    """What a single and a vector environment say alike about their episodes
-    (``self._episodes``) and how they draw one robot (loop memory ``W``).
+    """What a single and a vector environment report alike about their episodes.
+
+    The episodes are ``self._episodes``; the mixin also draws one robot (loop memory ``W``).
     """
 
     _episodes: Episodes  # set by the environment's __init__
@@ -406,7 +416,7 @@ class EpisodeFacts:
         return self._episodes.commands
 
     def _frame(self, W: np.ndarray, scenario: Scenario | None) -> np.ndarray:
-        """The robot of loop memory ``W`` in episode ``scenario`` (None: the default case)."""
+        """Draw the robot of loop memory ``W`` in episode ``scenario`` (None: the default case)."""
         params = scenario.params if scenario is not None else self.case.plant
         slope = scenario.slope if scenario is not None else self.case.slope
         c = W[W_CARRY : W_CARRY + K_SIZE]

@@ -112,15 +112,18 @@ DRIVE_TILT_WEIGHT = 0.3
 
 
 def loop_scalars(scenario: Scenario, motor_nominal) -> LoopInputs:
-    """The simulator's loop inputs of ``scenario`` without samples: its scalars and
-    device arrays (``act`` with the true and the nominal motor, ``sense``, ``imu``).
+    """Return the simulator's loop inputs of ``scenario`` without samples.
+
+    Its scalars and device arrays: ``act`` with the true and the nominal motor, ``sense``
+    and ``imu``.
     """
     return loop_inputs(scenario, count=0, motor_nominal=motor_nominal)
 
 
 def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
-    """The configuration row ``K`` (the ``CFG_*`` slots) of an episode of ``n_steps``
-    steps whose loop inputs are ``L`` (:func:`loop_scalars`).
+    """Return the configuration row ``K`` (the ``CFG_*`` slots) of an episode.
+
+    The episode has ``n_steps`` steps and loop inputs ``L`` (:func:`loop_scalars`).
     """
     K = np.empty(CFG_SIZE)
     K[CFG_SLOPE] = L.slope
@@ -137,8 +140,10 @@ def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
 
 
 def devices(L: LoopInputs) -> np.ndarray:
-    """The device row ``X`` of loop inputs ``L``: actuator (true and nominal motor),
-    sensing and IMU configuration, as the simulator's ``loop_inputs`` builds them.
+    """Return the device row ``X`` of loop inputs ``L``.
+
+    Actuator (true and nominal motor), sensing and IMU configuration, as the simulator's
+    ``loop_inputs`` builds them.
     """
     X = np.empty(DEV_SIZE)
     X[DEV_ACT:DEV_SENSE] = L.act
@@ -148,9 +153,10 @@ def devices(L: LoopInputs) -> np.ndarray:
 
 
 def disturbance_table(scenario: Scenario) -> np.ndarray:
-    """External torques at the RK4 stage times of the episode and one period more
-    (``simulate``'s table for the first ``n_steps`` periods; the sensors of the
-    observation after the last step read the row after them).
+    """Tabulate the external torques at the RK4 stage times of the episode and one period more.
+
+    This is ``simulate``'s table for the first ``n_steps`` periods; the sensors of the
+    observation after the last step read the row after them.
     """
     return sim_inputs.disturbance_table(scenario, 0, scenario.n_steps + 1)
 
@@ -166,8 +172,9 @@ def noise_table(scenario: Scenario) -> np.ndarray:
 
 
 def imu_noise_table(scenario: Scenario) -> np.ndarray:
-    """The IMU's standard normals of the ``n_steps + 1`` observations (no rows without
-    an IMU), extending ``simulate``'s draws as :func:`noise_table` does.
+    """Draw the IMU's standard normals of the ``n_steps + 1`` observations.
+
+    No rows without an IMU; the draws extend ``simulate``'s as :func:`noise_table` does.
     """
     if scenario.imu is None:
         return np.zeros((0, 9))
@@ -175,12 +182,12 @@ def imu_noise_table(scenario: Scenario) -> np.ndarray:
 
 
 def command_table(scenario: Scenario) -> np.ndarray:
-    """The command at the ``n_steps + 1`` observation instants (zeros without one)."""
+    """Tabulate the command at the ``n_steps + 1`` observation instants (zeros without one)."""
     return sim_inputs.command_table(scenario, 0, scenario.n_steps + 1)
 
 
 def initial_memory(scenario: Scenario) -> np.ndarray:
-    """The loop memory ``W`` before :func:`env_reset`: the initial state, nothing else."""
+    """Return the loop memory ``W`` before :func:`env_reset`: the initial state, nothing else."""
     W = np.zeros(W_SIZE)
     s0 = scenario.initial_state
     state = W_CARRY + K_S
@@ -192,7 +199,7 @@ def initial_memory(scenario: Scenario) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def _carry(W):
-    """The loop's carried state inside the memory ``W`` (a view)."""
+    """Return the loop's carried state inside the memory ``W`` (a view)."""
     return W[W_CARRY : W_CARRY + K_SIZE]
 
 
@@ -204,7 +211,7 @@ def _state(c):
 
 @njit(cache=True, nogil=True)
 def _loop(P, K, X, D, noise, imu_noise, command, W):
-    """The simulator's loop inputs of one robot's episode (one window from sample 0)."""
+    """Assemble the simulator's loop inputs of one robot's episode (one window from sample 0)."""
     return LoopInputs(
         P=P,
         slope=K[CFG_SLOPE],
@@ -234,8 +241,10 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
 
 @njit(cache=True, nogil=True)
 def _observe(L, K, c, s, step, obs):
-    """The observation at sample ``step``: the loop's start of that sample (the
-    measurement, carried state ``c``), and in Drive the command.
+    """Write the observation at sample ``step`` into ``obs``.
+
+    The loop's start of that sample: the measurement, carried state ``c``, and in Drive
+    the command.
     """
     sample_start(L, c, s, step, obs[OBS_Y:OBS_V_D])
     if K[CFG_TASK] == TASK_DRIVE:
@@ -282,8 +291,10 @@ def _reward(P, K, W, s, command, step, u_r, u_l):
 
 @njit(cache=True, nogil=True)
 def env_step(P, K, X, W, D, noise, imu_noise, command, action, obs):
-    """One sample: ``action`` (fractions of the limit) over one period; returns
-    ``(reward, status)``, status one of the loop's ``CODE_*`` or :data:`CODE_BAD_ACTION`.
+    """Advance one robot by one sample under ``action`` (fractions of the limit).
+
+    Returns ``(reward, status)``, status one of the loop's ``CODE_*`` or
+    :data:`CODE_BAD_ACTION`.
 
     The end of the loop's sample with the action's torque (``sample_end``), then the
     start of the next one (``sample_start``) for the new observation, which goes into

@@ -23,8 +23,9 @@ def frame(
     state, params: RobotParams, slope: float, *, width: int = 480, height: int = 320,
     torque=(math.nan, math.nan), torque_limit: float = 1.5,
 ) -> np.ndarray:  # fmt: skip
-    """The robot seen from its right side in its pitch plane, drawn by the animation's
-    side view (:class:`mwip.viz.animation.SideView`).
+    """Draw the robot seen from its right side in its pitch plane.
+
+    The picture is the animation's side view (:class:`mwip.viz.animation.SideView`).
 
     Parameters
     ----------

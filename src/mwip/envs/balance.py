@@ -152,6 +152,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict]:
+        """Start an episode (Gymnasium API); ``options`` as the class docstring lists them."""
         super().reset(seed=seed)
         scenario, info = self._episodes.draw(self.np_random, options)
         self._episodes.load(scenario, self._robots, 0)
@@ -162,6 +163,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
         return self._obs.copy(), info
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Apply ``action`` over one sampling period (Gymnasium API)."""
         if self._ended:
             raise ParameterError(
                 "step() called before reset() or after the episode ended: call reset()"
@@ -184,6 +186,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
         return self._obs.copy(), reward, terminated, bool(truncated), info
 
     def render(self):
+        """Return the current frame, or show it in a window (``render_mode="human"``)."""
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
@@ -194,6 +197,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
         return None
 
     def close(self) -> None:
+        """Close the render window, if one is open."""
         if self._window is not None:
             self._window.close()
             self._window = None

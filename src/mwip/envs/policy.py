@@ -14,8 +14,10 @@ __all__ = ["ControllerPolicy"]
 
 
 def _action_for(u: float, limit: float) -> float:
-    """The action ``a`` in [-1, 1] whose torque ``a * limit`` is ``u`` exactly where a
-    float64 can do it (``u / limit * limit`` can miss ``u`` by one unit of round-off).
+    """Return the action ``a`` in [-1, 1] whose torque ``a * limit`` is ``u``.
+
+    Exactly where a float64 can do it (``u / limit * limit`` can miss ``u`` by one unit of
+    round-off).
     """
     a = u / limit
     if a * limit != u:
@@ -26,8 +28,9 @@ def _action_for(u: float, limit: float) -> float:
 
 
 class ControllerPolicy:
-    """A discrete-time mwip controller acting in a :class:`~mwip.envs.BalanceEnv` or a
-    :class:`~mwip.envs.DriveEnv`.
+    """A discrete-time mwip controller acting in a Balance or a Drive environment.
+
+    The environment is a :class:`~mwip.envs.BalanceEnv` or a :class:`~mwip.envs.DriveEnv`.
 
     Each call is one sample of :func:`mwip.simulate`'s loop: the controller's ``step``
     on the observation's measurement y (and, for a controller that tracks commands,
@@ -76,10 +79,12 @@ class ControllerPolicy:
 
     @classmethod
     def from_name(cls, name: str, env) -> ControllerPolicy:
-        """Controller ``name`` of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
-        ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``)
-        designed for ``env``: on its case's nominal robot (as built), for its protocol's
-        sampling period and torque limit.
+        """Design controller ``name`` for ``env``.
+
+        ``name`` is one of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
+        ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``),
+        designed on the env's case's nominal robot (as built), for its protocol's sampling
+        period and torque limit.
         """
         env = getattr(env, "unwrapped", env)
         controller = make_controller(name, env.case, env.protocol)
@@ -96,6 +101,7 @@ class ControllerPolicy:
 
     @property
     def name(self) -> str:
+        """The controller's name (its ``name`` attribute, else its class name)."""
         return str(getattr(self.controller, "name", type(self.controller).__name__))
 
     def reset(self) -> None:
@@ -125,8 +131,10 @@ class ControllerPolicy:
         return np.array([_action_for(ur, lim), _action_for(ul, lim)])
 
     def __call__(self, observation, episode_start=None) -> np.ndarray:
-        """The action for ``observation`` (shape (5,) or (n, 5); Drive-v0: 7 columns, the
-        measurement then the command).
+        """Return the action for ``observation``.
+
+        ``observation`` has shape (5,) or (n, 5); Drive-v0: 7 columns, the measurement then the
+        command.
 
         ``episode_start`` (bool, or one per robot) marks a first observation; without it
         a robot starts when it has no memory yet (first call, after :meth:`reset`).

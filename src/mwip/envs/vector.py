@@ -131,6 +131,7 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
     # --- Gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed=None, options: dict | None = None):
+        """Start an episode of the robots of ``reset_mask`` (all by default; Gymnasium API)."""
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
@@ -163,6 +164,7 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         return self._obs.copy(), infos
 
     def step(self, actions):
+        """Apply ``actions``, shape (num_envs, 2), over one sampling period (Gymnasium API)."""
         if not self._started:
             raise ParameterError("step() called before reset(): call reset()")
         a = np.asarray(actions, dtype=np.float64)
@@ -198,11 +200,13 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         return self._obs.copy(), self._rewards.copy(), terminated, truncated, infos
 
     def close_extras(self, **kwargs) -> None:
+        """Shut the worker threads down."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
 
     def render(self):
+        """Return every robot's current frame, a tuple of RGB arrays."""
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
@@ -221,8 +225,9 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
 
 class DriveVectorEnv(BalanceVectorEnv):
-    """``num_envs`` robots of :class:`~mwip.envs.DriveEnv` as one
-    ``gymnasium.vector.VectorEnv``: :class:`BalanceVectorEnv` with Drive-v0's command,
+    """``num_envs`` robots of :class:`~mwip.envs.DriveEnv` as one vector environment.
+
+    A ``gymnasium.vector.VectorEnv``: :class:`BalanceVectorEnv` with Drive-v0's command,
     observation and reward (robot ``i`` is exactly a ``DriveEnv`` seeded with ``s + i``).
 
     Parameters: ``commands`` (:class:`~mwip.envs.CommandDistribution`) and those of
