@@ -1,5 +1,7 @@
-"""Argument checks that the plant's numpy wrappers share (:mod:`mwip.plant.model`,
-:mod:`mwip.plant.sensors`): the packed parameters, a state, a vector of given length.
+"""Check the arguments that the plant's numpy wrappers share.
+
+The wrappers are :mod:`mwip.plant.model` and :mod:`mwip.plant.sensors`; the checks
+cover the packed parameters, a state and a vector of given length.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ def vector(value, n: int, name: str) -> np.ndarray:
 
 
 def state_array(state) -> np.ndarray:
-    """A model state of 6 entries, or 8 with the axle position, as float64."""
+    """Return a model state of 6 entries, or 8 with the axle position, as float64."""
     arr = np.asarray(state, dtype=np.float64)
     if arr.shape not in ((6,), (8,)):
         raise ParameterError(

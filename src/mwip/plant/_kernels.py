@@ -1,5 +1,7 @@
-"""The plant's compiled scalar kernels (numba, ``cache=True``), shared by the plant's
-public modules, the controllers, the loop, the environments and the MuJoCo plant.
+"""The plant's compiled scalar kernels (numba, ``cache=True``).
+
+They are shared by the plant's public modules, the controllers, the loop, the
+environments and the MuJoCo plant.
 
 The public face of each is in :mod:`mwip.plant.model` (the equations of motion, eqs.
 (1)-(4) of Huang et al. (2015) with slope and rotors: state table and derivation there),
@@ -156,8 +158,10 @@ def accel(P, slope, theta, alpha, psi_dot, theta_dot, alpha_dot, u_r, u_l, tau1,
 
 @njit(cache=True)
 def forward_speed(P, slope, alpha, psi_dot, alpha_dot):
-    """Forward speed of the axle midpoint over the ground (m/s): ``r psi_n'``, with the
-    plane-frame wheel rate ``psi_n' = psi' + delta'(alpha) alpha'`` (:mod:`mwip.plant.model`).
+    """Return the forward speed of the axle midpoint over the ground (m/s).
+
+    The speed is ``r psi_n'``, with the plane-frame wheel rate
+    ``psi_n' = psi' + delta'(alpha) alpha'`` (:mod:`mwip.plant.model`).
     """
     _, d1, _ = slope_terms(slope, alpha)
     return P[I_R] * (psi_dot + d1 * alpha_dot)
@@ -266,8 +270,9 @@ def _effective_duty(Mp, duty):
 
 @njit(cache=True)
 def _wheel_electrics(Mp, d, v_bus, w, i_state):
-    """One motor at bus voltage ``v_bus``: (current, current rate, terminal voltage,
-    bus current).
+    """Compute one motor's electrics at bus voltage ``v_bus``.
+
+    Returns (current, current rate, terminal voltage, bus current).
 
     With ``L = 0`` the current is algebraic and ``i_state`` is ignored; with ``L > 0`` it
     is ``i_state``. At the current limit the driver lowers the terminal voltage to hold
@@ -339,8 +344,9 @@ def gear_input_torque(Mp, i, w):
 
 @njit(cache=True)
 def _wheel_torque(Mp, N, i, w):
-    """Wheel torque from current ``i`` at shaft speed ``w``, gear efficiency by direction
-    of the power flow.
+    """Return the wheel torque from current ``i`` at shaft speed ``w``.
+
+    The gear efficiency applies by the direction of the power flow.
     """
     tau_in = gear_input_torque(Mp, i, w)
     if tau_in * w >= 0.0:  # the motor drives the wheel
@@ -350,8 +356,9 @@ def _wheel_torque(Mp, N, i, w):
 
 @njit(cache=True)
 def shaft_speeds(N, k, psi_dot, theta_dot, alpha_dot):
-    """Motor shaft speeds ``N (psi_i' - theta')``, ``k = b / r``; the same on a slope
-    (the tilt shift cancels in psi_i - theta, docs/slope.md).
+    """Return the motor shaft speeds ``N (psi_i' - theta')``, with ``k = b / r``.
+
+    They are the same on a slope (the tilt shift cancels in psi_i - theta, docs/slope.md).
     """
     return (
         N * (psi_dot + k * alpha_dot - theta_dot),
@@ -361,8 +368,10 @@ def shaft_speeds(N, k, psi_dot, theta_dot, alpha_dot):
 
 @njit(cache=True)
 def torque_to_duty(Mn, N, u, w_rel):
-    """Firmware conversion: the duty that makes the NOMINAL motor ``Mn`` deliver wheel
-    torque ``u`` (N m) at the measured wheel rate relative to the body ``w_rel`` (rad/s).
+    """Convert a wheel torque to a duty as the firmware does.
+
+    The duty makes the NOMINAL motor ``Mn`` deliver wheel torque ``u`` (N m) at the
+    measured wheel rate relative to the body ``w_rel`` (rad/s).
 
     Inverts ``_wheel_torque`` and the current law for ``L = 0`` without sag or current
     limit: gear efficiency by power direction, Coulomb friction and deadband
@@ -393,8 +402,10 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 @njit(cache=True)
 def specific_force(P, slope, s, psi_dd, theta_dd, alpha_dd, fwd, lat, up):
-    """Specific force (m/s^2) at the IMU point in body components, from the state ``s``
-    (8-tuple or array) and the accelerations (psi'', theta'', alpha'') of the model.
+    """Return the specific force (m/s^2) at the IMU point in body components.
+
+    It follows from the state ``s`` (8-tuple or array) and the accelerations (psi'',
+    theta'', alpha'') of the model.
 
     Vectors are written in the orthonormal basis (A.x, A.y, P.z) and turned into body
     components at the end (docs/imu.md).
@@ -475,8 +486,10 @@ def imu_sample(Ip, Ts, f, w, bias, n):
 
 @njit(cache=True)
 def quantise(angle, res):
-    """Encoder reading of ``angle`` (rad) with resolution ``res`` (rad per count; 0:
-    exact): the angle of the last count passed, ``floor(angle / res) res``.
+    """Quantise ``angle`` (rad) to an encoder reading with resolution ``res``.
+
+    ``res`` is in rad per count (0: exact); the reading is the angle of the last count
+    passed, ``floor(angle / res) res``.
     """
     if res > 0.0:
         return math.floor(angle / res) * res
@@ -534,8 +547,9 @@ def difference_step(Ts, prev_angle, angle):
 
 @njit(cache=True)
 def lowpass_step(a, Ts, prev_angle, rate, angle):
-    """Differenced rate through a first-order low-pass, ``a = exp(-Ts / T)``:
-    (filtered rate, new previous angle).
+    """Low-pass the differenced rate with a first-order filter, ``a = exp(-Ts / T)``.
+
+    Returns (filtered rate, new previous angle).
     """
     raw = (angle - prev_angle) / Ts
     return a * rate + (1.0 - a) * raw, angle

@@ -72,6 +72,7 @@ class Case:
 
     @property
     def slope_deg(self) -> float:
+        """The ground inclination in degrees."""
         return math.degrees(self.slope)
 
 
@@ -111,7 +112,18 @@ CASES: dict[str, Case] = _cases()
 
 
 def get_case(name: str) -> Case:
-    """The case called ``name`` (``case0``, ``case1``, ``case2``)."""
+    """Return the case called ``name`` (``case0``, ``case1``, ``case2``).
+
+    Parameters
+    ----------
+    name : str
+        The case's name.
+
+    Returns
+    -------
+    Case
+        The case: true plant, nominal model and slope.
+    """
     try:
         return CASES[name]
     except KeyError:
@@ -125,7 +137,26 @@ def custom_case(
     name: str = "custom",
     title: str | None = None,
 ) -> Case:
-    """A case for your own robot (``nominal`` defaults to ``plant``)."""
+    """Build a case for your own robot.
+
+    Parameters
+    ----------
+    plant : RobotParams
+        The true robot the simulation runs.
+    nominal : RobotParams, optional
+        The model the controllers are designed on; defaults to ``plant``.
+    slope : float
+        Ground inclination (rad).
+    name : str
+        The case's name.
+    title : str, optional
+        A title for figures and reports; defaults to ``"<name>: user robot"``.
+
+    Returns
+    -------
+    Case
+        The case.
+    """
     return Case(
         name,
         title or f"{name}: user robot",

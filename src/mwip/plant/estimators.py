@@ -1,5 +1,7 @@
-"""Estimators as robot firmware runs them: tilt from gyro + accelerometer, wheel speed
-from encoder counts (docs/imu.md, section 5).
+"""Estimators as robot firmware runs them.
+
+Tilt from gyro + accelerometer, wheel speed from encoder counts (docs/imu.md,
+section 5).
 
 Every estimator is a scalar numba kernel ``x_step(config..., state..., measurement...)
 -> new state`` with its memory explicit (tuples in, tuples out), in
@@ -170,9 +172,11 @@ def wheel_speed_observer(
     angle, *, sampling_period: float, resolution: float, jerk_density: float,
     initial_rate_std: float = 10.0,
 ) -> np.ndarray:  # fmt: skip
-    """Rate estimates (rad/s) of the constant-acceleration Kalman filter on encoder
-    angles (rad) with ``resolution`` (rad per count) and white jerk of spectral density
-    ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise).
+    """Estimate rates (rad/s) with the constant-acceleration Kalman filter.
+
+    The filter runs on encoder angles (rad) with ``resolution`` (rad per count) and white
+    jerk of spectral density ``jerk_density`` (rad^2/s^5; larger follows faster and passes
+    more noise).
     """
     Ts = _period(sampling_period)
     res = real_number("wheel_speed_observer", "resolution", resolution, lo=0.0)

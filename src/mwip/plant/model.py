@@ -153,8 +153,10 @@ def power_balance(
 
 
 def mass_matrix(params: RobotParams, theta: float) -> np.ndarray:
-    """M(q) of (4) at tilt ``theta`` (flat ground), 3x3, with the rotors' constant
-    coupling: ``M12 = m12 cos(theta) + m12c`` (docs/rotor.md).
+    """Return M(q) of (4) at tilt ``theta`` (flat ground), 3x3.
+
+    It includes the rotors' constant coupling: ``M12 = m12 cos(theta) + m12c``
+    (docs/rotor.md).
     """
     c = np.cos(theta)
     s = np.sin(theta)
@@ -216,7 +218,7 @@ def lumped_disturbance(
     *,
     tau_ext=(0.0, 0.0, 0.0),
 ) -> np.ndarray:
-    """The lumped disturbance tau_d of (5)-(7) that the NDO estimates (flat ground).
+    """Return the lumped disturbance tau_d of (5)-(7) that the NDO estimates (flat ground).
 
     ``tau_d = tau_ext + (M^ - M) q'' + (N^ - N) - F``, with hats the ``nominal`` model,
     the rest the ``plant``, and q'' the plant's acceleration at ``state`` under ``torque``:
@@ -244,7 +246,7 @@ BASE_PARAMETERS = ("m11", "m12", "m22", "m33", "Ibl", "Gb", "Dw", "Db")
 
 
 def base_parameters(params: RobotParams) -> np.ndarray:
-    """The base parameters of ``params`` in the order of :data:`BASE_PARAMETERS`."""
+    """Return the base parameters of ``params`` in the order of :data:`BASE_PARAMETERS`."""
     return np.array([getattr(params, name) for name in BASE_PARAMETERS], dtype=np.float64)
 
 
@@ -317,8 +319,9 @@ def regressor_rest(theta, q_dot, *, b_over_r: float) -> np.ndarray:
 
 
 def regressor(theta, q_dot, q_ddot, *, b_over_r: float) -> np.ndarray:
-    """Y with ``Y @ base_parameters(p) = M(theta) q'' + N(q, q') + F(q')``: (1) reads
-    ``Y beta = Eu u`` (flat ground).
+    """Return the regressor Y with ``Y @ base_parameters(p) = M(theta) q'' + N(q, q') + F(q')``.
+
+    With it (1) reads ``Y beta = Eu u`` (flat ground).
 
     ``Y = d/dt(momentum_regressor) + regressor_rest``, the time derivative taken by the
     chain rule. ``q_ddot`` (rad/s^2) has the shape of ``q_dot``; the rest as in

@@ -119,7 +119,7 @@ class MotorParams:
         return np.array([getattr(self, n) for n in MOTOR_LAYOUT], dtype=np.float64)
 
     def replace(self, **changes) -> MotorParams:
-        """A copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
@@ -129,6 +129,7 @@ class MotorParams:
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:
+        """Return the fields as a ``{name: value}`` dict (SI units)."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @property
@@ -138,8 +139,10 @@ class MotorParams:
                             current_limit=math.inf, supply_resistance=0.0)  # fmt: skip
 
     def stall_torque(self, gear_ratio: float) -> float:
-        """Wheel torque (N m) of each motor when both run at full duty against stalled
-        wheels: deadband, current limit, sag and gear efficiency included.
+        """Return the wheel torque (N m) of each motor at full duty against stalled wheels.
+
+        Both motors run at full duty; deadband, current limit, sag and gear efficiency are
+        included.
         """
         return float(drive(self, gear_ratio, (1.0, 1.0), (0.0, 0.0)).torque[0])
 
@@ -263,11 +266,13 @@ def drive_power_balance(
 def torque_to_duty(
     motor: MotorParams, gear_ratio: float | RobotParams, torque, wheel_rate
 ) -> np.ndarray:
-    """The firmware's duty for wheel torques ``torque`` (N m) at measured wheel rates
-    relative to the body ``wheel_rate`` (rad/s, the encoder rates ``phi_i'``), from the
-    NOMINAL motor ``motor``: ``V = R u / (N K_t eta) + K_b N w_rel`` when driving (the
-    efficiency multiplies when braking), friction and deadband compensated, clipped to
-    [-1, 1]. Exact inverse of :func:`drive` for ``L = 0`` without sag or current limit.
+    """Convert wheel torques to duties as the firmware does.
+
+    The duty for wheel torques ``torque`` (N m) at measured wheel rates relative to the
+    body ``wheel_rate`` (rad/s, the encoder rates ``phi_i'``), from the NOMINAL motor
+    ``motor``: ``V = R u / (N K_t eta) + K_b N w_rel`` when driving (the efficiency
+    multiplies when braking), friction and deadband compensated, clipped to [-1, 1].
+    Exact inverse of :func:`drive` for ``L = 0`` without sag or current limit.
     """
     Mn = _motor_array(motor)
     N = _gear(gear_ratio)

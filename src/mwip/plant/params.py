@@ -151,15 +151,17 @@ class RobotParams:
 
     @property
     def m12c(self) -> float:
-        """``2 J_m N (1 - N)``: the constant part of M12 = m12 cos(theta) + m12c
-        (rotors, docs/rotor.md; zero without rotor inertia or with N = 1).
+        """``2 J_m N (1 - N)``: the constant part of M12 = m12 cos(theta) + m12c.
+
+        From the rotors (docs/rotor.md); zero without rotor inertia or with N = 1.
         """
         return 2.0 * self.rotor_inertia * self.gear_ratio * (1.0 - self.gear_ratio)
 
     @property
     def m22(self) -> float:
-        """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy, plus ``2 J_m (1 - N)^2``
-        (rotors, docs/rotor.md).
+        """``mb l^2 + Iyy`` (3), with the paper's Iyyb = Iyy, plus ``2 J_m (1 - N)^2``.
+
+        The last term is the rotors' (docs/rotor.md).
         """
         return (
             self.mb * self.l**2 + self.Iyy + 2.0 * self.rotor_inertia * (1.0 - self.gear_ratio) ** 2
@@ -172,8 +174,9 @@ class RobotParams:
 
     @property
     def m33(self) -> float:
-        """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2 + J_m N^2) + Izz``; the paper's (3) when
-        Izz = 0 and J_m = 0 (rotor term: docs/rotor.md).
+        """``2 Iwd + (2 b^2 / r^2)(Iwa + mw r^2 + J_m N^2) + Izz``.
+
+        The paper's (3) when Izz = 0 and J_m = 0 (rotor term: docs/rotor.md).
         """
         return (
             2.0 * self.Iwd
@@ -193,7 +196,7 @@ class RobotParams:
         return self.mb + 2.0 * self.mw
 
     def replace(self, **changes: float) -> RobotParams:
-        """A copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
@@ -203,6 +206,7 @@ class RobotParams:
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:
+        """Return the fields as a ``{name: value}`` dict (SI units)."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def to_array(self) -> np.ndarray:
@@ -211,7 +215,7 @@ class RobotParams:
 
     @classmethod
     def reference(cls) -> RobotParams:
-        """The project's reference robot (Case 0, including the 0.35 kg test load).
+        """Return the project's reference robot (Case 0, including the 0.35 kg test load).
 
         The paper's Table II is lost; this robot is chosen so that the paper's printed
         LQR gains stabilise it and an LQR designed with the paper's weights lands near
@@ -234,11 +238,12 @@ class RobotParams:
         )
 
     def with_body(self, body: BodyPart) -> RobotParams:
-        """The same wheels and friction with another body (mass, CoM height, inertias)."""
+        """Return the same wheels and friction with another body (mass, CoM height, inertias)."""
         return self.replace(mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz)
 
     @property
     def body(self) -> BodyPart:
+        """The body (above the axle) as a :class:`BodyPart`."""
         return BodyPart(self.mb, self.l, self.Ixx, self.Iyy, self.Izz)
 
 
@@ -253,8 +258,10 @@ PARAM_LAYOUT = (
 
 @dataclass(frozen=True)
 class BodyPart:
-    """A rigid part of the body: mass (kg), CoM height above the axle (m), and its
-    inertias about its own CoM (kg m^2; all zero for a point mass).
+    """A rigid part of the body.
+
+    Its mass (kg), CoM height above the axle (m), and its inertias about its own CoM
+    (kg m^2; all zero for a point mass).
 
     Parts are assumed to have their CoMs on the body's long axis, with principal axes
     aligned with the body's.
@@ -278,7 +285,7 @@ class BodyPart:
         return body_from_parts(self, other)
 
     def __sub__(self, other: BodyPart) -> BodyPart:
-        """The part that, combined with ``other``, gives ``self`` (e.g. chassis = body - load)."""
+        """Return the part that, combined with ``other``, gives ``self`` (chassis = body - load)."""
         mass = self.mass - other.mass
         if mass <= 0.0:
             raise ParameterError(

@@ -61,6 +61,7 @@ class RobotPreset:
 
     @property
     def counts_per_wheel_rev(self) -> float:
+        """Encoder counts per wheel revolution."""
         return 2.0 * math.pi / self.encoder_resolution
 
     @property
@@ -191,7 +192,18 @@ ROBOTS: dict[str, RobotPreset] = _presets()
 
 
 def get_robot(name: str) -> RobotPreset:
-    """The preset called ``name`` (see :data:`ROBOTS`)."""
+    """Return the preset called ``name`` (see :data:`ROBOTS`).
+
+    Parameters
+    ----------
+    name : str
+        The preset's name, a key of :data:`ROBOTS`.
+
+    Returns
+    -------
+    RobotPreset
+        The preset.
+    """
     try:
         return ROBOTS[name]
     except KeyError:

@@ -105,6 +105,7 @@ class IMUParams:
         )  # fmt: skip
 
     def replace(self, **changes) -> IMUParams:
+        """Return a copy with some fields changed (unknown field names are refused)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             allowed = ", ".join(f.name for f in fields(self))
@@ -130,7 +131,7 @@ def specific_force(
     slope: float = 0.0,
     position=(0.0, 0.0, 0.0),
 ) -> np.ndarray:
-    """True accelerometer reading (m/s^2) in body components [forward, left, up-axis].
+    """Return the true accelerometer reading (m/s^2) in body components [forward, left, up-axis].
 
     The specific force ``a - g_vec`` at ``position`` (m, body frame, from the axle
     midpoint), with the accelerations of the model at ``state`` under ``torque`` (N m)
@@ -151,7 +152,7 @@ def specific_force(
 
 
 def body_rates(state, *, slope: float = 0.0) -> np.ndarray:
-    """True gyro reading (rad/s) in body components [roll, pitch, yaw-axis]."""
+    """Return the true gyro reading (rad/s) in body components [roll, pitch, yaw-axis]."""
     s = state_array(state)
     return np.array(kernels.body_rates(float(slope), s))
 
@@ -188,7 +189,10 @@ def encoder_resolution(counts_per_rev: int, *, gear_ratio: float = 1.0,
 
 
 def quantise(angle, resolution: float) -> np.ndarray:
-    """Encoder readings ``floor(angle / resolution) resolution`` (rad), elementwise."""
+    """Quantise ``angle`` to encoder readings ``floor(angle / resolution) resolution`` (rad).
+
+    Elementwise.
+    """
     res = real_number("quantise", "resolution", resolution, lo=0.0)
     a = np.asarray(angle, dtype=np.float64)
     return np.floor(a / res) * res if res > 0 else a.copy()
