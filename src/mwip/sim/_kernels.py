@@ -151,8 +151,9 @@ from mwip.sim.slots import (
 
 @njit(cache=True)
 def sample_start(L, c, s, j, y):
-    """Everything before the controller in sample ``j`` of the window of ``L``: the
-    sensors read state ``s`` and write the measurement ``y``, updating the carried
+    """Run everything before the controller in sample ``j`` of the window of ``L``.
+
+    The sensors read state ``s`` and write the measurement ``y``, updating the carried
     sensor and estimator states in ``c``.
 
     The tilt sensor with noise (``sense[Z_MODE] == 0``) is :func:`measure`; with an IMU
@@ -205,9 +206,11 @@ def sample_start(L, c, s, j, y):
 
 @njit(cache=True)
 def sample_end(L, c, s, j, ur, ul, duty):
-    """Everything after the controller in sample ``j``: clip the commanded wheel
-    torques ``ur``, ``ul`` (N m) to the limit, move the plant over the period, carry the
-    applied torque and the new state in ``c``, and say how the sample ended.
+    """Run everything after the controller in sample ``j``.
+
+    Clip the commanded wheel torques ``ur``, ``ul`` (N m) to the limit, move the plant over
+    the period, carry the applied torque and the new state in ``c``, and say how the sample
+    ended.
 
     Torque mode (``act[A_MODE] == 0``): the torque held after the actuation delay,
     :func:`advance` over the substeps. Voltage mode: the firmware's conversion (nominal
@@ -254,15 +257,16 @@ def sample_end(L, c, s, j, ur, ul, duty):
 
 @njit(cache=True)
 def clip_torque(limit, ur, ul):
-    """The wheel torques (N m) clipped to the actuator limit per wheel."""
+    """Clip the wheel torques (N m) to the actuator limit per wheel."""
     return min(max(ur, -limit), limit), min(max(ul, -limit), limit)
 
 
 @njit(cache=True)
 def status_of(L, s):
-    """How a sample that ends at state ``s`` ended: ``CODE_DIVERGED`` when the state is
-    not finite, ``CODE_FELL`` when ``|theta|`` passed the fall angle, else
-    ``CODE_COMPLETED``.
+    """Say how a sample that ends at state ``s`` ended.
+
+    ``CODE_DIVERGED`` when the state is not finite, ``CODE_FELL`` when ``|theta|`` passed
+    the fall angle, else ``CODE_COMPLETED``.
     """
     if not finite(s):
         return CODE_DIVERGED
@@ -285,7 +289,7 @@ def finite(s):
 
 
 def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs):
-    """The loop over the window of ``L``; returns (samples done, status code).
+    """Run the loop over the window of ``L``; return (samples done, status code).
 
     The controller: ``step`` and ``reset`` None, ``params`` the configuration array of a
     built-in controller (:mod:`mwip.control._kernels`: ``ctrl_step``, ``ctrl_reset``,
@@ -343,7 +347,7 @@ run_loop_numba = njit(nogil=True)(_run_loop)
 
 @njit(cache=True)
 def loop_start(L, carry):
-    """The carried state before the first sample: initial state, encoders, no torque."""
+    """Set the carried state before the first sample: initial state, encoders, no torque."""
     s0 = L.s0
     s = (s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6], s0[7])
     for i in range(8):
@@ -379,7 +383,7 @@ def with_run(L, R, i):
 
 @njit(cache=True)
 def encoder_angles(P, s):
-    """The motor angles ``psi_i - theta`` (rad) the encoders count, right and left."""
+    """Return the motor angles ``psi_i - theta`` (rad) the encoders count, right and left."""
     k_ = P[I_B] / P[I_R]
     return s[0] + k_ * s[2] - s[1], s[0] - k_ * s[2] - s[1]
 
@@ -414,7 +418,7 @@ def measure(P, slope, s, res, Ts, noise_tilt, noise_gyro, prev_r, prev_l, y):
 
 @njit(cache=True)
 def initial_encoders(P, s, res, Ts):
-    """Encoder readings one period before t = 0, extrapolated with the initial rates."""
+    """Extrapolate the encoder readings one period before t = 0 with the initial rates."""
     phi_r, phi_l = encoder_angles(P, s)
     k_ = P[I_B] / P[I_R]
     rate_r = s[3] + k_ * s[5] - s[4]
@@ -428,8 +432,9 @@ def initial_encoders(P, s, res, Ts):
 
 @njit(cache=True)
 def estimate(L, c, g, f_x, f_z, enc_r, enc_l, first, tilt_sensor, y):
-    """The firmware's estimation from one sample of raw readings; returns the tilt and
-    gyro bias estimates and writes the measurement ``y``.
+    """Run the firmware's estimation on one sample of raw readings.
+
+    Returns the tilt and gyro bias estimates and writes the measurement ``y``.
 
     ``g`` the pitch gyro (rad/s), ``f_x``, ``f_z`` the accelerometer's forward and axial
     components (m/s^2), ``enc_r``, ``enc_l`` the encoder readings (rad: whole counts
@@ -501,10 +506,12 @@ def _wheel_rate(L, c, k_obs, k_prev, k_rate, angle, first):
 
 @njit(cache=True)
 def replay_io(L, c, raw, torque, ys, duties):
-    """The firmware's sensing and actuation over recorded raw readings (``raw``, rows of
-    :data:`RAW_NAMES`) and wheel torque commands (N m): ``ys`` the measurements,
-    ``duties`` the PWM duties (nominal motor ``act[A_NOM]``, estimated wheel rates), as
-    the loop computes them. ``c`` holds the carried state (previous encoder readings).
+    """Replay the firmware's sensing and actuation over recorded raw readings.
+
+    The readings are ``raw`` (rows of :data:`RAW_NAMES`) and the wheel torque commands
+    (N m); it writes ``ys`` the measurements and ``duties`` the PWM duties (nominal motor
+    ``act[A_NOM]``, estimated wheel rates), as the loop computes them. ``c`` holds the
+    carried state (previous encoder readings).
     """
     res = L.enc_res
     Mn = L.act[A_NOM:A_SIZE]
@@ -546,10 +553,12 @@ def _rows_per_sample(L):
 
 @njit(cache=True)
 def drive_period(L, c, s, d_r, d_l, j):
-    """Voltage mode: the duties ``d_r``, ``d_l`` held over sample ``j``'s period after
-    the actuation delay, the true motors driving the wheels in every RK4 stage; records
-    the sample's actuator row and returns the state at the period's end (with sampling
-    jitter, over the pieces of ``L.pieces[j]``, as :func:`sample_end` says).
+    """Drive the wheels in voltage mode over sample ``j``'s period.
+
+    The duties ``d_r``, ``d_l`` are held after the actuation delay, the true motors
+    driving the wheels in every RK4 stage; records the sample's actuator row and returns
+    the state at the period's end (with sampling jitter, over the pieces of
+    ``L.pieces[j]``, as :func:`sample_end` says).
     """
     jittered = L.jitter.shape[0] > 0
     n_pieces = _rows_per_sample(L)
@@ -600,8 +609,9 @@ def _motor_at(L, c, s, d_r, d_l):
 
 @njit(cache=True)
 def motor_deriv(L, s, i_r, i_l, d_r, d_l, tau):
-    """Derivative of the 8-state, the currents and the energy accumulators with the
-    motors driven at duties (d_r, d_l).
+    """Return the derivative of the 8-state, the currents and the energy accumulators.
+
+    The motors are driven at duties (d_r, d_l).
     """
     Mp = L.act[A_TRUE:A_NOM]
     P = L.P

@@ -73,9 +73,10 @@ _runs_numba = njit(nogil=True)(_runs)
 
 @njit(cache=True, nogil=True)
 def run_batch(R, L, C, out):
-    """Run the built-in controller of configuration ``C`` on every run ``i`` of ``R``
-    (:class:`mwip.sim.inputs.BatchRuns`: plant, slope, sensor and IMU noise, sampling
-    jitter); write its metrics into ``out[i]`` (:data:`METRIC_COLUMNS`).
+    """Run the built-in controller of configuration ``C`` on every run of ``R``.
+
+    ``R`` is a :class:`mwip.sim.inputs.BatchRuns` (plant, slope, sensor and IMU noise,
+    sampling jitter); the metrics of run ``i`` go into ``out[i]`` (:data:`METRIC_COLUMNS`).
 
     ``L`` (:func:`mwip.sim.inputs.batch_runs`) gives everything the runs share: the
     protocol, the motors and the firmware's nominal motor, the IMU and estimators.
@@ -85,17 +86,21 @@ def run_batch(R, L, C, out):
 
 @njit(nogil=True)
 def run_batch_numba(R, L, step, reset, params, mem_size, out):
-    """:func:`run_batch` for a numba controller (``step``, ``reset``, ``params`` and its
-    memory size, :class:`mwip.control.numba_controller.NumbaController`): the metrics of
-    every run ``i`` of ``R`` into ``out[i]`` (same columns and reductions).
+    """Run a numba controller on every run of ``R``, as :func:`run_batch` does.
+
+    The controller is ``step``, ``reset``, ``params`` and its memory size
+    (:class:`mwip.control.numba_controller.NumbaController`); the metrics of every run
+    ``i`` of ``R`` go into ``out[i]`` (same columns and reductions).
     """
     _runs_numba(R, L, params, step, reset, mem_size, out)
 
 
 @njit(cache=True, nogil=True)
 def reduce_run(run, states, us, n_done, status, o):
-    """The metrics of one run (``n_done`` samples, ``status``) into the row ``o``
-    (:data:`METRIC_COLUMNS`), as :func:`mwip.sim.metrics.run_metrics` computes them.
+    """Reduce one run (``n_done`` samples, ``status``) to its metrics in the row ``o``.
+
+    The columns are :data:`METRIC_COLUMNS`, computed as
+    :func:`mwip.sim.metrics.run_metrics` computes them.
     """
     sq_tilt = 0.0
     sq_yaw = 0.0

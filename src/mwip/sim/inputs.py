@@ -109,8 +109,10 @@ class LoopInputs(NamedTuple):
 
 
 class BatchRuns(NamedTuple):
-    """What differs between the runs of a batch (:mod:`mwip.sim.batch`), run ``i`` in row
-    ``i`` of every field; the rest of the loop's inputs is one :class:`LoopInputs`.
+    """What differs between the runs of a batch (:mod:`mwip.sim.batch`).
+
+    Run ``i`` is in row ``i`` of every field; the rest of the loop's inputs is one
+    :class:`LoopInputs`.
 
     Built by :func:`batch_runs`. Without sampling jitter the external torques are the
     same for every run (``D`` has one row) and the jitter fields are empty.
@@ -133,8 +135,10 @@ class BatchRuns(NamedTuple):
 
 
 def batch_runs(scenarios: Sequence[Scenario], motor_nominal: MotorParams | None = None):
-    """The shared :class:`LoopInputs` (of ``scenarios[0]``) and the :class:`BatchRuns` of
-    ``scenarios``, which must differ only in plant, slope and seed (a study's runs).
+    """Split a study's runs into shared loop inputs and per-run arrays.
+
+    Returns the shared :class:`LoopInputs` (of ``scenarios[0]``) and the
+    :class:`BatchRuns` of ``scenarios``, which must differ only in plant, slope and seed.
     """
     Ls = [loop_inputs(s, motor_nominal=motor_nominal) for s in scenarios]
     L = Ls[0]
@@ -164,9 +168,10 @@ _BYTES_PER_SAMPLE = 8 * (8 + 5 + 2 + N_SIGNALS_ALL)
 
 
 def _stage_times(scenario: Scenario, first: int = 0, count: int | None = None) -> np.ndarray:
-    """Times at which the external torque is sampled: (right limit of) the start, middle
-    and (left limit of) the end of every RK4 substep of samples ``first .. first+count-1``,
-    shape (count * n_substeps, 3).
+    """Return the times at which the external torque is sampled.
+
+    The (right limit of the) start, the middle and the (left limit of the) end of every
+    RK4 substep of samples ``first .. first+count-1``, shape (count * n_substeps, 3).
     """
     n_sub = scenario.n_substeps
     count = scenario.n_steps - first if count is None else count
@@ -182,14 +187,32 @@ def _stage_times(scenario: Scenario, first: int = 0, count: int | None = None) -
 
 
 def disturbance_table(scenario: Scenario, first: int = 0, count: int | None = None):
+    """Tabulate the external torques at the RK4 stage times of some samples.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run whose :attr:`Scenario.disturbance` is sampled.
+    first : int
+        The first sample.
+    count : int, optional
+        How many samples (default: to the end of the run).
+
+    Returns
+    -------
+    numpy.ndarray
+        Torques (N m), shape (count * n_substeps, 9): the three rows of (1) at the start,
+        middle and end of every substep.
+    """
     times = _stage_times(scenario, first, count)
     values = sample_disturbance(scenario.disturbance, times.ravel())
     return np.ascontiguousarray(values.reshape(times.shape[0], 9))
 
 
 class NoiseStream:
-    """The scenario's sensor noise, drawn window by window from one seeded stream (the
-    same numbers as drawing the whole run at once).
+    """The scenario's sensor noise, drawn window by window from one seeded stream.
+
+    The numbers are the same as drawing the whole run at once.
     """
 
     def __init__(self, scenario: Scenario):
@@ -198,12 +221,15 @@ class NoiseStream:
         self._scale = np.array([sens.tilt_noise, sens.gyro_noise])
 
     def take(self, count: int) -> np.ndarray:
+        """Draw the next ``count`` samples' noise, shape (count, 2): tilt (rad), gyro (rad/s)."""
         return self._rng.standard_normal((count, 2)) * self._scale
 
 
 class IMUNoiseStream:
-    """The IMU's standard normals (9 per sample), from a second generator spawned from
-    the scenario's seed, so today's two noise columns stay exactly what they are.
+    """The IMU's standard normals (9 per sample), drawn window by window.
+
+    They come from a second generator spawned from the scenario's seed, so today's two
+    noise columns stay exactly what they are.
     """
 
     def __init__(self, scenario: Scenario):
@@ -212,16 +238,18 @@ class IMUNoiseStream:
         self._rng = np.random.default_rng(seq)
 
     def take(self, count: int) -> np.ndarray:
+        """Draw the next ``count`` samples' normals, shape (count, 9); (0, 9) without an IMU."""
         if not self._on:
             return np.zeros((0, 9))
         return self._rng.standard_normal((count, 9))
 
 
 class JitterStream:
-    """The offsets e_k (s) of the sampling instants t_k = k Ts + e_k, window by window,
-    from a third generator spawned from the scenario's seed (the sensor noise streams
-    stay what they are); e_0 = 0. ``take(count)`` gives the window's count + 1 offsets,
-    its samples' and the next sample's (where its last period ends).
+    """The offsets e_k (s) of the sampling instants t_k = k Ts + e_k, window by window.
+
+    They come from a third generator spawned from the scenario's seed (the sensor noise
+    streams stay what they are); e_0 = 0. ``take(count)`` gives the window's count + 1
+    offsets, its samples' and the next sample's (where its last period ends).
     """
 
     def __init__(self, scenario: Scenario):
@@ -233,6 +261,7 @@ class JitterStream:
         self._last = 0.0
 
     def take(self, count: int) -> np.ndarray:
+        """Draw the next window's count + 1 offsets (s); empty without sampling jitter."""
         if self._std == 0.0:
             return np.zeros(0)
         if self._uniform:
@@ -246,11 +275,12 @@ class JitterStream:
 
 
 def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray):
-    """The RK4 pieces of the jittered periods ``first .. first + count - 1`` (count =
-    len(offsets) - 1): the fixed substep grid i h cut at t_k, at the switching instant
-    t_k + delay and at t_k+1. Returns the piece lengths (count, M), the index of the
-    first piece after the switch (count,) and the external torques at the pieces' stage
-    times (count * M, 9).
+    """Cut the jittered periods ``first .. first + count - 1`` into RK4 pieces.
+
+    Here count = len(offsets) - 1: the fixed substep grid i h is cut at t_k, at the
+    switching instant t_k + delay and at t_k+1. Returns the piece lengths (count, M), the
+    index of the first piece after the switch (count,) and the external torques at the
+    pieces' stage times (count * M, 9).
 
     Grid points within 1e-9 h of an instant are dropped (no sliver steps); unused
     slots have length 0 and are skipped by the loop.
@@ -280,6 +310,20 @@ def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray):
 
 
 def act_config(scenario: Scenario, motor_nominal: MotorParams | None) -> np.ndarray:
+    """Pack the actuator configuration of ``scenario`` (the loop's ``A_*`` slots).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run; without motors (a torque source) the row is zeros.
+    motor_nominal : MotorParams or None
+        The firmware's motor of the torque-to-duty conversion; None: the true motor.
+
+    Returns
+    -------
+    numpy.ndarray
+        The row, ``A_SIZE`` entries: mode, true motor, nominal motor.
+    """
     act = np.zeros(A_SIZE)
     if scenario.motor is not None:
         act[A_MODE] = 1.0
@@ -289,6 +333,19 @@ def act_config(scenario: Scenario, motor_nominal: MotorParams | None) -> np.ndar
 
 
 def sense_config(scenario: Scenario) -> np.ndarray:
+    """Pack the sensing configuration of ``scenario`` (the loop's ``Z_*`` slots).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run; without an IMU the row is zeros.
+
+    Returns
+    -------
+    numpy.ndarray
+        The row, ``Z_SIZE`` entries: the estimators' codes and constants (filter
+        coefficients, Kalman and observer variances).
+    """
     Z = np.zeros(Z_SIZE)
     e = scenario.estimator
     imu = scenario.imu
@@ -314,8 +371,9 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
                 noise: np.ndarray | None = None, imu_noise: np.ndarray | None = None,
                 motor_nominal: MotorParams | None = None,
                 jitter: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
-    """The compiled loop's inputs for samples ``first .. first + count - 1`` (default:
-    the whole run) of ``scenario``.
+    """Return the compiled loop's inputs for some samples of ``scenario``.
+
+    The samples are ``first .. first + count - 1`` (default: the whole run).
 
     ``noise`` (shape (count, 2)) is the window's sensor noise, ``imu_noise`` its IMU
     normals and ``jitter`` its count + 1 sampling-instant offsets (:class:`JitterStream`);
@@ -371,8 +429,9 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
 
 
 def command_table(scenario: Scenario, first: int, count: int, jitter=()) -> np.ndarray:
-    """The command at the sampling instants of samples ``first .. first+count-1``
-    (zeros without a command), shape (count, 2); ``jitter``: their offsets (s), if any.
+    """Tabulate the command at the sampling instants of samples ``first .. first+count-1``.
+
+    Zeros without a command, shape (count, 2); ``jitter``: their offsets (s), if any.
     """
     if scenario.command is None or count == 0:
         return np.zeros((count, 2))
@@ -399,8 +458,10 @@ def windows(scenario: Scenario, motor_nominal: MotorParams | None = None):
 
 
 def memory_estimate(scenario: Scenario, record_every: int = 1) -> int:
-    """Bytes a run of ``scenario`` needs: what it records (every ``record_every``-th
-    sample and the last) plus one window of the loop.
+    """Estimate the bytes a run of ``scenario`` needs.
+
+    What it records (every ``record_every``-th sample and the last) plus one window of the
+    loop.
     """
     return _kept_samples(scenario, record_every) * _BYTES_PER_SAMPLE + _window_bytes(scenario)
 
@@ -416,8 +477,9 @@ def _window_bytes(scenario: Scenario) -> int:
 
 
 def memory_limit() -> int:
-    """The most a single run may allocate: ``MWIP_MAX_MEMORY`` bytes if set, else half
-    of this machine's physical memory.
+    """Return the most a single run may allocate (bytes).
+
+    ``MWIP_MAX_MEMORY`` bytes if set, else half of this machine's physical memory.
     """
     env = os.environ.get("MWIP_MAX_MEMORY")
     if env:
@@ -435,6 +497,21 @@ def memory_limit() -> int:
 
 
 def check_memory(scenario: Scenario, record_every: int) -> None:
+    """Refuse a run that would need more memory than :func:`memory_limit` allows.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run.
+    record_every : int
+        Every how many samples the run records.
+
+    Raises
+    ------
+    ResourceError
+        When :func:`memory_estimate` exceeds the limit; the message says which
+        ``record_every`` or substep fits.
+    """
     need = memory_estimate(scenario, record_every)
     limit = memory_limit()
     if need <= limit:

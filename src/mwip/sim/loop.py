@@ -203,11 +203,13 @@ def simulate(
 
 
 def unwrap_drive(controller, scenario: Scenario):
-    """The torque controller and the nominal motor (or None) of ``controller`` on
-    ``scenario``: a :class:`~mwip.control.motor_drive.VoltageDrive` drives the scenario's
-    motors with its torque controller through the firmware's conversion at its nominal
-    motor; any other controller outputs torque (or, ``raw_io``, the duties itself).
-    A controller that does not fit the scenario's actuators is refused, saying why.
+    """Return the torque controller and the nominal motor (or None) of ``controller``.
+
+    On ``scenario``, a :class:`~mwip.control.motor_drive.VoltageDrive` drives the
+    scenario's motors with its torque controller through the firmware's conversion at its
+    nominal motor; any other controller outputs torque (or, ``raw_io``, the duties
+    itself). A controller that does not fit the scenario's actuators is refused, saying
+    why.
     """
     if getattr(controller, "raw_io", False):
         if scenario.motor is None or scenario.imu is None or scenario.sensors.encoder_cpr == 0:
@@ -279,7 +281,7 @@ class _Record:
 
 
 def _compiled_runner(controller):
-    """The compiled loop with a built-in controller's configuration."""
+    """Return the compiled loop with a built-in controller's configuration."""
     C = controller.config
     mem = np.zeros(M_SIZE_TRACK)
 
@@ -296,7 +298,7 @@ def _is_numba(controller) -> bool:
 
 
 def _numba_runner(controller):
-    """The compiled loop with a user's numba step."""
+    """Return the compiled loop with a user's numba step."""
     mem = np.zeros(controller.memory_size)
     c = controller
 
@@ -309,9 +311,11 @@ def _numba_runner(controller):
 
 
 def _python_runner(controller):
-    """The loop for controllers written in Python: the loop's two compiled halves
-    (:func:`~mwip.sim._kernels.sample_start`, :func:`~mwip.sim._kernels.sample_end`)
-    around the controller's ``step``, so every sample is the compiled loop's.
+    """Return the loop for controllers written in Python.
+
+    The loop's two compiled halves (:func:`~mwip.sim._kernels.sample_start`,
+    :func:`~mwip.sim._kernels.sample_end`) run around the controller's ``step``, so every
+    sample is the compiled loop's.
 
     A controller with ``raw_io = True`` is firmware with its own sensing and actuation
     (:mod:`mwip.firmware`, :mod:`mwip.codegen.io`): it is reset with the encoder counts
@@ -389,14 +393,18 @@ def _raw_readings(L, c, j: int) -> np.ndarray:
 
 
 def _counts(L, c) -> np.ndarray:
-    """The encoder readings of the carried state as whole counts (exact: a reading is
-    ``floor(phi / res) res``, and |count| < 2^51).
+    """Return the encoder readings of the carried state as whole counts.
+
+    Exact: a reading is ``floor(phi / res) res``, and |count| < 2^51.
     """
     return np.array([round(c[K_PREV_R] / L.enc_res), round(c[K_PREV_L] / L.enc_res)], dtype=float)
 
 
 def _duty_output(controller, memory, step: int) -> np.ndarray:
-    """A raw-io controller's PWM duties of this step, 2 finite floats, or a ControllerError."""
+    """Return a raw-io controller's PWM duties of this step: 2 finite floats.
+
+    Anything else raises a ControllerError.
+    """
     try:
         d = np.asarray(controller.duty(memory), dtype=np.float64)
         ok = d.shape == (2,) and bool(np.all(np.isfinite(d)))

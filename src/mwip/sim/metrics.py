@@ -37,9 +37,11 @@ class RunMetrics:
 
     @property
     def saturated(self) -> bool:
+        """Whether a wheel was at the torque limit in any sample."""
         return self.saturation > 0.0
 
     def as_dict(self) -> dict:
+        """Return the metrics as a ``{name: value}`` dict (units: :data:`METRIC_UNITS`)."""
         return asdict(self)
 
 
@@ -60,7 +62,18 @@ def _rms(values: np.ndarray) -> float:
 
 
 def run_metrics(result: SimulationResult) -> RunMetrics:
-    """The metrics of ``result``."""
+    """Compute the metrics of ``result``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A finished run.
+
+    Returns
+    -------
+    RunMetrics
+        Its metrics (units: :data:`METRIC_UNITS`).
+    """
     theta = result.state[:, 1]
     alpha = result.state[:, 2]
     at_limit = result.at_limit

@@ -129,8 +129,10 @@ class CommandProfile:
 
     # --- use -----------------------------------------------------------------------
     def sample(self, t) -> np.ndarray:
-        """The command at times ``t`` (s): shape (len(t), 2), columns ``v_d`` (m/s),
-        ``omega_d`` (rad/s). At a step time the later value applies.
+        """Return the command at times ``t`` (s), shape (len(t), 2).
+
+        The columns are ``v_d`` (m/s) and ``omega_d`` (rad/s). At a step time the later value
+        applies.
         """
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         knots = np.asarray(self.time_s)
@@ -157,7 +159,7 @@ class CommandProfile:
         return not any(self.speed_m_per_s) and not any(self.yaw_rate_rad_per_s)
 
     def to_toml(self) -> str:
-        """The ``[command]`` table of a scenario file."""
+        """Write the ``[command]`` table of a scenario file."""
 
         def arr(values):
             return "[" + ", ".join(repr(float(v)) for v in values) + "]"

@@ -148,13 +148,14 @@ class Protocol:
         return robot.replace(**changes) if changes else robot
 
     def motor_drive(self, controller):
-        """``controller`` as it runs under this protocol: through the firmware's
-        torque-to-duty conversion when the protocol has motors.
+        """Return ``controller`` as it runs under this protocol.
+
+        It runs through the firmware's torque-to-duty conversion when the protocol has motors.
         """
         return VoltageDrive(controller, self.motor) if self.motor is not None else controller
 
     def scenario(self, case: Case, *, seed: int | None = None) -> Scenario:
-        """The scenario of this protocol on ``case``'s true plant."""
+        """Return the scenario of this protocol on ``case``'s true plant."""
         return Scenario(
             params=self.as_built(case.plant),
             motor=self.motor,
@@ -176,10 +177,11 @@ class Protocol:
         )
 
     def replace(self, **changes) -> Protocol:
+        """Return a copy with some fields changed."""
         return replace(self, **changes)
 
     def to_toml(self) -> str:
-        """This protocol as a scenario file that :func:`load_protocol` reads back."""
+        """Write this protocol as a scenario file that :func:`load_protocol` reads back."""
         lines = [
             "[protocol]",
             f"duration = {self.duration!r}",
@@ -439,7 +441,7 @@ def _preset(where: str, name, kwargs: dict) -> None:
 
 
 def _as_built(where: str, data: dict, kwargs: dict) -> None:
-    """The [motor], [imu] and [estimator] tables (on top of a preset's values)."""
+    """Read the [motor], [imu] and [estimator] tables (on top of a preset's values)."""
     for table, keys, kind in (("motor", _MOTOR_KEYS, MotorParams), ("imu", _IMU_KEYS, IMUParams),
                               ("estimator", _ESTIMATOR_KEYS, EstimatorModel)):  # fmt: skip
         values = _table(where, data, table)
@@ -543,15 +545,17 @@ def load_protocol(path: str | Path) -> Protocol:
 
 
 def paper_protocol() -> Protocol:
-    """The reproduction study's protocol (``mwip/data/paper_protocol.toml``)."""
+    """Return the reproduction study's protocol (``mwip/data/paper_protocol.toml``)."""
     text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
     return protocol_from_dict(tomllib.loads(text), where="paper_protocol.toml")
 
 
 def asbuilt_protocol(preset: str = "reference-gearmotor") -> Protocol:
-    """The reproduction protocol on the robot as built: the paper's pushes, seed and
-    timing with preset ``preset``'s rotor inertia, motors, IMU (Kalman tilt) and
-    encoders (``[protocol] robot = ...`` on top of ``paper_protocol.toml``).
+    """Return the reproduction protocol on the robot as built.
+
+    The paper's pushes, seed and timing with preset ``preset``'s rotor inertia, motors,
+    IMU (Kalman tilt) and encoders (``[protocol] robot = ...`` on top of
+    ``paper_protocol.toml``).
     """
     text = resources.files("mwip").joinpath("data/paper_protocol.toml").read_text("utf-8")
     data = tomllib.loads(text)
@@ -561,8 +565,9 @@ def asbuilt_protocol(preset: str = "reference-gearmotor") -> Protocol:
 
 
 def make_controller(name: str, case: Case, protocol: Protocol):
-    """Controller ``name`` designed on ``case.nominal`` for the protocol's Ts and limit,
-    with the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
+    """Design controller ``name`` on ``case.nominal`` for the protocol's Ts and limit.
+
+    It uses the protocol's gain settings (:attr:`mwip.Protocol.controllers`, the scenario
     file's ``[controller.*]``; :mod:`mwip.control.gains`) where it has them
     (:func:`mwip.control.catalog.design_controller`).
 

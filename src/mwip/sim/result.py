@@ -52,10 +52,12 @@ class SimulationResult:
 
     @property
     def fell(self) -> bool:
+        """Whether the robot fell."""
         return self.status == STATUS_FELL
 
     @property
     def success(self) -> bool:
+        """Whether the run completed its duration."""
         return self.status == STATUS_COMPLETED
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -87,7 +89,7 @@ class SimulationResult:
         return forward_speeds(sc.params.to_array(), sc.slope, self.state)
 
     def to_dataframe(self):
-        """The samples as a pandas DataFrame (needs pandas)."""
+        """Return the samples as a pandas DataFrame (needs pandas)."""
         try:
             import pandas as pd
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -95,7 +97,7 @@ class SimulationResult:
         return pd.DataFrame(self.columns())
 
     def column_units(self) -> dict[str, str]:
-        """The unit of every column of :meth:`columns` ("" where none is known)."""
+        """Return the unit of every column of :meth:`columns` ("" where none is known)."""
         y_units = ("rad", "rad/s", "rad/s", "rad", "rad/s")
         units = {"time": "s"}
         units.update({n: self.units[n] for n in STATE_NAMES})
@@ -121,8 +123,10 @@ class SimulationResult:
 
 
 def status_message(status: int, n_done: int, scenario: Scenario, state: np.ndarray) -> str:
-    """What a run that ended with status code ``status`` after ``n_done`` samples says,
-    ``state`` its last state (what the fall or the divergence reads).
+    """Return the message of a run that ended with status code ``status``.
+
+    The run ended after ``n_done`` samples, ``state`` its last state (what the fall or the
+    divergence reads).
     """
     t = n_done * scenario.sampling_period
     if status == CODE_FELL:

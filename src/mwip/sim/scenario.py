@@ -144,6 +144,7 @@ class SensorModel:
 
     @property
     def is_ideal(self) -> bool:
+        """Whether the sensors are ideal: no noise, exact encoders."""
         return self.tilt_noise == 0 and self.gyro_noise == 0 and self.encoder_cpr == 0
 
     def resolution(self, gear_ratio: float) -> float:
@@ -223,8 +224,10 @@ class EstimatorModel:
 
 @dataclass(frozen=True)
 class Pulse:
-    """A constant external torque ``torque = [tau_psi, tau_theta, tau_alpha]`` (N m) on the
-    rows of (1), active for ``start <= t < stop`` (s).
+    """A constant external torque on the rows of (1).
+
+    The torque is ``torque = [tau_psi, tau_theta, tau_alpha]`` (N m), active for
+    ``start <= t < stop`` (s).
     """
 
     start: float
@@ -249,13 +252,16 @@ class Pulse:
         object.__setattr__(self, "stop", stop)
 
     def sample(self, t: np.ndarray) -> np.ndarray:
+        """Return the torque (N m) at times ``t`` (s), shape (len(t), 3)."""
         on = (t >= self.start) & (t < self.stop)
         return on[:, None] * np.asarray(self.torque)[None, :]
 
 
 def sample_disturbance(disturbance, t: np.ndarray) -> np.ndarray:
-    """External torques (N m) at the increasing times ``t`` (s), shape (len(t), 3), of a
-    :attr:`Scenario.disturbance` (pulses, a callable or None).
+    """Return the external torques (N m) of a :attr:`Scenario.disturbance` at times ``t``.
+
+    ``t`` (s) is increasing; the result has shape (len(t), 3). The disturbance is pulses,
+    a callable or None.
     """
     out = np.zeros((t.size, 3))
     if disturbance is None:
@@ -450,17 +456,21 @@ class Scenario:
 
     @property
     def n_steps(self) -> int:
+        """The number of sampling periods in the duration."""
         return int(round(self.duration / self.sampling_period))
 
     @property
     def n_substeps(self) -> int:
+        """The number of RK4 substeps per sampling period."""
         return int(round(self.sampling_period / self.substep))
 
     @property
     def n_delay_substeps(self) -> int:
+        """The number of substeps of the actuation delay."""
         return int(round(self.actuation_delay / self.substep))
 
     def replace(self, **changes) -> Scenario:
+        """Return a copy with some fields changed (unknown field names are refused)."""
         allowed = {f.name for f in fields(self)}
         unknown = set(changes) - allowed
         if unknown:

@@ -43,8 +43,10 @@ if TYPE_CHECKING:
 
 
 def layout(prefix: str, table: Sequence[tuple[str, int]]) -> dict[str, int]:
-    """The slots of a ``(name, width)`` table: ``{prefix + NAME: offset}`` in table
-    order, and ``prefix + "SIZE"``: the total width.
+    """Return the slots of a ``(name, width)`` table.
+
+    They are ``{prefix + NAME: offset}`` in table order, and ``prefix + "SIZE"``: the total
+    width.
 
     Parameters
     ----------
