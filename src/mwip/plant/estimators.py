@@ -79,14 +79,26 @@ def complementary_filter(
     gyro, accel_x, accel_z, *, sampling_period: float, time_constant: float,
     initial_tilt: float | None = None,
 ) -> np.ndarray:  # fmt: skip
-    """Tilt estimates (rad) of a complementary filter, one per sample.
+    """Estimate the tilt (rad) with a complementary filter, one estimate per sample.
 
     Parameters
     ----------
-    gyro : pitch rate samples (rad/s). accel_x, accel_z : specific force along the body's
-    forward axis and long axis (m/s^2). sampling_period : s. time_constant : the
-    crossover ``tau`` (s): the gyro dominates faster than tau, the accelerometer slower.
-    initial_tilt : start value (rad); default the first accelerometer tilt.
+    gyro : array_like
+        Pitch rate samples (rad/s).
+    accel_x, accel_z : array_like
+        Specific force along the body's forward axis and long axis (m/s^2).
+    sampling_period : float
+        Time between samples (s).
+    time_constant : float
+        The crossover ``tau`` (s): the gyro dominates faster than tau, the accelerometer
+        slower.
+    initial_tilt : float, optional
+        Start value (rad); default the first accelerometer tilt.
+
+    Returns
+    -------
+    numpy.ndarray
+        The tilt estimates (rad), one per sample.
     """
     Ts = _period(sampling_period)
     tau = real_number("complementary_filter", "time_constant", time_constant, lo=0.0)
