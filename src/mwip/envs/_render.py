@@ -10,6 +10,7 @@ pyplot window for ``render_mode="human"``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -22,8 +23,9 @@ def frame(
     state, params: RobotParams, slope: float, *, width: int = 480, height: int = 320,
     torque=(math.nan, math.nan), torque_limit: float = 1.5,
 ) -> np.ndarray:  # fmt: skip
-    """The robot seen from its right side in its pitch plane, drawn by the animation's
-    side view (:class:`mwip.viz.animation.SideView`).
+    """Draw the robot seen from its right side in its pitch plane.
+
+    The picture is the animation's side view (:class:`mwip.viz.animation.SideView`).
 
     Parameters
     ----------
@@ -92,8 +94,9 @@ class _Window:
     """A pyplot window showing frames (``render_mode="human"``)."""
 
     def __init__(self) -> None:
-        self._plt = None
-        self._image = None
+        # matplotlib is imported on the first frame (it is optional): pyplot and its image.
+        self._plt: Any = None
+        self._image: Any = None
 
     def show(self, image: np.ndarray, fps: float) -> None:
         if self._plt is None:

@@ -120,18 +120,21 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
     # --- one robot ---------------------------------------------------------------------
     def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
-        if seed is not None or self._rngs[i] is None:
-            self._rngs[i], _ = seeding.np_random(seed)
-        scenario, info = self._episodes.draw(self._rngs[i], options)
+        rng = self._rngs[i]
+        if seed is not None or rng is None:
+            rng, _ = seeding.np_random(seed)
+            self._rngs[i] = rng
+        scenario, info = self._episodes.draw(rng, options)
         self._episodes.load(scenario, self._robots, i)
         self._scenarios[i] = scenario
         return info
 
     # --- Gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed=None, options: dict | None = None):
+        """Start an episode of the robots of ``reset_mask`` (all by default; Gymnasium API)."""
         n = self.num_envs
         if seed is None:
-            seeds = [None] * n
+            seeds: list[int | None] = [None] * n
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(n)]
         else:
@@ -153,12 +156,15 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
                 )
         infos: dict = {}
         for i in np.flatnonzero(mask):
-            infos = self._add_info(infos, self._reset_one(int(i), seeds[i], options or None), i)
+            infos = self._add_info(
+                infos, self._reset_one(int(i), seeds[i], options or None), int(i)
+            )
         self._autoreset[mask] = False
         self._started = True
         return self._obs.copy(), infos
 
     def step(self, actions):
+        """Apply ``actions``, shape (num_envs, 2), over one sampling period (Gymnasium API)."""
         if not self._started:
             raise ParameterError("step() called before reset(): call reset()")
         a = np.asarray(actions, dtype=np.float64)
@@ -194,11 +200,13 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         return self._obs.copy(), self._rewards.copy(), terminated, truncated, infos
 
     def close_extras(self, **kwargs) -> None:
+        """Shut the worker threads down."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
 
     def render(self):
+        """Return every robot's current frame, a tuple of RGB arrays."""
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
@@ -217,8 +225,9 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
 
 class DriveVectorEnv(BalanceVectorEnv):
-    """``num_envs`` robots of :class:`~mwip.envs.DriveEnv` as one
-    ``gymnasium.vector.VectorEnv``: :class:`BalanceVectorEnv` with Drive-v0's command,
+    """``num_envs`` robots of :class:`~mwip.envs.DriveEnv` as one vector environment.
+
+    A ``gymnasium.vector.VectorEnv``: :class:`BalanceVectorEnv` with Drive-v0's command,
     observation and reward (robot ``i`` is exactly a ``DriveEnv`` seeded with ``s + i``).
 
     Parameters: ``commands`` (:class:`~mwip.envs.CommandDistribution`) and those of

@@ -1,5 +1,7 @@
-"""Estimators as robot firmware runs them: tilt from gyro + accelerometer, wheel speed
-from encoder counts (docs/imu.md, section 5).
+"""Estimators as robot firmware runs them.
+
+Tilt from gyro + accelerometer, wheel speed from encoder counts (docs/imu.md,
+section 5).
 
 Every estimator is a scalar numba kernel ``x_step(config..., state..., measurement...)
 -> new state`` with its memory explicit (tuples in, tuples out), in
@@ -77,14 +79,26 @@ def complementary_filter(
     gyro, accel_x, accel_z, *, sampling_period: float, time_constant: float,
     initial_tilt: float | None = None,
 ) -> np.ndarray:  # fmt: skip
-    """Tilt estimates (rad) of a complementary filter, one per sample.
+    """Estimate the tilt (rad) with a complementary filter, one estimate per sample.
 
     Parameters
     ----------
-    gyro : pitch rate samples (rad/s). accel_x, accel_z : specific force along the body's
-    forward axis and long axis (m/s^2). sampling_period : s. time_constant : the
-    crossover ``tau`` (s): the gyro dominates faster than tau, the accelerometer slower.
-    initial_tilt : start value (rad); default the first accelerometer tilt.
+    gyro : array_like
+        Pitch rate samples (rad/s).
+    accel_x, accel_z : array_like
+        Specific force along the body's forward axis and long axis (m/s^2).
+    sampling_period : float
+        Time between samples (s).
+    time_constant : float
+        The crossover ``tau`` (s): the gyro dominates faster than tau, the accelerometer
+        slower.
+    initial_tilt : float, optional
+        Start value (rad); default the first accelerometer tilt.
+
+    Returns
+    -------
+    numpy.ndarray
+        The tilt estimates (rad), one per sample.
     """
     Ts = _period(sampling_period)
     tau = real_number("complementary_filter", "time_constant", time_constant, lo=0.0)
@@ -170,9 +184,12 @@ def wheel_speed_observer(
     angle, *, sampling_period: float, resolution: float, jerk_density: float,
     initial_rate_std: float = 10.0,
 ) -> np.ndarray:  # fmt: skip
-    """Rate estimates (rad/s) of the constant-acceleration Kalman filter on encoder
-    angles (rad) with ``resolution`` (rad per count) and white jerk of spectral density
-    ``jerk_density`` (rad^2/s^5; larger follows faster and passes more noise)."""
+    """Estimate rates (rad/s) with the constant-acceleration Kalman filter.
+
+    The filter runs on encoder angles (rad) with ``resolution`` (rad per count) and white
+    jerk of spectral density ``jerk_density`` (rad^2/s^5; larger follows faster and passes
+    more noise).
+    """
     Ts = _period(sampling_period)
     res = real_number("wheel_speed_observer", "resolution", resolution, lo=0.0)
     q = real_number("wheel_speed_observer", "jerk_density", jerk_density, lo=0.0, lo_open=True)

@@ -129,16 +129,19 @@ class CommandProfile:
 
     # --- use -----------------------------------------------------------------------
     def sample(self, t) -> np.ndarray:
-        """The command at times ``t`` (s): shape (len(t), 2), columns ``v_d`` (m/s),
-        ``omega_d`` (rad/s). At a step time the later value applies."""
+        """Return the command at times ``t`` (s), shape (len(t), 2).
+
+        The columns are ``v_d`` (m/s) and ``omega_d`` (rad/s). At a step time the later value
+        applies.
+        """
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         knots = np.asarray(self.time_s)
         out = np.empty((t.size, 2))
         # Index of the last knot at or before t (the later knot of a step).
         i = np.searchsorted(knots, t, side="right") - 1
         n = knots.size
-        for col, vals in enumerate((self.speed_m_per_s, self.yaw_rate_rad_per_s)):
-            vals = np.asarray(vals)
+        for col, values in enumerate((self.speed_m_per_s, self.yaw_rate_rad_per_s)):
+            vals = np.asarray(values)
             lo = np.clip(i, 0, n - 1)
             hi = np.clip(i + 1, 0, n - 1)
             t0 = knots[lo]
@@ -156,7 +159,7 @@ class CommandProfile:
         return not any(self.speed_m_per_s) and not any(self.yaw_rate_rad_per_s)
 
     def to_toml(self) -> str:
-        """The ``[command]`` table of a scenario file."""
+        """Write the ``[command]`` table of a scenario file."""
 
         def arr(values):
             return "[" + ", ".join(repr(float(v)) for v in values) + "]"

@@ -21,6 +21,7 @@ The slots each table defines are listed at the end of this docstring.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from mwip.plant.motor import MOTOR_LAYOUT
 from mwip.plant.sensors import IMU_LAYOUT
@@ -34,9 +35,18 @@ __all__ = [
 ]  # fmt: skip
 
 
+if TYPE_CHECKING:
+    # The slots are made module globals at import (:func:`_define`), which mypy cannot
+    # follow: to it every other name of this module is an int slot. A misspelt slot still
+    # fails at import (``from mwip.sim.slots import K_TYPO`` raises ImportError).
+    def __getattr__(name: str) -> int: ...
+
+
 def layout(prefix: str, table: Sequence[tuple[str, int]]) -> dict[str, int]:
-    """The slots of a ``(name, width)`` table: ``{prefix + NAME: offset}`` in table
-    order, and ``prefix + "SIZE"``: the total width.
+    """Return the slots of a ``(name, width)`` table.
+
+    They are ``{prefix + NAME: offset}`` in table order, and ``prefix + "SIZE"``: the total
+    width.
 
     Parameters
     ----------
