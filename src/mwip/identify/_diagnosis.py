@@ -140,8 +140,10 @@ MEASURED = {
 
 @dataclass(frozen=True)
 class Plausible:
-    """A physical quantity of the identified robot, its plausible range, and the symptom
-    keys (:data:`CAUSES`) of a value below and above it.
+    """A physical quantity of the identified robot and its plausible range.
+
+    ``low`` and ``high`` are the symptom keys (:data:`CAUSES`) of a value below and above
+    the range.
     """
 
     label: str
@@ -204,8 +206,10 @@ PLAUSIBLE = {
 
 @dataclass(frozen=True)
 class Cause:
-    """What a symptom most likely means (``what``: units, experiment type, encoder
-    resolution, ...) and what to check or change (``fix``).
+    """What a symptom most likely means, and what to do about it.
+
+    ``what`` names the likely mistake (units, experiment type, encoder resolution, ...),
+    ``fix`` what to check or change.
     """
 
     what: str
@@ -321,8 +325,10 @@ CAUSES = {
 
 @dataclass(frozen=True)
 class Finding:
-    """A failed check: ``seen`` says what was found (with numbers) in ``where`` (a log's
-    name, or "fit"), ``likely`` (optional) the specific value the data point to.
+    """A failed check.
+
+    ``seen`` says what was found (with numbers) in ``where`` (a log's name, or "fit"),
+    ``likely`` (optional) the specific value the data point to.
     """
 
     symptom: str
@@ -357,7 +363,7 @@ class Check:
 
 
 def first_failure(checks) -> Finding | None:
-    """The failed check whose cause is the most specific (the order of :data:`CAUSES`)."""
+    """Return the failed check whose cause is the most specific (the order of :data:`CAUSES`)."""
     order = list(CAUSES)
     failed = [c.finding for c in checks if c.finding is not None]
     return min(failed, key=lambda f: order.index(f.symptom)) if failed else None
@@ -368,7 +374,7 @@ def first_failure(checks) -> Finding | None:
 
 
 def torque_finding(where: str, torque: np.ndarray, limit: float) -> Finding | None:
-    """A torque far above the logged limit was not applied: a unit error."""
+    """Find a torque far above the logged limit, which no drive applied: a unit error."""
     peak = float(np.max(np.abs(torque))) if torque.size else 0.0
     if math.isfinite(limit) and peak > TORQUE_OVER_LIMIT * limit:
         return Finding(
@@ -401,7 +407,7 @@ def tilt_findings(
     gyro: np.ndarray,
     gyro_noise_in_band: float,
 ) -> Finding | None:
-    """The tilt column against the experiment and against the gyro.
+    """Check the tilt column against the experiment and against the gyro.
 
     ``tilt`` is the raw column (rad), ``tilt_rate`` the derivative of its low-passed
     version and ``gyro`` the low-passed gyro (rad/s); ``gyro_noise_in_band`` the gyro's
@@ -438,8 +444,10 @@ def tilt_findings(
 
 
 def still_body_finding(where: str, gyro: np.ndarray, gyro_noise_in_band: float) -> Finding | None:
-    """A spin test holds the body: a low-passed pitch rate above the noise is a body
-    that moves (a balance or swing log declared as a spin test).
+    """Find a body that moves in a spin test, which holds the body.
+
+    A low-passed pitch rate (``gyro``, rad/s) above the noise is a body that moves: a
+    balance or swing log declared as a spin test.
     """
     if not _moving(gyro, gyro_noise_in_band):
         return None
@@ -459,8 +467,10 @@ def swing_encoder_finding(
     gyro_noise_in_band: float,
     encoder_cpr: int,
 ) -> Finding | None:
-    """With the wheels held, the encoders read the swing angle: its rate must be the
-    gyro's (``angle_rate`` from the encoders, ``gyro`` low-passed, rad/s).
+    """Check the swing angle the encoders read against the gyro.
+
+    With the wheels held, the encoders read the swing angle: its rate must be the gyro's
+    (``angle_rate`` from the encoders, ``gyro`` low-passed, rad/s).
     """
     if not _moving(gyro, gyro_noise_in_band):
         return None
@@ -489,11 +499,12 @@ def swing_encoder_finding(
 def correction_check(
     where: str, unexplained: dict[str, float], implied: dict[str, tuple[str, str]]
 ) -> Check:
-    """The least-squares fit of the log as declared against the same fit after each
-    unit or setting correction: ``unexplained`` maps "as logged" and each correction
-    (its symptom key and a label, ``"encoder_scale:x4"``) to the fraction of the torque
-    the equations leave unexplained; ``implied`` each correction's setting and what the
-    log declares instead (``("encoder_cpr = 1024", "not 4096")``).
+    """Compare the least-squares fit of the log as declared with the fit after each correction.
+
+    The corrections are of a unit or a setting: ``unexplained`` maps "as logged" and each
+    correction (its symptom key and a label, ``"encoder_scale:x4"``) to the fraction of
+    the torque the equations leave unexplained; ``implied`` each correction's setting and
+    what the log declares instead (``("encoder_cpr = 1024", "not 4096")``).
     """
     base = unexplained["as logged"]
     others = {k: v for k, v in unexplained.items() if k != "as logged" and math.isfinite(v)}
@@ -519,8 +530,10 @@ def correction_check(
 
 
 def residual_checks(where: str, channels, noise, residual) -> list[Check]:
-    """Each channel's fit residual RMS (``residual``) against the log's own noise level
-    (``noise``, found before the fit).
+    """Check each channel's fit residual against the log's own noise level.
+
+    ``residual`` is the residual RMS per channel, ``noise`` the noise level found before
+    the fit (same units).
     """
     checks = []
     for channel, s0, s in zip(channels, noise, residual, strict=True):
@@ -545,7 +558,7 @@ def residual_checks(where: str, channels, noise, residual) -> list[Check]:
 
 
 def plausibility_checks(robot, *, masses_measured: bool) -> list[Check]:
-    """The identified robot's physical quantities against :data:`PLAUSIBLE`."""
+    """Check the identified robot's physical quantities against :data:`PLAUSIBLE`."""
     checks = []
     for name, q in PLAUSIBLE.items():
         if q.needs_masses and not masses_measured:
@@ -578,8 +591,9 @@ def plausibility_checks(robot, *, masses_measured: bool) -> list[Check]:
 def validation_checks(
     where: str, rms: dict[str, float], reference: dict[str, float]
 ) -> list[Check]:
-    """Each channel's validation RMS error against the fit's own residual on that
-    channel (``reference``, same units).
+    """Check each channel's validation RMS error against the fit's own residual.
+
+    ``reference`` is the fit's residual on that channel (same units as ``rms``).
     """
     checks = []
     for channel, value in rms.items():

@@ -298,7 +298,7 @@ def prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
 
 
 def _refuse(finding: diagnosis.Finding | None) -> None:
-    """A log that fails a check before the fit is bad input: refused in one line."""
+    """Refuse, in one line, a log that fails a check before the fit: it is bad input."""
     if finding is not None:
         raise LogError(finding.message)
 
@@ -395,10 +395,11 @@ def _least_squares(blocks, free: list[str]):
 
 
 def _unexplained(A, rhs, group, cols) -> float:
-    """Fraction of the torque side the least squares leaves unexplained, each row group
-    (equation) scaled to unit RMS so that pitch, drive and yaw count alike. As in
-    :func:`_least_squares`, rows beyond 5 robust standard deviations (a push, a bump) are
-    left out, refitting twice.
+    """Return the fraction of the torque side the least squares leaves unexplained.
+
+    Each row group (equation) is scaled to unit RMS so that pitch, drive and yaw count
+    alike. As in :func:`_least_squares`, rows beyond 5 robust standard deviations (a
+    push, a bump) are left out, refitting twice.
     """
     idx = [FIT_PARAMETERS.index(p) for p in cols]
     unit = np.ones_like(rhs)
@@ -422,11 +423,12 @@ def _unexplained(A, rhs, group, cols) -> float:
 
 
 def _consistency(prep: _Prepared, options: FitOptions) -> diagnosis.Check:
-    """The equations of motion on a balance log as declared and after each simple unit or
-    setting correction (encoder_cpr wrong by a quadrature factor, the diameter or the
-    wrong unit for r, tilt and gyro in degrees): a correction that explains the log far
-    better is the likely error. Filtering is linear, so each correction rescales the
-    smoothed states instead of filtering again.
+    """Fit the equations of motion to a balance log as declared and after each correction.
+
+    The corrections are the simple unit or setting mistakes (encoder_cpr wrong by a
+    quadrature factor, the diameter or the wrong unit for r, tilt and gyro in degrees):
+    a correction that explains the log far better is the likely error. Filtering is
+    linear, so each correction rescales the smoothed states instead of filtering again.
     """
     log = prep.log
     theta = prep.smooth["theta"]
@@ -555,7 +557,7 @@ class _Problem:
 
 
 def segment_rows(prep: _Prepared) -> np.ndarray:
-    """The sample indices the segments of ``prep`` cover, in order."""
+    """Return the sample indices the segments of ``prep`` cover, in order."""
     return np.concatenate(
         [np.arange(s, s + n) for s, n in zip(prep.starts, prep.lengths, strict=True)]
     )
@@ -701,8 +703,9 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
 
 
 def output_error(preps, free, fixed, p0, masses_r2, options):
-    """Multiple-shooting output-error fit, with continuation in the segment length:
-    quarter segments first (nearly linear even for the unstable upright robot, so
+    """Fit by multiple-shooting output error, with continuation in the segment length.
+
+    Quarter segments first (nearly linear even for the unstable upright robot, so
     Gauss-Newton converges from smoothed states), then halves, then full segments, each
     level from the previous one's states. At each level, outlier segments are left out
     and the noise levels re-estimated from the residuals, then the level is refitted.
@@ -890,9 +893,11 @@ def _numerical_check(exc: Exception | None, stage: str) -> diagnosis.Check:
 
 
 def _balance_unseen(preps, free, ls_values, ls_std) -> diagnosis.Check | None:
-    """A balance log must determine m11, m12 / Gb and m22: the balance model cannot be
-    simulated without them (no robot to take placeholders from). Whether the log moved
-    enough tells too little excitation from a log that does not follow the model.
+    """Check that a balance log determines m11, m12 / Gb and m22.
+
+    The balance model cannot be simulated without them (no robot to take placeholders
+    from). Whether the log moved enough tells too little excitation from a log that does
+    not follow the model.
     """
     balance = [p for p in preps if p.kind == "balance"]
     missing = [p for p in _BALANCE_CORE if p not in free]
@@ -915,8 +920,9 @@ def _balance_unseen(preps, free, ls_values, ls_std) -> diagnosis.Check | None:
 
 
 def check_same_robot(logs) -> None:
-    """Logs fitted (or validated) together must declare one robot: the same r, b, g, and
-    the same masses where given.
+    """Check that logs fitted (or validated) together declare one robot.
+
+    They must declare the same r, b, g, and the same masses where given.
     """
     if not logs:
         raise ParameterError("fit needs at least one log")
@@ -932,9 +938,11 @@ def check_same_robot(logs) -> None:
 
 
 def _placeholders(values, fixed, log, masses_r2) -> tuple[dict[str, float], str]:
-    """Values for the parameters the logs cannot see, from an assumed realisation
-    (see :func:`mwip.identify.realize`); marked as placeholders in the report. Returns
-    them and, when no robot could be realised (NaN placeholders), why not.
+    """Return values for the parameters the logs cannot see, from an assumed realisation.
+
+    The realisation is :func:`mwip.identify.realize`'s; the values are marked as
+    placeholders in the report. Returns them and, when no robot could be realised (NaN
+    placeholders), why not.
     """
     from mwip.identify._realize import realize
 

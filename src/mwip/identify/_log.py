@@ -273,7 +273,7 @@ def _column_error(path, header: list[str]) -> LogError | None:
 
 
 def _rows(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
-    """The header, the non-empty rows and the line each row starts on."""
+    """Return the header, the non-empty rows and the line each row starts on."""
     rows, lines = [], []
     try:
         with path.open(newline="", encoding="utf-8") as f:
@@ -309,8 +309,10 @@ def _short(value: str, limit: int = 40) -> str:
 
 
 def read_log(path: str | Path) -> ExperimentLog:
-    """Read ``FILE.csv`` and the ``FILE.toml`` beside it; a bad log raises
-    :class:`~mwip.errors.LogError` naming the file, the column or row and the rule.
+    """Read ``FILE.csv`` and the ``FILE.toml`` beside it.
+
+    A bad log raises :class:`~mwip.errors.LogError` naming the file, the column or row
+    and the rule.
     """
     path = Path(path)
     if path.suffix == ".toml":

@@ -34,9 +34,11 @@ INCOMPLETE = "INCOMPLETE"
 
 
 def scenario_toml(result: IdentificationResult) -> str:
-    """A scenario file whose [robot] and [nominal] are the identified robot, with the
-    logs' sampling period, torque limit, encoder resolution and measured noise: ready for
-    ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``.
+    """Write a scenario file whose [robot] and [nominal] are the identified robot.
+
+    The file carries the logs' sampling period, torque limit, encoder resolution and
+    measured noise: ready for ``mwip design``, ``mwip simulate --case custom`` and
+    ``mwip export-c``.
 
     Raises :class:`~mwip.errors.LogError` for a result that is not usable or has no
     robot.
@@ -279,8 +281,9 @@ def plot_residuals(validation: Validation, path: Path) -> None:
 
 
 def scenario_problem(result: IdentificationResult, validation: Validation | None = None):
-    """Why ``result`` (with ``validation``) gives no usable scenario file, in one line;
-    None when it does.
+    """Say why ``result`` (with ``validation``) gives no usable scenario file.
+
+    Returns the reason in one line, None when it does give one.
     """
     if result.status != IDENTIFIED:
         return result.message
@@ -299,7 +302,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def check_outputs(out: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False):
-    """The output set of an identification in ``out``, checked before anything is written:
+    """Check the output set of an identification in ``out`` before anything is written.
+
     ``out`` is a folder (or does not exist), empty unless ``overwrite``, and none of its
     outputs (:data:`OUTPUT_FILES`, :data:`INCOMPLETE`) is one of the ``inputs`` (the
     logs, their TOML files, a compared scenario). Returns the output paths.
@@ -340,10 +344,11 @@ def write_outputs(
     overwrite: bool = False,
     inputs: Iterable[str | Path] = (),
 ) -> list[Path]:
-    """Write report.md, and with a validation residuals.csv and the figures
-    validation.png and residuals.png, into ``out``; identified.toml only when the result
-    is identified and the validation (if any) passed (:func:`scenario_problem`). Returns
-    the paths written.
+    """Write the outputs of an identification into ``out``.
+
+    Writes report.md, and with a validation residuals.csv and the figures validation.png
+    and residuals.png; identified.toml only when the result is identified and the
+    validation (if any) passed (:func:`scenario_problem`). Returns the paths written.
 
     The folder holds one output set: ``overwrite`` replaces the whole set (files of an
     earlier identification that this one does not write are removed), and while the

@@ -17,8 +17,9 @@ __all__ = ["realize", "missing_for_robot"]
 def missing_for_robot(
     values: dict[str, float], *, mb: float | None = None, mw: float | None = None
 ) -> str | None:
-    """What the logs would have to identify before :func:`realize` can build a robot
-    (None: nothing is missing; a robot may still fail to be a rigid body).
+    """Say what the logs would have to identify before :func:`realize` can build a robot.
+
+    Returns None when nothing is missing (a robot may still fail to be a rigid body).
     """
     for key in ("mbl", "m22"):
         if key not in values:

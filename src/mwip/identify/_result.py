@@ -51,11 +51,13 @@ _UNITS = {
 
 @dataclass(frozen=True)
 class Estimate:
-    """One identified parameter: ``value`` with standard error ``std`` (SI units, see
-    ``unit``), ``status`` one of "identified", "weak" (95% interval wider than +-10%),
-    "placeholder" (not identifiable from the logs: an assumed value), "rejected" (the
-    fit failed its checks, see :attr:`IdentificationResult.message`), and ``source``:
-    which logs carry its information (share of the Fisher information).
+    """One identified parameter.
+
+    ``value`` with standard error ``std`` (SI units, see ``unit``), ``status`` one of
+    "identified", "weak" (95% interval wider than +-10%), "placeholder" (not
+    identifiable from the logs: an assumed value), "rejected" (the fit failed its
+    checks, see :attr:`IdentificationResult.message`), and ``source``: which logs carry
+    its information (share of the Fisher information).
     """
 
     name: str
@@ -81,11 +83,13 @@ class Estimate:
 
 @dataclass(frozen=True, eq=False)
 class IdentificationResult:
-    """What :func:`fit` found. ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db
-    (and Iwa when a spin test saw it) to :class:`Estimate`; ``robot`` is a rigid-body
-    :class:`~mwip.RobotParams` that reproduces the estimates exactly (``assumptions``
-    lists the choices the logs cannot check); ``noise`` the sensor noise levels found in
-    each log; ``least_squares`` the first-stage values.
+    """What :func:`fit` found.
+
+    ``estimates`` maps m11, m12, m22, m33, Ibl, Gb, Dw, Db (and Iwa when a spin test saw
+    it) to :class:`Estimate`; ``robot`` is a rigid-body :class:`~mwip.RobotParams` that
+    reproduces the estimates exactly (``assumptions`` lists the choices the logs cannot
+    check); ``noise`` the sensor noise levels found in each log; ``least_squares`` the
+    first-stage values.
 
     ``status`` is :data:`IDENTIFIED`, :data:`PARTIAL` or :data:`NOT_USABLE` (a check
     failed: the estimates are marked "rejected" and ``robot`` must not be used);
@@ -291,9 +295,11 @@ def _build(raw: dict, logs, options) -> IdentificationResult:
 def _torque_unit(
     known: dict, log0: ExperimentLog, measured: bool, failure: diagnosis.Finding
 ) -> diagnosis.Check | None:
-    """The common torque units (mN m, N cm, ...) that, converted to N m, turn the
-    estimates into a rigid body of plausible mass and size: every base parameter scales
-    with the torque's unit, the measured r, b, g and masses do not.
+    """Find the common torque units that make the estimates a plausible rigid body.
+
+    A unit (mN m, N cm, ...) qualifies when, converted to N m, it turns the estimates
+    into a rigid body of plausible mass and size: every base parameter scales with the
+    torque's unit, the measured r, b, g and masses do not.
     """
     found = []
     for unit, factor in diagnosis.TORQUE_UNITS.items():
@@ -447,8 +453,10 @@ def _predict(log: ExperimentLog, values: dict, options):
 def validate(
     result: IdentificationResult, log, *, reference: RobotParams | None = None
 ) -> Validation:
-    """Predict ``log`` (not used in the fit) with the identified model and, optionally,
-    a ``reference`` robot (e.g. the nominal model before identification).
+    """Predict ``log`` (not used in the fit) with the identified model.
+
+    Optionally also with a ``reference`` robot (e.g. the nominal model before
+    identification).
 
     The validation checks itself: each channel's RMS error must stay within
     :data:`~mwip.identify._diagnosis.VALIDATION_RATIO` times the fit's residual on the
