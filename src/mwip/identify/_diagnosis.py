@@ -359,6 +359,7 @@ class Check:
 
     @property
     def passed(self) -> bool:
+        """Whether the check passed (it has no finding)."""
         return self.finding is None
 
 

@@ -412,6 +412,7 @@ class Validation:
 
     @property
     def passed(self) -> bool:
+        """Whether every check of the validation passed (``status`` is "passed")."""
         return self.status == "passed"
 
 
