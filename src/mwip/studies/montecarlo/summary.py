@@ -19,7 +19,7 @@ import numpy as np
 from mwip.control.catalog import CONTROLLER_LABELS
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import Protocol
-from mwip.sim.simulation import STATUS_COMPLETED
+from mwip.sim.simulation import STATUS_COMPLETED, EstimatorModel
 from mwip.studies.montecarlo.draws import PAYLOAD_HEIGHT, PAYLOAD_MASS
 from mwip.studies.montecarlo.spec import MonteCarloSpec
 from mwip.studies.montecarlo.table import MonteCarloTable
@@ -164,7 +164,9 @@ def _sensor_words(pr: Protocol) -> str:
         words = (f"sensor noise (tilt {sens.tilt_noise:g} rad, gyro {sens.gyro_noise:g} rad/s, "
                  f"{sens.encoder_cpr} counts/rev encoders)")  # fmt: skip
     else:
-        words = (f"IMU ({pr.estimator.tilt} tilt estimate), {sens.encoder_cpr} counts/rev "
+        # The estimator a scenario gets when its protocol names none.
+        estimator = pr.estimator if pr.estimator is not None else EstimatorModel()
+        words = (f"IMU ({estimator.tilt} tilt estimate), {sens.encoder_cpr} counts/rev "
                  f"encoders on the {shaft}")  # fmt: skip
     if pr.motor is not None:
         words += (f", DC gearmotors (N = {pr.as_built(RobotParams.reference()).gear_ratio:g}) "
