@@ -25,6 +25,7 @@ from mwip._files import save_with, write_file
 from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, controller_label
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CASES, Case
+from mwip.plant.params import RobotParams
 from mwip.sim.metrics import RunMetrics, run_metrics
 from mwip.sim.protocol import Protocol, asbuilt_protocol, paper_protocol
 from mwip.sim.simulation import STATUS_COMPLETED, SimulationResult, simulate
@@ -210,13 +211,15 @@ def asbuilt_summary(ab: AsBuiltStudy) -> list[str]:
     t = ab.table
     lines = [f"## {t.title}", ""]
     p = ab.protocol
+    # A protocol without a rotor inertia or gear ratio leaves the robot's own.
+    built = p.as_built(RobotParams.reference())
     lines.append(
         f"Same cases, pushes and seed; the plant has rotor inertia J_m = "
-        f"{p.rotor_inertia:g} kg m^2 at N = {p.gear_ratio:g} (in the controllers' nominal "
-        "model too), each wheel a DC gearmotor driven by a PWM duty from the firmware's "
-        "torque-to-duty conversion, tilt from a Kalman filter on gyro + accelerometer, "
-        f"wheel speed differenced from {p.sensors.encoder_cpr} counts per motor revolution "
-        f"({p.sensors.encoder_cpr * p.gear_ratio:g} per wheel revolution)."
+        f"{built.rotor_inertia:g} kg m^2 at N = {built.gear_ratio:g} (in the controllers' "
+        "nominal model too), each wheel a DC gearmotor driven by a PWM duty from the "
+        "firmware's torque-to-duty conversion, tilt from a Kalman filter on gyro + "
+        f"accelerometer, wheel speed differenced from {p.sensors.encoder_cpr} counts per "
+        f"motor revolution ({p.sensors.encoder_cpr * built.gear_ratio:g} per wheel revolution)."
     )
     lines.append("")
     for case in t.cases:
