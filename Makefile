@@ -8,10 +8,11 @@ BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT ?=
-# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); sim, plant,
-# envs, studies and cli follow as they are fixed.
+# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); sim, plant
+# and envs follow as they are fixed.
 TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
-	mwip.control mwip.analysis mwip.mujoco mwip.identify mwip.codegen mwip.viz mwip.firmware
+	mwip.control mwip.analysis mwip.mujoco mwip.identify mwip.codegen mwip.viz mwip.firmware \
+	mwip.studies mwip.cli
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 

@@ -239,6 +239,6 @@ def _cmd_montecarlo(args) -> int:
     print(montecarlo.summary_markdown(table))
     ext = "parquet" if (out / "runs.parquet").exists() else "csv"
     files = [f"runs.{ext}", "summary.md"] + ([] if args.no_figure else ["distributions.png"])
-    print(f"{len(table)} rows ({table.spec.n} runs x {len(table.controllers)} controllers) "
+    print(f"{len(table)} rows ({spec.n} runs x {len(table.controllers)} controllers) "
           f"in {elapsed:.1f} s; wrote {', '.join(files)} to {out}/")  # fmt: skip
     return 0

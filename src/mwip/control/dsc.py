@@ -16,6 +16,7 @@ Nothing here regulates forward speed: ``x1`` integrates the uncompensated
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 from mwip._validate import real_number
@@ -69,9 +70,10 @@ class DSC(CompiledController):
         Ts (s), default 5 ms.
     torque_limit : float
         Output saturation per wheel (N m).
-    x_inv : float
+    x_inv : float or sequence of 3 floats
         X^-1 of the observer that runs alongside for monitoring (its estimate appears in
-        the signals ``tau_hat_*`` but is not used by DSC).
+        the signals ``tau_hat_*`` but is not used by DSC): x for X^-1 = x I3, or its three
+        diagonal entries.
     name : str
         The controller's name in results and tables.
     """
@@ -89,7 +91,7 @@ class DSC(CompiledController):
         *,
         sampling_period: float = 0.005,
         torque_limit: float = 1.5,
-        x_inv: float = PAPER_X_INV,
+        x_inv: float | Sequence[float] = PAPER_X_INV,
         name: str | None = None,
     ):
         gains = gains if gains is not None else DSCGains()

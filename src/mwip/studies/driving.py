@@ -249,7 +249,7 @@ def _flat_ratio_no_push(protocol: Protocol):
     tilt, and from upright (sensor noise and quantisation the only excitation, which
     isolates what the outer loop does to the balance)."""
     case = CASES["case0"]
-    out = {}
+    out: dict[str, dict[str, float]] = {}
     for start in ("tilted", "upright"):
         prot = protocol if start == "tilted" else protocol.replace(initial_tilt=0.0)
         sc = prot.scenario(case).replace(disturbance=())

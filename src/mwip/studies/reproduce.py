@@ -381,9 +381,9 @@ def summary_markdown(study: Study) -> str:
     lines.append("|---|---|---|---|")
     for case in t.cases:
         for c in t.controllers:
-            m = t.get(case, c)
+            run = t.get(case, c)
             lines.append(
-                f"| {case} | {controller_label(c)} | {m.final_speed:+.3f} | {m.distance:.3f} |"
+                f"| {case} | {controller_label(c)} | {run.final_speed:+.3f} | {run.distance:.3f} |"
             )
     lines.append("")
     lines.extend(_slope_lines(study))
@@ -474,7 +474,8 @@ def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResul
         for name, values in res.columns().items():
             arrays[f"{case}/{ctrl}/{name}"] = values
         arrays[f"{case}/{ctrl}/final_state"] = res.state[-1]
-    save_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+    # The keys are <case>/<controller>/<column> paths, never savez's own allow_pickle.
+    save_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))  # type: ignore[arg-type]
 
 
 def _study_gains(entries, protocol: Protocol) -> dict:

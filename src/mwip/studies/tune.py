@@ -34,6 +34,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -145,7 +146,8 @@ class TuneResult:
     def gains(self) -> ControllerGains | None:
         if self.best is None:
             return None
-        return ControllerGains(**{self.controller: _settings(self.best.settings)})
+        settings: dict[str, Any] = {self.controller: _settings(self.best.settings)}
+        return ControllerGains(**settings)
 
     def to_text(self) -> str:
         lines = [f"mwip tune {self.controller}: {self.objective.text()}",
@@ -221,13 +223,13 @@ class TuneSpec:
     """
 
     controller: str = "dscndo"
-    objective: Objective | None = None
+    objective: Objective = field(default_factory=Objective)
     n: int = 20
     n_holdout: int = 40
     seed: int = 0
     perturb: float = 0.2
     slope_range: float = 0.0  # deg
-    protocol: Protocol | None = None
+    protocol: Protocol = field(default_factory=paper_protocol)
     start: ControllerGains | None = None
     max_evals: int = 60
     design_limits: bool = False

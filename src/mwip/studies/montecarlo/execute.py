@@ -75,11 +75,11 @@ class Execution:
             )
         for name in ("workers", "chunk_size"):
             if getattr(self, name) is not None:
-                value = whole_number("", name, getattr(self, name), minimum=1)
-                object.__setattr__(self, name, value)
+                count = whole_number("", name, getattr(self, name), minimum=1)
+                object.__setattr__(self, name, count)
         for name in ("scheduler_timeout", "lost_worker_timeout"):
-            value = real_number("", name, getattr(self, name), lo=0.0, lo_open=True, unit="s")
-            object.__setattr__(self, name, value)
+            seconds = real_number("", name, getattr(self, name), lo=0.0, lo_open=True, unit="s")
+            object.__setattr__(self, name, seconds)
 
 
 def _default_workers() -> int:
@@ -133,6 +133,7 @@ class ChunkPool:
             return
         import concurrent.futures as cf
 
+        pool: cf.Executor
         if self.execution.executor == "threads":
             pool = cf.ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="mwip-mc")
         else:
@@ -210,10 +211,10 @@ def _connect(address: str, timeout: float):
             "(is it a Dask scheduler?)"
         )
     if "error" in box:
-        exc = box["error"]
+        error = box["error"]
         raise SchedulerError(
             f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s "
-            f"({type(exc).__name__}: {exc})"
+            f"({type(error).__name__}: {error})"
         ) from None
     client = box["client"]
     try:

@@ -31,7 +31,7 @@ from mwip.control.catalog import PAPER_CONTROLLERS
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.sim.protocol import Protocol, paper_protocol
-from mwip.studies.entries import study_controllers
+from mwip.studies.entries import StudyController, study_controllers
 from mwip.studies.montecarlo.draws import (
     DRAW_SCHEME,
     RunDraw,
@@ -81,6 +81,8 @@ class MonteCarloSpec:
     slope_range: float = 0.0  # deg
     seed: int = 0
     protocol: Protocol = field(default_factory=paper_protocol)
+    #: The controllers as checked entries, set on construction from ``controllers``.
+    entries: tuple[StudyController, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n", whole_number("", "n (number of runs)", self.n, minimum=1))

@@ -53,7 +53,7 @@ def chunk_name(a: int, b: int, digest: str, ext: str) -> str:
 
 def finished_chunks(out: Path, spec: MonteCarloSpec, ext: str) -> list[tuple[int, int, Path]]:
     """The chunks of this study in ``out/chunks``; a chunk of another study is an error."""
-    found = []
+    found: list[tuple[int, int, Path]] = []
     chunk_dir = out / "chunks"
     if not chunk_dir.is_dir():
         return found

@@ -214,9 +214,9 @@ def distribution_values(table: MonteCarloTable) -> dict[str, dict[str, np.ndarra
     """The per-run values of each metric of :data:`FIGURE_METRICS` in its printed unit,
     per controller, over the runs that did not fail: ``values[key][controller]``."""
     ok = table["status"] == STATUS_COMPLETED
-    values = {}
+    values: dict[str, dict[str, np.ndarray]] = {}
     for m in FIGURE_METRICS:
-        per = {}
+        per: dict[str, np.ndarray] = {}
         for name in table.controllers:
             v = table[m.column][ok & (table["controller"] == name)] * m.scale
             per[name] = np.abs(v) if m.absolute else v

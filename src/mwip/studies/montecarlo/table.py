@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -219,7 +219,9 @@ def read_table(path: str | Path, spec: MonteCarloSpec | None = None) -> MonteCar
         reader = csv.reader(f)
         header = next(reader)
         raw = list(zip(*reader, strict=True)) or [() for _ in header]
-    parse = {_INT: int, _FLOAT: float, _BOOL: _parse_bool, _STR: str}
+    parse: dict[str, Callable[[str], object]] = {
+        _INT: int, _FLOAT: float, _BOOL: _parse_bool, _STR: str,
+    }  # fmt: skip
     cols = {}
     for name, values in zip(header, raw, strict=True):
         kind = _KINDS.get(name)
