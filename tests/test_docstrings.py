@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "mwip"
 
 #: TEMPORARY, while these packages are being restructured (as their per-file-ignores of
 #: pydocstyle in pyproject.toml): their names are checked after the merge.
-NOT_YET_CHECKED = ("mwip.sim", "mwip.plant", "mwip.envs", "mwip.studies", "mwip.cli")
+NOT_YET_CHECKED = ("mwip.sim", "mwip.plant", "mwip.envs")
 
 
 def _public_modules() -> list[str]:

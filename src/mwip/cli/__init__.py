@@ -25,7 +25,19 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``mwip`` with the arguments ``argv`` (default ``sys.argv[1:]``); the exit status."""
+    """Run ``mwip`` with the arguments ``argv``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after ``mwip`` (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status: 0 on success, 2 for an error in the arguments or files (one line
+        on stderr), 130 when interrupted, or the command's own status.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

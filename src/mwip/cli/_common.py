@@ -1,5 +1,8 @@
-"""What the command modules share: the user error, progress display, output-file check,
-the scenario's protocol with ``--gain`` settings, and the ``--gain`` help."""
+"""What the command modules share.
+
+The user error, progress display, output-file check, the scenario's protocol with
+``--gain`` settings, and the ``--gain`` help.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +23,17 @@ class CliError(Exception):
 
 
 class Progress:
-    """A one-line progress display on stderr, shown only for runs longer than ~1 s."""
+    """A one-line progress display on stderr, shown only for runs longer than ~1 s.
+
+    Called as ``progress(done, total, message)``, the studies' progress callback.
+
+    Parameters
+    ----------
+    label : str
+        Shown before the bar (the command's name).
+    stream : file, optional
+        Where to write (default ``sys.stderr``).
+    """
 
     def __init__(self, label: str, stream=None):
         self.label = label
@@ -46,8 +59,27 @@ class Progress:
 
 
 def output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...] = ()) -> Path:
-    """``value`` as a file to write, checked before any work: its folder exists, it is not
-    a folder, it has an allowed suffix, and an existing file is replaced only with --force."""
+    """Return ``value`` as a file to write, checked before any work.
+
+    Its folder exists, it is not a folder, it has an allowed suffix, and an existing file
+    is replaced only with --force; otherwise a :class:`CliError` names ``option``.
+
+    Parameters
+    ----------
+    value : str
+        The path given.
+    force : bool
+        Whether ``--force`` was given.
+    option : str
+        The option's name, for the error (``"--csv"``).
+    suffixes : tuple of str
+        Allowed suffixes, lower case (``(".csv",)``); empty: any.
+
+    Returns
+    -------
+    Path
+        The path.
+    """
     path = Path(value)
     if suffixes and path.suffix.lower() not in suffixes:
         raise CliError(f"{option} {value}: must end in {' or '.join(suffixes)}")
@@ -61,8 +93,23 @@ def output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...] 
 
 
 def scenario_protocol(path: str | None, gains=None, controller: str | None = None):
-    """The scenario file's protocol (default the paper's) with the ``--gain`` settings
-    ``gains`` applied (``controller``: the NAME of a ``--gain KEY=VALUE``)."""
+    """Return the scenario file's protocol with the ``--gain`` settings applied.
+
+    Parameters
+    ----------
+    path : str or None
+        The scenario file (``--scenario``); None: the paper's protocol.
+    gains : list of str, optional
+        The ``--gain`` values, ``NAME.KEY=VALUE``.
+    controller : str, optional
+        The command's ``--controller``: the NAME of a ``--gain KEY=VALUE`` (when it is
+        one whose gains can be set).
+
+    Returns
+    -------
+    Protocol
+        The protocol, its gains overridden by ``gains``.
+    """
     from mwip.sim.protocol import load_protocol, paper_protocol
 
     protocol = load_protocol(path) if path else paper_protocol()

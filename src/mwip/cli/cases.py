@@ -8,7 +8,14 @@ __all__ = ["add_cases"]
 
 
 def add_cases(sub) -> None:
-    """Add ``mwip cases`` to the subparsers ``sub``."""
+    """Add ``mwip cases`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "cases", help="list the cases with their true and nominal parameters, and the robots"
     )

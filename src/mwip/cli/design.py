@@ -1,5 +1,8 @@
-"""``mwip design``: DSC margins (Theorem 1), NDO rates (Lemma 1), the sampled loop's
-stability, the tracking controllers' section, the verdicts, and gains that pass them."""
+"""``mwip design``: the design checks of a robot and its gains.
+
+DSC margins (Theorem 1), NDO rates (Lemma 1), the sampled loop's stability, the tracking
+controllers' section, the verdicts, and gains that pass them.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,14 @@ __all__ = ["add_design"]
 
 
 def add_design(sub) -> None:
-    """Add ``mwip design`` to the subparsers ``sub``."""
+    """Add ``mwip design`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
     s.add_argument("--scenario", metavar="FILE", help="TOML file whose [nominal]/[robot] to check")
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",

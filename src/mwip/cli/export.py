@@ -1,5 +1,8 @@
-"""``mwip export-c``: a controller as C99 code (NAME.h + NAME.c) for a microcontroller,
-with the firmware's sensing and actuation (``--io``) and the identification excitation."""
+"""``mwip export-c``: a controller as C99 code (NAME.h + NAME.c) for a microcontroller.
+
+Optionally with the firmware's sensing and actuation (``--io``) and the identification
+excitation (``--excitation``).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,14 @@ __all__ = ["add_export_c"]
 
 
 def add_export_c(sub) -> None:
-    """Add ``mwip export-c`` to the subparsers ``sub``."""
+    """Add ``mwip export-c`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     from mwip.control.catalog import ALL_CONTROLLERS
 
     s = sub.add_parser(

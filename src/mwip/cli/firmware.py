@@ -17,7 +17,14 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 
 def add_firmware(sub) -> None:
-    """Add the ``firmware`` command to the ``mwip`` subparsers ``sub``."""
+    """Add ``mwip firmware`` (``build`` and ``pil``) to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     from mwip.control.catalog import ALL_CONTROLLERS
 
     fw = sub.add_parser(

@@ -22,7 +22,20 @@ NOT_USABLE_EXIT = 3
 
 
 def excitation(name: str):
-    """The excitation ``mwip simulate --excite NAME`` adds to the controller."""
+    """Return the excitation ``mwip simulate --excite NAME`` adds to the controller's torque.
+
+    Parameters
+    ----------
+    name : {"prbs", "chirp"}
+        ``prbs``: :meth:`mwip.identify.Excitation.identification`; ``chirp``: a
+        common-mode chirp of 0.06 N m, 0.2-5 Hz over 20 s, and a differential one of
+        0.2 N m, 0.1-2 Hz over 30 s.
+
+    Returns
+    -------
+    mwip.identify.Excitation
+        The torque excitation.
+    """
     from mwip.identify._excitation import Chirp, Excitation
 
     if name == "prbs":
@@ -32,7 +45,14 @@ def excitation(name: str):
 
 
 def add_identify(sub) -> None:
-    """Add the ``identify`` command to the CLI's subparsers."""
+    """Add ``mwip identify`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "identify",
         help="fit the robot's parameters to logged experiments (docs/identification.md)",

@@ -41,7 +41,13 @@ Angles print in degrees; everything inside is SI with radians.
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``mwip`` parser: one subcommand per registration of :data:`COMMANDS`."""
+    """Build the ``mwip`` parser: one subcommand per registration of :data:`COMMANDS`.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser; each subcommand's ``func`` runs it (:func:`mwip.cli.main`).
+    """
     p = argparse.ArgumentParser(
         prog="mwip",
         description=(

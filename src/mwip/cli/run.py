@@ -1,5 +1,8 @@
-"""``mwip simulate`` (one closed-loop run, with metrics, plot, CSV and identification log)
-and ``mwip animate`` (a GIF or MP4 of a run)."""
+"""``mwip simulate`` and ``mwip animate``: one run, and its animation.
+
+``mwip simulate`` makes one closed-loop run, with metrics, plot, CSV and identification
+log; ``mwip animate`` a GIF or MP4 of a run.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +16,14 @@ __all__ = ["add_simulate", "add_animate"]
 
 
 def add_simulate(sub) -> None:
-    """Add ``mwip simulate`` to the subparsers ``sub``."""
+    """Add ``mwip simulate`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     from mwip.control.catalog import ALL_CONTROLLERS
 
     s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
@@ -37,7 +47,14 @@ def add_simulate(sub) -> None:
 
 
 def add_animate(sub) -> None:
-    """Add ``mwip animate`` to the subparsers ``sub``."""
+    """Add ``mwip animate`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "animate", help="a GIF or MP4 of a run: side view, top view, tilt and speed",
         description="Animate a run from a trajectories.npz (mwip reproduce) or a robot log "

@@ -1,5 +1,7 @@
-"""The studies on the command line: ``mwip reproduce``, ``mwip tune``, ``mwip drive`` and
-``mwip montecarlo``."""
+"""The studies on the command line.
+
+``mwip reproduce``, ``mwip tune``, ``mwip drive`` and ``mwip montecarlo``.
+"""
 
 from __future__ import annotations
 
@@ -17,7 +19,14 @@ _MC_SPEC_OPTIONS = ("n", "controllers", "perturb", "slope_range", "seed")
 
 
 def add_reproduce(sub) -> None:
-    """Add ``mwip reproduce`` to the subparsers ``sub``."""
+    """Add ``mwip reproduce`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "reproduce", help="run the paper's study: Figs. 5-7, Table IV, summary",
         description="Run Cases 0-2 x {LQR (paper), LQR (designed), DSC, DSCNDO} under the "
@@ -31,7 +40,14 @@ def add_reproduce(sub) -> None:
 
 
 def add_tune(sub) -> None:
-    """Add ``mwip tune`` to the subparsers ``sub``."""
+    """Add ``mwip tune`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
         description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
@@ -60,7 +76,14 @@ def add_tune(sub) -> None:
 
 
 def add_drive(sub) -> None:
-    """Add ``mwip drive`` to the subparsers ``sub``."""
+    """Add ``mwip drive`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     s = sub.add_parser(
         "drive", help="the driving study: hold on slopes, speed/yaw tracking, path, Monte Carlo",
         description="Position hold on 0/5/10 deg slopes (Cases 0-2, with the pushes), speed "
@@ -76,7 +99,14 @@ def add_drive(sub) -> None:
 
 
 def add_montecarlo(sub) -> None:
-    """Add ``mwip montecarlo`` to the subparsers ``sub``."""
+    """Add ``mwip montecarlo`` to the subparsers ``sub``.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
+        :func:`mwip.cli.parser.build_parser` passes them.
+    """
     from mwip.control.catalog import CONTROLLERS, PAPER_CONTROLLERS
 
     s = sub.add_parser(
@@ -185,8 +215,11 @@ def _cmd_drive(args) -> int:
 
 
 def _montecarlo_spec(args, out: Path):
-    """The study ``mwip montecarlo`` was asked for: the options given, then (with
-    --resume) the study's in ``out``, then the spec's defaults."""
+    """Return the study ``mwip montecarlo`` was asked for.
+
+    The options given, then (with --resume) the study's in ``out``, then the spec's
+    defaults.
+    """
     from mwip.studies import montecarlo
 
     given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS if getattr(args, k) is not None}

@@ -1,5 +1,7 @@
-"""The driving study (``mwip drive``): position hold on slopes, speed and yaw-rate
-tracking, a square path with pure pursuit, and the Monte Carlo population in hold mode.
+"""The driving study (``mwip drive``): hold, tracking, path and Monte Carlo runs.
+
+Position hold on slopes, speed and yaw-rate tracking, a square path with pure pursuit,
+and the Monte Carlo population in hold mode.
 
 Every run uses the reproduction protocol (:func:`mwip.paper_protocol`: sensors, noise,
 torque limit, initial tilt 0.05 rad, the two pushes) unless said otherwise below; the
@@ -18,8 +20,8 @@ controllers are designed on each case's NOMINAL robot (:func:`make_controller`).
    uniform in +-5 degrees, hold mode, with the pushes.
 
 Outputs (folder): ``drive_hold.md``/``.csv`` (table), ``drive_summary.md`` (targets
-measured), ``drive_path.png``, ``drive_tracking.png``, ``drive_hold.png``,
-``drive_mc.md``.
+measured, with the Monte Carlo results), ``drive_path.png``, ``drive_tracking.png``,
+``drive_hold.png``.
 """
 
 from __future__ import annotations
@@ -66,7 +68,18 @@ TARGETS = {
 
 
 def square_path(side: float = 2.0) -> np.ndarray:
-    """Corners of a square (m), counter-clockwise from the origin, heading +x first."""
+    """Return the corners of a square, counter-clockwise from the origin, heading +x first.
+
+    Parameters
+    ----------
+    side : float
+        Side length (m).
+
+    Returns
+    -------
+    (5, 2) array
+        The corners (x, y) in m, the origin first and last (a closed polyline).
+    """
     s = float(side)
     return np.array([[0, 0], [s, 0], [s, s], [0, s], [0, 0]], dtype=np.float64)
 
@@ -79,6 +92,22 @@ class PurePursuit:
     the polyline; ``omega_d = 2 v sin(eta) / lookahead`` (eta: the goal's bearing from
     the heading), bounded to ``max_yaw_rate``; ``v_d`` = ``speed`` until the last corner is
     within ``lookahead``, then it ramps to 0. The wrapped controller gets (v_d, omega_d).
+    ``commands`` and ``poses`` record each sample's (v_d, omega_d) and odometry (x, y).
+
+    Parameters
+    ----------
+    inner : controller
+        The tracking controller that gets the commands (one that accepts a command, as
+        ``dscndo-drive``); its nominal wheel radius ``inner.nominal.r`` (m) turns the
+        measured wheel rate into speed.
+    path : (k, 2) array
+        Polyline to follow, its corners (m) in the order driven (:func:`square_path`).
+    speed : float
+        Speed command v_d along the path (m/s).
+    lookahead : float
+        Distance of the goal point ahead along the path (m).
+    max_yaw_rate : float
+        Bound on the yaw-rate command omega_d (rad/s).
     """
 
     def __init__(self, inner, path: np.ndarray, *, speed: float = 0.3, lookahead: float = 0.4,
@@ -104,10 +133,16 @@ class PurePursuit:
         return self.path[i] + f * (self.path[i + 1] - self.path[i])
 
     def reset(self, y0):
+        """Start at the path's origin; return the wrapped controller's memory for ``y0``."""
         self.state = [0.0, 0.0, 0.0]  # x, y, progress along the path (m)
         return self.inner.reset(y0)
 
     def step(self, memory, y):
+        """Run one sample: steer towards the goal point; return (torque (N m), next memory).
+
+        The wrapped controller's step gets the command (v_d (m/s), omega_d (rad/s)); the
+        odometry then advances by one sampling period.
+        """
         x, yy, s = self.state
         heading = y[3]
         # progress: the nearest point ahead, searched within a lookahead of the last
@@ -130,6 +165,7 @@ class PurePursuit:
         return torque, memory
 
     def applied(self, memory, torque):
+        """Return ``memory`` told the torque (N m) actually applied (the wrapped controller's)."""
         return self.inner.applied(memory, torque)
 
 
@@ -156,8 +192,10 @@ def _rms(a) -> float:
 
 
 def _entries(names, extra) -> tuple:
-    """The study's built-in controllers by name, then the user's extra entries
-    (:func:`mwip.studies.entries.study_controllers`), names unique."""
+    """Return the study's built-in controllers by name, then the user's extra entries.
+
+    As :func:`mwip.studies.entries.study_controllers` checks them: names unique.
+    """
     from mwip.studies.entries import study_controllers
 
     return study_controllers([*names, *extra])
@@ -245,9 +283,11 @@ def _flat_ratio(hold_rows):
 
 
 def _flat_ratio_no_push(protocol: Protocol):
-    """The tilt ratio without the pushes, for the discussion: from the protocol's initial
-    tilt, and from upright (sensor noise and quantisation the only excitation, which
-    isolates what the outer loop does to the balance)."""
+    """Return the RMS tilt ratio to plain DSCNDO's without the pushes, for the discussion.
+
+    From the protocol's initial tilt, and from upright (sensor noise and quantisation the
+    only excitation, which isolates what the outer loop does to the balance).
+    """
     case = CASES["case0"]
     out: dict[str, dict[str, float]] = {}
     for start in ("tilted", "upright"):
@@ -389,12 +429,21 @@ def run_drive_study(out_dir: str | Path, *, protocol: Protocol | None = None,
         Default :func:`mwip.paper_protocol`.
     n_monte_carlo : int
         Robots of the hold-mode Monte Carlo study (0: skip it).
+    overwrite : bool
+        Write into a non-empty ``out_dir``.
+    progress : callable(message), optional
+        Called with the name of each stage of the study as it starts.
     extra_controllers : sequence, optional
         More rows for the hold and tracking runs, given as to
         :func:`mwip.studies.montecarlo.run` (catalogue names, controller objects, or
         ``(name, controller or factory)`` pairs; a factory is called with each case's
         nominal robot). A controller that takes no command (``accepts_command``) is
         handed none, so it shows how it drifts rather than how it tracks.
+
+    Returns
+    -------
+    DriveStudy
+        The measured rows and summary, and the files written.
     """
     from mwip.studies.reproduce import prepare_out_dir
 

@@ -48,9 +48,18 @@ def _is_controller(obj) -> bool:
 
 @dataclass(frozen=True, eq=False)
 class StudyController:
-    """One controller of a study: ``kind`` is ``builtin`` (``name`` from the catalogue),
-    ``object`` (``target`` is the controller) or ``factory`` (``target(params, protocol)``
-    builds it)."""
+    """One controller of a study, checked on construction.
+
+    Parameters
+    ----------
+    name : str
+        The name the study's rows carry (for ``builtin``, a name of the catalogue).
+    kind : {"builtin", "object", "factory"}
+        ``builtin``: ``name`` from the catalogue; ``object``: ``target`` is the
+        controller; ``factory``: ``target(params, protocol)`` builds it.
+    target : controller or callable, optional
+        The controller object or the factory (unused for ``builtin``).
+    """
 
     name: str
     kind: str = KIND_BUILTIN
@@ -80,14 +89,16 @@ class StudyController:
 
     @property
     def compiled(self) -> bool:
-        """True when one compiled configuration serves every run (built-in or compiled
-        object): the study runs it in the batch kernel."""
+        """Whether one compiled configuration serves every run (built-in or compiled object).
+
+        The study runs such a controller in the batch kernel.
+        """
         return self.kind == KIND_BUILTIN or isinstance(
             self.target, (CompiledController, NumbaController)
         )
 
     def identity(self) -> dict:
-        """What identifies this entry's results (JSON-ready)."""
+        """Return what identifies this entry's results (JSON-ready; module docstring)."""
         if self.kind == KIND_BUILTIN:
             return {"kind": KIND_BUILTIN}
         if isinstance(self.target, CompiledController):
@@ -99,8 +110,22 @@ class StudyController:
         return {"kind": self.kind, "python": True}
 
     def build(self, case, protocol, params=None):
-        """The controller for ``case`` (built-ins design on ``case.nominal``) under
-        ``protocol``; a factory is called with ``params`` (default ``case.nominal``)."""
+        """Return the controller for ``case`` under ``protocol``.
+
+        Parameters
+        ----------
+        case : Case
+            The case run; a built-in is designed on ``case.nominal``.
+        protocol : Protocol
+            The study's protocol (sampling period, torque limit, gains, motors).
+        params : RobotParams, optional
+            The robot a factory is called with (default ``case.nominal``).
+
+        Returns
+        -------
+        controller
+            The built-in as designed, the object itself, or what the factory returned.
+        """
         if self.kind == KIND_BUILTIN:
             return make_controller(self.name, case, protocol)
         if self.kind == KIND_OBJECT:
@@ -144,8 +169,22 @@ def _entry(item) -> StudyController:
 def study_controllers(
     controllers: Iterable | Mapping | str | None, default: Iterable[str] = ()
 ) -> tuple[StudyController, ...]:
-    """The entries of ``controllers`` (see the module docstring), checked: at least one,
-    names unique."""
+    """Return the entries of ``controllers`` (see the module docstring), checked.
+
+    Parameters
+    ----------
+    controllers : sequence, mapping, str or None
+        Built-in names (or one comma-separated string), controller objects,
+        ``(name, controller or factory)`` pairs, :class:`StudyController` items, or a
+        mapping of names to controllers or factories; None: ``default``.
+    default : sequence of str
+        The built-in names used when ``controllers`` is None.
+
+    Returns
+    -------
+    tuple of StudyController
+        At least one, names unique.
+    """
     if controllers is None:
         controllers = tuple(default)
     if isinstance(controllers, str):

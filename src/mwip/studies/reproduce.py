@@ -41,6 +41,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class StudyRow:
+    """One row of a :class:`StudyTable`: a case, a controller and the metrics of its run."""
+
     case: str
     controller: str
     metrics: RunMetrics
@@ -54,6 +56,7 @@ class StudyTable:
     title: str = "Table IV"
 
     def get(self, case: str, controller: str) -> RunMetrics:
+        """Return the metrics of ``controller`` on ``case``; KeyError if there is no such row."""
         for row in self.rows:
             if row.case == case and row.controller == controller:
                 return row.metrics
@@ -61,10 +64,12 @@ class StudyTable:
 
     @property
     def cases(self) -> tuple[str, ...]:
+        """The cases of the rows, in the order they first appear."""
         return tuple(dict.fromkeys(r.case for r in self.rows))
 
     @property
     def controllers(self) -> tuple[str, ...]:
+        """The controllers of the rows, in the order they first appear."""
         return tuple(dict.fromkeys(r.controller for r in self.rows))
 
     COLUMNS = (
@@ -81,7 +86,7 @@ class StudyTable:
     )
 
     def records(self) -> list[dict]:
-        """Rows as dicts in SI-with-degrees units, as written to CSV."""
+        """Return the rows as dicts in SI-with-degrees units, as written to CSV."""
         out = []
         for row in self.rows:
             m = row.metrics
@@ -102,6 +107,7 @@ class StudyTable:
         return out
 
     def to_csv(self) -> str:
+        """Return the table as CSV text: :meth:`records`, floats to 6 significant digits."""
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=[c[0] for c in self.COLUMNS], lineterminator="\n")
         writer.writeheader()
@@ -112,6 +118,7 @@ class StudyTable:
         return buf.getvalue()
 
     def to_markdown(self) -> str:
+        """Return the table as Markdown, the units in the column titles."""
         head = "| " + " | ".join(c[1] for c in self.COLUMNS) + " |"
         rule = "|" + "|".join("---" for _ in self.COLUMNS) + "|"
         lines = [head, rule]
@@ -134,21 +141,24 @@ class StudyTable:
 
 @dataclass(frozen=True, eq=False)
 class AsBuiltStudy:
-    """Table IV on the robot as built (:func:`mwip.sim.protocol.asbuilt_protocol`): the
-    table, the runs, and per run the fraction of samples at the voltage or current
-    limit (from the loop's actuator record)."""
+    """Table IV on the robot as built (:func:`mwip.sim.protocol.asbuilt_protocol`).
+
+    The table, the runs, and per run the fraction of samples at the voltage or current
+    limit (from the loop's actuator record).
+    """
 
     table: StudyTable
     results: dict[tuple[str, str], SimulationResult]
     protocol: Protocol
 
     def drive_limit(self, case: str, controller: str) -> float:
-        """Fraction of samples with a wheel's duty at |d| = 1 or its current at the limit."""
+        """Return the fraction of samples at a wheel's voltage limit (|d| = 1) or current limit."""
         aux = self.results[(case, controller)].aux
         hit = (aux["at_voltage_limit"] > 0) | (aux["at_current_limit"] > 0)
         return float(np.mean(hit)) if hit.size else 0.0
 
     def records(self) -> list[dict]:
+        """Return the table's records, each with ``drive_limit_pct`` (% of samples)."""
         out = []
         for rec, row in zip(self.table.records(), self.table.rows, strict=True):
             rec = dict(rec)
@@ -161,6 +171,7 @@ class AsBuiltStudy:
               "distance_m", "fell")  # fmt: skip
 
     def to_csv(self) -> str:
+        """Return the table as CSV text (:attr:`FIELDS`), floats to 6 significant digits."""
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=self.FIELDS, lineterminator="\n")
         writer.writeheader()
@@ -172,6 +183,7 @@ class AsBuiltStudy:
         return buf.getvalue()
 
     def to_markdown(self) -> str:
+        """Return the table as Markdown, the units in the column titles."""
         head = (
             "| case | controller | RMS tilt (deg) | RMS yaw (deg) | peak tilt (deg) | "
             "RMS torque command (N m) | at voltage or current limit (% of samples) | "
@@ -195,8 +207,20 @@ def run_asbuilt(
     *,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> AsBuiltStudy:
-    """Cases 0-2 x the paper's controllers on the robot as built (default:
-    :func:`mwip.sim.protocol.asbuilt_protocol`, the paper's pushes)."""
+    """Run Cases 0-2 x the paper's controllers on the robot as built.
+
+    Parameters
+    ----------
+    protocol : Protocol, optional
+        Default :func:`mwip.sim.protocol.asbuilt_protocol` (the paper's pushes).
+    progress : callable(done, total, message), optional
+        Called after each run.
+
+    Returns
+    -------
+    AsBuiltStudy
+        The table, the runs and the protocol.
+    """
     protocol = protocol or asbuilt_protocol()
     table, results = run_study(
         protocol, controllers=PAPER_CONTROLLERS, progress=progress,
@@ -207,7 +231,18 @@ def run_asbuilt(
 
 
 def asbuilt_summary(ab: AsBuiltStudy) -> list[str]:
-    """The as-built section of the summary, stated from its numbers."""
+    """Return the as-built section of the summary (Markdown lines), stated from its numbers.
+
+    Parameters
+    ----------
+    ab : AsBuiltStudy
+        The study on the robot as built (:func:`run_asbuilt`).
+
+    Returns
+    -------
+    list of str
+        The lines: the set-up, the claim per case and the table.
+    """
     t = ab.table
     lines = [f"## {t.title}", ""]
     p = ab.protocol
@@ -261,11 +296,30 @@ def run_study(
     progress: Callable[[int, int, str], None] | None = None,
     title: str = "Table IV",
 ) -> tuple[StudyTable, dict[tuple[str, str], SimulationResult]]:
-    """Run every controller on every case; returns the table and the results.
+    """Run every controller on every case.
 
-    ``controllers`` holds built-in names, controller objects, ``(name, controller)`` or
-    ``(name, factory)`` pairs (:mod:`mwip.studies.entries`); a factory is called with
-    each case's nominal robot and the protocol, as the built-ins are designed."""
+    Parameters
+    ----------
+    protocol : Protocol, optional
+        Default :func:`mwip.paper_protocol`.
+    cases : iterable of Case, optional
+        Default Cases 0-2 (:data:`mwip.plant.cases.CASES`).
+    controllers : iterable
+        Built-in names, controller objects, ``(name, controller)`` or ``(name, factory)``
+        pairs (:mod:`mwip.studies.entries`); a factory is called with each case's
+        nominal robot and the protocol, as the built-ins are designed.
+    progress : callable(done, total, message), optional
+        Called after each run.
+    title : str
+        The table's title.
+
+    Returns
+    -------
+    table : StudyTable
+        One row per (case, controller).
+    results : dict
+        The run of each ``(case name, controller name)``.
+    """
     protocol = protocol or paper_protocol()
     cases = list(cases if cases is not None else CASES.values())
     entries = study_controllers(controllers)
@@ -287,9 +341,12 @@ def run_study(
 
 
 def _beats(table: StudyTable, case: str, metric: str, winner: str, loser: str) -> bool:
-    """Whether ``winner`` has the lower ``metric`` on ``case``. A run that did not complete
-    (fell or diverged) loses every comparison, whatever its metric over the part before
-    the end: a robot that fell at 1.3 s, before the yaw push, has an RMS yaw of 0."""
+    """Return whether ``winner`` has the lower ``metric`` on ``case``.
+
+    A run that did not complete (fell or diverged) loses every comparison, whatever its
+    metric over the part before the end: a robot that fell at 1.3 s, before the yaw push,
+    has an RMS yaw of 0.
+    """
     a = table.get(case, winner)
     b = table.get(case, loser)
     if a.status != STATUS_COMPLETED:
@@ -300,10 +357,21 @@ def _beats(table: StudyTable, case: str, metric: str, winner: str, loser: str) -
 
 
 def claim_holds(table: StudyTable, case: str) -> dict[str, bool]:
-    """The paper's claim on ``case``: DSCNDO has lower RMS tilt and yaw than DSC and LQR.
+    """Check the paper's claim on ``case``: DSCNDO has lower RMS tilt and yaw than DSC and LQR.
 
-    Returns one verdict per comparison, keyed ``"<metric> dscndo<<other>"``; a run that
-    fell or diverged loses every comparison it is in (see :func:`_beats`)."""
+    Parameters
+    ----------
+    table : StudyTable
+        A table with the rows ``dscndo``, ``dsc`` and ``lqr-paper`` of ``case``.
+    case : str
+        The case's name.
+
+    Returns
+    -------
+    dict of str to bool
+        One verdict per comparison, keyed ``"<metric> dscndo<<other>"``; a run that fell
+        or diverged loses every comparison it is in (see :func:`_beats`).
+    """
     out = {}
     for metric in ("rms_tilt", "rms_yaw"):
         for other in ("dsc", "lqr-paper"):
@@ -312,7 +380,7 @@ def claim_holds(table: StudyTable, case: str) -> dict[str, bool]:
 
 
 def summary_markdown(study: Study) -> str:
-    """The study's conclusions, stated from the numbers in its tables."""
+    """Return ``summary.md``: the study's conclusions, stated from the numbers in its tables."""
     t = study.table
     lines = ["# Reproduction summary", ""]
     lines.append(
@@ -409,7 +477,7 @@ def summary_markdown(study: Study) -> str:
 
 
 def _slope_lines(study: Study) -> list[str]:
-    """What "tilt error" means on a slope, from the runs' last two seconds."""
+    """Explain what "tilt error" means on a slope, from the runs' last two seconds."""
     sloped = [c for c in study.table.cases if study.cases[c].slope != 0.0]
     lines = []
     for case in sloped:
@@ -455,8 +523,16 @@ INCOMPLETE = "INCOMPLETE"
 
 
 def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
-    """Create the study folder ``out_dir``; an existing non-empty one only with
-    ``overwrite`` (the driving study's too)."""
+    """Create the study folder ``out_dir`` (the driving study's too).
+
+    Parameters
+    ----------
+    out_dir : Path
+        The folder; an existing non-empty one is refused unless ``overwrite``
+        (:class:`~mwip.errors.OutputExistsError`), as is a path that is not a folder.
+    overwrite : bool
+        Write into a non-empty folder.
+    """
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputExistsError(f"output path {str(out_dir)!r} exists and is not a folder")
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
@@ -468,7 +544,17 @@ def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
 
 
 def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResult]) -> None:
-    """All runs in one .npz: keys ``<case>/<controller>/<column>`` (SI units)."""
+    """Save every run in one .npz, atomically.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+    results : dict
+        The run of each ``(case, controller)``; its columns are stored under the keys
+        ``<case>/<controller>/<column>`` (SI units), its last state under
+        ``<case>/<controller>/final_state``.
+    """
     arrays = {}
     for (case, ctrl), res in results.items():
         for name, values in res.columns().items():
@@ -479,8 +565,10 @@ def save_trajectories(path: Path, results: dict[tuple[str, str], SimulationResul
 
 
 def _study_gains(entries, protocol: Protocol) -> dict:
-    """``{case: {controller: gains}}`` as the study ran them
-    (:func:`mwip.control.gains.controller_gains`)."""
+    """Return ``{case: {controller: gains}}`` as the study ran them.
+
+    The gains are :func:`mwip.control.gains.controller_gains`'s.
+    """
     from mwip.control.gains import controller_gains
 
     return {name: {e.name: controller_gains(e.build(case, protocol)) for e in entries}
@@ -513,12 +601,29 @@ def reproduce(
     ``table4_asbuilt.md``/``.csv`` (:func:`run_asbuilt`), ``summary.md``, ``trajectories.npz``,
     the protocol used and ``gains.json`` (every controller's gains per case); with
     ``animations``, ``anim_<case>.gif`` of DSCNDO per case (:mod:`mwip.viz.animation`).
-    Refuses a non-empty folder unless ``overwrite``.
+    An ``INCOMPLETE`` file in the folder says, until the study has finished, that its
+    files are partial; ``run_info.txt`` holds the number of runs and the wall time.
 
-    ``extra_controllers`` (controller objects, ``(name, controller)`` or ``(name,
-    factory)`` pairs, :mod:`mwip.studies.entries`) run after the built-in ones on the
-    same cases under the same protocol and appear as extra rows of the main and lag-free
-    tables; the built-in rows are unchanged.
+    Parameters
+    ----------
+    out_dir : path, optional
+        Output folder (default ``results/reproduce-<time>``).
+    protocol : Protocol, optional
+        Default :func:`mwip.paper_protocol`. The as-built table is run only under the
+        paper's protocol.
+    overwrite : bool
+        Write into a non-empty folder (refused otherwise).
+    progress : callable(done, total, message), optional
+        Called after each run.
+    figures : bool
+        Write the figures.
+    animations : bool
+        Also write ``anim_<case>.gif``.
+    extra_controllers : iterable
+        Controller objects, ``(name, controller)`` or ``(name, factory)`` pairs
+        (:mod:`mwip.studies.entries`): they run after the built-in ones on the same cases
+        under the same protocol and appear as extra rows of the main and lag-free tables;
+        the built-in rows are unchanged.
 
     Returns
     -------

@@ -70,7 +70,18 @@ class Objective:
 
     @classmethod
     def parse(cls, text: str) -> Objective:
-        """``"tilt=1,drift=0.5,torque=0"`` (missing weights 0)."""
+        """Read the weights from ``"tilt=1,drift=0.5,torque=0"`` (missing weights 0).
+
+        Parameters
+        ----------
+        text : str
+            Comma-separated ``tilt=W``, ``drift=W`` and ``torque=W`` terms (``--objective``).
+
+        Returns
+        -------
+        Objective
+            The weights, checked (a bad term raises :class:`~mwip.errors.ParameterError`).
+        """
         values = {}
         for part in filter(None, (p.strip() for p in str(text).split(","))):
             key, _, value = part.partition("=")
@@ -85,6 +96,7 @@ class Objective:
         return cls(**{"tilt": 0.0, "drift": 0.0, "torque": 0.0, **values})
 
     def text(self) -> str:
+        """Return the objective as a formula in words, with the fall constraint."""
         terms = [f"{w:g} x mean RMS tilt (deg)" if n == "tilt" else
                  f"{w:g} x mean distance (m)" if n == "drift" else
                  f"{w:g} x mean RMS torque (N m)"
@@ -105,26 +117,64 @@ class Evaluation:
 
     @property
     def feasible(self) -> bool:
+        """Whether no run failed and J is finite: only such a candidate can be the best."""
         return self.failed == 0 and math.isfinite(self.J)
 
     @property
     def score(self) -> float:
-        """What the optimiser minimises: J, or when infeasible PENALTY + failures - the
-        mean fraction of the run survived (so fewer and later falls rank better)."""
+        """What the optimiser minimises: J, or when infeasible a penalty.
+
+        The penalty is PENALTY + failures - the mean fraction of the run survived (so
+        fewer and later falls rank better).
+        """
         if self.feasible:
             return self.J
         return PENALTY + self.failed - self.metrics.get("survived_frac", 0.0)
 
 
 def best_evaluation(evaluations) -> Evaluation | None:
-    """The fall-free evaluation of lowest J (ties: the first); None if none is fall-free.
-    An evaluation with any failed run is never the best, whatever its mean."""
+    """Return the fall-free evaluation of lowest J (ties: the first).
+
+    An evaluation with any failed run is never the best, whatever its mean.
+
+    Parameters
+    ----------
+    evaluations : iterable of Evaluation
+        The candidates, in the order they were evaluated.
+
+    Returns
+    -------
+    Evaluation or None
+        The best; None if none is fall-free.
+    """
     feasible = [e for e in evaluations if e.feasible]
     return min(feasible, key=lambda e: e.J) if feasible else None
 
 
 @dataclass(frozen=True)
 class TuneResult:
+    """What :func:`tune` found, and how it does on the held-out population.
+
+    Parameters
+    ----------
+    controller : {"dsc", "dscndo"}
+        The controller tuned.
+    objective : Objective
+        The weights of J.
+    start : Evaluation
+        The starting gains on the training population.
+    best : Evaluation or None
+        The best fall-free candidate (:func:`best_evaluation`); None: none was found.
+    evaluations : int
+        Candidates evaluated.
+    holdout_best : Evaluation or None
+        The best gains on the held-out population (None without a best).
+    holdout_paper : Evaluation
+        The paper's gains on the held-out population.
+    holdout_runs : int
+        Robots of the held-out population.
+    """
+
     controller: str
     objective: Objective
     start: Evaluation
@@ -144,12 +194,14 @@ class TuneResult:
         return 1.0 - self.holdout_best.J / self.holdout_paper.J
 
     def gains(self) -> ControllerGains | None:
+        """Return the best gains as the tuned controller's settings (None without a best)."""
         if self.best is None:
             return None
         settings: dict[str, Any] = {self.controller: _settings(self.best.settings)}
         return ControllerGains(**settings)
 
     def to_text(self) -> str:
+        """Return the report ``mwip tune`` prints and writes to ``summary.txt``."""
         lines = [f"mwip tune {self.controller}: {self.objective.text()}",
                  f"  start  J = {_j(self.start)} ({self.start.failed}/{self.start.runs} "
                  "training runs failed)"]  # fmt: skip
@@ -254,8 +306,23 @@ class TuneSpec:
         object.__setattr__(self, "slope_range", population.slope_range)
 
     def population(self, seed: int, n: int, controllers=("dscndo",)):
-        """The Monte Carlo study of ``n`` robots drawn with ``seed`` that evaluates
-        ``controllers`` (:class:`mwip.studies.montecarlo.MonteCarloSpec`)."""
+        """Return the Monte Carlo study of ``n`` robots drawn with ``seed``.
+
+        Parameters
+        ----------
+        seed : int
+            The population's seed.
+        n : int
+            Robots drawn.
+        controllers : sequence
+            The controllers it evaluates, as :class:`mwip.studies.montecarlo.MonteCarloSpec`
+            takes them.
+
+        Returns
+        -------
+        MonteCarloSpec
+            With this search's perturbation, slope range and protocol.
+        """
         from mwip.studies.montecarlo import MonteCarloSpec
 
         return MonteCarloSpec(n=n, controllers=controllers, perturb=self.perturb,
@@ -268,7 +335,7 @@ class TuneSpec:
         return (self.start or self.protocol.controllers).get(self.controller) or DSCSettings()
 
     def identity(self) -> dict:
-        """The arguments that ``tune.json`` stores (JSON-ready; checked on resume)."""
+        """Return the arguments that ``tune.json`` stores (JSON-ready; checked on resume)."""
         return {"controller": self.controller, "objective": asdict(self.objective),
                 "n": self.n, "n_holdout": self.n_holdout, "seed": self.seed,
                 "perturb": self.perturb, "slope_range_deg": self.slope_range,
@@ -328,6 +395,11 @@ def tune(
         Reuse the evaluations in ``out``.
     progress : callable(done, total, message), optional
         Called after each evaluation.
+
+    Returns
+    -------
+    TuneResult
+        The start, the best fall-free gains (if any) and both on the held-out population.
     """
     if not isinstance(spec, TuneSpec):
         raise ParameterError(f"spec must be a TuneSpec, got {type(spec).__name__}")

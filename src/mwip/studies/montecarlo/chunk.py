@@ -28,7 +28,21 @@ __all__ = ["run_chunk"]
 
 
 def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarray]:
-    """Runs ``start..stop-1`` with every controller: the table's columns for them."""
+    """Run runs ``start..stop-1`` of a study with every controller.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        The study.
+    start, stop : int
+        The first run and one past the last.
+
+    Returns
+    -------
+    dict of str to ndarray
+        The table's columns (:data:`~mwip.studies.montecarlo.table.SCHEMA`) for those
+        runs, run-major: run ``start`` with every controller, then ``start + 1``, ...
+    """
     protocol = spec.protocol
     draws = [spec.draw(i) for i in range(start, stop)]
     scenarios = [d.scenario(protocol) for d in draws]
@@ -80,11 +94,13 @@ def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarr
 
 
 def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protocol=None) -> bool:
-    """The metrics of ``runs`` with ``controller`` from the compiled batch, True; False
-    for a controller written in Python. A :class:`~mwip.control.motor_drive.VoltageDrive` runs
-    its torque controller with its nominal motor in the loop, as :func:`mwip.simulate`
-    does. With ``name``, the controller's sampling period is checked against
-    ``protocol``'s first."""
+    """Write the metrics of ``runs`` with ``controller`` from the compiled batch into ``out``.
+
+    Returns True; False, writing nothing, for a controller written in Python. A
+    :class:`~mwip.control.motor_drive.VoltageDrive` runs its torque controller with its
+    nominal motor in the loop, as :func:`mwip.simulate` does. With ``name``, the
+    controller's sampling period is checked against ``protocol``'s first.
+    """
     inner, motor_nominal = _unwrap_drive(controller, scenario)
     if not isinstance(inner, (CompiledController, NumbaController)):
         return False
@@ -112,8 +128,10 @@ def _check_period(name: str, controller, protocol: Protocol) -> None:
 
 
 def _python_metrics(controller, scenario: Scenario, out: np.ndarray) -> None:
-    """One run of a Python controller through :func:`mwip.simulate` and
-    :func:`mwip.run_metrics`, written in :data:`mwip.sim.batch.METRIC_COLUMNS` order."""
+    """Run a Python controller once through :func:`mwip.simulate` and :func:`mwip.run_metrics`.
+
+    The metrics are written into ``out`` in :data:`mwip.sim.batch.METRIC_COLUMNS` order.
+    """
     from mwip.sim.metrics import run_metrics
     from mwip.sim.simulation import simulate
 

@@ -58,7 +58,7 @@ _RTOL = 1e-12  # slack on the inertia inequalities, as RobotParams allows
 
 
 def check_perturb(value) -> float:
-    """``perturb`` as a float in [0, 1), or a ParameterError that says why."""
+    """Return ``perturb`` as a float in [0, 1), or raise a ParameterError that says why."""
     return real_number(
         "", "perturb", value, lo=0.0, hi=1.0, hi_open=True,
         why="each parameter is scaled by a factor in [1 - p, 1 + p], which must stay positive",
@@ -66,13 +66,33 @@ def check_perturb(value) -> float:
 
 
 def check_slope_range(value) -> float:
-    """``slope_range`` (deg) as a float in [0, 90), or a ParameterError."""
+    """Return ``slope_range`` (deg) as a float in [0, 90), or raise a ParameterError."""
     return real_number("", "slope_range", value, lo=0.0, hi=90.0, hi_open=True, unit="deg")
 
 
 @dataclass(frozen=True)
 class RunDraw:
-    """What run ``index`` of a study draws: the true plant, slope and noise seed."""
+    """What run ``index`` of a study draws: the true plant, slope and noise seed.
+
+    Parameters
+    ----------
+    index : int
+        The run's index in the study.
+    factors : dict of str to float
+        The factor of each parameter of :data:`PERTURBED`.
+    payload_mass : float
+        Payload mass (kg).
+    payload_height : float
+        Payload height above the axle (m).
+    slope_deg : float
+        Ground slope (deg), > 0 uphill.
+    noise_seed : int
+        The run's sensor-noise seed.
+    plant : RobotParams
+        The true plant, payload included.
+    nominal : RobotParams, optional
+        The controllers' model; None: the reference robot.
+    """
 
     index: int
     factors: dict[str, float]
@@ -88,16 +108,19 @@ class RunDraw:
         """Ground slope (rad)."""
         return math.radians(self.slope_deg)
 
-    def case(self):
-        """This run as a :class:`mwip.Case`: the drawn plant, the base robot's nominal
-        model (the reference robot's by default) as nominal."""
+    def case(self) -> Case:
+        """Return this run as a :class:`mwip.Case`.
+
+        Its plant is the drawn one, its nominal the base robot's nominal model (the
+        reference robot by default).
+        """
         return custom_case(
             self.plant, nominal=self.nominal or RobotParams.reference(), slope=self.slope,
             name=f"run{self.index}", title=f"Monte Carlo run {self.index}",
         )  # fmt: skip
 
     def scenario(self, protocol: Protocol | None = None) -> Scenario:
-        """The run's scenario under ``protocol`` (default: the paper's), own noise seed."""
+        """Return the run's scenario under ``protocol`` (default: the paper's), own noise seed."""
         return (protocol or paper_protocol()).scenario(self.case(), seed=self.noise_seed)
 
 
@@ -121,7 +144,7 @@ def draw_run(
     slope_range: float = 0.0,
     base: Case | None = None,
 ) -> RunDraw:
-    """The draw of run ``index`` of a study (see the module docstring).
+    """Draw run ``index`` of a study (see the module docstring).
 
     Parameters
     ----------
@@ -139,6 +162,11 @@ def draw_run(
         body factors scale its whole body (no test load is known to take off), the
         payload is added to it, the drawn slope is added to its slope, and its motor
         fields (rotor inertia, gear ratio) are kept.
+
+    Returns
+    -------
+    RunDraw
+        The run's true plant, slope and noise seed.
     """
     whole_number("", "index", index, minimum=0)
     whole_number("", "seed", seed, minimum=0)

@@ -90,8 +90,16 @@ def _default_workers() -> int:
 
 
 class ChunkPool:
-    """An open :class:`Execution`: the workers known (a Dask client connected), ready to
-    run chunks. Use it as a context manager; closing it closes the client."""
+    """An open :class:`Execution`, ready to run chunks: the workers known.
+
+    A Dask client is connected for a scheduler. Use it as a context manager; closing it
+    closes the client.
+
+    Parameters
+    ----------
+    execution : Execution
+        How the chunks run; a Dask scheduler is connected to (and checked) here.
+    """
 
     def __init__(self, execution: Execution):
         if not isinstance(execution, Execution):
@@ -111,13 +119,17 @@ class ChunkPool:
         self.close()
 
     def close(self) -> None:
+        """Close the Dask client, if any (a local pool lives only while :meth:`run` runs)."""
         if self.client is not None:
             self.client.close()
             self.client = None
 
     def chunk_size(self, n: int) -> int:
-        """Runs per chunk for a study of ``n`` runs: the execution's, else up to
-        :data:`CHUNK_MAX` with at least 4 chunks per worker."""
+        """Return the runs per chunk for a study of ``n`` runs.
+
+        The execution's chunk size, else up to :data:`CHUNK_MAX` with at least 4 chunks
+        per worker.
+        """
         if self.execution.chunk_size is not None:
             return self.execution.chunk_size
         return max(1, min(CHUNK_MAX, math.ceil(n / (4 * self.workers))))
@@ -156,7 +168,7 @@ class ChunkPool:
 
 
 def _connect(address: str, timeout: float):
-    """A Dask client on ``address``, or a SchedulerError that says why not."""
+    """Connect a Dask client to ``address``, or raise a SchedulerError that says why not."""
     try:
         import distributed
     except ImportError:
@@ -234,9 +246,11 @@ def _dask_threads(client) -> int:
 
 
 def _run_on_dask(spec, tasks, client, on_done: OnDone, lost_timeout: float) -> None:
-    """The tasks on a Dask cluster. A cluster that has had no worker for ``lost_timeout``
-    seconds, or a task whose workers keep dying, stops the study with a SchedulerError
-    (the chunks already finished are saved by ``on_done``).
+    """Run the tasks on a Dask cluster.
+
+    A cluster that has had no worker for ``lost_timeout`` seconds, or a task whose
+    workers keep dying, stops the study with a SchedulerError (the chunks already
+    finished are saved by ``on_done``).
 
     A finished task's result lives on its worker until it is fetched, so a worker that
     dies can take a "done" result with it and the task becomes pending again: every wait,

@@ -97,24 +97,24 @@ class MonteCarloSpec:
 
     @property
     def base(self) -> Case | None:
-        """The robot the draws perturb around: the protocol's ``[robot]`` (None: the
-        reference robot)."""
+        """The robot the draws perturb around: the protocol's ``[robot]`` (None: the reference)."""
         return self.protocol.robot
 
     def draw(self, index: int) -> RunDraw:
-        """The draw of run ``index`` (:func:`~mwip.studies.montecarlo.draws.draw_run`)."""
+        """Return the draw of run ``index`` (:func:`~mwip.studies.montecarlo.draws.draw_run`)."""
         return draw_run(
             index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range,
             base=self.base,
         )  # fmt: skip
 
     def identity(self) -> dict:
-        """What must match for a study on disk to be resumed or grown (JSON-ready). The
-        number of runs is not part of it: run ``i`` is the same whatever ``n`` is.
+        """Return what must match for a study on disk to be resumed or grown (JSON-ready).
 
+        The number of runs is not part of it: run ``i`` is the same whatever ``n`` is.
         Built-in controllers are identified by their names (and gains); a compiled
         controller object by a hash of its configuration; a Python controller or factory
-        by its name alone (resume trusts that the same name computes the same thing)."""
+        by its name alone (resume trusts that the same name computes the same thing).
+        """
         ident = {
             "controllers": list(self.controllers),
             "perturb": self.perturb,
@@ -132,18 +132,29 @@ class MonteCarloSpec:
         return ident
 
     def digest(self) -> str:
-        """A short hash of :meth:`identity`, carried in the study's chunk file names."""
+        """Return a short hash of :meth:`identity`, carried in the study's chunk file names."""
         text = json.dumps(self.identity(), sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
 
     def manifest(self, fmt: str) -> dict:
-        """The content of ``study.json`` for this study with chunks in format ``fmt``."""
+        """Return the content of ``study.json`` for this study with chunks in format ``fmt``."""
         return {"study": self.identity(), "n": self.n, "format": fmt, "mwip_version": VERSION}
 
 
 def study_gains(spec: MonteCarloSpec) -> dict:
-    """Each controller's gains in ``spec`` (:func:`mwip.control.gains.controller_gains`),
-    as designed on the nominal robot; a factory's vary per run and are not listed."""
+    """Return each controller's gains in ``spec``, as designed on the nominal robot.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        The study.
+
+    Returns
+    -------
+    dict
+        ``{controller: gains}`` (:func:`mwip.control.gains.controller_gains`); a factory's
+        gains vary per run and are not listed (``{"designed per drawn robot": True}``).
+    """
     from mwip.control.gains import controller_gains
 
     nominal_case = spec.draw(0).case()
@@ -161,7 +172,19 @@ def study_gains(spec: MonteCarloSpec) -> dict:
 
 
 def load_manifest(path: Path) -> dict:
-    """``study.json`` read and checked field by field (it is input like any other)."""
+    """Read ``study.json`` at ``path`` and check it field by field (it is input like any other).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+
+    Returns
+    -------
+    dict
+        The manifest (:meth:`MonteCarloSpec.manifest`); a bad one raises
+        :class:`~mwip.errors.ParameterError` naming the field.
+    """
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
@@ -194,16 +217,37 @@ def load_manifest(path: Path) -> dict:
 
 
 def read_manifest(out: str | Path) -> dict:
-    """The arguments of the study in folder ``out``: its ``study.json``'s ``study``
-    entries and ``n``, checked."""
+    """Return the arguments of the study in folder ``out``, checked.
+
+    Parameters
+    ----------
+    out : path
+        The study folder.
+
+    Returns
+    -------
+    dict
+        Its ``study.json``'s ``study`` entries and ``n``.
+    """
     manifest = load_manifest(Path(out) / "study.json")
     return dict(manifest["study"], n=manifest["n"])
 
 
 def stored_arguments(out: str | Path) -> dict:
-    """The :class:`MonteCarloSpec` arguments that the study in folder ``out`` stores by
-    value (``n``, ``controllers`` by name, ``perturb``, ``slope_range``, ``seed``), keyed
-    as the spec's fields; its protocol is the folder's ``protocol.toml``."""
+    """Return the :class:`MonteCarloSpec` arguments that the study in folder ``out`` stores.
+
+    Parameters
+    ----------
+    out : path
+        The study folder.
+
+    Returns
+    -------
+    dict
+        The arguments stored by value (``n``, ``controllers`` by name, ``perturb``,
+        ``slope_range`` (deg), ``seed``), keyed as the spec's fields; the study's
+        protocol is the folder's ``protocol.toml``.
+    """
     stored = read_manifest(out)
     return {
         "n": stored["n"],

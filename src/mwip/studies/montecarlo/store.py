@@ -47,12 +47,28 @@ def check_format(fmt: str) -> None:
 
 
 def chunk_name(a: int, b: int, digest: str, ext: str) -> str:
-    """The file name of the chunk of runs ``a..b-1`` of the study ``digest``."""
+    """Return the file name of the chunk of runs ``a..b-1`` of the study ``digest``, in ``ext``."""
     return f"runs-{a:07d}-{b:07d}-{digest}.{ext}"
 
 
 def finished_chunks(out: Path, spec: MonteCarloSpec, ext: str) -> list[tuple[int, int, Path]]:
-    """The chunks of this study in ``out/chunks``; a chunk of another study is an error."""
+    """List the chunks of this study in ``out/chunks``.
+
+    Parameters
+    ----------
+    out : Path
+        The study folder.
+    spec : MonteCarloSpec
+        The study; a chunk of another study (another digest), a chunk outside its runs or
+        two chunks that overlap are errors (:class:`~mwip.errors.ParameterError`).
+    ext : {"parquet", "csv"}
+        The study's chunk format; files of the other are ignored.
+
+    Returns
+    -------
+    list of (int, int, Path)
+        ``(a, b, path)`` of each chunk of runs ``a..b-1``, sorted by ``a``.
+    """
     found: list[tuple[int, int, Path]] = []
     chunk_dir = out / "chunks"
     if not chunk_dir.is_dir():
@@ -81,7 +97,23 @@ def finished_chunks(out: Path, spec: MonteCarloSpec, ext: str) -> list[tuple[int
 
 
 def read_chunk(spec: MonteCarloSpec, a: int, b: int, path: Path) -> MonteCarloTable:
-    """A chunk read back and checked: its runs, controllers and draws are this study's."""
+    """Read a chunk back and check that its runs, controllers and draws are this study's.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        The study.
+    a, b : int
+        The runs ``a..b-1`` the chunk must hold.
+    path : Path
+        The chunk file.
+
+    Returns
+    -------
+    MonteCarloTable
+        The chunk's rows; an unreadable or foreign chunk raises
+        :class:`~mwip.errors.ParameterError`.
+    """
     try:
         part = read_table(path, spec)
     except (OSError, ValueError, KeyError) as exc:
@@ -99,8 +131,22 @@ def read_chunk(spec: MonteCarloSpec, a: int, b: int, path: Path) -> MonteCarloTa
 def missing_tasks(
     done: list[tuple[int, int, Path]], n: int, chunk_size: int
 ) -> list[tuple[int, int]]:
-    """The (start, stop) chunks of up to ``chunk_size`` runs that cover the runs of
-    ``0..n-1`` outside the finished chunks ``done``."""
+    """Return the chunks still to run: those that cover the runs outside ``done``.
+
+    Parameters
+    ----------
+    done : list of (int, int, Path)
+        The finished chunks (:func:`finished_chunks`), sorted.
+    n : int
+        Runs of the study: ``0..n-1``.
+    chunk_size : int
+        Largest number of runs in a chunk.
+
+    Returns
+    -------
+    list of (int, int)
+        The ``(start, stop)`` of each chunk, in order.
+    """
     tasks = []
     pos = 0
     for a, b, _ in done + [(n, n, None)]:
@@ -131,8 +177,29 @@ def _lock(out: Path) -> int:
 
 
 def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> tuple[str, int]:
-    """Create or check the study folder and take its lock; returns the chunk format
-    (``parquet``/``csv``) and the lock's file descriptor (close it to release the lock)."""
+    """Create or check the study folder and take its lock.
+
+    Writes ``study.json``, ``protocol.toml`` and ``gains.json``.
+
+    Parameters
+    ----------
+    out : Path
+        The study folder: new or empty, or (with ``resume``) one that holds this study.
+    spec : MonteCarloSpec
+        The study; resuming needs the same identity and no fewer runs.
+    resume : bool
+        Continue the study in ``out``.
+    fmt : {"auto", "parquet", "csv"}
+        Chunk format of a new study (auto: Parquet with pyarrow, else CSV); a resumed
+        study keeps its own (another is refused).
+
+    Returns
+    -------
+    fmt : str
+        The chunk format, ``parquet`` or ``csv``.
+    lock : int
+        The lock's file descriptor; close it to release the lock.
+    """
     manifest_path = out / "study.json"
     if out.is_symlink() and not out.is_dir():
         raise OutputExistsError(f"output path {str(out)!r} is a link to no folder")
@@ -170,7 +237,7 @@ def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> t
 
 
 def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str) -> str:
-    """The format of the study on disk, after checking that ``spec`` continues it."""
+    """Return the format of the study on disk, after checking that ``spec`` continues it."""
     manifest = load_manifest(manifest_path)
     stored = manifest["study"]
     wanted = spec.identity()
@@ -200,7 +267,7 @@ def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str
 
 
 def saved_run_count(out: str | Path) -> int:
-    """Number of finished runs saved in the chunks of the study folder ``out``."""
+    """Count the finished runs saved in the chunks of the study folder ``out``."""
     chunks = Path(out) / "chunks"
     if not chunks.is_dir():
         return 0

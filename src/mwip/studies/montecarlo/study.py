@@ -1,5 +1,8 @@
-"""The Monte Carlo study's driver: :func:`run` a :class:`MonteCarloSpec`, in memory or
-into a study folder, and the study's figure."""
+"""The Monte Carlo study's driver, and the study's figure.
+
+:func:`run` runs a :class:`MonteCarloSpec`, in memory or into a study folder;
+:func:`plot_distributions` draws the figure.
+"""
 
 from __future__ import annotations
 
@@ -137,9 +140,23 @@ def _fill_folder(spec, pool, out: Path, ext: str, figure, progress) -> MonteCarl
 
 
 def plot_distributions(table: MonteCarloTable, path: str | Path) -> Path:
-    """Write the figure of the study's distributions and failure rates
-    (:func:`mwip.viz.figures.distributions_figure`, from :func:`summarize` and the per-run
-    values of the runs that did not fail, :func:`distribution_values`)."""
+    """Write the figure of the study's distributions and failure rates.
+
+    The figure is :func:`mwip.viz.figures.distributions_figure`'s, from :func:`summarize`
+    and the per-run values of the runs that did not fail (:func:`distribution_values`).
+
+    Parameters
+    ----------
+    table : MonteCarloTable
+        The study's table.
+    path : path
+        The PNG file to write.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     from mwip.viz.figures import distributions_figure
 
     labels = {m.key: m.label for m in SUMMARY_METRICS}

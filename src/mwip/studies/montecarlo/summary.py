@@ -30,9 +30,12 @@ __all__ = ["SummaryMetric", "SUMMARY_METRICS", "ControllerSummary", "summarize",
 
 
 class SummaryMetric(NamedTuple):
-    """A metric of the summary: its table ``column`` (SI), the ``key`` of its statistics
-    in the printed unit (the unit in the name), the printed ``label``, the ``scale`` from
-    the column's unit to the printed one, and whether its absolute value is taken."""
+    """A metric of the summary, and how it is printed.
+
+    Its table ``column`` (SI), the ``key`` of its statistics in the printed unit (the unit
+    in the name), the printed ``label``, the ``scale`` from the column's unit to the
+    printed one, and whether its absolute value is taken (``absolute``).
+    """
 
     column: str
     key: str
@@ -67,9 +70,27 @@ def _wilson(k_: int, n: int, z: float = 1.959963984540054) -> tuple[float, float
 
 @dataclass(frozen=True)
 class ControllerSummary:
-    """One controller over a study. ``stats[key] = (median, p95)`` in the printed unit
-    that the key names (``rms_tilt_deg``, ``saturation_pct``, ...; see
-    :data:`SUMMARY_METRICS`), over the runs that did not fail."""
+    """One controller over a study.
+
+    ``stats[key] = (median, p95)`` in the printed unit that the key names
+    (``rms_tilt_deg``, ``saturation_pct``, ...; see :data:`SUMMARY_METRICS`), over the runs
+    that did not fail.
+
+    Parameters
+    ----------
+    controller : str
+        The controller's name.
+    runs : int
+        Its runs.
+    failed : int
+        Runs that fell or diverged.
+    fell : int
+        Runs that fell.
+    saturated : int
+        Runs with a wheel at the torque limit at least once.
+    stats : dict of str to (float, float)
+        The median and 95th percentile of each metric.
+    """
 
     controller: str
     runs: int
@@ -80,6 +101,7 @@ class ControllerSummary:
 
     @property
     def failure_rate(self) -> float:
+        """Fraction of the runs that failed (nan without runs)."""
         return self.failed / self.runs if self.runs else math.nan
 
     @property
@@ -89,7 +111,19 @@ class ControllerSummary:
 
 
 def summarize(table: MonteCarloTable) -> list[ControllerSummary]:
-    """Per controller: failure rate, and median and 95th percentile of each metric."""
+    """Summarise a study per controller: failures, and the median and p95 of each metric.
+
+    Parameters
+    ----------
+    table : MonteCarloTable
+        The study's table.
+
+    Returns
+    -------
+    list of ControllerSummary
+        One per controller, in the table's order; the statistics are over the runs that
+        did not fail, in the printed units of :data:`SUMMARY_METRICS`.
+    """
     out = []
     for name in table.controllers:
         t = table.for_controller(name)
@@ -121,7 +155,7 @@ def _fmt(value: float) -> str:
 
 
 def summary_table_markdown(summaries: Sequence[ControllerSummary]) -> str:
-    """The per-controller table alone (Markdown)."""
+    """Return the per-controller table of ``summaries`` alone, as Markdown."""
     head = ["controller", "runs", "failed", "failure rate (95% CI)", "runs at torque limit"]
     head += [f"{m.label}: median / p95" for m in SUMMARY_METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
@@ -178,7 +212,7 @@ def _sensor_words(pr: Protocol) -> str:
 
 
 def summary_markdown(table: MonteCarloTable) -> str:
-    """The study summary as Markdown: what was drawn, and the per-controller table."""
+    """Return ``summary.md``: what was drawn, and the per-controller table."""
     summaries = summarize(table)
     spec = table.spec
     lines = ["# Monte Carlo robustness study", ""]
@@ -211,8 +245,11 @@ def summary_markdown(table: MonteCarloTable) -> str:
 
 
 def distribution_values(table: MonteCarloTable) -> dict[str, dict[str, np.ndarray]]:
-    """The per-run values of each metric of :data:`FIGURE_METRICS` in its printed unit,
-    per controller, over the runs that did not fail: ``values[key][controller]``."""
+    """Return the per-run values of each metric of :data:`FIGURE_METRICS` per controller.
+
+    In the metric's printed unit, over the runs that did not fail:
+    ``values[key][controller]``.
+    """
     ok = table["status"] == STATUS_COMPLETED
     values: dict[str, dict[str, np.ndarray]] = {}
     for m in FIGURE_METRICS:
@@ -225,7 +262,7 @@ def distribution_values(table: MonteCarloTable) -> dict[str, dict[str, np.ndarra
 
 
 def distributions_title(spec: MonteCarloSpec | None) -> str | None:
-    """The title of the study's figure: what was drawn (None without a spec)."""
+    """Return the title of the study's figure: what was drawn (None without a spec)."""
     if spec is None:
         return None
     slope = f"slope \u00b1{spec.slope_range:g} deg" if spec.slope_range > 0 else "flat"

@@ -83,8 +83,10 @@ METRIC_TO_COLUMN = {
 
 
 def check_table_fits(spec: MonteCarloSpec) -> None:
-    """Refuse a study whose table would not fit in memory
-    (:func:`mwip.sim.simulation.memory_limit`)."""
+    """Refuse a study whose table would not fit in memory (a ResourceError).
+
+    The limit is :func:`mwip.sim.simulation.memory_limit`'s.
+    """
     need, limit = spec.n * len(spec.controllers) * _ROW_BYTES, memory_limit()
     if need > limit:
         most = limit // (len(spec.controllers) * _ROW_BYTES)
@@ -105,8 +107,15 @@ def _column(values, kind: str) -> np.ndarray:
 class MonteCarloTable:
     """One row per (run, controller), sorted by run then by the study's controller order.
 
-    ``columns`` maps the names of :data:`SCHEMA` to numpy arrays; ``spec`` is the study.
     ``table["rms_tilt_rad"]`` is a column; :meth:`where` selects rows.
+
+    Parameters
+    ----------
+    columns : dict of str to array
+        The columns of :data:`SCHEMA` (by name; converted to its numpy types), of one
+        length; other keys are dropped.
+    spec : MonteCarloSpec, optional
+        The study the rows belong to.
     """
 
     columns: dict[str, np.ndarray]
@@ -130,19 +139,23 @@ class MonteCarloTable:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The column names, in :data:`SCHEMA` order."""
         return tuple(self.columns)
 
     @property
     def controllers(self) -> tuple[str, ...]:
+        """The controllers: the study's, else those of the rows in order of appearance."""
         if self.spec is not None:
             return self.spec.controllers
         return tuple(dict.fromkeys(self.columns["controller"].tolist()))
 
     def where(self, mask) -> MonteCarloTable:
+        """Return the rows that ``mask`` (a boolean array, one entry a row) selects."""
         mask = np.asarray(mask)
         return MonteCarloTable({n: v[mask] for n, v in self.columns.items()}, self.spec)
 
     def for_controller(self, name: str) -> MonteCarloTable:
+        """Return the rows of controller ``name``."""
         return self.where(self.columns["controller"] == name)
 
     def equals(self, other: MonteCarloTable) -> bool:
@@ -162,12 +175,12 @@ class MonteCarloTable:
         return True
 
     def rows(self) -> list[dict]:
-        """The rows as dicts of Python values."""
+        """Return the rows as dicts of Python values."""
         lists = {n: v.tolist() for n, v in self.columns.items()}
         return [dict(zip(lists, vals, strict=True)) for vals in zip(*lists.values(), strict=True)]
 
     def to_pandas(self):
-        """A pandas DataFrame (needs pandas)."""
+        """Return the table as a pandas DataFrame (needs pandas)."""
         try:
             import pandas as pd
         except ImportError as exc:
@@ -186,7 +199,7 @@ class MonteCarloTable:
         raise ParameterError(f"{str(path)!r}: the table is written as .parquet or .csv")
 
     def to_csv(self) -> str:
-        """CSV text; floats with ``repr`` so that reading it back is exact."""
+        """Return the table as CSV text; floats with ``repr`` so that reading it back is exact."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.names)
@@ -203,7 +216,21 @@ def _parse_bool(text: str) -> bool:
 
 
 def read_table(path: str | Path, spec: MonteCarloSpec | None = None) -> MonteCarloTable:
-    """Read a table written by :meth:`MonteCarloTable.write` (or a study folder's)."""
+    """Read a table written by :meth:`MonteCarloTable.write` (or a study folder's).
+
+    Parameters
+    ----------
+    path : path
+        A ``.parquet`` or ``.csv`` file, or a study folder (its ``runs.parquet`` or
+        ``runs.csv``).
+    spec : MonteCarloSpec, optional
+        The study the rows belong to.
+
+    Returns
+    -------
+    MonteCarloTable
+        The table as written, bit for bit.
+    """
     path = Path(path)
     if path.is_dir():
         for ext in ("parquet", "csv"):
@@ -255,6 +282,6 @@ def _pyarrow():
 def concat_tables(
     tables: Sequence[MonteCarloTable], spec: MonteCarloSpec | None
 ) -> MonteCarloTable:
-    """The rows of ``tables`` one after the other, as a table of ``spec``."""
+    """Return the rows of ``tables`` one after the other, as a table of ``spec``."""
     cols = {n: np.concatenate([t.columns[n] for t in tables]) for n, _ in SCHEMA}
     return MonteCarloTable(cols, spec)
