@@ -341,9 +341,8 @@ def tracking_report(nominal: RobotParams, plant: RobotParams, sampling_period: f
     from mwip.analysis.linearise import loop_eigenvalues
     from mwip.control import LQI, DriveDSCNDO
 
-    kw = {"sampling_period": sampling_period, "torque_limit": torque_limit}
-    drive = DriveDSCNDO(nominal, **kw)
-    lqi = LQI.design(nominal, **kw)
+    drive = DriveDSCNDO(nominal, sampling_period=sampling_period, torque_limit=torque_limit)
+    lqi = LQI.design(nominal, sampling_period=sampling_period, torque_limit=torque_limit)
     g = drive.drive
     lines = ["", "Tracking controllers (docs/drive.md), linearised sampled loop through the "
              "simulator's code (encoder-differenced speed, no actuation delay)",

@@ -509,7 +509,7 @@ def correction_check(
     """
     base = unexplained["as logged"]
     others = {k: v for k, v in unexplained.items() if k != "as logged" and math.isfinite(v)}
-    best = min(others, key=others.get) if others else None
+    best = min(others, key=lambda k: others[k]) if others else None
     found = f"{100 * base:.3g}% of the torque unexplained"
     if best is not None:
         found += f"; best correction, {implied[best][0]}: {100 * others[best]:.3g}%"
@@ -517,8 +517,11 @@ def correction_check(
         f"no correction explains it {CORRECTION_GAIN:g}x better and {100 * CORRECTION_MIN:g}% more"
     )
     finding = None
-    gain = best is not None and base > CORRECTION_GAIN * others[best]
-    if gain and base - others[best] > CORRECTION_MIN:
+    if (
+        best is not None
+        and base > CORRECTION_GAIN * others[best]
+        and base - others[best] > CORRECTION_MIN
+    ):
         setting, instead = implied[best]
         finding = Finding(
             best.split(":")[0],

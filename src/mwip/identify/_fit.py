@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -314,7 +315,9 @@ def _names(fit_names) -> list[str]:
 # Stage 1: linear least squares on filtered equations
 
 
-def _ls_rows(prep: _Prepared, options: FitOptions, masses_r2: float | None, *, states=None):
+def _ls_rows(
+    prep: _Prepared, options: FitOptions, masses_r2: float | None, *, states=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rows (A, rhs, group) of the filtered linear equations, columns FIT_PARAMETERS.
 
     ``states`` = (theta, q_dot, r) replaces the smoothed states and the wheel radius of a
@@ -436,7 +439,7 @@ def _consistency(prep: _Prepared, options: FitOptions) -> diagnosis.Check:
     wheel_d = psi_d - theta_d  # d/dt of the mean motor angle
     cols = list(prep.seen)
 
-    def rows(theta, psi_d, theta_d, alpha_d, r):
+    def rows(theta, psi_d, theta_d, alpha_d, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q_dot = np.column_stack([psi_d, theta_d, alpha_d])
         return _ls_rows(prep, options, None, states=(theta, q_dot, r))
 
@@ -769,7 +772,7 @@ def fit_parameters(logs, options: FitOptions):
         for p, why in prep.unseen_reason.items():
             if p not in seen:
                 reasons[p] = why
-    out = {
+    out: dict[str, Any] = {
         "preps": preps,
         "free": [],
         "reasons": reasons,
@@ -781,7 +784,7 @@ def fit_parameters(logs, options: FitOptions):
         "masses_r2": masses_r2,
         "checks": [],
     }
-    checks = out["checks"]
+    checks: list[diagnosis.Check] = out["checks"]
     try:
         checks += [_consistency(prep, options) for prep in preps if prep.kind == "balance"]
         blocks = [_ls_rows(prep, options, masses_r2) for prep in preps]
@@ -820,9 +823,9 @@ def fit_parameters(logs, options: FitOptions):
     elif no_robot and any(p.kind == "balance" for p in preps):
         # The balance model needs every base parameter, and the estimates make no robot
         # to take the placeholders from: the measured values contradict the log.
-        seen = f"the estimates make no rigid body: {no_robot}"
-        finding = diagnosis.Finding("not_rigid_body", "fit", seen)
-        checks.append(diagnosis.Check("rigid body", seen, "a rigid body", finding))
+        text = f"the estimates make no rigid body: {no_robot}"
+        finding = diagnosis.Finding("not_rigid_body", "fit", text)
+        checks.append(diagnosis.Check("rigid body", text, "a rigid body", finding))
     failed = any(not c.passed for c in checks)  # the output error would refine nonsense
     if not options.refine or not free or failed:
         return _without_refinement(out, {**placeholders, **ls_values_free}, ls_std_free, t0)

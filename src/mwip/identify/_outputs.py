@@ -46,6 +46,9 @@ def scenario_toml(result: IdentificationResult) -> str:
     problem = scenario_problem(result)
     if problem is not None:
         raise LogError(f"no scenario file: {problem}")
+    robot = result.robot
+    if robot is None:  # fit gives every identified result a robot; one built by hand may lack it
+        raise LogError("no scenario file: the result has no robot")
     log = next((lg for lg in result.logs if lg.experiment == "balance"), result.logs[0])
     Ts = log.sampling_period
     n_sub = max(int(round(Ts / 0.001)), 1)
@@ -70,7 +73,7 @@ def scenario_toml(result: IdentificationResult) -> str:
         ]
     for table in ("robot", "nominal"):
         lines += ["", f"[{table}]"]
-        lines += [f"{k} = {v!r}" for k, v in result.robot.as_dict().items()]
+        lines += [f"{k} = {v!r}" for k, v in robot.as_dict().items()]
         if table == "robot":
             lines.append("slope_deg = 0.0")
     return "\n".join(lines) + "\n"
@@ -141,7 +144,7 @@ def report_markdown(
         "|---|---|---|---|",
     ]
     for c in checks:
-        verdict = "passed" if c.passed else f"FAILED: likely {c.finding.cause.what}"
+        verdict = "passed" if c.finding is None else f"FAILED: likely {c.finding.cause.what}"
         out.append(f"| {c.name} | {c.found} | {c.limit} | {verdict} |")
     out += [
         "",
@@ -179,9 +182,9 @@ def report_markdown(
             + (" RMS error, reference model |" if validation.rms_reference else ""),
             "|---|---|" + ("---|" if validation.rms_reference else ""),
         ]
-        for c, v in validation.rms.items():
-            ref = validation.rms_reference.get(c)
-            out.append(f"| {c} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
+        for channel, v in validation.rms.items():
+            ref = validation.rms_reference.get(channel)
+            out.append(f"| {channel} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
         out.append("")
         for figure in figures:
             out.append(f"![{figure}]({figure})")

@@ -61,6 +61,7 @@ def realize(
     m11 = values.get("m11")
     r2 = r * r
     if m11 is None:
+        assert mb is not None and mw is not None  # else missing_for_robot refused above
         Iwa = Iwa if Iwa is not None else 0.5 * mw * r2
         m11 = (mb + 2 * mw) * r2 + 2 * Iwa
         notes.append("m11 from the measured masses and Iwa (no balance log)")
