@@ -8,11 +8,10 @@ BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT ?=
-# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml); studies
-# and cli follow as they are fixed.
+# The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml): all of them.
 TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
-	mwip.control mwip.analysis mwip.mujoco mwip.identify mwip.codegen mwip.viz mwip.firmware \
-	mwip.plant mwip.sim mwip.envs
+	mwip.plant mwip.control mwip.sim mwip.analysis mwip.mujoco mwip.identify mwip.codegen \
+	mwip.viz mwip.studies mwip.firmware mwip.envs mwip.cli
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 

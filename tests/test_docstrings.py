@@ -18,10 +18,6 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "mwip"
 
-#: TEMPORARY, while these packages are being restructured (as their per-file-ignores of
-#: pydocstyle in pyproject.toml): their names are checked after the merge.
-NOT_YET_CHECKED = ("mwip.studies", "mwip.cli")
-
 
 def _public_modules() -> list[str]:
     names = []
@@ -33,10 +29,6 @@ def _public_modules() -> list[str]:
             continue
         names.append(".".join(parts))
     return names
-
-
-def _checked(module: str) -> bool:
-    return not any(module == p or module.startswith(p + ".") for p in NOT_YET_CHECKED)
 
 
 def _documented_parameters(doc: str) -> list[str] | None:
@@ -80,17 +72,12 @@ def _public_objects() -> dict[str, dict[str, object]]:
     seen: set[int] = set()
     found: dict[str, dict[str, object]] = {}
     for modname in _public_modules():
-        if not _checked(modname):
-            continue
         module = importlib.import_module(modname)
         objects = found.setdefault(modname, {})
         for name in getattr(module, "__all__", ()):
             obj = getattr(module, name)
             if not (inspect.isfunction(obj) or inspect.isclass(obj)) or id(obj) in seen:
                 continue
-            home = getattr(obj, "__module__", "") or ""
-            if home.startswith("mwip") and not _checked(home):
-                continue  # re-exported from a package not yet checked
             seen.add(id(obj))
             objects[f"{modname}.{name}"] = obj
             if inspect.isclass(obj):

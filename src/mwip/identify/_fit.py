@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -298,7 +299,7 @@ def prepare(log: ExperimentLog, options: FitOptions) -> _Prepared:
 
 
 def _refuse(finding: diagnosis.Finding | None) -> None:
-    """A log that fails a check before the fit is bad input: refused in one line."""
+    """Refuse, in one line, a log that fails a check before the fit: it is bad input."""
     if finding is not None:
         raise LogError(finding.message)
 
@@ -314,7 +315,9 @@ def _names(fit_names) -> list[str]:
 # Stage 1: linear least squares on filtered equations
 
 
-def _ls_rows(prep: _Prepared, options: FitOptions, masses_r2: float | None, *, states=None):
+def _ls_rows(
+    prep: _Prepared, options: FitOptions, masses_r2: float | None, *, states=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rows (A, rhs, group) of the filtered linear equations, columns FIT_PARAMETERS.
 
     ``states`` = (theta, q_dot, r) replaces the smoothed states and the wheel radius of a
@@ -395,10 +398,11 @@ def _least_squares(blocks, free: list[str]):
 
 
 def _unexplained(A, rhs, group, cols) -> float:
-    """Fraction of the torque side the least squares leaves unexplained, each row group
-    (equation) scaled to unit RMS so that pitch, drive and yaw count alike. As in
-    :func:`_least_squares`, rows beyond 5 robust standard deviations (a push, a bump) are
-    left out, refitting twice.
+    """Return the fraction of the torque side the least squares leaves unexplained.
+
+    Each row group (equation) is scaled to unit RMS so that pitch, drive and yaw count
+    alike. As in :func:`_least_squares`, rows beyond 5 robust standard deviations (a
+    push, a bump) are left out, refitting twice.
     """
     idx = [FIT_PARAMETERS.index(p) for p in cols]
     unit = np.ones_like(rhs)
@@ -422,11 +426,12 @@ def _unexplained(A, rhs, group, cols) -> float:
 
 
 def _consistency(prep: _Prepared, options: FitOptions) -> diagnosis.Check:
-    """The equations of motion on a balance log as declared and after each simple unit or
-    setting correction (encoder_cpr wrong by a quadrature factor, the diameter or the
-    wrong unit for r, tilt and gyro in degrees): a correction that explains the log far
-    better is the likely error. Filtering is linear, so each correction rescales the
-    smoothed states instead of filtering again.
+    """Fit the equations of motion to a balance log as declared and after each correction.
+
+    The corrections are the simple unit or setting mistakes (encoder_cpr wrong by a
+    quadrature factor, the diameter or the wrong unit for r, tilt and gyro in degrees):
+    a correction that explains the log far better is the likely error. Filtering is
+    linear, so each correction rescales the smoothed states instead of filtering again.
     """
     log = prep.log
     theta = prep.smooth["theta"]
@@ -434,7 +439,7 @@ def _consistency(prep: _Prepared, options: FitOptions) -> diagnosis.Check:
     wheel_d = psi_d - theta_d  # d/dt of the mean motor angle
     cols = list(prep.seen)
 
-    def rows(theta, psi_d, theta_d, alpha_d, r):
+    def rows(theta, psi_d, theta_d, alpha_d, r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q_dot = np.column_stack([psi_d, theta_d, alpha_d])
         return _ls_rows(prep, options, None, states=(theta, q_dot, r))
 
@@ -555,7 +560,7 @@ class _Problem:
 
 
 def segment_rows(prep: _Prepared) -> np.ndarray:
-    """The sample indices the segments of ``prep`` cover, in order."""
+    """Return the sample indices the segments of ``prep`` cover, in order."""
     return np.concatenate(
         [np.arange(s, s + n) for s, n in zip(prep.starts, prep.lengths, strict=True)]
     )
@@ -701,8 +706,9 @@ def _subdivided(prep: _Prepared, q: int) -> _Prepared:
 
 
 def output_error(preps, free, fixed, p0, masses_r2, options):
-    """Multiple-shooting output-error fit, with continuation in the segment length:
-    quarter segments first (nearly linear even for the unstable upright robot, so
+    """Fit by multiple-shooting output error, with continuation in the segment length.
+
+    Quarter segments first (nearly linear even for the unstable upright robot, so
     Gauss-Newton converges from smoothed states), then halves, then full segments, each
     level from the previous one's states. At each level, outlier segments are left out
     and the noise levels re-estimated from the residuals, then the level is refitted.
@@ -766,7 +772,7 @@ def fit_parameters(logs, options: FitOptions):
         for p, why in prep.unseen_reason.items():
             if p not in seen:
                 reasons[p] = why
-    out = {
+    out: dict[str, Any] = {
         "preps": preps,
         "free": [],
         "reasons": reasons,
@@ -778,7 +784,7 @@ def fit_parameters(logs, options: FitOptions):
         "masses_r2": masses_r2,
         "checks": [],
     }
-    checks = out["checks"]
+    checks: list[diagnosis.Check] = out["checks"]
     try:
         checks += [_consistency(prep, options) for prep in preps if prep.kind == "balance"]
         blocks = [_ls_rows(prep, options, masses_r2) for prep in preps]
@@ -817,9 +823,9 @@ def fit_parameters(logs, options: FitOptions):
     elif no_robot and any(p.kind == "balance" for p in preps):
         # The balance model needs every base parameter, and the estimates make no robot
         # to take the placeholders from: the measured values contradict the log.
-        seen = f"the estimates make no rigid body: {no_robot}"
-        finding = diagnosis.Finding("not_rigid_body", "fit", seen)
-        checks.append(diagnosis.Check("rigid body", seen, "a rigid body", finding))
+        text = f"the estimates make no rigid body: {no_robot}"
+        finding = diagnosis.Finding("not_rigid_body", "fit", text)
+        checks.append(diagnosis.Check("rigid body", text, "a rigid body", finding))
     failed = any(not c.passed for c in checks)  # the output error would refine nonsense
     if not options.refine or not free or failed:
         return _without_refinement(out, {**placeholders, **ls_values_free}, ls_std_free, t0)
@@ -890,9 +896,11 @@ def _numerical_check(exc: Exception | None, stage: str) -> diagnosis.Check:
 
 
 def _balance_unseen(preps, free, ls_values, ls_std) -> diagnosis.Check | None:
-    """A balance log must determine m11, m12 / Gb and m22: the balance model cannot be
-    simulated without them (no robot to take placeholders from). Whether the log moved
-    enough tells too little excitation from a log that does not follow the model.
+    """Check that a balance log determines m11, m12 / Gb and m22.
+
+    The balance model cannot be simulated without them (no robot to take placeholders
+    from). Whether the log moved enough tells too little excitation from a log that does
+    not follow the model.
     """
     balance = [p for p in preps if p.kind == "balance"]
     missing = [p for p in _BALANCE_CORE if p not in free]
@@ -915,8 +923,9 @@ def _balance_unseen(preps, free, ls_values, ls_std) -> diagnosis.Check | None:
 
 
 def check_same_robot(logs) -> None:
-    """Logs fitted (or validated) together must declare one robot: the same r, b, g, and
-    the same masses where given.
+    """Check that logs fitted (or validated) together declare one robot.
+
+    They must declare the same r, b, g, and the same masses where given.
     """
     if not logs:
         raise ParameterError("fit needs at least one log")
@@ -932,9 +941,11 @@ def check_same_robot(logs) -> None:
 
 
 def _placeholders(values, fixed, log, masses_r2) -> tuple[dict[str, float], str]:
-    """Values for the parameters the logs cannot see, from an assumed realisation
-    (see :func:`mwip.identify.realize`); marked as placeholders in the report. Returns
-    them and, when no robot could be realised (NaN placeholders), why not.
+    """Return values for the parameters the logs cannot see, from an assumed realisation.
+
+    The realisation is :func:`mwip.identify.realize`'s; the values are marked as
+    placeholders in the report. Returns them and, when no robot could be realised (NaN
+    placeholders), why not.
     """
     from mwip.identify._realize import realize
 

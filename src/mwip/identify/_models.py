@@ -210,8 +210,10 @@ def _sensor_log(name, kind, params, theta, theta_dot, phi, torque, Ts, sensors, 
 def spin_test(
     params, torque, *, sampling_period=0.005, sensors=None, seed=0, with_masses=False, name="spin"
 ):
-    """A simulated wheels-up spin test: body held upside down (theta = pi), each wheel
-    driven by ``torque`` (N, 2) N m from rest. Returns an :class:`ExperimentLog`.
+    """Simulate a wheels-up spin test; return its :class:`ExperimentLog`.
+
+    The body is held upside down (theta = pi), each wheel driven by ``torque`` (N, 2)
+    N m from rest.
     """
     from mwip.sim.scenario import SensorModel
 
@@ -258,9 +260,11 @@ def swing_test(
     with_masses=False,
     name="swing",
 ):
-    """A simulated hanging-pendulum swing test: robot hung by its axle, wheels held, body
-    released ``initial_angle`` rad from hanging straight down (theta = pi) and driven by
-    the motor torques ``torque`` (N, 2). Returns an :class:`ExperimentLog`.
+    """Simulate a hanging-pendulum swing test; return its :class:`ExperimentLog`.
+
+    The robot hangs by its axle, wheels held, the body released ``initial_angle`` rad
+    from hanging straight down (theta = pi) and driven by the motor torques ``torque``
+    (N, 2).
     """
     from mwip.sim.scenario import SensorModel
 

@@ -34,9 +34,11 @@ INCOMPLETE = "INCOMPLETE"
 
 
 def scenario_toml(result: IdentificationResult) -> str:
-    """A scenario file whose [robot] and [nominal] are the identified robot, with the
-    logs' sampling period, torque limit, encoder resolution and measured noise: ready for
-    ``mwip design``, ``mwip simulate --case custom`` and ``mwip export-c``.
+    """Write a scenario file whose [robot] and [nominal] are the identified robot.
+
+    The file carries the logs' sampling period, torque limit, encoder resolution and
+    measured noise: ready for ``mwip design``, ``mwip simulate --case custom`` and
+    ``mwip export-c``.
 
     Raises :class:`~mwip.errors.LogError` for a result that is not usable or has no
     robot.
@@ -44,6 +46,9 @@ def scenario_toml(result: IdentificationResult) -> str:
     problem = scenario_problem(result)
     if problem is not None:
         raise LogError(f"no scenario file: {problem}")
+    robot = result.robot
+    if robot is None:  # fit gives every identified result a robot; one built by hand may lack it
+        raise LogError("no scenario file: the result has no robot")
     log = next((lg for lg in result.logs if lg.experiment == "balance"), result.logs[0])
     Ts = log.sampling_period
     n_sub = max(int(round(Ts / 0.001)), 1)
@@ -68,7 +73,7 @@ def scenario_toml(result: IdentificationResult) -> str:
         ]
     for table in ("robot", "nominal"):
         lines += ["", f"[{table}]"]
-        lines += [f"{k} = {v!r}" for k, v in result.robot.as_dict().items()]
+        lines += [f"{k} = {v!r}" for k, v in robot.as_dict().items()]
         if table == "robot":
             lines.append("slope_deg = 0.0")
     return "\n".join(lines) + "\n"
@@ -139,7 +144,7 @@ def report_markdown(
         "|---|---|---|---|",
     ]
     for c in checks:
-        verdict = "passed" if c.passed else f"FAILED: likely {c.finding.cause.what}"
+        verdict = "passed" if c.finding is None else f"FAILED: likely {c.finding.cause.what}"
         out.append(f"| {c.name} | {c.found} | {c.limit} | {verdict} |")
     out += [
         "",
@@ -177,9 +182,9 @@ def report_markdown(
             + (" RMS error, reference model |" if validation.rms_reference else ""),
             "|---|---|" + ("---|" if validation.rms_reference else ""),
         ]
-        for c, v in validation.rms.items():
-            ref = validation.rms_reference.get(c)
-            out.append(f"| {c} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
+        for channel, v in validation.rms.items():
+            ref = validation.rms_reference.get(channel)
+            out.append(f"| {channel} | {v:.4g} |" + (f" {ref:.4g} |" if ref is not None else ""))
         out.append("")
         for figure in figures:
             out.append(f"![{figure}]({figure})")
@@ -279,8 +284,9 @@ def plot_residuals(validation: Validation, path: Path) -> None:
 
 
 def scenario_problem(result: IdentificationResult, validation: Validation | None = None):
-    """Why ``result`` (with ``validation``) gives no usable scenario file, in one line;
-    None when it does.
+    """Say why ``result`` (with ``validation``) gives no usable scenario file.
+
+    Returns the reason in one line, None when it does give one.
     """
     if result.status != IDENTIFIED:
         return result.message
@@ -299,7 +305,8 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def check_outputs(out: str | Path, *, inputs: Iterable[str | Path] = (), overwrite: bool = False):
-    """The output set of an identification in ``out``, checked before anything is written:
+    """Check the output set of an identification in ``out`` before anything is written.
+
     ``out`` is a folder (or does not exist), empty unless ``overwrite``, and none of its
     outputs (:data:`OUTPUT_FILES`, :data:`INCOMPLETE`) is one of the ``inputs`` (the
     logs, their TOML files, a compared scenario). Returns the output paths.
@@ -340,10 +347,11 @@ def write_outputs(
     overwrite: bool = False,
     inputs: Iterable[str | Path] = (),
 ) -> list[Path]:
-    """Write report.md, and with a validation residuals.csv and the figures
-    validation.png and residuals.png, into ``out``; identified.toml only when the result
-    is identified and the validation (if any) passed (:func:`scenario_problem`). Returns
-    the paths written.
+    """Write the outputs of an identification into ``out``.
+
+    Writes report.md, and with a validation residuals.csv and the figures validation.png
+    and residuals.png; identified.toml only when the result is identified and the
+    validation (if any) passed (:func:`scenario_problem`). Returns the paths written.
 
     The folder holds one output set: ``overwrite`` replaces the whole set (files of an
     earlier identification that this one does not write are removed), and while the

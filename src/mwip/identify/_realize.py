@@ -17,8 +17,9 @@ __all__ = ["realize", "missing_for_robot"]
 def missing_for_robot(
     values: dict[str, float], *, mb: float | None = None, mw: float | None = None
 ) -> str | None:
-    """What the logs would have to identify before :func:`realize` can build a robot
-    (None: nothing is missing; a robot may still fail to be a rigid body).
+    """Say what the logs would have to identify before :func:`realize` can build a robot.
+
+    Returns None when nothing is missing (a robot may still fail to be a rigid body).
     """
     for key in ("mbl", "m22"):
         if key not in values:
@@ -60,6 +61,7 @@ def realize(
     m11 = values.get("m11")
     r2 = r * r
     if m11 is None:
+        assert mb is not None and mw is not None  # else missing_for_robot refused above
         Iwa = Iwa if Iwa is not None else 0.5 * mw * r2
         m11 = (mb + 2 * mw) * r2 + 2 * Iwa
         notes.append("m11 from the measured masses and Iwa (no balance log)")

@@ -75,11 +75,11 @@ class Execution:
             )
         for name in ("workers", "chunk_size"):
             if getattr(self, name) is not None:
-                value = whole_number("", name, getattr(self, name), minimum=1)
-                object.__setattr__(self, name, value)
+                count = whole_number("", name, getattr(self, name), minimum=1)
+                object.__setattr__(self, name, count)
         for name in ("scheduler_timeout", "lost_worker_timeout"):
-            value = real_number("", name, getattr(self, name), lo=0.0, lo_open=True, unit="s")
-            object.__setattr__(self, name, value)
+            seconds = real_number("", name, getattr(self, name), lo=0.0, lo_open=True, unit="s")
+            object.__setattr__(self, name, seconds)
 
 
 def _default_workers() -> int:
@@ -90,8 +90,16 @@ def _default_workers() -> int:
 
 
 class ChunkPool:
-    """An open :class:`Execution`: the workers known (a Dask client connected), ready to
-    run chunks. Use it as a context manager; closing it closes the client."""
+    """An open :class:`Execution`, ready to run chunks: the workers known.
+
+    A Dask client is connected for a scheduler. Use it as a context manager; closing it
+    closes the client.
+
+    Parameters
+    ----------
+    execution : Execution
+        How the chunks run; a Dask scheduler is connected to (and checked) here.
+    """
 
     def __init__(self, execution: Execution):
         if not isinstance(execution, Execution):
@@ -111,13 +119,17 @@ class ChunkPool:
         self.close()
 
     def close(self) -> None:
+        """Close the Dask client, if any (a local pool lives only while :meth:`run` runs)."""
         if self.client is not None:
             self.client.close()
             self.client = None
 
     def chunk_size(self, n: int) -> int:
-        """Runs per chunk for a study of ``n`` runs: the execution's, else up to
-        :data:`CHUNK_MAX` with at least 4 chunks per worker."""
+        """Return the runs per chunk for a study of ``n`` runs.
+
+        The execution's chunk size, else up to :data:`CHUNK_MAX` with at least 4 chunks
+        per worker.
+        """
         if self.execution.chunk_size is not None:
             return self.execution.chunk_size
         return max(1, min(CHUNK_MAX, math.ceil(n / (4 * self.workers))))
@@ -133,6 +145,7 @@ class ChunkPool:
             return
         import concurrent.futures as cf
 
+        pool: cf.Executor
         if self.execution.executor == "threads":
             pool = cf.ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="mwip-mc")
         else:
@@ -155,7 +168,7 @@ class ChunkPool:
 
 
 def _connect(address: str, timeout: float):
-    """A Dask client on ``address``, or a SchedulerError that says why not."""
+    """Connect a Dask client to ``address``, or raise a SchedulerError that says why not."""
     try:
         import distributed
     except ImportError:
@@ -210,10 +223,10 @@ def _connect(address: str, timeout: float):
             "(is it a Dask scheduler?)"
         )
     if "error" in box:
-        exc = box["error"]
+        error = box["error"]
         raise SchedulerError(
             f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s "
-            f"({type(exc).__name__}: {exc})"
+            f"({type(error).__name__}: {error})"
         ) from None
     client = box["client"]
     try:
@@ -233,9 +246,11 @@ def _dask_threads(client) -> int:
 
 
 def _run_on_dask(spec, tasks, client, on_done: OnDone, lost_timeout: float) -> None:
-    """The tasks on a Dask cluster. A cluster that has had no worker for ``lost_timeout``
-    seconds, or a task whose workers keep dying, stops the study with a SchedulerError
-    (the chunks already finished are saved by ``on_done``).
+    """Run the tasks on a Dask cluster.
+
+    A cluster that has had no worker for ``lost_timeout`` seconds, or a task whose
+    workers keep dying, stops the study with a SchedulerError (the chunks already
+    finished are saved by ``on_done``).
 
     A finished task's result lives on its worker until it is fetched, so a worker that
     dies can take a "done" result with it and the task becomes pending again: every wait,
