@@ -10,7 +10,7 @@ import numpy as np
 
 from mwip.errors import LogError, ParameterError
 from mwip.identify import _diagnosis as diagnosis
-from mwip.identify import _fit
+from mwip.identify import _fit, _refine
 from mwip.identify._log import ExperimentLog, read_log
 from mwip.identify._realize import missing_for_robot, realize
 from mwip.plant.model import BASE_PARAMETERS
@@ -181,7 +181,7 @@ def fit(logs, *, options: _fit.FitOptions | None = None, **changes) -> Identific
         from dataclasses import replace
 
         options = replace(options, **changes)
-    raw = _fit.fit_parameters(logs, options)
+    raw = _refine.fit_parameters(logs, options)
     return _build(raw, logs, options)
 
 
@@ -441,13 +441,13 @@ def _predict(log: ExperimentLog, values: dict, options):
             f"{prep.kind} log; validate on a log of an experiment that was fitted"
         )
     try:
-        problem, xp, Xs, cost, *_ = _fit.output_error([prep], [], values, {}, None, options)
+        problem, xp, Xs, cost, *_ = _refine.output_error([prep], [], values, {}, None, options)
     except np.linalg.LinAlgError as exc:
         seen = f"the prediction failed numerically ({exc})"
         raise LogError(diagnosis.Finding("numerical", f"log {log.name!r}", seen).message) from None
     values = problem.values(xp)
     pred = problem.outputs(0, values, Xs[0])
-    rows = _fit.segment_rows(prep)
+    rows = _refine.segment_rows(prep)
     return rows, pred[rows], prep.y[rows], prep
 
 
@@ -473,7 +473,7 @@ def validate(
     log = _as_log(log)
     if not result.usable:
         raise LogError(f"nothing to validate: the fit is not usable ({result.message})")
-    _fit.check_same_robot([*result.logs, log])
+    _refine.check_same_robot([*result.logs, log])
     values = {**result._raw["values"]}
     if result.robot is not None:
         values.setdefault("Iwa", result.robot.Iwa)
