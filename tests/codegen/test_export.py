@@ -28,7 +28,7 @@ from mwip.sim.inputs import loop_inputs
 from mwip.sim.profiles import CommandProfile
 
 GCC = shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not on PATH")
+needs_gcc = pytest.mark.needs_tools("gcc")
 
 # Double: the same operations in the same order; only libm may differ (by an ulp).
 DOUBLE_RTOL = 1e-12
@@ -340,7 +340,7 @@ def test_exports_compile_pedantic_and_link_together(tmp_path):
     assert len(sources) == 2 * len(kinds)
 
 
-@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
+@pytest.mark.needs_tools("arm-none-eabi-gcc")
 @pytest.mark.parametrize("factory", [DSCNDO, DriveDSCNDO, LQI.design])
 def test_float_export_cross_compiles_for_cortex_m4f(factory, tmp_path):
     _, source = export_c(factory(), tmp_path, precision="float")

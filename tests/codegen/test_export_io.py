@@ -8,7 +8,6 @@ without a warning in float.
 """
 
 import ctypes
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from mwip.errors import ParameterError
 from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.sim.scenario import EstimatorModel
 
-needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+needs_gcc = pytest.mark.needs_tools("gcc")
 _CASE = mwip.CASES["case0"]
 _FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion",
           "-Werror"]  # fmt: skip

@@ -6,7 +6,6 @@ install command, when those are missing (.ci/run installs them).
 
 import ctypes
 import math
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,26 +21,16 @@ from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
 from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS
 from mwip.errors import ControllerError, EmulationError
-from mwip.firmware import INSTALL_COMMAND, TARGETS, build_firmware
+from mwip.firmware import build_firmware
 from mwip.firmware._link import Link
 from mwip.firmware.pil import PILController, agreement, run_pil
 from mwip.plant.robots import get_robot
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import make_controller
 
-_TOOLS = {name: [exe for exe, _ in t.tools] for name, t in TARGETS.items()}
-
-
-def _needs(target):
-    missing = [e for e in _TOOLS[target] if shutil.which(e) is None]
-    if target == "atmega328p" and not Path("/usr/include/simavr/sim_avr.h").exists():
-        missing.append("libsimavr-dev")
-    return pytest.mark.skipif(bool(missing), reason=f"needs {missing}: {INSTALL_COMMAND}")
-
-
-needs_m3 = _needs("cortex-m3")
-needs_avr = _needs("atmega328p")
-needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason=f"no gcc: {INSTALL_COMMAND}")
+needs_m3 = pytest.mark.needs_target("cortex-m3")
+needs_avr = pytest.mark.needs_target("atmega328p")
+needs_gcc = pytest.mark.needs_tools("gcc")
 
 _CASE = mwip.CASES["case0"]
 GEARMOTOR = get_robot("reference-gearmotor").params  # m12c = 2 J_m N (1 - N) != 0

@@ -8,13 +8,15 @@ import sys
 
 import numpy as np
 import pytest
-from test_firmware import needs_avr, needs_m3
 
 import mwip
 from mwip.firmware import build_firmware
 from mwip.firmware.pil_io import io_agreement, run_pil_io
 from mwip.sim.protocol import asbuilt_protocol, make_controller
 from mwip.sim.scenario import EstimatorModel
+
+needs_m3 = pytest.mark.needs_target("cortex-m3")
+needs_avr = pytest.mark.needs_target("atmega328p")
 
 _CASE = mwip.CASES["case0"]
 MWIP = [sys.executable, "-m", "mwip"]

@@ -5,7 +5,6 @@ identifiability report, the command-line round trip and every bad-log error."""
 from __future__ import annotations
 
 import math
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -313,7 +312,7 @@ def test_excited_controller_adds_the_signal_and_reports_the_applied_torque():
     assert abs(bits.sum()) == 1  # maximal-length sequence: one more +1 than -1
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc: apt-get install gcc")
+@pytest.mark.needs_tools("gcc")
 def test_c_excitation_matches_python(tmp_path):
     export_excitation_c(tmp_path)
     with pytest.raises(OutputExistsError):

@@ -170,16 +170,25 @@ def test_extra_controllers_appear_as_rows_with_the_same_numbers():
         }
 
 
-def test_the_drive_command_runs_and_writes_its_files(tmp_path):
+@pytest.mark.parametrize("pushes", [True, False])
+def test_the_drive_command_runs_and_writes_its_files(tmp_path, pushes):
     import subprocess
     import sys
 
     out = tmp_path / "drive"
+    extra = []
+    if not pushes:  # a protocol without pushes: no yaw motion to compare the yaw with
+        (tmp_path / "calm.toml").write_text("push = []\n[protocol]\nduration = 10.0\n")
+        extra = ["--scenario", str(tmp_path / "calm.toml")]
     done = subprocess.run([sys.executable, "-m", "mwip", "drive", "--n", "0", "--out",
-                           str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
+                           str(out), *extra], capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     for name in ("drive_hold.md", "drive_hold.csv", "drive_summary.md", "drive_hold.png"):
         assert (out / name).stat().st_size > 0
+    summary = (out / "drive_summary.md").read_text()
+    assert ("no yaw motion to compare) plain" in summary) == (not pushes)
+    assert "nan" not in summary
 
 
 def test_outer_loop_adds_little_tilt_when_standing_upright():

@@ -218,3 +218,28 @@ def test_animating_leaves_pyplot_alone(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "r.gif").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("truncate", "final_state must be 8 finite numbers"),
+    ("short column", "has shape"),
+    ("nan tilt", "theta is not finite at sample 2"),
+    ("drop column", "lacks the column"),
+])  # fmt: skip
+def test_a_damaged_trajectories_file_is_refused_in_one_line(result, tmp_path, damage, message):
+    good = tmp_path / "trajectories.npz"
+    save_trajectories(good, {("case0", "dscndo"): result})
+    data = dict(np.load(good))
+    if damage == "truncate":  # every array cut to 5 entries, as a file cut short
+        data = {k: v[:5] for k, v in data.items()}
+    elif damage == "short column":
+        data["case0/dscndo/x"] = data["case0/dscndo/x"][:-3]
+    elif damage == "nan tilt":
+        data["case0/dscndo/theta"] = data["case0/dscndo/theta"].copy()
+        data["case0/dscndo/theta"][2] = np.nan
+    else:
+        del data["case0/dscndo/u_l"]
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **data)
+    with pytest.raises(ParameterError, match=message):
+        trajectory(bad)

@@ -12,6 +12,7 @@ without a traceback.
 
 from __future__ import annotations
 
+import os
 import sys
 
 from mwip.cli._common import CliError
@@ -50,6 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     except (CliError, MwipError, ValueError, FileExistsError) as exc:
         print(f"mwip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader closed the pipe (``mwip cases | head -1``): end quietly, as a program
+        # ended by SIGPIPE does, and keep Python from complaining when it flushes stdout.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 128 + 13
     except OSError as exc:
         where = f" {str(exc.filename)!r}" if exc.filename else ""
         print(f"mwip {args.command}: error: cannot use{where}: {exc.strerror or exc}",

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from mwip.cli._common import GAIN_HELP, CliError, Progress, scenario_protocol
+from mwip.errors import ParameterError
 
 __all__ = ["add_reproduce", "add_tune", "add_drive", "add_montecarlo"]
 
@@ -226,7 +227,7 @@ def _montecarlo_spec(args, out: Path):
     if args.resume and (out / "study.json").exists():
         given = montecarlo.stored_arguments(out) | given
     if "n" not in given:
-        raise ValueError("--n N is required (the number of robots to draw)")
+        raise ParameterError("--n N is required (the number of robots to draw)")
     scenario = args.scenario
     if scenario is None and args.resume and (out / "protocol.toml").exists():
         scenario = str(out / "protocol.toml")  # the protocol the study was started with
@@ -239,7 +240,7 @@ def _cmd_montecarlo(args) -> int:
     from mwip.studies import montecarlo
 
     if args.resume and not args.out:
-        raise ValueError("--resume needs --out DIR, the folder of the study to continue")
+        raise ParameterError("--resume needs --out DIR, the folder of the study to continue")
     out = (
         Path(args.out)
         if args.out

@@ -383,15 +383,15 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
     count = scenario.n_steps - first if count is None else count
     if noise is None:
         if first != 0:
-            raise ValueError("loop_inputs: pass the window's noise when first > 0")
+            raise ParameterError("loop_inputs: pass the window's noise when first > 0")
         noise = NoiseStream(scenario).take(count)
     if imu_noise is None:
         if first != 0 and scenario.imu is not None:
-            raise ValueError("loop_inputs: pass the window's imu_noise when first > 0")
+            raise ParameterError("loop_inputs: pass the window's imu_noise when first > 0")
         imu_noise = IMUNoiseStream(scenario).take(count)
     if jitter is None:
         if first != 0 and scenario.sensors.sampling_jitter > 0.0:
-            raise ValueError("loop_inputs: pass the window's jitter when first > 0")
+            raise ParameterError("loop_inputs: pass the window's jitter when first > 0")
         jitter = JitterStream(scenario).take(count)
     if jitter.size:
         pieces, switch, D = _jitter_schedule(scenario, first, jitter)

@@ -85,7 +85,7 @@ PLANTS: dict[str, Callable[..., SimulationResult]] = {}
 def register_plant(name: str, run: Callable[..., SimulationResult]) -> None:
     """Make ``simulate(..., plant=name)`` run the loop on ``run``'s engine."""
     if name == "mwip":
-        raise ValueError("plant 'mwip' is the built-in model and cannot be replaced")
+        raise ParameterError("plant 'mwip' is the built-in model and cannot be replaced")
     PLANTS[name] = run
 
 
@@ -133,9 +133,9 @@ def simulate(
     if plant != "mwip":
         if plant not in PLANTS:
             known = ", ".join(repr(p) for p in ("mwip", *PLANTS))
-            raise ValueError(f"plant = {plant!r}: choose one of {known}")
+            raise ParameterError(f"plant = {plant!r}: choose one of {known}")
         if record_every != 1:
-            raise ValueError("record_every applies to plant='mwip' only")
+            raise ParameterError("record_every applies to plant='mwip' only")
         return PLANTS[plant](controller, scenario, **changes)
     scenario = scenario or Scenario()
     if changes:

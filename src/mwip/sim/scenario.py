@@ -275,7 +275,7 @@ def sample_disturbance(disturbance, t: np.ndarray) -> np.ndarray:
         if not vectorised:
             values = np.array([np.asarray(disturbance(ti), dtype=np.float64) for ti in t])
         if values.shape != (t.size, 3) or not np.all(np.isfinite(values)):
-            raise ValueError(
+            raise ParameterError(
                 "disturbance(t) must return 3 finite torques (N m) per time "
                 f"(or an array of shape (len(t), 3)); got shape {values.shape}"
             )
@@ -380,11 +380,11 @@ class Scenario:
                     "(RK4 stability of the current, docs/motor.md)"
                 )
         if not isinstance(self.params, RobotParams):
-            raise ValueError(
+            raise ParameterError(
                 f"Scenario.params must be a RobotParams, got {type(self.params).__name__}"
             )
         if not isinstance(self.sensors, SensorModel):
-            raise ValueError(
+            raise ParameterError(
                 f"Scenario.sensors must be a SensorModel, got {type(self.sensors).__name__}"
             )
         rules: dict[str, dict[str, Any]] = {
@@ -424,6 +424,11 @@ class Scenario:
                 f"{self.sampling_period!r} a whole number of times"
             )
         periods = self.duration / self.sampling_period
+        if periods < 1.0 and round(periods) < 1:
+            raise ParameterError(
+                f"Scenario.duration = {self.duration!r} s: a run needs at least one sampling "
+                f"period; use a duration >= sampling_period = {self.sampling_period!r} s"
+            )
         if periods > MAX_STEPS:
             raise ParameterError(
                 f"Scenario.duration = {self.duration!r}: at most {MAX_STEPS:.0e} sampling "
@@ -437,7 +442,7 @@ class Scenario:
             )
         state = np.asarray(self.initial_state, dtype=np.float64)
         if state.shape not in ((6,), (8,)) or not np.all(np.isfinite(state)):
-            raise ValueError(
+            raise ParameterError(
                 f"Scenario.initial_state = {self.initial_state!r}: must be 6 finite values "
                 "[psi, theta, alpha, psi_dot, theta_dot, alpha_dot], optionally + [x, y]"
             )
@@ -446,7 +451,7 @@ class Scenario:
             pulses = tuple(self.disturbance)
             for p in pulses:
                 if not isinstance(p, Pulse):
-                    raise ValueError(
+                    raise ParameterError(
                         "Scenario.disturbance must be Pulse objects, a callable t -> 3 torques, "
                         f"or None; got an item of type {type(p).__name__}"
                     )
@@ -474,7 +479,7 @@ class Scenario:
         allowed = {f.name for f in fields(self)}
         unknown = set(changes) - allowed
         if unknown:
-            raise ValueError(
+            raise ParameterError(
                 f"Scenario has no field(s) {sorted(unknown)}; allowed: {', '.join(sorted(allowed))}"
             )
         return replace(self, **changes)

@@ -274,12 +274,17 @@ def _path_run(protocol: Protocol):
     return info, r, follower, path
 
 
+def _ratio(value: float, reference: float) -> float:
+    """Return ``value / reference``, NaN where the reference is 0 (nothing to compare)."""
+    return value / reference if reference > 0.0 else math.nan
+
+
 def _flat_ratio(hold_rows):
     base = {(r["controller"]): r for r in hold_rows
             if r["case"] == "case0" and r["slope_deg"] == 0.0}  # fmt: skip
     ref = base["dscndo"]
-    return {name: (base[name]["rms_tilt_rad"] / ref["rms_tilt_rad"],
-                   base[name]["rms_yaw_rad"] / ref["rms_yaw_rad"])
+    return {name: (_ratio(base[name]["rms_tilt_rad"], ref["rms_tilt_rad"]),
+                   _ratio(base[name]["rms_yaw_rad"], ref["rms_yaw_rad"]))
             for name in ("dscndo-drive", "lqi")}  # fmt: skip
 
 
@@ -297,7 +302,7 @@ def _flat_ratio_no_push(protocol: Protocol):
         ref = _rms(simulate(make_controller("dscndo", case, prot), sc).theta)
         for name in ("dscndo-drive", "lqi"):
             r = simulate(make_controller(name, case, prot), sc)
-            out.setdefault(name, {})[start] = _rms(r.theta) / ref
+            out.setdefault(name, {})[start] = _ratio(_rms(r.theta), ref)
     return out
 
 
@@ -384,10 +389,13 @@ def _summary(hold, tracking, path, mc, ratio, ratio_np, seconds) -> str:
             f"{_mark(tr['yaw_rate_rms_radps'] <= T['yaw_rate_rms_radps'])})"
         )
     for name, (rt, ry) in ratio.items():
+        # Without a yaw push plain DSCNDO does not turn: there is no yaw ratio to judge.
+        yaw = f"RMS yaw {ry:.2f} x" if math.isfinite(ry) else "(no yaw motion to compare)"
+        ok = rt <= T["flat_rms_ratio"] and (ry <= T["flat_rms_ratio"] or not math.isfinite(ry))
         lines.append(
             f"- flat ground, no command, with the pushes: {controller_label(name)} RMS tilt "
-            f"{rt:.2f} x and RMS yaw {ry:.2f} x plain DSCNDO's (<= {T['flat_rms_ratio']}: "
-            f"{_mark(rt <= T['flat_rms_ratio'] and ry <= T['flat_rms_ratio'])}); without the "
+            f"{rt:.2f} x and {yaw} plain DSCNDO's (<= {T['flat_rms_ratio']}: "
+            f"{_mark(ok)}); without the "
             f"pushes the tilt ratio is {ratio_np[name]['tilted']:.2f} x from the initial tilt "
             f"({_mark(ratio_np[name]['tilted'] <= T['flat_rms_ratio'])}) and "
             f"{ratio_np[name]['upright']:.2f} x from upright, sensor noise only "

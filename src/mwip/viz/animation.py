@@ -127,6 +127,35 @@ def _title(controller: str, case: str, slope: float) -> str:
     return f"{label} on {case}{ground}"
 
 
+_NPZ_COLUMNS = ("time", "theta", "psi", "alpha", "psi_dot", "alpha_dot", "x", "y", "u_r", "u_l")
+
+
+def _check_npz_run(path: Path, run: str, col: dict) -> None:
+    """Refuse a run of a trajectories file that is incomplete, truncated or not finite."""
+    missing = [c for c in _NPZ_COLUMNS if c not in col]
+    if missing:
+        raise ParameterError(f"{path}: run {run} lacks the column(s) {', '.join(missing)}")
+    n = len(col["time"])
+    for name in _NPZ_COLUMNS:
+        values = np.asarray(col[name])
+        if values.ndim != 1 or len(values) not in (n - 1, n):
+            raise ParameterError(
+                f"{path}: {run}/{name} has shape {values.shape}, the run has {n} samples "
+                "(a truncated or mixed file?)"
+            )
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ParameterError(
+                f"{path}: {run}/{name} is not finite at sample {i} "
+                f"(value {float(values[i])!r}); nothing to draw there"
+            )
+    final = col.get("final_state")
+    if final is not None and (np.shape(final) != (8,) or not np.all(np.isfinite(final))):
+        raise ParameterError(f"{path}: {run}/final_state must be 8 finite numbers, got shape "
+                             f"{np.shape(final)}")  # fmt: skip
+
+
 def _from_npz(path: Path, case: str | None, controller: str | None, params, slope) -> Trajectory:
     from mwip.plant.cases import CASES
 
@@ -147,6 +176,7 @@ def _from_npz(path: Path, case: str | None, controller: str | None, params, slop
             listing = ", ".join(f"{c}/{k}" for c, k in runs)
             raise ParameterError(f"{path}: no run {case}/{controller}; it holds: {listing}")
         col = {k.split("/")[2]: data[k] for k in keys if k.startswith(f"{case}/{controller}/")}
+    _check_npz_run(path, f"{case}/{controller}", col)
     known = CASES.get(case)
     params = params or (known.plant if known else RobotParams.reference())
     slope = slope if slope is not None else (known.slope if known else 0.0)

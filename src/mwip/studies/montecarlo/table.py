@@ -124,11 +124,11 @@ class MonteCarloTable:
     def __post_init__(self) -> None:
         missing = [n for n, _ in SCHEMA if n not in self.columns]
         if missing:
-            raise ValueError(f"MonteCarloTable: missing column(s) {', '.join(missing)}")
+            raise ParameterError(f"MonteCarloTable: missing column(s) {', '.join(missing)}")
         cols = {n: _column(self.columns[n], kind) for n, kind in SCHEMA}
         lengths = {len(v) for v in cols.values()}
         if len(lengths) > 1:
-            raise ValueError(f"MonteCarloTable: columns of different lengths {sorted(lengths)}")
+            raise ParameterError(f"MonteCarloTable: columns of different lengths {sorted(lengths)}")
         object.__setattr__(self, "columns", cols)
 
     def __len__(self) -> int:
@@ -211,7 +211,7 @@ class MonteCarloTable:
 
 def _parse_bool(text: str) -> bool:
     if text not in ("True", "False"):
-        raise ValueError(f"not a boolean: {text!r}")
+        raise ParameterError(f"not a boolean: {text!r}")
     return text == "True"
 
 
@@ -253,7 +253,7 @@ def read_table(path: str | Path, spec: MonteCarloSpec | None = None) -> MonteCar
     for name, values in zip(header, raw, strict=True):
         kind = _KINDS.get(name)
         if kind is None:
-            raise ValueError(f"{path}: unknown column {name!r}")
+            raise ParameterError(f"{path}: unknown column {name!r}")
         cols[name] = [parse[kind](v) for v in values]
     return MonteCarloTable(cols, spec)
 
