@@ -1,16 +1,25 @@
 """What the command modules share.
 
-The user error, progress display, output-file check, the scenario's protocol with
+The user error, progress display, output-file checks, the scenario's protocol with
 ``--gain`` settings, and the ``--gain`` help.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 
-__all__ = ["CliError", "Progress", "output_file", "scenario_protocol", "GAIN_HELP"]
+__all__ = [
+    "CliError",
+    "Progress",
+    "Outputs",
+    "output_file",
+    "same_file",
+    "scenario_protocol",
+    "GAIN_HELP",
+]
 
 GAIN_HELP = (
     "set a gain, NAME.KEY=VALUE (e.g. dscndo.k11_per_s=40, dscndo.x_inv=0.05, "
@@ -58,11 +67,119 @@ class Progress:
         self.stream.flush()
 
 
+class Outputs:
+    """The files one command will write, checked together before any work.
+
+    Each file is refused, as a :class:`CliError` naming its option, when it
+
+    - is one of the command's ``inputs`` (even with --force: an output never replaces an
+      input; paths are compared resolved, links followed, so ``./a.toml``, ``a.toml`` and a
+      link to it are one file);
+    - is a file another output of the same command already claimed (one command never
+      writes two outputs to one path);
+    - exists and ``force`` is false.
+
+    Parameters
+    ----------
+    force : bool
+        Whether ``--force`` was given: an existing output may be replaced.
+    inputs : dict of str to str or Path or None, optional
+        The command's input files by option (``{"--scenario": args.scenario}``); None
+        values (options not given) are skipped.
+    """
+
+    def __init__(self, force: bool, inputs: dict | None = None):
+        self.force = force
+        self.inputs = [(opt, Path(p)) for opt, p in (inputs or {}).items() if p]
+        self.claimed: list[tuple[Path, str]] = []
+
+    def file(self, value: str, option: str, suffixes: tuple[str, ...] = ()) -> Path:
+        """Claim the file named by an option's value, checking its name and folder too.
+
+        Its folder exists, it is not a folder, it has an allowed suffix, plus the rules of
+        :meth:`add`.
+
+        Parameters
+        ----------
+        value : str
+            The path given.
+        option : str
+            The option's name, for the error (``"--csv"``).
+        suffixes : tuple of str
+            Allowed suffixes, lower case (``(".csv",)``); empty: any.
+
+        Returns
+        -------
+        Path
+            The path.
+        """
+        path = Path(value)
+        if suffixes and path.suffix.lower() not in suffixes:
+            raise CliError(f"{option} {value}: must end in {' or '.join(suffixes)}")
+        if not path.parent.is_dir():
+            raise CliError(f"{option} {value}: there is no folder {str(path.parent)!r}")
+        if path.is_dir():
+            raise CliError(f"{option} {value}: is a folder; give a file name")
+        return self.add(path, option, value)
+
+    def add(self, path: str | Path, option: str, value: str | None = None,
+            fix: str | None = None) -> Path:  # fmt: skip
+        """Claim ``path``, an output of ``option``, under the rules of the class.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file the command will write.
+        option : str
+            The option that makes it (``"--log"``, ``"--io"``).
+        value : str, optional
+            The option's value as given, when ``path`` is derived from it (the TOML
+            beside a ``--log``); shown in the error.
+        fix : str, optional
+            What the user should do when ``path`` is an input or another output's file
+            (default: give ``option`` another path).
+
+        Returns
+        -------
+        Path
+            ``path``.
+        """
+        path = Path(path)
+        label = option if value is None else f"{option} {value}"
+        head = f"{label}:" if value is not None and str(path) == value else f"{label}: {path}"
+        fix = fix or f"give {option} another path"
+        for in_option, in_path in self.inputs:
+            if same_file(path, in_path):
+                raise CliError(
+                    f"{head} is the {in_option} file {str(in_path)!r} of this command; an "
+                    f"output never replaces an input: {fix}"
+                )
+        for other, other_label in self.claimed:
+            if same_file(path, other):
+                raise CliError(
+                    f"{head} is also written by {other_label}; one command writes each "
+                    f"file once: {fix}"
+                )
+        if (path.exists() or path.is_symlink()) and not self.force:
+            raise CliError(f"{head} already exists; use --force to replace it")
+        self.claimed.append((path, label))
+        return path
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file: resolved (links followed), or one inode."""
+    if os.path.normcase(a.resolve()) == os.path.normcase(b.resolve()):
+        return True
+    try:
+        return os.path.samefile(a, b)  # hard links, case-insensitive folders
+    except OSError:  # one of them does not exist (yet)
+        return False
+
+
 def output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...] = ()) -> Path:
     """Return ``value`` as a file to write, checked before any work.
 
-    Its folder exists, it is not a folder, it has an allowed suffix, and an existing file
-    is replaced only with --force; otherwise a :class:`CliError` names ``option``.
+    The check of :meth:`Outputs.file` for a command with one output and no input.
 
     Parameters
     ----------
@@ -80,16 +197,7 @@ def output_file(value: str, force: bool, option: str, suffixes: tuple[str, ...] 
     Path
         The path.
     """
-    path = Path(value)
-    if suffixes and path.suffix.lower() not in suffixes:
-        raise CliError(f"{option} {value}: must end in {' or '.join(suffixes)}")
-    if not path.parent.is_dir():
-        raise CliError(f"{option} {value}: there is no folder {str(path.parent)!r}")
-    if path.is_dir():
-        raise CliError(f"{option} {value}: is a folder; give a file name")
-    if (path.exists() or path.is_symlink()) and not force:
-        raise CliError(f"{option} {value}: already exists; use --force to replace it")
-    return path
+    return Outputs(force).file(value, option, suffixes)
 
 
 def scenario_protocol(path: str | None, gains=None, controller: str | None = None):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, scenario_protocol
+from mwip.cli._common import GAIN_HELP, CliError, Outputs, scenario_protocol
 
 __all__ = ["add_export_c"]
 
@@ -82,10 +82,18 @@ def _cmd_export_c(args) -> int:
     if isinstance(controller, VoltageDrive):  # the robot as built: export the torque law
         controller = controller.controller
     precision = "float" if args.float else "double"
-    names = [args.name] + (["mwip_io"] if args.io else [])
-    for path in (Path(args.out) / f"{n}{ext}" for n in names for ext in (".h", ".c")):
-        if path.exists() and not args.force:
-            raise CliError(f"{path} already exists; use --force to replace it")
+    # Every file of the command is claimed before anything is written: none replaces the
+    # --scenario, none is written twice (--name mwip_io --io), none exists without --force.
+    claimed = Outputs(args.force, {"--scenario": args.scenario})
+    modules = [("--name", args.name, args.name)]
+    if args.io:
+        modules.append(("--io", "mwip_io", None))
+    if args.excitation:
+        modules.append(("--excitation", "mwip_excite", None))
+    for option, module, value in modules:
+        for ext in (".h", ".c"):
+            fix = f"choose a --name other than {args.name!r}"
+            claimed.add(Path(args.out) / f"{module}{ext}", option, value, fix=fix)
     try:
         if args.io:  # checked before anything is written
             from mwip.codegen.io import check_io, export_io

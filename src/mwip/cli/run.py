@@ -10,7 +10,7 @@ import math
 import time
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, output_file, scenario_protocol
+from mwip.cli._common import GAIN_HELP, CliError, Outputs, scenario_protocol
 
 __all__ = ["add_simulate", "add_animate"]
 
@@ -98,11 +98,14 @@ def _cmd_simulate(args) -> int:
         if not (args.duration > 0 and math.isfinite(args.duration)):
             raise CliError(f"--duration {args.duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=args.duration)
+    claimed = Outputs(args.force, {"--scenario": args.scenario})
     outputs = {
-        "csv": args.csv and output_file(args.csv, args.force, "--csv", (".csv",)),
-        "plot": args.plot and output_file(args.plot, args.force, "--plot", (".png",)),
-        "log": args.log and output_file(args.log, args.force, "--log", (".csv",)),
+        "csv": args.csv and claimed.file(args.csv, "--csv", (".csv",)),
+        "plot": args.plot and claimed.file(args.plot, "--plot", (".png",)),
+        "log": args.log and claimed.file(args.log, "--log", (".csv",)),
     }
+    if outputs["log"]:  # write_log puts the log's TOML beside it
+        claimed.add(outputs["log"].with_suffix(".toml"), "--log", args.log)
     controller = make_controller(args.controller, case, protocol)
     if args.excite:
         from mwip.cli.identify import excitation
