@@ -405,3 +405,28 @@ def test_baseline_example_prints_each_controllers_return():
     _, _, rewards, _ = run_policy(env, policy, seed=0)
     assert dscndo == pytest.approx(rewards.sum(), abs=0.06)
     assert 1500 < dscndo < 2000
+
+
+def test_vector_env_refuses_what_cannot_fit_or_reset_in_time(monkeypatch):
+    """Too many robots are refused in one line, before their arrays are allocated."""
+    from mwip.envs.vector import MAX_NUM_ENVS
+    from mwip.errors import ResourceError
+
+    with pytest.raises(
+        ResourceError, match=rf"num_envs = {MAX_NUM_ENVS + 1}: .* at most num_envs = {MAX_NUM_ENVS}"
+    ):
+        BalanceVectorEnv(MAX_NUM_ENVS + 1)
+    monkeypatch.setenv("MWIP_MAX_MEMORY", str(10**8))
+    with pytest.raises(
+        ResourceError, match=r"num_envs = 2000: .* GiB .* at most num_envs = 14\d\d$"
+    ):
+        BalanceVectorEnv(2000)
+    with pytest.raises(ResourceError, match=r"num_envs = 1000000: .* GiB"):
+        BalanceVectorEnv(10**6)
+    # The estimate covers what the robots really hold.
+    vec = BalanceVectorEnv(3)
+    vec.reset(seed=0)
+    r = vec._robots
+    held = sum(getattr(r, k).nbytes for k in ("P", "K", "X", "W", "noise", "imu_noise",
+                                              "command", "obs"))  # fmt: skip
+    assert held / 3 <= vec._episodes.robot_bytes() <= held / 3 + 8192

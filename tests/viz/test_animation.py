@@ -243,3 +243,30 @@ def test_a_damaged_trajectories_file_is_refused_in_one_line(result, tmp_path, da
     np.savez(bad, **data)
     with pytest.raises(ParameterError, match=message):
         trajectory(bad)
+
+
+def test_too_many_frames_are_refused_before_drawing(result, tmp_path, monkeypatch, capsys):
+    from mwip.errors import ResourceError
+    from mwip.viz.animation import MAX_FRAMES, frame_count
+
+    assert frame_count(2.0, 10, 1.0) == len(frame_times(2.0, 10, 1.0)) == 21
+    head = "speed = 1e-06, fps = 10: 2 s of run would be 20000001 frames, "
+    head += f"more than the {MAX_FRAMES} allowed"
+    with pytest.raises(ResourceError, match=head) as info:
+        animate(result, fps=10, speed=1e-6, size=SIZE)
+    message = str(info.value)
+    assert "\n" not in message and "speed >= 0.00201" in message and "fps <= 0.0049" in message
+    # The bounds it names are allowed.
+    assert len(animate(result, fps=10, speed=0.00201, size=SIZE)) <= MAX_FRAMES
+    # A GIF is also held to the memory limit, still before drawing a frame.
+    monkeypatch.setenv("MWIP_MAX_MEMORY", str(20 * SIZE[0] * SIZE[1] * 8))
+    monkeypatch.setattr(animation.RobotAnimation, "frame", lambda self, i: pytest.fail("drew"))
+    with pytest.raises(ResourceError, match=r"21 frames, more than the 20 allowed \(a GIF"):
+        animate(result, tmp_path / "run.gif", fps=10, size=SIZE)
+    assert not (tmp_path / "run.gif").exists()
+    # The CLI says it in one line.
+    npz = tmp_path / "trajectories.npz"
+    save_trajectories(npz, {("case0", "dscndo"): result})
+    assert main(["animate", str(npz), "--out", str(tmp_path / "a.gif"), "--speed", "1e-6"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mwip animate: error: speed = 1e-06") and "\n" not in err

@@ -179,6 +179,12 @@ def spread_motor(nominal: MotorParams, spread: dict[str, float], rng) -> MotorPa
     return nominal.replace(**changes)
 
 
+#: Allowance for the Python objects each robot keeps besides its arrays (its episode's
+#: Scenario, its random generator, its infos), bytes; measured about 1.3 kB for
+#: Balance-v0 and 2.5 kB for Drive-v0.
+ROBOT_OBJECT_BYTES = 4096
+
+
 class _Robots:
     """The compiled arrays of ``n`` robots (:mod:`mwip.envs._kernel`), one row each."""
 
@@ -298,6 +304,20 @@ class Episodes:
         """Arrays for ``n`` robots of these episodes."""
         n_params = len(self.case.plant.to_array())
         return _Robots(n, n_params, self.n_steps, self.protocol.imu is not None, self.obs_size)
+
+    def robot_bytes(self) -> int:
+        """Estimate the memory one robot of these episodes takes in a vector env (bytes).
+
+        Its rows of the compiled arrays (:meth:`robots`: the noise, IMU and command tables
+        of ``n_steps + 1`` observations dominate), the vector env's per-robot buffers
+        (reward, status, the returned observation) and :data:`ROBOT_OBJECT_BYTES`.
+        """
+        rows = self.n_steps + 1
+        n_params = len(self.case.plant.to_array())
+        floats = n_params + CFG_SIZE + DEV_SIZE + W_SIZE + rows * (2 + 2)
+        floats += rows * 9 if self.protocol.imu is not None else 0
+        floats += 2 * self.obs_size + 3  # obs and its returned copy; reward, status, flag
+        return 8 * floats + ROBOT_OBJECT_BYTES
 
     def draw(self, rng: np.random.Generator, options: dict | None) -> tuple[Scenario, dict]:
         """Draw the next episode's scenario and the reset info from ``rng``."""

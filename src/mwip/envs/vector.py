@@ -13,20 +13,63 @@ from gymnasium.vector.utils import batch_space
 
 from mwip.envs import _kernel as kn
 from mwip.envs._episodes import CommandDistribution, EpisodeFacts, Episodes
-from mwip.errors import ParameterError
+from mwip.errors import ParameterError, ResourceError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
+from mwip.sim.inputs import memory_limit
 from mwip.sim.protocol import Protocol
 from mwip.sim.scenario import SensorModel
 from mwip.sim.slots import CODE_COMPLETED, K_S, STATUS_NAMES, W_CARRY, W_STEP
 
-__all__ = ["BalanceVectorEnv", "DriveVectorEnv", "MIN_ROBOTS_PER_THREAD"]
+__all__ = [
+    "BalanceVectorEnv",
+    "DriveVectorEnv",
+    "MIN_ROBOTS_PER_THREAD",
+    "MAX_NUM_ENVS",
+    "RESET_SECONDS_PER_ROBOT",
+]
 
 #: By default a thread is added per this many robots (up to the usable cores). Handing a
 #: chunk to a pool thread and waiting for it costs about 170 us on the 2-core machine the
 #: benchmarks ran on, as much as stepping some 150 robots; measured there, a second thread
 #: is slower at 256 robots (0.6-0.8x), and faster from about 1024 (1.1x; 1.3x at 4096).
 MIN_ROBOTS_PER_THREAD = 1024
+
+#: Most robots a vector env takes. ``reset`` draws each robot's episode from its own
+#: generator (so robot ``i`` is exactly a ``BalanceEnv`` seeded with ``s + i``): a Scenario
+#: built and checked, its loop inputs and its noise tables, about
+#: :data:`RESET_SECONDS_PER_ROBOT` of Python per robot; this bound keeps a full reset to
+#: about 20 s on the 2-core machine that measured it.
+MAX_NUM_ENVS = 32768
+#: Time a full ``reset`` takes per robot (s), measured on that machine (Balance-v0, 10 s).
+RESET_SECONDS_PER_ROBOT = 6e-4
+
+
+def _check_num_envs(num_envs: int, episodes: Episodes) -> None:
+    """Refuse a vector env too large to reset in reasonable time or to fit in memory.
+
+    Raises
+    ------
+    ResourceError
+        When ``num_envs`` exceeds :data:`MAX_NUM_ENVS`, or the robots' arrays
+        (:meth:`Episodes.robot_bytes` each) exceed :func:`mwip.sim.inputs.memory_limit`.
+    """
+    per_robot = episodes.robot_bytes()
+    need, limit = num_envs * per_robot, memory_limit()
+    if need > limit:
+        most = min(MAX_NUM_ENVS, limit // per_robot)
+        raise ResourceError(
+            f"num_envs = {num_envs}: {num_envs} robots of {episodes.n_steps} steps would need "
+            f"about {need / 2**30:.3g} GiB, more than the {limit / 2**30:.3g} GiB allowed "
+            f"(half the memory, or MWIP_MAX_MEMORY); at most num_envs = {most}"
+        )
+    if num_envs > MAX_NUM_ENVS:
+        raise ResourceError(
+            f"num_envs = {num_envs}: a reset would take about "
+            f"{num_envs * RESET_SECONDS_PER_ROBOT:.0f} s (each robot's episode is drawn in "
+            f"Python, about {RESET_SECONDS_PER_ROBOT * 1e3:.1g} ms a robot); at most "
+            f"num_envs = {MAX_NUM_ENVS} (run several vector envs for more)"
+        )
 
 
 class BalanceVectorEnv(EpisodeFacts, VectorEnv):
@@ -46,7 +89,9 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
     Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
     many threads step the robots; default one per :data:`MIN_ROBOTS_PER_THREAD` robots,
-    at most one per usable core, since handing work to a thread has a fixed cost). A step
+    at most one per usable core, since handing work to a thread has a fixed cost).
+    ``num_envs`` is at most :data:`MAX_NUM_ENVS` and what fits in
+    :func:`mwip.sim.inputs.memory_limit` (a ResourceError before anything is allocated). A step
     waits for its slowest chunk, so threads pay only when the cores are free. ``render()``
     returns a frame per robot (``render_mode="rgb_array"``).
     """
@@ -91,6 +136,7 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
             motor, motor_spread, self._commands,
         )  # fmt: skip
         n = int(num_envs)
+        _check_num_envs(n, self._episodes)  # before allocating the robots' arrays
         self.num_envs = n
         self.render_mode = render_mode
         ts = self._episodes.sampling_period

@@ -36,8 +36,9 @@ import numpy as np
 
 from mwip._files import save_with
 from mwip._validate import real_number, whole_number
-from mwip.errors import ParameterError
+from mwip.errors import ParameterError, ResourceError
 from mwip.plant.params import RobotParams
+from mwip.sim.inputs import memory_limit
 
 __all__ = [
     "SideView",
@@ -46,6 +47,9 @@ __all__ = [
     "RobotAnimation",
     "animate",
     "frame_times",
+    "frame_count",
+    "MAX_FRAMES",
+    "GIF_BYTES_PER_PIXEL",
     "gif_fps",
 ]
 
@@ -311,14 +315,54 @@ def _check_fps(fps: object) -> float:
     return real_number("", "fps", fps, lo=0.0, lo_open=True, hi=100.0, unit="frames/s")
 
 
+#: Most frames an animation may have: drawing one takes about 50 ms (640 x 400 px, on the
+#: 2-core machine that measured it), so 10000 frames take some 8 minutes; at 10 frames/s
+#: they are over 16 minutes of video.
+MAX_FRAMES = 10_000
+#: Memory a GIF takes per pixel of each frame while it is written (bytes): every frame is
+#: kept as an RGB image and as its palette image until the file is encoded (measured 6.1).
+GIF_BYTES_PER_PIXEL = 8
+
+
+def frame_count(duration: float, fps: float, speed: float = 1.0) -> int:
+    """Return how many frames :func:`frame_times` gives, without making them."""
+    return int(math.floor(duration * fps / speed + 1e-9)) + 1
+
+
 def frame_times(duration: float, fps: float, speed: float = 1.0) -> np.ndarray:
     """Return the run times (s, from the start) shown by the frames.
 
     One every ``speed / fps`` s of the run, from 0 to the end inclusive when it falls on
     a frame.
     """
-    n = int(math.floor(duration * fps / speed + 1e-9)) + 1
-    return np.arange(n) * (speed / fps)
+    return np.arange(frame_count(duration, fps, speed)) * (speed / fps)
+
+
+def _sig3(x: float, up: bool) -> str:
+    """``x`` to 3 significant digits, rounded up or down (a bound that stays allowed)."""
+    if x <= 0.0 or not math.isfinite(x):
+        return f"{x:g}"
+    scale = 10.0 ** (math.floor(math.log10(x)) - 2)
+    return f"{(math.ceil if up else math.floor)(x / scale) * scale:.3g}"
+
+
+def _check_frames(duration: float, fps: float, speed: float, most: int, why: str) -> None:
+    """Refuse ``duration`` s of run at ``fps`` and ``speed`` if it is over ``most`` frames."""
+    n = frame_count(duration, fps, speed)
+    if n <= most:
+        return
+    span = max(most - 1, 0) * (1.0 - 1e-9)  # run time per frame step that still fits
+    fixes = (
+        f"use speed >= {_sig3(duration * fps / span, up=True)}, "
+        f"fps <= {_sig3(span * speed / duration, up=False)} or a run of at most "
+        f"{_sig3(span * speed / fps, up=False)} s (start/stop)"
+        if span > 0
+        else "the limit leaves no room for a frame"
+    )
+    raise ResourceError(
+        f"speed = {speed:g}, fps = {fps:g}: {duration:g} s of run would be {n} frames, more "
+        f"than the {most} allowed ({why}); {fixes}"
+    )
 
 
 class SideView:
@@ -448,6 +492,7 @@ class RobotAnimation:
         for name, v in (("width", w), ("height", h)):
             whole_number("", f"frame {name}", v, minimum=64, maximum=4096, why="pixels")
         self.size = (int(w), int(h))
+        _check_frames(traj.duration, self.fps, self.speed, MAX_FRAMES, "MAX_FRAMES")
         self.times = traj.time[0] + frame_times(traj.duration, self.fps, self.speed)
         fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi)
         self.canvas = FigureCanvasAgg(fig)
@@ -610,6 +655,12 @@ class RobotAnimation:
     def _save_gif(self, path: Path) -> None:
         from PIL import Image
 
+        w, h = self.size
+        per_frame, limit = w * h * GIF_BYTES_PER_PIXEL, memory_limit()
+        _check_frames(self.traj.duration, self.fps, self.speed, limit // per_frame,
+                      f"a GIF of {w} x {h} px takes about {per_frame / 2**20:.3g} MiB a frame "
+                      f"and at most {limit / 2**30:.3g} GiB is allowed: half the memory, or "
+                      "MWIP_MAX_MEMORY")  # fmt: skip
         frames = [Image.fromarray(f) for f in self.frames()]
         # One palette for all frames, from a strip of three of them (colours that appear
         # later, such as the torque arrows, get palette entries too).
@@ -694,6 +745,13 @@ def animate(
     Returns
     -------
     Path or RobotAnimation
+
+    Raises
+    ------
+    ResourceError
+        Before drawing, when the frames would be more than :data:`MAX_FRAMES` or, for a
+        GIF, more than fit in :func:`mwip.sim.inputs.memory_limit`
+        (:data:`GIF_BYTES_PER_PIXEL`); the message says which speed, fps or run length fits.
     """
     traj = trajectory(source, **source_options)
     if start is not None or stop is not None:
