@@ -4,32 +4,14 @@ and the output folder exactly as it was (nothing lost, nothing half-written, not
 written through a link)."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from _cli_helpers import run, snapshot
+
 MWIP = [sys.executable, "-m", "mwip"]
-
-
-def run(*args, cwd):
-    return subprocess.run([*MWIP, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          timeout=300, check=False)  # fmt: skip
-
-
-def snapshot(folder: Path) -> dict:
-    """Every path under ``folder`` with its bytes (or link target)."""
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        rel = str(p.relative_to(folder))
-        if p.is_symlink():
-            out[rel] = ("link", str(p.readlink()))
-        elif p.is_file():
-            out[rel] = p.read_bytes()
-        else:
-            out[rel] = "dir"
-    return out
 
 
 def scenario(tmp: Path, text: str, name: str = "s.toml") -> str:

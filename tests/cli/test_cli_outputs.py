@@ -4,36 +4,18 @@ outputs to one path, and an existing output is replaced only with ``--force``. E
 ends with exit status 2 and one line on stderr naming the option, the path and what to do,
 before anything is written: the folder is byte for byte as it was."""
 
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from _cli_helpers import run, snapshot
 
 MWIP = [sys.executable, "-m", "mwip"]
 SCENARIO = "[protocol]\nduration = 2.5\n"
 SIM = ("simulate", "--case", "case0", "--controller", "dsc")
 ASBUILT = '[protocol]\nrobot = "reference-gearmotor"\n'
 EXPORT = ("export-c", "--controller", "lqr-paper", "--scenario", "asbuilt.toml", "--out", "fw")
-
-
-def run(*args, cwd):
-    return subprocess.run([*MWIP, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          timeout=300, check=False)  # fmt: skip
-
-
-def snapshot(folder: Path) -> dict:
-    """Every path under ``folder`` with its bytes (or link target)."""
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        rel = str(p.relative_to(folder))
-        if p.is_symlink():
-            out[rel] = ("link", str(p.readlink()))
-        elif p.is_file():
-            out[rel] = p.read_bytes()
-        else:
-            out[rel] = "dir"
-    return out
 
 
 def refused(tmp: Path, args, words) -> None:

@@ -3,10 +3,6 @@ closed-loop log of it, and the command line in a subprocess."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import mwip
 from mwip.control import DSCNDO
 from mwip.identify import Excitation, Excited
@@ -22,29 +18,3 @@ def closed_loop(plant, duration, *, sensors=None, excitation=None, seed=1, pushe
     case = mwip.custom_case(plant, mwip.RobotParams.reference())
     ctrl = Excited(DSCNDO(case.nominal), excitation or Excitation.identification())
     return mwip.simulate(ctrl, protocol.scenario(case, seed=seed))
-
-
-def mwip_cli(*args, cwd):
-    """``python -m mwip ARGS`` in ``cwd``."""
-    return subprocess.run(
-        [sys.executable, "-m", "mwip", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-        check=False,
-    )
-
-
-def snapshot(folder: Path) -> dict:
-    """Every path under ``folder`` with its bytes (or link target)."""
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        rel = str(p.relative_to(folder))
-        if p.is_symlink():
-            out[rel] = ("link", str(p.readlink()))
-        elif p.is_file():
-            out[rel] = p.read_bytes()
-        else:
-            out[rel] = "dir"
-    return out

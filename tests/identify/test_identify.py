@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _identify_helpers import PLANT, closed_loop, mwip_cli
+from _identify_helpers import PLANT, closed_loop
 
 import mwip
+from _cli_helpers import run as mwip_cli
 from mwip.control import DSCNDO
 from mwip.errors import LogError, OutputExistsError, ParameterError
 from mwip.identify import (

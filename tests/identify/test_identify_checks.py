@@ -11,8 +11,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from _identify_helpers import PLANT, closed_loop, mwip_cli, snapshot
+from _identify_helpers import PLANT, closed_loop
 
+from _cli_helpers import run as mwip_cli
+from _cli_helpers import snapshot
 from mwip.errors import LogError, OutputExistsError, ParameterError
 from mwip.identify import (
     IDENTIFIED,
