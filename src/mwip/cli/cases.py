@@ -8,14 +8,7 @@ __all__ = ["add_cases"]
 
 
 def add_cases(sub) -> None:
-    """Add ``mwip cases`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip cases`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "cases", help="list the cases with their true and nominal parameters, and the robots"
     )

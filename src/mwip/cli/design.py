@@ -14,14 +14,7 @@ __all__ = ["add_design"]
 
 
 def add_design(sub) -> None:
-    """Add ``mwip design`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip design`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser("design", help="design checks: DSC margins, NDO rates, LQR stability")
     s.add_argument("--scenario", metavar="FILE", help="TOML file whose [nominal]/[robot] to check")
     s.add_argument("--max-tilt-rate", type=float, default=2.0, metavar="RAD_S",

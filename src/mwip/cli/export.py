@@ -14,14 +14,7 @@ __all__ = ["add_export_c"]
 
 
 def add_export_c(sub) -> None:
-    """Add ``mwip export-c`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip export-c`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     from mwip.control.catalog import ALL_CONTROLLERS
 
     s = sub.add_parser(

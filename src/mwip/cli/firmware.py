@@ -17,14 +17,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 
 def add_firmware(sub) -> None:
-    """Add ``mwip firmware`` (``build`` and ``pil``) to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip firmware`` (``build``, ``pil``) to the subparsers ``sub`` (``build_parser``)."""
     from mwip.control.catalog import ALL_CONTROLLERS
 
     fw = sub.add_parser(

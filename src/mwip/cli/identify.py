@@ -45,14 +45,7 @@ def excitation(name: str):
 
 
 def add_identify(sub) -> None:
-    """Add ``mwip identify`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip identify`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "identify",
         help="fit the robot's parameters to logged experiments (docs/identification.md)",

@@ -16,14 +16,7 @@ __all__ = ["add_simulate", "add_animate"]
 
 
 def add_simulate(sub) -> None:
-    """Add ``mwip simulate`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip simulate`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     from mwip.control.catalog import ALL_CONTROLLERS
 
     s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
@@ -47,14 +40,7 @@ def add_simulate(sub) -> None:
 
 
 def add_animate(sub) -> None:
-    """Add ``mwip animate`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip animate`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "animate", help="a GIF or MP4 of a run: side view, top view, tilt and speed",
         description="Animate a run from a trajectories.npz (mwip reproduce) or a robot log "

@@ -20,14 +20,7 @@ _MC_SPEC_OPTIONS = ("n", "controllers", "perturb", "slope_range", "seed")
 
 
 def add_reproduce(sub) -> None:
-    """Add ``mwip reproduce`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip reproduce`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "reproduce", help="run the paper's study: Figs. 5-7, Table IV, summary",
         description="Run Cases 0-2 x {LQR (paper), LQR (designed), DSC, DSCNDO} under the "
@@ -41,14 +34,7 @@ def add_reproduce(sub) -> None:
 
 
 def add_tune(sub) -> None:
-    """Add ``mwip tune`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip tune`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
         description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
@@ -77,14 +63,7 @@ def add_tune(sub) -> None:
 
 
 def add_drive(sub) -> None:
-    """Add ``mwip drive`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip drive`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "drive", help="the driving study: hold on slopes, speed/yaw tracking, path, Monte Carlo",
         description="Position hold on 0/5/10 deg slopes (Cases 0-2, with the pushes), speed "
@@ -100,14 +79,7 @@ def add_drive(sub) -> None:
 
 
 def add_montecarlo(sub) -> None:
-    """Add ``mwip montecarlo`` to the subparsers ``sub``.
-
-    Parameters
-    ----------
-    sub : argparse subparsers
-        The ``mwip`` parser's subparsers (``ArgumentParser.add_subparsers``), as
-        :func:`mwip.cli.parser.build_parser` passes them.
-    """
+    """Add ``mwip montecarlo`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     from mwip.control.catalog import CONTROLLERS, PAPER_CONTROLLERS
 
     s = sub.add_parser(
