@@ -641,6 +641,8 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
             ax[1, j].plot(r.time, np.degrees(r.theta), color=c, label=lab)
             _mean_torque(ax[2, j], r, lab, c)
         d = hold_results[("case0", slope, "uphill", "dscndo")]
+        # The run's own pushes, shaded (a disturbance given as a function has none to show).
+        pushes = d.scenario.disturbance if isinstance(d.scenario.disturbance, tuple) else ()
         ax[0, j].set_title(f"Hold on {slope:g} deg, facing uphill, reference robot")
         ax[0, j].set_ylim(-0.3, 0.3)
         ax[0, j].text(0.98, 0.04, f"DSCNDO rolls off the axes: {d.x[-1] - d.x[0]:.1f} m "
@@ -651,8 +653,8 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
         ax[2, j].set_xlabel("time (s)")
         for a in ax[:, j]:
             a.grid(alpha=0.3)
-            for t0 in (3.0, 6.0):
-                a.axvspan(t0, t0 + 0.2, color="0.85")
+            for push in pushes:
+                a.axvspan(push.start, push.stop, color="0.85")
         ax[0, j].legend(loc="upper left", fontsize=7)
         ax[2, j].legend(loc="upper right", fontsize=7)
     files.append(save_with(out / "drive_hold.png", lambda p: fig.savefig(p, dpi=120)))
