@@ -463,8 +463,9 @@ def test_cli_unknown_controller_is_one_line(tmp_path):
     out = _cli("--controller", "pid", "--out", str(tmp_path))
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
-        "mwip export-c: error: unknown controller 'pid'; choose one of: lqr-paper, lqr, dsc, "
-        "dscndo, dscndo-drive, lqi"
+        "mwip export-c: error: --controller pid: unknown controller 'pid'; choose from: "
+        "lqr-paper, lqr, dsc, dscndo, dscndo-drive, lqi, or give MODULE:ATTR naming a "
+        "controller object, a factory(params, protocol) or a class called so"
     ]
     assert not list(tmp_path.iterdir())
 

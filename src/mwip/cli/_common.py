@@ -1,7 +1,8 @@
 """What the command modules share.
 
 The user error, progress display, output-file checks, the scenario's protocol with
-``--gain`` settings, and the ``--gain`` help.
+``--gain`` settings, the ``--gain`` help, and the one way a command turns a controller
+argument (a built-in name or ``MODULE:ATTR``) into a controller.
 """
 
 from __future__ import annotations
@@ -19,6 +20,11 @@ __all__ = [
     "same_file",
     "scenario_protocol",
     "GAIN_HELP",
+    "controller_help",
+    "controller_entry",
+    "controller_entries",
+    "build_controller",
+    "compiled_controller",
 ]
 
 GAIN_HELP = (
@@ -227,3 +233,162 @@ def scenario_protocol(path: str | None, gains=None, controller: str | None = Non
         default = controller if controller in ("dsc", "dscndo", "lqr") else None
         protocol = protocol.replace(controllers=apply_gains(protocol.controllers, gains, default))
     return protocol
+
+
+def controller_help(what: str) -> str:
+    """Return the help of a controller argument: every built-in name, and ``MODULE:ATTR``.
+
+    The names come from :data:`mwip.control.catalog.ALL_CONTROLLERS`, so a controller added
+    to the catalogue appears in every command's ``--help``.
+
+    Parameters
+    ----------
+    what : str
+        What the argument is for (``"the controller to run"``).
+
+    Returns
+    -------
+    str
+    """
+    from mwip.control.catalog import ALL_CONTROLLERS
+    from mwip.studies.entries import REFERENCE_FORMS
+
+    return (f"{what}: a built-in name ({', '.join(ALL_CONTROLLERS)}) or MODULE:ATTR, "
+            f"{REFERENCE_FORMS} (the current folder is on the import path)")  # fmt: skip
+
+
+def _user_modules_importable() -> None:
+    # ``mwip`` run as a console script has its bin folder, not the current folder, on
+    # sys.path; a MODULE:ATTR beside the user's scenario file should import as with
+    # ``python -m mwip``.
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+
+
+def _option_error(option: str, value: str, exc: Exception) -> CliError:
+    text = " ".join(str(exc).split())
+    own = f"controller {value.strip()!r}: "
+    return CliError(f"{option} {value}: {text.removeprefix(own)}")
+
+
+def controller_entry(value: str, option: str = "--controller"):
+    """Return the controller argument ``value`` as a checked study entry.
+
+    Through :func:`mwip.studies.entries.study_controller`, the one classification of
+    controllers: a built-in name, or ``MODULE:ATTR`` naming a controller object, a factory
+    or a class. Every command's controller argument goes through here.
+
+    Parameters
+    ----------
+    value : str
+        The argument as given.
+    option : str
+        The option, for the error (``"--controller"``).
+
+    Returns
+    -------
+    StudyController
+        Its :meth:`~mwip.studies.entries.StudyController.build` makes the controller.
+    """
+    from mwip.studies.entries import study_controller
+
+    _user_modules_importable()
+    try:
+        return study_controller(value)
+    except ValueError as exc:
+        raise _option_error(option, value, exc) from None
+
+
+def controller_entries(value: str, option: str = "--controllers"):
+    """Return a comma-separated controller argument as checked study entries.
+
+    Each item as :func:`controller_entry` takes it; names unique
+    (:func:`mwip.studies.entries.study_controllers`).
+
+    Parameters
+    ----------
+    value : str
+        The argument as given (``"dscndo,mypkg.ctrl:MyController"``).
+    option : str
+        The option, for the error.
+
+    Returns
+    -------
+    tuple of StudyController
+    """
+    from mwip.studies.entries import study_controllers
+
+    _user_modules_importable()
+    try:
+        return study_controllers(value)
+    except ValueError as exc:
+        raise _option_error(option, value, exc) from None
+
+
+def build_controller(entry, case, protocol, option: str = "--controller"):
+    """Return the controller of ``entry`` for ``case`` under ``protocol``.
+
+    A built-in is designed as :func:`mwip.sim.protocol.make_controller` designs it; a
+    user's factory or class is called with ``(case.nominal, protocol)``, and whatever it
+    raises becomes one line naming the argument.
+
+    Parameters
+    ----------
+    entry : StudyController
+        From :func:`controller_entry`.
+    case : Case
+        The case run.
+    protocol : Protocol
+        The command's protocol.
+    option : str
+        The option, for the error.
+
+    Returns
+    -------
+    controller
+    """
+    from mwip.errors import MwipError
+    from mwip.studies.entries import KIND_FACTORY
+
+    if entry.kind != KIND_FACTORY:
+        return entry.build(case, protocol)
+    try:
+        return entry.build(case, protocol)
+    except MwipError as exc:  # what it returned is not a controller, or mwip refused it
+        raise _option_error(option, entry.name, exc) from None
+    except Exception as exc:  # the user's code: report what it raised, in one line
+        why = " ".join(str(exc).split()) or "no message"
+        raise CliError(
+            f"{option} {entry.name}: calling it with (params, protocol) raised "
+            f"{type(exc).__name__}: {why}"
+        ) from None
+
+
+def compiled_controller(controller, entry, what: str, option: str = "--controller"):
+    """Return ``controller`` when it is compiled, else say in one line why it must be.
+
+    Parameters
+    ----------
+    controller : controller
+        What :func:`build_controller` made.
+    entry : StudyController
+        Its entry (for the error).
+    what : str
+        What needs a compiled controller (``"export-c writes C"``).
+    option : str
+        The option, for the error.
+
+    Returns
+    -------
+    CompiledController
+        ``controller``.
+    """
+    from mwip.control.base import CompiledController
+
+    if not isinstance(controller, CompiledController):
+        raise CliError(
+            f"{option} {entry.name}: is a {type(controller).__name__}, a Python controller; "
+            f"{what} from compiled ones only (a built-in name, or MODULE:ATTR naming a "
+            "mwip.control.CompiledController, or a factory or class that returns one)"
+        )
+    return controller

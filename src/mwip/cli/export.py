@@ -8,25 +8,32 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, Outputs, scenario_protocol
+from mwip.cli._common import (
+    GAIN_HELP,
+    CliError,
+    Outputs,
+    build_controller,
+    compiled_controller,
+    controller_entry,
+    controller_help,
+    scenario_protocol,
+)
 
 __all__ = ["add_export_c"]
 
 
 def add_export_c(sub) -> None:
     """Add ``mwip export-c`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
-    from mwip.control.catalog import ALL_CONTROLLERS
-
     s = sub.add_parser(
         "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",
         description="Write the controller, designed on the [nominal] robot of --scenario "
         "(default: the reference robot of case0) for the scenario's sampling period and "
         "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
     )  # fmt: skip
-    s.add_argument("--controller", required=True,
-                   metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
-                   help="the controller to export (dscndo-drive and lqi track the command "
-                   "(v_d, omega_d) passed to their step, docs/drive.md)")  # fmt: skip
+    s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
+                   help=controller_help("the controller to export") + "; it must be "
+                   "compiled (mwip.control.CompiledController); dscndo-drive and lqi track "
+                   "the command (v_d, omega_d) passed to their step, docs/drive.md")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")
@@ -47,15 +54,11 @@ def add_export_c(sub) -> None:
 
 def _cmd_export_c(args) -> int:
     from mwip.codegen.exact import export_c
-    from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
+    from mwip.control.catalog import DRIVE_CONTROLLERS
     from mwip.plant.cases import CASES
-    from mwip.sim.protocol import make_controller
 
-    if args.controller not in ALL_CONTROLLERS:
-        raise CliError(
-            f"unknown controller {args.controller!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
-        )
-    if args.fast and args.controller in DRIVE_CONTROLLERS:
+    entry = controller_entry(args.controller)
+    if args.fast and entry.name in DRIVE_CONTROLLERS:
         raise CliError(
             f"--fast --controller {args.controller}: the fast form knows the paper's "
             "controllers only; export the tracking controllers without --fast (exact form)"
@@ -69,11 +72,12 @@ def _cmd_export_c(args) -> int:
         raise CliError(f"--out {args.out}: exists and is not a folder")
     protocol = scenario_protocol(args.scenario, args.gain, args.controller)
     case = protocol.robot if protocol.robot is not None else CASES["case0"]
-    controller = make_controller(args.controller, case, protocol)
+    controller = build_controller(entry, case, protocol)
     from mwip.control.motor_drive import VoltageDrive
 
     if isinstance(controller, VoltageDrive):  # the robot as built: export the torque law
         controller = controller.controller
+    compiled_controller(controller, entry, "export-c writes C")
     precision = "float" if args.float else "double"
     # Every file of the command is claimed before anything is written: none replaces the
     # --scenario, none is written twice (--name mwip_io --io), none exists without --force.

@@ -18,7 +18,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 def add_firmware(sub) -> None:
     """Add ``mwip firmware`` (``build``, ``pil``) to the subparsers ``sub`` (``build_parser``)."""
-    from mwip.control.catalog import ALL_CONTROLLERS
+    from mwip.cli._common import controller_help
 
     fw = sub.add_parser(
         "firmware",
@@ -31,10 +31,10 @@ def add_firmware(sub) -> None:
 
     def common(s: argparse.ArgumentParser) -> None:
         s.add_argument("--target", required=True, choices=_TARGET_NAMES)
-        s.add_argument("--controller", required=True,
-                       metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
-                       help="the controller to build in (dscndo-drive and lqi read the "
-                       "scenario's [command]; exact form only)")  # fmt: skip
+        s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
+                       help=controller_help("the controller to build in") + "; it must be "
+                       "compiled (mwip.control.CompiledController); dscndo-drive and lqi "
+                       "read the scenario's [command]; exact form only")  # fmt: skip
         s.add_argument("--float", action="store_true",
                        help="single precision (default double; always float on "
                        "atmega328p)")  # fmt: skip
@@ -72,13 +72,25 @@ def add_firmware(sub) -> None:
     s.set_defaults(func=_cmd_pil)
 
 
-def _setup(args):
-    from mwip.cli._common import scenario_protocol
-    from mwip.control.motor_drive import VoltageDrive
-    from mwip.firmware._targets import get_target
-    from mwip.plant.cases import get_case
-    from mwip.sim.protocol import make_controller
+def _setup(args, stage: str):
+    """Check the arguments and the tools of ``stage`` (``"build"`` or ``"run"``), then design.
 
+    Everything is checked before anything is built: the controller argument, the target's
+    tools for what the command does (``mwip firmware build`` needs the compiler only).
+    """
+    from mwip.cli._common import (
+        build_controller,
+        compiled_controller,
+        controller_entry,
+        scenario_protocol,
+    )
+    from mwip.control.motor_drive import VoltageDrive
+    from mwip.firmware._targets import get_target, require_tools
+    from mwip.plant.cases import get_case
+
+    entry = controller_entry(args.controller)
+    target = get_target(args.target)
+    require_tools(target, stage)
     protocol = scenario_protocol(args.scenario)
     case = get_case(getattr(args, "case", None) or "case0")
     if getattr(args, "case", None) is None and protocol.robot is not None:
@@ -88,7 +100,7 @@ def _setup(args):
         if not (duration > 0 and math.isfinite(duration)):
             raise ParameterError(f"--duration {duration!r}: must be a finite value > 0 s")
         protocol = protocol.replace(duration=duration)
-    controller = make_controller(args.controller, case, protocol)
+    controller = build_controller(entry, case, protocol)
     if isinstance(controller, VoltageDrive):  # the robot as built: the torque law
         if not args.io:
             raise ParameterError(
@@ -96,7 +108,7 @@ def _setup(args):
                 "add --io (sensing and actuation on the chip)"
             )
         controller = controller.controller
-    target = get_target(args.target)
+    compiled_controller(controller, entry, "the firmware is built")
     precision = "float" if (args.float or target.float_only) else "double"
     return protocol, case, controller, target, precision
 
@@ -130,7 +142,7 @@ def _out_dir(args, target) -> Path:
 def _cmd_build(args) -> int:
     from mwip.firmware._build import build_firmware
 
-    protocol, case, controller, target, precision = _setup(args)
+    protocol, case, controller, target, precision = _setup(args, "build")
     out = _out_dir(args, target)
     try:
         form = "fast" if args.fast else "exact"
@@ -156,7 +168,7 @@ def _cmd_pil(args) -> int:
     from mwip.firmware.pil import agreement, run_pil
     from mwip.sim.metrics import run_metrics
 
-    protocol, case, controller, target, precision = _setup(args)
+    protocol, case, controller, target, precision = _setup(args, "run")
     form = "fast" if args.fast else "exact"
     if args.io:
         return _pil_io_report(args, protocol, case, controller, target, precision, form)

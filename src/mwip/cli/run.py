@@ -10,19 +10,26 @@ import math
 import time
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, Outputs, scenario_protocol
+from mwip.cli._common import (
+    GAIN_HELP,
+    CliError,
+    Outputs,
+    build_controller,
+    controller_entry,
+    controller_help,
+    scenario_protocol,
+)
 
 __all__ = ["add_simulate", "add_animate"]
 
 
 def add_simulate(sub) -> None:
     """Add ``mwip simulate`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
-    from mwip.control.catalog import ALL_CONTROLLERS
-
     s = sub.add_parser("simulate", help="one closed-loop run, with metrics, plot and CSV")
     s.add_argument("--case", required=True, choices=["case0", "case1", "case2", "custom"],
                    help="the plant (custom: the [robot] of --scenario)")  # fmt: skip
-    s.add_argument("--controller", required=True, choices=list(ALL_CONTROLLERS))
+    s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
+                   help=controller_help("the controller to run"))  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML protocol file (default: the paper's)")
     s.add_argument("--duration", type=float, metavar="S", help="override the protocol duration")
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
@@ -71,8 +78,8 @@ def _cmd_simulate(args) -> int:
     from mwip.plant.cases import get_case
     from mwip.sim.loop import simulate
     from mwip.sim.metrics import run_metrics
-    from mwip.sim.protocol import make_controller
 
+    entry = controller_entry(args.controller)
     protocol = scenario_protocol(args.scenario, args.gain, args.controller)
     if args.case == "custom":
         if protocol.robot is None:
@@ -92,7 +99,7 @@ def _cmd_simulate(args) -> int:
     }
     if outputs["log"]:  # write_log puts the log's TOML beside it
         claimed.add(outputs["log"].with_suffix(".toml"), "--log", args.log)
-    controller = make_controller(args.controller, case, protocol)
+    controller = build_controller(entry, case, protocol)
     if args.excite:
         from mwip.cli.identify import excitation
         from mwip.identify import Excited
@@ -101,7 +108,7 @@ def _cmd_simulate(args) -> int:
     scenario = protocol.scenario(case, seed=args.seed)
     result = simulate(controller, scenario, record_every=args.record_every)
     m = run_metrics(result)
-    print(f"{controller.name} on {case.name}: {result.message}")
+    print(f"{getattr(controller, 'name', entry.name)} on {case.name}: {result.message}")
     print(f"  RMS tilt     {math.degrees(m.rms_tilt):9.4f} deg")
     print(f"  RMS yaw      {math.degrees(m.rms_yaw):9.4f} deg")
     print(f"  peak tilt    {math.degrees(m.peak_tilt):9.4f} deg")

@@ -9,7 +9,15 @@ import sys
 import time
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, Progress, scenario_protocol
+from mwip.cli._common import (
+    GAIN_HELP,
+    CliError,
+    Progress,
+    controller_entries,
+    controller_entry,
+    controller_help,
+    scenario_protocol,
+)
 from mwip.errors import ParameterError
 
 __all__ = ["add_reproduce", "add_tune", "add_drive", "add_montecarlo"]
@@ -35,6 +43,8 @@ def add_reproduce(sub) -> None:
 
 def add_tune(sub) -> None:
     """Add ``mwip tune`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
+    from mwip.control.catalog import ALL_CONTROLLERS
+
     s = sub.add_parser(
         "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
         description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
@@ -42,7 +52,10 @@ def add_tune(sub) -> None:
         "makes a candidate infeasible (never the best). The best is compared with the "
         "paper's gains on a held-out population (seed + 1). See mwip.studies.tune.",
     )  # fmt: skip
-    s.add_argument("--controller", choices=("dsc", "dscndo"), default="dscndo")
+    s.add_argument("--controller", default="dscndo", metavar="{dsc,dscndo}",
+                   help="the controller whose gains are searched (default dscndo): of the "
+                   f"built-in controllers ({', '.join(ALL_CONTROLLERS)}), dsc and dscndo "
+                   "have the gains tune sets; a MODULE:ATTR controller has none")  # fmt: skip
     s.add_argument("--objective", default="tilt=1", metavar="tilt=W,drift=W,torque=W",
                    help="weights of the objective (default tilt=1)")  # fmt: skip
     s.add_argument("--n", type=int, default=20, help="training robots (default 20)")
@@ -80,7 +93,7 @@ def add_drive(sub) -> None:
 
 def add_montecarlo(sub) -> None:
     """Add ``mwip montecarlo`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
-    from mwip.control.catalog import CONTROLLERS, PAPER_CONTROLLERS
+    from mwip.control.catalog import PAPER_CONTROLLERS
 
     s = sub.add_parser(
         "montecarlo",
@@ -99,8 +112,8 @@ def add_montecarlo(sub) -> None:
                    help="TOML protocol; its [robot] is the robot the draws perturb around "
                    "(default: the paper's protocol and the reference robot)")  # fmt: skip
     s.add_argument("--controllers", metavar="LIST",
-                   help=f"comma-separated, from {','.join(CONTROLLERS)} "
-                   f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip
+                   help=controller_help("comma-separated controllers, each")
+                   + f"; default {','.join(PAPER_CONTROLLERS)}")  # fmt: skip
     s.add_argument("--perturb", type=float, metavar="P",
                    help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
     s.add_argument("--slope-range", type=float, metavar="DEG",
@@ -143,8 +156,18 @@ def _cmd_reproduce(args) -> int:
 def _cmd_tune(args) -> int:
     from datetime import datetime
 
-    from mwip.studies.tune import Objective, TuneSpec, tune
+    from mwip.studies.entries import KIND_BUILTIN
+    from mwip.studies.tune import TUNABLE_CONTROLLERS, Objective, TuneSpec, tune
 
+    entry = controller_entry(args.controller)
+    if entry.kind != KIND_BUILTIN or entry.name not in TUNABLE_CONTROLLERS:
+        what = "a built-in without DSC gains" if entry.kind == KIND_BUILTIN else (
+            "a controller of your own, whose gains mwip cannot set"
+        )  # fmt: skip
+        raise CliError(
+            f"--controller {args.controller}: {what}; tune searches the gains of "
+            f"{' or '.join(TUNABLE_CONTROLLERS)}"
+        )
     if args.resume and not args.out:
         raise CliError("--resume needs --out DIR, the folder of the run to continue")
     out = Path(args.out) if args.out else (
@@ -198,6 +221,12 @@ def _montecarlo_spec(args, out: Path):
     given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS if getattr(args, k) is not None}
     if args.resume and (out / "study.json").exists():
         given = montecarlo.stored_arguments(out) | given
+    if "controllers" in given:  # given, or the stored names of the study resumed
+        names = given["controllers"]
+        option = "--controllers" if args.controllers is not None else f"{out}/study.json"
+        given["controllers"] = controller_entries(
+            names if isinstance(names, str) else ",".join(names), option
+        )
     if "n" not in given:
         raise ParameterError("--n N is required (the number of robots to draw)")
     scenario = args.scenario

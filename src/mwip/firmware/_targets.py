@@ -36,8 +36,12 @@ class Target:
         What the step cost counts: ``"instructions"`` (QEMU is not cycle-accurate; a
         Cortex-M3 needs at least one cycle per instruction, loads and taken branches
         two or more) or ``"cycles"`` (simavr is cycle-exact).
-    tools : tuple of (executable, Debian package)
-        What the build and the run need on PATH.
+    build_tools : tuple of (executable, Debian package)
+        What building an image needs on PATH: the target's compiler and binutils (and, for
+        the ATmega328P, the host gcc that builds the simavr link beside the image).
+    run_tools : tuple of (executable, Debian package)
+        What running the image needs on PATH besides (the emulator; the ATmega328P's
+        simavr is a library linked into the host program at build time).
     float_only : bool
         ``double`` is 32 bits in avr-gcc: the double and float builds are the same code.
     """
@@ -48,9 +52,15 @@ class Target:
     flash_bytes: int
     ram_bytes: int
     counter_unit: str
-    tools: tuple[tuple[str, str], ...]
+    build_tools: tuple[tuple[str, str], ...]
+    run_tools: tuple[tuple[str, str], ...]
     float_only: bool
     code: int  # FW_TARGET_* of fw_link.h
+
+    @property
+    def tools(self) -> tuple[tuple[str, str], ...]:
+        """Every tool of the target: those of the build, then those of the run."""
+        return self.build_tools + self.run_tools
 
     def cycles_per_period(self, sampling_period: float) -> float:
         """Clock cycles in one sampling period (s) at :attr:`clock_hz`."""
@@ -66,10 +76,10 @@ TARGETS = {
         flash_bytes=256 * 1024,
         ram_bytes=64 * 1024,
         counter_unit="instructions",
-        tools=(("arm-none-eabi-gcc", "gcc-arm-none-eabi"),
-               ("arm-none-eabi-size", "binutils-arm-none-eabi"),
-               ("arm-none-eabi-nm", "binutils-arm-none-eabi"),
-               ("qemu-system-arm", "qemu-system-arm")),
+        build_tools=(("arm-none-eabi-gcc", "gcc-arm-none-eabi"),
+                     ("arm-none-eabi-size", "binutils-arm-none-eabi"),
+                     ("arm-none-eabi-nm", "binutils-arm-none-eabi")),
+        run_tools=(("qemu-system-arm", "qemu-system-arm"),),
         float_only=False,
         code=1,
     ),
@@ -81,8 +91,9 @@ TARGETS = {
         flash_bytes=32 * 1024,
         ram_bytes=2 * 1024,
         counter_unit="cycles",
-        tools=(("avr-gcc", "gcc-avr"), ("avr-size", "binutils-avr"), ("avr-nm", "binutils-avr"),
-               ("gcc", "gcc")),
+        build_tools=(("avr-gcc", "gcc-avr"), ("avr-size", "binutils-avr"),
+                     ("avr-nm", "binutils-avr"), ("gcc", "gcc")),
+        run_tools=(),
         float_only=True,
         code=2,
     ),
@@ -97,14 +108,31 @@ def get_target(name: str) -> Target:
         raise ParameterError(f"target = {name!r}: choose one of {', '.join(TARGETS)}") from None
 
 
-def require_tools(target: Target) -> None:
-    """Raise :class:`~mwip.errors.ToolchainError` when a tool ``target`` needs is missing.
+#: What each stage needs: a build its build tools, a run (which builds first) all of them.
+_STAGES = {"build": "build_tools", "run": "tools"}
+
+
+def require_tools(target: Target, stage: str = "build") -> None:
+    """Raise :class:`~mwip.errors.ToolchainError` when a tool of ``stage`` is missing.
 
     A tool is missing when it is not on PATH; the error names the install command.
+
+    Parameters
+    ----------
+    target : Target
+        The chip.
+    stage : {"build", "run"}
+        ``"build"`` (default): :attr:`Target.build_tools` only (what
+        :func:`mwip.firmware.build_firmware` checks, ``mwip firmware build``);
+        ``"run"``: those and :attr:`Target.run_tools` (``mwip firmware pil``).
     """
-    missing = [exe for exe, _ in target.tools if shutil.which(exe) is None]
+    if stage not in _STAGES:
+        raise ParameterError(f"stage = {stage!r}: choose one of {', '.join(_STAGES)}")
+    needed = getattr(target, _STAGES[stage])
+    missing = [exe for exe, _ in needed if shutil.which(exe) is None]
     if missing:
+        to = "build for" if stage == "build" else "build for and run on"
         raise ToolchainError(
-            f"target {target.name} needs {', '.join(missing)}, not found on PATH; "
-            f"install the toolchains with: {INSTALL_COMMAND}"
+            f"target {target.name}: to {to} it needs {', '.join(missing)}, not found on "
+            f"PATH; install the toolchains with: {INSTALL_COMMAND}"
         )
