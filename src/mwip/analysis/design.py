@@ -32,13 +32,18 @@ its true robot (the plant):
 :func:`suggest_gains` returns gains that pass the gain conditions (the paper's gains where
 they do, else the smallest changes with a 10 % margin: k11 > rho, k12 > 1, k21 > (k11 +
 rho)/2, k22 > (k12 + 1)/2, 1/T11 > (3 k11 + rho)/2, 1/T12 > (3 k12 + 1)/2, and X^-1 for a
-target beta), or says why none exist at this Ts.
+target beta), or says why none exist at this Ts; and, where the designed LQR's sampled loop
+is unstable, the first LQR weights of :data:`LQR_CANDIDATES` whose loop is stable.
+:func:`round_gains` rounds what it changed to :data:`WRITE_DIGITS` significant digits (more
+where fewer would break a condition), and :func:`unfixable` says, for each check that gains
+cannot pass, why.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from decimal import ROUND_CEILING, ROUND_HALF_EVEN, Decimal
 from typing import Any
 
 import numpy as np
@@ -48,18 +53,24 @@ from mwip.analysis.linearise import sampled_loop_radius
 from mwip.control import DSCGains, ndo_gain, ndo_rate, observer_rates, stability_margins
 from mwip.control.catalog import CONTROLLERS
 from mwip.control.dsc import theorem1_rho
-from mwip.control.gains import ControllerGains, DSCSettings
+from mwip.control.gains import DSC_KEYS, TUNABLE, ControllerGains, DSCSettings, LQRSettings
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case, custom_case
 from mwip.plant.params import RobotParams
 from mwip.sim.protocol import Protocol, make_controller
 
-__all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "tracking_report",
-           "RATE_TS_MAX"]  # fmt: skip
+__all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "round_gains",
+           "unfixable", "check_options", "tracking_report", "RATE_TS_MAX", "WRITE_DIGITS",
+           "LQR_CANDIDATES"]  # fmt: skip
 
 #: Largest rate x Ts accepted for a continuous-time design rate (DSC gains, NDO).
 RATE_TS_MAX = 0.5
 _MARGIN = 1.1
+#: Significant digits the changed gains are written with (more where fewer break a check).
+WRITE_DIGITS = 3
+#: The designed LQR's weights tried, in order, when its sampled loop is unstable: the
+#: default (Q = 5 I4, R = 25 I2), then a costlier torque (R x 4, 16, ...), which slows it.
+LQR_CANDIDATES = tuple(((5.0,) * 4, (25.0 * 4.0**i,) * 2) for i in range(6))
 _AFTER_PUSH = 0.5  # s after a push still counted as its response
 
 
@@ -220,6 +231,31 @@ def _headroom_check(name, controller, case, protocol, loop_ok: bool = True) -> C
     return Check("torque_headroom", name, ok, headroom, "peak < limit, no fall", detail, advice)
 
 
+def check_options(
+    max_tilt_rate: float,
+    target_beta: float,
+    names: tuple[str, str] = ("max_tilt_rate", "target_beta"),
+) -> tuple[float, float]:
+    """Return the options of the checks, checked: the one check of both, for every caller.
+
+    Parameters
+    ----------
+    max_tilt_rate : float
+        Assumed bound on |theta'| for Lemma 1 (rad/s), >= 0.
+    target_beta : float
+        The NDO rate (1/s) the advice and the suggested X^-1 aim at, > 0.
+    names : (str, str)
+        How the caller calls them, for the error (``("--max-tilt-rate", "--beta")``).
+
+    Returns
+    -------
+    (float, float)
+    """
+    max_tilt_rate = real_number("", names[0], max_tilt_rate, lo=0.0, unit="rad/s")
+    target_beta = real_number("", names[1], target_beta, lo=0.0, lo_open=True, unit="1/s")
+    return max_tilt_rate, target_beta
+
+
 def design_report(
     protocol: Protocol,
     *,
@@ -246,9 +282,7 @@ def design_report(
     headroom : bool
         Run the torque-headroom simulations (one run per controller).
     """
-    max_tilt_rate = real_number("design", "max_tilt_rate", max_tilt_rate, lo=0.0, unit="rad/s")
-    target_beta = real_number("design", "target_beta", target_beta, lo=0.0, lo_open=True,
-                              unit="1/s")  # fmt: skip
+    max_tilt_rate, target_beta = check_options(max_tilt_rate, target_beta)
     case = protocol.robot or custom_case(RobotParams.reference(), name="reference")
     # The controllers' model as make_controller designs on it: with the protocol's rotor
     # inertia and gear ratio (m12c) under the robot as built.
@@ -279,8 +313,24 @@ def suggest_gains(
     """Find gains for the protocol's nominal robot that pass the gain conditions.
 
     The conditions are those of the module docstring; a ParameterError says why no
-    gains exist at this Ts.
+    gains exist at this Ts. The designed LQR (``lqr``) keeps its settings when its sampled
+    loop is stable, else takes the first of :data:`LQR_CANDIDATES` that is (none stable:
+    its settings are kept, and :func:`unfixable` says so).
+
+    Parameters
+    ----------
+    protocol : Protocol
+        Robot, sampling and the gains to start from.
+    max_tilt_rate : float
+        Assumed bound on |theta'| for Lemma 1 (rad/s).
+    target_beta : float
+        The NDO rate (1/s) X^-1 is chosen for, where the protocol's is slower.
+
+    Returns
+    -------
+    ControllerGains
     """
+    max_tilt_rate, target_beta = check_options(max_tilt_rate, target_beta)
     case: Case = protocol.robot or custom_case(RobotParams.reference())
     nominal, Ts = protocol.as_built(case.nominal), protocol.sampling_period
     rho = theorem1_rho(nominal)
@@ -316,7 +366,151 @@ def suggest_gains(
                 )
         changes: dict[str, Any] = {name: DSCSettings(new, x_inv)}
         out = replace(out, **changes)
-    return out
+    return replace(out, lqr=_stable_lqr(protocol, case))
+
+
+def _loop_radius(name: str, case: Case, protocol: Protocol) -> float:
+    return sampled_loop_radius(make_controller(name, case, protocol), case.plant, protocol)[0]
+
+
+def _stable_lqr(protocol: Protocol, case: Case) -> LQRSettings | None:
+    """Return the protocol's LQR settings if its loop is stable, else the first stable candidate."""
+    own = protocol.controllers.lqr
+    if _loop_radius("lqr", case, protocol) < 1.0:
+        return own
+    for Q, R in LQR_CANDIDATES:
+        settings = LQRSettings(Q=Q, R=R)
+        trial = protocol.replace(controllers=replace(protocol.controllers, lqr=settings))
+        if _loop_radius("lqr", case, trial) < 1.0:
+            return settings
+    return own
+
+
+def _significant(value: float, digits: int, up: bool = False) -> float:
+    """Return ``value`` to ``digits`` significant digits: to nearest, or up (never below)."""
+    exact = Decimal(value)
+    if exact == 0:
+        return 0.0
+    step = Decimal(1).scaleb(exact.adjusted() - digits + 1)
+    return float(exact.quantize(step, rounding=ROUND_CEILING if up else ROUND_HALF_EVEN))
+
+
+def _rounded(new, old, digits: int):
+    """Return ``new`` with each value that differs from ``old``'s rounded to ``digits``."""
+    if new is None or new == old:
+        return new
+    base = old.as_dict() if old is not None else {}
+    table = {}
+    for key, value in new.as_dict().items():
+        up = key == "x_inv"  # X^-1 rounded up keeps the NDO at least as fast as chosen
+        if base.get(key) == value:
+            table[key] = value
+        elif isinstance(value, list):
+            table[key] = [
+                [_significant(v, digits) for v in row] if isinstance(row, list) else
+                _significant(row, digits, up) for row in value
+            ]  # fmt: skip
+        else:
+            table[key] = _significant(value, digits, up)
+    return type(new)(**_settings_fields(new, table))
+
+
+def _settings_fields(settings, table: dict) -> dict:
+    if isinstance(settings, LQRSettings):
+        return table
+    x = table["x_inv"]
+    gains = DSCGains(**{DSC_KEYS[k]: v for k, v in table.items() if k in DSC_KEYS})
+    return {"gains": gains, "x_inv": tuple(x) if isinstance(x, list) else (x,) * 3}
+
+
+def _passes(protocol: Protocol, max_tilt_rate: float, target_beta: float) -> set:
+    """Return the (check, controller) pairs that pass without the runs; beta >= target too."""
+    r = design_report(protocol, max_tilt_rate=max_tilt_rate, target_beta=target_beta,
+                      controllers=TUNABLE, headroom=False)  # fmt: skip
+    passed = {(c.name, c.controller) for c in r.checks if c.passed}
+    if r.get("lemma1_beta", "dscndo").value >= target_beta * (1.0 - 1e-12):
+        passed.add(("beta_target", "dscndo"))
+    return passed
+
+
+def round_gains(protocol: Protocol, gains: ControllerGains, *, max_tilt_rate: float = 2.0,
+                target_beta: float = 5.0) -> tuple[ControllerGains, int]:  # fmt: skip
+    """Round the gains that differ from the protocol's, keeping every check they pass.
+
+    Each value of ``gains`` that is not the protocol's own is rounded to
+    :data:`WRITE_DIGITS` significant digits (``60.0``, not ``59.99999999999999``); where that
+    would make a check fail that the unrounded gains pass (the gain conditions, the sampled
+    loops of dsc, dscndo and lqr, and beta >= ``target_beta``), to one digit more, up to 17.
+
+    Parameters
+    ----------
+    protocol : Protocol
+        The protocol whose gains ``gains`` replace (its values are kept as they are).
+    gains : ControllerGains
+        What :func:`suggest_gains` returned.
+    max_tilt_rate : float
+        Assumed bound on |theta'| for Lemma 1 (rad/s).
+    target_beta : float
+        The NDO rate (1/s) the suggested X^-1 reaches.
+
+    Returns
+    -------
+    (ControllerGains, int)
+        The rounded gains and the significant digits used.
+    """
+    max_tilt_rate, target_beta = check_options(max_tilt_rate, target_beta)
+    want = _passes(protocol.replace(controllers=gains), max_tilt_rate, target_beta)
+    old = protocol.controllers
+    for digits in range(WRITE_DIGITS, 18):
+        changes = {n: _rounded(gains.get(n), old.get(n), digits) for n in TUNABLE}
+        rounded = replace(gains, **changes)
+        if want <= _passes(protocol.replace(controllers=rounded), max_tilt_rate, target_beta):
+            return rounded, digits
+    return gains, 17  # pragma: no cover - 17 digits reproduce every float
+
+
+def unfixable(report: DesignReport) -> list[str]:
+    """Return, for each failing check of ``report``, why written gains cannot pass it.
+
+    ``report`` is the report of gains from :func:`suggest_gains`: what still fails is not
+    in the gains that a scenario file sets.
+
+    Parameters
+    ----------
+    report : DesignReport
+        The checks of the suggested gains.
+
+    Returns
+    -------
+    list of str
+        One line per failing check.
+    """
+    lines = []
+    for c in report.failures():
+        who = f"{c.name} [{c.controller}]"
+        if c.controller == "lqr-paper":
+            why = ("lqr-paper is the paper's printed gain K, which a scenario file does not "
+                   "set; the designed LQR (lqr) is the one whose gains are written")  # fmt: skip
+        elif c.name == "torque_headroom" and any(
+            d.name == "sampled_loop" and d.controller == c.controller and not d.passed
+            for d in report.checks
+        ):
+            why = "its sampled loop is unstable (above); that comes first"
+        elif c.name == "torque_headroom":
+            why = ("the peak torque at the pushes is set by the pushes and the torque limit "
+                   "(motors, gear ratio) more than by the gains; --write does not trade "
+                   "gains for torque")  # fmt: skip
+        elif c.name == "sampled_loop" and c.controller == "lqr":
+            why = (f"no LQR weights tried (Q = 5 I4, R = 25 I2 to R x {4**5:g}) give a "
+                   "stable sampled loop at this Ts and actuation delay: sample faster or "
+                   "shorten the delay")  # fmt: skip
+        elif c.name == "sampled_loop":
+            why = ("Theorem 1's gains are a continuous-time design; at this Ts and actuation "
+                   "delay the sampled loop with them is unstable: sample faster")  # fmt: skip
+        else:
+            why = "no gain change found for it"
+        lines.append(f"{who}: not fixed by --write: {why}")
+    return lines
 
 
 def tracking_report(nominal: RobotParams, plant: RobotParams, sampling_period: float,

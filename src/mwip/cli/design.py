@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mwip.cli._common import GAIN_HELP, CliError, output_file, scenario_protocol
+from mwip.cli._common import GAIN_HELP, CliError, Outputs, scenario_protocol
 
 __all__ = ["add_design"]
 
@@ -22,7 +22,8 @@ def add_design(sub) -> None:
     s.add_argument("--beta", type=float, default=5.0, metavar="PER_S",
                    help="NDO rate (1/s) the advice and --write aim at (default 5)")  # fmt: skip
     s.add_argument("--write", metavar="FILE",
-                   help="write the scenario with gains that pass the gain conditions")  # fmt: skip
+                   help="write the scenario (its comments and layout kept) with gains that "
+                   "pass every condition gains can pass; says which cannot, and why")  # fmt: skip
     s.add_argument("--force", action="store_true", help="replace an existing --write FILE")
     s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=GAIN_HELP)
     s.set_defaults(func=_cmd_design)
@@ -30,6 +31,7 @@ def add_design(sub) -> None:
 
 def _cmd_design(args) -> int:
 
+    from mwip.analysis.design import check_options
     from mwip.control import (
         LQR,
         PAPER_X_INV,
@@ -43,9 +45,14 @@ def _cmd_design(args) -> int:
     )
     from mwip.plant.params import RobotParams
 
-    if args.write:  # checked before any work
-        output_file(args.write, args.force, "--write", (".toml",))
+    # Every argument is checked before any work: the options, the output, the scenario, and
+    # whether gains that pass exist at all (--write).
+    check_options(args.max_tilt_rate, args.beta, ("--max-tilt-rate", "--beta"))
+    write = args.write and Outputs(args.force, {"--scenario": args.scenario}).file(
+        args.write, "--write", (".toml",)
+    )
     protocol = scenario_protocol(args.scenario, args.gain)
+    suggestion = _suggestion(args, protocol) if write else None
     nominal = protocol.robot.nominal if protocol.robot else RobotParams.reference()
     plant = protocol.as_built(protocol.robot.plant if protocol.robot else nominal)
     nominal = protocol.as_built(nominal)
@@ -102,30 +109,103 @@ def _cmd_design(args) -> int:
     from mwip.analysis.design import tracking_report
 
     print(tracking_report(nominal, plant, Ts, protocol.torque_limit))
-    return _design_verdicts(args, protocol)
+    return _design_verdicts(args, protocol, write, suggestion)
 
 
-def _design_verdicts(args, protocol) -> int:
+def _suggestion(args, protocol):
+    """Return the gains --write will write, rounded, and the digits they are rounded to."""
+    from mwip.analysis.design import round_gains, suggest_gains
+
+    options = dict(max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
+    try:
+        gains = suggest_gains(protocol, **options)
+    except ValueError as exc:
+        raise CliError(f"--write {args.write}: no gains to write: {exc}") from None
+    return round_gains(protocol, gains, **options)
+
+
+def _design_verdicts(args, protocol, write: Path | None, suggestion) -> int:
     from mwip._files import write_file
-    from mwip.analysis.design import design_report, suggest_gains
+    from mwip.analysis.design import WRITE_DIGITS, design_report, unfixable
+    from mwip.sim.protocol import load_protocol, paper_protocol
 
     report = design_report(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
     print("\nVerdicts (the protocol's gains; mwip.analysis.design):")
     print(report.to_text(), end="")
-    if args.write:
-        path = Path(args.write)
-        gains = suggest_gains(protocol, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
-        new = protocol.replace(controllers=gains)
-        header = (f"# Written by mwip design: DSC/DSCNDO gains passing Theorem 1 and the sampling "
-                  f"limits, X^-1 for beta >= {args.beta:g} 1/s\n")  # fmt: skip
+    if write:
+        gains, digits = suggestion
+        if args.scenario:
+            source, before = Path(args.scenario).read_text(), load_protocol(args.scenario)
+        else:
+            source = (before := paper_protocol()).to_toml()
+        more = "" if digits == WRITE_DIGITS else f" ({WRITE_DIGITS} would break a condition)"
+        header = (f"{_HEADER} gains passing Theorem 1 and the sampling limits, X^-1 for beta >= "
+                  f"{args.beta:g} 1/s, the designed LQR's weights where its sampled loop was "
+                  f"unstable; the values it changed rounded to {digits} significant digits"
+                  f"{more}\n")  # fmt: skip
         try:
-            write_file(path, header + new.to_toml())
+            write_file(write, header + _with_gains(source, before.controllers, gains))
         except OSError as exc:
-            raise CliError(f"cannot write {str(path)!r}: {exc.strerror}") from None
-        again = design_report(new, max_tilt_rate=args.max_tilt_rate, target_beta=args.beta)
-        print(f"\nwrote {path}; its verdicts:")
+            raise CliError(f"cannot write {str(write)!r}: {exc.strerror}") from None
+        # The re-check reads the file back: what `mwip design --scenario FILE` will say.
+        again = design_report(load_protocol(write), max_tilt_rate=args.max_tilt_rate,
+                              target_beta=args.beta)  # fmt: skip
+        print(f"\nwrote {write}; its verdicts:")
         print(again.to_text(), end="")
+        for line in unfixable(again):
+            print(f"  {line}")
     return 0
+
+
+_HEADER = "# Written by mwip design --write:"
+
+
+def _with_gains(source: str, before, gains) -> str:
+    """``source`` (a scenario file's text) with the ``[controller.*]`` tables of ``gains``.
+
+    Only the controllers whose settings differ from ``before`` (the file's own) are
+    written, and of them the keys the file has or whose values change; every other line,
+    comment and blank of the file stays as it was (tomlkit).
+    """
+    import tomlkit
+
+    from mwip.control.gains import TUNABLE, DSCSettings, LQRSettings
+
+    lines = source.splitlines(keepends=True)
+    if lines and lines[0].startswith(_HEADER):  # the file was written by --write before
+        source = "".join(lines[1:])
+    doc = tomlkit.parse(source)
+    for name in TUNABLE:
+        default = LQRSettings() if name == "lqr" else DSCSettings()
+        new, old = gains.get(name) or default, before.get(name) or default
+        if new == old:
+            continue
+        values = {k: _file_value(k, v) for k, v in new.as_dict().items()}
+        kept = {k: _file_value(k, v) for k, v in old.as_dict().items()}
+        if "controller" not in doc:
+            doc.add(tomlkit.nl())
+            doc.add("controller", tomlkit.table(is_super_table=True))
+        tables = doc["controller"]
+        if name not in tables:
+            tables[name] = tomlkit.table()
+        table = tables[name]
+        for key in [k for k in table if k not in values]:
+            del table[key]
+        for key, value in values.items():  # a key the file has, or a value it changes
+            if key in table or kept.get(key) != value:
+                table[key] = value
+    return tomlkit.dumps(doc)
+
+
+def _file_value(key: str, value):
+    """Return a settings value as the file writes it: a diagonal Q or R as its diagonal."""
+    import numpy as np
+
+    if key in ("Q", "R"):
+        m = np.array(value)
+        if np.array_equal(m, np.diag(np.diag(m))):
+            return [float(v) for v in np.diag(m)]
+    return value
 
 
 def _radius(eig) -> float:
