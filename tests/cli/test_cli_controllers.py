@@ -170,6 +170,26 @@ def test_a_bad_controller_is_one_line_exit_2_and_changes_nothing(work, args, wor
     assert after == before
 
 
+def test_a_module_attr_for_another_sampling_period_is_named(work):
+    (work / "slow.toml").write_text("[protocol]\nsampling_period = 0.01\nsubstep = 0.002\n")
+    before = snapshot(work)
+    for command in (SIM, ("export-c", "--out", "fw", "--controller")):
+        done = run(*command, "userctrl:paper", "--scenario", "slow.toml", cwd=work)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and "Traceback" not in done.stderr
+        assert lines[0] == (
+            f"mwip {command[0]}: error: --controller userctrl:paper: built for a sampling "
+            "period of 0.005 s, but the protocol (--scenario, or the paper's) samples every "
+            "0.01 s; build it for protocol.sampling_period (a factory or a class is given the "
+            "protocol)"
+        )
+    # A factory is given the protocol: it makes the controller for the scenario's period.
+    done = run(*SIM, "userctrl:designed", "--scenario", "slow.toml", cwd=work)
+    assert done.returncode == 0, done.stderr
+    after = {k: v for k, v in snapshot(work).items() if not k.startswith("__pycache__")}
+    assert after == before
+
+
 HELP = [("simulate",), ("montecarlo",), ("export-c",), ("firmware", "build"),
         ("firmware", "pil")]  # fmt: skip
 

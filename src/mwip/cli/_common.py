@@ -7,6 +7,7 @@ argument (a built-in name or ``MODULE:ATTR``) into a controller.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -330,7 +331,8 @@ def build_controller(entry, case, protocol, option: str = "--controller"):
 
     A built-in is designed as :func:`mwip.sim.protocol.make_controller` designs it; a
     user's factory or class is called with ``(case.nominal, protocol)``, and whatever it
-    raises becomes one line naming the argument.
+    raises becomes one line naming the argument, as does a user's controller made for
+    another sampling period than the protocol's.
 
     Parameters
     ----------
@@ -348,20 +350,30 @@ def build_controller(entry, case, protocol, option: str = "--controller"):
     controller
     """
     from mwip.errors import MwipError
-    from mwip.studies.entries import KIND_FACTORY
+    from mwip.studies.entries import KIND_BUILTIN, KIND_FACTORY
 
-    if entry.kind != KIND_FACTORY:
+    if entry.kind == KIND_BUILTIN:
         return entry.build(case, protocol)
     try:
-        return entry.build(case, protocol)
+        controller = entry.build(case, protocol)
     except MwipError as exc:  # what it returned is not a controller, or mwip refused it
         raise _option_error(option, entry.name, exc) from None
     except Exception as exc:  # the user's code: report what it raised, in one line
+        if entry.kind != KIND_FACTORY:
+            raise
         why = " ".join(str(exc).split()) or "no message"
         raise CliError(
             f"{option} {entry.name}: calling it with (params, protocol) raised "
             f"{type(exc).__name__}: {why}"
         ) from None
+    ts = getattr(controller, "sampling_period", None)
+    if ts is not None and not math.isclose(ts, protocol.sampling_period, rel_tol=1e-9):
+        raise CliError(
+            f"{option} {entry.name}: built for a sampling period of {ts:g} s, but the protocol "
+            f"(--scenario, or the paper's) samples every {protocol.sampling_period:g} s; build "
+            "it for protocol.sampling_period (a factory or a class is given the protocol)"
+        )
+    return controller
 
 
 def compiled_controller(controller, entry, what: str, option: str = "--controller"):
