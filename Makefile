@@ -9,7 +9,7 @@ LINT_STAMP := $(VENV)/.installed-lint
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT ?=
 # The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml): all of them.
-TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
+TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version mwip._gym \
 	mwip.plant mwip.control mwip.sim mwip.analysis mwip.mujoco mwip.identify mwip.codegen \
 	mwip.viz mwip.studies mwip.firmware mwip.envs mwip.cli
 LINTED := src tests benchmarks examples

@@ -24,6 +24,7 @@ LAYERS = (
         "mwip._files",
         "mwip._numba_cache",
         "mwip._version",
+        "mwip._gym",
     ),
     ("mwip.plant",),
     ("mwip.control",),

@@ -9,6 +9,7 @@ in :mod:`mwip.viz.figures` and imports matplotlib only when used.
 
 from mwip import _numba_cache  # noqa: F401, I001  (keys the kernel cache; before any kernel)
 from mwip._version import VERSION
+from mwip._gym import register_when_gymnasium_loads
 from mwip import control, errors
 from mwip import mujoco  # noqa: F401  (registers simulate(..., plant="mujoco"))
 from mwip.plant import estimators, model, motor, robots, sensors
@@ -29,3 +30,6 @@ __all__ = [
     "control", "errors", "model", "motor", "sensors", "estimators", "robots",
 ]  # fmt: skip
 __version__ = VERSION
+
+# gymnasium.make("mwip:mwip/Balance-v0") and "mwip:mwip/Drive-v0" (docs/envs).
+register_when_gymnasium_loads()

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 
+from mwip._version import VERSION
 from mwip.cli.cases import add_cases
 from mwip.cli.design import add_design
 from mwip.cli.export import add_export_c
 from mwip.cli.firmware import add_firmware
 from mwip.cli.identify import add_identify
+from mwip.cli.mjcf import add_mjcf
 from mwip.cli.run import add_animate, add_simulate
 from mwip.cli.study import add_drive, add_montecarlo, add_reproduce, add_tune
 
@@ -20,7 +22,8 @@ __all__ = ["build_parser", "COMMANDS"]
 
 #: The commands' registrations, in the order of ``mwip --help``.
 COMMANDS = (add_cases, add_reproduce, add_simulate, add_design, add_tune, add_drive,
-            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify)  # fmt: skip
+            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify,
+            add_mjcf)  # fmt: skip
 
 _EPILOG = """\
 examples:
@@ -58,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {VERSION}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for add in COMMANDS:
         add(sub)

@@ -34,6 +34,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
         "mwip.envs needs gymnasium: pip install 'mwip[rl]' (or pip install gymnasium)"
     ) from exc
 
+from mwip._gym import register
 from mwip.envs._episodes import MOTOR_SPREAD_KEYS, CommandDistribution
 from mwip.envs.balance import RESET_OPTIONS, BalanceEnv
 from mwip.envs.policy import ControllerPolicy
@@ -56,9 +57,4 @@ __all__ = [
 BALANCE_ID = "mwip/Balance-v0"
 DRIVE_ID = "mwip/Drive-v0"
 
-for _id, _single, _vector in (
-    (BALANCE_ID, "mwip.envs.balance:BalanceEnv", "mwip.envs.vector:BalanceVectorEnv"),
-    (DRIVE_ID, "mwip.envs.tracking:DriveEnv", "mwip.envs.vector:DriveVectorEnv"),
-):
-    if _id not in _gym.registry:
-        _gym.register(id=_id, entry_point=_single, vector_entry_point=_vector)
+register()
