@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed-test
 BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
 BENCH_STAMP := $(VENV)/.installed-bench
+RELEASE_STAMP := $(VENV)/.installed-release
+DIST_CHECK := build/dist-check
 OUT ?=
 # The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml): all of them.
 TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version mwip._gym \
@@ -15,7 +17,7 @@ TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._ver
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
-.PHONY: test reproduce drive bench lint typecheck clean
+.PHONY: test reproduce drive bench lint typecheck dist clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -73,5 +75,26 @@ lint: $(LINT_STAMP)
 typecheck: $(LINT_STAMP)
 	$(MYPY)
 
+$(RELEASE_STAMP): $(STAMP) pyproject.toml
+	@echo "== installing the release tools of mwip[release] (build, twine) into $(VENV)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test,release]'
+	touch $(RELEASE_STAMP)
+
+# The release check: build the sdist and the wheel, check their metadata, and install
+# each into a fresh environment (not the development one) for a smoke test.
+dist: $(RELEASE_STAMP)
+	rm -rf dist $(DIST_CHECK)
+	$(BIN)/python -m build --outdir dist .
+	$(BIN)/twine check --strict dist/*
+	@for pkg in dist/*.whl dist/*.tar.gz; do \
+		echo "== installing $$pkg into a fresh environment"; \
+		rm -rf $(DIST_CHECK) && $(PYTHON) -m venv $(DIST_CHECK) || exit 1; \
+		$(DIST_CHECK)/bin/python -m pip install --quiet "$$pkg" || exit 1; \
+		(cd $(DIST_CHECK) && bin/mwip --version && bin/python -c "import mwip" && \
+		 bin/mwip simulate --case case2 --controller dscndo --duration 1 --csv run.csv && \
+		 test -s run.csv) || exit 1; \
+	done
+	rm -rf $(DIST_CHECK)
+
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache
+	rm -rf $(VENV) build dist *.egg-info src/*.egg-info .pytest_cache

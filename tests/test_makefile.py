@@ -39,10 +39,12 @@ def test_the_main_jobs_reuse_the_test_install(checkout):
 
 
 def test_nothing_is_reinstalled_once_installed(checkout):
-    for stamp in (".installed", ".installed-test", ".installed-lint", ".installed-bench"):
+    for stamp in (".installed", ".installed-test", ".installed-lint", ".installed-bench",
+                  ".installed-release"):  # fmt: skip
         (checkout / ".venv" / stamp).touch()
-    for target in ("reproduce", "drive", "test", "bench", "lint"):
-        assert "pip install" not in _plan(checkout, target), target
+    for target in ("reproduce", "drive", "test", "bench", "lint", "dist"):
+        # make dist installs its builds into a fresh environment, never into .venv
+        assert ".venv/bin/python -m pip install" not in _plan(checkout, target), target
 
 
 def test_a_changed_pyproject_reinstalls(checkout):

@@ -46,7 +46,7 @@ class _AfterGymnasium(importlib.abc.MetaPathFinder):
             run(module)
             register()
 
-        spec.loader.exec_module = exec_module  # type: ignore[method-assign]
+        spec.loader.exec_module = exec_module
         return spec
 
 

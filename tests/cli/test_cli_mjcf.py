@@ -1,9 +1,9 @@
 """``mwip mjcf`` writes the model MuJoCo's viewer opens; ``mwip --version``."""
 
 import pytest
-from _cli_helpers import run, snapshot
 
 import mwip
+from _cli_helpers import run, snapshot
 
 
 def test_version():

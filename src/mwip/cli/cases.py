@@ -41,8 +41,10 @@ def _print_robots() -> None:
     from mwip.plant.robots import ROBOTS
 
     print()
-    print("Robots as built (mwip.plant.robots; motors, IMU, encoders; simulate one with "
-          "[protocol] robot = NAME in a scenario file, e.g. scenarios/reference_gearmotor.toml):")
+    print(
+        "Robots as built (mwip.plant.robots; motors, IMU, encoders; simulate one with "
+        "[protocol] robot = NAME in a scenario file, e.g. scenarios/reference_gearmotor.toml):"
+    )
     for preset in ROBOTS.values():
         print(f"{preset.name}: {preset.title}")
         p = preset.params

@@ -28,7 +28,7 @@ tracking controllers read Drive-v0's command from the observation)::
 from __future__ import annotations
 
 try:
-    import gymnasium as _gym
+    import gymnasium  # noqa: F401  (a clear error when the extra is missing)
 except ImportError as exc:  # pragma: no cover - depends on the environment
     raise ImportError(
         "mwip.envs needs gymnasium: pip install 'mwip[rl]' (or pip install gymnasium)"
