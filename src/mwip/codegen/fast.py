@@ -113,6 +113,12 @@ class NdoSeries:
         Bound of its truncation error (the dropped Chebyshev coefficients, closed form).
     rho33 : float
         max |Ts xi3 ib|.
+    x_mono, y_mono, e33_mono : ndarray
+        The same polynomials in powers of g and ib (ascending), as the generated code
+        evaluates them (no shift at run time).
+    conversion_error : float
+        max |mono - shifted| over the ranges, relative to the polynomial's largest
+        value: what the float64 change of basis adds (a few 1e-16).
     """
 
     def __init__(self, cfg: Config, precision: str):
@@ -187,19 +193,71 @@ class NdoSeries:
         self.e33_degree = n
         self.bound_33 = tail
 
+        # What the C code evaluates: the same polynomials in powers of g and ib, which
+        # saves the shift by g_mid and ib_mid at each step. Converted in float64; x, y and
+        # the yaw factor are nearly constant over their ranges, so the conversion is
+        # well conditioned (conversion_error, measured, is a few 1e-16).
+        self.x_mono = _unshift(self.x_coef, self.g_mid)
+        self.y_mono = _unshift(self.y_coef, self.g_mid)
+        self.e33_mono = _unshift(self.e33_coef, self.ib_mid)
+        g = self.g_mid + self.g_half * np.linspace(-1.0, 1.0, 2001)
+        ib = self.ib_mid + self.ib_half * np.linspace(-1.0, 1.0, 2001)
+        self.conversion_error = max(
+            _max_rel(self.x_mono, self.x_coef, g, self.g_mid),
+            _max_rel(self.y_mono, self.y_coef, g, self.g_mid),
+            _max_rel(self.e33_mono, self.e33_coef, ib, self.ib_mid),
+        )
+
     def expm(self, g: float, mc: float, cfg: Config) -> np.ndarray:
-        """exp(A) from the polynomials (float64), A = -Ts X^-1 M^-1 at g, mc = Mc12."""
+        """exp(A) from the polynomials as the C code has them (in powers of g; float64).
+
+        Parameters
+        ----------
+        g : float
+            1/det M, 1/(kg^2 m^4).
+        mc : float
+            Mc12, kg m^2.
+        cfg : Config
+            The controller's configuration (X^-1, nominal masses, Ts).
+
+        Returns
+        -------
+        ndarray
+            The 2x2 exp(A), A = -Ts X^-1 M^-1.
+        """
         xi1, xi2, _ = cfg.x_inv
         nom = cfg.nominal
-        t = g - self.g_mid
-        x = np.polynomial.polynomial.polyval(t, self.x_coef)
-        y = np.polynomial.polynomial.polyval(t, self.y_coef)
+        x = np.polynomial.polynomial.polyval(g, self.x_mono)
+        y = np.polynomial.polynomial.polyval(g, self.y_mono)
         a = cfg.Ts * g * np.array([[-xi1 * nom["m22"], xi1 * mc], [xi2 * mc, -xi2 * nom["m11"]]])
         return x * np.eye(2) + y * a
 
     def e33(self, ib: float) -> float:
-        """exp(-Ts xi3 ib) from its polynomial (float64)."""
-        return float(np.polynomial.polynomial.polyval(ib - self.ib_mid, self.e33_coef))
+        """exp(-Ts xi3 ib) from its polynomial as the C code has it (in powers of ib).
+
+        Parameters
+        ----------
+        ib : float
+            1/(m33^ + Ibl^ sin^2 theta), 1/(kg m^2).
+
+        Returns
+        -------
+        float
+        """
+        return float(np.polynomial.polynomial.polyval(ib, self.e33_mono))
+
+
+def _unshift(coef, mid: float) -> np.ndarray:
+    """Coefficients in powers of v of the polynomial ``sum coef[k] (v - mid)^k``."""
+    shifted = np.polynomial.Polynomial(np.asarray(coef, dtype=np.float64))
+    return np.asarray(shifted(np.polynomial.Polynomial([-mid, 1.0])).coef, dtype=np.float64)
+
+
+def _max_rel(mono, coef, v: np.ndarray, mid: float) -> float:
+    """max |mono(v) - coef(v - mid)| over v, relative to the largest |coef(v - mid)|."""
+    ref = np.polynomial.polynomial.polyval(v - mid, coef)
+    diff = np.polynomial.polynomial.polyval(v, mono) - ref
+    return float(np.max(np.abs(diff)) / np.max(np.abs(ref)))
 
 
 def _exp_xy(tr, det):
@@ -325,10 +383,12 @@ _NDO = """\
  * L = X^-1 M^-1(theta) frozen at the previous sample. The previous step stored
  * N^ - p(q') (w_prev), Mc12, 1/det M and 1/(m33^ + Ibl^ sin^2) of its sample.
  * exp(-L Ts) = x I + y (-L Ts) (Cayley-Hamilton), x and y polynomials in
- * g - G_MID, g = 1/det M (degrees @degx@ and @degy@): truncation error <= @bound2@ in the
+ * g = 1/det M (degrees @degx@ and @degy@): truncation error <= @bound2@ in the
  * 1-norm over all tilts (max ||L Ts||_1 = @rho@). exp(-l33 Ts) = exp(-Ts xi3 ib),
- * ib = 1/(m33^ + Ibl^ sin^2): its Chebyshev series in ib - IB_MID, degree @deg3@,
- * truncation error <= @bound3@ (|l33 Ts| <= @rho3@). */
+ * ib = 1/(m33^ + Ibl^ sin^2): its Chebyshev series in ib, degree @deg3@,
+ * truncation error <= @bound3@ (|l33 Ts| <= @rho3@). The series are centred on the
+ * middle of their ranges and written here in powers of g and ib (changed in float64:
+ * <= @conv@ of their values). */
 static void ndo_update(const @P@mem *m, real z[3])
 {
     const real usum = m->u_r_applied + m->u_l_applied;
@@ -336,9 +396,9 @@ static void ndo_update(const @P@mem *m, real z[3])
     const real w1 = m->w_prev[0] - usum;
     const real w2 = m->w_prev[1] + usum;
     const real w3 = m->w_prev[2] - B_OVER_R * (m->u_r_applied - m->u_l_applied);
-    const real dg = m->inv_det_prev - G_MID;
+    const real g = m->inv_det_prev;
     const real ex = @poly_x@;
-    const real ey = @poly_y@ * m->inv_det_prev; /* @ey_what@ */
+    const real ey = @poly_y@ * g; /* @ey_what@ */
     const real d1 = z[0] - w1;
     const real d2 = z[1] - w2;
     /* -L Ts = g Ts [[-xi1 m22^, xi1 Mc12], [xi2 Mc12, -xi2 m11^]] */
@@ -365,9 +425,11 @@ def _bits(value: float, precision: str) -> int:
     return struct.unpack("<Q", struct.pack("<d", float(value)))[0]
 
 
-def _signals_block(cfg: Config) -> str:
-    lines = ["    if (signals != 0) {",
-             "        for (i = 0; i < @U@N_SIGNALS; ++i) {",
+def _signals_block(cfg: Config, tau_kept: bool) -> str:
+    lines = ["    if (signals != 0) {"]
+    if cfg.observer and not tau_kept:  # the step itself needs only N^ - tau_d^ = wn - z
+        lines += [f"        const real tau{j + 1} = z[{j}] + p{j + 1}; /* (11) */" for j in range(3)]
+    lines += ["        for (i = 0; i < @U@N_SIGNALS; ++i) {",
              "            signals[i] = @nan@;",
              "        }"]  # fmt: skip
     if cfg.observer:
@@ -375,9 +437,9 @@ def _signals_block(cfg: Config) -> str:
     else:
         lines += [f"        signals[@U@SIG_TAU_HAT_{j}] = `0.0`;" for j in (1, 2, 3)]
     if cfg.kind == k.KIND_DSC:
-        for sig, val in (("S11", "y[0]"), ("S12", "y[3]"), ("S21", "S21"), ("S22", "S22"),
-                         ("X4D", "x4d"), ("X5D", "x5d"), ("X4_BAR", "x4_bar"),
-                         ("X5_BAR", "x5_bar")):  # fmt: skip
+        for sig, val in (("S11", "y[0]"), ("S12", "y[3]"), ("S21", "S21"),
+                         ("S22", "y[4] - x5d"), ("X4D", "x4d"), ("X5D", "x5d"),
+                         ("X4_BAR", "x4_bar"), ("X5_BAR", "NEG_K12 * y[3]")):  # fmt: skip
             lines.append(f"        signals[@U@SIG_{sig}] = {val};")
     if cfg.ndo:
         lines += ["        signals[@U@SIG_U_D_R] = h * (mc * tau2 - M22_HAT * tau1)"
@@ -431,6 +493,11 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
             ("INV_T12_K22", 1.0 / t12 - k22, "1/T12 - k22, 1/s"),
             ("FILTER_A4", math.exp(-cfg.Ts / t11), "exp(-Ts/T11): filter (27) for a held x4_bar"),
             ("FILTER_A5", math.exp(-cfg.Ts / t12), "exp(-Ts/T12): filter (27) for a held x5_bar"),
+            ("FILTER_B5", -k12 * -math.expm1(-cfg.Ts / t12),
+             "-k12 (1 - exp(-Ts/T12)): filter (27) for x5_bar = -k12 S12, 1/s"),
+            ("NEG_K12_INV_T12", -k12 / t12, "-k12/T12, 1/s^2 (26), (27)"),
+            ("NEG_K22", -k22, "-k22, 1/s (33), (34)"),
+            ("NEG_INV_T12_K22", k22 - 1.0 / t12, "k22 - 1/T12, 1/s"),
         ]
     return out
 
@@ -532,12 +599,15 @@ def _step(cfg: Config, mc: str) -> str:
          " struct */",
          "    real ur, ul;",
          "    int i;"]  # fmt: skip
+    tau_kept = cfg.ndo and not dsc  # the compensation (23) alone needs tau_d^ itself
     if trig:
-        L += ["    real s, c, mc, det, bb, ald2, n1, n2, n3;"]
+        L += ["    real s, c, mc, det, bb, ms, ks, ksc, ald2, n1, n2, n3;"]
     if obs:
-        L += ["    real z[3];", "    real p1, p2, p3, tau1, tau2, tau3, r_db;"]
+        L += ["    real z[3];", "    real p1, p2, p3, wn1, wn2, wn3, r_db;"]
+    if tau_kept:
+        L += ["    real tau1, tau2, tau3;"]
     if dsc:
-        L += ["    real dx4, x4_bar, x5_bar, S21, S22, uh, vh;",
+        L += ["    real dx4, x4_bar, S21, uh, vh;",
               "    const real x4d = in->x4d;", "    const real x5d = in->x5d;"]  # fmt: skip
     if dsc or ndo:
         L += ["    real h;"]
@@ -546,13 +616,16 @@ def _step(cfg: Config, mc: str) -> str:
         L += ["    sincos_(y[0], &s, &c); /* the step's only sine and cosine */",
               f"    mc = {mc}; /* Mc12 (19), + m12c (docs/rotor.md) */",
               "    det = M11M22_HAT - mc * mc; /* det M, psi-theta block */",
-              "    bb = M33_HAT + IBL_HAT * (s * s); /* B = m33^ + Ibl^ sin^2 */",
+              "    ms = M12_HAT * s;",
+              "    ks = IBL_HAT * s;",
+              "    bb = M33_HAT + ks * s; /* B = m33^ + Ibl^ sin^2 */",
+              "    ksc = ks * c;",
               "    /* N^(q, q') of (4), nominal, flat ground (mwip.plant._kernels.bias); the next",
               "     * step's observer update reuses it */",
               "    ald2 = y[4] * y[4];",
-              "    n1 = NEG_M12_HAT * s * (y[1] * y[1] + ald2);",
-              "    n2 = -(s * (IBL_HAT * c * ald2 + GB_HAT));",
-              "    n3 = s * y[4] * (TWO_IBL_HAT * c * y[1] + M12_HAT * y[2]);"]  # fmt: skip
+              "    n1 = -(ms * (y[1] * y[1] + ald2));",
+              "    n2 = -(ksc * ald2 + GB_HAT * s);",
+              "    n3 = y[4] * ((ksc + ksc) * y[1] + ms * y[2]);"]  # fmt: skip
     if obs:
         L += ["    p1 = XINV1 * y[2]; /* p(q') = X^-1 q' (12) */",
               "    p2 = XINV2 * y[1];",
@@ -563,28 +636,31 @@ def _step(cfg: Config, mc: str) -> str:
               "    if (in->count > 0u) {",
               "        ndo_update(in, z); /* (11)-(12) over the interval that just ended */",
               "    }",
-              "    tau1 = z[0] + p1; /* (11): tau_d^ = z + p(q') */",
-              "    tau2 = z[1] + p2;",
-              "    tau3 = z[2] + p3;",
+              "    wn1 = n1 - p1; /* N^ - p(q'): N^ - tau_d^ = wn - z (11); the next update's w */",
+              "    wn2 = n2 - p2;",
+              "    wn3 = n3 - p3;",
               "    r_db = `1.0` / (det * bb); /* 1/det M = B r_db, 1/B = det M r_db */",
               ]  # fmt: skip
+    if tau_kept:
+        L += ["    tau1 = z[0] + p1; /* (11): tau_d^ = z + p(q') */",
+              "    tau2 = z[1] + p2;",
+              "    tau3 = z[2] + p3;"]  # fmt: skip
     if dsc or ndo:
         L += ["    h = `0.5` / (M22_HAT + mc); /* 1/(2 (m22^ + Mc12)) of (33), (23) */"]
     if dsc:
-        t1, t2, t3 = ("n1 - tau1", "n2 - tau2", "n3 - tau3") if ndo else ("n1", "n2", "n3")
+        t1, t2, t3 = ("wn1 - z[0]", "wn2 - z[1]", "wn3 - z[2]") if ndo else ("n1", "n2", "n3")
         what = "u_A/2 + u_d's common part (33), (23)" if ndo else "u_A/2 (33)"
         what_b = "u_B/2 - r tau3/(2 b) (34), (23)" if ndo else "u_B/2 (34)"
         L += ["    /* u_DSC (32)-(34), filters (27) */",
               "    dx4 = dsc_dx4(y, mc); /* (26) */",
               "    x4_bar = y[2] + dx4;",
-              "    x5_bar = NEG_K12 * y[3];",
               "    S21 = y[2] - x4d; /* (29) */",
-              "    S22 = y[4] - x5d;",
               "    /* x4d' - k21 S21 = (x4_bar - x4)/T11 + (1/T11 - k21) S21 (27), (33) */",
               f"    uh = h * (M22_HAT * ({t1}) - mc * ({t2})",
               f"              + det * (INV_T11 * dx4 + INV_T11_K21 * S21)); /* {what} */",
-              f"    vh = HALF_R_OVER_B * ({t3} + bb * (INV_T12 * (x5_bar - y[4])",
-              f"                                           + INV_T12_K22 * S22)); /* {what_b} */",
+              "    /* x5d' - k22 S22 = (x5_bar - x5d)/T12 - k22 (x5 - x5d), x5_bar = -k12 S12 (26) */",
+              f"    vh = HALF_R_OVER_B * ({t3} + bb * (NEG_K12_INV_T12 * y[3] + NEG_K22 * y[4]",
+              f"                                           + NEG_INV_T12_K22 * x5d)); /* {what_b} */",
               "    ur = uh + vh; /* (22), (32) */",
               "    ul = uh - vh;"]  # fmt: skip
     elif cfg.kind == k.KIND_LINEAR:
@@ -601,7 +677,7 @@ def _step(cfg: Config, mc: str) -> str:
               "        ur += common - HALF_R_OVER_B * tau3;",
               "        ul += common + HALF_R_OVER_B * tau3;",
               "    }"]  # fmt: skip
-    L += [_signals_block(cfg).rstrip("\n")]
+    L += [_signals_block(cfg, tau_kept).rstrip("\n")]
     L += ["    ur = clip_(ur);", "    ul = clip_(ul);"]
     if obs:
         L += [f"    out->z[{j}] = z[{j}];" for j in range(3)]
@@ -610,13 +686,13 @@ def _step(cfg: Config, mc: str) -> str:
     if dsc:
         L += ["    /* (27), exact for a held input */",
               "    out->x4d = x4_bar + (x4d - x4_bar) * FILTER_A4;",
-              "    out->x5d = x5_bar + (x5d - x5_bar) * FILTER_A5;"]  # fmt: skip
+              "    out->x5d = FILTER_A5 * x5d + FILTER_B5 * y[3]; /* x5_bar + (x5d - x5_bar) A5 */"]  # fmt: skip
     else:
         L += ["    out->x4d = `0.0`;", "    out->x5d = `0.0`;"]
     if obs:
-        L += ["    out->w_prev[0] = n1 - p1; /* for the next observer update */",
-              "    out->w_prev[1] = n2 - p2;",
-              "    out->w_prev[2] = n3 - p3;",
+        L += ["    out->w_prev[0] = wn1; /* for the next observer update */",
+              "    out->w_prev[1] = wn2;",
+              "    out->w_prev[2] = wn3;",
               "    out->mc_prev = mc;",
               "    out->inv_det_prev = bb * r_db;",
               "    out->inv_b_prev = det * r_db;"]  # fmt: skip
@@ -658,9 +734,10 @@ def _ndo_text(cfg: Config, series: NdoSeries, precision: str) -> str:
         e12, e21 = "XINV1 * emc", "XINV2 * emc"
         ey_what = "y g Ts"
     subs = {
-        "poly_x": _horner(series.x_coef, "dg", precision),
-        "poly_y": _horner(np.asarray(series.y_coef) * scale, "dg", precision),
-        "poly_33": _horner(series.e33_coef, "(m->inv_b_prev - IB_MID)", precision),
+        "poly_x": _horner(series.x_mono, "g", precision),
+        "poly_y": _horner(np.asarray(series.y_mono) * scale, "g", precision),
+        "poly_33": _horner(series.e33_mono, "m->inv_b_prev", precision),
+        "conv": f"{series.conversion_error:.1e}",
         "degx": str(len(series.x_coef) - 1), "degy": str(len(series.y_coef) - 1),
         "bound2": f"{series.bound_2x2:.1e}", "rho": f"{series.rho:.3g}",
         "deg3": str(series.e33_degree), "bound3": f"{series.bound_33:.1e}",
