@@ -316,10 +316,11 @@ typedef char float_is_32_bits_[(sizeof(real) == sizeof(uint32_t)) ? 1 : -1];
 
 _SINCOS_FLOAT = """\
 /* sin and cos of x in float: x - q pi/2 with pi/2 split in three floats (the first two
- * products exact for |q| < 2^16), then Cephes' sinf/cosf minimax polynomials on
- * |r| <= pi/4 (S. L. Moshier, Cephes Math Library, sin.c/sinf.c; the cosine's written
- * 1 + z (-1/2 + z P(z))). Measured against the double-precision sin and cos:
- * @sincos_err@. */
+ * products exact for |q| < 2^16), then on |r| <= pi/4 Cephes' sinf minimax polynomial
+ * (S. L. Moshier, Cephes Math Library, sinf.c; degree 7) and a degree-6 near-minimax
+ * cosine 1 + z (c2 + z (c4 + z c6)), z = r^2 (mwip.codegen.fast._COS6: max error
+ * 3.7e-8 in exact arithmetic, one degree less than Cephes' cosf). Measured against the
+ * double-precision sin and cos: @sincos_err@. */
 static void sincos_(real x, real *s, real *c)
 {
     real r = x;
@@ -336,8 +337,7 @@ static void sincos_(real x, real *s, real *c)
     }
     z = r * r;
     sr = r + r * z * (`-0.16666654611` + z * (`0.0083321608736` + z * `-0.00019515295891`));
-    cr = `1.0` + z * (`-0.5` + z * (`0.04166664568298827` + z * (`-0.001388731625493765`
-                                                      + z * `2.443315711809948e-05`)));
+    cr = `1.0` + z * (@COS6_2@ + z * (@COS6_4@ + z * @COS6_6@));
     switch (q & 3) {
     case 0: *s = sr; *c = cr; break;
     case 1: *s = cr; *c = -sr; break;
@@ -530,6 +530,12 @@ def _sincos_error(precision: str) -> str:
 
 _PIO2 = (1.5703125, 4.837512969970703125e-4)
 
+#: cos(r) ~ 1 + z (c2 + z (c4 + z c6)), z = r^2, |r| <= pi/4: (cos(r) - 1)/z fitted by
+#: iteratively reweighted least squares towards the minimax of the absolute error
+#: (max 3.7e-8 in exact arithmetic with these binary32 values; Cephes' degree-8 cosf
+#: polynomial is more accurate than float needs here, at two operations more).
+_COS6 = (-0.49999895691871643, 0.04165630042552948, -0.0013597902143374085)
+
 
 def _pio2_parts() -> tuple[float, float, float]:
     p3 = float(np.float32(math.pi / 2 - _PIO2[0] - _PIO2[1]))
@@ -549,8 +555,8 @@ def _sincos_float(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     r = np.where(q != 0, ((x - fq * p1) - fq * p2) - fq * p3, x).astype(f)
     z = r * r
     sr = r + r * z * (f(-0.16666654611) + z * (f(0.0083321608736) + z * f(-0.00019515295891)))
-    cr = f(1.0) + z * (f(-0.5) + z * (f(0.04166664568298827) + z * (
-        f(-0.001388731625493765) + z * f(2.443315711809948e-05))))  # fmt: skip
+    c2, c4, c6 = (f(v) for v in _COS6)
+    cr = f(1.0) + z * (c2 + z * (c4 + z * c6))
     qm = q & 3
     s = np.select([qm == 0, qm == 1, qm == 2], [sr, cr, -sr], -cr)
     c = np.select([qm == 0, qm == 1, qm == 2], [cr, -sr, -cr], sr)
@@ -774,6 +780,9 @@ def render_fast(controller: CompiledController, name: str, precision: str) -> tu
                 .replace("@PIO2_2@", literal(p2, precision))
                 .replace("@PIO2_3@", literal(p3, precision))
                 .replace("@PIO4_BITS@", f"0x{_bits(math.pi / 4, precision):08x}")
+                .replace("@COS6_2@", literal(_COS6[0], precision))
+                .replace("@COS6_4@", literal(_COS6[1], precision))
+                .replace("@COS6_6@", literal(_COS6[2], precision))
                 .replace("@sincos_err@", _sincos_error(precision))
             )  # fmt: skip
     if not limited:
