@@ -1,6 +1,7 @@
 """Cost of a controller step on the emulated chips, and the time of a full PIL run.
 
     python benchmarks/bench_firmware.py [--steps N] [--controllers a,b] [--no-full]
+                                        [--full-count-only]
 
 Per controller, form and precision: instructions per step on the Cortex-M3 (QEMU
 lm3s6965evb, single-step trace) and CPU cycles on the ATmega328P (simavr, Timer1), over
@@ -10,12 +11,25 @@ paper protocol on case0 with the chip in the loop; % of a 5 ms period at 25 MHz 
 bound); flash and RAM (static + measured peak stack). The tracking controllers
 (dscndo-drive, lqi; exact form only) run the same steps with a command: a speed ramp
 0 -> 0.5 m/s over the N steps with a 1 rad/s turn. Then the host time of the whole
-10 s protocol (2000 steps) in the loop (``--no-full`` skips it).
+10 s protocol (2000 steps) in the loop, and the cost of every step of it for DSCNDO's
+fast form in float on both chips: max (and its step) and mean against the targets
+(6,000 instructions, 20,000 cycles). The first N steps understate the cost: until the yaw
+push at 6 s the yaw channel (measurement, observer state z3, filter state x5d) is exactly
+0, and the soft-float routines return early for a zero operand; after it, the yaw states
+decay but stay nonzero. ``--no-full`` skips the full-protocol runs, ``--full-count-only`` runs only
+the counted ones.
+
+The step costs are counts (QEMU's executed instructions, simavr's cycles), deterministic
+for a given image and input: they do not depend on the machine's load. Only the host
+times (the full runs' seconds) are timings.
 """
+
 
 import argparse
 import tempfile
 import time
+
+import numpy as np
 
 import mwip
 from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
@@ -31,7 +45,13 @@ def main() -> None:
     ap.add_argument("--controllers", default=",".join(ALL_CONTROLLERS),
                     help="comma-separated names (default: all)")  # fmt: skip
     ap.add_argument("--no-full", action="store_true", help="skip the full-protocol runs")
+    ap.add_argument("--full-count-only", action="store_true",
+                    help="only the counted full-protocol runs of DSCNDO's fast form")  # fmt: skip
     args = ap.parse_args()
+    if args.full_count_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            full_counts(tmp)
+        return
     proto = mwip.paper_protocol()
     case = mwip.CASES["case0"]
     duration = args.steps * proto.sampling_period
@@ -86,6 +106,31 @@ def main() -> None:
                   f"torque {a.torque_abs:.2e} N m ({a.torque_rel:.1e} rel.), "
                   f"tilt {a.tilt_abs_rad:.1e} rad, RMS tilt {100 * a.rms_tilt_rel:.2g} %",
                   flush=True)  # fmt: skip
+        full_counts(tmp)
+
+
+#: Our cost targets for DSCNDO's fast form in float, per step (counts, not timings).
+TARGETS = {"cortex-m3": 6000, "atmega328p": 20000}
+
+
+def full_counts(tmp: str) -> None:
+    """Print max and mean step cost of DSCNDO (fast, float) over the whole 10 s protocol."""
+    proto = mwip.paper_protocol()
+    case = mwip.CASES["case0"]
+    c = make_controller("dscndo", case, proto)
+    print()
+    print("| chip | unit | steps | max (step, t) | mean | % of 5 ms at max | target | met |")
+    print("|---|---|---|---|---|---|---|---|")
+    for target in ("cortex-m3", "atmega328p"):
+        fw = build_firmware(c, target, f"{tmp}/count{target}", precision="float", form="fast")
+        run = run_pil(c, proto.scenario(case), fw, count_instructions=True)
+        cost = run.step_cost[1:]  # the first step has no observer update
+        worst = int(np.argmax(cost)) + 1
+        budget = fw.target.cycles_per_period(proto.sampling_period)
+        print(f"| {target} | {fw.target.counter_unit} | {len(cost)} | {cost.max():,} "
+              f"({worst}, {worst * proto.sampling_period:.3f} s) | {cost.mean():,.0f} | "
+              f"{100 * cost.max() / budget:.1f} | {TARGETS[target]:,} | "
+              f"{'yes' if cost.max() <= TARGETS[target] else 'NO'} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

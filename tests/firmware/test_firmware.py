@@ -179,6 +179,25 @@ def test_fast_form_float_stays_close(key, tmp_path):
     assert _rel(c["u"], py["u"]) <= 1e-4  # the bound test_export holds the exact float to
 
 
+@needs_gcc
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_fast_form_over_the_whole_paper_protocol(precision, tmp_path):
+    """Every step of the full 10 s paper protocol (both pushes, the yaw one included),
+    replayed through the fast form against the Python kernel: the sine/cosine, the NDO
+    polynomials and the rearranged DSC law over the inputs of the whole run."""
+    controller = _controller("dscndo")
+    result = mwip.simulate(controller, mwip.paper_protocol().scenario(_CASE))
+    assert result.success and len(result.measurement) == 2000, result.message
+    assert np.max(np.abs(result.measurement[:, 4])) > 0.1  # the yaw channel is exercised
+    py, c = _replay_host(controller, result, tmp_path, precision=precision)
+    if precision == "double":
+        assert _rel(c["u"], py["u"]) <= 1e-12
+        assert _rel(c["mem"], py["mem"]) <= 1e-12
+    else:
+        assert _rel(c["u"], py["u"]) <= 1e-4  # the bound test_export holds the exact float to
+        assert _rel(c["mem"][:, k.M_Z : k.M_Z + 3], py["mem"][:, k.M_Z : k.M_Z + 3]) <= 1e-4
+
+
 def test_ndo_polynomials_against_scipy_expm():
     """exp(-L Ts) and exp(-l33 Ts) from the fast form's polynomials, over every tilt,
     within the stated bounds."""
@@ -197,6 +216,9 @@ def test_ndo_polynomials_against_scipy_expm():
             # double: within the float64 resolution of the fit (a few 1e-16)
             assert series.bound_2x2 <= (4 * u if precision == "double" else u)
             assert series.bound_33 <= u
+            # the C code's powers of g and ib: the float64 change of basis is well
+            # conditioned (the polynomials are nearly constant over their ranges)
+            assert series.conversion_error <= 1e-15
             worst = worst33 = 0.0
             for theta in np.linspace(-math.pi, math.pi, 181):
                 mc = m12 * math.cos(theta) + nom["m12c"]
@@ -218,6 +240,10 @@ def test_float_sincos_accuracy():
     xd = x.astype(np.float32).astype(np.float64)
     assert np.max(np.abs(s - np.sin(xd))) <= 2.5e-7  # 2 ulp of 1 in float32
     assert np.max(np.abs(c - np.cos(xd))) <= 2.5e-7
+    # on the polynomials' own range |x| <= pi/4 (no reduction): within 1 ulp of 1
+    inner = np.abs(xd) <= math.pi / 4
+    assert np.max(np.abs(s - np.sin(xd))[inner]) <= 1.2e-7
+    assert np.max(np.abs(c - np.cos(xd))[inner]) <= 1.2e-7
 
 
 def test_exact_form_is_the_default(tmp_path):

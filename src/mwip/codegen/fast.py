@@ -10,15 +10,19 @@ at generation time from the controller's configuration:
   which the previous step computed (the DSC law needs N^ of its own sample): they are
   kept in the memory struct (``w_prev``, ``mc_prev``, ``inv_det_prev``,
   ``inv_b_prev``). In double the sine and cosine come from libm; in float from a
-  polynomial pair (Cephes' ``sinf``/``cosf`` minimax coefficients on |r| <= pi/4, after
-  subtracting a multiple of pi/2 split in three parts), which avoids libm's
-  double-precision internals.
+  polynomial pair on |r| <= pi/4, after subtracting a multiple of pi/2 split in three
+  parts (Cephes' ``sinf`` minimax sine of degree 7; a near-minimax cosine of degree 6,
+  3.7e-8 in exact arithmetic, ``_COS6``), which avoids libm's double-precision internals.
+  N^ shares the products m12 sin and Ibl sin cos between its rows and B.
 - **(33), (34) and the compensation (23) in one expression.** With N^ = (N1, N2, N3)
   of (4), u_A (m22 + Mc12) = m22 N1 - Mc12 N2 + det M (x4d' - k21 S21) (the paper's (33)
   and docs/rotor.md's general form alike), so u_A/2 + u_d's common part is
   ``h (m22 (N1 - tau1) - Mc12 (N2 - tau2) + det M (...))``, h = 1/(2 (m22 + Mc12)), and
   u_B/2 - r tau3/(2 b) is ``r/(2 b) (N3 - tau3 + B (...))``. x4d' - k21 S21 =
-  (x4_bar - x4)/T11 + (1/T11 - k21) S21.
+  (x4_bar - x4)/T11 + (1/T11 - k21) S21. N^ - tau_d^ = (N^ - p(q')) - z, the first
+  being what the next observer update keeps (``w_prev``): tau_d^ itself is formed only
+  for the signals. The yaw channel needs neither x5_bar nor S22: x5d' - k22 S22 and the
+  filter (27) are linear in (alpha, alpha', x5d) with folded coefficients.
 - **Constants folded**: products of nominal parameters, gains and Ts, the filter
   factors ``exp(-Ts/T)`` and the reciprocals ``1/T`` are literals; the step has three
   divisions: (26), h, and one for both 1/det M and 1/B (``1/(det M B)`` times B and
@@ -33,6 +37,9 @@ at generation time from the controller's configuration:
   ``||exp(A)_poly - exp(A)||_1``), is written into the generated code. The yaw scalar
   ``exp(-Ts xi3 ib)``, ib = 1/(m33 + Ibl s^2), is its Chebyshev series in ib (modified
   Bessel coefficients, closed form) truncated likewise, with the tail bound stated.
+  The C code evaluates all three in powers of g and ib (converted in float64, which
+  changes their values by a few 1e-16: they are nearly constant over their ranges), so
+  the step does not subtract the ranges' centres.
 - **No float comparisons in float**: |x| > limit on the bit pattern (IEEE binary32),
   for the saturation and the sine's range test.
 
