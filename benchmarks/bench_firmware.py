@@ -24,7 +24,6 @@ for a given image and input: they do not depend on the machine's load. Only the 
 times (the full runs' seconds) are timings.
 """
 
-
 import argparse
 import tempfile
 import time

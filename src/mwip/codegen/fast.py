@@ -261,7 +261,7 @@ def _unshift(coef, mid: float) -> np.ndarray:
 
 
 def _max_rel(mono, coef, v: np.ndarray, mid: float) -> float:
-    """max |mono(v) - coef(v - mid)| over v, relative to the largest |coef(v - mid)|."""
+    """Return max |mono(v) - coef(v - mid)| over v over the largest |coef(v - mid)|."""
     ref = np.polynomial.polynomial.polyval(v - mid, coef)
     diff = np.polynomial.polynomial.polyval(v, mono) - ref
     return float(np.max(np.abs(diff)) / np.max(np.abs(ref)))
@@ -326,8 +326,8 @@ _SINCOS_FLOAT = """\
  * products exact for |q| < 2^16), then on |r| <= pi/4 Cephes' sinf minimax polynomial
  * (S. L. Moshier, Cephes Math Library, sinf.c; degree 7) and a degree-6 near-minimax
  * cosine 1 + z (c2 + z (c4 + z c6)), z = r^2 (mwip.codegen.fast._COS6: max error
- * 3.7e-8 in exact arithmetic, one degree less than Cephes' cosf). Measured against the
- * double-precision sin and cos: @sincos_err@. */
+ * 3.7e-8 in exact arithmetic, one degree less than Cephes' cosf). Measured against
+ * the double-precision sin and cos: @sincos_err@. */
 static void sincos_(real x, real *s, real *c)
 {
     real r = x;
@@ -435,7 +435,7 @@ def _bits(value: float, precision: str) -> int:
 def _signals_block(cfg: Config, tau_kept: bool) -> str:
     lines = ["    if (signals != 0) {"]
     if cfg.observer and not tau_kept:  # the step itself needs only N^ - tau_d^ = wn - z
-        lines += [f"        const real tau{j + 1} = z[{j}] + p{j + 1}; /* (11) */" for j in range(3)]
+        lines += [f"        const real tau{j} = z[{j - 1}] + p{j}; /* (11) */" for j in (1, 2, 3)]
     lines += ["        for (i = 0; i < @U@N_SIGNALS; ++i) {",
              "            signals[i] = @nan@;",
              "        }"]  # fmt: skip
@@ -500,8 +500,11 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
             ("INV_T12_K22", 1.0 / t12 - k22, "1/T12 - k22, 1/s"),
             ("FILTER_A4", math.exp(-cfg.Ts / t11), "exp(-Ts/T11): filter (27) for a held x4_bar"),
             ("FILTER_A5", math.exp(-cfg.Ts / t12), "exp(-Ts/T12): filter (27) for a held x5_bar"),
-            ("FILTER_B5", -k12 * -math.expm1(-cfg.Ts / t12),
-             "-k12 (1 - exp(-Ts/T12)): filter (27) for x5_bar = -k12 S12, 1/s"),
+            (
+                "FILTER_B5",
+                -k12 * -math.expm1(-cfg.Ts / t12),
+                "-k12 (1 - exp(-Ts/T12)): filter (27) for x5_bar = -k12 S12, 1/s",
+            ),
             ("NEG_K12_INV_T12", -k12 / t12, "-k12/T12, 1/s^2 (26), (27)"),
             ("NEG_K22", -k22, "-k22, 1/s (33), (34)"),
             ("NEG_INV_T12_K22", k22 - 1.0 / t12, "k22 - 1/T12, 1/s"),
@@ -671,9 +674,11 @@ def _step(cfg: Config, mc: str) -> str:
               "    /* x4d' - k21 S21 = (x4_bar - x4)/T11 + (1/T11 - k21) S21 (27), (33) */",
               f"    uh = h * (M22_HAT * ({t1}) - mc * ({t2})",
               f"              + det * (INV_T11 * dx4 + INV_T11_K21 * S21)); /* {what} */",
-              "    /* x5d' - k22 S22 = (x5_bar - x5d)/T12 - k22 (x5 - x5d), x5_bar = -k12 S12 (26) */",
+              "    /* x5d' - k22 S22 = (x5_bar - x5d)/T12 - k22 (x5 - x5d),",
+              "     * x5_bar = -k12 S12 (26) */",
               f"    vh = HALF_R_OVER_B * ({t3} + bb * (NEG_K12_INV_T12 * y[3] + NEG_K22 * y[4]",
-              f"                                           + NEG_INV_T12_K22 * x5d)); /* {what_b} */",
+              "                                           + NEG_INV_T12_K22 * x5d));"
+              f" /* {what_b} */",
               "    ur = uh + vh; /* (22), (32) */",
               "    ul = uh - vh;"]  # fmt: skip
     elif cfg.kind == k.KIND_LINEAR:
@@ -699,7 +704,8 @@ def _step(cfg: Config, mc: str) -> str:
     if dsc:
         L += ["    /* (27), exact for a held input */",
               "    out->x4d = x4_bar + (x4d - x4_bar) * FILTER_A4;",
-              "    out->x5d = FILTER_A5 * x5d + FILTER_B5 * y[3]; /* x5_bar + (x5d - x5_bar) A5 */"]  # fmt: skip
+              "    /* x5_bar + (x5d - x5_bar) A5 */",
+              "    out->x5d = FILTER_A5 * x5d + FILTER_B5 * y[3];"]  # fmt: skip
     else:
         L += ["    out->x4d = `0.0`;", "    out->x5d = `0.0`;"]
     if obs:
