@@ -470,22 +470,15 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
         ("M12_HAT", nom["m12"], "m12^ = mb^ l^ r^, kg m^2 (3)"),
         ("M12C_HAT", nom["m12c"], "m12c^, the rotors' constant coupling in M12, kg m^2 "
          "(docs/rotor.md)"),
-        ("NEG_M12_HAT", -nom["m12"], "-m12^, kg m^2"),
         ("M22_HAT", nom["m22"], "m22^, kg m^2 (3)"),
         ("M33_HAT", nom["m33"], "m33^, kg m^2 (3)"),
         ("M11M22_HAT", nom["m11"] * nom["m22"], "m11^ m22^, kg^2 m^4"),
         ("IBL_HAT", nom["Ibl"], "Ibl^, kg m^2 (3)"),
-        ("TWO_IBL_HAT", 2.0 * nom["Ibl"], "2 Ibl^, kg m^2"),
         ("GB_HAT", nom["Gb"], "Gb^ = mb^ g l^, N m (3)"),
         ("B_OVER_R", nom["b"] / nom["r"], "b^/r^ (b: HALF the wheel distance), yaw row of Eu (4)"),
         ("HALF_R_OVER_B", 0.5 * nom["r"] / nom["b"], "r^/(2 b^) of (23), (32)-(34)"),
     ]  # fmt: skip
     if series is not None:
-        out += [
-            ("G_MID", series.g_mid, "centre of the range of g = 1/det M, 1/(kg^2 m^4)"),
-            ("IB_MID", series.ib_mid,
-             "centre of the range of ib = 1/(m33^ + Ibl^ sin^2), 1/(kg m^2)"),
-        ]  # fmt: skip
         c11, c22 = _ndo_diagonal(cfg)
         out += [("E_C11", c11, "(1,1) of -L Ts over the scaled y g, see ndo_update"),
                 ("E_C22", c22, "(2,2) of -L Ts over the scaled y g")]  # fmt: skip
@@ -495,9 +488,7 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
             ("K11", k11, "k11, 1/s (26)"),
             ("NEG_K12", -k12, "-k12, 1/s (26)"),
             ("INV_T11", 1.0 / t11, "1/T11, 1/s (27)"),
-            ("INV_T12", 1.0 / t12, "1/T12, 1/s (27)"),
             ("INV_T11_K21", 1.0 / t11 - k21, "1/T11 - k21, 1/s"),
-            ("INV_T12_K22", 1.0 / t12 - k22, "1/T12 - k22, 1/s"),
             ("FILTER_A4", math.exp(-cfg.Ts / t11), "exp(-Ts/T11): filter (27) for a held x4_bar"),
             ("FILTER_A5", math.exp(-cfg.Ts / t12), "exp(-Ts/T12): filter (27) for a held x5_bar"),
             (
