@@ -7,6 +7,9 @@ planted in an output folder cannot redirect a write elsewhere; an interrupted wr
 leaves the previous file, never half a file. Subfolders of an output folder that are
 links are refused.
 
+A folder whose output set is being written holds an ``INCOMPLETE`` marker
+(:func:`mark_incomplete`) until the set is whole (:func:`mark_complete`).
+
 A result file gets the permissions any new file of the process gets (``0o666`` less the
 umask), although the temporary file is created private (``0o600``) until it is complete.
 A failed write (a full disk, a read-only folder) names the file it was writing.
@@ -21,7 +24,16 @@ from pathlib import Path
 
 from mwip.errors import ParameterError
 
-__all__ = ["write_file", "save_with", "check_subfolder", "OUTPUT_ERRORS"]
+__all__ = [
+    "write_file",
+    "save_with",
+    "check_subfolder",
+    "OUTPUT_ERRORS",
+    "INCOMPLETE",
+    "mark_incomplete",
+    "mark_complete",
+    "is_incomplete",
+]
 
 #: What a failed write raises; the CLI reports these in one line.
 OUTPUT_ERRORS = (OSError,)
@@ -87,3 +99,29 @@ def check_subfolder(folder: Path, name: str) -> Path:
         )
     sub.mkdir(exist_ok=True)
     return sub
+
+
+#: The marker file of an output folder whose files are partial: written before the first
+#: file of an output set changes and removed when the whole set is written, so that a
+#: folder always says whether its tables are complete, whenever it is interrupted.
+INCOMPLETE = "INCOMPLETE"
+
+
+def mark_incomplete(folder: str | Path, message: str) -> Path:
+    """Write ``folder/INCOMPLETE`` saying why the folder's files are partial and what to do.
+
+    Write it before the first output of a set is written or replaced; remove it with
+    :func:`mark_complete` when the last one is written.
+    """
+    return write_file(Path(folder) / INCOMPLETE, message.rstrip("\n") + "\n")
+
+
+def mark_complete(folder: str | Path) -> None:
+    """Remove ``folder/INCOMPLETE``: every file of the folder's output set is written."""
+    (Path(folder) / INCOMPLETE).unlink(missing_ok=True)
+
+
+def is_incomplete(folder: str | Path) -> bool:
+    """Whether ``folder`` holds an ``INCOMPLETE`` marker (:func:`mark_incomplete`)."""
+    marker = Path(folder) / INCOMPLETE
+    return marker.is_file() or marker.is_symlink()

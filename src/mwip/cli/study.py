@@ -14,9 +14,10 @@ from mwip.errors import ParameterError
 
 __all__ = ["add_reproduce", "add_tune", "add_drive", "add_montecarlo"]
 
-#: The MonteCarloSpec fields that ``mwip montecarlo`` takes as options of the same name;
-#: an option not given comes from the study on disk (--resume), else the spec's default.
-_MC_SPEC_OPTIONS = ("n", "controllers", "perturb", "slope_range", "seed")
+#: The MonteCarloSpec fields that ``mwip montecarlo`` takes as options of the same name
+#: (besides the ranges of the draw, mwip.studies.montecarlo.draws.DRAW_RANGES); an option
+#: not given comes from the study on disk (--resume), else the spec's default.
+_MC_SPEC_OPTIONS = ("n", "controllers", "seed")
 
 
 def add_reproduce(sub) -> None:
@@ -87,11 +88,13 @@ def add_montecarlo(sub) -> None:
         help="robustness study: many perturbed robots, per-controller statistics",
         description=(
             "Draw N robots around the reference robot or --scenario's [robot] (parameters "
-            "scaled by factors in [1-p, 1+p], a payload of 0-0.8 kg, a slope), run every "
+            "scaled by factors in [1-p, 1+p], a payload, a slope: the ranges come from the "
+            "options, else --scenario's [montecarlo] table, else the defaults), run every "
             "controller on each under the paper's protocol or --scenario's, and write the "
             "per-run table, summary.md and distributions.png to --out. Finished chunks "
             "are written as they arrive; "
-            "--resume continues an interrupted study."
+            "--resume continues an interrupted study (or grows it: a larger --n); the "
+            "folder holds an INCOMPLETE file until its tables cover study.json's runs."
         ),
     )
     s.add_argument("--n", type=int, metavar="N", help="number of robots (runs)")
@@ -105,6 +108,11 @@ def add_montecarlo(sub) -> None:
                    help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
     s.add_argument("--slope-range", type=float, metavar="DEG",
                    help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
+    s.add_argument("--payload-mass", metavar="LO,HI",
+                   help="payload mass uniform in [LO, HI] kg (default 0,0.8)")  # fmt: skip
+    s.add_argument("--payload-height", metavar="LO,HI",
+                   help="payload height above the axle uniform in [LO, HI] m "
+                   "(default 0.1,0.2)")  # fmt: skip
     s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--executor", choices=("threads", "processes"), default="threads",
@@ -187,17 +195,37 @@ def _cmd_drive(args) -> int:
     return 0
 
 
+def _range_option(r, text):
+    """Return the draw-range option ``r`` as typed (a number, or ``LO,HI``), checked."""
+    if isinstance(r.default, tuple):
+        try:
+            text = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise ParameterError(f"{r.option} {text!r}: must be LO,HI (two numbers, e.g. "
+                                 f"{','.join(f'{v:g}' for v in r.default)})") from None  # fmt: skip
+    return r.check(text, r.option)
+
+
 def _montecarlo_spec(args, out: Path):
     """Return the study ``mwip montecarlo`` was asked for.
 
-    The options given, then (with --resume) the study's in ``out``, then the spec's
-    defaults.
+    The options given, then --scenario's [montecarlo] ranges, then (with --resume) the
+    study's in ``out``, then the spec's defaults (:func:`mwip.studies._resume.given_over_stored`).
     """
     from mwip.studies import montecarlo
+    from mwip.studies._resume import given_over_stored
+    from mwip.studies.montecarlo.draws import DRAW_RANGES, ranges_from_scenario
 
-    given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS if getattr(args, k) is not None}
+    given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS}
+    for r in DRAW_RANGES:
+        value = getattr(args, r.field)
+        given[r.field] = None if value is None else _range_option(r, value)
+    stored = None
     if args.resume and (out / "study.json").exists():
-        given = montecarlo.stored_arguments(out) | given
+        stored = montecarlo.stored_arguments(out)
+    if args.scenario:
+        stored = given_over_stored(ranges_from_scenario(args.scenario), stored)
+    given = given_over_stored(given, stored)
     if "n" not in given:
         raise ParameterError("--n N is required (the number of robots to draw)")
     scenario = args.scenario
@@ -210,9 +238,10 @@ def _cmd_montecarlo(args) -> int:
     from datetime import datetime
 
     from mwip.studies import montecarlo
+    from mwip.studies._resume import RESUME_NEEDS_OUT
 
     if args.resume and not args.out:
-        raise ParameterError("--resume needs --out DIR, the folder of the study to continue")
+        raise ParameterError(RESUME_NEEDS_OUT)
     out = (
         Path(args.out)
         if args.out
@@ -236,8 +265,9 @@ def _cmd_montecarlo(args) -> int:
                   file=sys.stderr)  # fmt: skip
         else:
             print(
-                f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/. "
-                f"Continue with: mwip montecarlo --out {out} --resume",
+                f"\nmwip montecarlo: interrupted; {saved} finished runs are saved in {out}/, "
+                f"which says it is unfinished in its INCOMPLETE file. Continue with: "
+                f"mwip montecarlo --out {out} --resume",
                 file=sys.stderr,
             )
         return 130

@@ -74,6 +74,15 @@ change them. The firmware's nominal motor (torque-to-duty) is the ``[motor]`` mo
     k11_per_s = 35.0
     ...
 
+A Monte Carlo study's draw (read by ``mwip montecarlo``, :mod:`mwip.studies.montecarlo`;
+not part of the protocol, which every other command runs without it)::
+
+    [montecarlo]
+    perturb = 0.2                    # parameter factors in [1 - p, 1 + p)
+    slope_range_deg = 0.0            # slopes uniform in [-x, x]
+    payload_mass_kg = [0.0, 0.8]     # payload mass uniform in [lo, hi]
+    payload_height_m = [0.1, 0.2]    # its height above the axle, uniform in [lo, hi]
+
 ``[robot]`` takes any subset of :class:`~mwip.RobotParams` fields (the rest come from the
 reference robot) plus ``slope_deg``. ``[controller.dsc]``, ``[controller.dscndo]`` and
 ``[controller.lqr]`` set the built-in controllers' gains (:mod:`mwip.control.gains`).
@@ -101,7 +110,7 @@ from mwip.sim.profiles import CommandProfile
 from mwip.sim.scenario import EstimatorModel, Pulse, Scenario, SensorModel
 
 __all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
-           "protocol_from_dict"]  # fmt: skip
+           "protocol_from_dict", "read_scenario", "STUDY_TABLES"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -256,7 +265,11 @@ _TOP_KEYS = {
     "estimator",
     "controller",
     "command",
+    "montecarlo",
 }
+#: Top-level tables of a scenario file that are a study's, not the protocol's: the
+#: protocol reader checks only that each is a table; the study reads and checks its keys.
+STUDY_TABLES = ("montecarlo",)
 #: File key (unit in the name) -> MotorParams field.
 _MOTOR_KEYS = {
     "supply_voltage_V": "supply_voltage",
@@ -349,8 +362,14 @@ def _table(where: str, data: dict, key: str) -> dict:
 
 
 def protocol_from_dict(data: dict, where: str = "scenario") -> Protocol:
-    """Build a :class:`Protocol` from parsed TOML, validating every key."""
+    """Build a :class:`Protocol` from parsed TOML, validating every key.
+
+    The study tables (:data:`STUDY_TABLES`) must be tables; their keys are the study's to
+    check (:func:`read_scenario`).
+    """
     _unknown(where, data, _TOP_KEYS)
+    for name in STUDY_TABLES:
+        _table(where, data, name)
     kwargs: dict = {}
     proto = dict(_table(where, data, "protocol"))
     _unknown(f"{where} [protocol]", proto, set(_PROTOCOL_KEYS) | {"robot"})
@@ -521,6 +540,24 @@ def _command(where: str, table: dict) -> CommandProfile:
 
 def load_protocol(path: str | Path) -> Protocol:
     """Read a TOML scenario file; a bad file raises :class:`ScenarioFileError`."""
+    return protocol_from_dict(read_scenario(path), where=str(path))
+
+
+def read_scenario(path: str | Path) -> dict:
+    """Return the parsed TOML of the scenario file ``path``, its text checked.
+
+    Parameters
+    ----------
+    path : path
+        The file.
+
+    Returns
+    -------
+    dict
+        Its tables, as :mod:`tomllib` reads them; an unreadable file, or one that is not
+        UTF-8 TOML text, raises :class:`ScenarioFileError`. The keys are not checked here:
+        :func:`protocol_from_dict` checks the protocol's, a study its own table's.
+    """
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -541,7 +578,7 @@ def load_protocol(path: str | Path) -> Protocol:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioFileError(f"{path}: not valid TOML: {exc}") from None
-    return protocol_from_dict(data, where=str(path))
+    return data
 
 
 def paper_protocol() -> Protocol:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip._files import save_with, write_file
+from mwip._files import INCOMPLETE, mark_complete, mark_incomplete, save_with, write_file
 from mwip.control.catalog import CONTROLLER_LABELS, CONTROLLERS, PAPER_CONTROLLERS, controller_label
 from mwip.errors import OutputExistsError
 from mwip.plant.cases import CASES, Case
@@ -38,6 +38,7 @@ __all__ = [
     "StudyTable",
     "Study",
     "reproduce",
+    "INCOMPLETE",
 ]
 
 
@@ -519,11 +520,6 @@ def _default_out_dir() -> Path:
     return Path("results") / datetime.now().strftime("reproduce-%Y%m%d-%H%M%S")
 
 
-#: Written first into a study folder and removed when the study has finished: a folder
-#: that still holds it is partial.
-INCOMPLETE = "INCOMPLETE"
-
-
 def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
     """Create the study folder ``out_dir`` (the driving study's too).
 
@@ -634,11 +630,10 @@ def reproduce(
     """
     out = Path(out_dir) if out_dir is not None else _default_out_dir()
     prepare_out_dir(out, overwrite)
-    marker = out / INCOMPLETE
-    write_file(
-        marker,
+    mark_incomplete(
+        out,
         "This study was interrupted or failed before it finished; its files are partial.\n"
-        "Run it again (mwip reproduce --out THIS_FOLDER --force).\n",
+        "Run it again (mwip reproduce --out THIS_FOLDER --force).",
     )
     protocol = protocol or paper_protocol()
     t0 = time.perf_counter()
@@ -708,5 +703,5 @@ def reproduce(
     elapsed = time.perf_counter() - t0
     runs = 2 * n_variant + (n_asbuilt if asbuilt is not None else 0)
     write("run_info.txt", f"runs: {runs}\nwall time: {elapsed:.2f} s\n{info}")
-    marker.unlink()
+    mark_complete(out)
     return replace(study, files=tuple(files))

@@ -1,7 +1,8 @@
 """What defines a Monte Carlo study: :class:`MonteCarloSpec`, and its record ``study.json``.
 
 A spec holds the arguments that decide a study's results (the number of runs, the
-controllers, the perturbation, the slope range, the seed and the protocol), validated on
+controllers, the ranges of the draw (:data:`~mwip.studies.montecarlo.draws.DRAW_RANGES`:
+perturbation, slope, payload mass and height), the seed and the protocol), validated on
 construction. How the runs execute (:class:`~mwip.studies.montecarlo.execute.Execution`)
 and where they are written are not part of it: they never change a number.
 
@@ -9,12 +10,16 @@ and where they are written are not part of it: they never change a number.
 (what must match for the study to be resumed or grown), its number of runs, the chunk
 format and the version of mwip::
 
-    {"study": {"controllers": [...], "perturb": 0.2, "slope_range_deg": 0.0, "seed": 0,
+    {"study": {"controllers": [...], "perturb": 0.2, "slope_range_deg": 0.0,
+               "payload_mass_kg": [0.0, 0.8], "payload_height_m": [0.1, 0.2], "seed": 0,
                "protocol": "...", "draw_scheme": 1, "gains": {...}, "controller_defs": {...}},
      "n": 1000, "format": "parquet", "mwip_version": "..."}
 
 ``gains`` is absent when the protocol sets no gains, ``controller_defs`` when every
-controller is a built-in name. The protocol itself is written beside it as
+controller is a built-in name. A study.json written before the payload ranges were
+arguments has no ``payload_*`` keys: it is read with the ranges those studies drew
+(:data:`ADDED_KEYS`), and the chunk digest leaves them out at those values, so such a
+study resumes as it was. The protocol itself is written beside it as
 ``protocol.toml``.
 """
 
@@ -25,7 +30,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mwip._validate import is_real, whole_number
+from mwip._validate import whole_number
 from mwip._version import VERSION
 from mwip.control.catalog import PAPER_CONTROLLERS
 from mwip.errors import ParameterError
@@ -33,20 +38,26 @@ from mwip.plant.cases import Case
 from mwip.sim.protocol import Protocol, paper_protocol
 from mwip.studies.entries import StudyController, study_controllers
 from mwip.studies.montecarlo.draws import (
+    DRAW_RANGES,
     DRAW_SCHEME,
+    PAYLOAD_HEIGHT,
+    PAYLOAD_MASS,
     RunDraw,
-    check_perturb,
-    check_slope_range,
+    check_payload,
     draw_run,
 )
 
-__all__ = ["MonteCarloSpec", "DEFAULT_CONTROLLERS", "FORMATS", "study_gains", "load_manifest",
-           "read_manifest", "stored_arguments"]  # fmt: skip
+__all__ = ["MonteCarloSpec", "DEFAULT_CONTROLLERS", "FORMATS", "ADDED_KEYS", "study_gains",
+           "load_manifest", "read_manifest", "stored_arguments"]  # fmt: skip
 
 #: The paper's three controllers.
 DEFAULT_CONTROLLERS = PAPER_CONTROLLERS
 #: The formats of a study's chunks and table.
 FORMATS = ("parquet", "csv")
+#: Identity keys added after studies were first written, with the value every study
+#: written before them had: a study.json without one is read with it, and the chunk
+#: digest leaves a key out at that value, so those studies keep resuming.
+ADDED_KEYS = {"payload_mass_kg": list(PAYLOAD_MASS), "payload_height_m": list(PAYLOAD_HEIGHT)}
 
 
 @dataclass(frozen=True)
@@ -67,6 +78,12 @@ class MonteCarloSpec:
         p in [0, 1): every parameter scaled by an independent factor in [1 - p, 1 + p).
     slope_range : float
         Slopes uniform in [-slope_range, slope_range] degrees (default 0: flat).
+    payload_mass : (float, float)
+        Payload mass uniform in [lo, hi] kg, 0 <= lo <= hi (default
+        :data:`~mwip.studies.montecarlo.draws.PAYLOAD_MASS`).
+    payload_height : (float, float)
+        Payload height above the axle uniform in [lo, hi] m, 0 <= lo <= hi (default
+        :data:`~mwip.studies.montecarlo.draws.PAYLOAD_HEIGHT`).
     seed : int
         Study seed, >= 0. The same seed gives the same table bit for bit, whatever the
         workers, chunk size or executor (on machines with the same CPU and libraries).
@@ -81,6 +98,8 @@ class MonteCarloSpec:
     slope_range: float = 0.0  # deg
     seed: int = 0
     protocol: Protocol = field(default_factory=paper_protocol)
+    payload_mass: tuple[float, float] = PAYLOAD_MASS  # kg
+    payload_height: tuple[float, float] = PAYLOAD_HEIGHT  # m
     #: The controllers as checked entries, set on construction from ``controllers``.
     entries: tuple[StudyController, ...] = field(init=False, repr=False, compare=False)
 
@@ -89,11 +108,12 @@ class MonteCarloSpec:
         entries = study_controllers(self.controllers, DEFAULT_CONTROLLERS)
         object.__setattr__(self, "entries", entries)
         object.__setattr__(self, "controllers", tuple(e.name for e in self.entries))
-        object.__setattr__(self, "perturb", check_perturb(self.perturb))
-        object.__setattr__(self, "slope_range", check_slope_range(self.slope_range))
+        for r in DRAW_RANGES:
+            object.__setattr__(self, r.field, r.check(getattr(self, r.field), r.field))
         object.__setattr__(self, "seed", whole_number("", "seed", self.seed, minimum=0))
         if not isinstance(self.protocol, Protocol):
             raise ParameterError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
+        check_payload(self.base, self.perturb, self.payload_mass, self.payload_height)
 
     @property
     def base(self) -> Case | None:
@@ -104,7 +124,7 @@ class MonteCarloSpec:
         """Return the draw of run ``index`` (:func:`~mwip.studies.montecarlo.draws.draw_run`)."""
         return draw_run(
             index, seed=self.seed, perturb=self.perturb, slope_range=self.slope_range,
-            base=self.base,
+            base=self.base, payload_mass=self.payload_mass, payload_height=self.payload_height,
         )  # fmt: skip
 
     def identity(self) -> dict:
@@ -115,10 +135,9 @@ class MonteCarloSpec:
         controller object by a hash of its configuration; a Python controller or factory
         by its name alone (resume trusts that the same name computes the same thing).
         """
-        ident = {
-            "controllers": list(self.controllers),
-            "perturb": self.perturb,
-            "slope_range_deg": self.slope_range,
+        ident = {"controllers": list(self.controllers)}
+        ident |= {r.key: _json(getattr(self, r.field)) for r in DRAW_RANGES}
+        ident |= {
             "seed": self.seed,
             "protocol": repr(self.protocol),
             "draw_scheme": DRAW_SCHEME,
@@ -133,12 +152,18 @@ class MonteCarloSpec:
 
     def digest(self) -> str:
         """Return a short hash of :meth:`identity`, carried in the study's chunk file names."""
-        text = json.dumps(self.identity(), sort_keys=True)
+        ident = {k: v for k, v in self.identity().items() if ADDED_KEYS.get(k, ...) != v}
+        text = json.dumps(ident, sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
 
     def manifest(self, fmt: str) -> dict:
         """Return the content of ``study.json`` for this study with chunks in format ``fmt``."""
         return {"study": self.identity(), "n": self.n, "format": fmt, "mwip_version": VERSION}
+
+
+def _json(value):
+    """Return a study argument as JSON holds it (a range as a list)."""
+    return list(value) if isinstance(value, tuple) else value
 
 
 def study_gains(spec: MonteCarloSpec) -> dict:
@@ -195,7 +220,7 @@ def load_manifest(path: Path) -> dict:
 
     if not isinstance(manifest, dict) or not isinstance(manifest.get("study"), dict):
         raise bad("it must be a JSON object with a 'study' object")
-    study = manifest["study"]
+    study = manifest["study"] = {**ADDED_KEYS, **manifest["study"]}
     if manifest.get("format") not in FORMATS:
         raise bad(f"'format' = {manifest.get('format')!r}, must be one of {', '.join(FORMATS)}")
 
@@ -209,9 +234,11 @@ def load_manifest(path: Path) -> dict:
     ctrls = study.get("controllers")
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
         raise bad(f"'controllers' = {ctrls!r}, must be a list of controller names")
-    for key in ("perturb", "slope_range_deg"):
-        if not is_real(study.get(key)):
-            raise bad(f"{key!r} = {study.get(key)!r}, must be a number")
+    for r in DRAW_RANGES:
+        try:
+            r.check(study.get(r.key), repr(r.key))
+        except ParameterError as exc:
+            raise bad(str(exc)) from None
     whole("seed", study.get("seed"), 0)
     return manifest
 
@@ -244,15 +271,11 @@ def stored_arguments(out: str | Path) -> dict:
     Returns
     -------
     dict
-        The arguments stored by value (``n``, ``controllers`` by name, ``perturb``,
-        ``slope_range`` (deg), ``seed``), keyed as the spec's fields; the study's
-        protocol is the folder's ``protocol.toml``.
+        The arguments stored by value (``n``, ``controllers`` by name, the ranges of the
+        draw (:data:`~mwip.studies.montecarlo.draws.DRAW_RANGES`), ``seed``), keyed as
+        the spec's fields; the study's protocol is the folder's ``protocol.toml``.
     """
     stored = read_manifest(out)
-    return {
-        "n": stored["n"],
-        "controllers": tuple(stored["controllers"]),
-        "perturb": stored["perturb"],
-        "slope_range": stored["slope_range_deg"],
-        "seed": stored["seed"],
-    }
+    ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
+    return {"n": stored["n"], "controllers": tuple(stored["controllers"]), **ranges,
+            "seed": stored["seed"]}  # fmt: skip

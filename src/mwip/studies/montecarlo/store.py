@@ -9,11 +9,17 @@
                                runs a..b-1 (Parquet with pyarrow, else CSV); the digest
                                is the study's (:meth:`MonteCarloSpec.digest`)
     .lock                      held while a study runs on the folder
+    INCOMPLETE                 present while the tables do not cover study.json's runs
+    runs.<ext>, summary.md, distributions.png
+                               the tables of the whole study, written last
 
-A folder is created for one study; resuming it needs the same identity (a study can grow
-its number of runs, never shrink), and every chunk read back is checked against the
-study's draws. Files are written atomically and links planted in the folder are replaced,
-not followed (:mod:`mwip._files`).
+A folder is created for one study; resuming it follows the rule of every resumable study
+(:mod:`mwip.studies._resume`: the same identity, and a study can grow its number of runs,
+never shrink), and every chunk read back is checked against the study's draws. The folder
+always says whether its tables are complete: ``INCOMPLETE`` is written before
+``study.json`` is (so before a study grows) and removed only after the last table is
+written, and ``summary.md`` states the number of runs it covers. Files are written
+atomically and links planted in the folder are replaced, not followed (:mod:`mwip._files`).
 """
 
 from __future__ import annotations
@@ -25,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip._files import check_subfolder, write_file
+from mwip._files import check_subfolder, is_incomplete, mark_incomplete, write_file
 from mwip.errors import OutputExistsError, ParameterError
+from mwip.studies._resume import check_continues, holds_a_study
 from mwip.studies.montecarlo.spec import FORMATS, MonteCarloSpec, load_manifest, study_gains
 from mwip.studies.montecarlo.table import MonteCarloTable, have_pyarrow, read_table
 
@@ -212,10 +219,7 @@ def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> t
             f"output folder {str(out)!r} is not empty and holds no study.json; choose another --out"
         )
     if has_files and not resume:
-        raise OutputExistsError(
-            f"output folder {str(out)!r} holds a study; pass --resume (resume=True) to "
-            "continue it, or choose another --out"
-        )
+        raise holds_a_study(out)
     if not has_files:
         if fmt == "auto":
             fmt = "parquet" if have_pyarrow() else "csv"
@@ -227,6 +231,7 @@ def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> t
     try:
         stored_fmt = _check_stored(out, manifest_path, spec, fmt) if has_files else fmt
         check_subfolder(out, "chunks")
+        mark_incomplete(out, _incomplete_text(out, spec, stored_fmt))
         write_file(manifest_path, json.dumps(spec.manifest(stored_fmt), indent=2) + "\n")
         write_file(out / "protocol.toml", spec.protocol.to_toml())
         write_file(out / "gains.json", json.dumps(study_gains(spec), indent=2) + "\n")
@@ -239,22 +244,8 @@ def prepare_folder(out: Path, spec: MonteCarloSpec, resume: bool, fmt: str) -> t
 def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str) -> str:
     """Return the format of the study on disk, after checking that ``spec`` continues it."""
     manifest = load_manifest(manifest_path)
-    stored = manifest["study"]
-    wanted = spec.identity()
-    diff = [k for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k)]
-    if diff:
-        details = "; ".join(
-            f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
-        )
-        raise ParameterError(
-            f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
-            f"({details}); give the same arguments or choose another --out"
-        )
-    if spec.n < manifest["n"]:
-        raise ParameterError(
-            f"cannot resume {str(out)!r} with n = {spec.n}: it holds a study of "
-            f"{manifest['n']} runs, and a study can grow but not shrink"
-        )
+    check_continues(out, manifest["study"] | {"n": manifest["n"]},
+                    spec.identity() | {"n": spec.n}, budget="n")  # fmt: skip
     stored_fmt = manifest["format"]
     if fmt not in ("auto", stored_fmt):
         raise ParameterError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
@@ -264,6 +255,24 @@ def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str
             "pip install 'mwip[parquet]'"
         )
     return stored_fmt
+
+
+def _incomplete_text(out: Path, spec: MonteCarloSpec, ext: str) -> str:
+    """Return what ``INCOMPLETE`` says while the study ``spec`` is written into ``out``."""
+    tables = [name for name in (f"runs.{ext}", "summary.md", "distributions.png")
+              if (out / name).exists()]  # fmt: skip
+    if not tables:
+        held = "Its tables are not written yet."
+    elif is_incomplete(out):  # an interrupted run left them: they are already stale
+        held = f"{', '.join(tables)} are left from an earlier state of the study."
+    else:
+        held = (f"{', '.join(tables)} cover the {load_manifest(out / 'study.json')['n']} runs "
+                "the study had before it was resumed.")  # fmt: skip
+    return (
+        f"This Monte Carlo study of {spec.n} runs (study.json) is not finished: its "
+        f"finished runs are saved in chunks/. {held}\n"
+        f"Continue it: mwip montecarlo --out {out} --resume"
+    )
 
 
 def saved_run_count(out: str | Path) -> int:

@@ -10,7 +10,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from mwip._files import write_file
+from mwip._files import mark_complete, write_file
 from mwip.errors import ParameterError
 from mwip.studies.montecarlo.execute import ChunkPool, Execution
 from mwip.studies.montecarlo.spec import MonteCarloSpec
@@ -58,7 +58,8 @@ def run(
         table is the same bit for bit whatever it is.
     out : path, optional
         Study folder (:mod:`mwip.studies.montecarlo.store`): chunks are written as they
-        finish, then the table ``runs.<ext>``, ``summary.md`` and ``distributions.png``.
+        finish, then the table ``runs.<ext>``, ``summary.md`` and ``distributions.png``;
+        until the last is written the folder holds an ``INCOMPLETE`` file.
         Without it nothing is written.
     resume : bool
         Continue the study in ``out`` (same spec required, ``n`` may grow; finished
@@ -136,6 +137,7 @@ def _fill_folder(spec, pool, out: Path, ext: str, figure, progress) -> MonteCarl
     write_file(out / "summary.md", summary_markdown(table))
     if figure:
         plot_distributions(table, out / "distributions.png")
+    mark_complete(out)
     return table
 
 

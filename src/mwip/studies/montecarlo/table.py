@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip._files import save_with, write_file
+from mwip._files import INCOMPLETE, is_incomplete, save_with, write_file
 from mwip.errors import ParameterError, ResourceError
 from mwip.sim.inputs import memory_limit
 from mwip.studies.montecarlo.draws import PERTURBED
@@ -222,7 +222,8 @@ def read_table(path: str | Path, spec: MonteCarloSpec | None = None) -> MonteCar
     ----------
     path : path
         A ``.parquet`` or ``.csv`` file, or a study folder (its ``runs.parquet`` or
-        ``runs.csv``).
+        ``runs.csv``); a folder whose ``INCOMPLETE`` file says its tables do not cover
+        the study is refused (resume it first, or read the file by its name).
     spec : MonteCarloSpec, optional
         The study the rows belong to.
 
@@ -232,6 +233,11 @@ def read_table(path: str | Path, spec: MonteCarloSpec | None = None) -> MonteCar
         The table as written, bit for bit.
     """
     path = Path(path)
+    if path.is_dir() and is_incomplete(path):
+        raise ParameterError(
+            f"{str(path)!r}: the study is not finished (its {INCOMPLETE} file says so), so "
+            f"its tables do not cover it; continue it: mwip montecarlo --out {path} --resume"
+        )
     if path.is_dir():
         for ext in ("parquet", "csv"):
             if (path / f"runs.{ext}").exists():
