@@ -43,24 +43,41 @@ def add_tune(sub) -> None:
         "makes a candidate infeasible (never the best). The best is compared with the "
         "paper's gains on a held-out population (seed + 1). See mwip.studies.tune.",
     )  # fmt: skip
-    s.add_argument("--controller", choices=("dsc", "dscndo"), default="dscndo")
-    s.add_argument("--objective", default="tilt=1", metavar="tilt=W,drift=W,torque=W",
+    # No option has a parser default: one not given comes from the run in --out (--resume),
+    # else TuneSpec's default, as mwip montecarlo's do.
+    s.add_argument("--controller", choices=("dsc", "dscndo"), help="default dscndo")
+    s.add_argument("--objective", metavar="tilt=W,drift=W,torque=W",
                    help="weights of the objective (default tilt=1)")  # fmt: skip
-    s.add_argument("--n", type=int, default=20, help="training robots (default 20)")
-    s.add_argument("--holdout", type=int, default=40, help="held-out robots (default 40)")
-    s.add_argument("--evals", type=int, default=60, help="candidates evaluated (default 60)")
-    s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
-    s.add_argument("--perturb", type=float, default=0.2, help="factors in [1-P, 1+P]")
-    s.add_argument("--slope-range", type=float, default=0.0, metavar="DEG")
-    s.add_argument("--scenario", metavar="FILE", help="protocol, base robot, starting gains")
+    s.add_argument("--n", type=int, help="training robots (default 20)")
+    s.add_argument("--holdout", type=int, help="held-out robots (default 40)")
+    s.add_argument("--evals", type=int,
+                   help="candidates evaluated (default 60); --resume may raise it")  # fmt: skip
+    s.add_argument("--seed", type=int, help="population seed (default 0)")
+    _add_draw_options(s)
+    s.add_argument("--scenario", metavar="FILE",
+                   help="protocol, base robot, starting gains, [montecarlo] ranges")  # fmt: skip
     s.add_argument("--start", action="append", metavar="KEY=VALUE",
-                   help="starting gain (e.g. k11_per_s=10); repeatable")  # fmt: skip
+                   help="starting gain of --controller, e.g. k11_per_s=10; repeatable")  # fmt: skip
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
-    s.add_argument("--resume", action="store_true", help="reuse the evaluations in --out")
-    s.add_argument("--design-limits", action="store_true",
+    s.add_argument("--resume", action="store_true",
+                   help="continue the run in --out; missing arguments come from it")  # fmt: skip
+    s.add_argument("--design-limits", action="store_true", default=None,
                    help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5")  # fmt: skip
     s.set_defaults(func=_cmd_tune)
+
+
+def _add_draw_options(s) -> None:
+    """Add the options of the ranges of the draw (mwip.studies.montecarlo.draws.DRAW_RANGES)."""
+    s.add_argument("--perturb", type=float, metavar="P",
+                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
+    s.add_argument("--slope-range", type=float, metavar="DEG",
+                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
+    s.add_argument("--payload-mass", metavar="LO,HI",
+                   help="payload mass uniform in [LO, HI] kg (default 0,0.8)")  # fmt: skip
+    s.add_argument("--payload-height", metavar="LO,HI",
+                   help="payload height above the axle uniform in [LO, HI] m "
+                   "(default 0.1,0.2)")  # fmt: skip
 
 
 def add_drive(sub) -> None:
@@ -104,15 +121,7 @@ def add_montecarlo(sub) -> None:
     s.add_argument("--controllers", metavar="LIST",
                    help=f"comma-separated, from {','.join(CONTROLLERS)} "
                    f"(default {','.join(PAPER_CONTROLLERS)})")  # fmt: skip
-    s.add_argument("--perturb", type=float, metavar="P",
-                   help="parameter factors in [1-P, 1+P], 0 <= P < 1 (default 0.2)")  # fmt: skip
-    s.add_argument("--slope-range", type=float, metavar="DEG",
-                   help="slopes uniform in [-DEG, DEG] (default 0)")  # fmt: skip
-    s.add_argument("--payload-mass", metavar="LO,HI",
-                   help="payload mass uniform in [LO, HI] kg (default 0,0.8)")  # fmt: skip
-    s.add_argument("--payload-height", metavar="LO,HI",
-                   help="payload height above the axle uniform in [LO, HI] m "
-                   "(default 0.1,0.2)")  # fmt: skip
+    _add_draw_options(s)
     s.add_argument("--seed", type=int, metavar="S", help="study seed (default 0)")
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--executor", choices=("threads", "processes"), default="threads",
@@ -148,28 +157,71 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
-def _cmd_tune(args) -> int:
-    from datetime import datetime
+def _draw_given(args, stored: dict | None) -> dict:
+    """Return the study arguments of a resumable command that are given, over the stored.
 
-    from mwip.studies.tune import Objective, TuneSpec, tune
+    The ranges of the draw given as options (checked, named as typed), over --scenario's
+    [montecarlo] table, over ``stored`` (the run on disk with --resume; None: none).
+    """
+    from mwip.studies._resume import given_over_stored
+    from mwip.studies.montecarlo.draws import DRAW_RANGES, ranges_from_scenario
 
-    if args.resume and not args.out:
-        raise CliError("--resume needs --out DIR, the folder of the run to continue")
-    out = Path(args.out) if args.out else (
-        Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
-    )  # fmt: skip
-    protocol = scenario_protocol(args.scenario)
+    given = {}
+    for r in DRAW_RANGES:
+        value = getattr(args, r.field)
+        given[r.field] = None if value is None else _range_option(r, value)
+    if args.scenario:
+        stored = given_over_stored(ranges_from_scenario(args.scenario), stored)
+    return given_over_stored(given, stored)
+
+
+def _resumed_scenario(args, out: Path) -> str | None:
+    """Return --scenario, else with --resume the protocol the run in ``out`` was started with."""
+    if args.scenario is None and args.resume and (out / "protocol.toml").exists():
+        return str(out / "protocol.toml")
+    return args.scenario
+
+
+def _tune_spec(args, out: Path):
+    """Return the search ``mwip tune`` was asked for.
+
+    The options given, then --scenario's [montecarlo] ranges, then (with --resume) the
+    run's in ``out``, then TuneSpec's defaults (:func:`mwip.studies._resume.given_over_stored`).
+    """
+    from mwip.studies._resume import given_over_stored
+    from mwip.studies.tune import Objective, TuneSpec, stored_arguments
+
+    stored = None
+    if args.resume and (out / "tune.json").exists():
+        stored = stored_arguments(out)
+    given = _draw_given(args, stored)
+    protocol = scenario_protocol(_resumed_scenario(args, out))
+    controller = args.controller or given.get("controller", "dscndo")
     start = None
     if args.start:
         from mwip.control.gains import apply_gains
 
-        start = apply_gains(protocol.controllers, args.start, args.controller)
-    spec = TuneSpec(
-        controller=args.controller, objective=Objective.parse(args.objective), n=args.n,
-        n_holdout=args.holdout, seed=args.seed, perturb=args.perturb,
-        slope_range=args.slope_range, protocol=protocol, start=start, max_evals=args.evals,
-        design_limits=args.design_limits,
+        start = apply_gains(protocol.controllers, args.start, controller, option="--start",
+                            only=controller)  # fmt: skip
+    objective = Objective.parse(args.objective) if args.objective is not None else None
+    options = {"controller": args.controller, "objective": objective, "n": args.n,
+               "n_holdout": args.holdout, "seed": args.seed, "start": start,
+               "max_evals": args.evals, "design_limits": args.design_limits}  # fmt: skip
+    return TuneSpec(**given_over_stored(options, given), protocol=protocol)
+
+
+def _cmd_tune(args) -> int:
+    from datetime import datetime
+
+    from mwip.studies._resume import RESUME_NEEDS_OUT
+    from mwip.studies.tune import tune
+
+    if args.resume and not args.out:
+        raise CliError(RESUME_NEEDS_OUT)
+    out = Path(args.out) if args.out else (
+        Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
     )  # fmt: skip
+    spec = _tune_spec(args, out)
     result = tune(spec, workers=args.workers, out=out, resume=args.resume,
                   progress=Progress("tune"))  # fmt: skip
     print(result.to_text(), end="")
@@ -214,24 +266,16 @@ def _montecarlo_spec(args, out: Path):
     """
     from mwip.studies import montecarlo
     from mwip.studies._resume import given_over_stored
-    from mwip.studies.montecarlo.draws import DRAW_RANGES, ranges_from_scenario
 
-    given = {k: getattr(args, k) for k in _MC_SPEC_OPTIONS}
-    for r in DRAW_RANGES:
-        value = getattr(args, r.field)
-        given[r.field] = None if value is None else _range_option(r, value)
     stored = None
     if args.resume and (out / "study.json").exists():
         stored = montecarlo.stored_arguments(out)
-    if args.scenario:
-        stored = given_over_stored(ranges_from_scenario(args.scenario), stored)
-    given = given_over_stored(given, stored)
+    given = given_over_stored({k: getattr(args, k) for k in _MC_SPEC_OPTIONS},
+                              _draw_given(args, stored))  # fmt: skip
     if "n" not in given:
         raise ParameterError("--n N is required (the number of robots to draw)")
-    scenario = args.scenario
-    if scenario is None and args.resume and (out / "protocol.toml").exists():
-        scenario = str(out / "protocol.toml")  # the protocol the study was started with
-    return montecarlo.MonteCarloSpec(**given, protocol=scenario_protocol(scenario, args.gain))
+    protocol = scenario_protocol(_resumed_scenario(args, out), args.gain)
+    return montecarlo.MonteCarloSpec(**given, protocol=protocol)
 
 
 def _cmd_montecarlo(args) -> int:

@@ -254,13 +254,19 @@ def gains_from_dict(data: dict, where: str = "controller") -> ControllerGains:
     return out
 
 
-def parse_gain(text: str, default_controller: str | None = None) -> tuple[str, str, object]:
+def parse_gain(
+    text: str, default_controller: str | None = None, *, option: str = "--gain"
+) -> tuple[str, str, object]:
     """Parse ``NAME.KEY=VALUE`` (or ``KEY=VALUE`` with a default controller).
 
-    Returns (name, key, value); VALUE is a number or a JSON array.
+    Returns (name, key, value); VALUE is a number or a JSON array. Errors name the
+    command-line ``option`` the text was given to.
     """
     if not isinstance(text, str) or "=" not in text:
-        raise ParameterError(f"--gain {text!r}: must be NAME.KEY=VALUE, e.g. dscndo.k11_per_s=40")
+        short = f" (or KEY=VALUE for {default_controller})" if default_controller else ""
+        raise ParameterError(
+            f"{option} {text!r}: must be NAME.KEY=VALUE{short}, e.g. dscndo.k11_per_s=40"
+        )
     lhs, rhs = text.split("=", 1)
     if "." in lhs:
         name, key = lhs.split(".", 1)
@@ -268,29 +274,49 @@ def parse_gain(text: str, default_controller: str | None = None) -> tuple[str, s
         name, key = default_controller, lhs
     else:
         raise ParameterError(
-            f"--gain {text!r}: name the controller, NAME.KEY=VALUE with NAME one of "
+            f"{option} {text!r}: name the controller, NAME.KEY=VALUE with NAME one of "
             f"{', '.join(TUNABLE)}"
         )
     name, key = name.strip(), key.strip()
     if name not in TUNABLE:
         raise ParameterError(
-            f"--gain {text!r}: controller {name!r} has no settable gains; choose from: "
+            f"{option} {text!r}: controller {name!r} has no settable gains; choose from: "
             f"{', '.join(TUNABLE)}"
         )
     try:
         value = json.loads(rhs)
     except ValueError:
         raise ParameterError(
-            f"--gain {text!r}: value {rhs!r} must be a number or a JSON array like [1, 2]"
+            f"{option} {text!r}: value {rhs!r} must be a number or a JSON array like [1, 2]"
         ) from None
     return name, key, value
 
 
-def apply_gains(gains: ControllerGains, texts, default_controller: str | None = None):
-    """``gains`` with every ``--gain`` assignment of ``texts`` applied, in order."""
+def apply_gains(
+    gains: ControllerGains,
+    texts,
+    default_controller: str | None = None,
+    *,
+    option: str = "--gain",
+    only: str | None = None,
+):
+    """``gains`` with every ``--gain`` assignment of ``texts`` applied, in order.
+
+    Errors name the command-line ``option`` and the text as typed. With ``only``, an
+    assignment to another controller than ``only`` is refused (``mwip tune --start`` sets
+    the tuned controller's gains alone).
+    """
     for text in texts or ():
-        name, key, value = parse_gain(text, default_controller)
-        gains = gains.with_values(name, {key: value})
+        name, key, value = parse_gain(text, default_controller, option=option)
+        if only is not None and name != only:
+            raise ParameterError(
+                f"{option} {text!r}: sets {name}'s gains, but {option} sets {only}'s alone "
+                f"(give KEY=VALUE or {only}.KEY=VALUE)"
+            )
+        try:
+            gains = gains.with_values(name, {key: value})
+        except ParameterError as exc:
+            raise ParameterError(f"{option} {text!r}: {exc}") from None
     return gains
 
 

@@ -56,7 +56,12 @@ def given_over_stored(given: Mapping, stored: Mapping | None) -> dict:
 
 
 def check_continues(
-    out: Path, stored: Mapping, wanted: Mapping, *, budget: str | None = None
+    out: Path,
+    stored: Mapping,
+    wanted: Mapping,
+    *,
+    budget: str | None = None,
+    options: Mapping[str, str] | None = None,
 ) -> None:
     """Refuse to resume the study in ``out`` with arguments that do not continue it.
 
@@ -71,6 +76,9 @@ def check_continues(
     budget : str, optional
         The key of the budget (a whole number) that may grow but not shrink; every other
         key must be equal.
+    options : mapping, optional
+        The command-line option of each key (``{"max_evals": "--evals"}``), named beside
+        the key in the message, so that it names what the user typed.
 
     Raises
     ------
@@ -78,11 +86,16 @@ def check_continues(
         Naming every differing field with its value on disk and the value given, or the
         budget that would shrink.
     """
+    options = options or {}
+
+    def name(key: str) -> str:
+        return f"{key} ({options[key]})" if key in options else key
+
     keys = sorted((set(stored) | set(wanted)) - {budget})
     diff = [k for k in keys if stored.get(k) != wanted.get(k)]
     if diff:
         details = "; ".join(
-            f"{k}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
+            f"{name(k)}: on disk {stored.get(k)!r}, given {wanted.get(k)!r}" for k in diff
         )
         raise ParameterError(
             f"cannot resume {str(out)!r}: the arguments differ from the study on disk "
@@ -90,6 +103,6 @@ def check_continues(
         )
     if budget is not None and wanted[budget] < stored[budget]:
         raise ParameterError(
-            f"cannot resume {str(out)!r} with {budget} = {wanted[budget]}: the study on disk "
-            f"has {budget} = {stored[budget]}, and a study can grow but not shrink"
+            f"cannot resume {str(out)!r} with {name(budget)} = {wanted[budget]}: the study "
+            f"on disk has {budget} = {stored[budget]}, and a study can grow but not shrink"
         )

@@ -23,8 +23,14 @@ gains against the paper's (``k = 35 1/s``, ``T = 0.015 s``, ``X^-1 = 0.0345``).
 
 With ``out`` every evaluation is appended to ``evaluations.jsonl`` as it finishes; with
 ``resume`` those are read back and reused, so an interrupted search replays (the optimiser
-is deterministic) to where it stopped without simulating again, then continues. The
-study's arguments are checked against ``tune.json``'s.
+is deterministic) to where it stopped without simulating again, then continues. Resuming
+follows the rule of every resumable study (:mod:`mwip.studies._resume`): the arguments
+must equal ``tune.json``'s, each differing one named, except the budget ``max_evals``,
+which may grow (the search goes on from where the smaller budget stopped it: the first
+evaluations of a larger budget are those of the smaller one) but not shrink. The folder
+holds an ``INCOMPLETE`` file from before ``tune.json`` is rewritten until
+``summary.txt``, ``best.toml`` and ``tune.json`` hold the result of its arguments; the
+protocol is written beside them as ``protocol.toml``.
 """
 
 from __future__ import annotations
@@ -38,19 +44,29 @@ from typing import Any
 
 import numpy as np
 
-from mwip._files import write_file
+from mwip._files import mark_complete, mark_incomplete, write_file
 from mwip._validate import real_number, whole_number
 from mwip.control import DSC, DSCNDO, PAPER_X_INV, DSCGains
 from mwip.control.gains import ControllerGains, DSCSettings
-from mwip.errors import OutputExistsError, ParameterError
+from mwip.errors import ParameterError
 from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.studies._resume import check_continues, holds_a_study
+from mwip.studies.montecarlo.draws import DRAW_RANGES, PAYLOAD_HEIGHT, PAYLOAD_MASS
+from mwip.studies.montecarlo.spec import ADDED_KEYS
 
 __all__ = ["Objective", "TuneSpec", "TuneResult", "Evaluation", "tune", "best_evaluation",
-           "PENALTY", "TUNABLE_CONTROLLERS"]  # fmt: skip
+           "stored_arguments", "PENALTY", "TUNABLE_CONTROLLERS", "RESUME_OPTIONS"]  # fmt: skip
 
 PENALTY = 1.0e6
 TUNABLE_CONTROLLERS = ("dsc", "dscndo")
 _NAMES = ("k11", "k12", "k21", "k22", "T11", "T12")
+#: The ``mwip tune`` option of each key of ``tune.json``'s arguments, named when a resume
+#: is refused.
+RESUME_OPTIONS = {"controller": "--controller", "objective": "--objective", "n": "--n",
+                  "n_holdout": "--holdout", "seed": "--seed", "protocol": "--scenario",
+                  "gains": "--scenario", "start": "--start", "max_evals": "--evals",
+                  "design_limits": "--design-limits",
+                  **{r.key: r.option for r in DRAW_RANGES}}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -262,6 +278,8 @@ class TuneSpec:
         Population seed; the search itself is deterministic.
     perturb, slope_range : float
         As in :class:`mwip.studies.montecarlo.MonteCarloSpec` (slope range in degrees).
+    payload_mass, payload_height : (float, float)
+        As in :class:`mwip.studies.montecarlo.MonteCarloSpec` (kg, m).
     protocol : Protocol
         Default the paper's; its ``[robot]`` is the base robot, its gains the start.
     start : ControllerGains
@@ -285,6 +303,8 @@ class TuneSpec:
     start: ControllerGains | None = None
     max_evals: int = 60
     design_limits: bool = False
+    payload_mass: tuple[float, float] = PAYLOAD_MASS  # kg
+    payload_height: tuple[float, float] = PAYLOAD_HEIGHT  # m
 
     def __post_init__(self) -> None:
         if self.controller not in TUNABLE_CONTROLLERS:
@@ -301,9 +321,9 @@ class TuneSpec:
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
-        population = self.population(self.seed, self.n)  # validates perturb and slope_range
-        object.__setattr__(self, "perturb", population.perturb)
-        object.__setattr__(self, "slope_range", population.slope_range)
+        population = self.population(self.seed, self.n)  # validates the ranges of the draw
+        for r in DRAW_RANGES:
+            object.__setattr__(self, r.field, getattr(population, r.field))
 
     def population(self, seed: int, n: int, controllers=("dscndo",)):
         """Return the Monte Carlo study of ``n`` robots drawn with ``seed``.
@@ -321,13 +341,13 @@ class TuneSpec:
         Returns
         -------
         MonteCarloSpec
-            With this search's perturbation, slope range and protocol.
+            With this search's ranges of the draw and protocol.
         """
         from mwip.studies.montecarlo import MonteCarloSpec
 
-        return MonteCarloSpec(n=n, controllers=controllers, perturb=self.perturb,
-                              slope_range=self.slope_range, seed=seed,
-                              protocol=self.protocol)  # fmt: skip
+        ranges = {r.field: getattr(self, r.field) for r in DRAW_RANGES}
+        return MonteCarloSpec(n=n, controllers=controllers, seed=seed, protocol=self.protocol,
+                              **ranges)  # fmt: skip
 
     @property
     def start_settings(self) -> DSCSettings:
@@ -335,10 +355,14 @@ class TuneSpec:
         return (self.start or self.protocol.controllers).get(self.controller) or DSCSettings()
 
     def identity(self) -> dict:
-        """Return the arguments that ``tune.json`` stores (JSON-ready; checked on resume)."""
+        """Return the arguments that ``tune.json`` stores (JSON-ready; checked on resume).
+
+        The ranges of the draw are keyed as in a Monte Carlo study's ``study.json``.
+        """
+        population = self.population(self.seed, self.n).identity()
+        ranges = {k: population[k] for k in ("perturb", "slope_range_deg", *ADDED_KEYS)}
         return {"controller": self.controller, "objective": asdict(self.objective),
-                "n": self.n, "n_holdout": self.n_holdout, "seed": self.seed,
-                "perturb": self.perturb, "slope_range_deg": self.slope_range,
+                "n": self.n, "n_holdout": self.n_holdout, "seed": self.seed, **ranges,
                 "protocol": repr(self.protocol), "gains": self.protocol.controllers.as_dict(),
                 "start": self.start_settings.as_dict(), "max_evals": self.max_evals,
                 "design_limits": self.design_limits}  # fmt: skip
@@ -414,7 +438,7 @@ def tune(
     cache: dict[str, Evaluation] = {}
     journal = None
     if out is not None:
-        journal = _open_folder(Path(out), args, resume, cache)
+        journal = _open_folder(Path(out), args, resume, cache, protocol)
 
     def run_on(settings, population_seed, runs):
         return _evaluate(spec, settings, nominal, population_seed, runs, workers)
@@ -469,6 +493,7 @@ def tune(
                         holdout_paper, spec.n_holdout)  # fmt: skip
     if out is not None:
         _write_result(Path(out), args, result, protocol)
+        mark_complete(out)
     return result
 
 
@@ -492,21 +517,58 @@ def _simplex(v0: np.ndarray) -> np.ndarray:
     return np.vstack([v0] + [v0 + 0.5 * np.eye(len(v0))[i] for i in range(len(v0))])
 
 
-def _open_folder(out: Path, args: dict, resume: bool, cache: dict) -> Path:
+def _stored(out: Path) -> dict:
+    """Return the arguments of the search in ``out`` (``tune.json``), checked to be a dict.
+
+    A ``tune.json`` written before the payload ranges were arguments is read with the
+    ranges those searches drew (:data:`mwip.studies.montecarlo.spec.ADDED_KEYS`).
+    """
+    manifest = out / "tune.json"
+    try:
+        stored = json.loads(manifest.read_text(encoding="utf-8"))["arguments"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ParameterError(f"{manifest}: not a tuning run ({exc})") from None
+    if not isinstance(stored, dict):
+        raise ParameterError(f"{manifest}: not a tuning run ('arguments' is not an object)")
+    return {**ADDED_KEYS, **stored}
+
+
+def stored_arguments(out: str | Path) -> dict:
+    """Return the :class:`TuneSpec` arguments that the search in folder ``out`` stores.
+
+    Parameters
+    ----------
+    out : path
+        The search's folder (its ``tune.json``).
+
+    Returns
+    -------
+    dict
+        Every argument stored by value, keyed as the spec's fields (the protocol is the
+        folder's ``protocol.toml``); a bad ``tune.json`` raises
+        :class:`~mwip.errors.ParameterError` naming the file.
+    """
+    path = Path(out) / "tune.json"
+    stored = _stored(Path(out))
+    try:
+        controller = stored["controller"]
+        start = ControllerGains(**{controller: _settings(stored["start"])})
+        ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
+        return {"controller": controller, "objective": Objective(**stored["objective"]),
+                "n": stored["n"], "n_holdout": stored["n_holdout"], "seed": stored["seed"],
+                **ranges, "start": start, "max_evals": stored["max_evals"],
+                "design_limits": stored["design_limits"]}  # fmt: skip
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ParameterError(f"{path}: not a tuning run's arguments ({exc})") from None
+
+
+def _open_folder(out: Path, args: dict, resume: bool, cache: dict, protocol: Protocol) -> Path:
     journal = out / "evaluations.jsonl"
     manifest = out / "tune.json"
     if out.exists() and any(out.iterdir()):
         if not resume:
-            raise OutputExistsError(f"{str(out)!r} holds a tuning run; pass --resume to "
-                                    "continue it, or choose another --out")  # fmt: skip
-        try:
-            stored = json.loads(manifest.read_text(encoding="utf-8"))["arguments"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ParameterError(f"{manifest}: not a tuning run ({exc})") from None
-        diff = sorted(k for k in set(stored) | set(args) if stored.get(k) != args.get(k))
-        if diff:
-            raise ParameterError(f"cannot resume {str(out)!r}: the arguments differ from the "
-                                 f"run on disk ({', '.join(diff)})")  # fmt: skip
+            raise holds_a_study(out)
+        check_continues(out, _stored(out), args, budget="max_evals", options=RESUME_OPTIONS)
         if journal.exists():
             for line in journal.read_text(encoding="utf-8").splitlines():
                 try:
@@ -516,7 +578,14 @@ def _open_folder(out: Path, args: dict, resume: bool, cache: dict) -> Path:
                 cache[_key(e.settings)] = e
     else:
         out.mkdir(parents=True, exist_ok=True)
+    mark_incomplete(
+        out,
+        f"This search of {args['max_evals']} evaluations (tune.json) is not finished: its "
+        "evaluations so far are saved in evaluations.jsonl; summary.txt and best.toml, if "
+        f"present, are from an earlier state.\nContinue it: mwip tune --out {out} --resume",
+    )
     write_file(manifest, json.dumps({"arguments": args}, indent=2) + "\n")
+    write_file(out / "protocol.toml", protocol.to_toml())
     return journal
 
 

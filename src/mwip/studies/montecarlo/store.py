@@ -34,15 +34,21 @@ import numpy as np
 from mwip._files import check_subfolder, is_incomplete, mark_incomplete, write_file
 from mwip.errors import OutputExistsError, ParameterError
 from mwip.studies._resume import check_continues, holds_a_study
+from mwip.studies.montecarlo.draws import DRAW_RANGES
 from mwip.studies.montecarlo.spec import FORMATS, MonteCarloSpec, load_manifest, study_gains
 from mwip.studies.montecarlo.table import MonteCarloTable, have_pyarrow, read_table
 
 __all__ = ["check_format", "prepare_folder", "finished_chunks", "missing_tasks", "read_chunk",
-           "chunk_name", "saved_run_count", "LOCK"]  # fmt: skip
+           "chunk_name", "saved_run_count", "LOCK", "RESUME_OPTIONS"]  # fmt: skip
 
 _CHUNK_RE = re.compile(r"^runs-(\d{7,})-(\d{7,})-([0-9a-f]{12})\.(parquet|csv)$")
 #: The folder's lock file.
 LOCK = ".lock"
+#: The ``mwip montecarlo`` option of each key of the study's identity, named when a resume
+#: is refused.
+RESUME_OPTIONS = {"n": "--n", "controllers": "--controllers", "seed": "--seed",
+                  "protocol": "--scenario", "gains": "--gain", "controller_defs": "--controllers",
+                  **{r.key: r.option for r in DRAW_RANGES}}  # fmt: skip
 
 
 def check_format(fmt: str) -> None:
@@ -245,7 +251,8 @@ def _check_stored(out: Path, manifest_path: Path, spec: MonteCarloSpec, fmt: str
     """Return the format of the study on disk, after checking that ``spec`` continues it."""
     manifest = load_manifest(manifest_path)
     check_continues(out, manifest["study"] | {"n": manifest["n"]},
-                    spec.identity() | {"n": spec.n}, budget="n")  # fmt: skip
+                    spec.identity() | {"n": spec.n}, budget="n",
+                    options=RESUME_OPTIONS)  # fmt: skip
     stored_fmt = manifest["format"]
     if fmt not in ("auto", stored_fmt):
         raise ParameterError(f"cannot resume {str(out)!r} as {fmt}: its chunks are {stored_fmt}")
