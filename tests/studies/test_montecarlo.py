@@ -513,3 +513,139 @@ def test_losing_every_dask_worker_stops_the_study_with_its_runs_saved(tmp_path):
             mc.run(dsc_study(40, seed=1), execution=execution, out=out, progress=kill_workers)
     saved = mc.saved_run_count(out)
     assert 2 <= saved < 40
+
+
+# --- the ranges of the draw ------------------------------------------------------------
+
+DATA = Path(__file__).parent.parent / "data"
+
+
+def test_default_draws_equal_those_of_fixed_ranges():
+    """The draws before the ranges were arguments, stored (tests/data/...reference.csv).
+
+    Written by main at 3a59ca8 with draw_run(i, seed=3, perturb=0.2, slope_range=4.0),
+    runs 0-11: noise seed, payload, slope, every factor and plant parameter (repr floats).
+    """
+    lines = (DATA / "montecarlo_draws_reference.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    for line in lines[1:]:
+        row = dict(zip(head, line.split(","), strict=True))
+        d = mc.draw_run(int(row["run"]), seed=3, perturb=0.2, slope_range=4.0)
+        assert d.noise_seed == int(row["noise_seed"])
+        got = {
+            "payload_mass_kg": d.payload_mass,
+            "payload_height_m": d.payload_height,
+            "slope_deg": d.slope_deg,
+        } | {f"f_{n}": d.factors[n] for n in mc.PERTURBED}
+        got |= {f"plant_{n}": getattr(d.plant, n) for n in mc.PERTURBED}
+        assert {k: v.hex() for k, v in got.items()} == {
+            k: float(row[k]).hex() for k in got
+        }  # fmt: skip
+
+
+def test_explicit_default_ranges_are_the_same_study_bit_for_bit(tmp_path):
+    implicit = dsc_study(3, seed=2)
+    explicit = mc.MonteCarloSpec(n=3, controllers=("dsc",), seed=2, perturb=0.2,
+                                 slope_range=0.0, payload_mass=[0.0, 0.8],
+                                 payload_height=(0.1, 0.2))  # fmt: skip
+    assert explicit.identity() == implicit.identity()
+    assert explicit.digest() == implicit.digest()  # old folders' chunk names still match
+    assert mc.run(explicit, execution=on(1)).equals(mc.run(implicit, execution=on(1)))
+    mc.run(explicit, execution=on(1), out=tmp_path / "s", figure=False)
+    stored = mc.read_manifest(tmp_path / "s")
+    assert stored["payload_mass_kg"] == [0.0, 0.8] and stored["payload_height_m"] == [0.1, 0.2]
+
+
+def test_a_payload_range_moves_the_payload_alone():
+    base = mc.MonteCarloSpec(n=4, controllers=("dsc",), seed=5, slope_range=3.0)
+    fixed = replace(base, payload_mass=(0.3, 0.3), payload_height=(0.15, 0.25))
+    for i in range(4):
+        a, b = base.draw(i), fixed.draw(i)
+        assert b.payload_mass == 0.3 and 0.15 <= b.payload_height <= 0.25
+        # The same uniform numbers, landing in another range: noise, slope, factors kept.
+        assert (b.noise_seed, b.slope_deg, b.factors) == (a.noise_seed, a.slope_deg, a.factors)
+        assert b.payload_height - 0.15 == pytest.approx(a.payload_height - 0.10)
+    assert fixed.identity()["payload_mass_kg"] == [0.3, 0.3]
+    assert fixed.digest() != base.digest()
+    none = replace(base, payload_mass=(0.0, 0.0)).draw(1)
+    assert none.plant.mb == pytest.approx(CHASSIS.mass * none.factors["mb"])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"payload_mass": (0.5, 0.1)}, r"payload_mass = \(0\.5, 0\.1\): must be \[LO, HI\] "
+                                       r"with 0 <= LO <= HI <= 1000 kg"),
+        ({"payload_mass": (-0.1, 0.1)}, r"payload_mass = \(-0\.1, 0\.1\)"),
+        ({"payload_mass": 0.5}, r"payload_mass = 0\.5: must be two numbers"),
+        ({"payload_height": (0.1, float("nan"))}, r"payload_height = .*two finite numbers"),
+        ({"payload_height": (0.1, 11.0)}, r"HI <= 10 m"),
+    ],
+)  # fmt: skip
+def test_bad_draw_ranges_are_named_with_what_is_allowed(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        mc.MonteCarloSpec(n=2, **kwargs)
+
+
+def test_ranges_that_can_draw_an_implausible_robot_are_refused_before_any_run():
+    from mwip.sim.protocol import protocol_from_dict
+
+    heavy = protocol_from_dict({"robot": {"mb": 8000.0}})
+    mc.MonteCarloSpec(n=2, protocol=heavy, payload_mass=(0.0, 200.0))  # 9800 kg at most
+    with pytest.raises(
+        ValueError,
+        match=r"perturb = 0\.2, payload_mass = \[0\.0, 1000\.0\] kg"
+        r".*can be implausible \(RobotParams\.mb = 10600\.0",
+    ):
+        mc.MonteCarloSpec(n=2, protocol=heavy, payload_mass=(0.0, 1000.0))
+
+
+def test_a_scenario_files_montecarlo_table_sets_the_ranges(tmp_path):
+    from mwip.sim.protocol import load_protocol
+    from mwip.studies.montecarlo.draws import ranges_from_scenario
+
+    path = tmp_path / "s.toml"
+    path.write_text("[montecarlo]\nperturb = 0.1\npayload_mass_kg = [0.2, 0.4]\n")
+    assert ranges_from_scenario(path) == {"perturb": 0.1, "payload_mass": (0.2, 0.4)}
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    assert load_protocol(path) == load_protocol(empty)  # the table is the study's alone
+    path.write_text("[montecarlo]\npayload_height_m = [0.3, 0.1]\n")
+    with pytest.raises(ValueError, match=r"s\.toml \[montecarlo\] payload_height_m = \[0\.3, "):
+        ranges_from_scenario(path)
+    path.write_text("[montecarlo]\npayload_kg = [0.3, 0.1]\n")
+    with pytest.raises(ValueError, match=r"unknown key\(s\) 'payload_kg'; allowed: perturb"):
+        ranges_from_scenario(path)
+    path.write_text("montecarlo = 3\n")
+    with pytest.raises(ValueError, match=r"\[montecarlo\] must be a table"):
+        load_protocol(path)
+
+
+def test_a_study_json_written_before_the_payload_ranges_resumes(tmp_path):
+    import json
+
+    out = tmp_path / "s"
+    mc.run(dsc_study(2, seed=1), execution=on(1), out=out, figure=False)
+    manifest = json.loads((out / "study.json").read_text())
+    for key in ("payload_mass_kg", "payload_height_m"):
+        del manifest["study"][key]
+    (out / "study.json").write_text(json.dumps(manifest))
+    grown = mc.run(dsc_study(3, seed=1), execution=on(1), out=out, resume=True, figure=False)
+    assert grown.equals(mc.run(dsc_study(3, seed=1), execution=on(1)))
+    with pytest.raises(
+        ValueError,
+        match=r"payload_mass_kg \(--payload-mass\): on disk "
+        r"\[0\.0, 0\.8\], given \[0\.0, 0\.5\]",
+    ):
+        mc.run(replace(dsc_study(3, seed=1), payload_mass=(0.0, 0.5)), out=out, resume=True)
+
+
+def test_the_table_of_an_unfinished_folder_is_not_read_as_the_study(tmp_path):
+    out = tmp_path / "s"
+    mc.run(dsc_study(2), execution=on(1), out=out, figure=False)
+    assert not (out / "INCOMPLETE").exists() and len(mc.read_table(out)) == 2
+    (out / "INCOMPLETE").write_text("partial\n")
+    with pytest.raises(ValueError, match="not finished .*INCOMPLETE.* --resume"):
+        mc.read_table(out)
+    assert len(mc.read_table(out / "runs.parquet" if (out / "runs.parquet").exists()
+                             else out / "runs.csv")) == 2  # fmt: skip

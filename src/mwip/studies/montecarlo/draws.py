@@ -327,7 +327,7 @@ def check_payload(
     payload_mass: tuple[float, float],
     payload_height: tuple[float, float],
 ) -> None:
-    """Refuse payload ranges that could give a drawn robot outside RobotParams's ranges.
+    """Refuse ranges of the draw that could give a robot outside RobotParams's ranges.
 
     The corners of the draw (every factor at ``1 - p`` or at ``1 + p``, the heaviest
     payload at the lowest and the highest height) are built; the payload moves the body's
@@ -357,6 +357,7 @@ def check_payload(
                 _plant(ref, chassis, wheel, payload_mass[1], height)
             except ParameterError as exc:
                 raise ParameterError(
-                    f"payload_mass = {list(payload_mass)!r} kg at payload_height = "
-                    f"{list(payload_height)!r} m: a drawn robot would be implausible ({exc})"
+                    f"perturb = {perturb!r}, payload_mass = {list(payload_mass)!r} kg, "
+                    f"payload_height = {list(payload_height)!r} m: the draws around this "
+                    f"robot can be implausible ({exc}); narrow the ranges"
                 ) from None
