@@ -21,7 +21,6 @@ from mwip.plant.params import RobotParams
 from mwip.sim.protocol import Protocol
 from mwip.sim.scenario import EstimatorModel
 from mwip.sim.slots import STATUS_COMPLETED
-from mwip.studies.montecarlo.draws import PAYLOAD_HEIGHT, PAYLOAD_MASS
 from mwip.studies.montecarlo.spec import MonteCarloSpec
 from mwip.studies.montecarlo.table import MonteCarloTable
 
@@ -225,8 +224,9 @@ def summary_markdown(table: MonteCarloTable) -> str:
             f"physical parameter but g scaled by an independent factor in "
             f"[{1 - spec.perturb:g}, {1 + spec.perturb:g}] (the body's on the chassis; "
             "physically impossible inertias redrawn), a point payload of "
-            f"{PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg at {PAYLOAD_HEIGHT[0]:g}-"
-            f"{PAYLOAD_HEIGHT[1]:g} m above the axle, slope uniform in {slope}, facing uphill. "
+            f"{spec.payload_mass[0]:g}-{spec.payload_mass[1]:g} kg at {spec.payload_height[0]:g}-"
+            f"{spec.payload_height[1]:g} m above the axle, slope uniform in {slope}, facing "
+            "uphill. "
             f"Built-in controllers designed on {_nominal_words(spec)}; {_factory_words(spec)}"
             "Protocol: "
             f"{pr.duration:g} s, Ts = {1e3 * pr.sampling_period:g} ms, RK4 substep "
@@ -269,6 +269,6 @@ def distributions_title(spec: MonteCarloSpec | None) -> str | None:
     slope = f"slope \u00b1{spec.slope_range:g} deg" if spec.slope_range > 0 else "flat"
     return (
         f"Monte Carlo: {spec.n} robots, parameters x [{1 - spec.perturb:g}, "
-        f"{1 + spec.perturb:g}], payload {PAYLOAD_MASS[0]:g}-{PAYLOAD_MASS[1]:g} kg, "
+        f"{1 + spec.perturb:g}], payload {spec.payload_mass[0]:g}-{spec.payload_mass[1]:g} kg, "
         f"{slope}, seed {spec.seed}"
     )
