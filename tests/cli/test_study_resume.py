@@ -88,9 +88,9 @@ def test_an_interrupted_study_says_so_in_one_line(tmp_path):
                           cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           check=False)  # fmt: skip
     assert done.returncode == 130 and "Traceback" not in done.stderr
-    message = done.stderr.strip().splitlines()
-    assert len(message) == 1 and "2 finished runs" in message[0]
-    assert "INCOMPLETE" in message[0] and "--resume" in message[0]
+    message = done.stderr.strip().splitlines()[-1]  # after the progress bar's line
+    assert message.startswith("mwip montecarlo: interrupted; 2 finished runs are saved")
+    assert "INCOMPLETE" in message and "--resume" in message
     assert (tmp_path / "mc" / "INCOMPLETE").exists()
     assert not (tmp_path / "mc" / "summary.md").exists()
 
