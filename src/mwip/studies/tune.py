@@ -552,7 +552,8 @@ def stored_arguments(out: str | Path) -> dict:
     stored = _stored(Path(out))
     try:
         controller = stored["controller"]
-        start = ControllerGains(**{controller: _settings(stored["start"])})
+        settings: dict[str, Any] = {controller: _settings(stored["start"])}
+        start = ControllerGains(**settings)
         ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
         return {"controller": controller, "objective": Objective(**stored["objective"]),
                 "n": stored["n"], "n_holdout": stored["n_holdout"], "seed": stored["seed"],

@@ -29,6 +29,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mwip._validate import whole_number
 from mwip._version import VERSION
@@ -135,7 +136,7 @@ class MonteCarloSpec:
         controller object by a hash of its configuration; a Python controller or factory
         by its name alone (resume trusts that the same name computes the same thing).
         """
-        ident = {"controllers": list(self.controllers)}
+        ident: dict[str, Any] = {"controllers": list(self.controllers)}
         ident |= {r.key: _json(getattr(self, r.field)) for r in DRAW_RANGES}
         ident |= {
             "seed": self.seed,
