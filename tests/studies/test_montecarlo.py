@@ -207,6 +207,7 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
     digest = SPEC.digest()
     assert chunks[0].name == f"runs-0000000-0000004-{digest}{chunks[0].suffix}"
     assert not list(out.glob("runs.*"))
+    assert "study of 10 runs" in (out / "INCOMPLETE").read_text()
     stamp = chunks[0].stat().st_mtime_ns
 
     calls = []
@@ -219,9 +220,10 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path, reference_table):
     assert names == ["runs-0000000-0000004", "runs-0000004-0000006", "runs-0000006-0000008",
                      "runs-0000008-0000010"]  # fmt: skip
     assert mc.read_table(out).equals(reference_table)
+    assert not (out / "INCOMPLETE").exists()
 
     # A resumed study must be the same study; and a study folder is not overwritten.
-    with pytest.raises(ValueError, match=r"perturb: on disk 0\.2, given 0\.3"):
+    with pytest.raises(ValueError, match=r"perturb \(--perturb\): on disk 0\.2, given 0\.3"):
         mc.run(replace(SPEC, perturb=0.3), out=out, resume=True)
     with pytest.raises(OutputExistsError, match="--resume"):
         mc.run(SPEC, out=out)
