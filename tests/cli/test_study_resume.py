@@ -150,6 +150,16 @@ def test_bad_ranges_are_one_line_naming_what_was_typed(tmp_path, args, words):
     assert snapshot(tmp_path) == before
 
 
+# mwip, with the first evaluation that is not in the journal interrupted (Ctrl-C).
+INTERRUPT_FIRST_NEW_EVALUATION = """
+import sys
+from mwip.studies import tune
+def evaluate(*args, **kwargs):
+    raise KeyboardInterrupt
+tune._evaluate = evaluate
+from mwip.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
 TUNE = ("tune", "--n", "1", "--holdout", "1", "--perturb", "0.1", "--seed", "1", "--workers",
         "1")  # fmt: skip
 
@@ -171,6 +181,16 @@ def test_tune_resumes_as_montecarlo_does_and_its_budget_grows(tmp_path):
                                  "tune")  # fmt: skip
         assert message.startswith("cannot resume 't'") and words in message, message
         assert snapshot(folder) == before
+    # Interrupted while it grows: the folder says so, its 2-evaluation report untouched.
+    cut = subprocess.run([sys.executable, "-c", INTERRUPT_FIRST_NEW_EVALUATION, "tune", "--out",
+                          "t", "--resume", "--evals", "3", "--workers", "1"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300, check=False)  # fmt: skip
+    assert cut.returncode == 130 and "Traceback" not in cut.stderr
+    last = cut.stderr.strip().splitlines()[-1]
+    assert last.startswith("mwip tune: interrupted; the evaluations so far are saved in t/")
+    assert "INCOMPLETE" in last and "mwip tune --out t --resume" in last
+    assert "search of 3 evaluations" in (folder / "INCOMPLETE").read_text()
+    assert (folder / "summary.txt").read_bytes() == before["summary.txt"]
     # No flag but --evals: the rest comes from the folder; the result is a fresh 3-run one.
     grown = run("tune", "--out", "t", "--resume", "--evals", "3", "--workers", "1", cwd=tmp_path)
     assert grown.returncode == 0, grown.stderr

@@ -222,8 +222,17 @@ def _cmd_tune(args) -> int:
         Path("results") / datetime.now().strftime("tune-%Y%m%d-%H%M%S")
     )  # fmt: skip
     spec = _tune_spec(args, out)
-    result = tune(spec, workers=args.workers, out=out, resume=args.resume,
-                  progress=Progress("tune"))  # fmt: skip
+    try:
+        result = tune(spec, workers=args.workers, out=out, resume=args.resume,
+                      progress=Progress("tune"))  # fmt: skip
+    except KeyboardInterrupt:
+        if not (out / "INCOMPLETE").exists():
+            print("\nmwip tune: interrupted before the search started", file=sys.stderr)
+        else:
+            print(f"\nmwip tune: interrupted; the evaluations so far are saved in {out}/, "
+                  "which says it is unfinished in its INCOMPLETE file. Continue with: "
+                  f"mwip tune --out {out} --resume", file=sys.stderr)  # fmt: skip
+        return 130
     print(result.to_text(), end="")
     written = ["tune.json", "summary.txt", "evaluations.jsonl"]
     if result.best is not None:
