@@ -3,7 +3,8 @@
 A study is a :class:`MonteCarloSpec` (validated, frozen): ``n`` robots drawn around the
 reference robot or the protocol's ``[robot]`` (:mod:`~mwip.studies.montecarlo.draws`:
 every parameter but g scaled by a factor in [1 - p, 1 + p), a payload, a slope, a noise
-seed, each run from its own random stream), the controllers, the seed and the protocol.
+seed, each run from its own random stream; every range an argument, :data:`DRAW_RANGES`),
+the controllers, the seed and the protocol.
 :func:`run` runs every controller on every drawn plant (the same draws for all) under the
 protocol (default :func:`mwip.paper_protocol`) with the run's own noise seed, and returns
 a :class:`MonteCarloTable`, one row per run and controller
@@ -33,7 +34,14 @@ With ``out``, finished chunks are written to the study folder as they arrive
 (:func:`plot_distributions`, drawn by :mod:`mwip.viz.figures`).
 """
 
-from mwip.studies.montecarlo.draws import PAYLOAD_HEIGHT, PAYLOAD_MASS, PERTURBED, RunDraw, draw_run
+from mwip.studies.montecarlo.draws import (
+    DRAW_RANGES,
+    PAYLOAD_HEIGHT,
+    PAYLOAD_MASS,
+    PERTURBED,
+    RunDraw,
+    draw_run,
+)
 from mwip.studies.montecarlo.execute import Execution
 from mwip.studies.montecarlo.spec import (
     DEFAULT_CONTROLLERS,
@@ -55,7 +63,8 @@ from mwip.studies.montecarlo.table import SCHEMA, MonteCarloTable, read_table
 
 __all__ = [
     "run", "MonteCarloSpec", "Execution",
-    "draw_run", "RunDraw", "PERTURBED", "PAYLOAD_MASS", "PAYLOAD_HEIGHT", "DEFAULT_CONTROLLERS",
+    "draw_run", "RunDraw", "PERTURBED", "PAYLOAD_MASS", "PAYLOAD_HEIGHT", "DRAW_RANGES",
+    "DEFAULT_CONTROLLERS",
     "MonteCarloTable", "SCHEMA", "read_table",
     "ControllerSummary", "SUMMARY_METRICS", "summarize", "summary_markdown",
     "summary_table_markdown", "plot_distributions",
