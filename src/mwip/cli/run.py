@@ -30,7 +30,8 @@ def add_simulate(sub) -> None:
     s.add_argument("--csv", metavar="FILE", help="write the samples as CSV (units in the header)")
     s.add_argument("--force", action="store_true", help="replace existing --csv/--plot/--log")
     s.add_argument("--record-every", type=int, default=1, metavar="K",
-                   help="keep every K-th sample (long runs; default 1)")  # fmt: skip
+                   help="keep every K-th sample in the CSV, plot and log (long runs; "
+                   "default 1); the metrics are over every sample")  # fmt: skip
     s.add_argument("--log", metavar="FILE.csv",
                    help="write an identification log (CSV + TOML beside it)")  # fmt: skip
     s.add_argument("--excite", choices=("prbs", "chirp"),

@@ -12,7 +12,8 @@ One sample of the loop, every ``sampling_period`` (Ts), in this order:
    the external torques at the RK4 stage times (a torque source, or the firmware's
    torque-to-duty conversion and DC motors, :func:`drive_period`; with sampling jitter
    over the pieces of the jittered period); the applied torque and the state are
-   carried, and the sample ends as completed, fallen (``|theta| > fall_angle``) or
+   carried, added to the run's metric sums (:func:`mwip.sim.metrics.accumulate_sample`),
+   and the sample ends as completed, fallen (``|theta| > fall_angle``) or
    diverged (non-finite state) (:func:`status_of`);
 4. the controller is told the applied torque.
 
@@ -85,6 +86,7 @@ from mwip.plant._kernels import (
     torque_to_duty,
 )
 from mwip.sim.inputs import LoopInputs
+from mwip.sim.metrics import accumulate_sample, accumulate_start
 from mwip.sim.scenario import AT_LIMIT
 from mwip.sim.slots import (
     A_MODE,
@@ -252,6 +254,7 @@ def sample_end(L, c, s, j, ur, ul, duty):
     c[K_UL] = ul
     for i in range(8):
         c[K_S + i] = s[i]
+    accumulate_sample(c, s, ur, ul, L.torque_limit)
     return s, ur, ul, status_of(L, s)
 
 
@@ -359,6 +362,7 @@ def loop_start(L, carry):
         carry[i] = 0.0
     for i in range(3):
         carry[K_BIAS + i] = L.imu[I_GBX + i]
+    accumulate_start(carry, s)
 
 
 @njit(cache=True)

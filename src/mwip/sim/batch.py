@@ -4,8 +4,8 @@
 sample written once) once per plant, in one compiled call that releases the GIL, and
 reduces each run to the metrics of :func:`mwip.sim.metrics.run_metrics` without handing
 trajectories back to Python. Threads can therefore run batches in parallel. The
-trajectories are bit-identical to :func:`mwip.simulate`'s; the RMS values agree with
-``run_metrics`` to round-off (numpy sums pairwise, this loop sums in order).
+trajectories are bit-identical to :func:`mwip.simulate`'s, and so are the metrics: both
+reduce the sums the loop accumulates on every sample (:mod:`mwip.sim.metrics`).
 :func:`run_batch_numba` is the same batch for a user's numba controller
 (:class:`mwip.control.numba_controller.NumbaController`).
 
@@ -23,7 +23,7 @@ from numba import njit
 from mwip.control._kernels import M_SIZE_TRACK, N_SIGNALS_ALL
 from mwip.plant._kernels import forward_speed
 from mwip.sim._kernels import loop_start, run_loop, run_loop_numba, with_run
-from mwip.sim.scenario import AT_LIMIT
+from mwip.sim.metrics import TOTALS_START, TOTALS_STOP, finish_metrics
 from mwip.sim.slots import (
     K_SIZE,
     METRIC_COLUMNS,
@@ -62,7 +62,7 @@ def _runs(R, L, params, step, reset, mem_size, out):
         else:
             n_done, status = run_loop_numba(run, params, step, reset, carry, mem, states, ys,
                                             us, sigs)  # fmt: skip
-        reduce_run(run, states, us, n_done, status, out[i])
+        reduce_run(run, carry, states, n_done, status, out[i])
 
 
 # The batch for the built-in controllers is cached on disk, the one for a user's numba
@@ -96,48 +96,27 @@ def run_batch_numba(R, L, step, reset, params, mem_size, out):
 
 
 @njit(cache=True, nogil=True)
-def reduce_run(run, states, us, n_done, status, o):
+def reduce_run(run, carry, states, n_done, status, o):
     """Reduce one run (``n_done`` samples, ``status``) to its metrics in the row ``o``.
 
-    The columns are :data:`METRIC_COLUMNS`, computed as
-    :func:`mwip.sim.metrics.run_metrics` computes them.
+    The columns are :data:`METRIC_COLUMNS`: the loop's metric sums in ``carry``
+    reduced by :func:`mwip.sim.metrics.finish_metrics` (what
+    :func:`mwip.sim.metrics.run_metrics` reports), and the end of ``states``.
     """
-    sq_tilt = 0.0
-    sq_yaw = 0.0
-    peak = 0.0
-    any_nan = False
-    for j in range(n_done + 1):
-        th = states[j, 1]
-        al = states[j, 2]
-        sq_tilt += th * th
-        sq_yaw += al * al
-        a = abs(th)
-        if a > peak:
-            peak = a
-        elif math.isnan(a):
-            any_nan = True
-    if any_nan:  # as numpy's max: a NaN anywhere makes it NaN
-        peak = math.nan
-    sq_u = 0.0
-    n_limit = 0
-    limit = run.torque_limit * AT_LIMIT  # as run_metrics counts it
-    for j in range(n_done):
-        ur = us[j, 0]
-        ul = us[j, 1]
-        sq_u += ur * ur + ul * ul
-        if abs(ur) >= limit or abs(ul) >= limit:
-            n_limit += 1
+    rms_tilt, rms_yaw, peak, rms_torque, saturation = finish_metrics(
+        carry[TOTALS_START:TOTALS_STOP]
+    )
     fin = states[n_done]
     o[O_STATUS] = status
-    o[O_RMS_TILT] = math.sqrt(sq_tilt / (n_done + 1))
-    o[O_RMS_YAW] = math.sqrt(sq_yaw / (n_done + 1))
+    o[O_RMS_TILT] = rms_tilt
+    o[O_RMS_YAW] = rms_yaw
     o[O_PEAK_TILT] = peak
-    o[O_RMS_TORQUE] = math.sqrt(sq_u / (2 * n_done)) if n_done > 0 else math.nan
+    o[O_RMS_TORQUE] = rms_torque
     o[O_FINAL_SPEED] = forward_speed(run.P, run.slope, fin[2], fin[3], fin[5])
     dx = states[n_done, 6] - states[0, 6]
     dy = states[n_done, 7] - states[0, 7]
     o[O_DISTANCE] = math.hypot(dx, dy)
-    o[O_SATURATION] = n_limit / n_done if n_done > 0 else 0.0
+    o[O_SATURATION] = saturation
     o[O_DURATION] = n_done * run.Ts
     if run.jitter.shape[0] > 0:  # the run (one window) ends at the jittered instant
         o[O_DURATION] += run.jitter[n_done]

@@ -48,6 +48,7 @@ from mwip.sim._kernels import (
     sample_start,
 )
 from mwip.sim.inputs import check_memory, windows
+from mwip.sim.metrics import TOTALS_START, TOTALS_STOP
 from mwip.sim.result import SimulationResult, status_message
 from mwip.sim.scenario import Scenario
 from mwip.sim.slots import (
@@ -109,7 +110,8 @@ def simulate(
         The plant, sensors and protocol; defaults to ``Scenario()`` (the reference robot).
     record_every : int
         Keep every k-th sample in the result (and the last one), for long soak runs whose
-        full record would not fit in memory. The run itself is the same.
+        full record would not fit in memory. The run itself is the same, and so are its
+        metrics (:func:`mwip.run_metrics`), which the loop accumulates on every sample.
     plant : str
         ``"mwip"`` (the model (1)-(4), compiled) or another engine registered in
         :data:`PLANTS` (:func:`register_plant`): ``"mujoco"`` is the robot in MuJoCo
@@ -199,6 +201,7 @@ def simulate(
         scenario=scenario,
         controller=str(name),
         aux=_aux_columns(aux_parts, scenario, carry),
+        totals=carry[TOTALS_START:TOTALS_STOP].copy(),
     )
 
 

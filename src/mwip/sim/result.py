@@ -31,6 +31,8 @@ class SimulationResult:
     true 8-state at those instants (see :mod:`mwip.plant.model`); ``measurement``, ``torque``
     (applied, after the actuator limit) and ``signals`` have one row per controller
     sample, at ``time[:-1]``. A run that ended early (fall, divergence) is shorter.
+    ``totals`` holds the sums the loop accumulated on every sample for the run's metrics
+    (:mod:`mwip.sim.metrics`; None from an engine that records every sample instead).
     """
 
     time: np.ndarray
@@ -43,6 +45,7 @@ class SimulationResult:
     scenario: Scenario
     controller: str
     aux: dict[str, np.ndarray] = field(default_factory=dict)
+    totals: np.ndarray | None = None
 
     units = {
         "psi": "rad", "theta": "rad", "alpha": "rad", "psi_dot": "rad/s",

@@ -121,6 +121,14 @@ CARRY = (
     ("obs_r", 9),  # wheel-speed observer states (angle, rate, acceleration, covariance)
     ("obs_l", 9),
     ("e", 4),  # energy accumulators: electrical, copper, friction, mechanical (J)
+    # The run's metric accumulators, over every sample whatever is recorded
+    # (mwip.sim.metrics: accumulate_start, accumulate_sample, finish_metrics).
+    ("sum_tilt_sq", 1),  # sum of theta^2 over the sampling instants and the end (rad^2)
+    ("sum_yaw_sq", 1),  # sum of alpha^2, the same instants (rad^2)
+    ("peak_tilt", 1),  # max |theta| over them (rad; NaN once theta was NaN)
+    ("sum_torque_sq", 1),  # sum of u_r^2 + u_l^2 of the applied torques (N^2 m^2)
+    ("n_at_limit", 1),  # controller samples with a wheel at the actuator limit
+    ("n_samples", 1),  # controller samples taken
 )
 _carry = _define("carried state", "K_", layout("K_", CARRY))
 
