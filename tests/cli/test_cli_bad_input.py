@@ -33,6 +33,10 @@ LONG = "[protocol]\nduration = 1e6\n[robot]\nmb = 1.5\n"
 HUGE = "[protocol]\nduration = 1e308\n[robot]\nmb = 1.5\n"
 FINE = "[protocol]\nsubstep = 1e-9\n[robot]\nmb = 1.5\n"
 NOMINAL_HUGE = "[robot]\n[nominal]\nmb = 1e200\n"
+FAST = ("[command]\ntime_s = [0.0, 1.0]\nspeed_m_per_s = [0.0, 1e9]\n"
+        "yaw_rate_rad_per_s = [0.0, 0.0]\n")
+SPIN = ("[command]\ntime_s = [0.0, 1.0, 2.0]\nspeed_m_per_s = [0.0, 0.0, 0.0]\n"
+        "yaw_rate_rad_per_s = [0.0, 1.0, -1e4]\n[robot]\nmb = 1.5\n")
 SIM = ("simulate", "--case", "custom", "--controller", "dscndo", "--scenario")
 
 # (id, set-up of the working folder returning the arguments, words the error must hold)
@@ -45,6 +49,11 @@ CASES = [
      "sampling periods"),
     ("sim-substep-1e-9", lambda t: (*SIM, scenario(t, FINE)),
      "RK4 substeps"),
+    ("sim-command-speed-1e9", lambda t: ("simulate", "--case", "case0", "--controller",
+                                          "dscndo-drive", "--scenario", scenario(t, FAST)),
+     "command.speed_m_per_s[1] = 1000000000.0 m/s: must be within [-18.75, 18.75] m/s"),
+    ("sim-command-yaw-1e4", lambda t: (*SIM, scenario(t, SPIN)),
+     "command.yaw_rate_rad_per_s[2] = -10000.0 rad/s: must be within [-208.3, 208.3] rad/s"),
     ("sim-r-tiny", lambda t: (*SIM, scenario(t, "[robot]\nr = 1e-300\n")), "RobotParams.r"),
     ("sim-huge-body", lambda t: (*SIM, scenario(t, "[robot]\nmb = 1e308\nl = 1e308\n")),
      "plausible range"),

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
+import mwip
 from mwip import simulate
 from mwip.control import DSCNDO, LQR
 from mwip.errors import ParameterError, ScenarioFileError
 from mwip.sim.inputs import loop_inputs
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.protocol import paper_protocol, protocol_from_dict
+from mwip.sim.protocol import asbuilt_protocol, paper_protocol, protocol_from_dict
 from mwip.sim.scenario import Scenario
 
 RAMP = CommandProfile((0.0, 1.0, 3.0, 3.0, 4.0), (0.0, 0.5, 0.5, 0.2, 0.2),
@@ -128,3 +131,35 @@ def test_python_controllers_and_the_command():
     seen = np.array(c.seen)
     t = np.arange(len(seen)) * sc.sampling_period
     np.testing.assert_array_equal(seen, RAMP.sample(t))
+
+
+def test_commands_beyond_the_robots_reach_are_refused():
+    from mwip.sim.profiles import command_bounds
+
+    params = mwip.CASES["case0"].plant
+    b = command_bounds(params, 1.5)
+    # (1) in steady motion: u = (Dw + Db) v / r per wheel driving straight, and
+    # u = (b/r)(Dw + Db) alpha' per wheel turning in place.
+    friction = params.Dw + params.Db
+    assert b.speed_m_per_s == pytest.approx(params.r * 1.5 / friction, rel=1e-15)
+    assert b.yaw_rate_rad_per_s == pytest.approx(params.r * 1.5 / (params.b * friction),
+                                                 rel=1e-15)  # fmt: skip
+    # Downhill gravity helps: the bound grows with the slope, never shrinks.
+    assert command_bounds(params, 1.5, slope=0.1).speed_m_per_s > b.speed_m_per_s
+    # Motors: the no-load speed over the gear bounds the wheels.
+    motor = asbuilt_protocol().motor
+    m = command_bounds(params.replace(gear_ratio=30.0), 1.5, motor=motor)
+    no_load = motor.supply_voltage / motor.back_emf_constant / 30.0
+    assert m.speed_m_per_s == pytest.approx(params.r * no_load, rel=1e-15)
+    assert "no-load" in m.speed_why
+    fast = CommandProfile((0.0, 1.0), (0.0, 1e9), (0.0, 0.0))
+    with pytest.raises(ParameterError,
+                       match=r"Scenario.command.speed_m_per_s\[1\] = 1000000000.0 m/s: must be "
+                       r"within \[-18.75, 18.75\] m/s, the steady speed"):  # fmt: skip
+        Scenario(params=params, command=fast)
+    spin = CommandProfile((0.0,), (0.0,), (-300.0,))
+    with pytest.raises(ParameterError, match=r"yaw_rate_rad_per_s\[0\] = -300.0 rad/s"):
+        Scenario(params=params, command=spin)
+    # At the bound is allowed; no torque limit and no motor: any finite command.
+    Scenario(params=params, command=CommandProfile((0.0,), (18.75,), (0.0,)))
+    Scenario(params=params, torque_limit=math.inf, command=fast)

@@ -8,18 +8,25 @@ same time are a step: the value jumps there (the later knot holds from that time
 The sampled loop hands the profile's value at each sampling instant ``t = k Ts`` to the
 controller (:func:`mwip.sim.inputs.loop_inputs`); position hold is the profile that is
 zero everywhere (:meth:`CommandProfile.hold`).
+
+A command must be one the robot can reach: :func:`command_bounds` derives, from the
+equations of motion (1), the fastest steady forward speed and yaw rate, and
+:class:`~mwip.sim.scenario.Scenario` refuses a command beyond them.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from mwip._validate import real_number
 from mwip.errors import ParameterError
+from mwip.plant.motor import MotorParams
+from mwip.plant.params import RobotParams
 
-__all__ = ["CommandProfile", "COMMAND_NAMES"]
+__all__ = ["CommandProfile", "COMMAND_NAMES", "CommandBounds", "command_bounds"]
 
 #: Components of a sampled command row, in order.
 COMMAND_NAMES = ("v_d", "omega_d")
@@ -175,3 +182,125 @@ class CommandProfile:
     def end_time(self) -> float:
         """Time of the last knot (s)."""
         return self.time_s[-1]
+
+    def check_within(self, bounds: CommandBounds, where: str = "CommandProfile") -> None:
+        """Refuse a knot whose speed or yaw rate the robot cannot reach.
+
+        Parameters
+        ----------
+        bounds : CommandBounds
+            The robot's reachable speed and yaw rate (:func:`command_bounds`).
+        where : str
+            What the profile is, for the error (``"Scenario.command"``).
+
+        Raises
+        ------
+        ParameterError
+            Naming the knot, its value, the allowed range and why.
+        """
+        for name, limit, unit, why in (
+            ("speed_m_per_s", bounds.speed_m_per_s, "m/s", bounds.speed_why),
+            ("yaw_rate_rad_per_s", bounds.yaw_rate_rad_per_s, "rad/s", bounds.yaw_rate_why),
+        ):
+            for i, value in enumerate(getattr(self, name)):
+                if abs(value) > limit:
+                    raise ParameterError(
+                        f"{where}.{name}[{i}] = {value!r} {unit}: must be within "
+                        f"[-{limit:.4g}, {limit:.4g}] {unit}, {why}"
+                    )
+
+
+@dataclass(frozen=True)
+class CommandBounds:
+    """The fastest steady forward speed and yaw rate a robot can reach, and why.
+
+    Parameters
+    ----------
+    speed_m_per_s : float
+        Bound on ``|v_d|`` (m/s; inf: none).
+    yaw_rate_rad_per_s : float
+        Bound on ``|omega_d|`` (rad/s; inf: none).
+    speed_why : str
+        What sets the speed bound, for an error message.
+    yaw_rate_why : str
+        What sets the yaw-rate bound.
+    """
+
+    speed_m_per_s: float
+    yaw_rate_rad_per_s: float
+    speed_why: str
+    yaw_rate_why: str
+
+
+def command_bounds(
+    params: RobotParams,
+    torque_limit: float,
+    *,
+    slope: float = 0.0,
+    motor: MotorParams | None = None,
+) -> CommandBounds:
+    """Return the fastest steady speed and yaw rate the robot can hold.
+
+    From (1) in steady motion (constant ``psi'`` or ``alpha'``, constant tilt,
+    ``theta' = 0``). Driving straight, the psi row gives
+    ``2 (Dw + Db) psi' = u_r + u_l - (mb + 2 mw) g r sin(slope)``: each wheel's torque
+    ``|u| <= torque_limit`` and gravity on the slope, helping downhill, bound the wheel
+    rate, and ``v = r psi'``. Turning in place, the alpha row gives
+    ``2 (b/r)^2 (Dw + Db) alpha' = (b/r)(u_r - u_l)``, so
+    ``|alpha'| <= r torque_limit / (b (Dw + Db))``. With DC motors the wheel turns
+    relative to the body at most at the motor's no-load speed over the gear,
+    ``V_s / (K_b N)``, which bounds ``psi'`` and ``(b/r) alpha'`` too. A bound is
+    infinite when nothing sets it (no friction, no torque limit and no motor). The bounds
+    are each at the other command zero; the fall angle (the lean that balances wheel
+    friction, ``Gb sin(theta) = 2 Dw psi'``) and a motor's torque falling with speed
+    make the reachable set smaller, so a command within the bounds may still not be met.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The robot.
+    torque_limit : float
+        Actuator limit per wheel (N m; inf for none).
+    slope : float
+        Ground inclination (rad).
+    motor : MotorParams, optional
+        The DC gearmotor of each wheel.
+
+    Returns
+    -------
+    CommandBounds
+        The bounds and what sets them.
+    """
+    friction = params.Dw + params.Db
+    weight = (params.mb + 2.0 * params.mw) * params.g
+    gravity = weight * params.r * abs(math.sin(slope))
+    torque_rate = (2.0 * torque_limit + gravity) / (2.0 * friction) if friction > 0 else math.inf
+    speed = params.r * torque_rate
+    yaw = params.r * torque_limit / (params.b * friction) if friction > 0 else math.inf
+    on_slope = f" and gravity on the {math.degrees(slope):g} deg slope" if slope else ""
+    speed_why = (
+        f"the steady speed at which the wheels' viscous friction (Dw + Db = {friction:g} "
+        f"N m s) takes the torque limit {torque_limit:g} N m per wheel{on_slope} "
+        "(mwip.sim.profiles.command_bounds)"
+    )
+    yaw_why = (
+        f"the steady yaw rate at which the wheels' viscous friction (Dw + Db = {friction:g} "
+        f"N m s) takes the torque limit {torque_limit:g} N m per wheel "
+        "(mwip.sim.profiles.command_bounds)"
+    )
+    if motor is not None:
+        no_load = motor.supply_voltage / (motor.back_emf_constant * params.gear_ratio)
+        if params.r * no_load < speed:
+            speed = params.r * no_load
+            speed_why = (
+                f"the wheel speed at the motors' no-load speed {no_load:.4g} rad/s (supply "
+                f"{motor.supply_voltage:g} V / K_b / gear ratio {params.gear_ratio:g}) "
+                "(mwip.sim.profiles.command_bounds)"
+            )
+        if params.r / params.b * no_load < yaw:
+            yaw = params.r / params.b * no_load
+            yaw_why = (
+                f"the yaw rate at which the wheels turn at the motors' no-load speed "
+                f"{no_load:.4g} rad/s (mwip.sim.profiles.command_bounds)"
+            )
+    return CommandBounds(speed, yaw, speed_why, yaw_why)

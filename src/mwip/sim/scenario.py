@@ -22,7 +22,7 @@ from mwip.errors import ParameterError
 from mwip.plant.motor import MotorParams
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import IMUParams, encoder_resolution
-from mwip.sim.profiles import CommandProfile
+from mwip.sim.profiles import CommandProfile, command_bounds
 
 __all__ = [
     "SensorModel",
@@ -322,7 +322,8 @@ class Scenario:
     command : CommandProfile or None
         Forward-speed and yaw-rate command handed to the controller at every sample
         (:mod:`mwip.sim.profiles`); None (default): no command, the loop hands zeros, and
-        controllers that do not track commands never see it.
+        controllers that do not track commands never see it. Its speeds and yaw rates
+        must be within the robot's reach (:func:`mwip.sim.profiles.command_bounds`).
     motor : MotorParams or None
         The true DC gearmotor of each wheel (docs/motor.md); None (default) is today's
         ideal torque source. With a motor the controller must drive voltage
@@ -458,6 +459,10 @@ class Scenario:
             object.__setattr__(self, "disturbance", pulses)
         seed = whole_number("Scenario", "seed", self.seed, minimum=0)
         object.__setattr__(self, "seed", seed)
+        if self.command is not None:
+            bounds = command_bounds(self.params, self.torque_limit, slope=self.slope,
+                                    motor=self.motor)  # fmt: skip
+            self.command.check_within(bounds, "Scenario.command")
 
     @property
     def n_steps(self) -> int:
