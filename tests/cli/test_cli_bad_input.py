@@ -33,10 +33,13 @@ LONG = "[protocol]\nduration = 1e6\n[robot]\nmb = 1.5\n"
 HUGE = "[protocol]\nduration = 1e308\n[robot]\nmb = 1.5\n"
 FINE = "[protocol]\nsubstep = 1e-9\n[robot]\nmb = 1.5\n"
 NOMINAL_HUGE = "[robot]\n[nominal]\nmb = 1e200\n"
-FAST = ("[command]\ntime_s = [0.0, 1.0]\nspeed_m_per_s = [0.0, 1e9]\n"
-        "yaw_rate_rad_per_s = [0.0, 0.0]\n")
-SPIN = ("[command]\ntime_s = [0.0, 1.0, 2.0]\nspeed_m_per_s = [0.0, 0.0, 0.0]\n"
-        "yaw_rate_rad_per_s = [0.0, 1.0, -1e4]\n[robot]\nmb = 1.5\n")
+FAST = (
+    "[command]\ntime_s = [0.0, 1.0]\nspeed_m_per_s = [0.0, 1e9]\nyaw_rate_rad_per_s = [0.0, 0.0]\n"
+)
+SPIN = (
+    "[command]\ntime_s = [0.0, 1.0, 2.0]\nspeed_m_per_s = [0.0, 0.0, 0.0]\n"
+    "yaw_rate_rad_per_s = [0.0, 1.0, -1e4]\n[robot]\nmb = 1.5\n"
+)
 SIM = ("simulate", "--case", "custom", "--controller", "dscndo", "--scenario")
 
 # (id, set-up of the working folder returning the arguments, words the error must hold)
