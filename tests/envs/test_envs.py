@@ -430,3 +430,36 @@ def test_vector_env_refuses_what_cannot_fit_or_reset_in_time(monkeypatch):
     held = sum(getattr(r, k).nbytes for k in ("P", "K", "X", "W", "noise", "imu_noise",
                                               "command", "obs"))  # fmt: skip
     assert held / 3 <= vec._episodes.robot_bytes() <= held / 3 + 8192
+
+
+@pytest.mark.parametrize(
+    ("action", "words"),
+    [
+        (np.array([0.1 + 0.2j, 0.0]), "is complex"),
+        ([0.1j, 0.0], "is complex"),
+        (np.array([True, False]), "is boolean"),
+        (["0.1", "0.2"], "is text"),
+        ([0.1, None], "dtype object"),
+        ([0.1, 0.2, 0.3], "has shape (3,)"),
+        (0.5, "has shape ()"),
+        ([math.nan, 0.0], "is not finite"),
+        ([0.0, -math.inf], "is not finite"),
+    ],
+)
+def test_actions_that_are_not_two_finite_real_numbers_are_refused(action, words):
+    allowed = "finite real numbers [u_r, u_l], fractions of the torque limit"
+    env = BalanceEnv()
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused, not accepted with a ComplexWarning
+        with pytest.raises(ParameterError, match=r"^action") as err:
+            env.step(action)
+    assert words in str(err.value) and allowed in str(err.value)
+    assert env.step([0.25, 0.25])[0].shape == env.observation_space.shape  # still usable
+    vec = BalanceVectorEnv(2)
+    vec.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ParameterError, match=r"^actions") as err:
+            vec.step([action, action])
+    assert "2 x 2 finite real numbers" in str(err.value)

@@ -384,13 +384,49 @@ class Episodes:
         kn.env_reset(P, K, X, W, self.disturbance, noise, imu_noise, command, robots.obs[i])
 
 
-def checked_action(action) -> np.ndarray:
-    a = np.asarray(action, dtype=np.float64)
-    if a.shape != (2,):
-        raise ParameterError(
-            f"action has shape {a.shape}: must be 2 numbers [u_r, u_l] in [-1, 1] "
-            "(fractions of the torque limit)"
+def checked_action(action, rows: int | None = None, name: str = "action") -> np.ndarray:
+    """Return ``action`` as float64 wheel-torque fractions, or refuse it saying why.
+
+    The one check of every environment's actions: real numbers (not complex, not
+    boolean, not text), finite, of shape ``(2,)`` (``rows`` None) or ``(rows, 2)`` (a
+    vector environment); values outside [-1, 1] are clipped later, as the actuator does.
+
+    Parameters
+    ----------
+    action : array_like
+        What ``step`` was given.
+    rows : int, optional
+        The number of robots of a vector environment; None: one robot.
+    name : str
+        What the error calls it (``"action"``, ``"actions"``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The action, float64.
+    """
+    shape = (2,) if rows is None else (rows, 2)
+    allowed = (
+        f"must be {'2' if rows is None else f'{rows} x 2'} finite real numbers [u_r, u_l], "
+        "fractions of the torque limit (values outside [-1, 1] are clipped)"
+    )
+    try:
+        raw = np.asarray(action)
+    except Exception:  # noqa: BLE001 - anything numpy cannot read is reported below
+        raw = np.asarray(None)
+    if raw.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "boolean", "U": "text", "S": "bytes"}.get(
+            raw.dtype.kind, f"{type(action).__name__} of dtype {raw.dtype}"
         )
+        raise ParameterError(f"{name} = {action!r} is {kind}: {allowed}")
+    if raw.shape != shape:
+        raise ParameterError(f"{name} has shape {raw.shape}, {shape} needed: {allowed}")
+    a = raw.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        if rows is not None:
+            i = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+            name, a = f"{name}[{i}]", a[i]
+        raise ParameterError(f"{name} = {a!r} is not finite: {allowed}")
     return a
 
 

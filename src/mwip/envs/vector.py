@@ -12,7 +12,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mwip.envs import _kernel as kn
-from mwip.envs._episodes import CommandDistribution, EpisodeFacts, Episodes
+from mwip.envs._episodes import CommandDistribution, EpisodeFacts, Episodes, checked_action
 from mwip.errors import ParameterError, ResourceError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
@@ -213,15 +213,7 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         """Apply ``actions``, shape (num_envs, 2), over one sampling period (Gymnasium API)."""
         if not self._started:
             raise ParameterError("step() called before reset(): call reset()")
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.num_envs, 2):
-            raise ParameterError(
-                f"actions have shape {a.shape}: must be ({self.num_envs}, 2), fractions of "
-                "the torque limit in [-1, 1]"
-            )
-        if not np.all(np.isfinite(a)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
-            raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
+        a = checked_action(actions, self.num_envs, "actions")
         active = ~self._autoreset
         r = self._robots
         args = (
