@@ -73,8 +73,13 @@ def test_scenario_round_trips_its_gains():
         ({"dscndo": {"x_inv": [1.0, 2.0]}}, r"x_inv = \[1.0, 2.0\]: must be one value or three"),
         ({"dscndo": {"x_inv": 0.0}}, r"x_inv = 0.0: must be a finite value > 0"),
         ({"pid": {"kp": 1.0}}, r"\[controller.pid\] has no settable gains"),
-        ({"lqr": {"Q": [1.0, 2.0]}}, r"lqr.Q = \[1.0, 2.0\]: must be a \(4, 4\) array"),
-        ({"lqr": {"R": [1.0, -1.0]}}, r"R = .*: must be symmetric positive definite"),
+        (
+            {"lqr": {"Q": [1.0, 2.0]}},
+            r"lqr.Q = \[1.0, 2.0\]: has shape \(2,\); Q may be a "
+            r"number \(times I4\), 4 diagonal entries or a symmetric \(4, 4\) array on x = ",
+        ),
+        ({"lqr": {"R": [1.0, -1.0]}}, r"R = \[1.0, -1.0\]: must be positive definite"),
+        ({"lqr": {"Q": "five"}}, r"lqr.Q = 'five': must be real numbers"),
         ({"lqr": {"K": [[1.0] * 4] * 2, "Q": [1.0] * 4}}, r"the gain K or the weights Q, R"),
     ],
 )

@@ -201,14 +201,42 @@ def test_yaw_gain_obeys_its_closed_form():
 
 def test_lqr_gain_rejects_bad_weights():
     lm = linearize(REF)
-    with pytest.raises(ValueError, match="Q must be 4x4"):
+    with pytest.raises(ValueError, match=r"lqr_gain.Q = .*: has shape \(3, 3\); Q may be"):
         lqr_gain(lm, np.eye(3), R)
-    with pytest.raises(ValueError, match="R must be symmetric positive definite"):
+    with pytest.raises(ValueError, match=r"lqr_gain.R = .*: must be positive definite"):
         lqr_gain(lm, Q, np.diag([1.0, 0.0]))
-    with pytest.raises(ValueError, match="Q must be symmetric positive semi-definite"):
+    with pytest.raises(ValueError, match=r"lqr_gain.Q = .*: must be positive semi-definite"):
         lqr_gain(lm, -np.eye(4), R)
+    with pytest.raises(ValueError, match=r"lqr_gain.Q = .*: must be symmetric"):
+        lqr_gain(lm, np.triu(np.ones((4, 4))), R)
+    with pytest.raises(ValueError, match=r"LQR.design.Q = .*: must be real numbers"):
+        LQR.design(REF, Q=[1j, 1, 1, 1])
     with pytest.raises(ValueError, match="sampling_period"):
         lqr_gain(lm, Q, R, sampling_period=-0.005)
+
+
+def test_weights_are_read_alike_in_the_library_and_in_scenario_files():
+    from mwip.control.gains import LQRSettings
+    from mwip.control.lqr import weight_matrix
+    from mwip.sim.protocol import make_controller, protocol_from_dict
+
+    full = LQR.design(REF, Q=np.diag([1.0, 2.0, 3.0, 4.0]), R=np.diag([20.0, 20.0]))
+    for q, r in (([1, 2, 3, 4], [20, 20]), ([1.0, 2.0, 3.0, 4.0], 20.0),
+                 (np.diag([1.0, 2.0, 3.0, 4.0]).tolist(), [[20.0, 0.0], [0.0, 20.0]])):  # fmt: skip
+        np.testing.assert_array_equal(LQR.design(REF, Q=q, R=r).gain, full.gain)
+        s = LQRSettings(Q=q, R=r)  # what [controller.lqr] Q = ..., R = ... is read into
+        np.testing.assert_array_equal(np.array(s.Q), weight_matrix(q, "Q"))
+        protocol = protocol_from_dict({"controller": {"lqr": {"Q": q, "R": r}}})
+        case = mwip.CASES["case0"]
+        designed = make_controller("lqr", case, protocol)
+        np.testing.assert_array_equal(designed.gain, LQR.design(case.nominal, Q=q, R=r).gain)
+    np.testing.assert_array_equal(weight_matrix(5, "Q"), 5.0 * np.eye(4))
+    np.testing.assert_array_equal(LQR.design(REF, Q=5).gain, LQR.design(REF).gain)
+    # The error says which order x is in, and that y's differs.
+    with pytest.raises(ValueError) as err:
+        weight_matrix([1.0, 2.0], "Q", "controller.lqr")
+    assert "x = [theta, psi_dot, theta_dot, alpha_dot] (the LQR state" in str(err.value)
+    assert "y = [theta, theta_dot, psi_dot, alpha, alpha_dot]" in str(err.value)
 
 
 # --------------------------------------------------------------------------------------

@@ -12,8 +12,10 @@ A scenario file may hold, next to its protocol::
     x_inv = 0.0345           # X^-1 of the NDO (22): one value (x I3) or three (diagonal)
 
     [controller.lqr]         # the designed LQR ("lqr"): weights or a gain
-    Q = [5.0, 5.0, 5.0, 5.0] # diagonal, or a 4x4 array, on x = [theta, psi', theta', alpha']
-    R = [25.0, 25.0]         # diagonal, or a 2x2 array
+    Q = [5.0, 5.0, 5.0, 5.0] # a number (x I4), the diagonal, or a 4x4 array, on the LQR
+                             # state x = [theta, psi_dot, theta_dot, alpha_dot] (not the
+                             # measurement's y = [theta, theta_dot, psi_dot, alpha, alpha_dot])
+    R = [25.0, 25.0]         # a number (x I2), the diagonal, or a 2x2 array, on [u_r, u_l]
     # K = [[...4...], [...4...]]  # or the (2, 4) gain u = K x itself (then no Q, R)
 
 Every key is optional (missing ones keep the defaults: the paper's k = 35 1/s, T = 0.015 s,
@@ -36,6 +38,7 @@ import numpy as np
 
 from mwip._validate import real_number
 from mwip.control.dsc import DSCGains
+from mwip.control.lqr import weight_matrix
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 
@@ -100,8 +103,11 @@ def _matrix(owner: str, name: str, value, n: int, m: int, *, diagonal: bool) -> 
 class LQRSettings:
     """The designed LQR's weights, or its gain.
 
-    Q (4x4), R (2x2) on x = [theta, psi', theta', alpha'], or K (2x4, ``u = K x``); None
-    keeps the default (Q = 5 I4, R = 25 I2).
+    Q on the LQR state x = [theta, psi_dot, theta_dot, alpha_dot] (not the measurement's
+    order y = [theta, theta_dot, psi_dot, alpha, alpha_dot]) and R on [u_r, u_l], each a
+    number, its diagonal or the matrix (read by :func:`mwip.control.lqr.weight_matrix`,
+    as ``LQR.design`` reads them); or K (2x4 on x, ``u = K x``). None keeps the default
+    (Q = 5 I4, R = 25 I2).
     """
 
     Q: tuple | None = None
@@ -111,21 +117,14 @@ class LQRSettings:
     def __post_init__(self) -> None:
         if self.K is not None and (self.Q is not None or self.R is not None):
             raise ParameterError("controller.lqr: give the gain K or the weights Q, R, not both")
-        for name, n, m, diag in (("Q", 4, 4, True), ("R", 2, 2, True), ("K", 2, 4, False)):
-            v = getattr(self, name)
-            if v is not None:
-                object.__setattr__(self, name, _matrix("controller.lqr", name, v, n, m,
-                                                       diagonal=diag))  # fmt: skip
-        if self.Q is not None and np.any(np.linalg.eigvalsh(np.array(self.Q)) < -1e-12):
-            raise ParameterError(f"controller.lqr.Q = {self.Q!r}: must be symmetric positive "
-                                 "semi-definite")  # fmt: skip
-        if self.R is not None and np.any(np.linalg.eigvalsh(np.array(self.R)) <= 0.0):
-            raise ParameterError(f"controller.lqr.R = {self.R!r}: must be symmetric positive "
-                                 "definite")  # fmt: skip
         for name in ("Q", "R"):
             v = getattr(self, name)
-            if v is not None and not np.allclose(np.array(v), np.array(v).T, rtol=0, atol=0):
-                raise ParameterError(f"controller.lqr.{name} = {v!r}: must be symmetric")
+            if v is not None:
+                M = weight_matrix(v, name, "controller.lqr")
+                object.__setattr__(self, name, tuple(tuple(float(x) for x in r) for r in M))
+        if self.K is not None:
+            object.__setattr__(self, "K", _matrix("controller.lqr", "K", self.K, 2, 4,
+                                                  diagonal=False))  # fmt: skip
 
     def as_dict(self) -> dict:
         """Return the scenario-file keys and values (the matrices as nested lists)."""

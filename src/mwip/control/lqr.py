@@ -1,7 +1,12 @@
 """Linearisation at the upright equilibrium and the LQR baseline (Sec. V-B).
 
 LQR state ``x = [theta, psi_dot, theta_dot, alpha_dot]`` (rad, rad/s), input
-``u = [u_r, u_l]`` (N m), feedback ``u = +K x`` as printed in the paper.
+``u = [u_r, u_l]`` (N m), feedback ``u = +K x`` as printed in the paper. The state is in
+the paper's order, which is not the measurement's: ``y = [theta, theta_dot, psi_dot,
+alpha, alpha_dot]`` (:data:`mwip.control.base.MEASUREMENT_NAMES`); the weights Q and the
+(2, 4) gain are on ``x``, the (2, 5) ``StateFeedback`` gain on ``y``. The weights are
+read by one conversion, :func:`weight_matrix` (a number, the diagonal, or the matrix),
+in the library and in scenario files alike.
 
 The paper's printed gains (``LQR.paper()``) cannot come from the printed model with the
 stated weights Q = 5 I4, R = 25 I2: the yaw channel decouples and its gain obeys
@@ -28,10 +33,74 @@ from mwip.plant.params import RobotParams
 
 __all__ = [
     "LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES",
-    "sampled_loop_eigenvalues", "asbuilt_loop_eigenvalues",
+    "sampled_loop_eigenvalues", "asbuilt_loop_eigenvalues", "weight_matrix", "STATE_ORDER",
 ]  # fmt: skip
 
 LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
+#: The LQR state and the measurement, in words, for docstrings and error messages.
+STATE_ORDER = (
+    f"x = [{', '.join(LQR_STATE_NAMES)}] (the LQR state; the measurement is in another "
+    f"order, y = [{', '.join(MEASUREMENT_NAMES)}])"
+)
+
+
+def weight_matrix(value, name: str = "Q", where: str = "LQR") -> np.ndarray:
+    """Return an LQR weight as its matrix: ``Q`` on the state, ``R`` on the input.
+
+    The one conversion of Q and R, for :func:`lqr_gain`, :meth:`LQR.design` and the
+    scenario file's ``[controller.lqr]``. Accepted alike everywhere: a number ``q``
+    (``q I``), the n diagonal entries, or the symmetric (n, n) matrix, finite; Q
+    (n = 4, on :data:`STATE_ORDER`) positive semi-definite, R (n = 2, on
+    ``[u_r, u_l]``) positive definite.
+
+    Parameters
+    ----------
+    value : float or array_like
+        The weight as given.
+    name : str
+        ``"Q"`` or ``"R"``.
+    where : str
+        What the error names as its owner (``"LQR"``, ``"controller.lqr"``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The (n, n) float64 matrix.
+    """
+    n, on = (4, STATE_ORDER) if name == "Q" else (2, "u = [u_r, u_l]")
+    forms = f"a number (times I{n}), {n} diagonal entries or a symmetric ({n}, {n}) array on {on}"
+
+    shown = value.tolist() if isinstance(value, np.ndarray) else value  # on one line
+
+    def fail(problem: str) -> ParameterError:
+        return ParameterError(f"{where}.{name} = {shown!r}: {problem}; {name} may be {forms}")
+
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise fail("not an array of numbers") from None
+    if arr.dtype.kind not in "iuf":
+        raise fail("must be real numbers")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise fail("must be finite")
+    if arr.ndim == 0:
+        M = float(arr) * np.eye(n)
+    elif arr.shape == (n,):
+        M = np.diag(arr)
+    elif arr.shape == (n, n):
+        M = arr.copy()
+    else:
+        raise fail(f"has shape {arr.shape}")
+    if not np.array_equal(M, M.T):
+        raise fail("must be symmetric")
+    eig = np.linalg.eigvalsh(M)
+    if name == "Q" and np.any(eig < -1e-12):
+        raise fail("must be positive semi-definite")
+    if name != "Q" and np.any(eig <= 0.0):
+        raise fail("must be positive definite")
+    return M
+
 
 # Sec. V-B: K11..K14 (right wheel), K21..K24 (left wheel).
 PAPER_LQR_GAIN = np.array([[10.1196, 0.3844, 1.0584, -0.3177], [10.1196, 0.3844, 1.0584, 0.3177]])
@@ -134,18 +203,32 @@ def lqr_gain(
 ) -> np.ndarray:
     """Gain K for ``u = +K x`` minimising the integral of x'Qx + u'Ru.
 
-    ``sampling_period=None`` solves the continuous Riccati equation; a period solves the
-    discrete one for the zero-order-hold model with the exactly sampled cost (as MATLAB's
-    ``lqrd``), so the discrete design optimises the same continuous-time cost.
+    ``x = [theta, psi_dot, theta_dot, alpha_dot]`` (:data:`STATE_ORDER`; not the
+    measurement's order). ``sampling_period=None`` solves the continuous Riccati
+    equation; a period solves the discrete one for the zero-order-hold model with the
+    exactly sampled cost (as MATLAB's ``lqrd``), so the discrete design optimises the
+    same continuous-time cost.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The linearised robot (:func:`linearize`).
+    Q : float or array_like, optional
+        State weight on x: a number, 4 diagonal entries or a (4, 4) matrix
+        (:func:`weight_matrix`); default 5 I4.
+    R : float or array_like, optional
+        Input weight on ``[u_r, u_l]``: a number, 2 diagonal entries or a (2, 2) matrix;
+        default 25 I2.
+    sampling_period : float, optional
+        Ts (s) of the discrete design; None: the continuous gain.
+
+    Returns
+    -------
+    numpy.ndarray
+        The (2, 4) gain on x.
     """
-    Q = 5.0 * np.eye(4) if Q is None else np.asarray(Q, dtype=np.float64)
-    R = 25.0 * np.eye(2) if R is None else np.asarray(R, dtype=np.float64)
-    if Q.shape != (4, 4) or R.shape != (2, 2):
-        raise ParameterError(f"Q must be 4x4 and R 2x2, got {Q.shape} and {R.shape}")
-    if np.any(np.linalg.eigvalsh(0.5 * (Q + Q.T)) < -1e-12):
-        raise ParameterError("Q must be symmetric positive semi-definite")
-    if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
-        raise ParameterError("R must be symmetric positive definite")
+    Q = 5.0 * np.eye(4) if Q is None else weight_matrix(Q, "Q", "lqr_gain")
+    R = 25.0 * np.eye(2) if R is None else weight_matrix(R, "R", "lqr_gain")
     A, B = model.A, model.B
     try:
         with warnings.catch_warnings():
@@ -238,8 +321,36 @@ class LQR(StateFeedback):
 
         ``discrete=True`` designs for the sampling period (zero-order hold, exactly
         sampled cost); ``False`` uses the continuous-time gain.
+
+        Parameters
+        ----------
+        nominal : RobotParams, optional
+            The controller's model of the robot (default: the reference robot).
+        Q : float or array_like, optional
+            State weight on ``x = [theta, psi_dot, theta_dot, alpha_dot]`` (the LQR
+            state, not the measurement's order): a number, 4 diagonal entries
+            (``[1, 1, 1, 1]``) or a (4, 4) matrix, as in a scenario file
+            (:func:`weight_matrix`).
+        R : float or array_like, optional
+            Input weight on ``[u_r, u_l]``: a number, 2 diagonal entries or a (2, 2)
+            matrix.
+        discrete : bool
+            Design for the sampling period (True) or use the continuous gain.
+        sampling_period : float
+            Ts (s).
+        torque_limit : float
+            Actuator limit per wheel (N m).
+        name : str
+            The controller's name.
+
+        Returns
+        -------
+        LQR
+            The designed controller.
         """
         model = linearize(nominal or RobotParams.reference())
+        Q = None if Q is None else weight_matrix(Q, "Q", "LQR.design")
+        R = None if R is None else weight_matrix(R, "R", "LQR.design")
         K = lqr_gain(model, Q, R, sampling_period=sampling_period if discrete else None)
         return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
 
