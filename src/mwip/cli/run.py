@@ -28,7 +28,8 @@ def add_simulate(sub) -> None:
     s.add_argument("--seed", type=int, help="override the sensor-noise seed")
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
     s.add_argument("--csv", metavar="FILE", help="write the samples as CSV (units in the header)")
-    s.add_argument("--force", action="store_true", help="replace existing --csv/--plot/--log")
+    s.add_argument("--force", action="store_true",
+                   help="replace existing --csv/--plot/--log/--animate")  # fmt: skip
     s.add_argument("--record-every", type=int, default=1, metavar="K",
                    help="keep every K-th sample in the CSV, plot and log (long runs; "
                    "default 1); the metrics are over every sample")  # fmt: skip
@@ -37,6 +38,8 @@ def add_simulate(sub) -> None:
     s.add_argument("--excite", choices=("prbs", "chirp"),
                    help="add an identification excitation to the controller's torque")  # fmt: skip
     s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=GAIN_HELP)
+    s.add_argument("--animate", metavar="FILE",
+                   help="write a GIF or MP4 of the run (side view, top view, traces)")  # fmt: skip
     s.set_defaults(func=_cmd_simulate)
 
 
@@ -44,12 +47,14 @@ def add_animate(sub) -> None:
     """Add ``mwip animate`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "animate", help="a GIF or MP4 of a run: side view, top view, tilt and speed",
-        description="Animate a run from a trajectories.npz (mwip reproduce) or a robot log "
-        "CSV (columns t, u_r, u_l, enc_r, enc_l, gyro, tilt). Real time by default.",
+        description="Animate a run from a trajectories.npz (mwip reproduce), the CSV of "
+        "mwip simulate --csv, or a robot log CSV (columns t, u_r, u_l, enc_r, enc_l, gyro, "
+        "tilt; its TOML beside it gives the encoders and the robot). Real time by default.",
     )  # fmt: skip
-    s.add_argument("source", help="trajectories.npz or log .csv")
+    s.add_argument("source", help="trajectories.npz, a run's CSV or a log .csv")
     s.add_argument("--out", metavar="FILE", help="output .gif or .mp4 (default SOURCE.gif)")
-    s.add_argument("--case", help="run to take from a .npz holding several (e.g. case2)")
+    s.add_argument("--case", help="run to take from a .npz holding several (e.g. case2); "
+                   "a run CSV: its robot")  # fmt: skip
     s.add_argument("--controller", help="controller of that run (e.g. dscndo)")
     s.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     s.add_argument("--speed", type=float, default=1.0,
@@ -58,12 +63,15 @@ def add_animate(sub) -> None:
     s.add_argument("--height", type=int, default=400, help="frame height, px (default 400)")
     s.add_argument("--start", type=float, metavar="S", help="first instant shown (s)")
     s.add_argument("--stop", type=float, metavar="S", help="last instant shown (s)")
-    s.add_argument("--cpr", type=int, default=1024,
-                   help="log: encoder counts per wheel revolution (default 1024)")  # fmt: skip
+    s.add_argument("--cpr", type=int,
+                   help="log without its TOML: encoder counts per wheel revolution (a "
+                   "log's TOML gives it, and the robot's measured r, b, mb, mw and torque "
+                   "limit)")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML with the [robot] to draw")
     s.add_argument("--slope-deg", type=float, metavar="DEG", help="log: ground slope")
-    s.add_argument("--torque-limit", type=float, default=1.5, metavar="NM",
-                   help="log: torque of a full-length arrow (default 1.5 N m)")  # fmt: skip
+    s.add_argument("--torque-limit", type=float, metavar="NM",
+                   help="log or run CSV: torque of a full-length arrow (default the log's "
+                   "torque limit, else 1.5 N m)")  # fmt: skip
     s.add_argument("--force", action="store_true", help="replace an existing output file")
     s.set_defaults(func=_cmd_animate)
 
@@ -90,6 +98,7 @@ def _cmd_simulate(args) -> int:
         "csv": args.csv and claimed.file(args.csv, "--csv", (".csv",)),
         "plot": args.plot and claimed.file(args.plot, "--plot", (".png",)),
         "log": args.log and claimed.file(args.log, "--log", (".csv",)),
+        "animate": args.animate and claimed.file(args.animate, "--animate", (".gif", ".mp4")),
     }
     if outputs["log"]:  # write_log puts the log's TOML beside it
         claimed.add(outputs["log"].with_suffix(".toml"), "--log", args.log)
@@ -118,6 +127,14 @@ def _cmd_simulate(args) -> int:
 
         plot_result(result, outputs["plot"])
         print(f"wrote {args.plot}")
+    if outputs["animate"]:
+        from mwip.viz.animation import animate
+
+        try:
+            animate(result, outputs["animate"])
+        except ImportError as exc:
+            raise CliError(str(exc)) from None
+        print(f"wrote {args.animate}")
     if args.log:
         from mwip.identify import log_from_result, write_log
 
@@ -131,31 +148,20 @@ def _write_csv(result, path: Path) -> None:
     import io
 
     from mwip._files import write_file
+    from mwip.sim.result import column_name
 
     cols = result.columns()
     units = result.column_units()
     names = list(cols)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow([_with_unit(n, units.get(n, "")) for n in names])
+    w.writerow([column_name(n, units.get(n, "")) for n in names])
     for row in zip(*(cols[n] for n in names), strict=True):
         w.writerow([f"{v:.9g}" for v in row])
     try:
         write_file(path, buf.getvalue())
     except OSError as exc:
         raise CliError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
-
-
-#: How a unit is written into a column name (``theta_rad``, ``u_r_Nm``, ...).
-_UNIT_SUFFIX = {"": "", "rad": "_rad", "rad/s": "_rad_s", "m": "_m", "m/s": "_mps",
-                "s": "_s", "N m": "_Nm", "1": ""}  # fmt: skip
-
-
-def _with_unit(name: str, unit: str) -> str:
-    suffix = _UNIT_SUFFIX.get(unit)
-    if suffix is None:
-        suffix = "_" + unit.replace(" ", "").replace("/", "_per_")
-    return name + suffix
 
 
 def _cmd_animate(args) -> int:
@@ -170,9 +176,11 @@ def _cmd_animate(args) -> int:
     if args.slope_deg is not None:
         slope = math.radians(args.slope_deg)
     source = Path(args.source)
-    out = Path(args.out) if args.out else source.with_suffix(".gif")
-    if out.exists() and not args.force:
-        raise CliError(f"{out} already exists; use --force to replace it")
+    inputs = {"source": args.source, "--scenario": args.scenario}
+    if source.suffix.lower() == ".csv":  # a log's TOML is read too
+        inputs["source's TOML"] = str(source.with_suffix(".toml"))
+    out = Outputs(args.force, inputs).file(args.out or str(source.with_suffix(".gif")),
+                                           "--out", (".gif", ".mp4"))  # fmt: skip
     t0 = time.perf_counter()
     anim = animate(
         source, None, fps=gif_fps(args.fps) if out.suffix.lower() == ".gif" else args.fps,

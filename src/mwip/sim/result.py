@@ -20,7 +20,32 @@ from mwip.plant.model import STATE_NAMES
 from mwip.sim.scenario import AT_LIMIT, Scenario
 from mwip.sim.slots import CODE_DIVERGED, CODE_FELL, STATUS_COMPLETED, STATUS_FELL
 
-__all__ = ["SimulationResult", "status_message"]
+__all__ = ["SimulationResult", "status_message", "column_name"]
+
+#: How a unit is written into a column name (``theta_rad``, ``u_r_Nm``, ...).
+UNIT_SUFFIX = {"": "", "rad": "_rad", "rad/s": "_rad_s", "m": "_m", "m/s": "_mps",
+               "s": "_s", "N m": "_Nm", "1": ""}  # fmt: skip
+
+
+def column_name(name: str, unit: str) -> str:
+    """Return the name of column ``name`` with its unit, as a CSV of a run writes it.
+
+    Parameters
+    ----------
+    name : str
+        The column (:meth:`SimulationResult.columns`).
+    unit : str
+        Its unit (:meth:`SimulationResult.column_units`).
+
+    Returns
+    -------
+    str
+        ``theta_rad``, ``u_r_Nm``, ``time_s``, ...
+    """
+    suffix = UNIT_SUFFIX.get(unit)
+    if suffix is None:
+        suffix = "_" + unit.replace(" ", "").replace("/", "_per_")
+    return name + suffix
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import csv
 import math
+import zipfile
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +41,7 @@ from mwip._validate import real_number, whole_number
 from mwip.errors import ParameterError, ResourceError
 from mwip.plant.params import RobotParams
 from mwip.sim.inputs import memory_limit
+from mwip.sim.result import column_name
 
 __all__ = [
     "SideView",
@@ -161,6 +164,17 @@ def _check_npz_run(path: Path, run: str, col: dict) -> None:
 
 
 def _from_npz(path: Path, case: str | None, controller: str | None, params, slope) -> Trajectory:
+    try:
+        return _read_npz(path, case, controller, params, slope)
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, zlib.error) as exc:
+        if isinstance(exc, ParameterError):
+            raise
+        raise ParameterError(
+            f"{path}: not a complete .npz of trajectories (truncated or damaged? {exc})"
+        ) from None
+
+
+def _read_npz(path: Path, case: str | None, controller: str | None, params, slope) -> Trajectory:
     from mwip.plant.cases import CASES
 
     with np.load(path) as data:
@@ -215,37 +229,110 @@ def _from_npz(path: Path, case: str | None, controller: str | None, params, slop
     )  # fmt: skip
 
 
-def _from_log(path: Path, params, slope, counts_per_rev, torque_limit) -> Trajectory:
-    params = params or RobotParams.reference()
-    slope = 0.0 if slope is None else slope
-    if counts_per_rev is None or counts_per_rev <= 0:
-        raise ParameterError(
-            f"counts_per_rev = {counts_per_rev!r}: a log needs the encoder counts per wheel "
-            "revolution (> 0; --cpr)"
-        )
+def _csv_columns(path: Path, wanted: tuple[str, ...], kind: str) -> np.ndarray:
+    """Read the columns ``wanted`` of the CSV ``path``: finite numbers, time increasing."""
     try:
         with path.open(newline="", encoding="utf-8") as f:
             reader = csv.DictReader(f)
             header = reader.fieldnames or []
-            missing = [c for c in LOG_COLUMNS if c not in header]
+            missing = [c for c in wanted if c not in header]
             if missing:
                 raise ParameterError(
-                    f"{path}: missing log column(s) {', '.join(missing)}; a log has "
-                    f"{', '.join(LOG_COLUMNS)} (header: {', '.join(header) or 'none'})"
+                    f"{path}: missing {kind} column(s) {', '.join(missing)}; a {kind} has "
+                    f"{', '.join(wanted)} (header: {', '.join(header) or 'none'})"
                 )
-            rows = [[float(r[c]) for c in LOG_COLUMNS] for r in reader]
+            rows = [[float(r[c]) for c in wanted] for r in reader]
     except OSError as exc:
-        raise ParameterError(f"cannot read log {str(path)!r}: {exc.strerror}") from None
-    except ValueError as exc:
+        raise ParameterError(f"cannot read {kind} {str(path)!r}: {exc.strerror}") from None
+    except (ValueError, TypeError) as exc:  # TypeError: a short row (a truncated file)
         if isinstance(exc, ParameterError):
             raise
-        raise ParameterError(f"{path}: a value is not a number ({exc})") from None
+        raise ParameterError(f"{path}: a value is missing or not a number ({exc})") from None
     if len(rows) < 2:
-        raise ParameterError(f"{path}: a log needs at least 2 rows, has {len(rows)}")
+        raise ParameterError(f"{path}: a {kind} needs at least 2 rows, has {len(rows)}")
     a = np.array(rows)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        i, j = (int(k[0]) for k in np.nonzero(bad))
+        raise ParameterError(
+            f"{path}: {wanted[j]} is not finite in row {i + 1} (value {a[i, j]!r}); nothing "
+            "to draw there"
+        )
+    if np.any(np.diff(a[:, 0]) <= 0):
+        raise ParameterError(f"{path}: column {wanted[0]} must increase strictly")
+    return a
+
+
+def _is_run_csv(path: Path) -> bool:
+    """Whether ``path`` is a CSV of a run (``mwip simulate --csv``) rather than a log."""
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            header = next(csv.reader(f), [])
+    except (OSError, UnicodeDecodeError):
+        return False
+    return RUN_COLUMNS[0] in header and "t" not in header
+
+
+#: What the animation reads from a run's CSV (``mwip simulate --csv``): the columns of
+#: :meth:`mwip.SimulationResult.columns` named with their units.
+RUN_COLUMNS = tuple(
+    column_name(n, u) for n, u in (
+        ("time", "s"), ("psi", "rad"), ("theta", "rad"), ("alpha", "rad"),
+        ("psi_dot", "rad/s"), ("alpha_dot", "rad/s"), ("x", "m"), ("y", "m"),
+        ("u_r", "N m"), ("u_l", "N m"),
+    )
+)  # fmt: skip
+
+
+def _from_run_csv(path: Path, case, params, slope, torque_limit) -> Trajectory:
+    from mwip.plant.cases import CASES
+
+    a = _csv_columns(path, RUN_COLUMNS, "run CSV")
+    time, psi, theta, alpha, psi_dot, alpha_dot, x, y, u_r, u_l = a.T
+    if case is not None and case not in CASES:
+        raise ParameterError(
+            f"case = {case!r}: the robot of a run's CSV is one of {', '.join(CASES)} "
+            "(--case), or a --scenario's [robot]"
+        )
+    known = CASES.get(case) if case is not None else None
+    params = params or (known.plant if known else RobotParams.reference())
+    slope = slope if slope is not None else (known.slope if known else 0.0)
+    return Trajectory(
+        time=time, theta=theta, psi=psi, alpha=alpha, x=x, y=y,
+        speed=_forward_speed(params, slope, alpha, psi_dot, alpha_dot),
+        torque=np.column_stack([u_r, u_l]), params=params, slope=slope,
+        torque_limit=1.5 if torque_limit is None else torque_limit, title=f"run {path.name}",
+    )  # fmt: skip
+
+
+def _from_log(path: Path, params, slope, counts_per_rev, torque_limit) -> Trajectory:
+    slope = 0.0 if slope is None else slope
+    toml = path.with_suffix(".toml")
+    if toml.is_file():  # the log's own record of the robot and its sensors
+        from mwip.identify import read_log
+
+        log = read_log(path)
+        if counts_per_rev is not None and counts_per_rev != log.encoder_cpr:
+            raise ParameterError(
+                f"counts_per_rev = {counts_per_rev!r} (--cpr): the log's {toml.name} says "
+                f"encoder_cpr = {log.encoder_cpr}; leave it out to use the log's"
+            )
+        counts_per_rev = log.encoder_cpr
+        if torque_limit is None and math.isfinite(log.torque_limit):
+            torque_limit = log.torque_limit
+        measured = {k: getattr(log, k) for k in ("r", "b", "g", "mb", "mw")}
+        params = (params or RobotParams.reference()).replace(
+            **{k: v for k, v in measured.items() if v is not None}
+        )
+    params = params or RobotParams.reference()
+    torque_limit = 1.5 if torque_limit is None else torque_limit
+    if counts_per_rev is None or counts_per_rev <= 0:
+        raise ParameterError(
+            f"counts_per_rev = {counts_per_rev!r}: a log without its TOML needs the encoder "
+            "counts per wheel revolution (> 0; --cpr)"
+        )
+    a = _csv_columns(path, LOG_COLUMNS, "log")
     t, u_r, u_l, enc_r, enc_l, _, tilt = a.T
-    if np.any(np.diff(t) <= 0):
-        raise ParameterError(f"{path}: column t must increase strictly")
     res = 2.0 * math.pi / counts_per_rev
     phi_r, phi_l = enc_r * res, enc_l * res
     psi = 0.5 * (phi_r + phi_l) + tilt
@@ -273,7 +360,7 @@ def trajectory(
     params: RobotParams | None = None,
     slope: float | None = None,
     counts_per_rev: int | None = None,
-    torque_limit: float = 1.5,
+    torque_limit: float | None = None,
 ) -> Trajectory:
     """Read a :class:`Trajectory` from a SimulationResult, a ``.npz`` or a log ``.csv``.
 
@@ -281,16 +368,26 @@ def trajectory(
     ----------
     source : SimulationResult, Trajectory, str or Path
     case, controller : str, optional
-        The run to take from a ``trajectories.npz`` (needed when it holds several).
+        The run to take from a ``trajectories.npz`` (needed when it holds several); for a
+        run's CSV, ``case`` names its robot (a paper case; default the reference robot).
     params : RobotParams, optional
         Robot geometry for drawing and for a log's reconstruction (default: the case's
         plant for a known case, else the reference robot).
     slope : float, optional
         Ground inclination (rad) for a log or an unknown case (default 0).
     counts_per_rev : int, optional
-        Encoder counts per wheel revolution (needed for a log).
-    torque_limit : float
-        Scale of the torque arrows for a log (N m).
+        Encoder counts per wheel revolution, for a log without its TOML (a log's
+        ``FILE.toml`` gives it, and the robot's measured r, b, g, mb, mw and torque
+        limit, which are then used).
+    torque_limit : float, optional
+        Scale of the torque arrows for a log or a run's CSV (N m; default the log's, else
+        1.5).
+
+    Returns
+    -------
+    Trajectory
+        What the animation draws. A run's CSV (``mwip simulate --csv``) is read by its
+        column names; a source with a non-finite value or a truncated file is refused.
     """
     if isinstance(source, Trajectory):
         return source
@@ -307,6 +404,8 @@ def trajectory(
     if path.suffix == ".npz":
         return _from_npz(path, case, controller, params, slope)
     if path.suffix == ".csv":
+        if _is_run_csv(path):
+            return _from_run_csv(path, case, params, slope, torque_limit)
         return _from_log(path, params, slope, counts_per_rev, torque_limit)
     raise ParameterError(f"{str(path)!r}: unknown kind of file; use a .npz or a log .csv")
 
