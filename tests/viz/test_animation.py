@@ -270,3 +270,84 @@ def test_too_many_frames_are_refused_before_drawing(result, tmp_path, monkeypatc
     assert main(["animate", str(npz), "--out", str(tmp_path / "a.gif"), "--speed", "1e-6"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("mwip animate: error: speed = 1e-06") and "\n" not in err
+
+
+# --------------------------------------------------------------------------------------
+# A log's TOML, a run's own CSV, damaged sources; through the command line as a user meets them
+
+
+def _log_with_toml(tmp_path, cpr=4096, name="log.csv"):
+    from mwip.identify import log_from_result, write_log
+
+    sensors = mwip.SensorModel(tilt_noise=0.0, gyro_noise=0.0, encoder_cpr=cpr)
+    res = _run(duration=2.5, sensors=sensors)
+    path = tmp_path / name
+    write_log(log_from_result(res, name=name), path)
+    return res, path
+
+
+def test_a_logs_toml_gives_the_encoders_and_the_robot(tmp_path):
+    res, path = _log_with_toml(tmp_path)
+    assert "encoder_cpr = 4096" in path.with_suffix(".toml").read_text()
+    tr = trajectory(path)  # no counts_per_rev: the TOML's
+    n = len(tr.time)
+    quantum = 2 * math.pi / 4096
+    assert np.max(np.abs(tr.psi - res.psi[:n])) <= quantum  # 1024 would make it 4x
+    assert np.max(np.abs(res.psi)) > 50 * quantum
+    assert tr.torque_limit == res.scenario.torque_limit
+    toml = path.with_suffix(".toml")
+    toml.write_text(toml.read_text().replace("r = 0.05", "r = 0.06"))
+    assert trajectory(path).params.r == 0.06  # the log's measured radius
+    with pytest.raises(ParameterError, match="says encoder_cpr = 4096"):
+        trajectory(path, counts_per_rev=1024)
+
+
+def test_a_runs_csv_and_damaged_sources(tmp_path, result):
+    from _cli_helpers import run, snapshot
+
+    done = run("simulate", "--case", "case0", "--controller", "dscndo", "--duration", "1",
+               "--csv", "run.csv", "--animate", "run.gif", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "wrote run.gif" in done.stdout
+    from PIL import Image
+
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.size == (640, 400) and im.n_frames == 11  # 1 s at 10 frames/s
+    done = run("animate", "run.csv", "--out", "again.gif", "--width", "320", "--height",
+               "200", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    tr = trajectory(tmp_path / "run.csv")
+    res = mwip.simulate(DSCNDO(CASE.nominal),
+                        mwip.paper_protocol().scenario(CASE).replace(duration=1.0))  # fmt: skip
+    n = len(tr.time)
+    np.testing.assert_allclose(tr.theta, res.theta[:n], rtol=1e-8, atol=1e-12)  # %.9g
+    np.testing.assert_allclose(tr.x, res.x[:n], rtol=1e-8, atol=1e-12)
+    # Damaged sources, clashing outputs: exit 2, one line, nothing changed.
+    _, log = _log_with_toml(tmp_path, name="log.csv")
+    text = log.read_text().splitlines()
+    cells = text[5].split(",")
+    cells[-1] = "nan"
+    (tmp_path / "nan.csv").write_text("\n".join([*text[:5], ",".join(cells), *text[6:]]) + "\n")
+    (tmp_path / "nan.toml").write_bytes(log.with_suffix(".toml").read_bytes())
+    npz = tmp_path / "trajectories.npz"
+    save_trajectories(npz, {("case0", "dscndo"): result})
+    (tmp_path / "cut.npz").write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    cases = [
+        (("animate", "nan.csv"), "tilt"),
+        (("animate", "cut.npz"), "not a complete .npz"),
+        (("animate", "log.csv", "--cpr", "1024"), "says encoder_cpr = 4096"),
+        (("animate", "run.csv", "--out", "run.csv"), "must end in .gif or .mp4"),
+        (("animate", "log.csv", "--out", "log.toml"), "must end in .gif or .mp4"),
+        (("simulate", "--case", "case0", "--controller", "dscndo", "--csv", "a.csv",
+          "--animate", "a.csv"), "must end in .gif or .mp4"),
+        (("simulate", "--case", "case0", "--controller", "dscndo", "--animate", "run.gif"),
+         "already exists"),
+    ]  # fmt: skip
+    before = snapshot(tmp_path)
+    for args, words in cases:
+        done = run(*args, cwd=tmp_path)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2, (args, done.stderr)
+        assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+        assert words in lines[0], (args, lines[0])
+    assert snapshot(tmp_path) == before

@@ -17,7 +17,14 @@ Command line: ``mwip identify balance.csv swing.csv --out ident``.
 from mwip.identify._diagnosis import CAUSES, MEASURED, PLAUSIBLE
 from mwip.identify._excitation import PRBS, Chirp, Excitation, Excited, export_excitation_c
 from mwip.identify._fit import FIT_PARAMETERS, FitOptions, noise_level
-from mwip.identify._log import MIN_DURATION, ExperimentLog, log_from_result, read_log, write_log
+from mwip.identify._log import (
+    MIN_DURATION,
+    ExperimentLog,
+    log_from_result,
+    log_settings,
+    read_log,
+    write_log,
+)
 from mwip.identify._models import spin_test, swing_test
 from mwip.identify._outputs import (
     OUTPUT_FILES,
@@ -49,6 +56,7 @@ __all__ = [
     "Validation",
     "ExperimentLog",
     "read_log",
+    "log_settings",
     "write_log",
     "log_from_result",
     "PRBS",

@@ -54,6 +54,7 @@ from mwip.identify._diagnosis import MEASURED
 __all__ = [
     "ExperimentLog",
     "read_log",
+    "log_settings",
     "write_log",
     "log_from_result",
     "EXPERIMENTS",
@@ -306,6 +307,47 @@ def _rows(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
 
 def _short(value: str, limit: int = 40) -> str:
     return repr(value if len(value) <= limit else value[:limit] + "...")
+
+
+def log_settings(path: str | Path) -> dict:
+    """Read what the TOML beside the log CSV ``path`` says of the robot and its sensors.
+
+    For a reader of the log's samples that is not an identification (an animation):
+    the TOML is checked as :func:`read_log` checks it, the samples are not read.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log's CSV (its TOML sits beside it).
+
+    Returns
+    -------
+    dict
+        ``encoder_cpr`` (counts per wheel revolution), ``torque_limit`` (N m; inf when not
+        logged), ``sampling_period`` (s) and the measured ``r``, ``b``, ``g``, ``mb``,
+        ``mw`` (SI; None when not measured).
+    """
+    path = Path(path)
+    toml = path.with_suffix(".toml")
+    data = _toml(toml)
+    log_table, measured = data.get("log", {}), data.get("measured", {})
+    cpr = log_table["encoder_cpr"]
+    if isinstance(cpr, float) and cpr.is_integer():
+        cpr = int(cpr)
+    if isinstance(cpr, bool) or not isinstance(cpr, int) or cpr < 1:
+        raise _fail(toml, f"[log] encoder_cpr = {cpr!r}; must be a whole number >= 1")
+    out = {"encoder_cpr": cpr,
+           "torque_limit": float(log_table.get("torque_limit", math.inf)),
+           "sampling_period": float(log_table["sampling_period"])}  # fmt: skip
+    for key in ("r", "b", "g", "mb", "mw"):
+        value = measured.get(key, 9.81 if key == "g" else None)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise _fail(toml, f"[measured] {key} = {value!r}; must be a finite number > 0")
+        out[key] = None if value is None else float(value)
+    for key in ("torque_limit", "sampling_period"):
+        if not out[key] > 0:
+            raise _fail(toml, f"[log] {key} = {out[key]!r}; must be > 0")
+    return out
 
 
 def read_log(path: str | Path) -> ExperimentLog:

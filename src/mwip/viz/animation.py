@@ -309,18 +309,18 @@ def _from_log(path: Path, params, slope, counts_per_rev, torque_limit) -> Trajec
     slope = 0.0 if slope is None else slope
     toml = path.with_suffix(".toml")
     if toml.is_file():  # the log's own record of the robot and its sensors
-        from mwip.identify import read_log
+        from mwip.identify import log_settings
 
-        log = read_log(path)
-        if counts_per_rev is not None and counts_per_rev != log.encoder_cpr:
+        log = log_settings(path)
+        if counts_per_rev is not None and counts_per_rev != log["encoder_cpr"]:
             raise ParameterError(
                 f"counts_per_rev = {counts_per_rev!r} (--cpr): the log's {toml.name} says "
-                f"encoder_cpr = {log.encoder_cpr}; leave it out to use the log's"
+                f"encoder_cpr = {log['encoder_cpr']}; leave it out to use the log's"
             )
-        counts_per_rev = log.encoder_cpr
-        if torque_limit is None and math.isfinite(log.torque_limit):
-            torque_limit = log.torque_limit
-        measured = {k: getattr(log, k) for k in ("r", "b", "g", "mb", "mw")}
+        counts_per_rev = log["encoder_cpr"]
+        if torque_limit is None and math.isfinite(log["torque_limit"]):
+            torque_limit = log["torque_limit"]
+        measured = {k: log[k] for k in ("r", "b", "g", "mb", "mw")}
         params = (params or RobotParams.reference()).replace(
             **{k: v for k, v in measured.items() if v is not None}
         )
