@@ -97,3 +97,23 @@ def test_force_replaces_the_log_and_the_toml_beside_it(tmp_path):
     assert "wrote run.csv and run.toml" in r.stdout
     assert (tmp_path / "run.toml").read_text(encoding="utf-8").startswith("# mwip")
     assert (tmp_path / "other.toml").read_text(encoding="utf-8") == SCENARIO
+
+
+def test_a_driving_run_reports_tracking_errors_and_writes_the_command(tmp_path):
+    (tmp_path / "drive.toml").write_text(
+        "[protocol]\nduration = 3.0\n[command]\ntime_s = [0.0, 1.0, 2.0]\n"
+        "speed_m_per_s = [0.0, 0.4, 0.4]\nyaw_rate_rad_per_s = [0.0, 0.0, 0.8]\n"
+    )
+    done = run("simulate", "--case", "case0", "--controller", "dscndo-drive", "--scenario",
+               "drive.toml", "--csv", "d.csv", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "RMS speed error" in done.stdout and " m/s (forward speed - v_d)" in done.stdout
+    assert "RMS yaw-rate error" in done.stdout and "rad/s" in done.stdout
+    assert "RMS yaw   " not in done.stdout  # not an error while commanded to turn
+    header = (tmp_path / "d.csv").read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["v_d_mps", "omega_d_rad_s"]
+    done = run("simulate", "--case", "case0", "--controller", "dscndo", "--duration", "0.5",
+               "--csv", "h.csv", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "RMS yaw   " in done.stdout and "error" not in done.stdout
+    assert "v_d" not in (tmp_path / "h.csv").read_text().splitlines()[0]

@@ -79,7 +79,7 @@ def add_animate(sub) -> None:
 def _cmd_simulate(args) -> int:
     from mwip.plant.cases import get_case
     from mwip.sim.loop import simulate
-    from mwip.sim.metrics import run_metrics
+    from mwip.sim.metrics import run_metrics, tracking_errors
     from mwip.sim.protocol import make_controller
 
     protocol = scenario_protocol(args.scenario, args.gain, args.controller)
@@ -111,9 +111,17 @@ def _cmd_simulate(args) -> int:
     scenario = protocol.scenario(case, seed=args.seed)
     result = simulate(controller, scenario, record_every=args.record_every)
     m = run_metrics(result)
+    tracking = tracking_errors(result)
     print(f"{controller.name} on {case.name}: {result.message}")
     print(f"  RMS tilt     {math.degrees(m.rms_tilt):9.4f} deg")
-    print(f"  RMS yaw      {math.degrees(m.rms_yaw):9.4f} deg")
+    # RMS yaw about 0 is an error only when the robot is not commanded to turn.
+    if scenario.command is None or not any(scenario.command.yaw_rate_rad_per_s):
+        print(f"  RMS yaw      {math.degrees(m.rms_yaw):9.4f} deg")
+    if tracking is not None:  # a driving run: how well it followed the command
+        speed_error, yaw_rate_error = tracking
+        print(f"  RMS speed error     {speed_error:9.4f} m/s (forward speed - v_d)")
+        print(f"  RMS yaw-rate error  {yaw_rate_error:9.4f} rad/s = "
+              f"{math.degrees(yaw_rate_error):.2f} deg/s (alpha_dot - omega_d)")  # fmt: skip
     print(f"  peak tilt    {math.degrees(m.peak_tilt):9.4f} deg")
     print(f"  RMS torque   {m.rms_torque:9.4f} N m")
     print(f"  final speed  {m.final_speed:+9.4f} m/s")

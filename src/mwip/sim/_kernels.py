@@ -2,7 +2,9 @@
 
 One sample of the loop, every ``sampling_period`` (Ts), in this order:
 
-1. :func:`sample_start`, everything before the controller: the sensors read the plant
+1. :func:`sample_start`, everything before the controller: the tracking errors of the
+   instant are added to the run's sums (:func:`mwip.sim.metrics.accumulate_instant`),
+   the sensors read the plant
    (the tilt sensor with noise and quantised encoders differenced over Ts, or the IMU
    and the firmware's estimators) and write the measurement ``y``;
 2. the controller computes a torque from ``y`` (its reset at the run's first sample);
@@ -86,7 +88,7 @@ from mwip.plant._kernels import (
     torque_to_duty,
 )
 from mwip.sim.inputs import LoopInputs
-from mwip.sim.metrics import accumulate_sample, accumulate_start
+from mwip.sim.metrics import accumulate_instant, accumulate_sample, accumulate_start
 from mwip.sim.scenario import AT_LIMIT
 from mwip.sim.slots import (
     A_MODE,
@@ -163,6 +165,7 @@ def sample_start(L, c, s, j, y):
     the body rates, both with errors, and the chosen estimators make the tilt and the
     wheel rates (:func:`estimate`; docs/asbuilt.md, "One sample").
     """
+    accumulate_instant(L, c, s, j)
     Z = L.sense
     if Z[Z_MODE] == 0.0:
         c[K_PREV_R], c[K_PREV_L] = measure(

@@ -19,26 +19,30 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numba import njit
 
+from mwip.plant._kernels import forward_speed
 from mwip.sim.result import SimulationResult
 from mwip.sim.scenario import AT_LIMIT
 from mwip.sim.slots import (
     K_N_AT_LIMIT,
     K_N_SAMPLES,
     K_PEAK_TILT,
+    K_SUM_SPEED_ERROR_SQ,
     K_SUM_TILT_SQ,
     K_SUM_TORQUE_SQ,
+    K_SUM_YAW_RATE_ERROR_SQ,
     K_SUM_YAW_SQ,
 )
 
 __all__ = [
     "RunMetrics", "run_metrics", "METRIC_UNITS",
-    "accumulate_start", "accumulate_sample", "finish_metrics", "metric_totals",
+    "accumulate_start", "accumulate_sample", "accumulate_command", "finish_metrics",
+    "metric_totals", "tracking_errors", "accumulate_instant",
     "TOTALS_START", "TOTALS_STOP",
 ]  # fmt: skip
 
 #: The metric accumulators are ``carry[TOTALS_START:TOTALS_STOP]`` (the ``K_SUM_*`` slots).
 TOTALS_START = K_SUM_TILT_SQ
-TOTALS_STOP = K_N_SAMPLES + 1
+TOTALS_STOP = K_SUM_YAW_RATE_ERROR_SQ + 1
 
 
 @njit(cache=True)
@@ -50,6 +54,8 @@ def accumulate_start(c, s):
     c[K_SUM_TORQUE_SQ] = 0.0
     c[K_N_AT_LIMIT] = 0.0
     c[K_N_SAMPLES] = 0.0
+    c[K_SUM_SPEED_ERROR_SQ] = 0.0
+    c[K_SUM_YAW_RATE_ERROR_SQ] = 0.0
 
 
 @njit(cache=True)
@@ -75,6 +81,26 @@ def accumulate_sample(c, s, ur, ul, torque_limit):
 
 
 @njit(cache=True)
+def accumulate_command(c, speed, yaw_rate, v_d, omega_d):
+    """Add one sampling instant's tracking errors to the sums in ``c``.
+
+    ``speed`` is the axle's forward speed over the ground (m/s), ``yaw_rate`` alpha_dot
+    (rad/s), at the instant the controller is handed the command ``(v_d, omega_d)``.
+    """
+    ev = speed - v_d
+    ew = yaw_rate - omega_d
+    c[K_SUM_SPEED_ERROR_SQ] += ev * ev
+    c[K_SUM_YAW_RATE_ERROR_SQ] += ew * ew
+
+
+@njit(cache=True)
+def accumulate_instant(L, c, s, j):
+    """Add sample ``j``'s start (state ``s``, the command of ``L``) to the sums in ``c``."""
+    speed = forward_speed(L.P, L.slope, s[2], s[3], s[5])
+    accumulate_command(c, speed, s[5], L.command[j, 0], L.command[j, 1])
+
+
+@njit(cache=True)
 def finish_metrics(totals):
     """Reduce the metric sums ``totals`` (``carry[TOTALS_START:TOTALS_STOP]``).
 
@@ -97,12 +123,42 @@ def finish_metrics(totals):
 
 
 @njit(cache=True)
-def _totals_of_record(state, torque, torque_limit):
+def _totals_of_record(state, torque, torque_limit, speed, command):
     c = np.zeros(TOTALS_STOP)
     accumulate_start(c, state[0])
     for j in range(torque.shape[0]):
+        accumulate_command(c, speed[j], state[j, 5], command[j, 0], command[j, 1])
         accumulate_sample(c, state[j + 1], torque[j, 0], torque[j, 1], torque_limit)
     return c[TOTALS_START:TOTALS_STOP].copy()
+
+
+def tracking_errors(result: SimulationResult) -> tuple[float, float] | None:
+    """Return the RMS speed and yaw-rate tracking errors of a run with a command.
+
+    ``(rms_speed_error, rms_yaw_rate_error)``: RMS of (forward speed - v_d) (m/s) and of
+    (alpha_dot - omega_d) (rad/s) at every sampling instant, where the controller is
+    handed the command; None when the scenario has no command.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A finished run.
+
+    Returns
+    -------
+    tuple of float, or None
+        The two errors (m/s, rad/s).
+    """
+    if result.scenario.command is None:
+        return None
+    totals = metric_totals(result)
+    n = totals[K_N_SAMPLES - TOTALS_START]
+    if n == 0:
+        return math.nan, math.nan
+    return (
+        math.sqrt(totals[K_SUM_SPEED_ERROR_SQ - TOTALS_START] / n),
+        math.sqrt(totals[K_SUM_YAW_RATE_ERROR_SQ - TOTALS_START] / n),
+    )
 
 
 def metric_totals(result: SimulationResult) -> np.ndarray:
@@ -123,10 +179,15 @@ def metric_totals(result: SimulationResult) -> np.ndarray:
     """
     if result.totals is not None:
         return result.totals
+    n = result.torque.shape[0]
+    command = result.scenario.command
+    sampled = np.zeros((n, 2)) if command is None else command.sample(result.time[:n])
     return _totals_of_record(
         np.ascontiguousarray(result.state, dtype=np.float64),
         np.ascontiguousarray(result.torque, dtype=np.float64),
         float(result.scenario.torque_limit),
+        np.ascontiguousarray(result.forward_speed, dtype=np.float64),
+        np.ascontiguousarray(sampled, dtype=np.float64),
     )
 
 

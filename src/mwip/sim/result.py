@@ -133,10 +133,16 @@ class SimulationResult:
         units.update(u_r="N m", u_l="N m")
         known = dict(zip(ALL_SIGNAL_NAMES, ALL_SIGNAL_UNITS, strict=True))
         units.update({n: known.get(n, "") for n in self.signals})
+        if self.scenario.command is not None:
+            units.update(v_d="m/s", omega_d="rad/s")
         return units
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Flat named columns, one row per controller sample (the final state dropped)."""
+        """Flat named columns, one row per controller sample (the final state dropped).
+
+        With a command (``scenario.command``), ``v_d`` (m/s) and ``omega_d`` (rad/s) at
+        the sampling instants close the columns.
+        """
         n = self.torque.shape[0]
         cols: dict[str, np.ndarray] = {"time": self.time[:n]}
         for i, name in enumerate(STATE_NAMES):
@@ -147,6 +153,10 @@ class SimulationResult:
         cols["u_l"] = self.torque[:, 1]
         for name, values in self.signals.items():
             cols[name] = values
+        if self.scenario.command is not None:  # what the controller was commanded
+            command = self.scenario.command.sample(self.time[:n])
+            cols["v_d"] = command[:, 0]
+            cols["omega_d"] = command[:, 1]
         return cols
 
 

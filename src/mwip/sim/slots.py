@@ -129,6 +129,8 @@ CARRY = (
     ("sum_torque_sq", 1),  # sum of u_r^2 + u_l^2 of the applied torques (N^2 m^2)
     ("n_at_limit", 1),  # controller samples with a wheel at the actuator limit
     ("n_samples", 1),  # controller samples taken
+    ("sum_speed_error_sq", 1),  # sum of (forward speed - v_d)^2 at the sampling instants
+    ("sum_yaw_rate_error_sq", 1),  # sum of (alpha_dot - omega_d)^2 there ((rad/s)^2)
 )
 _carry = _define("carried state", "K_", layout("K_", CARRY))
 

@@ -381,13 +381,25 @@ def plot_result(result, path: str | Path) -> Path:
     t = result.time
     axes = [fig.add_subplot(grid[0, 0])]
     axes += [fig.add_subplot(grid[i, 0], sharex=axes[0]) for i in range(1, n_rows)]
+    command = result.scenario.command
     axes[0].plot(t, np.degrees(result.state[:, 1]), color="k", lw=1.0)
     axes[0].set_ylabel("tilt theta (deg)")
-    axes[1].plot(t, np.degrees(result.state[:, 2]), color="k", lw=1.0)
-    axes[1].set_ylabel("yaw alpha (deg)")
+    if command is None:
+        axes[1].plot(t, np.degrees(result.state[:, 2]), color="k", lw=1.0)
+        axes[1].set_ylabel("yaw alpha (deg)")
+    else:  # a driving run: the yaw rate against its command
+        axes[1].plot(t, np.degrees(result.state[:, 5]), color="k", lw=1.0, label="run")
+        axes[1].set_ylabel("yaw rate (deg/s)")
     _trace(axes[2], t, result.forward_speed, chatter=_chatters(result), n=_windows(result),
            color="k", lw=1.0)  # fmt: skip
     axes[2].set_ylabel("forward speed (m/s)")
+    if command is not None:
+        sampled = command.sample(t)
+        axes[1].plot(t, np.degrees(sampled[:, 1]), color="tab:red", ls="--", lw=1.2,
+                     label="command")  # fmt: skip
+        axes[2].plot(t, sampled[:, 0], color="tab:red", ls="--", lw=1.2, label="command")
+        for ax in axes[1:3]:
+            ax.legend(loc="upper right", fontsize=8, frameon=False)
     zoom = fig.add_subplot(grid[3, 1])
     _torque_panels(axes[3], zoom, result, title="wheel torques")
     key = fig.add_subplot(grid[2, 1])
