@@ -336,17 +336,17 @@ def log_settings(path: str | Path) -> dict:
         cpr = int(cpr)
     if isinstance(cpr, bool) or not isinstance(cpr, int) or cpr < 1:
         raise _fail(toml, f"[log] encoder_cpr = {cpr!r}; must be a whole number >= 1")
-    out = {"encoder_cpr": cpr,
-           "torque_limit": float(log_table.get("torque_limit", math.inf)),
-           "sampling_period": float(log_table["sampling_period"])}  # fmt: skip
+    out: dict[str, float | int | None] = {"encoder_cpr": cpr}
+    for key, default in (("torque_limit", math.inf), ("sampling_period", None)):
+        number = float(log_table.get(key, default))
+        if not number > 0:
+            raise _fail(toml, f"[log] {key} = {number!r}; must be > 0")
+        out[key] = number
     for key in ("r", "b", "g", "mb", "mw"):
         value = measured.get(key, 9.81 if key == "g" else None)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise _fail(toml, f"[measured] {key} = {value!r}; must be a finite number > 0")
         out[key] = None if value is None else float(value)
-    for key in ("torque_limit", "sampling_period"):
-        if not out[key] > 0:
-            raise _fail(toml, f"[log] {key} = {out[key]!r}; must be > 0")
     return out
 
 
