@@ -2,7 +2,9 @@
 
 One sample of the loop, every ``sampling_period`` (Ts), in this order:
 
-1. :func:`sample_start`, everything before the controller: the sensors read the plant
+1. :func:`sample_start`, everything before the controller: the tracking errors of the
+   instant are added to the run's sums (:func:`mwip.sim.metrics.accumulate_instant`),
+   the sensors read the plant
    (the tilt sensor with noise and quantised encoders differenced over Ts, or the IMU
    and the firmware's estimators) and write the measurement ``y``;
 2. the controller computes a torque from ``y`` (its reset at the run's first sample);
@@ -12,7 +14,8 @@ One sample of the loop, every ``sampling_period`` (Ts), in this order:
    the external torques at the RK4 stage times (a torque source, or the firmware's
    torque-to-duty conversion and DC motors, :func:`drive_period`; with sampling jitter
    over the pieces of the jittered period); the applied torque and the state are
-   carried, and the sample ends as completed, fallen (``|theta| > fall_angle``) or
+   carried, added to the run's metric sums (:func:`mwip.sim.metrics.accumulate_sample`),
+   and the sample ends as completed, fallen (``|theta| > fall_angle``) or
    diverged (non-finite state) (:func:`status_of`);
 4. the controller is told the applied torque.
 
@@ -85,6 +88,7 @@ from mwip.plant._kernels import (
     torque_to_duty,
 )
 from mwip.sim.inputs import LoopInputs
+from mwip.sim.metrics import accumulate_instant, accumulate_sample, accumulate_start
 from mwip.sim.scenario import AT_LIMIT
 from mwip.sim.slots import (
     A_MODE,
@@ -161,6 +165,7 @@ def sample_start(L, c, s, j, y):
     the body rates, both with errors, and the chosen estimators make the tilt and the
     wheel rates (:func:`estimate`; docs/asbuilt.md, "One sample").
     """
+    accumulate_instant(L, c, s, j)
     Z = L.sense
     if Z[Z_MODE] == 0.0:
         c[K_PREV_R], c[K_PREV_L] = measure(
@@ -252,6 +257,7 @@ def sample_end(L, c, s, j, ur, ul, duty):
     c[K_UL] = ul
     for i in range(8):
         c[K_S + i] = s[i]
+    accumulate_sample(c, s, ur, ul, L.torque_limit)
     return s, ur, ul, status_of(L, s)
 
 
@@ -359,6 +365,7 @@ def loop_start(L, carry):
         carry[i] = 0.0
     for i in range(3):
         carry[K_BIAS + i] = L.imu[I_GBX + i]
+    accumulate_start(carry, s)
 
 
 @njit(cache=True)

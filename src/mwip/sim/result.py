@@ -20,7 +20,32 @@ from mwip.plant.model import STATE_NAMES
 from mwip.sim.scenario import AT_LIMIT, Scenario
 from mwip.sim.slots import CODE_DIVERGED, CODE_FELL, STATUS_COMPLETED, STATUS_FELL
 
-__all__ = ["SimulationResult", "status_message"]
+__all__ = ["SimulationResult", "status_message", "column_name"]
+
+#: How a unit is written into a column name (``theta_rad``, ``u_r_Nm``, ...).
+UNIT_SUFFIX = {"": "", "rad": "_rad", "rad/s": "_rad_s", "m": "_m", "m/s": "_mps",
+               "s": "_s", "N m": "_Nm", "1": ""}  # fmt: skip
+
+
+def column_name(name: str, unit: str) -> str:
+    """Return the name of column ``name`` with its unit, as a CSV of a run writes it.
+
+    Parameters
+    ----------
+    name : str
+        The column (:meth:`SimulationResult.columns`).
+    unit : str
+        Its unit (:meth:`SimulationResult.column_units`).
+
+    Returns
+    -------
+    str
+        ``theta_rad``, ``u_r_Nm``, ``time_s``, ...
+    """
+    suffix = UNIT_SUFFIX.get(unit)
+    if suffix is None:
+        suffix = "_" + unit.replace(" ", "").replace("/", "_per_")
+    return name + suffix
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,6 +56,8 @@ class SimulationResult:
     true 8-state at those instants (see :mod:`mwip.plant.model`); ``measurement``, ``torque``
     (applied, after the actuator limit) and ``signals`` have one row per controller
     sample, at ``time[:-1]``. A run that ended early (fall, divergence) is shorter.
+    ``totals`` holds the sums the loop accumulated on every sample for the run's metrics
+    (:mod:`mwip.sim.metrics`; None from an engine that records every sample instead).
     """
 
     time: np.ndarray
@@ -43,6 +70,7 @@ class SimulationResult:
     scenario: Scenario
     controller: str
     aux: dict[str, np.ndarray] = field(default_factory=dict)
+    totals: np.ndarray | None = None
 
     units = {
         "psi": "rad", "theta": "rad", "alpha": "rad", "psi_dot": "rad/s",
@@ -105,10 +133,16 @@ class SimulationResult:
         units.update(u_r="N m", u_l="N m")
         known = dict(zip(ALL_SIGNAL_NAMES, ALL_SIGNAL_UNITS, strict=True))
         units.update({n: known.get(n, "") for n in self.signals})
+        if self.scenario.command is not None:
+            units.update(v_d="m/s", omega_d="rad/s")
         return units
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Flat named columns, one row per controller sample (the final state dropped)."""
+        """Flat named columns, one row per controller sample (the final state dropped).
+
+        With a command (``scenario.command``), ``v_d`` (m/s) and ``omega_d`` (rad/s) at
+        the sampling instants close the columns.
+        """
         n = self.torque.shape[0]
         cols: dict[str, np.ndarray] = {"time": self.time[:n]}
         for i, name in enumerate(STATE_NAMES):
@@ -119,6 +153,10 @@ class SimulationResult:
         cols["u_l"] = self.torque[:, 1]
         for name, values in self.signals.items():
             cols[name] = values
+        if self.scenario.command is not None:  # what the controller was commanded
+            command = self.scenario.command.sample(self.time[:n])
+            cols["v_d"] = command[:, 0]
+            cols["omega_d"] = command[:, 1]
         return cols
 
 
