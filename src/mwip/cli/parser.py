@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from mwip.cli.app import add_app
 from mwip.cli.cases import add_cases
 from mwip.cli.design import add_design
 from mwip.cli.export import add_export_c
@@ -20,7 +21,8 @@ __all__ = ["build_parser", "COMMANDS"]
 
 #: The commands' registrations, in the order of ``mwip --help``.
 COMMANDS = (add_cases, add_reproduce, add_simulate, add_design, add_tune, add_drive,
-            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify)  # fmt: skip
+            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify,
+            add_app)  # fmt: skip
 
 _EPILOG = """\
 examples:
@@ -35,6 +37,7 @@ examples:
   mwip animate my_run/trajectories.npz --case case2 --controller dscndo --out run.gif
   mwip simulate --case case0 --controller dscndo --excite prbs --log bal.csv
   mwip identify bal.csv --out ident           fit the robot to a log
+  mwip app                                    push, drive and tune the robot live in a browser
 
 Angles print in degrees; everything inside is SI with radians.
 """
