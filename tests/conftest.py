@@ -7,7 +7,8 @@ folder.
 
 The skip markers, defined once here (a test that cannot run says what to install):
 
-- ``@pytest.mark.needs_tools("gcc", ...)``: programs on PATH;
+- ``@pytest.mark.needs_tools("gcc", ...)``: programs on PATH (``install="..."``: the
+  command that installs them, named in the skip; default the firmware toolchains);
 - ``@pytest.mark.needs_target("cortex-m3")``: a firmware target's toolchain and emulator
   (``mwip.firmware.TARGETS``; the ATmega328P also needs simavr's headers).
 """
@@ -47,7 +48,8 @@ def pytest_runtest_setup(item):
     for mark in item.iter_markers("needs_tools"):
         missing = [p for p in mark.args if shutil.which(p) is None]
         if missing:
-            pytest.skip(f"needs {', '.join(missing)} on PATH: {INSTALL_COMMAND}")
+            install = mark.kwargs.get("install", INSTALL_COMMAND)
+            pytest.skip(f"needs {', '.join(missing)} on PATH: {install}")
     for mark in item.iter_markers("needs_target"):
         missing = [m for name in mark.args for m in _missing_target_tools(name)]
         if missing:

@@ -36,6 +36,7 @@ LAYERS = (
     ("mwip.studies",),
     ("mwip.firmware",),
     ("mwip.envs",),
+    ("mwip.app",),
     ("mwip.cli",),
     ("mwip", "mwip.__main__"),
 )

@@ -81,3 +81,14 @@ def test_numpy_scalars_are_accepted_and_normalised():
     assert type(s.tilt_noise) is float and type(s.encoder_cpr) is int
     with pytest.raises(ValueError, match="RobotParams.mb = True: must be a real number"):
         RobotParams.reference().replace(mb=True)
+
+
+def test_a_protocol_without_pushes_reads_back_without_pushes():
+    # A file without [[push]] tables has the paper's pushes; to_toml says "push = []".
+    protocol = paper_protocol().replace(pushes=())
+    back = protocol_from_dict(tomllib.loads(protocol.to_toml()))
+    assert back.pushes == ()
+    assert back == protocol
+    with_pushes = paper_protocol()
+    assert "push = []" not in with_pushes.to_toml()
+    assert protocol_from_dict(tomllib.loads(with_pushes.to_toml())).pushes == with_pushes.pushes

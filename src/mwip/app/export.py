@@ -86,7 +86,9 @@ def export_run(session, message: dict, folder: Path) -> list[Path]:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ParameterError(f"cannot create export folder {str(folder)!r}: {exc.strerror}") from None
+        raise ParameterError(
+            f"cannot create export folder {str(folder)!r}: {exc.strerror}"
+        ) from None
     if what == "toml":
         files = session.scenario_files()
         return [write_file(_free(folder, _stem(i, r.name), "toml"), text)

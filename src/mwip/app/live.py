@@ -173,7 +173,7 @@ class LiveRun:
         return window
 
     def _window(self, L, done, states, ys, us, sigs) -> dict[str, np.ndarray]:
-        """The samples of a window as named columns (SI units).
+        """Return the samples of a window as named columns (SI units).
 
         ``t`` (s), ``state`` (8-state at the sample), ``y``, ``u`` (applied torque, N m),
         ``v`` (forward speed, m/s), ``command`` ([v_d, omega_d]), ``tau_hat`` (the NDO's

@@ -2,10 +2,10 @@
 
 An ASGI application (Starlette, served by uvicorn). ``GET /`` is the page and
 ``/static/...`` its script and style, shipped inside the package (no network at run time);
-``/ws`` is one page's live run: each WebSocket owns a :class:`~mwip.app.session.Session`
-(tabs share nothing), advanced on the server's clock in windows of samples, one window a
-frame, and streamed to the page; closing the page ends its run. ``/files/NAME`` serves
-only the files this server exported, from its export folder.
+``/pages`` says how many pages run; ``/ws`` is one page's live run: each WebSocket owns a
+:class:`~mwip.app.session.Session` (tabs share nothing), advanced on the server's clock in
+windows of samples, one window a frame, and streamed to the page; closing the page ends its
+run. ``/files/NAME`` serves only the files this server exported, from its export folder.
 
 A WebSocket from another origin than the page's is refused, so a web site open in the same
 browser cannot drive the app.
@@ -59,6 +59,7 @@ class AppConfig:
     export_dir: Path
     extra_controllers: tuple[str, ...] = ()
     exported: dict[str, Path] = field(default_factory=dict)
+    pages: int = 0  # pages whose run is live
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -67,7 +68,7 @@ def _static(name: str) -> bytes:
 
 
 def _column(values) -> list:
-    """A column as JSON numbers, NaN as null (JSON has no NaN)."""
+    """Return a column as JSON numbers, NaN as null (JSON has no NaN)."""
     return [v if math.isfinite(v) else None for v in np.asarray(values, dtype=float).tolist()]
 
 
@@ -105,13 +106,18 @@ def _hello(session: Session) -> dict:
         "gain_keys": {n: list(gain_keys(n)) for n in session.choices},
         "gains": [r.gains.as_dict().get(r.name, {}) for r in session.robots],
         "settings": session.settings,
-        "ranges": {k: {"label": v[0], "unit": v[1], "lo": v[2], "hi": v[3]}
-                   for k, v in SETTINGS.items()},  # fmt: skip
+        "ranges": {
+            k: {"label": v[0], "unit": v[1], "lo": v[2], "hi": v[3]} for k, v in SETTINGS.items()
+        },  # fmt: skip
         "speeds": list(SPEEDS),
         "sampling_period": p.sampling_period,
         "substep": p.substep,
-        "params": {"r": session.case.plant.r, "l": session.case.plant.l,
-                   "b": session.case.plant.b, "slope": session.case.slope},  # fmt: skip
+        "params": {
+            "r": session.case.plant.r,
+            "l": session.case.plant.l,
+            "b": session.case.plant.b,
+            "slope": session.case.slope,
+        },  # fmt: skip
     }
 
 
@@ -224,7 +230,7 @@ def create_app(config: AppConfig):
         The application (serve it with uvicorn: :func:`serve`).
     """
     from starlette.applications import Starlette
-    from starlette.responses import FileResponse, PlainTextResponse, Response
+    from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
     from starlette.routing import Route, WebSocketRoute
 
     pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mwip-robot")
@@ -250,10 +256,18 @@ def create_app(config: AppConfig):
             await ws.close(code=1008)
             return
         await ws.accept()
-        await _run_page(ws, config, pool)
+        config.pages += 1
+        try:
+            await _run_page(ws, config, pool)
+        finally:
+            config.pages -= 1
+
+    async def pages(request):
+        return JSONResponse({"pages": config.pages})
 
     return Starlette(routes=[
         Route("/", index), Route("/static/{name}", static), Route("/files/{name}", files),
+        Route("/pages", pages),
         WebSocketRoute("/ws", socket),
     ])  # fmt: skip
 
@@ -275,8 +289,9 @@ def serve(config: AppConfig, *, host: str = "127.0.0.1", port: int = 8765,
     """
     import uvicorn
 
-    server = uvicorn.Server(uvicorn.Config(create_app(config), host=host, port=port,
-                                           log_level="warning"))
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(config), host=host, port=port, log_level="warning")
+    )
 
     async def main() -> None:
         task = asyncio.create_task(server.serve())
@@ -292,4 +307,3 @@ def serve(config: AppConfig, *, host: str = "127.0.0.1", port: int = 8765,
         await task
 
     asyncio.run(main())
-

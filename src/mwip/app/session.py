@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mwip._validate import real_number, whole_number
+from mwip.app.live import LiveRun
 from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, controller_label
 from mwip.control.gains import DSC_KEYS, TUNABLE, ControllerGains
 from mwip.errors import ParameterError
@@ -35,7 +36,6 @@ from mwip.plant.cases import Case, custom_case, get_case
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, make_controller, paper_protocol, protocol_from_dict
 from mwip.sim.scenario import Pulse, Scenario
-from mwip.app.live import LiveRun
 
 __all__ = ["Session", "Robot", "SETTINGS", "controller_choices", "resolve_controller",
            "PUSH_DURATION", "MAX_ROBOTS", "SPEEDS"]  # fmt: skip
@@ -89,7 +89,10 @@ def resolve_controller(name: str, case: Case, protocol: Protocol):
             target = getattr(target, part)
     except (ImportError, AttributeError) as exc:
         raise ParameterError(f"controller = {name!r}: cannot import it ({exc})") from None
-    if callable(getattr(target, "step", None)) and callable(getattr(target, "reset", None)):
+    is_object = not isinstance(target, type)
+    if is_object and callable(getattr(target, "step", None)) and callable(
+        getattr(target, "reset", None)
+    ):
         return target
     if callable(target):
         return target(case.nominal, protocol)
@@ -304,10 +307,11 @@ class Session:
         if name not in SETTINGS:
             raise ParameterError(f"app.name = {name!r}: choose one of {', '.join(SETTINGS)}")
         label, unit, lo, hi = SETTINGS[name]
-        value = self._real(msg, "value", lo=lo, hi=hi, unit=unit)
         if name == "delay_s":
             hi = self.protocol.sampling_period
-            value = real_number("app", "delay_s", value, lo=0.0, hi=hi, unit="s")
+        if "value" not in msg:
+            raise ParameterError(f"app.{name}: no value given")
+        value = real_number("app", name, msg["value"], lo=lo, hi=hi, unit=unit)
         old = dict(self.settings)
         self.settings[name] = value
         try:

@@ -103,5 +103,7 @@ def _check_port(host: str, port: int) -> None:
         try:
             s.bind((host, port))
         except OSError as exc:
-            raise CliError(f"--host {host} --port {port}: cannot listen there ({exc.strerror}); "
-                           "choose another --port (0: any free one)") from None
+            raise CliError(
+                f"--host {host} --port {port}: cannot listen there ({exc.strerror}); "
+                "choose another --port (0: any free one)"
+            ) from None

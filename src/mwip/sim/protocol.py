@@ -225,7 +225,9 @@ class Protocol:
             lines += [f"{k} = {v!r}" for k, v in self.robot.nominal.as_dict().items()]
         if self.command is not None:
             lines += [""] + self.command.to_toml().rstrip("\n").split("\n")
-        return "\n".join(lines) + "\n" + self.controllers.to_toml()
+        # A file without [[push]] tables has the paper's pushes: no pushes is said so.
+        head = "push = []\n\n" if not self.pushes else ""
+        return head + "\n".join(lines) + "\n" + self.controllers.to_toml()
 
 
 _PROTOCOL_KEYS = {

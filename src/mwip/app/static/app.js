@@ -456,7 +456,7 @@ function drawTrace(id, title, unit, series, limits) {
     g.beginPath(); g.moveTo(L, Y(v)); g.lineTo(W - R, Y(v)); g.stroke(); g.setLineDash([]);
   }
   const pxPerSample = (W - L - R) / (TRACE_SECONDS / state.hello.sampling_period);
-  const stride = Math.max(1, Math.floor(1 / Math.max(pxPerSample, 1e-6) / 2));
+  const stride = Math.max(1, Math.ceil(1 / Math.max(pxPerSample, 1e-6)));
   for (const s of series) {
     g.strokeStyle = s.color; g.lineWidth = s.width || 1.4; g.setLineDash(s.dash || []);
     g.beginPath();
@@ -490,7 +490,7 @@ function niceTicks(lo, hi, n) {
   return out;
 }
 
-function fmt(v) { return Math.abs(v) >= 100 ? v.toFixed(0) : Math.abs(v) >= 1 ? v.toFixed(1) : v.toFixed(Math.abs(v) >= 0.1 ? 2 : 3); }
+function fmt(v) { if (v === 0) return "0"; return Math.abs(v) >= 100 ? v.toFixed(0) : Math.abs(v) >= 1 ? v.toFixed(1) : v.toFixed(Math.abs(v) >= 0.1 ? 2 : 3); }
 
 function drawTraces() {
   const rs = state.robots;
