@@ -123,6 +123,16 @@ class Page:
             "Array.from(document.querySelectorAll('#timeline li')).map(e => e.textContent)"
         )
 
+    def event_time(self, text: str, timeout: float = 60.0) -> float:
+        """Wait for the timeline's event holding ``text``; return its time (s)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for line in self.timeline():
+                if text in line:
+                    return float(line.split(" s:")[0])
+            time.sleep(0.1)
+        raise AssertionError(f"no event {text!r} on the timeline: {self.timeline()}")
+
     def choose(self, name: str) -> None:
         """Make robot 1's controller ``name`` (a new run) and give the keys to the page."""
         self.select("ctrl0", name)

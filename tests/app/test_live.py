@@ -90,17 +90,17 @@ def test_a_gain_change_applies_at_the_next_sample():
     b = Session(controllers=("dscndo",))
     a.advance(100)
     b.advance(100)
-    b.handle({"type": "gain", "robot": 0, "key": "k12_per_s", "value": 10.0})
+    b.handle({"type": "gain", "robot": 0, "key": "k11_per_s", "value": 10.0})
     wa, wb = a.advance(1)[0], b.advance(1)[0]
     np.testing.assert_array_equal(wa["state"], wb["state"])  # the state at the sample
     assert wa["u"][0, 0] != wb["u"][0, 0]  # its torque already comes from the new gain
-    assert b.events[-1]["text"] == "dscndo: k12_per_s = 10.0"
+    assert b.events[-1]["text"] == "dscndo: k11_per_s = 10.0"
 
 
 @pytest.mark.parametrize(
     ("message", "match"),
     [
-        ({"type": "set", "name": "payload_kg", "value": 99}, r"app.payload_kg = 99: must be"),
+        ({"type": "set", "name": "payload_kg", "value": 99}, r"app.payload_kg = 99: must lie in \[0, 5\] kg"),
         ({"type": "set", "name": "slope_deg", "value": "steep"}, r"app.slope_deg = 'steep'"),
         ({"type": "set", "name": "mass", "value": 1}, r"app.name = 'mass': choose one of"),
         ({"type": "push", "axis": "roll", "size_Nm": 1}, r"app.axis = 'roll'"),

@@ -51,8 +51,8 @@ def test_the_default_robot_balances_for_10_s(page):
 
 def test_a_pitch_push_gives_a_visible_transient_and_recovery(page):
     page.wait_time(3.0)
-    t_push = page.sim_time()
     page.click("push-pitch-plus")  # 0.5 N m for 0.1 s on the tilt row
+    t_push = page.event_time("pitch push +0.5 N m")  # when the loop took it
     page.wait_time(t_push + 3.5)
     tr = page.trace(0)
     _, before = _window(tr, "theta", t_push - 1.0, t_push)
@@ -94,19 +94,17 @@ def test_a_gain_change_takes_effect_at_once(page):
     page.click("compare")  # robot 2: the same controller, the same run
     page.wait("window.mwip.hello.robots.length === 2 && window.mwip.trace[1].t.length > 200")
     page.type_into("gain-1-k11_per_s", "12")
-    page.wait("Array.from(document.querySelectorAll('#timeline li'))"
-              ".some(e => e.textContent.includes('k11_per_s = 12'))")  # fmt: skip
-    line = next(e for e in page.timeline() if "k11_per_s = 12" in e)
-    t_change = float(line.split(" s:")[0])
+    t_change = page.event_time("k11_per_s = 12")
     page.click("push-pitch-plus")
-    page.wait_time(t_change + 2.0)
+    t_push = page.event_time("pitch push")
+    page.wait_time(t_push + 1.5)
     a, b = page.trace(0), page.trace(1)
     n = min(len(a["t"]), len(b["t"]))
     t = np.array(a["t"][:n])
     ta, tb = np.array(a["theta"][:n]), np.array(b["theta"][:n])
     same = t < t_change
     assert np.array_equal(ta[same], tb[same])  # one run, bit for bit, until the change
-    later = t > t_change + 0.1
+    later = t > t_push
     assert np.max(np.abs(ta[later] - tb[later])) > math.radians(0.1)  # then another
     page.screenshot("side-by-side.png")
 

@@ -18,7 +18,7 @@ window.mwip = { trace: [], fps: 0, drawn: 0, latency: [], errors: [], frames: 0,
                 exported: [], hello: null };
 
 function emptyTrace() {
-  return { t: [], theta: [], psi: [], alpha: [], x: [], y: [], u_r: [], u_l: [], v: [], v_d: [],
+  return { t: [], theta: [], theta_deg: [], psi: [], alpha: [], x: [], y: [], u_r: [], u_l: [], v: [], v_d: [],
            omega_d: [], tau_hat: [[], [], []], tau_true: [[], [], []] };
 }
 
@@ -86,6 +86,7 @@ function onFrame(msg) {
     for (const k of ["t", "theta", "psi", "alpha", "x", "y", "u_r", "u_l", "v", "v_d", "omega_d"]) {
       for (const v of r[k]) tr[k].push(v);
     }
+    for (const v of r.theta) tr.theta_deg.push(v === null ? null : v * DEG);
     for (let j = 0; j < 3; j++) {
       for (const v of r.tau_hat[j]) tr.tau_hat[j].push(v);
       for (const v of r.tau_true[j]) tr.tau_true[j].push(v);
@@ -366,7 +367,7 @@ function drawTop() {
   g.clearRect(0, 0, W, H);
   let x0 = -0.5, x1 = 0.5, y0 = -0.5, y1 = 0.5;
   for (const tr of state.robots) {
-    for (let k = 0; k < tr.x.length; k += 10) {
+    for (let k = 0; k < tr.x.length; k += 20) {
       x0 = Math.min(x0, tr.x[k]); x1 = Math.max(x1, tr.x[k]);
       y0 = Math.min(y0, tr.y[k]); y1 = Math.max(y1, tr.y[k]);
     }
@@ -391,7 +392,8 @@ function drawTop() {
   state.robots.forEach((tr, i) => {
     g.strokeStyle = COLORS[i]; g.lineWidth = 1.5;
     g.beginPath();
-    for (let k = 0; k < tr.x.length; k += 2) {
+    const stride = Math.max(1, Math.ceil(tr.x.length / 1500));
+    for (let k = 0; k < tr.x.length; k += stride) {
       if (k === 0) g.moveTo(px(tr.x[k]), py(tr.y[k])); else g.lineTo(px(tr.x[k]), py(tr.y[k]));
     }
     g.stroke();
@@ -497,7 +499,7 @@ function drawTraces() {
   const many = rs.length > 1;
   const tag = (i, s) => (many ? `${i + 1} ${s}` : s);
   drawTrace("trace-tilt", "tilt theta", "deg", rs.map((tr, i) => ({
-    t: tr.t, y: tr.theta.map((v) => v * DEG), color: COLORS[i], key: many ? `${i + 1} ${tr.label || ""}` : null })));
+    t: tr.t, y: tr.theta_deg, color: COLORS[i], key: many ? `${i + 1} ${tr.label || ""}` : null })));
   const torque = [];
   rs.forEach((tr, i) => {
     torque.push({ t: tr.t, y: tr.u_r, color: COLORS[i], key: tag(i, "u_r") });
