@@ -11,7 +11,7 @@ OUT ?=
 # The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml): all of them.
 TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version \
 	mwip.plant mwip.control mwip.sim mwip.analysis mwip.mujoco mwip.identify mwip.codegen \
-	mwip.viz mwip.studies mwip.firmware mwip.envs mwip.cli
+	mwip.viz mwip.studies mwip.firmware mwip.envs mwip.app mwip.cli
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 

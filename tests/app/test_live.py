@@ -100,7 +100,10 @@ def test_a_gain_change_applies_at_the_next_sample():
 @pytest.mark.parametrize(
     ("message", "match"),
     [
-        ({"type": "set", "name": "payload_kg", "value": 99}, r"app.payload_kg = 99: must lie in \[0, 5\] kg"),
+        (
+            {"type": "set", "name": "payload_kg", "value": 99},
+            r"app.payload_kg = 99: must lie in \[0, 5\] kg",
+        ),
         ({"type": "set", "name": "slope_deg", "value": "steep"}, r"app.slope_deg = 'steep'"),
         ({"type": "set", "name": "mass", "value": 1}, r"app.name = 'mass': choose one of"),
         ({"type": "push", "axis": "roll", "size_Nm": 1}, r"app.axis = 'roll'"),

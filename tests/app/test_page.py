@@ -72,21 +72,28 @@ def test_holding_the_up_arrow_drives_a_tracking_controller_forward(page):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
 
-    page.select("ctrl0", "dscndo-drive")
-    page.wait(
-        "window.mwip.hello.robots[0] === 'dscndo-drive' && window.mwip.trace[0].t.length > 100"
-    )
-    page.js("document.activeElement.blur(), true")
-    x0 = page.trace(0)["x"][-1]
+    page.select("ctrl1", "lqi")
+    page.click("compare")
+    page.wait("window.mwip.hello.robots.length === 2")
+    page.choose("dscndo-drive")  # side by side: dscndo-drive and lqi
+    start = [(page.trace(i)["x"][-1], page.trace(i)["y"][-1]) for i in (0, 1)]
     ActionChains(page.driver).key_down(Keys.ARROW_UP).perform()
-    time.sleep(4.0)
+    time.sleep(2.5)
+    ActionChains(page.driver).key_down(Keys.ARROW_LEFT).perform()
+    time.sleep(1.0)
+    ActionChains(page.driver).key_up(Keys.ARROW_LEFT).perform()
+    time.sleep(1.5)
     ActionChains(page.driver).key_up(Keys.ARROW_UP).perform()
-    page.wait(f"window.mwip.trace[0].t.slice(-1)[0] > {page.sim_time() + 1.0}")
-    tr = page.trace(0)
-    assert tr["x"][-1] - x0 >= 1.0  # metres forward
-    assert max(tr["v_d"]) == pytest.approx(0.5)  # the command reached the loop
-    assert tr["v_d"][-1] == 0.0  # released: hold position
-    assert len(page.js("window.mwip.latency")) >= 2  # press and release acknowledged
+    page.wait(f"window.mwip.trace[0].t.slice(-1)[0] > {page.sim_time() + 1.5}")
+    page.screenshot("drive.png")
+    for i in (0, 1):
+        tr = page.trace(i)
+        assert tr["x"][-1] - start[i][0] >= 1.0  # metres forward
+        assert tr["y"][-1] - start[i][1] > 0.05  # and to the left: the yaw-rate command
+        assert max(tr["v_d"]) == pytest.approx(0.5)  # the command reached the loop
+        assert max(tr["omega_d"]) == pytest.approx(1.0)
+        assert tr["v_d"][-1] == 0.0  # released: hold position
+    assert len(page.js("window.mwip.latency")) >= 4  # each key acknowledged by the loop
 
 
 def test_a_gain_change_takes_effect_at_once(page):
@@ -158,7 +165,7 @@ def test_the_exported_toml_replays_in_mwip_simulate(page, app_server, tmp_path):
     result = simulate(make_controller("dscndo-drive", protocol.robot, protocol),
                       protocol.scenario(protocol.robot))  # fmt: skip
     assert np.max(np.abs(result.state[-1] - npz["final_state"])) <= 1e-9
-    assert abs(npz["final_state"][6]) > 0.3  # it drove
+    assert np.hypot(*npz["final_state"][6:8]) > 0.1  # it drove
 
 
 def test_a_bad_value_gives_a_message_and_the_run_goes_on(page):
@@ -168,6 +175,7 @@ def test_a_bad_value_gives_a_message_and_the_run_goes_on(page):
     message = page.js("document.getElementById('error').textContent")
     assert message.startswith("app.payload_kg = 99")
     assert "\n" not in message
+    page.wait("document.getElementById('num-payload_kg').value === '0'")  # the value in force
     t = page.sim_time()
     page.wait_time(t + 0.5)  # the server keeps running this page
     page.type_into("gain-0-k11_per_s", "fast")

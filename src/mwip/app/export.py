@@ -24,6 +24,7 @@ import json
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +76,7 @@ def export_run(session, message: dict, folder: Path) -> list[Path]:
     what = message.get("what")
     if what not in EXPORT_KINDS:
         raise ParameterError(f"app.what = {what!r}: choose one of {', '.join(EXPORT_KINDS)}")
-    seconds = None
+    seconds = 5.0
     if what == "gif":
         seconds = real_number("app", "seconds", message.get("seconds", 5.0), lo=0.5,
                               hi=GIF_MAX_SECONDS, unit="s")  # fmt: skip
@@ -99,8 +100,12 @@ def export_run(session, message: dict, folder: Path) -> list[Path]:
         if what == "csv":
             out.append(write_file(path, _csv(robot.run)))
         elif what == "npz":
-            out.append(save_with(path, lambda tmp, r=robot: np.savez_compressed(
-                tmp, **_arrays(session, r))))  # fmt: skip
+            arrays = _arrays(session, robot)
+
+            def write(tmp: Path, arrays: dict[str, Any] = arrays) -> None:
+                np.savez_compressed(tmp, **arrays)
+
+            out.append(save_with(path, write))
         else:
             out.append(_gif(robot.run, path, seconds))
     return out
@@ -137,7 +142,7 @@ def _csv(run) -> str:
     return buf.getvalue()
 
 
-def _arrays(session, robot) -> dict[str, np.ndarray]:
+def _arrays(session, robot) -> dict[str, Any]:
     run = robot.run
     cols, units = _columns(run)
     out = {k: np.asarray(v) for k, v in cols.items()}

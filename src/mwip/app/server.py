@@ -20,6 +20,7 @@ import math
 import re
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from importlib import resources
@@ -32,7 +33,7 @@ from mwip.app.export import export_run
 from mwip.app.session import SETTINGS, SPEEDS, Session, gain_keys
 from mwip.errors import MwipError, ParameterError
 
-__all__ = ["AppConfig", "create_app", "serve", "FRAME_RATE", "STATIC_FILES"]
+__all__ = ["AppConfig", "create_app", "serve", "frame_message", "FRAME_RATE", "STATIC_FILES"]
 
 #: Frames per second the server sends (the page draws at its display's rate).
 FRAME_RATE = 60.0
@@ -55,7 +56,7 @@ class AppConfig:
         ``module:attr`` controllers the page may pick besides the catalogue.
     """
 
-    make_session: object
+    make_session: Callable[[], Session]
     export_dir: Path
     extra_controllers: tuple[str, ...] = ()
     exported: dict[str, Path] = field(default_factory=dict)
@@ -72,7 +73,25 @@ def _column(values) -> list:
     return [v if math.isfinite(v) else None for v in np.asarray(values, dtype=float).tolist()]
 
 
-def _frame(session: Session, windows: list[dict], stats: dict, events_sent: int) -> dict:
+def frame_message(session: Session, windows: list[dict], stats: dict, events_sent: int) -> dict:
+    """Return the frame the page draws: the robots' new samples, the clock, the new events.
+
+    Parameters
+    ----------
+    session : Session
+        The page's run.
+    windows : list of dict
+        The robots' windows just run (:meth:`mwip.app.live.LiveRun.advance`).
+    stats : dict
+        The loop's measured real-time factor and compute time.
+    events_sent : int
+        How many timeline events the page has already.
+
+    Returns
+    -------
+    dict
+        JSON-ready (NaN as null).
+    """
     robots = []
     for robot, w in zip(session.robots, windows, strict=True):
         s = w["state"]
@@ -175,7 +194,7 @@ async def _run_page(ws, config: AppConfig, pool: ThreadPoolExecutor) -> None:
             for r in replies:
                 if r is not None:
                     await ws.send_text(json.dumps(r))
-            await ws.send_text(json.dumps(_frame(session, windows, stats, events_sent)))
+            await ws.send_text(json.dumps(frame_message(session, windows, stats, events_sent)))
             events_sent = len(session.events)
             await asyncio.sleep(max(0.0, period - (time.perf_counter() - tick)))
         reader.result()
@@ -203,7 +222,8 @@ async def _handle(session: Session, text: str, config: AppConfig, loop) -> dict 
             return _hello(session)
         return reply
     except (MwipError, ValueError) as exc:
-        return {"type": "error", "message": str(exc).splitlines()[0] if str(exc) else "error"}
+        text = str(exc).splitlines()[0] if str(exc) else "error"
+        return {"type": "error", "message": text, "settings": session.settings}
 
 
 def _export(session: Session, message: dict, config: AppConfig) -> dict:

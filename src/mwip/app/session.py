@@ -37,8 +37,9 @@ from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, make_controller, paper_protocol, protocol_from_dict
 from mwip.sim.scenario import Pulse, Scenario
 
-__all__ = ["Session", "Robot", "SETTINGS", "controller_choices", "resolve_controller",
-           "PUSH_DURATION", "MAX_ROBOTS", "SPEEDS"]  # fmt: skip
+__all__ = ["Session", "Robot", "robot_of", "file_exact", "gain_keys", "header", "SETTINGS",
+           "controller_choices", "resolve_controller", "PUSH_DURATION", "MAX_ROBOTS",
+           "SPEEDS"]  # fmt: skip
 
 #: How long a push lasts unless the page says otherwise (s).
 PUSH_DURATION = 0.1
@@ -90,8 +91,10 @@ def resolve_controller(name: str, case: Case, protocol: Protocol):
     except (ImportError, AttributeError) as exc:
         raise ParameterError(f"controller = {name!r}: cannot import it ({exc})") from None
     is_object = not isinstance(target, type)
-    if is_object and callable(getattr(target, "step", None)) and callable(
-        getattr(target, "reset", None)
+    if (
+        is_object
+        and callable(getattr(target, "step", None))
+        and callable(getattr(target, "reset", None))
     ):
         return target
     if callable(target):
@@ -101,6 +104,13 @@ def resolve_controller(name: str, case: Case, protocol: Protocol):
 
 def _round_trip(protocol: Protocol) -> Protocol:
     return protocol_from_dict(tomllib.loads(protocol.to_toml()), where="app")
+
+
+def robot_of(protocol: Protocol) -> Case:
+    """Return the protocol's ``[robot]`` case (the app's protocols always have one)."""
+    if protocol.robot is None:
+        raise ParameterError("the protocol has no [robot]")
+    return protocol.robot
 
 
 def file_exact(protocol: Protocol, case: Case) -> Protocol:
@@ -113,7 +123,7 @@ def file_exact(protocol: Protocol, case: Case) -> Protocol:
     p = protocol.replace(robot=case)
     for _ in range(5):
         q = _round_trip(p)
-        if q.scenario(q.robot) == p.scenario(p.robot) and q.robot == p.robot:
+        if q.scenario(robot_of(q)) == p.scenario(robot_of(p)) and q.robot == p.robot:
             return q
         p = q
     return p
@@ -125,14 +135,14 @@ class Robot:
 
     name: str
     gains: ControllerGains = field(default_factory=ControllerGains)
-    run: LiveRun | None = None
     changed: list[str] = field(default_factory=list)  # its changes after t = 0
+    run: LiveRun = field(init=False, repr=False)  # set by the session
 
     @property
     def tracks(self) -> bool:
         """Whether the controller reads the drive command."""
         return self.name in DRIVE_CONTROLLERS or bool(
-            getattr(self.run and self.run.controller, "accepts_command", False)
+            getattr(self.run.controller, "accepts_command", False)
         )
 
 
@@ -202,7 +212,7 @@ class Session:
         """Begin a new run at t = 0 with the settings in force; the pushes start afresh."""
         proto = file_exact(self._protocol(), self._case())
         self.protocol = proto
-        self.case = proto.robot
+        self.case = robot_of(proto)
         self.settings["slope_deg"] = math.degrees(self.case.slope)
         self.pushes: list[Pulse] = list(self.file_protocol.pushes)
         self.knots: list[tuple[float, float, float]] = []
@@ -464,10 +474,10 @@ class Session:
             text = header(robot, run) + proto.to_toml()
             back = protocol_from_dict(tomllib.loads(text), where="export")
             live = run.scenario.replace(duration=run.time)
-            if back.scenario(back.robot) != live:
+            if back.scenario(robot_of(back)) != live:
                 raise ParameterError("export: the scenario file does not read back as this run")
             if robot.name in ALL_CONTROLLERS:
-                again = make_controller(robot.name, back.robot, back)
+                again = make_controller(robot.name, robot_of(back), back)
                 inner = getattr(again, "controller", again)
                 if not np.array_equal(inner.config, run.config):
                     raise ParameterError("export: the file's controller is not the live one")

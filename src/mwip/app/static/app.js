@@ -41,7 +41,7 @@ function connect() {
     const msg = JSON.parse(ev.data);
     if (msg.type === "hello") onHello(msg);
     else if (msg.type === "frame") onFrame(msg);
-    else if (msg.type === "error") showError(msg.message);
+    else if (msg.type === "error") { showError(msg.message); if (msg.settings) showSettings(msg.settings); }
     else if (msg.type === "ack") onAck(msg.seq);
     else if (msg.type === "exported") onExported(msg);
   };
@@ -106,8 +106,8 @@ function onFrame(msg) {
   const msgs = msg.robots.filter((r) => !r.running).map((r) => `${r.label}: ${r.message}`);
   $("status").textContent = msgs.length ? msgs.join("; ") : (msg.paused ? "paused" : "");
   $("clock").textContent = `t = ${msg.time.toFixed(2)} s`;
-  $("perf").textContent = `drawn ${window.mwip.fps.toFixed(0)} frames/s; loop ${st.rtf ?
-    st.rtf.toFixed(0) + "x faster than real time" : "-"}; samples every ` +
+  $("perf").textContent = `drawn ${window.mwip.fps.toFixed(0)} frames/s; the loop computes ${st.rtf ?
+    st.rtf.toFixed(0) + " s of run per s" : "-"}; samples every ` +
     `${(1e3 * state.hello.sampling_period).toFixed(1)} ms` +
     (window.mwip.latency.length ? `; key to loop and back ${median(window.mwip.latency).toFixed(0)} ms` : "");
   markSpeeds();
@@ -171,6 +171,15 @@ function buildSettings(msg) {
       }
       send({ type: "set", name, value });
     };
+  }
+}
+
+// After a refused value the inputs show the settings in force again.
+function showSettings(settings) {
+  for (const [name, value] of Object.entries(settings)) {
+    const range = $(`set-${name}`), num = $(`num-${name}`);
+    if (range) range.value = value;
+    if (num) num.value = +value.toPrecision(6);
   }
 }
 
