@@ -135,3 +135,30 @@ def test_module_attr_controllers_are_offered_from_the_command_line_only():
     session.advance(400)
     assert not session.robots[0].run.running  # open loop: the robot falls, as a result
     assert "fell" in session.robots[0].run.result().message
+
+
+def test_exports_go_to_the_export_folder_only_and_never_replace_a_file(tmp_path):
+    from mwip.app.export import export_run
+
+    session = Session(controllers=("dscndo", "lqr"))
+    session.advance(30)
+    session.handle({"type": "push", "axis": "pitch", "size_Nm": 0.5})
+    session.advance(300)
+    folder = tmp_path / "exports"
+    written = []
+    for what in ("toml", "toml", "csv", "npz", "gif"):
+        written += export_run(session, {"type": "export", "what": what, "seconds": 1.0}, folder)
+    assert len(written) == 10 and len(set(written)) == 10  # two robots; nothing replaced
+    assert all(p.parent == folder for p in written)
+    csv_text = next(p for p in written if p.suffix == ".csv").read_text()
+    assert csv_text.startswith("time_s,psi_rad,theta_rad")
+    assert "tau_d_2_Nm" in csv_text.splitlines()[0]
+    npz = np.load(next(p for p in written if p.suffix == ".npz"))
+    np.testing.assert_array_equal(npz["final_state"], session.robots[0].run.state)
+    assert "[[push]]" in str(npz["scenario_toml"])
+    gif = next(p for p in written if p.suffix == ".gif")
+    assert gif.read_bytes()[:6] == b"GIF89a"
+    with pytest.raises(ParameterError, match="app.what = '../x'"):
+        export_run(session, {"type": "export", "what": "../x"}, folder)
+    with pytest.raises(ParameterError, match="app.seconds = 1000"):
+        export_run(session, {"type": "export", "what": "gif", "seconds": 1000}, folder)

@@ -54,6 +54,12 @@ class AppConfig:
         The only folder the app writes to.
     extra_controllers : tuple of str
         ``module:attr`` controllers the page may pick besides the catalogue.
+    exported : dict of str to Path
+        The files this server wrote, by name: all that ``/files/NAME`` serves.
+    pages : int
+        Pages whose run is live.
+    lock : threading.Lock
+        Held while exporting (one writer at a time names the files).
     """
 
     make_session: Callable[[], Session]
