@@ -130,9 +130,21 @@ def browser_part() -> None:
             fps_samples.append(driver.execute_script("return window.mwip.fps"))
         drawn1 = driver.execute_script("return [window.mwip.drawn, performance.now()]")
         fps = 1e3 * (drawn1[0] - drawn0[0]) / (drawn1[1] - drawn0[1])
+        draw_ms = driver.execute_script("return window.mwip.drawMs")
         line(f"frames drawn: {fps:.1f} /s over 10 s, two robots (page's 1 s counts: "
              f"{min(fps_samples):.0f}-{max(fps_samples):.0f}); target >= 30: "
              f"{'met' if fps >= 30 else 'MISSED'}")  # fmt: skip
+        line(f"  one frame takes {draw_ms:.1f} ms of the page's script to draw "
+             f"({1e3 / draw_ms:.0f} frames/s if the browser had a core to itself)")  # fmt: skip
+        reference = _blank_page_fps(driver)
+        line(f"  reference, same browser, same run: a page drawing one empty canvas: "
+             f"{reference:.1f} frames/s; the app draws {fps / reference:.2f} of it")  # fmt: skip
+        driver.get(url)
+        end = time.monotonic() + 120
+        while not driver.execute_script("return window.mwip && window.mwip.frames > 30"):
+            if time.monotonic() > end:
+                raise RuntimeError("the page did not start")
+            time.sleep(0.2)
         for i in range(20):
             kind = "keydown" if i % 2 == 0 else "keyup"
             driver.execute_script(
@@ -149,6 +161,24 @@ def browser_part() -> None:
         proc.terminate()
         proc.wait(timeout=10)
         shutil.rmtree(folder, ignore_errors=True)
+
+
+_BLANK = (
+    "data:text/html,<canvas id=c width=900 height=150></canvas><script>"
+    "window.n=0;function f(){const g=document.getElementById('c').getContext('2d');"
+    "g.clearRect(0,0,900,150);window.n++;requestAnimationFrame(f)}requestAnimationFrame(f)"
+    "</script>"
+)
+
+
+def _blank_page_fps(driver) -> float:
+    """Frames per second of a page that only clears a canvas: this browser's ceiling here."""
+    driver.get(_BLANK)
+    time.sleep(1.0)
+    n0, t0 = driver.execute_script("return [window.n, performance.now()]")
+    time.sleep(5.0)
+    n1, t1 = driver.execute_script("return [window.n, performance.now()]")
+    return 1e3 * (n1 - n0) / (t1 - t0)
 
 
 def main() -> None:

@@ -401,7 +401,7 @@ function drawTop() {
   state.robots.forEach((tr, i) => {
     g.strokeStyle = COLORS[i]; g.lineWidth = 1.5;
     g.beginPath();
-    const stride = Math.max(1, Math.ceil(tr.x.length / 1500));
+    const stride = Math.max(1, Math.ceil(tr.x.length / 600));
     for (let k = 0; k < tr.x.length; k += stride) {
       if (k === 0) g.moveTo(px(tr.x[k]), py(tr.y[k])); else g.lineTo(px(tr.x[k]), py(tr.y[k]));
     }
@@ -452,7 +452,7 @@ function drawTrace(id, title, unit, series, limits) {
     g.fillText(fmt(v), 4, Y(v) + 4);
     g.strokeStyle = "#eceff1"; g.beginPath(); g.moveTo(L, Y(v)); g.lineTo(W - R, Y(v)); g.stroke();
   }
-  for (let t = Math.ceil(t0); t <= t1; t += 1) {
+  for (let t = Math.ceil(t0); t <= t1 - 0.3; t += 1) {
     g.fillText(`${t}`, X(t) - 4, H - 4);
   }
   g.fillText("s", W - R - 8, H - 4);
@@ -467,9 +467,10 @@ function drawTrace(id, title, unit, series, limits) {
     g.beginPath(); g.moveTo(L, Y(v)); g.lineTo(W - R, Y(v)); g.stroke(); g.setLineDash([]);
   }
   const pxPerSample = (W - L - R) / (TRACE_SECONDS / state.hello.sampling_period);
-  const stride = Math.max(1, Math.ceil(1 / Math.max(pxPerSample, 1e-6)));
+  // About one point per 2 px: what the eye resolves, half the path the raster must draw.
+  const stride = Math.max(1, Math.ceil(2 / Math.max(pxPerSample, 1e-6)));
   for (const s of series) {
-    g.strokeStyle = s.color; g.lineWidth = s.width || 1.4; g.setLineDash(s.dash || []);
+    g.strokeStyle = s.color; g.lineWidth = s.width || 1.4;
     g.beginPath();
     let started = false;
     let k = s.t.length - 1;
@@ -479,15 +480,15 @@ function drawTrace(id, title, unit, series, limits) {
       if (v === null || !Number.isFinite(v)) { started = false; continue; }
       if (!started) { g.moveTo(X(s.t[k]), Y(v)); started = true; } else g.lineTo(X(s.t[k]), Y(v));
     }
-    g.stroke(); g.setLineDash([]);
+    g.stroke();
   }
   g.fillStyle = "#263238"; g.font = "12px sans-serif";
   g.fillText(`${title} (${unit})`, L + 4, 13);
   let x = L + 12 + g.measureText(`${title} (${unit})`).width + 10;
   for (const s of series) {
     if (!s.key) continue;
-    g.strokeStyle = s.color; g.setLineDash(s.dash || []); g.lineWidth = 2;
-    g.beginPath(); g.moveTo(x, 9); g.lineTo(x + 16, 9); g.stroke(); g.setLineDash([]);
+    g.strokeStyle = s.color; g.lineWidth = s.width ? Math.max(2, s.width) : 2;
+    g.beginPath(); g.moveTo(x, 9); g.lineTo(x + 16, 9); g.stroke();
     g.fillText(s.key, x + 20, 13);
     x += 28 + g.measureText(s.key).width;
   }
@@ -512,12 +513,12 @@ function drawTraces() {
   const torque = [];
   rs.forEach((tr, i) => {
     torque.push({ t: tr.t, y: tr.u_r, color: COLORS[i], key: tag(i, "u_r") });
-    torque.push({ t: tr.t, y: tr.u_l, color: COLORS[i], dash: [2, 2], key: tag(i, "u_l") });
+    torque.push({ t: tr.t, y: tr.u_l, color: COLORS[i] + "88", width: 1, key: tag(i, "u_l") });
   });
   drawTrace("trace-torque", "wheel torques, limit dashed red", "N m", torque, [state.limit, -state.limit]);
   const speed = [];
   rs.forEach((tr, i) => speed.push({ t: tr.t, y: tr.v, color: COLORS[i], key: tag(i, "speed") }));
-  if (rs.length) speed.push({ t: rs[0].t, y: rs[0].v_d, color: "#616161", dash: [6, 4], key: "command v_d" });
+  if (rs.length) speed.push({ t: rs[0].t, y: rs[0].v_d, color: "#757575", width: 2.5, key: "command v_d" });
   drawTrace("trace-speed", "forward speed", "m/s", speed);
   const ndo = [];
   const rowColors = ["#6a1b9a", "#2e7d32", "#ef6c00"];
@@ -525,20 +526,23 @@ function drawTraces() {
   if (idx >= 0) {
     const tr = rs[idx];
     for (let j = 0; j < 3; j++) {
-      ndo.push({ t: tr.t, y: tr.tau_true[j], color: rowColors[j], dash: [5, 3], width: 1, key: `true tau_d${j + 1}` });
+      ndo.push({ t: tr.t, y: tr.tau_true[j], color: rowColors[j] + "66", width: 3, key: `true tau_d${j + 1}` });
       ndo.push({ t: tr.t, y: tr.tau_hat[j], color: rowColors[j], key: `NDO ${j + 1}` });
     }
   }
-  drawTrace("trace-ndo", idx >= 0 ? `disturbance, robot ${idx + 1} (${rs[idx].label}): NDO estimate vs true` :
+  drawTrace("trace-ndo", idx >= 0 ? `disturbance, robot ${idx + 1} (${rs[idx].label}): NDO estimate (thin) vs true (wide, pale)` :
     "disturbance estimates (no NDO in these controllers)", "N m", ndo);
 }
 
 let fpsCount = 0, fpsStart = performance.now();
 function draw(now) {
   if (state.hello) {
+    const t0 = performance.now();
     state.robots.forEach((_, i) => drawSide(i));
     drawTop();
     drawTraces();
+    // What one frame costs to draw (ms, moving average): <= 16.7 ms draws 60 frames/s.
+    window.mwip.drawMs = 0.9 * (window.mwip.drawMs || 0) + 0.1 * (performance.now() - t0);
     window.mwip.drawn += 1;
     fpsCount += 1;
     if (now - fpsStart >= 1000) { window.mwip.fps = fpsCount * 1000 / (now - fpsStart); fpsCount = 0; fpsStart = now; }
