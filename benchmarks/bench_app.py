@@ -152,10 +152,15 @@ def browser_part() -> None:
             )
             time.sleep(0.4)
         lat = driver.execute_script("return window.mwip.latency")
+        server = driver.execute_script("return window.mwip.inputMs")
         med, worst = statistics.median(lat), max(lat)
         line(f"key to loop and back: median {med:.0f} ms, max {worst:.0f} ms over {len(lat)} key "
              f"events (one frame is {1e3 / FRAME_RATE:.1f} ms); target <= 100 ms: "
              f"{'met' if med <= 100 else 'MISSED'}")  # fmt: skip
+        if server:
+            line(f"  of which in the server, from a key's message arriving to the first sample "
+                 f"that uses it: median {statistics.median(server):.0f} ms, max "
+                 f"{max(server):.0f} ms")  # fmt: skip
     finally:
         driver.quit()
         proc.terminate()

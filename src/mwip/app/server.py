@@ -164,7 +164,7 @@ async def _run_page(ws, config: AppConfig, pool: ThreadPoolExecutor) -> None:
     async def read() -> None:
         while True:
             text = await ws.receive_text()
-            await inbox.put(text)
+            await inbox.put((time.perf_counter(), text))
 
     reader = asyncio.create_task(read())
     await ws.send_text(json.dumps(_hello(session)))
@@ -173,13 +173,16 @@ async def _run_page(ws, config: AppConfig, pool: ThreadPoolExecutor) -> None:
     budget = 0.0
     events_sent = 0
     sim_time = wall = 0.0
-    stats = {"rtf": None, "compute_ms": 0.0}
+    stats: dict = {"rtf": None, "compute_ms": 0.0, "input_ms": None}
+    waits: list[float] = []  # from a message's arrival to the window that uses it, s
     try:
         while not reader.done():
             tick = time.perf_counter()
             replies = []
             while not inbox.empty():
-                replies.append(await _handle(session, inbox.get_nowait(), config, loop))
+                received, text = inbox.get_nowait()
+                waits.append(tick - received)
+                replies.append(await _handle(session, text, config, loop))
             if any(r and r.get("type") == "hello" for r in replies):
                 events_sent = 0
             dt = min(tick - last, 0.25)
@@ -195,8 +198,10 @@ async def _run_page(ws, config: AppConfig, pool: ThreadPoolExecutor) -> None:
             sim_time += n * Ts
             wall += compute
             if wall > 0.2:
-                stats = {"rtf": sim_time / wall, "compute_ms": 1e3 * compute}
+                stats = {"rtf": sim_time / wall, "compute_ms": 1e3 * compute,
+                         "input_ms": 1e3 * max(waits) if waits else stats["input_ms"]}  # fmt: skip
                 sim_time = wall = 0.0
+                waits = []
             for r in replies:
                 if r is not None:
                     await ws.send_text(json.dumps(r))

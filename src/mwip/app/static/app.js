@@ -103,6 +103,10 @@ function onFrame(msg) {
     $("timeline").scrollTop = 1e9;
   }
   const st = msg.stats;
+  if (st.input_ms !== null && st.input_ms !== undefined && st.input_ms !== state.lastInput) {
+    state.lastInput = st.input_ms;
+    (window.mwip.inputMs = window.mwip.inputMs || []).push(st.input_ms);
+  }
   const msgs = msg.robots.filter((r) => !r.running).map((r) => `${r.label}: ${r.message}`);
   $("status").textContent = msgs.length ? msgs.join("; ") : (msg.paused ? "paused" : "");
   $("clock").textContent = `t = ${msg.time.toFixed(2)} s`;
