@@ -115,8 +115,7 @@ class Page:
         from selenium.webdriver.common.keys import Keys
 
         box = self.driver.find_element("id", element_id)
-        box.clear()
-        box.send_keys(text + Keys.TAB)
+        box.send_keys(Keys.CONTROL + "a" + Keys.NULL + text + Keys.TAB)  # typed over the value
 
     def timeline(self) -> list[str]:
         return self.js(

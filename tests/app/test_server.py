@@ -27,11 +27,13 @@ def test_tabs_share_nothing_and_a_closed_page_ends_its_run(app_server):
     url = app_server[0]
     ws_url = url.replace("http://", "ws://") + "ws"
 
+    before = pages(url)  # a browser test's page may still be open
+
     async def two_tabs():
         async with websockets.connect(ws_url) as a, websockets.connect(ws_url) as b:
             await _frames(a, 3)
             await _frames(b, 3)
-            assert pages(url) == 2
+            assert pages(url) == before + 2
             await a.send(json.dumps({"type": "push", "axis": "pitch", "size_Nm": 0.5}))
             await a.send(json.dumps({"type": "set", "name": "payload_kg", "value": 1.0}))
             fa = await _frames(a, 20)
@@ -39,9 +41,9 @@ def test_tabs_share_nothing_and_a_closed_page_ends_its_run(app_server):
             assert any(e["text"].startswith("pitch push") for f in fa for e in f["events"])
             assert not any(f["events"] for f in fb)  # b saw no push and no change
         end = time.monotonic() + 10
-        while pages(url) != 0 and time.monotonic() < end:
+        while pages(url) != before and time.monotonic() < end:
             await asyncio.sleep(0.1)
-        assert pages(url) == 0  # both runs ended with their pages
+        assert pages(url) == before  # both runs ended with their pages
 
     asyncio.run(two_tabs())
 
