@@ -1,23 +1,26 @@
-"""Speed of the Gymnasium environments, against references measured in the same run.
+"""Speed of the Gymnasium environments where RL users wait, against references in the same run.
 
-- Single env: ``step()`` calls per second of ``gym.make("mwip/Balance-v0")`` against
-  Gymnasium's MuJoCo ``InvertedPendulum-v5`` (``gym.make``, both with Gymnasium's default
-  wrappers). Only the ``step()`` calls are timed; episodes that end are reset outside the
-  timing. Target: >= 3x.
-- Vector env: env steps per second of ``BalanceVectorEnv(256)`` on 1 and 2 threads (a
-  chunk of robots per thread, each a compiled call without the GIL), the
-  robots kept upright by the designed LQR's linear feedback (so the rate is that of the
-  stepping, not of resets), against the single env above and ``SyncVectorEnv`` over 256
-  single envs. A second line with every robot falling and restarting often (zero torque)
-  shows what frequent resets cost, and 4096 robots on 1 and 2 threads where a thread's
-  fixed hand-off cost is small next to its chunk. Target: >= 200k env steps/s on 2
-  cores.
+The workload is an agent early in training: uniformly random actions over the whole
+action space (seeded, drawn before the timing), episodes that end every few dozen steps,
+and every reset inside the timing, as a training loop pays them.
 
-- Drive-v0 and the motor model: ``step()`` calls per second of ``DriveEnv`` and of
-  ``BalanceEnv``/``DriveEnv`` with the DC-motor model (``motor="reference-gearmotor"``),
-  against ``BalanceEnv`` in the same run (all without wrappers, the same linear
-  feedback on the measurement), and ``DriveVectorEnv(256)`` against
-  ``BalanceVectorEnv(256)``.
+- Single env: ``step()`` calls per second, resets included, of
+  ``gym.make("mwip/Balance-v0")`` against Gymnasium's MuJoCo ``InvertedPendulum-v5``
+  (``gym.make``, both with Gymnasium's default wrappers) under the same random policy;
+  ``reset()`` calls per second of both alone. Target: >= 3x InvertedPendulum with
+  random actions, resets included.
+- Vector env: env steps per second of ``BalanceVectorEnv(256)`` on one thread (numba's
+  threads set to 1) with random actions, the finished robots reset inside the compiled
+  step (next-step autoreset). Target: >= 600 k env steps/s on one core.
+- Second, labelled rows: the designed LQR's linear feedback on the measurement, which
+  never falls (the stepping alone; in the single env only ``step()`` is timed), as the
+  earlier versions of this benchmark measured; the vector env on 2 threads;
+  ``SyncVectorEnv`` over 256 single envs.
+- Drive-v0 and the DC-motor model against Balance-v0 (random actions, resets included).
+
+Every case runs ``ROUNDS`` interleaved rounds (a burst of load from another process hits
+all cases alike); the tables give the median and the spread (min-max) over the rounds,
+and the ratios are computed round by round (robust on a shared machine).
 
 Run: ``python benchmarks/bench_envs.py`` (needs ``pip install 'gymnasium[mujoco]'``, in
 the ``bench`` extra). Takes about a minute.
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
 import time
 
 import gymnasium as gym
@@ -39,6 +43,9 @@ from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
 from mwip.sim.protocol import make_controller
 
 N_ROBOTS = 256
+ROUNDS = 5
+SINGLE_STEPS = 20_000
+VECTOR_STEPS = 400
 
 
 def line(text: str = "") -> None:
@@ -52,7 +59,8 @@ def machine() -> None:
             cpu = next(r.split(":", 1)[1].strip() for r in f if r.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs")
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs ({usable} usable)")
     line(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
         f"gymnasium {gym.__version__}, mwip {mwip.__version__}"
@@ -60,14 +68,49 @@ def machine() -> None:
     load = os.getloadavg()
     line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if load[0] > 0.5:
-        line(
-            "WARNING: other processes are using the CPUs; timings are pessimistic and the "
-            "2-thread numbers are not meaningful in this run"
-        )
+        line("WARNING: other processes are using the CPUs; rates are pessimistic, ratios hold")
 
 
-def step_rate(env, action_of, n_steps: int) -> float:
-    """step() calls per second; resets happen outside the timed calls."""
+def spread(values) -> str:
+    """Median (min-max) of a list of rates."""
+    return f"{statistics.median(values):10.0f} ({min(values):.0f}-{max(values):.0f})"
+
+
+def ratio_spread(values) -> str:
+    return f"{statistics.median(values):.2f}x ({min(values):.2f}-{max(values):.2f})"
+
+
+def random_actions(space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
+    """``n`` actions uniform over ``space`` (seeded), in the space's dtype."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(space.low, space.high, (n, *space.shape)).astype(space.dtype)
+
+
+def random_run(env, actions: np.ndarray) -> tuple[float, float]:
+    """Steps per second and resets per second, resets included in the timing."""
+    env.reset(seed=0)
+    resets = 0
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+            resets += 1
+    elapsed = time.perf_counter() - t0
+    return len(actions) / elapsed, resets / elapsed
+
+
+def reset_rate(env, n: int) -> float:
+    """reset() calls per second."""
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        env.reset()
+    return n / (time.perf_counter() - t0)
+
+
+def policy_rate(env, action_of, n_steps: int) -> float:
+    """step() calls per second under a feedback policy; resets happen outside the timing."""
     obs, _ = env.reset(seed=0)
     elapsed = 0.0
     for _ in range(n_steps):
@@ -80,147 +123,158 @@ def step_rate(env, action_of, n_steps: int) -> float:
     return n_steps / elapsed
 
 
-def vector_rate(vec, action_of, n_steps: int) -> tuple[float, int]:
-    """Env steps per second (num_envs per step() call) and the number of episode ends."""
-    obs, _ = vec.reset(seed=0)
+def vector_random(vec, actions: np.ndarray) -> tuple[float, float]:
+    """Env steps per second and episode ends per second of a vector env."""
+    vec.reset(seed=0)
     ends = 0
     t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = vec.step(a)
+        ends += int(np.count_nonzero(terminated | truncated))
+    elapsed = time.perf_counter() - t0
+    return vec.num_envs * len(actions) / elapsed, ends / elapsed
+
+
+def vector_policy(vec, action_of, n_steps: int) -> float:
+    obs, _ = vec.reset(seed=0)
+    t0 = time.perf_counter()
     for _ in range(n_steps):
-        obs, _, terminated, truncated, _ = vec.step(action_of(obs))
-        ends += int(terminated.sum() + truncated.sum())
-    return vec.num_envs * n_steps / (time.perf_counter() - t0), ends
+        obs, _, _, _, _ = vec.step(action_of(obs))
+    return vec.num_envs * n_steps / (time.perf_counter() - t0)
 
 
-def main() -> None:
-    machine()
-    line()
-    # --- single env ---------------------------------------------------------------------
-    try:
-        pendulum = gym.make("InvertedPendulum-v5")
-    except Exception as exc:  # noqa: BLE001 - missing mujoco is reported, not fatal
-        pendulum = None
-        line(f"InvertedPendulum-v5 unavailable ({exc}); pip install 'gymnasium[mujoco]'")
-    env = gym.make("mwip/Balance-v0")
-    lqr = make_controller("lqr", env.unwrapped.case, env.unwrapped.protocol)
-    gain = lqr.K / env.unwrapped.torque_limit  # action = K y / U, the designed LQR
+def rounds(cases: dict, warm) -> dict[str, list]:
+    """Run every case ``ROUNDS`` times, interleaved, after one warm-up call each."""
+    for fn in cases.values():
+        warm(fn)
+    out: dict[str, list] = {name: [] for name in cases}
+    for _ in range(ROUNDS):
+        for name, fn in cases.items():
+            out[name].append(fn())
+    return out
+
+
+def single_env(gain: np.ndarray) -> float:
+    balance = gym.make("mwip/Balance-v0")
+    pendulum = gym.make("InvertedPendulum-v5")
+    a_bal = random_actions(balance.action_space, SINGLE_STEPS, seed=1)
+    a_pen = random_actions(pendulum.action_space, SINGLE_STEPS, seed=1)
 
     def feedback(obs):
         return np.clip(gain @ obs, -1.0, 1.0)
 
-    raw = BalanceEnv()
-    zero = np.zeros(1, dtype=np.float32)
+    zero = np.zeros(1, dtype=pendulum.action_space.dtype)
     cases = {
-        "mwip/Balance-v0 (gym.make)": (env, feedback),
-        "BalanceEnv, no wrappers": (raw, feedback),
+        "balance random": lambda: random_run(balance, a_bal),
+        "pendulum random": lambda: random_run(pendulum, a_pen),
+        "balance reset": lambda: reset_rate(balance, 2000),
+        "pendulum reset": lambda: reset_rate(pendulum, 2000),
+        "balance lqr": lambda: policy_rate(balance, feedback, SINGLE_STEPS),
+        "pendulum zero": lambda: policy_rate(pendulum, lambda o: zero, SINGLE_STEPS),
     }
-    if pendulum is not None:
-        cases["InvertedPendulum-v5 (MuJoCo)"] = (pendulum, lambda o: zero)
-    for e, act in cases.values():
-        step_rate(e, act, 2000)  # warm: compile / load the cache
-    rates = {name: 0.0 for name in cases}
-    for _ in range(3):  # interleaved, so a burst of load on the machine hits all alike
-        for name, (e, act) in cases.items():
-            rates[name] = max(rates[name], step_rate(e, act, 20_000))
-    line("single env, step() calls per second (best of 3 interleaved x 20 000, resets not timed):")
-    for name, rate in rates.items():
-        line(f"  {name:34s} {rate:10.0f}")
-    mwip_rate = rates["mwip/Balance-v0 (gym.make)"]
-    if pendulum is not None:
-        ratio = mwip_rate / rates["InvertedPendulum-v5 (MuJoCo)"]
-        line(f"  ratio mwip (gym.make) / InvertedPendulum {ratio:6.1f}x   (target >= 3x)")
+    r = rounds(cases, lambda fn: fn())
+    steps = {k: [x[0] for x in v] for k, v in r.items() if k.endswith("random")}
+    resets = {k: [x[1] for x in v] for k, v in r.items() if k.endswith("random")}
+    line(f"single env, gym.make(...), {ROUNDS} interleaved rounds: median (min-max)")
+    line(f"  random actions (uniform, seeded), resets included, {SINGLE_STEPS} steps a round:")
+    line("                                  steps/s                  resets/s")
+    for key, name in (("balance random", "mwip/Balance-v0"),
+                      ("pendulum random", "InvertedPendulum-v5")):  # fmt: skip
+        line(f"    {name:22s} {spread(steps[key])}   {spread(resets[key])}")
+    ratio = [a / b for a, b in zip(steps["balance random"], steps["pendulum random"], strict=True)]
+    line(f"    ratio Balance-v0 / InvertedPendulum-v5: {ratio_spread(ratio)}   (target >= 3x)")
+    met = statistics.median(ratio) >= 3.0
+    line(f"    target {'met' if met else 'NOT met'}")
+    line("  reset() alone, 2000 a round:       resets/s")
+    line(f"    {'mwip/Balance-v0':22s} {spread(r['balance reset'])}")
+    line(f"    {'InvertedPendulum-v5':22s} {spread(r['pendulum reset'])}")
+    rr = [b / a for a, b in zip(r["balance reset"], r["pendulum reset"], strict=True)]
+    line(f"    Balance-v0 reset time / InvertedPendulum-v5's: {ratio_spread(rr)}")
+    line("  second row: policies that never fall, only step() timed (resets left out):")
+    line(f"    {'Balance-v0, LQR':22s} {spread(r['balance lqr'])}")
+    line(f"    {'InvertedPendulum, zero':22s} {spread(r['pendulum zero'])}")
+    lr = [a / b for a, b in zip(r["balance lqr"], r["pendulum zero"], strict=True)]
+    line(f"    ratio: {ratio_spread(lr)}")
     line()
+    return statistics.median(steps["balance random"])
 
-    # --- vector env ----------------------------------------------------------------------
-    line(f"vector env, {N_ROBOTS} robots, env steps per second (best of 3 interleaved x 1000):")
+
+def vector_env(gain: np.ndarray, single_rate: float) -> None:
+    numba.set_num_threads(1)
+    vec1 = BalanceVectorEnv(N_ROBOTS, threads=1)
+    vec2 = BalanceVectorEnv(N_ROBOTS, threads=2)
+    actions = random_actions(vec1.action_space, VECTOR_STEPS, seed=2)
     vec_gain = gain.T
 
-    def vec_feedback(obs):
+    def feedback(obs):
         return np.clip(obs @ vec_gain, -1.0, 1.0)
 
-    vecs = {threads: BalanceVectorEnv(N_ROBOTS, threads=threads) for threads in (1, 2)}
-    vec_rates = dict.fromkeys(vecs, 0.0)
-    ends = dict.fromkeys(vecs, 0)
-    for vec in vecs.values():
-        vector_rate(vec, vec_feedback, 50)  # warm
-    for _ in range(3):
-        for threads, vec in vecs.items():
-            rate, n_ends = vector_rate(vec, vec_feedback, 1000)
-            vec_rates[threads] = max(vec_rates[threads], rate)
-            ends[threads] += n_ends
-    for threads, rate in vec_rates.items():
-        line(
-            f"  BalanceVectorEnv, {threads} thread(s), LQR   {rate:10.0f}"
-            f"   (episode ends: {ends[threads]})"
-        )
-    big = {threads: BalanceVectorEnv(4096, threads=threads) for threads in (1, 2)}
-    big_rates = dict.fromkeys(big, 0.0)
-    for vec in big.values():
-        vector_rate(vec, vec_feedback, 5)  # warm
-    for _ in range(3):
-        for threads, vec in big.items():
-            big_rates[threads] = max(big_rates[threads], vector_rate(vec, vec_feedback, 100)[0])
-    line(
-        f"  4096 robots, 1 / 2 threads, LQR       {big_rates[1]:10.0f} / {big_rates[2]:.0f}"
-        f"   ({big_rates[2] / big_rates[1]:.2f}x)"
-    )
-    zeros = np.zeros((N_ROBOTS, 2))
-    vec = BalanceVectorEnv(N_ROBOTS, threads=1)
-    fall_rate, falls = vector_rate(vec, lambda o: zeros, 1000)
-    line(f"  BalanceVectorEnv, 1 thread, zero torque  {fall_rate:8.0f}   (episode ends: {falls})")
     sync = gym.vector.SyncVectorEnv([BalanceEnv for _ in range(N_ROBOTS)])
-    sync_rate, _ = vector_rate(sync, vec_feedback, 100)
-    line(f"  SyncVectorEnv of {N_ROBOTS} BalanceEnv, LQR   {sync_rate:10.0f}")
-    top = max(vec_rates.values())
-    line(f"  best vector / single env step()     {top / mwip_rate:10.1f}x")
-    line(f"  best vector / SyncVectorEnv         {top / sync_rate:10.1f}x")
-    line(f"  2 threads / 1 thread                {vec_rates[2] / vec_rates[1]:10.2f}x")
-    line(f"  target >= 200 000 env steps/s: {'met' if top >= 200_000 else 'NOT met'}")
-    line()
-    drive_and_motor(gain)
-    load = os.getloadavg()
-    line(f"load average at end (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-
-
-def drive_and_motor(gain: np.ndarray) -> None:
-    """Drive-v0 and the motor model against Balance-v0, interleaved in this run."""
-
-    def feedback(obs):  # the measurement only; Drive's command columns are not fed back
-        return np.clip(gain @ obs[:5], -1.0, 1.0)
-
     cases = {
+        "random 1": lambda: vector_random(vec1, actions),
+        "random 2": lambda: vector_random(vec2, actions),
+        "lqr 1": lambda: vector_policy(vec1, feedback, VECTOR_STEPS),
+        "sync random": lambda: vector_random(sync, actions[:40]),
+    }
+    r = rounds(cases, lambda fn: fn())
+    line(f"vector env, {N_ROBOTS} robots, {ROUNDS} interleaved rounds of {VECTOR_STEPS} steps:")
+    line("                                             env steps/s              episode ends/s")
+    one = [x[0] for x in r["random 1"]]
+    line(f"  BalanceVectorEnv, 1 thread, random     {spread(one)}   "
+         f"{spread([x[1] for x in r['random 1']])}")  # fmt: skip
+    two = [x[0] for x in r["random 2"]]
+    line(f"  BalanceVectorEnv, 2 threads, random    {spread(two)}")
+    sync_rate = [x[0] for x in r["sync random"]]
+    line(f"  SyncVectorEnv of {N_ROBOTS} BalanceEnv, random {spread(sync_rate)}")
+    line(f"  second row: BalanceVectorEnv, 1 thread, LQR (never falls) {spread(r['lqr 1'])}")
+    met = statistics.median(one) >= 600_000
+    line(f"  target >= 600 000 env steps/s on one thread, random: {'met' if met else 'NOT met'}")
+    ratio = [a / b for a, b in zip(one, sync_rate, strict=True)]
+    line(f"  1 thread / SyncVectorEnv: {ratio_spread(ratio)}; 1 thread / single env "
+         f"(random): {statistics.median(one) / single_rate:.1f}x")  # fmt: skip
+    ratio = [b / a for a, b in zip(one, two, strict=True)]
+    line(f"  2 threads / 1 thread: {ratio_spread(ratio)}")
+    line()
+
+
+def drive_and_motor() -> None:
+    """Drive-v0 and the motor model against Balance-v0, random actions, resets included."""
+    cases_env = {
         "BalanceEnv": BalanceEnv(),
         "DriveEnv": DriveEnv(),
         "BalanceEnv, motor model": BalanceEnv(motor="reference-gearmotor"),
         "DriveEnv, motor model": DriveEnv(motor="reference-gearmotor"),
     }
-    for e in cases.values():
-        step_rate(e, feedback, 2000)  # warm
-    rates = dict.fromkeys(cases, 0.0)
-    for _ in range(3):
-        for name, e in cases.items():
-            rates[name] = max(rates[name], step_rate(e, feedback, 20_000))
-    line("Drive-v0 and the DC-motor model, step() calls per second (no wrappers, best of 3):")
-    ref = rates["BalanceEnv"]
-    for name, rate in rates.items():
-        line(f"  {name:34s} {rate:10.0f}   ({rate / ref:.2f}x BalanceEnv)")
-    vec_gain = gain.T
-
-    def vec_feedback(obs):
-        return np.clip(obs[:, :5] @ vec_gain, -1.0, 1.0)
-
+    actions = random_actions(cases_env["BalanceEnv"].action_space, SINGLE_STEPS // 2, seed=3)
     vecs = {
-        "BalanceVectorEnv": BalanceVectorEnv(N_ROBOTS, threads=1),
-        "DriveVectorEnv": DriveVectorEnv(N_ROBOTS, threads=1),
+        "BalanceVectorEnv(256)": BalanceVectorEnv(N_ROBOTS, threads=1),
+        "DriveVectorEnv(256)": DriveVectorEnv(N_ROBOTS, threads=1),
     }
-    for vec in vecs.values():
-        vector_rate(vec, vec_feedback, 50)  # warm
-    vec_rates = dict.fromkeys(vecs, 0.0)
-    for _ in range(3):
-        for name, vec in vecs.items():
-            vec_rates[name] = max(vec_rates[name], vector_rate(vec, vec_feedback, 1000)[0])
-    ref = vec_rates["BalanceVectorEnv"]
-    for name, rate in vec_rates.items():
-        line(f"  {name}({N_ROBOTS}), 1 thread {rate:14.0f}   ({rate / ref:.2f}x BalanceVectorEnv)")
+    vec_actions = random_actions(vecs["BalanceVectorEnv(256)"].action_space, 100, seed=4)
+    cases = {name: (lambda e=e: random_run(e, actions)[0]) for name, e in cases_env.items()}
+    cases |= {name: (lambda v=v: vector_random(v, vec_actions)[0]) for name, v in vecs.items()}
+    r = rounds(cases, lambda fn: fn())
+    line("Drive-v0 and the DC-motor model, random actions, resets included (no wrappers):")
+    for name in cases_env:
+        ratio = [a / b for a, b in zip(r[name], r["BalanceEnv"], strict=True)]
+        line(f"  {name:30s} {spread(r[name])} steps/s   {ratio_spread(ratio)} BalanceEnv")
+    for name in vecs:
+        ratio = [a / b for a, b in zip(r[name], r["BalanceVectorEnv(256)"], strict=True)]
+        line(f"  {name:30s} {spread(r[name])} env steps/s   {ratio_spread(ratio)}")
+    line()
+
+
+def main() -> None:
+    machine()
+    line()
+    env = BalanceEnv()
+    lqr = make_controller("lqr", env.case, env.protocol)
+    gain = lqr.K / env.torque_limit  # action = K y / U, the designed LQR
+    rate = single_env(gain)
+    vector_env(gain, rate)
+    drive_and_motor()
+    load = os.getloadavg()
+    line(f"load average at end (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from mwip.sim.slots import (
     K_UR,
     OBS_SIZE,
     OBS_V_D,
+    RNG_SIZE,
     W_CARRY,
     W_SIZE,
 )
@@ -42,7 +43,6 @@ RESET_OPTIONS = ("run", "slope", "sensors", "noise_seed")
 MOTOR_SPREAD_KEYS = ("resistance", "torque_constant", "coulomb_friction", "supply_voltage")
 #: Largest relative half-range of ``motor_spread``.
 MAX_MOTOR_SPREAD = 0.5
-_INT64_MAX = int(np.iinfo(np.int64).max)
 
 
 def _whole(name: str, value, minimum: int = 0) -> int:
@@ -180,7 +180,7 @@ def spread_motor(nominal: MotorParams, spread: dict[str, float], rng) -> MotorPa
 
 
 #: Allowance for the Python objects each robot keeps besides its arrays (its episode's
-#: Scenario, its random generator, its infos), bytes; measured about 1.3 kB for
+#: record and Scenario, its random generator, its infos), bytes; measured about 1.3 kB for
 #: Balance-v0 and 2.5 kB for Drive-v0.
 ROBOT_OBJECT_BYTES = 4096
 
@@ -194,18 +194,49 @@ class _Robots:
         self.K = np.zeros((n, CFG_SIZE))
         self.X = np.zeros((n, DEV_SIZE))
         self.W = np.zeros((n, W_SIZE))
-        self.noise = np.zeros((n, rows, 2))
-        self.imu_noise = np.zeros((n, rows if imu else 0, 9))
+        self.G = np.zeros((n, RNG_SIZE), dtype=np.uint64)
+        self.noise = np.zeros((n, 1, 2))
+        self.imu_noise = np.zeros((n, 1 if imu else 0, 9))
         self.command = np.zeros((n, rows, 2))
         self.obs = np.zeros((n, obs_size))
+        #: Whether robot i's P, K, X rows hold the episodes' own robot (Episodes.rows).
+        self.own_robot = np.zeros(n, dtype=bool)
 
     def row(self, i: int) -> tuple[np.ndarray, ...]:
         """Return robot ``i``'s arrays in :func:`~mwip.envs._kernel.env_step`'s order.
 
-        The order is P, K, X, W; D goes between W and noise.
+        The order is P, K, X, W, G, noise, imu_noise, command; D goes between W and G.
         """
-        return (self.P[i], self.K[i], self.X[i], self.W[i], self.noise[i],
+        return (self.P[i], self.K[i], self.X[i], self.W[i], self.G[i], self.noise[i],
                 self.imu_noise[i], self.command[i])  # fmt: skip
+
+
+class Episode:
+    """One drawn episode: its reset info, noise seed and command; its Scenario on demand.
+
+    An episode of the episodes' own robot (no ``run``, randomisation, motor draw,
+    ``slope`` or ``sensors`` option) is started from :attr:`Episodes.rows` and builds its
+    :class:`~mwip.Scenario` only when asked (:attr:`scenario`); the others carry theirs.
+    """
+
+    __slots__ = ("info", "seed", "command", "own_robot", "_episodes", "_scenario")
+
+    def __init__(self, episodes: Episodes, info: dict, seed: int, command, scenario) -> None:
+        self._episodes = episodes
+        self.info = info
+        self.seed = seed
+        self.command = command
+        self.own_robot = scenario is None
+        self._scenario = scenario
+
+    @property
+    def scenario(self) -> Scenario:
+        """The episode as a :class:`~mwip.Scenario` (built at the first call)."""
+        if self._scenario is None:
+            e = self._episodes
+            base = e.protocol.scenario(e.case, seed=self.seed)
+            self._scenario = e.finish(base, e.slope, e.sensors, None, self.command)
+        return self._scenario
 
 
 class Episodes:
@@ -213,6 +244,11 @@ class Episodes:
 
     Shared by the single and the vector environment, so that one robot of a vector env is
     the same as a single env.
+
+    What does not change between episodes is built once, here: the pushes' table, and the
+    compiled rows of the episodes' own robot (:attr:`rows`), with which every episode
+    without a run, a randomised robot, a motor draw or a ``slope``/``sensors`` option
+    starts (only its noise seed and command differ).
     """
 
     def __init__(
@@ -290,6 +326,14 @@ class Episodes:
         self.duration = base.n_steps * base.sampling_period
         # The pushes, timing and actuator are the protocol's in every episode.
         self.disturbance = kn.disturbance_table(base)
+        #: The compiled rows (P, K, X, W0) of the episodes' own robot.
+        self.rows = self._rows(base)
+        self.slope_of_rows = base.slope
+        self.obs_times = np.arange(self.n_steps + 1) * self.sampling_period
+        #: Whether every episode a reset without options draws starts from :attr:`rows`,
+        #: its noise seed drawn by ``np_random.integers(0, NOISE_SEED_END)`` alone (so a
+        #: compiled step can start it: :func:`mwip.envs._kernel.batch_step`).
+        self.seed_only = not randomize and not self.motor_spread and commands is None
 
     @staticmethod
     def _apply(scenario: Scenario, slope, sensors) -> Scenario:
@@ -300,6 +344,24 @@ class Episodes:
             changes["sensors"] = sensors
         return scenario.replace(**changes) if changes else scenario
 
+    def finish(self, scenario: Scenario, slope, sensors, motor, command) -> Scenario:
+        """Apply an episode's slope, sensors, drawn motor and command to ``scenario``."""
+        scenario = self._apply(scenario, slope, sensors)
+        changes: dict[str, Any] = {}
+        if motor is not None:
+            changes["motor"] = motor
+        if self.commands is not None:
+            changes["command"] = command
+        elif scenario.command is not None:
+            changes["command"] = None  # Balance-v0 holds position: no command
+        return scenario.replace(**changes) if changes else scenario
+
+    def _rows(self, scenario: Scenario) -> tuple[np.ndarray, ...]:
+        """Return the compiled rows P, K, X and the loop memory W0 of ``scenario``."""
+        L = kn.loop_scalars(scenario, self.protocol.motor)
+        return (L.P, kn.configuration(scenario, L, self.task), kn.devices(L),
+                kn.initial_memory(scenario))  # fmt: skip
+
     def robots(self, n: int) -> _Robots:
         """Arrays for ``n`` robots of these episodes."""
         n_params = len(self.case.plant.to_array())
@@ -308,19 +370,23 @@ class Episodes:
     def robot_bytes(self) -> int:
         """Estimate the memory one robot of these episodes takes in a vector env (bytes).
 
-        Its rows of the compiled arrays (:meth:`robots`: the noise, IMU and command tables
-        of ``n_steps + 1`` observations dominate), the vector env's per-robot buffers
+        Its rows of the compiled arrays (:meth:`robots`: the command table of
+        ``n_steps + 1`` observations dominates), the vector env's per-robot buffers
         (reward, status, the returned observation) and :data:`ROBOT_OBJECT_BYTES`.
         """
         rows = self.n_steps + 1
         n_params = len(self.case.plant.to_array())
-        floats = n_params + CFG_SIZE + DEV_SIZE + W_SIZE + rows * (2 + 2)
-        floats += rows * 9 if self.protocol.imu is not None else 0
+        floats = n_params + CFG_SIZE + DEV_SIZE + W_SIZE + RNG_SIZE + 2 + rows * 2
+        floats += 9 if self.protocol.imu is not None else 0
         floats += 2 * self.obs_size + 3  # obs and its returned copy; reward, status, flag
         return 8 * floats + ROBOT_OBJECT_BYTES
 
-    def draw(self, rng: np.random.Generator, options: dict | None) -> tuple[Scenario, dict]:
-        """Draw the next episode's scenario and the reset info from ``rng``."""
+    def draw(self, rng: np.random.Generator, options: dict | None) -> Episode:
+        """Draw the next episode from ``rng``: its scenario's seed, robot and command.
+
+        The draws from ``rng`` are, in order: the Monte Carlo run (with ``randomize``)
+        or the noise seed, the motor (with ``motor_spread``), the command (Drive-v0).
+        """
         options = {} if options is None else dict(options)
         unknown = sorted(set(options) - set(self.reset_options))
         if unknown:
@@ -342,46 +408,59 @@ class Episodes:
             )
         run = options.get("run")
         if run is None and self.randomize:
-            run = int(rng.integers(0, _INT64_MAX))
+            run = int(rng.integers(0, kn.NOISE_SEED_END))
+        scenario = None
         if run is not None:
             run = _whole("reset option run", run)
             d = draw_run(
                 run, seed=self.study_seed, perturb=self.perturb, slope_range=self.slope_range_deg
             )
             scenario = d.scenario(self.protocol)
+            seed = scenario.seed
         else:
-            noise_seed = int(rng.integers(0, _INT64_MAX))
-            scenario = self.protocol.scenario(self.case, seed=noise_seed)
+            seed = int(rng.integers(0, kn.NOISE_SEED_END))
         if "noise_seed" in options:
             seed = _whole("reset option noise_seed", options["noise_seed"])
-            scenario = scenario.replace(seed=seed)
-        scenario = self._apply(scenario, options.get("slope", self.slope), sensors)
-        changes: dict[str, Any] = {}
         motor = self.protocol.motor  # not None with a motor_spread (__init__ checks)
+        drawn_motor = None
         if self.motor_spread and motor is not None:
-            changes["motor"] = spread_motor(motor, self.motor_spread, rng)
+            drawn_motor = spread_motor(motor, self.motor_spread, rng)
         if self.commands is not None:
-            changes["command"] = command or self.commands.draw(rng, self.duration)
-        elif scenario.command is not None:
-            changes["command"] = None  # Balance-v0 holds position: no command
-        if changes:
-            scenario = scenario.replace(**changes)
-        info = {"run": -1 if run is None else run, "noise_seed": scenario.seed,
-                "slope": scenario.slope}  # fmt: skip
-        return scenario, info
+            command = command or self.commands.draw(rng, self.duration)
+        else:
+            command = None
+        if scenario is None and (
+            "slope" in options or "sensors" in options or drawn_motor is not None
+        ):
+            scenario = self.protocol.scenario(self.case, seed=seed)
+        if scenario is not None:
+            if scenario.seed != seed:
+                scenario = scenario.replace(seed=seed)
+            slope = options.get("slope", self.slope)
+            scenario = self.finish(scenario, slope, sensors, drawn_motor, command)
+        info = {"run": -1 if run is None else run, "noise_seed": seed,
+                "slope": self.slope_of_rows if scenario is None else scenario.slope}  # fmt: skip
+        return Episode(self, info, seed, command, scenario)
 
-    def load(self, scenario: Scenario, robots: _Robots, i: int) -> None:
-        """Fill robot ``i``'s arrays for ``scenario`` and take the first observation."""
-        L = kn.loop_scalars(scenario, self.protocol.motor)
-        robots.P[i] = L.P
-        robots.K[i] = kn.configuration(L, scenario.n_steps, self.task)
-        robots.X[i] = kn.devices(L)
-        robots.W[i] = kn.initial_memory(scenario)
-        robots.noise[i] = kn.noise_table(scenario)
-        robots.imu_noise[i] = kn.imu_noise_table(scenario)
-        robots.command[i] = kn.command_table(scenario)
-        P, K, X, W, noise, imu_noise, command = robots.row(i)
-        kn.env_reset(P, K, X, W, self.disturbance, noise, imu_noise, command, robots.obs[i])
+    def load(self, episode: Episode, robots: _Robots, i: int) -> None:
+        """Fill robot ``i``'s arrays for ``episode`` and take the first observation."""
+        P, K, X, W, G, noise, imu_noise, command = robots.row(i)
+        if episode.own_robot:
+            P0, K0, X0, W0 = self.rows
+            if not robots.own_robot[i]:
+                P[:], K[:], X[:] = P0, K0, X0
+                robots.own_robot[i] = True
+        else:
+            P[:], K[:], X[:], W0 = self._rows(episode.scenario)
+            robots.own_robot[i] = False
+        if episode.command is not None:
+            command[:] = episode.command.sample(self.obs_times)
+        seed = episode.seed
+        if seed >= kn.NOISE_SEED_END:  # beyond the compiled seeding (int64)
+            kn.seed_streams(G, seed)
+            seed = -1
+        kn.start_episode(P, K, X, W, W0, self.disturbance, G, noise, imu_noise, command,
+                         robots.obs[i], seed)  # fmt: skip
 
 
 def checked_action(action) -> np.ndarray:

@@ -32,9 +32,20 @@ packed into rows is laid out in :mod:`mwip.sim.slots` (tables ``CONFIG``, ``DEVI
   kernels;
 - ``D``: external torques at the RK4 stage times, the simulator's table over
   ``n_steps + 1`` periods (shared by all robots: the pushes are the protocol's);
-- ``noise``, ``imu_noise``, ``command``: the episode's sensor noise, IMU standard normals
-  (no rows without an IMU) and command, one row per observation (``n_steps + 1``);
+- ``G``: a robot's random streams (``RNG_*``, uint64): the generators of the episode's
+  sensor noise and IMU normals, seeded from the episode's noise seed as
+  :class:`mwip.sim.inputs.NoiseStream` and :class:`~mwip.sim.inputs.IMUNoiseStream` seed
+  theirs, and drawn here one observation at a time (:mod:`mwip.envs._random`, NumPy's
+  numbers bit for bit), so a reset draws nothing and an episode only the noise of the
+  steps it lives; in a vector env also the robot's ``np_random``, which draws the next
+  episode's noise seed when :func:`batch_step` resets a robot itself;
+- ``noise``, ``imu_noise``: the noise of the current observation, one row (no row of
+  ``imu_noise`` without an IMU);
+- ``command``: the episode's command, one row per observation (``n_steps + 1``);
 - ``obs``: the observation (``OBS_*``): the measurement, in Drive then the command.
+
+Each step hands the loop a window of one sample starting at the episode's step (the
+loop's ``first_step``), so the noise rows drawn for that sample are its whole table.
 """
 
 from __future__ import annotations
@@ -44,13 +55,21 @@ import math
 import numpy as np
 from numba import njit
 
+from mwip.envs._random import (
+    STREAM_SIZE,
+    bounded_int64,
+    seed_stream,
+    standard_normal,
+    stream_of,
+)
 from mwip.plant._kernels import forward_speed
 from mwip.sim import inputs as sim_inputs
 from mwip.sim._kernels import loop_start, sample_end, sample_start
-from mwip.sim.inputs import IMUNoiseStream, LoopInputs, NoiseStream, loop_inputs
+from mwip.sim.inputs import IMU_SPAWN_KEY, LoopInputs, loop_inputs
 from mwip.sim.scenario import Scenario
 from mwip.sim.slots import (
     CFG_FALL,
+    CFG_GYRO_NOISE,
     CFG_H,
     CFG_LIMIT,
     CFG_NDELAY,
@@ -60,7 +79,9 @@ from mwip.sim.slots import (
     CFG_SIZE,
     CFG_SLOPE,
     CFG_TASK,
+    CFG_TILT_NOISE,
     CFG_TS,
+    CODE_COMPLETED,
     CODE_DIVERGED,
     DEV_ACT,
     DEV_IMU,
@@ -71,6 +92,10 @@ from mwip.sim.slots import (
     OBS_OMEGA_D,
     OBS_V_D,
     OBS_Y,
+    RNG_EPISODE,
+    RNG_IMU,
+    RNG_NOISE,
+    RNG_SEED,
     W_CARRY,
     W_SIZE,
     W_STEP,
@@ -85,6 +110,9 @@ TASK_DRIVE = 1.0
 #: What :func:`env_step` returns for a non-finite action (nothing was changed); outside
 #: the loop's status codes, which are all >= 0.
 CODE_BAD_ACTION = -1
+
+#: The noise seeds an episode draws: ``np_random.integers(0, NOISE_SEED_END)``.
+NOISE_SEED_END = int(np.iinfo(np.int64).max)
 
 # Balance reward (documented in BalanceEnv's docstring): each penalty is bounded and the
 # weights sum to 1, so a step's reward lies in [0, 1] and falling early never pays.
@@ -120,10 +148,10 @@ def loop_scalars(scenario: Scenario, motor_nominal) -> LoopInputs:
     return loop_inputs(scenario, count=0, motor_nominal=motor_nominal)
 
 
-def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
+def configuration(scenario: Scenario, L: LoopInputs, task: float) -> np.ndarray:
     """Return the configuration row ``K`` (the ``CFG_*`` slots) of an episode.
 
-    The episode has ``n_steps`` steps and loop inputs ``L`` (:func:`loop_scalars`).
+    The episode is ``scenario``, with loop inputs ``L`` (:func:`loop_scalars`).
     """
     K = np.empty(CFG_SIZE)
     K[CFG_SLOPE] = L.slope
@@ -134,8 +162,10 @@ def configuration(L: LoopInputs, n_steps: int, task: float) -> np.ndarray:
     K[CFG_NDELAY] = L.n_delay
     K[CFG_LIMIT] = L.torque_limit
     K[CFG_FALL] = L.fall_angle
-    K[CFG_NSTEPS] = n_steps
+    K[CFG_NSTEPS] = scenario.n_steps
     K[CFG_TASK] = task
+    K[CFG_TILT_NOISE] = scenario.sensors.tilt_noise
+    K[CFG_GYRO_NOISE] = scenario.sensors.gyro_noise
     return K
 
 
@@ -161,29 +191,19 @@ def disturbance_table(scenario: Scenario) -> np.ndarray:
     return sim_inputs.disturbance_table(scenario, 0, scenario.n_steps + 1)
 
 
-def noise_table(scenario: Scenario) -> np.ndarray:
-    """Sensor noise of the episode's ``n_steps + 1`` observations, shape (n_steps + 1, 2).
-
-    The first ``n_steps`` rows are ``simulate``'s (the same generator, drawn in order);
-    the last one is for the observation after the final step, which ``simulate`` does not
-    take.
-    """
-    return NoiseStream(scenario).take(scenario.n_steps + 1)
-
-
-def imu_noise_table(scenario: Scenario) -> np.ndarray:
-    """Draw the IMU's standard normals of the ``n_steps + 1`` observations.
-
-    No rows without an IMU; the draws extend ``simulate``'s as :func:`noise_table` does.
-    """
-    if scenario.imu is None:
-        return np.zeros((0, 9))
-    return IMUNoiseStream(scenario).take(scenario.n_steps + 1)
-
-
 def command_table(scenario: Scenario) -> np.ndarray:
     """Tabulate the command at the ``n_steps + 1`` observation instants (zeros without one)."""
     return sim_inputs.command_table(scenario, 0, scenario.n_steps + 1)
+
+
+def seed_streams(G: np.ndarray, seed: int) -> None:
+    """Seed the noise streams of ``G`` with NumPy, for a seed beyond :func:`start_episode`'s.
+
+    ``G[RNG_SEED]`` is left as it is (it holds seeds below 2**63 only).
+    """
+    stream_of(np.random.default_rng(seed), G[RNG_NOISE : RNG_NOISE + STREAM_SIZE])
+    seq = np.random.SeedSequence(seed, spawn_key=(IMU_SPAWN_KEY,))
+    stream_of(np.random.default_rng(seq), G[RNG_IMU : RNG_IMU + STREAM_SIZE])
 
 
 def initial_memory(scenario: Scenario) -> np.ndarray:
@@ -210,18 +230,23 @@ def _state(c):
 
 
 @njit(cache=True, nogil=True)
-def _loop(P, K, X, D, noise, imu_noise, command, W):
-    """Assemble the simulator's loop inputs of one robot's episode (one window from sample 0)."""
+def _loop(P, K, X, D, noise, imu_noise, command, W, step):
+    """Assemble the simulator's loop inputs of one robot: a window of sample ``step`` alone.
+
+    ``noise`` and ``imu_noise`` hold that sample's rows (:func:`_draw_noise`); ``D`` and
+    ``command`` are the episode's tables, of which the window starts at ``step``.
+    """
+    rows = int(K[CFG_NSUB])
     return LoopInputs(
         P=P,
         slope=K[CFG_SLOPE],
         s0=W[W_CARRY + K_S : W_CARRY + K_S + 8],
-        first_step=0,
-        n_steps=int(K[CFG_NSTEPS]) + 1,
-        n_sub=int(K[CFG_NSUB]),
+        first_step=step,
+        n_steps=1,
+        n_sub=rows,
         h=K[CFG_H],
         Ts=K[CFG_TS],
-        D=D,
+        D=D[step * rows :],
         noise=noise,
         enc_res=K[CFG_RES],
         torque_limit=K[CFG_LIMIT],
@@ -232,7 +257,7 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
         imu=X[DEV_IMU:DEV_SIZE],
         imu_noise=imu_noise,
         aux=np.empty((0, X_SIZE)),  # nothing recorded
-        command=command,
+        command=command[step:],
         jitter=np.empty(0),  # no sampling jitter (refused by the envs)
         pieces=np.empty((0, 0)),
         switch=np.empty(0, dtype=np.int64),
@@ -240,26 +265,60 @@ def _loop(P, K, X, D, noise, imu_noise, command, W):
 
 
 @njit(cache=True, nogil=True)
-def _observe(L, K, c, s, step, obs):
-    """Write the observation at sample ``step`` into ``obs``.
+def _draw_noise(K, G, noise, imu_noise):
+    """Draw the next observation's sensor noise (and IMU normals) from the streams in ``G``.
+
+    As ``NoiseStream.take`` and ``IMUNoiseStream.take`` give a row: the draws in order,
+    the noise scaled by the sensors' standard deviations.
+    """
+    st = G[RNG_NOISE : RNG_NOISE + STREAM_SIZE]
+    noise[0, 0] = standard_normal(st) * K[CFG_TILT_NOISE]
+    noise[0, 1] = standard_normal(st) * K[CFG_GYRO_NOISE]
+    if imu_noise.shape[0] > 0:
+        st = G[RNG_IMU : RNG_IMU + STREAM_SIZE]
+        for k in range(imu_noise.shape[1]):
+            imu_noise[0, k] = standard_normal(st)
+
+
+@njit(cache=True, nogil=True)
+def _observe(L, K, c, s, obs):
+    """Write the observation at the window's sample into ``obs``.
 
     The loop's start of that sample: the measurement, carried state ``c``, and in Drive
     the command.
     """
-    sample_start(L, c, s, step, obs[OBS_Y:OBS_V_D])
+    sample_start(L, c, s, 0, obs[OBS_Y:OBS_V_D])
     if K[CFG_TASK] == TASK_DRIVE:
-        obs[OBS_V_D] = L.command[step, 0]
-        obs[OBS_OMEGA_D] = L.command[step, 1]
+        obs[OBS_V_D] = L.command[0, 0]
+        obs[OBS_OMEGA_D] = L.command[0, 1]
 
 
 @njit(cache=True, nogil=True)
-def env_reset(P, K, X, W, D, noise, imu_noise, command, obs):
-    """Start an episode from the state in ``W``: the loop's start, first observation."""
-    L = _loop(P, K, X, D, noise, imu_noise, command, W)
+def env_reset(P, K, X, W, D, G, noise, imu_noise, command, obs):
+    """Start an episode from the state in ``W``: the loop's start, first observation.
+
+    The noise streams of ``G`` must be seeded for the episode (:func:`start_episode`).
+    """
+    _draw_noise(K, G, noise, imu_noise)
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, 0)
     c = _carry(W)
     loop_start(L, c)
     W[W_STEP] = 0.0
-    _observe(L, K, c, _state(c), 0, obs)
+    _observe(L, K, c, _state(c), obs)
+
+
+@njit(cache=True, nogil=True)
+def start_episode(P, K, X, W, W0, D, G, noise, imu_noise, command, obs, seed):
+    """Start an episode with noise seed ``seed`` (0 <= seed < 2**63) from loop memory ``W0``.
+
+    A negative ``seed``: the streams of ``G`` are already seeded (:func:`seed_streams`).
+    """
+    W[:] = W0
+    if seed >= 0:
+        seed_stream(seed, -1, G[RNG_NOISE : RNG_NOISE + STREAM_SIZE])
+        seed_stream(seed, IMU_SPAWN_KEY, G[RNG_IMU : RNG_IMU + STREAM_SIZE])
+        G[RNG_SEED] = seed
+    env_reset(P, K, X, W, D, G, noise, imu_noise, command, obs)
 
 
 @njit(cache=True, nogil=True)
@@ -290,15 +349,15 @@ def _reward(P, K, W, s, command, step, u_r, u_l):
 
 
 @njit(cache=True, nogil=True)
-def env_step(P, K, X, W, D, noise, imu_noise, command, action, obs):
+def env_step(P, K, X, W, D, G, noise, imu_noise, command, action, obs):
     """Advance one robot by one sample under ``action`` (fractions of the limit).
 
     Returns ``(reward, status)``, status one of the loop's ``CODE_*`` or
     :data:`CODE_BAD_ACTION`.
 
     The end of the loop's sample with the action's torque (``sample_end``), then the
-    start of the next one (``sample_start``) for the new observation, which goes into
-    ``obs``; after a divergence ``obs`` keeps the last one.
+    start of the next one (``sample_start``, with its noise drawn) for the new
+    observation, which goes into ``obs``; after a divergence ``obs`` keeps the last one.
     """
     a_r = action[0]
     a_l = action[1]
@@ -307,31 +366,48 @@ def env_step(P, K, X, W, D, noise, imu_noise, command, action, obs):
     limit = K[CFG_LIMIT]
     u_r = min(max(a_r, -1.0), 1.0) * limit
     u_l = min(max(a_l, -1.0), 1.0) * limit
-    L = _loop(P, K, X, D, noise, imu_noise, command, W)
-    c = _carry(W)
     step = int(W[W_STEP])
-    s, u_r, u_l, status = sample_end(L, c, _state(c), step, u_r, u_l, None)
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, step)
+    c = _carry(W)
+    s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
     W[W_STEP] = step + 1
     if status == CODE_DIVERGED:
         return 0.0, status
-    _observe(L, K, c, s, step + 1, obs)
+    _draw_noise(K, G, noise, imu_noise)
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, step + 1)
+    _observe(L, K, c, s, obs)
     reward = _reward(P, K, W, s, command, step + 1, u_r, u_l)
     return reward, status
 
 
 @njit(cache=True, nogil=True)
-def batch_step(P, K, X, W, D, noise, imu_noise, command, actions, active, obs, reward, status,
-               lo, hi):  # fmt: skip
-    """:func:`env_step` for every robot ``i`` in ``lo <= i < hi`` with ``active[i]``.
+def batch_step(P, K, X, W, D, G, noise, imu_noise, command, actions, autoreset, obs, reward,
+               status, P0, K0, X0, W0, reset_here, lo, hi):  # fmt: skip
+    """:func:`env_step` for every robot ``i`` in ``lo <= i < hi``; reset those of ``autoreset``.
 
-    ``P``, ``K``, ``X``, ``W``, ``noise``, ``imu_noise``, ``command``, ``actions``,
-    ``obs`` have one row (block) per robot; ``D`` is shared. Inactive robots are left
-    untouched. The GIL is released, so threads can step disjoint ranges of robots at the
+    ``P``, ``K``, ``X``, ``W``, ``G``, ``noise``, ``imu_noise``, ``command``, ``actions``,
+    ``obs`` have one row (block) per robot; ``D`` is shared. A robot of ``autoreset``
+    (its episode ended at the previous step) is not stepped: with ``reset_here`` it
+    starts its next episode here, reward 0, status completed (the episodes' robot
+    ``P0``, ``K0``, ``X0``, ``W0``, the noise seed drawn from its ``np_random`` stream
+    as ``np_random.integers(0, NOISE_SEED_END)`` draws it); without, it is left to the
+    caller. The GIL is released, so threads can step disjoint ranges of robots at the
     same time.
     """
     for i in range(lo, hi):
-        if active[i]:
-            r, st = env_step(P[i], K[i], X[i], W[i], D, noise[i], imu_noise[i], command[i],
-                             actions[i], obs[i])  # fmt: skip
-            reward[i] = r
-            status[i] = st
+        if autoreset[i]:
+            if reset_here:
+                P[i] = P0
+                K[i] = K0
+                X[i] = X0
+                seed = bounded_int64(G[i, RNG_EPISODE : RNG_EPISODE + STREAM_SIZE],
+                                     NOISE_SEED_END)  # fmt: skip
+                start_episode(P[i], K[i], X[i], W[i], W0, D, G[i], noise[i], imu_noise[i],
+                              command[i], obs[i], seed)  # fmt: skip
+                reward[i] = 0.0
+                status[i] = CODE_COMPLETED
+            continue
+        r, st = env_step(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i], command[i],
+                         actions[i], obs[i])  # fmt: skip
+        reward[i] = r
+        status[i] = st

@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from mwip.envs import _kernel as kn
 from mwip.envs import _render
-from mwip.envs._episodes import RESET_OPTIONS, EpisodeFacts, Episodes, checked_action
+from mwip.envs._episodes import RESET_OPTIONS, Episode, EpisodeFacts, Episodes, checked_action
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
@@ -144,7 +144,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
         self._row = self._robots.row(0)
         self._W = self._robots.W[0]
         self._obs = self._robots.obs[0]
-        self._scenario: Scenario | None = None
+        self._episode: Episode | None = None
         self._ended = True
         self._window = None
 
@@ -154,13 +154,13 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     ) -> tuple[np.ndarray, dict]:
         """Start an episode (Gymnasium API); ``options`` as the class docstring lists them."""
         super().reset(seed=seed)
-        scenario, info = self._episodes.draw(self.np_random, options)
-        self._episodes.load(scenario, self._robots, 0)
-        self._scenario = scenario
+        episode = self._episodes.draw(self.np_random, options)
+        self._episodes.load(episode, self._robots, 0)
+        self._episode = episode
         self._ended = False
         if self.render_mode == "human":
             self.render()
-        return self._obs.copy(), info
+        return self._obs.copy(), dict(episode.info)
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Apply ``action`` over one sampling period (Gymnasium API)."""
@@ -169,9 +169,9 @@ class BalanceEnv(EpisodeFacts, gym.Env):
                 "step() called before reset() or after the episode ended: call reset()"
             )
         a = checked_action(action)
-        P, K, X, W, noise, imu_noise, command = self._row
+        P, K, X, W, G, noise, imu_noise, command = self._row
         reward, status = kn.env_step(
-            P, K, X, W, self._episodes.disturbance, noise, imu_noise, command, a, self._obs
+            P, K, X, W, self._episodes.disturbance, G, noise, imu_noise, command, a, self._obs
         )
         if status == kn.CODE_BAD_ACTION:
             raise ParameterError(f"action = {action!r}: must be 2 finite numbers in [-1, 1]")
@@ -190,7 +190,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
-        image = self._frame(self._W, self._scenario)
+        image = self._frame(self._W, None if self._episode is None else self._episode.scenario)
         if self.render_mode == "rgb_array":
             return image
         self._window = _render.show(self._window, image, self.metadata["render_fps"])
@@ -206,9 +206,9 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     @property
     def scenario(self) -> Scenario:
         """The current episode as a :class:`mwip.Scenario` (rerun it with ``simulate``)."""
-        if self._scenario is None:
+        if self._episode is None:
             raise ParameterError("the environment has no episode yet: call reset()")
-        return self._scenario
+        return self._episode.scenario
 
     @property
     def state(self) -> np.ndarray:

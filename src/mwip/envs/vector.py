@@ -12,14 +12,23 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from mwip.envs import _kernel as kn
-from mwip.envs._episodes import CommandDistribution, EpisodeFacts, Episodes
+from mwip.envs._episodes import CommandDistribution, Episode, EpisodeFacts, Episodes
+from mwip.envs._random import STREAM_SIZE, set_generator, stream_of
 from mwip.errors import ParameterError, ResourceError
 from mwip.plant.cases import Case
 from mwip.plant.motor import MotorParams
 from mwip.sim.inputs import memory_limit
 from mwip.sim.protocol import Protocol
 from mwip.sim.scenario import SensorModel
-from mwip.sim.slots import CODE_COMPLETED, K_S, STATUS_NAMES, W_CARRY, W_STEP
+from mwip.sim.slots import (
+    CODE_COMPLETED,
+    K_S,
+    RNG_EPISODE,
+    RNG_SEED,
+    STATUS_NAMES,
+    W_CARRY,
+    W_STEP,
+)
 
 __all__ = [
     "BalanceVectorEnv",
@@ -152,7 +161,10 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         self._rewards = np.zeros(n)
         self._status = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator | None] = [None] * n
-        self._scenarios: list = [None] * n
+        # Each robot's episode; None: one the compiled step started (the episodes' own
+        # robot, noise seed in G[i, RNG_SEED]).
+        self._current = np.full(n, None, dtype=object)
+        self._status_names = np.array(STATUS_NAMES, dtype=object)
         self._autoreset = np.zeros(n, dtype=bool)
         self._started = False
         if threads is None:
@@ -166,14 +178,29 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
 
     # --- one robot ---------------------------------------------------------------------
     def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
+        # The robot's np_random lives in G[i, RNG_EPISODE:] (the compiled step draws from
+        # it when it resets the robot); the Generator is its Python face.
+        stream = self._robots.G[i, RNG_EPISODE : RNG_EPISODE + STREAM_SIZE]
         rng = self._rngs[i]
         if seed is not None or rng is None:
             rng, _ = seeding.np_random(seed)
             self._rngs[i] = rng
-        scenario, info = self._episodes.draw(rng, options)
-        self._episodes.load(scenario, self._robots, i)
-        self._scenarios[i] = scenario
-        return info
+        else:
+            set_generator(rng, stream)
+        episode = self._episodes.draw(rng, options)
+        stream_of(rng, stream)
+        self._episodes.load(episode, self._robots, i)
+        self._current[i] = episode
+        return episode.info
+
+    def _episode(self, i: int) -> Episode:
+        episode = self._current[i]
+        if episode is None:  # started by the compiled step: the episodes' own robot
+            seed = int(self._robots.G[i, RNG_SEED])
+            info = {"run": -1, "noise_seed": seed, "slope": self._episodes.slope_of_rows}
+            episode = Episode(self._episodes, info, seed, None, None)
+            self._current[i] = episode
+        return episode
 
     # --- Gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed=None, options: dict | None = None):
@@ -222,26 +249,43 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         if not np.all(np.isfinite(a)):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
             raise ParameterError(f"actions[{bad}] = {a[bad]!r}: must be 2 finite numbers")
-        active = ~self._autoreset
-        r = self._robots
+        autoreset = self._autoreset
+        e, r = self._episodes, self._robots
+        P0, K0, X0, W0 = e.rows
         args = (
-            r.P, r.K, r.X, r.W, self._episodes.disturbance, r.noise, r.imu_noise, r.command,
-            np.ascontiguousarray(a), active, r.obs, self._rewards, self._status,
+            r.P, r.K, r.X, r.W, e.disturbance, r.G, r.noise, r.imu_noise, r.command,
+            np.ascontiguousarray(a), autoreset, r.obs, self._rewards, self._status,
+            P0, K0, X0, W0, e.seed_only,
         )  # fmt: skip
         others = [self._pool.submit(kn.batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
         kn.batch_step(*args, *self._chunks[0])
         for future in others:
             future.result()
+        active = ~autoreset
         terminated = active & (self._status != CODE_COMPLETED)
-        truncated = active & (self._W[:, W_STEP] >= self._episodes.n_steps)
-        infos: dict = {}
+        truncated = active & (self._W[:, W_STEP] >= e.n_steps)
         ended = terminated | truncated
-        for i in np.flatnonzero(ended):
-            status = STATUS_NAMES[int(self._status[i])]
-            infos = self._add_info(infos, {"status": status}, i)
-        for i in np.flatnonzero(self._autoreset):
-            self._reset_one(int(i), None, None)
-            self._rewards[i] = 0.0
+        infos: dict = {}
+        if ended.any():
+            names = np.full(self.num_envs, None, dtype=object)
+            names[ended] = self._status_names[self._status[ended]]
+            infos = {"status": names, "_status": ended.copy()}
+        if autoreset.any():
+            restarted = np.flatnonzero(autoreset)
+            if e.seed_only:  # started in the compiled step
+                self._current[restarted] = None
+                r.own_robot[restarted] = True
+                # The reset infos, as SyncVectorEnv gathers them.
+                infos |= {
+                    "run": np.where(autoreset, -1, 0), "_run": autoreset.copy(),
+                    "noise_seed": np.where(autoreset, r.G[:, RNG_SEED].astype(np.int64), 0),
+                    "_noise_seed": autoreset.copy(),
+                    "slope": np.where(autoreset, e.slope_of_rows, 0.0), "_slope": autoreset,
+                }  # fmt: skip
+            else:
+                for i in restarted:
+                    infos = self._add_info(infos, self._reset_one(int(i), None, None), int(i))
+                    self._rewards[i] = 0.0
         self._autoreset = ended
         return self._obs.copy(), self._rewards.copy(), terminated, truncated, infos
 
@@ -256,13 +300,14 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: make the env with render_mode=...")
             return None
-        return tuple(self._frame(self._W[i], self._scenarios[i]) for i in range(self.num_envs))
+        return tuple(self._frame(self._W[i], self._episode(i).scenario)
+                     for i in range(self.num_envs))  # fmt: skip
 
     # --- what the episodes are (and case, protocol, ...: EpisodeFacts) ------------------
     @property
     def scenarios(self) -> tuple:
         """Each robot's current episode as a :class:`mwip.Scenario`."""
-        return tuple(self._scenarios)
+        return tuple(self._episode(i).scenario for i in range(self.num_envs))
 
     @property
     def states(self) -> np.ndarray:

@@ -67,6 +67,7 @@ __all__ = [
     "sense_config",
     "NoiseStream",
     "IMUNoiseStream",
+    "IMU_SPAWN_KEY",
     "JitterStream",
 ]
 
@@ -225,6 +226,10 @@ class NoiseStream:
         return self._rng.standard_normal((count, 2)) * self._scale
 
 
+#: The spawn key of the IMU's generator, from the scenario's seed (:class:`IMUNoiseStream`).
+IMU_SPAWN_KEY = 1
+
+
 class IMUNoiseStream:
     """The IMU's standard normals (9 per sample), drawn window by window.
 
@@ -234,7 +239,7 @@ class IMUNoiseStream:
 
     def __init__(self, scenario: Scenario):
         self._on = scenario.imu is not None
-        seq = np.random.SeedSequence(scenario.seed, spawn_key=(1,))
+        seq = np.random.SeedSequence(scenario.seed, spawn_key=(IMU_SPAWN_KEY,))
         self._rng = np.random.default_rng(seq)
 
     def take(self, count: int) -> np.ndarray:

@@ -29,7 +29,7 @@ from mwip.plant.sensors import IMU_LAYOUT
 __all__ = [
     "layout", "codes",
     "CARRY", "ACT", "SENSE", "AUX", "RAW", "METRICS",
-    "CONFIG", "DEVICES", "MEMORY", "OBSERVATION",
+    "CONFIG", "DEVICES", "MEMORY", "RANDOM", "OBSERVATION",
     "AUX_NAMES", "RAW_NAMES", "METRIC_COLUMNS",
     "STATUS_COMPLETED", "STATUS_FELL", "STATUS_DIVERGED", "STATUS_NAMES",
 ]  # fmt: skip
@@ -220,6 +220,8 @@ CONFIG = (
     ("fall", 1),  # fall angle (rad)
     ("nsteps", 1),  # steps per episode (truncation)
     ("task", 1),  # what the reward is, and whether the observation carries the command
+    ("tilt_noise", 1),  # standard deviation of the tilt sensor's noise (rad)
+    ("gyro_noise", 1),  # standard deviation of the gyro's noise (rad/s)
 )
 _define("packed loop: configuration", "CFG_", layout("CFG_", CONFIG))
 
@@ -235,6 +237,16 @@ MEMORY = (
     ("y0", 1),
 )
 _define("packed loop: memory", "W_", layout("W_", MEMORY))
+
+# Random streams (uint64): PCG64 states of mwip.envs._random, 4 words each, drawn
+# inside the compiled step; and the episode's sensor-noise seed.
+RANDOM = (
+    ("noise", 4),  # the sensor noise, NoiseStream's generator (seeded with the seed below)
+    ("imu", 4),  # the IMU's normals, IMUNoiseStream's generator
+    ("episode", 4),  # the robot's np_random in a vector env: draws the next noise seed
+    ("seed", 1),  # the episode's sensor-noise seed (Scenario.seed)
+)
+_define("packed loop: random streams", "RNG_", layout("RNG_", RANDOM))
 
 # The observation: the measurement y, then (when the task has one) the command.
 OBSERVATION = (
