@@ -86,18 +86,18 @@ def random_actions(space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
     return rng.uniform(space.low, space.high, (n, *space.shape)).astype(space.dtype)
 
 
-def random_run(env, actions: np.ndarray) -> tuple[float, float]:
-    """Steps per second and resets per second, resets included in the timing."""
+def random_run(env, actions: np.ndarray) -> tuple[float, float, float]:
+    """Steps per second, resets per second and steps per CPU second, resets included."""
     env.reset(seed=0)
     resets = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, terminated, truncated, _ = env.step(a)
         if terminated or truncated:
             env.reset()
             resets += 1
-    elapsed = time.perf_counter() - t0
-    return len(actions) / elapsed, resets / elapsed
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return len(actions) / elapsed, resets / elapsed, len(actions) / cpu
 
 
 def reset_rate(env, n: int) -> float:
@@ -123,16 +123,17 @@ def policy_rate(env, action_of, n_steps: int) -> float:
     return n_steps / elapsed
 
 
-def vector_random(vec, actions: np.ndarray) -> tuple[float, float]:
-    """Env steps per second and episode ends per second of a vector env."""
+def vector_random(vec, actions: np.ndarray) -> tuple[float, float, float]:
+    """Env steps per second, episode ends per second and env steps per CPU second."""
     vec.reset(seed=0)
     ends = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, terminated, truncated, _ = vec.step(a)
         ends += int(np.count_nonzero(terminated | truncated))
-    elapsed = time.perf_counter() - t0
-    return vec.num_envs * len(actions) / elapsed, ends / elapsed
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    steps = vec.num_envs * len(actions)
+    return steps / elapsed, ends / elapsed, steps / cpu
 
 
 def vector_policy(vec, action_of, n_steps: int) -> float:
@@ -175,14 +176,17 @@ def single_env(gain: np.ndarray) -> float:
     r = rounds(cases, lambda fn: fn())
     steps = {k: [x[0] for x in v] for k, v in r.items() if k.endswith("random")}
     resets = {k: [x[1] for x in v] for k, v in r.items() if k.endswith("random")}
+    cpu = {k: [x[2] for x in v] for k, v in r.items() if k.endswith("random")}
     line(f"single env, gym.make(...), {ROUNDS} interleaved rounds: median (min-max)")
     line(f"  random actions (uniform, seeded), resets included, {SINGLE_STEPS} steps a round:")
-    line("                                  steps/s                  resets/s")
+    line("                            steps/s (wall)           resets/s       steps per CPU s")
     for key, name in (("balance random", "mwip/Balance-v0"),
                       ("pendulum random", "InvertedPendulum-v5")):  # fmt: skip
-        line(f"    {name:22s} {spread(steps[key])}   {spread(resets[key])}")
+        line(f"    {name:22s} {spread(steps[key])} {spread(resets[key])} {spread(cpu[key])}")
     ratio = [a / b for a, b in zip(steps["balance random"], steps["pendulum random"], strict=True)]
     line(f"    ratio Balance-v0 / InvertedPendulum-v5: {ratio_spread(ratio)}   (target >= 3x)")
+    ratio_cpu = [a / b for a, b in zip(cpu["balance random"], cpu["pendulum random"], strict=True)]
+    line(f"    the same per CPU second:                {ratio_spread(ratio_cpu)}")
     met = statistics.median(ratio) >= 3.0
     line(f"    target {'met' if met else 'NOT met'}")
     line("  reset() alone, 2000 a round:       resets/s")
@@ -218,17 +222,21 @@ def vector_env(gain: np.ndarray, single_rate: float) -> None:
     }
     r = rounds(cases, lambda fn: fn())
     line(f"vector env, {N_ROBOTS} robots, {ROUNDS} interleaved rounds of {VECTOR_STEPS} steps:")
-    line("                                             env steps/s              episode ends/s")
+    line("                                     env steps/s (wall)       episode ends/s"
+         "   env steps per CPU s")  # fmt: skip
+    for key, name in (("random 1", "1 thread, random"), ("random 2", "2 threads, random"),
+                      ("sync random", f"SyncVectorEnv({N_ROBOTS}), random")):  # fmt: skip
+        wall, ends, per_cpu = ([x[k] for x in r[key]] for k in range(3))
+        line(f"  {name:30s} {spread(wall)} {spread(ends)} {spread(per_cpu)}")
     one = [x[0] for x in r["random 1"]]
-    line(f"  BalanceVectorEnv, 1 thread, random     {spread(one)}   "
-         f"{spread([x[1] for x in r['random 1']])}")  # fmt: skip
+    one_cpu = [x[2] for x in r["random 1"]]
     two = [x[0] for x in r["random 2"]]
-    line(f"  BalanceVectorEnv, 2 threads, random    {spread(two)}")
     sync_rate = [x[0] for x in r["sync random"]]
-    line(f"  SyncVectorEnv of {N_ROBOTS} BalanceEnv, random {spread(sync_rate)}")
-    line(f"  second row: BalanceVectorEnv, 1 thread, LQR (never falls) {spread(r['lqr 1'])}")
-    met = statistics.median(one) >= 600_000
-    line(f"  target >= 600 000 env steps/s on one thread, random: {'met' if met else 'NOT met'}")
+    line(f"  second row: 1 thread, LQR (never falls) {spread(r['lqr 1'])}")
+    for label, rates in (("wall", one), ("CPU", one_cpu)):
+        met = statistics.median(rates) >= 600_000
+        line(f"  target >= 600 000 env steps/s on one thread, random ({label} time): "
+             f"{'met' if met else 'NOT met'}")  # fmt: skip
     ratio = [a / b for a, b in zip(one, sync_rate, strict=True)]
     line(f"  1 thread / SyncVectorEnv: {ratio_spread(ratio)}; 1 thread / single env "
          f"(random): {statistics.median(one) / single_rate:.1f}x")  # fmt: skip

@@ -20,8 +20,7 @@ import mwip  # noqa: E402
 from _env_helpers import Replay, lockstep, run_policy  # noqa: E402
 from mwip.control import ZeroController  # noqa: E402
 from mwip.control.catalog import CONTROLLERS  # noqa: E402
-from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy  # noqa: E402
-from mwip.envs import _kernel as kn  # noqa: E402
+from mwip.envs import BalanceEnv, BalanceVectorEnv, ControllerPolicy, DriveVectorEnv  # noqa: E402
 from mwip.errors import ParameterError  # noqa: E402
 from mwip.sim.inputs import loop_inputs  # noqa: E402
 from mwip.studies.montecarlo import draw_run  # noqa: E402
@@ -159,11 +158,30 @@ def test_fall_terminates_where_simulate_says_the_robot_fell():
         env.step(np.zeros(2))
 
 
-def test_noise_table_extends_the_simulators_draws():
-    scenario = mwip.paper_protocol().scenario(mwip.CASES["case0"], seed=12)
-    table = kn.noise_table(scenario)
-    assert table.shape == (scenario.n_steps + 1, 2)
-    assert np.array_equal(table[:-1], loop_inputs(scenario).noise)
+@pytest.mark.parametrize("proto", ["paper", "asbuilt"])
+def test_noise_drawn_in_the_step_is_the_simulators_stream(proto):
+    """The compiled step draws each observation's noise (and IMU normals) as it goes:
+    row k is row k of NoiseStream's (IMUNoiseStream's) table, the rows simulate draws,
+    extended by the row of the observation after the last step."""
+    from mwip.sim.inputs import IMUNoiseStream, NoiseStream
+    from mwip.sim.protocol import asbuilt_protocol
+
+    env = BalanceEnv(protocol=asbuilt_protocol() if proto == "asbuilt" else None)
+    policy = ControllerPolicy.from_name("lqr", env)
+    obs, _ = env.reset(seed=12)
+    steps = 150
+    noise, imu = [env._robots.noise[0, 0].copy()], [env._robots.imu_noise[0].copy()]
+    for _ in range(steps):
+        obs, _, terminated, _, _ = env.step(policy(obs))
+        assert not terminated
+        noise.append(env._robots.noise[0, 0].copy())
+        imu.append(env._robots.imu_noise[0].copy())
+    assert np.array_equal(noise, NoiseStream(env.scenario).take(steps + 1))
+    expected = IMUNoiseStream(env.scenario).take(steps + 1)
+    assert np.array_equal(np.concatenate(imu), expected)
+    assert expected.shape == ((steps + 1, 9) if proto == "asbuilt" else (0, 9))
+    with_loop = loop_inputs(env.scenario.replace(duration=steps * env.sampling_period))
+    assert np.array_equal(noise[:-1], with_loop.noise)
 
 
 def test_reward_is_the_documented_formula():
@@ -418,15 +436,21 @@ def test_vector_env_refuses_what_cannot_fit_or_reset_in_time(monkeypatch):
         BalanceVectorEnv(MAX_NUM_ENVS + 1)
     monkeypatch.setenv("MWIP_MAX_MEMORY", str(10**8))
     with pytest.raises(
-        ResourceError, match=r"num_envs = 2000: .* GiB .* at most num_envs = 14\d\d$"
+        ResourceError, match=r"num_envs = 3000: .* GiB .* at most num_envs = 2[5-7]\d\d$"
     ):
-        BalanceVectorEnv(2000)
+        DriveVectorEnv(3000)  # its command table: 2001 rows of 2 per robot
+    monkeypatch.setenv("MWIP_MAX_MEMORY", str(10**7))
+    with pytest.raises(
+        ResourceError, match=r"num_envs = 5000: .* GiB .* at most num_envs = 1\d\d\d$"
+    ):
+        BalanceVectorEnv(5000)
     with pytest.raises(ResourceError, match=r"num_envs = 1000000: .* GiB"):
         BalanceVectorEnv(10**6)
+    monkeypatch.delenv("MWIP_MAX_MEMORY")
     # The estimate covers what the robots really hold.
-    vec = BalanceVectorEnv(3)
-    vec.reset(seed=0)
-    r = vec._robots
-    held = sum(getattr(r, k).nbytes for k in ("P", "K", "X", "W", "noise", "imu_noise",
-                                              "command", "obs"))  # fmt: skip
-    assert held / 3 <= vec._episodes.robot_bytes() <= held / 3 + 8192
+    for vec in (BalanceVectorEnv(3), DriveVectorEnv(3)):
+        vec.reset(seed=0)
+        r = vec._robots
+        held = sum(getattr(r, k).nbytes for k in ("P", "K", "X", "W", "G", "noise",
+                                                  "imu_noise", "command", "obs"))  # fmt: skip
+        assert held / 3 <= vec._episodes.robot_bytes() <= held / 3 + 8192

@@ -188,8 +188,7 @@ ROBOT_OBJECT_BYTES = 4096
 class _Robots:
     """The compiled arrays of ``n`` robots (:mod:`mwip.envs._kernel`), one row each."""
 
-    def __init__(self, n: int, n_params: int, n_steps: int, imu: bool, obs_size: int):
-        rows = n_steps + 1
+    def __init__(self, n: int, n_params: int, command_rows: int, imu: bool, obs_size: int):
         self.P = np.zeros((n, n_params))
         self.K = np.zeros((n, CFG_SIZE))
         self.X = np.zeros((n, DEV_SIZE))
@@ -197,7 +196,7 @@ class _Robots:
         self.G = np.zeros((n, RNG_SIZE), dtype=np.uint64)
         self.noise = np.zeros((n, 1, 2))
         self.imu_noise = np.zeros((n, 1 if imu else 0, 9))
-        self.command = np.zeros((n, rows, 2))
+        self.command = np.zeros((n, command_rows, 2))
         self.obs = np.zeros((n, obs_size))
         #: Whether robot i's P, K, X rows hold the episodes' own robot (Episodes.rows).
         self.own_robot = np.zeros(n, dtype=bool)
@@ -330,6 +329,8 @@ class Episodes:
         self.rows = self._rows(base)
         self.slope_of_rows = base.slope
         self.obs_times = np.arange(self.n_steps + 1) * self.sampling_period
+        # The command at every observation instant; Balance-v0 has none (and reads none).
+        self.command_rows = 0 if commands is None else self.n_steps + 1
         #: Whether every episode a reset without options draws starts from :attr:`rows`,
         #: its noise seed drawn by ``np_random.integers(0, NOISE_SEED_END)`` alone (so a
         #: compiled step can start it: :func:`mwip.envs._kernel.batch_step`).
@@ -365,18 +366,18 @@ class Episodes:
     def robots(self, n: int) -> _Robots:
         """Arrays for ``n`` robots of these episodes."""
         n_params = len(self.case.plant.to_array())
-        return _Robots(n, n_params, self.n_steps, self.protocol.imu is not None, self.obs_size)
+        imu = self.protocol.imu is not None
+        return _Robots(n, n_params, self.command_rows, imu, self.obs_size)
 
     def robot_bytes(self) -> int:
         """Estimate the memory one robot of these episodes takes in a vector env (bytes).
 
-        Its rows of the compiled arrays (:meth:`robots`: the command table of
+        Its rows of the compiled arrays (:meth:`robots`; in Drive-v0 the command table of
         ``n_steps + 1`` observations dominates), the vector env's per-robot buffers
         (reward, status, the returned observation) and :data:`ROBOT_OBJECT_BYTES`.
         """
-        rows = self.n_steps + 1
         n_params = len(self.case.plant.to_array())
-        floats = n_params + CFG_SIZE + DEV_SIZE + W_SIZE + RNG_SIZE + 2 + rows * 2
+        floats = n_params + CFG_SIZE + DEV_SIZE + W_SIZE + RNG_SIZE + 2 + self.command_rows * 2
         floats += 9 if self.protocol.imu is not None else 0
         floats += 2 * self.obs_size + 3  # obs and its returned copy; reward, status, flag
         return 8 * floats + ROBOT_OBJECT_BYTES

@@ -41,7 +41,8 @@ packed into rows is laid out in :mod:`mwip.sim.slots` (tables ``CONFIG``, ``DEVI
   episode's noise seed when :func:`batch_step` resets a robot itself;
 - ``noise``, ``imu_noise``: the noise of the current observation, one row (no row of
   ``imu_noise`` without an IMU);
-- ``command``: the episode's command, one row per observation (``n_steps + 1``);
+- ``command``: the episode's command, one row per observation (``n_steps + 1``; no rows
+  in Balance, which reads none);
 - ``obs``: the observation (``OBS_*``): the measurement, in Drive then the command.
 
 Each step hands the loop a window of one sample starting at the episode's step (the
@@ -230,12 +231,14 @@ def _state(c):
 
 
 @njit(cache=True, nogil=True)
-def _loop(P, K, X, D, noise, imu_noise, command, W, step):
+def _loop(P, K, X, D, noise, imu_noise, command, W, step, none):
     """Assemble the simulator's loop inputs of one robot: a window of sample ``step`` alone.
 
     ``noise`` and ``imu_noise`` hold that sample's rows (:func:`_draw_noise`); ``D`` and
     ``command`` are the episode's tables, of which the window starts at ``step``.
+    ``none`` is :func:`_nothing`'s.
     """
+    aux, jitter, pieces, switch = none
     rows = int(K[CFG_NSUB])
     return LoopInputs(
         P=P,
@@ -256,12 +259,20 @@ def _loop(P, K, X, D, noise, imu_noise, command, W, step):
         sense=X[DEV_SENSE:DEV_IMU],
         imu=X[DEV_IMU:DEV_SIZE],
         imu_noise=imu_noise,
-        aux=np.empty((0, X_SIZE)),  # nothing recorded
+        aux=aux,
         command=command[step:],
-        jitter=np.empty(0),  # no sampling jitter (refused by the envs)
-        pieces=np.empty((0, 0)),
-        switch=np.empty(0, dtype=np.int64),
+        jitter=jitter,
+        pieces=pieces,
+        switch=switch,
     )
+
+
+@njit(cache=True, nogil=True)
+def _nothing():
+    """Return the loop inputs the envs leave empty, made once a step (not once a window)."""
+    return (np.empty((0, X_SIZE)),  # nothing recorded
+            np.empty(0),  # no sampling jitter (refused by the envs)
+            np.empty((0, 0)), np.empty(0, dtype=np.int64))  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -300,7 +311,7 @@ def env_reset(P, K, X, W, D, G, noise, imu_noise, command, obs):
     The noise streams of ``G`` must be seeded for the episode (:func:`start_episode`).
     """
     _draw_noise(K, G, noise, imu_noise)
-    L = _loop(P, K, X, D, noise, imu_noise, command, W, 0)
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, 0, _nothing())
     c = _carry(W)
     loop_start(L, c)
     W[W_STEP] = 0.0
@@ -367,14 +378,15 @@ def env_step(P, K, X, W, D, G, noise, imu_noise, command, action, obs):
     u_r = min(max(a_r, -1.0), 1.0) * limit
     u_l = min(max(a_l, -1.0), 1.0) * limit
     step = int(W[W_STEP])
-    L = _loop(P, K, X, D, noise, imu_noise, command, W, step)
+    none = _nothing()
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, step, none)
     c = _carry(W)
     s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
     W[W_STEP] = step + 1
     if status == CODE_DIVERGED:
         return 0.0, status
     _draw_noise(K, G, noise, imu_noise)
-    L = _loop(P, K, X, D, noise, imu_noise, command, W, step + 1)
+    L = _loop(P, K, X, D, noise, imu_noise, command, W, step + 1, none)
     _observe(L, K, c, s, obs)
     reward = _reward(P, K, W, s, command, step + 1, u_r, u_l)
     return reward, status

@@ -89,12 +89,27 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
     (:func:`mwip.envs._kernel.batch_step`) that releases the GIL, so the chunks run in
     parallel (this thread steps the first, a thread pool the others). Robot ``i`` is
     exactly a :class:`BalanceEnv` with the same arguments:
-    ``reset(seed=s)`` seeds robot ``i`` with ``s + i`` as ``SyncVectorEnv`` does, and the
-    episodes end and restart as in ``SyncVectorEnv`` with next-step autoreset (the step
-    after an episode ends resets that robot, ignores its action and returns reward 0;
-    tested equal to ``SyncVectorEnv`` over single envs). ``reset(options=...)`` applies
-    the same options to every robot (plus ``reset_mask``); the step infos carry
-    ``status`` for robots whose episode ended.
+    ``reset(seed=s)`` seeds robot ``i`` with ``s + i`` as ``SyncVectorEnv`` does.
+    ``reset(options=...)`` applies the same options to every robot (plus ``reset_mask``).
+
+    **Autoreset** (``metadata["autoreset_mode"]`` is Gymnasium's
+    ``AutoresetMode.NEXT_STEP``, the default of ``SyncVectorEnv`` since Gymnasium 1.0):
+    the step in which a robot's episode ends returns its last observation with
+    ``terminated`` or ``truncated`` set and ``info["status"]`` (``"fell"``,
+    ``"diverged"``, ``"completed"``); the NEXT step resets that robot instead of
+    stepping it: its action is ignored, it returns the new episode's first observation,
+    reward 0, ``terminated = truncated = False``, and the reset's infos (``run``,
+    ``noise_seed``, ``slope``, each with its ``_key`` mask), as ``reset()`` of a
+    :class:`BalanceEnv` would, from the robot's own ``np_random`` (no options). A
+    policy's action for a robot in the step after its episode ended is thus wasted, as
+    with every next-step vector env of Gymnasium. When the next episode is the robots'
+    own with a new noise seed (no ``randomize``, no ``motor_spread``; Balance-v0), the
+    compiled step resets the robot itself (:func:`mwip.envs._kernel.batch_step`: the
+    noise seed drawn from the robot's ``np_random`` stream, bit for bit what
+    ``np_random.integers`` draws), so frequent falls cost almost nothing; otherwise the
+    robot is reset in Python after the compiled step. Both are tested step for step
+    against single envs reset by hand (``tests/envs/test_envs_reset.py``) and against
+    ``SyncVectorEnv``.
 
     Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
     many threads step the robots; default one per :data:`MIN_ROBOTS_PER_THREAD` robots,
