@@ -234,7 +234,7 @@ def stream_of(generator: np.random.Generator, out: np.ndarray) -> None:
 
 def set_generator(generator: np.random.Generator, st: np.ndarray) -> None:
     """Set a PCG64 generator's state to the stream ``st``."""
-    state = generator.bit_generator.state
+    state = dict(generator.bit_generator.state)
     state["state"] = {
         "state": (int(st[STREAM_STATE_HI]) << 64) | int(st[STREAM_STATE_LO]),
         "inc": (int(st[STREAM_INC_HI]) << 64) | int(st[STREAM_INC_LO]),

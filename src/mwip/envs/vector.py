@@ -45,12 +45,14 @@ __all__ = [
 MIN_ROBOTS_PER_THREAD = 1024
 
 #: Most robots a vector env takes. ``reset`` draws each robot's episode from its own
-#: generator (so robot ``i`` is exactly a ``BalanceEnv`` seeded with ``s + i``): a Scenario
-#: built and checked, its loop inputs and its noise tables, about
-#: :data:`RESET_SECONDS_PER_ROBOT` of Python per robot; this bound keeps a full reset to
-#: about 20 s on the 2-core machine that measured it.
+#: generator (so robot ``i`` is exactly a ``BalanceEnv`` seeded with ``s + i``): with
+#: ``randomize``, a motor spread or Drive-v0's command a Scenario built and checked and its
+#: loop inputs, about :data:`RESET_SECONDS_PER_ROBOT` of Python per robot; this bound keeps
+#: such a full reset to about 20 s on the 2-core machine that measured it.
 MAX_NUM_ENVS = 32768
-#: Time a full ``reset`` takes per robot (s), measured on that machine (Balance-v0, 10 s).
+#: Time a full ``reset`` takes per robot (s), measured on that machine: Balance-v0 with
+#: ``randomize`` (10 s episodes) or Drive-v0, 0.5-0.9 ms of CPU; Balance-v0's own robot
+#: (only the noise seed drawn) about 0.06 ms.
 RESET_SECONDS_PER_ROBOT = 6e-4
 
 
