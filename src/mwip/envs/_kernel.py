@@ -269,7 +269,7 @@ def _loop(P, K, X, D, noise, imu_noise, command, W, step, none):
 
 @njit(cache=True, nogil=True)
 def _nothing():
-    """Return the loop inputs the envs leave empty, made once a step (not once a window)."""
+    """Return the loop inputs the envs leave empty (made once a call, not once a window)."""
     return (np.empty((0, X_SIZE)),  # nothing recorded
             np.empty(0),  # no sampling jitter (refused by the envs)
             np.empty((0, 0)), np.empty(0, dtype=np.int64))  # fmt: skip
@@ -370,6 +370,12 @@ def env_step(P, K, X, W, D, G, noise, imu_noise, command, action, obs):
     start of the next one (``sample_start``, with its noise drawn) for the new
     observation, which goes into ``obs``; after a divergence ``obs`` keeps the last one.
     """
+    return _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, _nothing())
+
+
+@njit(cache=True, nogil=True)
+def _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, none):
+    """:func:`env_step` with the empty loop inputs ``none`` (:func:`_nothing`) given."""
     a_r = action[0]
     a_l = action[1]
     if not (math.isfinite(a_r) and math.isfinite(a_l)):
@@ -378,7 +384,6 @@ def env_step(P, K, X, W, D, G, noise, imu_noise, command, action, obs):
     u_r = min(max(a_r, -1.0), 1.0) * limit
     u_l = min(max(a_l, -1.0), 1.0) * limit
     step = int(W[W_STEP])
-    none = _nothing()
     L = _loop(P, K, X, D, noise, imu_noise, command, W, step, none)
     c = _carry(W)
     s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
@@ -406,6 +411,7 @@ def batch_step(P, K, X, W, D, G, noise, imu_noise, command, actions, autoreset, 
     caller. The GIL is released, so threads can step disjoint ranges of robots at the
     same time.
     """
+    none = _nothing()  # once for the range, not once a robot
     for i in range(lo, hi):
         if autoreset[i]:
             if reset_here:
@@ -419,7 +425,7 @@ def batch_step(P, K, X, W, D, G, noise, imu_noise, command, actions, autoreset, 
                 reward[i] = 0.0
                 status[i] = CODE_COMPLETED
             continue
-        r, st = env_step(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i], command[i],
-                         actions[i], obs[i])  # fmt: skip
+        r, st = _step_with(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i],
+                           command[i], actions[i], obs[i], none)  # fmt: skip
         reward[i] = r
         status[i] = st
