@@ -180,7 +180,7 @@ def ctrl_reset(C, y, mem_out):
     mem_out[M_Z + 1] = -C[C_XINV + 1] * y[Y_THETA_DOT]
     mem_out[M_Z + 2] = -C[C_XINV + 2] * y[Y_ALPHA_DOT]
     if C[C_KIND] == KIND_DSC:
-        x4_bar, x5_bar = _dsc_virtual(C, y)
+        x4_bar, x5_bar = dsc_virtual(C, y)
         mem_out[M_X4D] = x4_bar  # (27): x4d(0) = x4_bar(0)
         mem_out[M_X5D] = x5_bar
     if C[C_KIND] == KIND_DRIVE or C[C_KIND] == KIND_LQI:
@@ -194,7 +194,7 @@ def ctrl_reset(C, y, mem_out):
 
 
 @njit(cache=True)
-def _dsc_virtual(C, y):
+def dsc_virtual(C, y):
     """Virtual controls x4_bar, x5_bar (26)."""
     m11 = nominal(C, I_M11)
     m12 = nominal(C, I_M12)
@@ -211,6 +211,10 @@ def _dsc_virtual(C, y):
     x4_bar = ((m22 + Mc12) * k11 * S11 + x1) / (m11 + Mc12)  # (26)
     x5_bar = -k12 * S12  # (26)
     return x4_bar, x5_bar
+
+
+#: The old name, still read by tests/sim.
+_dsc_virtual = dsc_virtual
 
 
 @njit(cache=True)
@@ -235,7 +239,7 @@ def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
 @njit(cache=True)
 def _dsc_law(C, mem, y, mem_out, sig):
     """u_DSC (32)-(34) and the filter update (27); returns (u_rDSC, u_lDSC)."""
-    x4_bar, x5_bar = _dsc_virtual(C, y)
+    x4_bar, x5_bar = dsc_virtual(C, y)
     sig[S_S11] = y[Y_THETA]
     sig[S_S12] = y[Y_ALPHA]
     return _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar)
@@ -244,6 +248,38 @@ def _dsc_law(C, mem, y, mem_out, sig):
 @njit(cache=True)
 def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
     """Step 2 of DSC, (27)-(34), for given virtual controls x4_bar, x5_bar."""
+    T11 = C[G_T11]
+    T12 = C[G_T12]
+    Ts = C[C_TS]
+    x4d = mem[M_X4D]
+    x5d = mem[M_X5D]
+    x4d_dot = (x4_bar - x4d) / T11  # (27)
+    x5d_dot = (x5_bar - x5d) / T12
+    ur, ul = dsc_torque(C, y, x4d, x5d, x4d_dot, x5d_dot)
+
+    # (27) discretised exactly for a held input: T x' + x = x_bar over one period.
+    a4 = math.exp(-Ts / T11)
+    a5 = math.exp(-Ts / T12)
+    mem_out[M_X4D] = x4_bar + (x4d - x4_bar) * a4
+    mem_out[M_X5D] = x5_bar + (x5d - x5_bar) * a5
+
+    sig[S_S21] = y[Y_PSI_DOT] - x4d  # (29)
+    sig[S_S22] = y[Y_ALPHA_DOT] - x5d
+    sig[S_X4D] = x4d
+    sig[S_X5D] = x5d
+    sig[S_X4_BAR] = x4_bar
+    sig[S_X5_BAR] = x5_bar
+    return ur, ul
+
+
+@njit(cache=True)
+def dsc_torque(C, y, x4d, x5d, x4d_dot, x5d_dot):
+    """The torques (32)-(34) for the references x4d, x5d and their rates; (u_r, u_l), N m.
+
+    DSC takes the references from its filters (27); backstepping
+    (:mod:`mwip.control.backstepping`) takes the virtual controls (26) themselves and their
+    analytic rates.
+    """
     m11 = nominal(C, I_M11)
     m12 = nominal(C, I_M12)
     m22 = nominal(C, I_M22)
@@ -253,9 +289,6 @@ def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
     rb = nominal(C, I_R) / nominal(C, I_B)
     k21 = C[G_K21]
     k22 = C[G_K22]
-    T11 = C[G_T11]
-    T12 = C[G_T12]
-    Ts = C[C_TS]
 
     x2 = y[Y_THETA]
     x3 = y[Y_THETA_DOT]
@@ -270,12 +303,8 @@ def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
     A = m11 * m22 - Mc12 * Mc12
     B = m33 + Ibl * s * s
 
-    x4d = mem[M_X4D]
-    x5d = mem[M_X5D]
     S21 = x4 - x4d  # (29)
     S22 = x5 - x5d
-    x4d_dot = (x4_bar - x4d) / T11  # (27)
-    x5d_dot = (x5_bar - x5d) / T12
     m22c = m22 + Mc12
     if m12c == 0.0:
         yaw_term = Ms12 * (Ibl * c * c - m22) * x5 * x5  # the paper's (33)
@@ -290,19 +319,6 @@ def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
     uB = (
         rb * (2.0 * Ibl * c * x3 + m12 * x4) * s * x5 + rb * B * x5d_dot - rb * B * k22 * S22
     )  # (34)
-
-    # (27) discretised exactly for a held input: T x' + x = x_bar over one period.
-    a4 = math.exp(-Ts / T11)
-    a5 = math.exp(-Ts / T12)
-    mem_out[M_X4D] = x4_bar + (x4d - x4_bar) * a4
-    mem_out[M_X5D] = x5_bar + (x5d - x5_bar) * a5
-
-    sig[S_S21] = S21
-    sig[S_S22] = S22
-    sig[S_X4D] = x4d
-    sig[S_X5D] = x5d
-    sig[S_X4_BAR] = x4_bar
-    sig[S_X5_BAR] = x5_bar
     return 0.5 * (uA + uB), 0.5 * (uA - uB)  # (32)
 
 
