@@ -274,7 +274,7 @@ def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
 
 @njit(cache=True)
 def dsc_torque(C, y, x4d, x5d, x4d_dot, x5d_dot):
-    """The torques (32)-(34) for the references x4d, x5d and their rates; (u_r, u_l), N m.
+    """Return the torques (32)-(34) (u_r, u_l), N m, for references x4d, x5d and rates.
 
     DSC takes the references from its filters (27); backstepping
     (:mod:`mwip.control.backstepping`) takes the virtual controls (26) themselves and their

@@ -22,6 +22,16 @@ and K mix the units of x's entries and carry none. ``lqr-paper`` keeps the paper
 gain. :func:`mwip.control.catalog.make_controller` takes the settings from the protocol
 (:attr:`mwip.Protocol.controllers`).
 
+The classic controllers (:data:`mwip.control.catalog.CLASSIC_CONTROLLERS`,
+docs/controllers/) take the keys of :data:`CLASSIC_KEYS` in ``[controller.pid]``,
+``[controller.mpc]``, ...; each key replaces one value of the automatic design (a
+bandwidth, a weight, a gain) and the rest stays designed::
+
+    [controller.pid]
+    tilt_bandwidth_rad_per_s = 30.0
+    [controller.mpc]
+    horizon = 20
+
 On the command line: ``--gain dscndo.k11_per_s=40`` (``NAME.KEY=VALUE``; for a command with
 one ``--controller`` the ``NAME.`` may be left out), repeated as needed.
 """
@@ -30,16 +40,19 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, fields, replace
+from dataclasses import field as dataclass_field
 from typing import Any, Literal, overload
 
 import numpy as np
 
 from mwip._validate import real_number
+from mwip.control._classic import check_settings
 from mwip.control.dsc import DSCGains
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 
-__all__ = ["DSCSettings", "LQRSettings", "ControllerGains", "gains_from_dict",
+__all__ = ["DSCSettings", "LQRSettings", "ClassicSettings", "CLASSIC_KEYS",
+           "ControllerGains", "gains_from_dict",
            "settings_from_dict", "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS",
            "LQR_KEYS", "TUNABLE"]  # fmt: skip
 
@@ -49,8 +62,25 @@ DSC_KEYS = {
     "T11_s": "T11", "T12_s": "T12",
 }  # fmt: skip
 LQR_KEYS = ("Q", "R", "K")
+
+
+def _classic_keys() -> dict[str, dict[str, str]]:
+    from mwip.control.adrc import ADRC_KEYS
+    from mwip.control.backstepping import BACKSTEPPING_KEYS
+    from mwip.control.lqg import LQG_KEYS
+    from mwip.control.mpc import MPC_KEYS
+    from mwip.control.pid import PID_KEYS
+    from mwip.control.poleplace import POLEPLACE_KEYS
+    from mwip.control.smc import SMC_KEYS
+
+    return {"pid": PID_KEYS, "poleplace": POLEPLACE_KEYS, "lqg": LQG_KEYS, "smc": SMC_KEYS,
+            "adrc": ADRC_KEYS, "mpc": MPC_KEYS, "backstepping": BACKSTEPPING_KEYS}  # fmt: skip
+
+
+#: Scenario-file keys of each classic controller and the kind of value each takes.
+CLASSIC_KEYS = _classic_keys()
 #: The controllers whose gains can be set.
-TUNABLE = ("dsc", "dscndo", "lqr")
+TUNABLE = ("dsc", "dscndo", "lqr") + tuple(CLASSIC_KEYS)
 
 
 @dataclass(frozen=True)
@@ -134,12 +164,44 @@ class LQRSettings:
 
 
 @dataclass(frozen=True)
+class ClassicSettings:
+    """A classic controller's settings: the design values its scenario file replaces.
+
+    ``name`` is the controller (a key of :data:`CLASSIC_KEYS`), ``values`` its
+    ``(key, value)`` pairs, checked against the controller's keys.
+    """
+
+    name: str
+    values: dict = dataclass_field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.name not in CLASSIC_KEYS:
+            raise ParameterError(f"ClassicSettings.name = {self.name!r}: choose one of "
+                                 f"{', '.join(CLASSIC_KEYS)}")  # fmt: skip
+        checked = check_settings(f"controller.{self.name}", dict(self.values),
+                                 CLASSIC_KEYS[self.name])  # fmt: skip
+        object.__setattr__(self, "values", checked)
+
+    def as_dict(self) -> dict:
+        """Return the scenario-file keys and values (matrices as nested lists)."""
+        return {k: [list(r) for r in v] if isinstance(v, tuple) else v
+                for k, v in self.values.items()}  # fmt: skip
+
+
+@dataclass(frozen=True)
 class ControllerGains:
     """Gain settings per built-in controller (None: the defaults)."""
 
     dsc: DSCSettings | None = None
     dscndo: DSCSettings | None = None
     lqr: LQRSettings | None = None
+    pid: ClassicSettings | None = None
+    poleplace: ClassicSettings | None = None
+    lqg: ClassicSettings | None = None
+    smc: ClassicSettings | None = None
+    adrc: ClassicSettings | None = None
+    mpc: ClassicSettings | None = None
+    backstepping: ClassicSettings | None = None
 
     def __bool__(self) -> bool:
         return any(getattr(self, f.name) is not None for f in fields(self))
@@ -184,16 +246,18 @@ def settings_from_dict(
 @overload
 def settings_from_dict(name: Literal["lqr"], table: dict, where: str = ...) -> LQRSettings: ...
 @overload
-def settings_from_dict(name: str, table: dict, where: str = ...) -> DSCSettings | LQRSettings: ...
+def settings_from_dict(
+    name: str, table: dict, where: str = ...
+) -> DSCSettings | LQRSettings | ClassicSettings: ...
 def settings_from_dict(
     name: str, table: dict, where: str = "controller"
-) -> DSCSettings | LQRSettings:
+) -> DSCSettings | LQRSettings | ClassicSettings:
     """Read the settings of controller ``name`` from its scenario-file table, validated.
 
     Parameters
     ----------
     name : str
-        One of :data:`TUNABLE` (``"dsc"``, ``"dscndo"``, ``"lqr"``).
+        One of :data:`TUNABLE` (``"dsc"``, ``"dscndo"``, ``"lqr"``, the classic ones).
     table : dict
         The table's keys and values (``{"k11_per_s": 40.0, "x_inv": 0.03}``, ``{"Q": ...}``).
     where : str
@@ -201,7 +265,7 @@ def settings_from_dict(
 
     Returns
     -------
-    DSCSettings or LQRSettings
+    DSCSettings, LQRSettings or ClassicSettings
         Missing keys keep the defaults.
     """
     if name in ("dsc", "dscndo"):
@@ -224,6 +288,9 @@ def settings_from_dict(
     if name == "lqr":
         _unknown_keys(where, table, set(LQR_KEYS))
         return LQRSettings(**{k: table[k] for k in LQR_KEYS if k in table})
+    if name in CLASSIC_KEYS:
+        check_settings(where, table, CLASSIC_KEYS[name])  # errors name the file's table
+        return ClassicSettings(name, dict(table))
     raise ParameterError(
         f"[controller.{name}]: no settable gains; choose from: {', '.join(TUNABLE)}"
     )
@@ -298,7 +365,8 @@ def controller_gains(controller) -> dict:
     """Return the gains a controller object runs with (JSON-ready).
 
     A DSC/DSCNDO's scenario-file keys and X^-1, an LQR's ``K`` (2x4 on x), any state
-    feedback's ``K_y`` (2x5 on y), nothing for other controllers. A
+    feedback's ``K_y`` (2x5 on y), a classic controller's design values, nothing for
+    other controllers. A
     :class:`mwip.control.motor_drive.VoltageDrive` has the gains of the torque controller
     it wraps.
     """
@@ -317,5 +385,9 @@ def controller_gains(controller) -> dict:
     if isinstance(controller, LQR):
         return {"K": [list(map(float, row)) for row in controller.gain]}
     if isinstance(controller, StateFeedback):
-        return {"K_y": [list(map(float, row)) for row in controller.K]}
+        out = {"K_y": [list(map(float, row)) for row in controller.K]}
+        return {**getattr(controller, "design", {}), **out}
+    design = getattr(controller, "design", None)
+    if isinstance(design, dict):
+        return {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in design.items()}
     return {}

@@ -579,6 +579,6 @@ def make_controller(name: str, case: Case, protocol: Protocol):
     settings = gains.get(name) if gains is not None else None
     controller = design_controller(
         name, protocol.as_built(case.nominal), sampling_period=protocol.sampling_period,
-        torque_limit=protocol.torque_limit, settings=settings,
+        torque_limit=protocol.torque_limit, settings=settings, sensors=protocol.sensors,
     )  # fmt: skip
     return protocol.motor_drive(controller)
