@@ -58,7 +58,7 @@ def test_simulate_custom_robot_from_scenario_file():
     ("args", "message"),
     [
         (("simulate", "--case", "case9", "--controller", "dsc"), "invalid choice: 'case9'"),
-        (("simulate", "--case", "case0", "--controller", "pid"), "invalid choice: 'pid'"),
+        (("simulate", "--case", "case0", "--controller", "pidx"), "invalid choice: 'pidx'"),
         (("simulate", "--case", "case0", "--controller", "dsc", "--duration", "-1"),
          "--duration -1.0: must be a finite value > 0 s"),
         (("simulate", "--case", "case0", "--controller", "dsc", "--scenario", "/nonexistent.toml"),

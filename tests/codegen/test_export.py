@@ -460,11 +460,11 @@ def test_cli_export_writes_files_and_refuses_to_overwrite(tmp_path):
 
 
 def test_cli_unknown_controller_is_one_line(tmp_path):
-    out = _cli("--controller", "pid", "--out", str(tmp_path))
+    out = _cli("--controller", "nope", "--out", str(tmp_path))
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
-        "mwip export-c: error: unknown controller 'pid'; choose one of: lqr-paper, lqr, dsc, "
-        "dscndo, dscndo-drive, lqi"
+        "mwip export-c: error: unknown controller 'nope'; choose one of: lqr-paper, lqr, dsc, "
+        "dscndo, dscndo-drive, lqi, poleplace"
     ]
     assert not list(tmp_path.iterdir())
 

@@ -72,7 +72,7 @@ def test_scenario_round_trips_its_gains():
         ({"dsc": {"T12_s": "fast"}}, r"dsc.T12_s = 'fast': must be a real number"),
         ({"dscndo": {"x_inv": [1.0, 2.0]}}, r"x_inv = \[1.0, 2.0\]: must be one value or three"),
         ({"dscndo": {"x_inv": 0.0}}, r"x_inv = 0.0: must be a finite value > 0"),
-        ({"pid": {"kp": 1.0}}, r"\[controller.pid\] has no settable gains"),
+        ({"lqi": {"kp": 1.0}}, r"\[controller.lqi\] has no settable gains"),
         ({"lqr": {"Q": [1.0, 2.0]}}, r"lqr.Q = \[1.0, 2.0\]: must be a \(4, 4\) array"),
         ({"lqr": {"R": [1.0, -1.0]}}, r"R = .*: must be symmetric positive definite"),
         ({"lqr": {"K": [[1.0] * 4] * 2, "Q": [1.0] * 4}}, r"the gain K or the weights Q, R"),

@@ -19,7 +19,7 @@ from mwip.codegen.exact import export_c
 from mwip.codegen.fast import _sincos_float, ndo_series, render_fast
 from mwip.control import DSC, DSCNDO, LQR, NDO
 from mwip.control import _kernels as k
-from mwip.control.catalog import ALL_CONTROLLERS, CONTROLLERS
+from mwip.control.catalog import CONTROLLERS, EXPORTABLE_CONTROLLERS
 from mwip.errors import ControllerError, EmulationError
 from mwip.firmware import build_firmware
 from mwip.firmware._link import Link
@@ -239,7 +239,7 @@ def test_exact_form_is_the_default(tmp_path):
 @pytest.mark.parametrize("form", ["exact", "fast"])
 def test_every_controller_builds_for_both_targets_without_warnings(form, tmp_path):
     # The fast form knows the paper's controllers only (tests/codegen/test_export.py).
-    for name in ALL_CONTROLLERS if form == "exact" else CONTROLLERS:
+    for name in EXPORTABLE_CONTROLLERS if form == "exact" else CONTROLLERS:
         controller = _controller(name)
         for target, precision in (("cortex-m3", "double"), ("cortex-m3", "float"),
                                   ("atmega328p", "float")):  # fmt: skip

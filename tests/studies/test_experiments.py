@@ -141,8 +141,8 @@ def test_controllers_are_designed_on_the_nominal_robot():
     a = make_controller("dscndo", heavy, protocol)
     b = make_controller("dscndo", CASES["case0"], protocol)
     np.testing.assert_array_equal(a.config, b.config)
-    with pytest.raises(ValueError, match="unknown controller 'pid'"):
-        make_controller("pid", heavy, protocol)
+    with pytest.raises(ValueError, match="unknown controller 'nope'"):
+        make_controller("nope", heavy, protocol)
 
 
 def test_reproduce_writes_every_output(tmp_path):

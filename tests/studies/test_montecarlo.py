@@ -277,7 +277,7 @@ def test_summary_counts_failures_and_takes_percentiles_in_degrees(reference_tabl
         ({"n": -3}, r"= -3"),
         ({"perturb": 1.0}, r"perturb = 1\.0: must lie in \[0, 1\)"),
         ({"perturb": -0.1}, r"perturb = -0\.1: must lie in \[0, 1\)"),
-        ({"controllers": "lqr-paper,pid"}, r"unknown controller 'pid'; choose from: lqr-paper"),
+        ({"controllers": "lqr-paper,nope"}, r"unknown controller 'nope'; choose from: lqr-paper"),
         ({"controllers": ""}, r"give at least one"),
         ({"slope_range": -2.0}, r"slope_range = -2\.0"),
         ({"workers": 0}, r"workers = 0"),
@@ -360,7 +360,7 @@ def test_a_study_whose_table_would_not_fit_is_refused(monkeypatch):
 @pytest.mark.parametrize(
     ("controllers", "match"),
     [("", "at least one"), (5, "must be a list"), (["dsc", 3], "3 is not a controller"),
-     ("dsc,dsc", "only once"), ("pid", "unknown controller 'pid'")],
+     ("dsc,dsc", "only once"), ("nope", "unknown controller 'nope'")],
 )  # fmt: skip
 def test_bad_controller_lists_are_named(controllers, match):
     with pytest.raises(ValueError, match=match):

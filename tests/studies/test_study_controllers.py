@@ -121,8 +121,8 @@ def test_draws_perturb_around_the_scenarios_robot():
 def test_bad_controllers_are_one_line_errors():
     with pytest.raises(ParameterError, match="needs a name"):
         mc.MonteCarloSpec(n=1, controllers=(PyPD(),))
-    with pytest.raises(ParameterError, match="unknown controller 'pid'"):
-        mc.MonteCarloSpec(n=1, controllers=("pid",))
+    with pytest.raises(ParameterError, match="unknown controller 'nope'"):
+        mc.MonteCarloSpec(n=1, controllers=("nope",))
     with pytest.raises(ParameterError, match="only once"):
         mc.MonteCarloSpec(n=1, controllers=("dsc", ("dsc", PyPD())))
     with pytest.raises(ParameterError, match="sampling period"):

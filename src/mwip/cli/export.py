@@ -15,7 +15,7 @@ __all__ = ["add_export_c"]
 
 def add_export_c(sub) -> None:
     """Add ``mwip export-c`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
-    from mwip.control.catalog import ALL_CONTROLLERS
+    from mwip.control.catalog import EXPORTABLE_CONTROLLERS
 
     s = sub.add_parser(
         "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",
@@ -24,7 +24,7 @@ def add_export_c(sub) -> None:
         "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
     )  # fmt: skip
     s.add_argument("--controller", required=True,
-                   metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
+                   metavar="{" + ",".join(EXPORTABLE_CONTROLLERS) + "}",
                    help="the controller to export (dscndo-drive and lqi track the command "
                    "(v_d, omega_d) passed to their step, docs/drive.md)")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
@@ -47,13 +47,13 @@ def add_export_c(sub) -> None:
 
 def _cmd_export_c(args) -> int:
     from mwip.codegen.exact import export_c
-    from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
+    from mwip.control.catalog import EXPORTABLE_CONTROLLERS, DRIVE_CONTROLLERS
     from mwip.plant.cases import CASES
     from mwip.sim.protocol import make_controller
 
-    if args.controller not in ALL_CONTROLLERS:
+    if args.controller not in EXPORTABLE_CONTROLLERS:
         raise CliError(
-            f"unknown controller {args.controller!r}; choose one of: {', '.join(ALL_CONTROLLERS)}"
+            f"unknown controller {args.controller!r}; choose one of: {', '.join(EXPORTABLE_CONTROLLERS)}"
         )
     if args.fast and args.controller in DRIVE_CONTROLLERS:
         raise CliError(

@@ -18,7 +18,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 
 def add_firmware(sub) -> None:
     """Add ``mwip firmware`` (``build``, ``pil``) to the subparsers ``sub`` (``build_parser``)."""
-    from mwip.control.catalog import ALL_CONTROLLERS
+    from mwip.control.catalog import EXPORTABLE_CONTROLLERS
 
     fw = sub.add_parser(
         "firmware",
@@ -32,7 +32,7 @@ def add_firmware(sub) -> None:
     def common(s: argparse.ArgumentParser) -> None:
         s.add_argument("--target", required=True, choices=_TARGET_NAMES)
         s.add_argument("--controller", required=True,
-                       metavar="{" + ",".join(ALL_CONTROLLERS) + "}",
+                       metavar="{" + ",".join(EXPORTABLE_CONTROLLERS) + "}",
                        help="the controller to build in (dscndo-drive and lqi read the "
                        "scenario's [command]; exact form only)")  # fmt: skip
         s.add_argument("--float", action="store_true",

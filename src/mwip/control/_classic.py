@@ -166,7 +166,7 @@ class ClassicController(NumbaController):
             raise ParameterError(f"{name}: more memory names than memory entries")
         self.memory_names = tuple(memory_names)
 
-    def replay(self, measurement) -> dict[str, np.ndarray]:
+    def replay(self, measurement, *, full: bool = False) -> dict[str, np.ndarray]:
         """Run the controller over a run's recorded measurements; return its memory.
 
         Parameters
@@ -175,6 +175,8 @@ class ClassicController(NumbaController):
             ``SimulationResult.measurement`` of a run of this controller (every sample
             kept). The controller's memory depends on the measurements only, so the
             replay is exactly the run's.
+        full : bool
+            Also return the whole memory, ``"memory"`` (n, memory_size).
 
         Returns
         -------
@@ -201,6 +203,8 @@ class ClassicController(NumbaController):
             out[j] = mem
         signals = {name: out[:, i].copy() for i, name in enumerate(self.memory_names)}
         signals["torque"] = torque
+        if full:
+            signals["memory"] = out
         return signals
 
 

@@ -29,6 +29,7 @@ __all__ = [
     "DRIVE_CONTROLLERS",
     "CLASSIC_CONTROLLERS",
     "ALL_CONTROLLERS",
+    "EXPORTABLE_CONTROLLERS",
     "REGISTRY",
     "CatalogEntry",
     "register",
@@ -150,6 +151,9 @@ DRIVE_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.tracks)
 CLASSIC_CONTROLLERS = ("pid", "poleplace", "lqg", "smc", "adrc", "mpc", "backstepping")
 #: Every name :func:`design_controller` knows.
 ALL_CONTROLLERS = tuple(REGISTRY)
+#: The names whose design is a built-in compiled controller, which exports to C
+#: (:mod:`mwip.codegen`); the other classic ones are numba controllers.
+EXPORTABLE_CONTROLLERS = CONTROLLERS + DRIVE_CONTROLLERS + ("poleplace",)
 CONTROLLER_LABELS = {n: e.label for n, e in REGISTRY.items()}
 #: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
 PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")

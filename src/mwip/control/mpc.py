@@ -387,7 +387,7 @@ def solve_reference(H, f, limit: float) -> np.ndarray:
                  A=sp.identity(n, format="csc"), l=-limit * np.ones(n), u=limit * np.ones(n),
                  eps_abs=1e-12, eps_rel=1e-12, max_iter=200000, polishing=True,
                  verbose=False)  # fmt: skip
-    res = solver.solve()
+    res = solver.solve(raise_error=False)
     if res.x is None or not np.all(np.isfinite(res.x)):
         raise ParameterError(f"OSQP did not solve the QP: {res.info.status}")
     return np.asarray(res.x, dtype=np.float64)
