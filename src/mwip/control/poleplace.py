@@ -23,7 +23,6 @@ feedback in the compiled loop, the batch kernel and the exported C.
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from mwip.control._classic import (
     POSITIVE,
@@ -88,6 +87,8 @@ def design_pole_placement(nominal: RobotParams | None = None, *, sampling_period
     -------
     PolePlacement
     """
+    import scipy.signal  # heavy: imported when a design is made
+
     own = dict(settings or {})
     nom = nominal if nominal is not None else RobotParams.reference()
     Ts = check_sampling_period(sampling_period)
