@@ -138,8 +138,8 @@ def test_pole_placement_puts_the_sampled_loop_poles_where_the_rule_says():
         # u_r = K[0] y, u_l = K[1] y; the channel's input is (u_r + sign u_l) / 2.
         F = 0.5 * (ctrl.K[0, cols] + sign * ctrl.K[1, cols])
         z = np.sort_complex(np.linalg.eigvals(Phi + np.outer(Gam, F)))
-        want = np.sort_complex(np.exp(np.array([complex(*p) for p in
-                                                ctrl.design[f"{label}_poles_rad_per_s"]]) * Ts))  # fmt: skip
+        poles = np.array([complex(*p) for p in ctrl.design[f"{label}_poles_rad_per_s"]])
+        want = np.sort_complex(np.exp(poles * Ts))
         assert np.allclose(z, want, atol=1e-9)
     p_u = float(np.max(np.linalg.eigvals(A_f).real))
     assert min(p[0] for p in ctrl.design["forward_poles_rad_per_s"]) == pytest.approx(-2 * p_u)

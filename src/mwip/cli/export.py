@@ -47,14 +47,16 @@ def add_export_c(sub) -> None:
 
 def _cmd_export_c(args) -> int:
     from mwip.codegen.exact import export_c
-    from mwip.control.catalog import EXPORTABLE_CONTROLLERS, DRIVE_CONTROLLERS
+    from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS, EXPORTABLE_CONTROLLERS
     from mwip.plant.cases import CASES
     from mwip.sim.protocol import make_controller
 
     if args.controller not in EXPORTABLE_CONTROLLERS:
-        raise CliError(
-            f"unknown controller {args.controller!r}; choose one of: {', '.join(EXPORTABLE_CONTROLLERS)}"
-        )
+        choose = ", ".join(EXPORTABLE_CONTROLLERS)
+        if args.controller in ALL_CONTROLLERS:
+            raise CliError(f"controller {args.controller!r} runs as a numba controller and "
+                           f"does not export to C; choose one of: {choose}")  # fmt: skip
+        raise CliError(f"unknown controller {args.controller!r}; choose one of: {choose}")
     if args.fast and args.controller in DRIVE_CONTROLLERS:
         raise CliError(
             f"--fast --controller {args.controller}: the fast form knows the paper's "
