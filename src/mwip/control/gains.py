@@ -187,6 +187,10 @@ class ClassicSettings:
         return {k: [list(r) for r in v] if isinstance(v, tuple) else v
                 for k, v in self.values.items()}  # fmt: skip
 
+    def __hash__(self) -> int:
+        # The values are numbers and tuples of tuples: hash them as sorted pairs.
+        return hash((self.name, tuple(sorted(self.values.items()))))
+
 
 @dataclass(frozen=True)
 class ControllerGains:
