@@ -460,12 +460,14 @@ def test_cli_export_writes_files_and_refuses_to_overwrite(tmp_path):
 
 
 def test_cli_unknown_controller_is_one_line(tmp_path):
-    out = _cli("--controller", "pid", "--out", str(tmp_path))
+    from mwip.control.catalog import ALL_CONTROLLERS
+
+    out = _cli("--controller", "nope", "--out", str(tmp_path))
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
-        "mwip export-c: error: --controller pid: unknown controller 'pid'; choose from: "
-        "lqr-paper, lqr, dsc, dscndo, dscndo-drive, lqi, or give MODULE:ATTR naming a "
-        "controller object, a factory(params, protocol) or a class called so"
+        "mwip export-c: error: --controller nope: unknown controller 'nope'; choose from: "
+        f"{', '.join(ALL_CONTROLLERS)}, or give MODULE:ATTR naming a controller object, a "
+        "factory(params, protocol) or a class called so"
     ]
     assert not list(tmp_path.iterdir())
 

@@ -24,6 +24,8 @@ __all__ = ["add_export_c"]
 
 def add_export_c(sub) -> None:
     """Add ``mwip export-c`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
+    from mwip.control.catalog import EXPORTABLE_CONTROLLERS
+
     s = sub.add_parser(
         "export-c", help="write a controller as C99 code (.h + .c) for a microcontroller",
         description="Write the controller, designed on the [nominal] robot of --scenario "
@@ -32,7 +34,8 @@ def add_export_c(sub) -> None:
     )  # fmt: skip
     s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
                    help=controller_help("the controller to export") + "; it must be "
-                   "compiled (mwip.control.CompiledController); dscndo-drive and lqi track "
+                   "compiled (mwip.control.CompiledController: built-ins "
+                   f"{', '.join(EXPORTABLE_CONTROLLERS)}); dscndo-drive and lqi track "
                    "the command (v_d, omega_d) passed to their step, docs/drive.md")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")

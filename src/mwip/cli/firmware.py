@@ -19,6 +19,7 @@ _TARGET_NAMES = ("cortex-m3", "atmega328p")
 def add_firmware(sub) -> None:
     """Add ``mwip firmware`` (``build``, ``pil``) to the subparsers ``sub`` (``build_parser``)."""
     from mwip.cli._common import controller_help
+    from mwip.control.catalog import EXPORTABLE_CONTROLLERS
 
     fw = sub.add_parser(
         "firmware",
@@ -33,7 +34,8 @@ def add_firmware(sub) -> None:
         s.add_argument("--target", required=True, choices=_TARGET_NAMES)
         s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
                        help=controller_help("the controller to build in") + "; it must be "
-                       "compiled (mwip.control.CompiledController); dscndo-drive and lqi "
+                       "compiled (mwip.control.CompiledController: built-ins "
+                       f"{', '.join(EXPORTABLE_CONTROLLERS)}); dscndo-drive and lqi "
                        "read the scenario's [command]; exact form only")  # fmt: skip
         s.add_argument("--float", action="store_true",
                        help="single precision (default double; always float on "
