@@ -396,10 +396,14 @@ def compiled_controller(controller, entry, what: str, option: str = "--controlle
         ``controller``.
     """
     from mwip.control.base import CompiledController
+    from mwip.control.numba_controller import NumbaController
 
     if not isinstance(controller, CompiledController):
+        kind = "a numba controller" if isinstance(controller, NumbaController) else (
+            "a Python controller"
+        )  # fmt: skip
         raise CliError(
-            f"{option} {entry.name}: is a {type(controller).__name__}, a Python controller; "
+            f"{option} {entry.name}: is a {type(controller).__name__}, {kind}; "
             f"{what} from compiled ones only (a built-in name, or MODULE:ATTR naming a "
             "mwip.control.CompiledController, or a factory or class that returns one)"
         )
