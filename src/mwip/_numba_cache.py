@@ -10,12 +10,18 @@ kernel once. Functions outside mwip keep numba's own locators.
 
 This uses numba's cache-locator hook (``CacheImpl._locator_classes``); if a numba
 version lacks it, mwip falls back to numba's default behaviour.
+
+:func:`on_first_compile` lets a caller (the command line) say that a kernel is being
+compiled, which happens only when the cache holds no entry for it: numba's
+``numba:compile`` event fires after the disk cache missed.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
@@ -63,6 +69,38 @@ def _install() -> None:
         if parent is not None:
             made.append(type(f"Mwip{name}", (_PackageStamp, parent), {}))
     base_classes[:0] = made
+
+
+@contextmanager
+def on_first_compile(callback: Callable[[], None]) -> Iterator[None]:
+    """Call ``callback()`` once, when the first mwip kernel compiles inside the block.
+
+    Numba compiles a kernel only when neither memory nor the disk cache has it, so the
+    callback runs on a cold cache only (a kernel loaded from the cache does not call it).
+
+    Parameters
+    ----------
+    callback : callable
+        Called with no arguments, at most once, before the compilation starts.
+    """
+    from numba.core import event
+
+    called = []
+
+    class _Listener(event.Listener):
+        def on_start(self, ev):
+            if called:
+                return
+            py_func = getattr(ev.data.get("dispatcher"), "py_func", None)
+            if getattr(py_func, "__module__", "").startswith("mwip."):
+                called.append(True)
+                callback()
+
+        def on_end(self, ev):
+            pass
+
+    with event.install_listener("numba:compile", _Listener()):
+        yield
 
 
 if os.environ.get("MWIP_NUMBA_PER_FILE_CACHE") != "1":

@@ -15,10 +15,16 @@ from __future__ import annotations
 import os
 import sys
 
-from mwip.cli._common import CliError
+from mwip.cli._common import CliError, Progress
 from mwip.cli.parser import build_parser
 
 __all__ = ["main"]
+
+#: Said on stderr when a command compiles mwip's kernels, which only a cold numba cache
+#: makes it do (a fresh install, or after an edit to the package). The time is the
+#: first ``mwip simulate`` on an empty cache on a 2-core Xeon (benchmarks/bench_loop.py);
+#: commands that run more kinds of loop (reproduce) compile for longer.
+COMPILING = "compiling the simulator once (about 8 s; cached afterwards) ..."
 
 
 def _one_line(exc: BaseException) -> str:
@@ -44,10 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    from mwip._numba_cache import on_first_compile
     from mwip.errors import MwipError
 
+    def compiling() -> None:
+        Progress(f"mwip {args.command}").note(COMPILING)
+
     try:
-        return int(args.func(args) or 0)
+        with on_first_compile(compiling):
+            return int(args.func(args) or 0)
     except (CliError, MwipError, ValueError, FileExistsError) as exc:
         print(f"mwip {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2

@@ -50,6 +50,14 @@ class Progress:
         self.start = time.perf_counter()
         self.shown = False
 
+    def note(self, message: str) -> None:
+        """Write ``message`` as one line of its own, after the label."""
+        if self.shown:  # end the bar's line first
+            self.stream.write("\n")
+            self.shown = False
+        self.stream.write(f"{self.label}: {message}\n")
+        self.stream.flush()
+
     def __call__(self, done: int, total: int, message: str = "") -> None:
         elapsed = time.perf_counter() - self.start
         if elapsed < 1.0 and done < total:

@@ -22,6 +22,8 @@ KIND_LINEAR = 1  # u = K y, K 2x5 row-major
 KIND_DSC = 2  # dynamic surface control (24)-(34)
 KIND_DRIVE = 3  # DSC with speed/position and yaw references (docs/drive.md)
 KIND_LQI = 4  # linear feedback with odometry and integral action (docs/drive.md)
+#: The kinds that track the loop's command (v_d, omega_d) and carry M_SIZE_TRACK memory.
+TRACKING_KINDS = (KIND_DRIVE, KIND_LQI)
 
 # Layout of the configuration array C.
 C_KIND = 0
@@ -87,13 +89,13 @@ N_SIGNALS_ALL = len(ALL_SIGNAL_NAMES)
 Y_THETA, Y_THETA_DOT, Y_PSI_DOT, Y_ALPHA, Y_ALPHA_DOT = range(5)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def nominal(C, i):
     """Nominal parameter ``i`` (an ``mwip.plant._kernels.I_*`` index) of configuration ``C``."""
     return C[C_NOM + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _expm2(a11, a12, a21, a22):
     """Exp of a real 2x2 matrix with real eigenvalues (cosh/sinh form, no cancellation)."""
     m = 0.5 * (a11 + a22)
@@ -115,7 +117,7 @@ def _expm2(a11, a12, a21, a22):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _ndo_update(C, mem, mem_out):
     """Advance the NDO state z over the last interval (11)-(12), exponential Euler.
 
@@ -168,10 +170,12 @@ def _ndo_update(C, mem, mem_out):
 
 
 @njit(cache=True)
-def ctrl_reset(C, y, mem_out):
+def ctrl_reset(C, y, mem_out, tracking=True):
     """Write the initial memory for the first measurement ``y`` into ``mem_out``.
 
     ``mem_out`` has M_SIZE entries, or M_SIZE_TRACK for the tracking kinds.
+    ``tracking`` None compiles it without the tracking kinds (:data:`TRACKING_KINDS`),
+    for a configuration of another kind; the default keeps them.
     """
     for i in range(mem_out.shape[0]):
         mem_out[i] = 0.0
@@ -183,9 +187,9 @@ def ctrl_reset(C, y, mem_out):
         x4_bar, x5_bar = _dsc_virtual(C, y)
         mem_out[M_X4D] = x4_bar  # (27): x4d(0) = x4_bar(0)
         mem_out[M_X5D] = x5_bar
-    if C[C_KIND] == KIND_DRIVE or C[C_KIND] == KIND_LQI:
+    if tracking is not None and (C[C_KIND] == KIND_DRIVE or C[C_KIND] == KIND_LQI):
         mem_out[M_AREF] = y[Y_ALPHA]  # hold the initial heading
-    if C[C_KIND] == KIND_DRIVE:
+    if tracking is not None and C[C_KIND] == KIND_DRIVE:
         x4_bar, x5_bar = _drive_virtual(C, y, 0.0, 0.0, 0.0, mem_out[M_AREF])
         mem_out[M_X4D] = x4_bar
         mem_out[M_X5D] = x5_bar
@@ -193,7 +197,7 @@ def ctrl_reset(C, y, mem_out):
         mem_out[M_PREV + i] = y[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dsc_virtual(C, y):
     """Virtual controls x4_bar, x5_bar (26)."""
     m11 = nominal(C, I_M11)
@@ -213,7 +217,7 @@ def _dsc_virtual(C, y):
     return x4_bar, x5_bar
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
     """Virtual controls of the tracking DSC (docs/drive.md).
 
@@ -232,7 +236,7 @@ def _drive_virtual(C, y, theta_d, theta_d_dot, omega_d, alpha_d):
     return x4_bar, x5_bar
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dsc_law(C, mem, y, mem_out, sig):
     """u_DSC (32)-(34) and the filter update (27); returns (u_rDSC, u_lDSC)."""
     x4_bar, x5_bar = _dsc_virtual(C, y)
@@ -241,7 +245,7 @@ def _dsc_law(C, mem, y, mem_out, sig):
     return _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
     """Step 2 of DSC, (27)-(34), for given virtual controls x4_bar, x5_bar."""
     m11 = nominal(C, I_M11)
@@ -307,12 +311,14 @@ def _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar):
 
 
 @njit(cache=True)
-def ctrl_step(C, mem, y, mem_out, sig, v_d=0.0, omega_d=0.0):
+def ctrl_step(C, mem, y, mem_out, sig, v_d=0.0, omega_d=0.0, tracking=True):
     """One controller sample: returns the commanded (u_r, u_l), saturated to C_LIMIT.
 
     ``mem`` is read only; the next memory goes to ``mem_out``; internal signals to ``sig``.
     ``v_d`` (m/s) and ``omega_d`` (rad/s) are the command at this sample; only the
-    tracking kinds (KIND_DRIVE, KIND_LQI) read them.
+    tracking kinds (KIND_DRIVE, KIND_LQI) read them. ``tracking`` None compiles the step
+    without the tracking kinds (:data:`TRACKING_KINDS`), for a configuration of another
+    kind (numba prunes the branches while compiling); the default keeps them.
     """
     for i in range(min(mem.shape[0], mem_out.shape[0])):
         mem_out[i] = mem[i]
@@ -330,9 +336,9 @@ def ctrl_step(C, mem, y, mem_out, sig, v_d=0.0, omega_d=0.0):
             ul += C[g + 5 + j] * y[j]
     elif kind == KIND_DSC:
         ur, ul = _dsc_law(C, mem, y, mem_out, sig)
-    elif kind == KIND_DRIVE:
+    elif tracking is not None and kind == KIND_DRIVE:
         ur, ul = _drive_law(C, mem, y, mem_out, sig, v_d, omega_d)
-    elif kind == KIND_LQI:
+    elif tracking is not None and kind == KIND_LQI:
         ur, ul = _lqi_law(C, mem, y, mem_out, sig, v_d, omega_d)
     else:
         ur = 0.0
@@ -372,14 +378,14 @@ def ctrl_step(C, mem, y, mem_out, sig, v_d=0.0, omega_d=0.0):
     return ur, ul
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ctrl_applied(mem_out, ur, ul):
     """Record the torque actually applied over the coming interval (after saturation)."""
     mem_out[M_UR] = ur
     mem_out[M_UL] = ul
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _odometry(C, mem, y, mem_out, sig, v_d, omega_d):
     """Advance the odometry errors and the yaw reference; returns (e_x, e_v, alpha_d).
 
@@ -400,7 +406,7 @@ def _odometry(C, mem, y, mem_out, sig, v_d, omega_d):
     return e_x, e_v, alpha_d
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _drive_law(C, mem, y, mem_out, sig, v_d, omega_d):
     """Tracking DSC (docs/drive.md): outer loop -> tilt reference -> DSC (24)-(34)."""
     e_x, e_v, alpha_d = _odometry(C, mem, y, mem_out, sig, v_d, omega_d)
@@ -429,7 +435,7 @@ def _drive_law(C, mem, y, mem_out, sig, v_d, omega_d):
     return _dsc_inner(C, mem, y, mem_out, sig, x4_bar, x5_bar)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lqi_law(C, mem, y, mem_out, sig, v_d, omega_d):
     """U = K z on the tracking-error state z of docs/drive.md (LQR with integral action)."""
     e_x, e_v, alpha_d = _odometry(C, mem, y, mem_out, sig, v_d, omega_d)

@@ -7,7 +7,6 @@ LQI of :mod:`mwip.control.tracking`.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 __all__ = ["zoh_cost"]
 
@@ -32,6 +31,8 @@ def zoh_cost(
         The sampled model ``x+ = Phi x + Gamma u`` and the weights of the equal discrete
         cost, the sum of ``x'Qd x + 2 x'Nd u + u'Rd u``.
     """
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     n, m = B.shape
     Az = np.zeros((n + m, n + m))
     Az[:n, :n] = A

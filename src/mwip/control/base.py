@@ -104,13 +104,13 @@ class CompiledController:
     @property
     def memory_size(self) -> int:
         """Entries of this controller's memory array."""
-        tracking = self.config[k.C_KIND] in (k.KIND_DRIVE, k.KIND_LQI)
+        tracking = self.config[k.C_KIND] in k.TRACKING_KINDS
         return k.M_SIZE_TRACK if tracking else k.M_SIZE
 
     @property
     def accepts_command(self) -> bool:
         """Whether the controller tracks the loop's command (v_d, omega_d)."""
-        return self.config[k.C_KIND] in (k.KIND_DRIVE, k.KIND_LQI)
+        return self.config[k.C_KIND] in k.TRACKING_KINDS
 
     @property
     def torque_limit(self) -> float:

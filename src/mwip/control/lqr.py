@@ -17,7 +17,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from mwip._validate import real_number
 from mwip.control._config import check_sampling_period
@@ -146,6 +145,8 @@ def lqr_gain(
         raise ParameterError("Q must be symmetric positive semi-definite")
     if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
         raise ParameterError("R must be symmetric positive definite")
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     A, B = model.A, model.B
     try:
         with warnings.catch_warnings():
@@ -286,6 +287,8 @@ def sampled_loop_eigenvalues(
 
     def hold(h):
         """exp(A h) and the integral of exp(A s) B over [0, h]."""
+        import scipy.linalg
+
         E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 8))]]) * h)
         return E[:6, :6], E[:6, 6:]
 
@@ -438,6 +441,8 @@ def asbuilt_loop_eigenvalues(
         Hw = g_true * g_w
     else:
         c, Gh, Hw = 0.0, 1.0, 0.0
+    import scipy.linalg
+
     Ac = A - c * B @ Wd
     E = scipy.linalg.expm(np.block([[Ac, B], [np.zeros((2, 8))]]) * Ts)
     Ad, Bd = E[:6, :6], E[:6, 6:]

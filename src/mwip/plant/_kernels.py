@@ -63,7 +63,7 @@ _SAG_MAX_ITER = 200
 # Equations of motion (mwip.plant.model)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def slope_terms(slope, alpha):
     """delta(alpha) = atan(tan(slope) cos(alpha)) and its first two alpha-derivatives."""
     if slope == 0.0:
@@ -78,7 +78,7 @@ def slope_terms(slope, alpha):
     return delta, d1, d2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bias(m12, Ibl, Gb, s, c, psi_dot, theta_dot, alpha_dot):
     """N(q, q') of (4) on flat ground, from ``s = sin(theta)``, ``c = cos(theta)``.
 

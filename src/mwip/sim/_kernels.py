@@ -150,7 +150,7 @@ from mwip.sim.slots import (
 
 
 @njit(cache=True)
-def sample_start(L, c, s, j, y):
+def sample_start(L, c, s, j, y, imu=True, motors=True):
     """Run everything before the controller in sample ``j`` of the window of ``L``.
 
     The sensors read state ``s`` and write the measurement ``y``, updating the carried
@@ -160,9 +160,13 @@ def sample_start(L, c, s, j, y):
     the accelerometer sees the specific force under the torques acting at t_k, the gyro
     the body rates, both with errors, and the chosen estimators make the tilt and the
     wheel rates (:func:`estimate`; docs/asbuilt.md, "One sample").
+
+    ``imu`` and ``motors`` are the variant flags of :func:`variant` (None: compiled
+    without the IMU and estimators, or without the motors; the default keeps both and
+    lets ``L`` decide).
     """
     Z = L.sense
-    if Z[Z_MODE] == 0.0:
+    if imu is None or Z[Z_MODE] == 0.0:
         c[K_PREV_R], c[K_PREV_L] = measure(
             L.P, L.slope, s, L.enc_res, L.Ts, L.noise[j, 0], L.noise[j, 1], c[K_PREV_R],
             c[K_PREV_L], y,
@@ -178,7 +182,7 @@ def sample_start(L, c, s, j, y):
     first = L.first_step + j == 0
     # Wheel torques acting at t_k (before the new command).
     u_r, u_l = c[K_UR], c[K_UL]
-    if L.act[A_MODE] != 0.0:
+    if motors is not None and L.act[A_MODE] != 0.0:
         out = _motor_at(L, c, s, c[K_DR], c[K_DL])
         u_r, u_l = out[0], out[1]
     d = L.D[j * _rows_per_sample(L)]
@@ -205,7 +209,7 @@ def sample_start(L, c, s, j, y):
 
 
 @njit(cache=True)
-def sample_end(L, c, s, j, ur, ul, duty):
+def sample_end(L, c, s, j, ur, ul, duty, motors=True, jitter=True):
     """Run everything after the controller in sample ``j``.
 
     Clip the commanded wheel torques ``ur``, ``ul`` (N m) to the limit, move the plant over
@@ -223,18 +227,20 @@ def sample_end(L, c, s, j, ur, ul, duty):
     ``duty`` is None, or the PWM duties ``(d_r, d_l)`` that a ``raw_io`` controller
     (firmware with its own actuation) computed for the motors; the torques are then
     only recorded. Returns ``(state, ur, ul, status)``: the state at the period's end,
-    the applied torques and a status code (:func:`status_of`).
+    the applied torques and a status code (:func:`status_of`). ``motors`` and ``jitter``
+    are the variant flags of :func:`variant` (None: compiled without the motors, or
+    without sampling jitter; the default keeps both and lets ``L`` decide).
     """
     ur, ul = clip_torque(L.torque_limit, ur, ul)
     if duty is not None:
         s = drive_period(L, c, s, duty[0], duty[1], j)
-    elif L.act[A_MODE] != 0.0:
+    elif motors is not None and L.act[A_MODE] != 0.0:
         Mn = L.act[A_NOM:A_SIZE]
         N = L.P[I_NG]
         d_r = torque_to_duty(Mn, N, ur, c[K_RATE_R])
         d_l = torque_to_duty(Mn, N, ul, c[K_RATE_L])
         s = drive_period(L, c, s, d_r, d_l, j)
-    elif L.jitter.shape[0] == 0:
+    elif jitter is None or L.jitter.shape[0] == 0:
         s = advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D,
                     j * L.n_sub, L.n_sub, L.h)  # fmt: skip
     else:
@@ -255,13 +261,13 @@ def sample_end(L, c, s, j, ur, ul, duty):
     return s, ur, ul, status_of(L, s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def clip_torque(limit, ur, ul):
     """Clip the wheel torques (N m) to the actuator limit per wheel."""
     return min(max(ur, -limit), limit), min(max(ul, -limit), limit)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def status_of(L, s):
     """Say how a sample that ends at state ``s`` ended.
 
@@ -275,7 +281,7 @@ def status_of(L, s):
     return CODE_COMPLETED
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def finite(s):
     """Whether every entry of the state ``s`` is finite."""
     for v in s:
@@ -288,7 +294,8 @@ def finite(s):
 # The loop
 
 
-def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs):
+def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs, tracking=True,
+              imu=True, motors=True, jitter=True):  # fmt: skip
     """Run the loop over the window of ``L``; return (samples done, status code).
 
     The controller: ``step`` and ``reset`` None, ``params`` the configuration array of a
@@ -301,29 +308,40 @@ def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs):
     ``states[0]`` is the state at the window's start, ``states[j + 1]`` after its sample
     ``j``; ``ys``, ``us`` and ``sigs`` (the built-in controllers' internal signals) get
     one row per sample.
+
+    ``tracking``, ``imu``, ``motors``, ``jitter``: the variant of the loop
+    (:func:`variant`); the defaults compile everything and let ``L`` and ``params``
+    decide at run time.
     """
     c = carry
     s = (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
          c[K_S + 7])  # fmt: skip
     for i in range(8):
         states[0, i] = s[i]
-    mem_next = np.empty(mem.shape[0])
+    n_mem = mem.shape[0]
+    mem_next = np.empty(n_mem)
     for j in range(L.n_steps):
         y = ys[j]
-        sample_start(L, c, s, j, y)
+        sample_start(L, c, s, j, y, imu, motors)
         if step is None:
             if L.first_step + j == 0:
-                ctrl.ctrl_reset(params, y, mem)
-            ur, ul = ctrl.ctrl_step(params, mem, y, mem_next, sigs[j], L.command[j, 0],
-                                    L.command[j, 1])  # fmt: skip
+                ctrl.ctrl_reset(params, y, mem, tracking)
+            if tracking is None:
+                v_d = 0.0
+                omega_d = 0.0
+            else:
+                v_d = L.command[j, 0]
+                omega_d = L.command[j, 1]
+            ur, ul = ctrl.ctrl_step(params, mem, y, mem_next, sigs[j], v_d, omega_d, tracking)
         else:
             if L.first_step + j == 0:
                 reset(params, y, mem)
             ur, ul = step(params, mem, y, mem_next)
-        s, ur, ul, status = sample_end(L, c, s, j, ur, ul, None)
+        s, ur, ul, status = sample_end(L, c, s, j, ur, ul, None, motors, jitter)
         if step is None:
             ctrl.ctrl_applied(mem_next, ur, ul)
-        mem[:] = mem_next
+        for i in range(n_mem):  # an element loop: a slice copy compiles shape checks
+            mem[i] = mem_next[i]
         us[j, 0] = ur
         us[j, 1] = ul
         for i in range(8):
@@ -331,6 +349,27 @@ def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs):
         if status != CODE_COMPLETED:
             return j + 1, status
     return L.n_steps, CODE_COMPLETED
+
+
+def variant(L, params=None):
+    """Return the variant flags of the loop for the window ``L`` and configuration ``params``.
+
+    A tuple ``(tracking, imu, motors, jitter)`` for :func:`run_loop` (and the flags of
+    :func:`sample_start` and :func:`sample_end`), each None where the run does not use
+    the feature, so that numba compiles the loop without its code (it prunes a branch on
+    ``flag is None`` while compiling), or True where ``L`` uses it: ``tracking`` the
+    command-tracking controllers and the command (``params`` of a tracking kind, or None
+    for a user's controller, whose loop does not read the command), ``imu`` the IMU and
+    the firmware's estimators, ``motors`` the DC motors, ``jitter`` sampling jitter. A
+    run with none of them pays for none of them, and compiles the least.
+    """
+    tracking = params is not None and params[ctrl.C_KIND] in ctrl.TRACKING_KINDS
+    return (
+        True if tracking else None,
+        True if L.sense[Z_MODE] != 0.0 else None,
+        True if L.act[A_MODE] != 0.0 else None,
+        True if L.jitter.shape[0] > 0 else None,
+    )
 
 
 #: The loop for the built-in controllers (``step=None``), cached on disk.
@@ -381,14 +420,14 @@ def with_run(L, R, i):
 # Sensing: the sensors, the IMU and the firmware's estimators
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def encoder_angles(P, s):
     """Return the motor angles ``psi_i - theta`` (rad) the encoders count, right and left."""
     k_ = P[I_B] / P[I_R]
     return s[0] + k_ * s[2] - s[1], s[0] - k_ * s[2] - s[1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measure(P, slope, s, res, Ts, noise_tilt, noise_gyro, prev_r, prev_l, y):
     """Write the measurement of state ``s`` into ``y``; return the encoder readings."""
     _, d1, _ = slope_terms(slope, s[2])
@@ -416,7 +455,7 @@ def measure(P, slope, s, res, Ts, noise_tilt, noise_gyro, prev_r, prev_l, y):
     return enc_r, enc_l
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def initial_encoders(P, s, res, Ts):
     """Extrapolate the encoder readings one period before t = 0 with the initial rates."""
     phi_r, phi_l = encoder_angles(P, s)
@@ -545,7 +584,7 @@ def advance(P, slope, s, ur_prev, ul_prev, ur, ul, n_delay, D, i0, n_sub, h):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rows_per_sample(L):
     """Rows of ``L.D`` per sample: RK4 substeps, or with jitter the period's pieces."""
     return L.pieces.shape[1] if L.jitter.shape[0] > 0 else L.n_sub
@@ -670,7 +709,7 @@ def _motor_rk4(L, s, cur, e, d_r, d_l, tau_a, tau_m, tau_b, h):
     return sn, cn, en
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _axpy(s, a, d):
     return (
         s[0] + a * d[0], s[1] + a * d[1], s[2] + a * d[2], s[3] + a * d[3],

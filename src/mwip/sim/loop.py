@@ -46,6 +46,7 @@ from mwip.sim._kernels import (
     run_loop_numba,
     sample_end,
     sample_start,
+    variant,
 )
 from mwip.sim.inputs import check_memory, windows
 from mwip.sim.result import SimulationResult, status_message
@@ -254,15 +255,18 @@ class _Record:
         self.index: list[np.ndarray] = []
         self.parts: list[tuple[np.ndarray, ...]] = []
         self.final: tuple | None = None
+        self.whole: np.ndarray | None = None  # the window's states, when one holds all
         self.offsets: list[np.ndarray] = []  # jitter of the kept instants
         self.final_offset = np.zeros(0)
 
     def add(self, first, done, states, ys, us, sigs, jitter):
         j = np.arange(done)
-        keep = j[(first + j) % self.every == 0]
-        self.index.append(first + keep)
+        # Every sample kept: slices (views of this window's fresh arrays), not copies.
+        keep = slice(0, done) if self.every == 1 else j[(first + j) % self.every == 0]
+        self.index.append(first + j[keep])
         self.parts.append((states[keep], ys[keep], us[keep], sigs[keep]))
         self.final = (first + done, states[done])
+        self.whole = states[: done + 1] if self.every == 1 else None
         if jitter.shape[0]:
             self.offsets.append(jitter[keep])
             self.final_offset = jitter[done : done + 1]
@@ -270,6 +274,9 @@ class _Record:
     def arrays(self):
         n_final, s_final = self.final
         kept = np.concatenate(self.index)
+        if len(self.parts) == 1 and self.whole is not None:  # one window, every sample
+            _, ys, us, sigs = self.parts[0]
+            return np.append(kept, n_final), self.whole, ys, us, sigs
         state = np.concatenate([p[0] for p in self.parts] + [s_final[None, :]])
         return (
             np.concatenate([kept, [n_final]]),
@@ -286,7 +293,7 @@ def _compiled_runner(controller):
     mem = np.zeros(M_SIZE_TRACK)
 
     def run_window(L, carry, states, ys, us, sigs):
-        return run_loop(L, C, None, None, carry, mem, states, ys, us, sigs)
+        return run_loop(L, C, None, None, carry, mem, states, ys, us, sigs, *variant(L, C))
 
     return run_window
 
@@ -304,7 +311,7 @@ def _numba_runner(controller):
 
     def run_window(L, carry, states, ys, us, sigs):
         return run_loop_numba(L, c.params, c.step_fn, c.reset_fn, carry, mem, states, ys, us,
-                              sigs)  # fmt: skip
+                              sigs, *variant(L))  # fmt: skip
 
     run_window.collected = {}
     return run_window
