@@ -50,3 +50,37 @@ def test_a_constant_changed_in_another_file_reaches_a_cached_kernel(tmp_path):
     assert run() == "1.0"  # from the cache
     (pkg / "_probe_const.py").write_text("VALUE = 2.0\n")  # the kernel's file is untouched
     assert run() == "2.0"
+
+
+def test_the_compile_notice_comes_on_a_cold_cache_only(tmp_path):
+    # A copy of the package with one kernel of its own, compiled into a fresh cache.
+    pkg = tmp_path / "mwip"
+    shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.nb*"))
+    (pkg / "_probe_kernel.py").write_text(
+        textwrap.dedent(
+            """
+            from numba import njit
+
+            @njit(cache=True)
+            def probe(x):
+                return 2.0 * x
+            """
+        )
+    )
+    code = textwrap.dedent(
+        """
+        from mwip._numba_cache import on_first_compile
+        import mwip._probe_kernel as p
+        with on_first_compile(lambda: print("compiling")):
+            print(p.probe(1.5), p.probe(2.5))
+        """
+    )
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True)  # fmt: skip
+        return out.stdout.split()
+
+    assert run() == ["compiling", "3.0", "5.0"]  # once, before the first compilation
+    assert run() == ["3.0", "5.0"]  # loaded from the cache: nothing said

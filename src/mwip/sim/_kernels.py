@@ -41,6 +41,18 @@ in every process, which is acceptable for a user's controller (it always was) an
 for the built-in one. With ``step=None`` the signature is types only, and the built-in
 loop is cached as before.
 
+Variants, by the same pruning. A run compiles only what it uses: :func:`run_loop` and the
+two halves take trailing flags (``tracking``, ``imu``, ``motors``, ``jitter``) that are
+None where the run does not use the command-tracking controllers, the IMU and the
+firmware's estimators, the DC motors or sampling jitter, and numba prunes the branches
+on ``flag is None`` while it compiles; :func:`variant` picks the flags of a run. Each
+variant is one more cached signature of the same functions, so the sample order stays
+written once. The defaults (True) compile everything and let ``L`` decide at run time
+(the Python loop, the environments and the batch call the halves that way). The paper's
+run thus compiles and runs the tilt sensor, its controller and the RK4 period only: the
+first run on an empty cache compiles a third of the code, and the loop runs as fast as
+one written for that run alone (``benchmarks/bench_loop.py``).
+
 Arrays are read and written through the named slots of :mod:`mwip.sim.slots`:
 ``carry`` (``K_*``), ``LoopInputs.act`` (``A_*``), ``.sense`` (``Z_*``), ``.aux``
 (``X_*``), raw readings (``RAW_*``), status codes (``CODE_*``); the plant's arrays
