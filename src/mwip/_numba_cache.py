@@ -85,7 +85,7 @@ def on_first_compile(callback: Callable[[], None]) -> Iterator[None]:
     """
     from numba.core import event
 
-    called = []
+    called: list[bool] = []
 
     class _Listener(event.Listener):
         def on_start(self, ev):
