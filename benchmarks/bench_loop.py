@@ -16,8 +16,8 @@
 
 Times are the best of interleaved repeats of this thread's CPU time (``thread_time``), so
 that other processes on a shared machine slow every variant alike; every ratio is
-measured in this one invocation. Run: ``python benchmarks/bench_loop.py`` (about a
-minute, most of it the cold start).
+measured in this one invocation. Run: ``python benchmarks/bench_loop.py`` (a
+few minutes on a first run: the general loop compiles everything once, then is cached).
 """
 
 from __future__ import annotations

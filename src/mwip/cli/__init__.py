@@ -22,9 +22,10 @@ __all__ = ["main"]
 
 #: Said on stderr when a command compiles mwip's kernels, which only a cold numba cache
 #: makes it do (a fresh install, or after an edit to the package). The time is the
-#: first ``mwip simulate`` on an empty cache on a 2-core Xeon (benchmarks/bench_loop.py);
+#: first ``mwip simulate`` on an empty cache, CPU time on a shared 2-core EPYC (about 9 s,
+#: benchmarks/bench_loop.py);
 #: commands that run more kinds of loop (reproduce) compile for longer.
-COMPILING = "compiling the simulator once (about 8 s; cached afterwards) ..."
+COMPILING = "compiling the simulator once (about 10 s; cached afterwards) ..."
 
 
 def _one_line(exc: BaseException) -> str:

@@ -51,7 +51,9 @@ written once. The defaults (True) compile everything and let ``L`` decide at run
 (the Python loop, the environments and the batch call the halves that way). The paper's
 run thus compiles and runs the tilt sensor, its controller and the RK4 period only: the
 first run on an empty cache compiles a third of the code, and the loop runs as fast as
-one written for that run alone (``benchmarks/bench_loop.py``).
+one written for that run alone (``benchmarks/bench_loop.py``). The two halves are
+inlined where a compiled loop calls them (numba's ``inline="always"``, which keeps the
+pruning): a call would copy the whole of ``L`` twice per sample.
 
 Arrays are read and written through the named slots of :mod:`mwip.sim.slots`:
 ``carry`` (``K_*``), ``LoopInputs.act`` (``A_*``), ``.sense`` (``Z_*``), ``.aux``
@@ -161,7 +163,7 @@ from mwip.sim.slots import (
 # The sample, written once
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sample_start(L, c, s, j, y, imu=True, motors=True):
     """Run everything before the controller in sample ``j`` of the window of ``L``.
 
@@ -220,7 +222,7 @@ def sample_start(L, c, s, j, y, imu=True, motors=True):
         L.aux[j, X_GYRO_PITCH] = g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sample_end(L, c, s, j, ur, ul, duty, motors=True, jitter=True):
     """Run everything after the controller in sample ``j``.
 
