@@ -21,10 +21,9 @@ from mwip.cli.parser import build_parser
 __all__ = ["main"]
 
 #: Said on stderr when a command compiles mwip's kernels, which only a cold numba cache
-#: makes it do (a fresh install, or after an edit to the package). The time is the
-#: first ``mwip simulate`` on an empty cache, CPU time on a shared 2-core EPYC (about 9 s,
-#: benchmarks/bench_loop.py);
-#: commands that run more kinds of loop (reproduce) compile for longer.
+#: makes it do (a fresh install, or after an edit to the package). The time is that of
+#: the first ``mwip simulate`` on an empty cache: about 9 s of CPU on a shared 2-core
+#: EPYC (benchmarks/bench_loop.py); commands that run more kinds of loop compile longer.
 COMPILING = "compiling the simulator once (about 10 s; cached afterwards) ..."
 
 
