@@ -22,7 +22,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from mwip._validate import real_number
 from mwip.control._config import check_sampling_period
@@ -229,6 +228,8 @@ def lqr_gain(
     """
     Q = 5.0 * np.eye(4) if Q is None else weight_matrix(Q, "Q", "lqr_gain")
     R = 25.0 * np.eye(2) if R is None else weight_matrix(R, "R", "lqr_gain")
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     A, B = model.A, model.B
     try:
         with warnings.catch_warnings():
@@ -397,6 +398,8 @@ def sampled_loop_eigenvalues(
 
     def hold(h):
         """exp(A h) and the integral of exp(A s) B over [0, h]."""
+        import scipy.linalg
+
         E = scipy.linalg.expm(np.block([[A, B], [np.zeros((2, 8))]]) * h)
         return E[:6, :6], E[:6, 6:]
 
@@ -549,6 +552,8 @@ def asbuilt_loop_eigenvalues(
         Hw = g_true * g_w
     else:
         c, Gh, Hw = 0.0, 1.0, 0.0
+    import scipy.linalg
+
     Ac = A - c * B @ Wd
     E = scipy.linalg.expm(np.block([[Ac, B], [np.zeros((2, 8))]]) * Ts)
     Ad, Bd = E[:6, :6], E[:6, 6:]
