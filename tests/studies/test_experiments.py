@@ -195,13 +195,15 @@ def test_committed_readme_tables_match_the_stored_reference():
 
 
 def test_import_is_light_and_plotting_leaves_pyplot_alone(tmp_path):
-    """`import mwip` does not load matplotlib; plotting does not load pyplot (backend)."""
+    """`import mwip` loads neither matplotlib nor scipy's linear algebra, nor an optional
+    solver; plotting does not load pyplot (backend)."""
     import subprocess
     import sys
 
     code = (
         "import sys, mwip\n"
-        "assert 'matplotlib' not in sys.modules\n"
+        "heavy = {'matplotlib', 'scipy.linalg', 'scipy.signal', 'scipy.optimize', 'osqp'}\n"
+        "assert not heavy & set(sys.modules), heavy & set(sys.modules)\n"
         "from mwip.viz.figures import plot_result\n"
         "from mwip.control import DSCNDO\n"
         f"plot_result(mwip.simulate(DSCNDO(), duration=0.5), {str(tmp_path / 'r.png')!r})\n"

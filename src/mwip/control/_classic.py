@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from mwip._validate import real_number, whole_number
 from mwip.control.lqr import linearize
@@ -65,6 +64,8 @@ def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray
     big = np.zeros((n + m, n + m))
     big[:n, :n] = A
     big[:n, n:] = B2
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     E = scipy.linalg.expm(big * Ts)
     return E[:n, :n], E[:n, n:].reshape(B.shape)
 

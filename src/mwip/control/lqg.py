@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numba import njit
 
 from mwip._validate import real_number, whole_number
@@ -244,6 +243,8 @@ def design_lqg(nominal: RobotParams | None = None, *, sampling_period: float = 0
     Qw = sigma_d**2 * Gw @ Gw.T
     Rv = noise.covariance(nom, Ts)
     try:
+        import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
         P = scipy.linalg.solve_discrete_are(Phi.T, np.eye(4), Qw + 1e-15 * np.eye(4), Rv)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ParameterError(f"lqg: the Kalman filter's Riccati equation has no solution ({exc})"

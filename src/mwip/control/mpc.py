@@ -42,7 +42,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 from numba import njit
 
 from mwip.control._classic import DIAG2, DIAG4, POSITIVE, WHOLE, ClassicController, unstable_rate
@@ -268,6 +267,8 @@ def _condense(Phi, Gam, Qd, Rd, Nd, P, N):
             Su[kk * nx : (kk + 1) * nx, j * nu : (j + 1) * nu] = (
                 np.linalg.matrix_power(Phi, kk - 1 - j) @ Gam
             )
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     Qbar = scipy.linalg.block_diag(*([Qd] * N + [P]))
     Rbar = scipy.linalg.block_diag(*([Rd] * N))
     Nbar = np.zeros(((N + 1) * nx, N * nu))
@@ -317,6 +318,8 @@ def design_mpc(nominal: RobotParams | None = None, *, sampling_period: float = 0
     Q = np.array(own["Q"]) if "Q" in own else 5.0 * np.eye(4)
     R = np.array(own["R"]) if "R" in own else 25.0 * np.eye(2)
     Phi, Gam, Qd, Rd, Nd = zoh_cost(model.A, model.B, Q, R, Ts)
+    import scipy.linalg  # here, not at import: ``import mwip`` stays light
+
     P = scipy.linalg.solve_discrete_are(Phi, Gam, Qd, Rd, s=Nd)
     H, F = _condense(Phi, Gam, Qd, Rd, Nd, P, N)
     KU = -np.linalg.solve(H, F)
