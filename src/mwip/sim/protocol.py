@@ -98,10 +98,19 @@ from mwip.plant.motor import MotorParams
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import IMUParams
 from mwip.sim.profiles import CommandProfile
-from mwip.sim.scenario import EstimatorModel, Pulse, Scenario, SensorModel
+from mwip.sim.scenario import (
+    JITTER_DISTRIBUTIONS,
+    SPEED_ESTIMATORS,
+    TILT_ESTIMATORS,
+    EstimatorModel,
+    Pulse,
+    Scenario,
+    SensorModel,
+)
 
 __all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
-           "protocol_from_dict"]  # fmt: skip
+           "protocol_from_dict", "ScenarioKey", "SCENARIO_KEYS", "SCENARIO_TABLES",
+           "key_default"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -228,71 +237,254 @@ class Protocol:
         return "\n".join(lines) + "\n" + self.controllers.to_toml()
 
 
-_PROTOCOL_KEYS = {
-    "duration": ("duration", float, 1.0),
-    "sampling_period": ("sampling_period", float, 1.0),
-    "substep": ("substep", float, 1.0),
-    "initial_tilt_rad": ("initial_tilt", float, 1.0),
-    "torque_limit": ("torque_limit", float, 1.0),
-    "fall_angle_deg": ("fall_angle", float, math.pi / 180.0),
-    "seed": ("seed", int, None),
-    "actuation_delay": ("actuation_delay", float, 1.0),
-}
-_SENSOR_KEYS = {"tilt_noise": float, "gyro_noise": float, "encoder_cpr": int,
-                "encoder_on_motor_shaft": bool, "sampling_jitter_s": float,
-                "jitter_distribution": str}  # fmt: skip
+@dataclass(frozen=True)
+class ScenarioKey:
+    """One key of a scenario file: what the reader checks and what the manual prints.
+
+    Parameters
+    ----------
+    table : str
+        The file's table (``"protocol"``, ``"sensors"``, ``"push"``, ...).
+    key : str
+        The key as written in the file.
+    field : str
+        The field it sets (of :class:`Protocol`, :class:`~mwip.SensorModel`,
+        :class:`~mwip.plant.motor.MotorParams`, :class:`~mwip.plant.sensors.IMUParams`,
+        :class:`~mwip.sim.scenario.EstimatorModel`, :class:`~mwip.Pulse` or
+        :class:`~mwip.sim.profiles.CommandProfile`).
+    kind : str
+        ``"float"``, ``"int"``, ``"bool"``, ``"str"``, ``"vector3"`` (3 numbers) or
+        ``"array"`` (numbers).
+    unit : str
+        The unit of the value in the file ("" for none).
+    scale : float or None
+        File value times ``scale`` is the field's value (SI, radians); None: no scaling.
+    lo, hi : float or None
+        The allowed range (None: unbounded on that side).
+    lo_open, hi_open : bool
+        Whether the bound itself is excluded.
+    choices : tuple of str
+        The allowed strings of a ``"str"`` key.
+    about : str
+        What the key means and any rule beyond its range.
+    """
+
+    table: str
+    key: str
+    field: str
+    kind: str
+    unit: str = ""
+    scale: float | None = 1.0
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] = ()
+    about: str = ""
+
+    @property
+    def python_type(self) -> type:
+        """The type the reader converts a scalar value to."""
+        return {"int": int, "bool": bool, "str": str}.get(self.kind, float)
+
+    @property
+    def kind_text(self) -> str:
+        """The value's type as a reader of the file sees it."""
+        return {"float": "number", "int": "integer", "bool": "true/false", "str": "string",
+                "vector3": "3 numbers", "array": "numbers"}[self.kind]  # fmt: skip
+
+    @property
+    def allowed_text(self) -> str:
+        """The allowed values and the key's meaning, in one sentence."""
+        parts = []
+        if self.choices:
+            parts.append("one of " + ", ".join(f"``{c!r}``" for c in self.choices))
+        if self.lo is not None or self.hi is not None:
+            lo = "(-inf" if self.lo is None else ("(" if self.lo_open else "[") + _text(self.lo)
+            hi = "inf)" if self.hi is None else _text(self.hi) + (")" if self.hi_open else "]")
+            parts.append(f"in {lo}, {hi}")
+        if self.about:
+            parts.append(self.about)
+        return "; ".join(parts)
+
+
+def _text(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+
+_DEG = math.pi / 180.0
+_K = ScenarioKey
+#: Every key of a scenario file's tables with scalar settings, in the order of the manual
+#: (the reader's one definition; [robot]/[nominal] take RobotParams' fields and
+#: [controller.*] the tables of mwip.control.gains).
+SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
+    _K("protocol", "duration", "duration", "float", "s", lo=0.0, lo_open=True,
+       about="length of a run; at least one sampling period"),
+    _K("protocol", "sampling_period", "sampling_period", "float", "s", lo=0.0, lo_open=True,
+       about="the controller's period Ts"),
+    _K("protocol", "substep", "substep", "float", "s", lo=0.0, lo_open=True,
+       about="the RK4 step of the plant; divides sampling_period"),
+    _K("protocol", "initial_tilt_rad", "initial_tilt", "float", "rad",
+       about="the tilt theta at t = 0, the other states 0"),
+    _K("protocol", "torque_limit", "torque_limit", "float", "N m", lo=0.0, lo_open=True,
+       about="per wheel; inf for none"),
+    _K("protocol", "fall_angle_deg", "fall_angle", "float", "deg", _DEG, lo=0.0, hi=180.0,
+       lo_open=True, about="a run stops as fallen beyond this tilt"),
+    _K("protocol", "seed", "seed", "int", "", None, lo=0.0, about="the noise seed"),
+    _K("protocol", "actuation_delay", "actuation_delay", "float", "s", lo=0.0,
+       about="from sampling to the new torque; a multiple of substep, at most sampling_period"),
+    _K("protocol", "robot", "preset", "str", "", None,
+       about="a preset of mwip.plant.robots (rotor, gear, motor, IMU, encoder); "
+             "the other tables change its values"),
+    _K("sensors", "tilt_noise", "tilt_noise", "float", "rad", lo=0.0,
+       about="standard deviation of the tilt sensor's noise"),
+    _K("sensors", "gyro_noise", "gyro_noise", "float", "rad/s", lo=0.0,
+       about="standard deviation of the gyro's noise"),
+    _K("sensors", "encoder_cpr", "encoder_cpr", "int", "counts/rev", None, lo=0.0, hi=2.0**31,
+       about="encoder counts per revolution; 0 = ideal (exact wheel speed)"),
+    _K("sensors", "encoder_on_motor_shaft", "encoder_on_motor_shaft", "bool", "", None,
+       about="encoder_cpr counts per motor revolution (x the gear ratio at the wheel)"),
+    _K("sensors", "sampling_jitter_s", "sampling_jitter", "float", "s", lo=0.0,
+       about="standard deviation of the sampling instants about k Ts; 0 = none"),
+    _K("sensors", "jitter_distribution", "jitter_distribution", "str", "", None,
+       choices=JITTER_DISTRIBUTIONS, about="gaussian is clipped at 3 standard deviations"),
+    _K("push", "start", "start", "float", "s", about="start of the torque pulse"),
+    _K("push", "stop", "stop", "float", "s", about="end of the pulse; >= start"),
+    _K("push", "torque", "torque", "vector3", "N m",
+       about="[psi, theta, alpha] rows of (1); required with start and stop"),
+    _K("command", "time_s", "time_s", "array", "s",
+       about="knots of the piecewise-linear command; a repeated time is a step"),
+    _K("command", "speed_m_per_s", "speed_m_per_s", "array", "m/s",
+       about="forward speed v_d at the knots"),
+    _K("command", "yaw_rate_rad_per_s", "yaw_rate_rad_per_s", "array", "rad/s",
+       about="yaw rate omega_d at the knots"),
+    _K("motor", "supply_voltage_V", "supply_voltage", "float", "V", lo=0.0, lo_open=True,
+       about="required without a preset"),
+    _K("motor", "resistance_ohm", "resistance", "float", "ohm", lo=0.0, lo_open=True,
+       about="armature resistance; required without a preset"),
+    _K("motor", "torque_constant_Nm_per_A", "torque_constant", "float", "N m/A", lo=0.0,
+       lo_open=True, about="at the motor shaft; required without a preset"),
+    _K("motor", "back_emf_constant_Vs_per_rad", "back_emf_constant", "float", "V s/rad",
+       lo=0.0, lo_open=True, about="required without a preset"),
+    _K("motor", "inductance_H", "inductance", "float", "H", lo=0.0,
+       about="< 2.5 L/R of the sampling period; 0: current follows the voltage"),
+    _K("motor", "gear_efficiency", "gear_efficiency", "float", "", lo=0.0, hi=1.0,
+       lo_open=True),
+    _K("motor", "coulomb_friction_Nm", "coulomb_friction", "float", "N m", lo=0.0,
+       about="at the motor shaft"),
+    _K("motor", "coulomb_speed_rad_per_s", "coulomb_speed", "float", "rad/s", lo=0.0,
+       lo_open=True, about="speed over which the Coulomb friction is smoothed"),
+    _K("motor", "deadband_voltage_V", "deadband_voltage", "float", "V", lo=0.0,
+       about="< supply_voltage_V"),
+    _K("motor", "current_limit_A", "current_limit", "float", "A", lo=0.0, lo_open=True,
+       about="inf: no limit"),
+    _K("motor", "supply_resistance_ohm", "supply_resistance", "float", "ohm", lo=0.0,
+       about="< resistance_ohm / 2; the supply's sag"),
+    _K("imu", "position_m", "position", "vector3", "m",
+       about="[x, y, z] of the IMU in the body frame, from the axle midpoint"),
+    _K("imu", "accel_noise_m_per_s2", "accel_noise", "float", "m/s^2", lo=0.0,
+       about="standard deviation per axis"),
+    _K("imu", "accel_bias_m_per_s2", "accel_bias", "vector3", "m/s^2"),
+    _K("imu", "gyro_noise_rad_per_s", "gyro_noise", "float", "rad/s", lo=0.0,
+       about="standard deviation per axis"),
+    _K("imu", "gyro_bias_rad_per_s", "gyro_bias", "vector3", "rad/s"),
+    _K("imu", "gyro_bias_walk_rad_per_s_sqrt_s", "gyro_bias_walk", "float", "rad/s/sqrt(s)",
+       lo=0.0, about="random walk of the gyro bias"),
+    _K("estimator", "tilt", "tilt", "str", "", None,
+       choices=TILT_ESTIMATORS, about="the firmware's tilt estimate"),
+    _K("estimator", "time_constant_s", "time_constant", "float", "s", lo=0.0,
+       about="of the complementary filter"),
+    _K("estimator", "kalman_tilt_noise_rad", "kalman_tilt_noise", "float", "rad", lo=0.0,
+       lo_open=True, about="the Kalman filter's accelerometer-tilt noise"),
+    _K("estimator", "kalman_initial_bias_std_rad_per_s", "kalman_initial_bias_std", "float",
+       "rad/s", lo=0.0),
+    _K("estimator", "speed", "speed", "str", "", None,
+       choices=SPEED_ESTIMATORS, about="the wheel-speed estimate"),
+    _K("estimator", "speed_time_constant_s", "speed_time_constant", "float", "s", lo=0.0,
+       about="of the low-pass speed filter"),
+    _K("estimator", "observer_jerk_density_rad2_per_s5", "observer_jerk_density", "float",
+       "rad^2/s^5", lo=0.0, lo_open=True, about="the speed observer's process noise"),
+    _K("estimator", "observer_initial_rate_std_rad_per_s", "observer_initial_rate_std",
+       "float", "rad/s", lo=0.0),
+)  # fmt: skip
+
+
+def _keys(table: str) -> dict[str, ScenarioKey]:
+    return {k.key: k for k in SCENARIO_KEYS if k.table == table}
+
+
+_PROTOCOL_KEYS = {key: (k.field, k.python_type, k.scale)
+                  for key, k in _keys("protocol").items() if key != "robot"}  # fmt: skip
+_SENSOR_KEYS = {key: k.python_type for key, k in _keys("sensors").items()}
 #: File keys of [sensors] whose SensorModel field is named without the unit.
-_SENSOR_FIELDS = {"sampling_jitter_s": "sampling_jitter"}
-_PUSH_KEYS = {"start", "stop", "torque"}
-_COMMAND_KEYS = ("time_s", "speed_m_per_s", "yaw_rate_rad_per_s")
-_TOP_KEYS = {
-    "protocol",
-    "sensors",
-    "push",
-    "robot",
-    "nominal",
-    "motor",
-    "imu",
-    "estimator",
-    "controller",
-    "command",
-}
+_SENSOR_FIELDS = {key: k.field for key, k in _keys("sensors").items() if k.field != key}
+_PUSH_KEYS = set(_keys("push"))
+_COMMAND_KEYS = tuple(_keys("command"))
 #: File key (unit in the name) -> MotorParams field.
-_MOTOR_KEYS = {
-    "supply_voltage_V": "supply_voltage",
-    "resistance_ohm": "resistance",
-    "torque_constant_Nm_per_A": "torque_constant",
-    "back_emf_constant_Vs_per_rad": "back_emf_constant",
-    "inductance_H": "inductance",
-    "gear_efficiency": "gear_efficiency",
-    "coulomb_friction_Nm": "coulomb_friction",
-    "coulomb_speed_rad_per_s": "coulomb_speed",
-    "deadband_voltage_V": "deadband_voltage",
-    "current_limit_A": "current_limit",
-    "supply_resistance_ohm": "supply_resistance",
-}
+_MOTOR_KEYS = {key: k.field for key, k in _keys("motor").items()}
 _MOTOR_REQUIRED = ("supply_voltage_V", "resistance_ohm", "torque_constant_Nm_per_A",
                    "back_emf_constant_Vs_per_rad")  # fmt: skip
-_IMU_KEYS = {
-    "position_m": "position",
-    "accel_noise_m_per_s2": "accel_noise",
-    "accel_bias_m_per_s2": "accel_bias",
-    "gyro_noise_rad_per_s": "gyro_noise",
-    "gyro_bias_rad_per_s": "gyro_bias",
-    "gyro_bias_walk_rad_per_s_sqrt_s": "gyro_bias_walk",
+_IMU_KEYS = {key: k.field for key, k in _keys("imu").items()}
+_IMU_VECTORS = {key for key, k in _keys("imu").items() if k.kind == "vector3"}
+_ESTIMATOR_KEYS = {key: k.field for key, k in _keys("estimator").items()}
+_ESTIMATOR_NAMES = {key for key, k in _keys("estimator").items() if k.kind == "str"}
+#: The tables of a scenario file and what each holds, in the order of the manual.
+SCENARIO_TABLES = {
+    "protocol": "How every run is done: timing, initial tilt, actuator limit, seed.",
+    "sensors": "The measurement y the controller reads (tilt sensor, gyro, encoders).",
+    "push": "External torque pulses, any number of ``[[push]]`` tables, N m on the rows "
+    "of (1). Without one: the protocol's two pushes; each needs all three keys.",
+    "command": "A drive command (:class:`mwip.sim.profiles.CommandProfile`), piecewise "
+    "linear; all three keys, arrays of one length.",
+    "robot": "Your robot: any subset of :class:`mwip.RobotParams`' fields (SI units; the "
+    "rest from the reference robot) plus ``slope_deg``.",
+    "nominal": "The controllers' model of the robot (default: ``[robot]``), the same fields "
+    "without ``slope_deg``.",
+    "motor": "DC gearmotor per wheel (:class:`mwip.plant.motor.MotorParams`), voltage drive "
+    "through the firmware's torque-to-duty conversion. On top of a preset's values.",
+    "imu": "Accelerometer and gyro (:class:`mwip.plant.sensors.IMUParams`). On top of a "
+    "preset's values.",
+    "estimator": "The firmware's estimators (:class:`mwip.sim.scenario.EstimatorModel`); "
+    "needs an IMU.",
+    "controller": "Gains of the built-in controllers: ``[controller.dsc]``, "
+    "``[controller.dscndo]``, ``[controller.lqr]`` (:mod:`mwip.control.gains`).",
 }
-_IMU_VECTORS = {"position_m", "accel_bias_m_per_s2", "gyro_bias_rad_per_s"}
-_ESTIMATOR_KEYS = {
-    "tilt": "tilt",
-    "time_constant_s": "time_constant",
-    "kalman_tilt_noise_rad": "kalman_tilt_noise",
-    "kalman_initial_bias_std_rad_per_s": "kalman_initial_bias_std",
-    "speed": "speed",
-    "speed_time_constant_s": "speed_time_constant",
-    "observer_jerk_density_rad2_per_s5": "observer_jerk_density",
-    "observer_initial_rate_std_rad_per_s": "observer_initial_rate_std",
-}
-_ESTIMATOR_NAMES = {"tilt", "speed"}
+_TOP_KEYS = set(SCENARIO_TABLES)
+
+
+def key_default(key: ScenarioKey) -> str:
+    """Return the value a file without ``key`` gets, as text in the file's unit.
+
+    Parameters
+    ----------
+    key : ScenarioKey
+        An entry of :data:`SCENARIO_KEYS`.
+
+    Returns
+    -------
+    str
+        The default of the reproduction protocol (``[protocol]``, ``[sensors]``), of the
+        dataclass the table fills (``[motor]``, ``[imu]``, ``[estimator]``: the values a
+        table without a preset starts from; "required" where there is none), or "--".
+    """
+    owners: dict[str, Any] = {"protocol": paper_protocol(), "sensors": paper_protocol().sensors,
+                              "estimator": EstimatorModel(), "imu": IMUParams()}  # fmt: skip
+    if key.table == "motor":
+        defaults = {f.name: f.default for f in fields(MotorParams)}
+        value = defaults.get(key.field)
+        if key.key in _MOTOR_REQUIRED or value is None or not isinstance(value, (int, float)):
+            return "required"
+    elif key.table in owners and hasattr(owners[key.table], key.field):
+        value = getattr(owners[key.table], key.field)
+    else:
+        return "--"
+    if value is None:
+        return "--"
+    if key.scale not in (None, 1.0) and isinstance(value, float):
+        value = value / key.scale
+    if isinstance(value, float):
+        value = round(value, 12)
+    return f"``{_toml_value(list(value) if isinstance(value, tuple) else value)}``"
 
 
 def _toml_value(v) -> str:
