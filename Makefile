@@ -8,6 +8,7 @@ BASE_STAMP := $(VENV)/.installed
 LINT_STAMP := $(VENV)/.installed-lint
 BENCH_STAMP := $(VENV)/.installed-bench
 RELEASE_STAMP := $(VENV)/.installed-release
+DOCS_STAMP := $(VENV)/.installed-docs
 DIST_CHECK := build/dist-check
 OUT ?=
 # The modules mypy keeps free of errors (make lint, .pre-commit-config.yaml): all of them.
@@ -17,7 +18,7 @@ TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._ver
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
-.PHONY: test reproduce drive bench lint typecheck dist clean
+.PHONY: test reproduce drive bench lint typecheck docs dist clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -75,6 +76,15 @@ lint: $(LINT_STAMP)
 typecheck: $(LINT_STAMP)
 	$(MYPY)
 
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	@echo "== installing the manual's tools of mwip[docs] (Sphinx, numpydoc, MyST, furo) into $(VENV)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test,docs]'
+	touch $(DOCS_STAMP)
+
+# The manual: docs/_build/html/index.html. Warnings are errors; the examples run.
+docs: $(DOCS_STAMP)
+	MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -j 2 docs docs/_build/html
+
 $(RELEASE_STAMP): $(STAMP) pyproject.toml
 	@echo "== installing the release tools of mwip[release] (build, twine) into $(VENV)"
 	$(BIN)/python -m pip install --progress-bar on -e '.[test,release]'
@@ -97,4 +107,5 @@ dist: $(RELEASE_STAMP)
 	rm -rf $(DIST_CHECK)
 
 clean:
-	rm -rf $(VENV) build dist *.egg-info src/*.egg-info .pytest_cache
+	rm -rf $(VENV) build dist *.egg-info src/*.egg-info .pytest_cache docs/_build docs/reference/api \
+		docs/reference/cli.rst docs/reference/schema.rst

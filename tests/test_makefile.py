@@ -40,9 +40,9 @@ def test_the_main_jobs_reuse_the_test_install(checkout):
 
 def test_nothing_is_reinstalled_once_installed(checkout):
     for stamp in (".installed", ".installed-test", ".installed-lint", ".installed-bench",
-                  ".installed-release"):  # fmt: skip
+                  ".installed-release", ".installed-docs"):  # fmt: skip
         (checkout / ".venv" / stamp).touch()
-    for target in ("reproduce", "drive", "test", "bench", "lint", "dist"):
+    for target in ("reproduce", "drive", "test", "bench", "lint", "docs", "dist"):
         # make dist installs its builds into a fresh environment, never into .venv
         assert ".venv/bin/python -m pip install" not in _plan(checkout, target), target
 

@@ -1,0 +1,288 @@
+"""Reference pages generated from the code at build time, so that they cannot drift.
+
+- ``reference/api/<package>.rst``: every name of every public module's ``__all__``
+  (a name is documented in the module that defines it; a module that re-exports it
+  links there);
+- ``reference/cli.rst``: every command of :func:`mwip.cli.parser.build_parser`,
+  subcommands included, from the parser itself;
+- ``reference/schema.rst``: every key of a scenario file from
+  :data:`mwip.sim.protocol.SCENARIO_KEYS`, the table the reader validates with.
+
+A reference to a public alias (``mwip.RobotParams``) resolves to the object's
+documented home (``mwip.plant.params.RobotParams``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import pkgutil
+import types
+from pathlib import Path
+
+import mwip
+
+OUT = Path(__file__).resolve().parents[1] / "reference"
+GENERATED = ("api", "cli.rst", "schema.rst")
+
+
+def _write(path: Path, text: str) -> None:
+    """Write only when changed, so that Sphinx rebuilds only what changed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.exists() or path.read_text() != text:
+        path.write_text(text)
+
+
+def _public(name: str) -> bool:
+    return not any(part.startswith("_") for part in name.split("."))
+
+
+def public_modules(package: types.ModuleType) -> list[types.ModuleType]:
+    """The package and its public modules; for ``mwip`` itself, its plain modules only."""
+    out = [package]
+    if package.__name__ == "mwip":
+        infos = [i for i in pkgutil.iter_modules(package.__path__, "mwip.") if not i.ispkg]
+    else:
+        infos = list(pkgutil.walk_packages(package.__path__, package.__name__ + "."))
+    for info in infos:
+        if _public(info.name):
+            out.append(importlib.import_module(info.name))
+    return out
+
+
+def packages() -> list[types.ModuleType]:
+    """``mwip`` and each of its public subpackages."""
+    out = [mwip]
+    for info in pkgutil.iter_modules(mwip.__path__, "mwip."):
+        if info.ispkg and _public(info.name) and info.name != "mwip.data":
+            out.append(importlib.import_module(info.name))
+    return out
+
+
+_HOMES: dict[int, str] = {}
+
+
+def homes() -> dict[int, str]:
+    """``id(obj)`` -> the dotted name under which each public object is documented.
+
+    An object's home is the public module that defines it and lists it in ``__all__``;
+    for an object of a private module, the first public module (package first) that
+    lists it.
+    """
+    if _HOMES:
+        return _HOMES
+    listed = []
+    for pkg in packages():
+        for module in public_modules(pkg):
+            for name in getattr(module, "__all__", ()):
+                obj = getattr(module, name)
+                if not isinstance(obj, types.ModuleType):
+                    listed.append((module, name, obj))
+    for module, name, obj in listed:
+        if getattr(obj, "__module__", None) == module.__name__:
+            _HOMES.setdefault(id(obj), f"{module.__name__}.{name}")
+    for module, name, obj in listed:
+        _HOMES.setdefault(id(obj), f"{module.__name__}.{name}")
+    return _HOMES
+
+
+def home(obj) -> str | None:
+    """The dotted name under which ``obj`` is documented, or None."""
+    return homes().get(id(obj))
+
+
+def _title(text: str, char: str = "=") -> str:
+    return f"{text}\n{char * len(text)}\n\n"
+
+
+def _kind(obj) -> str:
+    if inspect.isclass(obj):
+        return "autoclass"
+    if callable(obj):
+        return "autofunction"
+    return "autodata"
+
+
+def api_page(package: types.ModuleType) -> str:
+    """The reference page of one package: each module, each name of its ``__all__``."""
+    text = _title(f"``{package.__name__}``")
+    text += f".. automodule:: {package.__name__}\n   :no-members:\n\n"
+    for module in public_modules(package):
+        if module is not package and module.__name__.count(".") > package.__name__.count(".") + 1:
+            pass
+        names = list(getattr(module, "__all__", ()))
+        if not names:
+            continue
+        own, elsewhere = [], []
+        for name in names:
+            obj = getattr(module, name)
+            if isinstance(obj, types.ModuleType):
+                elsewhere.append((name, f":mod:`{obj.__name__}`"))
+            elif home(obj) in (None, f"{module.__name__}.{name}"):
+                own.append(name)
+            else:
+                elsewhere.append((name, f":py:obj:`{home(obj)}`"))
+        if module is not package:
+            text += _title(f"``{module.__name__}``", "-")
+            text += f".. automodule:: {module.__name__}\n   :no-members:\n\n"
+        if elsewhere:
+            text += "Also exported here:\n\n"
+            text += "".join(f"- ``{name}``: {where}\n" for name, where in elsewhere) + "\n"
+        for name in own:
+            obj = getattr(module, name)
+            kind = _kind(obj)
+            text += f".. {kind}:: {module.__name__}.{name}\n"
+            if kind == "autodata":
+                text += "   :no-value:\n"
+            text += "\n"
+    return text
+
+
+def _commands(parser: argparse.ArgumentParser, prefix: str):
+    """Every (prog, parser, help) of the tree below ``parser``, depth first."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                yield f"{prefix} {name}", sub, helps.get(name) or ""
+                yield from _commands(sub, f"{prefix} {name}")
+
+
+def cli_page() -> str:
+    """Every command's help, as ``mwip COMMAND --help`` prints it."""
+    import os
+
+    from mwip.cli.parser import build_parser
+
+    os.environ["COLUMNS"] = "92"
+    parser = build_parser()
+    text = _title("Command line: ``mwip``")
+    text += ("Generated from the ``mwip`` argument parser (:func:`mwip.cli.parser.build_parser`)"
+             " when this manual was built: the text below is what ``--help`` prints.\n\n")
+    text += ".. contents:: Commands\n   :local:\n   :depth: 2\n\n"
+    text += _title("``mwip``", "-") + "::\n\n" + _indent(parser.format_help()) + "\n"
+    for prog, sub, help_ in _commands(parser, "mwip"):
+        depth = prog.count(" ")
+        text += _title(f"``{prog}``", "-" if depth == 1 else "~")
+        if help_:
+            text += help_.strip().rstrip(".") + ".\n\n"
+        text += "::\n\n" + _indent(sub.format_help()) + "\n"
+    return text
+
+
+def _indent(block: str) -> str:
+    return "".join(f"    {line}\n" if line.strip() else "\n" for line in block.splitlines())
+
+
+def schema_page() -> str:
+    """Every scenario-file key: table, key, type, unit, default, allowed values."""
+    from mwip.sim.protocol import SCENARIO_KEYS, SCENARIO_TABLES, key_default
+
+    text = _title("Scenario files: every key")
+    text += (
+        "A scenario file is TOML. Every table and key is optional; an unknown table or "
+        "key is an error, and so is a value outside its range (the error names the file, "
+        "the table, the key, the value and what is allowed). Defaults are the "
+        "reproduction protocol's (``mwip/data/paper_protocol.toml``). Each key's unit is "
+        "stated below; where a key name ends in a unit (``_deg``, ``_s``, ``_V``) that is "
+        "the unit, but not every key's name carries one (``duration`` is in s). "
+        "This page is generated from :data:`mwip.sim.protocol.SCENARIO_KEYS`, the table "
+        "the reader (:func:`mwip.load_protocol`) validates with.\n\n"
+    )
+    for table, about in SCENARIO_TABLES.items():
+        rows = [k for k in SCENARIO_KEYS if k.table == table]
+        text += _title(f"``[{table}]``" if table != "push" else "``[[push]]``", "-")
+        text += about.strip() + "\n\n"
+        if not rows:
+            continue
+        text += ".. list-table::\n   :header-rows: 1\n   :widths: 22 10 12 16 40\n\n"
+        text += ("   * - key\n     - type\n     - unit\n     - default\n"
+                 "     - allowed, meaning\n")
+        for k in rows:
+            text += (f"   * - ``{k.key}``\n     - {k.kind_text}\n     - {k.unit or '--'}\n"
+                     f"     - {key_default(k)}\n     - {k.allowed_text}\n")
+        text += "\n"
+    return text
+
+
+def generate(app) -> None:
+    """Write the generated reference pages (Sphinx's ``builder-inited``)."""
+    pkgs = packages()
+    index = _title("API") + (
+        "Every public name, package by package, in the order of the layers "
+        "(:doc:`/architecture`): each module's ``__all__``, generated when this manual "
+        "was built.\n\n.. toctree::\n   :maxdepth: 1\n\n"
+    )
+    for pkg in pkgs:
+        _write(OUT / "api" / f"{pkg.__name__}.rst", api_page(pkg))
+        index += f"   {pkg.__name__}\n"
+    _write(OUT / "api" / "index.rst", index)
+    _write(OUT / "cli.rst", cli_page())
+    _write(OUT / "schema.rst", schema_page())
+
+
+def _lookup(target: str, module: str | None, klass: str | None):
+    """The object ``target`` names (seen from ``module``/``klass``) and the unresolved rest."""
+    parts = target.lstrip("~.").split(".")
+    starts = []
+    if module:
+        base = importlib.import_module(module)
+        if klass:
+            starts.append(getattr(base, klass.split(".")[0], None))
+        starts.append(base)
+    for cut in range(len(parts), 0, -1):
+        try:
+            starts.append((importlib.import_module(".".join(parts[:cut])), parts[cut:]))
+            break
+        except ImportError:
+            continue
+    for start in starts:
+        obj, rest = (start if isinstance(start, tuple) else (start, parts))
+        if obj is None:
+            continue
+        path = []
+        for part in rest:
+            obj = getattr(obj, part, None)
+            if obj is None:
+                break
+            path.append(part)
+            where = home(obj)
+            if where is not None:
+                return where, rest[len(path):]
+        else:
+            if inspect.ismodule(obj):
+                return obj.__name__, []
+    return None, None
+
+
+def resolve_alias(app, env, node, contnode):
+    """Resolve a reference through the name's documented home.
+
+    ``mwip.RobotParams``, ``RobotParams`` seen from a module that imports it, or
+    ``Protocol.motor_drive`` resolve to where the object is documented. A reference to
+    a private module or name (``mwip.sim._kernels``) is shown as code without a link:
+    the manual documents the public API only.
+    """
+    if node.get("refdomain") != "py":
+        return None
+    target = node.get("reftarget", "")
+    where, rest = _lookup(target, node.get("py:module"), node.get("py:class"))
+    if where is not None:
+        new = ".".join([where, *rest])
+        if new != target:
+            found = env.get_domain("py").resolve_xref(
+                env, node["refdoc"], app.builder, node["reftype"], new, node, contnode
+            )
+            if found is not None:
+                return found
+    if any(part.startswith("_") and not part.startswith("__") for part in target.split(".")):
+        return contnode
+    return None
+
+
+def setup(app):
+    """Register the generator and the alias resolver."""
+    app.connect("builder-inited", generate)
+    app.connect("missing-reference", resolve_alias)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
