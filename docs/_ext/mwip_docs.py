@@ -223,33 +223,53 @@ def generate(app) -> None:
 
 
 def _lookup(target: str, module: str | None, klass: str | None):
-    """The object ``target`` names (seen from ``module``/``klass``) and the unresolved rest."""
+    """Where ``target`` (seen from ``module`` and ``klass``) is documented.
+
+    Returns ``(home, rest)``: the documented dotted name and the attribute path after it;
+    ``("", [])`` for a name of a private module (shown as code, without a link);
+    ``(None, None)`` when ``target`` names nothing.
+    """
     parts = target.lstrip("~.").split(".")
-    starts = []
+    starts: list = []
     if module:
         base = importlib.import_module(module)
         if klass:
             starts.append(getattr(base, klass.split(".")[0], None))
         starts.append(base)
+        pkg = module
+        while "." in pkg:  # the enclosing packages: a name the package exports
+            pkg = pkg.rsplit(".", 1)[0]
+            starts.append(importlib.import_module(pkg))
     for cut in range(len(parts), 0, -1):
         try:
-            starts.append((importlib.import_module(".".join(parts[:cut])), parts[cut:]))
+            starts.append(importlib.import_module(".".join(parts[:cut])))
+            starts[-1] = (starts[-1], parts[cut:])
             break
         except ImportError:
             continue
     for start in starts:
-        obj, rest = (start if isinstance(start, tuple) else (start, parts))
+        obj, rest = start if isinstance(start, tuple) else (start, parts)
         if obj is None:
             continue
-        path = []
-        for part in rest:
-            obj = getattr(obj, part, None)
+        for i, part in enumerate(rest):
+            owner, obj = obj, getattr(obj, part, None)
             if obj is None:
                 break
-            path.append(part)
+            if inspect.isclass(owner) and i > 0:
+                # an attribute: documented on the class of the MRO that defines it
+                for cls in owner.__mro__:
+                    if part in vars(cls):
+                        where = home(cls)
+                        if where is not None:
+                            return where, rest[i:]
+                        if not _public(cls.__module__):
+                            return "", []
+                break
             where = home(obj)
             if where is not None:
-                return where, rest[len(path):]
+                return where, rest[i + 1:]
+            if inspect.isclass(obj) and not _public(obj.__module__):
+                return "", []
         else:
             if inspect.ismodule(obj):
                 return obj.__name__, []
@@ -268,6 +288,8 @@ def resolve_alias(app, env, node, contnode):
         return None
     target = node.get("reftarget", "")
     where, rest = _lookup(target, node.get("py:module"), node.get("py:class"))
+    if where == "":
+        return contnode
     if where is not None:
         new = ".".join([where, *rest])
         if new != target:
@@ -281,8 +303,24 @@ def resolve_alias(app, env, node, contnode):
     return None
 
 
+def drop_type_docstring(app, what, name, obj, options, lines):
+    """A module constant without a ``#:`` comment gets no docstring, not its type's."""
+    if what != "data" or getattr(obj, "__doc__", None) != type(obj).__doc__:
+        return
+    from sphinx.pycode import ModuleAnalyzer
+
+    module, _, attr = name.rpartition(".")
+    try:
+        documented = ("", attr) in ModuleAnalyzer.for_module(module).find_attr_docs()
+    except Exception:  # noqa: BLE001 - no source to read: keep what autodoc found
+        return
+    if not documented:
+        lines.clear()
+
+
 def setup(app):
     """Register the generator and the alias resolver."""
     app.connect("builder-inited", generate)
+    app.connect("autodoc-process-docstring", drop_type_docstring, priority=100)
     app.connect("missing-reference", resolve_alias)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

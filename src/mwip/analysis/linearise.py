@@ -208,7 +208,7 @@ def loop_jacobian(controller: CompiledController, params: RobotParams | None = N
     """Jacobian of the sampled loop's one-period map at the upright equilibrium.
 
     The map is the simulator's own loop linearised by
-    :func:`mwip.analysis.design.sampled_loop_jacobian`
+    :func:`mwip.analysis.linearise.sampled_loop_jacobian`
     (encoders differenced over Ts, unquantised; the controller with its memory; RK4 at
     Ts/5, zero-order hold, no delay; flat ground, no noise), read on the plant's 6
     coordinates and rates, the previous encoder readings (2) and the controller memory

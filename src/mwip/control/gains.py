@@ -19,7 +19,7 @@ A scenario file may hold, next to its protocol::
 Every key is optional (missing ones keep the defaults: the paper's k = 35 1/s, T = 0.015 s,
 X^-1 = 0.0345; LQR Q = 5 I4, R = 25 I2); keys with a unit carry it in their name; Q, R
 and K mix the units of x's entries and carry none. ``lqr-paper`` keeps the paper's printed
-gain. :func:`mwip.control.catalog.make_controller` takes the settings from the protocol
+gain. :func:`mwip.sim.protocol.make_controller` takes the settings from the protocol
 (:attr:`mwip.Protocol.controllers`).
 
 On the command line: ``--gain dscndo.k11_per_s=40`` (``NAME.KEY=VALUE``; for a command with

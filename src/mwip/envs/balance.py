@@ -42,7 +42,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     PWM duty (:func:`mwip.plant.motor.torque_to_duty`, with the NOMINAL motor and the
     encoder-estimated wheel rate), and the duty drives the TRUE motors through the
     period (current, back-EMF, friction, supply sag: docs/motor.md), as
-    :class:`mwip.VoltageDrive` does in ``simulate``. A policy therefore learns on the
+    :class:`mwip.control.motor_drive.VoltageDrive` does in ``simulate``. A policy therefore learns on the
     same interface as the controllers and the firmware, and meets the gap between the
     nominal and the true motor (``motor_spread``) as a real robot would; what the wheels
     get can differ from the request (back-EMF at speed, the supply's limit).
@@ -92,7 +92,7 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     motor : str or MotorParams, optional
         The DC-motor actuator model: a robot preset's name (:data:`mwip.plant.robots.ROBOTS`,
         e.g. ``"reference-gearmotor"``: its motor, rotor inertia and gear ratio on the
-        robot) or a :class:`mwip.MotorParams` (the protocol's gear ratio). Default: the
+        robot) or a :class:`mwip.plant.motor.MotorParams` (the protocol's gear ratio). Default: the
         protocol's (``[motor]``; none in the paper's protocol: an ideal torque source).
         The firmware's nominal motor is this motor (:attr:`motor_nominal`).
     motor_spread : dict, optional

@@ -51,7 +51,7 @@ class ControllerPolicy:
 
     With the DC-motor model the env itself does the firmware's torque-to-duty conversion,
     so the policy runs the torque controller (:meth:`from_name` unwraps the protocol's
-    :class:`~mwip.VoltageDrive`; rerun an episode with
+    :class:`~mwip.control.motor_drive.VoltageDrive`; rerun an episode with
     ``simulate(env.protocol.motor_drive(policy.controller), env.scenario)``).
 
     Also usable with vectorised observations, shape (n, 5) or (n, 7): one memory per
@@ -81,7 +81,7 @@ class ControllerPolicy:
     def from_name(cls, name: str, env) -> ControllerPolicy:
         """Design controller ``name`` for ``env``.
 
-        ``name`` is one of :func:`mwip.control.catalog.make_controller` (``"dscndo"``,
+        ``name`` is one of :func:`mwip.sim.protocol.make_controller` (``"dscndo"``,
         ``"dsc"``, ``"lqr"``, ``"lqr-paper"``, the tracking ``"dscndo-drive"``, ``"lqi"``),
         designed on the env's case's nominal robot (as built), for its protocol's sampling
         period and torque limit.

@@ -110,7 +110,7 @@ from mwip.sim.scenario import (
 
 __all__ = ["Protocol", "asbuilt_protocol", "load_protocol", "paper_protocol",
            "protocol_from_dict", "ScenarioKey", "SCENARIO_KEYS", "SCENARIO_TABLES",
-           "key_default"]  # fmt: skip
+           "key_default", "make_controller"]  # fmt: skip
 
 
 @dataclass(frozen=True)

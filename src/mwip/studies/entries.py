@@ -4,7 +4,7 @@ A study (:func:`mwip.studies.montecarlo.run`, :func:`mwip.studies.reproduce.run_
 whose items are
 
 - a built-in name (:data:`mwip.control.catalog.CONTROLLERS`), designed by
-  :func:`mwip.control.catalog.make_controller` on the nominal robot;
+  :func:`mwip.sim.protocol.make_controller` on the nominal robot;
 - a compiled controller object (:class:`mwip.control.CompiledController`), used as it is
   (named by its ``name``);
 - ``(name, controller)``: any controller object (a Python one with ``reset``/``step``, or

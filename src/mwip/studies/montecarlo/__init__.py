@@ -16,7 +16,7 @@ a :class:`MonteCarloTable`, one row per run and controller
     print(mc.summary_markdown(table))
 
 Controllers are given as built-in names, designed on the NOMINAL robot
-(:func:`mwip.control.catalog.make_controller`), controller objects, or ``(name, factory)``
+(:func:`mwip.sim.protocol.make_controller`), controller objects, or ``(name, factory)``
 pairs called with each drawn robot's own parameters (:mod:`mwip.studies.entries`).
 Built-in and compiled controllers (:class:`mwip.control.CompiledController`) run in the
 compiled batch kernel (:mod:`mwip.sim.batch`), which runs the simulator's own loop and
