@@ -32,11 +32,17 @@ nitpicky = True
 # Third-party and builtin types named in docstrings that no inventory here documents
 # (the build is offline: no intersphinx).
 nitpick_ignore_regex = [
-    ("py:class", r"(numpy|np|scipy|matplotlib|gymnasium|gym|mujoco|dask|distributed|"
-                 r"pyarrow|control|tomlkit|argparse|pathlib|concurrent|collections|typing|"
-                 r"numba|os|io)\..*"),
-    ("py:class", r"(int|float|str|bool|bytes|dict|list|tuple|set|object|None|callable|"
-                 r"Callable|Path|Sequence|Mapping|Iterable|Iterator|Any|ndarray|array)"),
+    (
+        r"py:.*",
+        r"(numpy|np|scipy|matplotlib|gymnasium|gym|mujoco|dask|distributed|"
+        r"pyarrow|control|tomlkit|argparse|pathlib|concurrent|collections|typing|"
+        r"numba|os|io)\..*",
+    ),
+    (
+        "py:class",
+        r"(int|float|str|bool|bytes|dict|list|tuple|set|object|None|callable|"
+        r"Callable|Path|Sequence|Mapping|Iterable|Iterator|Any|ndarray|array)",
+    ),
 ]
 
 autodoc_typehints = "none"  # numpydoc's Parameters sections carry the types

@@ -39,7 +39,7 @@ def _public(name: str) -> bool:
 
 
 def public_modules(package: types.ModuleType) -> list[types.ModuleType]:
-    """The package and its public modules; for ``mwip`` itself, its plain modules only."""
+    """Return the package and its public modules; for ``mwip`` itself, its plain modules only."""
     out = [package]
     if package.__name__ == "mwip":
         infos = [i for i in pkgutil.iter_modules(package.__path__, "mwip.") if not i.ispkg]
@@ -88,7 +88,7 @@ def homes() -> dict[int, str]:
 
 
 def home(obj) -> str | None:
-    """The dotted name under which ``obj`` is documented, or None."""
+    """Return the dotted name under which ``obj`` is documented, or None."""
     return homes().get(id(obj))
 
 
@@ -105,7 +105,7 @@ def _kind(obj) -> str:
 
 
 def api_page(package: types.ModuleType) -> str:
-    """The reference page of one package: each module, each name of its ``__all__``."""
+    """Return the reference page of one package: each module, each name of its ``__all__``."""
     text = _title(f"``{package.__name__}``")
     text += f".. automodule:: {package.__name__}\n   :no-members:\n\n"
     for module in public_modules(package):
@@ -158,8 +158,10 @@ def cli_page() -> str:
     os.environ["COLUMNS"] = "92"
     parser = build_parser()
     text = _title("Command line: ``mwip``")
-    text += ("Generated from the ``mwip`` argument parser (:func:`mwip.cli.parser.build_parser`)"
-             " when this manual was built: the text below is what ``--help`` prints.\n\n")
+    text += (
+        "Generated from the ``mwip`` argument parser (:func:`mwip.cli.parser.build_parser`)"
+        " when this manual was built: the text below is what ``--help`` prints.\n\n"
+    )
     text += ".. contents:: Commands\n   :local:\n   :depth: 2\n\n"
     text += _title("``mwip``", "-") + "::\n\n" + _indent(parser.format_help()) + "\n"
     for prog, sub, help_ in _commands(parser, "mwip"):
@@ -197,11 +199,12 @@ def schema_page() -> str:
         if not rows:
             continue
         text += ".. list-table::\n   :header-rows: 1\n   :widths: 22 10 12 16 40\n\n"
-        text += ("   * - key\n     - type\n     - unit\n     - default\n"
-                 "     - allowed, meaning\n")
+        text += "   * - key\n     - type\n     - unit\n     - default\n     - allowed, meaning\n"
         for k in rows:
-            text += (f"   * - ``{k.key}``\n     - {k.kind_text}\n     - {k.unit or '--'}\n"
-                     f"     - {key_default(k)}\n     - {k.allowed_text}\n")
+            text += (
+                f"   * - ``{k.key}``\n     - {k.kind_text}\n     - {k.unit or '--'}\n"
+                f"     - {key_default(k)}\n     - {k.allowed_text}\n"
+            )
         text += "\n"
     return text
 
@@ -255,7 +258,7 @@ def _lookup(target: str, module: str | None, klass: str | None):
             owner, obj = obj, getattr(obj, part, None)
             if obj is None:
                 break
-            if inspect.isclass(owner) and i > 0:
+            if inspect.isclass(owner):
                 # an attribute: documented on the class of the MRO that defines it
                 for cls in owner.__mro__:
                     if part in vars(cls):
@@ -267,8 +270,9 @@ def _lookup(target: str, module: str | None, klass: str | None):
                 break
             where = home(obj)
             if where is not None:
-                return where, rest[i + 1:]
-            if inspect.isclass(obj) and not _public(obj.__module__):
+                return where, rest[i + 1 :]
+            defined = getattr(obj, "__module__", None) or getattr(owner, "__name__", "")
+            if not inspect.ismodule(obj) and not _public(str(defined)):
                 return "", []
         else:
             if inspect.ismodule(obj):
@@ -304,8 +308,8 @@ def resolve_alias(app, env, node, contnode):
 
 
 def drop_type_docstring(app, what, name, obj, options, lines):
-    """A module constant without a ``#:`` comment gets no docstring, not its type's."""
-    if what != "data" or getattr(obj, "__doc__", None) != type(obj).__doc__:
+    """Give a module constant without a ``#:`` comment no docstring, not its type's."""
+    if what != "data" or inspect.ismodule(obj) or inspect.isclass(obj) or callable(obj):
         return
     from sphinx.pycode import ModuleAnalyzer
 

@@ -8,7 +8,7 @@ its true robot (the plant):
     a6 corrected) for the DSC and DSCNDO gains; must be > 0.
 ``lemma1_beta``
     Lemma 1's guaranteed rate beta of the NDO for X^-1 (:func:`mwip.control.ndo_rate`, the
-    smallest diagonal entry of X^-1) at the assumed bound on |theta'|; must be > 0.
+    smallest diagonal entry of X^-1) at the assumed bound on ``|theta'|``; must be > 0.
 ``ndo_rate_vs_Ts``
     The fastest observer rate (:func:`mwip.control.observer_rates`) times Ts; must be at
     most :data:`RATE_TS_MAX`.
@@ -25,7 +25,7 @@ its true robot (the plant):
     left out and counted. For the LQR this
     reproduces :func:`mwip.control.sampled_loop_eigenvalues` (a test checks it).
 ``torque_headroom``
-    Each controller run under the protocol on the true robot: the largest |torque| during
+    Each controller run under the protocol on the true robot: the largest ``|torque|`` during
     each push and the 0.5 s after it, against the torque limit; the run must not fall
     and stay below the limit.
 
@@ -241,7 +241,7 @@ def check_options(
     Parameters
     ----------
     max_tilt_rate : float
-        Assumed bound on |theta'| for Lemma 1 (rad/s), >= 0.
+        Assumed bound on ``|theta'|`` for Lemma 1 (rad/s), >= 0.
     target_beta : float
         The NDO rate (1/s) the advice and the suggested X^-1 aim at, > 0.
     names : (str, str)
@@ -274,7 +274,7 @@ def design_report(
     protocol : Protocol
         Robot, sampling, limits, pushes and gains.
     max_tilt_rate : float
-        Assumed bound on |theta'| for Lemma 1 (rad/s).
+        Assumed bound on ``|theta'|`` for Lemma 1 (rad/s).
     target_beta : float
         The rate (1/s) the advice on X^-1 aims at.
     controllers : names
@@ -322,7 +322,7 @@ def suggest_gains(
     protocol : Protocol
         Robot, sampling and the gains to start from.
     max_tilt_rate : float
-        Assumed bound on |theta'| for Lemma 1 (rad/s).
+        Assumed bound on ``|theta'|`` for Lemma 1 (rad/s).
     target_beta : float
         The NDO rate (1/s) X^-1 is chosen for, where the protocol's is slower.
 
@@ -449,7 +449,7 @@ def round_gains(protocol: Protocol, gains: ControllerGains, *, max_tilt_rate: fl
     gains : ControllerGains
         What :func:`suggest_gains` returned.
     max_tilt_rate : float
-        Assumed bound on |theta'| for Lemma 1 (rad/s).
+        Assumed bound on ``|theta'|`` for Lemma 1 (rad/s).
     target_beta : float
         The NDO rate (1/s) the suggested X^-1 reaches.
 
@@ -517,7 +517,7 @@ def tracking_report(nominal: RobotParams, plant: RobotParams, sampling_period: f
                     torque_limit: float) -> str:  # fmt: skip
     """Report the tracking controllers' section of ``mwip design``.
 
-    Their gains and the largest |eigenvalue| of the linearised sampled loop
+    Their gains and the largest ``|eigenvalue|`` of the linearised sampled loop
     (:func:`mwip.analysis.linearise.loop_eigenvalues`, encoder-differenced speed, no
     actuation delay) on ``plant``.
 

@@ -254,5 +254,5 @@ def loop_eigenvalues(controller: CompiledController, params: RobotParams | None 
 
 
 def spectral_radius(controller: CompiledController, params: RobotParams | None = None) -> float:
-    """Largest |eigenvalue| of the sampled loop (:func:`loop_eigenvalues`)."""
+    """Largest ``|eigenvalue|`` of the sampled loop (:func:`loop_eigenvalues`)."""
     return float(np.max(np.abs(loop_eigenvalues(controller, params))))

@@ -10,7 +10,7 @@ at generation time from the controller's configuration:
   which the previous step computed (the DSC law needs N^ of its own sample): they are
   kept in the memory struct (``w_prev``, ``mc_prev``, ``inv_det_prev``,
   ``inv_b_prev``). In double the sine and cosine come from libm; in float from a
-  polynomial pair (Cephes' ``sinf``/``cosf`` minimax coefficients on |r| <= pi/4, after
+  polynomial pair (Cephes' ``sinf``/``cosf`` minimax coefficients on ``|r|`` <= pi/4, after
   subtracting a multiple of pi/2 split in three parts), which avoids libm's
   double-precision internals.
 - **(33), (34) and the compensation (23) in one expression.** With N^ = (N1, N2, N3)
@@ -33,7 +33,7 @@ at generation time from the controller's configuration:
   ``||exp(A)_poly - exp(A)||_1``), is written into the generated code. The yaw scalar
   ``exp(-Ts xi3 ib)``, ib = 1/(m33 + Ibl s^2), is its Chebyshev series in ib (modified
   Bessel coefficients, closed form) truncated likewise, with the tail bound stated.
-- **No float comparisons in float**: |x| > limit on the bit pattern (IEEE binary32),
+- **No float comparisons in float**: ``|x|`` > limit on the bit pattern (IEEE binary32),
   for the saturation and the sine's range test.
 
 The memory struct has the four extra fields above (six values); everything else is as in
@@ -73,7 +73,7 @@ def _mc_range(nom: dict) -> tuple[float, float]:
 
 
 def _bessel_i(n: int, x: float) -> float:
-    """Evaluate the modified Bessel function I_n(x) by its power series (|x| small here)."""
+    """Evaluate the modified Bessel function I_n(x) by its power series (``|x|`` small here)."""
     term = (0.5 * x) ** n / math.factorial(n)
     total, m = term, 0
     while abs(term) > 1e-30 * abs(total) and m < 60:
@@ -84,7 +84,7 @@ def _bessel_i(n: int, x: float) -> float:
 
 
 def _tail_sums(a: np.ndarray, floor: float) -> np.ndarray:
-    """tail[d] = sum of |a[k]|, k > d, over the coefficients above ``floor``."""
+    """tail[d] = sum of ``|a[k]|``, k > d, over the coefficients above ``floor``."""
     mag = np.where(np.abs(a) > floor, np.abs(a), 0.0)
     return np.array([float(np.sum(mag[d + 1 :])) for d in range(len(a))])
 
@@ -112,7 +112,7 @@ class NdoSeries:
     bound_33 : float
         Bound of its truncation error (the dropped Chebyshev coefficients, closed form).
     rho33 : float
-        max |Ts xi3 ib|.
+        max ``|Ts xi3 ib|``.
     """
 
     def __init__(self, cfg: Config, precision: str):
@@ -453,7 +453,7 @@ def _ndo_diagonal(cfg: Config) -> tuple[float, float]:
 
 
 def _sincos_error(precision: str) -> str:
-    """Measured max error of the float sincos_ against double sin/cos on |x| <= pi/3."""
+    """Measured max error of the float sincos_ against double sin/cos on ``|x|`` <= pi/3."""
     x = np.linspace(-math.pi / 3, math.pi / 3, 20001).astype(np.float32)
     s, c = _sincos_float(x)
     xd = x.astype(np.float64)

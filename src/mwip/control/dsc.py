@@ -157,7 +157,7 @@ def theorem1_rho(params: RobotParams) -> float:
 
     Step 1 gives ``S11' = -k11 S11 - c(x2) (S21 + e1)`` with
     ``c = (m11 + Mc12) / (m22 + Mc12)``, ``Mc12 = m12 cos x2 + m12c``. The proof bounds
-    |c| by sup |m11 + Mc12| / inf (m22 + Mc12) over the upright half |x2| <= pi/2, where
+    ``|c|`` by sup ``|m11 + Mc12|`` / inf (m22 + Mc12) over the upright half ``|x2| <= pi/2``, where
     Mc12 runs over [m12c, m12 + m12c]: ``max(|m11 + m12c|, |m11 + m12 + m12c|) /
     (m22 + m12c)``. Without rotors (m12c = 0) this is the paper's (m11 + m12)/m22
     exactly (docs/rotor.md, section 4).

@@ -76,7 +76,7 @@ def ndo_gain(params: RobotParams, beta: float, max_tilt_rate: float) -> float:
     beta : float
         Guaranteed convergence rate of the estimation error (1/s), >= 0.
     max_tilt_rate : float
-        Assumed bound on |theta'| (rad/s), >= 0.
+        Assumed bound on ``|theta'|`` (rad/s), >= 0.
     """
     real_number("ndo_gain", "beta", beta, lo=0.0, unit="1/s")
     real_number("ndo_gain", "max_tilt_rate", max_tilt_rate, lo=0.0, unit="rad/s")

@@ -42,9 +42,10 @@ class BalanceEnv(EpisodeFacts, gym.Env):
     PWM duty (:func:`mwip.plant.motor.torque_to_duty`, with the NOMINAL motor and the
     encoder-estimated wheel rate), and the duty drives the TRUE motors through the
     period (current, back-EMF, friction, supply sag: docs/motor.md), as
-    :class:`mwip.control.motor_drive.VoltageDrive` does in ``simulate``. A policy therefore learns on the
-    same interface as the controllers and the firmware, and meets the gap between the
-    nominal and the true motor (``motor_spread``) as a real robot would; what the wheels
+    :class:`mwip.control.motor_drive.VoltageDrive` does in ``simulate``. A policy
+    therefore learns on the same interface as the controllers and the firmware, and meets
+    the gap between the nominal and the true motor (``motor_spread``) as a real robot
+    would; what the wheels
     get can differ from the request (back-EMF at speed, the supply's limit).
 
     **Reward** per step, from the true state after the step::

@@ -45,7 +45,7 @@ class Firmware:
     flash_bytes : int
         Code and constants (.text, .rodata, .ARM.exidx) plus the initial values of .data.
     static_ram_bytes : int
-        .data + .bss; the stack comes on top (measured by :meth:`Link.stack_peak`).
+        .data + .bss; the stack comes on top (measured by ``Link.stack_peak`` of the serial link).
     markers : tuple of int
         Addresses of ``fw_mark_begin`` and ``fw_mark_end`` (the counted section).
     link_program : Path or None

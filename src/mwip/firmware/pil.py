@@ -178,12 +178,12 @@ class Agreement:
     Attributes
     ----------
     torque_rel : float
-        Per step, same inputs (replay): max |u_chip - u_python| over the run, divided by
-        the peak |u_python| of that wheel (the larger of the two wheels).
+        Per step, same inputs (replay): max ``|u_chip - u_python|`` over the run, divided by
+        the peak ``|u_python|`` of that wheel (the larger of the two wheels).
     torque_abs : float
         The same maximum in N m.
     tilt_abs_rad : float
-        Closed loop: max |theta_chip_run - theta_python_run| over the common samples, rad.
+        Closed loop: max ``|theta_chip_run - theta_python_run|`` over the common samples, rad.
     rms_tilt_rel : float
         |RMS tilt of the chip's run / RMS tilt of the Python run - 1|.
     same_outcome : bool

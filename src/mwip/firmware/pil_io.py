@@ -158,11 +158,11 @@ class IOAgreement:
 
     Per step, same inputs (the run's raw readings and the chip's clipped torques through
     :func:`mwip.codegen.io.io_replay`; the loop's y through the Python controller):
-    ``y_abs`` max |y_chip - y_python| per component (5,); ``duty_abs`` max |duty
-    difference|; ``torque_abs`` max |torque difference| (N m). Closed loop against the
+    ``y_abs`` max ``|y_chip - y_python|`` per component (5,); ``duty_abs`` max
+    ``|duty difference|``; ``torque_abs`` max ``|torque difference|`` (N m). Closed loop against the
     run of the Python controller with the loop's own sensing and conversion
-    (:class:`~mwip.control.motor_drive.VoltageDrive`): ``tilt_abs_rad`` max |theta difference|,
-    ``rms_tilt_rel`` |RMS tilt ratio - 1|, ``same_outcome``.
+    (:class:`~mwip.control.motor_drive.VoltageDrive`): ``tilt_abs_rad`` max ``|theta difference|``,
+    ``rms_tilt_rel`` ``|RMS tilt ratio - 1|``, ``same_outcome``.
     """
 
     y_abs: np.ndarray

@@ -202,7 +202,7 @@ def mjcf(params: RobotParams, slope: float = 0.0, *, options: MujocoOptions | No
     params : RobotParams
         Physical parameters (SI units).
     slope : float
-        Ground inclination (rad), rising along world +x; |slope| < pi/2.
+        Ground inclination (rad), rising along world +x; ``|slope|`` < pi/2.
     options : MujocoOptions, optional
 
     Returns

@@ -5,26 +5,26 @@ demand, so they can never go stale.
 
 Symbols follow Huang et al. (2015) and ``docs/equations.md``:
 
-==========  ========  ================================================================
-field       unit      meaning
-==========  ========  ================================================================
-``mb``      kg        body mass (chassis plus payload)
-``mw``      kg        mass of ONE wheel
-``r``       m         wheel radius
-``b``       m         HALF the distance between the wheel contact points
-``l``       m         distance from the axle to the body centre of mass
-``g``       m/s^2     gravitational acceleration
-``Ixx``     kg m^2    body roll inertia (forward axis) about the body CoM
-``Iyy``     kg m^2    body pitch inertia (wheel axis) about the body CoM
-``Izz``     kg m^2    body yaw inertia (long axis, vertical when upright) about the CoM
-``Iwa``     kg m^2    inertia of one wheel about its axle
-``Iwd``     kg m^2    inertia of one wheel about a diameter
-``Dw``      N m s     viscous friction between wheel and ground (per wheel)
-``Db``      N m s     viscous friction between body and wheel (per motor bearing)
-``rotor_inertia``  kg m^2  J_m: inertia of ONE motor rotor about its own axis (parallel
-                    to the axle), not included in ``Iyy``; 0 leaves the paper's model
-``gear_ratio``  1   N: motor shaft turns per wheel turn relative to the body (> 0)
-==========  ========  ================================================================
+=================  ========  ==============================================================
+field              unit      meaning
+=================  ========  ==============================================================
+``mb``             kg        body mass (chassis plus payload)
+``mw``             kg        mass of ONE wheel
+``r``              m         wheel radius
+``b``              m         HALF the distance between the wheel contact points
+``l``              m         distance from the axle to the body centre of mass
+``g``              m/s^2     gravitational acceleration
+``Ixx``            kg m^2    body roll inertia (forward axis) about the body CoM
+``Iyy``            kg m^2    body pitch inertia (wheel axis) about the body CoM
+``Izz``            kg m^2    body yaw inertia (long axis, vertical when upright) about the CoM
+``Iwa``            kg m^2    inertia of one wheel about its axle
+``Iwd``            kg m^2    inertia of one wheel about a diameter
+``Dw``             N m s     viscous friction between wheel and ground (per wheel)
+``Db``             N m s     viscous friction between body and wheel (per motor bearing)
+``rotor_inertia``  kg m^2    J_m: inertia of ONE motor rotor about its own axis (parallel
+                             to the axle), not included in ``Iyy``; 0 leaves the paper's model
+``gear_ratio``     1         N: motor shaft turns per wheel turn relative to the body (> 0)
+=================  ========  ==============================================================
 
 The rotor of motor i turns at ``N (psi_i - theta)`` relative to the body, so it adds
 constants to the mass matrix (``docs/rotor.md``): ``2 J_m N^2`` to m11, ``2 J_m (1-N)^2``

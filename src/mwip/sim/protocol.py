@@ -2,8 +2,10 @@
 
 One protocol is applied to every case and controller of a study. It lives in a TOML file
 (``mwip/data/paper_protocol.toml`` is the reproduction study's), read with ``tomllib``;
-every key is validated and unknown keys are errors. Angles in the file are in degrees
-(for people), converted to radians on reading.
+every key is validated and unknown keys are errors. :data:`SCENARIO_KEYS` is the table of
+every key (its unit, range and meaning) that the reader validates with and the manual's
+schema page prints. Angles in the file are in degrees where the key says ``_deg`` (for
+people), converted to radians on reading.
 
 File layout (all tables and keys optional; defaults are the reproduction protocol)::
 
@@ -11,7 +13,7 @@ File layout (all tables and keys optional; defaults are the reproduction protoco
     duration = 10.0          # s
     sampling_period = 0.005  # s
     substep = 0.001          # s, RK4 step, divides sampling_period
-    initial_tilt_rad = 0.05   # key names carry their unit
+    initial_tilt_rad = 0.05  # rad
     torque_limit = 1.5       # N m per wheel
     fall_angle_deg = 60.0
     seed = 1

@@ -133,7 +133,7 @@ class SensorModel:
 
     @property
     def jitter_bound(self) -> float:
-        """Largest |e_k| (s): sqrt(3) std (uniform) or 3 std (gaussian, clipped)."""
+        """Largest ``|e_k|`` (s): sqrt(3) std (uniform) or 3 std (gaussian, clipped)."""
         scale = math.sqrt(3.0) if self.jitter_distribution == "uniform" else JITTER_CLIP
         return scale * self.sampling_jitter
 

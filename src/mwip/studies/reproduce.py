@@ -38,6 +38,8 @@ __all__ = [
     "StudyTable",
     "Study",
     "reproduce",
+    "run_asbuilt",
+    "save_trajectories",
 ]
 
 

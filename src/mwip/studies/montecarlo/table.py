@@ -2,21 +2,21 @@
 
 Columns (:data:`SCHEMA`; SI units, radians):
 
-==================  =========================================================
-``run``             run index
-``controller``      controller name
-``noise_seed``      sensor-noise seed of the run
-``slope_deg``       ground slope (deg), > 0 uphill
-``payload_mass_kg`` payload (kg); ``payload_height_m``: its height (m)
-``f_<field>``       factor of each perturbed parameter (chassis for body fields)
-``plant_<field>``   the true plant's parameter (RobotParams, SI; body incl. payload)
-``status``          ``completed``, ``fell`` or ``diverged``
-``fell``            the robot fell; ``saturated``: a wheel reached the torque limit
-``rms_tilt_rad``    the metrics of :func:`mwip.run_metrics`: ``rms_yaw_rad``,
-                    ``peak_tilt_rad``, ``rms_torque_Nm``, ``final_speed_mps``,
-                    ``distance_m``, ``saturation_frac`` (fraction of samples at the
-                    limit), ``duration_s`` (simulated time before the end or the fall)
-==================  =========================================================
+====================  =========================================================
+``run``               run index
+``controller``        controller name
+``noise_seed``        sensor-noise seed of the run
+``slope_deg``         ground slope (deg), > 0 uphill
+``payload_mass_kg``   payload (kg); ``payload_height_m``: its height (m)
+``f_<field>``         factor of each perturbed parameter (chassis for body fields)
+``plant_<field>``     the true plant's parameter (RobotParams, SI; body incl. payload)
+``status``            ``completed``, ``fell`` or ``diverged``
+``fell``              the robot fell; ``saturated``: a wheel reached the torque limit
+``rms_tilt_rad``      the metrics of :func:`mwip.run_metrics`: ``rms_yaw_rad``,
+                      ``peak_tilt_rad``, ``rms_torque_Nm``, ``final_speed_mps``,
+                      ``distance_m``, ``saturation_frac`` (fraction of samples at the
+                      limit), ``duration_s`` (simulated time before the end or the fall)
+====================  =========================================================
 
 A table is written as Parquet (with pyarrow) or CSV (floats with ``repr``, so reading it
 back is exact either way).
