@@ -185,7 +185,7 @@ class Agreement:
     tilt_abs_rad : float
         Closed loop: max ``|theta_chip_run - theta_python_run|`` over the common samples, rad.
     rms_tilt_rel : float
-        |RMS tilt of the chip's run / RMS tilt of the Python run - 1|.
+        ``|RMS tilt of the chip's run / RMS tilt of the Python run - 1|``.
     same_outcome : bool
         Both runs ended the same way (completed / fell).
     """

@@ -308,7 +308,7 @@ def check_outputs(out: str | Path, *, inputs: Iterable[str | Path] = (), overwri
     """Check the output set of an identification in ``out`` before anything is written.
 
     ``out`` is a folder (or does not exist), empty unless ``overwrite``, and none of its
-    outputs (:data:`OUTPUT_FILES`, :data:`INCOMPLETE`) is one of the ``inputs`` (the
+    outputs (:data:`OUTPUT_FILES`, the ``INCOMPLETE`` marker) is one of the ``inputs`` (the
     logs, their TOML files, a compared scenario). Returns the output paths.
     """
     out = Path(out)

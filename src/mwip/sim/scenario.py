@@ -309,7 +309,7 @@ class Scenario:
     torque_limit : float
         Actuator limit per wheel (N m).
     fall_angle : float
-        |theta| beyond this ends the run as a fall (rad).
+        ``|theta|`` beyond this ends the run as a fall (rad).
     disturbance : sequence of Pulse, or callable t -> (3,), or None
         External torques on the rows of (1), N m.
     seed : int
