@@ -83,7 +83,7 @@ $(DOCS_STAMP): $(STAMP) pyproject.toml
 
 # The manual: docs/_build/html/index.html. Warnings are errors; the examples run.
 docs: $(DOCS_STAMP)
-	MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -j 2 docs docs/_build/html
+	$(BIN)/python -m sphinx -b html -W --keep-going -j 2 docs docs/_build/html
 
 $(RELEASE_STAMP): $(STAMP) pyproject.toml
 	@echo "== installing the release tools of mwip[release] (build, twine) into $(VENV)"

@@ -1,6 +1,5 @@
 """Sphinx configuration of the mwip manual (``make docs``)."""
 
-import os
 import sys
 from pathlib import Path
 
@@ -58,8 +57,9 @@ nb_execution_mode = "force"
 nb_execution_timeout = 120
 nb_execution_raise_on_error = True
 nb_merge_streams = True
+# The examples' figures: matplotlib's inline backend in the kernel (MPLBACKEND unset).
+nb_execution_show_tb = True
 
 html_theme = "furo"
 html_title = "mwip"
 html_static_path: list = []
-os.environ.setdefault("MPLBACKEND", "Agg")

@@ -162,25 +162,83 @@ def cli_page() -> str:
         "Generated from the ``mwip`` argument parser (:func:`mwip.cli.parser.build_parser`)"
         " when this manual was built: the text below is what ``--help`` prints.\n\n"
     )
-    text += ".. contents:: Commands\n   :local:\n   :depth: 2\n\n"
-    text += _title("``mwip``", "-") + "::\n\n" + _indent(parser.format_help()) + "\n"
+    text += _title("``mwip``", "-") + _TEXT + _indent(parser.format_help()) + "\n"
     for prog, sub, help_ in _commands(parser, "mwip"):
         depth = prog.count(" ")
         text += _title(f"``{prog}``", "-" if depth == 1 else "~")
         if help_:
             text += help_.strip().rstrip(".") + ".\n\n"
-        text += "::\n\n" + _indent(sub.format_help()) + "\n"
+        text += _TEXT + _indent(sub.format_help()) + "\n"
     return text
+
+
+_TEXT = ".. code-block:: text\n\n"
 
 
 def _indent(block: str) -> str:
     return "".join(f"    {line}\n" if line.strip() else "\n" for line in block.splitlines())
 
 
+def _row(*cells: str) -> str:
+    first, *rest = cells
+    return f"   * - {first}\n" + "".join(f"     - {c}\n" for c in rest)
+
+
+_HEAD = ".. list-table::\n   :header-rows: 1\n   :widths: 22 10 12 16 40\n\n" + _row(
+    "key", "type", "unit", "default", "allowed, meaning"
+)
+_SLOPE_ROW = _row("``slope_deg``", "number", "deg", "``0``", "in (-90, 90); [robot] only")
+
+
+def _robot_rows(slope: bool) -> str:
+    """Return the [robot] keys: the fields of RobotParams, their units and the reference values."""
+    import dataclasses
+
+    from mwip.plant.params import PARAM_UNITS, RobotParams
+
+    reference = RobotParams.reference()
+    text = _HEAD
+    for f in dataclasses.fields(RobotParams):
+        text += _row(
+            f"``{f.name}``", "number", PARAM_UNITS.get(f.name) or "--",
+            f"``{getattr(reference, f.name):.6g}``",
+            "checked by :class:`mwip.RobotParams` (plausible ranges, consistency)",
+        )  # fmt: skip
+    return text + (_SLOPE_ROW if slope else "") + "\n"
+
+
+def _controller_rows() -> str:
+    """Return the [controller.*] keys, from the tables of :mod:`mwip.control.gains`."""
+    from mwip.control.gains import DSC_KEYS, LQR_KEYS, TUNABLE, DSCSettings
+
+    dsc = DSCSettings()
+
+    text = "Tables: " + ", ".join(f"``[controller.{n}]``" for n in TUNABLE) + ".\n\n" + _HEAD
+    for key, name in DSC_KEYS.items():
+        unit = "1/s" if key.endswith("_per_s") else "s"
+        text += _row(f"``{key}``", "number", unit, f"``{getattr(dsc.gains, name):g}``",
+                     f"gain ``{name}`` of :class:`mwip.control.DSCGains`")  # fmt: skip
+    text += _row("``x_inv``", "number or 3 numbers", "--", f"``{dsc.x_inv[0]:g}``",
+                 "the NDO's X^-1 (its diagonal); ``[controller.dscndo]``")  # fmt: skip
+    about = {
+        "Q": "4x4 weight on [theta, psi_dot, theta_dot, alpha_dot]",
+        "R": "2x2 weight on [u_r, u_l]",
+        "K": "2x4 gain, u = K x, instead of Q and R",
+    }
+    for key in LQR_KEYS:
+        default = {"Q": "5 I4", "R": "25 I2"}.get(key, "--")
+        text += _row(f"``{key}``", "matrix", "--", default,
+                     f"{about.get(key, '')}; ``[controller.lqr]``")  # fmt: skip
+    return text + "\n"
+
+
 def schema_page() -> str:
-    """Every scenario-file key: table, key, type, unit, default, allowed values."""
+    """Return every scenario-file key: table, key, type, unit, default, allowed values."""
+    from mwip.plant.robots import ROBOTS
     from mwip.sim.protocol import SCENARIO_KEYS, SCENARIO_TABLES, key_default
 
+    extra = {"robot": _robot_rows(True), "nominal": _robot_rows(False),
+             "controller": _controller_rows()}  # fmt: skip
     text = _title("Scenario files: every key")
     text += (
         "A scenario file is TOML. Every table and key is optional; an unknown table or "
@@ -190,22 +248,21 @@ def schema_page() -> str:
         "stated below; where a key name ends in a unit (``_deg``, ``_s``, ``_V``) that is "
         "the unit, but not every key's name carries one (``duration`` is in s). "
         "This page is generated from :data:`mwip.sim.protocol.SCENARIO_KEYS`, the table "
-        "the reader (:func:`mwip.load_protocol`) validates with.\n\n"
+        "the reader (:func:`mwip.load_protocol`) validates with, and from the tables of "
+        ":class:`mwip.RobotParams` and :mod:`mwip.control.gains`.\n\n"
     )
     for table, about in SCENARIO_TABLES.items():
         rows = [k for k in SCENARIO_KEYS if k.table == table]
         text += _title(f"``[{table}]``" if table != "push" else "``[[push]]``", "-")
         text += about.strip() + "\n\n"
-        if not rows:
-            continue
-        text += ".. list-table::\n   :header-rows: 1\n   :widths: 22 10 12 16 40\n\n"
-        text += "   * - key\n     - type\n     - unit\n     - default\n     - allowed, meaning\n"
+        if rows:
+            text += _HEAD
         for k in rows:
-            text += (
-                f"   * - ``{k.key}``\n     - {k.kind_text}\n     - {k.unit or '--'}\n"
-                f"     - {key_default(k)}\n     - {k.allowed_text}\n"
-            )
-        text += "\n"
+            allowed = k.allowed_text
+            if (k.table, k.key) == ("protocol", "robot"):
+                allowed = "one of " + ", ".join(f"``{n!r}``" for n in ROBOTS) + "; " + allowed
+            text += _row(f"``{k.key}``", k.kind_text, k.unit or "--", key_default(k), allowed)
+        text += "\n" + extra.get(table, "")
     return text
 
 
