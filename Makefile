@@ -15,7 +15,7 @@ OUT ?=
 TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._version mwip._gym \
 	mwip.plant mwip.control mwip.sim mwip.analysis mwip.mujoco mwip.identify mwip.codegen \
 	mwip.viz mwip.studies mwip.firmware mwip.envs mwip.cli
-LINTED := src tests benchmarks examples
+LINTED := src tests benchmarks examples docs/conf.py docs/_ext
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
 .PHONY: test reproduce drive bench lint typecheck docs dist clean
