@@ -10,7 +10,7 @@ at generation time from the controller's configuration:
   which the previous step computed (the DSC law needs N^ of its own sample): they are
   kept in the memory struct (``w_prev``, ``mc_prev``, ``inv_det_prev``,
   ``inv_b_prev``). In double the sine and cosine come from libm; in float from a
-  polynomial pair on |r| <= pi/4, after subtracting a multiple of pi/2 split in three
+  polynomial pair on ``|r|`` <= pi/4, after subtracting a multiple of pi/2 split in three
   parts (Cephes' ``sinf`` minimax sine of degree 7; a near-minimax cosine of degree 6,
   3.7e-8 in exact arithmetic, ``_COS6``), which avoids libm's double-precision internals.
   N^ shares the products m12 sin and Ibl sin cos between its rows and B.
@@ -40,7 +40,7 @@ at generation time from the controller's configuration:
   The C code evaluates all three in powers of g and ib (converted in float64, which
   changes their values by a few 1e-16: they are nearly constant over their ranges), so
   the step does not subtract the ranges' centres.
-- **No float comparisons in float**: |x| > limit on the bit pattern (IEEE binary32),
+- **No float comparisons in float**: ``|x|`` > limit on the bit pattern (IEEE binary32),
   for the saturation and the sine's range test.
 
 The memory struct has the four extra fields above (six values); everything else is as in
@@ -80,7 +80,7 @@ def _mc_range(nom: dict) -> tuple[float, float]:
 
 
 def _bessel_i(n: int, x: float) -> float:
-    """Evaluate the modified Bessel function I_n(x) by its power series (|x| small here)."""
+    """Evaluate the modified Bessel function I_n(x) by its power series (``|x|`` small here)."""
     term = (0.5 * x) ** n / math.factorial(n)
     total, m = term, 0
     while abs(term) > 1e-30 * abs(total) and m < 60:
@@ -91,7 +91,7 @@ def _bessel_i(n: int, x: float) -> float:
 
 
 def _tail_sums(a: np.ndarray, floor: float) -> np.ndarray:
-    """tail[d] = sum of |a[k]|, k > d, over the coefficients above ``floor``."""
+    """tail[d] = sum of ``|a[k]|``, k > d, over the coefficients above ``floor``."""
     mag = np.where(np.abs(a) > floor, np.abs(a), 0.0)
     return np.array([float(np.sum(mag[d + 1 :])) for d in range(len(a))])
 
@@ -119,12 +119,12 @@ class NdoSeries:
     bound_33 : float
         Bound of its truncation error (the dropped Chebyshev coefficients, closed form).
     rho33 : float
-        max |Ts xi3 ib|.
+        max ``|Ts xi3 ib|``.
     x_mono, y_mono, e33_mono : ndarray
         The same polynomials in powers of g and ib (ascending), as the generated code
         evaluates them (no shift at run time).
     conversion_error : float
-        max |mono - shifted| over the ranges, relative to the polynomial's largest
+        max ``|mono - shifted|`` over the ranges, relative to the polynomial's largest
         value: what the float64 change of basis adds (a few 1e-16).
     """
 
@@ -521,7 +521,7 @@ def _ndo_diagonal(cfg: Config) -> tuple[float, float]:
 
 
 def _sincos_error(precision: str) -> str:
-    """Measured max error of the float sincos_ against double sin/cos on |x| <= pi/3."""
+    """Measured max error of the float sincos_ against double sin/cos on ``|x|`` <= pi/3."""
     x = np.linspace(-math.pi / 3, math.pi / 3, 20001).astype(np.float32)
     s, c = _sincos_float(x)
     xd = x.astype(np.float64)

@@ -133,7 +133,7 @@ class SensorModel:
 
     @property
     def jitter_bound(self) -> float:
-        """Largest |e_k| (s): sqrt(3) std (uniform) or 3 std (gaussian, clipped)."""
+        """Largest ``|e_k|`` (s): sqrt(3) std (uniform) or 3 std (gaussian, clipped)."""
         scale = math.sqrt(3.0) if self.jitter_distribution == "uniform" else JITTER_CLIP
         return scale * self.sampling_jitter
 
@@ -309,7 +309,7 @@ class Scenario:
     torque_limit : float
         Actuator limit per wheel (N m).
     fall_angle : float
-        |theta| beyond this ends the run as a fall (rad).
+        ``|theta|`` beyond this ends the run as a fall (rad).
     disturbance : sequence of Pulse, or callable t -> (3,), or None
         External torques on the rows of (1), N m.
     seed : int

@@ -39,6 +39,8 @@ __all__ = [
     "Study",
     "reproduce",
     "INCOMPLETE",
+    "run_asbuilt",
+    "save_trajectories",
 ]
 
 
