@@ -31,7 +31,7 @@ STAGES = {
 HALVES_CALLERS = {
     ("sim/_kernels.py", "_run_loop"),
     ("sim/loop.py", "run_window"),
-    ("envs/_kernel.py", "env_step"),
+    ("envs/_kernel.py", "_step_with"),
     ("envs/_kernel.py", "_observe"),
 }
 
