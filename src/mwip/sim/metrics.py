@@ -105,7 +105,7 @@ def finish_metrics(totals):
     """Reduce the metric sums ``totals`` (``carry[TOTALS_START:TOTALS_STOP]``).
 
     Returns ``(rms_tilt, rms_yaw, peak_tilt, rms_torque, saturation)``: RMS of theta and
-    alpha over the sampling instants and the end (rad), max |theta| (rad), RMS of the
+    alpha over the sampling instants and the end (rad), max ``|theta|`` (rad), RMS of the
     applied torque over both wheels (N m) and the fraction of controller samples with a
     wheel at the limit.
     """

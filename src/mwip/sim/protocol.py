@@ -753,7 +753,7 @@ def read_scenario(path: str | Path) -> dict:
     Returns
     -------
     dict
-        Its tables, as :mod:`tomllib` reads them; an unreadable file, or one that is not
+        Its tables, as ``tomllib`` reads them; an unreadable file, or one that is not
         UTF-8 TOML text, raises :class:`ScenarioFileError`. The keys are not checked here:
         :func:`protocol_from_dict` checks the protocol's, a study its own table's.
     """
