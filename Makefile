@@ -56,6 +56,7 @@ $(BENCH_STAMP): $(STAMP) pyproject.toml
 bench: $(BENCH_STAMP)
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_loop.py
+	$(BIN)/python benchmarks/bench_simd.py
 	$(BIN)/python benchmarks/bench_envs.py
 
 $(LINT_STAMP): $(STAMP) pyproject.toml
