@@ -88,6 +88,17 @@ def batch_kernel() -> float:
     return max(rates)
 
 
+#: The libm functions numba calls for ``math`` (a call is never vectorised without SVML).
+LIBM = {"sin", "cos", "tan", "atan", "atan2", "asin", "exp", "tanh", "cosh", "sinh", "hypot"}
+
+
+def libm_calls(kernel) -> list[str]:
+    """Return the libm functions (or LLVM's intrinsics for them) that ``kernel`` calls."""
+    ir = kernel.inspect_llvm(kernel.signatures[0])
+    names = {re.sub(r"^llvm\.|\.f64$", "", n) for n in re.findall(r"\bcall [^@]*@([\w.$]+)", ir)}
+    return sorted(names & LIBM)
+
+
 def _robots():
     rng = np.random.default_rng(0)
     p1 = RobotParams.reference().to_array()
@@ -102,44 +113,56 @@ def _robots():
 def plant_rk4() -> tuple[float, float]:
     from numba import njit
 
-    @njit
-    def scalar(P, S, U, taus, h, n):
-        for r in range(S.shape[0]):
-            x = (S[r, 0], S[r, 1], S[r, 2], S[r, 3], S[r, 4], S[r, 5], S[r, 6], S[r, 7])
-            for _ in range(n):
-                x = pk.rk4_step(P[r], 0.0, x, U[r, 0], U[r, 1], taus[0], taus[1], taus[2], h)
-            for i in range(8):
-                S[r, i] = x[i]
+    def one_at_a_time(rk4):
+        @njit(error_model="numpy")
+        def runs(P, S, U, taus, h, n):
+            for r in range(S.shape[0]):
+                x = (S[r, 0], S[r, 1], S[r, 2], S[r, 3], S[r, 4], S[r, 5], S[r, 6], S[r, 7])
+                for _ in range(n):
+                    x = rk4(P[r], 0.0, x, U[r, 0], U[r, 1], taus[0], taus[1], taus[2], h)
+                for i in range(8):
+                    S[r, i] = x[i]
+
+        return runs
+
+    scalar = one_at_a_time(pk.rk4_step)
+    # The polynomial trigonometry without lanes: what the cheaper sin and cos give alone.
+    poly_scalar = one_at_a_time(_lanes.lane_kernels(polynomial=True))
 
     line(f"\n## The plant's RK4 (flat ground, torques held), {_lanes.LANES} robots")
     P, s, u = _robots()
     taus = ((0.0, 0.01, 0.0), (0.0, 0.02, 0.0), (0.0, 0.03, 0.0))
     n = 100_000
     scalar(P, s.copy(), u, taus, 1e-3, 1)
+    poly_scalar(P, s.copy(), u, taus, 1e-3, 1)
     _lanes.rk4_lanes(_lanes.pack(P, s, u), *taus, 1e-3, 1)
-    best_s = best_l = 0.0
+    best_s = best_l = best_p = 0.0
     for _ in range(3):  # interleaved, so that a busy moment hits both
         S = s.copy()
         t_s = cpu_seconds(lambda S=S: scalar(P, S, u, taus, 1e-3, n))
         B = _lanes.pack(P, s, u)
         t_l = cpu_seconds(lambda B=B: _lanes.rk4_lanes(B, *taus, 1e-3, n))
+        t_p = cpu_seconds(lambda: poly_scalar(P, s.copy(), u, taus, 1e-3, n))
         best_s = max(best_s, _lanes.LANES * n / t_s)
+        best_p = max(best_p, _lanes.LANES * n / t_p)
         best_l = max(best_l, _lanes.LANES * n / t_l)
     diff = np.max(np.abs(B[: 8 * _lanes.LANES].reshape(8, _lanes.LANES).T - S))
     asm = _lanes.rk4_lanes.inspect_asm(_lanes.rk4_lanes.signatures[0])
     packed = len(re.findall(r"\bv(?:mul|add|sub|div|fmadd\w*)pd\s+%ymm", asm))
     scalar_ops = len(re.findall(r"\bv(?:mul|add|sub|div)sd\b", asm))
-    targets = re.findall(r"\bcall\w*\s+\*?(\S+)", asm)
-    named = sorted({t for t in targets if not t.startswith("%")})
+    libm = libm_calls(_lanes.rk4_lanes)
+    libm_scalar = libm_calls(scalar)
     line(
-        f"scalar rk4_step: {best_s / 1e6:.2f} M substeps/s; lanes: {best_l / 1e6:.2f} M "
+        f"scalar rk4_step: {best_s / 1e6:.2f} M substeps/s; one run at a time with the "
+        f"polynomial sin and cos: {best_p / 1e6:.2f} ({best_p / best_s:.2f}x); lanes: "
+        f"{best_l / 1e6:.2f} M "
         f"substeps/s; ratio {best_l / best_s:.2f}x (best of 3, CPU time); after {n} substeps "
         f"max |state difference| {diff:.1e}"
     )
     line(
         f"lane loop assembly: {packed} packed ymm mul/add/sub/div, {scalar_ops} scalar ones, "
-        f"{len(targets)} calls ({', '.join(named) if named else 'none by name: no libm'}; "
-        "indirect ones are numba's error and reference-count helpers)"
+        f"libm calls in its LLVM IR: {', '.join(libm) if libm else 'none'} (the scalar "
+        f"loop's: {', '.join(libm_scalar) if libm_scalar else 'none'})"
     )
     return best_s, best_l
 
