@@ -37,6 +37,7 @@ nitpick_ignore_regex = [
         r"pyarrow|control|tomlkit|argparse|pathlib|concurrent|collections|typing|"
         r"numba|os|io)\..*",
     ),
+    ("py:mod", r"(tomllib|tomlkit|numpy|scipy|numba|gymnasium|mujoco|dask|pyarrow)"),
     (
         "py:class",
         r"(int|float|str|bool|bytes|dict|list|tuple|set|object|None|callable|"

@@ -18,6 +18,7 @@ import argparse
 import importlib
 import inspect
 import pkgutil
+import re
 import types
 from pathlib import Path
 
@@ -379,9 +380,26 @@ def drop_type_docstring(app, what, name, obj, options, lines):
         lines.clear()
 
 
+#: ``|x|`` written in plain text (an absolute value): a name between bars, outside any
+#: backquotes, that reST would otherwise read as an undefined substitution.
+_BARS = re.compile(r"(?<![`|\w])\|([\w(](?:[^|`]*?[^\s|`])?)\|(?![`|\w])")
+
+
+def literal_bars(app, what, name, obj, options, lines):
+    """Show an absolute value ``|x|`` in a docstring as written, not as a substitution."""
+    for i, line in enumerate(lines):
+        row = line.strip()
+        if "|" in row and not row.startswith("+") and not (row[0] == row[-1] == "|"):
+            parts = line.split("``")
+            # Only the parts outside double backquotes (even indices) are rewritten.
+            parts[::2] = [_BARS.sub(r"``|\1|``", part) for part in parts[::2]]
+            lines[i] = "``".join(parts)
+
+
 def setup(app):
     """Register the generator and the alias resolver."""
     app.connect("builder-inited", generate)
     app.connect("autodoc-process-docstring", drop_type_docstring, priority=100)
+    app.connect("autodoc-process-docstring", literal_bars, priority=200)
     app.connect("missing-reference", resolve_alias)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
