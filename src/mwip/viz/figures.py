@@ -32,6 +32,8 @@ __all__ = [
     "study_figures",
     "distributions_figure",
     "driving_figures",
+    "roa_figure",
+    "robustness_figure",
     "animate",
     "CHATTER_FRAC",
     "ENVELOPE_WINDOW",
@@ -659,3 +661,124 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
         ax[2, j].legend(loc="upper right", fontsize=7)
     files.append(save_with(out / "drive_hold.png", lambda p: fig.savefig(p, dpi=120)))
     return files
+
+
+def _field_colors(names) -> dict[str, str]:
+    """One distinct colour per controller of a benchmark (tab20 order), stable by position."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
+    return {n: cmap(i % 20) for i, n in enumerate(names)}
+
+
+def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path: Path) -> Path:
+    """Draw every controller's region of attraction: one panel each, boundaries overlaid.
+
+    Parameters
+    ----------
+    recovers : mapping of str to ndarray of bool
+        Per controller, ``[i, j]`` recovers from tilt rate ``rates_deg_s[i]`` and tilt
+        ``tilts_deg[j]``.
+    tilts_deg : array_like
+        The grid's initial tilts (deg).
+    rates_deg_s : array_like
+        The grid's initial tilt rates (deg/s).
+    path : Path
+        The PNG.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    names = list(recovers)
+    colors = _field_colors(names)
+    tilts, rates = np.asarray(tilts_deg), np.asarray(rates_deg_s)
+    dx, dy = (tilts[1] - tilts[0]) / 2, (rates[1] - rates[0]) / 2
+    extent = (tilts[0] - dx, tilts[-1] + dx, rates[0] - dy, rates[-1] + dy)
+    ncols = 4
+    nrows = math.ceil((len(names) + 1) / ncols)
+    fig, axes = _subplots(nrows, ncols, figsize=(3.2 * ncols, 2.9 * nrows))
+    axes = np.atleast_1d(axes).ravel()
+    over = axes[0]
+    for ax, name in zip(axes[1:], names, strict=False):
+        ok = np.asarray(recovers[name], dtype=float)
+        ax.imshow(ok, origin="lower", extent=extent, aspect="auto", cmap="Greens", vmin=0,
+                  vmax=1.6, interpolation="nearest")  # fmt: skip
+        if 0 < ok.sum() < ok.size:
+            ax.contour(tilts, rates, ok, levels=[0.5], colors=[colors[name]], linewidths=1.5)
+            over.contour(tilts, rates, ok, levels=[0.5], colors=[colors[name]], linewidths=1.4)
+        ax.set_title(f"{_label(name)}\n{int(ok.sum())}/{ok.size} recover", fontsize=8.5)
+        ax.plot(0, 0, "k+", ms=6)
+    for name in names:
+        over.plot([], [], color=colors[name], label=_label(name))
+    over.set_xlim(extent[0], extent[1])
+    over.set_ylim(extent[2], extent[3])
+    over.set_title("every boundary", fontsize=9)
+    over.plot(0, 0, "k+", ms=6)
+    for ax in axes[len(names) + 1 :]:
+        ax.set_axis_off()
+    for ax in axes[: len(names) + 1]:
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.25)
+    for ax in axes[::ncols]:
+        ax.set_ylabel("initial tilt rate (deg/s)", fontsize=8)
+    for ax in axes[: len(names) + 1][-ncols:]:
+        ax.set_xlabel("initial tilt (deg)", fontsize=8)
+    handles, labels = over.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(labels)),
+               fontsize=8)  # fmt: skip
+    fig.suptitle("Region of attraction (green: recovers; reference robot, flat, no pushes)",
+                 fontsize=11)  # fmt: skip
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
+
+
+def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
+    """Draw the stresses as small multiples: RMS tilt against the level, falls marked.
+
+    Parameters
+    ----------
+    panels : mapping
+        ``{title: (levels, {controller: [(fell, rms_tilt_rad), ...]})}``, one panel each.
+    path : Path
+        The PNG.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    titles = list(panels)
+    fig, axes = _subplots(1, len(titles), figsize=(4.6 * len(titles), 4.4))
+    axes = np.atleast_1d(axes)
+    names = list(next(iter(panels.values()))[1]) if titles else []
+    colors = _field_colors(names)
+    for ax, title in zip(axes, titles, strict=True):
+        levels, runs = panels[title]
+        x = np.arange(len(levels))
+        for name in names:
+            fell = np.array([f for f, _ in runs[name]], dtype=bool)
+            tilt = np.degrees([v for _, v in runs[name]])
+            y = np.where(fell, np.nan, tilt)
+            ax.plot(x, y, "-o", ms=3, lw=1.2, color=colors[name], label=_label(name))
+        ax.set_yscale("log")
+        ax.set_xticks(x, [f"{v:g}" for v in levels], fontsize=7)
+        ax.set_xlabel(title)
+        ax.set_title(f"{title.split(' ')[0]}: RMS tilt until it falls", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+    for ax, title in zip(axes, titles, strict=True):
+        levels, runs = panels[title]
+        lo, hi = ax.get_ylim()
+        for k, name in enumerate(names):
+            fell = [f for f, _ in runs[name]]
+            if any(fell):
+                first = fell.index(True)
+                ax.plot(first, hi * 0.8 ** (k % 6), "x", color=colors[name], ms=7, mew=2)
+        ax.set_ylim(lo, hi)
+    axes[0].set_ylabel("RMS tilt (deg, log)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)),
+               fontsize=8)  # fmt: skip
+    fig.suptitle("Robustness, Case 0 with pushes: a line ends where the controller falls "
+                 "(x: first fall)", fontsize=11)  # fmt: skip
+    return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
