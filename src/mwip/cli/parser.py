@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from mwip.cli.benchmark import add_benchmark
 from mwip.cli.cases import add_cases
 from mwip.cli.design import add_design
 from mwip.cli.export import add_export_c
@@ -20,7 +21,8 @@ __all__ = ["build_parser", "COMMANDS"]
 
 #: The commands' registrations, in the order of ``mwip --help``.
 COMMANDS = (add_cases, add_reproduce, add_simulate, add_design, add_tune, add_drive,
-            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify)  # fmt: skip
+            add_export_c, add_animate, add_montecarlo, add_benchmark, add_firmware,
+            add_identify)  # fmt: skip
 
 _EPILOG = """\
 examples:

@@ -307,6 +307,8 @@ class Benchmark:
         ``stress[name][controller]`` = per-level (fell, rms tilt rad).
     host_time : dict of str to float
         Wall seconds per sample of each controller's run.
+    protocol : Protocol
+        The protocol of the population, the region of attraction and the stresses.
     """
 
     spec: BenchmarkSpec
@@ -315,6 +317,7 @@ class Benchmark:
     roa: dict
     stress: dict
     host_time: dict
+    protocol: Protocol = field(default_factory=paper_protocol)
 
     def levels(self, stress: str) -> tuple[float, ...]:
         """Return the levels of ``stress`` (see :data:`STRESSES`), in its printed unit.
@@ -458,29 +461,33 @@ class Benchmark:
             Markdown paragraphs.
         """
         s = self.spec
+        which = ("the paper's protocol" if self.protocol == paper_protocol()
+                 else "the study's protocol (protocol.toml)")  # fmt: skip
         return (
             f"Ranked by population failures, then median RMS tilt. Every controller is its "
-            f"catalogue's automatic design on the nominal robot (no tuning), Ts = 5 ms, torque "
-            f"limit 1.5 N m per wheel.\n\n"
+            f"catalogue's automatic design on the nominal robot (no tuning), Ts = "
+            f"{1e3 * self.protocol.sampling_period:g} ms, torque limit "
+            f"{self.protocol.torque_limit:g} N m per wheel.\n\n"
             f"- Population: {s.n} robots (seed {s.seed}), every parameter scaled by a factor "
             f"in [{1 - s.perturb:g}, {1 + s.perturb:g}), a payload of 0-0.8 kg, slopes uniform "
-            f"in [-{s.slope_range_deg:g}, {s.slope_range_deg:g}] deg, the paper's protocol "
-            f"(10 s, pushes at 3 s and 6 s, the paper's sensor noise); the same robots and "
+            f"in [-{s.slope_range_deg:g}, {s.slope_range_deg:g}] deg, {which} "
+            f"(paper's: 10 s, pushes at 3 s and 6 s, its sensor noise); the same robots and "
             f"noise seeds for every controller. RMS tilt/yaw/torque and drift (|distance "
             f"travelled|) are medians over the runs that did not fall.\n"
             f"- As built: Cases 0-2 under the paper's protocol on preset {ASBUILT_PRESET!r} "
             f"(scenarios/reference_gearmotor.toml).\n"
-            f"- ROA: reference robot, flat, no pushes, the paper's sensor noise, "
+            f"- ROA: reference robot, flat, no pushes, {which}'s sensor noise, "
             f"{s.roa_points} x {s.roa_points} grid over initial tilt in "
             f"[-{s.roa_tilt_deg:g}, {s.roa_tilt_deg:g}] deg x tilt rate in "
             f"[-{s.roa_rate_deg_s:g}, {s.roa_rate_deg_s:g}] deg/s, {s.roa_duration:g} s "
             f"runs; a point recovers when the robot does not fall (60 deg) and its tilt stays "
             f"within {math.degrees(RECOVERED_TILT):g} deg over the last {SETTLE_WINDOW:g} s; "
             f"area = recovering points x cell area.\n"
-            f"- Stresses on Case 0 (reference robot, pushes), controller designed for the "
+            f"- Stresses on Case 0 (reference robot, {which}'s pushes), designed for the "
             f"unstressed protocol; the largest level survived (no fall) with every lower "
             f"level survived too ('>= top level' when it survives the whole grid; the loop "
-            f"models delays up to one sampling period), on the grids delay {list(s.delays_ms)} ms, noise "
+            f"models delays up to one sampling period), on the grids delay "
+            f"{list(s.delays_ms)} ms, noise "
             f"{list(s.noise_multiples)} x the paper's tilt and gyro noise, payload "
             f"{list(s.payloads_kg)} kg at {PAYLOAD_HEIGHT} m above the axle; '-': fell at "
             f"the first level.\n"
@@ -573,7 +580,8 @@ def _host_time(name: str, spec: BenchmarkSpec, protocol: Protocol) -> float:
     return float(np.median(times))
 
 
-def run_benchmark(spec: BenchmarkSpec, *, workers: int | None = None,
+def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
+                  workers: int | None = None,
                   progress: Callable[[str], None] | None = None) -> Benchmark:  # fmt: skip
     """Run the benchmark (see the module docstring).
 
@@ -581,6 +589,10 @@ def run_benchmark(spec: BenchmarkSpec, *, workers: int | None = None,
     ----------
     spec : BenchmarkSpec
         What to run.
+    protocol : Protocol, optional
+        The protocol of the population, the region of attraction and the stresses
+        (default :func:`mwip.paper_protocol`; the as-built runs always use the paper's
+        protocol on the robot as built).
     workers : int, optional
         Local workers of the population study (default: the CPUs).
     progress : callable(str), optional
@@ -594,7 +606,9 @@ def run_benchmark(spec: BenchmarkSpec, *, workers: int | None = None,
     if not isinstance(spec, BenchmarkSpec):
         raise ParameterError(f"spec must be a BenchmarkSpec, got {type(spec).__name__}")
     say = progress or (lambda _msg: None)
-    protocol = paper_protocol()
+    protocol = protocol or paper_protocol()
+    if not isinstance(protocol, Protocol):
+        raise ParameterError(f"protocol must be a Protocol, got {type(protocol).__name__}")
     names = spec.controllers
     mc_spec = mc.MonteCarloSpec(n=spec.n, controllers=names, perturb=spec.perturb,
                                 slope_range=spec.slope_range_deg, seed=spec.seed,
@@ -614,7 +628,7 @@ def run_benchmark(spec: BenchmarkSpec, *, workers: int | None = None,
     for name in names:  # timed together, after the rest, so the load is alike
         host[name] = _host_time(name, spec, protocol)
     say("host time")
-    return Benchmark(spec, table, asbuilt, roa, stress, host)
+    return Benchmark(spec, table, asbuilt, roa, stress, host, protocol)
 
 
 def _summary(b: Benchmark) -> str:
@@ -721,6 +735,7 @@ def write_benchmark(b: Benchmark, out: str | Path, *, overwrite: bool = False) -
     files.append(b.table.write(out / "population_runs.csv"))
     write("summary.md", _summary(b))
     write("spec.txt", b.spec.as_text())
+    write("protocol.toml", b.protocol.to_toml())
     from mwip.viz import figures as plots
 
     tilts, rates = b.spec.roa_axes()

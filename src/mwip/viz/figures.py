@@ -773,7 +773,7 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
             fell = [f for f, _ in runs[name]]
             if any(fell):
                 first = fell.index(True)
-                ax.plot(first, hi * 0.8 ** (k % 6), "x", color=colors[name], ms=7, mew=2)
+                ax.plot(first, hi * 0.88**k, "x", color=colors[name], ms=7, mew=2)
         ax.set_ylim(lo, hi)
     axes[0].set_ylabel("RMS tilt (deg, log)")
     handles, labels = axes[0].get_legend_handles_labels()

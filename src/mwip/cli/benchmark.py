@@ -1,0 +1,64 @@
+"""``mwip benchmark``: every balance controller of the catalogue, compared fairly."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from mwip.cli._common import CliError
+
+__all__ = ["add_benchmark"]
+
+
+def add_benchmark(sub) -> None:
+    """Add ``mwip benchmark`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
+    s = sub.add_parser(
+        "benchmark", help="compare every balance controller: population, as built, ROA, stresses",
+        description="Every balance controller of the catalogue with its automatic design, on "
+        "one Monte Carlo population (+-20 %% parameters, slopes +-5 deg, the paper's "
+        "protocol), on the robot as built, over a grid of initial tilt and tilt rate, under "
+        "growing delay, sensor noise and payload, and timed against DSCNDO; writes "
+        "leaderboard.md/.csv, roa.png, robustness.png and summary.md (mwip.studies.benchmark).",
+    )  # fmt: skip
+    s.add_argument("--small", action="store_true",
+                   help="CI's small version (20 robots, 11 x 11 grid, coarser grids)")  # fmt: skip
+    s.add_argument("--n", type=int, metavar="N", help="population robots (default 500; small 20)")
+    s.add_argument("--seed", type=int, default=0, metavar="S", help="population seed (default 0)")
+    s.add_argument("--roa-points", type=int, metavar="K",
+                   help="odd points per axis of the ROA grid (default 21; small 11)")  # fmt: skip
+    s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
+    s.add_argument("--out", metavar="DIR", help="output folder (default results/benchmark-<time>)")
+    s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.set_defaults(func=_cmd_benchmark)
+
+
+def _cmd_benchmark(args) -> int:
+    from mwip.studies.benchmark import BenchmarkSpec, run_benchmark, write_benchmark
+    from mwip.studies.reproduce import prepare_out_dir
+
+    changes = {"seed": args.seed}
+    if args.n is not None:
+        changes["n"] = args.n
+    if args.roa_points is not None:
+        changes["roa_points"] = args.roa_points
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers}: must be >= 1")
+    spec = BenchmarkSpec.small(**changes) if args.small else BenchmarkSpec(**changes)
+    out = Path(args.out) if args.out else Path("results") / time.strftime("benchmark-%Y%m%d-%H%M%S")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        prepare_out_dir(out, args.force)  # refuses a file, or a non-empty folder without --force
+    t0 = time.perf_counter()
+    try:
+        bench = run_benchmark(
+            spec, workers=args.workers, progress=lambda m: print(f"benchmark: {m}")
+        )
+        files = write_benchmark(bench, out, overwrite=args.force)
+    except KeyboardInterrupt:
+        print("\nmwip benchmark: interrupted; a folder it started says so in its INCOMPLETE file",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    print(bench.leaderboard_markdown())
+    print(f"wrote {len(files)} files to {out}/ in {time.perf_counter() - t0:.0f} s "
+          f"(summary: {out}/summary.md)")  # fmt: skip
+    return 0
