@@ -15,7 +15,7 @@ TYPED := mwip mwip.errors mwip._validate mwip._files mwip._numba_cache mwip._ver
 LINTED := src tests benchmarks examples
 MYPY = $(BIN)/mypy -m mwip $(addprefix -p ,$(filter-out mwip,$(TYPED)))
 
-.PHONY: test reproduce drive bench lint typecheck clean
+.PHONY: test reproduce drive benchmark bench lint typecheck clean
 
 # pip prints what it collects and installs (no --quiet): a first install downloads numpy,
 # scipy, numba, matplotlib and the test tools and takes a few minutes.
@@ -47,6 +47,10 @@ reproduce: $(BASE_STAMP)
 
 drive: $(BASE_STAMP)
 	$(BIN)/mwip drive $(if $(DRIVE_OUT),--out $(DRIVE_OUT),)
+
+# Every balance controller compared (docs/benchmark.md); BENCH_SMALL=1: CI's small version.
+benchmark: $(BASE_STAMP)
+	$(BIN)/mwip benchmark $(if $(BENCH_SMALL),--small,) $(if $(BENCH_OUT),--out $(BENCH_OUT),)
 
 $(BENCH_STAMP): $(STAMP) pyproject.toml
 	@echo "== installing mwip[bench] (python-control, Gymnasium's MuJoCo environments)"

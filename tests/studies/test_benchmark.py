@@ -22,7 +22,8 @@ from mwip.studies.benchmark import (
 
 # Three points per axis: the origin and two initial tilts beyond the 60 deg fall angle.
 _TINY = dict(n=3, roa_points=3, roa_tilt_deg=85.0, roa_rate_deg_s=100.0, roa_duration=2.0,
-             delays_ms=(0, 5), noise_multiples=(1, 8), payloads_kg=(0, 2), timing_repeats=1)  # fmt: skip
+             delays_ms=(0, 5), noise_multiples=(1, 8), payloads_kg=(0, 2),
+             timing_repeats=1)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +55,9 @@ def test_leaderboard_equals_the_monte_carlo_table(bench, tmp_path):
             for r in bench.leaderboard()]  # fmt: skip
     assert keys == sorted(keys)
     files = write_benchmark(bench, tmp_path / "b")
-    assert {f.name for f in files} >= {"leaderboard.md", "leaderboard.csv", "summary.md",
-                                       "roa.png", "robustness.png", "population_runs.csv"}  # fmt: skip
+    expected = {"leaderboard.md", "leaderboard.csv", "summary.md", "roa.png", "robustness.png",
+                "population_runs.csv"}  # fmt: skip
+    assert {f.name for f in files} >= expected
     assert not (tmp_path / "b" / "INCOMPLETE").exists()
     parsed = list(csv.DictReader(io.StringIO((tmp_path / "b" / "leaderboard.csv").read_text())))
     for line in parsed:
@@ -85,8 +87,11 @@ def test_a_controller_that_falls_is_a_fall_not_a_crash():
     assert "| 2/2 |" in b.leaderboard_markdown()
 
 
-@pytest.mark.parametrize("bad", [dict(n=0), dict(roa_points=4), dict(delays_ms=(5, 1)),
-                                 dict(controllers=("lqi",)), dict(controllers=("pid",))])  # fmt: skip
+_BAD = [dict(n=0), dict(roa_points=4), dict(delays_ms=(5, 1)), dict(controllers=("lqi",)),
+        dict(controllers=("pid",))]  # fmt: skip
+
+
+@pytest.mark.parametrize("bad", _BAD)
 def test_spec_refuses_bad_values(bad):
     with pytest.raises(ParameterError):
         BenchmarkSpec(**bad)
@@ -105,7 +110,8 @@ def test_cli_refuses_bad_arguments_in_one_line_and_writes_nothing(tmp_path, args
 def test_cli_refuses_a_value_of_the_wrong_kind_without_a_traceback(tmp_path):
     p = run_mwip("benchmark", "--small", "--out", tmp_path / "out", "--n", "x", cwd=tmp_path)
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert p.stderr.splitlines()[-1] == "mwip benchmark: error: argument --n: invalid int value: 'x'"
+    last = p.stderr.splitlines()[-1]
+    assert last == "mwip benchmark: error: argument --n: invalid int value: 'x'"
     assert list(tmp_path.iterdir()) == []
 
 

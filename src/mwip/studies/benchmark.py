@@ -38,6 +38,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -197,7 +198,7 @@ class BenchmarkSpec:
         BenchmarkSpec
             20 robots, an 11 x 11 grid, coarser stress grids, 3 timing repeats.
         """
-        small = dict(n=20, roa_points=11,
+        small: dict[str, Any] = dict(n=20, roa_points=11,
                      noise_multiples=(1, 4, 16, 64, 256, 1024),
                      payloads_kg=(0, 1, 2, 4, 8, 12, 16),
                      timing_repeats=3)  # fmt: skip
@@ -618,7 +619,9 @@ def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
     asbuilt, _ = run_study(asbuilt_protocol(ASBUILT_PRESET), controllers=names,
                            title="Robot as built (reference-gearmotor)")  # fmt: skip
     say("as built: Cases 0-2")
-    roa, stress, host = {}, {k: {} for k in STRESSES}, {}
+    roa: dict = {}
+    stress: dict[str, dict] = {k: {} for k in STRESSES}
+    host: dict[str, float] = {}
     for name in names:
         roa[name] = region_of_attraction(make_controller(name, CASES["case0"], protocol), spec,
                                          protocol)  # fmt: skip

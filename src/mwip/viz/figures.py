@@ -663,7 +663,7 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
     return files
 
 
-def _field_colors(names) -> dict[str, str]:
+def _field_colors(names) -> dict[str, Any]:
     """One distinct colour per controller of a benchmark (tab20 order), stable by position."""
     from matplotlib import colormaps
 
@@ -770,9 +770,9 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
         levels, runs = panels[title]
         lo, hi = ax.get_ylim()
         for k, name in enumerate(names):
-            fell = [f for f, _ in runs[name]]
-            if any(fell):
-                first = fell.index(True)
+            falls = [f for f, _ in runs[name]]
+            if any(falls):
+                first = falls.index(True)
                 ax.plot(first, hi * 0.88**k, "x", color=colors[name], ms=7, mew=2)
         ax.set_ylim(lo, hi)
     axes[0].set_ylabel("RMS tilt (deg, log)")
