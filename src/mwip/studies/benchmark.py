@@ -23,7 +23,8 @@ under one protocol on the same robots with the same noise seeds:
   largest survived level is the last level of the grid up to which it survives every
   level (the controller is designed once, for the unstressed protocol);
 - **host time**: the wall time of :func:`mwip.simulate` per sample (plant included)
-  on Case 0, the median of a few repeats, as a ratio to DSCNDO measured in the same run.
+  on Case 0, the fastest of a few repeats taken in turn, as a ratio to DSCNDO measured
+  in the same run.
 
 :func:`run_benchmark` returns a :class:`Benchmark`; :func:`write_benchmark` writes its
 folder (leaderboard.md/.csv, the population table, the figures, summary.md).
@@ -134,7 +135,7 @@ class BenchmarkSpec:
     payloads_kg : sequence of float
         Payloads tried (kg at :data:`PAYLOAD_HEIGHT` above the axle), increasing.
     timing_repeats : int
-        Repeats of the host-time measurement (the median is kept).
+        Repeats of the host-time measurement (the fastest is kept).
     controllers : tuple of str, optional
         The controllers (default: :func:`balance_controllers`); must include DSCNDO.
     """
@@ -493,8 +494,8 @@ class Benchmark:
             f"{list(s.payloads_kg)} kg at {PAYLOAD_HEIGHT} m above the axle; '-': fell at "
             f"the first level.\n"
             f"- Host time: wall time of the simulated run per sample (plant included), "
-            f"median of {s.timing_repeats}, over DSCNDO's in the same run; a ratio, the "
-            f"machine is shared.\n"
+            f"fastest of {s.timing_repeats} taken in turn, over DSCNDO's in the same run; the "
+            f"machine is shared, so only the ratio means anything.\n"
             f"- Tuned rows are missing: `mwip tune` tunes only DSC/DSCNDO gains "
             f"(mwip.studies.tune.TUNABLE_CONTROLLERS), so a same-budget tuning of every "
             f"controller is not available; these are automatic designs only.\n"
@@ -567,18 +568,25 @@ def _stress_runs(name: str, spec: BenchmarkSpec, protocol: Protocol) -> dict:
     return out
 
 
-def _host_time(name: str, spec: BenchmarkSpec, protocol: Protocol) -> float:
+def _host_times(spec: BenchmarkSpec, protocol: Protocol) -> dict[str, float]:
+    """Wall seconds per sample of each controller's Case 0 run, the fastest of the repeats.
+
+    The repeats go round the controllers in turn, so a change of the machine's load
+    falls on all of them alike; the minimum is the run least disturbed by other work.
+    """
     case0 = CASES["case0"]
-    controller = make_controller(name, case0, protocol)
     scenario = protocol.scenario(case0)
-    simulate(controller, scenario)  # compile and warm the caches first
     samples = round(scenario.duration / scenario.sampling_period)
-    times = []
+    controllers = {n: make_controller(n, case0, protocol) for n in spec.controllers}
+    for c in controllers.values():
+        simulate(c, scenario)  # compile and warm the caches first
+    best = dict.fromkeys(controllers, math.inf)
     for _ in range(spec.timing_repeats):
-        t0 = time.perf_counter()
-        simulate(controller, scenario)
-        times.append((time.perf_counter() - t0) / samples)
-    return float(np.median(times))
+        for name, c in controllers.items():
+            t0 = time.perf_counter()
+            simulate(c, scenario)
+            best[name] = min(best[name], (time.perf_counter() - t0) / samples)
+    return best
 
 
 def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
@@ -621,15 +629,13 @@ def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
     say("as built: Cases 0-2")
     roa: dict = {}
     stress: dict[str, dict] = {k: {} for k in STRESSES}
-    host: dict[str, float] = {}
     for name in names:
         roa[name] = region_of_attraction(make_controller(name, CASES["case0"], protocol), spec,
                                          protocol)  # fmt: skip
         for k, v in _stress_runs(name, spec, protocol).items():
             stress[k][name] = v
         say(f"{name}: region of attraction and stresses")
-    for name in names:  # timed together, after the rest, so the load is alike
-        host[name] = _host_time(name, spec, protocol)
+    host = _host_times(spec, protocol)
     say("host time")
     return Benchmark(spec, table, asbuilt, roa, stress, host, protocol)
 

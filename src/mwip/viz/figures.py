@@ -714,7 +714,7 @@ def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path:
         over.plot([], [], color=colors[name], label=_label(name))
     over.set_xlim(extent[0], extent[1])
     over.set_ylim(extent[2], extent[3])
-    over.set_title("every boundary", fontsize=9)
+    over.set_title("every boundary (equal ones overlap:\nthe counts tell them apart)", fontsize=8.5)
     over.plot(0, 0, "k+", ms=6)
     for ax in axes[len(names) + 1 :]:
         ax.set_axis_off()
