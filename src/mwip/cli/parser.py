@@ -33,6 +33,7 @@ examples:
   mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
   mwip simulate --case case0 --controller lqr --scenario scenarios/my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
+  mwip benchmark --small --out bench          every balance controller compared (small)
   mwip export-c --controller dscndo --scenario scenarios/my_robot.toml --out firmware/
   mwip animate my_run/trajectories.npz --case case2 --controller dscndo --out run.gif
   mwip simulate --case case0 --controller dscndo --excite prbs --log bal.csv
