@@ -23,10 +23,10 @@ def add_benchmark(sub) -> None:
     )  # fmt: skip
     s.add_argument("--small", action="store_true",
                    help="CI's small version (20 robots, 11 x 11 grid, coarser grids)")  # fmt: skip
-    s.add_argument("--n", type=int, metavar="N", help="population robots (default 500; small 20)")
+    s.add_argument("--n", type=int, metavar="N", help="population robots (default 1000; small 20)")
     s.add_argument("--seed", type=int, default=0, metavar="S", help="population seed (default 0)")
     s.add_argument("--roa-points", type=int, metavar="K",
-                   help="odd points per axis of the ROA grid (default 21; small 11)")  # fmt: skip
+                   help="odd points per axis of the ROA grid (default 31; small 11)")  # fmt: skip
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/benchmark-<time>)")
     s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")

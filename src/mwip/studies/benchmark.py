@@ -140,11 +140,11 @@ class BenchmarkSpec:
         The controllers (default: :func:`balance_controllers`); must include DSCNDO.
     """
 
-    n: int = 500
+    n: int = 1000
     seed: int = 0
     perturb: float = 0.2
     slope_range_deg: float = 5.0
-    roa_points: int = 21
+    roa_points: int = 31
     roa_tilt_deg: float = 58.0
     roa_rate_deg_s: float = 1500.0
     roa_duration: float = 5.0
@@ -668,6 +668,7 @@ def _summary(b: Benchmark) -> str:
         f"- Overall rank (population failures, then median RMS tilt): DSCNDO is "
         f"**{rank[REFERENCE]} of {k}** ({ref.failed}/{ref.runs} population failures).",
     ]
+    losses: list[str] = []
     for key, what, larger in (
         ("rms_tilt_deg", "median RMS tilt", False),
         ("rms_yaw_deg", "median RMS yaw", False),
@@ -682,6 +683,8 @@ def _summary(b: Benchmark) -> str:
         pos, best = place(key, larger)
         v = getattr(ref, key)
         lines.append(f"- {what}: DSCNDO {v:.3g} ranks {pos} of {k} (best: {best}).")
+        if not pos.startswith("1"):
+            losses.append(f"{what} ({best} is best; DSCNDO ranks {pos.split(',')[0]})")
     lines.append(f"- Cost: DSCNDO's host time per sample is the reference (1.00); the others "
                  f"range {min(r.host_time_ratio for r in rows):.2f}-"
                  f"{max(r.host_time_ratio for r in rows):.2f} x.")  # fmt: skip
@@ -690,9 +693,12 @@ def _summary(b: Benchmark) -> str:
         if r.controller != REFERENCE and r.failed <= ref.failed
         and r.rms_tilt_deg < ref.rms_tilt_deg
     ]  # fmt: skip
+    if losses:
+        lines.append("\nWhere the paper's method loses to another design: " + "; ".join(losses)
+                     + ".")  # fmt: skip
     if beaten:
         lines.append(
-            "\nWhere the paper's method loses: " + ", ".join(beaten) + " fail no more often "
+            "\nOn the ranking itself: " + ", ".join(beaten) + " fail no more often "
             "than DSCNDO on the population and hold a smaller median RMS tilt."
         )
     else:
