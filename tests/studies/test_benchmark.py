@@ -122,3 +122,14 @@ def test_cli_refuses_a_non_empty_folder_without_force(tmp_path):
     p = run_mwip("benchmark", "--small", "--out", out, cwd=tmp_path)
     assert p.returncode == 2 and "not empty" in p.stderr and "Traceback" not in p.stderr
     assert [f.name for f in out.iterdir()] == ["keep.txt"]
+
+
+def test_the_as_built_protocol_is_the_scenario_file_s():
+    from pathlib import Path
+
+    from mwip.sim.protocol import asbuilt_protocol, load_protocol
+    from mwip.studies.benchmark import ASBUILT_PRESET
+
+    root = Path(__file__).resolve().parents[2]
+    scenario = load_protocol(root / "scenarios" / "reference_gearmotor.toml")
+    assert asbuilt_protocol(ASBUILT_PRESET) == scenario
