@@ -10,6 +10,7 @@ import argparse
 
 from mwip._version import VERSION
 from mwip.cli.app import add_app
+from mwip.cli.benchmark import add_benchmark
 from mwip.cli.cases import add_cases
 from mwip.cli.design import add_design
 from mwip.cli.export import add_export_c
@@ -23,8 +24,8 @@ __all__ = ["build_parser", "COMMANDS"]
 
 #: The commands' registrations, in the order of ``mwip --help``.
 COMMANDS = (add_cases, add_reproduce, add_simulate, add_design, add_tune, add_drive,
-            add_export_c, add_animate, add_montecarlo, add_firmware, add_identify,
-            add_mjcf, add_app)  # fmt: skip
+            add_export_c, add_animate, add_montecarlo, add_benchmark, add_firmware,
+            add_identify, add_mjcf, add_app)  # fmt: skip
 
 _EPILOG = """\
 examples:
@@ -35,6 +36,7 @@ examples:
   mwip simulate --case case2 --controller dscndo --plot run.png --csv run.csv
   mwip simulate --case case0 --controller lqr --scenario scenarios/my_robot.toml
   mwip montecarlo --n 1000 --controllers lqr-paper,dsc,dscndo --out mc_study
+  mwip benchmark --small --out bench          every balance controller compared (small)
   mwip export-c --controller dscndo --scenario scenarios/my_robot.toml --out firmware/
   mwip animate my_run/trajectories.npz --case case2 --controller dscndo --out run.gif
   mwip simulate --case case0 --controller dscndo --excite prbs --log bal.csv
