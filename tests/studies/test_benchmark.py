@@ -133,3 +133,10 @@ def test_the_as_built_protocol_is_the_scenario_file_s():
     root = Path(__file__).resolve().parents[2]
     scenario = load_protocol(root / "scenarios" / "reference_gearmotor.toml")
     assert asbuilt_protocol(ASBUILT_PRESET) == scenario
+
+
+def test_the_stress_payload_sits_in_the_middle_of_the_drawn_heights():
+    from mwip.studies.benchmark import STRESS_PAYLOAD_HEIGHT
+    from mwip.studies.montecarlo.draws import PAYLOAD_HEIGHT
+
+    assert STRESS_PAYLOAD_HEIGHT == pytest.approx(0.5 * sum(PAYLOAD_HEIGHT), rel=1e-12)

@@ -64,6 +64,7 @@ __all__ = [
     "write_benchmark",
     "region_of_attraction",
     "RECOVERED_TILT",
+    "STRESS_PAYLOAD_HEIGHT",
     "SETTLE_WINDOW",
     "STRESSES",
     "REFERENCE",
@@ -82,8 +83,9 @@ STRESSES = {"delay": "ms", "noise": "x", "payload": "kg"}
 REFERENCE = "dscndo"
 #: The robot as built (scenarios/reference_gearmotor.toml names this preset).
 ASBUILT_PRESET = "reference-gearmotor"
-#: Height of the stress payload above the axle (m), the middle of the Monte Carlo range.
-PAYLOAD_HEIGHT = 0.15
+#: Height of the stress payload above the axle (m): the middle of the Monte Carlo draw's
+#: range (:data:`mwip.studies.montecarlo.draws.PAYLOAD_HEIGHT`, 0.10-0.20 m).
+STRESS_PAYLOAD_HEIGHT = 0.15
 
 
 def balance_controllers() -> tuple[str, ...]:
@@ -133,7 +135,7 @@ class BenchmarkSpec:
     noise_multiples : sequence of float
         Multiples of the protocol's tilt and gyro noise tried, increasing.
     payloads_kg : sequence of float
-        Payloads tried (kg at :data:`PAYLOAD_HEIGHT` above the axle), increasing.
+        Payloads tried (kg at :data:`STRESS_PAYLOAD_HEIGHT` above the axle), increasing.
     timing_repeats : int
         Repeats of the host-time measurement (the fastest is kept).
     controllers : tuple of str, optional
@@ -491,7 +493,7 @@ class Benchmark:
             f"models delays up to one sampling period), on the grids delay "
             f"{list(s.delays_ms)} ms, noise "
             f"{list(s.noise_multiples)} x the paper's tilt and gyro noise, payload "
-            f"{list(s.payloads_kg)} kg at {PAYLOAD_HEIGHT} m above the axle; '-': fell at "
+            f"{list(s.payloads_kg)} kg at {STRESS_PAYLOAD_HEIGHT:g} m above the axle; '-': fell at "
             f"the first level.\n"
             f"- Host time: wall time of the simulated run per sample (plant included), "
             f"fastest of {s.timing_repeats} taken in turn, over DSCNDO's in the same run; the "
@@ -542,7 +544,7 @@ def _payload_case(mass: float) -> Case:
     ref = RobotParams.reference()
     if mass <= 0.0:
         return CASES["case0"]
-    body = body_from_parts(ref.body, BodyPart(mass, PAYLOAD_HEIGHT))
+    body = body_from_parts(ref.body, BodyPart(mass, STRESS_PAYLOAD_HEIGHT))
     plant = ref.replace(mb=body.mass, l=body.height, Ixx=body.Ixx, Iyy=body.Iyy, Izz=body.Izz)
     return custom_case(plant, nominal=ref, slope=0.0, name=f"payload{mass:g}kg")
 
