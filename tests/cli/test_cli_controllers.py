@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from _cli_helpers import MWIP, run, snapshot
+from mwip.control.catalog import ALL_CONTROLLERS
 
 # A user's module beside their scenario: a compiled object, a factory, a Python class, and
 # things that are not controllers.
@@ -118,8 +119,8 @@ def test_export_c_writes_a_compiled_module_attr_as_its_built_in(work):
 NOT_EXPORTABLE = "is a PD, a Python controller"
 # (id, arguments, words the one line must hold)
 BAD = [
-    ("sim-unknown", (*SIM, "pid"), "--controller pid: unknown controller 'pid'; choose from: "
-     "lqr-paper, lqr, dsc, dscndo, dscndo-drive, lqi, or give MODULE:ATTR"),
+    ("sim-unknown", (*SIM, "nope"), "--controller nope: unknown controller 'nope'; choose from: "
+     f"{', '.join(ALL_CONTROLLERS)}, or give MODULE:ATTR"),
     ("sim-no-module", (*SIM, "nomod:x"), "--controller nomod:x: cannot import module 'nomod' "
      "(ModuleNotFoundError"),
     ("sim-no-attr", (*SIM, "userctrl:nope"),
@@ -136,8 +137,8 @@ BAD = [
     ("mc-no-attr", ("montecarlo", "--n", "2", "--controllers", "dscndo,userctrl:nope", "--out",
                     "mc"), "--controllers dscndo,userctrl:nope: controller 'userctrl:nope': module "
      "'userctrl' has no attribute 'nope'"),
-    ("mc-unknown", ("montecarlo", "--n", "2", "--controllers", "dscndo,pid", "--out", "mc"),
-     "--controllers dscndo,pid: unknown controller 'pid'"),
+    ("mc-unknown", ("montecarlo", "--n", "2", "--controllers", "dscndo,nope", "--out", "mc"),
+     "--controllers dscndo,nope: unknown controller 'nope'"),
     ("tune-python", ("tune", "--controller", "userctrl:PD", "--out", "t"),
      "--controller userctrl:PD: a controller of your own, whose gains mwip cannot set"),
     ("tune-lqr", ("tune", "--controller", "lqr", "--out", "t"),

@@ -53,7 +53,7 @@ from mwip.analysis.linearise import sampled_loop_radius
 from mwip.control import DSCGains, ndo_gain, ndo_rate, observer_rates, stability_margins
 from mwip.control.catalog import CONTROLLERS
 from mwip.control.dsc import theorem1_rho
-from mwip.control.gains import DSC_KEYS, TUNABLE, ControllerGains, DSCSettings, LQRSettings
+from mwip.control.gains import DSC_KEYS, ControllerGains, DSCSettings, LQRSettings
 from mwip.errors import ParameterError
 from mwip.plant.cases import Case, custom_case
 from mwip.plant.params import RobotParams
@@ -61,7 +61,12 @@ from mwip.sim.protocol import Protocol, make_controller
 
 __all__ = ["Check", "DesignReport", "design_report", "suggest_gains", "round_gains",
            "unfixable", "check_options", "tracking_report", "RATE_TS_MAX", "WRITE_DIGITS",
-           "LQR_CANDIDATES"]  # fmt: skip
+           "LQR_CANDIDATES", "DESIGNED"]  # fmt: skip
+
+#: The controllers whose gains ``mwip design`` checks, suggests and writes: the paper's DSC
+#: and DSCNDO and the designed LQR (its sampled-loop checks linearise their compiled laws;
+#: the classic controllers have their own design rules, docs/controllers/).
+DESIGNED = ("dsc", "dscndo", "lqr")
 
 #: Largest rate x Ts accepted for a continuous-time design rate (DSC gains, NDO).
 RATE_TS_MAX = 0.5
@@ -426,7 +431,7 @@ def _settings_fields(settings, table: dict) -> dict:
 def _passes(protocol: Protocol, max_tilt_rate: float, target_beta: float) -> set:
     """Return the (check, controller) pairs that pass without the runs; beta >= target too."""
     r = design_report(protocol, max_tilt_rate=max_tilt_rate, target_beta=target_beta,
-                      controllers=TUNABLE, headroom=False)  # fmt: skip
+                      controllers=DESIGNED, headroom=False)  # fmt: skip
     passed = {(c.name, c.controller) for c in r.checks if c.passed}
     if r.get("lemma1_beta", "dscndo").value >= target_beta * (1.0 - 1e-12):
         passed.add(("beta_target", "dscndo"))
@@ -462,7 +467,7 @@ def round_gains(protocol: Protocol, gains: ControllerGains, *, max_tilt_rate: fl
     want = _passes(protocol.replace(controllers=gains), max_tilt_rate, target_beta)
     old = protocol.controllers
     for digits in range(WRITE_DIGITS, 18):
-        changes = {n: _rounded(gains.get(n), old.get(n), digits) for n in TUNABLE}
+        changes = {n: _rounded(gains.get(n), old.get(n), digits) for n in DESIGNED}
         rounded = replace(gains, **changes)
         if want <= _passes(protocol.replace(controllers=rounded), max_tilt_rate, target_beta):
             return rounded, digits
