@@ -36,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 import mwip
+from _machine import cpuinfo
 from mwip.app.server import FRAME_RATE, frame_message
 from mwip.app.session import Session
 from mwip.sim.loop import simulate
@@ -49,12 +50,7 @@ def line(text: str = "") -> None:
 
 
 def machine() -> None:
-    cpu = "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(r.split(":", 1)[1].strip() for r in f if r.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu, _ = cpuinfo()
     line(f"machine: {cpu}; {os.cpu_count()} logical CPUs; python {platform.python_version()}, "
          f"numpy {np.__version__}, mwip {mwip.__version__}")  # fmt: skip
     line(f"load average at start: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")

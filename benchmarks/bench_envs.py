@@ -39,6 +39,7 @@ import numpy as np
 
 import mwip
 import mwip.envs
+from _machine import cpuinfo, load_line, usable_cpus
 from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
 from mwip.sim.protocol import make_controller
 
@@ -53,21 +54,14 @@ def line(text: str = "") -> None:
 
 
 def machine() -> None:
-    cpu = "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(r.split(":", 1)[1].strip() for r in f if r.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs ({usable} usable)")
+    cpu, _ = cpuinfo()
+    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs ({usable_cpus()} usable)")
     line(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
         f"gymnasium {gym.__version__}, mwip {mwip.__version__}"
     )
-    load = os.getloadavg()
-    line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    if load[0] > 0.5:
+    line(load_line())
+    if os.getloadavg()[0] > 0.5:
         line("WARNING: other processes are using the CPUs; rates are pessimistic, ratios hold")
 
 

@@ -25,6 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 import mwip
+from _machine import cpuinfo, load_line, usable_cpus
 from mwip import RobotParams, custom_case, paper_protocol, run_metrics, simulate
 from mwip.control import LQR
 from mwip.plant.model import (
@@ -62,19 +63,7 @@ def timed(fn, repeat: int) -> list[float]:
 
 
 def machine() -> None:
-    cpu = "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for row in f:
-                if row.startswith("model name"):
-                    cpu = row.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
+    cpu, _ = cpuinfo()
     import numba
     import scipy
 
@@ -84,14 +73,13 @@ def machine() -> None:
         ctl = control.__version__
     except ImportError:
         ctl = "not installed"
-    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs ({usable} usable)")
+    line(f"machine: {cpu}; {os.cpu_count()} logical CPUs ({usable_cpus()} usable)")
     line(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
         f"scipy {scipy.__version__}, python-control {ctl}, mwip {mwip.__version__}"
     )
-    load = os.getloadavg()
-    line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    if load[0] > 0.5:
+    line(load_line())
+    if os.getloadavg()[0] > 0.5:
         line(
             "WARNING: other processes are using the CPUs; timings are pessimistic and the "
             "parallel speed-up is not meaningful in this run"

@@ -25,6 +25,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _machine import cpuinfo, load_line  # noqa: E402
 from mwip import RobotParams  # noqa: E402
 from mwip.plant import _kernels as pk  # noqa: E402
 from mwip.plant import _lanes  # noqa: E402
@@ -40,16 +41,7 @@ def machine() -> None:
     import llvmlite.binding as llb
     import numba
 
-    cpu, flags = "unknown", set()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for row in f:
-                if row.startswith("model name") and cpu == "unknown":
-                    cpu = row.split(":", 1)[1].strip()
-                elif row.startswith("flags") and not flags:
-                    flags = set(row.split(":", 1)[1].split())
-    except OSError:
-        pass
+    cpu, flags = cpuinfo()
     isa = ", ".join(f"{f} {'yes' if f in flags else 'no'}" for f in ("fma", "avx2", "avx512f"))
     line(f"machine: {cpu}; {isa}; LLVM target CPU {llb.get_host_cpu_name()}")
     line(
@@ -58,8 +50,7 @@ def machine() -> None:
         f"SVML in use: {numba.config.USING_SVML}; llvmlite built with SVML: "
         f"{llb.targets.has_svml()}"
     )
-    load = os.getloadavg()
-    line(f"load average at start (1/5/15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    line(load_line())
 
 
 def cpu_seconds(fn) -> float:
