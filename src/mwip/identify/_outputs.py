@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mwip._files import save_with, write_file
+from mwip._files import INCOMPLETE, mark_complete, mark_incomplete, save_with, write_file
 from mwip.errors import LogError, OutputExistsError, ParameterError
 from mwip.identify._result import IDENTIFIED, PARTIAL, IdentificationResult, Validation
 
@@ -21,16 +21,12 @@ __all__ = [
     "scenario_problem",
     "plot_validation",
     "OUTPUT_FILES",
-    "INCOMPLETE",
 ]
 
 #: Every file an identification may write into its folder: one output set. A run
 #: replaces the whole set (``overwrite``), so no file of an earlier run stays beside the
 #: new ones; identified.toml is written only for a usable, validated result.
 OUTPUT_FILES = ("identified.toml", "report.md", "residuals.csv", "validation.png", "residuals.png")
-#: Written first into the folder and removed when every output is written: a folder that
-#: holds it is partial.
-INCOMPLETE = "INCOMPLETE"
 
 
 def scenario_toml(result: IdentificationResult) -> str:
@@ -364,11 +360,10 @@ def write_outputs(
         out, inputs=[*_inputs_of(result, validation), *inputs], overwrite=overwrite
     )
     out.mkdir(parents=True, exist_ok=True)
-    marker = out / INCOMPLETE
-    write_file(
-        marker,
+    mark_incomplete(
+        out,
         "This identification was interrupted or failed before all its files were written; "
-        "they are partial.\nRun it again (mwip identify ... --out THIS_FOLDER --force).\n",
+        "they are partial.\nRun it again (mwip identify ... --out THIS_FOLDER --force).",
     )
     for path in targets[:-1]:  # the earlier run's set, the marker kept
         if path.is_symlink() or path.exists():
@@ -392,7 +387,7 @@ def write_outputs(
         written.append(out / "identified.toml")
     _write(out / "report.md", report_markdown(result, validation, figures))
     written.append(out / "report.md")
-    marker.unlink()
+    mark_complete(out)
     return written
 
 
