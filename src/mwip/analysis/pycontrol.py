@@ -103,7 +103,8 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
     ----------
     scenario : mwip.Scenario
         True plant, slope, sensors (noise drawn from its seed), torque limit, pushes,
-        actuation delay, sampling period and RK4 substep.
+        actuation delay (at most one sampling period: the system's state holds one
+        previous torque), sampling period and RK4 substep.
     rhs : callable(state, torque, tau_ext) -> state derivative, optional
         The right-hand side to integrate, with the 8-state (SI units), ``[u_r, u_l]``
         (N m) and the external torques on the rows of (1) (N m); e.g.
@@ -120,6 +121,12 @@ def plant_nlsys(scenario, *, rhs: Rhs | None = None, name: str = "plant"):
         limit inside), outputs :data:`OUTPUT_NAMES` (the measurement), states
         :data:`PLANT_STATE_NAMES`; start it from :func:`plant_initial_state`.
     """
+    if scenario.actuation_delay > scenario.sampling_period:
+        raise ParameterError(
+            f"plant_nlsys: scenario.actuation_delay = {scenario.actuation_delay!r} s: the "
+            "python-control plant holds one previous torque, so at most sampling_period = "
+            f"{scenario.sampling_period!r} s (mwip.simulate runs longer delays)"
+        )
     ct = _control()
     from mwip.sim import _kernels as loop_kernels
 

@@ -28,11 +28,11 @@ from mwip.errors import ParameterError
 from mwip.plant._kernels import forward_speeds
 from mwip.plant.model import bias_vector, input_matrix, mass_matrix, state_derivative
 from mwip.plant.params import RobotParams
-from mwip.sim._kernels import loop_start, run_loop, run_loop_numba
+from mwip.sim._kernels import lengthen_delay, loop_start, run_loop, run_loop_numba
 from mwip.sim.inputs import IMUNoiseStream, JitterStream, NoiseStream, loop_inputs
 from mwip.sim.loop import unwrap_drive
 from mwip.sim.result import SimulationResult, status_message
-from mwip.sim.scenario import Scenario, SensorModel, sample_disturbance
+from mwip.sim.scenario import Scenario, SensorModel, delay_split, sample_disturbance
 from mwip.sim.slots import CODE_COMPLETED, K_S, K_SIZE, STATUS_NAMES
 
 __all__ = ["LiveRun", "RECORD_LIMIT_S", "MAX_WINDOW_S"]
@@ -119,6 +119,10 @@ class LiveRun:
         old = self.scenario
         if (scenario.sampling_period, scenario.substep) != (old.sampling_period, old.substep):
             raise ParameterError("a live run keeps its sampling period and substep")
+        before = delay_split(old.n_delay_substeps, old.n_substeps)[0]
+        after = delay_split(scenario.n_delay_substeps, scenario.n_substeps)[0]
+        if self.step > 0 and after > before:
+            lengthen_delay(self.carry, before, after, scenario.motor is not None)
         self.scenario = scenario
 
     def set_controller(self, controller) -> None:
@@ -147,10 +151,11 @@ class LiveRun:
         if n == 0 or not self.running:
             return self._empty()
         scale = np.array([sc.sensors.tilt_noise, sc.sensors.gyro_noise])
+        jitter = self._jitter.take(n)
         L = loop_inputs(
             sc, self.step, n, noise=self._unit_noise.take(n) * scale,
             imu_noise=self._imu_noise.take(n), motor_nominal=self.motor_nominal,
-            jitter=self._jitter.take(n),
+            jitter=jitter, jitter_before=self._jitter.before,
         )  # fmt: skip
         if self.step == 0:
             loop_start(L, self.carry)

@@ -132,8 +132,9 @@ def _hello(session: Session) -> dict:
         "gains": [r.gains.as_dict().get(r.name, {}) for r in session.robots],
         "settings": session.settings,
         "ranges": {
-            k: {"label": v[0], "unit": v[1], "lo": v[2], "hi": v[3]} for k, v in SETTINGS.items()
-        },  # fmt: skip
+            k: dict(zip(("label", "unit", "lo", "hi"), (*v[:2], *session.setting_range(k))))
+            for k, v in SETTINGS.items()
+        },
         "speeds": list(SPEEDS),
         "sampling_period": p.sampling_period,
         "substep": p.substep,

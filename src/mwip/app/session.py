@@ -35,7 +35,7 @@ from mwip.errors import ParameterError
 from mwip.plant.cases import Case, custom_case, get_case
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import Protocol, make_controller, paper_protocol, protocol_from_dict
-from mwip.sim.scenario import Pulse, Scenario
+from mwip.sim.scenario import MAX_DELAY_PERIODS, Pulse, Scenario
 
 __all__ = ["Session", "Robot", "robot_of", "file_exact", "gain_keys", "header", "SETTINGS",
            "controller_choices", "resolve_controller", "PUSH_DURATION", "MAX_ROBOTS",
@@ -55,7 +55,7 @@ SETTINGS: dict[str, tuple[str, str, float, float]] = {
     "payload_kg": ("payload at the body's centre of mass", "kg", 0.0, 5.0),
     "tilt_noise_rad": ("tilt sensor noise (std)", "rad", 0.0, 0.05),
     "gyro_noise_rad_per_s": ("gyro noise (std)", "rad/s", 0.0, 0.5),
-    "delay_s": ("actuation delay", "s", 0.0, 1.0),
+    "delay_s": ("actuation delay", "s", 0.0, 1.0),  # hi: Session.setting_range (20 Ts)
     "torque_limit_Nm": ("torque limit per wheel", "N m", 0.05, 10.0),
 }
 _PUSH_AXES = {"pitch": 1, "yaw": 2}  # the row of (1) a push acts on
@@ -311,14 +311,34 @@ class Session:
         self._apply()
         return {"type": "ack", "seq": seq}
 
+    def setting_range(self, name: str) -> tuple[float, float]:
+        """Return the range (lo, hi) of setting ``name`` of :data:`SETTINGS` on this page.
+
+        The table's, except the actuation delay, which the loop carries up to
+        :data:`~mwip.sim.scenario.MAX_DELAY_PERIODS` sampling periods of the protocol.
+
+        Parameters
+        ----------
+        name : str
+            A key of :data:`SETTINGS`.
+
+        Returns
+        -------
+        tuple of float
+            The lowest and highest value, in the setting's unit.
+        """
+        _, _, lo, hi = SETTINGS[name]
+        if name == "delay_s":
+            hi = MAX_DELAY_PERIODS * self.protocol.sampling_period
+        return lo, hi
+
     def on_set(self, msg: dict) -> None:
         """Change a setting of :data:`SETTINGS`: ``name``, ``value`` (its unit)."""
         name = msg.get("name")
         if name not in SETTINGS:
             raise ParameterError(f"app.name = {name!r}: choose one of {', '.join(SETTINGS)}")
-        label, unit, lo, hi = SETTINGS[name]
-        if name == "delay_s":
-            hi = self.protocol.sampling_period
+        label, unit, _, _ = SETTINGS[name]
+        lo, hi = self.setting_range(name)
         if "value" not in msg:
             raise ParameterError(f"app.{name}: no value given")
         value = real_number("app", name, msg["value"], lo=lo, hi=hi, unit=unit)

@@ -643,7 +643,7 @@ def simulate_mujoco(
     from mwip.sim import _kernels as loop_kernels
     from mwip.sim.inputs import NoiseStream
     from mwip.sim.result import SimulationResult, status_message
-    from mwip.sim.scenario import Scenario, require_exact_grid, sample_disturbance
+    from mwip.sim.scenario import Scenario, delay_split, require_exact_grid, sample_disturbance
     from mwip.sim.slots import CODE_COMPLETED, CODE_DIVERGED, CODE_FELL, STATUS_NAMES
 
     scenario = scenario or Scenario()
@@ -666,7 +666,7 @@ def simulate_mujoco(
     dt = options.timestep
     _whole(scenario.substep, dt, "Scenario.substep", "MujocoOptions.timestep")
     per = _whole(scenario.sampling_period, dt, "Scenario.sampling_period", "MujocoOptions.timestep")
-    n_delay = int(round(scenario.actuation_delay / dt))
+    periods, rest = delay_split(int(round(scenario.actuation_delay / dt)), per)
     plant = MujocoPlant(scenario.params, scenario.slope, options=options)
     plant.set_state(scenario.initial_state)
 
@@ -691,7 +691,9 @@ def simulate_mujoco(
     signals: dict[str, list] = {n: [] for n in names}
     slip = np.full((n_steps, 2), np.nan)
     memory = None
-    u_prev = np.zeros(2)
+    # The torques commanded 1 .. periods + 1 samples ago, oldest first (zero before the
+    # run's first command): the delayed hold of mwip.sim.scenario.delay_split.
+    sent = [np.zeros(2)] * (periods + 1)
     n_done, status = n_steps, CODE_COMPLETED
     for step in range(n_steps):
         y = ys[step]
@@ -716,9 +718,10 @@ def simulate_mujoco(
             memory = applied(memory, u)
         us[step] = u
         base = step * per
+        then = u if periods == 0 else sent[1]
         for j in range(per):
-            plant.step(u_prev if j < n_delay else u, D[base + j])
-        u_prev = u
+            plant.step(sent[0] if j < rest else then, D[base + j])
+        sent = [*sent[1:], u]
         s = plant.state()
         states[step + 1] = s
         if not np.all(np.isfinite(s)):

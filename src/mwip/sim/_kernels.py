@@ -103,7 +103,7 @@ from mwip.plant._kernels import (
 )
 from mwip.sim.inputs import LoopInputs
 from mwip.sim.metrics import accumulate_instant, accumulate_sample, accumulate_start
-from mwip.sim.scenario import AT_LIMIT
+from mwip.sim.scenario import AT_LIMIT, delay_split
 from mwip.sim.slots import (
     A_MODE,
     A_NOM,
@@ -120,6 +120,7 @@ from mwip.sim.slots import (
     K_IR,
     K_OBS_L,
     K_OBS_R,
+    K_PENDING,
     K_PREV_L,
     K_PREV_R,
     K_RATE_L,
@@ -199,11 +200,14 @@ def sample_start(L, c, s, j, y, imu=True, motors=True):
     P = L.P
     Ip = L.imu
     first = L.first_step + j == 0
-    # Wheel torques acting at t_k (before the new command).
-    u_r, u_l = c[K_UR], c[K_UL]
+    # Wheel torques acting at t_k (before the new command): the period's first input.
+    periods = split_delay(L.n_delay, L.n_sub)[0]
     if motors is not None and L.act[A_MODE] != 0.0:
-        out = _motor_at(L, c, s, c[K_DR], c[K_DL])
+        held_r, held_l = held(c, periods + 1, K_DR, K_DL)
+        out = _motor_at(L, c, s, held_r, held_l)
         u_r, u_l = out[0], out[1]
+    else:
+        u_r, u_l = held(c, periods + 1, K_UR, K_UL)
     d = L.D[j * _rows_per_sample(L)]
     f = specific_force_at(P, L.slope, s, u_r, u_l, d[0], d[1], d[2], Ip[I_FWD], Ip[I_LAT],
                           Ip[I_UP])  # fmt: skip
@@ -259,20 +263,25 @@ def sample_end(L, c, s, j, ur, ul, duty, motors=True, jitter=True):
         d_r = torque_to_duty(Mn, N, ur, c[K_RATE_R])
         d_l = torque_to_duty(Mn, N, ul, c[K_RATE_L])
         s = drive_period(L, c, s, d_r, d_l, j)
-    elif jitter is None or L.jitter.shape[0] == 0:
-        s = advance(L.P, L.slope, s, c[K_UR], c[K_UL], ur, ul, L.n_delay, L.D,
-                    j * L.n_sub, L.n_sub, L.h)  # fmt: skip
     else:
-        n_pieces = _rows_per_sample(L)
-        i0 = j * n_pieces
-        switch = L.switch[j]
-        for m in range(n_pieces):
-            h = L.pieces[j, m]
-            if h > 0.0:
-                d = L.D[i0 + m]
-                a, b = (c[K_UR], c[K_UL]) if m < switch else (ur, ul)
-                s = rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
-                             (d[6], d[7], d[8]), h)  # fmt: skip
+        periods, rest = split_delay(L.n_delay, L.n_sub)
+        a_r, a_l = held(c, periods + 1, K_UR, K_UL)
+        b_r, b_l = (ur, ul) if periods == 0 else held(c, periods, K_UR, K_UL)
+        if jitter is None or L.jitter.shape[0] == 0:
+            s = advance(L.P, L.slope, s, a_r, a_l, b_r, b_l, rest, L.D, j * L.n_sub,
+                        L.n_sub, L.h)  # fmt: skip
+        else:
+            n_pieces = _rows_per_sample(L)
+            i0 = j * n_pieces
+            switch = L.switch[j]
+            for m in range(n_pieces):
+                h = L.pieces[j, m]
+                if h > 0.0:
+                    d = L.D[i0 + m]
+                    a, b = (a_r, a_l) if m < switch else (b_r, b_l)
+                    s = rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
+                                 (d[6], d[7], d[8]), h)  # fmt: skip
+        push(c, periods, K_UR, K_UL)
     c[K_UR] = ur
     c[K_UL] = ul
     for i in range(8):
@@ -588,12 +597,61 @@ def replay_io(L, c, raw, torque, ys, duties):
 # Actuation: the torque held over the period, or the firmware's duties and the motors
 
 
+#: :func:`mwip.sim.scenario.delay_split` compiled: ``(periods, rest)`` of a delay.
+split_delay = njit(cache=True, inline="always")(delay_split)
+
+
+@njit(cache=True, inline="always")
+def held(c, lag, k_r, k_l):
+    """Return the actuator input (right, left) commanded ``lag`` >= 1 samples ago.
+
+    The last one is in slots ``k_r``, ``k_l`` of the carried state ``c`` (``K_UR``,
+    ``K_UL`` for torques, ``K_DR``, ``K_DL`` for duties), older ones in the ring
+    ``K_PENDING``. Over a period the loop applies the inputs of lags ``periods + 1``
+    and ``periods`` (:func:`split_delay`), lag 0 being the new command.
+    """
+    if lag == 1:
+        return c[k_r], c[k_l]
+    i = K_PENDING + 2 * (lag - 2)
+    return c[i], c[i + 1]
+
+
+@njit(cache=True, inline="always")
+def push(c, periods, k_r, k_l):
+    """Age the held inputs by one sample before the new command is stored in ``k_r``, ``k_l``.
+
+    The ring keeps lags 2 .. periods + 1, what the next period reads (:func:`held`); a
+    delay of at most one period (``periods = 0``) keeps none and costs nothing.
+    """
+    for n in range(periods - 1, 0, -1):
+        c[K_PENDING + 2 * n] = c[K_PENDING + 2 * n - 2]
+        c[K_PENDING + 2 * n + 1] = c[K_PENDING + 2 * n - 1]
+    if periods > 0:
+        c[K_PENDING] = c[k_r]
+        c[K_PENDING + 1] = c[k_l]
+
+
+def lengthen_delay(c, periods_before, periods_after, motors):
+    """Fill the ring for a delay lengthened mid-run (the live app) from ``periods_before``.
+
+    :func:`push` kept only the lags the shorter delay read; the lags the longer one reads
+    and nobody kept repeat the oldest kept input (the wheels keep it while the new
+    delay's commands are on their way). ``motors``: whether ``c`` holds duties.
+    """
+    k_r, k_l = (K_DR, K_DL) if motors else (K_UR, K_UL)
+    oldest = held(c, periods_before + 1, k_r, k_l)
+    for lag in range(periods_before + 2, periods_after + 2):
+        i = K_PENDING + 2 * (lag - 2)
+        c[i], c[i + 1] = oldest
+
+
 @njit(cache=True)
 def advance(P, slope, s, ur_prev, ul_prev, ur, ul, n_delay, D, i0, n_sub, h):
     """Integrate over one sampling period: n_sub RK4 steps from global substep i0.
 
-    The new torque (ur, ul) takes effect after ``n_delay`` substeps (actuation delay);
-    until then the previous one still acts.
+    The torque (ur, ul) takes effect after ``n_delay`` substeps; until then
+    (``ur_prev``, ``ul_prev``) acts. :func:`sample_end` passes the delay's ``rest`` in
+    the period and the two commands that act there (:func:`split_delay`).
     """
     for j in range(n_sub):
         d = D[i0 + j]
@@ -623,10 +681,13 @@ def drive_period(L, c, s, d_r, d_l, j):
     jittered = L.jitter.shape[0] > 0
     n_pieces = _rows_per_sample(L)
     i0 = j * n_pieces
-    switch = L.switch[j] if jittered else L.n_delay
+    periods, rest = split_delay(L.n_delay, L.n_sub)
+    switch = L.switch[j] if jittered else rest
+    first_r, first_l = held(c, periods + 1, K_DR, K_DL)
+    then_r, then_l = (d_r, d_l) if periods == 0 else held(c, periods, K_DR, K_DL)
     record = L.aux.shape[0] > 0
     if record:
-        now = _motor_at(L, c, s, c[K_DR], c[K_DL])
+        now = _motor_at(L, c, s, first_r, first_l)
         a = L.aux[j]
         a[X_DUTY_R] = d_r
         a[X_DUTY_L] = d_l
@@ -646,11 +707,12 @@ def drive_period(L, c, s, d_r, d_l, j):
         h = L.pieces[j, m] if jittered else L.h
         if h > 0.0:
             d = L.D[i0 + m]
-            a_r = c[K_DR] if m < switch else d_r
-            a_l = c[K_DL] if m < switch else d_l
+            a_r = first_r if m < switch else then_r
+            a_l = first_l if m < switch else then_l
             s, cur, e = _motor_rk4(L, s, cur, e, a_r, a_l, (d[0], d[1], d[2]),
                                    (d[3], d[4], d[5]), (d[6], d[7], d[8]), h)  # fmt: skip
     c[K_IR], c[K_IL] = cur  # states when L > 0; unused (algebraic) when L = 0
+    push(c, periods, K_DR, K_DL)
     c[K_DR] = d_r
     c[K_DL] = d_l
     for i in range(4):

@@ -29,6 +29,7 @@ from mwip.sim.scenario import (
     SPEED_ESTIMATORS,
     TILT_ESTIMATORS,
     Scenario,
+    delay_split,
     sample_disturbance,
 )
 from mwip.sim.slots import (
@@ -36,6 +37,7 @@ from mwip.sim.slots import (
     A_NOM,
     A_SIZE,
     A_TRUE,
+    MAX_DELAY_PERIODS,
     X_SIZE,
     Z_COMP_A,
     Z_KB0,
@@ -106,7 +108,7 @@ class LoopInputs(NamedTuple):
     jitter: np.ndarray  # offsets e_k of the instants from k Ts, s, (n_steps + 1,) or (0,)
     pieces: np.ndarray  # RK4 step lengths of each period t_k .. t_k+1, s, (n_steps, M)
     # (0 marks an unused slot); D then has M rows per sample, one per piece
-    switch: np.ndarray  # per period: pieces before this index carry the previous torque
+    switch: np.ndarray  # per period: pieces before this index carry the earlier command
 
 
 class BatchRuns(NamedTuple):
@@ -254,7 +256,10 @@ class JitterStream:
 
     They come from a third generator spawned from the scenario's seed (the sensor noise
     streams stay what they are); e_0 = 0. ``take(count)`` gives the window's count + 1
-    offsets, its samples' and the next sample's (where its last period ends).
+    offsets, its samples' and the next sample's (where its last period ends), and sets
+    :attr:`before` to the offsets of the :data:`~mwip.sim.slots.MAX_DELAY_PERIODS`
+    samples before the window (0 before t = 0): a delay longer than a period switches
+    at the instant of an earlier sample plus the delay.
     """
 
     def __init__(self, scenario: Scenario):
@@ -264,6 +269,9 @@ class JitterStream:
         seq = np.random.SeedSequence(scenario.seed, spawn_key=(2,))
         self._rng = np.random.default_rng(seq)
         self._last = 0.0
+        self._recent = np.zeros(MAX_DELAY_PERIODS)
+        #: Offsets (s) of the samples before the window last taken, oldest first.
+        self.before = np.zeros(MAX_DELAY_PERIODS)
 
     def take(self, count: int) -> np.ndarray:
         """Draw the next window's count + 1 offsets (s); empty without sampling jitter."""
@@ -276,16 +284,22 @@ class JitterStream:
             e = np.clip(self._std * self._rng.standard_normal(count), -bound, bound)
         out = np.concatenate([[self._last], e])
         self._last = float(out[-1])
+        self.before = self._recent
+        self._recent = np.concatenate([self._recent, out[:-1]])[out.size - 1 :]
         return out
 
 
-def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray):
+def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray, before: np.ndarray):
     """Cut the jittered periods ``first .. first + count - 1`` into RK4 pieces.
 
     Here count = len(offsets) - 1: the fixed substep grid i h is cut at t_k, at the
-    switching instant t_k + delay and at t_k+1. Returns the piece lengths (count, M), the
-    index of the first piece after the switch (count,) and the external torques at the
-    pieces' stage times (count * M, 9).
+    switching instant in the period and at t_k+1. The switch in period k is that of the
+    command of sample k - periods (:func:`~mwip.sim.scenario.delay_split`), at
+    t_(k - periods) + delay: t_k + delay for a delay of at most one period, else an
+    earlier instant, whose offset is in ``before`` (the samples before the window) when
+    it precedes the window. Returns the piece lengths (count, M), the index of the first
+    piece after the switch (count,) and the external torques at the pieces' stage times
+    (count * M, 9).
 
     Grid points within 1e-9 h of an instant are dropped (no sliver steps); unused
     slots have length 0 and are skipped by the loop.
@@ -294,7 +308,14 @@ def _jitter_schedule(scenario: Scenario, first: int, offsets: np.ndarray):
     count = offsets.size - 1
     t = (first + np.arange(count + 1)) * Ts + offsets
     t0, t1 = t[:-1], t[1:]
-    t_sw = t0 + scenario.actuation_delay
+    periods = delay_split(scenario.n_delay_substeps, scenario.n_substeps)[0]
+    if periods == 0:
+        t_sw = t0 + scenario.actuation_delay
+    else:
+        e = np.concatenate([before, offsets[:-1]])[before.size - periods :][:count]
+        t_from = (first - periods + np.arange(count)) * Ts + e
+        # Scenario keeps the switch inside the period; clip the rounding of its sums.
+        t_sw = np.clip(t_from + scenario.actuation_delay, t0, t1)
     span = Ts + 2.0 * scenario.sensors.jitter_bound
     n_grid = int(math.ceil(span / h)) + 1
     grid = (np.floor(t0 / h)[:, None] + 1.0 + np.arange(n_grid)[None, :]) * h
@@ -375,15 +396,17 @@ def sense_config(scenario: Scenario) -> np.ndarray:
 def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
                 noise: np.ndarray | None = None, imu_noise: np.ndarray | None = None,
                 motor_nominal: MotorParams | None = None,
-                jitter: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
+                jitter: np.ndarray | None = None,
+                jitter_before: np.ndarray | None = None) -> LoopInputs:  # fmt: skip
     """Return the compiled loop's inputs for some samples of ``scenario``.
 
     The samples are ``first .. first + count - 1`` (default: the whole run).
 
     ``noise`` (shape (count, 2)) is the window's sensor noise, ``imu_noise`` its IMU
-    normals and ``jitter`` its count + 1 sampling-instant offsets (:class:`JitterStream`);
-    by default they are drawn from the scenario's seed, which is right for a whole run
-    (``first = 0``).
+    normals and ``jitter`` its count + 1 sampling-instant offsets (:class:`JitterStream`),
+    ``jitter_before`` the offsets of the samples before the window
+    (:attr:`JitterStream.before`, read by a delay longer than a period); by default they
+    are drawn from the scenario's seed, which is right for a whole run (``first = 0``).
     """
     count = scenario.n_steps - first if count is None else count
     if noise is None:
@@ -398,8 +421,12 @@ def loop_inputs(scenario: Scenario, first: int = 0, count: int | None = None, *,
         if first != 0 and scenario.sensors.sampling_jitter > 0.0:
             raise ParameterError("loop_inputs: pass the window's jitter when first > 0")
         jitter = JitterStream(scenario).take(count)
+    if jitter_before is None:
+        if first != 0 and jitter.size:
+            raise ParameterError("loop_inputs: pass the window's jitter_before when first > 0")
+        jitter_before = np.zeros(MAX_DELAY_PERIODS)
     if jitter.size:
-        pieces, switch, D = _jitter_schedule(scenario, first, jitter)
+        pieces, switch, D = _jitter_schedule(scenario, first, jitter, jitter_before)
     else:
         pieces, switch = np.zeros((0, 0)), np.zeros(0, dtype=np.int64)
         D = disturbance_table(scenario, first, count)
@@ -455,9 +482,10 @@ def windows(scenario: Scenario, motor_nominal: MotorParams | None = None):
     first = 0
     while first < scenario.n_steps:
         count = min(per_window, scenario.n_steps - first)
+        jitter = jitter_stream.take(count)
         yield loop_inputs(
             scenario, first, count, noise=stream.take(count), imu_noise=imu_stream.take(count),
-            motor_nominal=motor_nominal, jitter=jitter_stream.take(count),
+            motor_nominal=motor_nominal, jitter=jitter, jitter_before=jitter_stream.before,
         )  # fmt: skip
         first += count
 

@@ -23,6 +23,7 @@ from mwip.plant.motor import MotorParams
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import IMUParams, encoder_resolution
 from mwip.sim.profiles import CommandProfile, command_bounds
+from mwip.sim.slots import MAX_DELAY_PERIODS
 
 __all__ = [
     "SensorModel",
@@ -38,7 +39,38 @@ __all__ = [
     "JITTER_CLIP",
     "TILT_ESTIMATORS",
     "SPEED_ESTIMATORS",
+    "MAX_DELAY_PERIODS",
+    "delay_split",
 ]
+
+
+def delay_split(n_delay: int, n_sub: int) -> tuple[int, int]:
+    """Split an actuation delay of ``n_delay`` substeps into ``(periods, rest)``.
+
+    The one rule of the delayed zero-order hold: the torque commanded at sample k acts
+    from t_k + delay until the next one takes effect at t_k+1 + delay. Over the period
+    t_k .. t_k+1 (``n_sub`` substeps) the command of sample ``k - periods - 1`` acts for
+    the first ``rest`` substeps and that of sample ``k - periods`` after the switch
+    (commands before the run's first are zero). ``rest`` is in [1, n_sub] for a delay
+    > 0, so a delay of at most one period has ``periods = 0`` and ``rest = n_delay``,
+    and a whole number of periods ends its period with the later command.
+
+    Parameters
+    ----------
+    n_delay : int
+        The delay in RK4 substeps (>= 0).
+    n_sub : int
+        RK4 substeps per sampling period (>= 1).
+
+    Returns
+    -------
+    tuple of int
+        ``(periods, rest)``, with ``n_delay = periods * n_sub + rest``.
+    """
+    if n_delay <= n_sub:
+        return 0, n_delay
+    periods = (n_delay - 1) // n_sub
+    return periods, n_delay - periods * n_sub
 
 #: Most sampling periods one run may cover (about 580 days at Ts = 5 ms).
 MAX_STEPS = 10**10
@@ -317,8 +349,11 @@ class Scenario:
     name : str
     actuation_delay : float
         Time (s) from sampling to the new torque taking effect (computation, bus, PWM
-        update); the previous torque acts until then. A multiple of ``substep`` in
-        [0, sampling_period]; 0 is the ideal zero-order hold.
+        update, bus, filters); the torques commanded before it act until then, and before
+        the first command takes effect the wheels get none. A multiple of ``substep``
+        in [0, MAX_DELAY_PERIODS x sampling_period] (:data:`MAX_DELAY_PERIODS` = 20:
+        100 ms at Ts = 5 ms); 0 is the ideal zero-order hold. With sampling jitter the
+        delay past its whole periods must keep each switch inside one jittered period.
     command : CommandProfile or None
         Forward-speed and yaw-rate command handed to the controller at every sample
         (:mod:`mwip.sim.profiles`); None (default): no command, the loop hands zeros, and
@@ -400,24 +435,7 @@ class Scenario:
         for name, rule in rules.items():
             object.__setattr__(self, name, real_number("Scenario", name, getattr(self, name),
                                                        **rule))  # fmt: skip
-        delay = self.actuation_delay
-        ok = is_real(delay) and math.isfinite(delay)
-        ok = ok and 0.0 <= delay <= self.sampling_period * (1 + 1e-9)
-        if not ok or abs(delay / self.substep - round(delay / self.substep)) > 1e-6:
-            raise ParameterError(
-                f"Scenario.actuation_delay = {delay!r}: must be a multiple of substep = "
-                f"{self.substep!r} s in [0, sampling_period = {self.sampling_period!r} s]"
-            )
-        object.__setattr__(self, "actuation_delay", float(delay))
-        bound = self.sensors.jitter_bound
-        if 2.0 * bound + self.actuation_delay > self.sampling_period * (1 + 1e-9):
-            raise ParameterError(
-                f"Scenario.sensors.sampling_jitter = {self.sensors.sampling_jitter!r} s "
-                f"({self.sensors.jitter_distribution}): the instants move by up to "
-                f"{bound:.3g} s; 2 x {bound:.3g} s + actuation_delay {self.actuation_delay:g} s "
-                f"must be <= sampling_period = {self.sampling_period!r} s, so that every "
-                "torque takes effect before the next sample"
-            )
+        self._check_delay()
         ratio = self.sampling_period / self.substep
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
             raise ParameterError(
@@ -468,6 +486,40 @@ class Scenario:
     def n_steps(self) -> int:
         """The number of sampling periods in the duration."""
         return int(round(self.duration / self.sampling_period))
+
+    def _check_delay(self) -> None:
+        """Check the actuation delay: substeps, at most MAX_DELAY_PERIODS periods, jitter."""
+        delay, Ts, h = self.actuation_delay, self.sampling_period, self.substep
+        most = MAX_DELAY_PERIODS * Ts
+        ok = is_real(delay) and math.isfinite(delay) and 0.0 <= delay <= most * (1 + 1e-9)
+        if not ok or abs(delay / h - round(delay / h)) > 1e-6:
+            raise ParameterError(
+                f"Scenario.actuation_delay = {delay!r}: must be a multiple of substep = "
+                f"{h!r} s in [0, {MAX_DELAY_PERIODS} x sampling_period = {most:g} s]"
+            )
+        object.__setattr__(self, "actuation_delay", float(delay))
+        bound = self.sensors.jitter_bound
+        if bound == 0.0:
+            return
+        periods, rest = delay_split(self.n_delay_substeps, self.n_substeps)
+        rest_s = rest * h
+        if periods == 0 and 2.0 * bound + delay > Ts * (1 + 1e-9):
+            raise ParameterError(
+                f"Scenario.sensors.sampling_jitter = {self.sensors.sampling_jitter!r} s "
+                f"({self.sensors.jitter_distribution}): the instants move by up to "
+                f"{bound:.3g} s; 2 x {bound:.3g} s + actuation_delay {delay:g} s "
+                f"must be <= sampling_period = {Ts!r} s, so that every "
+                "torque takes effect before the next sample"
+            )
+        if periods > 0 and not 2.0 * bound <= rest_s * (1 + 1e-9) <= (Ts - 2.0 * bound) * (
+            1 + 2e-9
+        ):
+            raise ParameterError(
+                f"Scenario.actuation_delay = {delay!r}: with sampling jitter (instants move "
+                f"by up to {bound:.3g} s) the delay past {periods} x sampling_period, "
+                f"{rest_s:.6g} s, must be in [2 x {bound:.3g} s, sampling_period - 2 x "
+                f"{bound:.3g} s], so that one torque takes effect in each jittered period"
+            )
 
     @property
     def n_substeps(self) -> int:

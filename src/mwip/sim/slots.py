@@ -27,7 +27,7 @@ from mwip.plant.motor import MOTOR_LAYOUT
 from mwip.plant.sensors import IMU_LAYOUT
 
 __all__ = [
-    "layout", "codes",
+    "layout", "codes", "MAX_DELAY_PERIODS",
     "CARRY", "ACT", "SENSE", "AUX", "RAW", "METRICS",
     "CONFIG", "DEVICES", "MEMORY", "RANDOM", "OBSERVATION",
     "AUX_NAMES", "RAW_NAMES", "METRIC_COLUMNS",
@@ -101,6 +101,16 @@ def _define(title: str, prefix: str, slots: dict[str, int]) -> dict[str, int]:
 
 
 # --------------------------------------------------------------------------------------
+#: The longest actuation delay the loop carries, in sampling periods
+#: (``Scenario.actuation_delay <= MAX_DELAY_PERIODS x sampling_period``): 100 ms at the
+#: paper's Ts = 5 ms, past what a balance controller of these robots survives (the
+#: pendulum's unstable pole is about 5 rad/s, so a delay near 1/pole = 0.2 s is
+#: unstabilisable) and past the delays of a slow CAN bus, motor driver or radio link
+#: (10-50 ms). It sizes the ring of pending commands (``K_PENDING``): the carried state
+#: grows by two entries per period of delay, kept only by runs whose delay exceeds one
+#: period.
+MAX_DELAY_PERIODS = 20
+
 # The loop's carried state (``carry``): everything a run needs to continue in a later
 # window (or an environment in its next step).
 
@@ -131,6 +141,10 @@ CARRY = (
     ("n_samples", 1),  # controller samples taken
     ("sum_speed_error_sq", 1),  # sum of (forward speed - v_d)^2 at the sampling instants
     ("sum_yaw_rate_error_sq", 1),  # sum of (alpha_dot - omega_d)^2 there ((rad/s)^2)
+    # The actuator inputs commanded 2, 3, ... MAX_DELAY_PERIODS samples ago (the last one
+    # is ur, ul or dr, dl), right and left in turn: torques (N m) with a torque source,
+    # duties with motors. Kept as far as the delay reaches (mwip.sim._kernels.hold).
+    ("pending", 2 * (MAX_DELAY_PERIODS - 1)),
 )
 _carry = _define("carried state", "K_", layout("K_", CARRY))
 

@@ -156,11 +156,9 @@ function buildSettings(msg) {
   box.querySelectorAll("label").forEach((e) => e.remove());
   const steps = { slope_deg: 0.5, payload_kg: 0.1, tilt_noise_rad: 0.001,
                   gyro_noise_rad_per_s: 0.005, delay_s: msg.substep, torque_limit_Nm: 0.05 };
-  const his = { delay_s: msg.sampling_period };
   for (const [name, r] of Object.entries(msg.ranges)) {
     const lab = document.createElement("label");
-    const hi = his[name] !== undefined ? his[name] : r.hi;
-    lab.innerHTML = `<span>${r.label}</span><br><input type="range" id="set-${name}" min="${r.lo}" max="${hi}" step="${steps[name]}"> <input type="number" id="num-${name}" step="${steps[name]}"> ${r.unit}`;
+    lab.innerHTML = `<span>${r.label}</span><br><input type="range" id="set-${name}" min="${r.lo}" max="${r.hi}" step="${steps[name]}"> <input type="number" id="num-${name}" step="${steps[name]}"> ${r.unit}`;
     box.appendChild(lab);
     const range = lab.querySelector("input[type=range]");
     const num = lab.querySelector("input[type=number]");
