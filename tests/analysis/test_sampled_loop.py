@@ -90,6 +90,25 @@ def test_zero_delay_is_unchanged_and_delay_predicts_simulated_stability(controll
     assert radii[1] < 1.0
 
 
-def test_delay_outside_the_period_is_rejected():
-    with pytest.raises(ValueError, match="actuation_delay = 0.006"):
-        sampled_loop_eigenvalues(RobotParams.reference(), LQR.paper(), actuation_delay=0.006)
+@pytest.mark.parametrize("weight", [400.0, 4000.0])
+def test_a_delay_of_several_periods_predicts_simulated_stability(weight):
+    """Softer gains survive longer delays: the linearised loop with the torques on their
+    way as states says which delays the simulated loop (ideal sensors) survives."""
+    p = RobotParams.reference()
+    controller = LQR.design(R=weight * np.eye(2))
+    radii = []
+    for delay in (0.005, 0.007, 0.012, 0.02, 0.04):
+        eig = sampled_loop_eigenvalues(p, controller, differenced_encoders=False,
+                                       actuation_delay=delay)  # fmt: skip
+        radius = float(np.max(np.abs(eig[np.abs(eig - 1.0) > 1e-9])))
+        radii.append(radius)
+        r = simulate(controller, sensors=SensorModel.ideal(), actuation_delay=delay,
+                     duration=3.0, initial_state=(0, 0.02, 0, 0, 0, 0))  # fmt: skip
+        settled = abs(r.theta[-1]) < 1e-6 and not r.saturated
+        assert settled == (radius < 1.0), (delay, radius, r.theta[-1])
+    assert radii[0] < 1.0 < radii[-1]
+
+
+def test_a_negative_delay_is_rejected():
+    with pytest.raises(ValueError, match="actuation_delay = -0.001"):
+        sampled_loop_eigenvalues(RobotParams.reference(), LQR.paper(), actuation_delay=-0.001)

@@ -372,16 +372,19 @@ def sampled_loop_eigenvalues(
     they are exact. The loop is stable when every eigenvalue is inside the unit circle;
     the wheel-angle and (without yaw feedback) yaw-angle modes sit at exactly 1.
 
-    ``actuation_delay`` (s, in [0, Ts]) is the simulator's: the previous torque acts for
-    that long after each sample, then the new one (the torque held over the period
-    becomes one more state).
+    ``actuation_delay`` (s, >= 0) is the simulator's: the torque computed at sample k acts
+    from t_k + delay until the next one takes effect. A delay ``m Ts + r`` with ``r`` in
+    ``(0, Ts]`` applies over each period the torque of sample k - m - 1 for ``r``, then
+    that of sample k - m (``m = 0``: the previous torque, then the new one); the torques
+    on their way, ``m + 1`` of them, are states of the loop.
 
     Returns the eigenvalues sorted by decreasing magnitude.
     """
     p = params
     Ts = controller.sampling_period
-    tau = real_number("", "actuation_delay", actuation_delay, lo=0.0, hi=Ts, unit="s",
-                      why="at most the sampling period Ts")  # fmt: skip
+    delay = real_number("", "actuation_delay", actuation_delay, lo=0.0, unit="s")
+    m = max(0, math.ceil(delay / Ts * (1.0 - 1e-12)) - 1)  # whole periods before the switch
+    tau = delay - m * Ts  # the rest: the earlier torque's share of the period, in (0, Ts]
     lm = linearize(p)
     # Continuous model on z = [theta, psi, alpha, theta_dot, psi_dot, alpha_dot].
     A = np.zeros((6, 6))
@@ -428,20 +431,27 @@ def sampled_loop_eigenvalues(
         Cz[2, 4] = 1.0
         Cz[4, 5] = 1.0
     K = controller.K
-    # Loop state [z (6), previous encoder angles (2), previous torque (2)].
-    F = np.zeros((10, 10))
-    F[:6, :6] = Ad + Bd @ K @ Cz
-    F[:6, 6:8] = Bd @ K @ Cp
-    F[:6, 8:] = Bprev
+    # Loop state [z (6), previous encoder angles (2), torques of lags 1 .. m + 1 (2 each)].
+    n = 8 + 2 * (m + 1)
+    F = np.zeros((n, n))
+    if m == 0:
+        F[:6, :6] = Ad + Bd @ K @ Cz
+        F[:6, 6:8] = Bd @ K @ Cp
+    else:
+        F[:6, :6] = Ad
+        F[:6, 8 + 2 * (m - 1) : 8 + 2 * m] = Bd  # the torque of lag m after the switch
+    F[:6, n - 2 :] = Bprev  # lag m + 1 before it
     F[6, :6] = Mr
     F[7, :6] = Ml
-    F[8:, :6] = K @ Cz
-    F[8:, 6:8] = K @ Cp
+    F[8:10, :6] = K @ Cz
+    F[8:10, 6:8] = K @ Cp
+    for i in range(m):  # every torque on its way ages by one sample
+        F[10 + 2 * i : 12 + 2 * i, 8 + 2 * i : 10 + 2 * i] = np.eye(2)
     keep = list(range(6))
     if differenced_encoders:
         keep += [6, 7]
-    if tau > 0.0:
-        keep += [8, 9]
+    if delay > 0.0:
+        keep += list(range(8, n))
     eig = np.linalg.eigvals(F[np.ix_(keep, keep)])
     return eig[np.argsort(-np.abs(eig))]
 

@@ -345,7 +345,8 @@ SCENARIO_KEYS: tuple[ScenarioKey, ...] = (
        lo_open=True, about="a run stops as fallen beyond this tilt"),
     _K("protocol", "seed", "seed", "int", "", None, lo=0.0, about="the noise seed"),
     _K("protocol", "actuation_delay", "actuation_delay", "float", "s", lo=0.0,
-       about="from sampling to the new torque; a multiple of substep, at most sampling_period"),
+       about="from sampling to the new torque; a multiple of substep, at most "
+             "20 x sampling_period (MAX_DELAY_PERIODS)"),
     _K("protocol", "robot", "preset", "str", "", None,
        about="a preset of mwip.plant.robots (rotor, gear, motor, IMU, encoder); "
              "the other tables change its values"),

@@ -72,6 +72,7 @@ def delay_split(n_delay: int, n_sub: int) -> tuple[int, int]:
     periods = (n_delay - 1) // n_sub
     return periods, n_delay - periods * n_sub
 
+
 #: Most sampling periods one run may cover (about 580 days at Ts = 5 ms).
 MAX_STEPS = 10**10
 #: Most RK4 substeps one run may take (about ten minutes of computing on one core).

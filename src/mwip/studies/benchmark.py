@@ -52,6 +52,7 @@ from mwip.plant.params import BodyPart, RobotParams, body_from_parts
 from mwip.sim.loop import simulate
 from mwip.sim.metrics import run_metrics
 from mwip.sim.protocol import Protocol, asbuilt_protocol, make_controller, paper_protocol
+from mwip.sim.scenario import MAX_DELAY_PERIODS
 from mwip.studies import montecarlo as mc
 from mwip.studies.reproduce import INCOMPLETE, StudyTable, prepare_out_dir, run_study
 
@@ -131,7 +132,8 @@ class BenchmarkSpec:
         Length of a region-of-attraction run (s).
     delays_ms : sequence of float
         Actuation delays tried (ms), increasing; the loop models delays of whole
-        substeps up to one sampling period (0-5 ms under the paper's protocol).
+        substeps up to :data:`~mwip.sim.scenario.MAX_DELAY_PERIODS` sampling periods
+        (0-100 ms under the paper's protocol).
     noise_multiples : sequence of float
         Multiples of the protocol's tilt and gyro noise tried, increasing.
     payloads_kg : sequence of float
@@ -150,7 +152,7 @@ class BenchmarkSpec:
     roa_tilt_deg: float = 58.0
     roa_rate_deg_s: float = 1500.0
     roa_duration: float = 5.0
-    delays_ms: tuple = (0, 1, 2, 3, 4, 5)
+    delays_ms: tuple = (0, 5, 10, 15, 20, 30, 40, 50, 60, 80, 100)
     noise_multiples: tuple = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
     payloads_kg: tuple = (0, 0.5, 1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20)
     timing_repeats: int = 5
@@ -202,6 +204,7 @@ class BenchmarkSpec:
             20 robots, an 11 x 11 grid, coarser stress grids, 3 timing repeats.
         """
         small: dict[str, Any] = dict(n=20, roa_points=11,
+                     delays_ms=(0, 10, 20, 40, 60, 100),
                      noise_multiples=(1, 4, 16, 64, 256, 1024),
                      payloads_kg=(0, 1, 2, 4, 8, 12, 16),
                      timing_repeats=3)  # fmt: skip
@@ -490,7 +493,7 @@ class Benchmark:
             f"- Stresses on Case 0 (reference robot, {which}'s pushes), designed for the "
             f"unstressed protocol; the largest level survived (no fall) with every lower "
             f"level survived too ('>= top level' when it survives the whole grid; the loop "
-            f"models delays up to one sampling period), on the grids delay "
+            f"models delays up to {MAX_DELAY_PERIODS} sampling periods), on the grids delay "
             f"{list(s.delays_ms)} ms, noise "
             f"{list(s.noise_multiples)} x the paper's tilt and gyro noise, payload "
             f"{list(s.payloads_kg)} kg at {STRESS_PAYLOAD_HEIGHT:g} m above the axle; '-': fell at "
