@@ -17,6 +17,7 @@ from mwip.plant.cases import get_case
 from mwip.sim.loop import simulate
 from mwip.sim.protocol import make_controller, paper_protocol, protocol_from_dict
 from mwip.sim.scenario import SensorModel
+from mwip.sim.slots import K_PENDING, K_UL, K_UR
 
 
 @pytest.mark.parametrize("name", ["dscndo", "lqi"])
@@ -35,6 +36,36 @@ def test_windows_of_any_size_are_the_whole_run(name):
     assert i > 50  # many windows
     np.testing.assert_array_equal(live.state, whole.state[-1])
     np.testing.assert_array_equal(live.result().torque, whole.torque)
+
+
+def test_windows_of_a_long_delay_with_jitter_are_the_whole_run():
+    """The ring of pending commands and the earlier instants carried across windows."""
+    protocol = paper_protocol().replace(duration=1.0, actuation_delay=0.012)
+    protocol = protocol.replace(sensors=SensorModel(sampling_jitter=2e-4))
+    case = get_case("case0")
+    scenario = protocol.scenario(case)
+    whole = simulate(make_controller("lqr", case, protocol), scenario)
+    live = LiveRun(make_controller("lqr", case, protocol), scenario, nominal=case.nominal)
+    while live.step < scenario.n_steps:
+        live.advance(min(7, scenario.n_steps - live.step))
+    np.testing.assert_array_equal(live.result().state, whole.state)
+
+
+def test_the_delay_reaches_twenty_periods_and_may_grow_mid_run():
+    session = Session(controllers=("lqr",))
+    assert session.setting_range("delay_s") == (0.0, 20 * session.protocol.sampling_period)
+    session.handle({"type": "set", "name": "delay_s", "value": 0.1})
+    assert session.scenario().actuation_delay == 0.1
+    run = LiveRun(make_controller("lqr", get_case("case0"), paper_protocol()),
+                  paper_protocol().scenario(get_case("case0")))  # fmt: skip
+    run.advance(30)
+    last = run.carry[K_UR : K_UL + 1].copy()
+    assert np.all(last != 0.0)
+    run.set_scenario(run.scenario.replace(actuation_delay=0.012))
+    # The commands the longer delay reads and nobody kept repeat the last one.
+    np.testing.assert_array_equal(run.carry[K_PENDING : K_PENDING + 4], np.tile(last, 2))
+    run.advance(30)
+    assert run.running
 
 
 def _replay(text, name):
@@ -112,6 +143,11 @@ def test_a_gain_change_applies_at_the_next_sample():
         ({"type": "gain", "robot": 0, "key": "k11_per_s", "value": -1}, r"app.k11_per_s = -1"),
         ({"type": "gain", "robot": 3, "key": "k11_per_s", "value": 1}, r"app.robot = 3"),
         ({"type": "set", "name": "delay_s", "value": 0.0015}, r"actuation_delay = 0.0015"),
+        (
+            {"type": "set", "name": "delay_s", "value": 0.2},
+            r"app.delay_s = 0.2: must lie in "
+            r"\[0, 0.1\] s",
+        ),
         ({"type": "controllers", "names": ["os:system"]}, r"controller = 'os:system'"),
         ({"type": "clock", "speed": 3.0}, r"app.speed = 3"),
         ({"type": "nope"}, r"message type = 'nope'"),

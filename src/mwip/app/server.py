@@ -132,8 +132,9 @@ def _hello(session: Session) -> dict:
         "gains": [r.gains.as_dict().get(r.name, {}) for r in session.robots],
         "settings": session.settings,
         "ranges": {
-            k: dict(zip(("label", "unit", "lo", "hi"), (*v[:2], *session.setting_range(k))))
+            k: {"label": v[0], "unit": v[1], "lo": lo, "hi": hi}
             for k, v in SETTINGS.items()
+            for lo, hi in [session.setting_range(k)]
         },
         "speeds": list(SPEEDS),
         "sampling_period": p.sampling_period,
