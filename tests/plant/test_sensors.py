@@ -137,13 +137,14 @@ def test_actuation_delay_holds_the_previous_torque_for_its_substeps():
     assert np.max(np.abs(undelayed.state[:, 1] - r.state[:, 1])) > 1e-4
 
 
-def test_actuation_delay_must_be_a_multiple_of_the_substep_within_a_period():
+def test_actuation_delay_must_be_a_multiple_of_the_substep_within_twenty_periods():
     from mwip.sim.scenario import Scenario
 
-    for bad in (-0.001, 0.0015, 0.006, math.nan, True):
+    for bad in (-0.001, 0.0015, 0.101, math.nan, True):
         with pytest.raises(ValueError, match="Scenario.actuation_delay"):
             Scenario(actuation_delay=bad)
     assert Scenario(actuation_delay=0.005).n_delay_substeps == 5
+    assert Scenario(actuation_delay=0.006).n_delay_substeps == 6
 
 
 def test_a_full_period_of_delay_is_survived_by_dscndo():

@@ -492,7 +492,8 @@ class Scenario:
         """Check the actuation delay: substeps, at most MAX_DELAY_PERIODS periods, jitter."""
         delay, Ts, h = self.actuation_delay, self.sampling_period, self.substep
         most = MAX_DELAY_PERIODS * Ts
-        ok = is_real(delay) and math.isfinite(delay) and 0.0 <= delay <= most * (1 + 1e-9)
+        ok = is_real(delay) and math.isfinite(delay)
+        ok = ok and 0.0 <= delay <= most * (1 + 1e-9)
         if not ok or abs(delay / h - round(delay / h)) > 1e-6:
             raise ParameterError(
                 f"Scenario.actuation_delay = {delay!r}: must be a multiple of substep = "
