@@ -41,7 +41,8 @@ from mwip.control._classic import (
 from mwip.control._config import check_sampling_period, check_torque_limit
 from mwip.plant.params import RobotParams
 
-__all__ = ["design_adrc", "adrc_step", "adrc_reset", "ndo_equivalent", "ADRC_KEYS"]
+__all__ = ["design_adrc", "adrc_step", "adrc_reset", "ndo_equivalent", "ADRC_KEYS",
+           "ADRC_SEARCHED"]  # fmt: skip
 
 #: Scenario-file keys of ``[controller.adrc]``.
 ADRC_KEYS = {
@@ -49,6 +50,8 @@ ADRC_KEYS = {
     "yaw_controller_bandwidth_rad_per_s": POSITIVE,
     "yaw_observer_bandwidth_rad_per_s": POSITIVE,
 }  # fmt: skip
+#: The keys ``mwip tune`` searches: the four bandwidths.
+ADRC_SEARCHED = tuple(ADRC_KEYS)
 
 # Per channel: kp, kd, b0, Phi_o (2x2), Gamma_o (2x2: columns u, w). Tilt from 1, yaw from 12.
 P_LIMIT, P_TILT, P_YAW, P_CHANNEL = 0, 1, 12, 11

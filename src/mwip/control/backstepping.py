@@ -32,11 +32,14 @@ from mwip.control.dsc import DSCGains
 from mwip.plant._kernels import I_GB, I_IBL, I_M11, I_M12, I_M12C, I_M22
 from mwip.plant.params import RobotParams
 
-__all__ = ["design_backstepping", "backstepping_step", "virtual_rates", "BACKSTEPPING_KEYS"]
+__all__ = ["design_backstepping", "backstepping_step", "virtual_rates", "BACKSTEPPING_KEYS",
+           "BACKSTEPPING_SEARCHED"]  # fmt: skip
 
 #: Scenario-file keys of ``[controller.backstepping]``: DSC's surface gains (1/s).
 BACKSTEPPING_KEYS = {"k11_per_s": POSITIVE, "k12_per_s": POSITIVE, "k21_per_s": POSITIVE,
                      "k22_per_s": POSITIVE}  # fmt: skip
+#: The keys ``mwip tune`` searches: the four surface gains.
+BACKSTEPPING_SEARCHED = tuple(BACKSTEPPING_KEYS)
 
 
 @njit(cache=True)

@@ -57,7 +57,8 @@ from mwip.errors import ParameterError
 __all__ = ["DSCSettings", "LQRSettings", "ClassicSettings", "CLASSIC_KEYS",
            "ControllerGains", "gains_from_dict",
            "settings_from_dict", "parse_gain", "apply_gains", "controller_gains", "DSC_KEYS",
-           "LQR_KEYS", "TUNABLE"]  # fmt: skip
+           "LQR_KEYS", "TUNABLE", "SEARCHED_KEYS", "DSC_SEARCHED", "DSCNDO_SEARCHED",
+           "LQR_SEARCHED"]  # fmt: skip
 
 #: Scenario-file keys of the DSC settings and the DSCGains field each sets.
 DSC_KEYS = {
@@ -65,25 +66,41 @@ DSC_KEYS = {
     "T11_s": "T11", "T12_s": "T12",
 }  # fmt: skip
 LQR_KEYS = ("Q", "R", "K")
+#: The keys ``mwip tune`` searches for DSC: the six gains (X^-1 has no effect without the
+#: NDO and is kept).
+DSC_SEARCHED = tuple(DSC_KEYS)
+#: ... for DSCNDO: the six gains and the scalar of X^-1 = x I3.
+DSCNDO_SEARCHED = (*DSC_KEYS, "x_inv")
+#: ... for the designed LQR: the diagonals of its weights Q and R (the Riccati equation
+#: then sets the gain; the gain K is never searched).
+LQR_SEARCHED = ("Q", "R")
 
 
-def _classic_keys() -> dict[str, dict[str, str]]:
-    from mwip.control.adrc import ADRC_KEYS
-    from mwip.control.backstepping import BACKSTEPPING_KEYS
-    from mwip.control.lqg import LQG_KEYS
-    from mwip.control.mpc import MPC_KEYS
-    from mwip.control.pid import PID_KEYS
-    from mwip.control.poleplace import POLEPLACE_KEYS
-    from mwip.control.smc import SMC_KEYS
+def _classic_keys() -> tuple[dict[str, dict[str, str]], dict[str, tuple[str, ...]]]:
+    from mwip.control import adrc, backstepping, lqg, mpc, pid, poleplace, smc
 
-    return {"pid": PID_KEYS, "poleplace": POLEPLACE_KEYS, "lqg": LQG_KEYS, "smc": SMC_KEYS,
-            "adrc": ADRC_KEYS, "mpc": MPC_KEYS, "backstepping": BACKSTEPPING_KEYS}  # fmt: skip
+    keys = {"pid": pid.PID_KEYS, "poleplace": poleplace.POLEPLACE_KEYS, "lqg": lqg.LQG_KEYS,
+            "smc": smc.SMC_KEYS, "adrc": adrc.ADRC_KEYS, "mpc": mpc.MPC_KEYS,
+            "backstepping": backstepping.BACKSTEPPING_KEYS}  # fmt: skip
+    searched = {"pid": pid.PID_SEARCHED, "poleplace": poleplace.POLEPLACE_SEARCHED,
+                "lqg": lqg.LQG_SEARCHED, "smc": smc.SMC_SEARCHED, "adrc": adrc.ADRC_SEARCHED,
+                "mpc": mpc.MPC_SEARCHED,
+                "backstepping": backstepping.BACKSTEPPING_SEARCHED}  # fmt: skip
+    return keys, searched
 
 
+_CLASSIC_KEYS, _CLASSIC_SEARCHED = _classic_keys()
 #: Scenario-file keys of each classic controller and the kind of value each takes.
-CLASSIC_KEYS = _classic_keys()
+CLASSIC_KEYS = _CLASSIC_KEYS
 #: The controllers whose gains can be set.
 TUNABLE = ("dsc", "dscndo", "lqr") + tuple(CLASSIC_KEYS)
+#: The scenario-file keys ``mwip tune`` searches, per controller of :data:`TUNABLE`, each
+#: declared beside the controller's keys (``PID_SEARCHED`` next to ``PID_KEYS``, ...): a
+#: positive number is one coordinate, a weight (Q, R) its diagonal; design values
+#: (bandwidths, weights) rather than raw gains where the controller has them.
+SEARCHED_KEYS: dict[str, tuple[str, ...]] = {
+    "dsc": DSC_SEARCHED, "dscndo": DSCNDO_SEARCHED, "lqr": LQR_SEARCHED, **_CLASSIC_SEARCHED,
+}  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -32,15 +32,19 @@ from numba import njit
 from mwip._validate import real_number, whole_number
 from mwip.control._classic import DIAG2, DIAG4, POSITIVE, ClassicController, zoh
 from mwip.control._config import check_sampling_period, check_torque_limit
-from mwip.control.lqr import linearize, lqr_gain
+from mwip.control.lqr import linearize, lqr_gain, weight_matrix
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import encoder_resolution
 
-__all__ = ["MeasurementNoise", "design_lqg", "lqg_step", "lqg_reset", "LQG_KEYS"]
+__all__ = ["MeasurementNoise", "design_lqg", "lqg_step", "lqg_reset", "LQG_KEYS",
+           "LQG_SEARCHED"]  # fmt: skip
 
 #: Scenario-file keys of ``[controller.lqg]``: the LQR weights and the process noise.
 LQG_KEYS = {"Q": DIAG4, "R": DIAG2, "process_noise_Nm": POSITIVE}
+#: The keys ``mwip tune`` searches: the diagonals of Q and R and the process noise (the
+#: Riccati equations then set the gains).
+LQG_SEARCHED = ("Q", "R", "process_noise_Nm")
 
 # Where x = [theta, psi_dot, theta_dot, alpha_dot] sits in y.
 _Y_OF_X = (0, 2, 1, 4)
@@ -256,7 +260,9 @@ def design_lqg(nominal: RobotParams | None = None, *, sampling_period: float = 0
     params[P_M : P_M + 16] = Mk.ravel()
     params[P_PHI : P_PHI + 16] = Phi.ravel()
     params[P_GAM : P_GAM + 8] = Gam.ravel()
-    design = {"K": K.tolist(), "kalman_gain": Mk.tolist(), "process_noise_Nm": sigma_d,
+    design = {"Q": weight_matrix(5.0 if Q is None else Q, "Q", "lqg").tolist(),
+              "R": weight_matrix(25.0 if R is None else R, "R", "lqg").tolist(),
+              "K": K.tolist(), "kalman_gain": Mk.tolist(), "process_noise_Nm": sigma_d,
               "measurement_covariance": Rv.tolist()}  # fmt: skip
     return ClassicController(lqg_step, params, memory_size=8, reset=lqg_reset,
                              sampling_period=Ts, torque_limit=limit, name=name, design=design,

@@ -267,6 +267,9 @@ class LQR(StateFeedback):
 
     #: The (2, 4) gain of ``u = +K x`` on :data:`LQR_STATE_NAMES`.
     gain: np.ndarray
+    #: The weights it was designed with, ``{"Q": 4x4, "R": 2x2}`` as nested lists
+    #: (:meth:`design`); empty for a gain given as such.
+    weights: dict
 
     def __init__(
         self,
@@ -296,6 +299,7 @@ class LQR(StateFeedback):
         Ky[:, list(_Y_INDEX)] = K
         super().__init__(Ky, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
         object.__setattr__(self, "gain", K.copy())
+        object.__setattr__(self, "weights", {})
 
     @classmethod
     def paper(
@@ -353,7 +357,11 @@ class LQR(StateFeedback):
         Q = None if Q is None else weight_matrix(Q, "Q", "LQR.design")
         R = None if R is None else weight_matrix(R, "R", "LQR.design")
         K = lqr_gain(model, Q, R, sampling_period=sampling_period if discrete else None)
-        return cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
+        lqr = cls(K, sampling_period=sampling_period, torque_limit=torque_limit, name=name)
+        weights = {"Q": (5.0 * np.eye(4) if Q is None else Q).tolist(),
+                   "R": (25.0 * np.eye(2) if R is None else R).tolist()}  # fmt: skip
+        object.__setattr__(lqr, "weights", weights)
+        return lqr
 
 
 def sampled_loop_eigenvalues(

@@ -52,11 +52,14 @@ from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
 __all__ = ["design_mpc", "mpc_step", "condensed_qp", "solve_reference", "memory_size",
-           "MPC_KEYS"]  # fmt: skip
+           "MPC_KEYS", "MPC_SEARCHED"]  # fmt: skip
 
 #: Scenario-file keys of ``[controller.mpc]``.
 MPC_KEYS = {"horizon": WHOLE, "Q": DIAG4, "R": DIAG2, "max_iterations": WHOLE,
             "tolerance_Nm": POSITIVE}  # fmt: skip
+#: The keys ``mwip tune`` searches: the diagonals of Q and R; the horizon and the solver's
+#: iterations are whole numbers and its tolerance is not a design value, so they are kept.
+MPC_SEARCHED = ("Q", "R")
 
 # Parameters: limit, n = 2N, max iterations, 1/L, tolerance, polish period, then K_U
 # (n x 4), H (n x n), F (n x 4), row-major.

@@ -40,7 +40,7 @@ from mwip.control._config import check_sampling_period, check_torque_limit
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
-__all__ = ["design_pid", "pid_step", "forward_loop", "PID_KEYS"]
+__all__ = ["design_pid", "pid_step", "forward_loop", "PID_KEYS", "PID_SEARCHED"]
 
 #: Scenario-file keys of ``[controller.pid]``: the design's bandwidths, or the gains.
 PID_KEYS = {
@@ -49,6 +49,9 @@ PID_KEYS = {
     "kp_speed_s": POSITIVE, "ki_speed": POSITIVE,
     "kp_yaw_Nm_per_rad": POSITIVE, "kd_yaw_Nm_s_per_rad": POSITIVE,
 }  # fmt: skip
+#: The keys ``mwip tune`` searches: the design's two bandwidths (the design rule then sets
+#: the seven gains), not the gains themselves.
+PID_SEARCHED = ("tilt_bandwidth_rad_per_s", "yaw_bandwidth_rad_per_s")
 
 # Parameter slots.
 P_LIMIT, P_TS, P_KP, P_KI, P_KD, P_KPV, P_KIV, P_KPA, P_KDA, P_TT, P_AW = range(11)

@@ -37,10 +37,12 @@ from mwip.control._config import check_sampling_period
 from mwip.control.base import StateFeedback
 from mwip.plant.params import RobotParams
 
-__all__ = ["PolePlacement", "design_pole_placement", "POLEPLACE_KEYS"]
+__all__ = ["PolePlacement", "design_pole_placement", "POLEPLACE_KEYS", "POLEPLACE_SEARCHED"]
 
 #: Scenario-file keys of ``[controller.poleplace]``.
 POLEPLACE_KEYS = {"unstable_pole_multiple": POSITIVE, "yaw_bandwidth_rad_per_s": POSITIVE}
+#: The keys ``mwip tune`` searches: both (the poles, not the gains).
+POLEPLACE_SEARCHED = ("unstable_pole_multiple", "yaw_bandwidth_rad_per_s")
 
 
 class PolePlacement(StateFeedback):

@@ -37,7 +37,7 @@ from mwip.control._classic import (
 from mwip.control._config import check_sampling_period, check_torque_limit
 from mwip.plant.params import RobotParams
 
-__all__ = ["design_smc", "smc_step", "sliding_surface", "SMC_KEYS"]
+__all__ = ["design_smc", "smc_step", "sliding_surface", "SMC_KEYS", "SMC_SEARCHED"]
 
 #: Scenario-file keys of ``[controller.smc]``.
 SMC_KEYS = {
@@ -45,6 +45,9 @@ SMC_KEYS = {
     "reaching_rate_per_s": POSITIVE, "switching_torque_Nm": POSITIVE,
     "boundary_layer_Nm_s": POSITIVE,
 }  # fmt: skip
+#: The keys ``mwip tune`` searches: every one (the sliding rates, the reaching rate, the
+#: switching torque and the boundary layer).
+SMC_SEARCHED = tuple(SMC_KEYS)
 
 # Parameters: limit, S_f (3), S_f A_f (3), S_y (2), S_y A_y (2), eta, phi (forward),
 # eta, phi (yaw). x_f = y[0], y[1], y[2]; x_y = y[3], y[4].

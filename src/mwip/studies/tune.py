@@ -1,11 +1,24 @@
 """Tuning a controller's gains over a Monte Carlo population (``mwip tune``).
 
+Every controller with settable gains (:data:`mwip.control.gains.TUNABLE`) can be tuned.
 The search runs :func:`scipy.optimize.minimize` (Nelder-Mead, deterministic) over the
-logarithms of the DSC/DSCNDO gains ``k11, k12, k21, k22`` (1/s), ``T11, T12`` (s) and, for
-DSCNDO, the scalar of ``X^-1 = x I3``, so every candidate is positive. Each candidate is
-run on every robot of a TRAINING population (:func:`mwip.studies.montecarlo.run`: ``n`` robots
-drawn with seed ``seed``, the same robots for every candidate), and scored by the stated
-objective
+logarithms of the values the controller declares as its search space
+(:data:`mwip.control.gains.SEARCHED_KEYS`, each declared beside the controller's
+scenario-file keys), so every candidate is positive: for DSC/DSCNDO the gains ``k11, k12,
+k21, k22`` (1/s), ``T11, T12`` (s) and, for DSCNDO, the scalar of ``X^-1 = x I3``; for the
+others their design values (bandwidths, pole multiples, the diagonals of the weights Q
+and R, ...; the design rule then sets the gains), never a whole number (an MPC horizon).
+The other keys of the starting settings are kept as they are.
+
+The start is ``start``'s settings, else the protocol's (``[controller.NAME]``): for
+DSC/DSCNDO those gains (the paper's by default), for the others the values of the
+automatic design made with those settings, read from the designed controller (its
+``design`` dict; the LQR's ``weights``), so that the first candidate is that design
+exactly. Each candidate is built as every study builds a controller
+(:func:`mwip.sim.protocol.make_controller` under the protocol with the candidate's
+settings), run on every robot of a TRAINING population
+(:func:`mwip.studies.montecarlo.run`: ``n`` robots drawn with seed ``seed``, the same
+robots for every candidate), and scored by the stated objective
 
     J = w_tilt * mean RMS tilt (deg) + w_drift * mean distance (m)
         + w_torque * mean RMS torque (N m)
@@ -17,9 +30,14 @@ and later failures), and such a candidate can never be
 reported as the best (:func:`best_evaluation`). If no candidate is fall-free, the result
 says so and reports no best.
 
+A candidate whose design fails (the design rule raises: an unstable sampled loop, a
+Riccati equation without solution) is infeasible, as if every run fell.
+
 The result is then checked on a HELD-OUT population (``n_holdout`` robots drawn with seed
 ``seed + 1``, none of them seen by the search): the objective and the failures of the best
-gains against the paper's (``k = 35 1/s``, ``T = 0.015 s``, ``X^-1 = 0.0345``).
+gains against a reference, for DSC/DSCNDO the paper's gains (``k = 35 1/s``,
+``T = 0.015 s``, ``X^-1 = 0.0345``), for the others their automatic design (no
+settings); the summary names which.
 
 With ``out`` every evaluation is appended to ``evaluations.jsonl`` as it finishes; with
 ``resume`` those are read back and reused, so an interrupted search replays (the optimiser
@@ -38,7 +56,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,25 +64,36 @@ import numpy as np
 
 from mwip._files import mark_complete, mark_incomplete, write_file
 from mwip._validate import real_number, whole_number
-from mwip.control import DSC, DSCNDO, PAPER_X_INV, DSCGains
-from mwip.control.gains import ControllerGains, DSCSettings
+from mwip.control import PAPER_X_INV, DSCGains
+from mwip.control.gains import (
+    SEARCHED_KEYS,
+    TUNABLE,
+    ControllerGains,
+    DSCSettings,
+    settings_from_dict,
+)
 from mwip.errors import ParameterError
-from mwip.sim.protocol import Protocol, paper_protocol
+from mwip.sim.protocol import Protocol, make_controller, paper_protocol
 from mwip.studies._resume import check_continues, holds_a_study
 from mwip.studies.montecarlo.draws import DRAW_RANGES, PAYLOAD_HEIGHT, PAYLOAD_MASS
 from mwip.studies.montecarlo.spec import ADDED_KEYS
 
-__all__ = ["Objective", "TuneSpec", "TuneResult", "Evaluation", "tune", "best_evaluation",
-           "stored_arguments", "PENALTY", "TUNABLE_CONTROLLERS", "RESUME_OPTIONS"]  # fmt: skip
+__all__ = ["Objective", "TuneSpec", "TuneResult", "Evaluation", "Search", "tune", "search",
+           "best_evaluation", "search_space", "stored_arguments", "PENALTY",
+           "TUNABLE_CONTROLLERS", "PAPER_REFERENCE", "RESUME_OPTIONS", "candidate_protocol",
+           "reference_settings"]  # fmt: skip
 
 PENALTY = 1.0e6
-TUNABLE_CONTROLLERS = ("dsc", "dscndo")
-_NAMES = ("k11", "k12", "k21", "k22", "T11", "T12")
+#: The controllers ``mwip tune`` tunes: every one with settable gains.
+TUNABLE_CONTROLLERS = TUNABLE
+#: The controllers whose held-out reference is the paper's gains (the others': their
+#: automatic design).
+PAPER_REFERENCE = ("dsc", "dscndo")
 #: The ``mwip tune`` option of each key of ``tune.json``'s arguments, named when a resume
 #: is refused.
 RESUME_OPTIONS = {"controller": "--controller", "objective": "--objective", "n": "--n",
                   "n_holdout": "--holdout", "seed": "--seed", "protocol": "--scenario",
-                  "gains": "--scenario", "start": "--start", "max_evals": "--evals",
+                  "gains": "--scenario/--gain", "start": "--start", "max_evals": "--evals",
                   "design_limits": "--design-limits",
                   **{r.key: r.option for r in DRAW_RANGES}}  # fmt: skip
 
@@ -173,8 +202,8 @@ class TuneResult:
 
     Parameters
     ----------
-    controller : {"dsc", "dscndo"}
-        The controller tuned.
+    controller : str
+        The controller tuned (one of :data:`TUNABLE_CONTROLLERS`).
     objective : Objective
         The weights of J.
     start : Evaluation
@@ -186,7 +215,9 @@ class TuneResult:
     holdout_best : Evaluation or None
         The best gains on the held-out population (None without a best).
     holdout_paper : Evaluation
-        The paper's gains on the held-out population.
+        The reference on the held-out population: the paper's gains for DSC/DSCNDO
+        (:data:`PAPER_REFERENCE`), the automatic design for the others
+        (:attr:`reference`).
     holdout_runs : int
         Robots of the held-out population.
     """
@@ -201,8 +232,13 @@ class TuneResult:
     holdout_runs: int
 
     @property
+    def reference(self) -> str:
+        """What the held-out reference is: ``"paper's gains"`` or ``"automatic design"``."""
+        return "paper's gains" if self.controller in PAPER_REFERENCE else "automatic design"
+
+    @property
     def improvement(self) -> float:
-        """Relative held-out improvement of the best over the paper's gains (J)."""
+        """Relative held-out improvement of the best over the reference (J)."""
         if self.holdout_best is None or not self.holdout_best.feasible:
             return math.nan
         if not self.holdout_paper.feasible:
@@ -213,7 +249,8 @@ class TuneResult:
         """Return the best gains as the tuned controller's settings (None without a best)."""
         if self.best is None:
             return None
-        settings: dict[str, Any] = {self.controller: _settings(self.best.settings)}
+        settings: dict[str, Any] = {self.controller: _settings(self.controller,
+                                                               self.best.settings)}
         return ControllerGains(**settings)
 
     def to_text(self) -> str:
@@ -225,17 +262,17 @@ class TuneResult:
             lines.append(f"  no fall-free gains in {self.evaluations} evaluations; no best")
         else:
             lines.append(f"  best   J = {_j(self.best)} after {self.evaluations} evaluations: "
-                         + ", ".join(f"{k} = {v:.4g}" for k, v in self.best.settings.items()
-                                     if not isinstance(v, list)))  # fmt: skip
+                         + ", ".join(_value_text(k, v) for k, v in self.best.settings.items()))
         hp = self.holdout_paper
-        lines.append(f"  held-out ({self.holdout_runs} robots not used by the search): paper's "
-                     f"gains J = {_j(hp)} ({hp.failed} failed)")  # fmt: skip
+        lines.append(f"  held-out ({self.holdout_runs} robots not used by the search): "
+                     f"{self.reference} J = {_j(hp)} ({hp.failed} failed)")  # fmt: skip
         if self.holdout_best is not None:
             hb = self.holdout_best
             imp = self.improvement
             imp_text = f"{100 * imp:+.1f}% better" if math.isfinite(imp) else "not comparable"
+            whose = "the paper's" if self.controller in PAPER_REFERENCE else "the automatic design"
             lines.append(f"  held-out: best gains J = {_j(hb)} ({hb.failed} failed): {imp_text}"
-                         " than the paper's")  # fmt: skip
+                         f" than {whose}")  # fmt: skip
         return "\n".join(lines) + "\n"
 
 
@@ -243,23 +280,115 @@ def _j(e: Evaluation) -> str:
     return f"{e.J:.4g}" if e.feasible else "infeasible"
 
 
-def _settings(values: dict) -> DSCSettings:
-    from mwip.control.gains import settings_from_dict as parse
+def _value_text(key: str, value) -> str:
+    """``key = value`` of a summary line; a weight as its diagonal (off-diagonals left out)."""
+    if isinstance(value, list):
+        diag = [row[i] for i, row in enumerate(value)] if value and isinstance(value[0], list) \
+            else value  # fmt: skip
+        return f"{key} = diag(" + ", ".join(f"{v:.4g}" for v in diag) + ")"
+    return f"{key} = {value:.4g}"
 
-    return parse("dscndo", values, "tune")
+
+def _settings(controller: str, values: dict):
+    """The settings object of ``controller`` for scenario-file ``values`` (validated)."""
+    # DSC's candidates are read as DSCNDO's (the same keys), as they always were.
+    name = "dscndo" if controller in PAPER_REFERENCE else controller
+    return settings_from_dict(name, values, "tune")
 
 
-def _vector_to_settings(v: np.ndarray, ndo: bool, x_fixed: float) -> dict:
+def search_space(controller: str, start: dict) -> tuple[str, ...]:
+    """Return the coordinates of the search of ``controller`` from ``start``.
+
+    Parameters
+    ----------
+    controller : str
+        One of :data:`TUNABLE_CONTROLLERS`.
+    start : dict
+        The starting settings (scenario-file keys and values, a weight as its matrix).
+
+    Returns
+    -------
+    tuple of str
+        One name per coordinate, in the order of the search vector: each key of
+        :data:`mwip.control.gains.SEARCHED_KEYS` ``[controller]``, a weight's diagonal
+        entries as ``Q[0]``, ``Q[1]``, ...
+    """
+    out: list[str] = []
+    for key in SEARCHED_KEYS[controller]:
+        value = start[key]
+        out += [f"{key}[{i}]" for i in range(len(value))] if isinstance(value, list) else [key]
+    return tuple(out)
+
+
+def _to_vector(controller: str, values: dict) -> np.ndarray:
+    """The search vector of ``values``: the logarithms of the searched entries."""
+    entries: list[float] = []
+    for key in SEARCHED_KEYS[controller]:
+        v = values[key]
+        entries += [row[i] for i, row in enumerate(v)] if isinstance(v, list) else [v]
+    bad = [e for e in entries if not e > 0.0]
+    if bad:
+        raise ParameterError(f"tune {controller}: the start has a searched value <= 0 "
+                             f"({bad[0]!r}); the search is over logarithms, so each of "
+                             f"{', '.join(SEARCHED_KEYS[controller])} (a weight's diagonal) "
+                             "must be > 0")  # fmt: skip
+    return np.log(np.array(entries, dtype=np.float64))
+
+
+def _to_values(controller: str, v: np.ndarray, start: dict) -> dict:
+    """The settings of search vector ``v``: ``start`` with the searched entries exp(v)."""
     e = np.exp(v)
-    gains = dict(zip(("k11_per_s", "k12_per_s", "k21_per_s", "k22_per_s", "T11_s", "T12_s"),
-                     map(float, e[:6]), strict=True))  # fmt: skip
-    gains["x_inv"] = float(e[6]) if ndo else x_fixed
-    return gains
+    out = dict(start)
+    i = 0
+    for key in SEARCHED_KEYS[controller]:
+        s = start[key]
+        if isinstance(s, list):
+            m = [list(map(float, row)) for row in s]
+            for j in range(len(m)):
+                m[j][j] = float(e[i + j])
+            out[key] = m
+            i += len(m)
+        else:
+            out[key] = float(e[i])
+            i += 1
+    return out
 
 
-def _settings_to_vector(s: DSCSettings, ndo: bool) -> np.ndarray:
-    v = [*s.gains.as_tuple()] + ([min(s.x_inv)] if ndo else [])
-    return np.log(np.array(v, dtype=np.float64))
+def _start_values(spec: TuneSpec, case) -> dict:
+    """The first candidate's settings (the module docstring's start), JSON-ready.
+
+    DSC/DSCNDO: the start's gains and ``x_inv`` (one value, the smallest diagonal entry),
+    taken through the search's log and exp as every candidate is. The others: the start's
+    settings with each searched key set to the value of the design they make, read from
+    the designed controller, so the first candidate is that design exactly.
+    """
+    controller = spec.controller
+    s0 = spec.start_settings
+    if controller in PAPER_REFERENCE:
+        table = {**s0.as_dict(), "x_inv": min(s0.x_inv)}
+        return _to_values(controller, _to_vector(controller, table), table)
+    if controller == "lqr" and s0.K is not None:
+        raise ParameterError("tune lqr: the start gives the gain K; the search is over the "
+                             "weights Q and R, so give those (or none: Q = 5 I4, R = 25 I2)")
+    protocol = spec.protocol.replace(controllers=replace(spec.protocol.controllers,
+                                                         **{controller: s0}))  # fmt: skip
+    designed = _designed_values(make_controller(controller, case, protocol))
+    table = dict(s0.as_dict())
+    for key in SEARCHED_KEYS[controller]:
+        value = designed[key]
+        table[key] = [list(map(float, r)) for r in value] if isinstance(value, list) \
+            else float(value)  # fmt: skip
+    return table
+
+
+def _designed_values(controller) -> dict:
+    """The design values a built controller records (a motor drive's: its controller's)."""
+    from mwip.control.motor_drive import VoltageDrive
+
+    if isinstance(controller, VoltageDrive):
+        controller = controller.controller
+    weights = getattr(controller, "weights", None)
+    return dict(weights) if weights else dict(getattr(controller, "design", {}))
 
 
 @dataclass(frozen=True)
@@ -268,7 +397,8 @@ class TuneSpec:
 
     Parameters
     ----------
-    controller : {"dsc", "dscndo"}
+    controller : str
+        One of :data:`TUNABLE_CONTROLLERS` (default ``"dscndo"``).
     objective : Objective
         Weights; default RMS tilt alone.
     n, n_holdout : int
@@ -283,13 +413,15 @@ class TuneSpec:
     protocol : Protocol
         Default the paper's; its ``[robot]`` is the base robot, its gains the start.
     start : ControllerGains
-        Starting gains (default: the protocol's, else the paper's).
+        Starting settings (default: the protocol's, else the controller's defaults: the
+        paper's gains, an automatic design).
     max_evals : int
         Candidates evaluated (each one run on the ``n`` training robots).
     design_limits : bool
         Also require what :mod:`mwip.analysis.design` checks on the gains: Theorem 1's gamma > 0 and
         every rate x Ts <= :data:`mwip.analysis.design.RATE_TS_MAX` (DSC rates; the NDO's for
-        DSCNDO). A candidate outside is infeasible without being simulated.
+        DSCNDO). A candidate outside is infeasible without being simulated. DSC and
+        DSCNDO only (the checks are of their theorem); refused for the others.
     """
 
     controller: str = "dscndo"
@@ -310,6 +442,10 @@ class TuneSpec:
         if self.controller not in TUNABLE_CONTROLLERS:
             raise ParameterError(f"controller = {self.controller!r}: tune supports "
                                  f"{', '.join(TUNABLE_CONTROLLERS)}")  # fmt: skip
+        if self.design_limits and self.controller not in PAPER_REFERENCE:
+            raise ParameterError(f"design_limits (--design-limits): checks Theorem 1 and the "
+                                 f"rate limits of DSC/DSCNDO's gains; {self.controller} has "
+                                 "none of them")  # fmt: skip
         checked = {
             "objective": self.objective or Objective(),
             "n": whole_number("tune", "n", self.n, minimum=1),
@@ -350,9 +486,16 @@ class TuneSpec:
                               **ranges)  # fmt: skip
 
     @property
-    def start_settings(self) -> DSCSettings:
-        """The search's starting gains: ``start``'s, else the protocol's, else the paper's."""
-        return (self.start or self.protocol.controllers).get(self.controller) or DSCSettings()
+    def start_settings(self):
+        """The search's starting settings: ``start``'s, else the protocol's, else the defaults.
+
+        A :class:`~mwip.control.gains.DSCSettings` (the paper's by default),
+        :class:`~mwip.control.gains.LQRSettings` or
+        :class:`~mwip.control.gains.ClassicSettings` (no values by default: the automatic
+        design).
+        """
+        given = (self.start or self.protocol.controllers).get(self.controller)
+        return given or settings_from_dict(self.controller, {}, f"controller.{self.controller}")
 
     def identity(self) -> dict:
         """Return the arguments that ``tune.json`` stores (JSON-ready; checked on resume).
@@ -368,15 +511,38 @@ class TuneSpec:
                 "design_limits": self.design_limits}  # fmt: skip
 
 
-def _evaluate(spec: TuneSpec, settings: dict, case_nominal, seed: int, n: int,
+def candidate_protocol(spec: TuneSpec, settings: dict) -> Protocol:
+    """Return the protocol whose gains of ``spec.controller`` are ``settings``.
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        The search (its protocol and controller).
+    settings : dict
+        The candidate's scenario-file keys and values.
+
+    Returns
+    -------
+    Protocol
+        ``spec.protocol`` with ``[controller.NAME]`` replaced by ``settings``: what
+        :func:`mwip.sim.protocol.make_controller` builds the candidate from, and what
+        ``best.toml`` writes.
+    """
+    gains = replace(spec.protocol.controllers, **{spec.controller: _settings(spec.controller,
+                                                                             settings)})  # fmt: skip
+    return spec.protocol.replace(controllers=gains)
+
+
+def _evaluate(spec: TuneSpec, settings: dict, case, seed: int, n: int,
               workers) -> Evaluation:  # fmt: skip
     from mwip.studies import montecarlo as mc
 
     protocol, objective = spec.protocol, spec.objective
-    s = _settings(settings)
-    cls = DSCNDO if spec.controller == "dscndo" else DSC
-    ctrl = cls(case_nominal, s.gains, x_inv=s.x_inv, sampling_period=protocol.sampling_period,
-               torque_limit=protocol.torque_limit, name=spec.controller)  # fmt: skip
+    try:
+        ctrl = make_controller(spec.controller, case, candidate_protocol(spec, settings))
+    except ParameterError as exc:  # the design rule refuses these values: infeasible
+        return Evaluation(dict(settings), math.nan, n, n,
+                          {"survived_frac": 0.0, "design_error": str(exc)})  # fmt: skip
     population = spec.population(seed, n, controllers=(("candidate", ctrl),))
     table = mc.run(population, execution=mc.Execution(workers=workers))
     failed = int(np.sum(table["status"] != "completed"))
@@ -394,7 +560,154 @@ def _evaluate(spec: TuneSpec, settings: dict, case_nominal, seed: int, n: int,
 
 
 def _key(settings: dict) -> str:
-    return json.dumps({k: float(v).hex() for k, v in sorted(settings.items())}, sort_keys=True)
+    def exact(v):
+        return [exact(x) for x in v] if isinstance(v, list | tuple) else float(v).hex()
+
+    return json.dumps({k: exact(v) for k, v in sorted(settings.items())}, sort_keys=True)
+
+
+@dataclass(frozen=True)
+class Search:
+    """What a search found on the training population (:func:`search`).
+
+    Parameters
+    ----------
+    controller : str
+        The controller searched.
+    start : Evaluation
+        The first candidate (the start).
+    best : Evaluation or None
+        The best fall-free candidate inside the design limits; None: none was found.
+    history : tuple of Evaluation
+        Every candidate evaluated, in order.
+    """
+
+    controller: str
+    start: Evaluation
+    best: Evaluation | None
+    history: tuple
+
+    @property
+    def evaluations(self) -> int:
+        """Candidates evaluated."""
+        return len(self.history)
+
+
+def _search(spec: TuneSpec, case, run_on, cache: dict, journal: Path | None,
+            progress) -> Search:  # fmt: skip
+    """The Nelder-Mead search (module docstring); ``run_on(settings, seed, n)`` evaluates."""
+    controller, protocol, seed = spec.controller, spec.protocol, spec.seed
+    max_evals, design_limits = spec.max_evals, spec.design_limits
+    nominal = protocol.as_built(case.nominal)
+    ndo = controller == "dscndo"
+    history: list[Evaluation] = []
+
+    def evaluate(settings: dict) -> Evaluation:
+        key = _key(settings)
+        e = cache.get(key)
+        if e is None:
+            e = run_on(settings, seed, spec.n)
+            cache[key] = e
+            if journal is not None:
+                with journal.open("a", encoding="utf-8") as f:
+                    f.write(json.dumps(asdict(e)) + "\n")
+        history.append(e)
+        if progress is not None:
+            progress(len(history), max_evals, f"J = {_j(e)}")
+        return e
+
+    start_settings = _start_values(spec, case)
+    start_eval = evaluate(start_settings)
+    v0 = _to_vector(controller, start_settings)
+    exact_start = controller not in PAPER_REFERENCE
+
+    def f(v):
+        if len(history) >= max_evals:
+            return PENALTY * 10  # budget spent: a value the optimiser will not prefer
+        # A designed start is the design itself at the start vector (exp(log(x)) may
+        # differ from x by an ulp); DSC/DSCNDO's start is exp(log(start)), as it always was.
+        if exact_start and np.array_equal(v, v0):
+            settings = start_settings
+        else:
+            settings = _to_values(controller, v, start_settings)
+        if design_limits:
+            excess = _limit_excess(settings, nominal, protocol.sampling_period, ndo)
+            if excess > 0.0:
+                return 2 * PENALTY + excess  # outside the design limits: not simulated
+        return evaluate(settings).score
+
+    import scipy.optimize
+
+    if max_evals > 1:
+        scipy.optimize.minimize(f, v0, method="Nelder-Mead",
+                                options={"maxfev": max_evals - 1, "initial_simplex":
+                                         _simplex(v0), "xatol": 1e-3, "fatol": 1e-6})  # fmt: skip
+    Ts = protocol.sampling_period
+
+    def allowed(e: Evaluation) -> bool:
+        return not design_limits or _limit_excess(e.settings, nominal, Ts, ndo) == 0.0
+
+    best = best_evaluation(e for e in history if allowed(e))
+    return Search(controller, start_eval, best, tuple(history))
+
+
+def _base_case(spec: TuneSpec):
+    # As make_controller designs in a study: on the base robot's nominal model.
+    return spec.population(spec.seed, spec.n).draw(0).case()
+
+
+def search(
+    spec: TuneSpec,
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> Search:
+    """Run the search of ``spec`` on its training population only (no held-out runs).
+
+    What :func:`tune` does before its held-out check, without a folder; the benchmark
+    (:mod:`mwip.studies.benchmark`) tunes every controller this way and measures the
+    result on its own population.
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        The search.
+    workers : int, optional
+        Local workers of each candidate's Monte Carlo runs (default: the CPUs).
+    progress : callable(done, total, message), optional
+        Called after each evaluation.
+
+    Returns
+    -------
+    Search
+        The start, the best fall-free candidate (None if none) and every evaluation.
+    """
+    if not isinstance(spec, TuneSpec):
+        raise ParameterError(f"spec must be a TuneSpec, got {type(spec).__name__}")
+    case = _base_case(spec)
+
+    def run_on(settings, population_seed, runs):
+        return _evaluate(spec, settings, case, population_seed, runs, workers)
+
+    return _search(spec, case, run_on, {}, None, progress)
+
+
+def reference_settings(controller: str) -> dict:
+    """Return the held-out reference's settings of ``controller`` (module docstring).
+
+    Parameters
+    ----------
+    controller : str
+        One of :data:`TUNABLE_CONTROLLERS`.
+
+    Returns
+    -------
+    dict
+        The paper's gains for DSC/DSCNDO, no settings (the automatic design) otherwise.
+    """
+    if controller in PAPER_REFERENCE:
+        return DSCSettings(DSCGains(), (PAPER_X_INV,) * 3).as_dict()
+    return {}
 
 
 def tune(
@@ -427,13 +740,8 @@ def tune(
     """
     if not isinstance(spec, TuneSpec):
         raise ParameterError(f"spec must be a TuneSpec, got {type(spec).__name__}")
-    controller, protocol, seed = spec.controller, spec.protocol, spec.seed
-    max_evals, design_limits = spec.max_evals, spec.design_limits
-    # As make_controller designs: the base robot's nominal model as built.
-    nominal = protocol.as_built(spec.population(seed, spec.n).draw(0).case().nominal)
-    ndo = controller == "dscndo"
-    s0 = spec.start_settings
-    x_fixed = min(s0.x_inv)
+    protocol, seed = spec.protocol, spec.seed
+    case = _base_case(spec)
     args = spec.identity()
     cache: dict[str, Evaluation] = {}
     journal = None
@@ -441,58 +749,16 @@ def tune(
         journal = _open_folder(Path(out), args, resume, cache, protocol)
 
     def run_on(settings, population_seed, runs):
-        return _evaluate(spec, settings, nominal, population_seed, runs, workers)
+        return _evaluate(spec, settings, case, population_seed, runs, workers)
 
-    history: list[Evaluation] = []
-
-    def evaluate(settings: dict) -> Evaluation:
-        key = _key(settings)
-        e = cache.get(key)
-        if e is None:
-            e = run_on(settings, seed, spec.n)
-            cache[key] = e
-            if journal is not None:
-                with journal.open("a", encoding="utf-8") as f:
-                    f.write(json.dumps(asdict(e)) + "\n")
-        history.append(e)
-        if progress is not None:
-            progress(len(history), max_evals, f"J = {_j(e)}")
-        return e
-
-    start_settings = _vector_to_settings(_settings_to_vector(s0, ndo), ndo, x_fixed)
-    start_eval = evaluate(start_settings)
-
-    def f(v):
-        if len(history) >= max_evals:
-            return PENALTY * 10  # budget spent: a value the optimiser will not prefer
-        settings = _vector_to_settings(v, ndo, x_fixed)
-        if design_limits:
-            excess = _limit_excess(settings, nominal, protocol.sampling_period, ndo)
-            if excess > 0.0:
-                return 2 * PENALTY + excess  # outside the design limits: not simulated
-        return evaluate(settings).score
-
-    import scipy.optimize
-
-    v0 = _settings_to_vector(_settings(start_settings), ndo)
-    if max_evals > 1:
-        scipy.optimize.minimize(f, v0, method="Nelder-Mead",
-                                options={"maxfev": max_evals - 1, "initial_simplex":
-                                         _simplex(v0), "xatol": 1e-3, "fatol": 1e-6})  # fmt: skip
-    Ts = protocol.sampling_period
-
-    def allowed(e: Evaluation) -> bool:
-        return not design_limits or _limit_excess(e.settings, nominal, Ts, ndo) == 0.0
-
-    inside = [e for e in history if allowed(e)]
-    best = best_evaluation(inside)
-    paper = DSCSettings(DSCGains(), (PAPER_X_INV,) * 3).as_dict()
-    holdout_paper = run_on(paper, seed + 1, spec.n_holdout)
+    found = _search(spec, case, run_on, cache, journal, progress)
+    best = found.best
+    holdout_paper = run_on(reference_settings(spec.controller), seed + 1, spec.n_holdout)
     holdout_best = run_on(best.settings, seed + 1, spec.n_holdout) if best is not None else None
-    result = TuneResult(controller, spec.objective, start_eval, best, len(history), holdout_best,
-                        holdout_paper, spec.n_holdout)  # fmt: skip
+    result = TuneResult(spec.controller, spec.objective, found.start, best, found.evaluations,
+                        holdout_best, holdout_paper, spec.n_holdout)  # fmt: skip
     if out is not None:
-        _write_result(Path(out), args, result, protocol)
+        _write_result(Path(out), args, result, spec)
         mark_complete(out)
     return result
 
@@ -502,7 +768,7 @@ def _limit_excess(settings: dict, nominal, Ts: float, ndo: bool) -> float:
     from mwip.analysis.design import RATE_TS_MAX
     from mwip.control import observer_rates, stability_margins
 
-    s = _settings(settings)
+    s = _settings("dscndo", settings)
     g = s.gains
     rates = [g.k11, g.k12, g.k21, g.k22, 1 / g.T11, 1 / g.T12]
     if ndo:
@@ -552,7 +818,7 @@ def stored_arguments(out: str | Path) -> dict:
     stored = _stored(Path(out))
     try:
         controller = stored["controller"]
-        settings: dict[str, Any] = {controller: _settings(stored["start"])}
+        settings: dict[str, Any] = {controller: _settings(controller, stored["start"])}
         start = ControllerGains(**settings)
         ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
         return {"controller": controller, "objective": Objective(**stored["objective"]),
@@ -590,20 +856,18 @@ def _open_folder(out: Path, args: dict, resume: bool, cache: dict, protocol: Pro
     return journal
 
 
-def _write_result(out: Path, args: dict, result: TuneResult, protocol: Protocol) -> None:
+def _write_result(out: Path, args: dict, result: TuneResult, spec: TuneSpec) -> None:
     doc = {"arguments": args, "objective": result.objective.text(),
            "start": asdict(result.start),
            "best": asdict(result.best) if result.best else None,
            "evaluations": result.evaluations,
-           "holdout": {"runs": result.holdout_runs, "paper": asdict(result.holdout_paper),
+           "holdout": {"runs": result.holdout_runs,
+                       ("paper" if result.controller in PAPER_REFERENCE else "automatic"):
+                       asdict(result.holdout_paper),
                        "best": asdict(result.holdout_best) if result.holdout_best else None,
                        "improvement_frac": result.improvement}}  # fmt: skip
     write_file(out / "tune.json", json.dumps(doc, indent=2, allow_nan=True) + "\n")
     write_file(out / "summary.txt", result.to_text())
-    gains = result.gains()
-    if gains is not None:
-        merged = protocol.controllers
-        merged = merged.__class__(**{**{k: merged.get(k) for k in ("dsc", "dscndo", "lqr")},
-                                     result.controller: gains.get(result.controller)})  # fmt: skip
+    if result.best is not None:
         write_file(out / "best.toml", "# mwip tune: best fall-free gains on the training "
-                   "population\n" + protocol.replace(controllers=merged).to_toml())  # fmt: skip
+                   "population\n" + candidate_protocol(spec, result.best.settings).to_toml())  # fmt: skip
