@@ -141,8 +141,14 @@ BAD = [
      "--controllers dscndo,nope: unknown controller 'nope'"),
     ("tune-python", ("tune", "--controller", "userctrl:PD", "--out", "t"),
      "--controller userctrl:PD: a controller of your own, whose gains mwip cannot set"),
-    ("tune-lqr", ("tune", "--controller", "lqr", "--out", "t"),
-     "--controller lqr: a built-in without DSC gains; tune searches the gains of dsc or dscndo"),
+    ("tune-lqr-paper", ("tune", "--controller", "lqr-paper", "--out", "t"),
+     "--controller lqr-paper: a built-in without settable gains; tune searches the gains of "
+     "dsc, dscndo, lqr, pid, poleplace, lqg, smc, adrc, mpc, backstepping"),
+    ("tune-unknown", ("tune", "--controller", "nope", "--out", "t"),
+     "--controller nope: unknown controller 'nope'"),
+    ("tune-limits", ("tune", "--controller", "pid", "--design-limits", "--out", "t"),
+     "design_limits (--design-limits): checks Theorem 1 and the rate limits of DSC/DSCNDO's "
+     "gains; pid has none of them"),
     ("tune-no-module", ("tune", "--controller", "nomod:x", "--out", "t"),
      "--controller nomod:x: cannot import module 'nomod'"),
     ("export-python", ("export-c", "--controller", "userctrl:PD", "--out", "fw"),

@@ -58,7 +58,7 @@ def test_objective_is_parsed_and_checked():
     with pytest.raises(ParameterError, match="each term"):
         tn.Objective.parse("speed=1")
     with pytest.raises(ParameterError, match="tune supports"):
-        tn.TuneSpec("lqr")
+        tn.TuneSpec("lqr-paper")
 
 
 def test_cli_tune(tmp_path):

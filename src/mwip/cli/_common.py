@@ -237,9 +237,9 @@ def scenario_protocol(path: str | None, gains=None, controller: str | None = Non
 
     protocol = load_protocol(path) if path else paper_protocol()
     if gains:
-        from mwip.control.gains import apply_gains
+        from mwip.control.gains import TUNABLE, apply_gains
 
-        default = controller if controller in ("dsc", "dscndo", "lqr") else None
+        default = controller if controller in TUNABLE else None
         protocol = protocol.replace(controllers=apply_gains(protocol.controllers, gains, default))
     return protocol
 

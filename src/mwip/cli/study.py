@@ -45,20 +45,25 @@ def add_reproduce(sub) -> None:
 def add_tune(sub) -> None:
     """Add ``mwip tune`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     from mwip.control.catalog import ALL_CONTROLLERS
+    from mwip.control.gains import TUNABLE
 
     s = sub.add_parser(
-        "tune", help="search DSC/DSCNDO gains over a Monte Carlo population",
-        description="Nelder-Mead over the log-gains; each candidate runs on N drawn robots; "
-        "objective J = weighted mean RMS tilt (deg), distance (m), RMS torque (N m); any fall "
-        "makes a candidate infeasible (never the best). The best is compared with the "
-        "paper's gains on a held-out population (seed + 1). See mwip.studies.tune.",
+        "tune", help="search a controller's gains over a Monte Carlo population",
+        description="Nelder-Mead over the logarithms of the controller's searched values "
+        "(DSC/DSCNDO: its gains; the others: their design values, bandwidths or weights; "
+        "mwip.control.gains.SEARCHED_KEYS), from its automatic design or --start; each "
+        "candidate runs on N drawn robots; objective J = weighted mean RMS tilt (deg), "
+        "distance (m), RMS torque (N m); any fall makes a candidate infeasible (never the "
+        "best). The best is compared on a held-out population (seed + 1) with the paper's "
+        "gains (dsc, dscndo) or the automatic design (the others). See mwip.studies.tune.",
     )  # fmt: skip
     # No option has a parser default: one not given comes from the run in --out (--resume),
     # else TuneSpec's default, as mwip montecarlo's do.
-    s.add_argument("--controller", metavar="{dsc,dscndo}",
+    s.add_argument("--controller", metavar="{" + ",".join(TUNABLE) + "}",
                    help="the controller whose gains are searched (default dscndo): of the "
-                   f"built-in controllers ({', '.join(ALL_CONTROLLERS)}), dsc and dscndo "
-                   "have the gains tune sets; a MODULE:ATTR controller has none")  # fmt: skip
+                   f"built-in controllers ({', '.join(ALL_CONTROLLERS)}), those with settable "
+                   f"gains ({', '.join(TUNABLE)}); a MODULE:ATTR controller has "
+                   "none")  # fmt: skip
     s.add_argument("--objective", metavar="tilt=W,drift=W,torque=W",
                    help="weights of the objective (default tilt=1)")  # fmt: skip
     s.add_argument("--n", type=int, help="training robots (default 20)")
@@ -70,13 +75,17 @@ def add_tune(sub) -> None:
     s.add_argument("--scenario", metavar="FILE",
                    help="protocol, base robot, starting gains, [montecarlo] ranges")  # fmt: skip
     s.add_argument("--start", action="append", metavar="KEY=VALUE",
-                   help="starting gain of --controller, e.g. k11_per_s=10; repeatable")  # fmt: skip
+                   help="starting gain of --controller, e.g. k11_per_s=10 or "
+                   "tilt_bandwidth_rad_per_s=30 (pid); repeatable; a key that is not "
+                   "searched stays as given")  # fmt: skip
+    s.add_argument("--gain", action="append", metavar="NAME.KEY=VALUE", help=GAIN_HELP)
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/tune-<time>)")
     s.add_argument("--resume", action="store_true",
                    help="continue the run in --out; missing arguments come from it")  # fmt: skip
     s.add_argument("--design-limits", action="store_true", default=None,
-                   help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5")  # fmt: skip
+                   help="keep Theorem 1's gamma > 0 and every rate x Ts <= 0.5 (dsc and "
+                   "dscndo only)")  # fmt: skip
     s.set_defaults(func=_cmd_tune)
 
 
@@ -202,12 +211,12 @@ def _check_tunable(controller: str) -> None:
 
     entry = controller_entry(controller)
     if entry.kind != KIND_BUILTIN or entry.name not in TUNABLE_CONTROLLERS:
-        what = "a built-in without DSC gains" if entry.kind == KIND_BUILTIN else (
+        what = "a built-in without settable gains" if entry.kind == KIND_BUILTIN else (
             "a controller of your own, whose gains mwip cannot set"
         )  # fmt: skip
         raise CliError(
             f"--controller {controller}: {what}; tune searches the gains of "
-            f"{' or '.join(TUNABLE_CONTROLLERS)}"
+            f"{', '.join(TUNABLE_CONTROLLERS)}"
         )
 
 
@@ -224,9 +233,9 @@ def _tune_spec(args, out: Path):
     if args.resume and (out / "tune.json").exists():
         stored = stored_arguments(out)
     given = _draw_given(args, stored)
-    protocol = scenario_protocol(_resumed_scenario(args, out))
     controller = args.controller or given.get("controller", "dscndo")
     _check_tunable(controller)
+    protocol = scenario_protocol(_resumed_scenario(args, out), args.gain, controller)
     start = None
     if args.start:
         from mwip.control.gains import apply_gains
