@@ -23,7 +23,7 @@ from mwip.studies.benchmark import (
 # Three points per axis: the origin and two initial tilts beyond the 60 deg fall angle.
 _TINY = dict(n=3, roa_points=3, roa_tilt_deg=85.0, roa_rate_deg_s=100.0, roa_duration=2.0,
              delays_ms=(0, 5), noise_multiples=(1, 8), payloads_kg=(0, 2),
-             timing_repeats=1)  # fmt: skip
+             timing_repeats=1, tune_evals=0)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_leaderboard_equals_the_monte_carlo_table(bench, tmp_path):
         assert int(line["failed"]) == row.failed
         assert float(line["rms_tilt_deg"]) == row.rms_tilt_deg or math.isnan(row.rms_tilt_deg)
     text = (tmp_path / "b" / "summary.md").read_text()
-    assert "Tuned rows are missing" in text and "DSCNDO is **" in text
+    assert "Tuned rows were not run (tune_evals = 0)" in text and "DSCNDO is **" in text
 
 
 def test_region_of_attraction_is_sane(bench):
@@ -88,7 +88,7 @@ def test_a_controller_that_falls_is_a_fall_not_a_crash():
 
 
 _BAD = [dict(n=0), dict(roa_points=4), dict(delays_ms=(5, 1)), dict(controllers=("lqi",)),
-        dict(controllers=("pid",))]  # fmt: skip
+        dict(controllers=("pid",)), dict(tune_evals=-1), dict(tune_n=0)]  # fmt: skip
 
 
 @pytest.mark.parametrize("bad", _BAD)

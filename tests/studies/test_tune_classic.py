@@ -69,8 +69,7 @@ def test_the_start_is_the_automatic_design_exactly_and_the_space_its_declared_ke
 
 
 @pytest.mark.parametrize("name", CLASSIC)
-def test_a_short_tune_keeps_or_improves_j_without_falls_and_best_toml_reproduces(name,
-                                                                                 tmp_path):  # fmt: skip
+def test_a_short_tune_keeps_or_improves_j_without_falls_and_best_toml_reproduces(name, tmp_path):
     spec = tn.TuneSpec(name, n=2, n_holdout=2, max_evals=4)
     r = tn.tune(spec, workers=1, out=tmp_path / "t")
     assert r.start.feasible, r.to_text()

@@ -15,11 +15,14 @@ def add_benchmark(sub) -> None:
     """Add ``mwip benchmark`` to the subparsers ``sub`` (:func:`mwip.cli.parser.build_parser`)."""
     s = sub.add_parser(
         "benchmark", help="compare every balance controller: population, as built, ROA, stresses",
-        description="Every balance controller of the catalogue with its automatic design, on "
-        "one Monte Carlo population (+-20 %% parameters, slopes +-5 deg, the paper's "
-        "protocol), on the robot as built, over a grid of initial tilt and tilt rate, under "
-        "growing delay, sensor noise and payload, and timed against DSCNDO; writes "
-        "leaderboard.md/.csv, roa.png, robustness.png and summary.md (mwip.studies.benchmark).",
+        description="Every balance controller of the catalogue, with its automatic design and "
+        "tuned (mwip tune's search of its declared values, the same budget for every "
+        "controller, on training robots other than the benchmark's), on one Monte Carlo "
+        "population (+-20 %% parameters, slopes +-5 deg, the paper's protocol), on the robot "
+        "as built, over a grid of initial tilt and tilt rate, under growing delay, sensor "
+        "noise and payload, and timed against DSCNDO; writes leaderboard.md/.csv, roa.png, "
+        "robustness.png (and their _tuned twins), tuned.toml and summary.md "
+        "(mwip.studies.benchmark).",
     )  # fmt: skip
     s.add_argument("--small", action="store_true",
                    help="CI's small version (20 robots, 11 x 11 grid, coarser grids)")  # fmt: skip
@@ -27,6 +30,13 @@ def add_benchmark(sub) -> None:
     s.add_argument("--seed", type=int, default=0, metavar="S", help="population seed (default 0)")
     s.add_argument("--roa-points", type=int, metavar="K",
                    help="odd points per axis of the ROA grid (default 31; small 11)")  # fmt: skip
+    s.add_argument("--tune-evals", type=int, metavar="E",
+                   help="candidates each controller's tuning evaluates (default 40; small 8; "
+                   "0: no tuned rows)")  # fmt: skip
+    s.add_argument("--tune-n", type=int, metavar="N",
+                   help="training robots of each candidate (default 10; small 3)")  # fmt: skip
+    s.add_argument("--no-tune", action="store_true",
+                   help="automatic designs only (as --tune-evals 0)")  # fmt: skip
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/benchmark-<time>)")
     s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
@@ -42,6 +52,14 @@ def _cmd_benchmark(args) -> int:
         changes["n"] = args.n
     if args.roa_points is not None:
         changes["roa_points"] = args.roa_points
+    if args.no_tune and args.tune_evals not in (None, 0):
+        raise CliError(f"--no-tune with --tune-evals {args.tune_evals}: give one of them")
+    if args.tune_evals is not None:
+        changes["tune_evals"] = args.tune_evals
+    if args.no_tune:
+        changes["tune_evals"] = 0
+    if args.tune_n is not None:
+        changes["tune_n"] = args.tune_n
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers {args.workers}: must be >= 1")
     spec = BenchmarkSpec.small(**changes) if args.small else BenchmarkSpec(**changes)

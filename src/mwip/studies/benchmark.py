@@ -1,10 +1,23 @@
 """The controller benchmark: every balance controller of the catalogue, compared fairly.
 
 Every controller that balances (:data:`mwip.control.catalog.REGISTRY`, the entries that
-do not track a command; a new registration appears here by itself) is designed
-automatically (:func:`mwip.sim.protocol.make_controller`: its catalogue design on the
-nominal robot, for the protocol's Ts and torque limit, never re-tuned here) and run
-under one protocol on the same robots with the same noise seeds:
+do not track a command; a new registration appears here by itself) is measured twice:
+
+- **automatic**: its catalogue design (:func:`mwip.sim.protocol.make_controller`: on the
+  nominal robot, for the protocol's Ts and torque limit, with the protocol's gain
+  settings);
+- **tuned**: the same design after a search of its declared values by
+  :func:`mwip.studies.tune.search` with one budget for every controller
+  (``tune_evals`` candidates, each run on ``tune_n`` TRAINING robots drawn with seed
+  ``seed + 1`` from the population's ranges: other robots than the benchmark's, which is
+  the held-out population), one objective (the tuner's default, the mean RMS tilt with
+  any fall infeasible) and the automatic design as the start. The tuned values then
+  replace the protocol's gains (``Protocol.replace(controllers=...)``) and every measure
+  below is run again by the same code; the paper's printed LQR has no settable gains and
+  appears automatic only. A controller whose search finds no fall-free candidate has a
+  tuned row that says so, never its automatic design in its place.
+
+Each is run under one protocol on the same robots with the same noise seeds:
 
 - **population**: a Monte Carlo study (:func:`mwip.studies.montecarlo.run`) of ``n``
   robots, every parameter scaled by a factor in [0.8, 1.2), a payload of 0-0.8 kg,
@@ -13,6 +26,8 @@ under one protocol on the same robots with the same noise seeds:
 - **as built**: Cases 0-2 under the paper's protocol on the robot as built (preset
   ``reference-gearmotor``, ``scenarios/reference_gearmotor.toml``: gearmotors with
   rotor inertia driven by PWM, IMU with a Kalman tilt filter, motor-shaft encoders);
+  tuned: the tuned values (design values, DSC's gains) set on that protocol, so each
+  design rule is applied to the robot as built, as the automatic one is;
 - **region of attraction**: the reference robot, flat, no pushes, the paper's sensor
   noise, started from every point of a grid of initial tilt x tilt rate; a point
   recovers when the run does not fall and stays within :data:`RECOVERED_TILT` of upright
@@ -23,11 +38,12 @@ under one protocol on the same robots with the same noise seeds:
   largest survived level is the last level of the grid up to which it survives every
   level (the controller is designed once, for the unstressed protocol);
 - **host time**: the wall time of :func:`mwip.simulate` per sample (plant included)
-  on Case 0, the fastest of a few repeats taken in turn, as a ratio to DSCNDO measured
-  in the same run.
+  on Case 0, the fastest of a few repeats taken in turn (automatic and tuned in one
+  round), as a ratio to the automatic DSCNDO measured in the same run.
 
 :func:`run_benchmark` returns a :class:`Benchmark`; :func:`write_benchmark` writes its
-folder (leaderboard.md/.csv, the population table, the figures, summary.md).
+folder (leaderboard.md/.csv, the population tables, the figures, summary.md, and
+tuned.toml: the scenario file of the tuned gains).
 """
 
 from __future__ import annotations
@@ -53,12 +69,17 @@ from mwip.sim.loop import simulate
 from mwip.sim.metrics import run_metrics
 from mwip.sim.protocol import Protocol, asbuilt_protocol, make_controller, paper_protocol
 from mwip.studies import montecarlo as mc
+from mwip.studies import tune as tn
 from mwip.studies.reproduce import INCOMPLETE, StudyTable, prepare_out_dir, run_study
 
 __all__ = [
     "BenchmarkSpec",
     "Benchmark",
     "LeaderboardRow",
+    "Measures",
+    "Tuning",
+    "AUTOMATIC",
+    "TUNED",
     "balance_controllers",
     "run_benchmark",
     "write_benchmark",
@@ -79,8 +100,10 @@ RECOVERED_TILT = math.radians(15.0)
 SETTLE_WINDOW = 1.0
 #: The stresses, with the unit their levels are given in.
 STRESSES = {"delay": "ms", "noise": "x", "payload": "kg"}
-#: The controller the host time is a ratio to.
+#: The controller the host time is a ratio to (its automatic design).
 REFERENCE = "dscndo"
+#: The two designs of every controller.
+AUTOMATIC, TUNED = "automatic", "tuned"
 #: The robot as built (scenarios/reference_gearmotor.toml names this preset).
 ASBUILT_PRESET = "reference-gearmotor"
 #: Height of the stress payload above the axle (m): the middle of the Monte Carlo draw's
@@ -140,6 +163,12 @@ class BenchmarkSpec:
         Repeats of the host-time measurement (the fastest is kept).
     controllers : tuple of str, optional
         The controllers (default: :func:`balance_controllers`); must include DSCNDO.
+    tune_evals : int
+        Candidates each controller's search evaluates (the same for every controller);
+        0: no tuned rows.
+    tune_n : int
+        Training robots each candidate runs on (seed ``seed + 1``, the population's
+        ranges), >= 1.
     """
 
     n: int = 1000
@@ -155,6 +184,8 @@ class BenchmarkSpec:
     payloads_kg: tuple = (0, 0.5, 1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20)
     timing_repeats: int = 5
     controllers: tuple = field(default_factory=balance_controllers)
+    tune_evals: int = 40
+    tune_n: int = 10
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -186,6 +217,35 @@ class BenchmarkSpec:
             raise ParameterError(f"controllers = {names!r}: must include {REFERENCE!r} "
                                  "(host time is a ratio to it)")  # fmt: skip
         set_(self, "controllers", names)
+        set_(self, "tune_evals", whole_number("", "tune_evals", self.tune_evals, minimum=0))
+        set_(self, "tune_n", whole_number("", "tune_n", self.tune_n, minimum=1))
+
+    @property
+    def tune_seed(self) -> int:
+        """The training population's seed: ``seed + 1`` (its robots are not the benchmark's)."""
+        return self.seed + 1
+
+    def tune_spec(self, controller: str, protocol: Protocol) -> tn.TuneSpec:
+        """Return the search of ``controller`` that the tuned rows come from.
+
+        Parameters
+        ----------
+        controller : str
+            A controller with settable gains.
+        protocol : Protocol
+            The benchmark's protocol (its gains are the start: the automatic design).
+
+        Returns
+        -------
+        TuneSpec
+            The tuner's default objective, ``tune_n`` training robots of seed
+            :attr:`tune_seed` drawn from this population's ranges, ``tune_evals``
+            candidates (its own held-out check is not used: the benchmark's population
+            is the held-out one).
+        """
+        return tn.TuneSpec(controller, n=self.tune_n, n_holdout=1, seed=self.tune_seed,
+                           perturb=self.perturb, slope_range=self.slope_range_deg,
+                           protocol=protocol, max_evals=self.tune_evals)  # fmt: skip
 
     @classmethod
     def small(cls, **changes) -> BenchmarkSpec:
@@ -199,12 +259,13 @@ class BenchmarkSpec:
         Returns
         -------
         BenchmarkSpec
-            20 robots, an 11 x 11 grid, coarser stress grids, 3 timing repeats.
+            20 robots, an 11 x 11 grid, coarser stress grids, 3 timing repeats, a
+            tuning budget of 8 candidates on 3 training robots.
         """
         small: dict[str, Any] = dict(n=20, roa_points=11,
                      noise_multiples=(1, 4, 16, 64, 256, 1024),
                      payloads_kg=(0, 1, 2, 4, 8, 12, 16),
-                     timing_repeats=3)  # fmt: skip
+                     timing_repeats=3, tune_evals=8, tune_n=3)  # fmt: skip
         return cls(**(small | changes))
 
     def as_text(self) -> str:
@@ -238,8 +299,11 @@ class LeaderboardRow:
     ----------
     controller : str
         Its name.
-    runs, failed, fell : int
-        Population runs, runs that failed (fell or diverged), runs that fell.
+    design : str
+        :data:`AUTOMATIC` or :data:`TUNED`.
+    runs, failed, fell : int or None
+        Population runs, runs that failed (fell or diverged), runs that fell (None: a
+        tuned row without a tuned controller, see ``note``).
     rms_tilt_deg, rms_yaw_deg, rms_torque_Nm, drift_m : float
         Medians over the population runs that did not fail (drift: |distance|).
     asbuilt_falls : int
@@ -251,29 +315,44 @@ class LeaderboardRow:
     max_delay_ms, max_noise_x, max_payload_kg : float
         Largest survived stress level (nan: not even the first).
     host_time_ratio : float
-        Host time per sample over DSCNDO's.
+        Host time per sample over the automatic DSCNDO's.
+    note : str
+        Why a row has no numbers (a search without a fall-free candidate); empty otherwise.
     """
 
     controller: str
-    runs: int
-    failed: int
-    fell: int
+    design: str
+    runs: int | None
+    failed: int | None
+    fell: int | None
     rms_tilt_deg: float
     rms_yaw_deg: float
     rms_torque_Nm: float
     drift_m: float
-    asbuilt_falls: int
+    asbuilt_falls: int | None
     asbuilt_rms_tilt_deg: float
     roa_area_deg2_s: float
     max_delay_ms: float
     max_noise_x: float
     max_payload_kg: float
     host_time_ratio: float
+    note: str = ""
+
+    def rank_key(self) -> tuple:
+        """Return the ranking key: failures, then median RMS tilt; rows without numbers last.
+
+        Returns
+        -------
+        tuple
+            Sorts ascending.
+        """
+        return (self.failed is None, self.failed or 0, _nan_last(self.rms_tilt_deg))
 
 
 #: Leaderboard columns: (field, printed header, format).
 _COLUMNS = (
     ("controller", "controller", "{}"),
+    ("design", "design", "{}"),
     ("fell", "falls", "{}"),
     ("rms_tilt_deg", "RMS tilt (deg)", "{:.3g}"),
     ("rms_yaw_deg", "RMS yaw (deg)", "{:.3g}"),
@@ -291,6 +370,61 @@ _COLUMNS = (
 
 #: The leaderboard's stress columns and their stress.
 _STRESS_COLUMNS = {"max_delay_ms": "delay", "max_noise_x": "noise", "max_payload_kg": "payload"}
+
+
+@dataclass(frozen=True)
+class Measures:
+    """Every measure of one field of designs, as :class:`Benchmark` holds the automatic one.
+
+    Parameters
+    ----------
+    controllers : tuple of str
+        The controllers measured.
+    protocol : Protocol
+        The protocol of the population, the region of attraction and the stresses (its
+        gains are the field's).
+    table : MonteCarloTable
+        The population study's per-run table.
+    asbuilt : StudyTable
+        Cases 0-2 x controllers on the robot as built.
+    roa : dict of str to ndarray
+        Per controller, the recovering grid points.
+    stress : dict
+        ``stress[name][controller]`` = per-level (fell, rms tilt rad).
+    """
+
+    controllers: tuple
+    protocol: Protocol
+    table: mc.MonteCarloTable
+    asbuilt: StudyTable
+    roa: dict
+    stress: dict
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """The same-budget tuning of every controller with settable gains, and its measures.
+
+    Parameters
+    ----------
+    searches : dict of str to mwip.studies.tune.Search
+        Each tunable controller's search on the training population.
+    measures : Measures or None
+        The measures of the controllers with a fall-free candidate, under the protocol
+        with their tuned gains (None: no controller has one).
+    host_time : dict of str to float
+        Wall seconds per sample of each tuned controller (timed in one round with the
+        automatic ones).
+    """
+
+    searches: dict
+    measures: Measures | None
+    host_time: dict
+
+    @property
+    def tuned(self) -> tuple[str, ...]:
+        """The controllers whose search found a fall-free candidate, in benchmark order."""
+        return tuple(n for n, s in self.searches.items() if s.best is not None)
 
 
 @dataclass(frozen=True)
@@ -313,6 +447,8 @@ class Benchmark:
         Wall seconds per sample of each controller's run.
     protocol : Protocol
         The protocol of the population, the region of attraction and the stresses.
+    tuning : Tuning or None
+        The tuned field (None: ``spec.tune_evals == 0``).
     """
 
     spec: BenchmarkSpec
@@ -322,6 +458,41 @@ class Benchmark:
     stress: dict
     host_time: dict
     protocol: Protocol = field(default_factory=paper_protocol)
+    tuning: Tuning | None = None
+
+    def measures(self, design: str = AUTOMATIC) -> Measures | None:
+        """Return the measures of the ``design`` field (None: no tuned controller).
+
+        Parameters
+        ----------
+        design : str
+            :data:`AUTOMATIC` or :data:`TUNED`.
+
+        Returns
+        -------
+        Measures or None
+            The field's tables, grids and stress runs.
+        """
+        if design == AUTOMATIC:
+            return Measures(self.spec.controllers, self.protocol, self.table, self.asbuilt,
+                            self.roa, self.stress)  # fmt: skip
+        return self.tuning.measures if self.tuning is not None else None
+
+    def tuned_toml(self) -> str:
+        """Return the scenario file of the tuned rows (the protocol with the tuned gains).
+
+        Returns
+        -------
+        str
+            TOML; ``mwip montecarlo --scenario tuned.toml`` runs the tuned designs.
+        """
+        if self.tuning is None or self.tuning.measures is None:
+            return ""
+        s = self.spec
+        head = (f"# mwip benchmark: the tuned gains of {', '.join(self.tuning.tuned)}; "
+                f"each searched with {s.tune_evals} candidates on {s.tune_n} training robots "
+                f"(seed {s.tune_seed}), objective: {tn.Objective().text()}\n")  # fmt: skip
+        return head + self.tuning.measures.protocol.to_toml()
 
     def levels(self, stress: str) -> tuple[float, ...]:
         """Return the levels of ``stress`` (see :data:`STRESSES`), in its printed unit.
@@ -339,7 +510,7 @@ class Benchmark:
         return {"delay": self.spec.delays_ms, "noise": self.spec.noise_multiples,
                 "payload": self.spec.payloads_kg}[stress]  # fmt: skip
 
-    def survived(self, stress: str, controller: str) -> float:
+    def survived(self, stress: str, controller: str, design: str = AUTOMATIC) -> float:
         """Return the largest level up to which ``controller`` survives every level.
 
         Parameters
@@ -348,6 +519,8 @@ class Benchmark:
             One of :data:`STRESSES`.
         controller : str
             The controller.
+        design : str
+            :data:`AUTOMATIC` or :data:`TUNED`.
 
         Returns
         -------
@@ -355,20 +528,22 @@ class Benchmark:
             The level (nan when it falls at the first).
         """
         best = math.nan
-        for level, (fell, _) in zip(self.levels(stress), self.stress[stress][controller],
-                                    strict=True):  # fmt: skip
+        runs = self.measures(design).stress[stress][controller]
+        for level, (fell, _) in zip(self.levels(stress), runs, strict=True):
             if fell:
                 break
             best = level
         return best
 
-    def roa_area(self, controller: str) -> float:
+    def roa_area(self, controller: str, design: str = AUTOMATIC) -> float:
         """Return the area of ``controller``'s recovering set (deg x deg/s, cell sum).
 
         Parameters
         ----------
         controller : str
             The controller.
+        design : str
+            :data:`AUTOMATIC` or :data:`TUNED`.
 
         Returns
         -------
@@ -377,40 +552,67 @@ class Benchmark:
         """
         k = self.spec.roa_points
         cell = (2 * self.spec.roa_tilt_deg / (k - 1)) * (2 * self.spec.roa_rate_deg_s / (k - 1))
-        return float(np.sum(self.roa[controller])) * cell
+        return float(np.sum(self.measures(design).roa[controller])) * cell
 
-    def leaderboard(self) -> list[LeaderboardRow]:
-        """Return one row per controller, ranked (falls, then median RMS tilt).
+    def leaderboard(self, design: str | None = None) -> list[LeaderboardRow]:
+        """Return one row per controller and design, ranked (falls, then median RMS tilt).
 
         The population columns come from :func:`mwip.studies.montecarlo.summarize` of
-        :attr:`table` (drift from its ``distance_m`` column, over the same runs).
+        each field's table (drift from its ``distance_m`` column, over the same runs).
+
+        Parameters
+        ----------
+        design : str, optional
+            :data:`AUTOMATIC` or :data:`TUNED` for that field alone; None: both, ranked
+            together.
 
         Returns
         -------
         list of LeaderboardRow
-            Fewest population falls first, ties broken by the median RMS tilt.
+            Fewest population falls first, ties broken by the median RMS tilt; a tuned
+            row of a search without a fall-free candidate (no numbers) last.
         """
         rows = []
+        designs = (AUTOMATIC, TUNED) if design is None else (design,)
+        for d in designs:
+            rows += self._rows(d)
+        return sorted(rows, key=LeaderboardRow.rank_key)
+
+    def _rows(self, design: str) -> list[LeaderboardRow]:
         ref = self.host_time[REFERENCE]
-        for s in mc.summarize(self.table):
+        rows = []
+        m = self.measures(design)
+        host = self.host_time if design == AUTOMATIC else (
+            self.tuning.host_time if self.tuning is not None else {})  # fmt: skip
+        for s in mc.summarize(m.table) if m is not None else ():
             name = s.controller
-            t = self.table.for_controller(name)
+            t = m.table.for_controller(name)
             ok = ~(t["fell"] | (t["status"] != "completed"))
             drift = float(np.median(np.abs(t["distance_m"][ok]))) if ok.any() else math.nan
-            case2 = self.asbuilt.get("case2", name)
+            case2 = m.asbuilt.get("case2", name)
             rows.append(LeaderboardRow(
-                controller=name, runs=s.runs, failed=s.failed, fell=s.fell,
+                controller=name, design=design, runs=s.runs, failed=s.failed, fell=s.fell,
                 rms_tilt_deg=s.stats["rms_tilt_deg"][0], rms_yaw_deg=s.stats["rms_yaw_deg"][0],
                 rms_torque_Nm=s.stats["rms_torque_Nm"][0], drift_m=drift,
-                asbuilt_falls=sum(self.asbuilt.get(c, name).fell for c in self.asbuilt.cases),
+                asbuilt_falls=sum(m.asbuilt.get(c, name).fell for c in m.asbuilt.cases),
                 asbuilt_rms_tilt_deg=math.degrees(case2.rms_tilt),
-                roa_area_deg2_s=self.roa_area(name),
-                max_delay_ms=self.survived("delay", name),
-                max_noise_x=self.survived("noise", name),
-                max_payload_kg=self.survived("payload", name),
-                host_time_ratio=self.host_time[name] / ref,
+                roa_area_deg2_s=self.roa_area(name, design),
+                max_delay_ms=self.survived("delay", name, design),
+                max_noise_x=self.survived("noise", name, design),
+                max_payload_kg=self.survived("payload", name, design),
+                host_time_ratio=host[name] / ref,
             ))  # fmt: skip
-        return sorted(rows, key=lambda r: (r.failed, _nan_last(r.rms_tilt_deg)))
+        if design == TUNED and self.tuning is not None:
+            nan = math.nan
+            for name, found in self.tuning.searches.items():
+                if found.best is None:
+                    rows.append(LeaderboardRow(
+                        name, TUNED, None, None, None, nan, nan, nan, nan, None, nan, nan,
+                        nan, nan, nan, nan,
+                        note=f"no fall-free candidate in {found.evaluations} evaluations on "
+                        f"{self.spec.tune_n} training robots",
+                    ))  # fmt: skip
+        return rows
 
     def leaderboard_csv(self) -> str:
         """Return the leaderboard as CSV (every field of :class:`LeaderboardRow`, repr floats).
@@ -425,8 +627,10 @@ class Benchmark:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["rank", *names])
         for i, row in enumerate(self.leaderboard(), 1):
-            w.writerow([i, *(repr(getattr(row, n)) if isinstance(getattr(row, n), float)
-                             else getattr(row, n) for n in names)])  # fmt: skip
+            w.writerow([i if row.failed is not None else "",
+                        *(repr(getattr(row, n)) if isinstance(getattr(row, n), float)
+                          else "" if getattr(row, n) is None else getattr(row, n)
+                          for n in names)])  # fmt: skip
         return buf.getvalue()
 
     def leaderboard_markdown(self) -> str:
@@ -440,6 +644,11 @@ class Benchmark:
         head = ["rank", *(h for _, h, _ in _COLUMNS)]
         lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
         for i, row in enumerate(self.leaderboard(), 1):
+            if row.note:
+                cells = ["-", controller_label(row.controller), row.design, row.note]
+                cells += ["-"] * (len(head) - len(cells))
+                lines.append("| " + " | ".join(cells) + " |")
+                continue
             cells = [str(i)]
             for name, _, fmt in _COLUMNS:
                 v = getattr(row, name)
@@ -468,10 +677,10 @@ class Benchmark:
         which = ("the paper's protocol" if self.protocol == paper_protocol()
                  else "the study's protocol (protocol.toml)")  # fmt: skip
         return (
-            f"Ranked by population failures, then median RMS tilt. Every controller is its "
-            f"catalogue's automatic design on the nominal robot (no tuning), Ts = "
+            f"Ranked by population failures, then median RMS tilt, automatic and tuned "
+            f"designs together. Automatic: the catalogue's design on the nominal robot, Ts = "
             f"{1e3 * self.protocol.sampling_period:g} ms, torque limit "
-            f"{self.protocol.torque_limit:g} N m per wheel.\n\n"
+            f"{self.protocol.torque_limit:g} N m per wheel. {self.tuning_text()}\n\n"
             f"- Population: {s.n} robots (seed {s.seed}), every parameter scaled by a factor "
             f"in [{1 - s.perturb:g}, {1 + s.perturb:g}), a payload of 0-0.8 kg, slopes uniform "
             f"in [-{s.slope_range_deg:g}, {s.slope_range_deg:g}] deg, {which} "
@@ -497,10 +706,30 @@ class Benchmark:
             f"the first level.\n"
             f"- Host time: wall time of the simulated run per sample (plant included), "
             f"fastest of {s.timing_repeats} taken in turn, over DSCNDO's in the same run; the "
-            f"machine is shared, so only the ratio means anything.\n"
-            f"- Tuned rows are missing: `mwip tune` tunes only DSC/DSCNDO gains "
-            f"(mwip.studies.tune.TUNABLE_CONTROLLERS), so a same-budget tuning of every "
-            f"controller is not available; these are automatic designs only.\n"
+            f"machine is shared, so only the ratio means anything; the ratio is to the "
+            f"automatic DSCNDO.\n"
+        )
+
+    def tuning_text(self) -> str:
+        """Return, in one paragraph, how the tuned rows were tuned (or that they were not).
+
+        Returns
+        -------
+        str
+            Markdown.
+        """
+        s = self.spec
+        if self.tuning is None:
+            return "Tuned rows were not run (tune_evals = 0)."
+        return (
+            f"Tuned: every controller with settable gains, its declared values "
+            f"(mwip.control.gains.SEARCHED_KEYS: DSC's gains; the others' bandwidths, weights "
+            f"or rates) searched by `mwip tune` from its automatic design with one budget, "
+            f"{s.tune_evals} candidates each run on the same {s.tune_n} training robots "
+            f"(seed {s.tune_seed}, the population's ranges; not the robots below, which are "
+            f"the held-out population), objective {tn.Objective().text()}; the tuned values "
+            f"(tuned.toml) then run through every measure below, the as-built ones on the "
+            f"robot as built. The paper's printed LQR has no settable gains: automatic only."
         )
 
 
@@ -570,25 +799,61 @@ def _stress_runs(name: str, spec: BenchmarkSpec, protocol: Protocol) -> dict:
     return out
 
 
-def _host_times(spec: BenchmarkSpec, protocol: Protocol) -> dict[str, float]:
+def _host_times(controllers: dict, protocol: Protocol, repeats: int) -> dict:
     """Wall seconds per sample of each controller's Case 0 run, the fastest of the repeats.
 
-    The repeats go round the controllers in turn, so a change of the machine's load
-    falls on all of them alike; the minimum is the run least disturbed by other work.
+    ``controllers`` maps a key to a built controller. The repeats go round the
+    controllers in turn, so a change of the machine's load falls on all of them alike;
+    the minimum is the run least disturbed by other work.
     """
-    case0 = CASES["case0"]
-    scenario = protocol.scenario(case0)
+    scenario = protocol.scenario(CASES["case0"])
     samples = round(scenario.duration / scenario.sampling_period)
-    controllers = {n: make_controller(n, case0, protocol) for n in spec.controllers}
     for c in controllers.values():
         simulate(c, scenario)  # compile and warm the caches first
     best = dict.fromkeys(controllers, math.inf)
-    for _ in range(spec.timing_repeats):
-        for name, c in controllers.items():
+    for _ in range(repeats):
+        for key, c in controllers.items():
             t0 = time.perf_counter()
             simulate(c, scenario)
-            best[name] = min(best[name], (time.perf_counter() - t0) / samples)
+            best[key] = min(best[key], (time.perf_counter() - t0) / samples)
     return best
+
+
+def _measure(names: tuple, spec: BenchmarkSpec, protocol: Protocol, asbuilt: Protocol,
+             workers, say, design: str) -> Measures:  # fmt: skip
+    """Run every measure but the host time of controllers ``names`` under ``protocol``."""
+    mc_spec = mc.MonteCarloSpec(n=spec.n, controllers=names, perturb=spec.perturb,
+                                slope_range=spec.slope_range_deg, seed=spec.seed,
+                                protocol=protocol)  # fmt: skip
+    table = mc.run(mc_spec, execution=mc.Execution(workers=workers))
+    say(f"{design}: population: {spec.n} robots x {len(names)} controllers")
+    built, _ = run_study(asbuilt, controllers=names,
+                         title="Robot as built (reference-gearmotor)")  # fmt: skip
+    say(f"{design}: as built: Cases 0-2")
+    roa: dict = {}
+    stress: dict[str, dict] = {k: {} for k in STRESSES}
+    for name in names:
+        roa[name] = region_of_attraction(make_controller(name, CASES["case0"], protocol), spec,
+                                         protocol)  # fmt: skip
+        for k, v in _stress_runs(name, spec, protocol).items():
+            stress[k][name] = v
+        say(f"{design}: {name}: region of attraction and stresses")
+    return Measures(names, protocol, table, built, roa, stress)
+
+
+def _tune_all(spec: BenchmarkSpec, protocol: Protocol, workers, say) -> dict:
+    """Search every tunable controller of the spec with the same budget (module docstring)."""
+    searches = {}
+    for name in spec.controllers:
+        if name not in tn.TUNABLE_CONTROLLERS:
+            continue
+        found = tn.search(spec.tune_spec(name, protocol), workers=workers)
+        best = found.best
+        start = f"{found.start.J:.4g}" if found.start.feasible else "infeasible"
+        what = f"J {start} -> {best.J:.4g}" if best is not None else "no fall-free candidate"
+        say(f"tuning: {name}: {found.evaluations} evaluations, {what}")
+        searches[name] = found
+    return searches
 
 
 def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
@@ -605,7 +870,7 @@ def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
         (default :func:`mwip.paper_protocol`; the as-built runs always use the paper's
         protocol on the robot as built).
     workers : int, optional
-        Local workers of the population study (default: the CPUs).
+        Local workers of the population study and the tuning (default: the CPUs).
     progress : callable(str), optional
         Called with a line after each stage and controller.
 
@@ -621,102 +886,171 @@ def run_benchmark(spec: BenchmarkSpec, *, protocol: Protocol | None = None,
     if not isinstance(protocol, Protocol):
         raise ParameterError(f"protocol must be a Protocol, got {type(protocol).__name__}")
     names = spec.controllers
-    mc_spec = mc.MonteCarloSpec(n=spec.n, controllers=names, perturb=spec.perturb,
-                                slope_range=spec.slope_range_deg, seed=spec.seed,
-                                protocol=protocol)  # fmt: skip
-    table = mc.run(mc_spec, execution=mc.Execution(workers=workers))
-    say(f"population: {spec.n} robots x {len(names)} controllers")
-    asbuilt, _ = run_study(asbuilt_protocol(ASBUILT_PRESET), controllers=names,
-                           title="Robot as built (reference-gearmotor)")  # fmt: skip
-    say("as built: Cases 0-2")
-    roa: dict = {}
-    stress: dict[str, dict] = {k: {} for k in STRESSES}
-    for name in names:
-        roa[name] = region_of_attraction(make_controller(name, CASES["case0"], protocol), spec,
-                                         protocol)  # fmt: skip
-        for k, v in _stress_runs(name, spec, protocol).items():
-            stress[k][name] = v
-        say(f"{name}: region of attraction and stresses")
-    host = _host_times(spec, protocol)
+    asbuilt = asbuilt_protocol(ASBUILT_PRESET)
+    auto = _measure(names, spec, protocol, asbuilt, workers, say, AUTOMATIC)
+    timed = {(AUTOMATIC, n): make_controller(n, CASES["case0"], protocol) for n in names}
+    tuning = None
+    if spec.tune_evals:
+        searches = _tune_all(spec, protocol, workers, say)
+        tuned = tuple(n for n, s in searches.items() if s.best is not None)
+        gains, built_gains = protocol.controllers, asbuilt.controllers
+        for n in tuned:
+            best = searches[n].best.settings
+            gains = tn.candidate_protocol(spec.tune_spec(n, protocol.replace(controllers=gains)),
+                                          best).controllers  # fmt: skip
+            built_gains = replace(built_gains, **{n: gains.get(n)})
+        measures = None
+        if tuned:
+            tuned_protocol = protocol.replace(controllers=gains)
+            measures = _measure(tuned, spec, tuned_protocol,
+                                asbuilt.replace(controllers=built_gains), workers, say,
+                                TUNED)  # fmt: skip
+            timed |= {(TUNED, n): make_controller(n, CASES["case0"], tuned_protocol)
+                      for n in tuned}  # fmt: skip
+        tuning = Tuning(searches, measures, {})
+    host = _host_times(timed, protocol, spec.timing_repeats)
     say("host time")
-    return Benchmark(spec, table, asbuilt, roa, stress, host, protocol)
+    if tuning is not None:
+        tuning = replace(tuning, host_time={n: v for (d, n), v in host.items() if d == TUNED})
+    return Benchmark(spec, auto.table, auto.asbuilt, auto.roa, auto.stress,
+                     {n: v for (d, n), v in host.items() if d == AUTOMATIC}, protocol,
+                     tuning)  # fmt: skip
+
+
+def _place(rows: list, ref: LeaderboardRow, key: str, larger_better: bool) -> tuple[str, str]:
+    """Return DSCNDO's place on ``key`` among ``rows`` ("2" or "1, tied with 3") and the best."""
+    worst = -math.inf if larger_better else math.inf
+    vals = [(v if math.isfinite(v) else worst, r.controller)
+            for r in rows for v in [getattr(r, key)]]  # fmt: skip
+    vals.sort(key=lambda t: -t[0] if larger_better else t[0])
+    mine = getattr(ref, key)
+    mine = mine if math.isfinite(mine) else worst
+    pos = 1 + sum(1 for v, _ in vals if (v > mine if larger_better else v < mine))
+    ties = sum(1 for v, _ in vals if v == mine) - 1
+    tie = f", tied with {ties}" if ties else ""
+    return f"{pos}{tie}", controller_label(vals[0][1])
+
+
+_CLAIMS = (
+    ("rms_tilt_deg", "median RMS tilt", False),
+    ("rms_yaw_deg", "median RMS yaw", False),
+    ("rms_torque_Nm", "median RMS torque (effort)", False),
+    ("drift_m", "drift", False),
+    ("asbuilt_rms_tilt_deg", "RMS tilt as built (Case 2)", False),
+    ("roa_area_deg2_s", "region-of-attraction area", True),
+    ("max_delay_ms", "largest actuation delay survived", True),
+    ("max_noise_x", "largest sensor-noise multiple survived", True),
+    ("max_payload_kg", "largest payload survived", True),
+)
+
+
+def _claim(rows: list, ref: LeaderboardRow) -> tuple[list[str], list[str]]:
+    """DSCNDO's place on every measure among ``rows``: the lines and where it loses."""
+    k = len(rows)
+    rank = 1 + [r.controller for r in rows].index(REFERENCE)
+    lines = [f"- Overall rank (population failures, then median RMS tilt): DSCNDO is "
+             f"**{rank} of {k}** ({ref.failed}/{ref.runs} population failures)."]  # fmt: skip
+    losses: list[str] = []
+    for key, what, larger in _CLAIMS:
+        pos, best = _place(rows, ref, key, larger)
+        lines.append(f"- {what}: DSCNDO {getattr(ref, key):.3g} ranks {pos} of {k} "
+                     f"(best: {best}).")  # fmt: skip
+        if not pos.startswith("1"):
+            losses.append(f"{what} ({best} is best; DSCNDO ranks {pos.split(',')[0]})")
+    return lines, losses
+
+
+def _beaten(rows: list, ref: LeaderboardRow) -> list[str]:
+    return [controller_label(r.controller) for r in rows
+            if r.controller != REFERENCE and r.failed <= ref.failed
+            and r.rms_tilt_deg < ref.rms_tilt_deg]  # fmt: skip
 
 
 def _summary(b: Benchmark) -> str:
-    rows = b.leaderboard()
-    rank = {r.controller: i for i, r in enumerate(rows, 1)}
+    rows = b.leaderboard(AUTOMATIC)
     ref = next(r for r in rows if r.controller == REFERENCE)
     k = len(rows)
-
-    def place(key: str, larger_better: bool) -> tuple[str, str]:
-        vals = [(getattr(r, key), r.controller) for r in rows]
-        vals = [(v if math.isfinite(v) else (-math.inf if larger_better else math.inf), c)
-                for v, c in vals]  # fmt: skip
-        vals.sort(key=lambda t: -t[0] if larger_better else t[0])
-        best = vals[0]
-        mine = getattr(ref, key)
-        mine = mine if math.isfinite(mine) else (-math.inf if larger_better else math.inf)
-        pos = 1 + sum(1 for v, _ in vals if (v > mine if larger_better else v < mine))
-        ties = sum(1 for v, _ in vals if v == mine) - 1
-        tie = f", tied with {ties}" if ties else ""
-        return f"{pos}{tie}", controller_label(best[1])
-
     lines = [
         "# Controller benchmark: the paper's claim against the whole field\n",
         "Huang et al. claim that DSCNDO balances better than LQR and DSC (smaller tilt and "
         "yaw errors under model error and disturbances). Here it meets every balance "
-        f"controller of the catalogue ({k}), each with its automatic design, on the same "
-        "robots, seeds and protocol.\n",
-        f"- Overall rank (population failures, then median RMS tilt): DSCNDO is "
-        f"**{rank[REFERENCE]} of {k}** ({ref.failed}/{ref.runs} population failures).",
+        f"controller of the catalogue ({k}) on the same robots, seeds and protocol, first "
+        "each with its automatic design, then each tuned with the same budget.\n",
+        "## Automatic designs\n",
     ]
-    losses: list[str] = []
-    for key, what, larger in (
-        ("rms_tilt_deg", "median RMS tilt", False),
-        ("rms_yaw_deg", "median RMS yaw", False),
-        ("rms_torque_Nm", "median RMS torque (effort)", False),
-        ("drift_m", "drift", False),
-        ("asbuilt_rms_tilt_deg", "RMS tilt as built (Case 2)", False),
-        ("roa_area_deg2_s", "region-of-attraction area", True),
-        ("max_delay_ms", "largest actuation delay survived", True),
-        ("max_noise_x", "largest sensor-noise multiple survived", True),
-        ("max_payload_kg", "largest payload survived", True),
-    ):
-        pos, best = place(key, larger)
-        v = getattr(ref, key)
-        lines.append(f"- {what}: DSCNDO {v:.3g} ranks {pos} of {k} (best: {best}).")
-        if not pos.startswith("1"):
-            losses.append(f"{what} ({best} is best; DSCNDO ranks {pos.split(',')[0]})")
+    claim, losses = _claim(rows, ref)
+    lines += claim
     lines.append(f"- Cost: DSCNDO's host time per sample is the reference (1.00); the others "
                  f"range {min(r.host_time_ratio for r in rows):.2f}-"
                  f"{max(r.host_time_ratio for r in rows):.2f} x.")  # fmt: skip
-    beaten = [
-        controller_label(r.controller) for r in rows
-        if r.controller != REFERENCE and r.failed <= ref.failed
-        and r.rms_tilt_deg < ref.rms_tilt_deg
-    ]  # fmt: skip
     if losses:
         lines.append("\nWhere the paper's method loses to another design: " + "; ".join(losses)
                      + ".")  # fmt: skip
+    beaten = _beaten(rows, ref)
     if beaten:
-        lines.append(
-            "\nOn the ranking itself: " + ", ".join(beaten) + " fail no more often "
-            "than DSCNDO on the population and hold a smaller median RMS tilt."
-        )
+        lines.append("\nOn the ranking itself: " + ", ".join(beaten) + " fail no more "
+                     "often than DSCNDO on the population and hold a smaller median RMS "
+                     "tilt.")  # fmt: skip
     else:
         lines.append("\nNo controller fails less often than DSCNDO with a smaller median tilt.")
-    lines += [
-        "",
-        "Tuned rows are missing: `mwip tune` tunes only DSC and DSCNDO gains "
-        "(mwip.studies.tune.TUNABLE_CONTROLLERS); giving every controller the same tuning "
-        "budget needs the tuner extended to every controller's settable gains, which is "
-        "not done, so this compares automatic designs only. A controller whose automatic "
-        "design is poor may do better tuned.",
-        "",
-        "## Leaderboard\n",
-        b.leaderboard_markdown(),
-    ]
+    lines += ["", "## Every controller tuned with the same budget\n", b.tuning_text(), ""]
+    lines += _tuned_summary(b, rows)
+    lines += ["", "## Leaderboard\n", b.leaderboard_markdown()]
     return "\n".join(lines) + "\n"
+
+
+def _tuned_summary(b: Benchmark, automatic: list) -> list[str]:
+    """Return the claim re-asked of the tuned field, and what tuning changed per controller."""
+    if b.tuning is None:
+        return ["So this compares automatic designs only; a controller whose automatic design "
+                "is poor may do better tuned."]  # fmt: skip
+    all_tuned = b.leaderboard(TUNED)
+    rows = [r for r in all_tuned if not r.note]
+    lines = []
+    missing = [r for r in all_tuned if r.note]
+    if missing:
+        lines.append("No fall-free candidate, so no tuned row: " + "; ".join(
+            f"{controller_label(r.controller)} ({r.note})" for r in missing) + ".")  # fmt: skip
+    ref = next((r for r in rows if r.controller == REFERENCE), None)
+    if ref is None:
+        lines.append("DSCNDO's search found no fall-free candidate: the claim cannot be asked "
+                     "of the tuned field.")  # fmt: skip
+        return lines
+    tilt_pos, tilt_best = _place(rows, ref, "rms_tilt_deg", False)
+    first = tilt_pos.startswith("1")
+    lines.append(
+        f"**Does DSCNDO still rank first on tilt when everyone is tuned? "
+        f"{'Yes' if first else 'No'}.** Tuned DSCNDO's median RMS tilt is "
+        f"{ref.rms_tilt_deg:.3g} deg, {tilt_pos} of {len(rows)} tuned controllers"
+        + ("" if first else f"; the smallest is {tilt_best}'s "
+           f"({min(r.rms_tilt_deg for r in rows if math.isfinite(r.rms_tilt_deg)):.3g} deg)")
+        + ".\n"
+    )  # fmt: skip
+    claim, losses = _claim(rows, ref)
+    lines += claim
+    if losses:
+        lines.append("\nWhere tuned DSCNDO loses to another tuned design: " + "; ".join(losses)
+                     + ".")  # fmt: skip
+    beaten = _beaten(rows, ref)
+    if beaten:
+        lines.append("\nOn the tuned ranking: " + ", ".join(beaten) + " fail no more often "
+                     "than tuned DSCNDO and hold a smaller median RMS tilt.")  # fmt: skip
+    auto = {r.controller: r for r in automatic}
+    changes, worse = [], []
+    for r in rows:
+        a = auto[r.controller]
+        changes.append(f"{controller_label(r.controller)} {a.rms_tilt_deg:.3g} -> "
+                       f"{r.rms_tilt_deg:.3g}")  # fmt: skip
+        if r.failed > a.failed:
+            worse.append(f"{controller_label(r.controller)} ({a.failed} -> {r.failed} of "
+                         f"{r.runs})")  # fmt: skip
+    lines.append("\nMedian RMS tilt on the held-out population, automatic -> tuned (deg): "
+                 + "; ".join(changes) + ".")  # fmt: skip
+    if worse:
+        lines.append("Tuned on a few training robots, these fail more often on the "
+                     "held-out population than their automatic design: " + "; ".join(worse)
+                     + ".")  # fmt: skip
+    return lines
 
 
 def write_benchmark(b: Benchmark, out: str | Path, *, overwrite: bool = False) -> list[Path]:
@@ -750,6 +1084,12 @@ def write_benchmark(b: Benchmark, out: str | Path, *, overwrite: bool = False) -
     write("leaderboard.csv", b.leaderboard_csv())
     write("asbuilt.md", f"# {b.asbuilt.title}\n\n" + b.asbuilt.to_markdown())
     files.append(b.table.write(out / "population_runs.csv"))
+    tuned = b.measures(TUNED)
+    if tuned is not None:
+        write("asbuilt_tuned.md", f"# {tuned.asbuilt.title}, tuned designs\n\n"
+              + tuned.asbuilt.to_markdown())  # fmt: skip
+        files.append(tuned.table.write(out / "population_runs_tuned.csv"))
+        write("tuned.toml", b.tuned_toml())
     write("summary.md", _summary(b))
     write("spec.txt", b.spec.as_text())
     write("protocol.toml", b.protocol.to_toml())
@@ -765,5 +1105,18 @@ def write_benchmark(b: Benchmark, out: str | Path, *, overwrite: bool = False) -
         for k, u in STRESSES.items()
     }
     files.append(plots.robustness_figure(panels, out / "robustness.png"))
+    if tuned is not None:
+        # The tuned field in figures of its own, each controller in its automatic colour.
+        files.append(plots.roa_figure(
+            {c: tuned.roa[c] for c in tuned.controllers}, np.degrees(tilts), np.degrees(rates),
+            out / "roa_tuned.png", title="tuned designs", field=b.spec.controllers,
+        ))  # fmt: skip
+        panels = {
+            f"{k} ({u})": (b.levels(k), {c: tuned.stress[k][c] for c in tuned.controllers})
+            for k, u in STRESSES.items()
+        }
+        files.append(plots.robustness_figure(panels, out / "robustness_tuned.png",
+                                             title="tuned designs",
+                                             field=b.spec.controllers))  # fmt: skip
     marker.unlink()
     return files

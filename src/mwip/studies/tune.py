@@ -249,8 +249,7 @@ class TuneResult:
         """Return the best gains as the tuned controller's settings (None without a best)."""
         if self.best is None:
             return None
-        settings: dict[str, Any] = {self.controller: _settings(self.controller,
-                                                               self.best.settings)}
+        settings: dict[str, Any] = {self.controller: _settings(self.best.settings, self.controller)}
         return ControllerGains(**settings)
 
     def to_text(self) -> str:
@@ -261,8 +260,10 @@ class TuneResult:
         if self.best is None:
             lines.append(f"  no fall-free gains in {self.evaluations} evaluations; no best")
         else:
-            lines.append(f"  best   J = {_j(self.best)} after {self.evaluations} evaluations: "
-                         + ", ".join(_value_text(k, v) for k, v in self.best.settings.items()))
+            lines.append(
+                f"  best   J = {_j(self.best)} after {self.evaluations} evaluations: "
+                + ", ".join(_value_text(k, v) for k, v in self.best.settings.items())
+            )
         hp = self.holdout_paper
         lines.append(f"  held-out ({self.holdout_runs} robots not used by the search): "
                      f"{self.reference} J = {_j(hp)} ({hp.failed} failed)")  # fmt: skip
@@ -289,8 +290,8 @@ def _value_text(key: str, value) -> str:
     return f"{key} = {value:.4g}"
 
 
-def _settings(controller: str, values: dict):
-    """The settings object of ``controller`` for scenario-file ``values`` (validated)."""
+def _settings(values: dict, controller: str = "dscndo"):
+    """Return the settings object of ``controller`` for scenario-file ``values`` (validated)."""
     # DSC's candidates are read as DSCNDO's (the same keys), as they always were.
     name = "dscndo" if controller in PAPER_REFERENCE else controller
     return settings_from_dict(name, values, "tune")
@@ -321,7 +322,7 @@ def search_space(controller: str, start: dict) -> tuple[str, ...]:
 
 
 def _to_vector(controller: str, values: dict) -> np.ndarray:
-    """The search vector of ``values``: the logarithms of the searched entries."""
+    """Return the search vector of ``values``: the logarithms of the searched entries."""
     entries: list[float] = []
     for key in SEARCHED_KEYS[controller]:
         v = values[key]
@@ -336,7 +337,7 @@ def _to_vector(controller: str, values: dict) -> np.ndarray:
 
 
 def _to_values(controller: str, v: np.ndarray, start: dict) -> dict:
-    """The settings of search vector ``v``: ``start`` with the searched entries exp(v)."""
+    """Return the settings of search vector ``v``: ``start`` with the searched entries exp(v)."""
     e = np.exp(v)
     out = dict(start)
     i = 0
@@ -355,7 +356,7 @@ def _to_values(controller: str, v: np.ndarray, start: dict) -> dict:
 
 
 def _start_values(spec: TuneSpec, case) -> dict:
-    """The first candidate's settings (the module docstring's start), JSON-ready.
+    """Return the first candidate's settings (the module docstring's start), JSON-ready.
 
     DSC/DSCNDO: the start's gains and ``x_inv`` (one value, the smallest diagonal entry),
     taken through the search's log and exp as every candidate is. The others: the start's
@@ -368,8 +369,10 @@ def _start_values(spec: TuneSpec, case) -> dict:
         table = {**s0.as_dict(), "x_inv": min(s0.x_inv)}
         return _to_values(controller, _to_vector(controller, table), table)
     if controller == "lqr" and s0.K is not None:
-        raise ParameterError("tune lqr: the start gives the gain K; the search is over the "
-                             "weights Q and R, so give those (or none: Q = 5 I4, R = 25 I2)")
+        raise ParameterError(
+            "tune lqr: the start gives the gain K; the search is over the "
+            "weights Q and R, so give those (or none: Q = 5 I4, R = 25 I2)"
+        )
     protocol = spec.protocol.replace(controllers=replace(spec.protocol.controllers,
                                                          **{controller: s0}))  # fmt: skip
     designed = _designed_values(make_controller(controller, case, protocol))
@@ -382,7 +385,7 @@ def _start_values(spec: TuneSpec, case) -> dict:
 
 
 def _designed_values(controller) -> dict:
-    """The design values a built controller records (a motor drive's: its controller's)."""
+    """Return the design values a built controller records (a motor drive's: its controller's)."""
     from mwip.control.motor_drive import VoltageDrive
 
     if isinstance(controller, VoltageDrive):
@@ -528,8 +531,8 @@ def candidate_protocol(spec: TuneSpec, settings: dict) -> Protocol:
         :func:`mwip.sim.protocol.make_controller` builds the candidate from, and what
         ``best.toml`` writes.
     """
-    gains = replace(spec.protocol.controllers, **{spec.controller: _settings(spec.controller,
-                                                                             settings)})  # fmt: skip
+    own = _settings(settings, spec.controller)
+    gains = replace(spec.protocol.controllers, **{spec.controller: own})
     return spec.protocol.replace(controllers=gains)
 
 
@@ -595,7 +598,7 @@ class Search:
 
 def _search(spec: TuneSpec, case, run_on, cache: dict, journal: Path | None,
             progress) -> Search:  # fmt: skip
-    """The Nelder-Mead search (module docstring); ``run_on(settings, seed, n)`` evaluates."""
+    """Run the Nelder-Mead search (module docstring); ``run_on(settings, seed, n)`` evaluates."""
     controller, protocol, seed = spec.controller, spec.protocol, spec.seed
     max_evals, design_limits = spec.max_evals, spec.design_limits
     nominal = protocol.as_built(case.nominal)
@@ -768,7 +771,7 @@ def _limit_excess(settings: dict, nominal, Ts: float, ndo: bool) -> float:
     from mwip.analysis.design import RATE_TS_MAX
     from mwip.control import observer_rates, stability_margins
 
-    s = _settings("dscndo", settings)
+    s = _settings(settings)
     g = s.gains
     rates = [g.k11, g.k12, g.k21, g.k22, 1 / g.T11, 1 / g.T12]
     if ndo:
@@ -818,7 +821,7 @@ def stored_arguments(out: str | Path) -> dict:
     stored = _stored(Path(out))
     try:
         controller = stored["controller"]
-        settings: dict[str, Any] = {controller: _settings(controller, stored["start"])}
+        settings: dict[str, Any] = {controller: _settings(stored["start"], controller)}
         start = ControllerGains(**settings)
         ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
         return {"controller": controller, "objective": Objective(**stored["objective"]),
@@ -869,5 +872,6 @@ def _write_result(out: Path, args: dict, result: TuneResult, spec: TuneSpec) -> 
     write_file(out / "tune.json", json.dumps(doc, indent=2, allow_nan=True) + "\n")
     write_file(out / "summary.txt", result.to_text())
     if result.best is not None:
+        best = candidate_protocol(spec, result.best.settings)
         write_file(out / "best.toml", "# mwip tune: best fall-free gains on the training "
-                   "population\n" + candidate_protocol(spec, result.best.settings).to_toml())  # fmt: skip
+                   "population\n" + best.to_toml())  # fmt: skip

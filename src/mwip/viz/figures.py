@@ -683,7 +683,8 @@ def _field_colors(names) -> dict[str, Any]:
     return {n: cmap(i % 20) for i, n in enumerate(names)}
 
 
-def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path: Path) -> Path:
+def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path: Path, *,
+               title: str = "", field=None) -> Path:  # fmt: skip
     """Draw every controller's region of attraction: one panel each, boundaries overlaid.
 
     Parameters
@@ -697,6 +698,11 @@ def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path:
         The grid's initial tilt rates (deg/s).
     path : Path
         The PNG.
+    title : str
+        What the figure shows, added to its title (``"tuned designs"``).
+    field : sequence of str, optional
+        The names the colours are assigned over (default ``recovers``' own), so that a
+        figure of part of a field keeps each controller's colour.
 
     Returns
     -------
@@ -704,7 +710,7 @@ def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path:
         ``path``.
     """
     names = list(recovers)
-    colors = _field_colors(names)
+    colors = _field_colors(list(field) if field is not None else names)
     tilts, rates = np.asarray(tilts_deg), np.asarray(rates_deg_s)
     dx, dy = (tilts[1] - tilts[0]) / 2, (rates[1] - rates[0]) / 2
     extent = (tilts[0] - dx, tilts[-1] + dx, rates[0] - dy, rates[-1] + dy)
@@ -740,12 +746,14 @@ def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path:
     handles, labels = over.get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(labels)),
                fontsize=8)  # fmt: skip
-    fig.suptitle("Region of attraction (green: recovers; reference robot, flat, no pushes)",
-                 fontsize=11)  # fmt: skip
+    what = f", {title}" if title else ""
+    fig.suptitle(f"Region of attraction{what} (green: recovers; reference robot, flat, no "
+                 "pushes)", fontsize=11)  # fmt: skip
     return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
 
 
-def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
+def robustness_figure(panels: Mapping[str, tuple], path: Path, *, title: str = "",
+                      field=None) -> Path:  # fmt: skip
     """Draw the stresses as small multiples: RMS tilt against the level, falls marked.
 
     Parameters
@@ -754,6 +762,10 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
         ``{title: (levels, {controller: [(fell, rms_tilt_rad), ...]})}``, one panel each.
     path : Path
         The PNG.
+    title : str
+        What the figure shows, added to its title (``"tuned designs"``).
+    field : sequence of str, optional
+        The names the colours are assigned over (default the panels' own).
 
     Returns
     -------
@@ -764,7 +776,7 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
     fig, axes = _subplots(1, len(titles), figsize=(4.6 * len(titles), 4.4))
     axes = np.atleast_1d(axes)
     names = list(next(iter(panels.values()))[1]) if titles else []
-    colors = _field_colors(names)
+    colors = _field_colors(list(field) if field is not None else names)
     for ax, title in zip(axes, titles, strict=True):
         levels, runs = panels[title]
         x = np.arange(len(levels))
@@ -791,6 +803,7 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path) -> Path:
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)),
                fontsize=8)  # fmt: skip
-    fig.suptitle("Robustness, Case 0 with pushes: a line ends where the controller falls "
-                 "(x: first fall)", fontsize=11)  # fmt: skip
+    what = f", {title}" if title else ""
+    fig.suptitle(f"Robustness{what}, Case 0 with pushes: a line ends where the controller "
+                 "falls (x: first fall)", fontsize=11)  # fmt: skip
     return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
