@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from _cli_helpers import run as run_mwip
 from mwip.sim.protocol import load_protocol, paper_protocol
 from mwip.studies import montecarlo as mc
 from mwip.studies.benchmark import (
@@ -36,7 +37,8 @@ def test_every_tunable_controller_has_a_tuned_row_from_the_same_budget(bench):
         ("dscndo", TUNED), ("pid", TUNED),
     }  # fmt: skip
     assert [r.rank_key() for r in rows] == sorted(r.rank_key() for r in rows)
-    for name, found in bench.tuning.searches.items():
+    assert set(bench.tuning.searches) == {"dscndo", "pid"}  # lqr-paper has no settable gains
+    for found in bench.tuning.searches.values():
         assert found.evaluations == 3 and found.best is not None and found.best.feasible
         assert found.best.J <= found.start.J  # the start is the automatic design
         assert found.start.runs == 2
@@ -65,9 +67,17 @@ def test_tuned_toml_reproduces_the_tuned_rows(bench, tmp_path):
         assert protocol.controllers.get(name).as_dict() == bench.tuning.searches[name].best.settings
     assert protocol.controllers.get("lqr") is None  # only what was tuned
     spec = bench.spec
-    again = mc.run(mc.MonteCarloSpec(n=spec.n, controllers=("dscndo", "pid"), seed=spec.seed,
-                                     perturb=spec.perturb, slope_range=spec.slope_range_deg,
-                                     protocol=protocol), execution=mc.Execution(workers=1))
+    again = mc.run(
+        mc.MonteCarloSpec(
+            n=spec.n,
+            controllers=("dscndo", "pid"),
+            seed=spec.seed,
+            perturb=spec.perturb,
+            slope_range=spec.slope_range_deg,
+            protocol=protocol,
+        ),
+        execution=mc.Execution(workers=1),
+    )
     tuned = bench.tuning.measures.table
     for column in ("status", "rms_tilt_rad", "rms_torque_Nm", "distance_m"):
         assert np.array_equal(again[column], tuned[column]), column
@@ -97,3 +107,16 @@ def test_a_controller_whose_tuning_finds_nothing_is_reported_as_such(tmp_path):
     summary = (tmp_path / "b" / "summary.md").read_text()
     assert "No fall-free candidate, so no tuned row" in summary
     assert "DSCNDO's search found no fall-free candidate" in summary
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [(("--tune-evals", "-1"), "tune_evals = -1"), (("--tune-n", "0"), "tune_n = 0"),
+     (("--no-tune", "--tune-evals", "3"), "--no-tune with --tune-evals 3: give one of them")],
+)  # fmt: skip
+def test_cli_refuses_a_bad_budget_in_one_line_and_writes_nothing(tmp_path, args, words):
+    p = run_mwip("benchmark", "--small", "--out", tmp_path / "out", *args, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("mwip benchmark: error: ")
+    assert words in p.stderr, p.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -478,6 +478,12 @@ class Benchmark:
                             self.roa, self.stress)  # fmt: skip
         return self.tuning.measures if self.tuning is not None else None
 
+    def _field(self, design: str) -> Measures:
+        m = self.measures(design)
+        if m is None:
+            raise ParameterError(f"design {design!r}: no controller of this benchmark has one")
+        return m
+
     def tuned_toml(self) -> str:
         """Return the scenario file of the tuned rows (the protocol with the tuned gains).
 
@@ -528,7 +534,7 @@ class Benchmark:
             The level (nan when it falls at the first).
         """
         best = math.nan
-        runs = self.measures(design).stress[stress][controller]
+        runs = self._field(design).stress[stress][controller]
         for level, (fell, _) in zip(self.levels(stress), runs, strict=True):
             if fell:
                 break
@@ -552,7 +558,7 @@ class Benchmark:
         """
         k = self.spec.roa_points
         cell = (2 * self.spec.roa_tilt_deg / (k - 1)) * (2 * self.spec.roa_rate_deg_s / (k - 1))
-        return float(np.sum(self.measures(design).roa[controller])) * cell
+        return float(np.sum(self._field(design).roa[controller])) * cell
 
     def leaderboard(self, design: str | None = None) -> list[LeaderboardRow]:
         """Return one row per controller and design, ranked (falls, then median RMS tilt).
@@ -581,10 +587,11 @@ class Benchmark:
     def _rows(self, design: str) -> list[LeaderboardRow]:
         ref = self.host_time[REFERENCE]
         rows = []
-        m = self.measures(design)
+        measured = self.measures(design)
         host = self.host_time if design == AUTOMATIC else (
             self.tuning.host_time if self.tuning is not None else {})  # fmt: skip
-        for s in mc.summarize(m.table) if m is not None else ():
+        for s in mc.summarize(measured.table) if measured is not None else ():
+            m = self._field(design)
             name = s.controller
             t = m.table.for_controller(name)
             ok = ~(t["fell"] | (t["status"] != "completed"))
