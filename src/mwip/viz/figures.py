@@ -772,13 +772,14 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path, *, title: str = "
     Path
         ``path``.
     """
+    what = f", {title}" if title else ""
     titles = list(panels)
     fig, axes = _subplots(1, len(titles), figsize=(4.6 * len(titles), 4.4))
     axes = np.atleast_1d(axes)
     names = list(next(iter(panels.values()))[1]) if titles else []
     colors = _field_colors(list(field) if field is not None else names)
-    for ax, title in zip(axes, titles, strict=True):
-        levels, runs = panels[title]
+    for ax, panel in zip(axes, titles, strict=True):
+        levels, runs = panels[panel]
         x = np.arange(len(levels))
         for name in names:
             fell = np.array([f for f, _ in runs[name]], dtype=bool)
@@ -787,11 +788,11 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path, *, title: str = "
             ax.plot(x, y, "-o", ms=3, lw=1.2, color=colors[name], label=_label(name))
         ax.set_yscale("log")
         ax.set_xticks(x, [f"{v:g}" for v in levels], fontsize=7)
-        ax.set_xlabel(title)
-        ax.set_title(f"{title.split(' ')[0]}: RMS tilt until it falls", fontsize=10)
+        ax.set_xlabel(panel)
+        ax.set_title(f"{panel.split(' ')[0]}: RMS tilt until it falls", fontsize=10)
         ax.grid(alpha=0.3, which="both")
-    for ax, title in zip(axes, titles, strict=True):
-        levels, runs = panels[title]
+    for ax, panel in zip(axes, titles, strict=True):
+        levels, runs = panels[panel]
         lo, hi = ax.get_ylim()
         for k, name in enumerate(names):
             falls = [f for f, _ in runs[name]]
@@ -803,7 +804,6 @@ def robustness_figure(panels: Mapping[str, tuple], path: Path, *, title: str = "
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)),
                fontsize=8)  # fmt: skip
-    what = f", {title}" if title else ""
     fig.suptitle(f"Robustness{what}, Case 0 with pushes: a line ends where the controller "
                  "falls (x: first fall)", fontsize=11)  # fmt: skip
     return save_with(path, lambda tmp: fig.savefig(tmp, dpi=100))
