@@ -110,9 +110,18 @@ def test_a_design_that_fails_is_an_infeasible_candidate_not_a_crash(monkeypatch)
 
 def test_lqr_searches_the_weights_and_refuses_a_start_gain():
     with pytest.raises(ParameterError, match="tune lqr: the start gives the gain K"):
-        spec = tn.TuneSpec("lqr", n=1, start=gains_from_dict(
+        tn.TuneSpec("lqr", n=1, start=gains_from_dict(
             {"lqr": {"K": [[1, 2, 3, 4], [1, 2, 3, -4]]}}))  # fmt: skip
-        tn._start_values(spec, spec.population(0, 1).draw(0).case())
+
+
+def test_cli_refuses_a_start_gain_for_lqr_before_writing_anything(tmp_path):
+    done = run_mwip("tune", "--controller", "lqr", "--start", "K=[[1,2,3,4],[1,2,3,4]]",
+                    "--out", "t", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip() == ("mwip tune: error: tune lqr: the start gives the gain K; "
+                                   "the search is over the weights Q and R, so give those "
+                                   "(or none: Q = 5 I4, R = 25 I2)")  # fmt: skip
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_design_limits_are_for_dsc_only():

@@ -368,11 +368,6 @@ def _start_values(spec: TuneSpec, case) -> dict:
     if controller in PAPER_REFERENCE:
         table = {**s0.as_dict(), "x_inv": min(s0.x_inv)}
         return _to_values(controller, _to_vector(controller, table), table)
-    if controller == "lqr" and s0.K is not None:
-        raise ParameterError(
-            "tune lqr: the start gives the gain K; the search is over the "
-            "weights Q and R, so give those (or none: Q = 5 I4, R = 25 I2)"
-        )
     protocol = spec.protocol.replace(controllers=replace(spec.protocol.controllers,
                                                          **{controller: s0}))  # fmt: skip
     designed = _designed_values(make_controller(controller, case, protocol))
@@ -460,6 +455,10 @@ class TuneSpec:
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
+        if self.controller == "lqr" and self.start_settings.K is not None:
+            raise ParameterError("tune lqr: the start gives the gain K; the search is over the "
+                                 "weights Q and R, so give those (or none: Q = 5 I4, R = 25 "
+                                 "I2)")  # fmt: skip
         population = self.population(self.seed, self.n)  # validates the ranges of the draw
         for r in DRAW_RANGES:
             object.__setattr__(self, r.field, getattr(population, r.field))
