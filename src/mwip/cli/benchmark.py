@@ -25,7 +25,8 @@ def add_benchmark(sub) -> None:
         "(mwip.studies.benchmark).",
     )  # fmt: skip
     s.add_argument("--small", action="store_true",
-                   help="CI's small version (20 robots, 11 x 11 grid, coarser grids)")  # fmt: skip
+                   help="CI's small version (20 robots, 11 x 11 grid, coarser grids, tuning 8 "
+                   "candidates x 3 robots)")  # fmt: skip
     s.add_argument("--n", type=int, metavar="N", help="population robots (default 1000; small 20)")
     s.add_argument("--seed", type=int, default=0, metavar="S", help="population seed (default 0)")
     s.add_argument("--roa-points", type=int, metavar="K",
