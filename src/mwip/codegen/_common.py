@@ -198,10 +198,7 @@ _HEADER = """\
  *
 @usage@
  *
- * The step's torque is already clipped to +-@U@TORQUE_LIMIT. The observer needs the
- * torque ACTUALLY applied over the coming period: report it with @P@applied()
- * after any further saturation (drive current or voltage limit, motors off); without
- * the call the clipped command is assumed. After a fall or a pause, reset again.
+ * The step's torque is already clipped to +-@U@TORQUE_LIMIT. @applied_text@
  */
 
 /* Scalar type of the whole module (@precision@ precision). */
@@ -211,8 +208,7 @@ typedef @precision@ @P@real;
 #define @U@SAMPLING_PERIOD @ts@
 /* Torque limit per wheel, N m: the commanded torque is clipped to +-this value.@inf_note@ */
 #define @U@TORQUE_LIMIT @limit@
-/* Kind of controller (numbering of mwip.control._kernels): 0 zero torque,
- * 1 linear feedback u = K y (LQR), 2 dynamic surface control (24)-(34)@kind_more@. */
+@kind_doc@
 #define @U@KIND @kind@
 /* 1: the NDO compensation (22)-(23) is added to the control; 0: it is not. */
 #define @U@USES_NDO @ndo@
@@ -254,12 +250,23 @@ void @P@applied(@P@mem *mem, @P@real u_r, @P@real u_l);
 
 
 _INF_NOTE = "\n * HUGE_VAL: no limit (code that uses this macro needs <math.h>)."
+_APPLIED_OBSERVER = """The observer needs the
+ * torque ACTUALLY applied over the coming period: report it with @P@applied()
+ * after any further saturation (drive current or voltage limit, motors off); without
+ * the call the clipped command is assumed. After a fall or a pause, reset again."""
+_KIND_KERNEL = """/* Kind of controller (numbering of mwip.control._kernels): 0 zero torque,
+ * 1 linear feedback u = K y (LQR), 2 dynamic surface control (24)-(34)@kind_more@. */"""
 
 
-def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=()) -> str:
+def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=(), *,
+                fields=None, signals=None, applied_text=None, kind_doc=None) -> str:
     """Write the header: conventions, usage, API and the memory struct.
 
     ``extra_fields``, (declaration, comment) pairs, go into the struct before ``count``.
+    A controller that is not one of the kernel's (:mod:`mwip.codegen.classic`) passes
+    its own ``fields`` (every (declaration, comment) pair before ``count``), ``signals``
+    (its enum's lines and their number), ``applied_text`` (what its ``applied`` does)
+    and ``kind_doc`` (the comment of its ``KIND`` macro).
     """
     P = f"{name}_"
     track = cfg.tracking
@@ -283,7 +290,7 @@ def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields
         (f" *     {code:<{width}}({note})" if note else f" *     {code}").rstrip()
         for code, note in usage
     )
-    fields_ = [
+    fields_ = list(fields) if fields is not None else [
         ("u_r_applied;", "torque applied over the last interval (after saturation), N m"),
         ("u_l_applied;", ""),
         ("z[3];", "NDO auxiliary state z (11), psi/theta/alpha rows, N m"),
@@ -311,8 +318,11 @@ def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields
         "inf_note": _INF_NOTE if math.isinf(cfg.limit) else "",
         "kind": str(cfg.kind),
         "ndo": "1" if cfg.ndo else "0",
-        "nsig": str(k.N_SIGNALS_ALL if track else k.N_SIGNALS),
-        "signals": _signal_enum(upper, track),
+        "nsig": str(signals[1]) if signals is not None
+        else str(k.N_SIGNALS_ALL if track else k.N_SIGNALS),
+        "signals": signals[0] if signals is not None else _signal_enum(upper, track),
+        "applied_text": applied_text if applied_text is not None else _APPLIED_OBSERVER,
+        "kind_doc": kind_doc if kind_doc is not None else _KIND_KERNEL,
         "fields": field_text,
         "usage": usage_text,
         "step_indent": " " * len(f"void {name}_step("),
@@ -326,6 +336,9 @@ def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields
         if track
         else "",
     }
+    # these two carry @...@ keys of their own: filled before the template (fill is one pass)
+    subs["applied_text"] = subs["applied_text"].replace("@P@", P)
+    subs["kind_doc"] = subs["kind_doc"].replace("@kind_more@", subs["kind_more"])
     return intro + "\n" + fill(_HEADER, subs, precision)
 
 

@@ -65,6 +65,7 @@ from mwip.codegen._common import (
     source_text,
     write_module,
 )
+from mwip.codegen.classic import exports_classic, render_classic
 from mwip.codegen.fast import render_fast
 from mwip.control import _kernels as k
 from mwip.control.base import CompiledController
@@ -77,7 +78,7 @@ _FORMS = ("exact", "fast")
 
 
 def export_c(
-    controller: CompiledController,
+    controller,
     path_or_dir: str | Path,
     *,
     name: str | None = None,
@@ -89,9 +90,11 @@ def export_c(
 
     Parameters
     ----------
-    controller : CompiledController
+    controller : CompiledController or ClassicController
         Any built-in controller: ``ZeroController``, ``StateFeedback``/``LQR``, ``DSC``,
-        ``DSCNDO``, or one wrapped by ``NDO.wrap``.
+        ``DSCNDO``, the drive trackers, or one wrapped by ``NDO.wrap``; or a classic
+        controller of docs/controllers/ (PID, LQG, SMC, ADRC, MPC, backstepping:
+        :mod:`mwip.codegen.classic`, exact form only).
     path_or_dir : str or Path
         A folder (created if missing) that receives ``<name>.h`` and ``<name>.c``; or a
         file path ending in ``.h`` or ``.c``, whose folder receives the two files and whose
@@ -116,10 +119,12 @@ def export_c(
     list of Path
         ``[header, source]``.
     """
-    if not isinstance(controller, CompiledController):
+    classic = exports_classic(controller)
+    if not (classic or isinstance(controller, CompiledController)):
         raise ParameterError(
-            "export_c needs a built-in controller (mwip.control.CompiledController), "
-            f"got {type(controller).__name__}"
+            "export_c needs a built-in controller (mwip.control.CompiledController) or a "
+            "classic one (docs/controllers/: the ClassicController of pid, lqg, smc, adrc, "
+            f"mpc, backstepping), got {type(controller).__name__}"
         )
     if precision not in _PRECISIONS:
         raise ParameterError(f"precision = {precision!r}: must be 'double' or 'float'")
@@ -128,7 +133,9 @@ def export_c(
     if form == "fast":
         _check_fast(controller)
     folder, name = module_place(path_or_dir, name, "mwip_ctrl")
-    if form == "fast":
+    if classic:
+        header, source = render_classic(controller, name, precision)
+    elif form == "fast":
         header, source = render_fast(controller, name, precision)
     else:
         header, source = _render(controller, name, precision)
@@ -137,8 +144,14 @@ def export_c(
     return paths
 
 
-def _check_fast(controller: CompiledController) -> None:
-    """Refuse what the fast form does not carry: the tracking kinds (the exact form does)."""
+def _check_fast(controller) -> None:
+    """Refuse what the fast form does not carry: the tracking kinds and the classic ones."""
+    if exports_classic(controller):
+        raise ParameterError(
+            f"form = 'fast': controller {controller.name!r} is a classic controller, which "
+            "has no separate fast form (mwip.codegen.classic); allowed: form='exact' "
+            "(the default; without --fast)"
+        )
     kind = float(controller.config[k.C_KIND])
     if kind in TRACKING_KINDS:
         raise ParameterError(

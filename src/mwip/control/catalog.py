@@ -151,9 +151,11 @@ DRIVE_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.tracks)
 CLASSIC_CONTROLLERS = ("pid", "poleplace", "lqg", "smc", "adrc", "mpc", "backstepping")
 #: Every name :func:`design_controller` knows.
 ALL_CONTROLLERS = tuple(REGISTRY)
-#: The names whose design is a built-in compiled controller, which exports to C
-#: (:mod:`mwip.codegen`); the other classic ones are numba controllers.
-EXPORTABLE_CONTROLLERS = CONTROLLERS + DRIVE_CONTROLLERS + ("poleplace",)
+#: The names whose design exports to C (:mod:`mwip.codegen`): every one. The compiled
+#: controllers through the kernel's templates, the classic numba ones through their C
+#: translations (:mod:`mwip.codegen.classic`; a test checks each registered design
+#: exports).
+EXPORTABLE_CONTROLLERS = ALL_CONTROLLERS
 CONTROLLER_LABELS = {n: e.label for n, e in REGISTRY.items()}
 #: The paper's three controllers; the designed LQR is an extra, clearly labelled row.
 PAPER_CONTROLLERS = ("lqr-paper", "dsc", "dscndo")
