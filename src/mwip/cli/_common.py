@@ -400,13 +400,14 @@ def compiled_controller(controller, entry, what: str, option: str = "--controlle
 
     Returns
     -------
-    CompiledController
-        ``controller``.
+    CompiledController or ClassicController
+        ``controller`` (a classic one when :mod:`mwip.codegen.classic` writes it as C).
     """
+    from mwip.codegen.classic import exports_classic
     from mwip.control.base import CompiledController
     from mwip.control.numba_controller import NumbaController
 
-    if not isinstance(controller, CompiledController):
+    if not (isinstance(controller, CompiledController) or exports_classic(controller)):
         kind = "a numba controller" if isinstance(controller, NumbaController) else (
             "a Python controller"
         )  # fmt: skip

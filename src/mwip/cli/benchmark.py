@@ -30,6 +30,11 @@ def add_benchmark(sub) -> None:
     s.add_argument("--workers", type=int, metavar="W", help="local workers (default: CPUs)")
     s.add_argument("--out", metavar="DIR", help="output folder (default results/benchmark-<time>)")
     s.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    s.add_argument("--chips", action="store_true",
+                   help="also the cost of a step on the chips: every controller exported to C "
+                   "and run in the loop over the paper protocol on the emulated Cortex-M3 "
+                   "(instructions) and ATmega328P (cycles), written to chips.md "
+                   "(mwip.firmware.cost; needs the firmware toolchains)")  # fmt: skip
     s.set_defaults(func=_cmd_benchmark)
 
 
@@ -48,17 +53,41 @@ def _cmd_benchmark(args) -> int:
     out = Path(args.out) if args.out else Path("results") / time.strftime("benchmark-%Y%m%d-%H%M%S")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         prepare_out_dir(out, args.force)  # refuses a file, or a non-empty folder without --force
+    if args.chips:  # the tools are checked before anything runs
+        from mwip.firmware import TARGETS
+        from mwip.firmware._targets import require_tools
+
+        for target in TARGETS.values():
+            require_tools(target, "run")
     t0 = time.perf_counter()
     try:
         bench = run_benchmark(
             spec, workers=args.workers, progress=lambda m: print(f"benchmark: {m}")
         )
         files = write_benchmark(bench, out, overwrite=args.force)
+        if args.chips:
+            files.append(_chips(spec.controllers, out))
     except KeyboardInterrupt:
         print("\nmwip benchmark: interrupted; a folder it started says so in its INCOMPLETE file",
               file=sys.stderr)  # fmt: skip
         return 130
     print(bench.leaderboard_markdown())
+    if args.chips:
+        print((out / "chips.md").read_text())
     print(f"wrote {len(files)} files to {out}/ in {time.perf_counter() - t0:.0f} s "
           f"(summary: {out}/summary.md)")  # fmt: skip
     return 0
+
+
+def _chips(names, out: Path) -> Path:
+    """Run the chips' cost measurement of ``names``; write ``out/chips.md``."""
+    from mwip._files import write_file
+    from mwip.firmware.cost import chip_costs, cost_table
+
+    print(f"benchmark: cost of a step on the chips, {len(names)} controllers x 2 chips")
+    rows = chip_costs(names)
+    text = ("# Cost of a step on the chips\n\nThe paper protocol (10 s, case0) with the "
+            "controller on the emulated chip (mwip.firmware.cost.chip_costs): Cortex-M3 "
+            "executed instructions (double), ATmega328P CPU cycles (float), per step, the "
+            "first step left out.\n\n" + cost_table(rows) + "\n")  # fmt: skip
+    return write_file(out / "chips.md", text)

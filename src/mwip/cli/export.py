@@ -33,10 +33,12 @@ def add_export_c(sub) -> None:
         "torque limit, as a dependency-free C99 module NAME.h + NAME.c.",
     )  # fmt: skip
     s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
-                   help=controller_help("the controller to export") + "; it must be "
-                   "compiled (mwip.control.CompiledController: built-ins "
-                   f"{', '.join(EXPORTABLE_CONTROLLERS)}); dscndo-drive and lqi track "
-                   "the command (v_d, omega_d) passed to their step, docs/drive.md")  # fmt: skip
+                   help=controller_help("the controller to export") + "; every "
+                   f"built-in exports ({', '.join(EXPORTABLE_CONTROLLERS)}), a MODULE:ATTR "
+                   "must be a mwip.control.CompiledController; dscndo-drive and lqi track "
+                   "the command (v_d, omega_d) passed to their step, docs/drive.md; the "
+                   "classic numba controllers (mwip.codegen.classic) have no --fast "
+                   "form")  # fmt: skip
     s.add_argument("--scenario", metavar="FILE", help="TOML file with your [robot]/[nominal]")
     s.add_argument("--out", default=".", metavar="DIR", help="output folder (default: .)")
     s.add_argument("--name", default="mwip_ctrl", help="file name and C prefix (default mwip_ctrl)")

@@ -33,10 +33,12 @@ def add_firmware(sub) -> None:
     def common(s: argparse.ArgumentParser) -> None:
         s.add_argument("--target", required=True, choices=_TARGET_NAMES)
         s.add_argument("--controller", required=True, metavar="NAME|MODULE:ATTR",
-                       help=controller_help("the controller to build in") + "; it must be "
-                       "compiled (mwip.control.CompiledController: built-ins "
-                       f"{', '.join(EXPORTABLE_CONTROLLERS)}); dscndo-drive and lqi "
-                       "read the scenario's [command]; exact form only")  # fmt: skip
+                       help=controller_help("the controller to build in") + "; every "
+                       f"built-in exports ({', '.join(EXPORTABLE_CONTROLLERS)}), a "
+                       "MODULE:ATTR must be a mwip.control.CompiledController; "
+                       "dscndo-drive and lqi read the scenario's [command]; they and the "
+                       "classic numba controllers (mwip.codegen.classic) have the exact "
+                       "form only")  # fmt: skip
         s.add_argument("--float", action="store_true",
                        help="single precision (default double; always float on "
                        "atmega328p)")  # fmt: skip
@@ -167,6 +169,7 @@ def _cmd_pil(args) -> int:
     import tempfile
 
     from mwip.firmware._build import build_firmware
+    from mwip.firmware.cost import step_costs
     from mwip.firmware.pil import agreement, run_pil
     from mwip.sim.metrics import run_metrics
 
@@ -196,7 +199,7 @@ def _cmd_pil(args) -> int:
           f"{'same outcome' if agree.same_outcome else 'DIFFERENT outcome'}")  # fmt: skip
     if run.step_cost is not None and run.step_cost.size:
         budget = target.cycles_per_period(controller.sampling_period)
-        cost = run.step_cost[1:] if run.step_cost.size > 1 else run.step_cost  # step 0: no NDO
+        cost = step_costs(run)  # step 0 left out: no NDO update after reset
         bound = " (at least; >= 1 cycle per instruction)" if target.counter_unit != "cycles" else ""
         print(f"  step cost    mean {cost.mean():,.0f}, max {cost.max():,} {target.counter_unit} "
               f"= {100 * cost.max() / budget:.1f} %{bound} of the {budget:,.0f} cycles of a "

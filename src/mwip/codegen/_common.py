@@ -258,11 +258,23 @@ _KIND_KERNEL = """/* Kind of controller (numbering of mwip.control._kernels): 0 
  * 1 linear feedback u = K y (LQR), 2 dynamic surface control (24)-(34)@kind_more@. */"""
 
 
-def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields=(), *,
-                fields=None, signals=None, applied_text=None, kind_doc=None) -> str:
+def header_text(
+    cfg,
+    name: str,
+    precision: str,
+    intro: str,
+    extra_fields=(),
+    *,
+    fields=None,
+    signals=None,
+    applied_text=None,
+    kind_doc=None,
+) -> str:
     """Write the header: conventions, usage, API and the memory struct.
 
-    ``extra_fields``, (declaration, comment) pairs, go into the struct before ``count``.
+    ``cfg`` is a :class:`Config` or any object with its ``Ts``, ``limit``, ``kind``,
+    ``ndo`` and ``tracking``. ``extra_fields``, (declaration, comment) pairs, go into the
+    struct before ``count``.
     A controller that is not one of the kernel's (:mod:`mwip.codegen.classic`) passes
     its own ``fields`` (every (declaration, comment) pair before ``count``), ``signals``
     (its enum's lines and their number), ``applied_text`` (what its ``applied`` does)
@@ -290,16 +302,20 @@ def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields
         (f" *     {code:<{width}}({note})" if note else f" *     {code}").rstrip()
         for code, note in usage
     )
-    fields_ = list(fields) if fields is not None else [
-        ("u_r_applied;", "torque applied over the last interval (after saturation), N m"),
-        ("u_l_applied;", ""),
-        ("z[3];", "NDO auxiliary state z (11), psi/theta/alpha rows, N m"),
-        ("x4d;", "DSC filter state x4d (27), rad/s"),
-        ("x5d;", "DSC filter state x5d (27), rad/s"),
-        ("prev_y[5];", "previous measurement y"),
-        *extra_fields,
-        *(_TRACK_FIELDS if track else ()),
-    ]
+    fields_ = (
+        list(fields)
+        if fields is not None
+        else [
+            ("u_r_applied;", "torque applied over the last interval (after saturation), N m"),
+            ("u_l_applied;", ""),
+            ("z[3];", "NDO auxiliary state z (11), psi/theta/alpha rows, N m"),
+            ("x4d;", "DSC filter state x4d (27), rad/s"),
+            ("x5d;", "DSC filter state x5d (27), rad/s"),
+            ("prev_y[5];", "previous measurement y"),
+            *extra_fields,
+            *(_TRACK_FIELDS if track else ()),
+        ]
+    )
     rows = [f"{P}real {f}" for f, _ in fields_] + ["uint32_t count;"]
     notes = [n for _, n in fields_] + ["steps since reset (saturates)"]
     width = max(len(r) for r in rows) + 1
@@ -318,7 +334,8 @@ def header_text(cfg: Config, name: str, precision: str, intro: str, extra_fields
         "inf_note": _INF_NOTE if math.isinf(cfg.limit) else "",
         "kind": str(cfg.kind),
         "ndo": "1" if cfg.ndo else "0",
-        "nsig": str(signals[1]) if signals is not None
+        "nsig": str(signals[1])
+        if signals is not None
         else str(k.N_SIGNALS_ALL if track else k.N_SIGNALS),
         "signals": signals[0] if signals is not None else _signal_enum(upper, track),
         "applied_text": applied_text if applied_text is not None else _APPLIED_OBSERVER,

@@ -165,9 +165,15 @@ def replay_python(
     ys = np.asarray(measurements, dtype=np.float64)
     out = np.empty((len(ys), 2))
     mem = controller.reset(ys[0])
+    # a classic (numba) controller has no applied(): its law uses its own clipped command
+    report = getattr(controller, "applied", None)
     for i, y in enumerate(ys):
-        out[i], mem = controller.step(mem, y, None if commands is None else commands[i])
-        mem = controller.applied(mem, applied[i])
+        if commands is None:
+            out[i], mem = controller.step(mem, y)
+        else:
+            out[i], mem = controller.step(mem, y, commands[i])
+        if report is not None:
+            mem = report(mem, applied[i])
     return out
 
 
@@ -203,7 +209,8 @@ def agreement(run: PILRun, controller: CompiledController) -> Agreement:
     # The chip answered with the commanded torque before the plant's clip; replay the
     # same measurements and applied (clipped) torques through the kernel.
     n_steps = len(res.measurement)
-    commands = loop_inputs(res.scenario).command[:n_steps] if controller.accepts_command else None
+    tracks = bool(getattr(controller, "accepts_command", False))
+    commands = loop_inputs(res.scenario).command[:n_steps] if tracks else None
     py_cmd = replay_python(controller, res.measurement, res.torque, commands)
     limit = res.scenario.torque_limit
     chip_cmd = res.torque  # clipped by the loop, as is py_cmd below
