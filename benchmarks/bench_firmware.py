@@ -1,7 +1,7 @@
 """Cost of a controller step on the emulated chips, and the time of a full PIL run.
 
     python benchmarks/bench_firmware.py [--steps N] [--controllers a,b] [--no-full]
-                                        [--full-count-only]
+                                        [--full-count-only] [--chip-costs]
 
 Per controller, form and precision: instructions per step on the Cortex-M3 (QEMU
 lm3s6965evb, single-step trace) and CPU cycles on the ATmega328P (simavr, Timer1), over
@@ -17,7 +17,9 @@ fast form in float on both chips: max (and its step) and mean against the target
 push at 6 s the yaw channel (measurement, observer state z3, filter state x5d) is exactly
 0, and the soft-float routines return early for a zero operand; after it, the yaw states
 decay but stay nonzero. ``--no-full`` skips the full-protocol runs, ``--full-count-only`` runs only
-the counted ones.
+the counted ones. ``--chip-costs`` prints only the table of docs/benchmark.md ("Cost on the
+chips"): every step of the full protocol counted for each controller of ``--controllers``
+on both chips, double on the Cortex-M3 (mwip.firmware.cost.chip_costs).
 
 The step costs are counts (QEMU's executed instructions, simavr's cycles), deterministic
 for a given image and input: they do not depend on the machine's load. Only the host
@@ -33,6 +35,7 @@ import numpy as np
 import mwip
 from mwip.control.catalog import ALL_CONTROLLERS, DRIVE_CONTROLLERS
 from mwip.firmware import build_firmware
+from mwip.firmware.cost import chip_costs, cost_table
 from mwip.firmware.pil import agreement, run_pil
 from mwip.sim.profiles import CommandProfile
 from mwip.sim.protocol import make_controller
@@ -46,7 +49,13 @@ def main() -> None:
     ap.add_argument("--no-full", action="store_true", help="skip the full-protocol runs")
     ap.add_argument("--full-count-only", action="store_true",
                     help="only the counted full-protocol runs of DSCNDO's fast form")  # fmt: skip
+    ap.add_argument("--chip-costs", action="store_true",
+                    help="only the cost table of docs/benchmark.md: every step of the full "
+                    "protocol counted, per controller, on both chips")  # fmt: skip
     args = ap.parse_args()
+    if args.chip_costs:
+        print(cost_table(chip_costs(args.controllers.split(","))))
+        return
     if args.full_count_only:
         with tempfile.TemporaryDirectory() as tmp:
             full_counts(tmp)

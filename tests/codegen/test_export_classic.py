@@ -11,6 +11,7 @@ import ctypes
 import math
 import shutil
 import subprocess
+import sys
 from functools import cache
 
 import numpy as np
@@ -48,9 +49,10 @@ def _design_and_run(name: str, case: str):
 def _library(controller, folder, precision: str, name: str = "ctl"):
     export_c(controller, folder, name=name, precision=precision)
     lib = folder / f"lib{name}.so"
-    flags = ["-Wdouble-promotion"] if precision == "float" else []
+    flags = ["-Wdouble-promotion", "-Wfloat-conversion"] if precision == "float" else []
     subprocess.run(
-        [GCC, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", *flags,
+        [GCC, "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Wpedantic",
+         "-Wshadow", "-Wconversion", "-Werror", *flags,
          "-shared", "-fPIC", str(folder / f"{name}.c"), "-o", str(lib), "-lm"],
         check=True, capture_output=True, text=True,
     )  # fmt: skip
@@ -173,3 +175,27 @@ def test_every_classic_controller_exports_and_fast_is_refused(tmp_path):
     source = paths[1].read_text()
     assert f"static const real KI = {float(c.params[3])!r};" in source
     assert math.isclose(float(c.params[3]), c.design["ki_Nm_per_rad_s"])
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "mwip", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300, check=False)  # fmt: skip
+
+
+def test_cli_exports_a_classic_controller_and_refuses_fast(tmp_path):
+    out = _cli("export-c", "--controller", "mpc", "--out", str(tmp_path), "--float")
+    assert out.returncode == 0, out.stderr
+    header = (tmp_path / "mwip_ctrl.h").read_text()
+    assert "typedef float mwip_ctrl_real;" in header
+    assert f"#define MWIP_CTRL_KIND {CLASSIC_KINDS['mpc_step']}" in header
+    assert "mwip_ctrl_real U[10];" in header  # the reference robot's horizon: 5 periods
+    fast = _cli("export-c", "--controller", "smc", "--out", str(tmp_path / "f"), "--fast")
+    assert fast.returncode == 2
+    assert fast.stderr.strip().splitlines() == [
+        "mwip export-c: error: form = 'fast': controller 'smc' is a classic controller, which "
+        "has no separate fast form (mwip.codegen.classic); allowed: form='exact' (the "
+        "default; without --fast)"
+    ]
+    assert not (tmp_path / "f").exists()
+    helptext = _cli("export-c", "--help").stdout
+    assert all(n in " ".join(helptext.split()) for n in EXPORTABLE_CONTROLLERS)

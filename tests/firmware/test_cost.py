@@ -27,3 +27,19 @@ def test_chip_costs_of_a_classic_controller_on_both_chips():
     assert m3.max_percent < 10.0 and avr.max_percent < 20.0
     table = cost_table(rows)
     assert table.count("\n") == 2 and f"{m3.max:,}" in table and f"{avr.max:,}" in table
+
+
+def test_benchmark_chips_without_the_toolchains_is_one_line_and_writes_nothing(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PATH": str(tmp_path / "no-tools")}  # no compiler, no emulator
+    p = subprocess.run([sys.executable, "-m", "mwip", "benchmark", "--small", "--chips",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                       env=env, timeout=300, check=False)  # fmt: skip
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "target cortex-m3" in lines[0]
+    assert "arm-none-eabi-gcc" in lines[0] and "install the toolchains with" in lines[0]
+    assert not (tmp_path / "out").exists()
