@@ -30,12 +30,12 @@ needs_gcc = pytest.mark.needs_tools("gcc")
 #: The classic controllers that are numba controllers (poleplace is a StateFeedback).
 NUMBA_CLASSIC = tuple(n for n in CLASSIC_CONTROLLERS if n != "poleplace")
 # Float: float32 rounding (6e-8) of the inputs and constants, amplified by the laws' gains
-# (PID's 65 N m/(rad s) integral gain on an integral of the tilt, the LQG's and MPC's
-# gains of a few N m per rad/s on the wheel speed) and by the closed loop of the memory
-# (the integrators, filters and observers carry their round-off from step to step). A
-# bound of 1e-3 of a quantity's peak over the 10 s run; an algorithm error (a wrong sign,
+# and carried by the memory from step to step (the integrators, the observers). Measured
+# worst over the 10 s runs, as a fraction of each quantity's peak: PID 1.0e-5 (its
+# tilt-error integral), ADRC 3.5e-6, LQG 2.1e-6, MPC 1.4e-6 (u_0), backstepping 2.0e-7,
+# SMC 1.9e-7. A bound of 1e-4 leaves a margin of 10; an algorithm error (a wrong sign,
 # index or constant) shows at the 1e-1 level.
-FLOAT_RTOL = 1e-3
+FLOAT_RTOL = 1e-4
 
 
 @cache

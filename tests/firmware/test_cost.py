@@ -43,3 +43,12 @@ def test_benchmark_chips_without_the_toolchains_is_one_line_and_writes_nothing(t
     assert len(lines) == 1 and "target cortex-m3" in lines[0]
     assert "arm-none-eabi-gcc" in lines[0] and "install the toolchains with" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+@needs_avr
+def test_the_mpc_fits_the_atmega328p_and_solves_its_qp_there():
+    # the first 0.2 s of the protocol start tilted: the QP's box is active
+    (row,) = chip_costs(["mpc"], targets=("atmega328p",), duration=0.2)
+    assert row.ram_bytes < 2048  # 2 KB: static (the QP's H, KU, F) + peak stack
+    assert row.agreement.torque_rel < 1e-3 and row.agreement.same_outcome
+    assert row.max > 80_000  # a constrained solve costs more than a 5 ms period
