@@ -313,6 +313,10 @@ def render_classic(controller: ClassicController, name: str, precision: str) -> 
     header = header_text(cfg, name, precision, intro, fields=fields,
                          signals=(_enum_lines(U, spec), len(spec.signals)),
                          applied_text=_APPLIED_TEXT, kind_doc=kind_doc)  # fmt: skip
+    header = header.replace(
+        "/* Internal signals of a step (NaN where this controller has no such signal). */",
+        "/* Internal signals of a step: the controller's state after it. */",
+    )
     fn = {f: f if precision == "double" else f + "f" for f in ("sin", "cos", "sqrt", "fabs")}
     subs = {
         "P": P,
