@@ -31,7 +31,7 @@ def record() -> dict[str, np.ndarray]:
         if terminated or truncated:
             obs, _ = env.reset()
             single["obs"].append(obs)
-    vec = BalanceVectorEnv(3, randomize=True, slope_range_deg=5.0)
+    vec = BalanceVectorEnv(3, randomize=True, slope_range_deg=5.0, lanes=False)
     obs, _ = vec.reset(seed=5)
     vector = {"obs": [obs], "reward": [], "state": [vec.states]}
     for _ in range(STEPS):

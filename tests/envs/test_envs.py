@@ -272,7 +272,7 @@ def test_options_slope_and_sensors_change_the_episode():
 def test_vector_env_equals_sync_vector_env_of_single_envs(threads):
     n = 5
     kw = {"randomize": True, "slope_range_deg": 5.0}
-    vec = BalanceVectorEnv(n, threads=threads, **kw)
+    vec = BalanceVectorEnv(n, threads=threads, lanes=False, **kw)
     sync = gym.vector.SyncVectorEnv([lambda: BalanceEnv(**kw) for _ in range(n)])
 
     def fell_is_reported(out):

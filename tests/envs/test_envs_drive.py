@@ -306,7 +306,7 @@ def test_drive_vector_env_equals_sync_vector_env_of_single_envs():
     n = 4
     kw = {"randomize": True, "slope_range_deg": 5.0, "motor": "reference-gearmotor",
           "motor_spread": SPREAD}  # fmt: skip
-    vec = DriveVectorEnv(n, threads=2, **kw)
+    vec = DriveVectorEnv(n, threads=2, lanes=False, **kw)
     sync = gym.vector.SyncVectorEnv([lambda: DriveEnv(**kw) for _ in range(n)])
     _, ends = lockstep(vec, sync, seed=3, steps=300, spread=0.5)
     assert vec.observation_space.shape == (n, 7)

@@ -119,7 +119,7 @@ def infos_of(vector_infos, n):
 def test_vector_autoreset_is_single_envs_reset_at_the_next_step(name):
     vec_cls, cls, kw = VECTORS[name]
     n, steps = 4, 400
-    vec = vec_cls(n, **kw)
+    vec = vec_cls(n, lanes=False, **kw)  # the scalar step: the single envs bit for bit
     if name != "drive":
         assert vec.unwrapped._episodes.seed_only  # reset inside the compiled step
     assert vec.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP

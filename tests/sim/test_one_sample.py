@@ -25,8 +25,12 @@ PACKAGE = Path(mwip.__file__).resolve().parent
 STAGES = {
     "estimate": {"sample_start", "replay_io"},
     "drive_period": {"sample_end"},
-    "status_of": {"sample_end"},
+    "status_of": {"sample_end", "sample_finish"},
+    "sample_finish": {"sample_end"},
 }
+#: Who else may end a sample with sample_finish: the environments' step with the plant in
+#: SIMD lanes, which integrates the period of a block of robots itself.
+FINISH_CALLERS = {("envs/_kernel.py", "batch_step_lanes")}
 #: Who runs the two halves: the one compiled loop, the Python loop, the environments.
 HALVES_CALLERS = {
     ("sim/_kernels.py", "_run_loop"),
@@ -70,6 +74,8 @@ def _calls():
 def test_the_stages_of_a_sample_are_called_by_its_two_halves_only():
     calls = _calls()
     for rel, where, name in calls:
+        if name == "sample_finish" and (rel, where) in FINISH_CALLERS:
+            continue
         if name in STAGES:
             assert rel == "sim/_kernels.py" and where in STAGES[name], (
                 f"{rel}: {where}() calls the loop's stage {name}() itself; run the sample "

@@ -64,11 +64,19 @@ from mwip.envs._random import (
     stream_of,
 )
 from mwip.plant._kernels import forward_speed
+from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
 from mwip.sim import inputs as sim_inputs
-from mwip.sim._kernels import loop_start, sample_end, sample_start
+from mwip.sim._kernels import (
+    clip_torque,
+    loop_start,
+    sample_end,
+    sample_finish,
+    sample_start,
+)
 from mwip.sim.inputs import IMU_SPAWN_KEY, LoopInputs, loop_inputs
 from mwip.sim.scenario import Scenario
 from mwip.sim.slots import (
+    A_MODE,
     CFG_FALL,
     CFG_GYRO_NOISE,
     CFG_H,
@@ -374,27 +382,63 @@ def env_step(P, K, X, W, D, G, noise, imu_noise, command, action, obs):
 
 
 @njit(cache=True, nogil=True)
-def _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, none):
-    """:func:`env_step` with the empty loop inputs ``none`` (:func:`_nothing`) given."""
+def _torques(K, action):
+    """Return ``(finite, u_r, u_l)``: the action's wheel torques (N m), before the clip.
+
+    The fractions clipped to [-1, 1] times the limit; ``finite`` is False (and the
+    torques 0) for a non-finite action.
+    """
     a_r = action[0]
     a_l = action[1]
     if not (math.isfinite(a_r) and math.isfinite(a_l)):
-        return 0.0, CODE_BAD_ACTION
+        return False, 0.0, 0.0
     limit = K[CFG_LIMIT]
-    u_r = min(max(a_r, -1.0), 1.0) * limit
-    u_l = min(max(a_l, -1.0), 1.0) * limit
+    return True, min(max(a_r, -1.0), 1.0) * limit, min(max(a_l, -1.0), 1.0) * limit
+
+
+@njit(cache=True, nogil=True)
+def _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, none):
+    """:func:`env_step` with the empty loop inputs ``none`` (:func:`_nothing`) given."""
+    finite, u_r, u_l = _torques(K, action)
+    if not finite:
+        return 0.0, CODE_BAD_ACTION
     step = int(W[W_STEP])
     L = _loop(P, K, X, D, noise, imu_noise, command, W, step, none)
     c = _carry(W)
     s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
+    return _next(P, K, X, W, D, G, noise, imu_noise, command, obs, none, step, s, u_r, u_l,
+                 status)  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _next(P, K, X, W, D, G, noise, imu_noise, command, obs, none, step, s, u_r, u_l, status):
+    """Finish a step after the end of sample ``step``: the next observation, the reward.
+
+    ``s`` is the state the sample ended in, ``u_r``, ``u_l`` the torques it applied and
+    ``status`` how it ended (``sample_end``'s). Returns ``(reward, status)``.
+    """
     W[W_STEP] = step + 1
     if status == CODE_DIVERGED:
         return 0.0, status
     _draw_noise(K, G, noise, imu_noise)
     L = _loop(P, K, X, D, noise, imu_noise, command, W, step + 1, none)
-    _observe(L, K, c, s, obs)
+    _observe(L, K, _carry(W), s, obs)
     reward = _reward(P, K, W, s, command, step + 1, u_r, u_l)
     return reward, status
+
+
+@njit(cache=True, nogil=True)
+def _restart(i, P, K, X, W, D, G, noise, imu_noise, command, obs, reward, status, P0, K0, X0,
+             W0):  # fmt: skip
+    """Start robot ``i``'s next episode in the compiled step (:func:`batch_step`)."""
+    P[i] = P0
+    K[i] = K0
+    X[i] = X0
+    seed = bounded_int64(G[i, RNG_EPISODE : RNG_EPISODE + STREAM_SIZE], NOISE_SEED_END)
+    start_episode(P[i], K[i], X[i], W[i], W0, D, G[i], noise[i], imu_noise[i], command[i],
+                  obs[i], seed)  # fmt: skip
+    reward[i] = 0.0
+    status[i] = CODE_COMPLETED
 
 
 @njit(cache=True, nogil=True)
@@ -415,17 +459,134 @@ def batch_step(P, K, X, W, D, G, noise, imu_noise, command, actions, autoreset, 
     for i in range(lo, hi):
         if autoreset[i]:
             if reset_here:
-                P[i] = P0
-                K[i] = K0
-                X[i] = X0
-                seed = bounded_int64(G[i, RNG_EPISODE : RNG_EPISODE + STREAM_SIZE],
-                                     NOISE_SEED_END)  # fmt: skip
-                start_episode(P[i], K[i], X[i], W[i], W0, D, G[i], noise[i], imu_noise[i],
-                              command[i], obs[i], seed)  # fmt: skip
-                reward[i] = 0.0
-                status[i] = CODE_COMPLETED
+                _restart(i, P, K, X, W, D, G, noise, imu_noise, command, obs, reward, status,
+                         P0, K0, X0, W0)  # fmt: skip
             continue
         r, st = _step_with(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i],
                            command[i], actions[i], obs[i], none)  # fmt: skip
         reward[i] = r
         status[i] = st
+
+
+# --------------------------------------------------------------------------------------
+# The same step with the plant in lanes
+
+
+@njit(cache=True, nogil=True)
+def lane_ready(K, X, K0):
+    """Whether a robot's period can run in lanes (:func:`batch_step_lanes`).
+
+    The robot's rows ``K``, ``X`` (they change only when an episode starts): flat ground,
+    a torque source (no DC motors), no actuation delay, and the substeps of the
+    episodes' own robot ``K0`` (the protocol's, which every episode shares).
+    """
+    return (
+        K[CFG_SLOPE] == 0.0
+        and K[CFG_NDELAY] == 0.0
+        and X[DEV_ACT + A_MODE] == 0.0
+        and K[CFG_NSUB] == K0[CFG_NSUB]
+        and K[CFG_H] == K0[CFG_H]
+    )
+
+
+@njit(cache=True, nogil=True)
+def batch_step_lanes(P, K, X, W, D, G, noise, imu_noise, command, actions, autoreset, obs,
+                     reward, status, P0, K0, X0, W0, reset_here, lo, hi):  # fmt: skip
+    """:func:`batch_step` with the plant's substeps of every block of LANES robots in lanes.
+
+    The same arguments and results. The robots ``lo <= i < hi`` go in blocks of
+    :data:`~mwip.plant._lanes.LANES` (the last one short, its empty lanes idle); in each
+    block, robot by robot: the reset of those of ``autoreset`` (as :func:`batch_step`),
+    the whole scalar step (:func:`env_step`) for a robot that is not
+    :func:`lane_ready`, else the action's check and clip (``clip_torque``) and the
+    robot's state, torques, parameters and external torques packed into its lane. Then
+    one call advances the lanes over the period (:func:`mwip.plant._lanes.period_lanes`:
+    the RK4 substeps of ``sample_end`` without a delay, with the polynomial sine and
+    cosine), and each lane's robot ends its sample as ``sample_end`` does
+    (``sample_finish``) and takes its observation and reward (as :func:`env_step`).
+    The numbers differ from :func:`batch_step`'s only by the polynomial sine and cosine
+    in the plant (``tests/envs/test_envs_lanes.py`` bounds the difference).
+    """
+    none = _nothing()
+    n_sub = int(K0[CFG_NSUB])
+    h = K0[CFG_H]
+    n_p = P0.shape[0]
+    B = np.zeros((B_D + D_ROWS * n_sub) * LANES)  # period_rows(n_sub) rows
+    for lane in range(LANES):  # idle lanes run the episodes' robot at rest
+        for k in range(n_p):
+            B[(B_P + k) * LANES + lane] = P0[k]
+    robot = np.empty(LANES, dtype=np.int64)
+    for b in range(lo, hi, LANES):
+        active = False
+        for lane in range(LANES):
+            i = b + lane
+            robot[lane] = -1
+            if i < hi and autoreset[i]:
+                if reset_here:
+                    _restart(i, P, K, X, W, D, G, noise, imu_noise, command, obs, reward,
+                             status, P0, K0, X0, W0)  # fmt: skip
+            elif i < hi and not lane_ready(K[i], X[i], K0):
+                r, st = _step_with(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i],
+                                   command[i], actions[i], obs[i], none)  # fmt: skip
+                reward[i] = r
+                status[i] = st
+            elif i < hi:
+                finite, u_r, u_l = _torques(K[i], actions[i])
+                if finite:
+                    u_r, u_l = clip_torque(K[i, CFG_LIMIT], u_r, u_l)
+                    _pack(B, lane, P[i], W[i], D, n_sub, u_r, u_l)
+                    robot[lane] = i
+                    active = True
+                else:
+                    reward[i] = 0.0
+                    status[i] = CODE_BAD_ACTION
+            if robot[lane] < 0:
+                for k in range(8):  # an idle lane: at rest, finite
+                    B[(B_S + k) * LANES + lane] = 0.0
+        if not active:
+            continue
+        period_lanes(B, h, n_sub)
+        for lane in range(LANES):
+            i = robot[lane]
+            if i < 0:
+                continue
+            step = int(W[i, W_STEP])
+            L = _loop(P[i], K[i], X[i], D, noise[i], imu_noise[i], command[i], W[i], step, none)
+            s = _lane_state(B, lane)
+            s, u_r, u_l, st = sample_finish(L, _carry(W[i]), s, B[B_U * LANES + lane],
+                                            B[(B_U + 1) * LANES + lane])  # fmt: skip
+            r, st = _next(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i], command[i],
+                          obs[i], none, step, s, u_r, u_l, st)  # fmt: skip
+            reward[i] = r
+            status[i] = st
+
+
+@njit(cache=True, nogil=True)
+def _pack(B, lane, P, W, D, n_sub, u_r, u_l):
+    """Put a robot in lane ``lane`` of the period block ``B`` for its next sample.
+
+    Its state (loop memory ``W``), held torques ``u_r``, ``u_l`` (N m, clipped),
+    parameters and the external torques of the sample's substeps (rows of ``D`` from
+    the sample's first, as ``sample_end`` reads them).
+    """
+    for k in range(8):
+        B[(B_S + k) * LANES + lane] = W[W_CARRY + K_S + k]
+    B[B_U * LANES + lane] = u_r
+    B[(B_U + 1) * LANES + lane] = u_l
+    for k in range(P.shape[0]):
+        B[(B_P + k) * LANES + lane] = P[k]
+    first = int(W[W_STEP]) * n_sub
+    for m in range(n_sub):
+        d = D[first + m]
+        row = B_D + D_ROWS * m
+        for k in range(D_ROWS):
+            B[(row + k) * LANES + lane] = d[k]
+
+
+@njit(cache=True, nogil=True)
+def _lane_state(B, lane):
+    """Return the 8-state of lane ``lane`` of the block ``B`` (a tuple)."""
+    return (B[B_S * LANES + lane], B[(B_S + 1) * LANES + lane], B[(B_S + 2) * LANES + lane],
+            B[(B_S + 3) * LANES + lane], B[(B_S + 4) * LANES + lane],
+            B[(B_S + 5) * LANES + lane], B[(B_S + 6) * LANES + lane],
+            B[(B_S + 7) * LANES + lane])  # fmt: skip

@@ -150,7 +150,13 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         motor_spread: dict[str, float] | None = None,
         render_mode: str | None = None,
         threads: int | None = None,
+        lanes: bool = True,
     ) -> None:
+        if not isinstance(lanes, bool):
+            raise ParameterError(
+                f"lanes = {lanes!r}: must be True (the plant in SIMD lanes) "
+                "or False (the scalar step, simulate's numbers bit for bit)"
+            )
         if threads is not None and (
             isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1
         ):
@@ -198,6 +204,8 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
         edges = np.linspace(0, n, n_chunks + 1).round().astype(int)
         self._chunks = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
         self._pool = ThreadPoolExecutor(n_chunks - 1) if n_chunks > 1 else None
+        self.lanes = lanes
+        self._batch_step = kn.batch_step_lanes if lanes else kn.batch_step
 
     # --- one robot ---------------------------------------------------------------------
     def _reset_one(self, i: int, seed: int | None, options: dict | None) -> dict:
@@ -272,8 +280,9 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
             np.ascontiguousarray(a), autoreset, r.obs, self._rewards, self._status,
             P0, K0, X0, W0, e.seed_only,
         )  # fmt: skip
-        others = [self._pool.submit(kn.batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
-        kn.batch_step(*args, *self._chunks[0])
+        batch_step = self._batch_step
+        others = [self._pool.submit(batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
+        batch_step(*args, *self._chunks[0])
         for future in others:
             future.result()
         active = ~autoreset

@@ -46,7 +46,10 @@ __all__ = [
     "poly_cos",
     "lane_kernels",
     "make_rk4_lanes",
+    "make_period_lanes",
+    "period_rows",
     "rk4_lanes",
+    "period_lanes",
     "pack",
 ]
 
@@ -149,18 +152,58 @@ def lane_kernels(polynomial: bool = True):
     return _recompiled(pk.rk4_step, names)
 
 
-def _lane_source() -> str:
-    """Write the lane loop's source, the parameter and state tuples from :data:`BLOCK`."""
+#: External torque rows per substep: its RK4 stages' (start, middle, end; 3 each), the
+#: layout of a row of the simulator's disturbance table.
+D_ROWS = 9
+#: A period block (:func:`make_period_lanes`): the rows of :data:`BLOCK`, the external
+#: torques of the substep being taken (rows from ``B_T``), then those of every substep
+#: of the period (rows from ``B_D``, :data:`D_ROWS` a substep). Each substep's are
+#: copied to the fixed rows first, so that the lane loop reads rows at compile-time
+#: offsets only (at an offset that depends on the substep, LLVM cannot prove that the
+#: lanes' loads miss their stores, and does not vectorise).
+B_T = B_ROWS
+B_D = B_T + D_ROWS
+
+
+def period_rows(n_sub: int) -> int:
+    """Return the rows of a period block with ``n_sub`` substeps (each of LANES entries)."""
+    return B_D + D_ROWS * n_sub
+
+
+def _lane_source(per_lane_taus: bool) -> str:
+    """Write the lane loop's source, the parameter and state tuples from :data:`BLOCK`.
+
+    ``per_lane_taus``: the external torques of substep ``m`` are the lanes' own, in the
+    block's rows from :data:`B_D` (a period block); else arguments shared by the lanes.
+    """
     p = ", ".join(f"B[{B_P + i} * LANES + lane]" for i in range(len(PARAM_LAYOUT)))
     s = ", ".join(f"B[{B_S + i} * LANES + lane]" for i in range(8))
     store = "".join(f"            B[{B_S + i} * LANES + lane] = out[{i}]\n" for i in range(8))
+    if per_lane_taus:
+        head = "def period_lanes(B, h, n):\n"
+        doc = "n RK4 substeps of every lane of the period block B, the lanes' own torques."
+        row = (
+            f"        d = {B_D} + {D_ROWS} * m\n"
+            f"        for k in range({D_ROWS * LANES}):\n"
+            f"            B[{B_T} * LANES + k] = B[d * LANES + k]\n"
+        )
+        taus = ", ".join(
+            "(" + ", ".join(f"B[{B_T + 3 * k + i} * LANES + lane]" for i in range(3)) + ")"
+            for k in range(3)
+        )
+    else:
+        head = "def rk4_lanes(B, tau_a, tau_m, tau_b, h, n):\n"
+        doc = "n RK4 substeps of every lane of the block B, torques held."
+        row = ""
+        taus = "tau_a, tau_m, tau_b"
     return (
-        "def rk4_lanes(B, tau_a, tau_m, tau_b, h, n):\n"
-        '    """n RK4 substeps of every lane of the block B, torques held."""\n'
-        "    for _ in range(n):\n"
+        f"{head}"
+        f'    """{doc}"""\n'
+        "    for m in range(n):\n"
+        f"{row}"
         "        for lane in range(LANES):\n"
         f"            out = rk4(({p}), 0.0, ({s}), B[{B_U} * LANES + lane],\n"
-        f"                      B[{B_U + 1} * LANES + lane], tau_a, tau_m, tau_b, h)\n"
+        f"                      B[{B_U + 1} * LANES + lane], {taus}, h)\n"
         f"{store}"
     )
 
@@ -181,12 +224,35 @@ def make_rk4_lanes(rk4):
         torques (3-tuples, N m) shared by the lanes.
     """
     scope = {"LANES": LANES, "rk4": rk4}
-    exec(_lane_source(), scope)  # generated from BLOCK, no outside input
+    exec(_lane_source(False), scope)  # generated from BLOCK, no outside input
     return njit(error_model="numpy")(scope["rk4_lanes"])
+
+
+def make_period_lanes(rk4):
+    """Compile the lane loop of a sampling period around an ``rk4_step`` of :func:`lane_kernels`.
+
+    Parameters
+    ----------
+    rk4 : Dispatcher
+        The RK4 step run in every lane.
+
+    Returns
+    -------
+    Dispatcher
+        ``period_lanes(B, h, n)``: ``n`` RK4 substeps of ``h`` (s) of every lane of the
+        period block ``B`` (:func:`period_rows` rows), each lane with its torques held
+        and its own external torques at the stage times of each substep (rows from
+        :data:`B_D`): the simulator's ``advance`` without an actuation delay, in lanes.
+    """
+    scope = {"LANES": LANES, "rk4": rk4}
+    exec(_lane_source(True), scope)  # generated from BLOCK, no outside input
+    return njit(error_model="numpy", nogil=True)(scope["period_lanes"])
 
 
 #: The lane kernel: :func:`make_rk4_lanes` with the polynomial sine and cosine.
 rk4_lanes = make_rk4_lanes(lane_kernels(polynomial=True))
+#: The period in lanes: :func:`make_period_lanes` with the polynomial sine and cosine.
+period_lanes = make_period_lanes(lane_kernels(polynomial=True))
 
 
 def pack(P: np.ndarray, s: np.ndarray, u: np.ndarray) -> np.ndarray:

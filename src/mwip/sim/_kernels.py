@@ -273,6 +273,18 @@ def sample_end(L, c, s, j, ur, ul, duty, motors=True, jitter=True):
                 a, b = (c[K_UR], c[K_UL]) if m < switch else (ur, ul)
                 s = rk4_step(L.P, L.slope, s, a, b, (d[0], d[1], d[2]), (d[3], d[4], d[5]),
                              (d[6], d[7], d[8]), h)  # fmt: skip
+    return sample_finish(L, c, s, ur, ul)
+
+
+@njit(cache=True, inline="always")
+def sample_finish(L, c, s, ur, ul):
+    """End a sample whose period has run: the last part of :func:`sample_end`.
+
+    Carry the applied torques ``ur``, ``ul`` (N m) and the period's final state ``s`` in
+    ``c``, add them to the metric sums, and return ``(s, ur, ul, status)``. A runner that
+    integrates the period elsewhere (the environments' lanes, :mod:`mwip.envs._kernel`)
+    ends the sample with this, after :func:`clip_torque`.
+    """
     c[K_UR] = ur
     c[K_UL] = ul
     for i in range(8):
