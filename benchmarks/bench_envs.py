@@ -11,7 +11,10 @@ and every reset inside the timing, as a training loop pays them.
   random actions, resets included.
 - Vector env: env steps per second of ``BalanceVectorEnv(256)`` on one thread (numba's
   threads set to 1) with random actions, the finished robots reset inside the compiled
-  step (next-step autoreset). Target: >= 600 k env steps/s on one core.
+  step (next-step autoreset), with the plant in SIMD lanes (the default) and with the
+  scalar step (``lanes=False``), and their ratio; whether the lane loop is vectorised
+  (packed AVX arithmetic in its assembly, no libm call). Target: >= 600 k env steps/s
+  on one core, with the lanes.
 - Second, labelled rows: the designed LQR's linear feedback on the measurement, which
   never falls (the stepping alone; in the single env only ``step()`` is timed), as the
   earlier versions of this benchmark measured; the vector env on 2 threads;
@@ -39,6 +42,7 @@ import numpy as np
 
 import mwip
 import mwip.envs
+from _asm import simd_line
 from _machine import cpuinfo, load_line, usable_cpus
 from mwip.envs import BalanceEnv, BalanceVectorEnv, DriveEnv, DriveVectorEnv
 from mwip.sim.protocol import make_controller
@@ -201,6 +205,7 @@ def vector_env(gain: np.ndarray, single_rate: float) -> None:
     numba.set_num_threads(1)
     vec1 = BalanceVectorEnv(N_ROBOTS, threads=1)
     vec2 = BalanceVectorEnv(N_ROBOTS, threads=2)
+    scalar1 = BalanceVectorEnv(N_ROBOTS, threads=1, lanes=False)
     actions = random_actions(vec1.action_space, VECTOR_STEPS, seed=2)
     vec_gain = gain.T
 
@@ -211,6 +216,7 @@ def vector_env(gain: np.ndarray, single_rate: float) -> None:
     cases = {
         "random 1": lambda: vector_random(vec1, actions),
         "random 2": lambda: vector_random(vec2, actions),
+        "scalar 1": lambda: vector_random(scalar1, actions),
         "lqr 1": lambda: vector_policy(vec1, feedback, VECTOR_STEPS),
         "sync random": lambda: vector_random(sync, actions[:40]),
     }
@@ -219,6 +225,7 @@ def vector_env(gain: np.ndarray, single_rate: float) -> None:
     line("                                     env steps/s (wall)       episode ends/s"
          "   env steps per CPU s")  # fmt: skip
     for key, name in (("random 1", "1 thread, random"), ("random 2", "2 threads, random"),
+                      ("scalar 1", "1 thread, random, lanes=False"),
                       ("sync random", f"SyncVectorEnv({N_ROBOTS}), random")):  # fmt: skip
         wall, ends, per_cpu = ([x[k] for x in r[key]] for k in range(3))
         line(f"  {name:30s} {spread(wall)} {spread(ends)} {spread(per_cpu)}")
@@ -227,16 +234,34 @@ def vector_env(gain: np.ndarray, single_rate: float) -> None:
     two = [x[0] for x in r["random 2"]]
     sync_rate = [x[0] for x in r["sync random"]]
     line(f"  second row: 1 thread, LQR (never falls) {spread(r['lqr 1'])}")
+    scalar = [x[0] for x in r["scalar 1"]]
+    scalar_cpu = [x[2] for x in r["scalar 1"]]
+    lanes = [a / b for a, b in zip(one, scalar, strict=True)]
+    lanes_cpu = [a / b for a, b in zip(one_cpu, scalar_cpu, strict=True)]
+    line(f"  plant in lanes (default) / scalar step (lanes=False), 1 thread, random: "
+         f"{ratio_spread(lanes)} wall, {ratio_spread(lanes_cpu)} per CPU s")  # fmt: skip
     for label, rates in (("wall", one), ("CPU", one_cpu)):
         met = statistics.median(rates) >= 600_000
-        line(f"  target >= 600 000 env steps/s on one thread, random ({label} time): "
+        line(f"  target >= 600 000 env steps/s on one thread, random, lanes ({label} time): "
              f"{'met' if met else 'NOT met'}")  # fmt: skip
+    line("  " + lane_loop_check())
     ratio = [a / b for a, b in zip(one, sync_rate, strict=True)]
     line(f"  1 thread / SyncVectorEnv: {ratio_spread(ratio)}; 1 thread / single env "
          f"(random): {statistics.median(one) / single_rate:.1f}x")  # fmt: skip
     ratio = [b / a for a, b in zip(one, two, strict=True)]
     line(f"  2 threads / 1 thread: {ratio_spread(ratio)}")
     line()
+
+
+def lane_loop_check() -> str:
+    """Compile the lane loop the vector env runs and say whether LLVM vectorised it."""
+    from mwip.plant import _lanes
+
+    P0 = BalanceEnv().case.plant.to_array()
+    B = np.zeros(_lanes.period_rows(1) * _lanes.LANES)
+    B[_lanes.B_P * _lanes.LANES : _lanes.B_ROWS * _lanes.LANES] = np.repeat(P0, _lanes.LANES)
+    _lanes.period_lanes(B, 1e-3, 1)  # compiled here: cached code cannot be inspected
+    return simd_line(_lanes.period_lanes, "lane loop (mwip.plant._lanes.period_lanes)")
 
 
 def drive_and_motor() -> None:

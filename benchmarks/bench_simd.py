@@ -20,11 +20,11 @@ import os
 
 os.environ["NUMBA_NUM_THREADS"] = "1"  # before numba is imported
 
-import re  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from _asm import libm_calls, packed_and_scalar  # noqa: E402
 from _machine import cpuinfo, load_line  # noqa: E402
 from mwip import RobotParams  # noqa: E402
 from mwip.plant import _kernels as pk  # noqa: E402
@@ -79,17 +79,6 @@ def batch_kernel() -> float:
     return max(rates)
 
 
-#: The libm functions numba calls for ``math`` (a call is never vectorised without SVML).
-LIBM = {"sin", "cos", "tan", "atan", "atan2", "asin", "exp", "tanh", "cosh", "sinh", "hypot"}
-
-
-def libm_calls(kernel) -> list[str]:
-    """Return the libm functions (or LLVM's intrinsics for them) that ``kernel`` calls."""
-    ir = kernel.inspect_llvm(kernel.signatures[0])
-    names = {re.sub(r"^llvm\.|\.f64$", "", n) for n in re.findall(r"\bcall [^@]*@([\w.$]+)", ir)}
-    return sorted(names & LIBM)
-
-
 def _robots():
     rng = np.random.default_rng(0)
     p1 = RobotParams.reference().to_array()
@@ -138,9 +127,7 @@ def plant_rk4() -> tuple[float, float]:
         best_p = max(best_p, _lanes.LANES * n / t_p)
         best_l = max(best_l, _lanes.LANES * n / t_l)
     diff = np.max(np.abs(B[: 8 * _lanes.LANES].reshape(8, _lanes.LANES).T - S))
-    asm = _lanes.rk4_lanes.inspect_asm(_lanes.rk4_lanes.signatures[0])
-    packed = len(re.findall(r"\bv(?:mul|add|sub|div|fmadd\w*)pd\s+%ymm", asm))
-    scalar_ops = len(re.findall(r"\bv(?:mul|add|sub|div)sd\b", asm))
+    packed, scalar_ops = packed_and_scalar(_lanes.rk4_lanes)
     libm = libm_calls(_lanes.rk4_lanes)
     libm_scalar = libm_calls(scalar)
     line(

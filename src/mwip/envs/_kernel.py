@@ -15,7 +15,11 @@ One environment step is one sample of :func:`mwip.simulate`'s loop, written once
 
 So an environment driven with a controller's torques gives ``simulate``'s numbers bit for
 bit (``tests/envs/test_envs.py``). :func:`batch_step` runs :func:`env_step` for a range of
-robots in one compiled call that releases the GIL, so threads can share a batch. A step
+robots in one compiled call that releases the GIL, so threads can share a batch;
+:func:`batch_step_lanes` does the same with the plant's period of every block of four
+robots in SIMD lanes (:mod:`mwip.plant._lanes`), the sample's other parts robot by robot
+(its end with the loop's ``sample_finish``), and the robots the lanes cannot take
+(:func:`lane_ready`) through :func:`env_step`'s path. A step
 ends with the loop's status codes (``CODE_*`` of :mod:`mwip.sim.slots`), or
 :data:`CODE_BAD_ACTION`.
 

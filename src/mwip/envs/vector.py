@@ -96,7 +96,8 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
     one contiguous chunk per thread, and each chunk is one compiled call
     (:func:`mwip.envs._kernel.batch_step`) that releases the GIL, so the chunks run in
     parallel (this thread steps the first, a thread pool the others). Robot ``i`` is
-    exactly a :class:`BalanceEnv` with the same arguments:
+    exactly a :class:`BalanceEnv` with the same arguments (with ``lanes=False``; with
+    the default SIMD lanes, to the polynomial sine and cosine of the plant, below):
     ``reset(seed=s)`` seeds robot ``i`` with ``s + i`` as ``SyncVectorEnv`` does.
     ``reset(options=...)`` applies the same options to every robot (plus ``reset_mask``).
 
@@ -119,9 +120,25 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
     against single envs reset by hand (``tests/envs/test_envs_reset.py``) and against
     ``SyncVectorEnv``.
 
-    Parameters are those of :class:`BalanceEnv`, plus ``num_envs`` and ``threads`` (how
+    **SIMD lanes** (``lanes=True``, the default): the plant's RK4 substeps of a block of
+    four robots run in one AVX2 register's four lanes
+    (:func:`mwip.envs._kernel.batch_step_lanes`, :mod:`mwip.plant._lanes`); everything
+    else (the action's check and clip, the sensors and their noise, the reward, the end
+    of an episode and the autoreset) runs robot by robot as before, so only the plant's
+    sine and cosine differ: a polynomial within 4.5e-16 of libm's. The states,
+    observations and rewards stay within 1e-12 of the scalar step's per step and the
+    episodes end at the same steps (tested over 1500 random-action steps of 32 robots:
+    every end agreed). Robots the lanes cannot take run the scalar step, decided robot
+    by robot from its episode's rows: on a slope (the lanes are for flat ground), with
+    the DC-motor model, or with an actuation delay. Balance-v0's and Drive-v0's robots,
+    on flat ground with a torque source, take the lanes. ``lanes=False`` steps every
+    robot with the scalar step, :func:`mwip.simulate`'s numbers bit for bit (robot ``i``
+    is then exactly a single env, as tested).
+
+    Parameters are those of :class:`BalanceEnv`, plus ``num_envs``, ``threads`` (how
     many threads step the robots; default one per :data:`MIN_ROBOTS_PER_THREAD` robots,
-    at most one per usable core, since handing work to a thread has a fixed cost).
+    at most one per usable core, since handing work to a thread has a fixed cost) and
+    ``lanes`` (bool, default True: the plant in SIMD lanes; False: the scalar step).
     ``num_envs`` is at most :data:`MAX_NUM_ENVS` and what fits in
     :func:`mwip.sim.inputs.memory_limit` (a ResourceError before anything is allocated). A step
     waits for its slowest chunk, so threads pay only when the cores are free. ``render()``

@@ -1,10 +1,12 @@
 """The plant's RK4 over a block of lanes (runs), generated from the scalar kernels' source.
 
-A prototype of SIMD across runs (not used by the loop yet; ``benchmarks/bench_simd.py``
-measures it). One instruction advances :data:`LANES` robots: the lane loop is innermost
-over one flat block ``B`` whose rows hold a quantity for every lane (structure of
-arrays, :data:`BLOCK`), so that LLVM's loop vectoriser turns it into packed AVX2
-arithmetic. Two things make that possible, both checked by the benchmark with numba's
+SIMD across runs: the vector environment's step runs the plant's period of each block of
+:data:`LANES` robots in lanes (:func:`period_lanes`, called by
+:func:`mwip.envs._kernel.batch_step_lanes`); ``benchmarks/bench_simd.py`` measures
+:func:`rk4_lanes` against the scalar RK4. One instruction advances :data:`LANES` robots:
+the lane loop is innermost over one flat block ``B`` whose rows hold a quantity for every
+lane (structure of arrays, :data:`BLOCK`), so that LLVM's loop vectoriser turns it into
+packed AVX2 arithmetic. Two things make that possible, both checked by the benchmark with numba's
 ``inspect_asm``:
 
 - one array with a compile-time row length: the row ``k`` of lane ``j`` is
@@ -23,7 +25,9 @@ second time with ``math`` bound to a module whose ``sin`` and ``cos`` are the
 polynomials and ``slope_terms`` to flat ground (the slope's angles are zero; the block
 is for flat runs only). Bound to the true ``math`` the same generation gives the scalar
 kernel bit for bit (tested), so the lane kernel differs from the scalar one only by
-the polynomial trigonometry. ``error_model="numpy"``: a division by zero gives inf or
+the polynomial trigonometry. A period block (:func:`make_period_lanes`) adds each
+lane's external torques of every substep, since the robots of a vector env are at
+different steps of their episodes. ``error_model="numpy"``: a division by zero gives inf or
 nan instead of raising, which removes a branch per division (a robot's mass matrix is
 never singular). fastmath stays off: every operation is IEEE, in the source's order.
 """
