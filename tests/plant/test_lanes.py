@@ -88,3 +88,40 @@ def test_lane_kernel_stays_within_a_bound_of_the_scalar_kernel(seed):
     # dynamics, stays far below anything a table prints (the tables print 4-6 digits).
     assert np.max(np.abs(got - ref)) <= 1e-12
     assert not np.array_equal(got, s)  # the robots moved
+
+
+def _period_block(P, s, u, D, n_sub):
+    """A period block (mwip.plant._lanes.period_rows) of the robots, lane j's substeps'
+    external torques from D[j] (rows of the simulator's disturbance table)."""
+    B = np.zeros(_lanes.period_rows(n_sub) * _lanes.LANES)
+    B[: _lanes.B_ROWS * _lanes.LANES] = _lanes.pack(P, s, u)
+    for lane in range(_lanes.LANES):
+        for m in range(n_sub):
+            row = _lanes.B_D + _lanes.D_ROWS * m
+            B[row * _lanes.LANES + lane : (row + _lanes.D_ROWS) * _lanes.LANES : _lanes.LANES] = D[
+                lane, m
+            ]
+    return B
+
+
+def test_the_period_in_lanes_is_the_simulators_advance_bit_for_bit_under_libm():
+    from mwip.sim._kernels import advance
+
+    P, s, u = _robots(2)
+    n_sub = 5
+    # Each lane its own external torques at every stage of every substep (the robots of a
+    # vector env are at different steps of their episodes).
+    D = np.random.default_rng(5).uniform(-0.05, 0.05, (_lanes.LANES, n_sub, _lanes.D_ROWS))
+    exact = _lanes.make_period_lanes(_lanes.lane_kernels(polynomial=False))
+    B = _period_block(P, s, u, D, n_sub)
+    exact(B, 1e-3, n_sub)
+    ref = np.array([
+        advance(P[j], 0.0, tuple(s[j]), 0.0, 0.0, u[j, 0], u[j, 1], 0, D[j], 0, n_sub, 1e-3)
+        for j in range(_lanes.LANES)
+    ])  # fmt: skip
+    np.testing.assert_array_equal(_lanes_state(B), ref)
+    # The polynomial trigonometry: within the bound of the kernel above, not equal to it.
+    B = _period_block(P, s, u, D, n_sub)
+    _lanes.period_lanes(B, 1e-3, n_sub)
+    assert np.max(np.abs(_lanes_state(B) - ref)) <= 1e-12
+    assert not np.array_equal(_lanes_state(B), s)
