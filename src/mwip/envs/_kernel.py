@@ -303,12 +303,13 @@ def _draw_noise(K, G, noise, imu_noise):
             imu_noise[0, k] = standard_normal(st)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _observe(L, K, c, s, obs):
     """Write the observation at the window's sample into ``obs``.
 
     The loop's start of that sample: the measurement, carried state ``c``, and in Drive
-    the command.
+    the command. Inlined: a call would copy the whole of ``L`` (as ``sample_start`` is
+    inlined in the loop), a fifth of a Balance step's time.
     """
     sample_start(L, c, s, 0, obs[OBS_Y:OBS_V_D])
     if K[CFG_TASK] == TASK_DRIVE:
