@@ -95,7 +95,12 @@ def accumulate_command(c, speed, yaw_rate, v_d, omega_d):
 
 @njit(cache=True)
 def accumulate_instant(L, c, s, j):
-    """Add sample ``j``'s start (state ``s``, the command of ``L``) to the sums in ``c``."""
+    """Add sample ``j``'s start (state ``s``, the command of ``L``) to the sums in ``c``.
+
+    A window without command rows (the environments' Balance task) adds nothing.
+    """
+    if L.command.shape[0] == 0:
+        return
     speed = forward_speed(L.P, L.slope, s[2], s[3], s[5])
     accumulate_command(c, speed, s[5], L.command[j, 0], L.command[j, 1])
 
