@@ -53,7 +53,7 @@ def add_tune(sub) -> None:
         "(DSC/DSCNDO: its gains; the others: their design values, bandwidths or weights; "
         "mwip.control.gains.SEARCHED_KEYS), from its automatic design or --start; each "
         "candidate runs on N drawn robots; objective J = weighted mean RMS tilt (deg), "
-        "distance (m), RMS torque (N m); any fall makes a candidate infeasible (never the "
+        "RMS yaw (deg), distance (m), RMS torque (N m); any fall makes a candidate infeasible (never the "
         "best). The best is compared on a held-out population (seed + 1) with the paper's "
         "gains (dsc, dscndo) or the automatic design (the others). See mwip.studies.tune.",
     )  # fmt: skip
@@ -64,7 +64,7 @@ def add_tune(sub) -> None:
                    f"built-in controllers ({', '.join(ALL_CONTROLLERS)}), those with settable "
                    f"gains ({', '.join(TUNABLE)}); a MODULE:ATTR controller has "
                    "none")  # fmt: skip
-    s.add_argument("--objective", metavar="tilt=W,drift=W,torque=W",
+    s.add_argument("--objective", metavar="tilt=W,yaw=W,drift=W,torque=W",
                    help="weights of the objective (default tilt=1)")  # fmt: skip
     s.add_argument("--n", type=int, help="training robots (default 20)")
     s.add_argument("--holdout", type=int, help="held-out robots (default 40)")

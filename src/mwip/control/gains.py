@@ -50,7 +50,7 @@ import numpy as np
 from mwip._validate import real_number
 from mwip.control._classic import check_settings
 from mwip.control.dsc import DSCGains
-from mwip.control.lqr import weight_matrix
+from mwip.control.lqr import SharedDiagonal, weight_matrix
 from mwip.control.ndo import PAPER_X_INV, check_x_inv
 from mwip.errors import ParameterError
 
@@ -71,9 +71,9 @@ LQR_KEYS = ("Q", "R", "K")
 DSC_SEARCHED = tuple(DSC_KEYS)
 #: ... for DSCNDO: the six gains and the scalar of X^-1 = x I3.
 DSCNDO_SEARCHED = (*DSC_KEYS, "x_inv")
-#: ... for the designed LQR: the diagonals of its weights Q and R (the Riccati equation
-#: then sets the gain; the gain K is never searched).
-LQR_SEARCHED = ("Q", "R")
+#: ... for the designed LQR: the diagonal of Q and one value of R = r I2 (the wheels are
+#: symmetric; the Riccati equation then sets the gain; the gain K is never searched).
+LQR_SEARCHED = ("Q", SharedDiagonal("R"))
 
 
 def _classic_keys() -> tuple[dict[str, dict[str, str]], dict[str, tuple[str, ...]]]:
@@ -96,7 +96,9 @@ CLASSIC_KEYS = _CLASSIC_KEYS
 TUNABLE = ("dsc", "dscndo", "lqr") + tuple(CLASSIC_KEYS)
 #: The scenario-file keys ``mwip tune`` searches, per controller of :data:`TUNABLE`, each
 #: declared beside the controller's keys (``PID_SEARCHED`` next to ``PID_KEYS``, ...): a
-#: positive number is one coordinate, a weight (Q, R) its diagonal; design values
+#: positive number is one coordinate, a weight (Q) its diagonal, a
+#: :class:`~mwip.control.lqr.SharedDiagonal` (R on the two wheels) one value for its whole
+#: diagonal; design values
 #: (bandwidths, weights) rather than raw gains where the controller has them.
 SEARCHED_KEYS: dict[str, tuple[str, ...]] = {
     "dsc": DSC_SEARCHED, "dscndo": DSCNDO_SEARCHED, "lqr": LQR_SEARCHED, **_CLASSIC_SEARCHED,

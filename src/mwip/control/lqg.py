@@ -32,7 +32,7 @@ from numba import njit
 from mwip._validate import real_number, whole_number
 from mwip.control._classic import DIAG2, DIAG4, POSITIVE, ClassicController, zoh
 from mwip.control._config import check_sampling_period, check_torque_limit
-from mwip.control.lqr import linearize, lqr_gain, weight_matrix
+from mwip.control.lqr import SharedDiagonal, linearize, lqr_gain, weight_matrix
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 from mwip.plant.sensors import encoder_resolution
@@ -42,9 +42,9 @@ __all__ = ["MeasurementNoise", "design_lqg", "lqg_step", "lqg_reset", "LQG_KEYS"
 
 #: Scenario-file keys of ``[controller.lqg]``: the LQR weights and the process noise.
 LQG_KEYS = {"Q": DIAG4, "R": DIAG2, "process_noise_Nm": POSITIVE}
-#: The keys ``mwip tune`` searches: the diagonals of Q and R and the process noise (the
-#: Riccati equations then set the gains).
-LQG_SEARCHED = ("Q", "R", "process_noise_Nm")
+#: The keys ``mwip tune`` searches: the diagonal of Q, one value of R = r I2 (the wheels
+#: are symmetric) and the process noise (the Riccati equations then set the gains).
+LQG_SEARCHED = ("Q", SharedDiagonal("R"), "process_noise_Nm")
 
 # Where x = [theta, psi_dot, theta_dot, alpha_dot] sits in y.
 _Y_OF_X = (0, 2, 1, 4)

@@ -33,6 +33,7 @@ from mwip.plant.params import RobotParams
 __all__ = [
     "LinearModel", "linearize", "LQR", "lqr_gain", "PAPER_LQR_GAIN", "LQR_STATE_NAMES",
     "sampled_loop_eigenvalues", "asbuilt_loop_eigenvalues", "weight_matrix", "STATE_ORDER",
+    "SharedDiagonal",
 ]  # fmt: skip
 
 LQR_STATE_NAMES = ("theta", "psi_dot", "theta_dot", "alpha_dot")
@@ -41,6 +42,25 @@ STATE_ORDER = (
     f"x = [{', '.join(LQR_STATE_NAMES)}] (the LQR state; the measurement is in another "
     f"order, y = [{', '.join(MEASUREMENT_NAMES)}])"
 )
+
+
+class SharedDiagonal(str):
+    """A searched weight whose whole diagonal is ONE coordinate of ``mwip tune``'s search.
+
+    An entry of a ``*_SEARCHED`` declaration (:data:`mwip.control.gains.SEARCHED_KEYS`)
+    names a scenario-file key; a plain name that holds a weight searches each diagonal
+    entry on its own, this one searches one value ``r`` set on every diagonal entry
+    (off-diagonal entries kept). R on ``[u_r, u_l]`` is declared so: the robot is
+    left-right symmetric, so a search must not weigh one wheel's torque more than the
+    other's (``R = r I2``). It compares, hashes and prints as its name.
+
+    Parameters
+    ----------
+    key : str
+        The scenario-file key (``"R"``).
+    """
+
+    __slots__ = ()
 
 
 def weight_matrix(value, name: str = "Q", where: str = "LQR") -> np.ndarray:

@@ -47,7 +47,7 @@ from numba import njit
 from mwip.control._classic import DIAG2, DIAG4, POSITIVE, WHOLE, ClassicController, unstable_rate
 from mwip.control._config import check_sampling_period, check_torque_limit
 from mwip.control._zoh import zoh_cost
-from mwip.control.lqr import linearize
+from mwip.control.lqr import SharedDiagonal, linearize
 from mwip.errors import ParameterError
 from mwip.plant.params import RobotParams
 
@@ -57,9 +57,10 @@ __all__ = ["design_mpc", "mpc_step", "condensed_qp", "solve_reference", "memory_
 #: Scenario-file keys of ``[controller.mpc]``.
 MPC_KEYS = {"horizon": WHOLE, "Q": DIAG4, "R": DIAG2, "max_iterations": WHOLE,
             "tolerance_Nm": POSITIVE}  # fmt: skip
-#: The keys ``mwip tune`` searches: the diagonals of Q and R; the horizon and the solver's
-#: iterations are whole numbers and its tolerance is not a design value, so they are kept.
-MPC_SEARCHED = ("Q", "R")
+#: The keys ``mwip tune`` searches: the diagonal of Q and one value of R = r I2 (the
+#: wheels are symmetric); the horizon and the solver's iterations are whole numbers and its
+#: tolerance is not a design value, so they are kept.
+MPC_SEARCHED = ("Q", SharedDiagonal("R"))
 
 # Parameters: limit, n = 2N, max iterations, 1/L, tolerance, polish period, then K_U
 # (n x 4), H (n x n), F (n x 4), row-major.

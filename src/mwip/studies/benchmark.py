@@ -10,8 +10,14 @@ do not track a command; a new registration appears here by itself) is measured t
   :func:`mwip.studies.tune.search` with one budget for every controller
   (``tune_evals`` candidates, each run on ``tune_n`` TRAINING robots drawn with seed
   ``seed + 1`` from the population's ranges: other robots than the benchmark's, which is
-  the held-out population), one objective (the tuner's default, the mean RMS tilt with
-  any fall infeasible) and the automatic design as the start. The tuned values then
+  the held-out population), one objective for every controller (``tune_objective``:
+  J = mean RMS tilt (deg) + mean RMS yaw (deg), any fall infeasible) and the automatic
+  design as the start. Yaw is in J because the paper reports tilt and yaw errors, and
+  because a search on tilt alone gives up the heading for tilt (a pole placement whose
+  yaw loop it slowed to a crawl, LQR/LQG/MPC weights that drive the wheels unequally) and
+  a ranking on tilt would then reward a controller that spins; a weight on the two
+  wheels is searched as one value (:class:`mwip.control.lqr.SharedDiagonal`), the robot
+  being left-right symmetric. The tuned values then
   replace the protocol's gains (``Protocol.replace(controllers=...)``) and every measure
   below is run again by the same code; the paper's printed LQR has no settable gains and
   appears automatic only. A controller whose search finds no fall-free candidate has a
@@ -171,6 +177,9 @@ class BenchmarkSpec:
     tune_n : int
         Training robots each candidate runs on (seed ``seed + 1``, the population's
         ranges), >= 1.
+    tune_objective : mwip.studies.tune.Objective
+        The objective of every search (default: mean RMS tilt + mean RMS yaw, deg; the
+        module docstring says why yaw is in it).
     """
 
     n: int = 1000
@@ -188,6 +197,7 @@ class BenchmarkSpec:
     controllers: tuple = field(default_factory=balance_controllers)
     tune_evals: int = 40
     tune_n: int = 10
+    tune_objective: tn.Objective = tn.Objective(tilt=1.0, yaw=1.0)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -221,6 +231,9 @@ class BenchmarkSpec:
         set_(self, "controllers", names)
         set_(self, "tune_evals", whole_number("", "tune_evals", self.tune_evals, minimum=0))
         set_(self, "tune_n", whole_number("", "tune_n", self.tune_n, minimum=1))
+        if not isinstance(self.tune_objective, tn.Objective):
+            raise ParameterError(f"tune_objective = {self.tune_objective!r}: must be a "
+                                 "mwip.studies.tune.Objective")  # fmt: skip
 
     @property
     def tune_seed(self) -> int:
@@ -240,14 +253,15 @@ class BenchmarkSpec:
         Returns
         -------
         TuneSpec
-            The tuner's default objective, ``tune_n`` training robots of seed
+            The objective ``tune_objective``, ``tune_n`` training robots of seed
             :attr:`tune_seed` drawn from this population's ranges, ``tune_evals``
             candidates (its own held-out check is not used: the benchmark's population
             is the held-out one).
         """
         return tn.TuneSpec(controller, n=self.tune_n, n_holdout=1, seed=self.tune_seed,
                            perturb=self.perturb, slope_range=self.slope_range_deg,
-                           protocol=protocol, max_evals=self.tune_evals)  # fmt: skip
+                           protocol=protocol, max_evals=self.tune_evals,
+                           objective=self.tune_objective)  # fmt: skip
 
     @classmethod
     def small(cls, **changes) -> BenchmarkSpec:
@@ -500,7 +514,7 @@ class Benchmark:
         s = self.spec
         head = (f"# mwip benchmark: the tuned gains of {', '.join(self.tuning.tuned)}; "
                 f"each searched with {s.tune_evals} candidates on {s.tune_n} training robots "
-                f"(seed {s.tune_seed}), objective: {tn.Objective().text()}\n")  # fmt: skip
+                f"(seed {s.tune_seed}), objective: {s.tune_objective.text()}\n")  # fmt: skip
         return head + self.tuning.measures.protocol.to_toml()
 
     def levels(self, stress: str) -> tuple[float, ...]:
@@ -737,7 +751,11 @@ class Benchmark:
             f"or rates) searched by `mwip tune` from its automatic design with one budget, "
             f"{s.tune_evals} candidates each run on the same {s.tune_n} training robots "
             f"(seed {s.tune_seed}, the population's ranges; not the robots below, which are "
-            f"the held-out population), objective {tn.Objective().text()}; the tuned values "
+            f"the held-out population), objective {s.tune_objective.text()} for every "
+            f"controller (yaw is in it because the paper reports tilt and yaw, and tilt "
+            f"alone let searches give up the heading); a weight on the two wheels (R of LQR, "
+            f"LQG, MPC) searched as one value, R = r I2, the robot being symmetric; the "
+            f"tuned values "
             f"(tuned.toml) then run through every measure below, the as-built ones on the "
             f"robot as built. The paper's printed LQR has no settable gains: automatic only."
         )

@@ -6,8 +6,13 @@ logarithms of the values the controller declares as its search space
 (:data:`mwip.control.gains.SEARCHED_KEYS`, each declared beside the controller's
 scenario-file keys), so every candidate is positive: for DSC/DSCNDO the gains ``k11, k12,
 k21, k22`` (1/s), ``T11, T12`` (s) and, for DSCNDO, the scalar of ``X^-1 = x I3``; for the
-others their design values (bandwidths, pole multiples, the diagonals of the weights Q
-and R, ...; the design rule then sets the gains), never a whole number (an MPC horizon).
+others their design values (bandwidths, pole multiples, the diagonal of the weight Q,
+...; the design rule then sets the gains), never a whole number (an MPC horizon). A
+weight on the two wheels' torques (R on ``[u_r, u_l]`` of the LQR, LQG and MPC) is
+declared a :class:`~mwip.control.lqr.SharedDiagonal`: ONE coordinate sets both entries
+(``R = r I2``), since the robot is left-right symmetric and a search that weighs the
+wheels apart couples them (the robot then turns); a start whose R diagonal is not one
+value is refused.
 The other keys of the starting settings are kept as they are.
 
 The start is ``start``'s settings, else the protocol's (``[controller.NAME]``): for
@@ -20,10 +25,11 @@ settings), run on every robot of a TRAINING population
 (:func:`mwip.studies.montecarlo.run`: ``n`` robots drawn with seed ``seed``, the same
 robots for every candidate), and scored by the stated objective
 
-    J = w_tilt * mean RMS tilt (deg) + w_drift * mean distance (m)
-        + w_torque * mean RMS torque (N m)
+    J = w_tilt * mean RMS tilt (deg) + w_yaw * mean RMS yaw (deg)
+        + w_drift * mean distance (m) + w_torque * mean RMS torque (N m)
 
-over the population. **Falls are a hard constraint**: a candidate with any run that falls
+over the population (default: tilt alone, ``w_tilt = 1``; RMS yaw is the heading's error
+from its start). **Falls are a hard constraint**: a candidate with any run that falls
 or diverges is infeasible, whatever its mean; the optimiser sees ``PENALTY`` plus the number
 of failed runs less the mean fraction of the run survived (so it is pushed towards fewer
 and later failures), and such a candidate can never be
@@ -65,6 +71,7 @@ import numpy as np
 from mwip._files import mark_complete, mark_incomplete, write_file
 from mwip._validate import real_number, whole_number
 from mwip.control import PAPER_X_INV, DSCGains
+from mwip.control.lqr import SharedDiagonal
 from mwip.control.gains import (
     SEARCHED_KEYS,
     TUNABLE,
@@ -81,7 +88,7 @@ from mwip.studies.montecarlo.spec import ADDED_KEYS
 __all__ = ["Objective", "TuneSpec", "TuneResult", "Evaluation", "Search", "tune", "search",
            "best_evaluation", "search_space", "stored_arguments", "PENALTY",
            "TUNABLE_CONTROLLERS", "PAPER_REFERENCE", "RESUME_OPTIONS", "candidate_protocol",
-           "reference_settings"]  # fmt: skip
+           "reference_settings", "OBJECTIVE_ADDED"]  # fmt: skip
 
 PENALTY = 1.0e6
 #: The controllers ``mwip tune`` tunes: every one with settable gains.
@@ -96,6 +103,9 @@ RESUME_OPTIONS = {"controller": "--controller", "objective": "--objective", "n":
                   "gains": "--scenario/--gain", "start": "--start", "max_evals": "--evals",
                   "design_limits": "--design-limits",
                   **{r.key: r.option for r in DRAW_RANGES}}  # fmt: skip
+#: Weights of the objective added after searches were first stored, with the value a
+#: ``tune.json`` written before them meant (its objective had no such term).
+OBJECTIVE_ADDED = {"yaw": 0.0}
 
 
 @dataclass(frozen=True)
@@ -105,22 +115,25 @@ class Objective:
     tilt: float = 1.0  # per deg of mean RMS tilt
     drift: float = 0.0  # per m of mean distance travelled
     torque: float = 0.0  # per N m of mean RMS torque
+    yaw: float = 0.0  # per deg of mean RMS yaw
 
     def __post_init__(self) -> None:
-        for name in ("tilt", "drift", "torque"):
+        for name in _TERMS:
             object.__setattr__(self, name, real_number("objective", name, getattr(self, name),
                                                        lo=0.0))  # fmt: skip
-        if self.tilt == self.drift == self.torque == 0.0:
-            raise ParameterError("objective: give at least one weight > 0 (tilt, drift, torque)")
+        if all(getattr(self, name) == 0.0 for name in _TERMS):
+            raise ParameterError("objective: give at least one weight > 0 (tilt, yaw, drift, "
+                                 "torque)")  # fmt: skip
 
     @classmethod
     def parse(cls, text: str) -> Objective:
-        """Read the weights from ``"tilt=1,drift=0.5,torque=0"`` (missing weights 0).
+        """Read the weights from ``"tilt=1,yaw=1,drift=0.5,torque=0"`` (missing weights 0).
 
         Parameters
         ----------
         text : str
-            Comma-separated ``tilt=W``, ``drift=W`` and ``torque=W`` terms (``--objective``).
+            Comma-separated ``tilt=W``, ``yaw=W``, ``drift=W`` and ``torque=W`` terms
+            (``--objective``).
 
         Returns
         -------
@@ -130,24 +143,25 @@ class Objective:
         values = {}
         for part in filter(None, (p.strip() for p in str(text).split(","))):
             key, _, value = part.partition("=")
-            if key not in ("tilt", "drift", "torque") or not value:
-                raise ParameterError(
-                    f"--objective {text!r}: each term must be tilt=W, drift=W or torque=W"
-                )
+            if key not in _TERMS or not value:
+                raise ParameterError(f"--objective {text!r}: each term must be tilt=W, yaw=W, "
+                                     "drift=W or torque=W")  # fmt: skip
             try:
                 values[key] = float(value)
             except ValueError:
                 raise ParameterError(f"--objective {text!r}: {value!r} is not a number") from None
-        return cls(**{"tilt": 0.0, "drift": 0.0, "torque": 0.0, **values})
+        return cls(**{**dict.fromkeys(_TERMS, 0.0), **values})
 
     def text(self) -> str:
         """Return the objective as a formula in words, with the fall constraint."""
-        terms = [f"{w:g} x mean RMS tilt (deg)" if n == "tilt" else
-                 f"{w:g} x mean distance (m)" if n == "drift" else
-                 f"{w:g} x mean RMS torque (N m)"
-                 for n, w in (("tilt", self.tilt), ("drift", self.drift),
-                              ("torque", self.torque)) if w > 0]  # fmt: skip
+        terms = [f"{getattr(self, n):g} x {_TERMS[n]}" for n in ("tilt", "yaw", "drift", "torque")
+                 if getattr(self, n) > 0]  # fmt: skip
         return "J = " + " + ".join(terms) + "; any fall makes a candidate infeasible"
+
+
+#: Each weight of the objective and the mean it weighs.
+_TERMS = {"tilt": "mean RMS tilt (deg)", "drift": "mean distance (m)",
+          "torque": "mean RMS torque (N m)", "yaw": "mean RMS yaw (deg)"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -158,7 +172,9 @@ class Evaluation:
     J: float  # the objective (nan if any run failed)
     failed: int  # runs that fell or diverged
     runs: int
-    metrics: dict = field(default_factory=dict)  # mean rms_tilt_deg, distance_m, rms_torque_Nm
+    # mean rms_tilt_deg, rms_yaw_deg, distance_m, rms_torque_Nm (rms_yaw_deg: not in the
+    # evaluations of a search stored before the yaw term)
+    metrics: dict = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -312,12 +328,18 @@ def search_space(controller: str, start: dict) -> tuple[str, ...]:
     tuple of str
         One name per coordinate, in the order of the search vector: each key of
         :data:`mwip.control.gains.SEARCHED_KEYS` ``[controller]``, a weight's diagonal
-        entries as ``Q[0]``, ``Q[1]``, ...
+        entries as ``Q[0]``, ``Q[1]``, ..., a
+        :class:`~mwip.control.lqr.SharedDiagonal` weight's one value as ``R[0]=R[1]``.
     """
     out: list[str] = []
     for key in SEARCHED_KEYS[controller]:
         value = start[key]
-        out += [f"{key}[{i}]" for i in range(len(value))] if isinstance(value, list) else [key]
+        if not isinstance(value, list):
+            out.append(key)
+        elif isinstance(key, SharedDiagonal):
+            out.append("=".join(f"{key}[{i}]" for i in range(len(value))))
+        else:
+            out += [f"{key}[{i}]" for i in range(len(value))]
     return tuple(out)
 
 
@@ -326,7 +348,13 @@ def _to_vector(controller: str, values: dict) -> np.ndarray:
     entries: list[float] = []
     for key in SEARCHED_KEYS[controller]:
         v = values[key]
-        entries += [row[i] for i, row in enumerate(v)] if isinstance(v, list) else [v]
+        diagonal = [row[i] for i, row in enumerate(v)] if isinstance(v, list) else [v]
+        if isinstance(key, SharedDiagonal) and len(set(diagonal)) > 1:
+            raise ParameterError(f"tune {controller}: the start's {key} has the diagonal "
+                                 f"{diagonal!r}; the search sets one value on all of it "
+                                 f"({key} = r I{len(diagonal)}: the two wheels alike), so "
+                                 f"give {key} one value")  # fmt: skip
+        entries += diagonal[:1] if isinstance(key, SharedDiagonal) else diagonal
     bad = [e for e in entries if not e > 0.0]
     if bad:
         raise ParameterError(f"tune {controller}: the start has a searched value <= 0 "
@@ -345,10 +373,11 @@ def _to_values(controller: str, v: np.ndarray, start: dict) -> dict:
         s = start[key]
         if isinstance(s, list):
             m = [list(map(float, row)) for row in s]
+            shared = isinstance(key, SharedDiagonal)
             for j in range(len(m)):
-                m[j][j] = float(e[i + j])
+                m[j][j] = float(e[i if shared else i + j])
             out[key] = m
-            i += len(m)
+            i += 1 if shared else len(m)
         else:
             out[key] = float(e[i])
             i += 1
@@ -550,12 +579,15 @@ def _evaluate(spec: TuneSpec, settings: dict, case, seed: int, n: int,
     failed = int(np.sum(table["status"] != "completed"))
     metrics = {
         "rms_tilt_deg": float(np.degrees(np.mean(table["rms_tilt_rad"]))),
+        "rms_yaw_deg": float(np.degrees(np.mean(table["rms_yaw_rad"]))),
         "distance_m": float(np.mean(table["distance_m"])),
         "rms_torque_Nm": float(np.mean(table["rms_torque_Nm"])),
         "survived_frac": float(np.mean(table["duration_s"]) / protocol.duration),
     }
+    # In the fields' order, so that a zero yaw weight leaves J exactly as it was before.
     J = (objective.tilt * metrics["rms_tilt_deg"] + objective.drift * metrics["distance_m"]
-         + objective.torque * metrics["rms_torque_Nm"])  # fmt: skip
+         + objective.torque * metrics["rms_torque_Nm"]
+         + objective.yaw * metrics["rms_yaw_deg"])  # fmt: skip
     if failed or not math.isfinite(J):
         J = math.nan
     return Evaluation(dict(settings), J, failed, n, metrics)
@@ -789,7 +821,8 @@ def _stored(out: Path) -> dict:
     """Return the arguments of the search in ``out`` (``tune.json``), checked to be a dict.
 
     A ``tune.json`` written before the payload ranges were arguments is read with the
-    ranges those searches drew (:data:`mwip.studies.montecarlo.spec.ADDED_KEYS`).
+    ranges those searches drew (:data:`mwip.studies.montecarlo.spec.ADDED_KEYS`), one
+    written before the yaw weight with the weight 0 (:data:`OBJECTIVE_ADDED`).
     """
     manifest = out / "tune.json"
     try:
@@ -798,6 +831,8 @@ def _stored(out: Path) -> dict:
         raise ParameterError(f"{manifest}: not a tuning run ({exc})") from None
     if not isinstance(stored, dict):
         raise ParameterError(f"{manifest}: not a tuning run ('arguments' is not an object)")
+    if isinstance(stored.get("objective"), dict):
+        stored = {**stored, "objective": {**OBJECTIVE_ADDED, **stored["objective"]}}
     return {**ADDED_KEYS, **stored}
 
 

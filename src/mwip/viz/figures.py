@@ -676,11 +676,15 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
 
 
 def _field_colors(names) -> dict[str, Any]:
-    """One distinct colour per controller of a benchmark (tab20 order), stable by position."""
+    """One distinct colour per controller of a benchmark, stable by position.
+
+    tab10's ten hues, then black, then tab20's light shades: tab20's own order pairs each
+    hue with its light shade, and a light blue beside a light purple cannot be told apart.
+    """
     from matplotlib import colormaps
 
-    cmap = colormaps["tab20"]
-    return {n: cmap(i % 20) for i, n in enumerate(names)}
+    palette = (*colormaps["tab10"].colors, "black", *colormaps["tab20"].colors[1::2])
+    return {n: palette[i % len(palette)] for i, n in enumerate(names)}
 
 
 def roa_figure(recovers: Mapping[str, np.ndarray], tilts_deg, rates_deg_s, path: Path, *,
