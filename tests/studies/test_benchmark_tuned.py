@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from _cli_helpers import run as run_mwip
+from mwip.errors import ParameterError
 from mwip.sim.protocol import load_protocol, paper_protocol
 from mwip.studies import montecarlo as mc
+from mwip.studies import tune as tn
 from mwip.studies.benchmark import (
     AUTOMATIC,
     TUNED,
@@ -120,3 +122,20 @@ def test_cli_refuses_a_bad_budget_in_one_line_and_writes_nothing(tmp_path, args,
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("mwip benchmark: error: ")
     assert words in p.stderr, p.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_search_scores_tilt_plus_yaw_and_spec_txt_states_it(bench, tmp_path):
+    objective = bench.spec.tune_objective
+    assert objective == tn.Objective(tilt=1.0, yaw=1.0)
+    for name, found in bench.tuning.searches.items():
+        for e in found.history:
+            if e.feasible:
+                m = e.metrics
+                assert e.J == pytest.approx(m["rms_tilt_deg"] + m["rms_yaw_deg"], rel=1e-12), name
+    write_benchmark(bench, tmp_path / "b")
+    spec_txt = (tmp_path / "b" / "spec.txt").read_text()
+    assert f"tune_objective = {objective!r}\n" in spec_txt and "yaw=1.0" in spec_txt
+    for name in ("summary.md", "tuned.toml"):
+        assert objective.text() in (tmp_path / "b" / name).read_text(), name
+    with pytest.raises(ParameterError, match="tune_objective"):
+        BenchmarkSpec(**_TINY, tune_objective="tilt=1")

@@ -86,3 +86,60 @@ def test_design_limits_keep_the_best_inside_them():
              *observer_rates(RobotParams.reference(), s.x_inv)]  # fmt: skip
     assert max(rates) * 0.005 <= RATE_TS_MAX
     assert stability_margins(RobotParams.reference(), g).gamma > 0
+
+
+def test_the_yaw_weight_is_parsed_written_and_scored():
+    o = tn.Objective.parse("tilt=1,yaw=2.5")
+    assert o == tn.Objective(tilt=1.0, yaw=2.5) and o.drift == o.torque == 0.0
+    assert o.text() == ("J = 1 x mean RMS tilt (deg) + 2.5 x mean RMS yaw (deg); any fall "
+                        "makes a candidate infeasible")  # fmt: skip
+    assert tn.Objective.parse("yaw=1") == tn.Objective(tilt=0.0, yaw=1.0)
+    with pytest.raises(ParameterError, match="objective.yaw"):
+        tn.Objective(yaw=-1.0)
+    # The default stays tilt alone, and its text says nothing of yaw.
+    assert tn.Objective().yaw == 0.0 and "yaw" not in tn.Objective().text()
+    # J weighs the mean RMS yaw of the same runs.
+    settings = tn.reference_settings("dscndo")
+    parts = {}
+    for name, objective in (("tilt", tn.Objective()), ("yaw", tn.Objective(tilt=0.0, yaw=1.0)),
+                            ("both", tn.Objective(tilt=1.0, yaw=2.0))):  # fmt: skip
+        spec = tn.TuneSpec("dscndo", objective, n=2, n_holdout=1, max_evals=1)
+        e = tn._evaluate(spec, settings, tn._base_case(spec), 0, 2, 1)
+        assert e.feasible and e.metrics["rms_yaw_deg"] > 0.0
+        parts[name] = e
+    tilt, yaw = parts["tilt"].metrics["rms_tilt_deg"], parts["tilt"].metrics["rms_yaw_deg"]
+    assert parts["tilt"].J == tilt and parts["yaw"].J == yaw
+    assert parts["both"].J == pytest.approx(tilt + 2.0 * yaw, rel=1e-12)
+
+
+def test_a_folder_stored_before_the_yaw_weight_resumes_with_yaw_zero(tmp_path, monkeypatch):
+    import json
+
+    out = tmp_path / "tune"
+    spec = tn.TuneSpec("dscndo", n=2, n_holdout=2, start=BAD, max_evals=3)
+    first = tn.tune(spec, workers=1, out=out)
+    # As such a folder was written: no "yaw" in its objective nor in its evaluations.
+    doc = json.loads((out / "tune.json").read_text())
+    del doc["arguments"]["objective"]["yaw"]
+    (out / "tune.json").write_text(json.dumps(doc))
+    lines = [json.loads(x) for x in (out / "evaluations.jsonl").read_text().splitlines()]
+    for e in lines:
+        del e["metrics"]["rms_yaw_deg"]
+    (out / "evaluations.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    assert tn.stored_arguments(out)["objective"] == tn.Objective()
+    calls = []
+    real = tn._evaluate
+
+    def counting(*args, **kw):
+        calls.append(args[1])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tn, "_evaluate", counting)
+    again = tn.tune(spec, workers=1, out=out, resume=True)
+    assert len(calls) == 2  # the held-out runs only: every candidate from the journal
+    assert again.best.settings == first.best.settings and again.best.J == first.best.J
+    assert json.loads((out / "tune.json").read_text())["arguments"]["objective"]["yaw"] == 0.0
+    # A yaw weight is another search: refused, named.
+    with pytest.raises(ParameterError, match="objective"):
+        tn.tune(replace(spec, objective=tn.Objective(yaw=1.0)), workers=1, out=out,
+                resume=True)  # fmt: skip

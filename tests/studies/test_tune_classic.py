@@ -19,6 +19,7 @@ from mwip.control.gains import (
     TUNABLE,
     gains_from_dict,
 )
+from mwip.control.lqr import SharedDiagonal
 from mwip.errors import ParameterError
 from mwip.sim.protocol import load_protocol, make_controller, paper_protocol
 from mwip.studies import montecarlo as mc
@@ -55,8 +56,9 @@ def test_the_start_is_the_automatic_design_exactly_and_the_space_its_declared_ke
         assert start[key] == values[key], key  # bit for bit, no log/exp round trip
     space = tn.search_space(name, start)
     assert [c.split("[")[0] for c in space] == [
-        k for k in SEARCHED_KEYS[name] for _ in range(len(start[k]) if isinstance(start[k], list)
-                                                      else 1)
+        k for k in SEARCHED_KEYS[name]
+        for _ in range(len(start[k]) if isinstance(start[k], list)
+                       and not isinstance(k, SharedDiagonal) else 1)
     ]  # fmt: skip
     assert len(space) == len(tn._to_vector(name, start))
     # The candidate built from the start is the automatic design: the same parameters.
@@ -139,3 +141,41 @@ def test_cli_tunes_a_classic_controller_with_start_and_gain(tmp_path):
     assert stored["start"].pid.values == {"tilt_bandwidth_rad_per_s": 30.0}
     best = tomllib.loads((tmp_path / "t" / "best.toml").read_text())["controller"]
     assert best["mpc"] == {"horizon": 10} and "tilt_bandwidth_rad_per_s" in best["pid"]
+
+
+def test_the_wheels_weight_is_one_value_and_no_other_search_has_a_left_right_pair():
+    # R on [u_r, u_l] is the only left/right pair of any search space: declared shared.
+    for name in ("lqr", "lqg", "mpc"):
+        shared = [k for k in SEARCHED_KEYS[name] if isinstance(k, SharedDiagonal)]
+        assert shared == ["R"], name
+        assert not isinstance(next(k for k in SEARCHED_KEYS[name] if k == "Q"), SharedDiagonal)
+    for name, searched in SEARCHED_KEYS.items():
+        if name not in ("lqr", "lqg", "mpc"):
+            assert not any(isinstance(k, SharedDiagonal) for k in searched), name
+            assert not any("left" in k or "right" in k or k.endswith(("_r", "_l"))
+                           for k in searched), name  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ("lqr", "mpc"))
+def test_a_search_keeps_both_wheels_weighted_alike_and_q_entries_apart(name):
+    spec = tn.TuneSpec(name, tn.Objective(tilt=1.0, yaw=1.0), n=1, n_holdout=1, max_evals=8)
+    found = tn.search(spec, workers=1)
+    assert found.evaluations == 8
+    start_q = [found.start.settings["Q"][i][i] for i in range(4)]
+    moved_q = False
+    rs = set()
+    for e in found.history:
+        R, Q = e.settings["R"], e.settings["Q"]
+        assert R[0][0] == R[1][1] and R[0][1] == R[1][0] == 0.0, R
+        rs.add(R[0][0])
+        q = [Q[i][i] for i in range(4)]
+        moved_q |= len({a / b for a, b in zip(q, start_q, strict=True)}) > 1
+    assert len(rs) > 1  # R itself was searched ...
+    assert moved_q  # ... and Q's entries each on its own
+
+
+def test_a_start_with_unequal_wheel_weights_is_refused():
+    start = gains_from_dict({"lqr": {"R": [25.0, 30.0]}})
+    spec = tn.TuneSpec("lqr", n=1, n_holdout=1, max_evals=2, start=start)
+    with pytest.raises(ParameterError, match="give R one value"):
+        tn.search(spec, workers=1)

@@ -53,9 +53,10 @@ def add_tune(sub) -> None:
         "(DSC/DSCNDO: its gains; the others: their design values, bandwidths or weights; "
         "mwip.control.gains.SEARCHED_KEYS), from its automatic design or --start; each "
         "candidate runs on N drawn robots; objective J = weighted mean RMS tilt (deg), "
-        "RMS yaw (deg), distance (m), RMS torque (N m); any fall makes a candidate infeasible (never the "
-        "best). The best is compared on a held-out population (seed + 1) with the paper's "
-        "gains (dsc, dscndo) or the automatic design (the others). See mwip.studies.tune.",
+        "RMS yaw (deg), distance (m), RMS torque (N m); any fall makes a candidate "
+        "infeasible (never the best). The best is compared on a held-out population "
+        "(seed + 1) with the paper's gains (dsc, dscndo) or the automatic design (the "
+        "others). See mwip.studies.tune.",
     )  # fmt: skip
     # No option has a parser default: one not given comes from the run in --out (--resume),
     # else TuneSpec's default, as mwip montecarlo's do.

@@ -71,7 +71,6 @@ import numpy as np
 from mwip._files import mark_complete, mark_incomplete, write_file
 from mwip._validate import real_number, whole_number
 from mwip.control import PAPER_X_INV, DSCGains
-from mwip.control.lqr import SharedDiagonal
 from mwip.control.gains import (
     SEARCHED_KEYS,
     TUNABLE,
@@ -79,6 +78,7 @@ from mwip.control.gains import (
     DSCSettings,
     settings_from_dict,
 )
+from mwip.control.lqr import SharedDiagonal
 from mwip.errors import ParameterError
 from mwip.sim.protocol import Protocol, make_controller, paper_protocol
 from mwip.studies._resume import check_continues, holds_a_study

@@ -683,7 +683,8 @@ def _field_colors(names) -> dict[str, Any]:
     """
     from matplotlib import colormaps
 
-    palette = (*colormaps["tab10"].colors, "black", *colormaps["tab20"].colors[1::2])
+    tab10, tab20 = colormaps["tab10"], colormaps["tab20"]
+    palette = (*map(tab10, range(10)), "black", *(tab20(2 * i + 1) for i in range(10)))
     return {n: palette[i % len(palette)] for i, n in enumerate(names)}
 
 
