@@ -52,12 +52,8 @@ class SharedDiagonal(str):
     entry on its own, this one searches one value ``r`` set on every diagonal entry
     (off-diagonal entries kept). R on ``[u_r, u_l]`` is declared so: the robot is
     left-right symmetric, so a search must not weigh one wheel's torque more than the
-    other's (``R = r I2``). It compares, hashes and prints as its name.
-
-    Parameters
-    ----------
-    key : str
-        The scenario-file key (``"R"``).
+    other's (``R = r I2``). Made from the scenario-file key, ``SharedDiagonal("R")``; it
+    compares, hashes and prints as that key.
     """
 
     __slots__ = ()
