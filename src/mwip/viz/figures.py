@@ -678,13 +678,15 @@ def driving_figures(out: Path, hold_results: dict, track_results: dict, path_bun
 def _field_colors(names) -> dict[str, Any]:
     """One distinct colour per controller of a benchmark, stable by position.
 
-    tab10's ten hues, then black, then tab20's light shades: tab20's own order pairs each
+    tab10's hues, then black, then tab20's light shades, green left out (it is the region
+    of attraction's fill, which would hide a green boundary): tab20's own order pairs each
     hue with its light shade, and a light blue beside a light purple cannot be told apart.
     """
     from matplotlib import colormaps
 
     tab10, tab20 = colormaps["tab10"], colormaps["tab20"]
-    palette = (*map(tab10, range(10)), "black", *(tab20(2 * i + 1) for i in range(10)))
+    palette = (*(tab10(i) for i in range(10) if i != 2), "black",
+               *(tab20(2 * i + 1) for i in range(10) if i != 2))  # fmt: skip
     return {n: palette[i % len(palette)] for i, n in enumerate(names)}
 
 
