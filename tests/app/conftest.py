@@ -28,7 +28,7 @@ FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-ne
          "--window-size=1440,1300")  # fmt: skip
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def app_server(tmp_path_factory):
     """Run ``mwip app --no-browser --port 0``; yield (url, export folder)."""
     pytest.importorskip("starlette", reason='needs the extra app: pip install -e ".[app]"')
@@ -150,7 +150,7 @@ class Page:
             self.driver.save_screenshot(str(Path(folder) / name))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser():
     """A headless Chromium (fresh profile) under Selenium."""
     if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
@@ -173,7 +173,13 @@ def browser():
 
 @pytest.fixture
 def page(app_server, browser):
-    """The app's page, freshly loaded (a new run)."""
+    """The app's page, freshly loaded (a new run); left for a blank page afterwards.
+
+    A page left open keeps drawing and its run keeps the server simulating, so each test
+    leaves it, and the browser and server last for this folder's tests only (``package``
+    scope), not for the rest of the suite.
+    """
     p = Page(browser, app_server[0])
     p.open()
-    return p
+    yield p
+    browser.get("about:blank")
