@@ -179,7 +179,12 @@ def page(app_server, browser):
     leaves it, and the browser and server last for this folder's tests only (``package``
     scope), not for the rest of the suite.
     """
-    p = Page(browser, app_server[0])
+    url = app_server[0]
+    before = pages(url)
+    p = Page(browser, url)
     p.open()
     yield p
     browser.get("about:blank")
+    end = time.monotonic() + 30
+    while pages(url) > before and time.monotonic() < end:  # the server ends the page's run
+        time.sleep(0.05)
