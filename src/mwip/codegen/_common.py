@@ -40,6 +40,50 @@ _PAPER = (
 )
 
 
+#: The nominal model's constants of the generated code, one row each for every form
+#: (exact, fast, classic): name -> (its value from the nominal parameters ``nom``, the
+#: comment written beside it). The paper's symbols with a hat are the controller's
+#: nominal values; equation numbers are the paper's.
+_NOMINAL: dict = {
+    "M11_HAT": (lambda n: n["m11"], "m11^ = (mb^ + 2 mw^) r^2 + 2 Iwa^, kg m^2 (3)"),
+    "M12_HAT": (lambda n: n["m12"], "m12^ = mb^ l^ r^, kg m^2 (3)"),
+    "M22_HAT": (lambda n: n["m22"], "m22^ = mb^ l^2 + Iyy^, kg m^2 (3)"),
+    "M33_HAT": (lambda n: n["m33"],
+                "m33^ = 2 Iwd^ + (2 b^2/r^2)(Iwa^ + mw^ r^2) + Izz^, kg m^2 (3)"),
+    "M11M22_HAT": (lambda n: n["m11"] * n["m22"], "m11^ m22^, kg^2 m^4"),
+    "IBL_HAT": (lambda n: n["Ibl"],
+                "Ibl^ = Ixx^ - Izz^ + mb^ l^2, kg m^2 (3), general inertia form"),
+    "GB_HAT": (lambda n: n["Gb"], "Gb^ = mb^ g l^, N m (3)"),
+    "M12C_HAT": (lambda n: n["m12c"],
+                 "m12c^ = 2 J_m^ N^ (1 - N^), kg m^2: the rotors' constant coupling, "
+                 "M12 = m12^ cos(theta) + m12c^ (docs/rotor.md, 3-4)"),
+    "B_OVER_R": (lambda n: n["b"] / n["r"],
+                 "b^/r^ (b: HALF the wheel distance), yaw row of Eu (4)"),
+    "R_OVER_B": (lambda n: n["r"] / n["b"],
+                 "r^/b^ (b: HALF the wheel distance), yaw input of uB (34)"),
+    "HALF_R_OVER_B": (lambda n: 0.5 * n["r"] / n["b"],
+                      "r^/(2 b^) of the compensation (23) and the torques (32)-(34)"),
+    "R_HAT": (lambda n: n["r"], "r^, wheel radius, m: odometry (docs/drive.md)"),
+}  # fmt: skip
+
+
+def nominal_constants(
+    nom: dict[str, float], names: tuple[str, ...]
+) -> list[tuple[str, float, str]]:
+    """Return ``(name, value, comment)`` of the nominal-model constants ``names``.
+
+    Parameters
+    ----------
+    nom : dict
+        The controller's nominal parameters by name (:data:`mwip.plant.params.PARAM_LAYOUT`
+        and the derived ``m11``, ``m12``, ...), SI units.
+    names : tuple of str
+        The constants wanted, in the order they are written (keys of the one table
+        ``_NOMINAL`` of this module).
+    """
+    return [(nm, float(_NOMINAL[nm][0](nom)), _NOMINAL[nm][1]) for nm in names]
+
+
 def literal(value: float, precision: str) -> str:
     """Write ``value`` as a C literal that parses to exactly it (double) or its nearest float."""
     value = float(value)

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mwip.codegen._common import fill, header_text, literal, source_text
+from mwip.codegen._common import fill, header_text, literal, nominal_constants, source_text
 from mwip.control import _kernels as k
 from mwip.control._classic import ClassicController
 from mwip.errors import ParameterError
@@ -900,14 +900,8 @@ def _backstepping(c: ClassicController) -> ClassicC:
     rotors = nom["m12c"] != 0.0
     consts = [
         *_limit_and_ts(c, float(C[k.C_LIMIT])),
-        ("M11_HAT", nom["m11"], "m11^ = (mb^ + 2 mw^) r^2 + 2 Iwa^, kg m^2 (3)"),
-        ("M12_HAT", nom["m12"], "m12^ = mb^ l^ r^, kg m^2 (3)"),
-        ("M22_HAT", nom["m22"], "m22^ = mb^ l^2 + Iyy^, kg m^2 (3)"),
-        ("M33_HAT", nom["m33"], "m33^, kg m^2 (3)"),
-        ("IBL_HAT", nom["Ibl"], "Ibl^ = Ixx^ - Izz^ + mb^ l^2, kg m^2 (3)"),
-        ("GB_HAT", nom["Gb"], "Gb^ = mb^ g l^, N m (3)"),
-        ("M12C_HAT", nom["m12c"], "m12c^, the rotors' constant coupling, kg m^2 (docs/rotor.md)"),
-        ("R_OVER_B", nom["r"] / nom["b"], "r^/b^ (b: HALF the wheel distance), (34)"),
+        *nominal_constants(nom, ("M11_HAT", "M12_HAT", "M22_HAT", "M33_HAT", "IBL_HAT",
+                                 "GB_HAT", "M12C_HAT", "R_OVER_B")),
         ("K11", float(C[k.G_K11]), "k11, 1/s: tilt surface S11 = theta (24), (26)"),
         ("K12", float(C[k.G_K12]), "k12, 1/s: yaw surface S12 = alpha (24), (26)"),
         ("K21", float(C[k.G_K21]), "k21, 1/s: decay rate of S21 = x4 - x4_bar, (33)"),

@@ -62,6 +62,7 @@ from mwip.codegen._common import (
     header_text,
     literal,
     module_place,
+    nominal_constants,
     source_text,
     write_module,
 )
@@ -190,19 +191,9 @@ def _constants(cfg: Config) -> list[tuple[str, float | np.ndarray, str]]:
          "X^-1 (12), psi row, kg m^2/s; X constant, diagonal (paper: 0.0345 I3, Sec. V-B)"),
         ("XINV2", cfg.x_inv[1], "X^-1 (12), theta row, kg m^2/s"),
         ("XINV3", cfg.x_inv[2], "X^-1 (12), alpha row, kg m^2/s"),
-        ("M11_HAT", nom["m11"], "m11^ = (mb^ + 2 mw^) r^2 + 2 Iwa^, kg m^2 (3)"),
-        ("M12_HAT", nom["m12"], "m12^ = mb^ l^ r^, kg m^2 (3)"),
-        ("M22_HAT", nom["m22"], "m22^ = mb^ l^2 + Iyy^, kg m^2 (3)"),
-        ("M33_HAT", nom["m33"], "m33^ = 2 Iwd^ + (2 b^2/r^2)(Iwa^ + mw^ r^2) + Izz^, kg m^2 (3)"),
-        ("IBL_HAT", nom["Ibl"], "Ibl^ = Ixx^ - Izz^ + mb^ l^2, kg m^2 (3), general inertia form"),
-        ("GB_HAT", nom["Gb"], "Gb^ = mb^ g l^, N m (3)"),
-        ("B_OVER_R", nom["b"] / nom["r"], "b^/r^ (b: HALF the wheel distance), yaw row of Eu (4)"),
-        ("R_OVER_B", nom["r"] / nom["b"], "r^/b^, yaw input of uB (34)"),
-        ("HALF_R_OVER_B", 0.5 * nom["r"] / nom["b"], "r^/(2 b^) of the compensation (23)"),
-        ("M12C_HAT", nom["m12c"],
-         "m12c^ = 2 J_m^ N^ (1 - N^), kg m^2: the rotors' constant coupling, "
-         "M12 = m12^ cos(theta) + m12c^ (docs/rotor.md, 3-4)"),
-        ("R_HAT", nom["r"], "r^, wheel radius, m: odometry (docs/drive.md)"),
+        *nominal_constants(nom, ("M11_HAT", "M12_HAT", "M22_HAT", "M33_HAT", "IBL_HAT",
+                                 "GB_HAT", "B_OVER_R", "R_OVER_B", "HALF_R_OVER_B",
+                                 "M12C_HAT", "R_HAT")),
     ]  # fmt: skip
     if cfg.kind in (k.KIND_DSC, k.KIND_DRIVE):
         k11, k12, k21, k22, T11, T12 = (float(v) for v in cfg.gains[:6])

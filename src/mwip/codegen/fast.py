@@ -63,6 +63,7 @@ from mwip.codegen._common import (
     fill,
     header_text,
     literal,
+    nominal_constants,
     source_text,
 )
 from mwip.control import _kernels as k
@@ -466,17 +467,9 @@ def _constants(cfg: Config, series: NdoSeries | None) -> list[tuple[str, float, 
         ("XINV1", xi1, "X^-1 (12), psi row, kg m^2/s"),
         ("XINV2", xi2, "X^-1 (12), theta row, kg m^2/s"),
         ("XINV3", xi3, "X^-1 (12), alpha row, kg m^2/s"),
-        ("M11_HAT", nom["m11"], "m11^, kg m^2 (3)"),
-        ("M12_HAT", nom["m12"], "m12^ = mb^ l^ r^, kg m^2 (3)"),
-        ("M12C_HAT", nom["m12c"], "m12c^, the rotors' constant coupling in M12, kg m^2 "
-         "(docs/rotor.md)"),
-        ("M22_HAT", nom["m22"], "m22^, kg m^2 (3)"),
-        ("M33_HAT", nom["m33"], "m33^, kg m^2 (3)"),
-        ("M11M22_HAT", nom["m11"] * nom["m22"], "m11^ m22^, kg^2 m^4"),
-        ("IBL_HAT", nom["Ibl"], "Ibl^, kg m^2 (3)"),
-        ("GB_HAT", nom["Gb"], "Gb^ = mb^ g l^, N m (3)"),
-        ("B_OVER_R", nom["b"] / nom["r"], "b^/r^ (b: HALF the wheel distance), yaw row of Eu (4)"),
-        ("HALF_R_OVER_B", 0.5 * nom["r"] / nom["b"], "r^/(2 b^) of (23), (32)-(34)"),
+        *nominal_constants(nom, ("M11_HAT", "M12_HAT", "M12C_HAT", "M22_HAT", "M33_HAT",
+                                 "M11M22_HAT", "IBL_HAT", "GB_HAT", "B_OVER_R",
+                                 "HALF_R_OVER_B")),
     ]  # fmt: skip
     if series is not None:
         c11, c22 = _ndo_diagonal(cfg)
