@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import math
 import pkgutil
 import re
 import types
@@ -239,7 +240,7 @@ def schema_page() -> str:
     from mwip.sim.protocol import SCENARIO_KEYS, SCENARIO_TABLES, key_default
 
     extra = {"robot": _robot_rows(True), "nominal": _robot_rows(False),
-             "controller": _controller_rows()}  # fmt: skip
+             "controller": _controller_rows(), "montecarlo": _montecarlo_rows()}  # fmt: skip
     text = _title("Scenario files: every key")
     text += (
         "A scenario file is TOML. Every table and key is optional; an unknown table or "
@@ -265,6 +266,29 @@ def schema_page() -> str:
             text += _row(f"``{k.key}``", k.kind_text, k.unit or "--", key_default(k), allowed)
         text += "\n" + extra.get(table, "")
     return text
+
+
+def _montecarlo_rows() -> str:
+    """Return the [montecarlo] keys, from :data:`mwip.studies.montecarlo.DRAW_RANGES`.
+
+    What each key allows is its own check's: the end of the error it raises for NaN.
+    """
+    from mwip.errors import ParameterError
+    from mwip.studies.montecarlo import DRAW_RANGES
+
+    text = _HEAD
+    for r in DRAW_RANGES:
+        try:
+            r.check(math.nan, r.key)
+        except ParameterError as e:
+            allowed = re.sub(r"^(lie |be )", "", str(e).split(": must ", 1)[-1])
+        else:  # a check that takes NaN is a bug of the check
+            raise RuntimeError(f"DRAW_RANGES {r.key}: its check accepts NaN")
+        pair = isinstance(r.default, tuple)
+        default = f"``[{r.default[0]:g}, {r.default[1]:g}]``" if pair else f"``{r.default:g}``"
+        text += _row(f"``{r.key}``", "2 numbers" if pair else "number", r.unit, default,
+                     f"{allowed}; {r.means}; option ``{r.option}`` wins over the file")  # fmt: skip
+    return text + "\n"
 
 
 def generate(app) -> None:

@@ -119,7 +119,8 @@ class DrawRange(NamedTuple):
     the name) in a scenario file's ``[montecarlo]`` table and in ``study.json``, its
     command-line ``option``, its ``default`` and its ``check(value, name)``, which returns
     the value checked or raises a ParameterError naming ``name``, the value and what is
-    allowed.
+    allowed; its ``unit`` and what it ``means`` (the reference page of scenario files is
+    written from these).
     """
 
     field: str
@@ -127,17 +128,22 @@ class DrawRange(NamedTuple):
     option: str
     default: object
     check: Callable
+    unit: str
+    means: str
 
 
 #: Every range of the draw: one definition for the spec, the scenario file, the command
 #: line and study.json.
 DRAW_RANGES = (
-    DrawRange("perturb", "perturb", "--perturb", 0.2, check_perturb),
-    DrawRange("slope_range", "slope_range_deg", "--slope-range", 0.0, check_slope_range),
+    DrawRange("perturb", "perturb", "--perturb", 0.2, check_perturb, "--",
+              "the factors of the perturbed parameters uniform in [1 - p, 1 + p)"),
+    DrawRange("slope_range", "slope_range_deg", "--slope-range", 0.0, check_slope_range, "deg",
+              "slope uniform in [-x, x], added to the base robot's"),
     DrawRange("payload_mass", "payload_mass_kg", "--payload-mass", PAYLOAD_MASS,
-              check_payload_mass),
+              check_payload_mass, "kg", "payload mass uniform in [lo, hi]"),
     DrawRange("payload_height", "payload_height_m", "--payload-height", PAYLOAD_HEIGHT,
-              check_payload_height),
+              check_payload_height, "m", "the payload's height above the axle, uniform in "
+              "[lo, hi]"),
 )  # fmt: skip
 
 
