@@ -1,10 +1,10 @@
-"""A user's numba controller in the compiled loop and the batch kernel (issue 12)."""
+"""A user's numba controller in the compiled loop and the batch kernel."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from numba import njit
+from tests._loop_helpers import linear_step
 
 from mwip import paper_protocol, simulate
 from mwip.control import LQR, StateFeedback
@@ -12,18 +12,6 @@ from mwip.control.numba_controller import NumbaController
 from mwip.errors import ParameterError
 from mwip.plant.cases import CASES
 from mwip.studies import montecarlo as mc
-
-
-@njit(cache=True)
-def linear_step(params, mem, y, mem_next):
-    """torque = K y with K = params reshaped (2, 5); counts its steps in mem[0]."""
-    ur = 0.0
-    ul = 0.0
-    for i in range(5):
-        ur += params[i] * y[i]
-        ul += params[5 + i] * y[i]
-    mem_next[0] = mem[0] + 1.0
-    return ur, ul
 
 
 def test_numba_state_feedback_equals_the_built_in_bit_for_bit():

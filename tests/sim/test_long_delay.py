@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numba import njit
-from tests._loop_helpers import PyWrap
+from tests._loop_helpers import PyWrap, linear_step
 
 import mwip
 from mwip.control import DSCNDO, LQR, StateFeedback
@@ -100,17 +99,6 @@ def test_a_controller_that_survives_one_period_falls_at_the_longest_delay():
     assert one.status == "completed" and longest.status == "fell"
 
 
-@njit(cache=True)
-def _linear_step(params, mem, y, mem_next):
-    ur = 0.0
-    ul = 0.0
-    for i in range(5):
-        ur += params[i] * y[i]
-        ul += params[5 + i] * y[i]
-    mem_next[0] = mem[0] + 1.0
-    return ur, ul
-
-
 def _asbuilt():
     return asbuilt_protocol().scenario(CASE).replace(duration=1.5)
 
@@ -127,7 +115,7 @@ def test_every_loop_gives_the_same_run_with_a_long_delay(motors):
         return VoltageDrive(c, nominal) if motors else c
 
     compiled = mwip.simulate(drive(StateFeedback(K)), scenario)
-    numba = mwip.simulate(drive(NumbaController(_linear_step, K.ravel(), memory_size=1)),
+    numba = mwip.simulate(drive(NumbaController(linear_step, K.ravel(), memory_size=1)),
                           scenario)  # fmt: skip
     python = mwip.simulate(drive(PyWrap(StateFeedback(K))), scenario)
     for other in (numba, python):

@@ -6,10 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numba import njit
 
 import mwip
-from _loop_helpers import PyWrap
+from _loop_helpers import PyWrap, linear_step
 from mwip.control import LQR, StateFeedback
 from mwip.control.motor_drive import VoltageDrive
 from mwip.control.numba_controller import NumbaController
@@ -89,17 +88,6 @@ def test_the_built_in_and_the_numba_loop_are_one_function():
     assert _kernels.run_loop.py_func is _kernels.run_loop_numba.py_func
 
 
-@njit(cache=True)
-def _linear_step(params, mem, y, mem_next):
-    ur = 0.0
-    ul = 0.0
-    for i in range(5):
-        ur += params[i] * y[i]
-        ul += params[5 + i] * y[i]
-    mem_next[0] = mem[0] + 1.0
-    return ur, ul
-
-
 def _arrays(r):
     return [r.time, r.state, r.measurement, r.torque, *r.aux.values()]
 
@@ -121,7 +109,7 @@ def test_every_loop_gives_the_same_run_on_the_robot_as_built(asbuilt):
     nominal = scenario.motor
     compiled = mwip.simulate(VoltageDrive(StateFeedback(K), nominal), scenario)
     numba = mwip.simulate(
-        VoltageDrive(NumbaController(_linear_step, K.ravel(), memory_size=1), nominal), scenario
+        VoltageDrive(NumbaController(linear_step, K.ravel(), memory_size=1), nominal), scenario
     )
     python = mwip.simulate(VoltageDrive(PyWrap(StateFeedback(K)), nominal), scenario)
     assert compiled.torque.shape[0] > 100 and set(compiled.aux) >= {"duty_r", "tilt_estimate"}
