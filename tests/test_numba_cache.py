@@ -84,3 +84,36 @@ def test_the_compile_notice_comes_on_a_cold_cache_only(tmp_path):
 
     assert run() == ["compiling", "3.0", "5.0"]  # once, before the first compilation
     assert run() == ["3.0", "5.0"]  # loaded from the cache: nothing said
+
+
+def test_a_cached_kernel_loads_without_numbas_compiler():
+    # The parent fills the cache; a fresh process loads the kernels from it without
+    # importing numba's compiler registries (array math, linear algebra and its scipy),
+    # computes the same numbers, and can still compile a new function afterwards.
+    from mwip.control import DSCNDO
+
+    states = mwip.simulate(DSCNDO(), duration=0.5).state
+    code = textwrap.dedent(
+        """
+        import sys
+        import mwip
+        from mwip.control import DSCNDO
+
+        states = mwip.simulate(DSCNDO(), duration=0.5).state
+        heavy = {"numba.np.arraymath", "numba.np.linalg", "scipy.linalg", "cffi"}
+        print(sorted(heavy & set(sys.modules)))
+        print(states.tobytes().hex())
+
+        import numpy as np
+        from numba import njit
+
+        total = njit(lambda a: np.sum(a) + 1.0)
+        print(total(np.arange(4.0)), "numba.np.arraymath" in sys.modules)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)  # fmt: skip
+    loaded, numbers, compiled = out.stdout.splitlines()
+    assert loaded == "[]"
+    assert numbers == states.tobytes().hex()
+    assert compiled == "7.0 True"

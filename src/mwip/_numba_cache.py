@@ -11,6 +11,19 @@ kernel once. Functions outside mwip keep numba's own locators.
 This uses numba's cache-locator hook (``CacheImpl._locator_classes``); if a numba
 version lacks it, mwip falls back to numba's default behaviour.
 
+Loading a cached mwip kernel is made light as well. Numba refreshes its compiler before
+every cache load (``Cache.load_overload``): it imports and registers the typing and
+lowering of everything it can compile, numpy's array math, linear algebra (which imports
+``scipy.linalg`` to find a BLAS), cffi, random, typed containers. A kernel loaded from
+the cache is machine code that needs none of it, only numba's runtime (the ``NRT_*``
+symbols, its allocator) and the symbols numba's hashing adds to LLVM's table when it is
+imported (the only registry that adds symbols); loading mwip's kernels does just that,
+which halves the warm start of ``mwip simulate`` (``benchmarks/bench_loop.py``). The
+code loaded is the same object code, so every number is unchanged. A kernel that does
+compile (a cache miss, a new signature) refreshes the compiler as numba always does:
+numba's compiler pipeline refreshes it itself. Functions outside mwip load as numba
+loads them.
+
 :func:`on_first_compile` lets a caller (the command line) say that a kernel is being
 compiled, which happens only when the cache holds no entry for it: numba's
 ``numba:compile`` event fires after the disk cache missed.
@@ -69,6 +82,39 @@ def _install() -> None:
         if parent is not None:
             made.append(type(f"Mwip{name}", (_PackageStamp, parent), {}))
     base_classes[:0] = made
+    _install_light_load(caching)
+
+
+def _install_light_load(caching) -> None:
+    cache_class = getattr(caching, "Cache", None)
+    numba_load = getattr(cache_class, "load_overload", None)
+    if numba_load is None or getattr(numba_load, "_mwip", False):
+        return
+    if not all(
+        hasattr(cache_class, n) for n in ("_load_overload", "_guard_against_spurious_io_errors")
+    ):
+        return  # pragma: no cover - another numba layout: load as numba does
+
+    def load_overload(self, sig, target_context):
+        locator = getattr(getattr(self, "_impl", None), "locator", None)
+        if not getattr(locator, "_mwip", False):
+            return numba_load(self, sig, target_context)
+        _runtime_ready(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    load_overload._mwip = True  # type: ignore[attr-defined]
+    load_overload.__doc__ = numba_load.__doc__
+    cache_class.load_overload = load_overload
+
+
+def _runtime_ready(target_context) -> None:
+    """Give machine code loaded from the cache what it needs of numba: runtime, symbols."""
+    from numba.core.runtime import rtsys
+
+    rtsys.initialize(target_context)
+    # Adds the ``_numba_hashsecret_*`` symbols to LLVM's table when first imported.
+    import numba.cpython.hashing  # noqa: F401
 
 
 @contextmanager
