@@ -74,7 +74,9 @@ _PIO2_3 = 2.02226624879595063154e-21
 _TWO_OVER_PI = 0.63661977236758134308
 
 
-@njit(inline="always", error_model="numpy")
+# Sine and cosine are plain calls that LLVM inlines (the lane loop stays packed): numba's
+# inline="always" on them made the period block compile in ~36 s of CPU instead of ~3 s.
+@njit(error_model="numpy")
 def _reduced(x):
     """Quadrant ``q`` (0-3, a float) and sin, cos of ``x - k pi/2`` in [-pi/4, pi/4]."""
     k = np.floor(x * _TWO_OVER_PI + 0.5)
@@ -95,14 +97,14 @@ def _reduced(x):
     return q, s, c
 
 
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def poly_sin(x):
     """Return sin(x) without a library call (vectorisable); |x| < 1e5 rad."""
     q, s, c = _reduced(x)
     return s if q == 0.0 else (c if q == 1.0 else (-s if q == 2.0 else -c))
 
 
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def poly_cos(x):
     """Return cos(x) without a library call (vectorisable); |x| < 1e5 rad."""
     q, s, c = _reduced(x)
