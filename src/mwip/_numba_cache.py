@@ -24,9 +24,10 @@ compile (a cache miss, a new signature) refreshes the compiler as numba always d
 numba's compiler pipeline refreshes it itself. Functions outside mwip load as numba
 loads them.
 
-:func:`on_first_compile` lets a caller (the command line) say that a kernel is being
-compiled, which happens only when the cache holds no entry for it: numba's
-``numba:compile`` event fires after the disk cache missed.
+:func:`on_first_compile` lets a caller (the command line, the environments) say that a
+kernel is being compiled, which happens only when the cache holds no entry for it:
+numba's ``numba:compile`` event fires after the disk cache missed; they say it in the
+words of :func:`compile_notice`.
 """
 
 from __future__ import annotations
@@ -88,7 +89,11 @@ def _install() -> None:
 def _install_light_load(caching) -> None:
     cache_class = getattr(caching, "Cache", None)
     numba_load = getattr(cache_class, "load_overload", None)
-    if numba_load is None or getattr(numba_load, "_mwip", False):
+    if cache_class is None or numba_load is None or getattr(numba_load, "_mwip", False):
+        return
+    try:
+        from numba.core.runtime import rtsys
+    except ImportError:  # pragma: no cover - another numba layout: load as numba does
         return
     if not all(
         hasattr(cache_class, n) for n in ("_load_overload", "_guard_against_spurious_io_errors")
@@ -99,7 +104,11 @@ def _install_light_load(caching) -> None:
         locator = getattr(getattr(self, "_impl", None), "locator", None)
         if not getattr(locator, "_mwip", False):
             return numba_load(self, sig, target_context)
-        _runtime_ready(target_context)
+        # What machine code loaded from the cache needs of numba: its runtime, and the
+        # symbols numba's hashing adds to LLVM's table when it is first imported.
+        rtsys.initialize(target_context)
+        import numba.cpython.hashing  # noqa: F401
+
         with self._guard_against_spurious_io_errors():
             return self._load_overload(sig, target_context)
 
@@ -108,13 +117,25 @@ def _install_light_load(caching) -> None:
     cache_class.load_overload = load_overload
 
 
-def _runtime_ready(target_context) -> None:
-    """Give machine code loaded from the cache what it needs of numba: runtime, symbols."""
-    from numba.core.runtime import rtsys
+def compile_notice(what: str, seconds: float) -> str:
+    """Return the line said when ``what`` compiles mwip's kernels (a cold numba cache).
 
-    rtsys.initialize(target_context)
-    # Adds the ``_numba_hashsecret_*`` symbols to LLVM's table when first imported.
-    import numba.cpython.hashing  # noqa: F401
+    One wording for every place that says it: the command line on stderr, the
+    environments through Gymnasium's logger.
+
+    Parameters
+    ----------
+    what : str
+        What is being compiled (``"the simulator"``).
+    seconds : float
+        About how long it takes (s), as measured on a shared 2-core machine.
+
+    Returns
+    -------
+    str
+        ``compiling <what> once (about <seconds> s; cached afterwards) ...``.
+    """
+    return f"compiling {what} once (about {seconds:g} s; cached afterwards) ..."
 
 
 @contextmanager
@@ -138,7 +159,8 @@ def on_first_compile(callback: Callable[[], None]) -> Iterator[None]:
             if called:
                 return
             py_func = getattr(ev.data.get("dispatcher"), "py_func", None)
-            if getattr(py_func, "__module__", "").startswith("mwip."):
+            # A kernel generated with exec has __module__ None.
+            if (getattr(py_func, "__module__", None) or "").startswith("mwip."):
                 called.append(True)
                 callback()
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import sys
 
+from mwip._numba_cache import compile_notice, on_first_compile
 from mwip.cli._common import CliError, Progress
 from mwip.cli.parser import build_parser
 
@@ -24,7 +25,7 @@ __all__ = ["main"]
 #: makes it do (a fresh install, or after an edit to the package). The time is that of
 #: the first ``mwip simulate`` on an empty cache: about 9 s of CPU on a shared 2-core
 #: EPYC (benchmarks/bench_loop.py); commands that run more kinds of loop compile longer.
-COMPILING = "compiling the simulator once (about 10 s; cached afterwards) ..."
+COMPILING = compile_notice("the simulator", 10)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -50,7 +51,6 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    from mwip._numba_cache import on_first_compile
     from mwip.errors import MwipError
 
     def compiling() -> None:

@@ -457,11 +457,12 @@ class Episodes:
         if episode.command is not None:
             command[:] = episode.command.sample(self.obs_times)
         seed = episode.seed
-        if seed >= kn.NOISE_SEED_END:  # beyond the compiled seeding (int64)
-            kn.seed_streams(G, seed)
-            seed = -1
-        kn.start_episode(P, K, X, W, W0, self.disturbance, G, noise, imu_noise, command,
-                         robots.obs[i], seed)  # fmt: skip
+        with kn.compile_watch(kn.start_episode):
+            if seed >= kn.NOISE_SEED_END:  # beyond the compiled seeding (int64)
+                kn.seed_streams(G, seed)
+                seed = -1
+            kn.start_episode(P, K, X, W, W0, self.disturbance, G, noise, imu_noise, command,
+                             robots.obs[i], seed)  # fmt: skip
 
 
 def checked_action(action, rows: int | None = None, name: str = "action") -> np.ndarray:

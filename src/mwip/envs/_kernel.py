@@ -55,11 +55,14 @@ loop's ``first_step``), so the noise rows drawn for that sample are its whole ta
 
 from __future__ import annotations
 
+import contextlib
 import math
 
+import gymnasium as gym
 import numpy as np
 from numba import njit
 
+from mwip._numba_cache import compile_notice, on_first_compile
 from mwip.envs._random import (
     STREAM_SIZE,
     bounded_int64,
@@ -126,6 +129,51 @@ CODE_BAD_ACTION = -1
 
 #: The noise seeds an episode draws: ``np_random.integers(0, NOISE_SEED_END)``.
 NOISE_SEED_END = int(np.iinfo(np.int64).max)
+
+#: Said once per process, as a Gymnasium warning (``gymnasium.logger.warn``), when an
+#: environment's kernels compile, which only a cold numba cache makes them do (a fresh
+#: install, or after an edit to the package): the first reset and step of a vector env
+#: then take about this long of CPU on a shared 2-core EPYC; later processes load them.
+COMPILING = compile_notice("the environment's reset and step", 35)
+
+_told: list[bool] = []
+# The kernels called in this process (compiled or loaded): nothing to listen for.
+_called: set = set()
+_NOT_LISTENING = contextlib.nullcontext()
+
+
+def _tell_compiling() -> None:
+    if not _told:
+        _told.append(True)
+        gym.logger.warn(COMPILING)
+
+
+@contextlib.contextmanager
+def _first_call(kernel):
+    with on_first_compile(_tell_compiling):
+        yield
+    _called.add(kernel)
+
+
+def compile_watch(kernel):
+    """Return the context to call ``kernel`` in: it says :data:`COMPILING` if a kernel compiles.
+
+    The notice of :func:`mwip._numba_cache.on_first_compile`, said once per process.
+    After ``kernel``'s first call in this process nothing is listened for, so a step
+    pays nothing for it.
+
+    Parameters
+    ----------
+    kernel : Dispatcher
+        The compiled function about to be called.
+
+    Returns
+    -------
+    context manager
+        Listens for compilations of mwip's kernels during ``kernel``'s first call.
+    """
+    return _NOT_LISTENING if kernel in _called else _first_call(kernel)
+
 
 # Balance reward (documented in BalanceEnv's docstring): each penalty is bounded and the
 # weights sum to 1, so a step's reward lies in [0, 1] and falling early never pays.

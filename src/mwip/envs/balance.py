@@ -171,9 +171,10 @@ class BalanceEnv(EpisodeFacts, gym.Env):
             )
         a = checked_action(action)
         P, K, X, W, G, noise, imu_noise, command = self._row
-        reward, status = kn.env_step(
-            P, K, X, W, self._episodes.disturbance, G, noise, imu_noise, command, a, self._obs
-        )
+        with kn.compile_watch(kn.env_step):
+            reward, status = kn.env_step(
+                P, K, X, W, self._episodes.disturbance, G, noise, imu_noise, command, a, self._obs
+            )
         if status == kn.CODE_BAD_ACTION:
             raise ParameterError(f"action = {action!r}: must be 2 finite numbers in [-1, 1]")
         terminated = status != CODE_COMPLETED

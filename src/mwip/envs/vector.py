@@ -298,10 +298,11 @@ class BalanceVectorEnv(EpisodeFacts, VectorEnv):
             P0, K0, X0, W0, e.seed_only,
         )  # fmt: skip
         batch_step = self._batch_step
-        others = [self._pool.submit(batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
-        batch_step(*args, *self._chunks[0])
-        for future in others:
-            future.result()
+        with kn.compile_watch(batch_step):
+            others = [self._pool.submit(batch_step, *args, lo, hi) for lo, hi in self._chunks[1:]]
+            batch_step(*args, *self._chunks[0])
+            for future in others:
+                future.result()
         active = ~autoreset
         terminated = active & (self._status != CODE_COMPLETED)
         truncated = active & (self._W[:, W_STEP] >= e.n_steps)
