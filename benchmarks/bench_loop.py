@@ -92,6 +92,8 @@ def start_times() -> None:
         f"of which: python itself {bare[0]:.2f} s wall; `import mwip` {imports[0]:.2f} s wall, "
         f"{imports[1]:.2f} s CPU (numpy, numba, the kernels' dispatchers)"
     )
+    if sys.flags.dont_write_bytecode:
+        line("  (PYTHONDONTWRITEBYTECODE is set: modules without a .pyc compile at every start)")
 
 
 # --------------------------------------------------------------------------------------
