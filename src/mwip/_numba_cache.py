@@ -11,9 +11,23 @@ kernel once. Functions outside mwip keep numba's own locators.
 This uses numba's cache-locator hook (``CacheImpl._locator_classes``); if a numba
 version lacks it, mwip falls back to numba's default behaviour.
 
-:func:`on_first_compile` lets a caller (the command line) say that a kernel is being
-compiled, which happens only when the cache holds no entry for it: numba's
-``numba:compile`` event fires after the disk cache missed.
+Loading a cached mwip kernel is made light as well. Numba refreshes its compiler before
+every cache load (``Cache.load_overload``): it imports and registers the typing and
+lowering of everything it can compile, numpy's array math, linear algebra (which imports
+``scipy.linalg`` to find a BLAS), cffi, random, typed containers. A kernel loaded from
+the cache is machine code that needs none of it, only numba's runtime (the ``NRT_*``
+symbols, its allocator) and the symbols numba's hashing adds to LLVM's table when it is
+imported (the only registry that adds symbols); loading mwip's kernels does just that,
+which halves the warm start of ``mwip simulate`` (``benchmarks/bench_loop.py``). The
+code loaded is the same object code, so every number is unchanged. A kernel that does
+compile (a cache miss, a new signature) refreshes the compiler as numba always does:
+numba's compiler pipeline refreshes it itself. Functions outside mwip load as numba
+loads them.
+
+:func:`on_first_compile` lets a caller (the command line, the environments) say that a
+kernel is being compiled, which happens only when the cache holds no entry for it:
+numba's ``numba:compile`` event fires after the disk cache missed; they say it in the
+words of :func:`compile_notice`.
 """
 
 from __future__ import annotations
@@ -69,6 +83,59 @@ def _install() -> None:
         if parent is not None:
             made.append(type(f"Mwip{name}", (_PackageStamp, parent), {}))
     base_classes[:0] = made
+    _install_light_load(caching)
+
+
+def _install_light_load(caching) -> None:
+    cache_class = getattr(caching, "Cache", None)
+    numba_load = getattr(cache_class, "load_overload", None)
+    if cache_class is None or numba_load is None or getattr(numba_load, "_mwip", False):
+        return
+    try:
+        from numba.core.runtime import rtsys
+    except ImportError:  # pragma: no cover - another numba layout: load as numba does
+        return
+    if not all(
+        hasattr(cache_class, n) for n in ("_load_overload", "_guard_against_spurious_io_errors")
+    ):
+        return  # pragma: no cover - another numba layout: load as numba does
+
+    def load_overload(self, sig, target_context):
+        locator = getattr(getattr(self, "_impl", None), "locator", None)
+        if not getattr(locator, "_mwip", False):
+            return numba_load(self, sig, target_context)
+        # What machine code loaded from the cache needs of numba: its runtime, and the
+        # symbols numba's hashing adds to LLVM's table when it is first imported.
+        rtsys.initialize(target_context)
+        import numba.cpython.hashing  # noqa: F401
+
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    load_overload._mwip = True  # type: ignore[attr-defined]
+    load_overload.__doc__ = numba_load.__doc__
+    cache_class.load_overload = load_overload
+
+
+def compile_notice(what: str, seconds: float) -> str:
+    """Return the line said when ``what`` compiles mwip's kernels (a cold numba cache).
+
+    One wording for every place that says it: the command line on stderr, the
+    environments through Gymnasium's logger.
+
+    Parameters
+    ----------
+    what : str
+        What is being compiled (``"the simulator"``).
+    seconds : float
+        About how long it takes (s), as measured on a shared 2-core machine.
+
+    Returns
+    -------
+    str
+        ``compiling <what> once (about <seconds> s; cached afterwards) ...``.
+    """
+    return f"compiling {what} once (about {seconds:g} s; cached afterwards) ..."
 
 
 @contextmanager
@@ -92,7 +159,8 @@ def on_first_compile(callback: Callable[[], None]) -> Iterator[None]:
             if called:
                 return
             py_func = getattr(ev.data.get("dispatcher"), "py_func", None)
-            if getattr(py_func, "__module__", "").startswith("mwip."):
+            # A kernel generated with exec has __module__ None.
+            if (getattr(py_func, "__module__", None) or "").startswith("mwip."):
                 called.append(True)
                 callback()
 
