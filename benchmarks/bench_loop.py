@@ -8,11 +8,17 @@
    estimators and sampling jitter all off, as :func:`mwip.simulate` runs it (the variant
    compiled without them, :func:`mwip.sim._kernels.variant`), against a reference loop
    written here for that run alone (the tilt sensor, the controller, the clip, the RK4
-   period, the status) and against the general loop (everything compiled, decided at run
-   time). Target: <= 1.1x the reference.
+   period, the status; its arrays borrowed as the loop's are,
+   :func:`mwip.sim._kernels.borrowed`, so that it is the fastest such loop) and against
+   the general loop (everything compiled, decided at run time). The reference computes
+   neither the metric sums nor the tracking errors that the loop adds up for every run.
+   Target: <= 1.1x the reference.
 3. One DSCNDO 10 s run (``simulate()``, everything it does) against the bare RK4
    integration of the plant over the same 10,000 substeps (mwip's own ``rk4_step``,
-   constant torque). Target: <= 1.2x.
+   constant torque, no external-torque table). Target: <= 1.2x. What ``simulate()``
+   spends beyond its loop is split into the loop's inputs (the noise and the external
+   torques at every RK4 stage, :func:`mwip.sim.inputs.windows`) and the rest (the
+   arrays, the record, the result).
 
 Times are the best of interleaved repeats of this thread's CPU time (``thread_time``), so
 that other processes on a shared machine slow every variant alike; every ratio is
@@ -39,6 +45,7 @@ from mwip.plant._kernels import rk4_step
 from mwip.plant.cases import get_case
 from mwip.sim._kernels import (
     advance,
+    borrowed,
     clip_torque,
     loop_start,
     measure,
@@ -46,7 +53,7 @@ from mwip.sim._kernels import (
     status_of,
     variant,
 )
-from mwip.sim.inputs import loop_inputs
+from mwip.sim.inputs import loop_inputs, windows
 from mwip.sim.protocol import make_controller
 from mwip.sim.slots import CODE_COMPLETED, K_PREV_L, K_PREV_R, K_S, K_SIZE, K_UL, K_UR
 
@@ -101,7 +108,8 @@ def start_times() -> None:
 @njit(cache=True, nogil=True)
 def reference_loop(L, C, carry, mem, states, ys, us, sigs):
     """The tilt sensor, DSCNDO, the clip, the RK4 period and the status: nothing else."""
-    c = carry
+    L, C, c = borrowed(L), borrowed(C), borrowed(carry)
+    mem, states, ys, us, sigs = borrowed((mem, states, ys, us, sigs))
     s = (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
          c[K_S + 7])  # fmt: skip
     for i in range(8):
@@ -188,6 +196,7 @@ def loop_costs() -> None:
     same = all(np.array_equal(trajectories["reference"], t) for t in trajectories.values())
     n_sub = n * L.n_sub
     runs["simulate"] = lambda: simulate(controller, scenario)
+    runs["inputs"] = lambda: list(windows(scenario))
     runs["bare plant"] = lambda: bare_plant(L.P, L.s0, n_sub, L.h, 0.01)
     runs["simulate"]()
     runs["bare plant"]()
@@ -208,6 +217,11 @@ def loop_costs() -> None:
          f"= {t['specialised'] / t['bare plant']:.3f}x")  # fmt: skip
     line(f"  simulate() (inputs, loop, result):            {1e3 * t['simulate']:6.3f} ms "
          f"= {t['simulate'] / t['bare plant']:.3f}x (target <= 1.2x)")  # fmt: skip
+    rest = t["simulate"] - t["specialised"] - t["inputs"]
+    line(f"    of which the loop's inputs (noise, torque table): {1e3 * t['inputs']:6.3f} ms "
+         f"= {t['inputs'] / t['bare plant']:.3f}x")  # fmt: skip
+    line(f"    and the rest (arrays, record, result):           {1e3 * rest:6.3f} ms "
+         f"= {rest / t['bare plant']:.3f}x")  # fmt: skip
 
 
 def main() -> None:

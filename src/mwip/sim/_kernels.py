@@ -56,7 +56,11 @@ run thus compiles and runs the tilt sensor, its controller and the RK4 period on
 first run on an empty cache compiles a third of the code, and the loop runs as fast as
 one written for that run alone (``benchmarks/bench_loop.py``). The two halves are
 inlined where a compiled loop calls them (numba's ``inline="always"``, which keeps the
-pruning): a call would copy the whole of ``L`` twice per sample.
+pruning): a call would copy the whole of ``L`` twice per sample. Inlining still binds
+``L`` to each half, and numba counts the references to each of its arrays at every
+binding (atomic operations), so :func:`run_loop` first takes its arrays as views that are
+not counted (:func:`borrowed`); with them the pieces cost what the same operations
+written out in one loop body cost.
 
 Arrays are read and written through the named slots of :mod:`mwip.sim.slots`:
 ``carry`` (``K_*``), ``LoopInputs.act`` (``A_*``), ``.sense`` (``Z_*``), ``.aux``
@@ -69,7 +73,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from mwip.control import _kernels as ctrl
 from mwip.plant._kernels import (
@@ -354,7 +360,10 @@ def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs, tracking
     (:func:`variant`); the defaults compile everything and let ``L`` and ``params``
     decide at run time.
     """
-    c = carry
+    # Uncounted views for the samples (:func:`borrowed`): each inlined piece binds ``L``,
+    # which would otherwise count references to its 13 arrays twice per binding.
+    L, params, c = borrowed(L), borrowed(params), borrowed(carry)
+    mem, states, ys, us, sigs = borrowed((mem, states, ys, us, sigs))
     s = (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
          c[K_S + 7])  # fmt: skip
     for i in range(8):
@@ -411,6 +420,47 @@ def variant(L, params=None):
         True if L.act[A_MODE] != 0.0 else None,
         True if L.jitter.shape[0] > 0 else None,
     )
+
+
+@intrinsic
+def borrowed(typingctx, value):
+    """Return ``value`` with its arrays as views that numba does not reference-count.
+
+    numba counts the references to an array each time a variable is bound to it: an
+    atomic increment, and a call with an atomic decrement when the variable dies. The
+    loop binds ``L`` (13 arrays) to every piece it inlines, so a sample paid some sixty
+    atomic operations and the calls around them, a sixth of the time of the paper's run
+    (``benchmarks/bench_loop.py``). A borrowed view is the same array with no owner (its
+    meminfo and parent are null, so the counting is a test of null): ``value`` may be an
+    array, a tuple (a :class:`~mwip.sim.inputs.LoopInputs`) whose arrays are borrowed in
+    turn, or anything else, returned as it is.
+
+    A borrowed view must not outlive the arrays it views: it lives in the function that
+    borrowed them, while the caller holds the arrays for the call, and is never
+    returned, stored in something that outlives the call, or handed to Python.
+    """
+
+    def codegen(context, builder, signature, args):
+        return _borrow(context, builder, value, args[0])
+
+    return value(value), codegen
+
+
+def _borrow(context, builder, ty, val):
+    """Lower :func:`borrowed` for a value ``val`` of numba type ``ty``."""
+    if isinstance(ty, types.Array):
+        a = context.make_array(ty)(context, builder, value=val)
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        a.parent = cgutils.get_null_value(a.parent.type)
+        return a._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        for i, item_type in enumerate(ty.types):
+            item = _borrow(context, builder, item_type, builder.extract_value(val, i))
+            val = builder.insert_value(val, item, i)
+        return val
+    if context.enable_nrt:  # the result is a new reference: count it
+        context.nrt.incref(builder, ty, val)
+    return val
 
 
 #: The loop for the built-in controllers (``step=None``), cached on disk.

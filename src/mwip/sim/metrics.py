@@ -93,11 +93,13 @@ def accumulate_command(c, speed, yaw_rate, v_d, omega_d):
     c[K_SUM_YAW_RATE_ERROR_SQ] += ew * ew
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate_instant(L, c, s, j):
     """Add sample ``j``'s start (state ``s``, the command of ``L``) to the sums in ``c``.
 
     A window without command rows (the environments' Balance task) adds nothing.
+    Inlined into the loop's sample: a call would pass the whole of ``L`` every sample,
+    which cost more than the sums themselves.
     """
     if L.command.shape[0] == 0:
         return
