@@ -240,13 +240,14 @@ class IMUNoiseStream:
     """
 
     def __init__(self, scenario: Scenario):
-        self._on = scenario.imu is not None
-        seq = np.random.SeedSequence(scenario.seed, spawn_key=(IMU_SPAWN_KEY,))
-        self._rng = np.random.default_rng(seq)
+        self._rng = None  # without an IMU, no generator (building one costs a run ~1%)
+        if scenario.imu is not None:
+            seq = np.random.SeedSequence(scenario.seed, spawn_key=(IMU_SPAWN_KEY,))
+            self._rng = np.random.default_rng(seq)
 
     def take(self, count: int) -> np.ndarray:
         """Draw the next ``count`` samples' normals, shape (count, 9); (0, 9) without an IMU."""
-        if not self._on:
+        if self._rng is None:
             return np.zeros((0, 9))
         return self._rng.standard_normal((count, 9))
 
@@ -266,8 +267,9 @@ class JitterStream:
         sens = scenario.sensors
         self._std = sens.sampling_jitter
         self._uniform = sens.jitter_distribution == "uniform"
-        seq = np.random.SeedSequence(scenario.seed, spawn_key=(2,))
-        self._rng = np.random.default_rng(seq)
+        self._rng = None  # without jitter, no generator (as IMUNoiseStream)
+        if self._std != 0.0:
+            self._rng = np.random.default_rng(np.random.SeedSequence(scenario.seed, spawn_key=(2,)))
         self._last = 0.0
         self._recent = np.zeros(MAX_DELAY_PERIODS)
         #: Offsets (s) of the samples before the window last taken, oldest first.
@@ -275,7 +277,7 @@ class JitterStream:
 
     def take(self, count: int) -> np.ndarray:
         """Draw the next window's count + 1 offsets (s); empty without sampling jitter."""
-        if self._std == 0.0:
+        if self._rng is None:
             return np.zeros(0)
         if self._uniform:
             e = math.sqrt(3.0) * self._std * (2.0 * self._rng.random(count) - 1.0)
