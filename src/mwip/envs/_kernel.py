@@ -71,6 +71,7 @@ from mwip.plant._kernels import forward_speed
 from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
 from mwip.sim import inputs as sim_inputs
 from mwip.sim._kernels import (
+    borrowed,
     clip_torque,
     loop_start,
     sample_end,
@@ -248,7 +249,9 @@ def _loop(P, K, X, D, noise, imu_noise, command, W, step, none):
 
     ``noise`` and ``imu_noise`` hold that sample's rows (:func:`_draw_noise`); ``D`` and
     ``command`` are the episode's tables, of which the window starts at ``step``.
-    ``none`` is :func:`_nothing`'s.
+    ``none`` is :func:`_nothing`'s. A step takes the inputs borrowed
+    (:func:`mwip.sim._kernels.borrowed`), so that the loop's pieces inlined with them count
+    no references: their arrays are views of the step's arguments, which its caller holds.
     """
     aux, jitter, pieces, switch = none
     rows = int(K[CFG_NSUB])
@@ -408,7 +411,7 @@ def _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, none):
     if not finite:
         return 0.0, CODE_BAD_ACTION
     step = int(W[W_STEP])
-    L = _loop(P, K, X, D, noise, imu_noise, command, W, step, none)
+    L = borrowed(_loop(P, K, X, D, noise, imu_noise, command, W, step, none))
     c = _carry(W)
     s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
     return _next(P, K, X, W, D, G, noise, imu_noise, command, obs, none, step, s, u_r, u_l,
@@ -426,7 +429,7 @@ def _next(P, K, X, W, D, G, noise, imu_noise, command, obs, none, step, s, u_r, 
     if status == CODE_DIVERGED:
         return 0.0, status
     _draw_noise(K, G, noise, imu_noise)
-    L = _loop(P, K, X, D, noise, imu_noise, command, W, step + 1, none)
+    L = borrowed(_loop(P, K, X, D, noise, imu_noise, command, W, step + 1, none))
     _observe(L, K, _carry(W), s, obs)
     reward = _reward(P, K, W, s, command, step + 1, u_r, u_l)
     return reward, status
@@ -556,7 +559,9 @@ def batch_step_lanes(P, K, X, W, D, G, noise, imu_noise, command, actions, autor
             if i < 0:
                 continue
             step = int(W[i, W_STEP])
-            L = _loop(P[i], K[i], X[i], D, noise[i], imu_noise[i], command[i], W[i], step, none)
+            L = borrowed(
+                _loop(P[i], K[i], X[i], D, noise[i], imu_noise[i], command[i], W[i], step, none)
+            )
             s = _lane_state(B, lane)
             s, u_r, u_l, st = sample_finish(L, _carry(W[i]), s, B[B_U * LANES + lane],
                                             B[(B_U + 1) * LANES + lane])  # fmt: skip

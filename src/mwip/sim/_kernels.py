@@ -429,7 +429,7 @@ def borrowed(typingctx, value):
     numba counts the references to an array each time a variable is bound to it: an
     atomic increment, and a call with an atomic decrement when the variable dies. The
     loop binds ``L`` (13 arrays) to every piece it inlines, so a sample paid some sixty
-    atomic operations and the calls around them, a sixth of the time of the paper's run
+    atomic operations and the calls around them, a fifth of the time of the paper's run
     (``benchmarks/bench_loop.py``). A borrowed view is the same array with no owner (its
     meminfo and parent are null, so the counting is a test of null): ``value`` may be an
     array, a tuple (a :class:`~mwip.sim.inputs.LoopInputs`) whose arrays are borrowed in
