@@ -16,10 +16,11 @@ from mwip.sim.inputs import loop_inputs
 @njit
 def _write_through(a, b):
     v = borrowed(a)
-    w, x, n = borrowed((b, 2.5, 7))
+    w, x, n, name = borrowed((b, 2.5, 7, "counted"))  # a string stays counted
     for i in range(v.shape[0]):
         v[i] = 10.0 * i
     w[1, 0] = x * n
+    w[0, 2] = len(name)
     return v[v.shape[0] - 1] + w[1, 0], v[1:].sum()
 
 
@@ -46,9 +47,10 @@ def test_a_borrowed_view_reads_and_writes_the_array():
     b = np.zeros((2, 3))
     last, tail = _write_through(a, b)
     np.testing.assert_array_equal(a, 10.0 * np.arange(5))  # written through the view
-    assert b[1, 0] == 2.5 * 7  # the tuple's float and int came through unchanged
+    assert b[1, 0] == 2.5 * 7  # the tuple's float, int and string came through unchanged
+    assert b[0, 2] == len("counted")
     assert (last, tail) == (40.0 + 17.5, 100.0)
-    assert b.sum() == 17.5
+    assert b.sum() == 17.5 + 7
 
 
 def test_borrowed_loop_inputs_are_the_loop_inputs():
