@@ -20,11 +20,24 @@ import math
 import numpy as np
 from numba import njit
 
+from mwip.control import _kernels as ctrl
 from mwip.control._kernels import M_SIZE_TRACK, N_SIGNALS_ALL
 from mwip.plant._kernels import forward_speed
-from mwip.sim._kernels import loop_start, run_loop, run_loop_numba, with_run
+from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
+from mwip.sim._kernels import (
+    clip_torque,
+    loop_start,
+    run_loop,
+    run_loop_numba,
+    sample_finish,
+    sample_start,
+    with_run,
+)
 from mwip.sim.metrics import TOTALS_START, TOTALS_STOP, finish_metrics
 from mwip.sim.slots import (
+    A_MODE,
+    CODE_COMPLETED,
+    K_S,
     K_SIZE,
     METRIC_COLUMNS,
     O_DISTANCE,
@@ -38,7 +51,8 @@ from mwip.sim.slots import (
     O_STATUS,
 )
 
-__all__ = ["run_batch", "run_batch_numba", "reduce_run", "METRIC_COLUMNS"]
+__all__ = ["run_batch", "run_batch_numba", "run_batch_lanes", "lane_ready", "reduce_run",
+           "reduce_ends", "METRIC_COLUMNS"]  # fmt: skip
 
 if __doc__ is not None:  # None under python -OO
     __doc__ += "\n" + "\n".join(f"- ``{name}``" for name in METRIC_COLUMNS) + "\n"
@@ -95,6 +109,163 @@ def run_batch_numba(R, L, step, reset, params, mem_size, out):
     _runs_numba(R, L, params, step, reset, mem_size, out)
 
 
+# --------------------------------------------------------------------------------------
+# The batch with the plant in SIMD lanes
+
+
+@njit(cache=True, nogil=True)
+def lane_ready(R, L, i):
+    """Whether run ``i`` of ``R`` can take a lane of :func:`run_batch_lanes`.
+
+    The lanes integrate the period as :func:`mwip.sim._kernels.sample_end` does on flat
+    ground with a torque source and no actuation delay (:func:`mwip.plant._lanes.period_lanes`):
+    no slope, no DC motors, no delay, no sampling jitter. The sensors (the tilt sensor,
+    or the IMU and the firmware's estimators) run per run and may be any.
+    """
+    return (
+        R.slope[i] == 0.0
+        and L.n_delay == 0
+        and L.act[A_MODE] == 0.0
+        and R.jitter.shape[1] == 0
+        and L.jitter.shape[0] == 0
+    )
+
+
+@njit(cache=True, nogil=True)
+def run_batch_lanes(R, L, C, out):
+    """:func:`run_batch` with the plant's period of every block of LANES runs in SIMD lanes.
+
+    The same arguments and metric columns. The runs enter the :data:`~mwip.plant._lanes.LANES`
+    lanes in order; a run that ends (completed, fallen or diverged) leaves its lane to
+    the next. Each sample of a lane's run is the loop's, run by run: the sensors
+    (``sample_start``), the built-in controller of ``C`` (its reset at the first sample),
+    the clip (``clip_torque``); then one call advances every lane over the period
+    (:func:`mwip.plant._lanes.period_lanes`, the RK4 substeps with the polynomial sine and
+    cosine), and each run ends its sample with the loop's ``sample_finish`` and tells
+    the controller the applied torque, as :func:`mwip.sim._kernels.run_loop` does. A run
+    the lanes cannot take (:func:`lane_ready`) runs in the scalar loop, as in
+    :func:`run_batch`. The metrics differ from :func:`run_batch`'s only by the rounding of
+    the polynomial sine and cosine in the plant (``tests/sim/test_batch_lanes.py``
+    bounds the difference).
+    """
+    n_runs = R.P.shape[0]
+    n_steps = L.n_steps
+    n_sub = L.n_sub
+    n_p = R.P.shape[1]
+    B = np.zeros((B_D + D_ROWS * n_sub) * LANES)  # mwip.plant._lanes.period_rows(n_sub)
+    carry = np.empty((LANES, K_SIZE))
+    mem = np.zeros((LANES, M_SIZE_TRACK))
+    mem_next = np.empty((LANES, M_SIZE_TRACK))
+    ys = np.empty((LANES, 5))
+    sigs = np.empty((LANES, N_SIGNALS_ALL))
+    run_of = np.full(LANES, -1, dtype=np.int64)  # the run in each lane, -1: idle
+    step_of = np.zeros(LANES, dtype=np.int64)  # the lane's run's next sample
+    u = np.zeros((LANES, 2))  # the torques applied over the period
+    # The scalar loop's buffers, for the runs the lanes cannot take.
+    states = np.empty((n_steps + 1, 8))
+    ys_run = np.empty((n_steps, 5))
+    us_run = np.empty((n_steps, 2))
+    sigs_run = np.empty((n_steps, N_SIGNALS_ALL))
+    carry_run = np.empty(K_SIZE)
+    mem_run = np.zeros(M_SIZE_TRACK)
+    for lane in range(LANES):  # idle lanes: the first robot at rest, finite
+        for k in range(n_p):
+            B[(B_P + k) * LANES + lane] = R.P[0, k]
+    upcoming = 0
+    while True:
+        active = 0
+        for lane in range(LANES):
+            while run_of[lane] < 0 and upcoming < n_runs:
+                i = upcoming
+                upcoming += 1
+                run = with_run(L, R, i)
+                if not lane_ready(R, L, i):
+                    loop_start(run, carry_run)
+                    n_done, status = run_loop(run, C, None, None, carry_run, mem_run, states,
+                                              ys_run, us_run, sigs_run)  # fmt: skip
+                    reduce_run(run, carry_run, states, n_done, status, out[i])
+                    continue
+                run_of[lane] = i
+                step_of[lane] = 0
+                loop_start(run, carry[lane])
+                for k in range(n_p):
+                    B[(B_P + k) * LANES + lane] = R.P[i, k]
+            if run_of[lane] >= 0:
+                active += 1
+        if active == 0:
+            return
+        for lane in range(LANES):
+            i = run_of[lane]
+            if i < 0:
+                for k in range(8):
+                    B[(B_S + k) * LANES + lane] = 0.0
+                B[B_U * LANES + lane] = 0.0
+                B[(B_U + 1) * LANES + lane] = 0.0
+                continue
+            run = with_run(L, R, i)
+            c = carry[lane]
+            j = step_of[lane]
+            s = _carried_state(c)
+            y = ys[lane]
+            sample_start(run, c, s, j, y)
+            m = mem[lane]
+            mn = mem_next[lane]
+            if j == 0:
+                ctrl.ctrl_reset(C, y, m)
+            ur, ul = ctrl.ctrl_step(C, m, y, mn, sigs[lane], run.command[j, 0],
+                                    run.command[j, 1])  # fmt: skip
+            ur, ul = clip_torque(run.torque_limit, ur, ul)
+            u[lane, 0] = ur
+            u[lane, 1] = ul
+            for k in range(8):
+                B[(B_S + k) * LANES + lane] = s[k]
+            B[B_U * LANES + lane] = ur
+            B[(B_U + 1) * LANES + lane] = ul
+            first = j * n_sub  # the sample's rows of the shared table (no jitter)
+            for sub in range(n_sub):
+                row = B_D + D_ROWS * sub
+                for k in range(D_ROWS):
+                    B[(row + k) * LANES + lane] = L.D[first + sub, k]
+        period_lanes(B, L.h, n_sub)
+        for lane in range(LANES):
+            i = run_of[lane]
+            if i < 0:
+                continue
+            c = carry[lane]
+            s = _lane_state(B, lane)
+            ur = u[lane, 0]
+            ul = u[lane, 1]
+            # The end of the sample reads the limit and the fall angle only, the runs'.
+            s, ur, ul, status = sample_finish(L, c, s, ur, ul)
+            m = mem[lane]
+            mn = mem_next[lane]
+            ctrl.ctrl_applied(mn, ur, ul)
+            for k in range(M_SIZE_TRACK):
+                m[k] = mn[k]
+            step_of[lane] += 1
+            n_done = step_of[lane]
+            if status != CODE_COMPLETED or n_done == n_steps:
+                run = with_run(L, R, i)
+                reduce_ends(run, c, run.s0, c[K_S : K_S + 8], n_done, status, out[i])
+                run_of[lane] = -1
+
+
+@njit(cache=True, inline="always")
+def _carried_state(c):
+    """Return the 8-state carried in ``c`` (the ``K_S`` slots), a tuple."""
+    return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
+            c[K_S + 7])  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _lane_state(B, lane):
+    """Return the 8-state of lane ``lane`` of the period block ``B``, a tuple."""
+    return (B[B_S * LANES + lane], B[(B_S + 1) * LANES + lane], B[(B_S + 2) * LANES + lane],
+            B[(B_S + 3) * LANES + lane], B[(B_S + 4) * LANES + lane],
+            B[(B_S + 5) * LANES + lane], B[(B_S + 6) * LANES + lane],
+            B[(B_S + 7) * LANES + lane])  # fmt: skip
+
+
 @njit(cache=True, nogil=True)
 def reduce_run(run, carry, states, n_done, status, o):
     """Reduce one run (``n_done`` samples, ``status``) to its metrics in the row ``o``.
@@ -103,18 +274,27 @@ def reduce_run(run, carry, states, n_done, status, o):
     reduced by :func:`mwip.sim.metrics.finish_metrics` (what
     :func:`mwip.sim.metrics.run_metrics` reports), and the end of ``states``.
     """
+    reduce_ends(run, carry, states[0], states[n_done], n_done, status, o)
+
+
+@njit(cache=True, nogil=True)
+def reduce_ends(run, carry, first, fin, n_done, status, o):
+    """:func:`reduce_run` from the run's first and last states ``first`` and ``fin``.
+
+    For a runner that keeps no trajectory (:func:`run_batch_lanes`): the metric sums in
+    ``carry``, the state at the start and after the run's ``n_done`` samples.
+    """
     rms_tilt, rms_yaw, peak, rms_torque, saturation = finish_metrics(
         carry[TOTALS_START:TOTALS_STOP]
     )
-    fin = states[n_done]
     o[O_STATUS] = status
     o[O_RMS_TILT] = rms_tilt
     o[O_RMS_YAW] = rms_yaw
     o[O_PEAK_TILT] = peak
     o[O_RMS_TORQUE] = rms_torque
     o[O_FINAL_SPEED] = forward_speed(run.P, run.slope, fin[2], fin[3], fin[5])
-    dx = states[n_done, 6] - states[0, 6]
-    dy = states[n_done, 7] - states[0, 7]
+    dx = fin[6] - first[6]
+    dy = fin[7] - first[7]
     o[O_DISTANCE] = math.hypot(dx, dy)
     o[O_SATURATION] = saturation
     o[O_DURATION] = n_done * run.Ts
