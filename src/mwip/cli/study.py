@@ -152,6 +152,10 @@ def add_montecarlo(sub) -> None:
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
     s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
+    s.add_argument("--lanes", action="store_true",
+                   help="the plant of every 4 runs in SIMD lanes (faster; a run's metrics "
+                   "may differ in their last bits; flat runs with a torque source only, "
+                   "the others run as without)")  # fmt: skip
     s.add_argument("--out", metavar="DIR",
                    help="study folder (default results/montecarlo-<time>)")  # fmt: skip
     s.add_argument("--resume", action="store_true",
@@ -349,7 +353,7 @@ def _cmd_montecarlo(args) -> int:
     spec = _montecarlo_spec(args, out)
     execution = montecarlo.Execution(
         workers=args.workers, executor=args.executor, scheduler=args.scheduler,
-        chunk_size=args.chunk_size,
+        chunk_size=args.chunk_size, lanes=args.lanes,
     )  # fmt: skip
     progress = Progress("montecarlo")
     t0 = time.perf_counter()

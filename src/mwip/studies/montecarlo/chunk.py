@@ -5,7 +5,9 @@ Built-in and compiled controllers (:class:`mwip.control.CompiledController`,
 (:mod:`mwip.sim.batch`), which runs the simulator's own loop and returns only metrics;
 Python controllers run through :func:`mwip.simulate` and :func:`mwip.run_metrics`; a
 factory that returns a compiled controller runs it in the batch kernel, one run at a
-time. The result is the table's columns for the chunk's rows.
+time. The result is the table's columns for the chunk's rows. With ``lanes`` the
+built-in controllers' batches run with the plant in SIMD lanes
+(:func:`mwip.sim.batch.run_batch_lanes`).
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ from mwip.studies.montecarlo.table import METRIC_TO_COLUMN, SCHEMA
 __all__ = ["run_chunk"]
 
 
-def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarray]:
+def run_chunk(
+    spec: MonteCarloSpec, start: int, stop: int, lanes: bool = False
+) -> dict[str, np.ndarray]:
     """Run runs ``start..stop-1`` of a study with every controller.
 
     Parameters
@@ -39,6 +43,11 @@ def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarr
         The study.
     start, stop : int
         The first run and one past the last.
+    lanes : bool
+        Run the built-in controllers' runs with the plant in SIMD lanes
+        (:func:`mwip.sim.batch.run_batch_lanes`, ``Execution(lanes=True)``); False:
+        the scalar batch kernel. A user's numba controller and a factory's per-run
+        controllers run in the scalar kernel either way.
 
     Returns
     -------
@@ -62,7 +71,7 @@ def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarr
         if entry.compiled:
             controller = entry.build(nominal_case, protocol)
             _check_period(entry.name, controller, protocol)
-            _batch_metrics(controller, scenarios[0], shared, runs, metrics[ci])
+            _batch_metrics(controller, scenarios[0], shared, runs, metrics[ci], lanes=lanes)
             continue
         for j, (d, sc) in enumerate(zip(draws, scenarios, strict=True)):
             # A factory designs on the drawn robot's own parameters.
@@ -96,13 +105,15 @@ def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarr
     return {n: cols[n] for n, _ in SCHEMA}
 
 
-def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protocol=None) -> bool:
+def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protocol=None,
+                   lanes=False) -> bool:  # fmt: skip
     """Write the metrics of ``runs`` with ``controller`` from the compiled batch into ``out``.
 
     Returns True; False, writing nothing, for a controller written in Python. A
     :class:`~mwip.control.motor_drive.VoltageDrive` runs its torque controller with its
     nominal motor in the loop, as :func:`mwip.simulate` does. With ``name``, the
-    controller's sampling period is checked against ``protocol``'s first.
+    controller's sampling period is checked against ``protocol``'s first. With ``lanes``
+    a built-in controller runs in :func:`mwip.sim.batch.run_batch_lanes`.
     """
     inner, motor_nominal = unwrap_drive(controller, scenario)
     if not isinstance(inner, (CompiledController, NumbaController)):
@@ -115,6 +126,8 @@ def _batch_metrics(controller, scenario, shared, runs, out, *, name=None, protoc
 
         run_batch_numba(runs, L, inner.step_fn, inner.reset_fn, inner.params,
                         inner.memory_size, out)  # fmt: skip
+    elif lanes:
+        _batch.run_batch_lanes(runs, L, inner.config, out)
     else:
         _batch.run_batch(runs, L, inner.config, out)
     return True
