@@ -22,7 +22,6 @@ from mwip.sim.inputs import act_config, batch_runs
 from mwip.sim.loop import unwrap_drive
 from mwip.sim.slots import (
     A_MODE,
-    CODE_COMPLETED,
     CODE_FELL,
     METRIC_COLUMNS,
     O_DURATION,
