@@ -282,20 +282,27 @@ def lane_study() -> None:
         f"{same_csv}"
     )
     line(montecarlo.summary_table_markdown(montecarlo.summarize(lanes)))
-    for name in spec.controllers:
+    rows_s = montecarlo.summary_table_markdown(montecarlo.summarize(scalar)).splitlines()[2:]
+    rows_l = montecarlo.summary_table_markdown(montecarlo.summarize(lanes)).splitlines()[2:]
+    metrics = ("rms_tilt_rad", "rms_yaw_rad", "peak_tilt_rad", "rms_torque_Nm",
+               "final_speed_mps", "distance_m", "saturation_frac")  # fmt: skip
+    for name, row_s, row_l in zip(spec.controllers, rows_s, rows_l, strict=True):
         a, b = scalar.for_controller(name), lanes.for_controller(name)
-        metrics = [m for m in ("rms_tilt_rad", "rms_yaw_rad", "peak_tilt_rad", "rms_torque_Nm",
-                               "final_speed_mps", "distance_m", "saturation_frac")]  # fmt: skip
         differ = np.zeros(len(a), dtype=bool)
         worst = 0.0
         for m in metrics:
             err = np.abs(b[m] - a[m])
             differ |= err > 0
-            worst = max(worst, float(np.max(err / np.maximum(np.abs(a[m]), 1e-300))))
+            worst = max(worst, float(np.max(err) / max(np.max(np.abs(a[m])), 1e-300)))
+        failed_s = int(np.sum(a["status"] != "completed"))
+        failed_l = int(np.sum(b["status"] != "completed"))
         line(
-            f"{name}: statuses identical {np.array_equal(a['status'], b['status'])}, runs not "
-            f"bit for bit {int(np.sum(differ))} of {len(a)}, largest relative difference "
-            f"{worst:.1e} (median saturation {100 * np.median(a['saturation_frac']):.0f}%)"
+            f"{name}: summary row identical {row_s == row_l}; failed {failed_s} scalar, "
+            f"{failed_l} lanes; statuses identical "
+            f"{np.array_equal(a['status'], b['status'])}; runs not bit for bit "
+            f"{int(np.sum(differ))} of {len(a)}; largest difference {worst:.1e} of the "
+            f"metric's largest value (median time at the torque limit "
+            f"{100 * np.median(a['saturation_frac']):.0f}%)"
         )
 
 
