@@ -31,8 +31,9 @@ from mwip.studies import montecarlo as mc
 
 #: Bound on |lanes - scalar| of each metric, relative to that metric's largest magnitude
 #: over the runs. Measured: 0 on these runs (the polynomials give libm's bits for most
-#: of the small angles met here); over 200 DSCNDO runs of the paper's protocol (10 s)
-#: at most 2.1e-14 of a run's own value (rms_yaw), 1e-15 of the scale.
+#: of the small angles met here); over the 1000 runs of the default study of the paper's
+#: protocol (``benchmarks/bench_simd.py``) at most 1.2e-13 under DSCNDO (rms_yaw, 5 runs
+#: not bit for bit) and 2.7e-15 under DSC (31 runs).
 BOUND = 1e-12
 
 N_RUNS = 11  # not a multiple of LANES: the last block runs with an idle lane

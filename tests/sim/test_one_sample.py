@@ -28,15 +28,18 @@ STAGES = {
     "status_of": {"sample_end", "sample_finish"},
     "sample_finish": {"sample_end"},
 }
-#: Who else may end a sample with sample_finish: the environments' step with the plant in
-#: SIMD lanes, which integrates the period of a block of robots itself.
-FINISH_CALLERS = {("envs/_kernel.py", "batch_step_lanes")}
-#: Who runs the two halves: the one compiled loop, the Python loop, the environments.
+#: Who else may end a sample with sample_finish: the environments' step and the batch
+#: kernel with the plant in SIMD lanes, which integrate the period of a block of robots
+#: (runs) themselves.
+FINISH_CALLERS = {("envs/_kernel.py", "batch_step_lanes"), ("sim/batch.py", "run_batch_lanes")}
+#: Who runs the two halves: the one compiled loop, the Python loop, the environments, and
+#: the start of a sample in the lane batch kernel (its end is sample_finish).
 HALVES_CALLERS = {
     ("sim/_kernels.py", "_run_loop"),
     ("sim/loop.py", "run_window"),
     ("envs/_kernel.py", "_step_with"),
     ("envs/_kernel.py", "_observe"),
+    ("sim/batch.py", "run_batch_lanes"),
 }
 
 
