@@ -102,6 +102,19 @@ def test_design_reports_margins_rates_and_lqr_stability():
     assert "2.9149 with encoder-differenced speed" in out.stdout
 
 
+def test_montecarlo_lanes_writes_the_scalar_summary(tmp_path):
+    # --lanes: the plant of four runs in SIMD lanes; DSC and DSCNDO stay off the torque
+    # limit, so the printed summary is the scalar kernel's (tests/studies for the table).
+    common = ("montecarlo", "--n", "4", "--controllers", "dsc,dscndo", "--no-figure",
+              "--workers", "1")  # fmt: skip
+    scalar = run(*common, "--out", str(tmp_path / "scalar"))
+    lanes = run(*common, "--lanes", "--out", str(tmp_path / "lanes"))
+    assert scalar.returncode == 0 and lanes.returncode == 0, lanes.stderr
+    summary = (tmp_path / "scalar" / "summary.md").read_text()
+    assert "| DSCNDO | 4 | 0 |" in summary
+    assert (tmp_path / "lanes" / "summary.md").read_text() == summary
+
+
 def test_montecarlo_cli_default_controllers_are_the_papers(tmp_path):
     from mwip.cli.parser import build_parser
     from mwip.cli.study import _montecarlo_spec

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mwip.cli.parser import build_parser
 from mwip.errors import ParameterError
 from mwip.studies import montecarlo as mc
 from mwip.studies.montecarlo.table import METRIC_TO_COLUMN, SCHEMA
@@ -49,9 +48,3 @@ def test_a_study_with_lanes_is_the_scalar_table_to_rounding(tables):
 def test_lanes_must_be_a_bool():
     with pytest.raises(ParameterError, match="lanes = 1: must be True"):
         mc.Execution(lanes=1)
-
-
-def test_montecarlo_takes_lanes_from_the_command_line():
-    parser = build_parser()
-    assert parser.parse_args(["montecarlo", "--n", "4", "--lanes"]).lanes is True
-    assert parser.parse_args(["montecarlo", "--n", "4"]).lanes is False
