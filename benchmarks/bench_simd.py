@@ -168,7 +168,7 @@ def _kernel_inputs(n: int, controller: str):
     return shared._replace(act=act_config(scenarios[0], motor_nominal)), runs, inner.config
 
 
-def lane_batch(rk4_scalar: float) -> None:
+def lane_batch(rk4_scalar: float, rk4_lanes: float) -> None:
     from mwip.sim import batch
 
     n = 1000
@@ -213,6 +213,14 @@ def lane_batch(rk4_scalar: float) -> None:
         f"DSCNDO step (ctrl_step alone; its exp, cosh, sinh, sin and cos) {1e9 * control:.0f} "
         f"ns, the rest (sensors, metric sums, packing the lanes, the loop's bookkeeping) "
         f"{1e9 * (per_sample - period - control):.0f} ns"
+    )
+    fraction = min(1.0, rate_s / rk4_scalar)  # the RK4's share of a scalar kernel substep
+    ratio = rk4_lanes / rk4_scalar
+    line(
+        f"Amdahl on the kernel: the RK4 timed alone is {100 * fraction:.0f}% of the scalar "
+        f"kernel's time; with it {ratio:.1f}x faster and the rest as in the scalar kernel, "
+        f"{1.0 / ((1.0 - fraction) + fraction / ratio):.2f}x; measured "
+        f"{rate_l / rate_s:.2f}x: the lane kernel's rest costs more than the scalar one's"
     )
 
 
@@ -319,7 +327,7 @@ def main() -> None:
         f"in lanes ({ratio:.1f}x) and the rest scalar, the study would run "
         f"{1.0 / ((1.0 - fraction) + fraction / ratio):.2f}x faster (Amdahl)"
     )
-    lane_batch(rk4_scalar)
+    lane_batch(rk4_scalar, rk4_lanes)
     lane_study()
 
 
