@@ -78,6 +78,13 @@ def _assert_within_rounding(scalar, lanes):
         assert err <= BOUND * scale, (name, err, scale)
 
 
+def _recompiled(kernel, **names):
+    """Compile ``kernel``'s source again with the globals ``names`` replaced."""
+    py = kernel.py_func
+    scope = dict(py.__globals__, **names)
+    return njit(nogil=True)(types.FunctionType(py.__code__, scope, py.__name__))
+
+
 def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit():
     # The same kernel with the lanes' RK4 generated with libm's sine and cosine (which
     # gives the scalar RK4 bit for bit, tests/plant): every other part of a sample, the
@@ -88,9 +95,8 @@ def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit()
     # quantised encoder reads another count, and the metrics of some runs then differ by
     # percents (or a fall comes samples earlier); bit for bit is the test here.
     libm = _lanes.make_period_lanes(_lanes.lane_kernels(polynomial=False))
-    py = batch.run_batch_lanes.py_func
-    scope = dict(py.__globals__, period_lanes=libm)
-    exact = njit(nogil=True)(types.FunctionType(py.__code__, scope, py.__name__))
+    loop = _recompiled(batch._lanes_loop, period_lanes=libm)
+    exact = _recompiled(batch.run_batch_lanes, _lanes_loop=loop)
     shared, runs, config = _batch("lqr-paper", torque_limit=0.6)
     scalar = np.empty((N_RUNS, len(METRIC_COLUMNS)))
     out = np.full_like(scalar, np.nan)

@@ -31,7 +31,7 @@ STAGES = {
 #: Who else may end a sample with sample_finish: the environments' step and the batch
 #: kernel with the plant in SIMD lanes, which integrate the period of a block of robots
 #: (runs) themselves.
-FINISH_CALLERS = {("envs/_kernel.py", "batch_step_lanes"), ("sim/batch.py", "run_batch_lanes")}
+FINISH_CALLERS = {("envs/_kernel.py", "batch_step_lanes"), ("sim/batch.py", "_lanes_loop")}
 #: Who runs the two halves: the one compiled loop, the Python loop, the environments, and
 #: the start of a sample in the lane batch kernel (its end is sample_finish).
 HALVES_CALLERS = {
@@ -39,7 +39,7 @@ HALVES_CALLERS = {
     ("sim/loop.py", "run_window"),
     ("envs/_kernel.py", "_step_with"),
     ("envs/_kernel.py", "_observe"),
-    ("sim/batch.py", "run_batch_lanes"),
+    ("sim/batch.py", "_lanes_loop"),
 }
 
 

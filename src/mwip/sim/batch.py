@@ -33,6 +33,7 @@ from mwip.sim._kernels import (
     sample_start,
     with_run,
 )
+from mwip.sim.inputs import BatchRuns
 from mwip.sim.metrics import TOTALS_START, TOTALS_STOP, finish_metrics
 from mwip.sim.slots import (
     A_MODE,
@@ -148,6 +149,31 @@ def run_batch_lanes(R, L, C, out):
     the polynomial sine and cosine in the plant (``tests/sim/test_batch_lanes.py``
     bounds the difference).
     """
+    one = _one_run(R, L)
+    _lanes_loop(R, L, C, out, one, with_run(L, one, 0))
+
+
+@njit(cache=True, nogil=True)
+def _one_run(R, L):
+    """Return a batch of one flat run whose parameters and noise are buffers to fill.
+
+    Its other rows are run 0's of ``R`` (the lanes take runs without jitter, whose
+    external torques are the shared ones).
+    """
+    imu_noise = np.zeros((1, R.imu_noise.shape[1], R.imu_noise.shape[2]))
+    return BatchRuns(np.empty((1, R.P.shape[1])), np.zeros(1), np.zeros((1, L.n_steps, 2)),
+                     imu_noise, R.jitter[:1], R.pieces[:1], R.switch[:1], R.D[:1])  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _lanes_loop(R, L, C, out, one, lane_in):
+    """Run the loop of :func:`run_batch_lanes`; ``lane_in`` is the loop inputs of ``one``.
+
+    Every lane's sensors read ``lane_in``, into which a run's parameters and the noise
+    of its sample are copied before it (a few numbers; loop inputs made per run and
+    sample, or held anywhere but in an argument, cost more in numba's reference counts
+    than the sensors themselves: the kernel ran 1.98x the scalar one that way, 2.14x so).
+    """
     n_runs = R.P.shape[0]
     n_steps = L.n_steps
     n_sub = L.n_sub
@@ -202,19 +228,24 @@ def run_batch_lanes(R, L, C, out):
                 B[B_U * LANES + lane] = 0.0
                 B[(B_U + 1) * LANES + lane] = 0.0
                 continue
-            run = with_run(L, R, i)
             c = carry[lane]
             j = step_of[lane]
+            for k in range(n_p):
+                one.P[0, k] = R.P[i, k]
+            one.noise[0, j, 0] = R.noise[i, j, 0]
+            one.noise[0, j, 1] = R.noise[i, j, 1]
+            for k in range(R.imu_noise.shape[2] if R.imu_noise.shape[1] > 0 else 0):
+                one.imu_noise[0, j, k] = R.imu_noise[i, j, k]
             s = _carried_state(c)
             y = ys[lane]
-            sample_start(run, c, s, j, y)
+            sample_start(lane_in, c, s, j, y)
             m = mem[lane]
             mn = mem_next[lane]
             if j == 0:
                 ctrl.ctrl_reset(C, y, m)
-            ur, ul = ctrl.ctrl_step(C, m, y, mn, sigs[lane], run.command[j, 0],
-                                    run.command[j, 1])  # fmt: skip
-            ur, ul = clip_torque(run.torque_limit, ur, ul)
+            ur, ul = ctrl.ctrl_step(C, m, y, mn, sigs[lane], L.command[j, 0],
+                                    L.command[j, 1])  # fmt: skip
+            ur, ul = clip_torque(L.torque_limit, ur, ul)
             u[lane, 0] = ur
             u[lane, 1] = ul
             for k in range(8):
