@@ -20,6 +20,7 @@ from mwip.plant._lanes import LANES
 from mwip.sim import batch
 from mwip.sim.inputs import act_config, batch_runs
 from mwip.sim.loop import unwrap_drive
+from mwip.sim.protocol import asbuilt_protocol
 from mwip.sim.slots import (
     A_MODE,
     CODE_FELL,
@@ -85,7 +86,15 @@ def _recompiled(kernel, **names):
     return njit(nogil=True)(types.FunctionType(py.__code__, scope, py.__name__))
 
 
-def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit():
+@pytest.fixture(scope="module")
+def exact():
+    """The lane batch kernel with the lanes' RK4 generated with libm's sine and cosine."""
+    libm = _lanes.make_period_lanes(_lanes.lane_kernels(polynomial=False))
+    loop = _recompiled(batch._lanes_loop, period_lanes=libm)
+    return _recompiled(batch.run_batch_lanes, _lanes_loop=loop)
+
+
+def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit(exact):
     # The same kernel with the lanes' RK4 generated with libm's sine and cosine (which
     # gives the scalar RK4 bit for bit, tests/plant): every other part of a sample, the
     # runs entering and leaving their lanes included, is then exactly the scalar loop's.
@@ -94,9 +103,6 @@ def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit()
     # chaotic: with the polynomial sine and cosine a last-bit difference grows until a
     # quantised encoder reads another count, and the metrics of some runs then differ by
     # percents (or a fall comes samples earlier); bit for bit is the test here.
-    libm = _lanes.make_period_lanes(_lanes.lane_kernels(polynomial=False))
-    loop = _recompiled(batch._lanes_loop, period_lanes=libm)
-    exact = _recompiled(batch.run_batch_lanes, _lanes_loop=loop)
     shared, runs, config = _batch("lqr-paper", torque_limit=0.6)
     scalar = np.empty((N_RUNS, len(METRIC_COLUMNS)))
     out = np.full_like(scalar, np.nan)
@@ -105,6 +111,28 @@ def test_with_libm_in_the_lanes_the_lane_batch_is_the_scalar_batch_bit_for_bit()
     np.testing.assert_array_equal(out, scalar)
     fell = np.flatnonzero(scalar[:, O_STATUS] == CODE_FELL)
     assert 0 < fell.size < N_RUNS and fell[0] < N_RUNS - LANES, fell  # lanes refilled
+
+
+def test_the_lanes_take_the_imu_and_its_estimators_bit_for_bit(exact):
+    # The IMU (its own noise per run) and the firmware's Kalman tilt and wheel-speed
+    # estimators, with a torque source: the sensors run per run in sample_start.
+    protocol = asbuilt_protocol().replace(duration=2.0, motor=None)
+    spec = mc.MonteCarloSpec(n=6, controllers=("dscndo",), seed=2, protocol=protocol)
+    draws = [spec.draw(i) for i in range(spec.n)]
+    scenarios = [d.scenario(protocol) for d in draws]
+    shared, runs = batch_runs(scenarios)
+    assert runs.imu_noise.shape[1] > 0
+    config = spec.entries[0].build(draws[0].case(), protocol).config
+    assert all(batch.lane_ready(runs, shared, i) for i in range(spec.n))
+    scalar = np.empty((spec.n, len(METRIC_COLUMNS)))
+    out = np.full_like(scalar, np.nan)
+    batch.run_batch(runs, shared, config, scalar)
+    exact(runs, shared, config, out)
+    np.testing.assert_array_equal(out, scalar)
+    lanes = np.full_like(scalar, np.nan)
+    batch.run_batch_lanes(runs, shared, config, lanes)
+    np.testing.assert_array_equal(lanes[:, O_STATUS], scalar[:, O_STATUS])
+    assert np.max(np.abs(lanes - scalar)) <= BOUND * np.max(np.abs(scalar))
 
 
 # Not the paper's LQR: under it the perturbed robots are at the torque limit most of the
