@@ -25,6 +25,7 @@ from mwip.control._kernels import M_SIZE_TRACK, N_SIGNALS_ALL
 from mwip.plant._kernels import forward_speed
 from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
 from mwip.sim._kernels import (
+    borrowed,
     clip_torque,
     loop_start,
     run_loop,
@@ -150,7 +151,31 @@ def run_batch_lanes(R, L, C, out):
     bounds the difference).
     """
     one = _one_run(R, L)
-    _lanes_loop(R, L, C, out, one, with_run(L, one, 0))
+    _lanes_loop(R, L, C, out, one, with_run(L, one, 0), _workspace(R, L))
+
+
+@njit(cache=True, nogil=True)
+def _workspace(R, L):
+    """Return the buffers of :func:`_lanes_loop`: the lanes' and the scalar loop's."""
+    n_steps = L.n_steps
+    return (
+        np.zeros((B_D + D_ROWS * L.n_sub) * LANES),  # B: mwip.plant._lanes.period_rows
+        np.empty((LANES, K_SIZE)),  # carry
+        np.zeros((LANES, M_SIZE_TRACK)),  # mem
+        np.empty((LANES, M_SIZE_TRACK)),  # mem_next
+        np.empty((LANES, 5)),  # ys
+        np.empty((LANES, N_SIGNALS_ALL)),  # sigs
+        np.full(LANES, -1, dtype=np.int64),  # run_of: the run in each lane, -1: idle
+        np.zeros(LANES, dtype=np.int64),  # step_of: the lane's run's next sample
+        np.zeros((LANES, 2)),  # u: the torques applied over the period
+        # The scalar loop's buffers, for the runs the lanes cannot take.
+        np.empty((n_steps + 1, 8)),  # states
+        np.empty((n_steps, 5)),  # ys_run
+        np.empty((n_steps, 2)),  # us_run
+        np.empty((n_steps, N_SIGNALS_ALL)),  # sigs_run
+        np.empty(K_SIZE),  # carry_run
+        np.zeros(M_SIZE_TRACK),  # mem_run
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -166,34 +191,24 @@ def _one_run(R, L):
 
 
 @njit(cache=True, nogil=True)
-def _lanes_loop(R, L, C, out, one, lane_in):
+def _lanes_loop(R, L, C, out, one, lane_in, work):
     """Run the loop of :func:`run_batch_lanes`; ``lane_in`` is the loop inputs of ``one``.
 
     Every lane's sensors read ``lane_in``, into which a run's parameters and the noise
     of its sample are copied before it (a few numbers; loop inputs made per run and
     sample, or held anywhere but in an argument, cost more in numba's reference counts
     than the sensors themselves: the kernel ran 1.98x the scalar one that way, 2.14x so).
+    ``work`` is :func:`_workspace`'s buffers. Every argument is taken borrowed
+    (:func:`mwip.sim._kernels.borrowed`): the caller holds them for the call, and the
+    views the samples take of them count no references.
     """
+    R, L, C, out, one, lane_in = borrowed((R, L, C, out, one, lane_in))
+    B, carry, mem, mem_next, ys, sigs, run_of, step_of, u = borrowed(work[:9])
+    states, ys_run, us_run, sigs_run, carry_run, mem_run = borrowed(work[9:])
     n_runs = R.P.shape[0]
     n_steps = L.n_steps
     n_sub = L.n_sub
     n_p = R.P.shape[1]
-    B = np.zeros((B_D + D_ROWS * n_sub) * LANES)  # mwip.plant._lanes.period_rows(n_sub)
-    carry = np.empty((LANES, K_SIZE))
-    mem = np.zeros((LANES, M_SIZE_TRACK))
-    mem_next = np.empty((LANES, M_SIZE_TRACK))
-    ys = np.empty((LANES, 5))
-    sigs = np.empty((LANES, N_SIGNALS_ALL))
-    run_of = np.full(LANES, -1, dtype=np.int64)  # the run in each lane, -1: idle
-    step_of = np.zeros(LANES, dtype=np.int64)  # the lane's run's next sample
-    u = np.zeros((LANES, 2))  # the torques applied over the period
-    # The scalar loop's buffers, for the runs the lanes cannot take.
-    states = np.empty((n_steps + 1, 8))
-    ys_run = np.empty((n_steps, 5))
-    us_run = np.empty((n_steps, 2))
-    sigs_run = np.empty((n_steps, N_SIGNALS_ALL))
-    carry_run = np.empty(K_SIZE)
-    mem_run = np.zeros(M_SIZE_TRACK)
     for lane in range(LANES):  # idle lanes: the first robot at rest, finite
         for k in range(n_p):
             B[(B_P + k) * LANES + lane] = R.P[0, k]
