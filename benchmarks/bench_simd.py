@@ -15,7 +15,7 @@ process (so that other processes on the machine distort the ratios less):
    (run_batch) on the same 1000 DSCNDO runs, the kernels alone, interleaved: substeps
    per CPU second and the ratio; where a lane run-sample's time goes (the period in
    lanes, the DSCNDO step, the rest);
-5. the 1000-run study of the paper's three controllers with ``Execution(lanes=True)``
+5. the 1000-run study of the paper's three controllers with ``MonteCarloSpec(lanes=True)``
    against the scalar kernel: whether summary.md and the per-run table are identical,
    and how far the per-run metrics differ where they do.
 
@@ -29,6 +29,7 @@ import os
 os.environ["NUMBA_NUM_THREADS"] = "1"  # before numba is imported
 
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -280,7 +281,7 @@ def lane_study() -> None:
     t_s = cpu_seconds(lambda: holder.update(s=montecarlo.run(
         spec, execution=montecarlo.Execution(workers=1))))  # fmt: skip
     t_l = cpu_seconds(lambda: holder.update(l=montecarlo.run(
-        spec, execution=montecarlo.Execution(workers=1, lanes=True))))  # fmt: skip
+        replace(spec, lanes=True), execution=montecarlo.Execution(workers=1))))  # fmt: skip
     scalar, lanes = holder["s"], holder["l"]
     same_md = montecarlo.summary_markdown(scalar) == montecarlo.summary_markdown(lanes)
     same_csv = scalar.to_csv() == lanes.to_csv()

@@ -25,7 +25,7 @@ __all__ = ["add_reproduce", "add_tune", "add_drive", "add_montecarlo"]
 #: The MonteCarloSpec fields that ``mwip montecarlo`` takes as options of the same name
 #: (besides the ranges of the draw, mwip.studies.montecarlo.draws.DRAW_RANGES); an option
 #: not given comes from the study on disk (--resume), else the spec's default.
-_MC_SPEC_OPTIONS = ("n", "controllers", "seed")
+_MC_SPEC_OPTIONS = ("n", "controllers", "seed", "lanes")
 
 
 def add_reproduce(sub) -> None:
@@ -152,10 +152,11 @@ def add_montecarlo(sub) -> None:
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="Dask scheduler, tcp://HOST:PORT (needs mwip[distributed])")  # fmt: skip
     s.add_argument("--chunk-size", type=int, metavar="K", help="runs per chunk")
-    s.add_argument("--lanes", action="store_true",
+    s.add_argument("--lanes", action="store_true", default=None,
                    help="the plant of every 4 runs in SIMD lanes (faster; a run's metrics "
                    "may differ in their last bits; flat runs with a torque source only, "
-                   "the others run as without)")  # fmt: skip
+                   "the others run as without); part of the study: --resume continues "
+                   "with the kernel the study began with")  # fmt: skip
     s.add_argument("--out", metavar="DIR",
                    help="study folder (default results/montecarlo-<time>)")  # fmt: skip
     s.add_argument("--resume", action="store_true",
@@ -353,7 +354,7 @@ def _cmd_montecarlo(args) -> int:
     spec = _montecarlo_spec(args, out)
     execution = montecarlo.Execution(
         workers=args.workers, executor=args.executor, scheduler=args.scheduler,
-        chunk_size=args.chunk_size, lanes=args.lanes,
+        chunk_size=args.chunk_size,
     )  # fmt: skip
     progress = Progress("montecarlo")
     t0 = time.perf_counter()

@@ -534,7 +534,7 @@ class TuneSpec:
         The ranges of the draw are keyed as in a Monte Carlo study's ``study.json``.
         """
         population = self.population(self.seed, self.n).identity()
-        ranges = {k: population[k] for k in ("perturb", "slope_range_deg", *ADDED_KEYS)}
+        ranges = {r.key: population[r.key] for r in DRAW_RANGES}
         return {"controller": self.controller, "objective": asdict(self.objective),
                 "n": self.n, "n_holdout": self.n_holdout, "seed": self.seed, **ranges,
                 "protocol": repr(self.protocol), "gains": self.protocol.controllers.as_dict(),
@@ -833,7 +833,8 @@ def _stored(out: Path) -> dict:
         raise ParameterError(f"{manifest}: not a tuning run ('arguments' is not an object)")
     if isinstance(stored.get("objective"), dict):
         stored = {**stored, "objective": {**OBJECTIVE_ADDED, **stored["objective"]}}
-    return {**ADDED_KEYS, **stored}
+    ranges = {r.key for r in DRAW_RANGES}
+    return {**{k: v for k, v in ADDED_KEYS.items() if k in ranges}, **stored}
 
 
 def stored_arguments(out: str | Path) -> dict:

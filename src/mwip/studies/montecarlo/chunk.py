@@ -5,8 +5,8 @@ Built-in and compiled controllers (:class:`mwip.control.CompiledController`,
 (:mod:`mwip.sim.batch`), which runs the simulator's own loop and returns only metrics;
 Python controllers run through :func:`mwip.simulate` and :func:`mwip.run_metrics`; a
 factory that returns a compiled controller runs it in the batch kernel, one run at a
-time. The result is the table's columns for the chunk's rows. With ``lanes`` the
-built-in controllers' batches run with the plant in SIMD lanes
+time. The result is the table's columns for the chunk's rows. With the spec's ``lanes``
+the built-in controllers' batches run with the plant in SIMD lanes
 (:func:`mwip.sim.batch.run_batch_lanes`).
 """
 
@@ -32,9 +32,7 @@ from mwip.studies.montecarlo.table import METRIC_TO_COLUMN, SCHEMA
 __all__ = ["run_chunk"]
 
 
-def run_chunk(
-    spec: MonteCarloSpec, start: int, stop: int, lanes: bool = False
-) -> dict[str, np.ndarray]:
+def run_chunk(spec: MonteCarloSpec, start: int, stop: int) -> dict[str, np.ndarray]:
     """Run runs ``start..stop-1`` of a study with every controller.
 
     Parameters
@@ -43,11 +41,6 @@ def run_chunk(
         The study.
     start, stop : int
         The first run and one past the last.
-    lanes : bool
-        Run the built-in controllers' runs with the plant in SIMD lanes
-        (:func:`mwip.sim.batch.run_batch_lanes`, ``Execution(lanes=True)``); False:
-        the scalar batch kernel. A user's numba controller and a factory's per-run
-        controllers run in the scalar kernel either way.
 
     Returns
     -------
@@ -71,7 +64,7 @@ def run_chunk(
         if entry.compiled:
             controller = entry.build(nominal_case, protocol)
             _check_period(entry.name, controller, protocol)
-            _batch_metrics(controller, scenarios[0], shared, runs, metrics[ci], lanes=lanes)
+            _batch_metrics(controller, scenarios[0], shared, runs, metrics[ci], lanes=spec.lanes)
             continue
         for j, (d, sc) in enumerate(zip(draws, scenarios, strict=True)):
             # A factory designs on the drawn robot's own parameters.

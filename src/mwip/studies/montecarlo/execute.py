@@ -5,9 +5,7 @@ Dask client is connected, and checked, before any work) and runs a list of chunk
 handing each finished one back in the calling thread. The executor never changes a
 number: every run draws from its own seed (:mod:`mwip.studies.montecarlo.draws`).
 Threads suit the compiled kernel, which releases the GIL; processes are spawned and load
-the kernels from numba's cache. ``Execution(lanes=True)`` runs the built-in controllers
-with the plant in SIMD lanes (:func:`mwip.sim.batch.run_batch_lanes`), which may change a
-run's metrics in their last bits (the polynomial sine and cosine of the lanes).
+the kernels from numba's cache.
 """
 
 from __future__ import annotations
@@ -40,7 +38,7 @@ OnDone = Callable[[int, int, dict[str, np.ndarray]], None]
 
 @dataclass(frozen=True)
 class Execution:
-    """How a study's runs execute: none of it changes a number of the table but ``lanes``.
+    """How a study's runs execute: none of it changes a number of the table.
 
     Parameters
     ----------
@@ -59,14 +57,6 @@ class Execution:
     lost_worker_timeout : float
         A Dask cluster left without workers this long (s) stops the study (the finished
         chunks stay saved; resume later).
-    lanes : bool
-        Run the built-in controllers with the plant's period of every four runs in SIMD
-        lanes (:func:`mwip.sim.batch.run_batch_lanes`), default False. The one option
-        that can change a number: the lanes' sine and cosine are polynomials within
-        4.5e-16 of libm's, so a run's metrics may differ from the scalar kernel's in the
-        last bits (``benchmarks/bench_simd.py`` compares a 1000-run study's tables).
-        Runs on a slope, with DC motors, an actuation delay or sampling jitter, a user's
-        numba controller and a factory's controllers run in the scalar kernel.
     """
 
     workers: int | None = None
@@ -75,7 +65,6 @@ class Execution:
     chunk_size: int | None = None
     scheduler_timeout: float = 5.0  # s
     lost_worker_timeout: float = 30.0  # s
-    lanes: bool = False
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
@@ -88,10 +77,6 @@ class Execution:
             if getattr(self, name) is not None:
                 count = whole_number("", name, getattr(self, name), minimum=1)
                 object.__setattr__(self, name, count)
-        if not isinstance(self.lanes, bool):
-            raise ParameterError(
-                f"lanes = {self.lanes!r}: must be True (the plant in SIMD lanes) or False"
-            )
         for name in ("scheduler_timeout", "lost_worker_timeout"):
             seconds = real_number("", name, getattr(self, name), lo=0.0, lo_open=True, unit="s")
             object.__setattr__(self, name, seconds)
@@ -151,15 +136,12 @@ class ChunkPool:
 
     def run(self, spec: MonteCarloSpec, tasks: Sequence[tuple[int, int]], on_done: OnDone) -> None:
         """Run ``tasks`` ((start, stop) pairs); call ``on_done`` in this thread as each ends."""
-        # run_chunk's lanes only when asked for, so that the call is the scalar one's.
-        extra = {"lanes": True} if self.execution.lanes else {}
         if self.client is not None:
-            _run_on_dask(spec, tasks, self.client, on_done, self.execution.lost_worker_timeout,
-                         extra)  # fmt: skip
+            _run_on_dask(spec, tasks, self.client, on_done, self.execution.lost_worker_timeout)
             return
         if self.workers == 1:
             for a, b in tasks:
-                on_done(a, b, run_chunk(spec, a, b, **extra))
+                on_done(a, b, run_chunk(spec, a, b))
             return
         import concurrent.futures as cf
 
@@ -173,7 +155,7 @@ class ChunkPool:
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn")
             )
         try:
-            futures = {pool.submit(run_chunk, spec, a, b, **extra): (a, b) for a, b in tasks}
+            futures = {pool.submit(run_chunk, spec, a, b): (a, b) for a, b in tasks}
             for future in cf.as_completed(futures):
                 a, b = futures[future]
                 on_done(a, b, future.result())
@@ -263,8 +245,7 @@ def _dask_threads(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
 
 
-def _run_on_dask(spec, tasks, client, on_done: OnDone, lost_timeout: float,
-                 extra: dict | None = None) -> None:  # fmt: skip
+def _run_on_dask(spec, tasks, client, on_done: OnDone, lost_timeout: float) -> None:
     """Run the tasks on a Dask cluster.
 
     A cluster that has had no worker for ``lost_timeout`` seconds, or a task whose
@@ -277,8 +258,7 @@ def _run_on_dask(spec, tasks, client, on_done: OnDone, lost_timeout: float,
     """
     import distributed
 
-    futures = {client.submit(run_chunk, spec, a, b, pure=False, **(extra or {})): (a, b)
-               for a, b in tasks}  # fmt: skip
+    futures = {client.submit(run_chunk, spec, a, b, pure=False): (a, b) for a, b in tasks}
     pending = list(futures)
     watch = _WorkerWatch(client, lost_timeout)
     try:

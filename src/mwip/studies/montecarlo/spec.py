@@ -2,7 +2,8 @@
 
 A spec holds the arguments that decide a study's results (the number of runs, the
 controllers, the ranges of the draw (:data:`~mwip.studies.montecarlo.draws.DRAW_RANGES`:
-perturbation, slope, payload mass and height), the seed and the protocol), validated on
+perturbation, slope, payload mass and height), the seed, the protocol and the kernel
+(``lanes``: the plant in SIMD lanes or not)), validated on
 construction. How the runs execute (:class:`~mwip.studies.montecarlo.execute.Execution`)
 and where they are written are not part of it: they never change a number.
 
@@ -12,14 +13,16 @@ format and the version of mwip::
 
     {"study": {"controllers": [...], "perturb": 0.2, "slope_range_deg": 0.0,
                "payload_mass_kg": [0.0, 0.8], "payload_height_m": [0.1, 0.2], "seed": 0,
-               "protocol": "...", "draw_scheme": 1, "gains": {...}, "controller_defs": {...}},
+               "protocol": "...", "draw_scheme": 1, "lanes": false, "gains": {...},
+               "controller_defs": {...}},
      "n": 1000, "format": "parquet", "mwip_version": "..."}
 
 ``gains`` is absent when the protocol sets no gains, ``controller_defs`` when every
 controller is a built-in name. A study.json written before the payload ranges were
 arguments has no ``payload_*`` keys: it is read with the ranges those studies drew
 (:data:`ADDED_KEYS`), and the chunk digest leaves them out at those values, so such a
-study resumes as it was. The protocol itself is written beside it as
+study resumes as it was; one written before ``lanes`` is read with ``lanes`` false. The
+protocol itself is written beside it as
 ``protocol.toml``.
 """
 
@@ -58,7 +61,8 @@ FORMATS = ("parquet", "csv")
 #: Identity keys added after studies were first written, with the value every study
 #: written before them had: a study.json without one is read with it, and the chunk
 #: digest leaves a key out at that value, so those studies keep resuming.
-ADDED_KEYS = {"payload_mass_kg": list(PAYLOAD_MASS), "payload_height_m": list(PAYLOAD_HEIGHT)}
+ADDED_KEYS = {"payload_mass_kg": list(PAYLOAD_MASS), "payload_height_m": list(PAYLOAD_HEIGHT),
+              "lanes": False}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,15 @@ class MonteCarloSpec:
     protocol : Protocol
         Default :func:`mwip.paper_protocol`; each run uses its own noise seed. Its
         ``[robot]`` is the robot the draws perturb around.
+    lanes : bool
+        Run the built-in controllers with the plant's period of every four runs in SIMD
+        lanes (:func:`mwip.sim.batch.run_batch_lanes`), default False: faster, and a
+        run's metrics may differ from the scalar kernel's in the last bits (the lanes'
+        sine and cosine are polynomials within 4.5e-16 of libm's;
+        ``benchmarks/bench_simd.py`` compares a 1000-run study's tables). It is part of
+        the study, so a study is resumed only with the kernel it was begun with. Runs on
+        a slope, with DC motors, an actuation delay or sampling jitter, a user's numba
+        controller and a factory's controllers run in the scalar kernel either way.
     """
 
     n: int
@@ -101,6 +114,7 @@ class MonteCarloSpec:
     protocol: Protocol = field(default_factory=paper_protocol)
     payload_mass: tuple[float, float] = PAYLOAD_MASS  # kg
     payload_height: tuple[float, float] = PAYLOAD_HEIGHT  # m
+    lanes: bool = False
     #: The controllers as checked entries, set on construction from ``controllers``.
     entries: tuple[StudyController, ...] = field(init=False, repr=False, compare=False)
 
@@ -112,6 +126,10 @@ class MonteCarloSpec:
         for r in DRAW_RANGES:
             object.__setattr__(self, r.field, r.check(getattr(self, r.field), r.field))
         object.__setattr__(self, "seed", whole_number("", "seed", self.seed, minimum=0))
+        if not isinstance(self.lanes, bool):
+            raise ParameterError(
+                f"lanes = {self.lanes!r}: must be True (the plant in SIMD lanes) or False"
+            )
         if not isinstance(self.protocol, Protocol):
             raise ParameterError(f"protocol must be a Protocol, got {type(self.protocol).__name__}")
         check_payload(self.base, self.perturb, self.payload_mass, self.payload_height)
@@ -142,6 +160,7 @@ class MonteCarloSpec:
             "seed": self.seed,
             "protocol": repr(self.protocol),
             "draw_scheme": DRAW_SCHEME,
+            "lanes": self.lanes,
         }
         gains = self.protocol.controllers.as_dict()
         if gains:  # absent without settings, as studies written before it
@@ -241,6 +260,8 @@ def load_manifest(path: Path) -> dict:
         except ParameterError as exc:
             raise bad(str(exc)) from None
     whole("seed", study.get("seed"), 0)
+    if not isinstance(study.get("lanes"), bool):
+        raise bad(f"'lanes' = {study.get('lanes')!r}, must be true or false")
     return manifest
 
 
@@ -279,4 +300,4 @@ def stored_arguments(out: str | Path) -> dict:
     stored = read_manifest(out)
     ranges = {r.field: r.check(stored[r.key], r.key) for r in DRAW_RANGES}
     return {"n": stored["n"], "controllers": tuple(stored["controllers"]), **ranges,
-            "seed": stored["seed"]}  # fmt: skip
+            "seed": stored["seed"], "lanes": stored["lanes"]}  # fmt: skip

@@ -48,6 +48,7 @@ LOCK = ".lock"
 #: is refused.
 RESUME_OPTIONS = {"n": "--n", "controllers": "--controllers", "seed": "--seed",
                   "protocol": "--scenario", "gains": "--gain", "controller_defs": "--controllers",
+                  "lanes": "--lanes",
                   **{r.key: r.option for r in DRAW_RANGES}}  # fmt: skip
 
 
