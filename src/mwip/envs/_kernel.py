@@ -71,7 +71,7 @@ from mwip.envs._random import (
     stream_of,
 )
 from mwip.plant._kernels import forward_speed
-from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
+from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, lane_state, period_lanes
 from mwip.sim import inputs as sim_inputs
 from mwip.sim._kernels import (
     borrowed,
@@ -610,7 +610,7 @@ def batch_step_lanes(P, K, X, W, D, G, noise, imu_noise, command, actions, autor
             L = borrowed(
                 _loop(P[i], K[i], X[i], D, noise[i], imu_noise[i], command[i], W[i], step, none)
             )
-            s = _lane_state(B, lane)
+            s = lane_state(B, lane)
             s, u_r, u_l, st = sample_finish(L, _carry(W[i]), s, B[B_U * LANES + lane],
                                             B[(B_U + 1) * LANES + lane])  # fmt: skip
             r, st = _next(P[i], K[i], X[i], W[i], D, G[i], noise[i], imu_noise[i], command[i],
@@ -639,12 +639,3 @@ def _pack(B, lane, P, W, D, n_sub, u_r, u_l):
         row = B_D + D_ROWS * m
         for k in range(D_ROWS):
             B[(row + k) * LANES + lane] = d[k]
-
-
-@njit(cache=True, nogil=True)
-def _lane_state(B, lane):
-    """Return the 8-state of lane ``lane`` of the block ``B`` (a tuple)."""
-    return (B[B_S * LANES + lane], B[(B_S + 1) * LANES + lane], B[(B_S + 2) * LANES + lane],
-            B[(B_S + 3) * LANES + lane], B[(B_S + 4) * LANES + lane],
-            B[(B_S + 5) * LANES + lane], B[(B_S + 6) * LANES + lane],
-            B[(B_S + 7) * LANES + lane])  # fmt: skip

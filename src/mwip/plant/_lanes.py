@@ -55,6 +55,7 @@ __all__ = [
     "rk4_lanes",
     "period_lanes",
     "pack",
+    "lane_state",
 ]
 
 #: Robots advanced by one instruction: four doubles fill an AVX2 register.
@@ -259,6 +260,15 @@ def make_period_lanes(rk4):
 rk4_lanes = make_rk4_lanes(lane_kernels(polynomial=True))
 #: The period in lanes: :func:`make_period_lanes` with the polynomial sine and cosine.
 period_lanes = make_period_lanes(lane_kernels(polynomial=True))
+
+
+@njit(cache=True, inline="always")
+def lane_state(B, lane):
+    """Return the 8-state of lane ``lane`` of the block ``B``, a tuple (the ``s`` rows)."""
+    return (B[B_S * LANES + lane], B[(B_S + 1) * LANES + lane], B[(B_S + 2) * LANES + lane],
+            B[(B_S + 3) * LANES + lane], B[(B_S + 4) * LANES + lane],
+            B[(B_S + 5) * LANES + lane], B[(B_S + 6) * LANES + lane],
+            B[(B_S + 7) * LANES + lane])  # fmt: skip
 
 
 def pack(P: np.ndarray, s: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from numba import njit
 from mwip.control import _kernels as ctrl
 from mwip.control._kernels import M_SIZE_TRACK, N_SIGNALS_ALL
 from mwip.plant._kernels import forward_speed
-from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, period_lanes
+from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, lane_state, period_lanes
 from mwip.sim._kernels import (
     borrowed,
     clip_torque,
@@ -278,7 +278,7 @@ def _lanes_loop(R, L, C, out, one, lane_in, work):
             if i < 0:
                 continue
             c = carry[lane]
-            s = _lane_state(B, lane)
+            s = lane_state(B, lane)
             ur = u[lane, 0]
             ul = u[lane, 1]
             # The end of the sample reads the limit and the fall angle only, the runs'.
@@ -301,15 +301,6 @@ def _carried_state(c):
     """Return the 8-state carried in ``c`` (the ``K_S`` slots), a tuple."""
     return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
             c[K_S + 7])  # fmt: skip
-
-
-@njit(cache=True, inline="always")
-def _lane_state(B, lane):
-    """Return the 8-state of lane ``lane`` of the period block ``B``, a tuple."""
-    return (B[B_S * LANES + lane], B[(B_S + 1) * LANES + lane], B[(B_S + 2) * LANES + lane],
-            B[(B_S + 3) * LANES + lane], B[(B_S + 4) * LANES + lane],
-            B[(B_S + 5) * LANES + lane], B[(B_S + 6) * LANES + lane],
-            B[(B_S + 7) * LANES + lane])  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
