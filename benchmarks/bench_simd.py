@@ -209,20 +209,31 @@ def lane_batch(rk4_scalar: float, rk4_lanes: float) -> None:
     control = _ctrl_step_time(C)
     line(
         f"a run-sample in the lane kernel: {1e9 * per_sample:.0f} ns (scalar kernel: "
-        f"{1e9 * min(t_s) / n_samples:.0f} ns, of which its RK4 "
+        f"{1e9 * min(t_s) / n_samples:.0f} ns; the scalar RK4 timed alone "
         f"{1e9 * L.n_sub / rk4_scalar:.0f} ns): the period in lanes {1e9 * period:.0f} ns, the "
         f"DSCNDO step (ctrl_step alone; its exp, cosh, sinh, sin and cos) {1e9 * control:.0f} "
         f"ns, the rest (sensors, metric sums, packing the lanes, the loop's bookkeeping) "
         f"{1e9 * (per_sample - period - control):.0f} ns"
     )
-    fraction = min(1.0, rate_s / rk4_scalar)  # the RK4's share of a scalar kernel substep
+    fraction = rate_s / rk4_scalar  # the RK4's share of a scalar kernel substep
     ratio = rk4_lanes / rk4_scalar
+    if fraction >= 1.0:
+        # The RK4 inlined in the kernel runs faster than the RK4 timed alone: the share
+        # is not measurable this way, and a projection from it would mean nothing.
+        line(
+            f"Amdahl on the kernel: not projected (the RK4 timed alone, "
+            f"{1e9 * L.n_sub / rk4_scalar:.0f} ns a sample, is no less than the scalar "
+            f"kernel's whole run-sample, {1e9 * min(t_s) / n_samples:.0f} ns)"
+        )
+        return
+    projected = 1.0 / ((1.0 - fraction) + fraction / ratio)
     line(
         f"Amdahl on the kernel: the RK4 timed alone is {100 * fraction:.0f}% of the scalar "
         f"kernel's time; with it {ratio:.1f}x faster and the rest as in the scalar kernel, "
-        f"{1.0 / ((1.0 - fraction) + fraction / ratio):.2f}x; measured "
-        f"{rate_l / rate_s:.2f}x: the lane kernel's rest costs more than the scalar one's"
-    )
+        f"{projected:.2f}x; measured {rate_l / rate_s:.2f}x"
+        + (": the lane kernel's rest costs more than the scalar one's"
+           if rate_l / rate_s < projected else "")
+    )  # fmt: skip
 
 
 def _period_lanes_time(R, L) -> float:
