@@ -75,6 +75,7 @@ from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, lane_state, per
 from mwip.sim import inputs as sim_inputs
 from mwip.sim._kernels import (
     borrowed,
+    carried_state,
     clip_torque,
     loop_start,
     sample_end,
@@ -286,12 +287,6 @@ def _carry(W):
 
 
 @njit(cache=True, nogil=True)
-def _state(c):
-    return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
-            c[K_S + 7])  # fmt: skip
-
-
-@njit(cache=True, nogil=True)
 def _loop(P, K, X, D, noise, imu_noise, command, W, step, none):
     """Assemble the simulator's loop inputs of one robot: a window of sample ``step`` alone.
 
@@ -379,7 +374,7 @@ def env_reset(P, K, X, W, D, G, noise, imu_noise, command, obs):
     c = _carry(W)
     loop_start(L, c)
     W[W_STEP] = 0.0
-    _observe(L, K, c, _state(c), obs)
+    _observe(L, K, c, carried_state(c), obs)
 
 
 @njit(cache=True, nogil=True)
@@ -461,7 +456,7 @@ def _step_with(P, K, X, W, D, G, noise, imu_noise, command, action, obs, none):
     step = int(W[W_STEP])
     L = borrowed(_loop(P, K, X, D, noise, imu_noise, command, W, step, none))
     c = _carry(W)
-    s, u_r, u_l, status = sample_end(L, c, _state(c), 0, u_r, u_l, None)
+    s, u_r, u_l, status = sample_end(L, c, carried_state(c), 0, u_r, u_l, None)
     return _next(P, K, X, W, D, G, noise, imu_noise, command, obs, none, step, s, u_r, u_l,
                  status)  # fmt: skip
 

@@ -292,6 +292,13 @@ def sample_end(L, c, s, j, ur, ul, duty, motors=True, jitter=True):
 
 
 @njit(cache=True, inline="always")
+def carried_state(c):
+    """Return the 8-state carried in ``c`` (its ``K_S`` slots), a tuple."""
+    return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
+            c[K_S + 7])  # fmt: skip
+
+
+@njit(cache=True, inline="always")
 def sample_finish(L, c, s, ur, ul):
     """End a sample whose period has run: the last part of :func:`sample_end`.
 
@@ -364,8 +371,7 @@ def _run_loop(L, params, step, reset, carry, mem, states, ys, us, sigs, tracking
     # which would otherwise count references to its 13 arrays twice per binding.
     L, params, c = borrowed(L), borrowed(params), borrowed(carry)
     mem, states, ys, us, sigs = borrowed((mem, states, ys, us, sigs))
-    s = (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
-         c[K_S + 7])  # fmt: skip
+    s = carried_state(c)
     for i in range(8):
         states[0, i] = s[i]
     n_mem = mem.shape[0]

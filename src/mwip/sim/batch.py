@@ -26,6 +26,7 @@ from mwip.plant._kernels import forward_speed
 from mwip.plant._lanes import B_D, B_P, B_S, B_U, D_ROWS, LANES, lane_state, period_lanes
 from mwip.sim._kernels import (
     borrowed,
+    carried_state,
     clip_torque,
     loop_start,
     run_loop,
@@ -251,7 +252,7 @@ def _lanes_loop(R, L, C, out, one, lane_in, work):
             one.noise[0, j, 1] = R.noise[i, j, 1]
             for k in range(R.imu_noise.shape[2] if R.imu_noise.shape[1] > 0 else 0):
                 one.imu_noise[0, j, k] = R.imu_noise[i, j, k]
-            s = _carried_state(c)
+            s = carried_state(c)
             y = ys[lane]
             sample_start(lane_in, c, s, j, y)
             m = mem[lane]
@@ -294,13 +295,6 @@ def _lanes_loop(R, L, C, out, one, lane_in, work):
                 run = with_run(L, R, i)
                 reduce_ends(run, c, run.s0, c[K_S : K_S + 8], n_done, status, out[i])
                 run_of[lane] = -1
-
-
-@njit(cache=True, inline="always")
-def _carried_state(c):
-    """Return the 8-state carried in ``c`` (the ``K_S`` slots), a tuple."""
-    return (c[K_S], c[K_S + 1], c[K_S + 2], c[K_S + 3], c[K_S + 4], c[K_S + 5], c[K_S + 6],
-            c[K_S + 7])  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
