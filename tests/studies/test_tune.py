@@ -19,6 +19,19 @@ BAD = gains_from_dict({"dscndo": {"k11_per_s": 8.0, "k12_per_s": 8.0, "k21_per_s
                                   "x_inv": 0.01}})  # fmt: skip
 
 
+def _count_evaluations(monkeypatch) -> list:
+    """Record the second argument of every ``tune._evaluate`` call from now on (a list)."""
+    calls = []
+    real = tn._evaluate
+
+    def counting(*args, **kw):
+        calls.append(args[1])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tn, "_evaluate", counting)
+    return calls
+
+
 def test_a_falling_candidate_is_never_the_best():
     good = tn.Evaluation({"k11_per_s": 1.0}, J=0.5, failed=0, runs=10)
     falls = tn.Evaluation({"k11_per_s": 2.0}, J=0.01, failed=1, runs=10)
@@ -37,14 +50,7 @@ def test_improves_a_bad_start_without_falls_and_resumes(tmp_path, monkeypatch):
     assert r.holdout_best.failed == 0 and math.isfinite(r.improvement)
     assert (out / "best.toml").exists() and "held-out" in (out / "summary.txt").read_text()
     # Resume: every candidate comes from the journal; only the held-out runs are simulated.
-    calls = []
-    real = tn._evaluate
-
-    def counting(*args, **kw):
-        calls.append(args[1])
-        return real(*args, **kw)
-
-    monkeypatch.setattr(tn, "_evaluate", counting)
+    calls = _count_evaluations(monkeypatch)
     again = tn.tune(spec, workers=1, out=out, resume=True)
     assert len(calls) == 2 and again.best == r.best
     with pytest.raises(ParameterError, match="arguments differ"):
@@ -127,14 +133,7 @@ def test_a_folder_stored_before_the_yaw_weight_resumes_with_yaw_zero(tmp_path, m
         del e["metrics"]["rms_yaw_deg"]
     (out / "evaluations.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
     assert tn.stored_arguments(out)["objective"] == tn.Objective()
-    calls = []
-    real = tn._evaluate
-
-    def counting(*args, **kw):
-        calls.append(args[1])
-        return real(*args, **kw)
-
-    monkeypatch.setattr(tn, "_evaluate", counting)
+    calls = _count_evaluations(monkeypatch)
     again = tn.tune(spec, workers=1, out=out, resume=True)
     assert len(calls) == 2  # the held-out runs only: every candidate from the journal
     assert again.best.settings == first.best.settings and again.best.J == first.best.J
